@@ -1,0 +1,66 @@
+// BlockSource: how a viewer gets the reconstructed voxels of a cut. Two implementations:
+// the daemon's (client/, zero-copy views into the shared segment) and the local one here
+// (reconstructs in-process from the store, with a small private cache). Every tool takes
+// a BlockSource, so it works with no daemon running.
+#pragma once
+
+#include <chrono>
+#include <cstddef>
+#include <memory>
+#include <utility>
+#include <vector>
+
+#include "storage/node_id.h"
+#include "storage/status.h"
+#include "storage/store.h"
+#include "storage/types.h"
+
+namespace voltree {
+
+// A read-only view of one node's voxels with the apron (layout.h).
+// Lifetime: valid until the Lease that handed it out is destroyed.
+struct BlockView {
+  NodeId id;
+  const void* voxels = nullptr;  // (dims.x * dims.y * dims.z) values of dtype
+  DataType dtype = DataType::kU8;
+  Dims3 dims;                    // with the apron: block + 2 on every axis
+  int level = 0;
+  Box3 world_box;                // in full-resolution voxels (Layout::world_box)
+};
+
+// The blocks of one acquired cut. Pins them (they are not evicted) until destroyed.
+class Lease {
+ public:
+  virtual ~Lease() = default;
+  // Views of the blocks ready so far, in no particular order.
+  virtual const std::vector<BlockView>& ready() const = 0;
+  // Blocks asked for and not ready yet.
+  virtual size_t pending() const = 0;
+  // Waits until every block is ready or the timeout passes (Unavailable then).
+  virtual Status wait_all(std::chrono::milliseconds timeout) = 0;
+  // Takes in what became ready since the last call without blocking; returns how many.
+  virtual Result<size_t> poll() = 0;
+};
+
+class BlockSource {
+ public:
+  virtual ~BlockSource() = default;
+  // Acquires the blocks of a cut, most important first (the order is the priority).
+  // Non-blocking: resident blocks are ready at once, the rest are rebuilt in that order.
+  // Errors: InvalidArgument for an id not in the store.
+  virtual Result<std::unique_ptr<Lease>> acquire(const std::vector<NodeId>& cut) = 0;
+  // Publishes the viewer's current per-node visibility (daemon: prefetch hints). The
+  // local source ignores it.
+  virtual Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) {
+    (void)visibility;
+    return Status::Ok();
+  }
+  // "local" or "daemon".
+  virtual const char* kind() const = 0;
+};
+
+// In-process source over `store` (which must outlive it), keeping up to cache_bytes of
+// reconstructed blocks (parents included, so a cut rebuilds each ancestor once).
+std::unique_ptr<BlockSource> make_local_block_source(const Store& store, size_t cache_bytes);
+
+}  // namespace voltree

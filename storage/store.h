@@ -1,0 +1,144 @@
+// The LMDB store of one volume (a directory, "NAME.voltree/"): meta, node records,
+// wavelet coefficients and summary tables in named databases.
+//
+//   db "meta"  : "header" -> JSON (magic, format version, dims, type, ...), written last:
+//                an import that did not finish leaves no header and the store won't open.
+//   db "node"  : NodeId key -> NodeRecord (fixed little-endian layout, below)
+//   db "coef"  : NodeId key -> zstd-coded detail coefficients (root: its voxels) + apron
+//   db "hist"  : NodeId key -> histogram (run-length coded)
+//   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE)
+//
+// Every value carries an XXH64 checksum of its bytes (8 bytes, little-endian, first); a
+// value whose checksum fails is reported as Status::Corruption, never handed out.
+// Keys are NodeId::EncodeKey (level, then Morton order within a level).
+//
+// Thread-safety: a Store is read-only and safe to use from many threads at once; any
+// number of processes may open the same store (LMDB readers). Only store.cc includes lmdb.h.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "storage/layout.h"
+#include "storage/node_id.h"
+#include "storage/quantizer.h"
+#include "storage/status.h"
+#include "storage/summary_tables.h"
+#include "storage/types.h"
+
+namespace voltree {
+
+inline constexpr char kStoreMagic[] = "voltree-store";
+inline constexpr int kStoreFormatVersion = 1;
+
+struct StoreMeta {
+  Dims3 dims;
+  DataType dtype = DataType::kU8;
+  Vec3 spacing{1, 1, 1};
+  Dims3 block{32, 32, 32};
+  int levels = 0;
+  Quantizer quantizer;
+  double value_min = 0, value_max = 0;  // over the whole volume, data units
+  int64_t nodes = 0, empty_nodes = 0;
+  int64_t raw_bytes = 0;     // dims.count() * dtype size
+  int64_t stored_bytes = 0;  // coefficient + apron values as stored (compressed)
+  int64_t apron_bytes = 0;   // of which the apron
+  int64_t table_bytes = 0;   // histograms + correspondence tables as stored
+  double threshold = 0;      // detail threshold; 0 = lossless
+  int zstd_level = 0;
+  std::string source;        // input file name
+};
+
+// Per-node record. Flags and layout are stored on disk: do not change, only append.
+struct NodeRecord {
+  enum Flags : uint32_t {
+    kConstant = 1u << 0,  // all voxels, apron included, equal `constant`: nothing stored
+  };
+  uint32_t flags = 0;
+  double constant = 0;
+  double mean = 0, min = 0, max = 0;  // over valid voxels, data units
+  uint64_t valid_voxels = 0;
+  // Data-space error of this node against its parent (parent interpolated at each of this
+  // node's voxels): MSE, and SNRMSE = MSE / (variance of this node + 1). 0 for the root.
+  double mse = 0, snrmse = 0;
+  // Eqn 1 over the subtree (e(b) = sum_j e_bj + max_j e(b_j), leaves C), normalised so
+  // the largest node is 1.
+  double mse_error = 0, snrmse_error = 0;
+  uint32_t coef_bytes = 0;   // stored size in "coef"
+  uint32_t apron_bytes = 0;  // of which the apron
+
+  bool is_constant() const { return flags & kConstant; }
+  std::string Encode() const;
+  static Status Decode(const std::string& bytes, NodeRecord* out);
+};
+
+class Store {
+ public:
+  ~Store();
+  Store(const Store&) = delete;
+  Store& operator=(const Store&) = delete;
+
+  // Opens an existing, complete store read-only. Errors: NotFound (no such store),
+  // Corruption (bad magic, no header: an import that did not finish), Unsupported
+  // (format version).
+  static Result<std::unique_ptr<Store>> Open(const std::string& path);
+
+  const std::string& path() const { return path_; }
+  const StoreMeta& meta() const { return meta_; }
+  const Layout& layout() const { return layout_; }
+
+  Result<NodeRecord> node(NodeId n) const;
+  // The coded coefficients of n (see codec.h), checksum verified. Empty for constant nodes.
+  Result<std::string> coefficients(NodeId n) const;
+  Result<Histogram> histogram(NodeId n) const;
+  // The table between `child` and its parent. REQUIRES: child.level() > 0.
+  Result<CorrTable> correspondence(NodeId child) const;
+  // Every node record, in key order (levels from the root down).
+  Status for_each_node(const std::function<Status(NodeId, const NodeRecord&)>& fn) const;
+
+  // Bytes stored per database, for `voltree info`.
+  struct DbStats { int64_t entries = 0, bytes = 0; };
+  Result<DbStats> db_stats(const std::string& db) const;
+
+ private:
+  Store() = default;
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+  std::string path_;
+  StoreMeta meta_;
+  Layout layout_;
+  friend class StoreWriter;
+};
+
+// Builds a new store. Values are buffered and committed in batches; the meta header is
+// written in the last transaction, so a store whose writer did not Finish() never opens.
+// The writer works in PATH.partial/ and renames it to PATH on Finish().
+// Thread-safety: one thread.
+class StoreWriter {
+ public:
+  ~StoreWriter();
+  // Fails if PATH exists (unless overwrite) or can't be created.
+  static Result<std::unique_ptr<StoreWriter>> Create(const std::string& path, bool overwrite);
+
+  Status put_node(NodeId n, const NodeRecord& r);
+  Status put_coefficients(NodeId n, const std::string& coded);
+  Status put_histogram(NodeId n, const std::string& coded);
+  Status put_correspondence(NodeId child, const std::string& coded);
+  // Node records written so far may be read back (for the Eqn 1 pass).
+  Result<NodeRecord> get_node(NodeId n);
+  // Writes the header, commits, syncs and renames PATH.partial -> PATH.
+  Status Finish(const StoreMeta& meta);
+
+ private:
+  StoreWriter() = default;
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+std::string store_meta_to_json(const StoreMeta& m);
+Status store_meta_from_json(const std::string& json, StoreMeta* out);
+
+}  // namespace voltree

@@ -1,0 +1,55 @@
+// Summary tables (PAPER.md §5): a 256-bin histogram per node and a 256x256
+// correspondence table per parent-child pair, with their zigzag run-length coding.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "storage/status.h"
+
+namespace voltree {
+
+// Histogram of a node's quantised values over its valid voxels.
+struct Histogram {
+  std::array<uint32_t, 256> count{};
+  uint64_t total() const;
+};
+
+// One non-zero cell of a correspondence table: how many child voxels have quantised value
+// `child` where the parent, trilinearly interpolated at that voxel's centre and quantised,
+// has value `parent`.
+struct CorrEntry {
+  uint8_t parent;
+  uint8_t child;
+  uint32_t count;
+};
+
+// A correspondence table held sparse: only its non-zero cells, in zigzag order.
+struct CorrTable {
+  std::vector<CorrEntry> entries;
+  uint64_t total() const;
+  Histogram child_marginal() const;
+  Histogram parent_marginal() const;
+};
+
+// The zigzag path of Fig. 2: the main diagonal first, then the diagonals d = +1, -1, +2,
+// -2, ... (child - parent = d), each walked in increasing parent value. Parent and child
+// correlate, so the mass sits on the first diagonals and the zero runs are long.
+// Coding: a sequence of (varint zero-run, varint count) pairs over that path; the trailing
+// zeros are implied. Returns the coded bytes.
+std::string zigzag_rle_encode(const CorrTable& table);
+// Also used for a dense 256x256 table: `dense[parent * 256 + child]`.
+std::string zigzag_rle_encode_dense(const uint32_t* dense);
+Status zigzag_rle_decode(const std::string& coded, CorrTable* out);
+
+// Histograms coded the same way along 0..255 (runs of empty bins are common).
+std::string histogram_encode(const Histogram& h);
+Status histogram_decode(const std::string& coded, Histogram* out);
+
+// The position of cell (parent, child) on the zigzag path, and back.
+int zigzag_index(int parent, int child);
+void zigzag_cell(int index, int* parent, int* child);
+
+}  // namespace voltree

@@ -1,0 +1,47 @@
+// Basic value types shared by every module: voxel types, 3-vectors, boxes.
+#pragma once
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <string_view>
+
+namespace voltree {
+
+// Voxel type of a volume. Values are stored on disk (store meta): do not change.
+enum class DataType : uint8_t { kU8 = 1, kU16 = 2, kI16 = 3, kF32 = 4 };
+
+size_t dtype_size(DataType t);
+const char* dtype_name(DataType t);  // "u8", "u16", "i16", "f32"
+std::optional<DataType> parse_dtype(std::string_view s);
+
+// Integer 3-vector: dimensions, voxel coordinates, block grid positions.
+struct Dims3 {
+  int64_t x = 0, y = 0, z = 0;
+  int64_t count() const { return x * y * z; }
+  int64_t operator[](int a) const { return a == 0 ? x : (a == 1 ? y : z); }
+  int64_t& operator[](int a) { return a == 0 ? x : (a == 1 ? y : z); }
+  bool operator==(const Dims3&) const = default;
+  std::string ToString() const;  // "256x256x108"
+};
+using Int3 = Dims3;
+
+// Parses "XxYxZ" (also "N" meaning NxNxN for block shapes).
+std::optional<Dims3> parse_dims(std::string_view s, bool allow_single = false);
+
+struct Vec3 {
+  double x = 0, y = 0, z = 0;
+  double operator[](int a) const { return a == 0 ? x : (a == 1 ? y : z); }
+  double& operator[](int a) { return a == 0 ? x : (a == 1 ? y : z); }
+};
+
+// Half-open integer box [lo, hi).
+struct Box3 {
+  Int3 lo, hi;
+  Dims3 size() const { return {hi.x - lo.x, hi.y - lo.y, hi.z - lo.z}; }
+  bool empty() const { return hi.x <= lo.x || hi.y <= lo.y || hi.z <= lo.z; }
+};
+
+}  // namespace voltree

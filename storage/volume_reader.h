@@ -1,0 +1,47 @@
+// Volume readers: raw, NRRD (raw and gzip encodings), NIfTI-1 (.nii, .nii.gz).
+// Every reader streams: it hands out z-planes in increasing order and never holds the
+// whole volume. Bad input (truncated file, dims that disagree with the file size, unknown
+// type) is reported as a Status with one clear line, never a crash.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+
+#include "storage/status.h"
+#include "storage/types.h"
+
+namespace voltree {
+
+struct VolumeInfo {
+  Dims3 dims;                      // voxels, x fastest
+  DataType dtype = DataType::kU8;  // values handed out in host (little-endian) order
+  Vec3 spacing{1, 1, 1};           // physical size of a voxel (mm)
+  std::string format;              // "raw", "nrrd", "nifti"
+};
+
+class VolumeReader {
+ public:
+  virtual ~VolumeReader() = default;
+  virtual const VolumeInfo& info() const = 0;
+  // Reads planes [z0, z0 + nz) into out (nz * dims.x * dims.y values of info().dtype,
+  // host byte order). REQUIRES: z0 >= the end of the previous read (readers stream, so
+  // planes are read in increasing order; a gap is skipped), z0 + nz <= dims.z.
+  virtual Status read_planes(int64_t z0, int64_t nz, void* out) = 0;
+};
+
+// Options for headerless raw files (and overrides for the others).
+struct RawOptions {
+  std::optional<Dims3> dims;
+  std::optional<DataType> dtype;
+  bool big_endian = false;
+  std::optional<Vec3> spacing;
+  int64_t header_bytes = 0;  // bytes to skip at the start of a raw file
+};
+
+// Opens a volume file; the format comes from the extension (.raw/.bin/.dat need
+// raw.dims and raw.dtype; .nrrd/.nhdr; .nii/.nii.gz).
+Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw);
+
+}  // namespace voltree

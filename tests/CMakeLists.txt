@@ -1,0 +1,22 @@
+# One GoogleTest binary per module folder (tests/<module>/*_test.cc), run by ctest.
+# Tests find the sample data through VOLTREE_SAMPLES (scripts/fetch-samples.sh) and the
+# built binaries through VOLTREE_BIN_DIR.
+function(voltree_test_suite name dir)
+  file(GLOB srcs CONFIGURE_DEPENDS ${dir}/*_test.cc ${dir}/*_util.cc)
+  if(NOT srcs)
+    return()
+  endif()
+  add_executable(${name} ${srcs})
+  target_link_libraries(${name} PRIVATE ${ARGN} GTest::gtest GTest::gtest_main)
+  target_compile_definitions(${name} PRIVATE
+    VOLTREE_BIN_DIR="${CMAKE_BINARY_DIR}"
+    VOLTREE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
+endfunction()
+
+voltree_test_suite(storage_tests ${CMAKE_CURRENT_SOURCE_DIR}/storage voltree_storage)
+foreach(mod client daemon render integration)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${mod}/CMakeLists.txt)
+    add_subdirectory(${mod})
+  endif()
+endforeach()

@@ -1,0 +1,32 @@
+// The sub-command registry of the `voltree` binary. Each tools/cmd_*.cc defines one
+// command with VOLTREE_COMMAND; main.cc dispatches on argv[1].
+//
+// Exit codes of every command: 0 success, 1 failure (one clear line on stderr), 2 usage.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "storage/status.h"
+
+namespace voltree::tools {
+
+struct Command {
+  const char* name;
+  const char* summary;
+  int (*run)(int argc, char** argv);  // argv[0] is "voltree NAME"
+};
+
+bool register_command(const Command& c);
+const std::vector<Command>& commands();
+
+// Prints "voltree NAME: <status>" to stderr and returns 1.
+int fail(const char* command, const Status& s);
+
+// True when stderr is a terminal (progress bars only then).
+bool stderr_is_tty();
+
+}  // namespace voltree::tools
+
+#define VOLTREE_COMMAND(name, summary, fn) \
+  static const bool kRegistered_##fn = ::voltree::tools::register_command({name, summary, fn})

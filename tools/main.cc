@@ -1,0 +1,60 @@
+// voltree: the command line. `voltree help` lists the sub-commands.
+#include <algorithm>
+#include <cstdio>
+#include <cstring>
+#include <string>
+#include <unistd.h>
+
+#include "tools/command.h"
+
+namespace voltree::tools {
+
+std::vector<Command>& mutable_commands() {
+  static std::vector<Command> c;
+  return c;
+}
+bool register_command(const Command& c) {
+  mutable_commands().push_back(c);
+  return true;
+}
+const std::vector<Command>& commands() { return mutable_commands(); }
+
+int fail(const char* command, const Status& s) {
+  std::fprintf(stderr, "voltree %s: %s\n", command, s.ToString().c_str());
+  return 1;
+}
+
+bool stderr_is_tty() { return isatty(2) == 1; }
+
+}  // namespace voltree::tools
+
+namespace {
+void usage(FILE* f) {
+  auto cmds = voltree::tools::commands();
+  std::sort(cmds.begin(), cmds.end(),
+            [](const auto& a, const auto& b) { return std::strcmp(a.name, b.name) < 0; });
+  std::fprintf(f,
+               "voltree: explore huge volumes with image-based level of detail\n\n"
+               "usage: voltree COMMAND [options]   (voltree COMMAND --help for its options)\n\n"
+               "commands:\n");
+  for (const auto& c : cmds) std::fprintf(f, "  %-10s %s\n", c.name, c.summary);
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2 || !std::strcmp(argv[1], "help") || !std::strcmp(argv[1], "--help") ||
+      !std::strcmp(argv[1], "-h")) {
+    usage(stdout);
+    return argc < 2 ? 2 : 0;
+  }
+  for (const auto& c : voltree::tools::commands()) {
+    if (!std::strcmp(c.name, argv[1])) {
+      std::string name = std::string("voltree ") + c.name;
+      argv[1] = name.data();
+      return c.run(argc - 1, argv + 1);
+    }
+  }
+  std::fprintf(stderr, "voltree: unknown command '%s'\n\n", argv[1]);
+  usage(stderr);
+  return 2;
+}
