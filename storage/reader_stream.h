@@ -1,0 +1,63 @@
+// Internal to the volume readers (volume_reader.cc, reader_*.cc); not a public header.
+//
+// Every format reduces to the same thing: a byte stream (a plain file from an offset, a
+// gzip stream, a znz stream) holding dims.count() values of one type, x fastest, in a
+// known byte order. StreamVolumeReader turns such a stream into planes; the per-format
+// files only parse headers and pick the stream.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "storage/status.h"
+#include "storage/types.h"
+#include "storage/volume_reader.h"
+
+namespace voltree::reader {
+
+// A forward-only byte stream. Not thread-safe.
+class ByteSource {
+ public:
+  virtual ~ByteSource() = default;
+  // Reads exactly n bytes into out. A stream that ends early is Corruption ("data ends
+  // after B of the N bytes it needs"); an OS or decoder failure is IoError/Corruption.
+  virtual Status read(void* out, int64_t n) = 0;
+  // Skips n bytes forward (seek for files, decode-and-drop for compressed streams).
+  virtual Status skip(int64_t n) = 0;
+};
+
+// A plain file from byte `offset` on. The caller has checked the file size.
+Result<std::unique_ptr<ByteSource>> open_file_source(const std::string& path, int64_t offset);
+// A gzip stream (zlib) that starts at byte `offset` of the file. Decoded lazily.
+Result<std::unique_ptr<ByteSource>> open_gzip_source(const std::string& path, int64_t offset);
+
+// The size of a regular file. NotFound when it does not exist, IoError otherwise.
+Result<int64_t> file_size(const std::string& path);
+
+// Bytes that dims of dtype need; InvalidArgument when a dim is < 1 or the product
+// overflows (over 2^62 bytes). `what` names the file in the message.
+Result<int64_t> volume_bytes(const std::string& what, const Dims3& dims, DataType dtype);
+
+// Host byte order is little-endian on every platform voltree builds for; checked here.
+constexpr bool kHostLittleEndian = __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
+
+// Reverses the bytes of each of n values of `size` bytes (1: no-op), in place.
+void byte_swap(void* data, int64_t n, size_t size);
+
+// Streams planes out of `source`, which must be positioned at the first voxel. `name`
+// (the path) prefixes every error message.
+std::unique_ptr<VolumeReader> make_stream_reader(std::string name, VolumeInfo info,
+                                                 bool data_big_endian,
+                                                 std::unique_ptr<ByteSource> source);
+
+// For formats with a header (NRRD, NIfTI): RawOptions may override the spacing; dims or
+// a type given alongside must agree with the header (InvalidArgument otherwise).
+Status apply_header_overrides(const std::string& path, const RawOptions& raw, VolumeInfo& info);
+
+// The format openers; open_volume dispatches on the extension.
+Result<std::unique_ptr<VolumeReader>> open_raw(const std::string& path, const RawOptions& raw);
+Result<std::unique_ptr<VolumeReader>> open_nrrd(const std::string& path, const RawOptions& raw);
+Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const RawOptions& raw);
+
+}  // namespace voltree::reader

@@ -1,0 +1,307 @@
+// open_volume and what every format shares: byte sources (plain file, gzip), the plane
+// streamer with byte swapping, and the size arithmetic. The formats live in
+// reader_raw.cc, reader_nrrd.cc and reader_nifti.cc.
+#include "storage/volume_reader.h"
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#include <zlib.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "storage/reader_stream.h"
+
+namespace voltree {
+namespace reader {
+
+static_assert(kHostLittleEndian, "voltree assumes a little-endian host (store format)");
+
+namespace {
+
+std::string errno_text(int e) { return std::strerror(e); }
+
+// Reads from an fd with pread, so skipping is free and EINTR is retried.
+class FileSource final : public ByteSource {
+ public:
+  FileSource(int fd, int64_t offset) : fd_(fd), pos_(offset) {}
+  ~FileSource() override { ::close(fd_); }
+
+  Status read(void* out, int64_t n) override {
+    auto* p = static_cast<char*>(out);
+    int64_t done = 0;
+    while (done < n) {
+      // Linux caps one read at ~2 GiB; ask for at most 1 GiB at a time.
+      size_t ask = static_cast<size_t>(std::min<int64_t>(n - done, int64_t{1} << 30));
+      ssize_t r = ::pread(fd_, p + done, ask, pos_);
+      if (r < 0) {
+        if (errno == EINTR) continue;
+        return Status::IoError("read at byte " + std::to_string(pos_) + ": " + errno_text(errno));
+      }
+      if (r == 0) {
+        return Status::Corruption("data ends at byte " + std::to_string(pos_) + " of the file, " +
+                                  std::to_string(n - done) + " bytes short");
+      }
+      done += r;
+      pos_ += r;
+    }
+    return Status::Ok();
+  }
+
+  Status skip(int64_t n) override {
+    pos_ += n;
+    return Status::Ok();
+  }
+
+ private:
+  int fd_;
+  int64_t pos_;
+};
+
+// zlib's gz* stream over an fd positioned at the start of the gzip data. Tracks how many
+// decoded bytes it handed out so a truncated stream says where it ended.
+class GzipSource final : public ByteSource {
+ public:
+  explicit GzipSource(gzFile gz) : gz_(gz) {}
+  ~GzipSource() override { gzclose(gz_); }
+
+  Status read(void* out, int64_t n) override {
+    auto* p = static_cast<char*>(out);
+    int64_t done = 0;
+    while (done < n) {
+      unsigned ask = static_cast<unsigned>(std::min<int64_t>(n - done, int64_t{1} << 30));
+      int r = gzread(gz_, p + done, ask);
+      if (r < 0) return decode_error();
+      done += r;
+      decoded_ += r;
+      if (static_cast<unsigned>(r) < ask) {
+        int err = Z_OK;
+        gzerror(gz_, &err);
+        if (err != Z_OK && err != Z_STREAM_END) return decode_error();
+        return Status::Corruption("gzip data ends after " + std::to_string(decoded_) +
+                                  " decoded bytes, " + std::to_string(n - done) + " bytes short");
+      }
+    }
+    return Status::Ok();
+  }
+
+  Status skip(int64_t n) override {
+    char buf[1 << 16];
+    while (n > 0) {
+      int64_t k = std::min<int64_t>(n, sizeof buf);
+      RETURN_IF_ERROR(read(buf, k));
+      n -= k;
+    }
+    return Status::Ok();
+  }
+
+ private:
+  Status decode_error() {
+    int err = Z_OK;
+    const char* msg = gzerror(gz_, &err);
+    if (err == Z_ERRNO) {
+      return Status::IoError("reading gzip data: " + errno_text(errno));
+    }
+    return Status::Corruption("gzip data is damaged after " + std::to_string(decoded_) +
+                              " decoded bytes: " + (msg ? msg : "zlib error"));
+  }
+
+  gzFile gz_;
+  int64_t decoded_ = 0;
+};
+
+Result<int> open_fd(const std::string& path) {
+  int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) {
+    int e = errno;
+    if (e == ENOENT) return Status::NotFound(path + ": no such file");
+    return Status::IoError(path + ": cannot open: " + errno_text(e));
+  }
+  return fd;
+}
+
+class StreamVolumeReader final : public VolumeReader {
+ public:
+  StreamVolumeReader(std::string name, VolumeInfo info, bool data_big_endian,
+                     std::unique_ptr<ByteSource> source)
+      : name_(std::move(name)),
+        info_(std::move(info)),
+        swap_(data_big_endian == kHostLittleEndian && dtype_size(info_.dtype) > 1),
+        plane_bytes_(info_.dims.x * info_.dims.y * static_cast<int64_t>(dtype_size(info_.dtype))),
+        source_(std::move(source)) {}
+
+  const VolumeInfo& info() const override { return info_; }
+
+  Status read_planes(int64_t z0, int64_t nz, void* out) override {
+    if (!failed_.ok()) return failed_;
+    if (nz < 0 || z0 < next_z_ || z0 + nz > info_.dims.z) {
+      return Status::InvalidArgument(name_ + ": read_planes(" + std::to_string(z0) + ", " +
+                                     std::to_string(nz) + ") out of order or past z = " +
+                                     std::to_string(info_.dims.z) + " (next plane is " +
+                                     std::to_string(next_z_) + ")");
+    }
+    Status s = Status::Ok();
+    if (z0 > next_z_) s = source_->skip((z0 - next_z_) * plane_bytes_);
+    if (s.ok() && nz > 0) s = source_->read(out, nz * plane_bytes_);
+    if (!s.ok()) {
+      // The stream position is unknown after a failure: every later read fails the same.
+      failed_ = s.WithContext(name_ + ": truncated or unreadable while reading planes " +
+                              std::to_string(z0) + ".." + std::to_string(z0 + nz - 1) + " of " +
+                              std::to_string(info_.dims.z) + " (" + info_.dims.ToString() + " " +
+                              dtype_name(info_.dtype) + ")");
+      return failed_;
+    }
+    if (swap_) byte_swap(out, nz * info_.dims.x * info_.dims.y, dtype_size(info_.dtype));
+    next_z_ = z0 + nz;
+    return Status::Ok();
+  }
+
+ private:
+  std::string name_;
+  VolumeInfo info_;
+  bool swap_;
+  int64_t plane_bytes_;
+  std::unique_ptr<ByteSource> source_;
+  int64_t next_z_ = 0;
+  Status failed_;
+};
+
+std::string lower(std::string s) {
+  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return s;
+}
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+}  // namespace
+
+Result<std::unique_ptr<ByteSource>> open_file_source(const std::string& path, int64_t offset) {
+  ASSIGN_OR_RETURN(int fd, open_fd(path));
+  ::posix_fadvise(fd, 0, 0, POSIX_FADV_SEQUENTIAL);
+  return std::unique_ptr<ByteSource>(new FileSource(fd, offset));
+}
+
+Result<std::unique_ptr<ByteSource>> open_gzip_source(const std::string& path, int64_t offset) {
+  ASSIGN_OR_RETURN(int fd, open_fd(path));
+  if (::lseek(fd, offset, SEEK_SET) != offset) {
+    int e = errno;
+    ::close(fd);
+    return Status::IoError(path + ": cannot seek to byte " + std::to_string(offset) + ": " +
+                           errno_text(e));
+  }
+  gzFile gz = gzdopen(fd, "rb");  // owns fd from here on
+  if (gz == nullptr) {
+    ::close(fd);
+    return Status::ResourceExhausted(path + ": zlib could not allocate a gzip stream");
+  }
+  gzbuffer(gz, 1 << 18);
+  // zlib reads non-gzip data "transparently" as is; a header that promises gzip must
+  // not silently hand out the raw bytes.
+  if (gzdirect(gz) == 1) {
+    gzclose(gz);
+    return Status::Corruption(path + ": data at byte " + std::to_string(offset) +
+                              " should be gzip-compressed but is not");
+  }
+  return std::unique_ptr<ByteSource>(new GzipSource(gz));
+}
+
+Result<int64_t> file_size(const std::string& path) {
+  struct stat st;
+  if (::stat(path.c_str(), &st) != 0) {
+    int e = errno;
+    if (e == ENOENT) return Status::NotFound(path + ": no such file");
+    return Status::IoError(path + ": " + errno_text(e));
+  }
+  if (S_ISDIR(st.st_mode)) return Status::InvalidArgument(path + ": is a directory, not a volume file");
+  return static_cast<int64_t>(st.st_size);
+}
+
+Result<int64_t> volume_bytes(const std::string& what, const Dims3& dims, DataType dtype) {
+  if (dims.x < 1 || dims.y < 1 || dims.z < 1) {
+    return Status::InvalidArgument(what + ": dims " + dims.ToString() + " must all be >= 1");
+  }
+  const int64_t kMax = int64_t{1} << 62;
+  int64_t bytes = static_cast<int64_t>(dtype_size(dtype));
+  for (int a = 0; a < 3; ++a) {
+    if (dims[a] > kMax / bytes) {
+      return Status::InvalidArgument(what + ": dims " + dims.ToString() + " are too large");
+    }
+    bytes *= dims[a];
+  }
+  return bytes;
+}
+
+void byte_swap(void* data, int64_t n, size_t size) {
+  auto* p = static_cast<uint8_t*>(data);
+  if (size == 2) {
+    for (int64_t i = 0; i < n; ++i) {
+      uint16_t v;
+      std::memcpy(&v, p + 2 * i, 2);
+      v = __builtin_bswap16(v);
+      std::memcpy(p + 2 * i, &v, 2);
+    }
+  } else if (size == 4) {
+    for (int64_t i = 0; i < n; ++i) {
+      uint32_t v;
+      std::memcpy(&v, p + 4 * i, 4);
+      v = __builtin_bswap32(v);
+      std::memcpy(p + 4 * i, &v, 4);
+    }
+  } else if (size > 1) {
+    for (int64_t i = 0; i < n; ++i) std::reverse(p + i * size, p + (i + 1) * size);
+  }
+}
+
+std::unique_ptr<VolumeReader> make_stream_reader(std::string name, VolumeInfo info,
+                                                 bool data_big_endian,
+                                                 std::unique_ptr<ByteSource> source) {
+  return std::make_unique<StreamVolumeReader>(std::move(name), std::move(info), data_big_endian,
+                                              std::move(source));
+}
+
+Status apply_header_overrides(const std::string& path, const RawOptions& raw, VolumeInfo& info) {
+  if (raw.dims && !(*raw.dims == info.dims)) {
+    return Status::InvalidArgument(path + ": --dims " + raw.dims->ToString() +
+                                   " disagree with the header's " + info.dims.ToString());
+  }
+  if (raw.dtype && *raw.dtype != info.dtype) {
+    return Status::InvalidArgument(path + ": --type " + dtype_name(*raw.dtype) +
+                                   " disagrees with the header's " + dtype_name(info.dtype));
+  }
+  if (raw.spacing) info.spacing = *raw.spacing;
+  for (int a = 0; a < 3; ++a) {
+    if (!(info.spacing[a] > 0) || !std::isfinite(info.spacing[a])) {
+      return Status::InvalidArgument(path + ": spacing " + std::to_string(info.spacing[a]) +
+                                     " on axis " + std::to_string(a) + " must be positive");
+    }
+  }
+  return Status::Ok();
+}
+
+}  // namespace reader
+
+Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw) {
+  // Existence first, so a missing file is NotFound whatever its extension.
+  ASSIGN_OR_RETURN(int64_t size, reader::file_size(path));
+  (void)size;
+  std::string l = reader::lower(path);
+  using reader::ends_with;
+  if (ends_with(l, ".raw") || ends_with(l, ".bin") || ends_with(l, ".dat")) {
+    return reader::open_raw(path, raw);
+  }
+  if (ends_with(l, ".nrrd") || ends_with(l, ".nhdr") || ends_with(l, ".nii") ||
+      ends_with(l, ".nii.gz")) {
+    return Status::Unsupported(path + ": NRRD and NIfTI readers land in the next commit");
+  }
+  return Status::InvalidArgument(
+      path + ": unknown volume format; expected .raw/.bin/.dat (with --dims and --type), "
+             ".nrrd, .nhdr, .nii or .nii.gz");
+}
+
+}  // namespace voltree
