@@ -106,8 +106,17 @@ class GzipSource final : public ByteSource {
     if (err == Z_ERRNO) {
       return Status::IoError("reading gzip data: " + errno_text(errno));
     }
+    if (err == Z_BUF_ERROR) {  // zlib's "unexpected end of file"
+      return Status::Corruption("gzip data ends after " + std::to_string(decoded_) +
+                                " decoded bytes (the file is cut short)");
+    }
+    // gzerror prefixes the stream's name ("<fd:3>: "), which means nothing to a user.
+    std::string text = msg ? msg : "zlib error";
+    if (size_t colon = text.find(">: "); text.rfind("<fd:", 0) == 0 && colon != std::string::npos) {
+      text = text.substr(colon + 3);
+    }
     return Status::Corruption("gzip data is damaged after " + std::to_string(decoded_) +
-                              " decoded bytes: " + (msg ? msg : "zlib error"));
+                              " decoded bytes: " + text);
   }
 
   gzFile gz_;
@@ -295,10 +304,8 @@ Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const
   if (ends_with(l, ".raw") || ends_with(l, ".bin") || ends_with(l, ".dat")) {
     return reader::open_raw(path, raw);
   }
-  if (ends_with(l, ".nrrd") || ends_with(l, ".nhdr") || ends_with(l, ".nii") ||
-      ends_with(l, ".nii.gz")) {
-    return Status::Unsupported(path + ": NRRD and NIfTI readers land in the next commit");
-  }
+  if (ends_with(l, ".nrrd") || ends_with(l, ".nhdr")) return reader::open_nrrd(path, raw);
+  if (ends_with(l, ".nii") || ends_with(l, ".nii.gz")) return reader::open_nifti(path, raw);
   return Status::InvalidArgument(
       path + ": unknown volume format; expected .raw/.bin/.dat (with --dims and --type), "
              ".nrrd, .nhdr, .nii or .nii.gz");

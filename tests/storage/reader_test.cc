@@ -215,5 +215,337 @@ TEST_F(ReaderTest, RawFileShrinkingAfterOpenIsReportedAtTheRead) {
   EXPECT_FALSE((*r)->read_planes(5, 1, buf.data()).ok());
 }
 
+// ---- NRRD ----
+
+std::string gzip_bytes(const std::string& in) {
+  uLongf cap = compressBound(static_cast<uLong>(in.size())) + 64;
+  std::string out(cap, '\0');
+  z_stream zs{};
+  deflateInit2(&zs, 6, Z_DEFLATED, 15 + 16, 8, Z_DEFAULT_STRATEGY);  // 15+16: gzip wrapper
+  zs.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(in.data()));
+  zs.avail_in = static_cast<uInt>(in.size());
+  zs.next_out = reinterpret_cast<Bytef*>(out.data());
+  zs.avail_out = static_cast<uInt>(out.size());
+  EXPECT_EQ(deflate(&zs, Z_FINISH), Z_STREAM_END);
+  out.resize(zs.total_out);
+  deflateEnd(&zs);
+  return out;
+}
+
+std::string nrrd_header(const std::string& type, Dims3 d, const std::string& encoding,
+                        const std::string& endian, const std::string& extra = "") {
+  std::string h = "NRRD0004\n# written by reader_test\ntype: " + type + "\ndimension: 3\nsizes: " +
+                  std::to_string(d.x) + " " + std::to_string(d.y) + " " + std::to_string(d.z) +
+                  "\nencoding: " + encoding + "\n";
+  if (!endian.empty()) h += "endian: " + endian + "\n";
+  return h + "content:=key value pairs are ignored\n" + extra;
+}
+
+TEST_F(ReaderTest, NrrdAttachedRawAndGzipRoundTrip) {
+  const Dims3 d{9, 4, 5};
+  auto u16 = pattern<uint16_t>(static_cast<size_t>(d.count()), 5);
+  std::string p = write("a.nrrd", nrrd_header("unsigned short", d, "raw", "little",
+                                              "spacings: 0.5 0.75 2\n") +
+                                      "\n" + bytes_of(u16.data(), u16.size() * 2));
+  auto r = open_volume(p, RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ((*r)->info().dims, d);
+  EXPECT_EQ((*r)->info().dtype, DataType::kU16);
+  EXPECT_EQ((*r)->info().format, "nrrd");
+  EXPECT_DOUBLE_EQ((*r)->info().spacing.y, 0.75);
+  Status s;
+  EXPECT_EQ(read_all<uint16_t>(**r, 3, &s), u16);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+
+  auto f32 = pattern<float>(static_cast<size_t>(d.count()), 6);
+  std::string pg = write("g.nrrd", nrrd_header("float", d, "gzip", "big",
+                                               "space directions: (0,1.5,0) (3,0,4) (0,0,-2)\n") +
+                                       "\n" + gzip_bytes(big_endian_bytes(f32)));
+  auto g = open_volume(pg, RawOptions{});
+  ASSERT_TRUE(g.ok()) << g.status().ToString();
+  EXPECT_EQ((*g)->info().dtype, DataType::kF32);
+  EXPECT_DOUBLE_EQ((*g)->info().spacing.x, 1.5);
+  EXPECT_DOUBLE_EQ((*g)->info().spacing.y, 5.0);
+  EXPECT_DOUBLE_EQ((*g)->info().spacing.z, 2.0);
+  auto got = read_all<float>(**g, 2, &s);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+  EXPECT_EQ(0, std::memcmp(got.data(), f32.data(), f32.size() * 4));
+}
+
+TEST_F(ReaderTest, NrrdTypeSpellings) {
+  const Dims3 d{2, 2, 2};
+  const std::pair<const char*, DataType> kSpellings[] = {
+      {"uchar", DataType::kU8},   {"unsigned char", DataType::kU8}, {"uint8", DataType::kU8},
+      {"uint8_t", DataType::kU8}, {"ushort", DataType::kU16},       {"uint16_t", DataType::kU16},
+      {"unsigned short int", DataType::kU16}, {"short", DataType::kI16}, {"short int", DataType::kI16},
+      {"signed short", DataType::kI16}, {"signed short int", DataType::kI16}, {"int16", DataType::kI16},
+      {"int16_t", DataType::kI16}, {"float", DataType::kF32}};
+  for (const auto& [name, t] : kSpellings) {
+    std::string p = write("t.nrrd", nrrd_header(name, d, "raw", "little") + "\n" +
+                                        std::string(8 * dtype_size(t), '\1'));
+    auto r = open_volume(p, RawOptions{});
+    ASSERT_TRUE(r.ok()) << name << ": " << r.status().ToString();
+    EXPECT_EQ((*r)->info().dtype, t) << name;
+  }
+}
+
+TEST_F(ReaderTest, NhdrDetachedWithSkipsAndOverrides) {
+  const Dims3 d{5, 3, 4};
+  auto i16 = pattern<int16_t>(static_cast<size_t>(d.count()), 9);
+  fs::create_directories(dir_ / "sub");
+  write("sub/data.bin", "line one\nline two\n" + std::string(7, 'x') + bytes_of(i16.data(), i16.size() * 2));
+  std::string p = write("d.nhdr", nrrd_header("short", d, "raw", "little",
+                                              "data file: sub/data.bin\nline skip: 2\nbyte skip: 7\n"));
+  RawOptions o;
+  o.spacing = Vec3{2, 2, 3};
+  o.dims = d;  // agrees with the header
+  auto r = open_volume(p, o);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_DOUBLE_EQ((*r)->info().spacing.z, 3.0);
+  Status s;
+  EXPECT_EQ(read_all<int16_t>(**r, 4, &s), i16);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+
+  // byte skip -1: the data are the last bytes of the file.
+  write("tail.bin", std::string(33, 'j') + bytes_of(i16.data(), i16.size() * 2));
+  std::string pt = write("t.nhdr", nrrd_header("int16", d, "raw", "little",
+                                               "datafile: tail.bin\nbyte skip: -1\n"));
+  auto t = open_volume(pt, RawOptions{});
+  ASSERT_TRUE(t.ok()) << t.status().ToString();
+  EXPECT_EQ(read_all<int16_t>(**t, 1, &s), i16);
+
+  // Detached gzip, with byte skip applied after decoding.
+  write("z.raw.gz", gzip_bytes(std::string(11, 's') + big_endian_bytes(i16)));
+  std::string pz = write("z.nhdr", nrrd_header("short", d, "gz", "big", "data file: z.raw.gz\nbyte skip: 11\n"));
+  auto z = open_volume(pz, RawOptions{});
+  ASSERT_TRUE(z.ok()) << z.status().ToString();
+  EXPECT_EQ(read_all<int16_t>(**z, 3, &s), i16);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+
+  RawOptions wrong;
+  wrong.dims = Dims3{5, 3, 5};
+  auto w = open_volume(p, wrong);
+  ASSERT_FALSE(w.ok());
+  EXPECT_NE(w.status().message().find("disagree"), std::string::npos) << w.status().message();
+}
+
+// Opens `p` and expects a non-ok status whose message contains `needle`.
+void expect_open_error(const std::string& p, const std::string& needle) {
+  auto r = open_volume(p, RawOptions{});
+  ASSERT_FALSE(r.ok()) << p << " opened, expected an error containing '" << needle << "'";
+  EXPECT_NE(r.status().message().find(needle), std::string::npos)
+      << "message: " << r.status().ToString() << "\nexpected: " << needle;
+}
+
+TEST_F(ReaderTest, NrrdBadInputs) {
+  const Dims3 d{4, 4, 4};
+  const std::string data(128, '\2');
+  expect_open_error(write("t1.nrrd", nrrd_header("double", d, "raw", "little") + "\n" + data),
+                    "type 'double' is not supported");
+  expect_open_error(write("t2.nrrd", nrrd_header("short", d, "ascii", "little") + "\n" + data),
+                    "encoding 'ascii' is not supported");
+  expect_open_error(write("t3.nrrd", nrrd_header("short", d, "raw", "") + "\n" + data),
+                    "no 'endian' field");
+  expect_open_error(write("t4.nrrd", nrrd_header("short", d, "raw", "little") + "\n" + data.substr(0, 100)),
+                    "holds 100 data bytes after the header, but 4x4x4 i16 needs 128");
+  expect_open_error(write("t5.nrrd", nrrd_header("short", d, "raw", "little") + "\n" + data + "xx"),
+                    "holds 130 data bytes");
+  expect_open_error(write("t6.nrrd", "NRRD0004\ntype: short\ndimension: 3\nsizes: 4 x 4\nencoding: raw\n\n"),
+                    "'x' is not a number");
+  expect_open_error(write("t7.nrrd", "NRRD0004\ntype: short\ndimension: 3\nsizes: 4 4\nencoding: raw\n\n"),
+                    "has 2 values, expected 3");
+  expect_open_error(write("t8.nrrd", "NRRD0004\ntype: short\ndimension: 3\nsizes: 4 0 4\nencoding: raw\nendian: little\n\n"),
+                    "must all be >= 1");
+  expect_open_error(write("t9.nrrd", "NRRD0004\ntype: short\ndimension: 2\nsizes: 4 4\nencoding: raw\n\n"),
+                    "only 3-D volumes");
+  expect_open_error(write("t10.nrrd", "NRRD0004\ndimension: 3\nsizes: 4 4 4\nencoding: raw\n\n"),
+                    "no 'type' field");
+  expect_open_error(write("t11.nrrd", std::string("\x89PNG\r\n\x1a\n garbage garbage", 24)),
+                    "not a NRRD file");
+  expect_open_error(write("t12.nrrd", ""), "empty file");
+  expect_open_error(write("t13.nrrd", "NRRD0004\ntype short\n\n"), "is not 'field: value'");
+  expect_open_error(write("t14.nhdr", nrrd_header("uchar", d, "raw", "", "data file: missing.raw\n")),
+                    "missing.raw: no such file");
+  expect_open_error(write("t15.nhdr", nrrd_header("uchar", d, "raw", "")), "names no data file");
+  expect_open_error(write("t16.nrrd", nrrd_header("uchar", d, "gzip", "") + "\n" + data.substr(0, 64)),
+                    "should be gzip-compressed but is not");
+  expect_open_error(write("t17.nrrd", nrrd_header("uchar", d, "raw", "", "space directions: (1,0,0) none (0,0,1)\n") +
+                                          "\n" + data.substr(0, 64)),
+                    "space directions");
+  expect_open_error(write("t18.nhdr", nrrd_header("uchar", d, "raw", "", "data file: slice%03d.raw 1 4 1\n")),
+                    "multi-file data");
+  expect_open_error(write("t19.nrrd", "NRRD0004\ntype: uchar\n" + std::string(3 << 20, 'z')),
+                    "impossibly long");
+  // A missing .nrrd is NotFound.
+  auto missing = open_volume(path("none.nrrd"), RawOptions{});
+  ASSERT_FALSE(missing.ok());
+  EXPECT_TRUE(missing.status().IsNotFound());
+}
+
+TEST_F(ReaderTest, NrrdTruncatedGzipFailsAtTheReadThatHitsIt) {
+  const Dims3 d{64, 64, 16};
+  auto v = pattern<uint8_t>(static_cast<size_t>(d.count()), 2);
+  std::string gz = gzip_bytes(bytes_of(v.data(), v.size()));
+  std::string p = write("cut.nrrd", nrrd_header("uchar", d, "gzip", "") + "\n" + gz.substr(0, gz.size() / 2));
+  auto r = open_volume(p, RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();  // a gzip stream's length is known only by decoding it
+  std::vector<uint8_t> buf(static_cast<size_t>(d.count()));
+  Status first_error;
+  int64_t z = 0;
+  for (; z < d.z; ++z) {
+    first_error = (*r)->read_planes(z, 1, buf.data() + z * 64 * 64);
+    if (!first_error.ok()) break;
+  }
+  ASSERT_FALSE(first_error.ok());
+  EXPECT_GT(z, 2);   // the first planes are intact (random bytes barely compress)
+  EXPECT_LT(z, 14);  // and the failure is where the data ends
+  EXPECT_TRUE(first_error.IsCorruption()) << first_error.ToString();
+  EXPECT_NE(first_error.message().find("truncated"), std::string::npos) << first_error.message();
+  EXPECT_EQ(0, std::memcmp(buf.data(), v.data(), static_cast<size_t>(z * 64 * 64)));
+
+  // Damaged (not truncated) deflate data is also Corruption, not a crash.
+  std::string bad = gz;
+  for (size_t i = 40; i < 80; ++i) bad[i] = static_cast<char>(bad[i] ^ 0x5a);
+  std::string pb = write("bad.nrrd", nrrd_header("uchar", d, "gzip", "") + "\n" + bad);
+  auto b = open_volume(pb, RawOptions{});
+  ASSERT_TRUE(b.ok());
+  Status s;
+  read_all<uint8_t>(**b, 16, &s);
+  EXPECT_TRUE(s.IsCorruption()) << s.ToString();
+}
+
+// ---- NIfTI ----
+
+// A hand-built NIfTI-1 header (offsets from nifti1.h), so the tests do not depend on the
+// library they test.
+std::string nifti_header(Dims3 d, int ndim, int16_t datatype, int16_t bitpix, float vox_offset,
+                         bool big, const float pixdim[3], int nt = 1) {
+  std::string h(static_cast<size_t>(vox_offset), '\0');
+  auto put = [&](size_t off, const void* v, size_t n) {
+    std::string b(static_cast<const char*>(v), n);
+    if (big) std::reverse(b.begin(), b.end());
+    h.replace(off, n, b);
+  };
+  int32_t sz = 348;
+  put(0, &sz, 4);
+  int16_t dim[8] = {static_cast<int16_t>(ndim), static_cast<int16_t>(d.x), static_cast<int16_t>(d.y),
+                    static_cast<int16_t>(d.z), static_cast<int16_t>(nt), 1, 1, 1};
+  for (int i = 0; i < 8; ++i) put(40 + 2 * i, &dim[i], 2);
+  put(70, &datatype, 2);
+  put(72, &bitpix, 2);
+  float pd[8] = {1, pixdim[0], pixdim[1], pixdim[2], 1, 1, 1, 1};
+  for (int i = 0; i < 8; ++i) put(76 + 4 * i, &pd[i], 4);
+  put(108, &vox_offset, 4);
+  float slope = 2.0f, inter = -7.0f;  // present but deliberately not applied by the reader
+  put(112, &slope, 4);
+  put(116, &inter, 4);
+  h[123] = 2;  // xyzt_units: mm
+  h.replace(344, 4, std::string("n+1\0", 4));
+  return h;
+}
+
+TEST_F(ReaderTest, Ch2SampleMatchesZlibFromVoxOffset) {
+  std::string p = kSamples + "/ch2.nii.gz";
+  ASSERT_TRUE(fs::exists(p)) << "run scripts/fetch-samples.sh";
+  auto r = open_volume(p, RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  const auto& info = (*r)->info();
+  EXPECT_EQ(info.dims, (Dims3{181, 217, 181}));
+  EXPECT_EQ(info.dtype, DataType::kU8);
+  EXPECT_EQ(info.format, "nifti");
+  EXPECT_NEAR(info.spacing.x, 1.0, 1e-6);
+  Status s;
+  auto got = read_all<uint8_t>(**r, 16, &s);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+
+  // The same bytes straight from zlib.
+  gzFile gz = gzopen(p.c_str(), "rb");
+  ASSERT_NE(gz, nullptr);
+  std::string all;
+  char buf[1 << 16];
+  int n;
+  while ((n = gzread(gz, buf, sizeof buf)) > 0) all.append(buf, static_cast<size_t>(n));
+  gzclose(gz);
+  float vox_offset;
+  std::memcpy(&vox_offset, all.data() + 108, 4);
+  const size_t off = static_cast<size_t>(vox_offset);
+  ASSERT_GE(all.size(), off + got.size());
+  uint64_t sum_reader = 0, sum_zlib = 0;
+  for (size_t i = 0; i < got.size(); ++i) {
+    sum_reader = sum_reader * 1099511628211ull + got[i];
+    sum_zlib = sum_zlib * 1099511628211ull + static_cast<uint8_t>(all[off + i]);
+  }
+  EXPECT_EQ(sum_reader, sum_zlib);
+  EXPECT_EQ(0, std::memcmp(got.data(), all.data() + off, got.size()));
+  int64_t nonzero = 0;
+  for (uint8_t v : got) nonzero += v != 0;
+  EXPECT_GT(nonzero, got.size() / 4);  // a brain, not an empty volume
+}
+
+TEST_F(ReaderTest, NiftiWrittenFilesBothEndiansNoScaling) {
+  const Dims3 d{6, 5, 4};
+  const float px[3] = {0.8f, 0.9f, 2.5f};
+  auto i16 = pattern<int16_t>(static_cast<size_t>(d.count()), 21);
+  std::string p = write("be.nii", nifti_header(d, 3, 4, 16, 352, true, px) + big_endian_bytes(i16));
+  auto r = open_volume(p, RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ((*r)->info().dtype, DataType::kI16);
+  EXPECT_NEAR((*r)->info().spacing.z, 2.5, 1e-6);
+  Status s;
+  EXPECT_EQ(read_all<int16_t>(**r, 2, &s), i16);  // stored values: scl_slope 2 not applied
+  ASSERT_TRUE(s.ok()) << s.ToString();
+
+  auto f32 = pattern<float>(static_cast<size_t>(d.count()), 22);
+  std::string pz = write("le.nii.gz", gzip_bytes(nifti_header(d, 3, 16, 32, 400, false, px) +
+                                                 bytes_of(f32.data(), f32.size() * 4)));
+  auto z = open_volume(pz, RawOptions{});
+  ASSERT_TRUE(z.ok()) << z.status().ToString();
+  auto got = read_all<float>(**z, 4, &s);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+  EXPECT_EQ(0, std::memcmp(got.data(), f32.data(), f32.size() * 4));
+
+  auto u16 = pattern<uint16_t>(static_cast<size_t>(d.count()), 23);
+  std::string pu = write("u.nii", nifti_header(d, 3, 512, 16, 352, false, px) + bytes_of(u16.data(), u16.size() * 2));
+  auto u = open_volume(pu, RawOptions{});
+  ASSERT_TRUE(u.ok()) << u.status().ToString();
+  EXPECT_EQ((*u)->info().dtype, DataType::kU16);
+  EXPECT_EQ(read_all<uint16_t>(**u, 4, &s), u16);
+}
+
+TEST_F(ReaderTest, NiftiBadInputs) {
+  const Dims3 d{6, 5, 4};
+  const float px[3] = {1, 1, 1};
+  const std::string data(240, '\3');
+  expect_open_error(write("trunc.nii", nifti_header(d, 3, 2, 8, 352, false, px) + data.substr(0, 100)),
+                    "truncated: file is 452 bytes, but the header's 6x5x4 u8 from vox_offset 352 needs 472");
+  expect_open_error(write("int32.nii", nifti_header(d, 3, 8, 32, 352, false, px) + data + data + data + data),
+                    "is not supported (uint8, uint16, int16, float32)");
+  expect_open_error(write("4d.nii", nifti_header(d, 4, 2, 8, 352, false, px, 3) + data + data + data),
+                    "only 3-D");
+  expect_open_error(write("short.nii", std::string(100, '\0')), "ends inside the 348-byte NIfTI-1 header");
+  std::string garbage(600, '\x7f');
+  expect_open_error(write("garbage.nii", garbage), "not a NIfTI-1 file");
+  std::string no_magic = nifti_header(d, 3, 2, 8, 352, false, px) + data;
+  no_magic.replace(344, 4, std::string(4, '\0'));
+  expect_open_error(write("analyze.nii", no_magic), "no NIfTI-1 magic");
+  expect_open_error(write("g.nii.gz", gzip_bytes(std::string(20, 'q'))), "ends inside the 348-byte");
+  auto missing = open_volume(path("none.nii.gz"), RawOptions{});
+  ASSERT_FALSE(missing.ok());
+  EXPECT_TRUE(missing.status().IsNotFound());
+
+  // A truncated .nii.gz opens (its length is unknown until decoded) and fails at the read.
+  const Dims3 big{64, 64, 32};
+  auto v = pattern<uint8_t>(static_cast<size_t>(big.count()), 4);
+  std::string gz = gzip_bytes(nifti_header(big, 3, 2, 8, 352, false, px) + bytes_of(v.data(), v.size()));
+  std::string pc = write("cut.nii.gz", gz.substr(0, gz.size() * 3 / 4));
+  auto r = open_volume(pc, RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  Status s;
+  read_all<uint8_t>(**r, 4, &s);
+  ASSERT_FALSE(s.ok());
+  EXPECT_TRUE(s.IsCorruption()) << s.ToString();
+  EXPECT_NE(s.message().find("truncated"), std::string::npos) << s.message();
+}
+
 }  // namespace
 }  // namespace voltree

@@ -1,0 +1,172 @@
+// NIfTI-1 single-file volumes (.nii, .nii.gz) through Debian's nifti_clib: niftiio parses
+// the header (nifti_image_read(path, 0): header only), znzlib streams the voxels from
+// vox_offset (gzip or plain). Types uint8, uint16, int16, float32.
+//
+// scl_slope / scl_inter are NOT applied: the reader hands out the stored values, so an
+// import stays lossless and bit-identical to the file's voxels. Spacing comes from
+// pixdim[1..3] (absolute values), converted to mm from xyz_units (metres, microns).
+#define HAVE_ZLIB 1  // match the ABI of Debian's libznz (built with zlib)
+#include <nifti1_io.h>
+#include <znzlib.h>
+
+#include <cmath>
+#include <cstring>
+#include <mutex>
+
+#include "storage/reader_stream.h"
+
+namespace voltree::reader {
+namespace {
+
+class ZnzSource final : public ByteSource {
+ public:
+  explicit ZnzSource(znzFile f) : f_(f) {}
+  ~ZnzSource() override { znzclose(f_); }
+
+  Status read(void* out, int64_t n) override {
+    size_t got = znzread(out, 1, static_cast<size_t>(n), f_);
+    pos_ += static_cast<int64_t>(got);
+    if (static_cast<int64_t>(got) != n) {
+      // znzlib does not pass zlib's error text on; truncation and damage look alike here.
+      return Status::Corruption("image data ends or is damaged at byte " + std::to_string(pos_) +
+                                " of the (decoded) file, " + std::to_string(n - static_cast<int64_t>(got)) +
+                                " bytes short");
+    }
+    return Status::Ok();
+  }
+
+  Status skip(int64_t n) override {
+    if (znzseek(f_, static_cast<znz_off_t>(pos_ + n), SEEK_SET) < 0) {
+      return Status::Corruption("cannot skip to byte " + std::to_string(pos_ + n) + " of the image data");
+    }
+    pos_ += n;
+    return Status::Ok();
+  }
+
+  Status seek_to(int64_t offset) {
+    pos_ = 0;
+    return skip(offset);
+  }
+
+ private:
+  znzFile f_;
+  int64_t pos_ = 0;
+};
+
+Result<std::unique_ptr<ZnzSource>> open_znz(const std::string& path) {
+  znzFile f = znzopen(path.c_str(), "rb", nifti_is_gzfile(path.c_str()));
+  if (znz_isnull(f)) return Status::IoError(path + ": cannot open: " + std::strerror(errno));
+  return std::make_unique<ZnzSource>(f);
+}
+
+// niftiio reports failures only on stderr, with no reason code. Checking the fixed part of
+// the header first gives the user one line saying what is wrong.
+Status precheck_header(const std::string& path) {
+  ASSIGN_OR_RETURN(auto src, open_znz(path));
+  unsigned char h[348];
+  if (!src->read(h, sizeof h).ok()) {
+    return Status::Corruption(path + ": file ends inside the 348-byte NIfTI-1 header");
+  }
+  int32_t sizeof_hdr;
+  std::memcpy(&sizeof_hdr, h, 4);
+  if (sizeof_hdr == 540 || __builtin_bswap32(static_cast<uint32_t>(sizeof_hdr)) == 540) {
+    return Status::Unsupported(path + ": NIfTI-2 files are not supported (NIfTI-1 only)");
+  }
+  if (sizeof_hdr != 348 && __builtin_bswap32(static_cast<uint32_t>(sizeof_hdr)) != 348) {
+    return Status::Corruption(path + ": not a NIfTI-1 file (sizeof_hdr is " + std::to_string(sizeof_hdr) +
+                              ", not 348)");
+  }
+  if (std::memcmp(h + 344, "n+1", 4) != 0) {
+    if (std::memcmp(h + 344, "ni1", 4) == 0) {
+      return Status::Unsupported(path + ": two-file NIfTI (.hdr/.img) is not supported; use .nii");
+    }
+    return Status::Unsupported(path + ": no NIfTI-1 magic 'n+1' (an Analyze 7.5 header?)");
+  }
+  return Status::Ok();
+}
+
+Result<DataType> map_datatype(const std::string& path, int dt) {
+  switch (dt) {
+    case DT_UINT8: return DataType::kU8;
+    case DT_UINT16: return DataType::kU16;
+    case DT_INT16: return DataType::kI16;
+    case DT_FLOAT32: return DataType::kF32;
+    default:
+      return Status::Unsupported(path + ": NIfTI datatype " + nifti_datatype_string(dt) + " (" +
+                                 std::to_string(dt) + ") is not supported (uint8, uint16, int16, float32)");
+  }
+}
+
+double units_to_mm(int units) {
+  switch (units) {
+    case NIFTI_UNITS_METER: return 1000.0;
+    case NIFTI_UNITS_MICRON: return 0.001;
+    default: return 1.0;  // mm or unknown: NIfTI tools assume mm
+  }
+}
+
+// niftiio keeps its options in globals; it is not thread-safe. Header reads are short,
+// so they are serialised.
+std::mutex& nifti_mutex() {
+  static std::mutex m;
+  return m;
+}
+
+}  // namespace
+
+Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const RawOptions& raw) {
+  RETURN_IF_ERROR(precheck_header(path));
+  VolumeInfo info;
+  info.format = "nifti";
+  int64_t offset = 0;
+  bool big_endian = false;
+  std::string data_file;
+  {
+    std::lock_guard<std::mutex> lock(nifti_mutex());
+    nifti_set_debug_level(0);
+    nifti_image* nim = nifti_image_read(path.c_str(), 0);
+    if (nim == nullptr) return Status::Corruption(path + ": niftiio could not parse the NIfTI-1 header");
+    struct Free {
+      nifti_image* p;
+      ~Free() { nifti_image_free(p); }
+    } free_nim{nim};
+    int64_t extra = 1;
+    for (int d = 4; d <= 7; ++d) extra *= std::max(1, nim->dim[d]);
+    if (nim->dim[0] > 3 && extra > 1) {
+      return Status::Unsupported(path + ": a " + std::to_string(nim->dim[0]) +
+                                 "-D NIfTI image (dim[4..] = " + std::to_string(extra) +
+                                 " volumes) is not supported; only 3-D");
+    }
+    ASSIGN_OR_RETURN(info.dtype, map_datatype(path, nim->datatype));
+    info.dims = Dims3{nim->nx, nim->ny, nim->dim[0] >= 3 ? nim->nz : 1};
+    const double mm = units_to_mm(nim->xyz_units);
+    const float px[3] = {nim->dx, nim->dy, nim->dz};
+    for (int a = 0; a < 3; ++a) {
+      double v = std::fabs(static_cast<double>(px[a])) * mm;
+      info.spacing[a] = (v > 0 && std::isfinite(v)) ? v : 1.0;
+    }
+    offset = nim->iname_offset;
+    // byteorder is MSB_FIRST or LSB_FIRST (private to nifti1_io.c); the host is little-endian.
+    big_endian = nim->byteorder != nifti_short_order();
+    data_file = nim->iname ? nim->iname : path;
+  }
+  ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
+  RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
+  if (offset < 348) {
+    return Status::Corruption(path + ": vox_offset " + std::to_string(offset) + " lies inside the header");
+  }
+  if (!nifti_is_gzfile(data_file.c_str())) {
+    ASSIGN_OR_RETURN(int64_t size, file_size(data_file));
+    if (size < offset + need) {
+      return Status::Corruption(path + ": truncated: file is " + std::to_string(size) +
+                                " bytes, but the header's " + info.dims.ToString() + " " +
+                                dtype_name(info.dtype) + " from vox_offset " + std::to_string(offset) +
+                                " needs " + std::to_string(offset + need));
+    }
+  }
+  ASSIGN_OR_RETURN(auto src, open_znz(data_file));
+  RETURN_IF_ERROR(src->seek_to(offset).WithContext(path));
+  return make_stream_reader(path, info, big_endian, std::move(src));
+}
+
+}  // namespace voltree::reader
