@@ -53,3 +53,20 @@ int zigzag_index(int parent, int child);
 void zigzag_cell(int index, int* parent, int* child);
 
 }  // namespace voltree
+
+#include "storage/layout.h"
+#include "storage/types.h"
+
+namespace voltree {
+
+// For each valid voxel of `child` (Layout::valid_tile, x fastest), its parent's value
+// trilinearly interpolated at the voxel's centre: per axis the parent coordinate is
+// u = (c + 0.5) / 2 - 0.5 (level coordinates), i.e. weights 1/4, 3/4 of the two nearest
+// parent voxels, which the parent's apron provides (clamped at the level's edge).
+// parent_voxels: the parent's voxels with apron (reconstruct.h), in `dtype`.
+// The import builds the correspondence tables and data-space errors with this function;
+// any reference computation must use it too.
+void interpolate_parent(const Layout& layout, NodeId child, DataType dtype,
+                        const void* parent_voxels, std::vector<double>* out);
+
+}  // namespace voltree

@@ -1,0 +1,37 @@
+// Coding of a node's coefficients for the "coef" database. Only codec.cc includes zstd.h.
+//
+//   byte 0      format (1)            do not change: stored on disk
+//   byte 1      kind: 0 details (the 7 detail octants of the lifted block), 1 root voxels
+//   bytes 2..5  length of the first section (u32 LE)
+//   section 1   the details (or the root's voxels as x-deltas)
+//   section 2   the apron: each apron voxel minus the interior voxel it is next to
+//
+// A section: one byte `w` (bytes per value, 0 = all zero, nothing follows), then one zstd
+// frame holding w byte planes of the zigzag-coded values (plane k = byte k of every
+// value). Byte planes put the mostly-zero high bytes together, which zstd squeezes to
+// almost nothing, and leave the low bytes to its entropy coder.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "storage/status.h"
+#include "storage/types.h"
+
+namespace voltree {
+
+// zigzag: signed -> unsigned, small magnitudes first.
+inline uint64_t zigzag_encode(int64_t v) {
+  return (static_cast<uint64_t>(v) << 1) ^ static_cast<uint64_t>(v >> 63);
+}
+inline int64_t zigzag_decode(uint64_t u) {
+  return static_cast<int64_t>(u >> 1) ^ -static_cast<int64_t>(u & 1);
+}
+
+// Appends one section holding `n` values.
+void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out);
+// Reads one section of exactly `n` values at *pos; advances *pos.
+Status decode_section(const std::string& in, size_t* pos, size_t n, int64_t* values);
+
+}  // namespace voltree

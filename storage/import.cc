@@ -1,0 +1,516 @@
+#include "storage/import.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <thread>
+#include <unordered_map>
+#include <vector>
+
+#include "storage/haar.h"
+#include "storage/node_codec.h"
+#include "storage/reconstruct.h"
+#include "storage/summary_tables.h"
+#include "storage/voxel.h"
+
+namespace voltree {
+namespace fs = std::filesystem;
+
+namespace {
+
+// A temporary level file: raw planes of the store's dtype, written then read sequentially.
+class LevelFile final : public VolumeReader {
+ public:
+  static Result<std::unique_ptr<LevelFile>> Open(const std::string& path, Dims3 dims, DataType t) {
+    std::unique_ptr<LevelFile> f(new LevelFile());
+    f->info_.dims = dims;
+    f->info_.dtype = t;
+    f->info_.format = "level";
+    f->fp_ = std::fopen(path.c_str(), "rb");
+    if (!f->fp_) return Status::IoError(path + ": " + std::strerror(errno));
+    return f;
+  }
+  ~LevelFile() override {
+    if (fp_) std::fclose(fp_);
+  }
+  const VolumeInfo& info() const override { return info_; }
+  Status read_planes(int64_t z0, int64_t nz, void* out) override {
+    const size_t plane = static_cast<size_t>(info_.dims.x * info_.dims.y) * dtype_size(info_.dtype);
+    if (z0 != next_ && std::fseek(fp_, static_cast<long>(z0 * plane), SEEK_SET) != 0)
+      return Status::IoError("level file: seek failed");
+    size_t want = plane * static_cast<size_t>(nz);
+    if (std::fread(out, 1, want, fp_) != want) return Status::IoError("level file: short read");
+    next_ = z0 + nz;
+    return Status::Ok();
+  }
+
+ private:
+  LevelFile() = default;
+  VolumeInfo info_;
+  FILE* fp_ = nullptr;
+  int64_t next_ = 0;
+};
+
+// A window of consecutive planes [lo, hi) of one level, advanced in increasing z.
+class Window {
+ public:
+  Window(VolumeReader* r, Dims3 dims, DataType t) : r_(r), dims_(dims), ts_(dtype_size(t)) {}
+  size_t plane_bytes() const { return static_cast<size_t>(dims_.x * dims_.y) * ts_; }
+  // Makes planes [lo, hi) (clipped to the level) resident.
+  Status advance(int64_t lo, int64_t hi) {
+    lo = std::max<int64_t>(lo, 0);
+    hi = std::min(hi, dims_.z);
+    const size_t pb = plane_bytes();
+    if (buf_.size() < pb * static_cast<size_t>(hi - lo)) buf_.resize(pb * static_cast<size_t>(hi - lo));
+    int64_t keep_lo = std::max(lo, lo_), keep_hi = std::min(hi, hi_);
+    if (keep_hi > keep_lo)
+      std::memmove(buf_.data(), buf_.data() + (keep_lo - lo_) * pb, (keep_hi - keep_lo) * pb);
+    else
+      keep_hi = lo;
+    if (hi > keep_hi) RETURN_IF_ERROR(r_->read_planes(keep_hi, hi - keep_hi, buf_.data() + (keep_hi - lo) * pb));
+    lo_ = lo;
+    hi_ = hi;
+    return Status::Ok();
+  }
+  // Voxel at level coordinates, clamped to the level's extent.
+  // REQUIRES: the clamped z is resident.
+  const char* at(int64_t x, int64_t y, int64_t z) const {
+    x = std::clamp<int64_t>(x, 0, dims_.x - 1);
+    y = std::clamp<int64_t>(y, 0, dims_.y - 1);
+    z = std::clamp<int64_t>(z, 0, dims_.z - 1);
+    return buf_.data() + ((z - lo_) * dims_.y * dims_.x + y * dims_.x + x) * ts_;
+  }
+  const Dims3& dims() const { return dims_; }
+  size_t bytes() const { return buf_.size(); }
+
+ private:
+  VolumeReader* r_;
+  Dims3 dims_;
+  size_t ts_;
+  std::vector<char> buf_;
+  int64_t lo_ = 0, hi_ = 0;
+};
+
+// Copies the apron'd block of `tile` out of a window (clamping at the level's edge).
+template <typename T>
+void gather_block(const Window& w, const Box3& tile, const Dims3& b, T* out) {
+  size_t k = 0;
+  for (int64_t z = -1; z <= b.z; ++z)
+    for (int64_t y = -1; y <= b.y; ++y) {
+      const int64_t gz = tile.lo.z + z, gy = tile.lo.y + y;
+      const int64_t x0 = tile.lo.x - 1, x1 = tile.lo.x + b.x;  // inclusive
+      const int64_t dx = w.dims().x;
+      // Fast path: the row lies inside the level in x.
+      if (x0 >= 0 && x1 < dx) {
+        std::memcpy(out + k, w.at(x0, gy, gz), sizeof(T) * (b.x + 2));
+        k += b.x + 2;
+      } else {
+        for (int64_t x = x0; x <= x1; ++x) std::memcpy(out + k++, w.at(x, gy, gz), sizeof(T));
+      }
+    }
+}
+
+// Pass 1 for one level: V_l (reader) -> V_{l-1} (file), with the exact lifting low-pass.
+template <typename T>
+Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 od,
+                  double* vmin, double* vmax, std::vector<uint64_t>* hist16,
+                  const std::function<void(int64_t)>& tick) {
+  using W = LiftInt<T>;
+  FILE* fp = std::fopen(out_path.c_str(), "wb");
+  if (!fp) return Status::IoError(out_path + ": " + std::strerror(errno));
+  const size_t plane = static_cast<size_t>(d.x * d.y);
+  std::vector<T> a(plane), b(plane);
+  std::vector<T> o(static_cast<size_t>(od.x * od.y));
+  Status st;
+  auto stats = [&](const std::vector<T>& p) {
+    if (!vmin) return;
+    for (T v : p) {
+      double x = to_double(v);
+      if (!(x >= *vmin)) *vmin = std::min(*vmin, x);
+      if (!(x <= *vmax)) *vmax = std::max(*vmax, x);
+    }
+    if (hist16 && !hist16->empty()) {
+      for (T v : p) (*hist16)[static_cast<uint16_t>(static_cast<int32_t>(v) + (std::is_signed_v<T> ? 32768 : 0))]++;
+    }
+  };
+  for (int64_t pz = 0; pz < od.z && st.ok(); ++pz) {
+    int64_t z0 = 2 * pz, z1 = std::min(2 * pz + 1, d.z - 1);
+    st = in->read_planes(z0, 1, a.data());
+    if (st.ok() && z1 != z0) st = in->read_planes(z1, 1, b.data());
+    if (!st.ok()) break;
+    stats(a);
+    if (z1 != z0) stats(b); else b = a;
+    for (int64_t py = 0; py < od.y; ++py) {
+      int64_t y0 = 2 * py, y1 = std::min(2 * py + 1, d.y - 1);
+      for (int64_t px = 0; px < od.x; ++px) {
+        int64_t x0 = 2 * px, x1 = std::min(2 * px + 1, d.x - 1);
+        auto A = [&](int64_t x, int64_t y) { return to_lift<T>(a[y * d.x + x]); };
+        auto B = [&](int64_t x, int64_t y) { return to_lift<T>(b[y * d.x + x]); };
+        W l = haar_lowpass_cell<W>(A(x0, y0), A(x1, y0), A(x0, y1), A(x1, y1), B(x0, y0), B(x1, y0),
+                                   B(x0, y1), B(x1, y1));
+        o[py * od.x + px] = from_lift<T>(l);
+      }
+    }
+    if (std::fwrite(o.data(), sizeof(T), o.size(), fp) != o.size())
+      st = Status::IoError(out_path + ": write failed (disk full?)");
+    tick(pz);
+  }
+  if (std::fclose(fp) != 0 && st.ok()) st = Status::IoError(out_path + ": close failed");
+  return st;
+}
+
+struct NodeOut {
+  NodeId id;
+  NodeRecord rec;
+  std::string coef, hist, corr;
+};
+
+struct ThreadScratch {
+  std::vector<char> block, parent;
+  std::vector<double> interp;
+  std::vector<uint32_t> dense = std::vector<uint32_t>(65536);
+  std::vector<int> touched;
+};
+
+template <typename T>
+Status build_node(const Layout& layout, NodeId n, const Window& w, const Window* pw,
+                  const Quantizer& q, const ImportOptions& opt, ThreadScratch& s, NodeOut* out) {
+  const Dims3 b = layout.block();
+  s.block.resize(layout.voxels_with_apron() * sizeof(T));
+  T* v = reinterpret_cast<T*>(s.block.data());
+  gather_block<T>(w, layout.tile(n), b, v);
+  EncodedNode enc;
+  RETURN_IF_ERROR(encode_node(layout, n, dtype_of<T>(), v, opt.threshold, opt.zstd_level, &enc));
+  out->id = n;
+  NodeRecord& r = out->rec;
+  if (enc.constant) {
+    r.flags |= NodeRecord::kConstant;
+    r.constant = enc.constant_value;
+  }
+  r.coef_bytes = static_cast<uint32_t>(enc.coef.size());
+  r.apron_bytes = enc.apron_bytes;
+  out->coef = std::move(enc.coef);
+
+  // Statistics and histogram over the valid voxels.
+  const Box3 vt = layout.valid_tile(n);
+  const Dims3 vn = vt.size();
+  Histogram h;
+  double sum = 0, sum2 = 0, mn = INFINITY, mx = -INFINITY;
+  for (int64_t z = 0; z < vn.z; ++z)
+    for (int64_t y = 0; y < vn.y; ++y) {
+      const T* row = v + apron_index(b, 0, y, z);
+      for (int64_t x = 0; x < vn.x; ++x) {
+        double d = to_double(row[x]);
+        sum += d;
+        sum2 += d * d;
+        mn = std::min(mn, d);
+        mx = std::max(mx, d);
+        h.count[q.quantize(d)]++;
+      }
+    }
+  const double count = static_cast<double>(vn.count());
+  r.valid_voxels = static_cast<uint64_t>(vn.count());
+  r.mean = sum / count;
+  r.min = mn;
+  r.max = mx;
+  out->hist = histogram_encode(h);
+
+  if (pw) {
+    // The parent's voxels with apron, as the Reconstructor will hand them out.
+    NodeId p = layout.parent(n);
+    s.parent.resize(s.block.size());
+    gather_block<T>(*pw, layout.tile(p), b, reinterpret_cast<T*>(s.parent.data()));
+    interpolate_parent(layout, n, dtype_of<T>(), s.parent.data(), &s.interp);
+    double se = 0;
+    size_t k = 0;
+    s.touched.clear();
+    for (int64_t z = 0; z < vn.z; ++z)
+      for (int64_t y = 0; y < vn.y; ++y) {
+        const T* row = v + apron_index(b, 0, y, z);
+        for (int64_t x = 0; x < vn.x; ++x, ++k) {
+          double c = to_double(row[x]), pv = s.interp[k];
+          se += (c - pv) * (c - pv);
+          int cell = q.quantize(pv) * 256 + q.quantize(c);
+          if (s.dense[cell]++ == 0) s.touched.push_back(cell);
+        }
+      }
+    CorrTable t;
+    t.entries.reserve(s.touched.size());
+    for (int cell : s.touched) {
+      t.entries.push_back({static_cast<uint8_t>(cell >> 8), static_cast<uint8_t>(cell & 255), s.dense[cell]});
+      s.dense[cell] = 0;
+    }
+    out->corr = zigzag_rle_encode(t);
+    const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
+    r.mse = se / count;
+    r.snrmse = r.mse / (var + 1.0);
+  }
+  return Status::Ok();
+}
+
+class TempDir {
+ public:
+  explicit TempDir(std::string p) : path_(std::move(p)) {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+    fs::create_directories(path_, ec);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+  }
+  std::string file(int level) const { return path_ + "/level" + std::to_string(level) + ".raw"; }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+Quantizer make_quantizer(DataType t, Quantizer::Mode mode, double lo, double hi,
+                         const std::vector<uint64_t>& hist16) {
+  if (t == DataType::kU8) return Quantizer::Identity();
+  if (mode != Quantizer::Mode::kHistogram || hist16.empty()) return Quantizer::Uniform(lo, hi);
+  // Equal-population levels over the 16-bit histogram.
+  const int64_t offset = t == DataType::kI16 ? 32768 : 0;
+  uint64_t total = 0;
+  for (uint64_t c : hist16) total += c;
+  std::vector<double> edges, centers;
+  uint64_t acc = 0, level_sum_n = 0;
+  double level_sum = 0;
+  int level = 0;
+  for (int64_t i = 0; i < 65536; ++i) {
+    if (!hist16[i]) continue;
+    double value = static_cast<double>(i - offset);
+    // Start a new level when this one holds its share of the voxels.
+    if (level < 255 && acc >= total * static_cast<uint64_t>(level + 1) / 256 && level_sum_n > 0) {
+      edges.push_back(value);
+      centers.push_back(level_sum / static_cast<double>(level_sum_n));
+      level_sum = 0;
+      level_sum_n = 0;
+      ++level;
+    }
+    acc += hist16[i];
+    level_sum += value * static_cast<double>(hist16[i]);
+    level_sum_n += hist16[i];
+  }
+  centers.push_back(level_sum_n ? level_sum / static_cast<double>(level_sum_n) : hi);
+  while (edges.size() < 255) {  // fewer distinct values than levels
+    edges.push_back(hi + 1 + static_cast<double>(edges.size()));
+    centers.push_back(hi);
+  }
+  return Quantizer::Histogram(std::move(edges), std::move(centers));
+}
+
+// Eqn 1 over the data-space errors: e(b) = sum_j e_bj + max_j e(b_j), leaves 0, then
+// normalised so that the largest is 1.
+void aggregate_data_errors(const Layout& layout, std::unordered_map<NodeId, NodeRecord>* recs) {
+  for (int l = layout.leaf_level(); l >= 0; --l) {
+    for (NodeId n : layout.level_nodes(l)) {
+      NodeRecord& r = (*recs)[n];
+      NodeId ch[8];
+      int k = layout.children(n, ch);
+      double sm = 0, ss = 0, mm = 0, ms = 0;
+      for (int i = 0; i < k; ++i) {
+        const NodeRecord& c = (*recs)[ch[i]];
+        sm += c.mse;
+        ss += c.snrmse;
+        mm = std::max(mm, c.mse_error);
+        ms = std::max(ms, c.snrmse_error);
+      }
+      r.mse_error = sm + mm;
+      r.snrmse_error = ss + ms;
+    }
+  }
+  double xm = 0, xs = 0;
+  for (auto& [n, r] : *recs) {
+    xm = std::max(xm, r.mse_error);
+    xs = std::max(xs, r.snrmse_error);
+  }
+  for (auto& [n, r] : *recs) {
+    if (xm > 0) r.mse_error /= xm;
+    if (xs > 0) r.snrmse_error /= xs;
+  }
+}
+
+template <typename T>
+Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, const std::string& out,
+                    const ImportOptions& opt, ImportReport* report) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const DataType dt = info.dtype;
+  const Layout layout(info.dims, opt.block);
+  const int L = layout.levels();
+  auto progress = [&](const char* phase, int64_t done, int64_t total) {
+    if (opt.progress) opt.progress({phase, done, total});
+  };
+
+  // Memory check before any work: two level windows and a slab of results.
+  const Dims3 b = opt.block;
+  const size_t ts = sizeof(T);
+  const size_t slab = static_cast<size_t>(info.dims.x * info.dims.y * (b.z + 2)) * ts;
+  const size_t pslab = static_cast<size_t>(((info.dims.x + 1) / 2) * ((info.dims.y + 1) / 2) * (b.z + 2)) * ts;
+  const Dims3 g = layout.grid(L - 1);
+  const size_t results = static_cast<size_t>(g.x * g.y) * static_cast<size_t>(layout.voxels_with_apron()) * ts;
+  const size_t need = slab + pslab + results + (size_t{64} << 20);
+  if (need > opt.memory_limit)
+    return Status::ResourceExhausted("import needs about " + std::to_string(need >> 20) +
+                                     " MiB for one slab of blocks; raise --memory (now " +
+                                     std::to_string(opt.memory_limit >> 20) + " MiB)");
+  report->peak_slab_bytes = need;
+
+  ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite));
+  TempDir tmp(out + ".levels");
+
+  // Pass 1: the lower levels, stats and the 16-bit histogram.
+  double vmin = INFINITY, vmax = -INFINITY;
+  std::vector<uint64_t> hist16;
+  if ((dt == DataType::kU16 || dt == DataType::kI16) && opt.quantize == Quantizer::Mode::kHistogram)
+    hist16.assign(65536, 0);
+  int64_t planes_total = 0, planes_done = 0;
+  for (int l = L - 1; l > 0; --l) planes_total += layout.level_dims(l - 1).z;
+  if (L == 1) {  // a single block: stats from the whole input
+    ASSIGN_OR_RETURN(auto in, open_input());
+    std::vector<T> p(static_cast<size_t>(info.dims.x * info.dims.y));
+    for (int64_t z = 0; z < info.dims.z; ++z) {
+      RETURN_IF_ERROR(in->read_planes(z, 1, p.data()));
+      for (T v : p) {
+        vmin = std::min(vmin, to_double(v));
+        vmax = std::max(vmax, to_double(v));
+      }
+    }
+  }
+  for (int l = L - 1; l > 0; --l) {
+    std::unique_ptr<VolumeReader> in;
+    if (l == L - 1) {
+      ASSIGN_OR_RETURN(in, open_input());
+    } else {
+      ASSIGN_OR_RETURN(in, LevelFile::Open(tmp.file(l), layout.level_dims(l), dt));
+    }
+    const bool first = l == L - 1;
+    RETURN_IF_ERROR(downsample<T>(in.get(), layout.level_dims(l), tmp.file(l - 1), layout.level_dims(l - 1),
+                                  first ? &vmin : nullptr, first ? &vmax : nullptr,
+                                  first ? &hist16 : nullptr,
+                                  [&](int64_t) { progress("levels", ++planes_done, planes_total); }));
+  }
+  if (!(vmin <= vmax)) vmin = vmax = 0;
+  const Quantizer q = make_quantizer(dt, opt.quantize, vmin, vmax, hist16);
+
+  // Pass 2: every node, level by level from the leaves.
+  const int threads = opt.threads > 0 ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
+  std::vector<ThreadScratch> scratch(threads);
+  std::unordered_map<NodeId, NodeRecord> recs;
+  recs.reserve(static_cast<size_t>(layout.node_count()));
+  StoreMeta meta;
+  int64_t nodes_done = 0;
+  const int64_t nodes_total = layout.node_count();
+  for (int l = L - 1; l >= 0; --l) {
+    std::unique_ptr<VolumeReader> in, pin;
+    if (l == L - 1) {
+      ASSIGN_OR_RETURN(in, open_input());
+    } else {
+      ASSIGN_OR_RETURN(in, LevelFile::Open(tmp.file(l), layout.level_dims(l), dt));
+    }
+    if (l > 0) {
+      ASSIGN_OR_RETURN(pin, LevelFile::Open(tmp.file(l - 1), layout.level_dims(l - 1), dt));
+    }
+    Window w(in.get(), layout.level_dims(l), dt);
+    std::unique_ptr<Window> pw;
+    if (pin) pw = std::make_unique<Window>(pin.get(), layout.level_dims(l - 1), dt);
+    const Dims3 gl = layout.grid(l);
+    std::vector<NodeOut> outs(static_cast<size_t>(gl.x * gl.y));
+    for (int64_t bz = 0; bz < gl.z; ++bz) {
+      RETURN_IF_ERROR(w.advance(bz * b.z - 1, (bz + 1) * b.z + 1));
+      // The parent's whole tile with apron (shared by two consecutive child slabs).
+      if (pw) RETURN_IF_ERROR(pw->advance((bz / 2) * b.z - 1, (bz / 2 + 1) * b.z + 1));
+      std::atomic<int64_t> next{0};
+      std::vector<Status> errs(threads);
+      auto work = [&](int tid) {
+        for (int64_t i; (i = next.fetch_add(1)) < gl.x * gl.y;) {
+          outs[i] = NodeOut();
+          NodeId n = NodeId::Make(l, i % gl.x, i / gl.x, bz);
+          Status s = build_node<T>(layout, n, w, pw.get(), q, opt, scratch[tid], &outs[i]);
+          if (!s.ok()) {
+            errs[tid] = s;
+            return;
+          }
+        }
+      };
+      std::vector<std::thread> pool;
+      for (int t = 1; t < threads; ++t) pool.emplace_back(work, t);
+      work(0);
+      for (auto& th : pool) th.join();
+      for (const Status& s : errs) RETURN_IF_ERROR(s);
+      for (NodeOut& o : outs) {
+        if (!o.coef.empty()) RETURN_IF_ERROR(writer->put_coefficients(o.id, o.coef));
+        RETURN_IF_ERROR(writer->put_histogram(o.id, o.hist));
+        if (l > 0) RETURN_IF_ERROR(writer->put_correspondence(o.id, o.corr));
+        meta.stored_bytes += static_cast<int64_t>(o.coef.size());
+        meta.apron_bytes += o.rec.apron_bytes;
+        meta.table_bytes += static_cast<int64_t>(o.hist.size() + o.corr.size());
+        if (o.rec.is_constant()) meta.empty_nodes++;
+        recs[o.id] = o.rec;
+        progress("blocks", ++nodes_done, nodes_total);
+      }
+    }
+  }
+  aggregate_data_errors(layout, &recs);
+  for (const auto& [n, r] : recs) RETURN_IF_ERROR(writer->put_node(n, r));
+
+  meta.dims = info.dims;
+  meta.dtype = dt;
+  meta.spacing = info.spacing;
+  meta.block = b;
+  meta.levels = L;
+  meta.quantizer = q;
+  meta.value_min = vmin;
+  meta.value_max = vmax;
+  meta.nodes = layout.node_count();
+  meta.raw_bytes = info.dims.count() * static_cast<int64_t>(ts);
+  meta.threshold = opt.threshold;
+  meta.zstd_level = opt.zstd_level;
+  meta.source = opt.source_name;
+  progress("finish", 0, 1);
+  RETURN_IF_ERROR(writer->Finish(meta));
+  progress("finish", 1, 1);
+  report->meta = meta;
+  report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return Status::Ok();
+}
+
+}  // namespace
+
+Status import_volume(const ReaderFactory& open_input, const std::string& out,
+                     const ImportOptions& opt, ImportReport* report) {
+  const Dims3 b = opt.block;
+  if (b.x < 2 || b.y < 2 || b.z < 2 || b.x % 2 || b.y % 2 || b.z % 2)
+    return Status::InvalidArgument("block " + b.ToString() + ": every side must be even and >= 2");
+  if (b.x > 512 || b.y > 512 || b.z > 512)
+    return Status::InvalidArgument("block " + b.ToString() + ": sides above 512 are not supported");
+  if (opt.zstd_level < 1 || opt.zstd_level > 22)
+    return Status::InvalidArgument("zstd level must be 1..22");
+  if (opt.threshold < 0) return Status::InvalidArgument("threshold must be >= 0");
+  VolumeInfo info;
+  {
+    ASSIGN_OR_RETURN(auto in, open_input());
+    info = in->info();
+  }
+  if (info.dims.x <= 0 || info.dims.y <= 0 || info.dims.z <= 0)
+    return Status::InvalidArgument("volume has no voxels");
+  Layout probe(info.dims, b);
+  if (probe.levels() > NodeId::kMaxLevels)
+    return Status::InvalidArgument("volume too large for block " + b.ToString());
+  Status s = dispatch_dtype(info.dtype, [&](auto tag) {
+    return import_typed<decltype(tag)>(open_input, info, out, opt, report);
+  });
+  if (!s.ok()) {
+    std::error_code ec;
+    fs::remove_all(out + ".partial", ec);
+    fs::remove_all(out + ".levels", ec);
+  }
+  return s;
+}
+
+}  // namespace voltree

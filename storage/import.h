@@ -1,0 +1,53 @@
+// voltree import: a volume file -> a wavelet-tree store (store.h), out of core.
+//
+// Pass 1 streams the input once and writes the lower-resolution levels (the Haar low-pass
+// of each level, exactly what the parents hold) to temporary raw files beside the store,
+// gathering min/max and the value histogram for quantisation. Pass 2 walks every level in
+// slabs of one block row of planes (plus the apron), lifts each block, codes its details,
+// and builds its histogram, its correspondence table with its parent and its data-space
+// errors. Peak memory is two slabs and one slab of results, bounded by memory_limit.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+
+#include "storage/quantizer.h"
+#include "storage/status.h"
+#include "storage/store.h"
+#include "storage/volume_reader.h"
+
+namespace voltree {
+
+struct ImportProgress {
+  const char* phase;  // "levels", "blocks", "finish"
+  int64_t done, total;
+};
+
+struct ImportOptions {
+  Dims3 block{32, 32, 32};       // voxels per node (even on every axis)
+  double threshold = 0;          // |detail| <= threshold -> 0; 0 = lossless
+  Quantizer::Mode quantize = Quantizer::Mode::kUniform;  // non-u8 data, tables only
+  int zstd_level = 3;            // 1..19; 3 is zstd's default trade-off
+  size_t memory_limit = size_t{1} << 30;  // the import fails fast if slabs need more
+  int threads = 0;               // 0 = hardware threads
+  bool overwrite = false;        // replace an existing store
+  std::string source_name;       // recorded in the meta (the input file)
+  std::function<void(const ImportProgress&)> progress;  // called from the import thread
+};
+
+struct ImportReport {
+  StoreMeta meta;
+  double seconds = 0;
+  size_t peak_slab_bytes = 0;  // the memory the slabs needed
+};
+
+// Opens the input anew for each pass (readers stream and cannot rewind).
+using ReaderFactory = std::function<Result<std::unique_ptr<VolumeReader>>()>;
+
+// Builds the store at `out`. On any failure nothing is left at `out` that opens as a store.
+Status import_volume(const ReaderFactory& open_input, const std::string& out,
+                     const ImportOptions& options, ImportReport* report);
+
+}  // namespace voltree

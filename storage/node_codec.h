@@ -1,0 +1,34 @@
+// A node's voxels <-> its "coef" value (codec.h for the byte format). Internal to
+// storage/: the import encodes, the Reconstructor decodes.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "storage/layout.h"
+#include "storage/status.h"
+#include "storage/types.h"
+
+namespace voltree {
+
+struct EncodedNode {
+  std::string coef;        // empty when constant
+  bool constant = false;
+  double constant_value = 0;
+  uint32_t apron_bytes = 0;
+};
+
+// REQUIRES: voxels is the node's canonical block with apron (layout.h), `dtype` values.
+// threshold: details with |d| <= threshold become 0 (0 = lossless).
+Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* voxels,
+                   double threshold, int zstd_level, EncodedNode* out);
+
+// Rebuilds the block with apron into `out` from the coefficients and the parent's
+// voxels with apron (nullptr for the root).
+Status decode_node(const Layout& layout, NodeId n, DataType dtype, const std::string& coef,
+                   const void* parent_voxels, void* out);
+
+// Fills every voxel of `out` (with apron) with v.
+void fill_constant(const Layout& layout, DataType dtype, double v, void* out);
+
+}  // namespace voltree

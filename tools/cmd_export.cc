@@ -1,0 +1,78 @@
+// voltree export: a store -> raw voxels at one level (default: full resolution, which is
+// bit-identical to the imported volume).
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <cstring>
+
+#include "storage/block_source.h"
+#include "storage/reconstruct.h"
+#include "storage/store.h"
+#include "tools/command.h"
+#include "tools/progress.h"
+
+namespace voltree::tools {
+namespace {
+
+int run_export(int argc, char** argv) {
+  CLI::App app{"Reconstruct a store's volume at one level and write it as raw voxels (x fastest,\n"
+               "little-endian, the store's type)."};
+  std::string path, out;
+  int level = -1;
+  bool quiet = false;
+  app.add_option("STORE", path, "store directory")->required();
+  app.add_option("-o,--output", out, "raw file to write")->required();
+  app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)");
+  app.add_flag("-q,--quiet", quiet, "no progress bar");
+  CLI11_PARSE(app, argc, argv);
+  auto st = Store::Open(path);
+  if (!st.ok()) return fail("export", st.status());
+  const Store& s = **st;
+  const Layout& L = s.layout();
+  if (level < 0) level = L.leaf_level();
+  if (level >= L.levels())
+    return fail("export", Status::InvalidArgument("--level " + std::to_string(level) + ": the store has levels 0.." +
+                                                  std::to_string(L.levels() - 1)));
+  const Dims3 d = L.level_dims(level), g = L.grid(level), b = L.block();
+  const size_t ts = dtype_size(s.meta().dtype);
+  FILE* fp = std::fopen(out.c_str(), "wb");
+  if (!fp) return fail("export", Status::IoError(out + ": " + std::strerror(errno)));
+  // One slab of blocks at a time; the cache holds the slab's ancestors.
+  auto source = make_local_block_source(s, static_cast<size_t>(g.x * g.y + 64) * Reconstructor(s).block_bytes());
+  std::vector<char> slab(static_cast<size_t>(d.x * d.y * b.z) * ts);
+  ProgressBar bar(!quiet && stderr_is_tty());
+  for (int64_t bz = 0; bz < g.z; ++bz) {
+    std::vector<NodeId> cut;
+    for (int64_t by = 0; by < g.y; ++by)
+      for (int64_t bx = 0; bx < g.x; ++bx) cut.push_back(NodeId::Make(level, bx, by, bz));
+    auto lease = source->acquire(cut);
+    if (!lease.ok()) {
+      std::fclose(fp);
+      return fail("export", lease.status());
+    }
+    const int64_t z0 = bz * b.z, nz = std::min(b.z, d.z - z0);
+    for (const BlockView& v : (*lease)->ready()) {
+      const Box3 t = L.valid_tile(v.id);
+      const Dims3 n = t.size();
+      for (int64_t z = 0; z < n.z; ++z)
+        for (int64_t y = 0; y < n.y; ++y) {
+          const char* src = static_cast<const char*>(v.voxels) + apron_index(b, 0, y, z) * ts;
+          char* dst = slab.data() + ((z * d.y + t.lo.y + y) * d.x + t.lo.x) * ts;
+          std::memcpy(dst, src, n.x * ts);
+        }
+    }
+    size_t bytes = static_cast<size_t>(d.x * d.y * nz) * ts;
+    if (std::fwrite(slab.data(), 1, bytes, fp) != bytes) {
+      std::fclose(fp);
+      return fail("export", Status::IoError(out + ": write failed (disk full?)"));
+    }
+    bar.update("export", bz + 1, g.z);
+  }
+  bar.finish();
+  if (std::fclose(fp) != 0) return fail("export", Status::IoError(out + ": close failed"));
+  std::fprintf(stderr, "%s: level %d, %s %s\n", out.c_str(), level, d.ToString().c_str(), dtype_name(s.meta().dtype));
+  return 0;
+}
+
+}  // namespace
+VOLTREE_COMMAND("export", "reconstruct a store's volume as raw voxels", run_export);
+}  // namespace voltree::tools

@@ -1,0 +1,119 @@
+// voltree import: a volume file -> a wavelet-tree store.
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <nlohmann/json.hpp>
+
+#include "storage/import.h"
+#include "tools/command.h"
+#include "tools/progress.h"
+
+namespace voltree::tools {
+namespace {
+
+// Sizes like "512M", "2G", "1.5GiB".
+bool parse_size(const std::string& s, size_t* out) {
+  char* end = nullptr;
+  double v = std::strtod(s.c_str(), &end);
+  if (end == s.c_str() || v <= 0) return false;
+  std::string u(end);
+  double m = 1;
+  if (u.empty() || u == "B") m = 1;
+  else if (u == "K" || u == "KiB" || u == "k") m = 1024.0;
+  else if (u == "M" || u == "MiB") m = 1024.0 * 1024;
+  else if (u == "G" || u == "GiB") m = 1024.0 * 1024 * 1024;
+  else return false;
+  *out = static_cast<size_t>(v * m);
+  return true;
+}
+
+int run_import(int argc, char** argv) {
+  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1).\n"
+               "Lossless by default; the format comes from the extension."};
+  std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
+  double threshold = 0;
+  int level = 3, threads = 0;
+  int64_t header = 0;
+  bool big_endian = false, force = false, json = false, quiet = false;
+  app.add_option("INPUT", input, "volume file: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz")->required();
+  app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
+  app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
+  app.add_option("--type", type, "raw: voxel type u8|u16|i16|f32");
+  app.add_flag("--big-endian", big_endian, "raw: values are big-endian");
+  app.add_option("--header-bytes", header, "raw: bytes to skip at the start");
+  app.add_option("--spacing", spacing, "voxel spacing XxYxZ in mm (default from the file, else 1x1x1)");
+  app.add_option("--block", block, "voxels per block: N or XxYxZ, even sides")->capture_default_str();
+  app.add_option("--threshold", threshold, "zero detail coefficients with |d| <= T (0 = lossless)")->capture_default_str();
+  app.add_option("--quantize", quantize, "non-byte data to 256 levels for the summary tables: uniform|histogram")->capture_default_str();
+  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..19)")->capture_default_str();
+  app.add_option("--memory", memory, "peak memory for slabs, e.g. 512M, 2G")->capture_default_str();
+  app.add_option("--threads", threads, "worker threads (0 = all cores)")->capture_default_str();
+  app.add_flag("-f,--force", force, "replace an existing store");
+  app.add_flag("--json", json, "print the result as one JSON object");
+  app.add_flag("-q,--quiet", quiet, "no progress bar");
+  CLI11_PARSE(app, argc, argv);
+
+  RawOptions raw;
+  raw.big_endian = big_endian;
+  raw.header_bytes = header;
+  if (!dims.empty()) {
+    raw.dims = parse_dims(dims);
+    if (!raw.dims) return fail("import", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));
+  }
+  if (!type.empty()) {
+    raw.dtype = parse_dtype(type);
+    if (!raw.dtype) return fail("import", Status::InvalidArgument("--type '" + type + "': expected u8, u16, i16 or f32"));
+  }
+  if (!spacing.empty()) {
+    double x, y, z;
+    char c1, c2;
+    if (std::sscanf(spacing.c_str(), "%lf%c%lf%c%lf", &x, &c1, &y, &c2, &z) != 5 || x <= 0 || y <= 0 || z <= 0)
+      return fail("import", Status::InvalidArgument("--spacing '" + spacing + "': expected XxYxZ in mm"));
+    raw.spacing = Vec3{x, y, z};
+  }
+  ImportOptions opt;
+  auto b = parse_dims(block, true);
+  if (!b) return fail("import", Status::InvalidArgument("--block '" + block + "': expected N or XxYxZ"));
+  opt.block = *b;
+  opt.threshold = threshold;
+  if (quantize == "uniform") opt.quantize = Quantizer::Mode::kUniform;
+  else if (quantize == "histogram") opt.quantize = Quantizer::Mode::kHistogram;
+  else return fail("import", Status::InvalidArgument("--quantize must be uniform or histogram"));
+  opt.zstd_level = level;
+  if (!parse_size(memory, &opt.memory_limit))
+    return fail("import", Status::InvalidArgument("--memory '" + memory + "': expected a size like 512M or 2G"));
+  opt.threads = threads;
+  opt.overwrite = force;
+  opt.source_name = input;
+  ProgressBar bar(!quiet && stderr_is_tty());
+  opt.progress = [&](const ImportProgress& p) { bar.update(p.phase, p.done, p.total); };
+  ReaderFactory factory = [&]() -> Result<std::unique_ptr<VolumeReader>> {
+    auto r = open_volume(input, raw);
+    if (!r.ok()) return r.status();
+    std::unique_ptr<VolumeReader> v = std::move(r).value();
+    return v;
+  };
+  ImportReport rep;
+  Status s = import_volume(factory, output, opt, &rep);
+  bar.finish();
+  if (!s.ok()) return fail("import", s);
+  const StoreMeta& m = rep.meta;
+  double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
+  if (json) {
+    nlohmann::json j{{"store", output}, {"dims", {m.dims.x, m.dims.y, m.dims.z}},
+                     {"type", dtype_name(m.dtype)}, {"levels", m.levels}, {"nodes", m.nodes},
+                     {"empty_nodes", m.empty_nodes}, {"raw_bytes", m.raw_bytes},
+                     {"stored_bytes", m.stored_bytes}, {"apron_bytes", m.apron_bytes},
+                     {"table_bytes", m.table_bytes}, {"ratio", ratio}, {"seconds", rep.seconds}};
+    std::printf("%s\n", j.dump().c_str());
+  } else {
+    std::printf("%s: %s %s, %d levels, %lld nodes (%lld empty), %.2fx %s, tables %.2f%% of raw, %.2fs\n",
+                output.c_str(), m.dims.ToString().c_str(), dtype_name(m.dtype), m.levels,
+                static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), ratio,
+                m.threshold > 0 ? "lossy" : "lossless", 100.0 * m.table_bytes / m.raw_bytes, rep.seconds);
+  }
+  return 0;
+}
+
+}  // namespace
+VOLTREE_COMMAND("import", "build a wavelet-tree store from a volume file", run_import);
+}  // namespace voltree::tools

@@ -1,0 +1,75 @@
+// voltree info: what a store holds.
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <nlohmann/json.hpp>
+
+#include "storage/store.h"
+#include "tools/command.h"
+
+namespace voltree::tools {
+namespace {
+
+int run_info(int argc, char** argv) {
+  CLI::App app{"Describe a store: dims, type, block shape, levels, node counts, sizes."};
+  std::string path;
+  bool json = false;
+  app.add_option("STORE", path, "store directory")->required();
+  app.add_flag("--json", json, "print one JSON object");
+  CLI11_PARSE(app, argc, argv);
+  auto st = Store::Open(path);
+  if (!st.ok()) return fail("info", st.status());
+  const Store& s = **st;
+  const StoreMeta& m = s.meta();
+  const Layout& L = s.layout();
+  std::vector<int64_t> per_level, empty_level(L.levels(), 0);
+  for (int l = 0; l < L.levels(); ++l) per_level.push_back(L.grid(l).count());
+  Status it = s.for_each_node([&](NodeId n, const NodeRecord& r) {
+    if (r.is_constant()) empty_level[n.level()]++;
+    return Status::Ok();
+  });
+  if (!it.ok()) return fail("info", it);
+  double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
+  if (json) {
+    nlohmann::json j{{"store", path},
+                     {"dims", {m.dims.x, m.dims.y, m.dims.z}},
+                     {"type", dtype_name(m.dtype)},
+                     {"spacing", {m.spacing.x, m.spacing.y, m.spacing.z}},
+                     {"block", {m.block.x, m.block.y, m.block.z}},
+                     {"levels", m.levels},
+                     {"nodes", m.nodes},
+                     {"empty_nodes", m.empty_nodes},
+                     {"nodes_per_level", per_level},
+                     {"empty_nodes_per_level", empty_level},
+                     {"raw_bytes", m.raw_bytes},
+                     {"stored_bytes", m.stored_bytes},
+                     {"apron_bytes", m.apron_bytes},
+                     {"table_bytes", m.table_bytes},
+                     {"ratio", ratio},
+                     {"lossless", m.threshold == 0},
+                     {"value_min", m.value_min},
+                     {"value_max", m.value_max},
+                     {"quantize", Quantizer::mode_name(m.quantizer.mode())},
+                     {"source", m.source}};
+    std::printf("%s\n", j.dump().c_str());
+    return 0;
+  }
+  std::printf("store        %s (format %d)\n", path.c_str(), kStoreFormatVersion);
+  std::printf("source       %s\n", m.source.c_str());
+  std::printf("dims         %s %s, spacing %gx%gx%g mm, values %g..%g\n", m.dims.ToString().c_str(),
+              dtype_name(m.dtype), m.spacing.x, m.spacing.y, m.spacing.z, m.value_min, m.value_max);
+  std::printf("block        %s (+1 voxel apron per side), %d levels\n", m.block.ToString().c_str(), m.levels);
+  std::printf("nodes        %lld (%lld empty)\n", static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes));
+  for (int l = 0; l < L.levels(); ++l)
+    std::printf("  level %-3d  %8lld nodes  %8lld empty  grid %s\n", l, static_cast<long long>(per_level[l]),
+                static_cast<long long>(empty_level[l]), L.grid(l).ToString().c_str());
+  std::printf("raw          %.2f MiB\n", m.raw_bytes / 1048576.0);
+  std::printf("stored       %.2f MiB (%.2fx, %s; apron %.2f MiB)\n", m.stored_bytes / 1048576.0, ratio,
+              m.threshold == 0 ? "lossless" : "lossy", m.apron_bytes / 1048576.0);
+  std::printf("tables       %.2f MiB (%.2f%% of raw), quantisation %s\n", m.table_bytes / 1048576.0,
+              100.0 * m.table_bytes / std::max<int64_t>(1, m.raw_bytes), Quantizer::mode_name(m.quantizer.mode()));
+  return 0;
+}
+
+}  // namespace
+VOLTREE_COMMAND("info", "describe a store", run_info);
+}  // namespace voltree::tools
