@@ -1,0 +1,169 @@
+// Multiresolution errors of a store's wavelet tree for a transfer function (PAPER.md §2,
+// §4, §5): the image-based error of Eqns 6-10 computed from the summary tables, or the
+// data-space MSE / SNRMSE the import stored, aggregated up the tree by Eqn 1 and
+// normalised to [0, 1]; per node also |CIELUV(c(m)·α(m))|, the emission factor of Eqn 5.
+//
+//   ErrorModel::Load(store)      once: every node record, histogram and correspondence
+//                                table, into compact arrays (dense node index)
+//   model.compute(tf, metric, &out)   per transfer-function change: rebuilds the global
+//                                tables F and D (ColourTables), then e_ij for every
+//                                parent-child pair from its tables, then Eqn 1.
+//
+// The readings of the paper this code had to choose are in docs/ERRORS.md. In short, for
+// the pair (parent i, child j) over the child's N valid voxels k, with the colour of a
+// level F[x] = CIELUV(c(x)α(x)) sampled at Quantizer::level_value(x):
+//   d_i(x) = ΔE(F[x], F[q(m_i)]),  d_j(x) = ΔE(F[x], F[q(m_j)])        (Eqn 9; D rows)
+//   σ̃_ij  = Σ_(x,y) C(x,y) d_i(x) d_j(y) / (N-1)                       (Eqn 7; C, D)
+//   σ̃_i²  = Σ_x C_parent(x) d_i(x)² / (N-1),  σ̃_j² = Σ_y H_j(y) d_j(y)² / (N-1)   (Eqn 8)
+//   m̃     = |F[q(m)]|                                                   (Eqn 6, Eqn 5)
+//   e_ij  = σ̃_ij · (m̃_i² + m̃_j² + C1)/(2 m̃_i m̃_j + C1)
+//                 · (σ̃_i² + σ̃_j² + C2)/(2 σ̃_i σ̃_j + C2)                  (Eqn 6)
+// where C(x,y) is the correspondence table (parent interpolated at the child voxel, child
+// value), C_parent its parent marginal, H_j the child's histogram (= C's child marginal),
+// m the node record's mean and q the store's quantiser.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "storage/colour.h"
+#include "storage/node_id.h"
+#include "storage/quantizer.h"
+#include "storage/status.h"
+#include "storage/store.h"
+#include "storage/transfer_function.h"
+
+namespace voltree {
+
+enum class ErrorMetric { kImage, kMse, kSnrmse };
+const char* error_metric_name(ErrorMetric m);  // "image", "mse", "snrmse"
+std::optional<ErrorMetric> parse_error_metric(std::string_view s);
+
+// Constants of the error. Defaults: see docs/ERRORS.md.
+struct ErrorOptions {
+  // C of Eqn 1: the multiresolution error of a leaf, in the metric's raw units. The
+  // import uses the same value for the stored mse_error / snrmse_error.
+  double leaf_error = 1e-6;
+  // C1, C2 of Eqn 6: SSIM's (K1 L)², (K2 L)² with K1 = 0.01, K2 = 0.03 and L = 100, the
+  // range of CIELUV L*.
+  double c1 = 1.0;
+  double c2 = 9.0;
+};
+
+// The global tables of §5 for one transfer function on one quantiser.
+//   F[x]: CIELUV colour of the opacity-weighted TF at level x (256 entries)
+//   D(x, y) = ΔE(F[x], F[y]) for the 32640 pairs x < y, held mirrored as a dense 256x256
+//   row-major matrix (D(x, x) = 0) so that a row is one contiguous lookup table.
+struct ColourTables {
+  std::array<Luv, 256> f{};
+  std::array<double, 256> magnitude{};  // |F[x]|
+  std::vector<double> d;                // 65536 entries once built
+  // Rebuilds both tables. Allocates only on the first call.
+  void build(const TransferFunction& tf, const Quantizer& q);
+  const double* row(int x) const { return d.data() + static_cast<size_t>(x) * 256; }
+  // The packed index of the pair x < y among the 32640 (row-major upper triangle).
+  static int pair_index(int x, int y) { return x * 255 - x * (x - 1) / 2 + (y - x - 1); }
+};
+
+// Per-node results, indexed by the model's dense node index.
+struct NodeErrors {
+  ErrorMetric metric = ErrorMetric::kImage;
+  std::vector<double> error;       // normalised multiresolution error e, in [0, 1]
+  std::vector<double> raw_error;   // Eqn 1 before normalisation (metric units)
+  std::vector<double> emission;    // |CIELUV(c(m)α(m))| (Eqn 5), for every metric
+  std::vector<double> pair_error;  // e_ij between this node (the child) and its parent; root 0
+  // Image metric only (else left empty): the factors of Eqn 6 per pair, by child index.
+  std::vector<double> covariance, luminance, contrast;
+  double normaliser = 1;           // raw_error / normaliser = error
+  ColourTables tables;             // F and D of the last image-metric compute
+};
+
+// The summary tables of a store, resident. Immutable after Load; compute() is const and
+// thread-safe given distinct `out` objects.
+class ErrorModel {
+ public:
+  ErrorModel() = default;
+  // Reads every node record, histogram and correspondence table. Errors: what the store
+  // reports (Corruption for a bad checksum), and Corruption when tables disagree with the
+  // records (totals different from the valid voxel count).
+  static Result<ErrorModel> Load(const Store& store, ErrorOptions options = {});
+
+  // The same from tables held in memory (tests, tools that build tables themselves).
+  // REQUIRES: one entry per node of `layout`; `correspondence` is ignored for the root.
+  struct NodeTables {
+    NodeId id;
+    NodeRecord record;
+    Histogram histogram;
+    CorrTable correspondence;
+  };
+  static Result<ErrorModel> FromTables(const Layout& layout, const Quantizer& quantizer,
+                                       std::vector<NodeTables> nodes, ErrorOptions options = {});
+
+  // The errors for a transfer function (the TF matters to the image metric and to the
+  // emission factor). Reuses `out`'s storage: no allocation after the first call.
+  void compute(const TransferFunction& tf, ErrorMetric metric, NodeErrors* out) const;
+  NodeErrors compute(const TransferFunction& tf, ErrorMetric metric) const;
+
+  int64_t node_count() const { return static_cast<int64_t>(ids_.size()); }
+  NodeId node(int64_t index) const { return NodeId(ids_[index]); }
+  // The dense index of a node, or -1 when the store has no such node.
+  int64_t index_of(NodeId n) const;
+  int64_t parent_index(int64_t index) const { return parent_[index]; }  // -1 for the root
+  const NodeRecord& record(int64_t index) const { return records_[index]; }
+  bool is_leaf(int64_t index) const { return level_[index] == leaf_level_; }
+  // The quantised mean of a node (level of the quantiser).
+  uint8_t mean_level(int64_t index) const { return mean_level_[index]; }
+  const Quantizer& quantizer() const { return quantizer_; }
+  const ErrorOptions& options() const { return options_; }
+  // Non-zero correspondence-table cells held in memory, over all pairs.
+  int64_t entry_count() const { return static_cast<int64_t>(entries_.size()); }
+  int64_t memory_bytes() const;
+
+  // Shared with the voxel-by-voxel reference so both aggregate identically: Eqn 6 from
+  // the sums of Eqns 7-8 (Σ n d_i d_j, Σ n d_i², Σ n d_j²) over n voxels.
+  struct PairTerms { double covariance, luminance, contrast, error; };
+  static PairTerms image_pair_error(double sum_cov, double sum_var_i, double sum_var_j,
+                                    uint64_t voxels, double m_i, double m_j,
+                                    const ErrorOptions& o);
+  // Eqn 1 bottom-up over pair_error, then normalisation; fills raw_error, error, normaliser.
+  void aggregate(NodeErrors* out) const;
+
+ private:
+  struct Entry {  // one non-zero cell of a correspondence table
+    uint8_t parent, child;
+    uint32_t count;
+  };
+  struct Bin {  // one non-empty bin of a (sparse) histogram
+    uint32_t level;
+    uint32_t count;
+  };
+
+  // Load and FromTables: nodes are added in key order, then finish() links parents.
+  Status add_node(NodeId id, const NodeRecord& record, const Histogram& histogram,
+                  const CorrTable* correspondence);
+  Status finish(const Layout& layout);
+
+  ErrorOptions options_;
+  Quantizer quantizer_;
+  int leaf_level_ = 0;
+  std::vector<uint64_t> ids_;       // NodeId raw, sorted (= store key order: by level)
+  std::vector<int32_t> parent_;     // dense parent index, -1 for the root
+  std::vector<uint8_t> level_;
+  std::vector<uint8_t> mean_level_;
+  std::vector<NodeRecord> records_;
+  // Per node as a child: its correspondence table (entries_[entry_begin_[i] ..
+  // entry_begin_[i+1])) and that table's parent marginal (bins_), and per node its
+  // histogram (hist_bins_).
+  std::vector<uint64_t> entry_begin_;
+  std::vector<Entry> entries_;
+  std::vector<uint64_t> marginal_begin_;
+  std::vector<Bin> marginal_bins_;
+  std::vector<uint64_t> hist_begin_;
+  std::vector<Bin> hist_bins_;
+};
+
+}  // namespace voltree

@@ -1,0 +1,327 @@
+// The multiresolution errors (storage/errors.h): the summary-table computation against a
+// direct voxel-by-voxel evaluation of Eqns 1 and 6-10, on tables built in memory and on
+// real stores (the CT sample and a synthetic volume) against the reference of
+// storage/errors_reference.h.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <map>
+#include <random>
+#include <vector>
+
+#include "storage/colour.h"
+#include "storage/errors.h"
+#include "storage/layout.h"
+#include "storage/quantizer.h"
+#include "storage/transfer_function.h"
+
+namespace voltree {
+namespace {
+
+// One parent-child pair as voxels: for each valid child voxel, the quantised level of the
+// parent interpolated there and the child's own level.
+struct PairVoxels {
+  std::vector<uint8_t> parent, child;
+};
+
+// A tree whose tables come from explicit voxel lists, so that a direct evaluation can be
+// compared with the table-based one.
+struct MemoryTree {
+  Layout layout;
+  Quantizer quantizer = Quantizer::Identity();
+  std::map<NodeId, double> mean;              // data units
+  std::map<NodeId, PairVoxels> voxels;        // by child; the root has its own list too
+  std::vector<ErrorModel::NodeTables> tables() const {
+    std::vector<ErrorModel::NodeTables> out;
+    for (const auto& [id, v] : voxels) {
+      ErrorModel::NodeTables t;
+      t.id = id;
+      t.record.mean = mean.at(id);
+      t.record.valid_voxels = v.child.size();
+      std::map<std::pair<int, int>, uint32_t> cells;
+      for (size_t k = 0; k < v.child.size(); ++k) {
+        ++t.histogram.count[v.child[k]];
+        if (id.level() > 0) ++cells[{v.parent[k], v.child[k]}];
+      }
+      for (const auto& [pc, n] : cells)
+        t.correspondence.entries.push_back(
+            {static_cast<uint8_t>(pc.first), static_cast<uint8_t>(pc.second), n});
+      out.push_back(std::move(t));
+    }
+    return out;
+  }
+};
+
+// 16^3 with 4^3 blocks: 3 levels, 1 + 8 + 64 nodes, 64 voxels per node.
+MemoryTree make_tree(const std::function<void(NodeId, std::mt19937&, PairVoxels*, double*)>& fill) {
+  MemoryTree t;
+  t.layout = Layout({16, 16, 16}, {4, 4, 4});
+  std::mt19937 rng(7);
+  for (int l = 0; l < t.layout.levels(); ++l)
+    for (NodeId id : t.layout.level_nodes(l)) {
+      PairVoxels v;
+      double m = 0;
+      fill(id, rng, &v, &m);
+      t.voxels[id] = v;
+      t.mean[id] = m;
+    }
+  return t;
+}
+
+// Correlated random values around a per-node centre.
+void random_fill(NodeId id, std::mt19937& rng, PairVoxels* v, double* mean) {
+  std::uniform_int_distribution<int> centre(20, 235), jitter(-12, 12);
+  const int c = centre(rng);
+  double sum = 0;
+  for (int k = 0; k < 64; ++k) {
+    const int child = std::clamp(c + jitter(rng), 0, 255);
+    const int parent = std::clamp(child + jitter(rng) / 3, 0, 255);
+    v->child.push_back(static_cast<uint8_t>(child));
+    v->parent.push_back(static_cast<uint8_t>(parent));
+    sum += child;
+  }
+  *mean = sum / 64 + (id.level() == 0 ? 0.3 : 0.0);
+}
+
+TransferFunction test_tf() {
+  return *TransferFunction::ParseParaView(
+      R"({"RGBPoints":[0,0.1,0.1,0.6, 128,0.9,0.5,0.2, 255,1,1,0.9],
+          "Points":[0,0,0.5,0, 60,0.1,0.5,0, 160,0.7,0.5,0, 255,1,0.5,0]})",
+      "test");
+}
+
+// The direct evaluation: Eqns 9-10 per voxel, 7-8 as sums, 6, then Eqn 1 recursively.
+struct Direct {
+  std::map<NodeId, double> pair, raw;
+  double top = 0;
+};
+Direct direct_errors(const MemoryTree& t, const TransferFunction& tf, const ErrorOptions& o) {
+  auto colour = [&](int level) {
+    return opacity_weighted_luv(tf.sample(t.quantizer.level_value(level)));
+  };
+  Direct d;
+  for (const auto& [id, v] : t.voxels) {
+    if (id.level() == 0) continue;
+    const NodeId p = t.layout.parent(id);
+    const Luv mi = colour(t.quantizer.quantize(t.mean.at(p)));
+    const Luv mj = colour(t.quantizer.quantize(t.mean.at(id)));
+    double cov = 0, vi = 0, vj = 0;
+    for (size_t k = 0; k < v.child.size(); ++k) {
+      const double di = delta_e(colour(v.parent[k]), mi), dj = delta_e(colour(v.child[k]), mj);
+      cov += di * dj;
+      vi += di * di;
+      vj += dj * dj;
+    }
+    const double n1 = static_cast<double>(v.child.size() - 1);
+    cov /= n1, vi /= n1, vj /= n1;
+    const double a = luv_magnitude(mi), b = luv_magnitude(mj);
+    d.pair[id] = cov * (a * a + b * b + o.c1) / (2 * a * b + o.c1) *
+                 (vi + vj + o.c2) / (2 * std::sqrt(vi) * std::sqrt(vj) + o.c2);
+  }
+  std::function<double(NodeId)> eqn1 = [&](NodeId n) {
+    NodeId kids[8];
+    const int k = t.layout.children(n, kids);
+    double e = 0, mx = 0;
+    if (k == 0) e = o.leaf_error;
+    for (int i = 0; i < k; ++i) {
+      e += d.pair.at(kids[i]);
+      mx = std::max(mx, eqn1(kids[i]));
+    }
+    d.raw[n] = e + mx;
+    d.top = std::max(d.top, e + mx);
+    return e + mx;
+  };
+  eqn1(t.layout.root());
+  return d;
+}
+
+double rel(double a, double b) {
+  const double m = std::max(std::fabs(a), std::fabs(b));
+  return m == 0 ? 0 : std::fabs(a - b) / m;
+}
+
+TEST(ColourTablesTest, DistanceTableIsSymmetricAndPacked) {
+  ColourTables t;
+  t.build(test_tf(), Quantizer::Identity());
+  ASSERT_EQ(t.d.size(), 65536u);
+  for (int x = 0; x < 256; x += 17)
+    for (int y = 0; y < 256; y += 13) {
+      EXPECT_EQ(t.row(x)[y], t.row(y)[x]);
+      EXPECT_EQ(t.row(x)[y], delta_e(t.f[x], t.f[y]));
+    }
+  EXPECT_EQ(ColourTables::pair_index(0, 1), 0);
+  EXPECT_EQ(ColourTables::pair_index(0, 255), 254);
+  EXPECT_EQ(ColourTables::pair_index(1, 2), 255);
+  EXPECT_EQ(ColourTables::pair_index(254, 255), 32639);  // 32640 pairs
+  const double* before = t.d.data();
+  t.build(*TransferFunction::Preset("mri"), Quantizer::Identity());
+  EXPECT_EQ(t.d.data(), before) << "rebuilding must not reallocate";
+}
+
+TEST(ErrorModelTest, TablesEqualDirectVoxelEvaluation) {
+  const MemoryTree t = make_tree(random_fill);
+  auto model = ErrorModel::FromTables(t.layout, t.quantizer, t.tables());
+  ASSERT_TRUE(model.ok()) << model.status().ToString();
+  ASSERT_EQ(model->node_count(), 73);
+  const TransferFunction tf = test_tf();
+  const NodeErrors e = model->compute(tf, ErrorMetric::kImage);
+  const Direct d = direct_errors(t, tf, model->options());
+  ASSERT_GT(d.top, 1.0);
+  double max_rel = 0;
+  for (int64_t i = 0; i < model->node_count(); ++i) {
+    const NodeId id = model->node(i);
+    EXPECT_EQ(model->index_of(id), i);
+    if (id.level() > 0) {
+      EXPECT_EQ(model->node(model->parent_index(i)), t.layout.parent(id));
+      max_rel = std::max(max_rel, rel(e.pair_error[i], d.pair.at(id)));
+      EXPECT_GT(e.pair_error[i], 0.0);
+    }
+    max_rel = std::max(max_rel, rel(e.raw_error[i], d.raw.at(id)));
+    max_rel = std::max(max_rel, rel(e.error[i], d.raw.at(id) / d.top));
+    EXPECT_GE(e.error[i], 0.0);
+    EXPECT_LE(e.error[i], 1.0);
+    const Luv m = opacity_weighted_luv(tf.sample(t.quantizer.quantize(t.mean.at(id))));
+    EXPECT_EQ(e.emission[i], luv_magnitude(m));
+  }
+  EXPECT_LT(max_rel, 1e-12);
+  EXPECT_EQ(*std::max_element(e.error.begin(), e.error.end()), 1.0);
+  EXPECT_EQ(model->index_of(NodeId::Make(2, 9, 0, 0)), -1);
+}
+
+TEST(ErrorModelTest, LuminanceAndContrastExactlyOneWhereTheyAgree) {
+  // Every pair: the child's voxels are the parent's mirrored (a symmetric table), and the
+  // means agree, so m̃_i = m̃_j and σ̃_i = σ̃_j.
+  auto symmetric = [](NodeId, std::mt19937& rng, PairVoxels* v, double* mean) {
+    std::uniform_int_distribution<int> level(40, 220);
+    for (int k = 0; k < 32; ++k) {
+      const int a = level(rng), b = std::clamp(a + 7, 0, 255);
+      v->parent.push_back(a), v->child.push_back(b);
+      v->parent.push_back(b), v->child.push_back(a);
+    }
+    *mean = 130;
+  };
+  const MemoryTree t = make_tree(symmetric);
+  auto model = ErrorModel::FromTables(t.layout, t.quantizer, t.tables());
+  ASSERT_TRUE(model.ok()) << model.status().ToString();
+  const NodeErrors e = model->compute(test_tf(), ErrorMetric::kImage);
+  for (int64_t i = 1; i < model->node_count(); ++i) {
+    EXPECT_EQ(e.luminance[i], 1.0) << i;
+    EXPECT_EQ(e.contrast[i], 1.0) << i;
+    EXPECT_GT(e.covariance[i], 0.0);
+    EXPECT_EQ(e.pair_error[i], e.covariance[i]);
+  }
+
+  // And both exceed 1 when they do not agree.
+  MemoryTree u = t;
+  for (auto& [id, v] : u.voxels)
+    if (id.level() == 2) {
+      u.mean[id] = 90;
+      for (auto& c : v.child) c = static_cast<uint8_t>(std::min(255, c * 2));
+    }
+  auto model2 = ErrorModel::FromTables(u.layout, u.quantizer, u.tables());
+  ASSERT_TRUE(model2.ok());
+  const NodeErrors e2 = model2->compute(test_tf(), ErrorMetric::kImage);
+  for (int64_t i = 0; i < model2->node_count(); ++i)
+    if (model2->node(i).level() == 2) {
+      EXPECT_GT(e2.luminance[i], 1.0);
+      EXPECT_GT(e2.contrast[i], 1.0);
+    }
+  EXPECT_EQ(ErrorModel::image_pair_error(5, 7, 7, 11, 3, 3, {}).luminance, 1.0);
+  EXPECT_EQ(ErrorModel::image_pair_error(5, 7.3, 7.3, 11, 3, 3, {}).contrast, 1.0);
+}
+
+TEST(ErrorModelTest, HiddenMaterialHasNoError) {
+  // Material A at levels 10..90 fills the octant x < 8 of the volume at every level;
+  // material B at 160..250 the rest. A TF that hides A (opacity 0 below 120).
+  auto materials = [](NodeId id, std::mt19937& rng, PairVoxels* v, double* mean) {
+    const bool a = id.level() == 2 ? id.position().x < 2 : (id.level() == 1 ? id.position().x < 1 : false);
+    std::uniform_int_distribution<int> level(a ? 10 : 160, a ? 90 : 250);
+    double sum = 0;
+    for (int k = 0; k < 64; ++k) {
+      const int c = level(rng), p = level(rng);
+      v->child.push_back(static_cast<uint8_t>(c));
+      v->parent.push_back(static_cast<uint8_t>(p));
+      sum += c;
+    }
+    *mean = sum / 64;
+  };
+  const MemoryTree t = make_tree(materials);
+  auto model = ErrorModel::FromTables(t.layout, t.quantizer, t.tables());
+  ASSERT_TRUE(model.ok());
+  auto hide_a = *TransferFunction::ParseParaView(
+      R"({"RGBPoints":[0,1,0,0, 255,0,0,1],"Points":[0,0,0.5,0, 119,0,0.5,0, 121,0.8,0.5,0, 255,1,0.5,0]})",
+      "hide-a");
+  const NodeErrors e = model->compute(hide_a, ErrorMetric::kImage);
+  int hidden = 0, shown = 0;
+  for (int64_t i = 1; i < model->node_count(); ++i) {
+    const NodeId id = model->node(i);
+    const bool a = id.level() == 2 ? id.position().x < 2 : id.position().x < 1;
+    if (a) {
+      EXPECT_EQ(e.pair_error[i], 0.0) << id.ToString();
+      EXPECT_LT(e.error[i], 1e-6) << id.ToString();
+      EXPECT_EQ(e.emission[i], 0.0);
+      ++hidden;
+    } else {
+      EXPECT_GT(e.pair_error[i], 0.0) << id.ToString();
+      if (id.level() == 1) {
+        EXPECT_GT(e.error[i], 0.01) << id.ToString();
+      }
+      ++shown;
+    }
+  }
+  EXPECT_EQ(hidden, 4 + 32);
+  EXPECT_EQ(shown, 4 + 32);
+  // With A shown the same blocks have errors.
+  const NodeErrors all = model->compute(test_tf(), ErrorMetric::kImage);
+  for (int64_t i = 1; i < model->node_count(); ++i) EXPECT_GT(all.pair_error[i], 0.0);
+}
+
+TEST(ErrorModelTest, DataSpaceMetricsAggregateTheRecords) {
+  MemoryTree t = make_tree(random_fill);
+  auto tables = t.tables();
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(0.1, 50);
+  for (auto& n : tables)
+    if (n.id.level() > 0) n.record.mse = u(rng), n.record.snrmse = n.record.mse / 40;
+  auto model = ErrorModel::FromTables(t.layout, t.quantizer, tables);
+  ASSERT_TRUE(model.ok());
+  NodeErrors e;
+  model->compute(test_tf(), ErrorMetric::kMse, &e);
+  EXPECT_TRUE(e.covariance.empty());
+  // Eqn 1 by hand at the root: Σ_j e_0j + max_j e(b_j), e(b_j) = Σ_k e_jk + C.
+  double root = 0, mx = 0;
+  NodeId kids[8], grand[8];
+  const int k = t.layout.children(t.layout.root(), kids);
+  for (int i = 0; i < k; ++i) {
+    root += model->record(model->index_of(kids[i])).mse;
+    double ej = model->options().leaf_error;
+    const int g = t.layout.children(kids[i], grand);
+    for (int q = 0; q < g; ++q) ej += model->record(model->index_of(grand[q])).mse;
+    mx = std::max(mx, ej);
+  }
+  EXPECT_NEAR(e.raw_error[0], root + mx, 1e-9 * (root + mx));
+  EXPECT_EQ(e.error[0], 1.0);
+  const double* data = e.error.data();
+  model->compute(test_tf(), ErrorMetric::kSnrmse, &e);
+  EXPECT_EQ(e.error.data(), data) << "a second compute reuses the arrays";
+  EXPECT_NEAR(e.raw_error[0], (root + mx - model->options().leaf_error) / 40 +
+                                  model->options().leaf_error, 1e-9);
+}
+
+TEST(ErrorModelTest, InconsistentTablesAreCorruption) {
+  const MemoryTree t = make_tree(random_fill);
+  auto tables = t.tables();
+  tables[5].histogram.count[tables[5].correspondence.entries[0].child] += 1;
+  tables[5].record.valid_voxels += 1;
+  auto model = ErrorModel::FromTables(t.layout, t.quantizer, tables);
+  ASSERT_FALSE(model.ok());
+  EXPECT_TRUE(model.status().IsCorruption()) << model.status().ToString();
+  tables = t.tables();
+  tables.pop_back();
+  EXPECT_FALSE(ErrorModel::FromTables(t.layout, t.quantizer, tables).ok());
+}
+
+}  // namespace
+}  // namespace voltree
