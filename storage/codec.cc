@@ -83,3 +83,25 @@ Status decode_section(const std::string& in, size_t* pos, size_t n, int64_t* val
 }
 
 }  // namespace voltree
+
+namespace voltree {
+
+std::string zstd_pack(const std::string& in, int level) {
+  Contexts& ctx = contexts();
+  std::string out(ZSTD_compressBound(in.size()), '\0');
+  size_t got = ZSTD_compressCCtx(ctx.c, out.data(), out.size(), in.data(), in.size(), level);
+  out.resize(ZSTD_isError(got) ? 0 : got);
+  return out;
+}
+
+Status zstd_unpack(const std::string& in, std::string* out) {
+  unsigned long long n = ZSTD_getFrameContentSize(in.data(), in.size());
+  if (n == ZSTD_CONTENTSIZE_ERROR || n == ZSTD_CONTENTSIZE_UNKNOWN || n > (64u << 20))
+    return Status::Corruption("zstd: bad frame");
+  out->resize(n);
+  size_t got = ZSTD_decompressDCtx(contexts().d, out->data(), n, in.data(), in.size());
+  if (ZSTD_isError(got) || got != n) return Status::Corruption("zstd: bad frame");
+  return Status::Ok();
+}
+
+}  // namespace voltree

@@ -35,3 +35,9 @@ void encode_section(const int64_t* values, size_t n, int zstd_level, std::string
 Status decode_section(const std::string& in, size_t* pos, size_t n, int64_t* values);
 
 }  // namespace voltree
+
+namespace voltree {
+// Plain zstd of a byte string (the summary tables' run-length codes are packed with it).
+std::string zstd_pack(const std::string& in, int level);
+Status zstd_unpack(const std::string& in, std::string* out);
+}  // namespace voltree

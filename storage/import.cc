@@ -11,6 +11,7 @@
 #include <unordered_map>
 #include <vector>
 
+#include "storage/codec.h"
 #include "storage/haar.h"
 #include "storage/node_codec.h"
 #include "storage/reconstruct.h"
@@ -217,7 +218,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   r.mean = sum / count;
   r.min = mn;
   r.max = mx;
-  out->hist = histogram_encode(h);
+  out->hist = zstd_pack(histogram_encode(h), 3);
 
   if (pw) {
     // The parent's voxels with apron, as the Reconstructor will hand them out.
@@ -244,7 +245,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
       t.entries.push_back({static_cast<uint8_t>(cell >> 8), static_cast<uint8_t>(cell & 255), s.dense[cell]});
       s.dense[cell] = 0;
     }
-    out->corr = zigzag_rle_encode(t);
+    out->corr = zstd_pack(zigzag_rle_encode(t), 3);
     const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
     r.mse = se / count;
     r.snrmse = r.mse / (var + 1.0);

@@ -9,6 +9,8 @@
 #include <filesystem>
 #include <nlohmann/json.hpp>
 
+#include "storage/codec.h"
+
 namespace voltree {
 namespace fs = std::filesystem;
 
@@ -276,16 +278,20 @@ Result<std::string> Store::coefficients(NodeId n) const {
 Result<Histogram> Store::histogram(NodeId n) const {
   std::string p;
   RETURN_IF_ERROR(impl_->get(kHist, n, &p));
+  std::string rle;
+  RETURN_IF_ERROR(zstd_unpack(p, &rle).WithContext("histogram " + n.ToString()));
   Histogram h;
-  RETURN_IF_ERROR(histogram_decode(p, &h).WithContext(n.ToString()));
+  RETURN_IF_ERROR(histogram_decode(rle, &h).WithContext(n.ToString()));
   return h;
 }
 
 Result<CorrTable> Store::correspondence(NodeId child) const {
   std::string p;
   RETURN_IF_ERROR(impl_->get(kCorr, child, &p));
+  std::string rle;
+  RETURN_IF_ERROR(zstd_unpack(p, &rle).WithContext("correspondence " + child.ToString()));
   CorrTable t;
-  RETURN_IF_ERROR(zigzag_rle_decode(p, &t).WithContext(child.ToString()));
+  RETURN_IF_ERROR(zigzag_rle_decode(rle, &t).WithContext(child.ToString()));
   return t;
 }
 

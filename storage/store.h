@@ -5,8 +5,8 @@
 //                an import that did not finish leaves no header and the store won't open.
 //   db "node"  : NodeId key -> NodeRecord (fixed little-endian layout, below)
 //   db "coef"  : NodeId key -> zstd-coded detail coefficients (root: its voxels) + apron
-//   db "hist"  : NodeId key -> histogram (run-length coded)
-//   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE)
+//   db "hist"  : NodeId key -> histogram (run-length coded, then zstd)
+//   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE, then zstd)
 //
 // Every value carries an XXH64 checksum of its bytes (8 bytes, little-endian, first); a
 // value whose checksum fails is reported as Status::Corruption, never handed out.

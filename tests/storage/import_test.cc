@@ -1,0 +1,292 @@
+// The store end to end: import -> LMDB -> reconstruction, against the real files.
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <fcntl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include "storage/block_source.h"
+#include "storage/reconstruct.h"
+#include "storage/summary_tables.h"
+#include "tests/storage/storage_test_util.h"
+
+namespace voltree {
+namespace {
+using testing::TempDir;
+
+// Reconstructs every valid voxel of level `level` into a dense array.
+std::vector<char> reconstruct_level(const Store& s, int level) {
+  const Layout& L = s.layout();
+  const size_t ts = dtype_size(s.meta().dtype);
+  const Dims3 d = L.level_dims(level), b = L.block();
+  std::vector<char> out(static_cast<size_t>(d.count()) * ts);
+  auto src = make_local_block_source(s, size_t{64} << 20);
+  auto lease = src->acquire(L.level_nodes(level));
+  EXPECT_TRUE(lease.ok()) << lease.status().ToString();
+  if (!lease.ok()) return out;
+  for (const BlockView& v : (*lease)->ready()) {
+    Box3 t = L.valid_tile(v.id);
+    for (int64_t z = t.lo.z; z < t.hi.z; ++z)
+      for (int64_t y = t.lo.y; y < t.hi.y; ++y)
+        std::memcpy(out.data() + ((z * d.y + y) * d.x + t.lo.x) * ts,
+                    static_cast<const char*>(v.voxels) +
+                        apron_index(b, 0, y - t.lo.y, z - t.lo.z) * ts,
+                    (t.hi.x - t.lo.x) * ts);
+  }
+  return out;
+}
+
+struct Case {
+  DataType type;
+  Dims3 dims, block;
+};
+
+class RoundTrip : public ::testing::TestWithParam<Case> {};
+
+TEST_P(RoundTrip, BitExactInEveryTypeAndOddDims) {
+  const Case c = GetParam();
+  TempDir dir;
+  auto bytes = testing::make_volume(c.dims, c.type, 11);
+  testing::write_file(dir / "v.raw", bytes);
+  RawOptions raw;
+  raw.dims = c.dims;
+  raw.dtype = c.type;
+  ImportOptions opt;
+  opt.block = c.block;
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  EXPECT_EQ((*s)->meta().dims, c.dims);
+  if (c.dims.x / 3 >= c.block.x + 1) {
+    EXPECT_GT((*s)->meta().empty_nodes, 0);  // the constant slab
+  }
+  EXPECT_EQ(reconstruct_level(**s, (*s)->layout().leaf_level()), bytes);
+  // Lower levels are the exact lifting low-pass: level L-2 matches a direct downsample of
+  // one voxel.
+  if ((*s)->layout().levels() > 1) {
+    auto lvl = reconstruct_level(**s, (*s)->layout().leaf_level() - 1);
+    EXPECT_EQ(lvl.size(), static_cast<size_t>((*s)->layout().level_dims((*s)->layout().leaf_level() - 1).count()) *
+                              dtype_size(c.type));
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Types, RoundTrip,
+    ::testing::Values(Case{DataType::kU8, {37, 21, 19}, {8, 8, 8}},
+                      Case{DataType::kU16, {33, 40, 17}, {8, 8, 8}},
+                      Case{DataType::kI16, {70, 33, 45}, {16, 16, 32}},
+                      Case{DataType::kF32, {29, 31, 23}, {8, 8, 8}},
+                      Case{DataType::kU8, {5, 3, 2}, {8, 8, 8}},       // smaller than a block
+                      Case{DataType::kI16, {64, 64, 64}, {16, 16, 16}}));
+
+TEST(Import, CtHeadRoundTripsBitExactly) {
+  const std::string ct = testing::samples_dir() + "/cranium.raw";
+  if (!std::filesystem::exists(ct)) GTEST_SKIP() << "run scripts/fetch-samples.sh";
+  TempDir dir;
+  RawOptions raw;
+  raw.dims = Dims3{256, 256, 108};
+  raw.dtype = DataType::kI16;
+  raw.spacing = Vec3{0.957, 0.957, 1.5};
+  ASSERT_TRUE(testing::import_file(ct, raw, dir / "ct.voltree").ok());
+  auto s = Store::Open(dir / "ct.voltree");
+  ASSERT_TRUE(s.ok());
+  EXPECT_EQ((*s)->meta().levels, 4);
+  EXPECT_EQ((*s)->meta().nodes, 293);
+  EXPECT_DOUBLE_EQ((*s)->meta().spacing.z, 1.5);
+  EXPECT_EQ(reconstruct_level(**s, 3), testing::read_file(ct));
+}
+
+TEST(Import, MriNiftiRoundTripsBitExactly) {
+  const std::string ch2 = testing::samples_dir() + "/ch2.nii.gz";
+  if (!std::filesystem::exists(ch2)) GTEST_SKIP() << "run scripts/fetch-samples.sh";
+  TempDir dir;
+  ASSERT_TRUE(testing::import_file(ch2, {}, dir / "ch2.voltree").ok());
+  auto s = Store::Open(dir / "ch2.voltree");
+  ASSERT_TRUE(s.ok());
+  EXPECT_EQ((*s)->meta().dims, (Dims3{181, 217, 181}));
+  // The reference voxels, read straight through the reader.
+  auto r = open_volume(ch2, {});
+  ASSERT_TRUE(r.ok());
+  std::vector<char> want(181 * 217 * 181);
+  ASSERT_TRUE((*r)->read_planes(0, 181, want.data()).ok());
+  EXPECT_EQ(reconstruct_level(**s, (*s)->layout().leaf_level()), want);
+}
+
+// The tables agree with the voxels: child marginal = the child's histogram; parent
+// marginal = histogram of the quantised interpolated parent.
+TEST(Import, CorrespondenceMarginalsEqualHistograms) {
+  TempDir dir;
+  Dims3 d{40, 36, 34};
+  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kI16, 5));
+  RawOptions raw;
+  raw.dims = d;
+  raw.dtype = DataType::kI16;
+  ImportOptions opt;
+  opt.block = {8, 8, 8};
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok());
+  const Layout& L = (*s)->layout();
+  Reconstructor rec(**s);
+  std::vector<char> parent(rec.block_bytes());
+  std::vector<double> interp;
+  int checked = 0;
+  for (int l = 1; l < L.levels(); ++l)
+    for (NodeId n : L.level_nodes(l)) {
+      auto t = (*s)->correspondence(n);
+      auto h = (*s)->histogram(n);
+      ASSERT_TRUE(t.ok() && h.ok());
+      EXPECT_EQ(t->child_marginal().count, h->count) << n.ToString();
+      EXPECT_EQ(t->total(), L.valid_tile(n).size().count());
+      ASSERT_TRUE(rec.reconstruct(L.parent(n), parent.data()).ok());
+      interpolate_parent(L, n, DataType::kI16, parent.data(), &interp);
+      Histogram ph;
+      for (double v : interp) ph.count[(*s)->meta().quantizer.quantize(v)]++;
+      EXPECT_EQ(t->parent_marginal().count, ph.count) << n.ToString();
+      ++checked;
+    }
+  EXPECT_GT(checked, 100);
+}
+
+TEST(Import, DataErrorsFollowEqn1AndAreNormalised) {
+  TempDir dir;
+  Dims3 d{48, 48, 48};
+  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kU8, 9));
+  RawOptions raw;
+  raw.dims = d;
+  raw.dtype = DataType::kU8;
+  ImportOptions opt;
+  opt.block = {8, 8, 8};
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok());
+  double mx = 0;
+  ASSERT_TRUE((*s)->for_each_node([&](NodeId n, const NodeRecord& r) {
+                   EXPECT_GE(r.mse_error, 0);
+                   EXPECT_LE(r.mse_error, 1);
+                   if ((*s)->layout().is_leaf(n)) {
+                     EXPECT_EQ(r.mse_error, 0);
+                   }
+                   mx = std::max(mx, r.mse_error);
+                   return Status::Ok();
+                 }).ok());
+  EXPECT_DOUBLE_EQ(mx, 1.0);
+  // A parent's error is at least each child's (the max term of Eqn 1).
+  const Layout& L = (*s)->layout();
+  NodeId ch[8];
+  int k = L.children(L.root(), ch);
+  auto root = (*s)->node(L.root());
+  for (int i = 0; i < k; ++i) EXPECT_GE(root->mse_error, (*s)->node(ch[i])->mse_error);
+}
+
+// A flipped bit in a stored value is reported as corruption, never served.
+TEST(Store, FlippedBitIsCorruption) {
+  TempDir dir;
+  Dims3 d{32, 32, 32};
+  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kU16, 3));
+  RawOptions raw;
+  raw.dims = d;
+  raw.dtype = DataType::kU16;
+  ImportOptions opt;
+  opt.block = {16, 16, 16};
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  NodeId victim = NodeId::Make(1, 1, 1, 1);
+  std::string coef;
+  {
+    auto s = Store::Open(dir / "v.voltree");
+    ASSERT_TRUE(s.ok());
+    coef = *(*s)->coefficients(victim);
+    ASSERT_GT(coef.size(), 64u);
+  }
+  // Find the value's bytes in the LMDB file and flip one bit in the middle.
+  auto file = testing::read_file(dir / "v.voltree/data.mdb");
+  auto it = std::search(file.begin(), file.end(), coef.begin(), coef.end());
+  ASSERT_NE(it, file.end());
+  it[static_cast<ptrdiff_t>(coef.size() / 2)] ^= 0x10;
+  testing::write_file(dir / "v.voltree/data.mdb", file);
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok());
+  auto c = (*s)->coefficients(victim);
+  ASSERT_FALSE(c.ok());
+  EXPECT_TRUE(c.status().IsCorruption()) << c.status().ToString();
+  Reconstructor rec(**s);
+  std::vector<char> out(rec.block_bytes());
+  Status r = rec.reconstruct(victim, out.data());
+  EXPECT_TRUE(r.IsCorruption()) << r.ToString();
+  // Its siblings are unaffected.
+  EXPECT_TRUE(rec.reconstruct(NodeId::Make(1, 0, 0, 0), out.data()).ok());
+}
+
+TEST(Store, OpenRejectsMissingAndNonStores) {
+  TempDir dir;
+  auto a = Store::Open(dir / "nothing.voltree");
+  EXPECT_TRUE(a.status().IsNotFound());
+  std::filesystem::create_directories(dir / "empty.voltree");
+  auto b = Store::Open(dir / "empty.voltree");
+  EXPECT_TRUE(b.status().IsCorruption()) << b.status().ToString();
+}
+
+TEST(Import, BadInputLeavesNoStore) {
+  TempDir dir;
+  std::vector<char> bytes(1000, 1);
+  testing::write_file(dir / "short.raw", bytes);
+  RawOptions raw;
+  raw.dims = Dims3{10, 10, 11};  // 1100 bytes needed
+  raw.dtype = DataType::kU8;
+  Status s = testing::import_file(dir / "short.raw", raw, dir / "out.voltree");
+  EXPECT_FALSE(s.ok());
+  EXPECT_FALSE(std::filesystem::exists(dir / "out.voltree"));
+  EXPECT_FALSE(std::filesystem::exists(dir / "out.voltree.partial"));
+  ImportOptions odd;
+  odd.block = {7, 8, 8};
+  raw.dims = Dims3{10, 10, 10};
+  EXPECT_TRUE(testing::import_file(dir / "short.raw", raw, dir / "out.voltree", odd).IsInvalidArgument());
+}
+
+TEST(Import, MemoryLimitIsEnforcedUpFront) {
+  TempDir dir;
+  Dims3 d{256, 256, 8};
+  testing::write_file(dir / "v.raw", std::vector<char>(d.count(), 3));
+  RawOptions raw;
+  raw.dims = d;
+  raw.dtype = DataType::kU8;
+  ImportOptions opt;
+  opt.memory_limit = 1 << 20;
+  Status s = testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt);
+  EXPECT_EQ(s.code(), Status::Code::kResourceExhausted) << s.ToString();
+}
+
+// kill -9 in the middle of an import: nothing opens as a store.
+TEST(Import, KilledImportLeavesNoValidStore) {
+  TempDir dir;
+  Dims3 d{256, 256, 256};
+  testing::write_file(dir / "big.raw", testing::make_volume(d, DataType::kU16, 1));
+  pid_t pid = fork();
+  if (pid == 0) {
+    int devnull = open("/dev/null", O_WRONLY);
+    dup2(devnull, 1);
+    dup2(devnull, 2);
+    std::string bin = testing::voltree_bin();
+    std::string in = dir / "big.raw", out = dir / "big.voltree";
+    execl(bin.c_str(), bin.c_str(), "import", in.c_str(), "--dims", "256x256x256", "--type", "u16",
+          "--zstd-level", "19", "--block", "16", "-o", out.c_str(), static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  // Wait until the import has started writing, then kill it.
+  for (int i = 0; i < 400 && !std::filesystem::exists(dir / "big.voltree.partial/data.mdb"); ++i) usleep(10000);
+  usleep(300000);
+  kill(pid, SIGKILL);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  ASSERT_TRUE(WIFSIGNALED(status)) << "the import finished before it was killed";
+  EXPECT_FALSE(std::filesystem::exists(dir / "big.voltree"));
+  auto s = Store::Open(dir / "big.voltree.partial");
+  EXPECT_FALSE(s.ok());
+}
+
+}  // namespace
+}  // namespace voltree

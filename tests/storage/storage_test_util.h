@@ -1,0 +1,93 @@
+// Helpers shared by the storage tests: synthetic volumes on disk, imports into temp dirs.
+#pragma once
+
+#include <cstdint>
+#include <cstdio>
+#include <filesystem>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "storage/import.h"
+#include "storage/store.h"
+#include "storage/voxel.h"
+
+namespace voltree::testing {
+
+// A fresh directory under the system temp dir, removed at destruction.
+class TempDir {
+ public:
+  TempDir() {
+    char tmpl[] = "/tmp/voltree-test-XXXXXX";
+    path_ = mkdtemp(tmpl);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    std::filesystem::remove_all(path_, ec);
+  }
+  std::string operator/(const std::string& name) const { return path_ + "/" + name; }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+// Writes a raw volume of smooth structure plus noise plus a constant region (so there are
+// empty blocks), in `t`, x fastest, little-endian. Returns the bytes written.
+inline std::vector<char> make_volume(Dims3 d, DataType t, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> noise(0, 1);
+  std::vector<char> bytes(static_cast<size_t>(d.count()) * dtype_size(t));
+  dispatch_dtype(t, [&](auto tag) {
+    using T = decltype(tag);
+    T* v = reinterpret_cast<T*>(bytes.data());
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          double s;
+          if (x < d.x / 3) {
+            s = 7;  // a constant slab: empty blocks
+          } else {
+            s = 100 + 60 * std::sin(x * 0.3) * std::cos(y * 0.2) + 40 * std::sin(z * 0.15) + 8 * noise(rng);
+          }
+          T out;
+          if constexpr (std::is_same_v<T, float>) out = static_cast<float>(s * 0.37 - 20);
+          else if constexpr (std::is_same_v<T, int16_t>) out = static_cast<T>(s * 20 - 2000);
+          else if constexpr (std::is_same_v<T, uint16_t>) out = static_cast<T>(s * 200);
+          else out = static_cast<T>(std::clamp(s, 0.0, 255.0));
+          v[(z * d.y + y) * d.x + x] = out;
+        }
+  });
+  return bytes;
+}
+
+inline void write_file(const std::string& path, const std::vector<char>& bytes) {
+  FILE* f = std::fopen(path.c_str(), "wb");
+  std::fwrite(bytes.data(), 1, bytes.size(), f);
+  std::fclose(f);
+}
+
+inline std::vector<char> read_file(const std::string& path) {
+  std::vector<char> b;
+  FILE* f = std::fopen(path.c_str(), "rb");
+  if (!f) return b;
+  std::fseek(f, 0, SEEK_END);
+  b.resize(static_cast<size_t>(std::ftell(f)));
+  std::fseek(f, 0, SEEK_SET);
+  size_t got = std::fread(b.data(), 1, b.size(), f);
+  b.resize(got);
+  std::fclose(f);
+  return b;
+}
+
+inline Status import_file(const std::string& input, const RawOptions& raw, const std::string& out,
+                          ImportOptions opt = {}) {
+  ImportReport rep;
+  opt.threads = 2;
+  return import_volume([&]() { return open_volume(input, raw); }, out, opt, &rep);
+}
+
+inline std::string voltree_bin() { return std::string(VOLTREE_BIN_DIR) + "/tools/voltree"; }
+inline std::string samples_dir() { return std::string(VOLTREE_SOURCE_DIR) + "/data/samples"; }
+
+}  // namespace voltree::testing
