@@ -47,7 +47,7 @@ std::optional<ErrorMetric> parse_error_metric(std::string_view s);
 struct ErrorOptions {
   // C of Eqn 1: the multiresolution error of a leaf, in the metric's raw units. The
   // import uses the same value for the stored mse_error / snrmse_error.
-  double leaf_error = 1e-6;
+  double leaf_error = 0;
   // C1, C2 of Eqn 6: SSIM's (K1 L)², (K2 L)² with K1 = 0.01, K2 = 0.03 and L = 100, the
   // range of CIELUV L*.
   double c1 = 1.0;

@@ -4,8 +4,13 @@
 // storage/errors_reference.h.
 #include <gtest/gtest.h>
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
 #include <functional>
 #include <map>
 #include <random>
@@ -13,6 +18,10 @@
 
 #include "storage/colour.h"
 #include "storage/errors.h"
+#include "storage/errors_reference.h"
+#include "storage/import.h"
+#include "storage/store.h"
+#include "storage/volume_reader.h"
 #include "storage/layout.h"
 #include "storage/quantizer.h"
 #include "storage/transfer_function.h"
@@ -321,6 +330,189 @@ TEST(ErrorModelTest, InconsistentTablesAreCorruption) {
   tables = t.tables();
   tables.pop_back();
   EXPECT_FALSE(ErrorModel::FromTables(t.layout, t.quantizer, tables).ok());
+}
+
+// --- against the voxel-by-voxel reference on real stores --------------------------------
+
+namespace fs = std::filesystem;
+
+const fs::path& scratch() {
+  static const fs::path dir = [] {
+    fs::path d = fs::temp_directory_path() / ("voltree-errors-test-" + std::to_string(::getpid()));
+    fs::create_directories(d);
+    return d;
+  }();
+  return dir;
+}
+struct ScratchCleanup {
+  ~ScratchCleanup() {
+    std::error_code ec;
+    fs::remove_all(scratch(), ec);
+  }
+} cleanup_at_exit;
+
+std::unique_ptr<Store> import_raw(const std::string& raw, Dims3 dims, DataType type, Dims3 block,
+                                  Quantizer::Mode quantize, const std::string& name) {
+  RawOptions ro;
+  ro.dims = dims;
+  ro.dtype = type;
+  ImportOptions opt;
+  opt.block = block;
+  opt.quantize = quantize;
+  opt.threads = 2;
+  opt.overwrite = true;
+  ReaderFactory factory = [&]() -> Result<std::unique_ptr<VolumeReader>> {
+    return open_volume(raw, ro);
+  };
+  const std::string out = (scratch() / name).string();
+  ImportReport rep;
+  const Status st = import_volume(factory, out, opt, &rep);
+  EXPECT_TRUE(st.ok()) << st.ToString();
+  if (!st.ok()) return nullptr;
+  auto store = Store::Open(out);
+  EXPECT_TRUE(store.ok()) << store.status().ToString();
+  return store.ok() ? std::move(store).value() : nullptr;
+}
+
+// Writes a synthetic volume: two materials in separate halves (x < dims.x/2: material A,
+// values a_lo..a_hi; the rest: B, b_lo..b_hi), each with smooth structure and noise, so
+// that some blocks hold only A.
+template <typename T>
+std::string write_two_materials(Dims3 d, double a_lo, double a_hi, double b_lo, double b_hi,
+                                const std::string& name) {
+  std::vector<T> v(static_cast<size_t>(d.count()));
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> noise(0, 1);
+  size_t k = 0;
+  for (int64_t z = 0; z < d.z; ++z)
+    for (int64_t y = 0; y < d.y; ++y)
+      for (int64_t x = 0; x < d.x; ++x, ++k) {
+        const double s = 0.5 + 0.35 * std::sin(0.31 * x + 0.17 * y) * std::cos(0.23 * z) +
+                         0.15 * noise(rng);
+        const bool a = x < d.x / 2;
+        const double lo = a ? a_lo : b_lo, hi = a ? a_hi : b_hi;
+        v[k] = static_cast<T>(std::clamp(lo + (hi - lo) * s, lo, hi));
+      }
+  const std::string path = (scratch() / name).string();
+  std::ofstream(path, std::ios::binary)
+      .write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(T)));
+  return path;
+}
+
+// Every node: table-based == reference to `tol` relative (absolute below 1e-300).
+void expect_matches_reference(const Store& store, const TransferFunction& tf, ErrorMetric metric,
+                              double tol = 1e-9) {
+  auto model = ErrorModel::Load(store);
+  ASSERT_TRUE(model.ok()) << model.status().ToString();
+  const NodeErrors e = model->compute(tf, metric);
+  auto ref = reference_errors(store, tf, metric);
+  ASSERT_TRUE(ref.ok()) << ref.status().ToString();
+  ASSERT_EQ(static_cast<int64_t>(ref->nodes.size()), model->node_count());
+  double worst = 0;
+  int nonzero = 0;
+  for (int64_t i = 0; i < model->node_count(); ++i) {
+    const NodeId id = model->node(i);
+    const ReferenceNode* r = ref->find(id);
+    ASSERT_NE(r, nullptr) << id.ToString();
+    const NodeRecord& rec = model->record(i);
+    worst = std::max({worst, rel(e.pair_error[i], r->pair_error), rel(e.raw_error[i], r->raw_error),
+                      rel(e.error[i], r->error), rel(e.emission[i], r->emission)});
+    if (metric == ErrorMetric::kImage && id.level() > 0)
+      worst = std::max({worst, rel(e.covariance[i], r->covariance),
+                        rel(e.luminance[i], r->luminance), rel(e.contrast[i], r->contrast)});
+    // The reference recomputes the data-space statistics from the voxels: the import's.
+    EXPECT_LE(rel(r->mean, rec.mean), 1e-9) << id.ToString();
+    if (id.level() > 0) {
+      EXPECT_LE(rel(r->mse, rec.mse), 1e-9) << id.ToString();
+      EXPECT_LE(rel(r->snrmse, rec.snrmse), 1e-9) << id.ToString();
+    }
+    if (e.pair_error[i] > 0) ++nonzero;
+    EXPECT_GE(e.error[i], 0.0);
+    EXPECT_LE(e.error[i], 1.0);
+  }
+  EXPECT_LE(worst, tol) << error_metric_name(metric);
+  EXPECT_GT(nonzero, model->node_count() / 4) << "a test that cannot fail";
+  EXPECT_GT(ref->voxels, 0u);
+}
+
+const Store& ct_store() {
+  static std::unique_ptr<Store> s = import_raw(
+      std::string(VOLTREE_SOURCE_DIR) + "/data/samples/cranium.raw", {256, 256, 108},
+      DataType::kI16, {32, 32, 32}, Quantizer::Mode::kUniform, "ct.voltree");
+  return *s;
+}
+
+TEST(ErrorsOnStores, CtImageErrorsEqualTheReference) {
+  expect_matches_reference(ct_store(), *TransferFunction::Preset("ct-skin-bone"), ErrorMetric::kImage);
+  expect_matches_reference(ct_store(), *TransferFunction::Preset("ct-bone"), ErrorMetric::kImage);
+}
+
+TEST(ErrorsOnStores, CtDataSpaceErrorsEqualTheStoredOnes) {
+  expect_matches_reference(ct_store(), *TransferFunction::Preset("ct-bone"), ErrorMetric::kMse);
+  auto model = *ErrorModel::Load(ct_store());
+  const NodeErrors mse = model.compute(*TransferFunction::Preset("ct-bone"), ErrorMetric::kMse);
+  const NodeErrors snr = model.compute(*TransferFunction::Preset("ct-bone"), ErrorMetric::kSnrmse);
+  for (int64_t i = 0; i < model.node_count(); ++i) {
+    EXPECT_LE(rel(mse.error[i], model.record(i).mse_error), 1e-12) << model.node(i).ToString();
+    EXPECT_LE(rel(snr.error[i], model.record(i).snrmse_error), 1e-12) << model.node(i).ToString();
+  }
+}
+
+TEST(ErrorsOnStores, SyntheticOddDimsEqualTheReference) {
+  // u8 (identity quantisation), odd dimensions, a non-cubic block: partial blocks at the
+  // edges on every axis.
+  const Dims3 d{75, 41, 37};
+  const std::string raw = write_two_materials<uint8_t>(d, 10, 90, 140, 250, "syn8.raw");
+  auto store = import_raw(raw, d, DataType::kU8, {8, 8, 4}, Quantizer::Mode::kUniform, "syn8.voltree");
+  ASSERT_NE(store, nullptr);
+  EXPECT_GT(store->layout().levels(), 3);
+  expect_matches_reference(*store, *TransferFunction::Preset("mri"), ErrorMetric::kImage);
+  expect_matches_reference(*store, *TransferFunction::Preset("mri"), ErrorMetric::kSnrmse);
+}
+
+TEST(ErrorsOnStores, SyntheticHistogramQuantisedEqualsTheReference) {
+  const Dims3 d{40, 33, 29};
+  const std::string raw = write_two_materials<uint16_t>(d, 100, 9000, 20000, 60000, "syn16.raw");
+  auto store = import_raw(raw, d, DataType::kU16, {8, 8, 8}, Quantizer::Mode::kHistogram, "syn16.voltree");
+  ASSERT_NE(store, nullptr);
+  ASSERT_EQ(store->meta().quantizer.mode(), Quantizer::Mode::kHistogram);
+  auto tf = *TransferFunction::ParseParaView(
+      R"({"RGBPoints":[0,0.2,0.3,0.9, 30000,0.9,0.8,0.2, 65535,1,0.2,0.1],
+          "Points":[0,0.05,0.5,0, 10000,0.3,0.5,0, 65535,0.9,0.5,0]})", "u16");
+  expect_matches_reference(*store, tf, ErrorMetric::kImage);
+}
+
+TEST(ErrorsOnStores, HidingAMaterialZeroesBlocksHoldingOnlyIt) {
+  const Dims3 d{64, 48, 40};
+  const std::string raw = write_two_materials<uint8_t>(d, 10, 90, 140, 250, "hide.raw");
+  auto store = import_raw(raw, d, DataType::kU8, {8, 8, 8}, Quantizer::Mode::kUniform, "hide.voltree");
+  ASSERT_NE(store, nullptr);
+  auto model = *ErrorModel::Load(*store);
+  // Material A (10..90) invisible; B coloured.
+  auto hide_a = *TransferFunction::ParseParaView(
+      R"({"RGBPoints":[0,1,0.5,0, 255,0.2,0.4,1],"Points":[0,0,0.5,0, 110,0,0.5,0, 130,0.6,0.5,0, 255,0.9,0.5,0]})",
+      "hide-a");
+  auto show_all = *TransferFunction::ParseParaView(
+      R"({"RGBPoints":[0,1,0.5,0, 255,0.2,0.4,1],"Points":[0,0.3,0.5,0, 255,0.9,0.5,0]})", "show");
+  const NodeErrors hidden = model.compute(hide_a, ErrorMetric::kImage);
+  const NodeErrors shown = model.compute(show_all, ErrorMetric::kImage);
+  int only_a = 0, others = 0;
+  double other_max = 0;
+  for (int64_t i = 1; i < model.node_count(); ++i) {
+    const NodeRecord& r = model.record(i);
+    if (r.max <= 90) {
+      ++only_a;
+      EXPECT_LT(hidden.error[i], 1e-9) << model.node(i).ToString();
+      EXPECT_EQ(hidden.pair_error[i], 0.0) << model.node(i).ToString();
+      EXPECT_GT(shown.pair_error[i], 0.0) << model.node(i).ToString();
+    } else {
+      ++others;
+      other_max = std::max(other_max, hidden.error[i]);
+    }
+  }
+  EXPECT_GT(only_a, 20);
+  EXPECT_GT(others, 20);
+  EXPECT_GT(other_max, 0.1);
 }
 
 }  // namespace
