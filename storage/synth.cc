@@ -537,7 +537,7 @@ Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::s
   ASSIGN_OR_RETURN(auto vol, SynthVolume::Create(options));
   const std::string partial = raw_path + ".partial";
   int fd = ::open(partial.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return Status::IoError(partial + ": cannot create: " + std::strerror(errno));
+  if (fd < 0) return Status::IoError(raw_path + ": cannot create: " + std::strerror(errno));
 
   int threads = write.threads > 0 ? write.threads : static_cast<int>(std::thread::hardware_concurrency());
   threads = static_cast<int>(std::clamp<int64_t>(threads, 1, d.z));
