@@ -1,0 +1,156 @@
+#include "client/daemon_block_source.h"
+
+#include <algorithm>
+
+namespace voltree::client {
+
+namespace {
+
+class DaemonLease final : public Lease {
+ public:
+  DaemonLease(std::shared_ptr<Client> client, const DatasetInfo& info,
+              const wire::NodeGeometry& geometry, std::vector<NodeId> cut, uint32_t lease)
+      : client_(std::move(client)),
+        info_(info),
+        geometry_(geometry),
+        cut_(std::move(cut)),
+        lease_(lease) {}
+  ~DaemonLease() override { client_->release(lease_); }
+
+  const std::vector<BlockView>& ready() const override { return views_; }
+  size_t pending() const override { return pending_; }
+
+  Status add(uint32_t index, uint32_t slot) {
+    const SegmentView& seg = client_->segment();
+    const wire::SlotInfo& si = seg.slot_info(slot);
+    const NodeId id = cut_[index];
+    // The daemon writes SlotInfo before naming a slot; a mismatch is a daemon bug, and
+    // serving it would be serving the wrong block.
+    if (si.node != id.raw() || si.dataset != info_.id || si.bytes != info_.block_bytes) {
+      return Status::Internal("slot " + std::to_string(slot) + " does not hold " +
+                              id.ToString());
+    }
+    BlockView v;
+    v.id = id;
+    v.voxels = seg.slot(slot);
+    v.dtype = info_.dtype;
+    v.dims = Dims3{info_.block.x + 2, info_.block.y + 2, info_.block.z + 2};
+    v.level = id.level();
+    v.world_box = geometry_.world_box(id.raw());
+    views_.push_back(v);
+    return Status::Ok();
+  }
+
+  Status start(const Client::Acquired& a) {
+    pending_ = a.pending;
+    views_.reserve(cut_.size());
+    for (const auto& r : a.ready) RETURN_IF_ERROR(add(r.index, r.slot));
+    return Status::Ok();
+  }
+
+  Result<size_t> poll() override { return take(std::chrono::milliseconds(0)); }
+
+  Status wait_all(std::chrono::milliseconds timeout) override {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (pending_ > 0) {
+      auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+          deadline - std::chrono::steady_clock::now());
+      if (left.count() <= 0) {
+        return Status::Unavailable(std::to_string(pending_) + " blocks not ready in time");
+      }
+      auto r = take(left);
+      if (!r.ok()) return r.status();
+    }
+    return first_error_;
+  }
+
+ private:
+  Result<size_t> take(std::chrono::milliseconds timeout) {
+    scratch_.clear();
+    RETURN_IF_ERROR(client_->take_ready(lease_, &scratch_, timeout));
+    size_t added = 0;
+    for (const auto& e : scratch_) {
+      if (pending_ == 0 || e.index >= cut_.size()) {
+        return Status::Internal("voltreed announced more blocks than were pending");
+      }
+      --pending_;
+      if (e.status != 0) {
+        if (first_error_.ok()) {
+          first_error_ = Status::Corruption(cut_[e.index].ToString() +
+                                            " could not be rebuilt (status " +
+                                            std::to_string(e.status) + "; see voltreed's log)");
+        }
+        continue;
+      }
+      RETURN_IF_ERROR(add(e.index, e.slot));
+      ++added;
+    }
+    return added;
+  }
+
+  std::shared_ptr<Client> client_;
+  const DatasetInfo info_;
+  const wire::NodeGeometry geometry_;
+  const std::vector<NodeId> cut_;
+  const uint32_t lease_;
+  size_t pending_ = 0;
+  std::vector<BlockView> views_;
+  std::vector<wire::ReadyEntry> scratch_;
+  Status first_error_;
+};
+
+}  // namespace
+
+DaemonBlockSource::DaemonBlockSource(std::shared_ptr<Client> client, DatasetInfo info)
+    : client_(std::move(client)), info_(std::move(info)), layout_(info_.dims, info_.block) {
+  geometry_ = wire::NodeGeometry(layout_);
+}
+
+Result<std::unique_ptr<DaemonBlockSource>> DaemonBlockSource::Open(
+    std::shared_ptr<Client> client, const std::string& store_path) {
+  ASSIGN_OR_RETURN(DatasetInfo info, client->open(store_path));
+  if (Layout(info.dims, info.block).levels() != info.levels) {
+    return Status::Corruption("voltreed's geometry for " + store_path + " is inconsistent");
+  }
+  return std::unique_ptr<DaemonBlockSource>(new DaemonBlockSource(std::move(client), info));
+}
+
+Result<std::unique_ptr<Lease>> DaemonBlockSource::acquire(const std::vector<NodeId>& cut) {
+  std::vector<wire::CutEntry> entries(cut.size());
+  const float n = static_cast<float>(std::max<size_t>(cut.size(), 1));
+  for (size_t i = 0; i < cut.size(); ++i) {
+    if (!geometry_.exists(cut[i].raw())) {
+      return Status::InvalidArgument(cut[i].ToString() + " is not a node of " + info_.path);
+    }
+    entries[i] = wire::CutEntry{cut[i].raw(), 1.0f - static_cast<float>(i) / n};
+  }
+  ASSIGN_OR_RETURN(Client::Acquired a, client_->acquire(info_.id, entries.data(),
+                                                        static_cast<uint32_t>(entries.size())));
+  auto lease = std::make_unique<DaemonLease>(client_, info_, geometry_, cut, a.lease);
+  RETURN_IF_ERROR(lease->start(a));
+  return std::unique_ptr<Lease>(std::move(lease));
+}
+
+Status DaemonBlockSource::publish_visibility(
+    const std::vector<std::pair<NodeId, float>>& visibility) {
+  std::vector<wire::VisibilityEntry> e;
+  e.reserve(visibility.size());
+  for (const auto& [n, v] : visibility) {
+    if (!geometry_.exists(n.raw())) {
+      return Status::InvalidArgument(n.ToString() + " is not a node of " + info_.path);
+    }
+    if (!(v >= 0) || !std::isfinite(v)) {
+      return Status::InvalidArgument("visibility must be finite and >= 0");
+    }
+    e.push_back(wire::VisibilityEntry{n.raw(), v});
+  }
+  // Keep the most visible entries if there are more than one message holds.
+  if (e.size() > wire::kMaxCutBlocks) {
+    std::partial_sort(e.begin(), e.begin() + wire::kMaxCutBlocks, e.end(),
+                      [](const auto& a, const auto& b) { return a.value > b.value; });
+    e.resize(wire::kMaxCutBlocks);
+  }
+  return client_->publish_visibility(info_.id, e.data(), static_cast<uint32_t>(e.size()));
+}
+
+}  // namespace voltree::client

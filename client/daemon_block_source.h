@@ -1,0 +1,47 @@
+// DaemonBlockSource: the BlockSource (storage/block_source.h) served by voltreed — blocks
+// are zero-copy, read-only views into the daemon's shared segment.
+//
+// acquire() sends the cut with priorities falling from 1 (first block) towards 0, so the
+// daemon rebuilds the missing blocks in the caller's order, and returns at once with the
+// resident blocks ready; poll() / wait_all() take in the rest as the daemon announces
+// them. Destroying the Lease releases its pins.
+//
+// Lifetime: a BlockView points into the segment and is valid until its Lease is destroyed.
+// Leases share ownership of the connection, so they may outlive the source.
+// Thread-safety: acquire and publish_visibility from any thread (the connection
+// serialises them); one Lease is used by one thread at a time.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include "client/client.h"
+#include "storage/block_source.h"
+
+namespace voltree::client {
+
+class DaemonBlockSource final : public BlockSource {
+ public:
+  // Opens `store_path` on the daemon behind `client`. Errors: NotFound (not served) and
+  // those of Client::open.
+  static Result<std::unique_ptr<DaemonBlockSource>> Open(std::shared_ptr<Client> client,
+                                                         const std::string& store_path);
+
+  // Errors: InvalidArgument for an id not in the store (checked here; the daemon would
+  // close the connection), ResourceExhausted for a cut over the cache's bound.
+  Result<std::unique_ptr<Lease>> acquire(const std::vector<NodeId>& cut) override;
+  Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) override;
+  const char* kind() const override { return "daemon"; }
+
+  const DatasetInfo& dataset() const { return info_; }
+  Client& client() { return *client_; }
+
+ private:
+  DaemonBlockSource(std::shared_ptr<Client> client, DatasetInfo info);
+  std::shared_ptr<Client> client_;
+  DatasetInfo info_;
+  Layout layout_;
+  wire::NodeGeometry geometry_;
+};
+
+}  // namespace voltree::client

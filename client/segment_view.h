@@ -1,0 +1,48 @@
+// SegmentView: a client's read-only attachment to the daemon's segment (layout in
+// protocol.h). It maps the shared-memory object PROT_READ, checks the header's magic,
+// layout version and sizes, and turns slot numbers into pointers. A client can read the
+// segment but never write it.
+//
+// Lifetime: pointers are valid while the view lives. A slot's bytes are stable only while
+// a lease of this client pins it (the daemon reuses unpinned slots).
+// Thread-safety: immutable after Attach; any thread.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "client/protocol.h"
+#include "storage/status.h"
+
+namespace voltree::client {
+
+class SegmentView {
+ public:
+  // Errors: NotFound (no such segment), Corruption (bad magic/version/sizes), IoError.
+  static Result<std::unique_ptr<SegmentView>> Attach(const std::string& name,
+                                                     uint64_t expected_bytes);
+  ~SegmentView();
+  SegmentView(const SegmentView&) = delete;
+  SegmentView& operator=(const SegmentView&) = delete;
+
+  const wire::SegmentHeader& header() const { return header_; }
+  uint32_t slot_count() const { return header_.slot_count; }
+  uint64_t slot_stride() const { return header_.slot_stride; }
+  // REQUIRES: i < slot_count().
+  const uint8_t* slot(uint32_t i) const {
+    return base_ + header_.slots_offset + uint64_t{i} * header_.slot_stride;
+  }
+  const wire::SlotInfo& slot_info(uint32_t i) const {
+    return reinterpret_cast<const wire::SlotInfo*>(base_ + header_.slot_info_offset)[i];
+  }
+
+ private:
+  SegmentView() = default;
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+  const uint8_t* base_ = nullptr;
+  wire::SegmentHeader header_{};
+};
+
+}  // namespace voltree::client

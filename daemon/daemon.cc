@@ -1,0 +1,177 @@
+#include "daemon/daemon.h"
+
+#include <grp.h>
+#include <unistd.h>
+
+#include <cctype>
+#include <cmath>
+#include <cstdlib>
+#include <thread>
+
+#include <spdlog/spdlog.h>
+
+#include "client/protocol.h"
+#include "daemon/cache.h"
+#include "daemon/catalogue.h"
+#include "daemon/disk_tier.h"
+#include "daemon/segment.h"
+#include "daemon/server.h"
+#include "daemon/workers.h"
+
+namespace voltree::daemon {
+
+uint64_t default_mem_bytes() {
+  long pages = ::sysconf(_SC_PHYS_PAGES), page = ::sysconf(_SC_PAGE_SIZE);
+  uint64_t phys = pages > 0 && page > 0 ? uint64_t(pages) * uint64_t(page) : (8ull << 30);
+  return std::clamp<uint64_t>(phys / 8, 64ull << 20, 16ull << 30);
+}
+
+std::string default_spill_dir() {
+  if (const char* x = std::getenv("XDG_CACHE_HOME"); x && *x) {
+    return std::string(x) + "/voltree/spill";
+  }
+  const char* home = std::getenv("HOME");
+  return std::string(home && *home ? home : "/tmp") + "/.cache/voltree/spill";
+}
+
+bool parse_size(const std::string& s, uint64_t* out) {
+  if (s.empty()) return false;
+  char* end = nullptr;
+  double v = std::strtod(s.c_str(), &end);
+  if (end == s.c_str() || !std::isfinite(v) || v < 0) return false;
+  std::string unit(end);
+  for (auto& ch : unit) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  double mul = 1;
+  if (unit.empty() || unit == "b") {
+    mul = 1;
+  } else if (unit == "k" || unit == "kb" || unit == "kib") {
+    mul = 1024.0;
+  } else if (unit == "m" || unit == "mb" || unit == "mib") {
+    mul = 1024.0 * 1024;
+  } else if (unit == "g" || unit == "gb" || unit == "gib") {
+    mul = 1024.0 * 1024 * 1024;
+  } else if (unit == "t" || unit == "tb" || unit == "tib") {
+    mul = 1024.0 * 1024 * 1024 * 1024;
+  } else {
+    return false;
+  }
+  double b = v * mul;
+  if (b > 1.8e19) return false;
+  *out = static_cast<uint64_t>(b);
+  return true;
+}
+
+struct Daemon::Parts {
+  Catalogue catalogue;
+  std::unique_ptr<Segment> segment;
+  std::unique_ptr<DiskTier> disk;
+  std::unique_ptr<WorkerPool> workers;
+  std::unique_ptr<Server> server;
+};
+
+Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
+  if (o.stores.empty()) return Status::InvalidArgument("no store to serve");
+  std::unique_ptr<Daemon> d(new Daemon());
+  d->parts_ = std::make_unique<Parts>();
+  Parts& p = *d->parts_;
+
+  for (const std::string& s : o.stores) {
+    RETURN_IF_ERROR(p.catalogue.add(s).WithContext("opening " + s));
+    const Dataset* ds = p.catalogue.get(static_cast<uint32_t>(p.catalogue.size() - 1));
+    spdlog::info("serving {} (dataset {}: {} {} blocks of {}, {} levels, {} bytes a block)",
+                 ds->path, ds->id, ds->store->meta().dims.ToString(),
+                 dtype_name(ds->store->meta().dtype), ds->store->meta().block.ToString(),
+                 ds->store->layout().levels(), ds->block_bytes);
+  }
+
+  gid_t gid = static_cast<gid_t>(-1);
+  if (!o.group.empty()) {
+    group g{}, *res = nullptr;
+    std::vector<char> buf(16384);
+    if (::getgrnam_r(o.group.c_str(), &g, buf.data(), buf.size(), &res) != 0 || !res) {
+      return Status::InvalidArgument("no such group: " + o.group);
+    }
+    gid = g.gr_gid;
+  }
+
+  if (int n = remove_stale_segments(::geteuid()); n > 0) {
+    spdlog::info("removed {} segment(s) left by daemons that died", n);
+  }
+  const uint64_t slot_bytes = p.catalogue.max_block_bytes();
+  const uint64_t mem = o.mem_bytes ? o.mem_bytes : default_mem_bytes();
+  const uint32_t slots = Segment::slots_for(mem, slot_bytes);
+  if (slots < 16) {
+    return Status::InvalidArgument("--mem " + std::to_string(mem) + " holds " +
+                                   std::to_string(slots) + " blocks of " +
+                                   std::to_string(slot_bytes) + " bytes; at least 16 needed");
+  }
+  Segment::Options so;
+  so.slot_count = slots;
+  so.slot_bytes = slot_bytes;
+  so.group_readable = !o.group.empty();
+  so.group = gid;
+  so.prefault = o.prefault;
+  ASSIGN_OR_RETURN(p.segment,
+                   Segment::Create(client::wire::segment_name(::geteuid(), ::getpid()), so));
+  spdlog::info("segment {}: {} slots of {} bytes, {:.1f} MiB, pre-faulted in {:.2f} s",
+               p.segment->name(), slots, p.segment->slot_stride(),
+               p.segment->bytes() / 1048576.0, p.segment->prefault_seconds());
+
+  if (o.disk_bytes > 0) {
+    DiskTier::Options dopt;
+    dopt.dir = o.spill_dir.empty() ? default_spill_dir() : o.spill_dir;
+    dopt.capacity_bytes = o.disk_bytes;
+    dopt.payload_capacity = slot_bytes;
+    dopt.lfu.log_factor = o.lfu_log_factor;
+    auto disk = DiskTier::Open(dopt);
+    if (!disk.ok()) {
+      spdlog::error("disk tier {}: {}; running without one", dopt.dir, disk.status().ToString());
+    } else {
+      p.disk = std::move(disk).value();
+      const auto& r = p.disk->scan_report();
+      spdlog::info("disk tier {}: {} slots, {} blocks kept from before{}{}", dopt.dir,
+                   p.disk->slot_count(), r.valid,
+                   r.bad_headers ? fmt::format(", {} bad headers dropped", r.bad_headers) : "",
+                   r.reformatted ? " (new file)" : "");
+    }
+  }
+
+  int workers = o.workers > 0 ? o.workers
+                              : std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  p.workers = std::make_unique<WorkerPool>(workers, p.disk.get());
+
+  ServerOptions sopt;
+  sopt.socket_path = o.socket_path.empty() ? client::wire::default_socket_path() : o.socket_path;
+  sopt.group_access = !o.group.empty();
+  sopt.group = gid;
+  sopt.prefetch = o.prefetch;
+  Cache::Options copt;
+  copt.lfu.log_factor = std::clamp<uint32_t>(o.lfu_log_factor, 1, kLfuMaxLogFactor);
+  copt.decay_seconds = std::max<uint32_t>(o.decay_seconds, 1);
+  copt.max_inflight = static_cast<uint32_t>(workers) + 2;
+  p.server = std::make_unique<Server>(sopt, p.catalogue, *p.segment, p.disk.get(), *p.workers,
+                                      copt);
+  RETURN_IF_ERROR(p.server->listen());
+  spdlog::info("listening on {} with {} workers", sopt.socket_path, workers);
+  return d;
+}
+
+Daemon::~Daemon() {
+  if (!parts_) return;
+  Parts& p = *parts_;
+  p.server.reset();  // closes connections, removes the socket
+  if (p.workers) p.workers->stop();
+  if (p.disk) {
+    Status s = p.disk->flush();
+    if (!s.ok()) spdlog::warn("disk tier flush: {}", s.ToString());
+  }
+  p.workers.reset();
+  p.disk.reset();
+  p.segment.reset();  // unlinks the segment
+}
+
+Status Daemon::run(int stop_fd) { return parts_->server->run(stop_fd); }
+
+void Daemon::stop() { parts_->server->request_stop(); }
+
+}  // namespace voltree::daemon

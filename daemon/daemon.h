@@ -1,0 +1,54 @@
+// Daemon: voltreed assembled from its parts — catalogue, segment, disk tier, workers,
+// server — in the order they depend on each other, and torn down in reverse on a clean
+// shutdown (socket removed, disk tier flushed, segment unlinked). main.cc parses the
+// command line into DaemonOptions; tests and benchmarks run the real binary.
+#pragma once
+
+#include <sys/types.h>
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "storage/status.h"
+
+namespace voltree::daemon {
+
+struct DaemonOptions {
+  std::vector<std::string> stores;
+  std::string socket_path;       // default: client::wire::default_socket_path()
+  uint64_t mem_bytes = 0;        // the segment; 0: default_mem_bytes()
+  uint64_t disk_bytes = 0;       // the disk tier; 0: none
+  std::string spill_dir;         // where the disk tier lives (when disk_bytes > 0)
+  int workers = 0;               // 0: one per core
+  std::string group;             // grant this group access (segment 0640, socket 0660)
+  uint32_t lfu_log_factor = 10;  // lfu.h
+  uint32_t decay_seconds = 60;   // lfu.h: one counter step off per idle period
+  bool prefault = true;
+  bool prefetch = true;
+};
+
+// An eighth of physical memory, at least 64 MiB and at most 16 GiB.
+uint64_t default_mem_bytes();
+// "$XDG_CACHE_HOME/voltree/spill" or "$HOME/.cache/voltree/spill".
+std::string default_spill_dir();
+// Parses "123", "64K", "512M", "2G", "1.5GiB", "1T" (binary units). False if malformed.
+bool parse_size(const std::string& s, uint64_t* out);
+
+class Daemon {
+ public:
+  static Result<std::unique_ptr<Daemon>> Start(const DaemonOptions& options);
+  ~Daemon();
+
+  // Serves until stop_fd is readable (a signalfd) or stop() is called.
+  Status run(int stop_fd);
+  void stop();
+
+ private:
+  Daemon() = default;
+  struct Parts;
+  std::unique_ptr<Parts> parts_;
+};
+
+}  // namespace voltree::daemon

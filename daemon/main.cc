@@ -1,0 +1,117 @@
+// voltreed: the block cache daemon. See daemon/README.md.
+#include <signal.h>
+#include <sys/signalfd.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+
+#include <spdlog/sinks/basic_file_sink.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+
+#include "client/protocol.h"
+#include "daemon/daemon.h"
+
+namespace {
+
+int fail(const std::string& what) {
+  std::fprintf(stderr, "voltreed: %s\n", what.c_str());
+  return 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  using voltree::daemon::DaemonOptions;
+  DaemonOptions o;
+  std::string mem, disk, log_level = "info", log_file;
+  bool no_prefault = false, no_prefetch = false;
+
+  CLI::App app{
+      "voltreed: owns the shared-memory cache of reconstructed blocks that voltree viewers "
+      "read; spills to a disk tier, evicts the least frequently visited blocks, rebuilds "
+      "missing ones with a worker pool."};
+  app.add_option("stores", o.stores, "stores to serve (voltree import ... -o STORE)")
+      ->required()
+      ->check(CLI::ExistingPath);
+  app.add_option("--socket", o.socket_path,
+                 "Unix socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock, else "
+                 "/tmp/voltree-$UID/voltreed.sock)");
+  app.add_option("--mem", mem, "RAM tier size, e.g. 512M, 4G (default: 1/8 of RAM)");
+  app.add_option("--disk", disk, "disk tier size (default: 4x --mem; 0 turns it off)");
+  app.add_option("--spill-dir", o.spill_dir,
+                 "disk tier directory (default $XDG_CACHE_HOME/voltree/spill)");
+  app.add_option("--workers", o.workers, "reconstruction threads (default: one per core)")
+      ->check(CLI::Range(0, 256));
+  app.add_option("--group", o.group,
+                 "let this group's members connect (segment 0640, socket 0660)");
+  app.add_option("--lfu-log-factor", o.lfu_log_factor,
+                 "visits per LFU counter step grow by this factor (default 10)")
+      ->check(CLI::Range(1, 256));
+  app.add_option("--decay-seconds", o.decay_seconds,
+                 "an unvisited block loses one LFU step per this many seconds (default 60)")
+      ->check(CLI::Range(1, 86400 * 365));
+  app.add_flag("--no-prefault", no_prefault, "do not pre-fault the segment");
+  app.add_flag("--no-prefetch", no_prefetch, "do not prefetch from the visibility board");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
+  app.add_option("--log", log_file, "log to this file as well as stderr");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  o.prefault = !no_prefault;
+  o.prefetch = !no_prefetch;
+  if (!mem.empty() && !voltree::daemon::parse_size(mem, &o.mem_bytes)) {
+    std::fprintf(stderr, "voltreed: --mem: cannot parse '%s'\n", mem.c_str());
+    return 2;
+  }
+  if (o.mem_bytes == 0) o.mem_bytes = voltree::daemon::default_mem_bytes();
+  if (disk.empty()) {
+    o.disk_bytes = 4 * o.mem_bytes;
+  } else if (!voltree::daemon::parse_size(disk, &o.disk_bytes)) {
+    std::fprintf(stderr, "voltreed: --disk: cannot parse '%s'\n", disk.c_str());
+    return 2;
+  }
+
+  std::vector<spdlog::sink_ptr> sinks;
+  sinks.push_back(std::make_shared<spdlog::sinks::stderr_color_sink_mt>());
+  if (!log_file.empty()) {
+    try {
+      sinks.push_back(std::make_shared<spdlog::sinks::basic_file_sink_mt>(log_file));
+    } catch (const spdlog::spdlog_ex& e) {
+      return fail(std::string("--log: ") + e.what());
+    }
+  }
+  auto logger = std::make_shared<spdlog::logger>("voltreed", sinks.begin(), sinks.end());
+  logger->set_level(spdlog::level::from_str(log_level));
+  logger->set_pattern("%Y-%m-%d %H:%M:%S.%e voltreed[%P] %l: %v");
+  spdlog::set_default_logger(logger);
+
+  // Signals go to a signalfd the request loop watches; block them before any thread starts.
+  sigset_t mask;
+  sigemptyset(&mask);
+  sigaddset(&mask, SIGTERM);
+  sigaddset(&mask, SIGINT);
+  sigaddset(&mask, SIGHUP);
+  pthread_sigmask(SIG_BLOCK, &mask, nullptr);
+  signal(SIGPIPE, SIG_IGN);
+  int sfd = signalfd(-1, &mask, SFD_CLOEXEC | SFD_NONBLOCK);
+  if (sfd < 0) return fail("signalfd failed");
+
+  auto d = voltree::daemon::Daemon::Start(o);
+  if (!d.ok()) {
+    spdlog::error("{}", d.status().ToString());
+    return 1;
+  }
+  voltree::Status s = d.value()->run(sfd);
+  d.value().reset();  // clean shutdown: socket removed, disk tier flushed, segment unlinked
+  spdlog::info("stopped");
+  ::close(sfd);
+  if (!s.ok()) {
+    spdlog::error("{}", s.ToString());
+    return 1;
+  }
+  return 0;
+}

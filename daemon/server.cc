@@ -1,0 +1,692 @@
+#include "daemon/server.h"
+
+#include <grp.h>
+#include <pwd.h>
+#include <sys/epoll.h>
+#include <sys/eventfd.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+
+#include <spdlog/spdlog.h>
+
+namespace voltree::daemon {
+
+namespace wire = client::wire;
+
+namespace {
+// epoll tags below the first connection id.
+constexpr uint64_t kTagListen = 1, kTagWorkers = 2, kTagStop = 3, kTagWake = 4;
+constexpr size_t kReadChunk = 64 * 1024;
+constexpr int kReadsPerEvent = 4;  // then let other connections have a turn
+
+int64_t unix_seconds() {
+  return std::chrono::duration_cast<std::chrono::seconds>(
+             std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+Status make_dirs(const std::filesystem::path& dir) {
+  if (dir.empty() || std::filesystem::exists(dir)) return Status::Ok();
+  RETURN_IF_ERROR(make_dirs(dir.parent_path()));
+  if (::mkdir(dir.c_str(), 0700) != 0 && errno != EEXIST) {
+    return Status::IoError("mkdir " + dir.string() + ": " + std::strerror(errno));
+  }
+  return Status::Ok();
+}
+}  // namespace
+
+Server::Server(ServerOptions options, const Catalogue& catalogue, Segment& segment,
+               DiskTier* disk, WorkerPool& workers, Cache::Options cache_options)
+    : opt_(std::move(options)),
+      catalogue_(catalogue),
+      segment_(segment),
+      disk_(disk),
+      workers_(workers),
+      cache_(segment, catalogue, disk, workers, *this, std::move(cache_options)) {
+  started_ = unix_seconds();
+  wake_fd_ = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+  scratch_.resize(kReadChunk);
+}
+
+Server::~Server() {
+  std::vector<uint64_t> ids;
+  for (auto& [id, c] : conns_) ids.push_back(id);
+  for (uint64_t id : ids) close_connection(id);
+  if (listen_fd_ >= 0) {
+    ::close(listen_fd_);
+    struct stat st;
+    if (::stat(opt_.socket_path.c_str(), &st) == 0 && st.st_ino == socket_inode_) {
+      ::unlink(opt_.socket_path.c_str());
+    }
+  }
+  if (epoll_fd_ >= 0) ::close(epoll_fd_);
+  if (wake_fd_ >= 0) ::close(wake_fd_);
+}
+
+// ---- socket --------------------------------------------------------------------------
+
+Status Server::listen() {
+  const std::string& path = opt_.socket_path;
+  sockaddr_un addr{};
+  addr.sun_family = AF_UNIX;
+  if (path.empty() || path.size() >= sizeof(addr.sun_path)) {
+    return Status::InvalidArgument("socket path '" + path + "' is empty or too long");
+  }
+  std::memcpy(addr.sun_path, path.c_str(), path.size() + 1);
+  RETURN_IF_ERROR(make_dirs(std::filesystem::path(path).parent_path()));
+
+  struct stat st;
+  if (::lstat(path.c_str(), &st) == 0) {
+    if (!S_ISSOCK(st.st_mode)) return Status::IoError(path + " exists and is not a socket");
+    int probe = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    bool live = probe >= 0 &&
+                ::connect(probe, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) == 0;
+    if (probe >= 0) ::close(probe);
+    if (live) return Status::Unavailable("another voltreed is serving " + path);
+    ::unlink(path.c_str());  // stale: its daemon died
+  }
+  listen_fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
+  if (listen_fd_ < 0) return Status::IoError(std::string("socket: ") + std::strerror(errno));
+  if (::bind(listen_fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0) {
+    return Status::IoError("bind " + path + ": " + std::strerror(errno));
+  }
+  ::chmod(path.c_str(), opt_.group_access ? 0660 : 0600);
+  if (opt_.group_access && opt_.group != static_cast<gid_t>(-1) &&
+      ::chown(path.c_str(), static_cast<uid_t>(-1), opt_.group) != 0) {
+    return Status::IoError("chown " + path + " to the group: " + std::strerror(errno));
+  }
+  if (::stat(path.c_str(), &st) == 0) socket_inode_ = st.st_ino;
+  if (::listen(listen_fd_, 128) != 0) {
+    return Status::IoError("listen " + path + ": " + std::strerror(errno));
+  }
+  return Status::Ok();
+}
+
+bool Server::peer_allowed(uid_t uid, gid_t gid) const {
+  if (uid == ::geteuid()) return true;
+  if (!opt_.group_access || opt_.group == static_cast<gid_t>(-1)) return false;
+  if (gid == opt_.group) return true;
+  // Supplementary groups of the peer's user.
+  passwd pw{}, *res = nullptr;
+  std::vector<char> buf(16384);
+  if (::getpwuid_r(uid, &pw, buf.data(), buf.size(), &res) != 0 || !res) return false;
+  int n = 64;
+  std::vector<gid_t> groups(static_cast<size_t>(n));
+  if (::getgrouplist(pw.pw_name, pw.pw_gid, groups.data(), &n) < 0) {
+    groups.resize(static_cast<size_t>(n));
+    if (::getgrouplist(pw.pw_name, pw.pw_gid, groups.data(), &n) < 0) return false;
+  }
+  for (int i = 0; i < n; ++i) {
+    if (groups[static_cast<size_t>(i)] == opt_.group) return true;
+  }
+  return false;
+}
+
+void Server::accept_all() {
+  for (;;) {
+    int fd = ::accept4(listen_fd_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
+    if (fd < 0) {
+      if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR) {
+        spdlog::warn("accept: {}", std::strerror(errno));
+      }
+      return;
+    }
+    ucred cred{};
+    socklen_t len = sizeof(cred);
+    if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0 ||
+        !peer_allowed(cred.uid, cred.gid)) {
+      ++refused_;
+      spdlog::warn("refused a connection from pid {} uid {} (only uid {}{} may connect)",
+                   cred.pid, cred.uid, ::geteuid(), opt_.group_access ? " and its group" : "");
+      std::vector<uint8_t> msg;
+      wire::Writer w(&msg);
+      wire::encode_error(w, 0, static_cast<uint32_t>(Status::Code::kUnavailable),
+                         "permission denied: voltreed serves only its own user");
+      ssize_t s = ::send(fd, msg.data(), msg.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+      (void)s;
+      ::close(fd);
+      continue;
+    }
+    if (conns_.size() >= wire::kMaxConnections) {
+      ++refused_;
+      spdlog::warn("refused a connection from pid {}: {} connections open", cred.pid,
+                   conns_.size());
+      ::close(fd);
+      continue;
+    }
+    auto c = std::make_unique<Connection>();
+    c->id = next_conn_++;
+    c->fd = fd;
+    c->pid = cred.pid;
+    c->uid = cred.uid;
+    epoll_event ev{};
+    ev.events = EPOLLIN | EPOLLRDHUP;
+    ev.data.u64 = c->id;
+    if (::epoll_ctl(epoll_fd_, EPOLL_CTL_ADD, fd, &ev) != 0) {
+      ::close(fd);
+      continue;
+    }
+    spdlog::debug("connection {} from pid {}", c->id, c->pid);
+    conns_.emplace(c->id, std::move(c));
+  }
+}
+
+// ---- loop ----------------------------------------------------------------------------
+
+void Server::request_stop() {
+  uint64_t one = 1;
+  ssize_t w = ::write(wake_fd_, &one, sizeof(one));
+  (void)w;
+}
+
+Status Server::run(int stop_fd) {
+  epoll_fd_ = ::epoll_create1(EPOLL_CLOEXEC);
+  if (epoll_fd_ < 0) return Status::IoError(std::string("epoll: ") + std::strerror(errno));
+  auto add = [this](int fd, uint64_t tag) {
+    epoll_event ev{};
+    ev.events = EPOLLIN;
+    ev.data.u64 = tag;
+    return ::epoll_ctl(epoll_fd_, EPOLL_CTL_ADD, fd, &ev) == 0;
+  };
+  if (!add(listen_fd_, kTagListen) || !add(workers_.event_fd(), kTagWorkers) ||
+      !add(wake_fd_, kTagWake) || (stop_fd >= 0 && !add(stop_fd, kTagStop))) {
+    return Status::IoError(std::string("epoll_ctl: ") + std::strerror(errno));
+  }
+  epoll_event events[64];
+  bool running = true;
+  while (running) {
+    int timeout = -1;
+    if (opt_.prefetch && !cache_.busy() && board_.version() != prefetched_version_) {
+      timeout = opt_.prefetch_idle_ms;
+    }
+    int n = ::epoll_wait(epoll_fd_, events, 64, timeout);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      return Status::IoError(std::string("epoll_wait: ") + std::strerror(errno));
+    }
+    if (n == 0) {
+      maybe_prefetch();
+      continue;
+    }
+    for (int i = 0; i < n; ++i) {
+      const uint64_t tag = events[i].data.u64;
+      const uint32_t what = events[i].events;
+      try {
+        if (tag == kTagListen) {
+          accept_all();
+        } else if (tag == kTagWorkers) {
+          cache_.on_worker_events();
+        } else if (tag == kTagStop || tag == kTagWake) {
+          running = false;
+        } else {
+          auto it = conns_.find(tag);
+          if (it == conns_.end()) continue;
+          Connection& c = *it->second;
+          if (what & (EPOLLIN | EPOLLERR | EPOLLHUP | EPOLLRDHUP)) on_readable(c);
+          if (!c.closing && (what & EPOLLOUT)) try_write(c);
+        }
+      } catch (const std::exception& e) {
+        // Never let anything out of the loop; a connection that caused it is closed.
+        spdlog::error("request loop: {}", e.what());
+        if (auto it = conns_.find(tag); it != conns_.end()) it->second->closing = true;
+      }
+    }
+    for (auto& [id, c] : conns_) {
+      // Input that waited while the connection's replies were backed up.
+      if (!c->closing && !c->reading_paused && c->in.size() >= wire::kFrameHeaderBytes) {
+        try {
+          process_input(*c);
+        } catch (const std::exception& e) {
+          spdlog::error("request loop: {}", e.what());
+          c->closing = true;
+        }
+      }
+    }
+    cache_.dispatch();
+    flush_ready();
+    std::vector<uint64_t> closing;
+    for (auto& [id, c] : conns_) {
+      if (c->closing) closing.push_back(id);
+    }
+    for (uint64_t id : closing) close_connection(id);
+    if (!closing.empty()) cache_.dispatch();  // their pins are gone: waiting jobs may start
+  }
+  spdlog::info("stopping: {} connections open", conns_.size());
+  return Status::Ok();
+}
+
+void Server::maybe_prefetch() {
+  const uint64_t version = board_.version();
+  int budget = std::max(2 * workers_.threads(), 2);
+  int queued = 0;
+  for (uint32_t dsid : board_.datasets()) {
+    const Dataset* ds = catalogue_.get(dsid);
+    if (!ds) continue;
+    std::vector<NodeId> children;
+    for (const auto& [node, vis] : board_.top(dsid, 256)) {
+      NodeId kids[8];
+      int k = ds->store->layout().children(node, kids);
+      children.insert(children.end(), kids, kids + k);
+    }
+    queued += cache_.prefetch(*ds, children, budget - queued);
+    if (queued >= budget) break;
+  }
+  // Come back after these are built; stop once nothing is left to prefetch.
+  if (queued < budget) prefetched_version_ = version;
+}
+
+// ---- connections ---------------------------------------------------------------------
+
+void Server::on_readable(Connection& c) {
+  for (int round = 0; round < kReadsPerEvent && !c.closing && !c.reading_paused; ++round) {
+    ssize_t r = ::recv(c.fd, scratch_.data(), scratch_.size(), MSG_DONTWAIT);
+    if (r == 0) {
+      c.closing = true;  // the client went away (or crashed): its pins go with it
+      return;
+    }
+    if (r < 0) {
+      if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) break;
+      c.closing = true;
+      return;
+    }
+    c.in.insert(c.in.end(), scratch_.data(), scratch_.data() + r);
+    process_input(c);
+    if (static_cast<size_t>(r) < scratch_.size()) break;
+  }
+}
+
+void Server::process_input(Connection& c) {
+  size_t off = 0;
+  while (!c.closing && c.in.size() - off >= wire::kFrameHeaderBytes) {
+    if (c.out.size() - c.out_sent > wire::kMaxOutputBytes) {
+      // The client does not read its replies: stop reading its requests until it does.
+      c.reading_paused = true;
+      update_events(c);
+      break;
+    }
+    wire::FrameHeader h;
+    if (!wire::parse_frame_header(c.in.data() + off, &h)) {
+      protocol_error(c, "bad frame header (type, padding or length over " +
+                            std::to_string(wire::kMaxPayloadBytes) + " bytes)");
+      break;
+    }
+    if (c.in.size() - off < wire::kFrameHeaderBytes + h.length) break;  // need more bytes
+    if (!handle(c, h, c.in.data() + off + wire::kFrameHeaderBytes)) c.closing = true;
+    off += wire::kFrameHeaderBytes + h.length;
+  }
+  if (off > 0) c.in.erase(c.in.begin(), c.in.begin() + static_cast<ptrdiff_t>(off));
+  if (!c.out.empty()) try_write(c);
+}
+
+void Server::protocol_error(Connection& c, const std::string& why) {
+  ++protocol_errors_;
+  spdlog::warn("connection {} (pid {}): {}; closing it", c.id, c.pid, why);
+  send_error(c, 0, Status::InvalidArgument("protocol error: " + why));
+  try_write(c);
+  c.closing = true;
+}
+
+void Server::send_error(Connection& c, uint32_t req, const Status& s) {
+  wire::Writer w(&c.out);
+  wire::encode_error(w, req, static_cast<uint32_t>(s.code()), s.message());
+}
+
+bool Server::handle(Connection& c, const wire::FrameHeader& h, const uint8_t* payload) {
+  wire::Reader r(payload, h.length);
+  const auto type = static_cast<wire::MessageType>(h.type);
+  if (!c.hello && type != wire::MessageType::kHello) {
+    protocol_error(c, "the first message must be hello");
+    return false;
+  }
+  switch (type) {
+    case wire::MessageType::kHello: {
+      wire::Hello m;
+      if (c.hello || !wire::decode(r, &m)) {
+        protocol_error(c, "malformed or repeated hello");
+        return false;
+      }
+      if (m.version != wire::kProtocolVersion) {
+        spdlog::warn("connection {} (pid {}): protocol version {} (daemon speaks {})", c.id,
+                     c.pid, m.version, wire::kProtocolVersion);
+        send_error(c, h.request,
+                   Status::Unsupported("protocol version " + std::to_string(m.version) +
+                                       "; voltreed speaks " +
+                                       std::to_string(wire::kProtocolVersion)));
+        try_write(c);
+        return false;
+      }
+      c.hello = true;
+      wire::HelloReply rep;
+      rep.daemon_pid = static_cast<uint32_t>(::getpid());
+      rep.segment_name = segment_.name();
+      rep.segment_bytes = segment_.bytes();
+      wire::Writer w(&c.out);
+      wire::encode(w, h.request, rep);
+      return true;
+    }
+    case wire::MessageType::kOpen: {
+      wire::Open m;
+      if (!wire::decode(r, &m)) {
+        protocol_error(c, "malformed open");
+        return false;
+      }
+      const Dataset* ds = catalogue_.find_by_path(m.path);
+      if (!ds) {
+        send_error(c, h.request, Status::NotFound("voltreed does not serve " + m.path));
+        return true;
+      }
+      c.opened.insert(ds->id);
+      wire::OpenReply rep;
+      rep.dataset = ds->id;
+      rep.fingerprint = ds->fingerprint;
+      rep.dims = ds->store->meta().dims;
+      rep.block = ds->store->meta().block;
+      rep.dtype = ds->store->meta().dtype;
+      rep.levels = static_cast<uint32_t>(ds->store->layout().levels());
+      rep.block_bytes = ds->block_bytes;
+      wire::Writer w(&c.out);
+      wire::encode(w, h.request, rep);
+      return true;
+    }
+    case wire::MessageType::kAcquire:
+      return handle_acquire(c, h.request, r);
+    case wire::MessageType::kRelease: {
+      uint32_t lease;
+      if (!wire::decode_release(r, &lease)) {
+        protocol_error(c, "malformed release");
+        return false;
+      }
+      if (!c.leases.count(lease)) {
+        protocol_error(c, "release of unknown lease " + std::to_string(lease));
+        return false;
+      }
+      release_lease(c, lease);
+      return true;
+    }
+    case wire::MessageType::kPublishVisibility: {
+      uint32_t dsid, n;
+      const wire::VisibilityEntry* e;
+      if (!wire::decode_visibility(r, &dsid, &e, &n)) {
+        protocol_error(c, "malformed visibility (count over the bound, or a value not finite "
+                          "and >= 0)");
+        return false;
+      }
+      const Dataset* ds = catalogue_.get(dsid);
+      if (!ds || !c.opened.count(dsid)) {
+        protocol_error(c, "visibility for dataset " + std::to_string(dsid) + " not opened");
+        return false;
+      }
+      for (uint32_t i = 0; i < n; ++i) {
+        uint64_t node;
+        std::memcpy(&node, reinterpret_cast<const uint8_t*>(e) + i * sizeof(*e), 8);
+        if (!ds->geometry.exists(node)) {
+          protocol_error(c, "visibility for node " + std::to_string(node) + " out of range");
+          return false;
+        }
+      }
+      board_.publish(c.id, dsid, e, n);
+      return true;
+    }
+    case wire::MessageType::kStats: {
+      if (!r.done()) {
+        protocol_error(c, "malformed stats request");
+        return false;
+      }
+      std::vector<uint64_t> v = stats_values();
+      wire::Writer w(&c.out);
+      w.begin(wire::MessageType::kStatsReply, h.request);
+      w.u32(static_cast<uint32_t>(v.size()));
+      w.raw(v.data(), v.size() * 8);
+      w.end();
+      return true;
+    }
+    default:
+      protocol_error(c, "unexpected message type " + std::to_string(h.type));
+      return false;
+  }
+}
+
+bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
+  uint32_t dsid, n;
+  const wire::CutEntry* entries;
+  if (!wire::decode_acquire(r, &dsid, &entries, &n)) {
+    protocol_error(c, "malformed acquire (count over " + std::to_string(wire::kMaxCutBlocks) +
+                          ", size mismatch, or a priority not finite)");
+    return false;
+  }
+  const Dataset* ds = catalogue_.get(dsid);
+  if (!ds || !c.opened.count(dsid)) {
+    protocol_error(c, "acquire for dataset " + std::to_string(dsid) + " not opened");
+    return false;
+  }
+  const auto* bytes = reinterpret_cast<const uint8_t*>(entries);
+  for (uint32_t i = 0; i < n; ++i) {
+    uint64_t node;
+    std::memcpy(&node, bytes + i * sizeof(wire::CutEntry), 8);
+    if (!ds->geometry.exists(node)) {
+      protocol_error(c, "acquire of node " + std::to_string(node) + " out of range");
+      return false;
+    }
+  }
+  // Well-formed requests over a resource bound are refused; the connection stays.
+  if (n > std::max<uint32_t>(segment_.slot_count() / 2, 1)) {
+    send_error(c, req,
+               Status::ResourceExhausted("a cut of " + std::to_string(n) +
+                                         " blocks does not fit the cache (" +
+                                         std::to_string(segment_.slot_count()) +
+                                         " slots; a cut may use half); raise --mem"));
+    return true;
+  }
+  if (c.leases.size() >= wire::kMaxLeasesPerConnection) {
+    send_error(c, req, Status::ResourceExhausted("too many open leases on this connection"));
+    return true;
+  }
+  if (uint64_t{c.pins} + c.pending + n > wire::kMaxPinsPerConnection) {
+    send_error(c, req, Status::ResourceExhausted("too many pinned blocks on this connection"));
+    return true;
+  }
+  const uint32_t lease_id = c.next_lease++;
+  Lease& lease = c.leases[lease_id];
+  lease.slots.assign(n, kNoSlot);
+  lease.jobs.assign(n, JobRef{});
+
+  wire::Writer w(&c.out);
+  w.begin(wire::MessageType::kAcquireReply, req);
+  w.u32(lease_id);
+  const size_t pending_at = c.out.size();
+  w.u32(0);  // pending, patched below
+  w.u32(0);  // ready count
+  uint32_t ready = 0;
+  for (uint32_t i = 0; i < n; ++i) {
+    wire::CutEntry e;
+    std::memcpy(&e, bytes + i * sizeof(e), sizeof(e));
+    JobRef job;
+    uint32_t slot = cache_.acquire(*ds, NodeId(e.node), e.priority, Waiter{c.id, lease_id, i},
+                                   &job);
+    if (slot != kNoSlot) {
+      lease.slots[i] = slot;
+      ++c.pins;
+      wire::SlotRef ref{i, slot};
+      w.raw(&ref, sizeof(ref));
+      ++ready;
+    } else {
+      lease.jobs[i] = job;
+      ++lease.pending;
+      ++c.pending;
+    }
+  }
+  std::memcpy(c.out.data() + pending_at, &lease.pending, 4);
+  std::memcpy(c.out.data() + pending_at + 4, &ready, 4);
+  w.end();
+  return true;
+}
+
+bool Server::on_block(const Waiter& wt, uint32_t slot, const Status& status) {
+  auto it = conns_.find(wt.conn);
+  if (it == conns_.end() || it->second->closing) return false;
+  Connection& c = *it->second;
+  auto lt = c.leases.find(wt.lease);
+  if (lt == c.leases.end()) return false;
+  Lease& lease = lt->second;
+  if (wt.index >= lease.slots.size() || lease.slots[wt.index] != kNoSlot ||
+      !lease.jobs[wt.index].valid()) {
+    return false;
+  }
+  lease.jobs[wt.index] = JobRef{};
+  --lease.pending;
+  --c.pending;
+  wire::ReadyEntry e{wt.index, kNoSlot, static_cast<uint32_t>(status.code())};
+  if (status.ok()) {
+    lease.slots[wt.index] = slot;
+    ++c.pins;
+    e.slot = slot;
+  }
+  c.ready[wt.lease].push_back(e);
+  dirty_.insert(c.id);
+  return status.ok();
+}
+
+void Server::release_lease(Connection& c, uint32_t lease_id) {
+  auto it = c.leases.find(lease_id);
+  if (it == c.leases.end()) return;
+  Lease& lease = it->second;
+  for (size_t i = 0; i < lease.slots.size(); ++i) {
+    if (lease.slots[i] != kNoSlot) {
+      cache_.unpin(lease.slots[i]);
+      --c.pins;
+    } else if (lease.jobs[i].valid()) {
+      cache_.forget(lease.jobs[i]);
+      --c.pending;
+    }
+  }
+  c.leases.erase(it);
+  c.ready.erase(lease_id);
+}
+
+void Server::flush_ready() {
+  for (uint64_t id : dirty_) {
+    auto it = conns_.find(id);
+    if (it == conns_.end() || it->second->closing) continue;
+    Connection& c = *it->second;
+    wire::Writer w(&c.out);
+    for (auto& [lease, entries] : c.ready) {
+      for (size_t at = 0; at < entries.size(); at += wire::kMaxCutBlocks) {
+        uint32_t k = static_cast<uint32_t>(std::min<size_t>(wire::kMaxCutBlocks, entries.size() - at));
+        w.begin(wire::MessageType::kReady, 0);
+        w.u32(lease);
+        w.u32(k);
+        w.raw(entries.data() + at, k * sizeof(wire::ReadyEntry));
+        w.end();
+      }
+    }
+    c.ready.clear();
+    try_write(c);
+  }
+  dirty_.clear();
+}
+
+void Server::try_write(Connection& c) {
+  while (c.out_sent < c.out.size()) {
+    ssize_t s = ::send(c.fd, c.out.data() + c.out_sent, c.out.size() - c.out_sent,
+                       MSG_NOSIGNAL | MSG_DONTWAIT);
+    if (s < 0) {
+      if (errno == EINTR) continue;
+      if (errno == EAGAIN || errno == EWOULDBLOCK) break;
+      c.closing = true;
+      return;
+    }
+    c.out_sent += static_cast<size_t>(s);
+  }
+  if (c.out_sent == c.out.size()) {
+    c.out.clear();
+    c.out_sent = 0;
+  } else if (c.out_sent > (1u << 20)) {
+    c.out.erase(c.out.begin(), c.out.begin() + static_cast<ptrdiff_t>(c.out_sent));
+    c.out_sent = 0;
+  }
+  bool want = !c.out.empty();
+  bool resume = c.reading_paused && c.out.size() - c.out_sent <= wire::kMaxOutputBytes / 2;
+  if (want != c.want_write || resume) {
+    c.want_write = want;
+    if (resume) c.reading_paused = false;
+    update_events(c);  // frames that waited in the input buffer: run() picks them up
+  }
+}
+
+void Server::update_events(Connection& c) {
+  epoll_event ev{};
+  ev.events = EPOLLRDHUP | (c.reading_paused ? 0u : uint32_t{EPOLLIN}) |
+              (c.want_write ? uint32_t{EPOLLOUT} : 0u);
+  ev.data.u64 = c.id;
+  ::epoll_ctl(epoll_fd_, EPOLL_CTL_MOD, c.fd, &ev);
+}
+
+void Server::close_connection(uint64_t id) {
+  auto it = conns_.find(id);
+  if (it == conns_.end()) return;
+  Connection& c = *it->second;
+  std::vector<uint32_t> leases;
+  for (auto& [l, _] : c.leases) leases.push_back(l);
+  for (uint32_t l : leases) release_lease(c, l);
+  board_.forget(c.id);
+  if (epoll_fd_ >= 0) ::epoll_ctl(epoll_fd_, EPOLL_CTL_DEL, c.fd, nullptr);
+  ::close(c.fd);
+  spdlog::debug("connection {} (pid {}) closed", c.id, c.pid);
+  dirty_.erase(id);
+  conns_.erase(it);
+}
+
+// ---- stats ---------------------------------------------------------------------------
+
+std::vector<uint64_t> Server::stats_values() const {
+  const CacheStats& s = cache_.stats();
+  const SlotTable& t = cache_.slots();
+  uint64_t clients = 0, leases = 0;
+  for (const auto& [id, c] : conns_) {
+    if (c->hello) ++clients;
+    leases += c->leases.size();
+  }
+  std::vector<uint64_t> v = {
+      t.ready_slots(),
+      t.pinned_slots(),
+      s.ram_hits,
+      s.disk_hits,
+      s.misses,
+      t.evictions(),
+      s.spilled,
+      clients,
+      t.slot_count(),
+      t.free_slots(),
+      disk_ ? disk_->valid_count() : 0u,
+      disk_ ? disk_->slot_count() : 0u,
+      disk_ ? disk_->evictions() : 0u,
+      disk_ ? disk_->corrupt_reads() : 0u,
+      disk_ ? disk_->read_errors() + disk_->write_errors() : 0u,
+      disk_ && disk_->writable() ? 1u : 0u,
+      s.coalesced,
+      cache_.queued_jobs(),
+      cache_.running_jobs(),
+      s.reconstructed,
+      s.reconstruct_bytes,
+      s.reconstruct_ns,
+      s.prefetched,
+      s.cancelled,
+      s.failed,
+      refused_,
+      protocol_errors_,
+      leases,
+      catalogue_.size(),
+      static_cast<uint64_t>(std::max<int64_t>(unix_seconds() - started_, 0)),
+  };
+  static_assert(wire::kStatCount == 30);
+  return v;
+}
+
+}  // namespace voltree::daemon

@@ -1,0 +1,118 @@
+// Server: voltreed's request loop — one thread, epoll over the listening Unix socket, the
+// connections, the workers' eventfd and a stop fd. It parses frames (client/protocol.h),
+// checks every id, size and count against the catalogue and the bounds, turns requests
+// into Cache calls, and routes ready blocks back to the leases that wait for them.
+//
+// Each connection owns its leases; a lease owns one pin per block handed out. Closing a
+// connection — cleanly, by a crash of the client, or by the server after a malformed
+// message — releases its leases, so a crashed viewer frees its pins. Nothing a client
+// sends can throw out of the loop or touch another connection: a protocol error closes
+// only the connection that made it.
+//
+// Access: SO_PEERCRED on every accepted connection; only the daemon's uid may talk to it,
+// or members of the configured group with --group.
+#pragma once
+
+#include <sys/types.h>
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <unordered_map>
+#include <unordered_set>
+#include <vector>
+
+#include "daemon/cache.h"
+#include "daemon/catalogue.h"
+#include "daemon/visibility_board.h"
+
+namespace voltree::daemon {
+
+struct ServerOptions {
+  std::string socket_path;
+  bool group_access = false;  // members of `group` may connect too
+  gid_t group = static_cast<gid_t>(-1);
+  bool prefetch = true;        // visibility-board prefetch when idle
+  int prefetch_idle_ms = 50;   // "idle": no event for this long and no job queued
+};
+
+class Server final : public CacheListener {
+ public:
+  // Everything passed must outlive the server.
+  Server(ServerOptions options, const Catalogue& catalogue, Segment& segment, DiskTier* disk,
+         WorkerPool& workers, Cache::Options cache_options);
+  ~Server() override;
+
+  // Creates the socket (and its directory, mode 0700). Errors: Unavailable when another
+  // daemon answers on the path; IoError.
+  Status listen();
+  // Serves until stop_fd becomes readable (a signalfd for SIGTERM/SIGINT) or request_stop().
+  Status run(int stop_fd);
+  // Thread-safe.
+  void request_stop();
+
+  // kStatNames order.
+  std::vector<uint64_t> stats_values() const;
+
+  bool on_block(const Waiter& w, uint32_t slot, const Status& status) override;
+
+ private:
+  struct Lease {
+    std::vector<uint32_t> slots;  // per cut entry: the pinned slot, or kNoSlot
+    std::vector<JobRef> jobs;     // per cut entry: the job it waits for
+    uint32_t pending = 0;
+  };
+  struct Connection {
+    uint64_t id = 0;
+    int fd = -1;
+    pid_t pid = 0;
+    uid_t uid = 0;
+    bool hello = false;
+    bool closing = false;
+    bool reading_paused = false;
+    bool want_write = false;
+    std::vector<uint8_t> in;
+    std::vector<uint8_t> out;
+    size_t out_sent = 0;
+    std::unordered_set<uint32_t> opened;
+    std::unordered_map<uint32_t, Lease> leases;
+    uint32_t next_lease = 1;
+    uint32_t pins = 0, pending = 0;
+    std::unordered_map<uint32_t, std::vector<client::wire::ReadyEntry>> ready;
+  };
+
+  void accept_all();
+  bool peer_allowed(uid_t uid, gid_t gid) const;
+  void on_readable(Connection& c);
+  void process_input(Connection& c);
+  // false: close the connection.
+  bool handle(Connection& c, const client::wire::FrameHeader& h, const uint8_t* payload);
+  bool handle_acquire(Connection& c, uint32_t req, client::wire::Reader& r);
+  void release_lease(Connection& c, uint32_t lease);
+  void protocol_error(Connection& c, const std::string& why);
+  void send_error(Connection& c, uint32_t req, const Status& s);
+  void flush_ready();
+  void try_write(Connection& c);
+  void update_events(Connection& c);
+  void close_connection(uint64_t id);
+  void maybe_prefetch();
+
+  ServerOptions opt_;
+  const Catalogue& catalogue_;
+  Segment& segment_;
+  DiskTier* disk_;
+  WorkerPool& workers_;
+  Cache cache_;
+  VisibilityBoard board_;
+  int listen_fd_ = -1, epoll_fd_ = -1, wake_fd_ = -1;
+  ino_t socket_inode_ = 0;
+  std::unordered_map<uint64_t, std::unique_ptr<Connection>> conns_;
+  std::unordered_set<uint64_t> dirty_;  // connections with ready entries to send
+  uint64_t next_conn_ = 16;
+  uint64_t prefetched_version_ = 0;
+  uint64_t refused_ = 0, protocol_errors_ = 0;
+  int64_t started_ = 0;
+  std::vector<uint8_t> scratch_;
+};
+
+}  // namespace voltree::daemon

@@ -1,0 +1,116 @@
+#include "daemon/workers.h"
+
+#include <sys/eventfd.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <csignal>
+
+namespace voltree::daemon {
+
+WorkerPool::WorkerPool(int threads, DiskTier* disk) : disk_(disk) {
+  event_fd_ = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+  for (int i = 0; i < std::max(threads, 1); ++i) threads_.emplace_back([this] { run(); });
+}
+
+WorkerPool::~WorkerPool() {
+  stop();
+  if (event_fd_ >= 0) ::close(event_fd_);
+}
+
+void WorkerPool::submit(const WorkOrder& order) {
+  {
+    std::lock_guard<std::mutex> l(mu_);
+    orders_.push_back(order);
+  }
+  cv_.notify_one();
+}
+
+std::vector<Completion> WorkerPool::drain() {
+  uint64_t v;
+  while (::read(event_fd_, &v, sizeof(v)) > 0) {
+  }
+  std::vector<Completion> out;
+  std::lock_guard<std::mutex> l(done_mu_);
+  out.swap(done_);
+  return out;
+}
+
+void WorkerPool::stop() {
+  {
+    std::lock_guard<std::mutex> l(mu_);
+    if (stopping_ && threads_.empty()) return;
+    stopping_ = true;
+    orders_.clear();
+  }
+  cv_.notify_all();
+  for (auto& t : threads_) t.join();
+  threads_.clear();
+}
+
+void WorkerPool::run() {
+  for (;;) {
+    WorkOrder o;
+    {
+      std::unique_lock<std::mutex> l(mu_);
+      cv_.wait(l, [this] { return stopping_ || !orders_.empty(); });
+      if (stopping_) return;
+      o = orders_.front();
+      orders_.pop_front();
+    }
+    Completion c = work(o);
+    {
+      std::lock_guard<std::mutex> l(done_mu_);
+      done_.push_back(std::move(c));
+    }
+    uint64_t one = 1;
+    ssize_t w = ::write(event_fd_, &one, sizeof(one));
+    (void)w;  // eventfd writes only fail on overflow, which 2^64 posts can't reach
+  }
+}
+
+Completion WorkerPool::work(const WorkOrder& o) {
+  Completion c;
+  c.job = o.job;
+  c.job_gen = o.job_gen;
+  auto t0 = std::chrono::steady_clock::now();
+  // Never let an exception out of a worker: it would terminate the daemon.
+  try {
+    if (o.spill && disk_) {
+      c.spill_status = disk_->write_block(o.spill_disk_slot, o.spill_fingerprint, o.spill_node,
+                                          o.spill_lfu, o.out, o.spill_bytes);
+    }
+    const Reconstructor& rec = *o.dataset->reconstructor;
+    switch (o.source) {
+      case WorkOrder::Source::kParent:
+        c.status = rec.from_parent(o.node, o.parent, o.out);
+        c.rebuilt = true;
+        break;
+      case WorkOrder::Source::kRoot:
+        c.status = rec.from_parent(o.node, nullptr, o.out);
+        c.rebuilt = true;
+        break;
+      case WorkOrder::Source::kChain:
+        c.status = rec.reconstruct(o.node, o.out);
+        c.rebuilt = true;
+        break;
+      case WorkOrder::Source::kDisk:
+        c.disk_status = disk_ ? disk_->read_block(o.disk_slot, o.dataset->fingerprint, o.node,
+                                                  o.out, o.bytes)
+                              : Status::Internal("no disk tier");
+        if (!c.disk_status.ok()) {
+          c.status = rec.reconstruct(o.node, o.out);  // never serve what failed its check
+          c.rebuilt = true;
+        }
+        break;
+    }
+  } catch (const std::exception& e) {
+    c.status = Status::Internal(std::string("worker: ") + e.what());
+  }
+  c.ns = static_cast<uint64_t>(std::chrono::duration_cast<std::chrono::nanoseconds>(
+                                   std::chrono::steady_clock::now() - t0)
+                                   .count());
+  return c;
+}
+
+}  // namespace voltree::daemon
