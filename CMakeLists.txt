@@ -8,10 +8,11 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo)
 endif()
-set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O2 -g")
+set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O3 -g")
 
 option(VOLTREE_WERROR "Treat warnings as errors (on in CI)" OFF)
-add_compile_options(-Wall -Wextra)
+# -Wno-restrict: GCC 12 at -O3 reports false positives inside std::string (GCC bug 105329).
+add_compile_options(-Wall -Wextra -Wno-restrict)
 if(VOLTREE_WERROR)
   add_compile_options(-Werror)
 endif()

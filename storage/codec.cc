@@ -50,14 +50,45 @@ void encode_section(const int64_t* values, size_t n, int zstd_level, std::string
   out->resize(old + (ZSTD_isError(got) ? 0 : got));
 }
 
-Status decode_section(const std::string& in, size_t* pos, size_t n, int64_t* values) {
+namespace {
+
+// Assembles w byte planes into zigzag values and decodes them. Specialised for the common
+// widths so that the inner loops vectorise.
+template <typename V, int W>
+void assemble(const uint8_t* p, size_t n, V* out) {
+  using U = std::make_unsigned_t<V>;
+  for (size_t i = 0; i < n; ++i) {
+    U u = 0;
+    for (int k = 0; k < W; ++k) u |= static_cast<U>(p[k * n + i]) << (8 * k);
+    out[i] = static_cast<V>(u >> 1) ^ -static_cast<V>(u & 1);
+  }
+}
+
+template <typename V>
+void assemble_any(const uint8_t* p, size_t n, int w, V* out) {
+  switch (w) {
+    case 1: return assemble<V, 1>(p, n, out);
+    case 2: return assemble<V, 2>(p, n, out);
+    case 3: return assemble<V, 3>(p, n, out);
+    case 4: return assemble<V, 4>(p, n, out);
+    case 5: if constexpr (sizeof(V) == 8) return assemble<V, 5>(p, n, out); break;
+    case 6: if constexpr (sizeof(V) == 8) return assemble<V, 6>(p, n, out); break;
+    case 7: if constexpr (sizeof(V) == 8) return assemble<V, 7>(p, n, out); break;
+    case 8: if constexpr (sizeof(V) == 8) return assemble<V, 8>(p, n, out); break;
+  }
+}
+
+}  // namespace
+
+template <typename V>
+Status decode_section(std::string_view in, size_t* pos, size_t n, V* values) {
   if (*pos >= in.size()) return Status::Corruption("coefficients: missing section");
   int w = static_cast<uint8_t>(in[(*pos)++]);
   if (w == 0) {
-    std::memset(values, 0, sizeof(int64_t) * n);
+    std::memset(values, 0, sizeof(V) * n);
     return Status::Ok();
   }
-  if (w > 8) return Status::Corruption("coefficients: bad value width");
+  if (w > static_cast<int>(sizeof(V))) return Status::Corruption("coefficients: bad value width");
   const char* src = in.data() + *pos;
   size_t avail = in.size() - *pos;
   size_t frame = ZSTD_findFrameCompressedSize(src, avail);
@@ -69,18 +100,12 @@ Status decode_section(const std::string& in, size_t* pos, size_t n, int64_t* val
     return Status::Corruption(std::string("coefficients: zstd: ") +
                               (ZSTD_isError(got) ? ZSTD_getErrorName(got) : "wrong size"));
   *pos += frame;
-  const uint8_t* p = ctx.planes.data();
-  for (size_t i = 0; i < n; ++i) values[i] = 0;
-  // Plane by plane: sequential reads of each plane.
-  for (int k = 0; k < w; ++k) {
-    const uint8_t* plane = p + k * n;
-    const int shift = 8 * k;
-    uint64_t* u = reinterpret_cast<uint64_t*>(values);
-    for (size_t i = 0; i < n; ++i) u[i] |= static_cast<uint64_t>(plane[i]) << shift;
-  }
-  for (size_t i = 0; i < n; ++i) values[i] = zigzag_decode(static_cast<uint64_t>(values[i]));
+  assemble_any<V>(ctx.planes.data(), n, w, values);
   return Status::Ok();
 }
+
+template Status decode_section<int32_t>(std::string_view, size_t*, size_t, int32_t*);
+template Status decode_section<int64_t>(std::string_view, size_t*, size_t, int64_t*);
 
 }  // namespace voltree
 

@@ -66,7 +66,33 @@ inline void inverse_rows(W* p, int64_t n, int64_t len, W* tmp) {
   std::memcpy(p, tmp, sizeof(W) * n * len);
 }
 
+// As inverse_rows, from src into dst (no copy back).
+template <typename W>
+inline void inverse_rows_to(const W* p, int64_t n, int64_t len, W* dst) {
+  const int64_t h = n / 2;
+  for (int64_t i = 0; i < h; ++i) {
+    const W* lo = p + i * len;
+    const W* hi = p + (h + i) * len;
+    W* a = dst + (2 * i) * len;
+    W* b = dst + (2 * i + 1) * len;
+    for (int64_t k = 0; k < len; ++k) {
+      W bb = lo[k] - (hi[k] >> 1);
+      b[k] = bb;
+      a[k] = hi[k] + bb;
+    }
+  }
+}
+
 }  // namespace
+
+template <typename W>
+void haar_inverse_zy(W* v, const Dims3& b, W* tmp) {
+  const int64_t plane = b.x * b.y;
+  inverse_rows_to(v, b.z, plane, tmp);
+  for (int64_t z = 0; z < b.z; ++z) inverse_rows_to(tmp + z * plane, b.y, b.x, v + z * plane);
+}
+template void haar_inverse_zy<int32_t>(int32_t*, const Dims3&, int32_t*);
+template void haar_inverse_zy<int64_t>(int64_t*, const Dims3&, int64_t*);
 
 template <typename W>
 void haar_forward(W* v, const Dims3& b, W* tmp) {

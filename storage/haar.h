@@ -20,6 +20,11 @@ void haar_forward(W* v, const Dims3& b, W* tmp);
 template <typename W>
 void haar_inverse(W* v, const Dims3& b, W* tmp);
 
+// The z and y steps of haar_inverse (the x step is left to the caller, which fuses it
+// with writing the voxels out). `tmp` as above.
+template <typename W>
+void haar_inverse_zy(W* v, const Dims3& b, W* tmp);
+
 // The low-pass of one 2x2x2 cell, exactly as haar_forward computes it (x pairs, then y,
 // then z): what a parent voxel holds.
 template <typename W>

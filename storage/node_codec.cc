@@ -17,8 +17,8 @@ constexpr uint8_t kFormat = 1;
 enum Kind : uint8_t { kDetails = 0, kRoot = 1 };
 
 struct Scratch {
-  std::vector<int64_t> w64, tmp64, vals;
-  std::vector<int32_t> w32, tmp32;
+  std::vector<int64_t> w64, tmp64, vals, vals64;
+  std::vector<int32_t> w32, tmp32, vals32;
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -28,6 +28,10 @@ Scratch& scratch() {
 template <typename W>
 std::vector<W>& work(Scratch& s) {
   if constexpr (sizeof(W) == 8) return s.w64; else return s.w32;
+}
+template <typename W>
+std::vector<W>& vals(Scratch& s) {
+  if constexpr (sizeof(W) == 8) return s.vals64; else return s.vals32;
 }
 template <typename W>
 std::vector<W>& tmp(Scratch& s) {
@@ -127,7 +131,7 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
 }
 
 template <typename T>
-Status decode_typed(const Layout& layout, NodeId n, const std::string& coef, const T* parent,
+Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const T* parent,
                     T* out) {
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
@@ -142,17 +146,25 @@ Status decode_typed(const Layout& layout, NodeId n, const std::string& coef, con
   w.resize(b.count());
   t.resize(b.count());
   size_t pos = 6;
+  auto& dv = vals<W>(s);
   if (root) {
     s.vals.resize(b.count());
-    RETURN_IF_ERROR(decode_section(coef, &pos, s.vals.size(), s.vals.data()));
+    RETURN_IF_ERROR(decode_section<int64_t>(coef, &pos, s.vals.size(), s.vals.data()));
     int64_t prev = 0;
     for (int64_t i = 0; i < b.count(); ++i) w[i] = static_cast<W>(prev += s.vals[i]);
   } else {
     const int64_t nd = b.count() - b.count() / 8;
-    s.vals.resize(nd);
-    RETURN_IF_ERROR(decode_section(coef, &pos, nd, s.vals.data()));
-    size_t k = 0;
-    for_each_detail(b, [&](int64_t i) { w[i] = static_cast<W>(s.vals[k++]); });
+    dv.resize(nd);
+    RETURN_IF_ERROR(decode_section<W>(coef, &pos, nd, dv.data()));
+    // Scatter the subbands back, a row (b.x / 2 values) at a time.
+    const W* src = dv.data();
+    for (int o = 1; o < 8; ++o) {
+      const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2;
+      int64_t x0 = (o & 1) * hx, y0 = ((o >> 1) & 1) * hy, z0 = ((o >> 2) & 1) * hz;
+      for (int64_t z = z0; z < z0 + hz; ++z)
+        for (int64_t y = y0; y < y0 + hy; ++y, src += hx)
+          std::memcpy(w.data() + (z * b.y + y) * b.x + x0, src, sizeof(W) * hx);
+    }
     // The low-pass octant is the parent's octant holding this node.
     const int o = Layout::octant(n);
     const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2;
@@ -163,14 +175,28 @@ Status decode_typed(const Layout& layout, NodeId n, const std::string& coef, con
         W* dst = w.data() + (z * b.y + y) * b.x;
         for (int64_t x = 0; x < hx; ++x) dst[x] = to_lift<T>(src[x]);
       }
-    haar_inverse<W>(w.data(), b, t.data());
+    haar_inverse_zy<W>(w.data(), b, t.data());
+    // The x step of the inverse, fused with writing the voxels out.
+    const int64_t h = b.x / 2;
+    for (int64_t z = 0; z < b.z; ++z)
+      for (int64_t y = 0; y < b.y; ++y) {
+        const W* r = w.data() + (z * b.y + y) * b.x;
+        T* o = out + apron_index(b, 0, y, z);
+        for (int64_t i = 0; i < h; ++i) {
+          W bb = r[i] - (r[h + i] >> 1);
+          o[2 * i] = from_lift<T>(r[h + i] + bb);
+          o[2 * i + 1] = from_lift<T>(bb);
+        }
+      }
   }
-  for (int64_t z = 0; z < b.z; ++z)
-    for (int64_t y = 0; y < b.y; ++y) {
-      T* row = out + apron_index(b, 0, y, z);
-      const W* src = w.data() + (z * b.y + y) * b.x;
-      for (int64_t x = 0; x < b.x; ++x) row[x] = from_lift<T>(src[x]);
-    }
+  if (root) {
+    for (int64_t z = 0; z < b.z; ++z)
+      for (int64_t y = 0; y < b.y; ++y) {
+        T* row = out + apron_index(b, 0, y, z);
+        const W* src = w.data() + (z * b.y + y) * b.x;
+        for (int64_t x = 0; x < b.x; ++x) row[x] = from_lift<T>(src[x]);
+      }
+  }
   // Voxels past the level's edge are the clamped copies of the last valid ones (the lifting
   // of cells wholly outside the volume does not preserve them).
   const Dims3 vt = layout.valid_tile(n).size();
@@ -183,12 +209,26 @@ Status decode_typed(const Layout& layout, NodeId n, const std::string& coef, con
                                                          std::min(y, vt.y - 1), std::min(z, vt.z - 1))];
         }
   }
-  s.vals.resize(apron_count(b));
-  RETURN_IF_ERROR(decode_section(coef, &pos, s.vals.size(), s.vals.data()));
-  size_t k = 0;
-  for_each_apron(b, [&](int64_t a, int64_t c) {
-    out[a] = from_lift<T>(static_cast<W>(static_cast<int64_t>(to_lift<T>(out[c])) + s.vals[k++]));
-  });
+  dv.resize(apron_count(b));
+  RETURN_IF_ERROR(decode_section<W>(coef, &pos, dv.size(), dv.data()));
+  // The apron row by row, in for_each_apron's order: whole rows where y or z is outside
+  // the block (from the clamped interior row), else the two x ends.
+  const W* r = dv.data();
+  for (int64_t z = -1; z <= b.z; ++z)
+    for (int64_t y = -1; y <= b.y; ++y) {
+      T* row = out + apron_index(b, -1, y, z);
+      if (z < 0 || z >= b.z || y < 0 || y >= b.y) {
+        const T* src = out + apron_index(b, -1, std::clamp<int64_t>(y, 0, b.y - 1), std::clamp<int64_t>(z, 0, b.z - 1));
+        row[0] = from_lift<T>(to_lift<T>(src[1]) + r[0]);
+        for (int64_t x = 1; x <= b.x; ++x) row[x] = from_lift<T>(to_lift<T>(src[x]) + r[x]);
+        row[b.x + 1] = from_lift<T>(to_lift<T>(src[b.x]) + r[b.x + 1]);
+        r += b.x + 2;
+      } else {
+        row[0] = from_lift<T>(to_lift<T>(row[1]) + r[0]);
+        row[b.x + 1] = from_lift<T>(to_lift<T>(row[b.x]) + r[1]);
+        r += 2;
+      }
+    }
   if (pos != coef.size()) return Status::Corruption(n.ToString() + ": trailing coefficient bytes");
   return Status::Ok();
 }
@@ -203,7 +243,7 @@ Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* v
   });
 }
 
-Status decode_node(const Layout& layout, NodeId n, DataType dtype, const std::string& coef,
+Status decode_node(const Layout& layout, NodeId n, DataType dtype, std::string_view coef,
                    const void* parent_voxels, void* out) {
   return dispatch_dtype(dtype, [&](auto tag) {
     using T = decltype(tag);

@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <string>
+#include <string_view>
 
 #include "storage/layout.h"
 #include "storage/status.h"
@@ -25,7 +26,7 @@ Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* v
 
 // Rebuilds the block with apron into `out` from the coefficients and the parent's
 // voxels with apron (nullptr for the root).
-Status decode_node(const Layout& layout, NodeId n, DataType dtype, const std::string& coef,
+Status decode_node(const Layout& layout, NodeId n, DataType dtype, std::string_view coef,
                    const void* parent_voxels, void* out);
 
 // Fills every voxel of `out` (with apron) with v.

@@ -19,10 +19,11 @@ Status Reconstructor::from_parent(NodeId n, const void* parent_voxels, void* out
     fill_constant(layout, store_.meta().dtype, rec.constant, out);
     return Status::Ok();
   }
-  ASSIGN_OR_RETURN(std::string coef, store_.coefficients(n));
-  if (coef.empty()) return Status::Corruption(n.ToString() + ": coefficients missing");
-  return decode_node(layout, n, store_.meta().dtype, coef, parent_voxels, out)
-      .WithContext(store_.path());
+  Status s = store_.read_coefficients(n, [&](std::string_view coef) {
+    return decode_node(layout, n, store_.meta().dtype, coef, parent_voxels, out);
+  });
+  if (s.IsNotFound()) return Status::Corruption(n.ToString() + ": coefficients missing");
+  return s.WithContext(store_.path());
 }
 
 Status Reconstructor::reconstruct(NodeId n, void* out) const {

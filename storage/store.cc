@@ -275,6 +275,23 @@ Result<std::string> Store::coefficients(NodeId n) const {
   return p;
 }
 
+Status Store::read_coefficients(NodeId n, const std::function<Status(std::string_view)>& fn) const {
+  return impl_->read([&](MDB_txn* txn) -> Status {
+    uint8_t k[8];
+    n.EncodeKey(k);
+    MDB_val key{8, k}, val;
+    int rc = mdb_get(txn, impl_->dbi[kCoef], &key, &val);
+    if (rc) return mdb_status(rc, "coef " + n.ToString());
+    if (val.mv_size < 8) return Status::Corruption("coef " + n.ToString() + ": value too short");
+    const char* p = static_cast<const char*>(val.mv_data);
+    uint64_t want;
+    std::memcpy(&want, p, 8);
+    if (XXH64(p + 8, val.mv_size - 8, 0) != want)
+      return Status::Corruption("coef " + n.ToString() + ": checksum mismatch");
+    return fn(std::string_view(p + 8, val.mv_size - 8));
+  });
+}
+
 Result<Histogram> Store::histogram(NodeId n) const {
   std::string p;
   RETURN_IF_ERROR(impl_->get(kHist, n, &p));

@@ -20,6 +20,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "storage/layout.h"
@@ -93,6 +94,9 @@ class Store {
   Result<NodeRecord> node(NodeId n) const;
   // The coded coefficients of n (see codec.h), checksum verified. Empty for constant nodes.
   Result<std::string> coefficients(NodeId n) const;
+  // The same without a copy: calls fn with the bytes in the map. They are valid only
+  // during fn. fn is not called for constant nodes (NotFound is returned).
+  Status read_coefficients(NodeId n, const std::function<Status(std::string_view)>& fn) const;
   Result<Histogram> histogram(NodeId n) const;
   // The table between `child` and its parent. REQUIRES: child.level() > 0.
   Result<CorrTable> correspondence(NodeId child) const;
