@@ -1,0 +1,108 @@
+// BrickPool: the GPU-resident blocks of the cuts being drawn — one 3D texture (the atlas)
+// cut into equal slots, each holding one node's voxels with the one-voxel apron
+// ((bx+2) x (by+2) x (bz+2) texels, layout.h), and an LRU table NodeId -> slot.
+//
+// States of a block (see render/README.md):
+//   absent ──make_resident──► resident (slot, uploaded once) ──LRU eviction──► absent
+// A frame makes its whole cut resident at once; the blocks of that call are never evicted
+// by it (they are the most recently used), so a cut of up to capacity() blocks always fits.
+// Later frames only upload blocks they did not have: moving the view or the budget a little
+// costs a few uploads, not a whole cut.
+//
+// Texel format, per store type, chosen so that the GPU filters the values it was given
+// without a conversion pass on the CPU:
+//   u8 -> GL_R8 (value / 255)   u16 -> GL_R16 (value / 65535)
+//   i16 -> GL_R16_SNORM (value / 32767)   f32 -> GL_R32F (value)
+// normalised_to_value() gives the factor back: data value = texel * factor. The ray caster
+// maps data values onto the transfer function's texture with it.
+//
+// REQUIRES: a current GlContext; thread-compatible (one thread, the context's).
+#pragma once
+
+#include <epoxy/gl.h>
+
+#include <cstdint>
+#include <list>
+#include <memory>
+#include <unordered_map>
+#include <vector>
+
+#include "render/gl_objects.h"
+#include "storage/block_source.h"
+#include "storage/node_id.h"
+#include "storage/status.h"
+#include "storage/types.h"
+
+namespace voltree::render {
+
+// Data value = normalised texel value * this factor (see above).
+double normalised_to_value(DataType t);
+// The GL internal format and upload type of a store type (see above).
+struct TexelFormat {
+  GLenum internal_format, type;
+};
+TexelFormat texel_format(DataType t);
+
+class BrickPool {
+ public:
+  struct Stats {
+    int64_t uploads = 0;     // blocks copied to the GPU
+    int64_t hits = 0;        // blocks asked for that were resident
+    int64_t evictions = 0;   // resident blocks dropped for others
+    double upload_seconds = 0;  // wall time in glTextureSubImage3D calls (CPU side)
+  };
+
+  // An atlas of at least `capacity` slots of `brick` texels (apron included) each.
+  // max_3d_texture_size: the driver's GL_MAX_3D_TEXTURE_SIZE (GlContext). Errors:
+  // InvalidArgument (capacity < 1, brick not positive), ResourceExhausted (the atlas does
+  // not fit the texture limits or GPU memory).
+  static Result<std::unique_ptr<BrickPool>> Create(DataType dtype, Dims3 brick, int capacity,
+                                                   int max_3d_texture_size);
+
+  DataType dtype() const { return dtype_; }
+  const Dims3& brick() const { return brick_; }
+  int capacity() const { return capacity_; }
+  // Slots per axis and the atlas size in texels.
+  const Dims3& slots() const { return slots_; }
+  Dims3 atlas_dims() const { return {slots_.x * brick_.x, slots_.y * brick_.y, slots_.z * brick_.z}; }
+  GLuint texture() const { return texture_.get(); }
+  // The texel of the atlas where slot `slot`'s brick starts.
+  Int3 slot_origin(int slot) const;
+
+  // Makes every block resident and sets (*slots)[i] to the slot of blocks[i]. Uploads only
+  // blocks that are not resident; evicts least recently used blocks not in this call.
+  // REQUIRES: distinct ids, blocks.size() <= capacity(), every view of dtype() and of
+  // brick() dims. Errors: InvalidArgument (violations), ResourceExhausted/Internal (GL).
+  Status make_resident(const std::vector<const BlockView*>& blocks, std::vector<int>* slots);
+
+  // The smallest and largest data value of the brick in `slot`, apron included (every
+  // value a sample inside the block can interpolate from), measured at upload.
+  struct Range { double lo = 0, hi = 0; };
+  const Range& value_range(int slot) const { return ranges_[static_cast<size_t>(slot)]; }
+
+  // Is the block resident now (no LRU update)?
+  bool resident(NodeId id) const { return table_.count(id) != 0; }
+  size_t resident_count() const { return table_.size(); }
+  // Drops every block (e.g. when the store changes).
+  void clear();
+
+  const Stats& stats() const { return stats_; }
+  void reset_stats() { stats_ = {}; }
+
+ private:
+  BrickPool() = default;
+  Status upload(const BlockView& v, int slot);
+
+  DataType dtype_ = DataType::kU8;
+  Dims3 brick_, slots_;
+  int capacity_ = 0;
+  Texture texture_;
+  // LRU: most recently used at the front. Each entry: (id, slot).
+  std::list<std::pair<NodeId, int>> lru_;
+  std::unordered_map<NodeId, std::list<std::pair<NodeId, int>>::iterator> table_;
+  std::vector<int> free_;
+  std::vector<Range> ranges_;  // by slot
+  Stats stats_;
+};
+
+}  // namespace voltree::render

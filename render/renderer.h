@@ -1,0 +1,153 @@
+// Renderer: GPU ray casting of an LOD cut (PAPER.md §7), headless, into an offscreen
+// target that is read back as an image.
+//
+// A frame: sort the cut front to back (visibility_order.h), make its blocks resident in the
+// brick pool (only new ones are uploaded), then draw each block's world box as proxy
+// geometry; its fragments cast the ray through that box only, sampling the block's slot of
+// the atlas, and are blended front to back into an RGBA32F accumulation target
+// (premultiplied: dst += (1 - dst.a) * src). Blocks go in draw calls of `batch` blocks;
+// between calls a texture barrier lets the next blocks read the accumulated opacity and
+// skip pixels that are already opaque (early ray termination across blocks; within a
+// block every ray stops at `ert_threshold`). See shaders/raycast.frag.glsl for the
+// sampling, the opacity correction and why the result is seamless.
+//
+// The single-texture mode draws the whole volume at full resolution from one 3D texture
+// through the same shader: the reference that block-by-block drawing is tested against.
+//
+// The cut is chosen by the caller (any set of non-overlapping nodes: a level, or an LOD
+// cut), so visibility estimation and LOD selection (render/ too) can drive it, and may
+// share the context, camera and framebuffer helpers.
+//
+// REQUIRES: the GlContext it was made with is current; one thread.
+#pragma once
+
+#include <epoxy/gl.h>
+
+#include <array>
+#include <memory>
+#include <vector>
+
+#include "render/brick_pool.h"
+#include "render/camera.h"
+#include "render/gl_context.h"
+#include "render/gl_objects.h"
+#include "render/image.h"
+#include "storage/block_source.h"
+#include "storage/layout.h"
+#include "storage/status.h"
+#include "storage/transfer_function.h"
+#include "storage/types.h"
+
+namespace voltree::render {
+
+// What the renderer needs to know of a store (StoreMeta gives it).
+struct VolumeGeometry {
+  Layout layout;
+  Vec3 spacing{1, 1, 1};
+  DataType dtype = DataType::kU8;
+  // Physical extent of the volume: dims * spacing.
+  Vec3 extent() const;
+};
+
+struct RenderOptions {
+  // Samples per leaf voxel along the ray (of the finest spacing); level-l blocks take
+  // 2^(L-1-l) times longer steps. REQUIRES >= 1 (the apron covers half a step, no more).
+  double sampling_rate = 1.0;
+  // Gradient (central differences) shading with a headlight.
+  bool shading = false;
+  // A ray stops once its accumulated opacity reaches this.
+  float ert_threshold = 0.99f;
+  // Blocks per draw call; 0: the whole cut in one call (no early termination across
+  // blocks). Chosen by bench/render (docs/bench/render.md).
+  int batch = 64;
+  // Background the image is composited over (sRGB, 0..1).
+  std::array<float, 3> background{0, 0, 0};
+  // Entries of the transfer function's 1D texture.
+  int tf_entries = 4096;
+};
+
+struct FrameStats {
+  int blocks = 0;           // in the cut
+  int drawn = 0;            // drawn (not fully transparent under the transfer function)
+  int uploaded = 0;         // copied into the brick pool for this frame
+  int draw_calls = 0;
+  double upload_seconds = 0;  // making the cut resident (CPU side of the copies)
+  double draw_seconds = 0;    // sorting, recording and finishing the GPU work
+};
+
+class Renderer {
+ public:
+  // Errors: InvalidArgument (bad options), and those of building the shaders.
+  static Result<std::unique_ptr<Renderer>> Create(GlContext& context, const VolumeGeometry& volume,
+                                                  const RenderOptions& options);
+  ~Renderer();
+
+  const VolumeGeometry& volume() const { return volume_; }
+  const RenderOptions& options() const { return options_; }
+  void set_shading(bool on) { options_.shading = on; }
+  void set_batch(int blocks) { options_.batch = blocks; }
+
+  // Samples the transfer function over [lo, hi] (data units) into the 1D texture; values
+  // outside take the end colours. REQUIRES lo < hi.
+  Status set_transfer_function(const TransferFunction& tf, double lo, double hi);
+  // The same with the domain of the transfer function's control points.
+  Status set_transfer_function(const TransferFunction& tf);
+
+  // The brick pool holds at least this many blocks (grows, never shrinks; growing drops
+  // what was resident). A frame with a larger cut grows it too.
+  Status reserve(int blocks);
+  const BrickPool* pool() const { return pool_.get(); }
+
+  // Draws a cut. `blocks`: the views of its nodes (distinct ids, layout's brick dims and
+  // the volume's dtype), in any order. Errors: InvalidArgument (size, views), and GL.
+  Result<FrameStats> draw(const Camera& camera, const std::vector<BlockView>& blocks);
+
+  // Single-texture mode: the volume at full resolution with a one-voxel edge-replicated
+  // border ((dims+2)^3 values of the dtype, x fastest), uploaded once.
+  Status set_single_volume(const void* voxels_with_border);
+  // Assembles that array from the leaf blocks of the whole volume.
+  static Result<std::vector<uint8_t>> assemble_single_volume(const VolumeGeometry& volume,
+                                                            const std::vector<BlockView>& leaves);
+  Result<FrameStats> draw_single(const Camera& camera);
+
+  // The last frame composited over the background (8-bit sRGB, top row first).
+  Result<Image> read_image() const;
+  // The last frame's premultiplied RGBA, top row first (width * height * 4 floats).
+  Result<std::vector<float>> read_rgba() const;
+
+  // The accumulation target (RGBA32F) and its framebuffer, for passes that build on a
+  // frame (visibility estimation).
+  GLuint color_texture() const { return color_.get(); }
+  GLuint framebuffer() const { return fbo_.get(); }
+  // The texture of the transfer function (1D, RGBA32F, tf_entries) and its value mapping:
+  // coordinate = (data value - lo) / (hi - lo).
+  GLuint transfer_texture() const { return tf_texture_.get(); }
+  double tf_lo() const { return tf_lo_; }
+  double tf_hi() const { return tf_hi_; }
+
+ private:
+  Renderer() = default;
+  Status ensure_target(int width, int height);
+  struct GpuBlock;
+  Result<FrameStats> draw_blocks(const Camera& camera, const std::vector<GpuBlock>& blocks,
+                                 GLuint volume_texture, const Dims3& texture_dims, int max_steps);
+
+  GlContext* context_ = nullptr;
+  VolumeGeometry volume_;
+  RenderOptions options_;
+  Program program_;
+  VertexArray vao_;
+  Buffer blocks_buffer_;
+  size_t blocks_buffer_bytes_ = 0;
+  std::unique_ptr<BrickPool> pool_;
+  Texture tf_texture_;
+  std::vector<int> tf_prefix_;  // prefix counts of entries with opacity > 0
+  double tf_lo_ = 0, tf_hi_ = 1;
+  bool tf_set_ = false;
+  Texture single_texture_;
+  Framebuffer fbo_;
+  Texture color_;
+  int width_ = 0, height_ = 0;
+};
+
+}  // namespace voltree::render
