@@ -25,7 +25,7 @@ std::optional<uint32_t> SlotTable::pick_victim(uint32_t now, uint32_t max_rank) 
   };
   for (int round = 0; round < 2; ++round) {
     if (auto c = pool_.pop(valid)) {
-      if (c->rank >= max_rank) {
+      if (lfu_rank(slots_[c->index].lfu, now) >= max_rank) {  // as of now, not the scan
         pool_.unpop(*c);
         return std::nullopt;
       }

@@ -1,0 +1,124 @@
+// The shared segment: created 0600 (0640 for a group), pre-faulted, read-only to clients,
+// unlinked on destruction; stale segments of dead daemons are removed.
+#include "daemon/segment.h"
+
+#include <gtest/gtest.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <boost/interprocess/shared_memory_object.hpp>
+#include <cstring>
+
+#include "client/segment_view.h"
+
+namespace voltree::daemon {
+namespace {
+
+namespace wire = client::wire;
+
+std::string unique_name(const char* tag) {
+  return "/voltreed-test-" + std::string(tag) + "-" + std::to_string(::getpid());
+}
+
+mode_t shm_mode(const std::string& name) {
+  struct stat st;
+  if (::stat(("/dev/shm" + name).c_str(), &st) != 0) return 0;
+  return st.st_mode & 0777;
+}
+
+TEST(Segment, LayoutModeAndReadOnlyAttach) {
+  const std::string name = unique_name("a");
+  Segment::Options o;
+  o.slot_count = 10;
+  o.slot_bytes = 1000;
+  auto seg = Segment::Create(name, o);
+  ASSERT_TRUE(seg.ok()) << seg.status().ToString();
+  Segment& s = **seg;
+  EXPECT_EQ(shm_mode(name), 0600u);
+  EXPECT_EQ(s.slot_count(), 10u);
+  EXPECT_EQ(s.slot_stride(), 1024u) << "rounded up to 64";
+  EXPECT_EQ(s.bytes(), Segment::bytes_for(o));
+  EXPECT_EQ(s.bytes() % 4096, 0u);
+  for (uint32_t i = 0; i < 10; ++i) {
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(s.slot(i)) % 64, 0u);
+    EXPECT_EQ(s.slot_info(i)->dataset, wire::kNoDataset);
+  }
+  EXPECT_LE(s.slot(9) + 1024, reinterpret_cast<uint8_t*>(const_cast<wire::SegmentHeader*>(s.header())) + s.bytes());
+
+  std::memset(s.slot(3), 0xab, 1000);
+  *s.slot_info(3) = wire::SlotInfo{42, 1, 1000};
+  auto view = client::SegmentView::Attach(name, s.bytes());
+  ASSERT_TRUE(view.ok()) << view.status().ToString();
+  EXPECT_EQ((*view)->slot_count(), 10u);
+  EXPECT_EQ((*view)->slot(3)[999], 0xab);
+  EXPECT_EQ((*view)->slot_info(3).node, 42u);
+  // What the daemon writes later is seen through the same mapping.
+  s.slot(4)[0] = 7;
+  EXPECT_EQ((*view)->slot(4)[0], 7);
+
+  auto wrong = client::SegmentView::Attach(name, s.bytes() + 4096);
+  EXPECT_FALSE(wrong.ok()) << "size disagrees with the daemon's word";
+}
+
+TEST(SegmentDeathTest, ClientsCannotWrite) {
+  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  const std::string name = unique_name("ro");
+  Segment::Options o;
+  o.slot_count = 2;
+  o.slot_bytes = 64;
+  auto seg = Segment::Create(name, o);
+  ASSERT_TRUE(seg.ok());
+  auto view = client::SegmentView::Attach(name, (*seg)->bytes());
+  ASSERT_TRUE(view.ok());
+  const uint8_t* p = (*view)->slot(0);
+  EXPECT_DEATH({ *const_cast<volatile uint8_t*>(p) = 1; }, "");
+}
+
+TEST(Segment, GroupModeAndUnlinkOnDestroy) {
+  const std::string name = unique_name("g");
+  Segment::Options o;
+  o.slot_count = 2;
+  o.slot_bytes = 64;
+  o.group_readable = true;
+  o.group = ::getgid();
+  {
+    auto seg = Segment::Create(name, o);
+    ASSERT_TRUE(seg.ok()) << seg.status().ToString();
+    EXPECT_EQ(shm_mode(name), 0640u);
+    auto again = Segment::Create(name, o);
+    EXPECT_FALSE(again.ok()) << "created exclusively";
+    EXPECT_EQ(shm_mode(name), 0640u) << "the failed create did not remove the first";
+  }
+  EXPECT_EQ(shm_mode(name), 0u) << "unlinked";
+}
+
+TEST(Segment, TooBigForDevShmIsAClearError) {
+  Segment::Options o;
+  o.slot_count = 1u << 30;
+  o.slot_bytes = 1u << 20;  // a petabyte
+  auto seg = Segment::Create(unique_name("big"), o);
+  ASSERT_FALSE(seg.ok());
+  EXPECT_EQ(seg.status().code(), Status::Code::kResourceExhausted) << seg.status().ToString();
+}
+
+TEST(Segment, StaleSegmentsOfDeadDaemonsAreRemoved) {
+  pid_t child = ::fork();
+  if (child == 0) ::_exit(0);
+  ASSERT_GT(child, 0);
+  ::waitpid(child, nullptr, 0);  // a pid that no longer runs
+  const std::string dead = wire::segment_name(::geteuid(), child);
+  const std::string alive = wire::segment_name(::geteuid(), ::getppid());
+  namespace bip = boost::interprocess;
+  {
+    bip::shared_memory_object a(bip::create_only, dead.c_str(), bip::read_write);
+    bip::shared_memory_object b(bip::open_or_create, alive.c_str(), bip::read_write);
+  }
+  EXPECT_GE(remove_stale_segments(::geteuid()), 1);
+  EXPECT_EQ(shm_mode(dead), 0u);
+  EXPECT_NE(shm_mode(alive), 0u) << "its daemon (our parent process) still runs";
+  bip::shared_memory_object::remove(alive.c_str());
+}
+
+}  // namespace
+}  // namespace voltree::daemon

@@ -1,0 +1,108 @@
+// The RAM tier's slot table: states, pins, LFU victims.
+#include "daemon/slot_table.h"
+
+#include <gtest/gtest.h>
+
+#include <set>
+
+namespace voltree::daemon {
+namespace {
+
+BlockKey key(uint64_t n, uint32_t ds = 0) { return BlockKey{ds, NodeId(n)}; }
+
+uint32_t fill(SlotTable& t, uint64_t n, uint32_t now = 0) {
+  auto a = t.allocate(key(n), lfu_new(now), now);
+  EXPECT_TRUE(a.has_value());
+  t.mark_ready(a->slot);
+  return a->slot;
+}
+
+TEST(SlotTable, FreeSlotsFirstThenIndexed) {
+  SlotTable t(4, LfuParams{});
+  std::set<uint32_t> slots;
+  for (uint64_t n = 1; n <= 4; ++n) slots.insert(fill(t, n));
+  EXPECT_EQ(slots.size(), 4u);
+  EXPECT_EQ(t.free_slots(), 0u);
+  EXPECT_EQ(t.ready_slots(), 4u);
+  for (uint64_t n = 1; n <= 4; ++n) {
+    uint32_t s = t.find(key(n));
+    ASSERT_NE(s, kNoSlot);
+    EXPECT_EQ(t.slot(s).key, key(n));
+    EXPECT_EQ(t.slot(s).state, SlotState::kReady);
+  }
+  EXPECT_EQ(t.find(key(5)), kNoSlot);
+  EXPECT_EQ(t.find(key(1, 1)), kNoSlot) << "keys include the dataset";
+}
+
+TEST(SlotTable, EvictsTheLeastVisitedAndReportsTheVictim) {
+  SlotTable t(3, LfuParams{});
+  uint32_t a = fill(t, 1), b = fill(t, 2), c = fill(t, 3);
+  for (int i = 0; i < 5; ++i) t.visit(a, 0);
+  t.visit(b, 0);
+  for (int i = 0; i < 3; ++i) t.visit(c, 0);
+  auto al = t.allocate(key(4), lfu_new(0), 0);
+  ASSERT_TRUE(al);
+  EXPECT_TRUE(al->evicted);
+  EXPECT_EQ(al->slot, b);
+  EXPECT_EQ(al->victim, key(2));
+  EXPECT_EQ(t.find(key(2)), kNoSlot);
+  EXPECT_EQ(t.find(key(4)), b);
+  EXPECT_EQ(t.slot(b).state, SlotState::kFilling);
+  EXPECT_EQ(t.evictions(), 1u);
+}
+
+TEST(SlotTable, PinnedAndFillingSlotsAreNeverVictims) {
+  SlotTable t(3, LfuParams{});
+  uint32_t a = fill(t, 1), b = fill(t, 2);
+  auto c = t.allocate(key(3), lfu_new(0), 0);  // stays kFilling
+  ASSERT_TRUE(c);
+  for (int i = 0; i < 50; ++i) t.visit(b, 0);
+  t.pin(a);  // a is the least visited but pinned
+  auto d = t.allocate(key(4), lfu_new(0), 0);
+  ASSERT_TRUE(d);
+  EXPECT_EQ(d->slot, b);
+  t.mark_ready(d->slot);
+  t.pin(d->slot);
+  EXPECT_FALSE(t.allocate(key(5), lfu_new(0), 0)) << "everything pinned or filling";
+  t.unpin(a);
+  auto e = t.allocate(key(5), lfu_new(0), 0);
+  ASSERT_TRUE(e);
+  EXPECT_EQ(e->slot, a);
+  EXPECT_EQ(t.pinned_slots(), 1u);
+}
+
+TEST(SlotTable, MaxVictimRankProtectsVisitedBlocks) {
+  SlotTable t(1, LfuParams{});
+  uint32_t a = fill(t, 1);
+  t.visit(a, 0);  // a block a viewer visited: rank >= kLfuInit << 16
+  const uint32_t prefetch_bound = uint32_t{kLfuPrefetch} << 16;
+  EXPECT_FALSE(t.allocate(key(2), lfu_new(0, kLfuPrefetch), 0, prefetch_bound));
+  EXPECT_NE(t.find(key(1)), kNoSlot);
+  // After it ages below the prefetch level (6 idle periods), prefetch may take it.
+  EXPECT_TRUE(t.allocate(key(2), lfu_new(6, kLfuPrefetch), 6, prefetch_bound));
+}
+
+TEST(SlotTable, ReleaseFreesAndUnindexes) {
+  SlotTable t(2, LfuParams{});
+  auto a = t.allocate(key(1), lfu_new(0), 0);
+  ASSERT_TRUE(a);
+  t.release(a->slot);  // a rebuild that failed
+  EXPECT_EQ(t.find(key(1)), kNoSlot);
+  EXPECT_EQ(t.free_slots(), 2u);
+  EXPECT_EQ(t.ready_slots(), 0u);
+}
+
+TEST(SlotTable, AgeingDemotesOldHotBlocks) {
+  SlotTable t(2, LfuParams{});
+  uint32_t old_hot = fill(t, 1, 0);
+  for (int i = 0; i < 200; ++i) t.visit(old_hot, 0);
+  uint32_t fresh = fill(t, 2, 100);
+  t.visit(fresh, 100);
+  // 100 periods later the old hot block decayed to 0; the fresh one was just visited.
+  auto a = t.allocate(key(3), lfu_new(100), 100);
+  ASSERT_TRUE(a);
+  EXPECT_EQ(a->slot, old_hot);
+}
+
+}  // namespace
+}  // namespace voltree::daemon

@@ -1,0 +1,47 @@
+// voltree stat: the running daemon's counters.
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <nlohmann/json.hpp>
+
+#include "client/client.h"
+#include "tools/command.h"
+
+namespace voltree::tools {
+namespace {
+
+int run_stat(int argc, char** argv) {
+  CLI::App app{"Print the counters of the running voltreed (resident and pinned blocks, hits, "
+               "misses, evictions, spills, clients, ...)."};
+  app.name(argv[0]);
+  std::string socket;
+  bool json = false;
+  app.add_option("--socket", socket,
+                 "the daemon's socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock)");
+  app.add_flag("--json", json, "print one JSON object");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  auto c = client::Client::Connect(socket, std::chrono::milliseconds(3000));
+  if (!c.ok()) return fail("stat", c.status());
+  auto st = (*c)->stats();
+  if (!st.ok()) return fail("stat", st.status());
+  if (json) {
+    nlohmann::json j;
+    j["socket"] = (*c)->socket_path();
+    j["daemon_pid"] = (*c)->daemon_pid();
+    for (const auto& [name, value] : *st) j[name] = value;
+    std::printf("%s\n", j.dump().c_str());
+    return 0;
+  }
+  std::printf("voltreed pid %u on %s\n", (*c)->daemon_pid(), (*c)->socket_path().c_str());
+  for (const auto& [name, value] : *st) {
+    std::printf("  %-22s %llu\n", name.c_str(), static_cast<unsigned long long>(value));
+  }
+  return 0;
+}
+
+}  // namespace
+VOLTREE_COMMAND("stat", "counters of the running daemon (voltreed)", run_stat);
+}  // namespace voltree::tools
