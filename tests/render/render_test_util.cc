@@ -18,18 +18,20 @@
 namespace voltree::render::testing {
 
 GlContext* context() {
-  static std::unique_ptr<GlContext> ctx;
+  // Never destroyed: tearing EGL down from a static destructor races Mesa's own exit
+  // handlers. The process's exit frees it.
+  static GlContext* ctx = nullptr;
   static std::string error;
   if (!ctx && error.empty()) {
     auto r = GlContext::Create();
     if (r.ok()) {
-      ctx = std::move(r).value();
+      ctx = std::move(r).value().release();
     } else {
       error = r.status().ToString();
     }
   }
   if (!ctx) ADD_FAILURE() << "no GL context: " << error;
-  return ctx.get();
+  return ctx;
 }
 
 MemoryVolume::MemoryVolume(Dims3 dims, Dims3 block, DataType dtype, Vec3 spacing,

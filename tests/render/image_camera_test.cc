@@ -1,0 +1,97 @@
+// PNG I/O, CIELUV ΔE and the orbit camera.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "render/camera.h"
+#include "render/image.h"
+#include "render/image_metrics.h"
+#include "render_test_util.h"
+
+namespace voltree::render {
+namespace {
+
+TEST(Image, PngRoundTrip) {
+  testing::TempDir dir;
+  Image img{5, 3, {}};
+  for (int i = 0; i < 5 * 3 * 3; ++i) img.rgb.push_back(static_cast<uint8_t>(i * 17));
+  ASSERT_TRUE(write_png(dir.path + "/a.png", img).ok());
+  auto back = read_png(dir.path + "/a.png");
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_EQ(back->width, 5);
+  EXPECT_EQ(back->height, 3);
+  EXPECT_EQ(back->rgb, img.rgb);
+  EXPECT_TRUE(read_png(dir.path + "/none.png").status().IsNotFound());
+  EXPECT_FALSE(write_png("/nonexistent/dir/a.png", img).ok());
+}
+
+TEST(DeltaE, KnownColours) {
+  Image a{2, 1, {0, 0, 0, 255, 255, 255}};
+  Image b{2, 1, {255, 255, 255, 255, 255, 255}};
+  auto d = delta_e(a, b);
+  ASSERT_TRUE(d.ok());
+  EXPECT_NEAR(d->per_pixel[0], 100.0, 1e-3);  // black -> white: L* 0 -> 100, u* v* 0
+  EXPECT_EQ(d->per_pixel[1], 0.0f);
+  EXPECT_NEAR(d->mean, 50.0, 1e-3);
+  EXPECT_DOUBLE_EQ(d->pct_ge_6, 50.0);
+  // One step of 8-bit grey near mid-grey is far below the threshold.
+  Image g1{1, 1, {128, 128, 128}}, g2{1, 1, {129, 129, 129}};
+  auto s = delta_e(g1, g2);
+  ASSERT_TRUE(s.ok());
+  EXPECT_GT(s->max, 0.1);
+  EXPECT_LT(s->max, 1.0);
+  EXPECT_FALSE(delta_e(a, g1).ok());
+}
+
+TEST(Camera, ParseView) {
+  auto v = parse_view("30,-15,2.5");
+  ASSERT_TRUE(v.ok());
+  EXPECT_EQ(v->azimuth_deg, 30);
+  EXPECT_EQ(v->elevation_deg, -15);
+  EXPECT_EQ(v->zoom, 2.5);
+  EXPECT_EQ(parse_view("10,20")->zoom, 1);
+  for (const char* bad : {"", "10", "a,b,c", "10,20,0", "10,20,-1", "10,95,1", "1,2,3,4", "10,20,1x"})
+    EXPECT_FALSE(parse_view(bad).ok()) << bad;
+}
+
+TEST(Camera, OrbitLooksAtTheCentreAndFitsTheVolume) {
+  const Vec3 extent{245, 245, 162};  // the CT: 256x256x108 voxels of 0.957x0.957x1.5 mm
+  for (double az : {0.0, 90.0, 200.0}) {
+    const Camera cam = Camera::Orbit({az, 20, 1}, extent, 200, 100);
+    const auto c = cam.project({extent.x / 2, extent.y / 2, extent.z / 2});
+    EXPECT_NEAR(c.x, 100, 1e-6);
+    EXPECT_NEAR(c.y, 50, 1e-6);
+    // Every corner is on screen at zoom 1.
+    const Camera::Rect r = cam.screen_rect({0, 0, 0}, extent);
+    EXPECT_GE(r.x0, 0);
+    EXPECT_LE(r.x1, 200);
+    EXPECT_GT(r.x1 - r.x0, 50);
+    // z is up: the top of the volume projects above its bottom.
+    EXPECT_LT(cam.project({extent.x / 2, extent.y / 2, extent.z}).y,
+              cam.project({extent.x / 2, extent.y / 2, 0}).y);
+  }
+  // Zoom 2 halves the distance to the centre.
+  const Camera a = Camera::Orbit({0, 0, 1}, extent, 64, 64), b = Camera::Orbit({0, 0, 2}, extent, 64, 64);
+  auto dist = [&](const Camera& c) {
+    const Vec3& e = c.eye();
+    return std::sqrt(std::pow(e.x - extent.x / 2, 2) + std::pow(e.y - extent.y / 2, 2) +
+                     std::pow(e.z - extent.z / 2, 2));
+  };
+  EXPECT_NEAR(dist(a) / dist(b), 2.0, 1e-9);
+  // Azimuth 0 looks from -y, 90 from +x.
+  EXPECT_LT(a.eye().y, 0);
+  EXPECT_GT(Camera::Orbit({90, 0, 1}, extent, 64, 64).eye().x, extent.x);
+  // Straight down still has a valid basis.
+  const Camera top = Camera::Orbit({0, 90, 1}, extent, 64, 64);
+  EXPECT_NEAR(top.project({extent.x / 2, extent.y / 2, 0}).x, 32, 1e-6);
+}
+
+TEST(Camera, InverseViewProjection) {
+  const Camera cam = Camera::Orbit({33, 12, 1.5}, {100, 80, 60}, 64, 48);
+  const Mat4 id = cam.view_projection() * cam.inverse_view_projection();
+  for (int i = 0; i < 4; ++i)
+    for (int j = 0; j < 4; ++j) EXPECT_NEAR(id.at(i, j), i == j ? 1 : 0, 1e-9);
+}
+
+}  // namespace
+}  // namespace voltree::render
