@@ -1,0 +1,3 @@
+# Storage benchmarks: C++ helpers for bench/storage/run.sh.
+add_executable(voltree_bench_decode decode_bench.cc)
+target_link_libraries(voltree_bench_decode PRIVATE voltree_storage CLI11::CLI11 nlohmann_json::nlohmann_json)
