@@ -37,10 +37,13 @@ Result<std::shared_ptr<Client>> Client::Connect(const std::string& socket_path,
   wire::Writer w(&msg);
   const uint32_t req = c->next_request_++;
   wire::encode(w, req, wire::Hello{});
-  RETURN_IF_ERROR(c->send_locked(msg));
+  Status sent = c->send_locked(msg);
   std::vector<uint8_t> payload;
-  RETURN_IF_ERROR(c->await_reply_locked(req, wire::MessageType::kHelloReply, &payload,
-                                        Clock::now() + timeout));
+  // A daemon that refuses us says why before it closes; read that even if the send failed.
+  Status got = c->await_reply_locked(req, wire::MessageType::kHelloReply, &payload,
+                                     Clock::now() + (sent.ok() ? timeout : std::chrono::milliseconds(500)));
+  if (!got.ok()) return got;
+  RETURN_IF_ERROR(sent);
   wire::Reader r(payload.data(), payload.size());
   wire::HelloReply rep;
   if (!wire::decode(r, &rep)) return Status::Corruption("malformed hello reply from voltreed");
@@ -87,7 +90,7 @@ Status Client::read_frame_locked(Clock::time_point deadline, wire::FrameHeader* 
         return Status::Ok();
       }
     }
-    if (broken_) return lost("closed");
+    if (eof_) return lost("closed");
     auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now());
     if (left.count() < 0) return Status::Unavailable("timed out waiting for voltreed");
     pollfd p{fd_, POLLIN, 0};
@@ -97,12 +100,12 @@ Status Client::read_frame_locked(Clock::time_point deadline, wire::FrameHeader* 
     if (in_.size() < in_used_ + kReadChunk) in_.resize(in_used_ + kReadChunk);
     ssize_t r = ::recv(fd_, in_.data() + in_used_, in_.size() - in_used_, MSG_DONTWAIT);
     if (r == 0) {
-      broken_ = true;
+      broken_ = eof_ = true;
       continue;  // deliver what is buffered, then report the loss
     }
     if (r < 0) {
       if (errno == EAGAIN || errno == EINTR) continue;
-      broken_ = true;
+      broken_ = eof_ = true;
       return lost(std::strerror(errno));
     }
     in_used_ += static_cast<size_t>(r);
@@ -249,12 +252,12 @@ Status Client::take_ready(uint32_t lease, std::vector<wire::ReadyEntry>* out,
     // Take in whatever is already on the socket without blocking.
     for (;;) {
       pollfd p{fd_, POLLIN, 0};
-      if (in_used_ < wire::kFrameHeaderBytes && (broken_ || ::poll(&p, 1, 0) <= 0)) break;
+      if (in_used_ < wire::kFrameHeaderBytes && (eof_ || ::poll(&p, 1, 0) <= 0)) break;
       wire::FrameHeader h;
       std::vector<uint8_t> payload;
       Status s = read_frame_locked(Clock::now() + std::chrono::milliseconds(5), &h, &payload);
       if (!s.ok()) {
-        if (broken_) return s;
+        if (eof_ || broken_) return s;
         break;  // a partial frame: wait for the rest below
       }
       if (static_cast<wire::MessageType>(h.type) == wire::MessageType::kReady) {

@@ -98,7 +98,8 @@ class Client {
 
   mutable std::mutex mu_;
   int fd_ = -1;
-  bool broken_ = false;
+  bool broken_ = false;  // no more requests (send failed, peer closed, or protocol error)
+  bool eof_ = false;     // the daemon closed the socket
   std::string socket_path_;
   std::unique_ptr<SegmentView> segment_;
   uint32_t daemon_pid_ = 0;

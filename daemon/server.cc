@@ -202,19 +202,25 @@ Status Server::run(int stop_fd) {
   epoll_event events[64];
   bool running = true;
   while (running) {
+    // Idle: no rebuild queued or running and no cut acquired for prefetch_idle_ms (stats
+    // and visibility messages do not count: a viewer publishing keeps the daemon idle).
     int timeout = -1;
     if (opt_.prefetch && !cache_.busy() && board_.version() != prefetched_version_) {
-      timeout = opt_.prefetch_idle_ms;
+      auto quiet = std::chrono::duration_cast<std::chrono::milliseconds>(
+                       std::chrono::steady_clock::now() - last_acquire_)
+                       .count();
+      if (quiet >= opt_.prefetch_idle_ms) {
+        maybe_prefetch();
+        continue;
+      }
+      timeout = static_cast<int>(opt_.prefetch_idle_ms - quiet);
     }
     int n = ::epoll_wait(epoll_fd_, events, 64, timeout);
     if (n < 0) {
       if (errno == EINTR) continue;
       return Status::IoError(std::string("epoll_wait: ") + std::strerror(errno));
     }
-    if (n == 0) {
-      maybe_prefetch();
-      continue;
-    }
+    if (n == 0) continue;
     for (int i = 0; i < n; ++i) {
       const uint64_t tag = events[i].data.u64;
       const uint32_t what = events[i].events;
@@ -278,8 +284,9 @@ void Server::maybe_prefetch() {
     queued += cache_.prefetch(*ds, children, budget - queued);
     if (queued >= budget) break;
   }
-  // Come back after these are built; stop once nothing is left to prefetch.
-  if (queued < budget) prefetched_version_ = version;
+  // Come back after these are built; stop once nothing is left to prefetch, or when
+  // nothing could start (no free or cold slot: the viewers' blocks come first).
+  if (queued < budget || !cache_.busy()) prefetched_version_ = version;
 }
 
 // ---- connections ---------------------------------------------------------------------
@@ -454,6 +461,7 @@ bool Server::handle(Connection& c, const wire::FrameHeader& h, const uint8_t* pa
 }
 
 bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
+  last_acquire_ = std::chrono::steady_clock::now();
   uint32_t dsid, n;
   const wire::CutEntry* entries;
   if (!wire::decode_acquire(r, &dsid, &entries, &n)) {

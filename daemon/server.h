@@ -15,6 +15,7 @@
 
 #include <sys/types.h>
 
+#include <chrono>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -110,6 +111,7 @@ class Server final : public CacheListener {
   std::unordered_set<uint64_t> dirty_;  // connections with ready entries to send
   uint64_t next_conn_ = 16;
   uint64_t prefetched_version_ = 0;
+  std::chrono::steady_clock::time_point last_acquire_{};
   uint64_t refused_ = 0, protocol_errors_ = 0;
   int64_t started_ = 0;
   std::vector<uint8_t> scratch_;

@@ -47,8 +47,12 @@ Status read_cuts(const std::string& path, const Layout& layout,
   std::string line;
   for (int lineno = 1; std::getline(f, line); ++lineno) {
     if (auto h = line.find('#'); h != std::string::npos) line.resize(h);
+    // Separators: white space, and commas outside an id's parentheses.
+    int depth = 0;
     for (auto& ch : line) {
-      if (ch == ',') ch = ' ';
+      if (ch == '(') ++depth;
+      if (ch == ')') --depth;
+      if (ch == ',' && depth == 0) ch = ' ';
     }
     std::istringstream in(line);
     std::vector<NodeId> cut;

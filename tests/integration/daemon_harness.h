@@ -6,7 +6,9 @@
 #include <fcntl.h>
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
+#include <sys/un.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -287,6 +289,81 @@ inline uint64_t wait_stat(client::Client& c, const std::string& name,
     v = stat(c, name);
   }
   return v;
+}
+
+// A bare socket to the daemon, for sending what the client library never would.
+class RawConnection {
+ public:
+  explicit RawConnection(const std::string& socket_path) {
+    fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    sockaddr_un a{};
+    a.sun_family = AF_UNIX;
+    std::strncpy(a.sun_path, socket_path.c_str(), sizeof(a.sun_path) - 1);
+    connected_ = ::connect(fd_, reinterpret_cast<sockaddr*>(&a), sizeof(a)) == 0;
+  }
+  ~RawConnection() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+  bool connected() const { return connected_; }
+  bool send(const std::vector<uint8_t>& b) {
+    return ::send(fd_, b.data(), b.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(b.size());
+  }
+  // Reads until the daemon closes (true) or the timeout passes (false); *got receives
+  // everything read.
+  bool read_until_closed(std::vector<uint8_t>* got, std::chrono::milliseconds timeout) {
+    auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      fd_set rs;
+      FD_ZERO(&rs);
+      FD_SET(fd_, &rs);
+      timeval tv{0, 20000};
+      if (::select(fd_ + 1, &rs, nullptr, nullptr, &tv) <= 0) continue;
+      uint8_t buf[4096];
+      ssize_t r = ::recv(fd_, buf, sizeof(buf), 0);
+      if (r <= 0) return true;
+      got->insert(got->end(), buf, buf + r);
+    }
+    return false;
+  }
+  // Reads one whole frame (false on timeout or close).
+  bool read_frame(client::wire::FrameHeader* h, std::vector<uint8_t>* payload,
+                  std::chrono::milliseconds timeout) {
+    auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      if (buf_.size() >= client::wire::kFrameHeaderBytes) {
+        if (!client::wire::parse_frame_header(buf_.data(), h)) return false;
+        size_t total = client::wire::kFrameHeaderBytes + h->length;
+        if (buf_.size() >= total) {
+          payload->assign(buf_.begin() + client::wire::kFrameHeaderBytes, buf_.begin() + total);
+          buf_.erase(buf_.begin(), buf_.begin() + static_cast<ptrdiff_t>(total));
+          return true;
+        }
+      }
+      fd_set rs;
+      FD_ZERO(&rs);
+      FD_SET(fd_, &rs);
+      timeval tv{0, 20000};
+      if (::select(fd_ + 1, &rs, nullptr, nullptr, &tv) <= 0) continue;
+      uint8_t b[4096];
+      ssize_t r = ::recv(fd_, b, sizeof(b), 0);
+      if (r <= 0) return false;
+      buf_.insert(buf_.end(), b, b + r);
+    }
+    return false;
+  }
+
+ private:
+  int fd_ = -1;
+  bool connected_ = false;
+  std::vector<uint8_t> buf_;
+};
+
+// 64-bit FNV-1a: a content hash for comparing blocks across processes.
+inline uint64_t fnv1a(const void* p, size_t n) {
+  const auto* b = static_cast<const uint8_t*>(p);
+  uint64_t h = 1469598103934665603ull;
+  for (size_t i = 0; i < n; ++i) h = (h ^ b[i]) * 1099511628211ull;
+  return h;
 }
 
 // --mem for a segment of about n slots of the store's blocks.

@@ -1,0 +1,107 @@
+// voltree warm and voltree stat against a real daemon, and without one.
+#include <gtest/gtest.h>
+
+#include <nlohmann/json.hpp>
+
+#include "integration/daemon_harness.h"
+
+namespace voltree {
+namespace {
+
+using namespace testing_daemon;
+
+std::string capture(const std::string& cmd, int* rc) {
+  std::string out;
+  FILE* f = ::popen(cmd.c_str(), "r");
+  if (!f) return out;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof(buf), f)) > 0) out.append(buf, n);
+  int s = ::pclose(f);
+  *rc = WIFEXITED(s) ? WEXITSTATUS(s) : 128;
+  return out;
+}
+
+TEST(Tools, WarmThenStat) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  TempDir dir;
+  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", store});
+  ASSERT_TRUE(d.wait_ready());
+  int rc = 0;
+  auto out = capture(voltree_bin() + " warm " + store + " --socket " + d.socket() +
+                         " --levels 0-2 --json",
+                     &rc);
+  ASSERT_EQ(rc, 0) << out;
+  auto j = nlohmann::json::parse(out);
+  EXPECT_EQ(j["blocks"], 37);
+  EXPECT_EQ(j["rebuilt"], 37);
+  EXPECT_EQ(j["resident_blocks"], 37);
+
+  // Recorded cuts: ids as ToString prints them, or raw.
+  {
+    std::FILE* f = std::fopen((dir / "cuts.txt").c_str(), "w");
+    std::fprintf(f, "# two cuts\nL0(0,0,0) L1(1,0,0), L2(0,0,0)\n%llu\n",
+                 static_cast<unsigned long long>(NodeId::Make(3, 7, 7, 3).raw()));
+    std::fclose(f);
+  }
+  out = capture(voltree_bin() + " warm " + store + " --socket " + d.socket() + " --cuts " +
+                    (dir / "cuts.txt") + " --json",
+                &rc);
+  ASSERT_EQ(rc, 0) << out;
+  j = nlohmann::json::parse(out);
+  EXPECT_EQ(j["cuts"], 2);
+  EXPECT_EQ(j["blocks"], 4);
+  EXPECT_EQ(j["already_resident"], 3);
+  EXPECT_EQ(j["rebuilt"], 1);
+
+  out = capture(voltree_bin() + " stat --socket " + d.socket() + " --json", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  j = nlohmann::json::parse(out);
+  for (const char* k : {"resident_blocks", "pinned_blocks", "ram_hits", "disk_hits", "misses",
+                        "evictions", "spilled_blocks", "clients"}) {
+    EXPECT_TRUE(j.contains(k)) << k;
+  }
+  EXPECT_EQ(j["resident_blocks"], 38);
+  EXPECT_EQ(j["pinned_blocks"], 0);
+  EXPECT_EQ(j["misses"], 38);
+  EXPECT_EQ(j["ram_hits"], 3);
+  EXPECT_EQ(j["clients"], 1) << "the stat command itself";
+
+  out = capture(voltree_bin() + " stat --socket " + d.socket(), &rc);
+  EXPECT_EQ(rc, 0);
+  EXPECT_NE(out.find("resident_blocks"), std::string::npos);
+}
+
+TEST(Tools, ErrorsAreOneLineAndUsageErrorsExitTwo) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  TempDir dir;
+  int rc = 0;
+  auto out = capture(voltree_bin() + " stat --socket " + (dir / "none.sock") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1);
+  EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
+  EXPECT_NE(out.find("no voltreed"), std::string::npos) << out;
+
+  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", store});
+  ASSERT_TRUE(d.wait_ready());
+  out = capture(voltree_bin() + " warm " + store + " --socket " + d.socket() +
+                    " --levels 3-1 2>&1",
+                &rc);
+  EXPECT_EQ(rc, 2) << out;
+  out = capture(voltree_bin() + " warm " + (dir / "other.voltree") + " --socket " +
+                    d.socket() + " 2>&1",
+                &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("does not serve"), std::string::npos) << out;
+  out = capture(voltree_bin() + " warm --help", &rc);
+  EXPECT_EQ(rc, 0);
+  out = capture(voltreed_bin() + " --help", &rc);
+  EXPECT_EQ(rc, 0);
+  EXPECT_NE(out.find("--spill-dir"), std::string::npos);
+  out = capture(voltreed_bin() + " --mem lots " + store + " 2>&1", &rc);
+  EXPECT_EQ(rc, 2) << out;
+}
+
+}  // namespace
+}  // namespace voltree
