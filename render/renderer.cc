@@ -85,8 +85,14 @@ Status Renderer::set_transfer_function(const TransferFunction& tf, double lo, do
   }
   const int n = options_.tf_entries;
   const std::vector<Rgba> table = tf.table(n, lo, hi);
+  // The texture's alpha holds the optical depth per reference length, -log2(1 - opacity),
+  // so that the shader's opacity correction is one exp2 per sample, and interpolating it
+  // between entries interpolates extinction (what composes along a ray), not opacity.
+  // Opacity 1 becomes a depth of 24: 2^-24 transmittance per reference length.
+  std::vector<Rgba> texels = table;
+  for (Rgba& t : texels) t.a = t.a <= 0 ? 0.0f : (t.a >= 1 ? 24.0f : static_cast<float>(-std::log2(1.0 - t.a)));
   static_assert(sizeof(Rgba) == 4 * sizeof(float));
-  glTextureSubImage1D(tf_texture_.get(), 0, 0, n, GL_RGBA, GL_FLOAT, table.data());
+  glTextureSubImage1D(tf_texture_.get(), 0, 0, n, GL_RGBA, GL_FLOAT, texels.data());
   tf_prefix_.assign(static_cast<size_t>(n) + 1, 0);
   for (int i = 0; i < n; ++i) tf_prefix_[i + 1] = tf_prefix_[i] + (table[i].a > 0 ? 1 : 0);
   tf_lo_ = lo;

@@ -59,7 +59,7 @@ struct RenderOptions {
   float ert_threshold = 0.99f;
   // Blocks per draw call; 0: the whole cut in one call (no early termination across
   // blocks). Chosen by bench/render (docs/bench/render.md).
-  int batch = 64;
+  int batch = 1;
   // Background the image is composited over (sRGB, 0..1).
   std::array<float, 3> background{0, 0, 0};
   // Entries of the transfer function's 1D texture.
@@ -119,7 +119,8 @@ class Renderer {
   // frame (visibility estimation).
   GLuint color_texture() const { return color_.get(); }
   GLuint framebuffer() const { return fbo_.get(); }
-  // The texture of the transfer function (1D, RGBA32F, tf_entries) and its value mapping:
+  // The texture of the transfer function (1D, RGBA32F, tf_entries; rgb = colour, a =
+  // optical depth -log2(1 - opacity) per min(spacing) of distance) and its value mapping:
   // coordinate = (data value - lo) / (hi - lo).
   GLuint transfer_texture() const { return tf_texture_.get(); }
   double tf_lo() const { return tf_lo_; }

@@ -5,7 +5,8 @@
 // t_k = k * step_l (distance from the eye), step_l = level scale * leaf step, shared by
 // every block of that level. Sample k stands for the ray segment [t_k - step/2, t_k + step/2)
 // clipped to the block, and its opacity is corrected for that segment's length:
-//   alpha = 1 - (1 - alpha_tf)^(length / ref_length)
+//   alpha = 1 - (1 - alpha_tf)^(length / ref_length) = 1 - 2^(-depth * length / ref_length)
+// with depth = -log2(1 - alpha_tf) stored in the transfer function's texture
 // so a segment split between two blocks composites to exactly the unsplit one (seamless
 // within a level; a cut drawn block by block equals the volume drawn as one texture), and a
 // homogeneous region has the same opacity at every level (coarse blocks step further).
@@ -69,18 +70,23 @@ void main() {
   float remaining = 1.0 - dst_alpha;  // transmittance in front of this block
   vec4 acc = vec4(0.0);
   float k = floor(t0 / step + 0.5);
-  for (int i = 0; i < max_steps; ++i, k += 1.0) {
+  // Sample positions advance by a constant texel step; t is tracked for the clipping.
+  vec3 texel = (eye + dir * (k * step)) * b.tex_scale.xyz + b.tex_offset.xyz;
+  vec3 texel_step = dir * step * b.tex_scale.xyz;
+  float inv_ref = 1.0 / ref_length;
+  for (int i = 0; i < max_steps; ++i, k += 1.0, texel += texel_step) {
     float tk = k * step;
     float a = max(tk - half_step, t0);
     if (a >= t1) break;
     float len = min(tk + half_step, t1) - a;
     if (len <= 0.0) continue;
-    vec3 texel = (eye + dir * tk) * b.tex_scale.xyz + b.tex_offset.xyz;
     float v = fetch(texel, b);
     float u = clamp(v * value_map.x + value_map.y, 0.0, 1.0);
     vec4 c = texture(tf, (u * (tf_size - 1.0) + 0.5) / tf_size);
+    // c.a is the optical depth per reference length, -log2(1 - opacity) (see renderer.cc),
+    // so the opacity of a segment is 1 - 2^(-depth * length / ref_length).
     if (c.a <= 0.0) continue;
-    float alpha = 1.0 - pow(max(1.0 - c.a, 0.0), len / ref_length);
+    float alpha = 1.0 - exp2(-c.a * len * inv_ref);
     vec3 rgb = shading ? shade(c.rgb, texel, b, dir) : c.rgb;
     acc.rgb += (1.0 - acc.a) * alpha * rgb;
     acc.a += (1.0 - acc.a) * alpha;
