@@ -336,20 +336,28 @@ TEST(ErrorModelTest, InconsistentTablesAreCorruption) {
 
 namespace fs = std::filesystem;
 
-const fs::path& scratch() {
-  static const fs::path dir = [] {
-    fs::path d = fs::temp_directory_path() / ("voltree-errors-test-" + std::to_string(::getpid()));
-    fs::create_directories(d);
-    return d;
-  }();
-  return dir;
-}
-struct ScratchCleanup {
-  ~ScratchCleanup() {
+// A scratch folder for this process, removed at exit (after the stores held in function
+// statics below have closed: this object is constructed first, so destroyed last).
+class Scratch {
+ public:
+  Scratch()
+      : dir_(fs::temp_directory_path() / ("voltree-errors-test-" + std::to_string(::getpid()))) {}
+  ~Scratch() {
     std::error_code ec;
-    fs::remove_all(scratch(), ec);
+    if (created_) fs::remove_all(dir_, ec);
   }
-} cleanup_at_exit;
+  const fs::path& get() {
+    if (!created_) fs::create_directories(dir_);
+    created_ = true;
+    return dir_;
+  }
+
+ private:
+  fs::path dir_;
+  bool created_ = false;
+};
+Scratch g_scratch;
+const fs::path& scratch() { return g_scratch.get(); }
 
 std::unique_ptr<Store> import_raw(const std::string& raw, Dims3 dims, DataType type, Dims3 block,
                                   Quantizer::Mode quantize, const std::string& name) {
