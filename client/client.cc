@@ -200,6 +200,13 @@ Result<DatasetInfo> Client::open(const std::string& store_path) {
 
 Result<Client::Acquired> Client::acquire(uint32_t dataset, const wire::CutEntry* cut,
                                          uint32_t count) {
+  Acquired a;
+  RETURN_IF_ERROR(acquire(dataset, cut, count, &a));
+  return a;
+}
+
+Status Client::acquire(uint32_t dataset, const wire::CutEntry* cut, uint32_t count,
+                       Acquired* a) {
   if (count > wire::kMaxCutBlocks) {
     return Status::ResourceExhausted("a cut of " + std::to_string(count) +
                                      " blocks is over the protocol's bound of " +
@@ -211,27 +218,26 @@ Result<Client::Acquired> Client::acquire(uint32_t dataset, const wire::CutEntry*
   const uint32_t req = next_request_++;
   wire::encode_acquire(w, req, dataset, cut, count);
   RETURN_IF_ERROR(send_locked(out_));
-  std::vector<uint8_t> payload;
-  RETURN_IF_ERROR(await_reply_locked(req, wire::MessageType::kAcquireReply, &payload,
+  RETURN_IF_ERROR(await_reply_locked(req, wire::MessageType::kAcquireReply, &reply_,
                                      Clock::now() + reply_timeout_));
-  wire::Reader r(payload.data(), payload.size());
-  Acquired a;
-  wire::AcquireReply rep;
-  if (!wire::decode(r, &rep)) {
+  wire::Reader r(reply_.data(), reply_.size());
+  uint32_t n = 0;
+  const uint8_t* refs = nullptr;
+  if (!r.u32(&a->lease) || !r.u32(&a->pending) || !r.u32(&n) || n > count ||
+      !(refs = r.entries(n, sizeof(wire::SlotRef)))) {
     broken_ = true;
     return Status::Corruption("malformed acquire reply from voltreed");
   }
-  for (const auto& s : rep.ready) {
+  a->ready.resize(n);
+  std::memcpy(a->ready.data(), refs, n * sizeof(wire::SlotRef));
+  for (const auto& s : a->ready) {
     if (s.index >= count || s.slot >= segment_->slot_count()) {
       broken_ = true;
       return Status::Corruption("voltreed's acquire reply names a bad index or slot");
     }
   }
-  a.lease = rep.lease;
-  a.pending = rep.pending;
-  a.ready = std::move(rep.ready);
-  leases_.insert(a.lease);
-  return a;
+  leases_.insert(a->lease);
+  return Status::Ok();
 }
 
 Status Client::release(uint32_t lease) {

@@ -63,6 +63,8 @@ class Client {
   // otherwise). Returns at once with the resident blocks. Errors: ResourceExhausted (cut
   // too large for the cache, or too many leases/pins), Unavailable (connection lost).
   Result<Acquired> acquire(uint32_t dataset, const wire::CutEntry* cut, uint32_t count);
+  // The same, reusing out's buffers (no allocation per call once they have grown).
+  Status acquire(uint32_t dataset, const wire::CutEntry* cut, uint32_t count, Acquired* out);
   // Releases a lease (no reply). Notifications for it that are in flight are dropped.
   Status release(uint32_t lease);
   // Appends the notifications received for `lease` to out. If there are none yet, waits
@@ -108,6 +110,7 @@ class Client {
   std::vector<uint8_t> in_;
   size_t in_used_ = 0;
   std::vector<uint8_t> out_;
+  std::vector<uint8_t> reply_;  // the last reply's payload (reused)
   std::unordered_set<uint32_t> leases_;
   std::unordered_map<uint32_t, std::vector<wire::ReadyEntry>> ready_;
 };

@@ -1,21 +1,60 @@
 #include "client/daemon_block_source.h"
 
 #include <algorithm>
+#include <mutex>
 
 namespace voltree::client {
+
+// The buffers of one lease, recycled through the source: a viewer acquires a cut per
+// frame, and fresh ~100 KB vectors each time would be fresh pages each time (the heap
+// gives them back to the kernel on free).
+struct LeaseBuffers {
+  std::vector<NodeId> cut;
+  std::vector<wire::CutEntry> entries;
+  Client::Acquired acquired;
+  std::vector<BlockView> views;
+  std::vector<wire::ReadyEntry> scratch;
+};
+
+class BufferPool {
+ public:
+  std::unique_ptr<LeaseBuffers> take() {
+    std::lock_guard<std::mutex> l(mu_);
+    if (free_.empty()) return std::make_unique<LeaseBuffers>();
+    auto b = std::move(free_.back());
+    free_.pop_back();
+    return b;
+  }
+  void give(std::unique_ptr<LeaseBuffers> b) {
+    std::lock_guard<std::mutex> l(mu_);
+    if (free_.size() < 8) free_.push_back(std::move(b));
+  }
+
+ private:
+  std::mutex mu_;
+  std::vector<std::unique_ptr<LeaseBuffers>> free_;
+};
 
 namespace {
 
 class DaemonLease final : public Lease {
  public:
-  DaemonLease(std::shared_ptr<Client> client, const DatasetInfo& info,
-              const wire::NodeGeometry& geometry, std::vector<NodeId> cut, uint32_t lease)
+  DaemonLease(std::shared_ptr<Client> client, std::shared_ptr<const DatasetInfo> info,
+              const wire::NodeGeometry& geometry, std::shared_ptr<BufferPool> pool,
+              std::unique_ptr<LeaseBuffers> buf)
       : client_(std::move(client)),
-        info_(info),
+        info_(std::move(info)),
         geometry_(geometry),
-        cut_(std::move(cut)),
-        lease_(lease) {}
-  ~DaemonLease() override { client_->release(lease_); }
+        pool_(std::move(pool)),
+        buf_(std::move(buf)),
+        cut_(buf_->cut),
+        views_(buf_->views),
+        scratch_(buf_->scratch),
+        lease_(buf_->acquired.lease) {}
+  ~DaemonLease() override {
+    client_->release(lease_);
+    pool_->give(std::move(buf_));
+  }
 
   const std::vector<BlockView>& ready() const override { return views_; }
   size_t pending() const override { return pending_; }
@@ -26,23 +65,25 @@ class DaemonLease final : public Lease {
     const NodeId id = cut_[index];
     // The daemon writes SlotInfo before naming a slot; a mismatch is a daemon bug, and
     // serving it would be serving the wrong block.
-    if (si.node != id.raw() || si.dataset != info_.id || si.bytes != info_.block_bytes) {
+    if (si.node != id.raw() || si.dataset != info_->id || si.bytes != info_->block_bytes) {
       return Status::Internal("slot " + std::to_string(slot) + " does not hold " +
                               id.ToString());
     }
     BlockView v;
     v.id = id;
     v.voxels = seg.slot(slot);
-    v.dtype = info_.dtype;
-    v.dims = Dims3{info_.block.x + 2, info_.block.y + 2, info_.block.z + 2};
+    v.dtype = info_->dtype;
+    v.dims = Dims3{info_->block.x + 2, info_->block.y + 2, info_->block.z + 2};
     v.level = id.level();
     v.world_box = geometry_.world_box(id.raw());
     views_.push_back(v);
     return Status::Ok();
   }
 
-  Status start(const Client::Acquired& a) {
+  Status start() {
+    const Client::Acquired& a = buf_->acquired;
     pending_ = a.pending;
+    views_.clear();
     views_.reserve(cut_.size());
     for (const auto& r : a.ready) RETURN_IF_ERROR(add(r.index, r.slot));
     return Status::Ok();
@@ -89,22 +130,29 @@ class DaemonLease final : public Lease {
   }
 
   std::shared_ptr<Client> client_;
-  const DatasetInfo info_;
+  std::shared_ptr<const DatasetInfo> info_;
   const wire::NodeGeometry geometry_;
-  const std::vector<NodeId> cut_;
+  std::shared_ptr<BufferPool> pool_;
+  std::unique_ptr<LeaseBuffers> buf_;
+  const std::vector<NodeId>& cut_;
+  std::vector<BlockView>& views_;
+  std::vector<wire::ReadyEntry>& scratch_;
   const uint32_t lease_;
   size_t pending_ = 0;
-  std::vector<BlockView> views_;
-  std::vector<wire::ReadyEntry> scratch_;
   Status first_error_;
 };
 
 }  // namespace
 
 DaemonBlockSource::DaemonBlockSource(std::shared_ptr<Client> client, DatasetInfo info)
-    : client_(std::move(client)), info_(std::move(info)), layout_(info_.dims, info_.block) {
+    : client_(std::move(client)),
+      info_(std::make_shared<DatasetInfo>(std::move(info))),
+      layout_(info_->dims, info_->block),
+      pool_(std::make_shared<BufferPool>()) {
   geometry_ = wire::NodeGeometry(layout_);
 }
+
+DaemonBlockSource::~DaemonBlockSource() = default;
 
 Result<std::unique_ptr<DaemonBlockSource>> DaemonBlockSource::Open(
     std::shared_ptr<Client> client, const std::string& store_path) {
@@ -116,18 +164,25 @@ Result<std::unique_ptr<DaemonBlockSource>> DaemonBlockSource::Open(
 }
 
 Result<std::unique_ptr<Lease>> DaemonBlockSource::acquire(const std::vector<NodeId>& cut) {
-  std::vector<wire::CutEntry> entries(cut.size());
+  std::unique_ptr<LeaseBuffers> buf = pool_->take();
+  buf->entries.resize(cut.size());
   const float n = static_cast<float>(std::max<size_t>(cut.size(), 1));
   for (size_t i = 0; i < cut.size(); ++i) {
     if (!geometry_.exists(cut[i].raw())) {
-      return Status::InvalidArgument(cut[i].ToString() + " is not a node of " + info_.path);
+      pool_->give(std::move(buf));
+      return Status::InvalidArgument(cut[i].ToString() + " is not a node of " + info_->path);
     }
-    entries[i] = wire::CutEntry{cut[i].raw(), 1.0f - static_cast<float>(i) / n};
+    buf->entries[i] = wire::CutEntry{cut[i].raw(), 1.0f - static_cast<float>(i) / n};
   }
-  ASSIGN_OR_RETURN(Client::Acquired a, client_->acquire(info_.id, entries.data(),
-                                                        static_cast<uint32_t>(entries.size())));
-  auto lease = std::make_unique<DaemonLease>(client_, info_, geometry_, cut, a.lease);
-  RETURN_IF_ERROR(lease->start(a));
+  Status s = client_->acquire(info_->id, buf->entries.data(),
+                              static_cast<uint32_t>(buf->entries.size()), &buf->acquired);
+  if (!s.ok()) {
+    pool_->give(std::move(buf));
+    return s;
+  }
+  buf->cut.assign(cut.begin(), cut.end());
+  auto lease = std::make_unique<DaemonLease>(client_, info_, geometry_, pool_, std::move(buf));
+  RETURN_IF_ERROR(lease->start());
   return std::unique_ptr<Lease>(std::move(lease));
 }
 
@@ -137,7 +192,7 @@ Status DaemonBlockSource::publish_visibility(
   e.reserve(visibility.size());
   for (const auto& [n, v] : visibility) {
     if (!geometry_.exists(n.raw())) {
-      return Status::InvalidArgument(n.ToString() + " is not a node of " + info_.path);
+      return Status::InvalidArgument(n.ToString() + " is not a node of " + info_->path);
     }
     if (!(v >= 0) || !std::isfinite(v)) {
       return Status::InvalidArgument("visibility must be finite and >= 0");
@@ -150,7 +205,7 @@ Status DaemonBlockSource::publish_visibility(
                       [](const auto& a, const auto& b) { return a.value > b.value; });
     e.resize(wire::kMaxCutBlocks);
   }
-  return client_->publish_visibility(info_.id, e.data(), static_cast<uint32_t>(e.size()));
+  return client_->publish_visibility(info_->id, e.data(), static_cast<uint32_t>(e.size()));
 }
 
 }  // namespace voltree::client

@@ -20,12 +20,15 @@
 
 namespace voltree::client {
 
+class BufferPool;
+
 class DaemonBlockSource final : public BlockSource {
  public:
   // Opens `store_path` on the daemon behind `client`. Errors: NotFound (not served) and
   // those of Client::open.
   static Result<std::unique_ptr<DaemonBlockSource>> Open(std::shared_ptr<Client> client,
                                                          const std::string& store_path);
+  ~DaemonBlockSource() override;
 
   // Errors: InvalidArgument for an id not in the store (checked here; the daemon would
   // close the connection), ResourceExhausted for a cut over the cache's bound.
@@ -33,15 +36,16 @@ class DaemonBlockSource final : public BlockSource {
   Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) override;
   const char* kind() const override { return "daemon"; }
 
-  const DatasetInfo& dataset() const { return info_; }
+  const DatasetInfo& dataset() const { return *info_; }
   Client& client() { return *client_; }
 
  private:
   DaemonBlockSource(std::shared_ptr<Client> client, DatasetInfo info);
   std::shared_ptr<Client> client_;
-  DatasetInfo info_;
+  std::shared_ptr<const DatasetInfo> info_;  // shared with the leases, which may outlive us
   Layout layout_;
   wire::NodeGeometry geometry_;
+  std::shared_ptr<BufferPool> pool_;         // lease buffers, recycled
 };
 
 }  // namespace voltree::client

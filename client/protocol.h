@@ -112,7 +112,7 @@ inline constexpr const char* kStatNames[] = {
     "running_jobs",     // rebuilds on a worker now
     "reconstructed_blocks",  // blocks rebuilt by the workers (clients' and internal)
     "reconstruct_bytes",     // their bytes
-    "reconstruct_ns",        // worker time spent rebuilding them
+    "reconstruct_ns",        // worker CPU time spent rebuilding them
     "prefetched_blocks",     // blocks rebuilt for the visibility board's prefetch
     "cancelled_jobs",        // queued rebuilds nobody wanted any more
     "failed_blocks",         // rebuilds that failed (store error): reported to clients

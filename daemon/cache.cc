@@ -26,7 +26,10 @@ Cache::Cache(Segment& segment, const Catalogue& catalogue, DiskTier* disk, Worke
   }
   opt_.max_inflight = std::max<uint32_t>(opt_.max_inflight, 1);
   job_of_.reserve(1024);
+  now_ = opt_.now();
 }
+
+void Cache::tick() { now_ = opt_.now(); }
 
 // ---- jobs ----------------------------------------------------------------------------
 
@@ -123,7 +126,7 @@ uint32_t Cache::acquire(const Dataset& ds, NodeId node, float priority, const Wa
   BlockKey key{ds.id, node};
   uint32_t s = table_.find(key);
   if (s != kNoSlot && table_.slot(s).state == SlotState::kReady) {
-    table_.visit(s, opt_.now());
+    table_.visit(s, now_);
     table_.pin(s);
     ++stats_.ram_hits;
     return s;
@@ -195,7 +198,7 @@ void Cache::dispatch() {
 }
 
 Cache::Dispatch Cache::start(uint32_t id) {
-  const uint32_t now = opt_.now();
+  const uint32_t now = now_;
   const Dataset& ds = *jobs_[id].ds;
   const NodeId node = jobs_[id].key.node;
   WorkOrder o;
@@ -298,6 +301,7 @@ Cache::Dispatch Cache::start(uint32_t id) {
 // ---- completions ---------------------------------------------------------------------
 
 void Cache::on_worker_events() {
+  tick();
   for (const Completion& c : workers_.drain()) finish(c);
   dispatch();
 }
@@ -310,7 +314,7 @@ void Cache::finish(const Completion& c) {
   if (c.job >= jobs_.size()) return;
   Job& j = jobs_[c.job];
   if (j.gen != c.job_gen || j.state != JobState::kRunning) return;
-  const uint32_t now = opt_.now();
+  const uint32_t now = now_;
   --running_;
   if (j.spill_disk_slot != kNoSlot) {
     disk_->commit(j.spill_disk_slot, c.spill_status);

@@ -99,12 +99,15 @@ class Cache {
   // resident. Returns how many it queued.
   int prefetch(const Dataset& ds, const std::vector<NodeId>& nodes, int max_jobs);
 
+  // Reads the clock (once per batch of requests: a cut of 1000 blocks reads it once).
+  void tick();
+
   bool busy() const { return running_ > 0 || queued_ > 0; }
   uint32_t queued_jobs() const { return queued_; }
   uint32_t running_jobs() const { return running_; }
   const SlotTable& slots() const { return table_; }
   const CacheStats& stats() const { return stats_; }
-  uint32_t now() const { return opt_.now(); }
+  uint32_t now() const { return now_; }
 
  private:
   enum class JobState : uint8_t { kFree, kQueued, kWaitingParent, kRunning };
@@ -161,6 +164,7 @@ class Cache {
   std::unordered_map<BlockKey, uint32_t, BlockKeyHash> job_of_;
   std::priority_queue<QueueEntry> queue_;
   uint64_t seq_ = 0;
+  uint32_t now_ = 0;  // decay periods, as of the last tick()
   uint32_t queued_ = 0, running_ = 0;
   CacheStats stats_;
 };

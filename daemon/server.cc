@@ -221,6 +221,7 @@ Status Server::run(int stop_fd) {
       return Status::IoError(std::string("epoll_wait: ") + std::strerror(errno));
     }
     if (n == 0) continue;
+    cache_.tick();
     for (int i = 0; i < n; ++i) {
       const uint64_t tag = events[i].data.u64;
       const uint32_t what = events[i].events;
@@ -228,7 +229,7 @@ Status Server::run(int stop_fd) {
         if (tag == kTagListen) {
           accept_all();
         } else if (tag == kTagWorkers) {
-          cache_.on_worker_events();
+          cache_.on_worker_events();  // reads the clock itself
         } else if (tag == kTagStop || tag == kTagWake) {
           running = false;
         } else {
@@ -511,6 +512,8 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
   const size_t pending_at = c.out.size();
   w.u32(0);  // pending, patched below
   w.u32(0);  // ready count
+  const size_t refs_at = c.out.size();
+  w.grow(size_t{n} * sizeof(wire::SlotRef));  // trimmed to the ready count below
   uint32_t ready = 0;
   for (uint32_t i = 0; i < n; ++i) {
     wire::CutEntry e;
@@ -522,7 +525,7 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
       lease.slots[i] = slot;
       ++c.pins;
       wire::SlotRef ref{i, slot};
-      w.raw(&ref, sizeof(ref));
+      std::memcpy(c.out.data() + refs_at + size_t{ready} * sizeof(ref), &ref, sizeof(ref));
       ++ready;
     } else {
       lease.jobs[i] = job;
@@ -530,6 +533,7 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
       ++c.pending;
     }
   }
+  c.out.resize(refs_at + size_t{ready} * sizeof(wire::SlotRef));
   std::memcpy(c.out.data() + pending_at, &lease.pending, 4);
   std::memcpy(c.out.data() + pending_at + 4, &ready, 4);
   w.end();

@@ -12,10 +12,9 @@ size_t pool_capacity(uint32_t slots) {
 }  // namespace
 
 SlotTable::SlotTable(uint32_t slot_count, LfuParams params)
-    : params_(params), slots_(slot_count), pool_(pool_capacity(slot_count)) {
+    : params_(params), slots_(slot_count), index_(slot_count), pool_(pool_capacity(slot_count)) {
   free_.reserve(slot_count);
   for (uint32_t i = slot_count; i-- > 0;) free_.push_back(i);  // slot 0 first
-  index_.reserve(slot_count * 2u);
 }
 
 std::optional<uint32_t> SlotTable::pick_victim(uint32_t now, uint32_t max_rank) {
@@ -46,7 +45,7 @@ std::optional<uint32_t> SlotTable::pick_victim(uint32_t now, uint32_t max_rank) 
 
 std::optional<SlotTable::Allocation> SlotTable::allocate(const BlockKey& key, uint64_t lfu,
                                                          uint32_t now, uint32_t max_victim_rank) {
-  assert(index_.find(key) == index_.end());
+  assert(index_.find(key) == kNoSlot);
   Allocation a;
   if (!free_.empty()) {
     a.slot = free_.back();
@@ -71,7 +70,7 @@ std::optional<SlotTable::Allocation> SlotTable::allocate(const BlockKey& key, ui
   s.pins = 0;
   s.job = kNoJob;
   s.state = SlotState::kFilling;
-  index_.emplace(key, a.slot);
+  index_.insert(key, a.slot);
   return a;
 }
 

@@ -42,6 +42,60 @@ struct BlockKeyHash {
 inline constexpr uint32_t kNoSlot = 0xffffffffu;
 inline constexpr uint32_t kNoJob = 0xffffffffu;
 
+// BlockKey -> slot, open addressing with linear probing, at most half full (the table
+// holds at most one entry per slot), deletion by backward shift (no tombstones). Every
+// acquire looks up each block of its cut here, so the entries are 16 bytes, four to a
+// cache line, instead of std::unordered_map's node per entry.
+class FlatIndex {
+ public:
+  explicit FlatIndex(uint32_t max_entries) {
+    size_t cap = 16;
+    while (cap < 2 * size_t{max_entries}) cap *= 2;
+    mask_ = cap - 1;
+    e_.assign(cap, Entry{});
+  }
+  uint32_t find(const BlockKey& k) const {
+    for (size_t i = home(k);; i = (i + 1) & mask_) {
+      const Entry& e = e_[i];
+      if (e.slot == kNoSlot) return kNoSlot;
+      if (e.node == k.node.raw() && e.dataset == k.dataset) return e.slot;
+    }
+  }
+  // REQUIRES: k absent, fewer than max_entries entries.
+  void insert(const BlockKey& k, uint32_t slot) {
+    size_t i = home(k);
+    while (e_[i].slot != kNoSlot) i = (i + 1) & mask_;
+    e_[i] = Entry{k.node.raw(), k.dataset, slot};
+  }
+  void erase(const BlockKey& k) {
+    size_t i = home(k);
+    for (;; i = (i + 1) & mask_) {
+      if (e_[i].slot == kNoSlot) return;
+      if (e_[i].node == k.node.raw() && e_[i].dataset == k.dataset) break;
+    }
+    // Shift back the entries after i that probed past it, so that no lookup stops early.
+    for (size_t j = (i + 1) & mask_; e_[j].slot != kNoSlot; j = (j + 1) & mask_) {
+      size_t h = home(BlockKey{e_[j].dataset, NodeId(e_[j].node)});
+      bool between = i <= j ? (i < h && h <= j) : (i < h || h <= j);
+      if (!between) {
+        e_[i] = e_[j];
+        i = j;
+      }
+    }
+    e_[i].slot = kNoSlot;
+  }
+
+ private:
+  struct Entry {
+    uint64_t node = 0;
+    uint32_t dataset = 0;
+    uint32_t slot = kNoSlot;
+  };
+  size_t home(const BlockKey& k) const { return BlockKeyHash()(k) & mask_; }
+  size_t mask_ = 0;
+  std::vector<Entry> e_;
+};
+
 enum class SlotState : uint8_t { kFree = 0, kFilling = 1, kReady = 2 };
 
 class SlotTable {
@@ -71,10 +125,7 @@ class SlotTable {
   const Slot& slot(uint32_t i) const { return slots_[i]; }
 
   // The slot holding or filling `key`, or kNoSlot.
-  uint32_t find(const BlockKey& key) const {
-    auto it = index_.find(key);
-    return it == index_.end() ? kNoSlot : it->second;
-  }
+  uint32_t find(const BlockKey& key) const { return index_.find(key); }
 
   // Takes a free slot, or evicts the LFU victim among ready, unpinned slots whose rank is
   // below `max_victim_rank` (prefetch passes a bound so that it never evicts visited
@@ -131,7 +182,7 @@ class SlotTable {
   LfuParams params_;
   std::vector<Slot> slots_;
   std::vector<uint32_t> free_;  // LIFO
-  std::unordered_map<BlockKey, uint32_t, BlockKeyHash> index_;
+  FlatIndex index_;
   EvictionPool pool_;
   uint64_t visit_clock_ = 0;
   uint32_t ready_ = 0, pinned_ = 0;

@@ -3,6 +3,8 @@
 #include <sys/eventfd.h>
 #include <unistd.h>
 
+#include <time.h>
+
 #include <chrono>
 #include <csignal>
 
@@ -73,7 +75,13 @@ Completion WorkerPool::work(const WorkOrder& o) {
   Completion c;
   c.job = o.job;
   c.job_gen = o.job_gen;
-  auto t0 = std::chrono::steady_clock::now();
+  // CPU time of this thread: what the rebuild costs, whatever else the machine runs.
+  auto cpu_ns = [] {
+    timespec ts;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    return static_cast<uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<uint64_t>(ts.tv_nsec);
+  };
+  const uint64_t t0 = cpu_ns();
   // Never let an exception out of a worker: it would terminate the daemon.
   try {
     if (o.spill && disk_) {
@@ -107,9 +115,7 @@ Completion WorkerPool::work(const WorkOrder& o) {
   } catch (const std::exception& e) {
     c.status = Status::Internal(std::string("worker: ") + e.what());
   }
-  c.ns = static_cast<uint64_t>(std::chrono::duration_cast<std::chrono::nanoseconds>(
-                                   std::chrono::steady_clock::now() - t0)
-                                   .count());
+  c.ns = cpu_ns() - t0;
   return c;
 }
 

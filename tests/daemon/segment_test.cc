@@ -62,7 +62,9 @@ TEST(Segment, LayoutModeAndReadOnlyAttach) {
 }
 
 TEST(SegmentDeathTest, ClientsCannotWrite) {
-  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  // "fast": the child is forked at the statement and shares this mapping; the threadsafe
+  // style would re-run the test in the child, creating (and leaking) a segment of its own.
+  GTEST_FLAG_SET(death_test_style, "fast");
   const std::string name = unique_name("ro");
   Segment::Options o;
   o.slot_count = 2;

@@ -3,7 +3,9 @@
 
 #include <gtest/gtest.h>
 
+#include <random>
 #include <set>
+#include <unordered_map>
 
 namespace voltree::daemon {
 namespace {
@@ -102,6 +104,39 @@ TEST(SlotTable, AgeingDemotesOldHotBlocks) {
   auto a = t.allocate(key(3), lfu_new(100), 100);
   ASSERT_TRUE(a);
   EXPECT_EQ(a->slot, old_hot);
+}
+
+}  // namespace
+}  // namespace voltree::daemon
+
+namespace voltree::daemon {
+namespace {
+
+// The flat index against std::unordered_map under random inserts and erases, with keys
+// that collide on purpose (same node, other dataset; nearby nodes).
+TEST(FlatIndex, AgreesWithAReferenceMap) {
+  FlatIndex idx(1000);
+  std::unordered_map<BlockKey, uint32_t, BlockKeyHash> ref;
+  std::mt19937_64 rng(7);
+  auto random_key = [&] {
+    return BlockKey{static_cast<uint32_t>(rng() % 3), NodeId(rng() % 3000)};
+  };
+  for (int step = 0; step < 200000; ++step) {
+    BlockKey k = random_key();
+    auto it = ref.find(k);
+    if (it == ref.end() && ref.size() < 1000 && rng() % 2) {
+      uint32_t v = static_cast<uint32_t>(rng() % 100000);
+      idx.insert(k, v);
+      ref.emplace(k, v);
+    } else if (it != ref.end() && rng() % 2) {
+      idx.erase(k);
+      ref.erase(it);
+    }
+    BlockKey q = random_key();
+    auto r = ref.find(q);
+    ASSERT_EQ(idx.find(q), r == ref.end() ? kNoSlot : r->second) << "step " << step;
+  }
+  for (const auto& [k, v] : ref) ASSERT_EQ(idx.find(k), v);
 }
 
 }  // namespace

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# voltreed benchmarks (issue 4), side by side in one run, printed as tables (see
+# bench/daemon/daemon_bench.cc for what each table measures):
+#   A. warm acquire of a 1000-block cut, p50/p99     B. throughput with 1,2,4,8 clients
+#   C. miss path MB/s per worker                      D. against redis-server and memcached
+# Data: the CT imported with 16^3 blocks (2,341 nodes: the 1000-block cut, 11.7 KB blocks),
+# the CT with 32^3 blocks (78.6 KB blocks) for D again, and a synthetic 512^3 noise volume
+# (4,681 nodes of 32^3) for the miss path.
+#
+# usage: bench/daemon/run.sh [BUILD_DIR]     (default: build)
+#   WORK=/tmp/voltree-bench-daemon   scratch folder, deleted at the end
+#   SECONDS_PER_CELL=2   CLIENTS=1,2,4,8   WORKERS=1,2
+set -euo pipefail
+root=$(cd "$(dirname "$0")/../.." && pwd)
+build=${1:-$root/build}
+V=$build/tools/voltree
+D=$build/daemon/voltreed
+B=$build/bench/daemon/voltree_bench_daemon
+WORK=${WORK:-/tmp/voltree-bench-daemon}
+SECS=${SECONDS_PER_CELL:-2}
+CLIENTS=${CLIENTS:-1,2,4,8}
+WORKERS=${WORKERS:-1,2}
+for b in "$V" "$D" "$B"; do
+  [[ -x $b ]] || { echo "run.sh: $b not built (ninja -C $build voltree voltreed voltree_bench_daemon)" >&2; exit 1; }
+done
+ct=$root/data/samples/cranium.raw
+[[ -f $ct ]] || { echo "run.sh: $ct missing (scripts/fetch-samples.sh)" >&2; exit 1; }
+rm -rf "$WORK"
+mkdir -p "$WORK"
+trap 'rm -rf "$WORK"' EXIT
+
+echo "# voltreed benchmarks"
+echo
+echo "machine: $(nproc) cores, $(awk '/MemTotal/ {printf "%.0f GiB", $2/1048576}' /proc/meminfo), $(uname -r); $(date -u +%Y-%m-%d)"
+"$V" import "$ct" --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5 --block 16 -q -o "$WORK/ct16.voltree" >/dev/null
+"$V" import "$ct" --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5 --block 32 -q -o "$WORK/ct32.voltree" >/dev/null
+"$V" synth noise --dims 512x512x512 -q -o "$WORK/noise512.raw" >/dev/null
+"$V" import "$WORK/noise512.raw" --dims 512x512x512 --type u8 -q -o "$WORK/noise512.voltree" >/dev/null
+rm -f "$WORK/noise512.raw"
+
+echo
+echo "# CT, 16^3 blocks (1000-block cut of 11,664-byte blocks)"
+"$B" --store "$WORK/ct16.voltree" --miss-store "$WORK/noise512.voltree" --voltreed "$D" \
+  --work "$WORK/run16" --seconds "$SECS" --clients "$CLIENTS" --workers "$WORKERS"
+echo
+echo "# CT, 32^3 blocks (all 293 nodes as the cut: 78,608-byte blocks)"
+"$B" --store "$WORK/ct32.voltree" --miss-store "$WORK/ct32.voltree" --voltreed "$D" \
+  --work "$WORK/run32" --cut 293 --seconds "$SECS" --clients "$CLIENTS" --workers "$WORKERS"
