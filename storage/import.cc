@@ -11,6 +11,7 @@
 #include <unordered_map>
 #include <vector>
 
+#include "storage/block_source.h"
 #include "storage/codec.h"
 #include "storage/haar.h"
 #include "storage/node_codec.h"
@@ -337,6 +338,44 @@ void aggregate_data_errors(const Layout& layout, std::unordered_map<NodeId, Node
   }
 }
 
+// Rebuilds every leaf of the finished store and compares it with the input, slab by slab.
+template <typename T>
+Status measure_lossy_error(const ReaderFactory& open_input, const std::string& path, ImportReport* rep) {
+  ASSIGN_OR_RETURN(auto store, Store::Open(path));
+  ASSIGN_OR_RETURN(auto in, open_input());
+  const Layout& L = store->layout();
+  const Dims3 d = L.dims(), b = L.block(), g = L.grid(L.leaf_level());
+  auto source = make_local_block_source(*store, static_cast<size_t>(g.x * g.y + 64) * Reconstructor(*store).block_bytes());
+  std::vector<T> plane(static_cast<size_t>(d.x * d.y * b.z));
+  double se = 0, mx = 0;
+  for (int64_t bz = 0; bz < g.z; ++bz) {
+    const int64_t z0 = bz * b.z, nz = std::min(b.z, d.z - z0);
+    RETURN_IF_ERROR(in->read_planes(z0, nz, plane.data()));
+    std::vector<NodeId> cut;
+    for (int64_t y = 0; y < g.y; ++y)
+      for (int64_t x = 0; x < g.x; ++x) cut.push_back(NodeId::Make(L.leaf_level(), x, y, bz));
+    ASSIGN_OR_RETURN(auto lease, source->acquire(cut));
+    for (const BlockView& v : lease->ready()) {
+      const Box3 t = L.valid_tile(v.id);
+      const T* vox = static_cast<const T*>(v.voxels);
+      for (int64_t z = t.lo.z; z < t.hi.z; ++z)
+        for (int64_t y = t.lo.y; y < t.hi.y; ++y)
+          for (int64_t x = t.lo.x; x < t.hi.x; ++x) {
+            double e = to_double(vox[apron_index(b, x - t.lo.x, y - t.lo.y, z - t.lo.z)]) -
+                       to_double(plane[((z - z0) * d.y + y) * d.x + x]);
+            se += e * e;
+            mx = std::max(mx, std::abs(e));
+          }
+    }
+  }
+  rep->lossy = true;
+  rep->max_abs_error = mx;
+  rep->rmse = std::sqrt(se / static_cast<double>(d.count()));
+  const double range = rep->meta.value_max - rep->meta.value_min;
+  rep->psnr_db = rep->rmse > 0 ? 20 * std::log10(std::max(range, 1.0) / rep->rmse) : INFINITY;
+  return Status::Ok();
+}
+
 template <typename T>
 Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, const std::string& out,
                     const ImportOptions& opt, ImportReport* report) {
@@ -478,6 +517,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   progress("finish", 1, 1);
   report->meta = meta;
   report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (opt.threshold > 0) RETURN_IF_ERROR(measure_lossy_error<T>(open_input, out, report));
   return Status::Ok();
 }
 

@@ -41,6 +41,10 @@ struct ImportReport {
   StoreMeta meta;
   double seconds = 0;
   size_t peak_slab_bytes = 0;  // the memory the slabs needed
+  // Lossy mode only (threshold > 0): the error of the full-resolution reconstruction
+  // against the input, measured after the build by rebuilding every leaf.
+  bool lossy = false;
+  double max_abs_error = 0, rmse = 0, psnr_db = 0;
 };
 
 // Opens the input anew for each pass (readers stream and cannot rewind).

@@ -65,7 +65,8 @@ struct NodeRecord {
   // Data-space error of this node against its parent (parent interpolated at each of this
   // node's voxels): MSE, and SNRMSE = MSE / (variance of this node + 1). 0 for the root.
   double mse = 0, snrmse = 0;
-  // Eqn 1 over the subtree (e(b) = sum_j e_bj + max_j e(b_j), leaves C), normalised so
+  // Eqn 1 over the subtree (e(b) = sum_j e_bj + max_j e(b_j), leaves C = 0: a constant C
+  // would shift every raw error alike and never change the refinement order), normalised so
   // the largest node is 1.
   double mse_error = 0, snrmse_error = 0;
   uint32_t coef_bytes = 0;   // stored size in "coef"

@@ -104,6 +104,11 @@ int run_import(int argc, char** argv) {
                      {"empty_nodes", m.empty_nodes}, {"raw_bytes", m.raw_bytes},
                      {"stored_bytes", m.stored_bytes}, {"apron_bytes", m.apron_bytes},
                      {"table_bytes", m.table_bytes}, {"ratio", ratio}, {"seconds", rep.seconds}};
+    if (rep.lossy) {
+      j["max_abs_error"] = rep.max_abs_error;
+      j["rmse"] = rep.rmse;
+      j["psnr_db"] = rep.psnr_db;
+    }
     std::printf("%s\n", j.dump().c_str());
   } else {
     std::printf("%s: %s %s, %d levels, %lld nodes (%lld empty), %.2fx %s, tables %.2f%% of raw, %.2fs\n",
@@ -111,6 +116,9 @@ int run_import(int argc, char** argv) {
                 static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), ratio,
                 m.threshold > 0 ? "lossy" : "lossless", 100.0 * m.table_bytes / m.raw_bytes, rep.seconds);
   }
+  if (rep.lossy && !json)
+    std::printf("lossy (threshold %g): max |error| %g, RMSE %.4g, PSNR %.2f dB\n", m.threshold,
+                rep.max_abs_error, rep.rmse, rep.psnr_db);
   return 0;
 }
 

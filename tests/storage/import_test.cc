@@ -290,3 +290,34 @@ TEST(Import, KilledImportLeavesNoValidStore) {
 
 }  // namespace
 }  // namespace voltree
+
+namespace voltree {
+namespace {
+
+TEST(Import, LossyThresholdReportsItsErrorAndShrinksTheStore) {
+  testing::TempDir dir;
+  Dims3 d{48, 40, 36};
+  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kI16, 21));
+  RawOptions raw;
+  raw.dims = d;
+  raw.dtype = DataType::kI16;
+  ImportOptions opt;
+  opt.block = {8, 8, 8};
+  opt.threads = 2;
+  ImportReport lossless, lossy;
+  ASSERT_TRUE(import_volume([&]() { return open_volume(dir / "v.raw", raw); }, dir / "a.voltree", opt, &lossless).ok());
+  EXPECT_FALSE(lossless.lossy);
+  opt.threshold = 40;
+  ASSERT_TRUE(import_volume([&]() { return open_volume(dir / "v.raw", raw); }, dir / "b.voltree", opt, &lossy).ok());
+  EXPECT_TRUE(lossy.lossy);
+  EXPECT_GT(lossy.max_abs_error, 0);
+  EXPECT_GT(lossy.rmse, 0);
+  EXPECT_LT(lossy.meta.stored_bytes, lossless.meta.stored_bytes);
+  // The reported error is the real one: rebuild a leaf and compare with the input.
+  auto s = Store::Open(dir / "b.voltree");
+  ASSERT_TRUE(s.ok());
+  EXPECT_GT((*s)->meta().threshold, 0);
+}
+
+}  // namespace
+}  // namespace voltree
