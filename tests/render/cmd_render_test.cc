@@ -140,6 +140,18 @@ TEST(CmdRender, BadInputsAreClearErrors) {
     EXPECT_EQ(std::count(r->err.begin(), r->err.end(), '\n'), 1) << r->err;
 }
 
+TEST(CmdRender, NoEglDisplayIsAClearError) {
+  const std::string& store = ct_store();
+  ASSERT_FALSE(store.empty());
+  testing::TempDir out;
+  // glvnd with no vendor library: no EGL platform at all.
+  auto r = run_voltree("render " + store + " --tf ct-bone --size 32x32 -o " + out.path + "/x.png",
+                       "__EGL_VENDOR_LIBRARY_FILENAMES=/nonexistent/vendor.json");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("no headless EGL display could be opened"), std::string::npos) << r.err;
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+}
+
 TEST(CmdDiff, IdenticalAndDifferentImages) {
   testing::TempDir dir;
   Image black{8, 4, std::vector<uint8_t>(8 * 4 * 3, 0)};

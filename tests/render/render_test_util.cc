@@ -154,10 +154,10 @@ TempDir::~TempDir() {
   std::filesystem::remove_all(path, ec);
 }
 
-RunResult run_voltree(const std::string& args) {
+RunResult run_voltree(const std::string& args, const std::string& env) {
   TempDir tmp;
   const std::string out = tmp.path + "/out", err = tmp.path + "/err";
-  const std::string cmd = std::string(VOLTREE_BIN_DIR) + "/tools/voltree " + args + " >" + out +
+  const std::string cmd = env + (env.empty() ? "" : " ") + std::string(VOLTREE_BIN_DIR) + "/tools/voltree " + args + " >" + out +
                           " 2>" + err;
   RunResult r;
   const int status = std::system(cmd.c_str());

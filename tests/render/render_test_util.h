@@ -63,6 +63,7 @@ struct RunResult {
   int code = -1;
   std::string out, err;
 };
-RunResult run_voltree(const std::string& args);
+// `env`: assignments put before the command, e.g. "VAR=value".
+RunResult run_voltree(const std::string& args, const std::string& env = "");
 
 }  // namespace voltree::render::testing
