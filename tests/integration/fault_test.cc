@@ -13,6 +13,7 @@
 
 #include "client/daemon_block_source.h"
 #include "integration/daemon_harness.h"
+#include "storage/store.h"
 
 namespace voltree {
 namespace {
@@ -71,6 +72,50 @@ TEST_F(Faults, AViewerKilledWithNineFreesItsPins) {
   EXPECT_EQ(stat(*admin_, "pinned_blocks"), 0u) << "the dead viewer's pins are released";
   EXPECT_EQ(stat(*admin_, "clients"), 1u);
   EXPECT_GT(stat(*admin_, "cancelled_jobs"), 0u) << "rebuilds nobody waits for are dropped";
+}
+
+// A block the store cannot give back (a flipped bit in its coefficients) is reported to
+// the viewer as failed — with its descendants — and never handed out; the rest is served.
+TEST_F(Faults, AStoreErrorIsReportedNotServed) {
+  const std::string copy = dir_ / "bad.voltree";
+  std::filesystem::copy(store_, copy, std::filesystem::copy_options::recursive);
+  const NodeId victim = NodeId::Make(2, 1, 1, 0);
+  {
+    std::string coef;
+    {
+      auto s = Store::Open(copy);
+      ASSERT_TRUE(s.ok());
+      auto c = (*s)->coefficients(victim);
+      ASSERT_TRUE(c.ok());
+      coef = *c;
+      ASSERT_GT(coef.size(), 64u);
+    }
+    std::ifstream in(copy + "/data.mdb", std::ios::binary);
+    std::string file((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    auto at = file.find(coef);
+    ASSERT_NE(at, std::string::npos);
+    file[at + coef.size() / 2] ^= 0x10;
+    std::ofstream out(copy + "/data.mdb", std::ios::binary | std::ios::trunc);
+    out.write(file.data(), static_cast<std::streamsize>(file.size()));
+  }
+  store_ = copy;
+  start();
+  auto src = client::DaemonBlockSource::Open(admin_, copy);
+  ASSERT_TRUE(src.ok());
+  Layout L((*src)->dataset().dims, (*src)->dataset().block);
+  NodeId kids[8];
+  ASSERT_GT(L.children(victim, kids), 0);
+  const NodeId fine = NodeId::Make(2, 0, 0, 0);
+  auto lease = (*src)->acquire({victim, fine, kids[0]});
+  ASSERT_TRUE(lease.ok());
+  Status s = (*lease)->wait_all(std::chrono::seconds(30));
+  EXPECT_TRUE(s.IsCorruption()) << s.ToString();
+  EXPECT_EQ((*lease)->pending(), 0u);
+  ASSERT_EQ((*lease)->ready().size(), 1u) << "only the good block is handed out";
+  EXPECT_EQ((*lease)->ready()[0].id, fine);
+  EXPECT_EQ(stat(*admin_, "failed_blocks"), 2u) << "the bad block and its child";
+  EXPECT_TRUE(d_->running());
+  EXPECT_NE(d_->log().find("checksum"), std::string::npos) << d_->log();
 }
 
 // Frames the client library would never send.
