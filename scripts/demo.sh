@@ -30,10 +30,10 @@ SOCKOPT=()
 [[ -n $DAEMON_PID ]] && SOCKOPT=(--socket "$SOCK")
 
 echo "== render: full resolution and small budgets (bone; skin and bone)"
-$V render "$OUT/ct.voltree" --tf ct-bone --budget 0 --view 30,10,1 --size 512x512 "${SOCKOPT[@]}" -o "$OUT/bone_full.png"
-$V render "$OUT/ct.voltree" --tf ct-bone --budget 50 --view 30,10,1 --size 512x512 "${SOCKOPT[@]}" -o "$OUT/bone_50.png"
-$V render "$OUT/ct.voltree" --tf ct-skin-bone --budget 0 --view 90,10,1 --size 512x512 "${SOCKOPT[@]}" -o "$OUT/skin_full.png"
-$V render "$OUT/ct.voltree" --tf ct-skin-bone --budget 50 --view 90,10,1 --size 512x512 "${SOCKOPT[@]}" -o "$OUT/skin_50.png"
+$V render "$OUT/ct.voltree" --tf ct-bone --budget 0 --view 200,10,1 --shading --size 512x512 "${SOCKOPT[@]}" -o "$OUT/bone_full.png"
+$V render "$OUT/ct.voltree" --tf ct-bone --budget 50 --view 200,10,1 --shading --size 512x512 "${SOCKOPT[@]}" -o "$OUT/bone_50.png"
+$V render "$OUT/ct.voltree" --tf ct-skin-bone --budget 0 --view 110,10,1 --shading --size 512x512 "${SOCKOPT[@]}" -o "$OUT/skin_full.png"
+$V render "$OUT/ct.voltree" --tf ct-skin-bone --budget 50 --view 110,10,1 --shading --size 512x512 "${SOCKOPT[@]}" -o "$OUT/skin_50.png"
 $V diff "$OUT/bone_full.png" "$OUT/bone_50.png" -o "$OUT/bone_50_diff.png"
 $V diff "$OUT/skin_full.png" "$OUT/skin_50.png" -o "$OUT/skin_50_diff.png"
 
@@ -44,7 +44,7 @@ fi
 
 if $V help | grep -q '^  compare'; then
   echo "== compare the metrics (image, mse, snrmse, screen) on the CT"
-  $V compare "$OUT/ct.voltree" --tf ct-skin-bone --view 90,10,1 --budgets 10,20,30,50,80,120,200 \
+  $V compare "$OUT/ct.voltree" --tf ct-skin-bone --view 200,10,1 --budgets 10,20,30,50,80,120,200 \
     --size 384x384 "${SOCKOPT[@]}" -o "$OUT/compare"
 fi
 
