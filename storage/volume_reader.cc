@@ -297,8 +297,7 @@ Status apply_header_overrides(const std::string& path, const RawOptions& raw, Vo
 
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw) {
   // Existence first, so a missing file is NotFound whatever its extension.
-  ASSIGN_OR_RETURN(int64_t size, reader::file_size(path));
-  (void)size;
+  RETURN_IF_ERROR(reader::file_size(path).status());
   std::string l = reader::lower(path);
   using reader::ends_with;
   if (ends_with(l, ".raw") || ends_with(l, ".bin") || ends_with(l, ".dat")) {
