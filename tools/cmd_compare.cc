@@ -1,0 +1,492 @@
+// voltree compare: the paper's evaluation (PAPER.md §8). Renders the full-resolution
+// reference and, for each budget and each metric, the LOD image and its ΔE image, by
+// running the real `voltree render --json` and `voltree diff --json` as child processes;
+// writes results.csv/.json, two gnuplot plots, and prints the budget each metric needs
+// for <= 5% of pixels with ΔE >= 6.
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <sstream>
+
+#include "storage/store.h"
+#include "storage/transfer_function.h"
+#include "tools/command.h"
+#include "tools/compare_process.h"
+
+namespace voltree::tools {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+constexpr double kNoticeable = 5.0;  // % of pixels with ΔE >= 6 that counts as "reached"
+const std::vector<std::string> kKnownMetrics = {"image", "mse", "snrmse", "screen"};
+// Timing keys copied from `voltree render --json` (present ones only).
+const std::vector<std::string> kTimingKeys = {"errors_ms",  "visibility_ms", "prioritise_ms",
+                                              "acquire_ms", "upload_ms",     "draw_ms",
+                                              "render_ms",  "total_ms"};
+
+// One LOD configuration: a metric and whether visibility is passed on or switched off.
+struct Variant {
+  std::string metric;  // "level" when render has no --metric (a whole level of the tree)
+  bool no_visibility = false;
+  std::string label() const { return no_visibility ? metric + "-novis" : metric; }
+};
+
+struct Row {
+  Variant variant;
+  std::string visibility;  // "on", "off" or "n/a" (render without visibility support)
+  int64_t budget = 0;
+  int64_t blocks = 0;
+  double pct_ge_6 = 0, mean_de = 0, max_de = 0;
+  std::map<int, int64_t> blocks_per_level;
+  json timings = json::object();
+  std::string image, diff_image;
+};
+
+// "N,N,..." of integers >= 0; false on anything else.
+bool parse_budgets(const std::string& s, std::vector<int64_t>* out) {
+  out->clear();
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    if (item.empty() || item.size() > 12 || item.find_first_not_of("0123456789") != std::string::npos) {
+      return false;
+    }
+    out->push_back(std::stoll(item));
+  }
+  return !out->empty() && s.back() != ',';
+}
+
+std::vector<std::string> split_list(const std::string& s) {
+  std::vector<std::string> v;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) v.push_back(item);
+  return v;
+}
+
+// The last non-empty line of a child's stdout, parsed as JSON.
+Result<json> parse_json_output(const std::string& out, const std::string& what) {
+  size_t end = out.find_last_not_of("\n\r ");
+  if (end == std::string::npos) return Status::Internal(what + " printed nothing on stdout");
+  size_t begin = out.rfind('\n', end);
+  begin = begin == std::string::npos ? 0 : begin + 1;
+  json j = json::parse(out.substr(begin, end + 1 - begin), nullptr, false);
+  if (j.is_discarded() || !j.is_object()) {
+    return Status::Internal(what + " printed no JSON object: " + out.substr(begin, end + 1 - begin));
+  }
+  return j;
+}
+
+// Runs `voltree ARGS` and returns its JSON; a failing child becomes an error carrying the
+// child's own stderr line.
+Result<json> run_voltree_json(const std::string& exe, const std::vector<std::string>& args,
+                              double* wall_ms) {
+  std::vector<std::string> argv{exe};
+  argv.insert(argv.end(), args.begin(), args.end());
+  std::string cmdline = "voltree";
+  for (const auto& a : args) cmdline += " " + a;
+  auto r = run_process(argv);
+  if (!r.ok()) return r.status().WithContext(cmdline);
+  if (wall_ms) *wall_ms = r->wall_ms;
+  if (r->exit_code != 0) {
+    std::string err = r->err;
+    while (!err.empty() && (err.back() == '\n' || err.back() == '\r')) err.pop_back();
+    return Status::Internal("`" + cmdline + "` failed (exit " + std::to_string(r->exit_code) +
+                            "): " + (err.empty() ? "no message" : err));
+  }
+  return parse_json_output(r->out, "`" + cmdline + "`");
+}
+
+// Reads render's blocks_per_level, as an array indexed by level or an object keyed by it.
+// Without one (render before the LOD issue) the cut is one whole level: "level" x "blocks".
+std::map<int, int64_t> blocks_per_level(const json& j) {
+  std::map<int, int64_t> m;
+  if (j.contains("blocks_per_level")) {
+    const json& b = j["blocks_per_level"];
+    if (b.is_array()) {
+      for (size_t l = 0; l < b.size(); ++l) {
+        if (b[l].is_number()) m[static_cast<int>(l)] = b[l].get<int64_t>();
+      }
+    } else if (b.is_object()) {
+      for (auto it = b.begin(); it != b.end(); ++it) {
+        if (it.value().is_number()) m[std::atoi(it.key().c_str())] = it.value().get<int64_t>();
+      }
+    }
+  } else if (j.contains("level") && j.contains("blocks")) {
+    m[j["level"].get<int>()] = j["blocks"].get<int64_t>();
+  }
+  return m;
+}
+
+std::string file_label(const Variant& v, int64_t budget) {
+  return v.label() + "_" + std::to_string(budget);
+}
+
+Status write_text(const fs::path& p, const std::string& text) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  if (!f) return Status::IoError("cannot write " + p.string());
+  f << text;
+  f.close();
+  if (!f) return Status::IoError("writing " + p.string() + " failed");
+  return Status::Ok();
+}
+
+std::string fmt(double v, int digits) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.*f", digits, v);
+  return buf;
+}
+
+std::string csv(const std::vector<Row>& rows) {
+  std::string s = "metric,visibility,budget,blocks,pct_ge_6,mean_de,max_de,blocks_per_level";
+  for (const auto& k : kTimingKeys) s += "," + k;
+  s += ",image,diff_image\n";
+  for (const auto& r : rows) {
+    std::string bpl;
+    for (const auto& [l, n] : r.blocks_per_level) {
+      bpl += (bpl.empty() ? "" : ";") + std::to_string(l) + ":" + std::to_string(n);
+    }
+    s += r.variant.metric + "," + r.visibility + "," + std::to_string(r.budget) + "," +
+         std::to_string(r.blocks) + "," + fmt(r.pct_ge_6, 4) + "," + fmt(r.mean_de, 4) + "," +
+         fmt(r.max_de, 3) + "," + bpl;
+    for (const auto& k : kTimingKeys) {
+      s += ",";
+      if (r.timings.contains(k)) s += fmt(r.timings[k].get<double>(), 2);
+    }
+    s += "," + r.image + "," + r.diff_image + "\n";
+  }
+  return s;
+}
+
+json row_json(const Row& r) {
+  json bpl = json::object();
+  for (const auto& [l, n] : r.blocks_per_level) bpl[std::to_string(l)] = n;
+  return json{{"metric", r.variant.metric}, {"visibility", r.visibility}, {"budget", r.budget},
+              {"blocks", r.blocks},         {"pct_ge_6", r.pct_ge_6},     {"mean_de", r.mean_de},
+              {"max_de", r.max_de},         {"blocks_per_level", bpl},    {"timings", r.timings},
+              {"image", r.image},           {"diff_image", r.diff_image}};
+}
+
+// gnuplot's string quoting: single quotes, doubled inside.
+std::string gq(const std::string& s) {
+  std::string o = "'";
+  for (char c : s) o += c == '\'' ? std::string("''") : std::string(1, c);
+  return o + "'";
+}
+
+// Writes DIR/pct_ge_6.dat, DIR/blocks_per_level.dat and DIR/plots.gp and runs gnuplot on
+// it, which writes DIR/pct_ge_6.png and DIR/blocks_per_level.png.
+Status plot(const fs::path& dir, const std::vector<Variant>& variants, const std::vector<Row>& rows,
+            int64_t levels_budget, const std::string& title) {
+  // % ΔE>=6 against the blocks in the cut, one data block per variant (the full-resolution
+  // budget 0 is left out: it is the reference itself).
+  std::string dat;
+  for (const auto& v : variants) {
+    dat += "# " + v.label() + ": blocks, pct_ge_6\n";
+    std::vector<std::pair<int64_t, double>> pts;
+    for (const auto& r : rows) {
+      if (r.variant.label() == v.label() && r.budget > 0) pts.emplace_back(r.blocks, r.pct_ge_6);
+    }
+    std::sort(pts.begin(), pts.end());
+    for (const auto& [b, p] : pts) dat += std::to_string(b) + " " + fmt(p, 4) + "\n";
+    if (pts.empty()) dat += "NaN NaN\n";
+    dat += "\n\n";
+  }
+  Status st = write_text(dir / "pct_ge_6.dat", dat);
+  if (!st.ok()) return st;
+
+  // Blocks per level at one budget: a row per level, a column per variant.
+  int max_level = 0;
+  for (const auto& r : rows) {
+    if (!r.blocks_per_level.empty()) max_level = std::max(max_level, r.blocks_per_level.rbegin()->first);
+  }
+  std::string bdat = "level";
+  for (const auto& v : variants) bdat += " " + v.label();
+  bdat += "\n";
+  for (int l = 0; l <= max_level; ++l) {
+    bdat += std::to_string(l);
+    for (const auto& v : variants) {
+      int64_t n = 0;
+      for (const auto& r : rows) {
+        if (r.variant.label() == v.label() && r.budget == levels_budget) {
+          auto it = r.blocks_per_level.find(l);
+          if (it != r.blocks_per_level.end()) n = it->second;
+        }
+      }
+      bdat += " " + std::to_string(n);
+    }
+    bdat += "\n";
+  }
+  st = write_text(dir / "blocks_per_level.dat", bdat);
+  if (!st.ok()) return st;
+
+  std::string gp;
+  gp += "# Written by voltree compare; rerun with: gnuplot plots.gp (in this folder)\n";
+  gp += "set terminal pngcairo size 720,450 font 'sans,10'\n";
+  gp += "set output 'pct_ge_6.png'\n";
+  gp += "set title " + gq(title) + " noenhanced\n";
+  gp += "set xlabel 'blocks in the cut'\nset ylabel '% of pixels with {/Symbol D}E >= 6'\n";
+  gp += "set logscale x\nset grid\nset key top right noenhanced\nset yrange [0:*]\n";
+  gp += "set arrow from graph 0, first " + fmt(kNoticeable, 1) + " to graph 1, first " +
+        fmt(kNoticeable, 1) + " nohead dashtype 2 lc rgb '#888888'\n";
+  gp += "plot ";
+  for (size_t i = 0; i < variants.size(); ++i) {
+    gp += (i ? ", \\\n     " : "") + std::string("'pct_ge_6.dat' index ") + std::to_string(i) +
+          " using 1:2 with linespoints lw 2 pt 7 ps 0.8 title " + gq(variants[i].label());
+  }
+  gp += "\n\nset output 'blocks_per_level.png'\n";
+  gp += "unset logscale x\nunset arrow\nset key top left noenhanced\n";
+  gp += "set title " + gq(title + ", budget " + std::to_string(levels_budget)) + " noenhanced\n";
+  gp += "set xlabel 'level (0 = root)'\nset ylabel 'blocks'\n";
+  gp += "set style data histograms\nset style histogram clustered gap 1\n"
+        "set style fill solid 0.8 border -1\nset boxwidth 0.9\n";
+  gp += "plot for [i=2:" + std::to_string(variants.size() + 1) +
+        "] 'blocks_per_level.dat' using i:xtic(1) title columnheader(i)\n";
+  st = write_text(dir / "plots.gp", gp);
+  if (!st.ok()) return st;
+
+  auto r = run_process({"/bin/sh", "-c", "cd " + gq(dir.string()) + " && exec gnuplot plots.gp"});
+  if (!r.ok()) return r.status().WithContext("running gnuplot");
+  if (r->exit_code == 127) {
+    return Status::Unavailable("gnuplot not found (Debian package gnuplot-nox): the results are in " +
+                               dir.string() + ", the plots are not");
+  }
+  if (r->exit_code != 0) {
+    std::string err = r->err;
+    while (!err.empty() && err.back() == '\n') err.pop_back();
+    return Status::Internal("gnuplot failed: " + err);
+  }
+  return Status::Ok();
+}
+
+int run_compare(int argc, char** argv) {
+  CLI::App app{
+      "Reproduce the paper's evaluation (PAPER.md §8): the full-resolution reference and, per "
+      "budget and metric, the LOD image, its CIELUV ΔE image and the % of pixels with ΔE >= 6; "
+      "results.csv/.json, pct_ge_6.png, blocks_per_level.png in DIR."};
+  std::string store_path, tf_name, view_text = "30,15,1", size_text = "256x256", out_dir, socket;
+  std::string budgets_text, metrics_text = "image,mse,snrmse,screen";
+  int64_t levels_budget = -1;
+  bool json_out = false;
+  app.add_option("STORE", store_path, "store directory")->required();
+  app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a ParaView preset JSON file")
+      ->required();
+  app.add_option("--view", view_text, "camera: azimuth,elevation (degrees),zoom")->capture_default_str();
+  app.add_option("--budgets", budgets_text, "block budgets N,N,... (0 = full resolution)")->required();
+  app.add_option("--size", size_text, "image size WxH")->capture_default_str();
+  app.add_option("--socket", socket, "the daemon's socket, passed to render");
+  app.add_option("--metrics", metrics_text, "metrics to compare: image,mse,snrmse,screen (image also runs without visibility)")
+      ->capture_default_str();
+  app.add_option("--levels-budget", levels_budget,
+                 "the budget whose cuts blocks_per_level.png shows (default: the middle one)");
+  app.add_flag("--json", json_out, "print one JSON object (the summary and every row)");
+  app.add_option("-o,--output", out_dir, "output folder (created)")->required();
+  CLI11_PARSE(app, argc, argv);
+
+  std::vector<int64_t> budgets;
+  if (!parse_budgets(budgets_text, &budgets)) {
+    std::fprintf(stderr, "voltree compare: --budgets: expected integers >= 0 separated by commas, e.g. 50,150,400, got '%s'\n",
+                 budgets_text.c_str());
+    return 2;
+  }
+  std::vector<std::string> metrics = split_list(metrics_text);
+  if (metrics.empty()) {
+    std::fprintf(stderr, "voltree compare: --metrics: empty list\n");
+    return 2;
+  }
+  for (const auto& m : metrics) {
+    if (std::find(kKnownMetrics.begin(), kKnownMetrics.end(), m) == kKnownMetrics.end()) {
+      std::fprintf(stderr, "voltree compare: --metrics: unknown metric '%s' (image, mse, snrmse, screen)\n", m.c_str());
+      return 2;
+    }
+  }
+  // Fail early, with the store's and the TF's own messages, before any child runs.
+  auto store = Store::Open(store_path);
+  if (!store.ok()) return fail("compare", store.status().WithContext("opening " + store_path));
+  const int64_t leaves = static_cast<int64_t>((*store)->layout().level_nodes((*store)->layout().leaf_level()).size());
+  store->reset();
+  auto tf = TransferFunction::Load(tf_name);
+  if (!tf.ok()) return fail("compare", tf.status());
+  auto exe = self_executable();
+  if (!exe.ok()) return fail("compare", exe.status());
+
+  std::error_code ec;
+  fs::create_directories(out_dir, ec);
+  if (ec) return fail("compare", Status::IoError("cannot create " + out_dir + ": " + ec.message()));
+  const fs::path dir(out_dir);
+
+  // What this build's render can do: the LOD issue adds --metric and --no-visibility.
+  auto help = run_process({*exe, "render", "--help"});
+  if (!help.ok()) return fail("compare", help.status().WithContext("voltree render --help"));
+  const bool has_metric = help->out.find("--metric") != std::string::npos;
+  const bool has_visibility = help->out.find("--no-visibility") != std::string::npos;
+  std::vector<Variant> variants;
+  if (has_metric) {
+    for (const auto& m : metrics) {
+      variants.push_back({m, false});
+      if (m == "image" && has_visibility) variants.push_back({m, true});
+    }
+  } else {
+    variants.push_back({"level", false});
+    std::fprintf(stderr,
+                 "voltree compare: this voltree render has no --metric: comparing the level-based cut "
+                 "(metric 'level') only\n");
+  }
+
+  std::vector<std::string> common{"--tf", tf_name, "--view", view_text, "--size", size_text, "--json"};
+  if (!socket.empty()) {
+    common.push_back("--socket");
+    common.push_back(socket);
+  }
+  auto render_args = [&](int64_t budget, const Variant* v, const std::string& png) {
+    std::vector<std::string> a{"render", store_path, "--budget", std::to_string(budget)};
+    if (v && v->metric != "level") {
+      a.push_back("--metric");
+      a.push_back(v->metric);
+      if (v->no_visibility) a.push_back("--no-visibility");
+    }
+    a.insert(a.end(), common.begin(), common.end());
+    a.push_back("-o");
+    a.push_back(png);
+    return a;
+  };
+
+  const std::string ref_png = (dir / "ref.png").string();
+  double wall = 0;
+  auto ref = run_voltree_json(*exe, render_args(0, nullptr, ref_png), &wall);
+  if (!ref.ok()) return fail("compare", ref.status().WithContext("the reference"));
+  const int64_t ref_blocks = ref->value("blocks", int64_t{0});
+  if (!json_out) {
+    std::fprintf(stderr, "reference: %lld blocks, %.0f ms\n", static_cast<long long>(ref_blocks), wall);
+  }
+
+  std::vector<Row> rows;
+  for (int64_t budget : budgets) {
+    for (const auto& v : variants) {
+      Row row;
+      row.variant = v;
+      row.budget = budget;
+      row.image = file_label(v, budget) + ".png";
+      row.diff_image = "de_" + file_label(v, budget) + ".png";
+      auto r = run_voltree_json(*exe, render_args(budget, &v, (dir / row.image).string()), &wall);
+      if (!r.ok()) return fail("compare", r.status());
+      row.blocks = r->value("blocks", int64_t{0});
+      row.blocks_per_level = blocks_per_level(*r);
+      if (r->contains("visibility") && (*r)["visibility"].is_boolean()) {
+        row.visibility = (*r)["visibility"].get<bool>() ? "on" : "off";
+      } else if (r->contains("visibility") && (*r)["visibility"].is_string()) {
+        row.visibility = (*r)["visibility"].get<std::string>();
+      } else {
+        row.visibility = has_visibility ? (v.no_visibility ? "off" : "on") : "n/a";
+      }
+      for (const auto& k : kTimingKeys) {
+        if (r->contains(k) && (*r)[k].is_number()) row.timings[k] = (*r)[k].get<double>();
+      }
+      if (r->contains("timings") && (*r)["timings"].is_object()) {
+        for (auto it = (*r)["timings"].begin(); it != (*r)["timings"].end(); ++it) {
+          if (it.value().is_number()) row.timings[it.key()] = it.value().get<double>();
+        }
+      }
+      row.timings["wall_ms"] = wall;
+      auto d = run_voltree_json(
+          *exe, {"diff", ref_png, (dir / row.image).string(), "--json", "-o", (dir / row.diff_image).string()},
+          nullptr);
+      if (!d.ok()) return fail("compare", d.status());
+      row.pct_ge_6 = d->value("pct_ge_6", 0.0);
+      row.mean_de = d->value("mean", 0.0);
+      row.max_de = d->value("max", 0.0);
+      if (!json_out) {
+        std::fprintf(stderr, "  %-14s budget %6lld: %6lld blocks, %7.3f%% ΔE>=6, mean ΔE %.3f (%.0f ms)\n",
+                     v.label().c_str(), static_cast<long long>(budget), static_cast<long long>(row.blocks),
+                     row.pct_ge_6, row.mean_de, wall);
+      }
+      rows.push_back(std::move(row));
+    }
+  }
+
+  // The smallest budget at which each variant reaches <= 5% noticeable pixels.
+  json summary = json::array();
+  std::vector<int64_t> sorted = budgets;
+  std::sort(sorted.begin(), sorted.end(), [](int64_t a, int64_t b) {
+    // 0 (full resolution) is the largest budget.
+    return (a == 0 ? INT64_MAX : a) < (b == 0 ? INT64_MAX : b);
+  });
+  for (const auto& v : variants) {
+    json s{{"metric", v.metric}, {"visibility", "n/a"}, {"label", v.label()}, {"budget", nullptr},
+           {"blocks", nullptr},  {"pct_ge_6", nullptr}};
+    for (int64_t b : sorted) {
+      auto it = std::find_if(rows.begin(), rows.end(),
+                             [&](const Row& r) { return r.variant.label() == v.label() && r.budget == b; });
+      if (it == rows.end()) continue;
+      s["visibility"] = it->visibility;
+      if (it->pct_ge_6 <= kNoticeable) {
+        s["budget"] = b;
+        s["blocks"] = it->blocks;
+        s["pct_ge_6"] = it->pct_ge_6;
+        break;
+      }
+    }
+    summary.push_back(s);
+  }
+
+  if (levels_budget < 0) {
+    std::vector<int64_t> positive;
+    for (int64_t b : sorted) {
+      if (b > 0) positive.push_back(b);
+    }
+    levels_budget = positive.empty() ? 0 : positive[positive.size() / 2];
+  }
+
+  json all{{"store", store_path},
+           {"tf", tf_name},
+           {"view", view_text},
+           {"size", size_text},
+           {"leaves", leaves},
+           {"reference", {{"image", "ref.png"}, {"blocks", ref_blocks}, {"render", *ref}}},
+           {"lod_metrics", has_metric},
+           {"visibility_flag", has_visibility},
+           {"threshold_pct_ge_6", kNoticeable},
+           {"levels_budget", levels_budget},
+           {"summary", summary},
+           {"rows", json::array()}};
+  for (const auto& r : rows) all["rows"].push_back(row_json(r));
+  Status st = write_text(dir / "results.csv", csv(rows));
+  if (st.ok()) st = write_text(dir / "results.json", all.dump(2) + "\n");
+  if (!st.ok()) return fail("compare", st);
+  st = plot(dir, variants, rows, levels_budget,
+            fs::path(store_path).filename().string() + " " + tf_name + " view " + view_text);
+  if (!st.ok()) return fail("compare", st);
+
+  if (json_out) {
+    all["dir"] = out_dir;
+    std::printf("%s\n", all.dump().c_str());
+    return 0;
+  }
+  std::printf("smallest budget with <= %.0f%% of pixels at ΔE >= 6 (reference: %lld blocks, %s, view %s)\n",
+              kNoticeable, static_cast<long long>(ref_blocks), tf_name.c_str(), view_text.c_str());
+  std::printf("%-14s %-10s %8s %8s %10s\n", "metric", "visibility", "budget", "blocks", "% ΔE>=6");
+  for (const auto& s : summary) {
+    if (s["budget"].is_null()) {
+      std::printf("%-14s %-10s %8s %8s %10s\n", s["metric"].get<std::string>().c_str(),
+                  s["visibility"].get<std::string>().c_str(), "-", "-", "not reached");
+    } else {
+      std::printf("%-14s %-10s %8lld %8lld %10.3f\n", s["metric"].get<std::string>().c_str(),
+                  s["visibility"].get<std::string>().c_str(), static_cast<long long>(s["budget"].get<int64_t>()),
+                  static_cast<long long>(s["blocks"].get<int64_t>()), s["pct_ge_6"].get<double>());
+    }
+  }
+  std::printf("wrote %s/{results.csv,results.json,ref.png,pct_ge_6.png,blocks_per_level.png} and %zu LOD + ΔE images\n",
+              out_dir.c_str(), rows.size());
+  return 0;
+}
+
+}  // namespace
+VOLTREE_COMMAND("compare", "the paper's evaluation: ΔE of LOD images per metric and budget", run_compare);
+}  // namespace voltree::tools
