@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <cstdlib>
 #include <cstring>
 
 namespace voltree::client {
@@ -171,11 +172,17 @@ Status Client::await_reply_locked(uint32_t request, wire::MessageType type,
 }
 
 Result<DatasetInfo> Client::open(const std::string& store_path) {
+  // The daemon resolves paths in its own working directory: send an absolute one.
+  std::string path = store_path;
+  if (char* real = ::realpath(store_path.c_str(), nullptr)) {
+    path = real;
+    std::free(real);
+  }
   std::lock_guard<std::mutex> l(mu_);
   out_.clear();
   wire::Writer w(&out_);
   const uint32_t req = next_request_++;
-  wire::encode(w, req, wire::Open{store_path});
+  wire::encode(w, req, wire::Open{path});
   RETURN_IF_ERROR(send_locked(out_));
   std::vector<uint8_t> payload;
   RETURN_IF_ERROR(await_reply_locked(req, wire::MessageType::kOpenReply, &payload,

@@ -71,6 +71,9 @@ struct Daemon::Parts {
 
 Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   if (o.stores.empty()) return Status::InvalidArgument("no store to serve");
+  const std::string socket =
+      o.socket_path.empty() ? client::wire::default_socket_path() : o.socket_path;
+  if (socket_in_use(socket)) return Status::Unavailable("another voltreed is serving " + socket);
   std::unique_ptr<Daemon> d(new Daemon());
   d->parts_ = std::make_unique<Parts>();
   Parts& p = *d->parts_;
@@ -141,7 +144,7 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   p.workers = std::make_unique<WorkerPool>(workers, p.disk.get());
 
   ServerOptions sopt;
-  sopt.socket_path = o.socket_path.empty() ? client::wire::default_socket_path() : o.socket_path;
+  sopt.socket_path = socket;
   sopt.group_access = !o.group.empty();
   sopt.group = gid;
   sopt.prefetch = o.prefetch;

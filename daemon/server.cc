@@ -32,6 +32,14 @@ int64_t unix_seconds() {
       .count();
 }
 
+bool answers(const sockaddr_un& addr) {
+  int probe = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  bool live = probe >= 0 &&
+              ::connect(probe, reinterpret_cast<const sockaddr*>(&addr), sizeof(addr)) == 0;
+  if (probe >= 0) ::close(probe);
+  return live;
+}
+
 Status make_dirs(const std::filesystem::path& dir) {
   if (dir.empty() || std::filesystem::exists(dir)) return Status::Ok();
   RETURN_IF_ERROR(make_dirs(dir.parent_path()));
@@ -85,11 +93,7 @@ Status Server::listen() {
   struct stat st;
   if (::lstat(path.c_str(), &st) == 0) {
     if (!S_ISSOCK(st.st_mode)) return Status::IoError(path + " exists and is not a socket");
-    int probe = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
-    bool live = probe >= 0 &&
-                ::connect(probe, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) == 0;
-    if (probe >= 0) ::close(probe);
-    if (live) return Status::Unavailable("another voltreed is serving " + path);
+    if (answers(addr)) return Status::Unavailable("another voltreed is serving " + path);
     ::unlink(path.c_str());  // stale: its daemon died
   }
   listen_fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
@@ -107,6 +111,14 @@ Status Server::listen() {
     return Status::IoError("listen " + path + ": " + std::strerror(errno));
   }
   return Status::Ok();
+}
+
+bool socket_in_use(const std::string& path) {
+  sockaddr_un addr{};
+  addr.sun_family = AF_UNIX;
+  if (path.size() >= sizeof(addr.sun_path)) return false;
+  std::memcpy(addr.sun_path, path.c_str(), path.size() + 1);
+  return answers(addr);
 }
 
 bool Server::peer_allowed(uid_t uid, gid_t gid) const {

@@ -37,6 +37,9 @@ struct ServerOptions {
   int prefetch_idle_ms = 50;   // "idle": no event for this long and no job queued
 };
 
+// True when a daemon answers on the socket at `path` (checked before the segment is made).
+bool socket_in_use(const std::string& path);
+
 class Server final : public CacheListener {
  public:
   // Everything passed must outlive the server.

@@ -1,6 +1,7 @@
 // voltree warm and voltree stat against a real daemon, and without one.
 #include <gtest/gtest.h>
 
+#include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "integration/daemon_harness.h"
@@ -94,6 +95,23 @@ TEST(Tools, ErrorsAreOneLineAndUsageErrorsExitTwo) {
                 &rc);
   EXPECT_EQ(rc, 1) << out;
   EXPECT_NE(out.find("does not serve"), std::string::npos) << out;
+  // A relative store path works (the client sends it resolved).
+  {
+    auto parent = std::filesystem::path(store).parent_path();
+    out = capture("cd " + parent.string() + " && " + voltree_bin() + " warm " +
+                      std::filesystem::path(store).filename().string() + " --levels 0 --socket " +
+                      d.socket() + " --json",
+                  &rc);
+    EXPECT_EQ(rc, 0) << out;
+  }
+  // A second daemon on the same socket refuses to start; the first goes on.
+  out = capture(voltreed_bin() + " --socket " + d.socket() + " --mem 64M --disk 0 " + store +
+                    " 2>&1",
+                &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("another voltreed"), std::string::npos) << out;
+  EXPECT_TRUE(d.running());
+  EXPECT_TRUE(client::Client::Connect(d.socket()).ok());
   out = capture(voltree_bin() + " warm --help", &rc);
   EXPECT_EQ(rc, 0);
   out = capture(voltreed_bin() + " --help", &rc);
