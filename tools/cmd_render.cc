@@ -1,5 +1,6 @@
 // voltree render: one image of an LOD cut of a store, ray cast on the GPU (headless EGL).
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <nlohmann/json.hpp>
@@ -9,8 +10,11 @@
 #include "render/gl_context.h"
 #include "render/image.h"
 #include "render/level_cut.h"
+#include "render/lod.h"
 #include "render/renderer.h"
+#include "render/visibility.h"
 #include "storage/block_source.h"
+#include "storage/errors.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
@@ -43,6 +47,9 @@ int run_render(int argc, char** argv) {
   bool shading = false, json = false, single = false;
   double rate = 1.0;
   int batch = render::RenderOptions{}.batch;
+  std::string metric_text = "image";
+  bool no_visibility = false;
+  std::string visibility_size_text;
   app.add_option("STORE", store_path, "store directory")->required();
   app.add_option("--tf", tf_name,
                  "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a ParaView preset "
@@ -52,6 +59,14 @@ int run_render(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--budget", budget, "blocks in the cut; 0 = every leaf (full resolution)")
       ->capture_default_str();
+  app.add_option("--metric", metric_text,
+                 "block importance: image (Eqn 5), mse, snrmse (data-space error), screen "
+                 "(Guthe et al.: error x projected size)")
+      ->check(CLI::IsMember({"image", "mse", "snrmse", "screen"}))
+      ->capture_default_str();
+  app.add_flag("--no-visibility", no_visibility, "no visibility estimation (nu = 1)");
+  app.add_option("--visibility-size", visibility_size_text,
+                 "resolution of the visibility estimate WxH (default: the image's, at most 256 wide)");
   app.add_option("--size", size_text, "image size WxH")->capture_default_str();
   app.add_flag("--shading", shading, "gradient shading (headlight)");
   app.add_option("--socket", socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
@@ -73,6 +88,14 @@ int run_render(int argc, char** argv) {
   if (width < 1 || height < 1) {
     return fail("render", Status::InvalidArgument("image size " + size_text +
                                                   " is impossible: both sides must be >= 1"));
+  }
+  int vis_width = std::min(width, 256);
+  int vis_height = std::max(1, static_cast<int>(static_cast<int64_t>(height) * vis_width / width));
+  if (!visibility_size_text.empty() &&
+      (!parse_size(visibility_size_text, &vis_width, &vis_height) || vis_width < 1 || vis_height < 1)) {
+    std::fprintf(stderr, "voltree render: --visibility-size: expected WxH, got '%s'\n",
+                 visibility_size_text.c_str());
+    return 2;
   }
   if (budget < 0) return fail("render", Status::InvalidArgument("--budget must be >= 0"));
   auto view = render::parse_view(view_text);
@@ -99,13 +122,76 @@ int run_render(int argc, char** argv) {
   Status st = r.set_transfer_function(*tf);
   if (!st.ok()) return fail("render", st);
 
-  const int level = single ? layout.leaf_level() : render::level_for_budget(layout, budget);
-  const std::vector<NodeId> cut = layout.level_nodes(level);
-  const size_t cache_bytes = (cut.size() * 2 + 64) * static_cast<size_t>(layout.voxels_with_apron()) *
-                             dtype_size(meta.dtype);
+  const render::LodMetric metric = *render::parse_lod_metric(metric_text);
+  const int64_t max_blocks = budget > 0 ? budget : layout.grid(layout.leaf_level()).count();
+  const size_t cache_bytes = (static_cast<size_t>(max_blocks) * 2 + 64) *
+                             static_cast<size_t>(layout.voxels_with_apron()) * dtype_size(meta.dtype);
   std::unique_ptr<BlockSource> source = client::connect_or_local(**store, socket, cache_bytes);
   const render::Camera camera =
       render::Camera::Orbit(*view, geometry.extent(), width, height);
+
+  // LOD selection (render/lod.h): errors for the TF, then the greedy cut for the budget.
+  int level = layout.leaf_level();
+  std::vector<NodeId> cut;
+  std::vector<int> blocks_per_level(layout.levels(), 0);
+  double errors_ms = 0, visibility_ms = 0, prioritise_ms = 0;
+  if (single) {
+    cut = layout.level_nodes(level);
+    blocks_per_level[level] = static_cast<int>(cut.size());
+  } else {
+    const auto t_errors = Clock::now();
+    auto model = ErrorModel::Load(**store);
+    if (!model.ok()) return fail("render", model.status());
+    NodeErrors errors;
+    model->compute(*tf, render::error_metric_for(metric), &errors);
+    auto selector = render::LodSelector::Create(*model, layout, meta.spacing);
+    if (!selector.ok()) return fail("render", selector.status());
+    selector->set_transfer_function(*tf);
+    selector->set_errors(errors);
+    errors_ms = ms_since(t_errors);
+    // Visibility (render/visibility.h): the low-resolution level composited on the GPU.
+    const float* visibility = nullptr;
+    std::vector<float> nu;
+    if (!no_visibility) {
+      const auto t_visibility = Clock::now();
+      const int vlevel = render::default_visibility_level(layout);
+      auto vlease = source->acquire(layout.level_nodes(vlevel));
+      if (!vlease.ok()) return fail("render", vlease.status());
+      st = (*vlease)->wait_all(std::chrono::minutes(10));
+      if (!st.ok()) return fail("render", st);
+      auto volume = render::make_opacity_volume(layout, meta.spacing, vlevel, (*vlease)->ready(), *tf);
+      if (!volume.ok()) return fail("render", volume.status());
+      std::vector<render::VisibilityBox> boxes(selector->node_count());
+      for (int64_t i = 0; i < selector->node_count(); ++i) {
+        selector->physical_box(i, &boxes[i].lo, &boxes[i].hi);
+      }
+      auto gpu = render::GpuVisibility::Create(**ctx);
+      if (!gpu.ok()) return fail("render", gpu.status());
+      const render::Camera vcamera =
+          render::Camera::Orbit(*view, geometry.extent(), vis_width, vis_height);
+      st = (*gpu)->estimate(vcamera, *volume, boxes, render::VisibilityOptions{}, &nu);
+      if (!st.ok()) return fail("render", st);
+      visibility = nu.data();
+      visibility_ms = ms_since(t_visibility);
+    }
+    const auto t_prioritise = Clock::now();
+    render::LodCut lod = selector->select(camera, metric, visibility, budget);
+    prioritise_ms = ms_since(t_prioritise);
+    if (visibility != nullptr && std::string(source->kind()) == "daemon") {
+      // Prefetch hints for the daemon: the cut's visibility.
+      std::vector<std::pair<NodeId, float>> published;
+      published.reserve(lod.nodes.size());
+      for (NodeId n : lod.nodes) published.emplace_back(n, nu[selector->index_of(n)]);
+      st = source->publish_visibility(published);
+      if (!st.ok()) return fail("render", st);
+    }
+    cut = std::move(lod.nodes);
+    blocks_per_level = lod.blocks_per_level;
+    level = 0;
+    for (int l = 0; l < layout.levels(); ++l) {
+      if (blocks_per_level[l] > 0) level = l;
+    }
+  }
   constexpr std::chrono::minutes kWait{10};
 
   const auto t_blocks = Clock::now();
@@ -140,6 +226,13 @@ int run_render(int argc, char** argv) {
                      {"budget", budget},
                      {"mode", single ? "single-texture" : "blocks"},
                      {"level", level},
+                     {"metric", render::lod_metric_name(metric)},
+                     {"visibility", !no_visibility && !single},
+                     {"blocks_per_level", blocks_per_level},
+                     {"errors_ms", errors_ms},
+                     {"visibility_ms", visibility_ms},
+                     {"prioritise_ms", prioritise_ms},
+                     {"render_ms", (frame->upload_seconds + frame->draw_seconds) * 1e3},
                      {"blocks", frame->blocks},
                      {"drawn", frame->drawn},
                      {"uploaded", frame->uploaded},

@@ -1,0 +1,254 @@
+#include "render/lod.h"
+
+#include <algorithm>
+#include <cmath>
+#include <queue>
+#include <string>
+
+#include "render/visibility_order.h"
+
+namespace voltree::render {
+
+const char* lod_metric_name(LodMetric m) {
+  switch (m) {
+    case LodMetric::kImage: return "image";
+    case LodMetric::kMse: return "mse";
+    case LodMetric::kSnrmse: return "snrmse";
+    case LodMetric::kScreen: return "screen";
+  }
+  return "?";
+}
+
+std::optional<LodMetric> parse_lod_metric(std::string_view s) {
+  if (s == "image") return LodMetric::kImage;
+  if (s == "mse") return LodMetric::kMse;
+  if (s == "snrmse") return LodMetric::kSnrmse;
+  if (s == "screen") return LodMetric::kScreen;
+  return std::nullopt;
+}
+
+ErrorMetric error_metric_for(LodMetric m) {
+  switch (m) {
+    case LodMetric::kImage: return ErrorMetric::kImage;
+    case LodMetric::kSnrmse: return ErrorMetric::kSnrmse;
+    case LodMetric::kMse:
+    case LodMetric::kScreen: return ErrorMetric::kMse;
+  }
+  return ErrorMetric::kImage;
+}
+
+Result<LodSelector> LodSelector::Create(const ErrorModel& model, const Layout& layout,
+                                        const Vec3& spacing) {
+  if (model.node_count() != layout.node_count()) {
+    return Status::InvalidArgument("LOD: the error model has " + std::to_string(model.node_count()) +
+                                   " nodes, the layout " + std::to_string(layout.node_count()));
+  }
+  LodSelector s;
+  s.model_ = &model;
+  s.layout_ = layout;
+  s.spacing_ = spacing;
+  const int64_t n = model.node_count();
+  s.ids_.resize(n);
+  s.box_.resize(n * 6);
+  s.child_begin_.assign(n + 1, 0);
+  s.child_.reserve(n);
+  for (int64_t i = 0; i < n; ++i) {
+    const NodeId id = model.node(i);
+    s.ids_[i] = id.raw();
+    const Box3 w = layout.world_box(id);
+    float* b = &s.box_[i * 6];
+    for (int a = 0; a < 3; ++a) {
+      b[a] = static_cast<float>(static_cast<double>(w.lo[a]) * spacing[a]);
+      b[3 + a] = static_cast<float>(static_cast<double>(w.hi[a]) * spacing[a]);
+    }
+    s.child_begin_[i] = static_cast<int32_t>(s.child_.size());
+    NodeId kids[8];
+    const int k = layout.children(id, kids);
+    for (int c = 0; c < k; ++c) {
+      const int64_t ci = model.index_of(kids[c]);
+      if (ci < 0) return Status::InvalidArgument("LOD: the error model lacks a child node");
+      s.child_.push_back(static_cast<int32_t>(ci));
+    }
+  }
+  s.child_begin_[n] = static_cast<int32_t>(s.child_.size());
+  s.empty_.assign(n, 0);
+  s.error_.assign(n, 0);
+  s.emission_.assign(n, 0);
+  return s;
+}
+
+void LodSelector::set_transfer_function(const TransferFunction& tf) {
+  // Prefix counts of the entries with opacity > 0 over the TF's domain; values outside
+  // it take the end opacities (ParaView's clamping), so indices clamp too.
+  constexpr int kEntries = 4096;
+  const double lo = tf.domain_min(), hi = tf.domain_max();
+  const std::vector<Rgba> table = tf.table(kEntries, lo, hi);
+  std::vector<int> prefix(kEntries + 1, 0);
+  for (int i = 0; i < kEntries; ++i) prefix[i + 1] = prefix[i] + (table[i].a > 0 ? 1 : 0);
+  const double span = hi > lo ? hi - lo : 1;
+  auto entry = [&](double v, bool up) {
+    const double u = (v - lo) / span * (kEntries - 1);
+    const double r = up ? std::ceil(u) : std::floor(u);
+    return static_cast<int>(std::clamp(r, 0.0, static_cast<double>(kEntries - 1)));
+  };
+  for (int64_t i = 0; i < node_count(); ++i) {
+    const NodeRecord& r = model_->record(i);
+    const int a = entry(r.min, false), b = entry(r.max, true);
+    empty_[i] = prefix[b + 1] - prefix[a] == 0 ? 1 : 0;
+  }
+}
+
+void LodSelector::set_errors(const NodeErrors& errors) {
+  error_ = errors.error;
+  emission_ = errors.emission;
+  error_.resize(node_count(), 0);
+  emission_.resize(node_count(), 0);
+}
+
+void LodSelector::physical_box(int64_t i, Vec3* lo, Vec3* hi) const {
+  const float* b = &box_[i * 6];
+  *lo = {b[0], b[1], b[2]};
+  *hi = {b[3], b[4], b[5]};
+}
+
+void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float* visibility,
+                             std::vector<double>* importance, std::vector<double>* tie,
+                             std::vector<uint8_t>* inside) const {
+  const int64_t n = node_count();
+  importance->resize(n);
+  if (tie) tie->resize(n);
+  if (inside) inside->resize(n);
+  const double inv_pixels = 1.0 / (static_cast<double>(camera.width()) * camera.height());
+  const double min_spacing = std::min({spacing_.x, spacing_.y, spacing_.z});
+  const Vec3 eye = camera.eye();
+  for (int64_t i = 0; i < n; ++i) {
+    const float* b = &box_[i * 6];
+    const Vec3 lo{b[0], b[1], b[2]}, hi{b[3], b[4], b[5]};
+    bool front = false;
+    for (int k = 0; k < 8 && !front; ++k) {
+      const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
+      const auto& m = camera.view_projection();
+      const double w = m.at(3, 0) * q.x + m.at(3, 1) * q.y + m.at(3, 2) * q.z + m.at(3, 3);
+      front = w > 0;
+    }
+    const Camera::Rect r = front ? camera.screen_rect(lo, hi) : Camera::Rect{};
+    if (r.empty()) {
+      (*importance)[i] = 0;
+      if (tie) (*tie)[i] = 0;
+      if (inside) (*inside)[i] = 0;
+      continue;
+    }
+    if (inside) (*inside)[i] = 1;
+    const double a = static_cast<double>(r.x1 - r.x0) * (r.y1 - r.y0) * inv_pixels;
+    const double nu = visibility ? static_cast<double>(visibility[i]) : 1.0;
+    double imp = 0, secondary = 0;
+    switch (metric) {
+      case LodMetric::kImage: {
+        const double sx = hi.x - lo.x, sy = hi.y - lo.y, sz = hi.z - lo.z;
+        double dx = 0.5 * (lo.x + hi.x) - eye.x, dy = 0.5 * (lo.y + hi.y) - eye.y,
+               dz = 0.5 * (lo.z + hi.z) - eye.z;
+        const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
+        if (len > 0) {
+          dx /= len;
+          dy /= len;
+          dz /= len;
+        } else {
+          dz = 1;
+        }
+        const double projected = sy * sz * std::abs(dx) + sx * sz * std::abs(dy) + sx * sy * std::abs(dz);
+        const double t = projected > 0 ? sx * sy * sz / projected / min_spacing : 0;
+        secondary = error_[i] * t * a * nu;
+        imp = emission_[i] * secondary;
+        break;
+      }
+      case LodMetric::kMse:
+      case LodMetric::kSnrmse:
+        imp = error_[i] * nu;
+        secondary = a * nu;
+        break;
+      case LodMetric::kScreen:
+        imp = error_[i] * a * nu;
+        secondary = a * nu;
+        break;
+    }
+    (*importance)[i] = imp;
+    if (tie) (*tie)[i] = secondary;
+  }
+}
+
+LodCut LodSelector::select(const Camera& camera, LodMetric metric, const float* visibility,
+                           int64_t budget) {
+  prioritise(camera, metric, visibility, &importance_, &tie_, &inside_);
+  LodCut out;
+  out.blocks_per_level.assign(layout_.levels(), 0);
+  const int64_t limit = budget <= 0 ? INT64_MAX : budget;
+  auto costly = [&](int32_t i) {
+    if (!inside_[i]) {
+      ++out.skipped_outside;
+      return false;
+    }
+    if (empty_[i]) {
+      ++out.skipped_empty;
+      return false;
+    }
+    return true;
+  };
+
+  struct Entry {
+    double key, tie;
+    int32_t index;
+    bool operator<(const Entry& o) const {
+      if (key != o.key) return key < o.key;
+      if (tie != o.tie) return tie < o.tie;
+      return index > o.index;  // deterministic: lower index first
+    }
+  };
+  std::priority_queue<Entry> queue;
+  std::vector<int32_t> cut;  // kept (not refined) nodes
+  int64_t count = 0;
+  auto add = [&](int32_t i) {
+    ++count;
+    if (child_begin_[i + 1] > child_begin_[i]) {
+      queue.push({importance_[i], tie_[i], i});
+    } else {
+      cut.push_back(i);
+    }
+  };
+  if (node_count() > 0 && costly(0) && limit >= 1) add(0);
+  while (!queue.empty() && count < limit) {
+    const Entry e = queue.top();
+    queue.pop();
+    int costly_children = 0;
+    for (int32_t c = child_begin_[e.index]; c < child_begin_[e.index + 1]; ++c) {
+      if (inside_[child_[c]] && !empty_[child_[c]]) ++costly_children;
+    }
+    if (count - 1 + costly_children > limit) {
+      cut.push_back(e.index);  // would exceed the budget: stays as it is
+      continue;
+    }
+    ++out.refinements;
+    --count;
+    for (int32_t c = child_begin_[e.index]; c < child_begin_[e.index + 1]; ++c) {
+      if (costly(child_[c])) add(child_[c]);
+    }
+  }
+  while (!queue.empty()) {
+    cut.push_back(queue.top().index);
+    queue.pop();
+  }
+
+  std::vector<NodeId> nodes;
+  nodes.reserve(cut.size());
+  for (int32_t i : cut) nodes.push_back(NodeId(ids_[i]));
+  const Vec3 eye_leaf{camera.eye().x / spacing_.x, camera.eye().y / spacing_.y,
+                      camera.eye().z / spacing_.z};
+  const std::vector<size_t> order = front_to_back(layout_, nodes, eye_leaf);
+  out.nodes.reserve(nodes.size());
+  for (size_t k : order) {
+    out.nodes.push_back(nodes[k]);
+    ++out.blocks_per_level[nodes[k].level()];
+  }
+  return out;
+}
+
+}  // namespace voltree::render

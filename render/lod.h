@@ -1,0 +1,109 @@
+// LOD selection (PAPER.md §3, §7): the importance of every node of the tree for a view,
+// and the greedy refinement of a cut from the root until a budget of blocks is met.
+//
+//   LodSelector::Create(model, layout, spacing)   once per store: node geometry, children
+//   set_transfer_function(tf)                    per TF edit: which nodes are empty under it
+//   set_errors(errors)                           per TF edit: e and |CIELUV(c(m)α(m))|
+//   select(camera, metric, visibility, budget)   per frame: the cut, front to back
+//
+// Importance (Eqn 5 and the baselines; ν = 1 when visibility is off):
+//   image   |CIELUV(c(m)α(m))| · e · t · a · ν   (e: image-based error, ErrorMetric::kImage)
+//   mse     e_mse · ν                             (the data-space errors the import stored)
+//   snrmse  e_snrmse · ν
+//   screen  e_mse · a · ν                         (Guthe et al. 2002: the block's error bound,
+//                                                  Eqn 1's max over the subtree, times its
+//                                                  projected size)
+// t: the average thickness of the block along the view, volume / area of the box projected
+// on the plane normal to the ray through its centre (in voxels of the finest axis); a: the
+// block's screen rectangle as a fraction of the image. Ties (e.g. nodes whose mean is
+// transparent, so that the emission factor is 0) are broken by the same product without
+// the emission, so such nodes are still refined in a sensible order.
+//
+// Cost: a node costs one block of the budget, except nodes outside the view frustum or
+// empty under the transfer function (opacity 0 over the node's [min, max]): they are left
+// out of the cut and never refined. Replacing a node by its children costs
+// (costly children − 1); a refinement that would exceed the budget is skipped, so the cut
+// never exceeds it. Budget 0: no limit (every non-empty visible leaf).
+//
+// Thread-safety: one thread per selector (select() reuses scratch arrays).
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string_view>
+#include <vector>
+
+#include "render/camera.h"
+#include "storage/errors.h"
+#include "storage/layout.h"
+#include "storage/node_id.h"
+#include "storage/status.h"
+#include "storage/transfer_function.h"
+#include "storage/types.h"
+
+namespace voltree::render {
+
+enum class LodMetric { kImage, kMse, kSnrmse, kScreen };
+const char* lod_metric_name(LodMetric m);  // "image", "mse", "snrmse", "screen"
+std::optional<LodMetric> parse_lod_metric(std::string_view s);
+// The errors (ErrorModel::compute) an importance metric needs.
+ErrorMetric error_metric_for(LodMetric m);
+
+struct LodCut {
+  std::vector<NodeId> nodes;           // front to back
+  std::vector<int> blocks_per_level;   // indexed by level, layout.levels() entries
+  int64_t refinements = 0;             // nodes replaced by their children
+  int64_t skipped_empty = 0;           // nodes left out: empty under the TF
+  int64_t skipped_outside = 0;         // nodes left out: outside the view frustum
+};
+
+class LodSelector {
+ public:
+  // REQUIRES: `model` was loaded from a store with `layout`; it must outlive the selector.
+  // Errors: InvalidArgument when the model's nodes do not match the layout.
+  static Result<LodSelector> Create(const ErrorModel& model, const Layout& layout,
+                                    const Vec3& spacing);
+
+  // Which nodes are empty under `tf` (its opacity is 0 over the node's [min, max]).
+  void set_transfer_function(const TransferFunction& tf);
+  // The per-node errors of the metric to be used (ErrorModel::compute(tf, error_metric_for(m))).
+  // REQUIRES: errors.error.size() == node_count().
+  void set_errors(const NodeErrors& errors);
+
+  // Importance of every node for `camera` (dense index); `visibility` (dense index, may be
+  // null: ν = 1) multiplies it. Nodes outside the frustum get 0; `inside` (may be null)
+  // receives 1 for nodes in the frustum. Pure function of its inputs.
+  void prioritise(const Camera& camera, LodMetric metric, const float* visibility,
+                  std::vector<double>* importance, std::vector<double>* tie = nullptr,
+                  std::vector<uint8_t>* inside = nullptr) const;
+
+  // The cut for `budget` blocks (0: no limit), sorted front to back.
+  LodCut select(const Camera& camera, LodMetric metric, const float* visibility, int64_t budget);
+
+  int64_t node_count() const { return static_cast<int64_t>(ids_.size()); }
+  NodeId node(int64_t i) const { return NodeId(ids_[i]); }
+  int64_t index_of(NodeId n) const { return model_->index_of(n); }
+  bool is_empty(int64_t i) const { return empty_[i] != 0; }
+  // The node's world box in physical units (leaf voxels × spacing).
+  void physical_box(int64_t i, Vec3* lo, Vec3* hi) const;
+  const Layout& layout() const { return layout_; }
+  const Vec3& spacing() const { return spacing_; }
+
+ private:
+  LodSelector() = default;
+
+  const ErrorModel* model_ = nullptr;
+  Layout layout_;
+  Vec3 spacing_{1, 1, 1};
+  std::vector<uint64_t> ids_;
+  std::vector<float> box_;             // 6 per node: physical lo, hi
+  std::vector<int32_t> child_begin_;   // CSR: children of i are child_[child_begin_[i] ..
+  std::vector<int32_t> child_;         //                                child_begin_[i+1])
+  std::vector<uint8_t> empty_;
+  std::vector<double> error_, emission_;
+  // Scratch of select().
+  std::vector<double> importance_, tie_;
+  std::vector<uint8_t> inside_;
+};
+
+}  // namespace voltree::render

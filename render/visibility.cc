@@ -1,0 +1,529 @@
+#include "render/visibility.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <array>
+#include <cstring>
+#include <numbers>
+#include <limits>
+#include <string>
+
+namespace voltree::render {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+double value_at(const BlockView& v, int64_t i) {
+  switch (v.dtype) {
+    case DataType::kU8: return static_cast<const uint8_t*>(v.voxels)[i];
+    case DataType::kU16: return static_cast<const uint16_t*>(v.voxels)[i];
+    case DataType::kI16: return static_cast<const int16_t*>(v.voxels)[i];
+    case DataType::kF32: return static_cast<const float*>(v.voxels)[i];
+  }
+  return 0;
+}
+
+double dot(const Vec3& a, const Vec3& b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+Vec3 sub(const Vec3& a, const Vec3& b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+
+// The ray of a pixel centre, as the slab shader computes it.
+Vec3 pixel_direction(const Camera& camera, int x, int y) {
+  const double nx = (x + 0.5) / camera.width() * 2 - 1;
+  const double ny = 1 - (y + 0.5) / camera.height() * 2;
+  const Mat4& inv = camera.inverse_view_projection();
+  const auto n = inv * std::array<double, 4>{nx, ny, -1, 1};
+  const auto f = inv * std::array<double, 4>{nx, ny, 1, 1};
+  Vec3 d{f[0] / f[3] - n[0] / n[3], f[1] / f[3] - n[1] / n[3], f[2] / f[3] - n[2] / n[3]};
+  const double len = std::sqrt(dot(d, d));
+  return {d.x / len, d.y / len, d.z / len};
+}
+
+// GL's trilinear filtering with clamp-to-edge, texture coordinate t in [0, 1]^3.
+float sample_trilinear(const OpacityVolume& v, double tx, double ty, double tz) {
+  const int64_t n[3] = {v.dims.x, v.dims.y, v.dims.z};
+  const double t[3] = {tx, ty, tz};
+  int64_t i0[3], i1[3];
+  double f[3];
+  for (int a = 0; a < 3; ++a) {
+    const double u = t[a] * n[a] - 0.5;
+    const double fl = std::floor(u);
+    f[a] = u - fl;
+    i0[a] = std::clamp<int64_t>(static_cast<int64_t>(fl), 0, n[a] - 1);
+    i1[a] = std::clamp<int64_t>(static_cast<int64_t>(fl) + 1, 0, n[a] - 1);
+  }
+  auto at = [&](int64_t x, int64_t y, int64_t z) {
+    return static_cast<double>(v.kappa[(z * n[1] + y) * n[0] + x]);
+  };
+  double r = 0;
+  for (int k = 0; k < 8; ++k) {
+    const double w = ((k & 1) ? f[0] : 1 - f[0]) * ((k & 2) ? f[1] : 1 - f[1]) * ((k & 4) ? f[2] : 1 - f[2]);
+    if (w == 0) continue;
+    r += w * at((k & 1) ? i1[0] : i0[0], (k & 2) ? i1[1] : i0[1], (k & 4) ? i1[2] : i0[2]);
+  }
+  return static_cast<float>(r);
+}
+
+}  // namespace
+
+const char* sat_method_name(SatMethod m) {
+  return m == SatMethod::kDoubling ? "doubling" : "row-scan";
+}
+
+int default_visibility_level(const Layout& layout, int64_t max_voxels) {
+  int level = 0;
+  for (int l = 0; l < layout.levels(); ++l) {
+    if (layout.level_dims(l).count() <= max_voxels) level = l;
+  }
+  return level;
+}
+
+Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spacing, int level,
+                                          const std::vector<BlockView>& views,
+                                          const TransferFunction& tf) {
+  if (level < 0 || level >= layout.levels()) return Status::InvalidArgument("visibility: no such level");
+  OpacityVolume v;
+  v.level = level;
+  v.dims = layout.level_dims(level);
+  const double s = static_cast<double>(layout.scale(level));
+  v.voxel_size = {spacing.x * s, spacing.y * s, spacing.z * s};
+  v.extent = {layout.dims().x * spacing.x, layout.dims().y * spacing.y, layout.dims().z * spacing.z};
+  v.kappa.assign(v.dims.count(), -1.0f);
+
+  constexpr int kEntries = 4096;
+  const double lo = tf.domain_min(), hi = tf.domain_max();
+  const std::vector<Rgba> table = tf.table(kEntries, lo, hi);
+  const double min_spacing = std::min({spacing.x, spacing.y, spacing.z});
+  std::vector<float> kappa(kEntries);
+  for (int i = 0; i < kEntries; ++i) {
+    const double a = std::clamp(static_cast<double>(table[i].a), 0.0, 0.999999);
+    kappa[i] = static_cast<float>(-std::log1p(-a) / min_spacing);
+  }
+  const double to_entry = hi > lo ? (kEntries - 1) / (hi - lo) : 0;
+
+  const Dims3 ad = layout.apron_dims();
+  for (const BlockView& view : views) {
+    if (view.level != level || view.dims != ad) {
+      return Status::InvalidArgument("visibility: a view of another level or shape");
+    }
+    const Box3 tile = layout.valid_tile(view.id);
+    const Box3 full = layout.tile(view.id);
+    for (int64_t z = tile.lo.z; z < tile.hi.z; ++z) {
+      for (int64_t y = tile.lo.y; y < tile.hi.y; ++y) {
+        for (int64_t x = tile.lo.x; x < tile.hi.x; ++x) {
+          const int64_t k = ((z - full.lo.z + 1) * ad.y + (y - full.lo.y + 1)) * ad.x + (x - full.lo.x + 1);
+          const double u = std::clamp((value_at(view, k) - lo) * to_entry, 0.0, kEntries - 1.0);
+          const int i0 = static_cast<int>(u);
+          const int i1 = std::min(i0 + 1, kEntries - 1);
+          const double f = u - i0;
+          v.kappa[(z * v.dims.y + y) * v.dims.x + x] =
+              static_cast<float>((1 - f) * kappa[i0] + f * kappa[i1]);
+        }
+      }
+    }
+  }
+  for (float k : v.kappa) {
+    if (k < 0) return Status::InvalidArgument("visibility: the views do not cover the level");
+  }
+  return v;
+}
+
+VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& volume,
+                                    const std::vector<VisibilityBox>& boxes,
+                                    const VisibilityOptions& options) {
+  VisibilityPlan p;
+  p.width = camera.width();
+  p.height = camera.height();
+  p.slices_per_group = std::max(1, options.slices_per_group);
+  const Vec3& eye = camera.eye();
+  const Vec3& fwd = camera.forward();
+  auto box_depths = [&](const Vec3& lo, const Vec3& hi, double* zmin, double* zmax) {
+    *zmin = std::numeric_limits<double>::infinity();
+    *zmax = -*zmin;
+    for (int k = 0; k < 8; ++k) {
+      const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
+      const double z = dot(sub(q, eye), fwd);
+      *zmin = std::min(*zmin, z);
+      *zmax = std::max(*zmax, z);
+    }
+  };
+  double zmin, zmax;
+  box_depths({0, 0, 0}, volume.extent, &zmin, &zmax);
+  zmin = std::max(zmin, camera.near_plane());
+  const double voxel = std::min({volume.voxel_size.x, volume.voxel_size.y, volume.voxel_size.z});
+  p.dz = std::max(1e-9, options.slice_spacing * voxel);
+  p.z0 = zmin;
+  const int total = std::max(1, static_cast<int>(std::ceil((zmax - zmin) / p.dz)));
+  const double front = std::clamp(options.front_fraction, 1e-6, 1.0);
+  p.slices = std::clamp(static_cast<int>(std::ceil(total * front)), 1, total);
+  p.groups = (p.slices + p.slices_per_group - 1) / p.slices_per_group;
+  const uint64_t pixels = static_cast<uint64_t>(p.width) * static_cast<uint64_t>(p.height);
+  p.sat_scale = static_cast<uint32_t>(std::clamp<uint64_t>(UINT32_MAX / std::max<uint64_t>(pixels, 1), 1, 4096));
+
+  const size_t n = boxes.size();
+  p.rect.resize(n);
+  p.behind.assign(n, 0);
+  std::vector<int32_t> group(n);
+  std::vector<int32_t> count(p.groups + 2, 0);
+  const double group_depth = p.dz * p.slices_per_group;
+  for (size_t i = 0; i < n; ++i) {
+    p.rect[i] = camera.screen_rect(boxes[i].lo, boxes[i].hi);
+    double bmin, bmax;
+    box_depths(boxes[i].lo, boxes[i].hi, &bmin, &bmax);
+    const double g = std::floor((bmin - p.z0) / group_depth);
+    int gi = g < 0 ? 0 : (g >= p.groups ? p.groups : static_cast<int>(g));
+    if (gi == p.groups && p.slices < total) p.behind[i] = 1;
+    group[i] = gi;
+    ++count[gi + 1];
+  }
+  p.group_begin.assign(p.groups + 2, 0);
+  for (int g = 0; g <= p.groups; ++g) p.group_begin[g + 1] = p.group_begin[g] + count[g + 1];
+  std::vector<int32_t> fill(p.group_begin.begin(), p.group_begin.end() - 1);
+  p.order.resize(n);
+  for (size_t i = 0; i < n; ++i) p.order[fill[group[i]]++] = static_cast<int32_t>(i);
+  return p;
+}
+
+void summed_area_table(const uint32_t* in, int w, int h, uint32_t* out) {
+  for (int y = 0; y < h; ++y) {
+    uint32_t row = 0;
+    for (int x = 0; x < w; ++x) {
+      row += in[static_cast<size_t>(y) * w + x];
+      out[static_cast<size_t>(y) * w + x] = row + (y > 0 ? out[static_cast<size_t>(y - 1) * w + x] : 0u);
+    }
+  }
+}
+
+uint32_t sat_rect_sum(const uint32_t* sat, int w, int x0, int y0, int x1, int y1) {
+  auto at = [&](int x, int y) -> uint32_t {
+    return (x < 0 || y < 0) ? 0u : sat[static_cast<size_t>(y) * w + x];
+  };
+  return at(x1 - 1, y1 - 1) - at(x0 - 1, y1 - 1) - at(x1 - 1, y0 - 1) + at(x0 - 1, y0 - 1);
+}
+
+void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
+                             const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
+                             std::vector<float>* out, VisibilityTimings* timings) {
+  const auto t0 = Clock::now();
+  VisibilityTimings t;
+  const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
+  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
+  std::vector<float> previous;
+  if (keep) previous = *out;
+  out->assign(boxes.size(), 1.0f);
+  const int w = p.width, h = p.height;
+  const size_t pixels = static_cast<size_t>(w) * h;
+  alpha_.assign(pixels, 0.0f);
+  quantised_.resize(pixels);
+  sat_.resize(pixels);
+  std::vector<Vec3> dir(pixels);
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) dir[static_cast<size_t>(y) * w + x] = pixel_direction(camera, x, y);
+  }
+  const Vec3& eye = camera.eye();
+  const Vec3& fwd = camera.forward();
+  const Vec3 tex{1.0 / (volume.voxel_size.x * volume.dims.x), 1.0 / (volume.voxel_size.y * volume.dims.y),
+                 1.0 / (volume.voxel_size.z * volume.dims.z)};
+  const Vec3& ext = volume.extent;
+  for (int g = 0; g <= p.groups; ++g) {
+    if (g > 0 && p.group_begin[g + 1] > p.group_begin[g]) {
+      auto ts = Clock::now();
+      for (size_t i = 0; i < pixels; ++i) {
+        quantised_[i] = static_cast<uint32_t>(alpha_[i] * static_cast<float>(p.sat_scale) + 0.5f);
+      }
+      summed_area_table(quantised_.data(), w, h, sat_.data());
+      t.sat_seconds += seconds_since(ts);
+      ts = Clock::now();
+      for (int32_t k = p.group_begin[g]; k < p.group_begin[g + 1]; ++k) {
+        const int32_t b = p.order[k];
+        const Camera::Rect& r = p.rect[b];
+        if (r.empty()) continue;
+        const double sum = sat_rect_sum(sat_.data(), w, r.x0, r.y0, r.x1, r.y1);
+        const double area = static_cast<double>(r.x1 - r.x0) * (r.y1 - r.y0);
+        (*out)[b] = static_cast<float>(1.0 - sum / (area * p.sat_scale));
+      }
+      t.blocks_seconds += seconds_since(ts);
+    }
+    if (g == p.groups) break;
+    const auto ts = Clock::now();
+    const int first = g * p.slices_per_group;
+    const int last = std::min(p.slices, first + p.slices_per_group);
+    for (size_t i = 0; i < pixels; ++i) {
+      const Vec3& d = dir[i];
+      const double cosine = dot(d, fwd);
+      const double step = p.dz / cosine;
+      float a = alpha_[i];
+      for (int k = first; k < last; ++k) {
+        const double z = p.z0 + (k + 0.5) * p.dz;
+        const double s = z / cosine;
+        const Vec3 q{eye.x + d.x * s, eye.y + d.y * s, eye.z + d.z * s};
+        if (q.x < 0 || q.y < 0 || q.z < 0 || q.x > ext.x || q.y > ext.y || q.z > ext.z) continue;
+        const float kappa = sample_trilinear(volume, q.x * tex.x, q.y * tex.y, q.z * tex.z);
+        a += (1.0f - a) * (1.0f - std::exp(-kappa * static_cast<float>(step)));
+      }
+      alpha_[i] = a;
+    }
+    t.slab_seconds += seconds_since(ts);
+  }
+  if (keep) {
+    for (size_t i = 0; i < boxes.size(); ++i) {
+      if (p.behind[i]) (*out)[i] = previous[i];
+    }
+  }
+  t.seconds = seconds_since(t0);
+  if (timings) *timings = t;
+}
+
+// ---- GPU ----
+
+Result<std::unique_ptr<GpuVisibility>> GpuVisibility::Create(GlContext& context) {
+  (void)context;
+  std::unique_ptr<GpuVisibility> v(new GpuVisibility());
+  auto build = [](const char* name, Program* out) -> Status {
+    ASSIGN_OR_RETURN(*out, Program::Build({{GL_COMPUTE_SHADER, name}}));
+    return Status::Ok();
+  };
+  RETURN_IF_ERROR(build("visibility_slab.comp.glsl", &v->slab_));
+  RETURN_IF_ERROR(build("visibility_blocks.comp.glsl", &v->blocks_));
+  RETURN_IF_ERROR(build("sat_quantise.comp.glsl", &v->quantise_));
+  RETURN_IF_ERROR(build("sat_doubling.comp.glsl", &v->doubling_));
+  RETURN_IF_ERROR(build("sat_rows.comp.glsl", &v->rows_));
+  RETURN_IF_ERROR(build("sat_columns.comp.glsl", &v->columns_));
+  v->sat_a_ = make_buffer();
+  v->sat_b_ = make_buffer();
+  v->rects_ = make_buffer();
+  v->nu_ = make_buffer();
+  RETURN_IF_ERROR(check_gl("visibility: create"));
+  return v;
+}
+
+GpuVisibility::~GpuVisibility() = default;
+
+Status GpuVisibility::set_volume(const OpacityVolume& volume) {
+  volume_ = make_texture(GL_TEXTURE_3D);
+  glTextureStorage3D(volume_.get(), 1, GL_R32F, static_cast<GLsizei>(volume.dims.x),
+                     static_cast<GLsizei>(volume.dims.y), static_cast<GLsizei>(volume.dims.z));
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+  glTextureSubImage3D(volume_.get(), 0, 0, 0, 0, static_cast<GLsizei>(volume.dims.x),
+                      static_cast<GLsizei>(volume.dims.y), static_cast<GLsizei>(volume.dims.z), GL_RED,
+                      GL_FLOAT, volume.kappa.data());
+  glTextureParameteri(volume_.get(), GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+  glTextureParameteri(volume_.get(), GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+  for (GLenum e : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R}) {
+    glTextureParameteri(volume_.get(), e, GL_CLAMP_TO_EDGE);
+  }
+  volume_dims_ = volume.dims;
+  return check_gl("visibility: upload the opacity volume");
+}
+
+Status GpuVisibility::ensure_size(int w, int h) {
+  if (w == width_ && h == height_ && alpha_) return Status::Ok();
+  alpha_ = make_texture(GL_TEXTURE_2D);
+  glTextureStorage2D(alpha_.get(), 1, GL_R32F, w, h);
+  const GLsizeiptr bytes = static_cast<GLsizeiptr>(w) * h * 4;
+  glNamedBufferData(sat_a_.get(), bytes, nullptr, GL_DYNAMIC_COPY);
+  glNamedBufferData(sat_b_.get(), bytes, nullptr, GL_DYNAMIC_COPY);
+  width_ = w;
+  height_ = h;
+  return check_gl("visibility: targets");
+}
+
+// Builds the table into sat_a_ or sat_b_ (*result). Input: the alpha image (from_alpha)
+// or the values already in sat_a_.
+Status GpuVisibility::build_sat(int w, int h, SatMethod method, bool from_alpha, uint32_t scale,
+                                GLuint* result) {
+  const GLuint gx = (static_cast<GLuint>(w) + 7) / 8, gy = (static_cast<GLuint>(h) + 7) / 8;
+  glBindImageTexture(0, alpha_.get(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_R32F);
+  if (method == SatMethod::kRowScan) {
+    // Rows: sat_a_ (input values) -> sat_b_; columns in place on sat_b_.
+    glUseProgram(rows_.id());
+    glUniform2i(rows_.uniform("u_size"), w, h);
+    glUniform1i(rows_.uniform("u_from_alpha"), from_alpha ? 1 : 0);
+    glUniform1f(rows_.uniform("u_scale"), static_cast<float>(scale));
+    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, sat_a_.get());
+    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, sat_b_.get());
+    glDispatchCompute((static_cast<GLuint>(h) + 63) / 64, 1, 1);
+    glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+    glUseProgram(columns_.id());
+    glUniform2i(columns_.uniform("u_size"), w, h);
+    glDispatchCompute((static_cast<GLuint>(w) + 63) / 64, 1, 1);
+    glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+    *result = sat_b_.get();
+    return check_gl("visibility: SAT (row scan)");
+  }
+  // Doubling: quantise into sat_b_, then ping-pong.
+  glUseProgram(quantise_.id());
+  glUniform2i(quantise_.uniform("u_size"), w, h);
+  glUniform1i(quantise_.uniform("u_from_alpha"), from_alpha ? 1 : 0);
+  glUniform1f(quantise_.uniform("u_scale"), static_cast<float>(scale));
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, sat_a_.get());
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, sat_b_.get());
+  glDispatchCompute(gx, gy, 1);
+  glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+  GLuint src = sat_b_.get(), dst = sat_a_.get();
+  glUseProgram(doubling_.id());
+  glUniform2i(doubling_.uniform("u_size"), w, h);
+  for (int axis = 0; axis < 2; ++axis) {
+    const int n = axis == 0 ? w : h;
+    for (int off = 1; off < n; off *= 2) {
+      glUniform2i(doubling_.uniform("u_offset"), axis == 0 ? off : 0, axis == 0 ? 0 : off);
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, src);
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, dst);
+      glDispatchCompute(gx, gy, 1);
+      glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+      std::swap(src, dst);
+    }
+  }
+  *result = src;
+  return check_gl("visibility: SAT (doubling)");
+}
+
+Result<std::vector<uint32_t>> GpuVisibility::sat_of(const std::vector<uint32_t>& values, int w, int h,
+                                                     SatMethod method) {
+  if (w < 1 || h < 1 || values.size() != static_cast<size_t>(w) * h) {
+    return Status::InvalidArgument("sat_of: values must be w * h");
+  }
+  RETURN_IF_ERROR(ensure_size(w, h));
+  glNamedBufferSubData(sat_a_.get(), 0, static_cast<GLsizeiptr>(values.size() * 4), values.data());
+  GLuint table = 0;
+  RETURN_IF_ERROR(build_sat(w, h, method, false, 1, &table));
+  std::vector<uint32_t> out(values.size());
+  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+  glGetNamedBufferSubData(table, 0, static_cast<GLsizeiptr>(out.size() * 4), out.data());
+  RETURN_IF_ERROR(check_gl("sat_of: read back"));
+  return out;
+}
+
+Result<std::vector<float>> GpuVisibility::read_accumulated() const {
+  std::vector<float> out(static_cast<size_t>(width_) * height_);
+  glMemoryBarrier(GL_TEXTURE_UPDATE_BARRIER_BIT);
+  glGetTextureImage(alpha_.get(), 0, GL_RED, GL_FLOAT, static_cast<GLsizei>(out.size() * 4), out.data());
+  RETURN_IF_ERROR(check_gl("visibility: read the accumulated opacity"));
+  return out;
+}
+
+Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
+                               const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
+                               std::vector<float>* out, VisibilityTimings* timings) {
+  if (!volume_ || !(volume_dims_ == volume.dims)) RETURN_IF_ERROR(set_volume(volume));
+  const auto t0 = Clock::now();
+  VisibilityTimings t;
+  const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
+  const int w = p.width, h = p.height;
+  RETURN_IF_ERROR(ensure_size(w, h));
+  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
+  std::vector<float> previous;
+  if (keep) previous = *out;
+
+  // Per block (in plan order): rect and output index; ν starts at 1.
+  const size_t n = boxes.size();
+  std::vector<int32_t> rects(std::max<size_t>(n, 1) * 8, 0);
+  for (size_t k = 0; k < n; ++k) {
+    const int32_t b = p.order[k];
+    const Camera::Rect& r = p.rect[b];
+    int32_t* e = &rects[k * 8];
+    e[0] = r.x0, e[1] = r.y0, e[2] = r.x1, e[3] = r.y1, e[4] = b;
+  }
+  const size_t rect_bytes = rects.size() * 4, nu_bytes = std::max<size_t>(n, 1) * 4;
+  if (rect_bytes > rects_bytes_) {
+    glNamedBufferData(rects_.get(), static_cast<GLsizeiptr>(rect_bytes), nullptr, GL_DYNAMIC_DRAW);
+    rects_bytes_ = rect_bytes;
+  }
+  if (nu_bytes > nu_bytes_) {
+    glNamedBufferData(nu_.get(), static_cast<GLsizeiptr>(nu_bytes), nullptr, GL_DYNAMIC_READ);
+    nu_bytes_ = nu_bytes;
+  }
+  glNamedBufferSubData(rects_.get(), 0, static_cast<GLsizeiptr>(rect_bytes), rects.data());
+  const float one = 1.0f;
+  glClearNamedBufferSubData(nu_.get(), GL_R32F, 0, static_cast<GLsizeiptr>(nu_bytes), GL_RED, GL_FLOAT, &one);
+  const float zero = 0.0f;
+  glClearTexImage(alpha_.get(), 0, GL_RED, GL_FLOAT, &zero);
+
+  const Vec3 tex{1.0 / (volume.voxel_size.x * volume.dims.x), 1.0 / (volume.voxel_size.y * volume.dims.y),
+                 1.0 / (volume.voxel_size.z * volume.dims.z)};
+  const std::array<float, 16> inv = camera.inverse_view_projection().to_float();
+  const bool timed = timings != nullptr;
+  for (int g = 0; g <= p.groups; ++g) {
+    if (g > 0 && p.group_begin[g + 1] > p.group_begin[g]) {
+      auto ts = Clock::now();
+      GLuint table = 0;
+      RETURN_IF_ERROR(build_sat(w, h, options.sat, true, p.sat_scale, &table));
+      if (timed) {
+        glFinish();
+        t.sat_seconds += seconds_since(ts);
+        ts = Clock::now();
+      }
+      glUseProgram(blocks_.id());
+      glUniform1i(blocks_.uniform("u_begin"), p.group_begin[g]);
+      glUniform1i(blocks_.uniform("u_end"), p.group_begin[g + 1]);
+      glUniform1i(blocks_.uniform("u_width"), w);
+      glUniform1f(blocks_.uniform("u_scale"), static_cast<float>(p.sat_scale));
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, rects_.get());
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, table);
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, nu_.get());
+      const GLuint count = static_cast<GLuint>(p.group_begin[g + 1] - p.group_begin[g]);
+      glDispatchCompute((count + 63) / 64, 1, 1);
+      glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+      if (timed) {
+        glFinish();
+        t.blocks_seconds += seconds_since(ts);
+      }
+    }
+    if (g == p.groups) break;
+    const auto ts = Clock::now();
+    glUseProgram(slab_.id());
+    glBindImageTexture(0, alpha_.get(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_R32F);
+    glBindTextureUnit(0, volume_.get());
+    glUniform1i(slab_.uniform("u_kappa"), 0);
+    glUniformMatrix4fv(slab_.uniform("u_inv_view_proj"), 1, GL_FALSE, inv.data());
+    glUniform3f(slab_.uniform("u_eye"), static_cast<float>(camera.eye().x), static_cast<float>(camera.eye().y),
+                static_cast<float>(camera.eye().z));
+    glUniform3f(slab_.uniform("u_forward"), static_cast<float>(camera.forward().x),
+                static_cast<float>(camera.forward().y), static_cast<float>(camera.forward().z));
+    glUniform3f(slab_.uniform("u_extent"), static_cast<float>(volume.extent.x),
+                static_cast<float>(volume.extent.y), static_cast<float>(volume.extent.z));
+    glUniform3f(slab_.uniform("u_tex_scale"), static_cast<float>(tex.x), static_cast<float>(tex.y),
+                static_cast<float>(tex.z));
+    glUniform2i(slab_.uniform("u_size"), w, h);
+    glUniform1f(slab_.uniform("u_z0"), static_cast<float>(p.z0));
+    glUniform1f(slab_.uniform("u_dz"), static_cast<float>(p.dz));
+    const int first = g * p.slices_per_group;
+    glUniform1i(slab_.uniform("u_first"), first);
+    glUniform1i(slab_.uniform("u_count"), std::min(p.slices, first + p.slices_per_group) - first);
+    glDispatchCompute((static_cast<GLuint>(w) + 7) / 8, (static_cast<GLuint>(h) + 7) / 8, 1);
+    glMemoryBarrier(GL_SHADER_IMAGE_ACCESS_BARRIER_BIT);
+    if (timed) {
+      glFinish();
+      t.slab_seconds += seconds_since(ts);
+    }
+  }
+  out->resize(n);
+  if (n > 0) {
+    glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+    glGetNamedBufferSubData(nu_.get(), 0, static_cast<GLsizeiptr>(n * 4), out->data());
+  }
+  RETURN_IF_ERROR(check_gl("visibility: estimate"));
+  if (keep) {
+    for (size_t i = 0; i < n; ++i) {
+      if (p.behind[i]) (*out)[i] = previous[i];
+    }
+  }
+  t.seconds = seconds_since(t0);
+  if (timings) *timings = t;
+  return Status::Ok();
+}
+
+bool VisibilityCache::needs_update(const Camera& camera, double fit_distance) const {
+  if (!valid_ || camera.width() != width_ || camera.height() != height_) return true;
+  const double c = std::clamp(dot(camera.forward(), forward_), -1.0, 1.0);
+  const double angle = std::acos(c) * 180.0 / std::numbers::pi;
+  const Vec3 d = sub(camera.eye(), camera.target());
+  const double distance = std::sqrt(dot(d, d));
+  const double theta = theta_deg_ * std::min(1.0, fit_distance > 0 ? distance / fit_distance : 1.0);
+  return angle >= theta;
+}
+
+}  // namespace voltree::render

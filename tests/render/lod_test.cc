@@ -1,0 +1,233 @@
+// LOD selection on the imported CT: the importance metrics, the greedy cut (budget, exact
+// cover of the visible non-empty region, front-to-back order) and `voltree render
+// --budget --metric --json`.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <set>
+
+#include "render/camera.h"
+#include "render/lod.h"
+#include "render/visibility_order.h"
+#include "render_test_util.h"
+#include "storage/errors.h"
+#include "storage/store.h"
+
+namespace voltree::render {
+namespace {
+
+using testing::run_voltree;
+
+const std::string& ct_store() {
+  static testing::TempDir dir;
+  static std::string path;
+  if (path.empty()) {
+    const std::string raw = std::string(VOLTREE_SOURCE_DIR) + "/data/samples/cranium.raw";
+    EXPECT_TRUE(std::filesystem::exists(raw)) << raw << " missing: run scripts/fetch-samples.sh";
+    const std::string p = dir.path + "/ct.voltree";
+    auto r = run_voltree("import " + raw + " --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5 -o " + p);
+    EXPECT_EQ(r.code, 0) << r.err;
+    if (r.code == 0) path = p;
+  }
+  return path;
+}
+
+struct Ct {
+  std::unique_ptr<Store> store;
+  ErrorModel model;
+  TransferFunction tf;
+};
+
+Ct& ct() {
+  static Ct* c = [] {
+    auto* out = new Ct;
+    auto s = Store::Open(ct_store());
+    EXPECT_TRUE(s.ok()) << s.status().ToString();
+    out->store = std::move(*s);
+    auto m = ErrorModel::Load(*out->store);
+    EXPECT_TRUE(m.ok()) << m.status().ToString();
+    out->model = std::move(*m);
+    auto tf = TransferFunction::Load("ct-bone");
+    EXPECT_TRUE(tf.ok());
+    out->tf = *tf;
+    return out;
+  }();
+  return *c;
+}
+
+LodSelector make_selector(LodMetric metric) {
+  Ct& c = ct();
+  auto s = LodSelector::Create(c.model, c.store->layout(), c.store->meta().spacing);
+  EXPECT_TRUE(s.ok()) << s.status().ToString();
+  s->set_transfer_function(c.tf);
+  s->set_errors(c.model.compute(c.tf, error_metric_for(metric)));
+  return std::move(*s);
+}
+
+Camera camera_for(const View& v, int w = 96, int h = 96) {
+  const Ct& c = ct();
+  const Dims3 d = c.store->layout().dims();
+  const Vec3 sp = c.store->meta().spacing;
+  return Camera::Orbit(v, {d.x * sp.x, d.y * sp.y, d.z * sp.z}, w, h);
+}
+
+// Every leaf is covered by at most one node of the cut (itself or an ancestor), and by
+// exactly one unless a node on its path is empty under the TF or outside the frustum.
+void expect_exact_cover(const LodSelector& s, const Camera& camera, const std::vector<NodeId>& cut) {
+  const Layout& layout = s.layout();
+  std::set<uint64_t> in_cut;
+  for (NodeId n : cut) EXPECT_TRUE(in_cut.insert(n.raw()).second) << "duplicate node";
+  int64_t holes = 0, overlaps = 0, covered = 0;
+  for (NodeId leaf : layout.level_nodes(layout.leaf_level())) {
+    int hits = 0;
+    bool dead = false;
+    for (NodeId n = leaf;; n = layout.parent(n)) {
+      if (in_cut.count(n.raw())) ++hits;
+      const int64_t i = s.index_of(n);
+      Vec3 lo, hi;
+      s.physical_box(i, &lo, &hi);
+      if (s.is_empty(i) || camera.screen_rect(lo, hi).empty()) dead = true;
+      if (n.level() == 0) break;
+    }
+    if (hits > 1) ++overlaps;
+    if (hits == 0 && !dead) ++holes;
+    covered += hits;
+  }
+  EXPECT_EQ(overlaps, 0);
+  EXPECT_EQ(holes, 0);
+  EXPECT_GT(covered, 0);
+}
+
+TEST(Lod, MetricNames) {
+  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen}) {
+    EXPECT_EQ(parse_lod_metric(lod_metric_name(m)), m);
+  }
+  EXPECT_FALSE(parse_lod_metric("psnr").has_value());
+}
+
+TEST(Lod, CutNeverExceedsBudgetAndCoversExactlyOnce) {
+  for (LodMetric metric : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen}) {
+    LodSelector s = make_selector(metric);
+    for (const View& v : {View{30, 15, 1}, View{120, -30, 3}, View{0, 80, 1.5}}) {
+      const Camera camera = camera_for(v);
+      for (int64_t budget : {1, 7, 8, 50, 133, 400}) {
+        SCOPED_TRACE(std::string(lod_metric_name(metric)) + " view " + v.ToString() +
+                     " budget " + std::to_string(budget));
+        const LodCut cut = s.select(camera, metric, nullptr, budget);
+        EXPECT_LE(static_cast<int64_t>(cut.nodes.size()), budget);
+        EXPECT_FALSE(cut.nodes.empty());
+        int sum = 0;
+        for (int n : cut.blocks_per_level) sum += n;
+        EXPECT_EQ(sum, static_cast<int>(cut.nodes.size()));
+        expect_exact_cover(s, camera, cut.nodes);
+      }
+    }
+  }
+}
+
+TEST(Lod, BudgetIsUsedWhenTheTreeAllowsIt) {
+  LodSelector s = make_selector(LodMetric::kImage);
+  const Camera camera = camera_for(View{30, 15, 1});
+  const LodCut all = s.select(camera, LodMetric::kImage, nullptr, 0);
+  // Unlimited: every visible non-empty leaf, and only leaves.
+  for (NodeId n : all.nodes) EXPECT_EQ(n.level(), s.layout().leaf_level());
+  expect_exact_cover(s, camera, all.nodes);
+  const int64_t total = static_cast<int64_t>(all.nodes.size());
+  ASSERT_GT(total, 100);
+  for (int64_t budget : {int64_t{60}, total / 2, total - 1}) {
+    const LodCut cut = s.select(camera, LodMetric::kImage, nullptr, budget);
+    // Refining adds up to 7 blocks, so the greedy stops within 7 of the budget.
+    EXPECT_GE(static_cast<int64_t>(cut.nodes.size()), budget - 7);
+    EXPECT_LE(static_cast<int64_t>(cut.nodes.size()), budget);
+  }
+  EXPECT_EQ(s.select(camera, LodMetric::kImage, nullptr, total + 100).nodes.size(), all.nodes.size());
+}
+
+TEST(Lod, CutIsFrontToBack) {
+  LodSelector s = make_selector(LodMetric::kImage);
+  const Camera camera = camera_for(View{200, 20, 1});
+  const LodCut cut = s.select(camera, LodMetric::kImage, nullptr, 200);
+  const Vec3 sp = s.spacing();
+  const Vec3 eye{camera.eye().x / sp.x, camera.eye().y / sp.y, camera.eye().z / sp.z};
+  const std::vector<size_t> order = front_to_back(s.layout(), cut.nodes, eye);
+  for (size_t k = 0; k < order.size(); ++k) EXPECT_EQ(order[k], k);
+}
+
+TEST(Lod, EmptyAndOutsideBlocksCostNothing) {
+  LodSelector s = make_selector(LodMetric::kImage);
+  // Zoomed in: most of the volume is outside the frustum.
+  const Camera camera = camera_for(View{30, 15, 4});
+  const LodCut cut = s.select(camera, LodMetric::kImage, nullptr, 300);
+  EXPECT_GT(cut.skipped_outside, 0);
+  EXPECT_GT(cut.skipped_empty, 0);  // air under ct-bone
+  for (NodeId n : cut.nodes) {
+    const int64_t i = s.index_of(n);
+    Vec3 lo, hi;
+    s.physical_box(i, &lo, &hi);
+    EXPECT_FALSE(s.is_empty(i));
+    EXPECT_FALSE(camera.screen_rect(lo, hi).empty());
+  }
+}
+
+TEST(Lod, ImportanceFollowsEqn5) {
+  LodSelector s = make_selector(LodMetric::kImage);
+  Ct& c = ct();
+  const NodeErrors e = c.model.compute(c.tf, ErrorMetric::kImage);
+  const Camera camera = camera_for(View{30, 15, 1});
+  std::vector<double> imp, half;
+  s.prioritise(camera, LodMetric::kImage, nullptr, &imp);
+  std::vector<float> nu(s.node_count(), 0.5f);
+  s.prioritise(camera, LodMetric::kImage, nu.data(), &half);
+  int positive = 0;
+  for (int64_t i = 0; i < s.node_count(); ++i) {
+    EXPECT_NEAR(half[i], 0.5 * imp[i], 1e-12 * (1 + imp[i]));
+    if (e.emission[i] == 0 || e.error[i] == 0) EXPECT_EQ(imp[i], 0);
+    if (imp[i] > 0) ++positive;
+  }
+  EXPECT_GT(positive, 10);
+  // A closer camera sees a node larger: a grows, so does the importance of the root.
+  std::vector<double> near;
+  s.prioritise(camera_for(View{30, 15, 0.5}), LodMetric::kImage, nullptr, &near);
+  std::vector<double> far;
+  s.prioritise(camera_for(View{30, 15, 0.25}), LodMetric::kImage, nullptr, &far);
+  EXPECT_GE(near[0], far[0]);
+}
+
+TEST(Lod, MetricsChooseDifferentCuts) {
+  const Camera camera = camera_for(View{30, 15, 1});
+  std::set<std::vector<NodeId>> cuts;
+  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kScreen}) {
+    LodSelector s = make_selector(m);
+    std::vector<NodeId> nodes = s.select(camera, m, nullptr, 100).nodes;
+    std::sort(nodes.begin(), nodes.end());
+    cuts.insert(nodes);
+  }
+  EXPECT_GE(cuts.size(), 2u);
+}
+
+TEST(Lod, CmdRenderBudgetMetricJson) {
+  testing::TempDir out;
+  for (const char* metric : {"image", "mse", "snrmse", "screen"}) {
+    auto r = run_voltree("render " + ct_store() + " --tf ct-bone --size 64x64 --budget 40 --metric " +
+                         metric + " --json -o " + out.path + "/a.png");
+    ASSERT_EQ(r.code, 0) << r.err;
+    auto j = nlohmann::json::parse(r.out, nullptr, false);
+    ASSERT_FALSE(j.is_discarded()) << r.out;
+    EXPECT_EQ(j["metric"], metric);
+    EXPECT_LE(j["blocks"].get<int>(), 40);
+    EXPECT_GT(j["blocks"].get<int>(), 0);
+    int sum = 0;
+    for (auto& n : j["blocks_per_level"]) sum += n.get<int>();
+    EXPECT_EQ(sum, j["blocks"].get<int>());
+    for (const char* k : {"errors_ms", "visibility_ms", "prioritise_ms", "render_ms", "total_ms"}) {
+      EXPECT_TRUE(j.contains(k)) << k;
+    }
+  }
+  auto bad = run_voltree("render " + ct_store() + " --tf ct-bone --metric psnr -o " + out.path + "/b.png");
+  EXPECT_EQ(bad.code, 2);
+}
+
+}  // namespace
+}  // namespace voltree::render
