@@ -274,6 +274,7 @@ int run_compare(int argc, char** argv) {
   std::string store_path, tf_name, view_text = "30,15,1", size_text = "256x256", out_dir, socket;
   std::string budgets_text, metrics_text = "image,mse,snrmse,screen";
   int64_t levels_budget = -1;
+  double sampling_rate = 0;
   bool json_out = false;
   app.add_option("STORE", store_path, "store directory")->required();
   app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a ParaView preset JSON file")
@@ -284,6 +285,8 @@ int run_compare(int argc, char** argv) {
   app.add_option("--socket", socket, "the daemon's socket, passed to render");
   app.add_option("--metrics", metrics_text, "metrics to compare: image,mse,snrmse,screen (image also runs without visibility)")
       ->capture_default_str();
+  app.add_option("--sampling-rate", sampling_rate,
+                 "samples per voxel along each ray, passed to render (default: render's own)");
   app.add_option("--levels-budget", levels_budget,
                  "the budget whose cuts blocks_per_level.png shows (default: the middle one)");
   app.add_flag("--json", json_out, "print one JSON object (the summary and every row)");
@@ -341,6 +344,10 @@ int run_compare(int argc, char** argv) {
   }
 
   std::vector<std::string> common{"--tf", tf_name, "--view", view_text, "--size", size_text, "--json"};
+  if (sampling_rate > 0) {
+    common.push_back("--sampling-rate");
+    common.push_back(fmt(sampling_rate, 3));
+  }
   if (!socket.empty()) {
     common.push_back("--socket");
     common.push_back(socket);
@@ -448,6 +455,7 @@ int run_compare(int argc, char** argv) {
            {"tf", tf_name},
            {"view", view_text},
            {"size", size_text},
+           {"sampling_rate", sampling_rate > 0 ? json(sampling_rate) : json(nullptr)},
            {"leaves", leaves},
            {"reference", {{"image", "ref.png"}, {"blocks", ref_blocks}, {"render", *ref}}},
            {"lod_metrics", has_metric},
