@@ -165,6 +165,31 @@ Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 
   return st;
 }
 
+// Quantiser lookup for integer voxel types. Parent values interpolated with weights 1/4 and
+// 3/4 per axis are exact multiples of 1/64 (in double), so a table over [min, max] at 1/64
+// steps, filled by Quantizer::quantize itself, returns exactly what quantize would.
+class QuantLut {
+ public:
+  QuantLut(const Quantizer& q, DataType t, double lo, double hi) : q_(q) {
+    if (t == DataType::kF32 || !(hi >= lo) || (hi - lo) * 64 > (1 << 23)) return;
+    lo64_ = static_cast<int64_t>(lo) * 64;
+    lut_.resize(static_cast<size_t>((static_cast<int64_t>(hi) - static_cast<int64_t>(lo)) * 64 + 1));
+    for (size_t k = 0; k < lut_.size(); ++k) lut_[k] = q.quantize(static_cast<double>(lo64_ + static_cast<int64_t>(k)) / 64.0);
+  }
+  uint8_t operator()(double v) const {
+    if (!lut_.empty()) {
+      double k = v * 64.0 - static_cast<double>(lo64_);
+      if (k >= 0 && k < static_cast<double>(lut_.size()) && k == std::floor(k)) return lut_[static_cast<size_t>(k)];
+    }
+    return q_.quantize(v);
+  }
+
+ private:
+  const Quantizer& q_;
+  int64_t lo64_ = 0;
+  std::vector<uint8_t> lut_;
+};
+
 struct NodeOut {
   NodeId id;
   NodeRecord rec;
@@ -180,7 +205,7 @@ struct ThreadScratch {
 
 template <typename T>
 Status build_node(const Layout& layout, NodeId n, const Window& w, const Window* pw,
-                  const Quantizer& q, const ImportOptions& opt, ThreadScratch& s, NodeOut* out) {
+                  const QuantLut& q, const ImportOptions& opt, ThreadScratch& s, NodeOut* out) {
   const Dims3 b = layout.block();
   s.block.resize(layout.voxels_with_apron() * sizeof(T));
   T* v = reinterpret_cast<T*>(s.block.data());
@@ -211,7 +236,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
         sum2 += d * d;
         mn = std::min(mn, d);
         mx = std::max(mx, d);
-        h.count[q.quantize(d)]++;
+        h.count[q(d)]++;
       }
     }
   const double count = static_cast<double>(vn.count());
@@ -236,7 +261,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
         for (int64_t x = 0; x < vn.x; ++x, ++k) {
           double c = to_double(row[x]), pv = s.interp[k];
           se += (c - pv) * (c - pv);
-          int cell = q.quantize(pv) * 256 + q.quantize(c);
+          int cell = q(pv) * 256 + q(c);
           if (s.dense[cell]++ == 0) s.touched.push_back(cell);
         }
       }
@@ -437,6 +462,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   }
   if (!(vmin <= vmax)) vmin = vmax = 0;
   const Quantizer q = make_quantizer(dt, opt.quantize, vmin, vmax, hist16);
+  const QuantLut qlut(q, dt, vmin, vmax);
 
   // Pass 2: every node, level by level from the leaves.
   const int threads = opt.threads > 0 ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
@@ -471,7 +497,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
         for (int64_t i; (i = next.fetch_add(1)) < gl.x * gl.y;) {
           outs[i] = NodeOut();
           NodeId n = NodeId::Make(l, i % gl.x, i / gl.x, bz);
-          Status s = build_node<T>(layout, n, w, pw.get(), q, opt, scratch[tid], &outs[i]);
+          Status s = build_node<T>(layout, n, w, pw.get(), qlut, opt, scratch[tid], &outs[i]);
           if (!s.ok()) {
             errs[tid] = s;
             return;
