@@ -46,7 +46,7 @@ struct OpacityVolume {
 };
 
 // The deepest level with at most `max_voxels` voxels (at least the root).
-int default_visibility_level(const Layout& layout, int64_t max_voxels = int64_t{1} << 18);
+int default_visibility_level(const Layout& layout, int64_t max_voxels = int64_t{1} << 15);
 
 // Assembles the level from the views of all its nodes (any order) and maps every value
 // through the TF's opacity, given per min(spacing) of distance as the renderer takes it:
@@ -63,7 +63,7 @@ enum class SatMethod {
 const char* sat_method_name(SatMethod m);
 
 struct VisibilityOptions {
-  int slices_per_group = 4;
+  int slices_per_group = 8;
   double slice_spacing = 1.0;    // level voxels (of the smallest axis) between slices
   double front_fraction = 1.0;   // (0, 1]: the part of the slices composited
   SatMethod sat = SatMethod::kRowScan;

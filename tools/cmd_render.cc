@@ -62,7 +62,6 @@ int run_render(int argc, char** argv) {
   app.add_option("--metric", metric_text,
                  "block importance: image (Eqn 5), mse, snrmse (data-space error), screen "
                  "(Guthe et al.: error x projected size)")
-      ->check(CLI::IsMember({"image", "mse", "snrmse", "screen"}))
       ->capture_default_str();
   app.add_flag("--no-visibility", no_visibility, "no visibility estimation (nu = 1)");
   app.add_option("--visibility-size", visibility_size_text,
@@ -95,6 +94,11 @@ int run_render(int argc, char** argv) {
       (!parse_size(visibility_size_text, &vis_width, &vis_height) || vis_width < 1 || vis_height < 1)) {
     std::fprintf(stderr, "voltree render: --visibility-size: expected WxH, got '%s'\n",
                  visibility_size_text.c_str());
+    return 2;
+  }
+  if (!render::parse_lod_metric(metric_text)) {
+    std::fprintf(stderr, "voltree render: --metric: expected image, mse, snrmse or screen, got '%s'\n",
+                 metric_text.c_str());
     return 2;
   }
   if (budget < 0) return fail("render", Status::InvalidArgument("--budget must be >= 0"));

@@ -176,15 +176,19 @@ TEST(Lod, ImportanceFollowsEqn5) {
   Ct& c = ct();
   const NodeErrors e = c.model.compute(c.tf, ErrorMetric::kImage);
   const Camera camera = camera_for(View{30, 15, 1});
-  std::vector<double> imp, half;
-  s.prioritise(camera, LodMetric::kImage, nullptr, &imp);
+  std::vector<double> imp, half, tie;
+  s.prioritise(camera, LodMetric::kImage, nullptr, &imp, &tie);
   std::vector<float> nu(s.node_count(), 0.5f);
   s.prioritise(camera, LodMetric::kImage, nu.data(), &half);
   int positive = 0;
   for (int64_t i = 0; i < s.node_count(); ++i) {
     EXPECT_NEAR(half[i], 0.5 * imp[i], 1e-12 * (1 + imp[i]));
-    if (e.emission[i] == 0 || e.error[i] == 0) EXPECT_EQ(imp[i], 0);
-    if (imp[i] > 0) ++positive;
+    if (e.emission[i] == 0 || e.error[i] == 0) {
+      EXPECT_EQ(imp[i], 0);
+    }
+    // Eqn 5 is the emission times e·t·a·ν (the tie-break key).
+    EXPECT_NEAR(imp[i], e.emission[i] * tie[i], 1e-12 * (1 + imp[i]));
+    if (tie[i] > 0) ++positive;
   }
   EXPECT_GT(positive, 10);
   // A closer camera sees a node larger: a grows, so does the importance of the root.
