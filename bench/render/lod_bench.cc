@@ -116,8 +116,8 @@ int run(int argc, char** argv) {
     std::printf("visibility: level %d (%lldx%lldx%lld), %d slices in %d groups, %zu blocks, front %.2f\n",
                 level, static_cast<long long>(vol->dims.x), static_cast<long long>(vol->dims.y),
                 static_cast<long long>(vol->dims.z), plan0.slices, plan0.groups, boxes.size(), front);
-    std::printf("%-6s %13s %13s %12s %12s %10s %10s %12s\n", "size", "GPU scan ms", "GPU 2log2n ms",
-                "SAT scan ms", "SAT dbl ms", "CPU ms", "CPU/GPU", "max |dnu|");
+    std::printf("%-6s %13s %13s %12s %12s %10s %10s %12s %8s\n", "size", "GPU scan ms", "GPU 2log2n ms",
+                "SAT scan ms", "SAT dbl ms", "CPU ms", "CPU/GPU", "max |dnu|", "min nu");
     for (int s : sizes) {
       const Camera vc = Camera::Orbit(View{30, 15, 1}, extent, s, s);
       std::vector<float> g, c;
@@ -142,10 +142,13 @@ int run(int argc, char** argv) {
       auto t0 = Clock::now();
       cpu.estimate(vc, *vol, boxes, o, &c);
       const double cpu_ms = seconds_since(t0) * 1e3;
-      double diff = 0;
-      for (size_t i = 0; i < c.size(); ++i) diff = std::max(diff, static_cast<double>(std::abs(c[i] - g[i])));
-      std::printf("%-6d %13.2f %13.2f %12.2f %12.2f %10.1f %9.1fx %12.4f\n", s, t_ms[0], t_ms[1], sat_ms[0],
-                  sat_ms[1], cpu_ms, cpu_ms / t_ms[0], diff);
+      double diff = 0, min_nu = 1;
+      for (size_t i = 0; i < c.size(); ++i) {
+        diff = std::max(diff, static_cast<double>(std::abs(c[i] - g[i])));
+        min_nu = std::min(min_nu, static_cast<double>(g[i]));
+      }
+      std::printf("%-6d %13.2f %13.2f %12.2f %12.2f %10.1f %9.1fx %12.4f %8.3f\n", s, t_ms[0], t_ms[1],
+                  sat_ms[0], sat_ms[1], cpu_ms, cpu_ms / t_ms[0], diff, min_nu);
     }
   }
   return 0;
