@@ -1,5 +1,5 @@
 #version 450 core
-// Summed-area table, the paper's method (PAPER.md §6): pass i adds the value 2^(i-1)
+// Summed-area table, the paper's method (PAPER.md Sec. 6): pass i adds the value 2^(i-1)
 // to the left (rows) or above (columns), T_i(p) = T_{i-1}(p) + T_{i-1}(p - offset),
 // ping-ponging between two buffers; log2(w) passes along x then log2(h) along y.
 layout(local_size_x = 8, local_size_y = 8) in;

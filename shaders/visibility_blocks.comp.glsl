@@ -1,7 +1,7 @@
 #version 450 core
-// Visibility estimation (render/visibility.h): ν = 1 − mean accumulated opacity over each
+// Visibility estimation (render/visibility.h): nu = 1 - mean accumulated opacity over each
 // block's screen rectangle, from the summed-area table (inclusive, integer units of
-// 1 / u_scale, exact modulo 2^32: a rectangle sum never exceeds 2^32 − 1).
+// 1 / u_scale, exact modulo 2^32: a rectangle sum never exceeds 2^32 - 1).
 layout(local_size_x = 64) in;
 
 struct BlockRect {

@@ -139,7 +139,8 @@ int run_render(int argc, char** argv) {
   std::vector<NodeId> cut;
   std::vector<int> blocks_per_level(layout.levels(), 0);
   double errors_ms = 0, visibility_ms = 0, prioritise_ms = 0;
-  if (single) {
+  if (single || budget == 0) {
+    // Full resolution: the whole leaf level, as before LOD selection.
     cut = layout.level_nodes(level);
     blocks_per_level[level] = static_cast<int>(cut.size());
   } else {
@@ -231,7 +232,7 @@ int run_render(int argc, char** argv) {
                      {"mode", single ? "single-texture" : "blocks"},
                      {"level", level},
                      {"metric", render::lod_metric_name(metric)},
-                     {"visibility", !no_visibility && !single},
+                     {"visibility", !no_visibility && !single && budget != 0},
                      {"blocks_per_level", blocks_per_level},
                      {"errors_ms", errors_ms},
                      {"visibility_ms", visibility_ms},
