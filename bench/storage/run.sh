@@ -14,6 +14,7 @@
 #   WORK=/tmp/voltree-bench-storage   scratch folder, deleted at the end
 #   SYNTH_XZ=1           also xz -9e the 512^3 volumes (minutes each)
 #   REPEAT=5             counted passes of the decode bench
+#   SETS="ct ch2 rm512 noise512"   data sets for A, B, D (SETS="" with BIG=...: only C)
 set -euo pipefail
 
 root=$(cd "$(dirname "$0")/../.." && pwd)
@@ -24,6 +25,8 @@ BIG=${BIG:-2048x2048x2048}
 WORK=${WORK:-/tmp/voltree-bench-storage}
 SYNTH_XZ=${SYNTH_XZ:-0}
 REPEAT=${REPEAT:-5}
+SETS=${SETS-ct ch2 rm512 noise512}
+want() { [[ " $SETS " == *" $1 "* ]]; }
 for b in "$V" "$DEC"; do
   [[ -x $b ]] || { echo "run.sh: $b not built (ninja -C $build voltree voltree_bench_decode)" >&2; exit 1; }
 done
@@ -100,17 +103,23 @@ EOF
 }
 
 samples=$root/data/samples
-bench_set ct "$samples/cranium.raw" "$samples/cranium.raw" --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5
+touch "$RES"
+if want ct; then
+  bench_set ct "$samples/cranium.raw" "$samples/cranium.raw" --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5
+fi
 
 # ch2: the compressors get the voxels themselves, from vox_offset of the decoded file.
-python3 -c "
+if want ch2; then
+  python3 -c "
 import gzip, struct, sys
 d = gzip.open(sys.argv[1]).read()
 open(sys.argv[2], 'wb').write(d[int(struct.unpack('<f', d[108:112])[0]):])" "$samples/ch2.nii.gz" "$WORK/ch2.raw"
-bench_set ch2 "$samples/ch2.nii.gz" "$WORK/ch2.raw"
-rm -f "$WORK/ch2.raw"
+  bench_set ch2 "$samples/ch2.nii.gz" "$WORK/ch2.raw"
+  rm -f "$WORK/ch2.raw"
+fi
 
 for kind in rm noise; do
+  want "${kind}512" || continue
   "$V" synth "$kind" --dims 512x512x512 -o "$WORK/$kind.raw" -q >/dev/null
   bench_set "${kind}512" "$WORK/$kind.nhdr" "$WORK/$kind.raw"
   rm -f "$WORK/$kind.raw" "$WORK/$kind.nhdr"
@@ -169,7 +178,8 @@ for r in rows:
 print("\nC. Peak RSS importing a synthetic volume >= 8 GiB (default --memory)")
 if big:
     print(f"rm {big['dims']} u8: {big['raw'] / 2**30:.1f} GiB raw, peak RSS {big['rss_kib'] / 2**20:.2f} GiB, "
-          f"import {big['wall']} wall ({big['cpu']} s CPU), zstd -3 -T1 {big['z3_wall']:.0f} s, "
+          f"import {big['wall']} wall ({big['cpu']} s CPU), zstd -3 -T1 {big['z3_wall']:.0f} s "
+          f"({big['z3_cpu']:.0f} s CPU), "
           f"synth {big['synth_wall']:.0f} s; ratio {big['raw'] / big['stored']:.2f}x, "
           f"{big['empty']}/{big['nodes']} empty nodes, tables {100 * big['tables'] / big['raw']:.2f}% of raw")
 else:
