@@ -256,7 +256,18 @@ void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
       const double cosine = dot(d, fwd);
       const double step = p.dz / cosine;
       float a = alpha_[i];
-      for (int k = first; k < last; ++k) {
+      if (a >= 0.999f) continue;  // as the slab shader: opaque, and only inside the volume
+      double s0 = -std::numeric_limits<double>::infinity(), s1 = -s0;
+      for (int ax = 0; ax < 3; ++ax) {
+        const double inv = 1.0 / d[ax];
+        const double ta = (0 - eye[ax]) * inv, tb = (ext[ax] - eye[ax]) * inv;
+        s0 = std::max(s0, std::min(ta, tb));
+        s1 = std::min(s1, std::max(ta, tb));
+      }
+      if (s1 < s0) continue;
+      const int k0 = std::max(first, static_cast<int>(std::floor((s0 * cosine - p.z0) / p.dz - 0.5)) - 1);
+      const int k1 = std::min(last, static_cast<int>(std::ceil((s1 * cosine - p.z0) / p.dz - 0.5)) + 2);
+      for (int k = k0; k < k1 && a < 0.999f; ++k) {
         const double z = p.z0 + (k + 0.5) * p.dz;
         const double s = z / cosine;
         const Vec3 q{eye.x + d.x * s, eye.y + d.y * s, eye.z + d.z * s};

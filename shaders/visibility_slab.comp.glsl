@@ -29,7 +29,17 @@ void main() {
   float cosine = dot(dir, u_forward);
   float step_length = u_dz / cosine;
   float a = imageLoad(u_alpha, px).r;
-  for (int k = u_first; k < u_first + u_count; ++k) {
+  if (a >= 0.999) return;  // opaque already: nothing behind changes the estimate
+  // Only the slices where the ray is inside the volume (one more either side; the bounds
+  // test below decides at the faces, as on the CPU).
+  vec3 inv_dir = 1.0 / dir;
+  vec3 t0 = (vec3(0.0) - u_eye) * inv_dir, t1 = (u_extent - u_eye) * inv_dir;
+  vec3 tmin = min(t0, t1), tmax = max(t0, t1);
+  float s0 = max(max(tmin.x, tmin.y), tmin.z), s1 = min(min(tmax.x, tmax.y), tmax.z);
+  if (s1 < s0) return;
+  int k0 = max(u_first, int(floor((s0 * cosine - u_z0) / u_dz - 0.5)) - 1);
+  int k1 = min(u_first + u_count, int(ceil((s1 * cosine - u_z0) / u_dz - 0.5)) + 2);
+  for (int k = k0; k < k1 && a < 0.999; ++k) {
     float z = u_z0 + (float(k) + 0.5) * u_dz;
     vec3 p = u_eye + dir * (z / cosine);
     if (any(lessThan(p, vec3(0.0))) || any(greaterThan(p, u_extent))) continue;
