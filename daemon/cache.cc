@@ -96,6 +96,15 @@ void Cache::free_job(uint32_t id) {
   free_jobs_.push_back(id);
 }
 
+void Cache::adopt(uint32_t id) {
+  Job& j = jobs_[id];
+  if (!j.prefetch) return;
+  // Somebody wants it now: no longer a prefetch (which may be dropped, and may only take
+  // cold slots), and the prefetch's own interest goes.
+  j.prefetch = false;
+  --j.interest;
+}
+
 void Cache::drop_interest(uint32_t id) {
   Job& j = jobs_[id];
   if (j.interest > 0) --j.interest;
@@ -136,6 +145,7 @@ uint32_t Cache::acquire(const Dataset& ds, NodeId node, float priority, const Wa
   if (it != job_of_.end()) {
     id = it->second;
     ++stats_.coalesced;
+    adopt(id);
   } else {
     id = new_job(ds, node, priority).id;
     enqueue(id);
@@ -236,6 +246,7 @@ Cache::Dispatch Cache::start(uint32_t id) {
           pid = new_job(ds, pk.node, pr).id;  // may grow jobs_: no Job& held here
           enqueue(pid);
         }
+        adopt(pid);
         jobs_[pid].dependents.push_back(JobRef{id, gen});
         ++jobs_[pid].interest;
         raise(pid, pr);

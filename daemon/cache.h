@@ -143,6 +143,7 @@ class Cache {
   Job* live(JobRef r);
   void enqueue(uint32_t id);
   void raise(uint32_t id, float priority);
+  void adopt(uint32_t id);  // a waiter or dependent joins a prefetch job
   void drop_interest(uint32_t id);
   void free_job(uint32_t id);
   // false: the job must wait (parent queued, or no slot); true: handed to a worker or gone.

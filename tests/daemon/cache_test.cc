@@ -326,5 +326,47 @@ TEST_F(CacheTest, PrefetchFillsOnlyFreeOrColdSlots) {
   for (NodeId k : kids) EXPECT_NE(cache_->slots().find(BlockKey{0, k}), kNoSlot);
 }
 
+// A viewer asking for a block that is queued as a prefetch gets it, even where a prefetch
+// alone would have been dropped for want of a cold slot.
+TEST_F(CacheTest, AViewerJoiningAPrefetchIsServed) {
+  build(32, 1, 1);
+  const Layout& L = ds_->store->layout();
+  auto l2 = level(2);
+  std::vector<NodeId> visited(l2.begin(), l2.begin() + 3);
+  release(get(visited));
+  drain();
+  std::vector<NodeId> kids;
+  for (NodeId v : visited) {
+    NodeId k[8];
+    int n = L.children(v, k);
+    kids.insert(kids.end(), k, k + n);
+  }
+  release(get(std::vector<NodeId>(kids.begin(), kids.begin() + 20), 2));  // 5 + 20 visited
+  drain();
+  ASSERT_EQ(cache_->slots().free_slots(), 7u);
+  std::vector<NodeId> more(kids.begin() + 20, kids.end());  // 4 more leaves
+  for (NodeId p : {L.parent(visited[0]), L.root()}) {
+    NodeId k[8];
+    int n = L.children(p, k);
+    for (int i = 0; i < n; ++i) {
+      if (cache_->slots().find(BlockKey{0, k[i]}) == kNoSlot) more.push_back(k[i]);
+    }
+  }
+  ASSERT_EQ(more.size(), 12u);
+  rec_.events.clear();
+  EXPECT_EQ(cache_->prefetch(*ds_, more, 100), 12);  // one starts, 11 queued
+  // The last one would find no free or cold slot as a prefetch; a viewer wants it now.
+  JobRef j;
+  ASSERT_EQ(cache_->acquire(*ds_, more.back(), 1.0f, Waiter{1, 9, 0}, &j), kNoSlot);
+  cache_->dispatch();
+  pump(1);
+  drain();
+  ASSERT_EQ(rec_.events.size(), 1u);
+  EXPECT_TRUE(rec_.events[0].status.ok());
+  expect_bytes(more.back(), rec_.events[0].slot);
+  EXPECT_EQ(cache_->stats().prefetched, 6u) << "7 free slots, one of them the viewer's";
+  EXPECT_EQ(cache_->stats().misses, 3u + 20u + 1u);
+}
+
 }  // namespace
 }  // namespace voltree::daemon

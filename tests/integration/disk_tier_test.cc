@@ -142,5 +142,54 @@ TEST_F(DiskTierDaemon, AFlippedBitInTheDiskTierIsNeverServed) {
   EXPECT_NE(d.log().find("checksum"), std::string::npos) << d.log();
 }
 
+// A tmpfs of 1 MiB, mounted for the test (root only) and unmounted after it.
+class TinyDisk {
+ public:
+  explicit TinyDisk(const std::string& dir) : dir_(dir) {
+    std::filesystem::create_directories(dir);
+    mounted_ = ::geteuid() == 0 &&
+               run("mount -t tmpfs -o size=1m,mode=0700 tmpfs " + dir + " 2>/dev/null") == 0;
+  }
+  ~TinyDisk() {
+    if (mounted_) run("umount " + dir_ + " 2>/dev/null");
+  }
+  bool mounted() const { return mounted_; }
+
+ private:
+  std::string dir_;
+  bool mounted_ = false;
+};
+
+TEST_F(DiskTierDaemon, ADiskThatFillsUpStopsSpillingAndServingGoesOn) {
+  TinyDisk tiny(dir_ / "spill");
+  if (!tiny.mounted()) {
+    GTEST_SKIP() << "needs root and mount(8) for a 1 MiB tmpfs; the same path is covered "
+                    "in-process by DiskTier.AWriteErrorStopsSpillingAndReadsGoOn";
+  }
+  // --disk says 32 MiB; the file system holds 1 MiB (about 12 blocks).
+  std::vector<std::string> a = args();
+  a[3] = std::to_string(32 << 20);
+  DaemonProcess d(dir_, a, "tiny");
+  ASSERT_TRUE(d.wait_ready());
+  auto c = client::Client::Connect(d.socket());
+  ASSERT_TRUE(c.ok());
+  auto src = client::DaemonBlockSource::Open(*c, store_);
+  ASSERT_TRUE(src.ok());
+  for (size_t at = 0; at < 96; at += 8) {
+    auto l = (*src)->acquire({leaves_.begin() + at, leaves_.begin() + at + 8});
+    ASSERT_TRUE(l.ok() && (*l)->wait_all(std::chrono::seconds(30)).ok());
+  }
+  EXPECT_EQ(stat(**c, "spilling"), 0u) << "spilling stopped";
+  EXPECT_GE(stat(**c, "disk_errors"), 1u);
+  EXPECT_GT(stat(**c, "spilled_blocks"), 0u) << "what fitted was spilled";
+  EXPECT_LT(stat(**c, "spilled_blocks"), 14u);
+  EXPECT_NE(d.log().find("spilling is off"), std::string::npos) << d.log();
+  // Serving goes on: everything still comes back right, from disk, RAM or the store.
+  expect_exact(**src, {leaves_.begin(), leaves_.begin() + 8});
+  expect_exact(**src, {leaves_.begin() + 40, leaves_.begin() + 48});
+  EXPECT_GT(stat(**c, "disk_hits"), 0u);
+  EXPECT_EQ(d.stop(), 0);
+}
+
 }  // namespace
 }  // namespace voltree

@@ -57,7 +57,7 @@ TEST_F(Faults, AViewerKilledWithNineFreesItsPins) {
     auto held = (*src)->acquire({l3.begin(), l3.begin() + 50});
     if (!held.ok() || !(*held)->wait_all(std::chrono::seconds(30)).ok()) return 3;
     // A second lease still waiting for its blocks when the viewer dies.
-    auto waiting = (*src)->acquire({l3.begin() + 50, l3.begin() + 200});
+    auto waiting = (*src)->acquire({l3.begin() + 50, l3.begin() + 250});  // cut <= slots/2
     if (!waiting.ok()) return 4;
     write_all(fd, "R", 1);
     for (;;) ::pause();

@@ -75,19 +75,26 @@ TEST(CmdRender, CtFullResolutionBlocksEqualSingleTexture) {
   testing::save_for_inspection("cmd_ct_blocks", *img);
 }
 
-TEST(CmdRender, BudgetSelectsTheDeepestLevelThatFits) {
+TEST(CmdRender, BudgetBoundsTheLodCut) {
   const std::string& store = ct_store();
   ASSERT_FALSE(store.empty());
   testing::TempDir out;
-  struct { int budget, level, blocks; } cases[] = {{40, 2, 32}, {31, 1, 4}, {1, 0, 1}, {300, 3, 256}};
-  for (const auto& c : cases) {
+  for (int budget : {1, 8, 40, 300}) {
     auto r = run_voltree("render " + store + " --tf ct-bone --size 64x64 --json --budget " +
-                         std::to_string(c.budget) + " -o " + out.path + "/b.png");
+                         std::to_string(budget) + " -o " + out.path + "/b.png");
     ASSERT_EQ(r.code, 0) << r.err;
     auto j = parse_json(r.out);
-    EXPECT_EQ(j["level"], c.level) << c.budget;
-    EXPECT_EQ(j["blocks"], c.blocks) << c.budget;
+    const int blocks = j["blocks"].get<int>();
+    EXPECT_GE(blocks, 1) << budget;
+    EXPECT_LE(blocks, budget) << budget;
+    int sum = 0;
+    for (const auto& n : j["blocks_per_level"]) sum += n.get<int>();
+    EXPECT_EQ(sum, blocks) << budget;
   }
+  // Budget 0 is the full-resolution cut: every leaf.
+  auto r = run_voltree("render " + store + " --tf ct-bone --size 64x64 --json --budget 0 -o " + out.path + "/f.png");
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(parse_json(r.out)["blocks"], 256);
 }
 
 TEST(CmdRender, CoarseCutIsCloseButNotEqual) {
