@@ -44,8 +44,8 @@ fi
 
 if $V help | grep -q '^  compare'; then
   echo "== compare the metrics (image, mse, snrmse, screen) on the CT"
-  $V compare "$OUT/ct.voltree" --tf ct-skin-bone --view 200,10,1 --budgets 10,20,30,50,80,120,200 \
-    --size 384x384 "${SOCKOPT[@]}" -o "$OUT/compare"
+  $V compare "$OUT/ct.voltree" --tf ct-bone --view 200,10,1 --budgets 20,50,120,200 \
+    --size 256x256 "${SOCKOPT[@]}" -o "$OUT/compare"
 fi
 
 echo
