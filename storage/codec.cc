@@ -10,8 +10,8 @@ namespace {
 struct Contexts {
   ZSTD_CCtx* c = ZSTD_createCCtx();
   ZSTD_DCtx* d = ZSTD_createDCtx();
-  std::vector<uint8_t> planes;
-  std::string frame;
+  std::vector<uint8_t> planes;  // decode_section_planes' output
+  std::vector<uint8_t> zeros;   // an all-zero section's one plane
   ~Contexts() {
     ZSTD_freeCCtx(c);
     ZSTD_freeDCtx(d);
@@ -52,55 +52,57 @@ void encode_section(const int64_t* values, size_t n, int zstd_level, std::string
 
 namespace {
 
-// Assembles w byte planes into zigzag values and decodes them. Specialised for the common
-// widths so that the inner loops vectorise.
-template <typename V, int W>
-void assemble(const uint8_t* p, size_t n, V* out) {
-  using U = std::make_unsigned_t<V>;
-  for (size_t i = 0; i < n; ++i) {
-    U u = 0;
-    for (int k = 0; k < W; ++k) u |= static_cast<U>(p[k * n + i]) << (8 * k);
-    out[i] = static_cast<V>(u >> 1) ^ -static_cast<V>(u & 1);
-  }
-}
-
 template <typename V>
-void assemble_any(const uint8_t* p, size_t n, int w, V* out) {
-  switch (w) {
-    case 1: return assemble<V, 1>(p, n, out);
-    case 2: return assemble<V, 2>(p, n, out);
-    case 3: return assemble<V, 3>(p, n, out);
-    case 4: return assemble<V, 4>(p, n, out);
-    case 5: if constexpr (sizeof(V) == 8) return assemble<V, 5>(p, n, out); break;
-    case 6: if constexpr (sizeof(V) == 8) return assemble<V, 6>(p, n, out); break;
-    case 7: if constexpr (sizeof(V) == 8) return assemble<V, 7>(p, n, out); break;
-    case 8: if constexpr (sizeof(V) == 8) return assemble<V, 8>(p, n, out); break;
+void assemble_any(const SectionPlanes& s, V* out) {
+  switch (s.width) {
+    case 1: return unzigzag_planes<V, 1>(s.data, s.n, 0, s.n, out);
+    case 2: return unzigzag_planes<V, 2>(s.data, s.n, 0, s.n, out);
+    case 3: return unzigzag_planes<V, 3>(s.data, s.n, 0, s.n, out);
+    case 4: return unzigzag_planes<V, 4>(s.data, s.n, 0, s.n, out);
+    case 5: if constexpr (sizeof(V) == 8) return unzigzag_planes<V, 5>(s.data, s.n, 0, s.n, out); break;
+    case 6: if constexpr (sizeof(V) == 8) return unzigzag_planes<V, 6>(s.data, s.n, 0, s.n, out); break;
+    case 7: if constexpr (sizeof(V) == 8) return unzigzag_planes<V, 7>(s.data, s.n, 0, s.n, out); break;
+    case 8: if constexpr (sizeof(V) == 8) return unzigzag_planes<V, 8>(s.data, s.n, 0, s.n, out); break;
   }
 }
 
 }  // namespace
 
-template <typename V>
-Status decode_section(std::string_view in, size_t* pos, size_t n, V* values) {
+Status decode_section_planes(std::string_view in, size_t* pos, size_t n, int max_width,
+                             SectionPlanes* out) {
   if (*pos >= in.size()) return Status::Corruption("coefficients: missing section");
-  int w = static_cast<uint8_t>(in[(*pos)++]);
+  const int w = static_cast<uint8_t>(in[(*pos)++]);
+  Contexts& ctx = contexts();
+  out->n = n;
   if (w == 0) {
-    std::memset(values, 0, sizeof(V) * n);
+    // Grows (and zeroes) only when n exceeds every earlier all-zero section.
+    if (ctx.zeros.size() < n) ctx.zeros.resize(n);
+    out->data = ctx.zeros.data();
+    out->width = 1;
     return Status::Ok();
   }
-  if (w > static_cast<int>(sizeof(V))) return Status::Corruption("coefficients: bad value width");
+  if (w > max_width) return Status::Corruption("coefficients: bad value width");
   const char* src = in.data() + *pos;
-  size_t avail = in.size() - *pos;
-  size_t frame = ZSTD_findFrameCompressedSize(src, avail);
+  const size_t avail = in.size() - *pos;
+  const size_t frame = ZSTD_findFrameCompressedSize(src, avail);
   if (ZSTD_isError(frame)) return Status::Corruption("coefficients: bad zstd frame");
-  Contexts& ctx = contexts();
-  ctx.planes.resize(n * w);
-  size_t got = ZSTD_decompressDCtx(ctx.d, ctx.planes.data(), ctx.planes.size(), src, frame);
+  // resize() only writes when it grows: after the first nodes this costs nothing.
+  if (ctx.planes.size() < n * w) ctx.planes.resize(n * w);
+  const size_t got = ZSTD_decompressDCtx(ctx.d, ctx.planes.data(), n * w, src, frame);
   if (ZSTD_isError(got) || got != n * w)
     return Status::Corruption(std::string("coefficients: zstd: ") +
                               (ZSTD_isError(got) ? ZSTD_getErrorName(got) : "wrong size"));
   *pos += frame;
-  assemble_any<V>(ctx.planes.data(), n, w, values);
+  out->data = ctx.planes.data();
+  out->width = w;
+  return Status::Ok();
+}
+
+template <typename V>
+Status decode_section(std::string_view in, size_t* pos, size_t n, V* values) {
+  SectionPlanes s;
+  RETURN_IF_ERROR(decode_section_planes(in, pos, n, sizeof(V), &s));
+  assemble_any<V>(s, values);
   return Status::Ok();
 }
 

@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <string>
 #include <string_view>
+#include <type_traits>
 #include <vector>
 
 #include "storage/status.h"
@@ -36,6 +37,33 @@ void encode_section(const int64_t* values, size_t n, int zstd_level, std::string
 // (a value wider than V is Corruption).
 template <typename V>
 Status decode_section(std::string_view in, size_t* pos, size_t n, V* values);
+
+// One section's byte planes as decoded, for callers that unzigzag the values straight into
+// their final place (unzigzag_planes): `width` planes of `n` bytes, plane k at data + k * n.
+// An all-zero section reads as one plane of zeros. The bytes belong to the calling
+// thread's decoder and stay valid until its next decode_section / decode_section_planes.
+struct SectionPlanes {
+  const uint8_t* data = nullptr;
+  size_t n = 0;
+  int width = 0;
+};
+// As decode_section, without assembling the values. A width above max_width is Corruption.
+Status decode_section_planes(std::string_view in, size_t* pos, size_t n, int max_width,
+                             SectionPlanes* out);
+
+// Values [i, i + count) of a section with W planes of `stride` bytes, zigzag-decoded into
+// out. Inline and specialised on W so that the loop vectorises where it is used.
+template <typename V, int W>
+inline void unzigzag_planes(const uint8_t* planes, size_t stride, size_t i, size_t count,
+                            V* __restrict out) {
+  using U = std::make_unsigned_t<V>;
+  const uint8_t* p = planes + i;
+  for (size_t j = 0; j < count; ++j) {
+    U u = 0;
+    for (int k = 0; k < W; ++k) u |= static_cast<U>(p[k * stride + j]) << (8 * k);
+    out[j] = static_cast<V>(u >> 1) ^ -static_cast<V>(u & 1);
+  }
+}
 
 }  // namespace voltree
 

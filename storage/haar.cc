@@ -49,38 +49,13 @@ inline void forward_rows(W* p, int64_t n, int64_t len, W* tmp) {
   std::memcpy(p, tmp, sizeof(W) * n * len);
 }
 
-template <typename W>
-inline void inverse_rows(W* p, int64_t n, int64_t len, W* tmp) {
-  const int64_t h = n / 2;
-  for (int64_t i = 0; i < h; ++i) {
-    const W* lo = p + i * len;
-    const W* hi = p + (h + i) * len;
-    W* a = tmp + (2 * i) * len;
-    W* b = tmp + (2 * i + 1) * len;
-    for (int64_t k = 0; k < len; ++k) {
-      W bb = lo[k] - (hi[k] >> 1);
-      b[k] = bb;
-      a[k] = hi[k] + bb;
-    }
-  }
-  std::memcpy(p, tmp, sizeof(W) * n * len);
-}
-
-// As inverse_rows, from src into dst (no copy back).
+// As forward_rows, inverted, from p into dst (no copy back).
 template <typename W>
 inline void inverse_rows_to(const W* p, int64_t n, int64_t len, W* dst) {
   const int64_t h = n / 2;
-  for (int64_t i = 0; i < h; ++i) {
-    const W* lo = p + i * len;
-    const W* hi = p + (h + i) * len;
-    W* a = dst + (2 * i) * len;
-    W* b = dst + (2 * i + 1) * len;
-    for (int64_t k = 0; k < len; ++k) {
-      W bb = lo[k] - (hi[k] >> 1);
-      b[k] = bb;
-      a[k] = hi[k] + bb;
-    }
-  }
+  for (int64_t i = 0; i < h; ++i)
+    haar_inverse_step(p + i * len, p + (h + i) * len, len, dst + (2 * i) * len,
+                      dst + (2 * i + 1) * len);
 }
 
 }  // namespace
@@ -104,9 +79,7 @@ void haar_forward(W* v, const Dims3& b, W* tmp) {
 
 template <typename W>
 void haar_inverse(W* v, const Dims3& b, W* tmp) {
-  const int64_t plane = b.x * b.y;
-  inverse_rows(v, b.z, plane, tmp);
-  for (int64_t z = 0; z < b.z; ++z) inverse_rows(v + z * plane, b.y, b.x, tmp);
+  haar_inverse_zy(v, b, tmp);
   for (int64_t r = 0; r < b.y * b.z; ++r) inverse_x(v + r * b.x, b.x, tmp);
 }
 

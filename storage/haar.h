@@ -20,10 +20,22 @@ void haar_forward(W* v, const Dims3& b, W* tmp);
 template <typename W>
 void haar_inverse(W* v, const Dims3& b, W* tmp);
 
-// The z and y steps of haar_inverse (the x step is left to the caller, which fuses it
-// with writing the voxels out). `tmp` as above.
+// The z and y steps of haar_inverse (the x step is left to the caller). `tmp` as above.
 template <typename W>
 void haar_inverse_zy(W* v, const Dims3& b, W* tmp);
+
+// One inverse lifting step on n pairs held in separate arrays (whole rows or planes):
+// low-pass l and detail h give back the pair's first value a and second value b. The four
+// arrays must not overlap, so that the loop vectorises.
+template <typename W>
+inline void haar_inverse_step(const W* __restrict l, const W* __restrict h, int64_t n,
+                              W* __restrict a, W* __restrict b) {
+  for (int64_t k = 0; k < n; ++k) {
+    const W bb = l[k] - (h[k] >> 1);
+    b[k] = bb;
+    a[k] = h[k] + bb;
+  }
+}
 
 // The low-pass of one 2x2x2 cell, exactly as haar_forward computes it (x pairs, then y,
 // then z): what a parent voxel holds.

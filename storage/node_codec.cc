@@ -130,6 +130,86 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   return Status::Ok();
 }
 
+// The x step of the inverse on one row (low-pass in [0, h), details in [h, 2h)), written
+// out interleaved as voxels.
+template <typename T>
+inline void inverse_x_to(const LiftInt<T>* __restrict r, int64_t h, T* __restrict out) {
+  for (int64_t i = 0; i < h; ++i) {
+    const LiftInt<T> bb = r[i] - (r[h + i] >> 1);
+    out[2 * i] = from_lift<T>(r[h + i] + bb);
+    out[2 * i + 1] = from_lift<T>(bb);
+  }
+}
+
+// Rebuilds a detail node's interior voxels straight from its decoded byte planes (Wb of
+// them) and the parent's octant: nothing of the size of the whole lifted block is built.
+// For each pair of z planes (i, hz + i) of the lifted block it gathers the pair's low
+// plane (the parent's octant where x < hx and y < hy, detail octants 1-3 elsewhere) and
+// high plane (octants 4-7), each row unzigzagged from the planes in place; then runs the
+// inverse z, y and x steps through buffers of a few planes, which stay in L1, and writes
+// the two output planes of voxels.
+template <typename T, int Wb>
+void inverse_details(const Dims3& b, int octant, const T* parent, const SectionPlanes& d,
+                     T* out) {
+  using W = LiftInt<T>;
+  const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2, plane = b.x * b.y;
+  const int64_t band = hx * hy * hz;  // values of one detail octant in the stream
+  auto& buf = work<W>(scratch());
+  if (buf.size() < static_cast<size_t>(4 * plane + 2 * b.x)) buf.resize(4 * plane + 2 * b.x);
+  W* lo = buf.data();
+  W* hi = lo + plane;
+  W* za = hi + plane;
+  W* zb = za + plane;
+  W* ya = zb + plane;
+  W* yb = ya + b.x;
+  // Row (y, z) of detail octant o, in the octant's own coordinates: its stream index.
+  auto band_row = [&](int o, int64_t y, int64_t z) { return (o - 1) * band + (z * hy + y) * hx; };
+  const int64_t px = (octant & 1) * hx, py = ((octant >> 1) & 1) * hy, pz = ((octant >> 2) & 1) * hz;
+  for (int64_t i = 0; i < hz; ++i) {
+    for (int64_t y = 0; y < b.y; ++y) {
+      const bool yh = y >= hy;
+      const int64_t yy = yh ? y - hy : y;
+      W* l = lo + y * b.x;
+      W* h = hi + y * b.x;
+      if (yh) {
+        unzigzag_planes<W, Wb>(d.data, d.n, band_row(2, yy, i), hx, l);
+      } else {
+        const T* p = parent + apron_index(b, px, py + y, pz + i);
+        for (int64_t x = 0; x < hx; ++x) l[x] = to_lift<T>(p[x]);
+      }
+      unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 3 : 1, yy, i), hx, l + hx);
+      unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 6 : 4, yy, i), hx, h);
+      unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 7 : 5, yy, i), hx, h + hx);
+    }
+    haar_inverse_step(lo, hi, plane, za, zb);  // z: planes 2i and 2i + 1
+    for (int k = 0; k < 2; ++k) {
+      const W* zp = k ? zb : za;
+      const int64_t z = 2 * i + k;
+      for (int64_t j = 0; j < hy; ++j) {
+        haar_inverse_step(zp + j * b.x, zp + (hy + j) * b.x, b.x, ya, yb);  // y: rows 2j, 2j + 1
+        inverse_x_to<T>(ya, hx, out + apron_index(b, 0, 2 * j, z));
+        inverse_x_to<T>(yb, hx, out + apron_index(b, 0, 2 * j + 1, z));
+      }
+    }
+  }
+}
+
+template <typename T>
+void inverse_details_any(const Dims3& b, int octant, const T* parent, const SectionPlanes& d,
+                         T* out) {
+  constexpr bool kWide = sizeof(LiftInt<T>) == 8;
+  switch (d.width) {
+    case 1: return inverse_details<T, 1>(b, octant, parent, d, out);
+    case 2: return inverse_details<T, 2>(b, octant, parent, d, out);
+    case 3: return inverse_details<T, 3>(b, octant, parent, d, out);
+    case 4: return inverse_details<T, 4>(b, octant, parent, d, out);
+    case 5: if constexpr (kWide) return inverse_details<T, 5>(b, octant, parent, d, out); break;
+    case 6: if constexpr (kWide) return inverse_details<T, 6>(b, octant, parent, d, out); break;
+    case 7: if constexpr (kWide) return inverse_details<T, 7>(b, octant, parent, d, out); break;
+    case 8: if constexpr (kWide) return inverse_details<T, 8>(b, octant, parent, d, out); break;
+  }
+}
+
 template <typename T>
 Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const T* parent,
                     T* out) {
@@ -141,61 +221,22 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   if (root != (n.level() == 0)) return Status::Corruption(n.ToString() + ": wrong coefficient kind");
   if (!root && parent == nullptr) return Status::InvalidArgument(n.ToString() + ": parent needed");
   Scratch& s = scratch();
-  auto& w = work<W>(s);
-  auto& t = tmp<W>(s);
-  w.resize(b.count());
-  t.resize(b.count());
   size_t pos = 6;
   auto& dv = vals<W>(s);
   if (root) {
     s.vals.resize(b.count());
     RETURN_IF_ERROR(decode_section<int64_t>(coef, &pos, s.vals.size(), s.vals.data()));
     int64_t prev = 0;
-    for (int64_t i = 0; i < b.count(); ++i) w[i] = static_cast<W>(prev += s.vals[i]);
-  } else {
-    const int64_t nd = b.count() - b.count() / 8;
-    dv.resize(nd);
-    RETURN_IF_ERROR(decode_section<W>(coef, &pos, nd, dv.data()));
-    // Scatter the subbands back, a row (b.x / 2 values) at a time.
-    const W* src = dv.data();
-    for (int o = 1; o < 8; ++o) {
-      const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2;
-      int64_t x0 = (o & 1) * hx, y0 = ((o >> 1) & 1) * hy, z0 = ((o >> 2) & 1) * hz;
-      for (int64_t z = z0; z < z0 + hz; ++z)
-        for (int64_t y = y0; y < y0 + hy; ++y, src += hx)
-          std::memcpy(w.data() + (z * b.y + y) * b.x + x0, src, sizeof(W) * hx);
-    }
-    // The low-pass octant is the parent's octant holding this node.
-    const int o = Layout::octant(n);
-    const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2;
-    const int64_t ox = (o & 1) * hx, oy = ((o >> 1) & 1) * hy, oz = ((o >> 2) & 1) * hz;
-    for (int64_t z = 0; z < hz; ++z)
-      for (int64_t y = 0; y < hy; ++y) {
-        const T* src = parent + apron_index(b, ox, oy + y, oz + z);
-        W* dst = w.data() + (z * b.y + y) * b.x;
-        for (int64_t x = 0; x < hx; ++x) dst[x] = to_lift<T>(src[x]);
-      }
-    haar_inverse_zy<W>(w.data(), b, t.data());
-    // The x step of the inverse, fused with writing the voxels out.
-    const int64_t h = b.x / 2;
-    for (int64_t z = 0; z < b.z; ++z)
-      for (int64_t y = 0; y < b.y; ++y) {
-        const W* r = w.data() + (z * b.y + y) * b.x;
-        T* o = out + apron_index(b, 0, y, z);
-        for (int64_t i = 0; i < h; ++i) {
-          W bb = r[i] - (r[h + i] >> 1);
-          o[2 * i] = from_lift<T>(r[h + i] + bb);
-          o[2 * i + 1] = from_lift<T>(bb);
-        }
-      }
-  }
-  if (root) {
     for (int64_t z = 0; z < b.z; ++z)
       for (int64_t y = 0; y < b.y; ++y) {
         T* row = out + apron_index(b, 0, y, z);
-        const W* src = w.data() + (z * b.y + y) * b.x;
-        for (int64_t x = 0; x < b.x; ++x) row[x] = from_lift<T>(src[x]);
+        const int64_t* src = s.vals.data() + (z * b.y + y) * b.x;
+        for (int64_t x = 0; x < b.x; ++x) row[x] = from_lift<T>(static_cast<W>(prev += src[x]));
       }
+  } else {
+    SectionPlanes d;
+    RETURN_IF_ERROR(decode_section_planes(coef, &pos, b.count() - b.count() / 8, sizeof(W), &d));
+    inverse_details_any<T>(b, Layout::octant(n), parent, d, out);
   }
   // Voxels past the level's edge are the clamped copies of the last valid ones (the lifting
   // of cells wholly outside the volume does not preserve them).
