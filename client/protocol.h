@@ -121,6 +121,7 @@ inline constexpr const char* kStatNames[] = {
     "leases",                // open leases over all connections
     "datasets",              // stores served
     "uptime_seconds",
+    "visibility_updates",    // visibility messages accepted (viewers publishing their view)
 };
 inline constexpr size_t kStatCount = sizeof(kStatNames) / sizeof(kStatNames[0]);
 

@@ -452,6 +452,7 @@ bool Server::handle(Connection& c, const wire::FrameHeader& h, const uint8_t* pa
         }
       }
       board_.publish(c.id, dsid, e, n);
+      ++visibility_updates_;
       return true;
     }
     case wire::MessageType::kStats: {
@@ -708,8 +709,9 @@ std::vector<uint64_t> Server::stats_values() const {
       leases,
       catalogue_.size(),
       static_cast<uint64_t>(std::max<int64_t>(unix_seconds() - started_, 0)),
+      visibility_updates_,
   };
-  static_assert(wire::kStatCount == 30);
+  static_assert(wire::kStatCount == 31);
   return v;
 }
 

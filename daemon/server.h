@@ -115,7 +115,7 @@ class Server final : public CacheListener {
   uint64_t next_conn_ = 16;
   uint64_t prefetched_version_ = 0;
   std::chrono::steady_clock::time_point last_acquire_{};
-  uint64_t refused_ = 0, protocol_errors_ = 0;
+  uint64_t refused_ = 0, protocol_errors_ = 0, visibility_updates_ = 0;
   int64_t started_ = 0;
   std::vector<uint8_t> scratch_;
 };

@@ -30,10 +30,11 @@ double value_at(const BlockView& v, int64_t i) {
 double dot(const Vec3& a, const Vec3& b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 Vec3 sub(const Vec3& a, const Vec3& b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
 
-// The ray of a pixel centre, as the slab shader computes it.
-Vec3 pixel_direction(const Camera& camera, int x, int y) {
-  const double nx = (x + 0.5) / camera.width() * 2 - 1;
-  const double ny = 1 - (y + 0.5) / camera.height() * 2;
+// The ray through the centre of the estimate's pixel (x, y), a factor × factor tile of the
+// view's pixels, as the slab shader computes it.
+Vec3 pixel_direction(const Camera& camera, int factor, int x, int y) {
+  const double nx = (x + 0.5) * factor / camera.width() * 2 - 1;
+  const double ny = 1 - (y + 0.5) * factor / camera.height() * 2;
   const Mat4& inv = camera.inverse_view_projection();
   const auto n = inv * std::array<double, 4>{nx, ny, -1, 1};
   const auto f = inv * std::array<double, 4>{nx, ny, 1, 1};
@@ -135,8 +136,12 @@ VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& v
                                     const std::vector<VisibilityBox>& boxes,
                                     const VisibilityOptions& options) {
   VisibilityPlan p;
-  p.width = camera.width();
-  p.height = camera.height();
+  const int longer = std::max(camera.width(), camera.height());
+  p.factor = options.max_resolution > 0 && longer > options.max_resolution
+                 ? (longer + options.max_resolution - 1) / options.max_resolution
+                 : 1;
+  p.width = (camera.width() + p.factor - 1) / p.factor;
+  p.height = (camera.height() + p.factor - 1) / p.factor;
   p.slices_per_group = std::max(1, options.slices_per_group);
   const Vec3& eye = camera.eye();
   const Vec3& fwd = camera.forward();
@@ -170,7 +175,12 @@ VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& v
   std::vector<int32_t> count(p.groups + 2, 0);
   const double group_depth = p.dz * p.slices_per_group;
   for (size_t i = 0; i < n; ++i) {
-    p.rect[i] = camera.screen_rect(boxes[i].lo, boxes[i].hi);
+    Camera::Rect r = camera.screen_rect(boxes[i].lo, boxes[i].hi);
+    if (p.factor > 1 && !r.empty()) {
+      r = {r.x0 / p.factor, r.y0 / p.factor, (r.x1 + p.factor - 1) / p.factor,
+           (r.y1 + p.factor - 1) / p.factor};
+    }
+    p.rect[i] = r;
     double bmin, bmax;
     box_depths(boxes[i].lo, boxes[i].hi, &bmin, &bmax);
     const double g = std::floor((bmin - p.z0) / group_depth);
@@ -221,7 +231,7 @@ void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
   sat_.resize(pixels);
   std::vector<Vec3> dir(pixels);
   for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < w; ++x) dir[static_cast<size_t>(y) * w + x] = pixel_direction(camera, x, y);
+    for (int x = 0; x < w; ++x) dir[static_cast<size_t>(y) * w + x] = pixel_direction(camera, p.factor, x, y);
   }
   const Vec3& eye = camera.eye();
   const Vec3& fwd = camera.forward();
@@ -499,6 +509,8 @@ Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume
     glUniform3f(slab_.uniform("u_tex_scale"), static_cast<float>(tex.x), static_cast<float>(tex.y),
                 static_cast<float>(tex.z));
     glUniform2i(slab_.uniform("u_size"), w, h);
+    glUniform2f(slab_.uniform("u_ndc_step"), 2.0f * static_cast<float>(p.factor) / static_cast<float>(camera.width()),
+                2.0f * static_cast<float>(p.factor) / static_cast<float>(camera.height()));
     glUniform1f(slab_.uniform("u_z0"), static_cast<float>(p.z0));
     glUniform1f(slab_.uniform("u_dz"), static_cast<float>(p.dz));
     const int first = g * p.slices_per_group;

@@ -63,6 +63,12 @@ enum class SatMethod {
 const char* sat_method_name(SatMethod m);
 
 struct VisibilityOptions {
+  // The estimate's image: the view's pixels in f×f tiles, one ray per tile through its
+  // centre, f = ceil(longer side / max_resolution) (f = 1 when max_resolution <= 0 or the
+  // view is no larger). ν is an area average of the opacity of a level of a few tens of
+  // voxels per axis, so more rays than a few per level voxel buy nothing; the default
+  // keeps 4+ rays per level voxel (docs/bench/lod.md measures what it changes in ν).
+  int max_resolution = 128;
   int slices_per_group = 8;
   double slice_spacing = 1.0;    // level voxels (of the smallest axis) between slices
   double front_fraction = 1.0;   // (0, 1]: the part of the slices composited
@@ -76,7 +82,8 @@ struct VisibilityBox {
 
 // What both backends share: the slices and which blocks are read after which group.
 struct VisibilityPlan {
-  int width = 0, height = 0;
+  int width = 0, height = 0;  // the estimate's image (view pixels / factor, rounded up)
+  int factor = 1;             // view pixels per estimate pixel, each axis
   double z0 = 0, dz = 1;     // depth of the first slice's front, and the slice spacing
   int slices = 0;            // composited (the front part)
   int groups = 0;            // ceil(slices / slices_per_group)
@@ -86,7 +93,7 @@ struct VisibilityPlan {
   // the last group); group_begin has groups + 2 entries.
   std::vector<int32_t> order;
   std::vector<int32_t> group_begin;
-  std::vector<Camera::Rect> rect;  // per block (input index), in the plan's pixels
+  std::vector<Camera::Rect> rect;  // per block (input index), in the plan's pixels (rounded out)
   std::vector<uint8_t> behind;     // per block: beyond the composited front part
 };
 VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& volume,
@@ -112,7 +119,8 @@ class CpuVisibility {
   void estimate(const Camera& camera, const OpacityVolume& volume,
                 const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
                 std::vector<float>* out, VisibilityTimings* timings = nullptr);
-  // The accumulated opacity after the last estimate (width × height, top row first).
+  // The accumulated opacity after the last estimate (the plan's width × height, top row
+  // first).
   const std::vector<float>& accumulated() const { return alpha_; }
 
  private:

@@ -1,7 +1,8 @@
 #version 450 core
 // Visibility estimation (render/visibility.h): composites one group of view-aligned slices
 // of the low-resolution opacity volume into the accumulated opacity, front to back.
-// One invocation per pixel; slice k lies at view depth u_z0 + (k + 0.5) * u_dz and stands
+// One invocation per pixel of the estimate (a tile of the view's pixels; u_ndc_step: its
+// size in NDC, so the ray goes through the tile's centre); slice k lies at view depth u_z0 + (k + 0.5) * u_dz and stands
 // for a slab of thickness u_dz, i.e. a ray segment of u_dz / cos(angle to the view axis).
 layout(local_size_x = 8, local_size_y = 8) in;
 
@@ -12,7 +13,8 @@ uniform vec3 u_eye;
 uniform vec3 u_forward;
 uniform vec3 u_extent;          // the volume spans [0, u_extent]
 uniform vec3 u_tex_scale;       // physical -> texture coordinate
-uniform ivec2 u_size;
+uniform ivec2 u_size;           // the estimate's image
+uniform vec2 u_ndc_step;        // one estimate pixel in NDC
 uniform float u_z0;
 uniform float u_dz;
 uniform int u_first;
@@ -21,8 +23,7 @@ uniform int u_count;
 void main() {
   ivec2 px = ivec2(gl_GlobalInvocationID.xy);
   if (px.x >= u_size.x || px.y >= u_size.y) return;
-  vec2 ndc = vec2((float(px.x) + 0.5) / float(u_size.x) * 2.0 - 1.0,
-                  1.0 - (float(px.y) + 0.5) / float(u_size.y) * 2.0);
+  vec2 ndc = vec2((float(px.x) + 0.5) * u_ndc_step.x - 1.0, 1.0 - (float(px.y) + 0.5) * u_ndc_step.y);
   vec4 n = u_inv_view_proj * vec4(ndc, -1.0, 1.0);
   vec4 f = u_inv_view_proj * vec4(ndc, 1.0, 1.0);
   vec3 dir = normalize(f.xyz / f.w - n.xyz / n.w);

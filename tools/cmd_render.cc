@@ -61,11 +61,13 @@ int run_render(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--metric", metric_text,
                  "block importance: image (Eqn 5), mse, snrmse (data-space error), screen "
-                 "(Guthe et al.: error x projected size)")
+                 "(Guthe et al.: error x projected size), image-hist (Eqn 5 with the emission "
+                 "averaged over the block's histogram)")
       ->capture_default_str();
   app.add_flag("--no-visibility", no_visibility, "no visibility estimation (nu = 1)");
   app.add_option("--visibility-size", visibility_size_text,
-                 "resolution of the visibility estimate WxH (default: the image's, at most 256 wide)");
+                 "resolution of the visibility estimate WxH (default: the image's in tiles, at most 128 "
+                 "on the longer side; render/visibility.h)");
   app.add_option("--size", size_text, "image size WxH")->capture_default_str();
   app.add_flag("--shading", shading, "gradient shading (headlight)");
   app.add_option("--socket", socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
@@ -88,8 +90,11 @@ int run_render(int argc, char** argv) {
     return fail("render", Status::InvalidArgument("image size " + size_text +
                                                   " is impossible: both sides must be >= 1"));
   }
-  int vis_width = std::min(width, 256);
-  int vis_height = std::max(1, static_cast<int>(static_cast<int64_t>(height) * vis_width / width));
+  // The estimate's camera: the image's, its pixels in tiles (VisibilityOptions), or exactly
+  // --visibility-size.
+  int vis_width = width, vis_height = height;
+  render::VisibilityOptions vis_options;
+  if (!visibility_size_text.empty()) vis_options.max_resolution = 0;
   if (!visibility_size_text.empty() &&
       (!parse_size(visibility_size_text, &vis_width, &vis_height) || vis_width < 1 || vis_height < 1)) {
     std::fprintf(stderr, "voltree render: --visibility-size: expected WxH, got '%s'\n",
@@ -97,7 +102,7 @@ int run_render(int argc, char** argv) {
     return 2;
   }
   if (!render::parse_lod_metric(metric_text)) {
-    std::fprintf(stderr, "voltree render: --metric: expected image, mse, snrmse or screen, got '%s'\n",
+    std::fprintf(stderr, "voltree render: --metric: expected image, mse, snrmse, screen or image-hist, got '%s'\n",
                  metric_text.c_str());
     return 2;
   }
@@ -174,7 +179,7 @@ int run_render(int argc, char** argv) {
       if (!gpu.ok()) return fail("render", gpu.status());
       const render::Camera vcamera =
           render::Camera::Orbit(*view, geometry.extent(), vis_width, vis_height);
-      st = (*gpu)->estimate(vcamera, *volume, boxes, render::VisibilityOptions{}, &nu);
+      st = (*gpu)->estimate(vcamera, *volume, boxes, vis_options, &nu);
       if (!st.ok()) return fail("render", st);
       visibility = nu.data();
       visibility_ms = ms_since(t_visibility);

@@ -1,12 +1,15 @@
 // LOD benchmarks (docs/bench/lod.md): prioritisation of every node of a store in blocks/s
 // (paper: 19.1k blocks/s; target >= 2 M/s), and visibility estimation at 256^2 .. 1024^2,
-// GPU (row-scan and doubling SAT) against CPU, in one run (target <= 20 ms at 512^2).
+// GPU (row-scan and doubling SAT) against CPU at the full resolution, and the default
+// estimate (the view's pixels in tiles, at most --max-resolution across) beside it with its
+// change in ν against the full one, in one run (target <= 20 ms at 512^2).
 //
 //   voltree_bench_lod --store ct.voltree --store synth.voltree [--tf ct-bone] [--repeat 9]
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <iterator>
 #include <memory>
 #include <string>
 #include <vector>
@@ -39,11 +42,14 @@ int run(int argc, char** argv) {
   int repeat = 9;
   std::vector<int> sizes{256, 512, 768, 1024};
   double front = 1.0;
+  int max_resolution = VisibilityOptions{}.max_resolution;
   app.add_option("--store", stores, "store(s)")->required();
   app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
   app.add_option("--repeat", repeat, "repetitions (median)")->capture_default_str();
   app.add_option("--sizes", sizes, "visibility resolutions (square)");
   app.add_option("--front", front, "front fraction of the slices")->capture_default_str();
+  app.add_option("--max-resolution", max_resolution, "the tiled estimate's longer side")
+      ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   auto tf = TransferFunction::Load(tf_name);
   if (!tf.ok()) {
@@ -112,12 +118,14 @@ int run(int argc, char** argv) {
     (void)(*gpu)->set_volume(*vol);
     VisibilityOptions o;
     o.front_fraction = front;
+    o.max_resolution = 0;  // the full resolution; `tiled` below is the default
     const VisibilityPlan plan0 = make_visibility_plan(Camera::Orbit(View{30, 15, 1}, extent, 256, 256), *vol, boxes, o);
     std::printf("visibility: level %d (%lldx%lldx%lld), %d slices in %d groups, %zu blocks, front %.2f\n",
                 level, static_cast<long long>(vol->dims.x), static_cast<long long>(vol->dims.y),
                 static_cast<long long>(vol->dims.z), plan0.slices, plan0.groups, boxes.size(), front);
-    std::printf("%-6s %13s %13s %12s %12s %10s %10s %12s %8s\n", "size", "GPU scan ms", "GPU 2log2n ms",
-                "SAT scan ms", "SAT dbl ms", "CPU ms", "CPU/GPU", "max |dnu|", "min nu");
+    std::printf("%-6s %13s %13s %12s %12s %10s %10s %12s %8s | %9s %9s %9s %11s %11s %9s\n", "size", "GPU scan ms",
+                "GPU 2log2n ms", "SAT scan ms", "SAT dbl ms", "CPU ms", "CPU/GPU", "max |dnu|", "min nu", "tiled",
+                "GPU ms", "CPU ms", "max |dnu|", "mean |dnu|", "cut diff");
     for (int s : sizes) {
       const Camera vc = Camera::Orbit(View{30, 15, 1}, extent, s, s);
       std::vector<float> g, c;
@@ -147,8 +155,45 @@ int run(int argc, char** argv) {
         diff = std::max(diff, static_cast<double>(std::abs(c[i] - g[i])));
         min_nu = std::min(min_nu, static_cast<double>(g[i]));
       }
-      std::printf("%-6d %13.2f %13.2f %12.2f %12.2f %10.1f %9.1fx %12.4f %8.3f\n", s, t_ms[0], t_ms[1],
-                  sat_ms[0], sat_ms[1], cpu_ms, cpu_ms / t_ms[0], diff, min_nu);
+      // The default estimate: tiles of the view's pixels, against the full one above.
+      VisibilityOptions tiled = o;
+      tiled.sat = SatMethod::kRowScan;
+      tiled.max_resolution = max_resolution;
+      const VisibilityPlan tp = make_visibility_plan(vc, *vol, boxes, tiled);
+      std::vector<double> tt;
+      std::vector<float> tg, tc;
+      for (int k = 0; k < repeat; ++k) {
+        auto t1 = Clock::now();
+        tg.clear();
+        if (!(*gpu)->estimate(vc, *vol, boxes, tiled, &tg).ok()) return 1;
+        tt.push_back(seconds_since(t1));
+      }
+      t0 = Clock::now();
+      cpu.estimate(vc, *vol, boxes, tiled, &tc);
+      const double tiled_cpu_ms = seconds_since(t0) * 1e3;
+      double tdiff = 0, tsum = 0;
+      for (size_t i = 0; i < g.size(); ++i) {
+        const double d = std::abs(static_cast<double>(tg[i]) - g[i]);
+        tdiff = std::max(tdiff, d);
+        tsum += d;
+      }
+      // What the change does to the LOD cut (image metric, the same view): blocks in one
+      // cut and not in the other, over the cut's size.
+      sel->set_errors(model->compute(*tf, error_metric_for(LodMetric::kImage)));
+      const int64_t cut_budget = std::min<int64_t>(1000, sel->node_count() / 2);
+      const LodCut full_cut = sel->select(vc, LodMetric::kImage, g.data(), cut_budget);
+      const LodCut tiled_cut = sel->select(vc, LodMetric::kImage, tg.data(), cut_budget);
+      std::vector<NodeId> a = full_cut.nodes, b = tiled_cut.nodes, only;
+      std::sort(a.begin(), a.end());
+      std::sort(b.begin(), b.end());
+      std::set_symmetric_difference(a.begin(), a.end(), b.begin(), b.end(), std::back_inserter(only));
+      char cut_diff[32];
+      std::snprintf(cut_diff, sizeof cut_diff, "%zu/%zu", only.size(), a.size());
+      char tiles[32];
+      std::snprintf(tiles, sizeof tiles, "%dx%d", tp.width, tp.height);
+      std::printf("%-6d %13.2f %13.2f %12.2f %12.2f %10.1f %9.1fx %12.4f %8.3f | %9s %9.2f %9.1f %9.4f %11.5f %9s\n", s,
+                  t_ms[0], t_ms[1], sat_ms[0], sat_ms[1], cpu_ms, cpu_ms / t_ms[0], diff, min_nu, tiles,
+                  median(tt) * 1e3, tiled_cpu_ms, tdiff, g.empty() ? 0.0 : tsum / g.size(), cut_diff);
     }
   }
   return 0;

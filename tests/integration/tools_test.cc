@@ -1,4 +1,4 @@
-// voltree warm and voltree stat against a real daemon, and without one.
+// voltree warm, voltree stat and voltree render against a real daemon, and without one.
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -72,6 +72,32 @@ TEST(Tools, WarmThenStat) {
   out = capture(voltree_bin() + " stat --socket " + d.socket(), &rc);
   EXPECT_EQ(rc, 0);
   EXPECT_NE(out.find("resident_blocks"), std::string::npos);
+}
+
+// A viewer with visibility on publishes its cut's visibility to the daemon (issue 6); one
+// with --no-visibility does not.
+TEST(Tools, RenderPublishesItsVisibility) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  TempDir dir;
+  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", store});
+  ASSERT_TRUE(d.wait_ready());
+  auto c = client::Client::Connect(d.socket());
+  ASSERT_TRUE(c.ok());
+  EXPECT_EQ(stat(**c, "visibility_updates"), 0u);
+  int rc = 0;
+  const std::string render = voltree_bin() + " render " + store + " --socket " + d.socket() +
+                             " --tf ct-bone --budget 30 --size 96x96 --json -o ";
+  auto out = capture(render + (dir / "a.png"), &rc);
+  ASSERT_EQ(rc, 0) << out;
+  auto j = nlohmann::json::parse(out);
+  EXPECT_EQ(j["source"], "daemon");
+  // Sent before the render exited; the daemon may read it after our stats request.
+  EXPECT_EQ(wait_stat(**c, "visibility_updates", [](uint64_t v) { return v >= 1; }), 1u);
+  out = capture(render + (dir / "b.png") + " --no-visibility", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_EQ(stat(**c, "visibility_updates"), 1u);
+  EXPECT_EQ(stat(**c, "protocol_errors"), 0u);
 }
 
 TEST(Tools, ErrorsAreOneLineAndUsageErrorsExitTwo) {

@@ -147,6 +147,81 @@ TEST(Visibility, GpuEqualsCpu) {
   }
 }
 
+// The default estimate takes the view's pixels in tiles (max_resolution): the plan's image
+// is the view's over the factor, rounded up, each block's rectangle rounded out to tiles;
+// GPU and CPU still agree; ν stays close to the full-resolution one; the slab still hides.
+TEST(Visibility, TiledEstimate) {
+  OpacityVolume v;
+  v.level = 0;
+  v.dims = {24, 20, 16};
+  v.voxel_size = {2, 2, 3};
+  v.extent = {48, 40, 48};
+  v.kappa.resize(v.dims.count());
+  std::mt19937 rng(5);
+  for (auto& k : v.kappa) k = static_cast<float>(rng() % 1000) * 1e-4f;
+  std::vector<VisibilityBox> boxes;
+  for (int z = 0; z < 48; z += 8) {
+    for (int y = 0; y < 40; y += 10) {
+      for (int x = 0; x < 48; x += 12) {
+        boxes.push_back({{double(x), double(y), double(z)}, {x + 12.0, y + 10.0, z + 8.0}});
+      }
+    }
+  }
+  const Camera camera = Camera::Orbit(View{30, 15, 1}, v.extent, 402, 320);
+  VisibilityOptions tiled;
+  tiled.max_resolution = 100;  // factor ceil(402 / 100) = 5: 81 x 64 rays
+  VisibilityOptions full;
+  full.max_resolution = 0;
+  const VisibilityPlan p = make_visibility_plan(camera, v, boxes, tiled);
+  EXPECT_EQ(p.factor, 5);
+  EXPECT_EQ(p.width, 81);
+  EXPECT_EQ(p.height, 64);
+  const VisibilityPlan q = make_visibility_plan(camera, v, boxes, full);
+  EXPECT_EQ(q.factor, 1);
+  EXPECT_EQ(q.width, 402);
+  for (size_t i = 0; i < boxes.size(); ++i) {
+    const Camera::Rect& a = q.rect[i];
+    const Camera::Rect& b = p.rect[i];
+    if (a.empty()) continue;
+    // The tiles cover the rectangle, and no more than the tiles it touches.
+    EXPECT_LE(b.x0 * 5, a.x0);
+    EXPECT_GT((b.x0 + 1) * 5, a.x0);
+    EXPECT_GE(b.x1 * 5, a.x1);
+    EXPECT_LT((b.x1 - 1) * 5, a.x1);
+    EXPECT_LE(b.y0 * 5, a.y0);
+    EXPECT_GE(b.y1 * 5, a.y1);
+  }
+
+  CpuVisibility cpu;
+  std::vector<float> c_tiled, c_full, g_tiled;
+  cpu.estimate(camera, v, boxes, tiled, &c_tiled);
+  cpu.estimate(camera, v, boxes, full, &c_full);
+  auto gpu = GpuVisibility::Create(*testing::context());
+  ASSERT_TRUE(gpu.ok()) << gpu.status().ToString();
+  ASSERT_TRUE((*gpu)->estimate(camera, v, boxes, tiled, &g_tiled).ok());
+  auto acc = (*gpu)->read_accumulated();
+  ASSERT_TRUE(acc.ok());
+  ASSERT_EQ(acc->size(), static_cast<size_t>(81 * 64));
+  ASSERT_EQ(cpu.accumulated().size(), static_cast<size_t>(402 * 320));  // the last: full
+  double max_gpu_cpu = 0, sum_tiled_full = 0, spread = 0;
+  for (size_t i = 0; i < boxes.size(); ++i) {
+    max_gpu_cpu = std::max(max_gpu_cpu, std::abs(double(g_tiled[i]) - c_tiled[i]));
+    sum_tiled_full += std::abs(double(c_tiled[i]) - c_full[i]);
+    spread = std::max(spread, 1.0 - c_full[i]);
+  }
+  EXPECT_LT(max_gpu_cpu, 0.01);
+  EXPECT_GT(spread, 0.3);
+  // A smooth opacity image: coarser rays move the area means little.
+  EXPECT_LT(sum_tiled_full / boxes.size(), 0.02);
+
+  const OpacityVolume slab = slab_volume(5.0f);
+  const std::vector<VisibilityBox> two{{{16, 16, 48}, {48, 48, 60}}, {{16, 16, 2}, {48, 48, 12}}};
+  std::vector<float> nu;
+  ASSERT_TRUE((*gpu)->estimate(top_camera(512), slab, two, VisibilityOptions{}, &nu).ok());
+  EXPECT_NEAR(nu[0], 1.0, 1e-3);
+  EXPECT_NEAR(nu[1], 0.0, 1e-3);
+}
+
 TEST(Visibility, FrontFractionKeepsTheBackBlocks) {
   const OpacityVolume v = slab_volume(5.0f);
   const Camera camera = top_camera();
