@@ -15,6 +15,7 @@ const char* lod_metric_name(LodMetric m) {
     case LodMetric::kMse: return "mse";
     case LodMetric::kSnrmse: return "snrmse";
     case LodMetric::kScreen: return "screen";
+    case LodMetric::kImageHistogram: return "image-hist";
   }
   return "?";
 }
@@ -24,12 +25,14 @@ std::optional<LodMetric> parse_lod_metric(std::string_view s) {
   if (s == "mse") return LodMetric::kMse;
   if (s == "snrmse") return LodMetric::kSnrmse;
   if (s == "screen") return LodMetric::kScreen;
+  if (s == "image-hist") return LodMetric::kImageHistogram;
   return std::nullopt;
 }
 
 ErrorMetric error_metric_for(LodMetric m) {
   switch (m) {
-    case LodMetric::kImage: return ErrorMetric::kImage;
+    case LodMetric::kImage:
+    case LodMetric::kImageHistogram: return ErrorMetric::kImage;
     case LodMetric::kSnrmse: return ErrorMetric::kSnrmse;
     case LodMetric::kMse:
     case LodMetric::kScreen: return ErrorMetric::kMse;
@@ -101,8 +104,10 @@ void LodSelector::set_transfer_function(const TransferFunction& tf) {
 void LodSelector::set_errors(const NodeErrors& errors) {
   error_ = errors.error;
   emission_ = errors.emission;
+  histogram_emission_ = errors.histogram_emission;
   error_.resize(node_count(), 0);
   emission_.resize(node_count(), 0);
+  histogram_emission_.resize(node_count(), 0);
 }
 
 void LodSelector::physical_box(int64_t i, Vec3* lo, Vec3* hi) const {
@@ -143,7 +148,8 @@ void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float
     const double nu = visibility ? static_cast<double>(visibility[i]) : 1.0;
     double imp = 0, secondary = 0;
     switch (metric) {
-      case LodMetric::kImage: {
+      case LodMetric::kImage:
+      case LodMetric::kImageHistogram: {
         const double sx = hi.x - lo.x, sy = hi.y - lo.y, sz = hi.z - lo.z;
         double dx = 0.5 * (lo.x + hi.x) - eye.x, dy = 0.5 * (lo.y + hi.y) - eye.y,
                dz = 0.5 * (lo.z + hi.z) - eye.z;
@@ -158,7 +164,7 @@ void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float
         const double projected = sy * sz * std::abs(dx) + sx * sz * std::abs(dy) + sx * sy * std::abs(dz);
         const double t = projected > 0 ? sx * sy * sz / projected / min_spacing : 0;
         secondary = error_[i] * t * a * nu;
-        imp = emission_[i] * secondary;
+        imp = (metric == LodMetric::kImage ? emission_[i] : histogram_emission_[i]) * secondary;
         break;
       }
       case LodMetric::kMse:

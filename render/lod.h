@@ -43,8 +43,13 @@
 
 namespace voltree::render {
 
-enum class LodMetric { kImage, kMse, kSnrmse, kScreen };
-const char* lod_metric_name(LodMetric m);  // "image", "mse", "snrmse", "screen"
+// kImage: Eqn 5 as the paper writes it, the emission |CIELUV(c(m)α(m))| at the block's
+// mean m. kImageHistogram: the same with the emission averaged over the block's histogram
+// (NodeErrors::histogram_emission), so that a block holding a thin visible layer in air
+// (mean: air, emission 0) keeps its importance — docs/RESULTS.md.
+enum class LodMetric { kImage, kMse, kSnrmse, kScreen, kImageHistogram };
+// "image", "mse", "snrmse", "screen", "image-hist"
+const char* lod_metric_name(LodMetric m);
 std::optional<LodMetric> parse_lod_metric(std::string_view s);
 // The errors (ErrorModel::compute) an importance metric needs.
 ErrorMetric error_metric_for(LodMetric m);
@@ -100,7 +105,7 @@ class LodSelector {
   std::vector<int32_t> child_begin_;   // CSR: children of i are child_[child_begin_[i] ..
   std::vector<int32_t> child_;         //                                child_begin_[i+1])
   std::vector<uint8_t> empty_;
-  std::vector<double> error_, emission_;
+  std::vector<double> error_, emission_, histogram_emission_;
   // Scratch of select().
   std::vector<double> importance_, tie_;
   std::vector<uint8_t> inside_;

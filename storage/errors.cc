@@ -193,6 +193,7 @@ void ErrorModel::compute(const TransferFunction& tf, ErrorMetric metric, NodeErr
   out->error.resize(n);
   out->raw_error.resize(n);
   out->emission.resize(n);
+  out->histogram_emission.resize(n);
   out->pair_error.resize(n);
   const bool image = metric == ErrorMetric::kImage;
   out->covariance.resize(image ? n : 0);
@@ -201,7 +202,16 @@ void ErrorModel::compute(const TransferFunction& tf, ErrorMetric metric, NodeErr
 
   ColourTables& tables = out->tables;
   tables.build(tf, quantizer_);
-  for (int64_t i = 0; i < n; ++i) out->emission[i] = tables.magnitude[mean_level_[i]];
+  for (int64_t i = 0; i < n; ++i) {
+    out->emission[i] = tables.magnitude[mean_level_[i]];
+    double sum = 0;
+    uint64_t voxels = 0;
+    for (uint64_t k = hist_begin_[i], end = hist_begin_[i + 1]; k < end; ++k) {
+      sum += static_cast<double>(hist_bins_[k].count) * tables.magnitude[hist_bins_[k].level];
+      voxels += hist_bins_[k].count;
+    }
+    out->histogram_emission[i] = voxels > 0 ? sum / static_cast<double>(voxels) : 0;
+  }
 
   const Entry* entries = entries_.data();
   const Bin* marg = marginal_bins_.data();

@@ -75,6 +75,9 @@ struct NodeErrors {
   std::vector<double> error;       // normalised multiresolution error e, in [0, 1]
   std::vector<double> raw_error;   // Eqn 1 before normalisation (metric units)
   std::vector<double> emission;    // |CIELUV(c(m)α(m))| (Eqn 5), for every metric
+  // Σ_x H(x)|F[x]| / N over the node's histogram: the mean emission of its voxels rather
+  // than the emission of its mean (LodMetric::kImageHistogram; docs/RESULTS.md says why).
+  std::vector<double> histogram_emission;
   std::vector<double> pair_error;  // e_ij between this node (the child) and its parent; root 0
   // Image metric only (else left empty): the factors of Eqn 6 per pair, by child index.
   std::vector<double> covariance, luminance, contrast;

@@ -25,7 +25,7 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 constexpr double kNoticeable = 5.0;  // % of pixels with ΔE >= 6 that counts as "reached"
-const std::vector<std::string> kKnownMetrics = {"image", "mse", "snrmse", "screen"};
+const std::vector<std::string> kKnownMetrics = {"image", "mse", "snrmse", "screen", "image-hist"};
 // Timing keys copied from `voltree render --json` (present ones only).
 const std::vector<std::string> kTimingKeys = {"errors_ms",  "visibility_ms", "prioritise_ms",
                                               "acquire_ms", "upload_ms",     "draw_ms",
@@ -306,7 +306,7 @@ int run_compare(int argc, char** argv) {
   }
   for (const auto& m : metrics) {
     if (std::find(kKnownMetrics.begin(), kKnownMetrics.end(), m) == kKnownMetrics.end()) {
-      std::fprintf(stderr, "voltree compare: --metrics: unknown metric '%s' (image, mse, snrmse, screen)\n", m.c_str());
+      std::fprintf(stderr, "voltree compare: --metrics: unknown metric '%s' (image, mse, snrmse, screen, image-hist)\n", m.c_str());
       return 2;
     }
   }

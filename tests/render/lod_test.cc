@@ -101,14 +101,16 @@ void expect_exact_cover(const LodSelector& s, const Camera& camera, const std::v
 }
 
 TEST(Lod, MetricNames) {
-  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen}) {
+  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
+                      LodMetric::kImageHistogram}) {
     EXPECT_EQ(parse_lod_metric(lod_metric_name(m)), m);
   }
   EXPECT_FALSE(parse_lod_metric("psnr").has_value());
 }
 
 TEST(Lod, CutNeverExceedsBudgetAndCoversExactlyOnce) {
-  for (LodMetric metric : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen}) {
+  for (LodMetric metric : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
+                           LodMetric::kImageHistogram}) {
     LodSelector s = make_selector(metric);
     for (const View& v : {View{30, 15, 1}, View{120, -30, 3}, View{0, 80, 1.5}}) {
       const Camera camera = camera_for(v);
@@ -191,6 +193,17 @@ TEST(Lod, ImportanceFollowsEqn5) {
     if (tie[i] > 0) ++positive;
   }
   EXPECT_GT(positive, 10);
+  // image-hist: the same with the emission averaged over the node's histogram. Nodes whose
+  // mean is invisible but which hold visible voxels (bone in air) keep an importance.
+  std::vector<double> hist, hist_tie;
+  s.prioritise(camera, LodMetric::kImageHistogram, nullptr, &hist, &hist_tie);
+  int rescued = 0;
+  for (int64_t i = 0; i < s.node_count(); ++i) {
+    EXPECT_EQ(hist_tie[i], tie[i]);
+    EXPECT_NEAR(hist[i], e.histogram_emission[i] * tie[i], 1e-12 * (1 + hist[i]));
+    if (imp[i] == 0 && hist[i] > 0) ++rescued;
+  }
+  EXPECT_GT(rescued, 0);
   // A closer camera sees a node larger: a grows, so does the importance of the root.
   std::vector<double> near;
   s.prioritise(camera_for(View{30, 15, 0.5}), LodMetric::kImage, nullptr, &near);

@@ -193,6 +193,15 @@ TEST(ErrorModelTest, TablesEqualDirectVoxelEvaluation) {
     EXPECT_LE(e.error[i], 1.0);
     const Luv m = opacity_weighted_luv(tf.sample(t.quantizer.quantize(t.mean.at(id))));
     EXPECT_EQ(e.emission[i], luv_magnitude(m));
+    if (id.level() > 0) {
+      // The histogram's emission: the mean over the node's voxels of |F(voxel)|.
+      const auto& v = t.voxels.at(id).child;
+      double sum = 0;
+      for (int level : v) {
+        sum += luv_magnitude(opacity_weighted_luv(tf.sample(t.quantizer.level_value(level))));
+      }
+      max_rel = std::max(max_rel, rel(e.histogram_emission[i], sum / static_cast<double>(v.size())));
+    }
   }
   EXPECT_LT(max_rel, 1e-12);
   EXPECT_EQ(*std::max_element(e.error.begin(), e.error.end()), 1.0);
