@@ -241,14 +241,19 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   // Voxels past the level's edge are the clamped copies of the last valid ones (the lifting
   // of cells wholly outside the volume does not preserve them).
   const Dims3 vt = layout.valid_tile(n).size();
+  // Row by row, in storage order: a row inside the valid y and z range gets its x tail,
+  // any other row is a copy of the clamped row, which is already complete by then.
   if (!root && (vt.x < b.x || vt.y < b.y || vt.z < b.z)) {
     for (int64_t z = 0; z < b.z; ++z)
-      for (int64_t y = 0; y < b.y; ++y)
-        for (int64_t x = 0; x < b.x; ++x) {
-          if (x < vt.x && y < vt.y && z < vt.z) continue;
-          out[apron_index(b, x, y, z)] = out[apron_index(b, std::min(x, vt.x - 1),
-                                                         std::min(y, vt.y - 1), std::min(z, vt.z - 1))];
+      for (int64_t y = 0; y < b.y; ++y) {
+        T* row = out + apron_index(b, 0, y, z);
+        if (y < vt.y && z < vt.z) {
+          std::fill(row + vt.x, row + b.x, row[vt.x - 1]);
+        } else {
+          const T* src = out + apron_index(b, 0, std::min(y, vt.y - 1), std::min(z, vt.z - 1));
+          std::copy(src, src + b.x, row);
         }
+      }
   }
   dv.resize(apron_count(b));
   RETURN_IF_ERROR(decode_section<W>(coef, &pos, dv.size(), dv.data()));
