@@ -190,21 +190,7 @@ class NodeGeometry {
 
   int levels() const { return levels_; }
 
-  // 19 bits of every third bit of m, starting at bit 0.
-  static uint64_t compact3(uint64_t m) {
-    m &= 0x1249249249249249ull;
-    m = (m ^ (m >> 2)) & 0x10c30c30c30c30c3ull;
-    m = (m ^ (m >> 4)) & 0x100f00f00f00f00full;
-    m = (m ^ (m >> 8)) & 0x001f0000ff0000ffull;
-    m = (m ^ (m >> 16)) & 0x001f00000000ffffull;
-    m = (m ^ (m >> 32)) & 0x00000000001fffffull;
-    return m;
-  }
-  static Int3 position(uint64_t raw) {
-    uint64_t m = raw & ((1ull << 57) - 1);
-    return {static_cast<int64_t>(compact3(m)), static_cast<int64_t>(compact3(m >> 1)),
-            static_cast<int64_t>(compact3(m >> 2))};
-  }
+  static Int3 position(uint64_t raw) { return NodeId(raw & ((1ull << 57) - 1)).position(); }
 
   bool exists(uint64_t raw) const {
     int l = static_cast<int>(raw >> 58);

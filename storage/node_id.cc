@@ -1,32 +1,6 @@
 #include "storage/node_id.h"
 
 namespace voltree {
-namespace {
-
-uint64_t spread3(uint64_t v) {  // 19 bits -> every third bit
-  uint64_t r = 0;
-  for (int i = 0; i < NodeId::kBitsPerAxis; ++i) r |= ((v >> i) & 1ull) << (3 * i);
-  return r;
-}
-
-int64_t compact3(uint64_t m) {
-  uint64_t r = 0;
-  for (int i = 0; i < NodeId::kBitsPerAxis; ++i) r |= ((m >> (3 * i)) & 1ull) << i;
-  return static_cast<int64_t>(r);
-}
-
-}  // namespace
-
-NodeId NodeId::Make(int level, int64_t x, int64_t y, int64_t z) {
-  uint64_t m = spread3(static_cast<uint64_t>(x)) | (spread3(static_cast<uint64_t>(y)) << 1) |
-               (spread3(static_cast<uint64_t>(z)) << 2);
-  return NodeId((static_cast<uint64_t>(level) << 58) | m);
-}
-
-Int3 NodeId::position() const {
-  uint64_t m = raw_ & ((1ull << 58) - 1);
-  return {compact3(m), compact3(m >> 1), compact3(m >> 2)};
-}
 
 std::string NodeId::ToString() const {
   Int3 p = position();

@@ -18,6 +18,27 @@
 
 namespace voltree {
 
+// The Morton code's bit moves, branch-free (a handful of shifts and masks instead of a
+// loop over 19 bits): the low 19 bits of v to every third bit from bit 0, and back.
+constexpr uint64_t morton_spread3(uint64_t v) {
+  v &= (1ull << 19) - 1;
+  v = (v | (v << 32)) & 0x001f00000000ffffull;
+  v = (v | (v << 16)) & 0x001f0000ff0000ffull;
+  v = (v | (v << 8)) & 0x100f00f00f00f00full;
+  v = (v | (v << 4)) & 0x10c30c30c30c30c3ull;
+  v = (v | (v << 2)) & 0x1249249249249249ull;
+  return v;
+}
+constexpr uint64_t morton_compact3(uint64_t m) {
+  m &= 0x1249249249249249ull;
+  m = (m ^ (m >> 2)) & 0x10c30c30c30c30c3ull;
+  m = (m ^ (m >> 4)) & 0x100f00f00f00f00full;
+  m = (m ^ (m >> 8)) & 0x001f0000ff0000ffull;
+  m = (m ^ (m >> 16)) & 0x001f00000000ffffull;
+  m = (m ^ (m >> 32)) & 0x00000000001fffffull;
+  return m & ((1ull << 19) - 1);
+}
+
 class NodeId {
  public:
   static constexpr int kMaxLevels = 19;
@@ -25,11 +46,19 @@ class NodeId {
 
   constexpr NodeId() = default;
   constexpr explicit NodeId(uint64_t raw) : raw_(raw) {}
-  static NodeId Make(int level, int64_t x, int64_t y, int64_t z);
+  static NodeId Make(int level, int64_t x, int64_t y, int64_t z) {
+    return NodeId((static_cast<uint64_t>(level) << 58) | morton_spread3(static_cast<uint64_t>(x)) |
+                  (morton_spread3(static_cast<uint64_t>(y)) << 1) |
+                  (morton_spread3(static_cast<uint64_t>(z)) << 2));
+  }
 
   uint64_t raw() const { return raw_; }
   int level() const { return static_cast<int>(raw_ >> 58); }
-  Int3 position() const;  // block coordinates within its level
+  Int3 position() const {  // block coordinates within its level
+    const uint64_t m = raw_ & ((1ull << 58) - 1);
+    return {static_cast<int64_t>(morton_compact3(m)), static_cast<int64_t>(morton_compact3(m >> 1)),
+            static_cast<int64_t>(morton_compact3(m >> 2))};
+  }
   std::string ToString() const;  // "L2(3,1,0)"
 
   // 8 bytes, big-endian, for LMDB keys.
