@@ -1,15 +1,20 @@
 // Coding of a node's coefficients for the "coef" database. Only codec.cc includes zstd.h.
 //
-//   byte 0      format (1)            do not change: stored on disk
+//   byte 0      format (2)            do not change: stored on disk
 //   byte 1      kind: 0 details (the 7 detail octants of the lifted block), 1 root voxels
 //   bytes 2..5  length of the first section (u32 LE)
 //   section 1   the details (or the root's voxels as x-deltas)
 //   section 2   the apron: each apron voxel minus the interior voxel it is next to
 //
-// A section: one byte `w` (bytes per value, 0 = all zero, nothing follows), then one zstd
-// frame holding w byte planes of the zigzag-coded values (plane k = byte k of every
-// value). Byte planes put the mostly-zero high bytes together, which zstd squeezes to
-// almost nothing, and leave the low bytes to its entropy coder.
+// A section of n values, zigzag-coded (u = 2|v|, or 2|v| - 1 for v < 0):
+//   one byte w: bytes per value of the widest u (0: all zero, nothing follows);
+//   a zstd frame of the n low bytes (byte 0 of every u);
+//   when w >= 2, a zstd frame of the values with u > 0xff ("wide"): varint m (how many),
+//   byte 1 of each wide value, byte 2 of each, ..., byte w - 1 of each (m bytes per plane),
+//   then m varint gaps between their positions (the first from 0, the others >= 1).
+// Most details are small, so the high bytes are nearly all zero: stored sparsely they are
+// smaller than a dense byte plane and cost the decoder a scatter, not an entropy decode of
+// n more symbols (format 1 stored every byte plane densely in one frame).
 #pragma once
 
 #include <cstdint>

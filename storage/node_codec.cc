@@ -13,7 +13,7 @@
 namespace voltree {
 namespace {
 
-constexpr uint8_t kFormat = 1;
+constexpr uint8_t kFormat = 2;  // codec.h; format 1 (dense byte planes) is not read
 enum Kind : uint8_t { kDetails = 0, kRoot = 1 };
 
 struct Scratch {

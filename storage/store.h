@@ -33,7 +33,7 @@
 namespace voltree {
 
 inline constexpr char kStoreMagic[] = "voltree-store";
-inline constexpr int kStoreFormatVersion = 1;
+inline constexpr int kStoreFormatVersion = 2;  // 2: sparse high bytes (codec.h)
 
 struct StoreMeta {
   Dims3 dims;
