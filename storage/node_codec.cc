@@ -149,8 +149,8 @@ inline void inverse_x_to(const LiftInt<T>* __restrict r, int64_t h, T* __restric
 // inverse z, y and x steps through buffers of a few planes, which stay in L1, and writes
 // the two output planes of voxels.
 template <typename T, int Wb>
-void inverse_details(const Dims3& b, int octant, const T* parent, const SectionPlanes& d,
-                     T* out) {
+[[gnu::always_inline]] inline void inverse_details(const Dims3& b, int octant, const T* parent,
+                                                   const SectionPlanes& d, T* out) {
   using W = LiftInt<T>;
   const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2, plane = b.x * b.y;
   const int64_t band = hx * hy * hz;  // values of one detail octant in the stream
@@ -194,9 +194,17 @@ void inverse_details(const Dims3& b, int octant, const T* parent, const SectionP
   }
 }
 
+// On x86-64 also compiled for AVX2 (the kernel, inlined, is all 32-bit lanes: twice the
+// width of the baseline's SSE2), picked at load time by the CPU it runs on.
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define VOLTREE_DECODE_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define VOLTREE_DECODE_CLONES
+#endif
+
 template <typename T>
-void inverse_details_any(const Dims3& b, int octant, const T* parent, const SectionPlanes& d,
-                         T* out) {
+VOLTREE_DECODE_CLONES void inverse_details_any(const Dims3& b, int octant, const T* parent,
+                                               const SectionPlanes& d, T* out) {
   constexpr bool kWide = sizeof(LiftInt<T>) == 8;
   switch (d.width) {
     case 1: return inverse_details<T, 1>(b, octant, parent, d, out);

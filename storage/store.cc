@@ -39,9 +39,13 @@ Status mdb_status(int rc, const std::string& what) {
   }
 }
 
-// Value = XXH64 (8 bytes LE) + payload.
+// Value = checksum (8 bytes LE) + payload. The checksum is XXH3-64 (seed 0): it is on the
+// decode path of every block, and XXH3 checks the bytes several times faster than XXH64
+// (format 2; format 1 used XXH64).
+uint64_t checksum(const void* p, size_t n) { return XXH3_64bits(p, n); }
+
 std::string seal(const std::string& payload) {
-  uint64_t h = XXH64(payload.data(), payload.size(), 0);
+  uint64_t h = checksum(payload.data(), payload.size());
   std::string v(8 + payload.size(), '\0');
   std::memcpy(v.data(), &h, 8);
   std::memcpy(v.data() + 8, payload.data(), payload.size());
@@ -53,7 +57,7 @@ Status unseal(const MDB_val& v, const std::string& what, std::string* payload) {
   const char* p = static_cast<const char*>(v.mv_data);
   uint64_t want;
   std::memcpy(&want, p, 8);
-  uint64_t got = XXH64(p + 8, v.mv_size - 8, 0);
+  uint64_t got = checksum(p + 8, v.mv_size - 8);
   if (want != got) return Status::Corruption(what + ": checksum mismatch");
   payload->assign(p + 8, v.mv_size - 8);
   return Status::Ok();
@@ -286,7 +290,7 @@ Status Store::read_coefficients(NodeId n, const std::function<Status(std::string
     const char* p = static_cast<const char*>(val.mv_data);
     uint64_t want;
     std::memcpy(&want, p, 8);
-    if (XXH64(p + 8, val.mv_size - 8, 0) != want)
+    if (checksum(p + 8, val.mv_size - 8) != want)
       return Status::Corruption("coef " + n.ToString() + ": checksum mismatch");
     return fn(std::string_view(p + 8, val.mv_size - 8));
   });

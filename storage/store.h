@@ -8,7 +8,7 @@
 //   db "hist"  : NodeId key -> histogram (run-length coded, then zstd)
 //   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE, then zstd)
 //
-// Every value carries an XXH64 checksum of its bytes (8 bytes, little-endian, first); a
+// Every value carries an XXH3-64 checksum of its bytes (8 bytes, little-endian, first); a
 // value whose checksum fails is reported as Status::Corruption, never handed out.
 // Keys are NodeId::EncodeKey (level, then Morton order within a level).
 //
