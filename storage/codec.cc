@@ -177,8 +177,8 @@ void assemble_any(const SectionPlanes& s, V* out) {
   switch (s.width) {
     case 1: return unzigzag_planes<V, 1>(s.data, s.n, 0, s.n, out);
     case 2: return unzigzag_planes<V, 2>(s.data, s.n, 0, s.n, out);
-    case 3: return unzigzag_planes<V, 3>(s.data, s.n, 0, s.n, out);
-    case 4: return unzigzag_planes<V, 4>(s.data, s.n, 0, s.n, out);
+    case 3: if constexpr (sizeof(V) >= 4) return unzigzag_planes<V, 3>(s.data, s.n, 0, s.n, out); break;
+    case 4: if constexpr (sizeof(V) >= 4) return unzigzag_planes<V, 4>(s.data, s.n, 0, s.n, out); break;
     case 5: if constexpr (sizeof(V) == 8) return unzigzag_planes<V, 5>(s.data, s.n, 0, s.n, out); break;
     case 6: if constexpr (sizeof(V) == 8) return unzigzag_planes<V, 6>(s.data, s.n, 0, s.n, out); break;
     case 7: if constexpr (sizeof(V) == 8) return unzigzag_planes<V, 7>(s.data, s.n, 0, s.n, out); break;
@@ -196,6 +196,7 @@ Status decode_section(std::string_view in, size_t* pos, size_t n, V* values) {
   return Status::Ok();
 }
 
+template Status decode_section<int16_t>(std::string_view, size_t*, size_t, int16_t*);
 template Status decode_section<int32_t>(std::string_view, size_t*, size_t, int32_t*);
 template Status decode_section<int64_t>(std::string_view, size_t*, size_t, int64_t*);
 

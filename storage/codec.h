@@ -38,7 +38,7 @@ inline int64_t zigzag_decode(uint64_t u) {
 
 // Appends one section holding `n` values.
 void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out);
-// Reads one section of exactly `n` values at *pos; advances *pos. V: int32_t or int64_t
+// Reads one section of exactly `n` values at *pos; advances *pos. V: int16_t, int32_t or int64_t
 // (a value wider than V is Corruption).
 template <typename V>
 Status decode_section(std::string_view in, size_t* pos, size_t n, V* values);

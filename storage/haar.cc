@@ -66,6 +66,7 @@ void haar_inverse_zy(W* v, const Dims3& b, W* tmp) {
   inverse_rows_to(v, b.z, plane, tmp);
   for (int64_t z = 0; z < b.z; ++z) inverse_rows_to(tmp + z * plane, b.y, b.x, v + z * plane);
 }
+template void haar_inverse_zy<int16_t>(int16_t*, const Dims3&, int16_t*);
 template void haar_inverse_zy<int32_t>(int32_t*, const Dims3&, int32_t*);
 template void haar_inverse_zy<int64_t>(int64_t*, const Dims3&, int64_t*);
 
@@ -83,8 +84,10 @@ void haar_inverse(W* v, const Dims3& b, W* tmp) {
   for (int64_t r = 0; r < b.y * b.z; ++r) inverse_x(v + r * b.x, b.x, tmp);
 }
 
+template void haar_forward<int16_t>(int16_t*, const Dims3&, int16_t*);
 template void haar_forward<int32_t>(int32_t*, const Dims3&, int32_t*);
 template void haar_forward<int64_t>(int64_t*, const Dims3&, int64_t*);
+template void haar_inverse<int16_t>(int16_t*, const Dims3&, int16_t*);
 template void haar_inverse<int32_t>(int32_t*, const Dims3&, int32_t*);
 template void haar_inverse<int64_t>(int64_t*, const Dims3&, int64_t*);
 

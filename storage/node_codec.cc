@@ -16,9 +16,16 @@ namespace {
 constexpr uint8_t kFormat = 2;  // codec.h; format 1 (dense byte planes) is not read
 enum Kind : uint8_t { kDetails = 0, kRoot = 1 };
 
+// Per-thread buffers, one set per lifting type (voxel.h's LiftInt).
+template <typename W>
+struct TypedScratch {
+  std::vector<W> work, tmp, vals;
+};
 struct Scratch {
-  std::vector<int64_t> w64, tmp64, vals, vals64;
-  std::vector<int32_t> w32, tmp32, vals32;
+  std::vector<int64_t> vals;  // the encoder's values, and the root's
+  TypedScratch<int16_t> s16;
+  TypedScratch<int32_t> s32;
+  TypedScratch<int64_t> s64;
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -26,17 +33,17 @@ Scratch& scratch() {
 }
 
 template <typename W>
-std::vector<W>& work(Scratch& s) {
-  if constexpr (sizeof(W) == 8) return s.w64; else return s.w32;
+TypedScratch<W>& typed(Scratch& s) {
+  if constexpr (sizeof(W) == 8) return s.s64;
+  else if constexpr (sizeof(W) == 4) return s.s32;
+  else return s.s16;
 }
 template <typename W>
-std::vector<W>& vals(Scratch& s) {
-  if constexpr (sizeof(W) == 8) return s.vals64; else return s.vals32;
-}
+std::vector<W>& work(Scratch& s) { return typed<W>(s).work; }
 template <typename W>
-std::vector<W>& tmp(Scratch& s) {
-  if constexpr (sizeof(W) == 8) return s.tmp64; else return s.tmp32;
-}
+std::vector<W>& vals(Scratch& s) { return typed<W>(s).vals; }
+template <typename W>
+std::vector<W>& tmp(Scratch& s) { return typed<W>(s).tmp; }
 
 // Calls f(index in block) for every detail position, octant by octant (1..7), so each
 // subband's values are contiguous in the stream.
@@ -205,16 +212,17 @@ template <typename T, int Wb>
 template <typename T>
 VOLTREE_DECODE_CLONES void inverse_details_any(const Dims3& b, int octant, const T* parent,
                                                const SectionPlanes& d, T* out) {
-  constexpr bool kWide = sizeof(LiftInt<T>) == 8;
+  // decode_section_planes has checked width <= sizeof(W).
+  constexpr size_t kW = sizeof(LiftInt<T>);
   switch (d.width) {
     case 1: return inverse_details<T, 1>(b, octant, parent, d, out);
     case 2: return inverse_details<T, 2>(b, octant, parent, d, out);
-    case 3: return inverse_details<T, 3>(b, octant, parent, d, out);
-    case 4: return inverse_details<T, 4>(b, octant, parent, d, out);
-    case 5: if constexpr (kWide) return inverse_details<T, 5>(b, octant, parent, d, out); break;
-    case 6: if constexpr (kWide) return inverse_details<T, 6>(b, octant, parent, d, out); break;
-    case 7: if constexpr (kWide) return inverse_details<T, 7>(b, octant, parent, d, out); break;
-    case 8: if constexpr (kWide) return inverse_details<T, 8>(b, octant, parent, d, out); break;
+    case 3: if constexpr (kW >= 4) return inverse_details<T, 3>(b, octant, parent, d, out); break;
+    case 4: if constexpr (kW >= 4) return inverse_details<T, 4>(b, octant, parent, d, out); break;
+    case 5: if constexpr (kW == 8) return inverse_details<T, 5>(b, octant, parent, d, out); break;
+    case 6: if constexpr (kW == 8) return inverse_details<T, 6>(b, octant, parent, d, out); break;
+    case 7: if constexpr (kW == 8) return inverse_details<T, 7>(b, octant, parent, d, out); break;
+    case 8: if constexpr (kW == 8) return inverse_details<T, 8>(b, octant, parent, d, out); break;
   }
 }
 

@@ -22,9 +22,12 @@ decltype(auto) dispatch_dtype(DataType t, F&& f) {
   return f(uint8_t{});
 }
 
-// Working type of the lifting: wide enough for 3 levels of differences.
+// Working type of the lifting: wide enough for 3 levels of differences. u8 voxels lift in
+// 16 bits (every value stays within +-1020 + 255, lossy thresholds included), so the decode
+// kernels run twice as many lanes per vector as in 32 bits; the coefficients are the same.
 template <typename T>
-using LiftInt = std::conditional_t<std::is_same_v<T, float>, int64_t, int32_t>;
+using LiftInt = std::conditional_t<std::is_same_v<T, float>, int64_t,
+                                   std::conditional_t<std::is_same_v<T, uint8_t>, int16_t, int32_t>>;
 
 // Voxel -> lifting integer. For floats, the IEEE bits mapped so that integer order is
 // float order (negative floats have their magnitude bits flipped); the map is a bijection.

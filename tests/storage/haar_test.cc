@@ -35,6 +35,7 @@ void round_trip(Dims3 b, W lo, W hi, uint32_t seed) {
 TEST(Haar, RoundTripInt16Range) { round_trip<int32_t>({32, 32, 32}, -32768, 32767, 1); }
 TEST(Haar, RoundTripNonCubic) { round_trip<int32_t>({32, 16, 64}, 0, 255, 2); }
 TEST(Haar, RoundTripSmall) { round_trip<int32_t>({2, 2, 2}, -5, 5, 3); }
+TEST(Haar, RoundTripU8In16Bits) { round_trip<int16_t>({32, 32, 32}, 0, 255, 5); }
 TEST(Haar, RoundTripFloatBitsRange) {
   round_trip<int64_t>({8, 8, 8}, -2147483647LL, 2147483647LL, 4);
 }
