@@ -8,6 +8,7 @@
 #include <cstring>
 #include <filesystem>
 #include <thread>
+#include <type_traits>
 #include <unordered_map>
 #include <vector>
 
@@ -183,6 +184,13 @@ class QuantLut {
     }
     return q_.quantize(v);
   }
+  // Whether every value of the integer type over [min, max] and every parent value
+  // interpolated from them has a table entry: then at64 answers for value × 64.
+  bool exact() const { return !lut_.empty(); }
+  uint8_t at64(int64_t v64) const {
+    const uint64_t k = static_cast<uint64_t>(v64 - lo64_);
+    return k < lut_.size() ? lut_[k] : q_.quantize(static_cast<double>(v64) / 64.0);
+  }
 
  private:
   const Quantizer& q_;
@@ -199,6 +207,7 @@ struct NodeOut {
 struct ThreadScratch {
   std::vector<char> block, parent;
   std::vector<double> interp;
+  std::vector<int32_t> interp64;
   std::vector<uint32_t> dense = std::vector<uint32_t>(65536);
   std::vector<int> touched;
 };
@@ -222,23 +231,77 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   r.apron_bytes = enc.apron_bytes;
   out->coef = std::move(enc.coef);
 
-  // Statistics and histogram over the valid voxels.
+  // Statistics, histogram and (for a child) the correspondence table and squared error
+  // against the interpolated parent, over the valid voxels. Integer types with the
+  // quantiser's table go in integers (exact: sums of integers, parent values × 64, the
+  // squared error in 1/4096 units) in one pass, the histogram then being the table's child
+  // marginal; f32 goes in double.
   const Box3 vt = layout.valid_tile(n);
   const Dims3 vn = vt.size();
   Histogram h;
-  double sum = 0, sum2 = 0, mn = INFINITY, mx = -INFINITY;
-  for (int64_t z = 0; z < vn.z; ++z)
-    for (int64_t y = 0; y < vn.y; ++y) {
-      const T* row = v + apron_index(b, 0, y, z);
-      for (int64_t x = 0; x < vn.x; ++x) {
-        double d = to_double(row[x]);
-        sum += d;
-        sum2 += d * d;
-        mn = std::min(mn, d);
-        mx = std::max(mx, d);
-        h.count[q(d)]++;
+  double sum = 0, sum2 = 0, mn = INFINITY, mx = -INFINITY, se = 0;
+  constexpr bool kInteger = !std::is_same_v<T, float>;
+  const bool exact = kInteger && q.exact();
+  if (pw) {
+    // The parent's voxels with apron, as the Reconstructor will hand them out.
+    NodeId p = layout.parent(n);
+    s.parent.resize(s.block.size());
+    gather_block<T>(*pw, layout.tile(p), b, reinterpret_cast<T*>(s.parent.data()));
+  }
+  s.touched.clear();
+  if (exact) {
+    if (pw) interpolate_parent_x64(layout, n, dtype_of<T>(), s.parent.data(), &s.interp64);
+    int64_t isum = 0, isum2 = 0, imn = INT64_MAX, imx = INT64_MIN;
+    size_t k = 0;
+    for (int64_t z = 0; z < vn.z; ++z)
+      for (int64_t y = 0; y < vn.y; ++y) {
+        const T* row = v + apron_index(b, 0, y, z);
+        int64_t row_se = 0;
+        for (int64_t x = 0; x < vn.x; ++x, ++k) {
+          const int64_t d = static_cast<int64_t>(row[x]);
+          isum += d;
+          isum2 += d * d;
+          imn = std::min(imn, d);
+          imx = std::max(imx, d);
+          const int64_t c64 = d * 64;
+          if (!pw) {
+            h.count[q.at64(c64)]++;
+            continue;
+          }
+          const int64_t p64 = s.interp64[k];
+          row_se += (c64 - p64) * (c64 - p64);
+          const int cell = q.at64(p64) * 256 + q.at64(c64);
+          if (s.dense[cell]++ == 0) s.touched.push_back(cell);
+        }
+        se += static_cast<double>(row_se);
       }
-    }
+    se /= 4096.0;
+    sum = static_cast<double>(isum);
+    sum2 = static_cast<double>(isum2);
+    mn = static_cast<double>(imn);
+    mx = static_cast<double>(imx);
+    for (int cell : s.touched) h.count[cell & 255] += s.dense[cell];
+  } else {
+    if (pw) interpolate_parent(layout, n, dtype_of<T>(), s.parent.data(), &s.interp);
+    size_t k = 0;
+    for (int64_t z = 0; z < vn.z; ++z)
+      for (int64_t y = 0; y < vn.y; ++y) {
+        const T* row = v + apron_index(b, 0, y, z);
+        for (int64_t x = 0; x < vn.x; ++x, ++k) {
+          const double d = to_double(row[x]);
+          sum += d;
+          sum2 += d * d;
+          mn = std::min(mn, d);
+          mx = std::max(mx, d);
+          h.count[q(d)]++;
+          if (!pw) continue;
+          const double pv = s.interp[k];
+          se += (d - pv) * (d - pv);
+          const int cell = q(pv) * 256 + q(d);
+          if (s.dense[cell]++ == 0) s.touched.push_back(cell);
+        }
+      }
+  }
   const double count = static_cast<double>(vn.count());
   r.valid_voxels = static_cast<uint64_t>(vn.count());
   r.mean = sum / count;
@@ -247,31 +310,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   out->hist = zstd_pack(histogram_encode(h), 3);
 
   if (pw) {
-    // The parent's voxels with apron, as the Reconstructor will hand them out.
-    NodeId p = layout.parent(n);
-    s.parent.resize(s.block.size());
-    gather_block<T>(*pw, layout.tile(p), b, reinterpret_cast<T*>(s.parent.data()));
-    interpolate_parent(layout, n, dtype_of<T>(), s.parent.data(), &s.interp);
-    double se = 0;
-    size_t k = 0;
-    s.touched.clear();
-    for (int64_t z = 0; z < vn.z; ++z)
-      for (int64_t y = 0; y < vn.y; ++y) {
-        const T* row = v + apron_index(b, 0, y, z);
-        for (int64_t x = 0; x < vn.x; ++x, ++k) {
-          double c = to_double(row[x]), pv = s.interp[k];
-          se += (c - pv) * (c - pv);
-          int cell = q(pv) * 256 + q(c);
-          if (s.dense[cell]++ == 0) s.touched.push_back(cell);
-        }
-      }
-    CorrTable t;
-    t.entries.reserve(s.touched.size());
-    for (int cell : s.touched) {
-      t.entries.push_back({static_cast<uint8_t>(cell >> 8), static_cast<uint8_t>(cell & 255), s.dense[cell]});
-      s.dense[cell] = 0;
-    }
-    out->corr = zstd_pack(zigzag_rle_encode(t), 3);
+    out->corr = zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), 3);
     const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
     r.mse = se / count;
     r.snrmse = r.mse / (var + 1.0);

@@ -1,7 +1,9 @@
 #include "storage/summary_tables.h"
 
 #include <algorithm>
+#include <bit>
 #include <cstring>
+#include <type_traits>
 
 namespace voltree {
 namespace {
@@ -99,16 +101,25 @@ std::string zigzag_rle_encode(const CorrTable& table) {
   return out;
 }
 
-std::string zigzag_rle_encode_dense(const uint32_t* dense) {
+std::string zigzag_rle_encode_touched(uint32_t* dense, const std::vector<int>& touched) {
   const ZigzagPath& p = path();
+  uint64_t set[65536 / 64] = {};
+  for (int cell : touched) {
+    const int k = p.index[cell];
+    set[k >> 6] |= 1ull << (k & 63);
+  }
   std::string out;
+  out.reserve(touched.size() * 3);
   int next = 0;
-  for (int k = 0; k < 65536; ++k) {
-    uint32_t c = dense[p.parent[k] * 256 + p.child[k]];
-    if (c == 0) continue;
-    put_varint(&out, static_cast<uint64_t>(k - next));
-    put_varint(&out, c);
-    next = k + 1;
+  for (int w = 0; w < 65536 / 64; ++w) {
+    for (uint64_t bits = set[w]; bits != 0; bits &= bits - 1) {
+      const int k = w * 64 + std::countr_zero(bits);
+      const int cell = p.parent[k] * 256 + p.child[k];
+      put_varint(&out, static_cast<uint64_t>(k - next));
+      put_varint(&out, dense[cell]);
+      dense[cell] = 0;
+      next = k + 1;
+    }
   }
   return out;
 }
@@ -169,8 +180,97 @@ Status histogram_decode(const std::string& coded, Histogram* out) {
 
 namespace voltree {
 
+namespace {
+
+// Per axis of a child's valid tile: the first of the two parent voxels (local, apron'd
+// coordinates: -1 .. block) under each child voxel, and that voxel's weight in quarters
+// (1 for an even child coordinate, u = p - 1/4; 3 for an odd one, u = p + 1/4).
+struct Taps {
+  std::vector<int64_t> i0[3];
+  std::vector<int32_t> w0[3];
+};
+
+void parent_taps(const Layout& layout, NodeId child, Taps* t) {
+  const Box3 ct = layout.tile(child);
+  const Box3 pt = layout.tile(layout.parent(child));
+  const Dims3 n = layout.valid_tile(child).size();
+  for (int a = 0; a < 3; ++a) {
+    t->i0[a].resize(n[a]);
+    t->w0[a].resize(n[a]);
+    for (int64_t k = 0; k < n[a]; ++k) {
+      const int64_t c = ct.lo[a] + k;      // child level coordinate
+      const int64_t p = c / 2 - pt.lo[a];  // parent local voxel holding c
+      t->i0[a][k] = c % 2 == 0 ? p - 1 : p;
+      t->w0[a][k] = c % 2 == 0 ? 1 : 3;
+    }
+  }
+}
+
+}  // namespace
+
+void interpolate_parent_x64(const Layout& layout, NodeId child, DataType dtype,
+                            const void* parent_voxels, std::vector<int32_t>* out) {
+  const Dims3 b = layout.block();
+  const Dims3 n = layout.valid_tile(child).size();
+  thread_local Taps t;
+  thread_local std::vector<int32_t> along_x, along_y;
+  parent_taps(layout, child, &t);
+  // The parent rows and planes the taps reach.
+  const int64_t y_lo = t.i0[1].front(), ny = t.i0[1].back() + 2 - y_lo;
+  const int64_t z_lo = t.i0[2].front(), nz = t.i0[2].back() + 2 - z_lo;
+  along_x.resize(static_cast<size_t>(nz * ny * n.x));
+  along_y.resize(static_cast<size_t>(nz * n.y * n.x));
+  out->resize(static_cast<size_t>(n.count()));
+  dispatch_dtype(dtype, [&](auto tag) {
+    using T = decltype(tag);
+    if constexpr (std::is_same_v<T, float>) {
+      return;  // REQUIRES excludes it
+    } else {
+      const T* P = static_cast<const T*>(parent_voxels);
+      const int64_t* ix = t.i0[0].data();
+      const int32_t* wx = t.w0[0].data();
+      for (int64_t z = 0; z < nz; ++z) {
+        for (int64_t y = 0; y < ny; ++y) {
+          const T* row = P + apron_index(b, 0, y_lo + y, z_lo + z);
+          int32_t* o = &along_x[static_cast<size_t>((z * ny + y) * n.x)];
+          for (int64_t x = 0; x < n.x; ++x) {
+            const int32_t v0 = row[ix[x]], v1 = row[ix[x] + 1];
+            o[x] = wx[x] * v0 + (4 - wx[x]) * v1;
+          }
+        }
+      }
+    }
+  });
+  for (int64_t z = 0; z < nz; ++z) {
+    for (int64_t y = 0; y < n.y; ++y) {
+      const int32_t w = t.w0[1][y];
+      const int32_t* r0 = &along_x[static_cast<size_t>((z * ny + t.i0[1][y] - y_lo) * n.x)];
+      const int32_t* r1 = r0 + n.x;
+      int32_t* o = &along_y[static_cast<size_t>((z * n.y + y) * n.x)];
+      for (int64_t x = 0; x < n.x; ++x) o[x] = w * r0[x] + (4 - w) * r1[x];
+    }
+  }
+  const int64_t plane = n.y * n.x;
+  for (int64_t z = 0; z < n.z; ++z) {
+    const int32_t w = t.w0[2][z];
+    const int32_t* p0 = &along_y[static_cast<size_t>((t.i0[2][z] - z_lo) * plane)];
+    const int32_t* p1 = p0 + plane;
+    int32_t* o = out->data() + z * plane;
+    for (int64_t k = 0; k < plane; ++k) o[k] = w * p0[k] + (4 - w) * p1[k];
+  }
+}
+
 void interpolate_parent(const Layout& layout, NodeId child, DataType dtype,
                         const void* parent_voxels, std::vector<double>* out) {
+  if (dtype != DataType::kF32) {
+    // Exact either way (multiples of 1/64 far inside double's precision); the integer
+    // path is the separable one.
+    thread_local std::vector<int32_t> x64;
+    interpolate_parent_x64(layout, child, dtype, parent_voxels, &x64);
+    out->resize(x64.size());
+    for (size_t k = 0; k < x64.size(); ++k) (*out)[k] = x64[k] / 64.0;
+    return;
+  }
   const Box3 vt = layout.valid_tile(child);
   const Box3 ct = layout.tile(child);
   const Box3 pt = layout.tile(layout.parent(child));

@@ -40,8 +40,10 @@ struct CorrTable {
 // Coding: a sequence of (varint zero-run, varint count) pairs over that path; the trailing
 // zeros are implied. Returns the coded bytes.
 std::string zigzag_rle_encode(const CorrTable& table);
-// Also used for a dense 256x256 table: `dense[parent * 256 + child]`.
-std::string zigzag_rle_encode_dense(const uint32_t* dense);
+// The same bytes from a dense 256x256 table `dense[parent * 256 + child]` whose non-zero
+// cells are `touched` (dense indices, each once, any order): the cells are put in path
+// order through a 65536-bit set (no sort), and cleared to 0 for the next table.
+std::string zigzag_rle_encode_touched(uint32_t* dense, const std::vector<int>& touched);
 Status zigzag_rle_decode(const std::string& coded, CorrTable* out);
 
 // Histograms coded the same way along 0..255 (runs of empty bins are common).
@@ -68,5 +70,10 @@ namespace voltree {
 // any reference computation must use it too.
 void interpolate_parent(const Layout& layout, NodeId child, DataType dtype,
                         const void* parent_voxels, std::vector<double>* out);
+// The same for the integer types, exactly, in integers: every value times 64 (the weights
+// 1/4, 3/4 per axis make each one a multiple of 1/64), computed separably (along x, then
+// y, then z). interpolate_parent's values are these over 64. REQUIRES: dtype != kF32.
+void interpolate_parent_x64(const Layout& layout, NodeId child, DataType dtype,
+                            const void* parent_voxels, std::vector<int32_t>* out);
 
 }  // namespace voltree
