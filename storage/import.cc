@@ -249,7 +249,28 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
     gather_block<T>(*pw, layout.tile(p), b, reinterpret_cast<T*>(s.parent.data()));
   }
   s.touched.clear();
-  if (exact) {
+  // An empty node (one value throughout, apron included) under a parent block of one value
+  // (in practice: outside the structure): every sum in closed form, the same numbers the
+  // loops give for integers.
+  bool uniform = kInteger && enc.constant;
+  if (uniform && pw) {
+    const T* P = reinterpret_cast<const T*>(s.parent.data());
+    uniform = std::all_of(P, P + layout.voxels_with_apron(), [&](T x) { return x == P[0]; });
+  }
+  if (uniform) {
+    const int64_t count = vn.count(), c = static_cast<int64_t>(v[0]);
+    sum = static_cast<double>(c * count);
+    sum2 = static_cast<double>(c * c * count);
+    mn = mx = static_cast<double>(c);
+    h.count[q(static_cast<double>(c))] = static_cast<uint32_t>(count);
+    if (pw) {
+      const int64_t p = static_cast<int64_t>(reinterpret_cast<const T*>(s.parent.data())[0]);
+      const int cell = q(static_cast<double>(p)) * 256 + q(static_cast<double>(c));
+      s.dense[cell] = static_cast<uint32_t>(count);
+      s.touched.push_back(cell);
+      se = static_cast<double>((c - p) * (c - p) * count);
+    }
+  } else if (exact) {
     if (pw) interpolate_parent_x64(layout, n, dtype_of<T>(), s.parent.data(), &s.interp64);
     int64_t isum = 0, isum2 = 0, imn = INT64_MAX, imx = INT64_MIN;
     size_t k = 0;

@@ -487,6 +487,30 @@ TEST(ErrorsOnStores, SyntheticOddDimsEqualTheReference) {
   expect_matches_reference(*store, *TransferFunction::Preset("mri"), ErrorMetric::kSnrmse);
 }
 
+TEST(ErrorsOnStores, EmptyRegionsEqualTheReference) {
+  // The bottom 24 slices are one value (air): the leaves of the first 16 and their parents,
+  // aprons included, hold only air — empty nodes under empty parents, whose records and
+  // tables the import writes in closed form; the rest has structure.
+  const Dims3 d{48, 40, 64};
+  const std::string raw = write_two_materials<uint8_t>(d, 10, 90, 140, 250, "air8.raw");
+  {
+    std::fstream f(raw, std::ios::binary | std::ios::in | std::ios::out);
+    const std::vector<char> air(static_cast<size_t>(d.x * d.y * 24), 3);
+    f.write(air.data(), static_cast<std::streamsize>(air.size()));
+  }
+  auto store = import_raw(raw, d, DataType::kU8, {8, 8, 8}, Quantizer::Mode::kUniform, "air8.voltree");
+  ASSERT_NE(store, nullptr);
+  int empty = 0;
+  auto model = ErrorModel::Load(*store);
+  ASSERT_TRUE(model.ok());
+  for (int64_t i = 0; i < model->node_count(); ++i) {
+    if (model->record(i).flags & NodeRecord::kConstant) ++empty;
+  }
+  EXPECT_GT(empty, 20);
+  expect_matches_reference(*store, *TransferFunction::Preset("mri"), ErrorMetric::kImage);
+  expect_matches_reference(*store, *TransferFunction::Preset("mri"), ErrorMetric::kMse);
+}
+
 TEST(ErrorsOnStores, SyntheticHistogramQuantisedEqualsTheReference) {
   const Dims3 d{40, 33, 29};
   const std::string raw = write_two_materials<uint16_t>(d, 100, 9000, 20000, 60000, "syn16.raw");
