@@ -131,10 +131,20 @@ Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 
   Status st;
   auto stats = [&](const std::vector<T>& p) {
     if (!vmin) return;
-    for (T v : p) {
-      double x = to_double(v);
-      if (!(x >= *vmin)) *vmin = std::min(*vmin, x);
-      if (!(x <= *vmax)) *vmax = std::max(*vmax, x);
+    if constexpr (std::is_integral_v<T>) {  // branch-free, vectorised
+      T lo = p[0], hi = p[0];
+      for (T v : p) {
+        lo = std::min(lo, v);
+        hi = std::max(hi, v);
+      }
+      *vmin = std::min(*vmin, to_double(lo));
+      *vmax = std::max(*vmax, to_double(hi));
+    } else {
+      for (T v : p) {
+        double x = to_double(v);
+        if (!(x >= *vmin)) *vmin = std::min(*vmin, x);
+        if (!(x <= *vmax)) *vmax = std::max(*vmax, x);
+      }
     }
     if (hist16 && !hist16->empty()) {
       for (T v : p) (*hist16)[static_cast<uint16_t>(static_cast<int32_t>(v) + (std::is_signed_v<T> ? 32768 : 0))]++;
