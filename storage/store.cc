@@ -52,13 +52,16 @@ std::string seal(const std::string& payload) {
   return v;
 }
 
-Status unseal(const MDB_val& v, const std::string& what, std::string* payload) {
-  if (v.mv_size < 8) return Status::Corruption(what + ": value too short");
+// what() names the value in an error; it is called only on failure, so the read path
+// builds no strings.
+template <typename What>
+Status unseal(const MDB_val& v, What&& what, std::string* payload) {
+  if (v.mv_size < 8) return Status::Corruption(what() + ": value too short");
   const char* p = static_cast<const char*>(v.mv_data);
   uint64_t want;
   std::memcpy(&want, p, 8);
   uint64_t got = checksum(p + 8, v.mv_size - 8);
-  if (want != got) return Status::Corruption(what + ": checksum mismatch");
+  if (want != got) return Status::Corruption(what() + ": checksum mismatch");
   payload->assign(p + 8, v.mv_size - 8);
   return Status::Ok();
 }
@@ -213,7 +216,7 @@ struct Store::Impl {
       MDB_val key{8, k}, val;
       int rc = mdb_get(txn, dbi[db], &key, &val);
       if (rc) return mdb_status(rc, std::string(kDbs[db]) + " " + n.ToString());
-      return unseal(val, std::string(kDbs[db]) + " " + n.ToString(), payload);
+      return unseal(val, [&] { return std::string(kDbs[db]) + " " + n.ToString(); }, payload);
     });
   }
 };
@@ -253,7 +256,7 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   std::string header;
   Status st = rc == MDB_NOTFOUND
                   ? Status::Corruption(path + ": incomplete store (the import did not finish)")
-                  : (rc ? mdb_status(rc, path) : unseal(val, path + ": meta", &header));
+                  : (rc ? mdb_status(rc, path) : unseal(val, [&] { return path + ": meta"; }, &header));
   mdb_txn_commit(txn);  // keeps the dbi handles
   RETURN_IF_ERROR(st);
   RETURN_IF_ERROR(store_meta_from_json(header, &s->meta_).WithContext(path));
@@ -267,7 +270,8 @@ Result<NodeRecord> Store::node(NodeId n) const {
   std::string p;
   RETURN_IF_ERROR(impl_->get(kNode, n, &p));
   NodeRecord r;
-  RETURN_IF_ERROR(NodeRecord::Decode(p, &r).WithContext(n.ToString()));
+  Status st = NodeRecord::Decode(p, &r);
+  if (!st.ok()) return st.WithContext(n.ToString());
   return r;
 }
 
@@ -328,7 +332,7 @@ Status Store::for_each_node(const std::function<Status(NodeId, const NodeRecord&
       if (key.mv_size != 8) { st = Status::Corruption("node: bad key"); break; }
       NodeId n = NodeId::DecodeKey(static_cast<const uint8_t*>(key.mv_data));
       std::string p;
-      st = unseal(val, "node " + n.ToString(), &p);
+      st = unseal(val, [&] { return "node " + n.ToString(); }, &p);
       if (!st.ok()) break;
       NodeRecord r;
       st = NodeRecord::Decode(p, &r).WithContext(n.ToString());
@@ -449,7 +453,7 @@ Result<NodeRecord> StoreWriter::get_node(NodeId n) {
   int rc = mdb_get(impl_->txn, impl_->dbi[kNode], &key, &val);
   if (rc) return mdb_status(rc, "node " + n.ToString());
   std::string p;
-  RETURN_IF_ERROR(unseal(val, "node " + n.ToString(), &p));
+  RETURN_IF_ERROR(unseal(val, [&] { return "node " + n.ToString(); }, &p));
   NodeRecord r;
   RETURN_IF_ERROR(NodeRecord::Decode(p, &r));
   return r;
