@@ -98,16 +98,19 @@ TEST(Visibility, BlockBehindAnOpaqueSlabIsHidden) {
   EXPECT_NEAR(g[1], 0.0, 1e-3);
 }
 
-TEST(Visibility, GpuEqualsCpu) {
-  // A translucent, varying volume and many boxes at every depth.
+// A translucent, varying 48x40x48 volume, and boxes of 12x10x8 at every depth.
+OpacityVolume translucent_volume(unsigned seed) {
   OpacityVolume v;
   v.level = 0;
   v.dims = {24, 20, 16};
   v.voxel_size = {2, 2, 3};
   v.extent = {48, 40, 48};
   v.kappa.resize(v.dims.count());
-  std::mt19937 rng(3);
+  std::mt19937 rng(seed);
   for (auto& k : v.kappa) k = static_cast<float>(rng() % 1000) * 1e-4f;
+  return v;
+}
+std::vector<VisibilityBox> grid_boxes() {
   std::vector<VisibilityBox> boxes;
   for (int z = 0; z < 48; z += 8) {
     for (int y = 0; y < 40; y += 10) {
@@ -116,6 +119,12 @@ TEST(Visibility, GpuEqualsCpu) {
       }
     }
   }
+  return boxes;
+}
+
+TEST(Visibility, GpuEqualsCpu) {
+  const OpacityVolume v = translucent_volume(3);
+  const std::vector<VisibilityBox> boxes = grid_boxes();
   auto gpu = GpuVisibility::Create(*testing::context());
   ASSERT_TRUE(gpu.ok()) << gpu.status().ToString();
   for (const View& view : {View{30, 15, 1}, View{200, -40, 1.5}}) {
@@ -151,22 +160,8 @@ TEST(Visibility, GpuEqualsCpu) {
 // is the view's over the factor, rounded up, each block's rectangle rounded out to tiles;
 // GPU and CPU still agree; ν stays close to the full-resolution one; the slab still hides.
 TEST(Visibility, TiledEstimate) {
-  OpacityVolume v;
-  v.level = 0;
-  v.dims = {24, 20, 16};
-  v.voxel_size = {2, 2, 3};
-  v.extent = {48, 40, 48};
-  v.kappa.resize(v.dims.count());
-  std::mt19937 rng(5);
-  for (auto& k : v.kappa) k = static_cast<float>(rng() % 1000) * 1e-4f;
-  std::vector<VisibilityBox> boxes;
-  for (int z = 0; z < 48; z += 8) {
-    for (int y = 0; y < 40; y += 10) {
-      for (int x = 0; x < 48; x += 12) {
-        boxes.push_back({{double(x), double(y), double(z)}, {x + 12.0, y + 10.0, z + 8.0}});
-      }
-    }
-  }
+  const OpacityVolume v = translucent_volume(5);
+  const std::vector<VisibilityBox> boxes = grid_boxes();
   const Camera camera = Camera::Orbit(View{30, 15, 1}, v.extent, 402, 320);
   VisibilityOptions tiled;
   tiled.max_resolution = 100;  // factor ceil(402 / 100) = 5: 81 x 64 rays
