@@ -216,6 +216,7 @@ struct NodeOut {
 
 struct ThreadScratch {
   std::vector<char> block, parent;
+  NodeId parent_id{~uint64_t{0}};  // whose voxels `parent` holds (siblings come in pairs)
   std::vector<double> interp;
   std::vector<int32_t> interp64;
   std::vector<uint32_t> dense = std::vector<uint32_t>(65536);
@@ -255,8 +256,11 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   if (pw) {
     // The parent's voxels with apron, as the Reconstructor will hand them out.
     NodeId p = layout.parent(n);
-    s.parent.resize(s.block.size());
-    gather_block<T>(*pw, layout.tile(p), b, reinterpret_cast<T*>(s.parent.data()));
+    if (!(p == s.parent_id)) {
+      s.parent.resize(s.block.size());
+      gather_block<T>(*pw, layout.tile(p), b, reinterpret_cast<T*>(s.parent.data()));
+      s.parent_id = p;
+    }
   }
   s.touched.clear();
   // An empty node (one value throughout, apron included) under a parent block of one value
