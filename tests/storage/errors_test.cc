@@ -452,21 +452,27 @@ void expect_matches_reference(const Store& store, const TransferFunction& tf, Er
   EXPECT_GT(ref->voxels, 0u);
 }
 
-const Store& ct_store() {
+// The CT head imported once; null (and the calling test failed, not crashed) when the
+// sample is missing — scripts/fetch-samples.sh lays it out.
+const Store* ct_store() {
   static std::unique_ptr<Store> s = import_raw(
       std::string(VOLTREE_SOURCE_DIR) + "/data/samples/cranium.raw", {256, 256, 108},
       DataType::kI16, {32, 32, 32}, Quantizer::Mode::kUniform, "ct.voltree");
-  return *s;
+  return s.get();
 }
 
 TEST(ErrorsOnStores, CtImageErrorsEqualTheReference) {
-  expect_matches_reference(ct_store(), *TransferFunction::Preset("ct-skin-bone"), ErrorMetric::kImage);
-  expect_matches_reference(ct_store(), *TransferFunction::Preset("ct-bone"), ErrorMetric::kImage);
+  const Store* ct = ct_store();
+  ASSERT_NE(ct, nullptr) << "data/samples/cranium.raw: run scripts/fetch-samples.sh";
+  expect_matches_reference(*ct, *TransferFunction::Preset("ct-skin-bone"), ErrorMetric::kImage);
+  expect_matches_reference(*ct, *TransferFunction::Preset("ct-bone"), ErrorMetric::kImage);
 }
 
 TEST(ErrorsOnStores, CtDataSpaceErrorsEqualTheStoredOnes) {
-  expect_matches_reference(ct_store(), *TransferFunction::Preset("ct-bone"), ErrorMetric::kMse);
-  auto model = *ErrorModel::Load(ct_store());
+  const Store* ct = ct_store();
+  ASSERT_NE(ct, nullptr) << "data/samples/cranium.raw: run scripts/fetch-samples.sh";
+  expect_matches_reference(*ct, *TransferFunction::Preset("ct-bone"), ErrorMetric::kMse);
+  auto model = *ErrorModel::Load(*ct);
   const NodeErrors mse = model.compute(*TransferFunction::Preset("ct-bone"), ErrorMetric::kMse);
   const NodeErrors snr = model.compute(*TransferFunction::Preset("ct-bone"), ErrorMetric::kSnrmse);
   for (int64_t i = 0; i < model.node_count(); ++i) {
