@@ -283,7 +283,7 @@ int run_compare(int argc, char** argv) {
   app.add_option("--budgets", budgets_text, "block budgets N,N,... (0 = full resolution)")->required();
   app.add_option("--size", size_text, "image size WxH")->capture_default_str();
   app.add_option("--socket", socket, "the daemon's socket, passed to render");
-  app.add_option("--metrics", metrics_text, "metrics to compare: image,mse,snrmse,screen (image also runs without visibility)")
+  app.add_option("--metrics", metrics_text, "metrics to compare: image,mse,snrmse,screen,image-hist (image also runs without visibility)")
       ->capture_default_str();
   app.add_option("--sampling-rate", sampling_rate,
                  "samples per voxel along each ray, passed to render (default: render's own)");
