@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <set>
@@ -40,17 +42,25 @@ struct Ct {
   TransferFunction tf;
 };
 
+// The CT fixture every LOD test shares. Without it no test here can run: a missing
+// sample or a failed import ends the binary with the reason (not a crash further on).
 Ct& ct() {
   static Ct* c = [] {
+    auto die = [](const std::string& why) {
+      std::fprintf(stderr, "lod tests: the CT fixture: %s (data/samples: scripts/fetch-samples.sh)\n",
+                   why.c_str());
+      std::exit(1);
+    };
     auto* out = new Ct;
+    if (ct_store().empty()) die("importing data/samples/cranium.raw failed");
     auto s = Store::Open(ct_store());
-    EXPECT_TRUE(s.ok()) << s.status().ToString();
+    if (!s.ok()) die(s.status().ToString());
     out->store = std::move(*s);
     auto m = ErrorModel::Load(*out->store);
-    EXPECT_TRUE(m.ok()) << m.status().ToString();
+    if (!m.ok()) die(m.status().ToString());
     out->model = std::move(*m);
     auto tf = TransferFunction::Load("ct-bone");
-    EXPECT_TRUE(tf.ok());
+    if (!tf.ok()) die(tf.status().ToString());
     out->tf = *tf;
     return out;
   }();
