@@ -15,20 +15,7 @@ namespace {
 
 using testing::run_voltree;
 
-// The CT imported once per process.
-const std::string& ct_store() {
-  static testing::TempDir dir;
-  static std::string path;
-  if (path.empty()) {
-    const std::string raw = std::string(VOLTREE_SOURCE_DIR) + "/data/samples/cranium.raw";
-    EXPECT_TRUE(std::filesystem::exists(raw)) << raw << " missing: run scripts/fetch-samples.sh";
-    const std::string p = dir.path + "/ct.voltree";
-    auto r = run_voltree("import " + raw + " --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5 -o " + p);
-    EXPECT_EQ(r.code, 0) << r.err;
-    if (r.code == 0) path = p;
-  }
-  return path;
-}
+using testing::ct_store;
 
 nlohmann::json parse_json(const std::string& out) {
   auto j = nlohmann::json::parse(out, nullptr, false);

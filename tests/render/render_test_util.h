@@ -66,4 +66,9 @@ struct RunResult {
 // `env`: assignments put before the command, e.g. "VAR=value".
 RunResult run_voltree(const std::string& args, const std::string& env = "");
 
+// The CT sample (data/samples/cranium.raw) imported once per process by the built
+// `voltree import` (32³ blocks, its spacing) into a temporary store: its path, or "" with
+// the calling test failed when the sample is missing or the import fails.
+const std::string& ct_store();
+
 }  // namespace voltree::render::testing
