@@ -1,10 +1,11 @@
 // Coding of a node's coefficients for the "coef" database. Only codec.cc includes zstd.h.
 //
-//   byte 0      format (2)            do not change: stored on disk
+//   byte 0      format (3; 2 is read)   do not change: stored on disk
 //   byte 1      kind: 0 details (the 7 detail octants of the lifted block), 1 root voxels
 //   bytes 2..5  length of the first section (u32 LE)
 //   section 1   the details (or the root's voxels as x-deltas)
-//   section 2   the apron: each apron voxel minus the interior voxel it is next to
+//   section 2   format 2 only: the apron, each apron voxel minus the interior voxel it is
+//               next to (format 3 stores none: reconstruct.h assembles it)
 //
 // A section of n values, zigzag-coded (u = 2|v|, or 2|v| - 1 for v < 0):
 //   one byte w: bytes per value of the widest u (0: all zero, nothing follows);

@@ -98,21 +98,23 @@ class Window {
   int64_t lo_ = 0, hi_ = 0;
 };
 
-// Copies the apron'd block of `tile` out of a window (clamping at the level's edge).
+// Copies the block of `tile` out of a window (clamping at the level's edge) into the
+// apron layout: with its apron (a parent, whose apron the interpolation reads), or only
+// the interior (a node being coded: format 3 stores no apron).
 template <typename T>
-void gather_block(const Window& w, const Box3& tile, const Dims3& b, T* out) {
-  size_t k = 0;
-  for (int64_t z = -1; z <= b.z; ++z)
-    for (int64_t y = -1; y <= b.y; ++y) {
+void gather_block(const Window& w, const Box3& tile, const Dims3& b, T* out, bool apron = true) {
+  const int64_t a = apron ? 1 : 0;
+  const int64_t dx = w.dims().x;
+  const int64_t x0 = tile.lo.x - a, x1 = tile.lo.x + b.x - 1 + a;  // inclusive
+  for (int64_t z = -a; z < b.z + a; ++z)
+    for (int64_t y = -a; y < b.y + a; ++y) {
       const int64_t gz = tile.lo.z + z, gy = tile.lo.y + y;
-      const int64_t x0 = tile.lo.x - 1, x1 = tile.lo.x + b.x;  // inclusive
-      const int64_t dx = w.dims().x;
+      T* row = out + apron_index(b, -a, y, z);
       // Fast path: the row lies inside the level in x.
       if (x0 >= 0 && x1 < dx) {
-        std::memcpy(out + k, w.at(x0, gy, gz), sizeof(T) * (b.x + 2));
-        k += b.x + 2;
+        std::memcpy(row, w.at(x0, gy, gz), sizeof(T) * static_cast<size_t>(x1 - x0 + 1));
       } else {
-        for (int64_t x = x0; x <= x1; ++x) std::memcpy(out + k++, w.at(x, gy, gz), sizeof(T));
+        for (int64_t x = x0; x <= x1; ++x) std::memcpy(row++, w.at(x, gy, gz), sizeof(T));
       }
     }
 }
@@ -229,7 +231,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   const Dims3 b = layout.block();
   s.block.resize(layout.voxels_with_apron() * sizeof(T));
   T* v = reinterpret_cast<T*>(s.block.data());
-  gather_block<T>(w, layout.tile(n), b, v);
+  gather_block<T>(w, layout.tile(n), b, v, /*apron=*/false);
   EncodedNode enc;
   RETURN_IF_ERROR(encode_node(layout, n, dtype_of<T>(), v, opt.threshold, opt.zstd_level, &enc));
   out->id = n;
@@ -263,7 +265,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
     }
   }
   s.touched.clear();
-  // An empty node (one value throughout, apron included) under a parent block of one value
+  // An empty node (one value throughout) under a parent block of one value, apron included
   // (in practice: outside the structure): every sum in closed form, the same numbers the
   // loops give for integers.
   bool uniform = kInteger && enc.constant;
@@ -272,7 +274,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
     uniform = std::all_of(P, P + layout.voxels_with_apron(), [&](T x) { return x == P[0]; });
   }
   if (uniform) {
-    const int64_t count = vn.count(), c = static_cast<int64_t>(v[0]);
+    const int64_t count = vn.count(), c = static_cast<int64_t>(v[apron_index(b, 0, 0, 0)]);
     sum = static_cast<double>(c * count);
     sum2 = static_cast<double>(c * c * count);
     mn = mx = static_cast<double>(c);

@@ -13,7 +13,10 @@
 namespace voltree {
 namespace {
 
-constexpr uint8_t kFormat = 2;  // codec.h; format 1 (dense byte planes) is not read
+// codec.h. Format 3 (written): the details only. Format 2 (read): the details, then the
+// apron. Format 1 (dense byte planes) is not read.
+constexpr uint8_t kFormat = 3;
+constexpr uint8_t kFormatWithApron = 2;
 enum Kind : uint8_t { kDetails = 0, kRoot = 1 };
 
 // Per-thread buffers, one set per lifting type (voxel.h's LiftInt).
@@ -60,24 +63,6 @@ void for_each_detail(const Dims3& b, F&& f) {
   }
 }
 
-// Calls f(apron'd index, interior apron'd index it is next to) for every apron voxel.
-template <typename F>
-void for_each_apron(const Dims3& b, F&& f) {
-  for (int64_t z = -1; z <= b.z; ++z)
-    for (int64_t y = -1; y <= b.y; ++y) {
-      bool edge_yz = z < 0 || z >= b.z || y < 0 || y >= b.y;
-      int64_t cz = std::clamp<int64_t>(z, 0, b.z - 1), cy = std::clamp<int64_t>(y, 0, b.y - 1);
-      for (int64_t x = -1; x <= b.x; ++x) {
-        if (!edge_yz && x >= 0 && x < b.x) {
-          x = b.x - 1;  // skip the interior run
-          continue;
-        }
-        int64_t cx = std::clamp<int64_t>(x, 0, b.x - 1);
-        f(apron_index(b, x, y, z), apron_index(b, cx, cy, cz));
-      }
-    }
-}
-
 int64_t apron_count(const Dims3& b) { return (b.x + 2) * (b.y + 2) * (b.z + 2) - b.count(); }
 
 template <typename T>
@@ -85,12 +70,18 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
                     EncodedNode* out) {
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
-  const int64_t total = layout.voxels_with_apron();
-  out->constant = std::all_of(v, v + total, [&](T x) { return std::memcmp(&x, v, sizeof(T)) == 0; });
+  // Constant: every interior voxel equal (bitwise, so f32 -0 and NaN payloads survive).
+  const T first = v[apron_index(b, 0, 0, 0)];
+  out->constant = true;
+  for (int64_t z = 0; z < b.z && out->constant; ++z)
+    for (int64_t y = 0; y < b.y && out->constant; ++y) {
+      const T* row = v + apron_index(b, 0, y, z);
+      out->constant = std::all_of(row, row + b.x, [&](T x) { return std::memcmp(&x, &first, sizeof(T)) == 0; });
+    }
   out->coef.clear();
+  out->apron_bytes = 0;
   if (out->constant) {
-    out->constant_value = to_double(v[0]);
-    out->apron_bytes = 0;
+    out->constant_value = to_double(first);
     return Status::Ok();
   }
   Scratch& s = scratch();
@@ -127,13 +118,7 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   encode_section(s.vals.data(), s.vals.size(), level, &out->coef);
   uint32_t len = static_cast<uint32_t>(out->coef.size() - start);
   std::memcpy(out->coef.data() + 2, &len, 4);
-  s.vals.clear();
-  for_each_apron(b, [&](int64_t a, int64_t c) {
-    s.vals.push_back(static_cast<int64_t>(to_lift<T>(v[a])) - static_cast<int64_t>(to_lift<T>(v[c])));
-  });
-  size_t apron_start = out->coef.size();
-  encode_section(s.vals.data(), s.vals.size(), level, &out->coef);
-  out->apron_bytes = static_cast<uint32_t>(out->coef.size() - apron_start);
+  // No apron: the Reconstructor assembles it from the neighbours (FORMAT.md).
   return Status::Ok();
 }
 
@@ -231,7 +216,8 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
                     T* out) {
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
-  if (coef.size() < 6 || static_cast<uint8_t>(coef[0]) != kFormat)
+  const uint8_t format = coef.size() >= 6 ? static_cast<uint8_t>(coef[0]) : 0;
+  if (format != kFormat && format != kFormatWithApron)
     return Status::Corruption(n.ToString() + ": unknown coefficient format");
   const bool root = static_cast<uint8_t>(coef[1]) == kRoot;
   if (root != (n.level() == 0)) return Status::Corruption(n.ToString() + ": wrong coefficient kind");
@@ -271,10 +257,15 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
         }
       }
   }
+  if (format == kFormat) {
+    if (pos != coef.size()) return Status::Corruption(n.ToString() + ": trailing coefficient bytes");
+    return Status::Ok();
+  }
   dv.resize(apron_count(b));
   RETURN_IF_ERROR(decode_section<W>(coef, &pos, dv.size(), dv.data()));
-  // The apron row by row, in for_each_apron's order: whole rows where y or z is outside
-  // the block (from the clamped interior row), else the two x ends.
+  // Format 2's apron: each apron voxel minus the interior voxel it touches, z, y, x from -1
+  // to b: whole rows where y or z is outside the block (from the clamped interior row),
+  // else the two x ends.
   const W* r = dv.data();
   for (int64_t z = -1; z <= b.z; ++z)
     for (int64_t y = -1; y <= b.y; ++y) {

@@ -16,16 +16,19 @@ struct EncodedNode {
   std::string coef;        // empty when constant
   bool constant = false;
   double constant_value = 0;
-  uint32_t apron_bytes = 0;
+  uint32_t apron_bytes = 0;  // always 0: format 3 stores no apron
 };
 
-// REQUIRES: voxels is the node's canonical block with apron (layout.h), `dtype` values.
+// REQUIRES: voxels is the node's canonical block in the apron layout (layout.h), `dtype`
+// values; only the interior is read. constant: every interior voxel is equal.
 // threshold: details with |d| <= threshold become 0 (0 = lossless).
 Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* voxels,
                    double threshold, int zstd_level, EncodedNode* out);
 
-// Rebuilds the block with apron into `out` from the coefficients and the parent's
-// voxels with apron (nullptr for the root).
+// Rebuilds the node's interior into `out` (apron layout) from the coefficients and the
+// parent's interior (in the apron layout; its apron is not read; nullptr for the root).
+// Format-2 coefficients also carry the apron, which is written too; format 3 leaves the
+// apron for the caller (the Reconstructor assembles it from the neighbours).
 Status decode_node(const Layout& layout, NodeId n, DataType dtype, std::string_view coef,
                    const void* parent_voxels, void* out);
 

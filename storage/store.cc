@@ -121,7 +121,7 @@ Status NodeRecord::Decode(const std::string& b, NodeRecord* r) {
 std::string store_meta_to_json(const StoreMeta& m) {
   nlohmann::json j;
   j["magic"] = kStoreMagic;
-  j["format_version"] = kStoreFormatVersion;
+  j["format_version"] = m.format_version;
   j["dims"] = {m.dims.x, m.dims.y, m.dims.z};
   j["type"] = dtype_name(m.dtype);
   j["spacing"] = {m.spacing.x, m.spacing.y, m.spacing.z};
@@ -152,9 +152,11 @@ Status store_meta_from_json(const std::string& text, StoreMeta* m) {
     if (j.value("magic", "") != std::string(kStoreMagic))
       return Status::Corruption("not a voltree store (bad magic)");
     int v = j.at("format_version").get<int>();
-    if (v != kStoreFormatVersion)
+    if (v < kOldestReadableFormatVersion || v > kStoreFormatVersion)
       return Status::Unsupported("store format version " + std::to_string(v) + ", this build reads " +
-                                 std::to_string(kStoreFormatVersion));
+                                 std::to_string(kOldestReadableFormatVersion) + " to " +
+                                 std::to_string(kStoreFormatVersion) + (v < kOldestReadableFormatVersion ? ": re-import it" : ""));
+    m->format_version = v;
     auto d3 = [](const nlohmann::json& a) { return Dims3{a[0].get<int64_t>(), a[1].get<int64_t>(), a[2].get<int64_t>()}; };
     m->dims = d3(j.at("dims"));
     auto t = parse_dtype(j.at("type").get<std::string>());

@@ -33,9 +33,13 @@
 namespace voltree {
 
 inline constexpr char kStoreMagic[] = "voltree-store";
-inline constexpr int kStoreFormatVersion = 2;  // 2: sparse high bytes (codec.h)
+// 3: no apron stored (the Reconstructor assembles it from the neighbours); 2: apron stored.
+// This build writes 3 and reads 2 and 3; format 1 (dense byte planes) is refused.
+inline constexpr int kStoreFormatVersion = 3;
+inline constexpr int kOldestReadableFormatVersion = 2;
 
 struct StoreMeta {
+  int format_version = kStoreFormatVersion;
   Dims3 dims;
   DataType dtype = DataType::kU8;
   Vec3 spacing{1, 1, 1};
@@ -45,8 +49,8 @@ struct StoreMeta {
   double value_min = 0, value_max = 0;  // over the whole volume, data units
   int64_t nodes = 0, empty_nodes = 0;
   int64_t raw_bytes = 0;     // dims.count() * dtype size
-  int64_t stored_bytes = 0;  // coefficient + apron values as stored (compressed)
-  int64_t apron_bytes = 0;   // of which the apron
+  int64_t stored_bytes = 0;  // coefficient (+ format 2: apron) values as stored (compressed)
+  int64_t apron_bytes = 0;   // of which the apron (format 2; 0 from format 3 on)
   int64_t table_bytes = 0;   // histograms + correspondence tables as stored
   double threshold = 0;      // detail threshold; 0 = lossless
   int zstd_level = 0;
@@ -56,7 +60,7 @@ struct StoreMeta {
 // Per-node record. Flags and layout are stored on disk: do not change, only append.
 struct NodeRecord {
   enum Flags : uint32_t {
-    kConstant = 1u << 0,  // all voxels, apron included, equal `constant`: nothing stored
+    kConstant = 1u << 0,  // all voxels equal `constant` (format 2: apron included): nothing stored
   };
   uint32_t flags = 0;
   double constant = 0;

@@ -43,6 +43,7 @@ int run_info(int argc, char** argv) {
                      {"raw_bytes", m.raw_bytes},
                      {"stored_bytes", m.stored_bytes},
                      {"apron_bytes", m.apron_bytes},
+                     {"format_version", m.format_version},
                      {"table_bytes", m.table_bytes},
                      {"ratio", ratio},
                      {"lossless", m.threshold == 0},
@@ -53,18 +54,23 @@ int run_info(int argc, char** argv) {
     std::printf("%s\n", j.dump().c_str());
     return 0;
   }
-  std::printf("store        %s (format %d)\n", path.c_str(), kStoreFormatVersion);
+  std::printf("store        %s (format %d)\n", path.c_str(), m.format_version);
   std::printf("source       %s\n", m.source.c_str());
   std::printf("dims         %s %s, spacing %gx%gx%g mm, values %g..%g\n", m.dims.ToString().c_str(),
               dtype_name(m.dtype), m.spacing.x, m.spacing.y, m.spacing.z, m.value_min, m.value_max);
-  std::printf("block        %s (+1 voxel apron per side), %d levels\n", m.block.ToString().c_str(), m.levels);
+  std::printf("block        %s (+1 voxel apron per side, %s), %d levels\n", m.block.ToString().c_str(),
+              m.format_version >= 3 ? "assembled from the neighbours" : "stored", m.levels);
   std::printf("nodes        %lld (%lld empty)\n", static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes));
   for (int l = 0; l < L.levels(); ++l)
     std::printf("  level %-3d  %8lld nodes  %8lld empty  grid %s\n", l, static_cast<long long>(per_level[l]),
                 static_cast<long long>(empty_level[l]), L.grid(l).ToString().c_str());
   std::printf("raw          %.2f MiB\n", m.raw_bytes / 1048576.0);
-  std::printf("stored       %.2f MiB (%.2fx, %s; apron %.2f MiB)\n", m.stored_bytes / 1048576.0, ratio,
-              m.threshold == 0 ? "lossless" : "lossy", m.apron_bytes / 1048576.0);
+  if (m.apron_bytes > 0)
+    std::printf("stored       %.2f MiB (%.2fx, %s; apron %.2f MiB)\n", m.stored_bytes / 1048576.0, ratio,
+                m.threshold == 0 ? "lossless" : "lossy", m.apron_bytes / 1048576.0);
+  else
+    std::printf("stored       %.2f MiB (%.2fx, %s)\n", m.stored_bytes / 1048576.0, ratio,
+                m.threshold == 0 ? "lossless" : "lossy");
   std::printf("tables       %.2f MiB (%.2f%% of raw), quantisation %s\n", m.table_bytes / 1048576.0,
               100.0 * m.table_bytes / std::max<int64_t>(1, m.raw_bytes), Quantizer::mode_name(m.quantizer.mode()));
   return 0;

@@ -95,6 +95,7 @@ int run(int argc, char** argv) {
   std::vector<Pass> passes;
   for (int i = 0; i <= std::max(1, repeat); ++i) {
     Pass p;
+    rec.drop_cache();  // every pass starts cold: each node's interior decoded once per pass
     Status s = walk.run(&p);
     if (!s.ok()) {
       std::fprintf(stderr, "voltree_bench_decode: %s\n", s.ToString().c_str());
@@ -103,6 +104,11 @@ int run(int argc, char** argv) {
     if (i > 0) passes.push_back(p);
   }
   const StoreMeta& m = (*store)->meta();
+  // Format 3 assembles each apron from the neighbours: decodes per node > 1 would mean
+  // neighbours decoded again (cache too small for the walk's front).
+  const Reconstructor::Stats st = rec.stats();
+  const double decodes_per_node = static_cast<double>(st.decoded) /
+                                  static_cast<double>((passes.size() + 1) * static_cast<size_t>(passes[0].nodes));
   const double mb = static_cast<double>(m.raw_bytes) / 1e6;
   auto best_median = [&](auto key) {
     std::vector<double> v;
@@ -127,7 +133,9 @@ int run(int argc, char** argv) {
                      {"mb_per_s_wall_best", mb / wall_best},
                      {"mb_per_s_wall_median", mb / wall_med},
                      {"leaf_mb_per_s_cpu_best", mb / leaf_best},
-                     {"leaf_mb_per_s_cpu_median", mb / leaf_med}};
+                     {"leaf_mb_per_s_cpu_median", mb / leaf_med},
+                     {"format_version", m.format_version},
+                     {"decodes_per_node", decodes_per_node}};
     std::printf("%s\n", j.dump().c_str());
     return 0;
   }
@@ -137,6 +145,7 @@ int run(int argc, char** argv) {
   std::printf("  whole tree : %7.0f MB/s per core (CPU, best)  %7.0f (median)  %7.0f (wall, best)\n",
               mb / cpu_best, mb / cpu_med, mb / wall_best);
   std::printf("  leaves only: %7.0f MB/s per core (CPU, best)  %7.0f (median)\n", mb / leaf_best, mb / leaf_med);
+  std::printf("  format %d, %.3f decodes per node\n", m.format_version, decodes_per_node);
   return 0;
 }
 

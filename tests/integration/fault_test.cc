@@ -75,7 +75,8 @@ TEST_F(Faults, AViewerKilledWithNineFreesItsPins) {
 }
 
 // A block the store cannot give back (a flipped bit in its coefficients) is reported to
-// the viewer as failed — with its descendants — and never handed out; the rest is served.
+// the viewer as failed — with its descendants and the neighbours whose aprons it fills —
+// and never handed out; the rest is served.
 TEST_F(Faults, AStoreErrorIsReportedNotServed) {
   const std::string copy = dir_ / "bad.voltree";
   std::filesystem::copy(store_, copy, std::filesystem::copy_options::recursive);
@@ -105,15 +106,18 @@ TEST_F(Faults, AStoreErrorIsReportedNotServed) {
   Layout L((*src)->dataset().dims, (*src)->dataset().block);
   NodeId kids[8];
   ASSERT_GT(L.children(victim, kids), 0);
-  const NodeId fine = NodeId::Make(2, 0, 0, 0);
-  auto lease = (*src)->acquire({victim, fine, kids[0]});
+  // A neighbour's apron holds the victim's voxels, so it fails too; a block two tiles away
+  // does not.
+  const NodeId neighbour = NodeId::Make(2, 0, 0, 0), fine = NodeId::Make(2, 3, 3, 0);
+  ASSERT_TRUE(L.exists(fine));
+  auto lease = (*src)->acquire({victim, fine, kids[0], neighbour});
   ASSERT_TRUE(lease.ok());
   Status s = (*lease)->wait_all(std::chrono::seconds(30));
   EXPECT_TRUE(s.IsCorruption()) << s.ToString();
   EXPECT_EQ((*lease)->pending(), 0u);
   ASSERT_EQ((*lease)->ready().size(), 1u) << "only the good block is handed out";
   EXPECT_EQ((*lease)->ready()[0].id, fine);
-  EXPECT_EQ(stat(*admin_, "failed_blocks"), 2u) << "the bad block and its child";
+  EXPECT_EQ(stat(*admin_, "failed_blocks"), 3u) << "the bad block, its child and its neighbour";
   EXPECT_TRUE(d_->running());
   EXPECT_NE(d_->log().find("checksum"), std::string::npos) << d_->log();
 }

@@ -217,8 +217,12 @@ TEST(Store, FlippedBitIsCorruption) {
   std::vector<char> out(rec.block_bytes());
   Status r = rec.reconstruct(victim, out.data());
   EXPECT_TRUE(r.IsCorruption()) << r.ToString();
-  // Its siblings are unaffected.
-  EXPECT_TRUE(rec.reconstruct(NodeId::Make(1, 0, 0, 0), out.data()).ok());
+  // Its parent is unaffected. Its neighbours' aprons hold its voxels, so they are not
+  // served either, and say which node is corrupt.
+  EXPECT_TRUE(rec.reconstruct(NodeId::Make(0, 0, 0, 0), out.data()).ok());
+  Status n = rec.reconstruct(NodeId::Make(1, 0, 0, 0), out.data());
+  EXPECT_TRUE(n.IsCorruption()) << n.ToString();
+  EXPECT_NE(n.ToString().find(victim.ToString()), std::string::npos) << n.ToString();
 }
 
 TEST(Store, OpenRejectsMissingAndNonStores) {

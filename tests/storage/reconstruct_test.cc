@@ -1,0 +1,160 @@
+// Reconstruction with the apron: every node's voxels, apron included, against the level's
+// canonical voxels (layout.h: the tile grown by one voxel, clamped to the valid extent).
+// The interiors come from the lossless round trip (import_test.cc); these tests check the
+// apron, which the store does not hold (format 3) and the Reconstructor assembles from the
+// neighbours, and that a format-2 store (apron stored) still reads.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cstring>
+#include <filesystem>
+
+#include "storage/block_source.h"
+#include "storage/reconstruct.h"
+#include "tests/storage/storage_test_util.h"
+
+namespace voltree {
+namespace {
+using testing::TempDir;
+
+// Level `level`'s valid voxels, dense, from each node's interior as reconstruct() returns it.
+std::vector<char> level_voxels(const Store& s, const Reconstructor& rec, int level) {
+  const Layout& L = s.layout();
+  const size_t ts = dtype_size(s.meta().dtype);
+  const Dims3 d = L.level_dims(level), b = L.block();
+  std::vector<char> out(static_cast<size_t>(d.count()) * ts), blk(rec.block_bytes());
+  for (NodeId n : L.level_nodes(level)) {
+    EXPECT_TRUE(rec.reconstruct(n, blk.data()).ok()) << n.ToString();
+    const Box3 t = L.valid_tile(n);
+    for (int64_t z = t.lo.z; z < t.hi.z; ++z)
+      for (int64_t y = t.lo.y; y < t.hi.y; ++y)
+        std::memcpy(out.data() + ((z * d.y + y) * d.x + t.lo.x) * ts,
+                    blk.data() + apron_index(b, 0, y - t.lo.y, z - t.lo.z) * ts, (t.hi.x - t.lo.x) * ts);
+  }
+  return out;
+}
+
+// Counts the voxels of every node at every level (apron included) that differ from the
+// level's canonical voxel at the clamped position. `from_parent` picks the path: the
+// daemon's (each node from its parent's block) or the chain from the root.
+int64_t apron_mismatches(const Store& s, bool from_parent, int64_t* checked) {
+  const Layout& L = s.layout();
+  const size_t ts = dtype_size(s.meta().dtype);
+  const Dims3 b = L.block();
+  Reconstructor rec(s);
+  int64_t bad = 0;
+  std::vector<char> parent(rec.block_bytes()), blk(rec.block_bytes());
+  for (int level = 0; level < L.levels(); ++level) {
+    const std::vector<char> want = level_voxels(s, rec, level);
+    const Dims3 d = L.level_dims(level);
+    for (NodeId n : L.level_nodes(level)) {
+      if (from_parent && level > 0) {
+        EXPECT_TRUE(rec.reconstruct(L.parent(n), parent.data()).ok());
+        EXPECT_TRUE(rec.from_parent(n, parent.data(), blk.data()).ok()) << n.ToString();
+      } else {
+        EXPECT_TRUE(rec.reconstruct(n, blk.data()).ok()) << n.ToString();
+      }
+      const Box3 t = L.tile(n);
+      for (int64_t z = -1; z <= b.z; ++z)
+        for (int64_t y = -1; y <= b.y; ++y)
+          for (int64_t x = -1; x <= b.x; ++x) {
+            const int64_t qx = std::clamp<int64_t>(t.lo.x + x, 0, d.x - 1);
+            const int64_t qy = std::clamp<int64_t>(t.lo.y + y, 0, d.y - 1);
+            const int64_t qz = std::clamp<int64_t>(t.lo.z + z, 0, d.z - 1);
+            const char* w = want.data() + ((qz * d.y + qy) * d.x + qx) * ts;
+            const char* got = blk.data() + apron_index(b, x, y, z) * ts;
+            ++*checked;
+            if (std::memcmp(w, got, ts) != 0) ++bad;
+          }
+    }
+  }
+  return bad;
+}
+
+struct Case {
+  DataType type;
+  Dims3 dims, block;
+};
+
+class Apron : public ::testing::TestWithParam<Case> {};
+
+TEST_P(Apron, IsTheNeighboursCanonicalVoxelsAtEveryLevel) {
+  const Case c = GetParam();
+  TempDir dir;
+  auto bytes = testing::make_volume(c.dims, c.type, 23);
+  testing::write_file(dir / "v.raw", bytes);
+  RawOptions raw;
+  raw.dims = c.dims;
+  raw.dtype = c.type;
+  ImportOptions opt;
+  opt.block = c.block;
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  // The leaves' interiors are the input (so `want` below is the truth at the leaf level).
+  Reconstructor rec(**s);
+  EXPECT_EQ(level_voxels(**s, rec, (*s)->layout().leaf_level()), bytes);
+  for (bool from_parent : {false, true}) {
+    int64_t checked = 0;
+    EXPECT_EQ(apron_mismatches(**s, from_parent, &checked), 0) << (from_parent ? "from_parent" : "chain");
+    EXPECT_GT(checked, (*s)->layout().node_count() * (*s)->layout().voxels_per_block());
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Types, Apron,
+    ::testing::Values(Case{DataType::kU8, {37, 21, 19}, {8, 8, 8}},      // constant slab: empty nodes
+                      Case{DataType::kU16, {33, 40, 17}, {8, 8, 8}},
+                      Case{DataType::kI16, {70, 33, 45}, {16, 8, 32}},   // non-cubic blocks
+                      Case{DataType::kF32, {29, 31, 23}, {8, 8, 8}},
+                      Case{DataType::kU8, {5, 3, 2}, {8, 8, 8}}),      // one block, all clamped
+    [](const ::testing::TestParamInfo<Case>& i) {
+      return std::string(dtype_name(i.param.type)) + "_" + std::to_string(i.param.dims.x) + "x" +
+             std::to_string(i.param.dims.y) + "x" + std::to_string(i.param.dims.z);
+    });
+
+// A small cap on the neighbour cache still gives the same voxels (entries are evicted
+// while a block's apron is being assembled).
+TEST(Apron, TinyNeighbourCacheGivesTheSameVoxels) {
+  TempDir dir;
+  const Dims3 dims{45, 38, 29};
+  auto bytes = testing::make_volume(dims, DataType::kI16, 5);
+  testing::write_file(dir / "v.raw", bytes);
+  RawOptions raw;
+  raw.dims = dims;
+  raw.dtype = DataType::kI16;
+  ImportOptions opt;
+  opt.block = Dims3{8, 8, 8};
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok());
+  Reconstructor big(**s), tiny(**s, /*neighbour_cache_bytes=*/1);
+  std::vector<char> a(big.block_bytes()), t(big.block_bytes());
+  const Layout& L = (*s)->layout();
+  for (NodeId n : L.level_nodes(L.leaf_level())) {
+    ASSERT_TRUE(big.reconstruct(n, a.data()).ok());
+    ASSERT_TRUE(tiny.reconstruct(n, t.data()).ok());
+    ASSERT_EQ(a, t) << n.ToString();
+  }
+}
+
+// A store written by the format-2 import (apron stored beside the coefficients; a crop of
+// the CT head, 40x37x19 i16, 8^3 blocks, tests/data/) reads bit-exactly, apron included.
+TEST(Apron, Format2StoreStillReads) {
+  const std::string data = std::string(VOLTREE_SOURCE_DIR) + "/tests/data";
+  TempDir dir;
+  std::filesystem::create_directories(dir / "f2.voltree");
+  std::filesystem::copy_file(data + "/ct_crop_format2.voltree/data.mdb", dir / "f2.voltree/data.mdb");
+  auto s = Store::Open(dir / "f2.voltree");
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  EXPECT_EQ((*s)->meta().dims, (Dims3{40, 37, 19}));
+  EXPECT_GT((*s)->meta().apron_bytes, 0);
+  Reconstructor rec(**s);
+  EXPECT_EQ(level_voxels(**s, rec, (*s)->layout().leaf_level()),
+            testing::read_file(data + "/ct_crop_40x37x19_i16.raw"));
+  int64_t checked = 0;
+  EXPECT_EQ(apron_mismatches(**s, true, &checked), 0);
+}
+
+}  // namespace
+}  // namespace voltree
