@@ -124,11 +124,11 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
 
 // The x step of the inverse on one row (low-pass in [0, h), details in [h, 2h)), written
 // out interleaved as voxels.
-template <typename T>
-inline void inverse_x_to(const LiftInt<T>* __restrict r, int64_t h, T* __restrict out) {
+template <typename T, typename W>
+inline void inverse_x_to(const W* __restrict r, int64_t h, T* __restrict out) {
   for (int64_t i = 0; i < h; ++i) {
-    const LiftInt<T> bb = r[i] - (r[h + i] >> 1);
-    out[2 * i] = from_lift<T>(r[h + i] + bb);
+    const W bb = static_cast<W>(r[i] - (r[h + i] >> 1));
+    out[2 * i] = from_lift<T>(static_cast<W>(r[h + i] + bb));
     out[2 * i + 1] = from_lift<T>(bb);
   }
 }
@@ -140,10 +140,11 @@ inline void inverse_x_to(const LiftInt<T>* __restrict r, int64_t h, T* __restric
 // high plane (octants 4-7), each row unzigzagged from the planes in place; then runs the
 // inverse z, y and x steps through buffers of a few planes, which stay in L1, and writes
 // the two output planes of voxels.
-template <typename T, int Wb>
+// W is the lifting integer: LiftInt<T>, or int16_t for i16 nodes whose values span at most
+// 8191 (then every coefficient and every intermediate fits: |detail| <= 4 * span).
+template <typename T, typename W, int Wb>
 [[gnu::always_inline]] inline void inverse_details(const Dims3& b, int octant, const T* parent,
                                                    const SectionPlanes& d, T* out) {
-  using W = LiftInt<T>;
   const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2, plane = b.x * b.y;
   const int64_t band = hx * hy * hz;  // values of one detail octant in the stream
   auto& buf = work<W>(scratch());
@@ -167,7 +168,7 @@ template <typename T, int Wb>
         unzigzag_planes<W, Wb>(d.data, d.n, band_row(2, yy, i), hx, l);
       } else {
         const T* p = parent + apron_index(b, px, py + y, pz + i);
-        for (int64_t x = 0; x < hx; ++x) l[x] = to_lift<T>(p[x]);
+        for (int64_t x = 0; x < hx; ++x) l[x] = static_cast<W>(to_lift<T>(p[x]));
       }
       unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 3 : 1, yy, i), hx, l + hx);
       unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 6 : 4, yy, i), hx, h);
@@ -179,8 +180,8 @@ template <typename T, int Wb>
       const int64_t z = 2 * i + k;
       for (int64_t j = 0; j < hy; ++j) {
         haar_inverse_step(zp + j * b.x, zp + (hy + j) * b.x, b.x, ya, yb);  // y: rows 2j, 2j + 1
-        inverse_x_to<T>(ya, hx, out + apron_index(b, 0, 2 * j, z));
-        inverse_x_to<T>(yb, hx, out + apron_index(b, 0, 2 * j + 1, z));
+        inverse_x_to<T, W>(ya, hx, out + apron_index(b, 0, 2 * j, z));
+        inverse_x_to<T, W>(yb, hx, out + apron_index(b, 0, 2 * j + 1, z));
       }
     }
   }
@@ -196,24 +197,31 @@ template <typename T, int Wb>
 
 template <typename T>
 VOLTREE_DECODE_CLONES void inverse_details_any(const Dims3& b, int octant, const T* parent,
-                                               const SectionPlanes& d, T* out) {
+                                               const SectionPlanes& d, bool narrow, T* out) {
+  using W = LiftInt<T>;
+  if constexpr (std::is_same_v<T, int16_t>) {
+    if (narrow && d.width <= 2) {
+      if (d.width == 1) return inverse_details<T, int16_t, 1>(b, octant, parent, d, out);
+      return inverse_details<T, int16_t, 2>(b, octant, parent, d, out);
+    }
+  }
   // decode_section_planes has checked width <= sizeof(W).
-  constexpr size_t kW = sizeof(LiftInt<T>);
+  constexpr size_t kW = sizeof(W);
   switch (d.width) {
-    case 1: return inverse_details<T, 1>(b, octant, parent, d, out);
-    case 2: return inverse_details<T, 2>(b, octant, parent, d, out);
-    case 3: if constexpr (kW >= 4) return inverse_details<T, 3>(b, octant, parent, d, out); break;
-    case 4: if constexpr (kW >= 4) return inverse_details<T, 4>(b, octant, parent, d, out); break;
-    case 5: if constexpr (kW == 8) return inverse_details<T, 5>(b, octant, parent, d, out); break;
-    case 6: if constexpr (kW == 8) return inverse_details<T, 6>(b, octant, parent, d, out); break;
-    case 7: if constexpr (kW == 8) return inverse_details<T, 7>(b, octant, parent, d, out); break;
-    case 8: if constexpr (kW == 8) return inverse_details<T, 8>(b, octant, parent, d, out); break;
+    case 1: return inverse_details<T, W, 1>(b, octant, parent, d, out);
+    case 2: return inverse_details<T, W, 2>(b, octant, parent, d, out);
+    case 3: if constexpr (kW >= 4) return inverse_details<T, W, 3>(b, octant, parent, d, out); break;
+    case 4: if constexpr (kW >= 4) return inverse_details<T, W, 4>(b, octant, parent, d, out); break;
+    case 5: if constexpr (kW == 8) return inverse_details<T, W, 5>(b, octant, parent, d, out); break;
+    case 6: if constexpr (kW == 8) return inverse_details<T, W, 6>(b, octant, parent, d, out); break;
+    case 7: if constexpr (kW == 8) return inverse_details<T, W, 7>(b, octant, parent, d, out); break;
+    case 8: if constexpr (kW == 8) return inverse_details<T, W, 8>(b, octant, parent, d, out); break;
   }
 }
 
 template <typename T>
 Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const T* parent,
-                    T* out) {
+                    bool narrow, T* out) {
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
   const uint8_t format = coef.size() >= 6 ? static_cast<uint8_t>(coef[0]) : 0;
@@ -238,7 +246,7 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   } else {
     SectionPlanes d;
     RETURN_IF_ERROR(decode_section_planes(coef, &pos, b.count() - b.count() / 8, sizeof(W), &d));
-    inverse_details_any<T>(b, Layout::octant(n), parent, d, out);
+    inverse_details_any<T>(b, Layout::octant(n), parent, d, narrow, out);
   }
   // Voxels past the level's edge are the clamped copies of the last valid ones (the lifting
   // of cells wholly outside the volume does not preserve them).
@@ -297,10 +305,10 @@ Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* v
 }
 
 Status decode_node(const Layout& layout, NodeId n, DataType dtype, std::string_view coef,
-                   const void* parent_voxels, void* out) {
+                   const void* parent_voxels, bool narrow, void* out) {
   return dispatch_dtype(dtype, [&](auto tag) {
     using T = decltype(tag);
-    return decode_typed<T>(layout, n, coef, static_cast<const T*>(parent_voxels),
+    return decode_typed<T>(layout, n, coef, static_cast<const T*>(parent_voxels), narrow,
                            static_cast<T*>(out));
   });
 }

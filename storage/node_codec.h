@@ -29,8 +29,11 @@ Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* v
 // parent's interior (in the apron layout; its apron is not read; nullptr for the root).
 // Format-2 coefficients also carry the apron, which is written too; format 3 leaves the
 // apron for the caller (the Reconstructor assembles it from the neighbours).
+// narrow: the node is i16, lossless, and its values span at most kNarrowSpan; then the
+// inverse lifts in 16-bit lanes (twice the SIMD width), with the same result.
+inline constexpr double kNarrowSpan = 8191;
 Status decode_node(const Layout& layout, NodeId n, DataType dtype, std::string_view coef,
-                   const void* parent_voxels, void* out);
+                   const void* parent_voxels, bool narrow, void* out);
 
 // Fills every voxel of `out` (with apron) with v.
 void fill_constant(const Layout& layout, DataType dtype, double v, void* out);

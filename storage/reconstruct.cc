@@ -152,10 +152,12 @@ Reconstructor::Stats Reconstructor::stats() const {
 
 void Reconstructor::drop_cache() const { cache_->clear(); }
 
-Status Reconstructor::decode(NodeId n, const void* parent_voxels, void* out) const {
+Status Reconstructor::decode(NodeId n, const NodeRecord& rec, const void* parent_voxels, void* out) const {
   ++decoded_;
+  const StoreMeta& m = store_.meta();
+  const bool narrow = m.dtype == DataType::kI16 && m.threshold == 0 && rec.max - rec.min <= kNarrowSpan;
   Status s = store_.read_coefficients(n, [&](std::string_view coef) {
-    return decode_node(store_.layout(), n, store_.meta().dtype, coef, parent_voxels, out);
+    return decode_node(store_.layout(), n, m.dtype, coef, parent_voxels, narrow, out);
   });
   if (s.IsNotFound()) return Status::Corruption(n.ToString() + ": coefficients missing");
   return s.WithContext(store_.path());
@@ -217,7 +219,7 @@ Result<Reconstructor::Interior> Reconstructor::interior(NodeId n) const {
   }
   // Kept whole: the walk that asked for it as a neighbour usually asks for it next.
   b->voxels = cache_->buffer(/*voxels=*/true);
-  RETURN_IF_ERROR(decode(n, pv, b->voxels->data()));
+  RETURN_IF_ERROR(decode(n, rec, pv, b->voxels->data()));
   ++indirect_decoded_;
   extract_faces(b->voxels->data(), b.get());
   cache_->insert(n, b);
@@ -242,7 +244,8 @@ Status Reconstructor::from_parent(NodeId n, const void* parent, void* out) const
       if (layout.is_leaf(n)) cache_->drop_voxels(n);  // a leaf is nobody's parent
     }
   } else if (hit) {
-    RETURN_IF_ERROR(decode(n, parent, out));  // only its faces were kept
+    ASSIGN_OR_RETURN(NodeRecord rec, store_.node(n));
+    RETURN_IF_ERROR(decode(n, rec, parent, out));  // only its faces were kept
   } else {
     ASSIGN_OR_RETURN(NodeRecord rec, store_.node(n));
     auto b = std::make_shared<Block>();
@@ -251,7 +254,7 @@ Status Reconstructor::from_parent(NodeId n, const void* parent, void* out) const
       value = b->value = rec.constant;
       fill_constant(layout, store_.meta().dtype, value, out);
     } else {
-      RETURN_IF_ERROR(decode(n, parent, out));
+      RETURN_IF_ERROR(decode(n, rec, parent, out));
       // Its neighbours' aprons need its faces; a node with children may be the parent of
       // a neighbour that one of them rebuilds, so it keeps its voxels too.
       extract_faces(out, b.get());

@@ -72,7 +72,7 @@ class Reconstructor {
   using Interior = std::shared_ptr<const Block>;
 
   // Decodes non-constant n's interior (format 2: and its stored apron) into out.
-  Status decode(NodeId n, const void* parent_voxels, void* out) const;
+  Status decode(NodeId n, const NodeRecord& rec, const void* parent_voxels, void* out) const;
   // n's interior: from the cache, or rebuilt from its parent's (also cached).
   Result<Interior> interior(NodeId n) const;
   // Writes the apron of out (whose interior is n's) from the neighbours' interiors.

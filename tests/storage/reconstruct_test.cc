@@ -138,6 +138,43 @@ TEST(Apron, TinyNeighbourCacheGivesTheSameVoxels) {
   }
 }
 
+// i16 nodes whose values span at most 8191 are lifted in 16-bit lanes. A checkerboard
+// of the two extremes gives the largest details (|HHH| = 4 x span): bit-exact at the bound,
+// and past it (where the decoder lifts in 32 bits).
+TEST(Apron, NarrowLiftingIsExactAtItsBound) {
+  for (int span : {8191, 8192, 65535}) {
+    TempDir dir;
+    const Dims3 dims{40, 24, 20};
+    std::vector<char> bytes(static_cast<size_t>(dims.count()) * 2);
+    int16_t* v = reinterpret_cast<int16_t*>(bytes.data());
+    const int lo = -32768 + (65535 - span) / 2;
+    uint32_t rng = 12345;
+    for (int64_t z = 0; z < dims.z; ++z)
+      for (int64_t y = 0; y < dims.y; ++y)
+        for (int64_t x = 0; x < dims.x; ++x) {
+          rng = rng * 1664525u + 1013904223u;
+          const bool odd = (x + y + z) % 2;
+          // Mostly the checkerboard of the extremes, some voxels anywhere in the span.
+          const int val = (rng >> 28) == 0 ? lo + static_cast<int>((rng >> 8) % static_cast<uint32_t>(span + 1))
+                                           : (odd ? lo + span : lo);
+          v[(z * dims.y + y) * dims.x + x] = static_cast<int16_t>(val);
+        }
+    testing::write_file(dir / "v.raw", bytes);
+    RawOptions raw;
+    raw.dims = dims;
+    raw.dtype = DataType::kI16;
+    ImportOptions opt;
+    opt.block = Dims3{8, 8, 8};
+    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+    auto s = Store::Open(dir / "v.voltree");
+    ASSERT_TRUE(s.ok());
+    Reconstructor rec(**s);
+    EXPECT_EQ(level_voxels(**s, rec, (*s)->layout().leaf_level()), bytes) << "span " << span;
+    int64_t checked = 0;
+    EXPECT_EQ(apron_mismatches(**s, true, &checked), 0) << "span " << span;
+  }
+}
+
 // A store written by the format-2 import (apron stored beside the coefficients; a crop of
 // the CT head, 40x37x19 i16, 8^3 blocks, tests/data/) reads bit-exactly, apron included.
 TEST(Apron, Format2StoreStillReads) {
