@@ -34,14 +34,14 @@ Result<uint64_t> store_fingerprint(const Store& store) {
   return h;
 }
 
-Status Catalogue::add(const std::string& path) {
+Status Catalogue::add(const std::string& path, size_t apron_cache_bytes) {
   std::string canon = canonical_path(path);
   if (find_by_path(canon)) return Status::InvalidArgument("store " + path + " given twice");
   auto d = std::make_unique<Dataset>();
   d->id = static_cast<uint32_t>(datasets_.size());
   d->path = canon;
   ASSIGN_OR_RETURN(d->store, Store::Open(canon));
-  d->reconstructor = std::make_unique<Reconstructor>(*d->store);
+  d->reconstructor = std::make_unique<Reconstructor>(*d->store, apron_cache_bytes);
   d->geometry = client::wire::NodeGeometry(d->store->layout());
   ASSIGN_OR_RETURN(d->fingerprint, store_fingerprint(*d->store));
   if (find_by_fingerprint(d->fingerprint)) {

@@ -37,7 +37,9 @@ Result<uint64_t> store_fingerprint(const Store& store);
 class Catalogue {
  public:
   // Opens a store. Errors: those of Store::Open; InvalidArgument for a store served twice.
-  Status add(const std::string& path);
+  // apron_cache_bytes: the store's Reconstructor's cache of rebuilt interiors, which
+  // aprons are assembled from (storage/reconstruct.h).
+  Status add(const std::string& path, size_t apron_cache_bytes = Reconstructor::kDefaultNeighbourCacheBytes);
 
   size_t size() const { return datasets_.size(); }
   const Dataset* get(uint32_t id) const {

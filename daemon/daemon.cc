@@ -79,7 +79,7 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   Parts& p = *d->parts_;
 
   for (const std::string& s : o.stores) {
-    RETURN_IF_ERROR(p.catalogue.add(s).WithContext("opening " + s));
+    RETURN_IF_ERROR(p.catalogue.add(s, static_cast<size_t>(o.apron_cache_bytes)).WithContext("opening " + s));
     const Dataset* ds = p.catalogue.get(static_cast<uint32_t>(p.catalogue.size() - 1));
     spdlog::info("serving {} (dataset {}: {} {} blocks of {}, {} levels, {} bytes a block)",
                  ds->path, ds->id, ds->store->meta().dims.ToString(),

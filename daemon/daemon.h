@@ -27,6 +27,8 @@ struct DaemonOptions {
   uint32_t decay_seconds = 60;   // lfu.h: one counter step off per idle period
   bool prefault = true;
   bool prefetch = true;
+  // Per store: the interiors the aprons are copied from (storage/reconstruct.h).
+  uint64_t apron_cache_bytes = 64ull << 20;
 };
 
 // An eighth of physical memory, at least 64 MiB and at most 16 GiB.

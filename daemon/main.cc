@@ -25,7 +25,7 @@ int fail(const std::string& what) {
 int main(int argc, char** argv) {
   using voltree::daemon::DaemonOptions;
   DaemonOptions o;
-  std::string mem, disk, log_level = "info", log_file;
+  std::string mem, disk, apron_cache, log_level = "info", log_file;
   bool no_prefault = false, no_prefetch = false;
 
   CLI::App app{
@@ -42,6 +42,8 @@ int main(int argc, char** argv) {
   app.add_option("--disk", disk, "disk tier size (default: 4x --mem; 0 turns it off)");
   app.add_option("--spill-dir", o.spill_dir,
                  "disk tier directory (default $XDG_CACHE_HOME/voltree/spill)");
+  app.add_option("--apron-cache", apron_cache,
+                 "per store: rebuilt interiors kept to assemble block aprons from (default 64M)");
   app.add_option("--workers", o.workers, "reconstruction threads (default: one per core)")
       ->check(CLI::Range(0, 256));
   app.add_option("--group", o.group,
@@ -68,6 +70,10 @@ int main(int argc, char** argv) {
     return 2;
   }
   if (o.mem_bytes == 0) o.mem_bytes = voltree::daemon::default_mem_bytes();
+  if (!apron_cache.empty() && !voltree::daemon::parse_size(apron_cache, &o.apron_cache_bytes)) {
+    std::fprintf(stderr, "voltreed: --apron-cache: cannot parse '%s'\n", apron_cache.c_str());
+    return 2;
+  }
   if (disk.empty()) {
     o.disk_bytes = 4 * o.mem_bytes;
   } else if (!voltree::daemon::parse_size(disk, &o.disk_bytes)) {

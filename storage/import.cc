@@ -223,6 +223,7 @@ struct ThreadScratch {
   std::vector<int32_t> interp64;
   std::vector<uint32_t> dense = std::vector<uint32_t>(65536);
   std::vector<int> touched;
+  std::vector<int> touched_buf;  // the exact path's cells, appended without a branch
 };
 
 template <typename T>
@@ -289,29 +290,43 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   } else if (exact) {
     if (pw) interpolate_parent_x64(layout, n, dtype_of<T>(), s.parent.data(), &s.interp64);
     int64_t isum = 0, isum2 = 0, imn = INT64_MAX, imx = INT64_MIN;
-    size_t k = 0;
+    // Two passes per row: the sums, range and squared error (which vectorise), then the
+    // table's cells; a new cell is appended without a branch.
+    s.touched_buf.resize(65537);
+    int* touched = s.touched_buf.data();
+    size_t nt = 0, k = 0;
     for (int64_t z = 0; z < vn.z; ++z)
-      for (int64_t y = 0; y < vn.y; ++y) {
+      for (int64_t y = 0; y < vn.y; ++y, k += static_cast<size_t>(vn.x)) {
         const T* row = v + apron_index(b, 0, y, z);
-        int64_t row_se = 0;
-        for (int64_t x = 0; x < vn.x; ++x, ++k) {
+        const int32_t* ip = pw ? s.interp64.data() + k : nullptr;
+        int64_t rs = 0, rs2 = 0, rse = 0, rmn = INT64_MAX, rmx = INT64_MIN;
+        for (int64_t x = 0; x < vn.x; ++x) {
           const int64_t d = static_cast<int64_t>(row[x]);
-          isum += d;
-          isum2 += d * d;
-          imn = std::min(imn, d);
-          imx = std::max(imx, d);
-          const int64_t c64 = d * 64;
-          if (!pw) {
-            h.count[q.at64(c64)]++;
-            continue;
-          }
-          const int64_t p64 = s.interp64[k];
-          row_se += (c64 - p64) * (c64 - p64);
-          const int cell = q.at64(p64) * 256 + q.at64(c64);
-          if (s.dense[cell]++ == 0) s.touched.push_back(cell);
+          rs += d;
+          rs2 += d * d;
+          rmn = std::min(rmn, d);
+          rmx = std::max(rmx, d);
         }
-        se += static_cast<double>(row_se);
+        if (pw) {
+          for (int64_t x = 0; x < vn.x; ++x) {
+            const int64_t e = static_cast<int64_t>(row[x]) * 64 - ip[x];
+            rse += e * e;
+          }
+          for (int64_t x = 0; x < vn.x; ++x) {
+            const int cell = q.at64(ip[x]) * 256 + q.at64(static_cast<int64_t>(row[x]) * 64);
+            touched[nt] = cell;
+            nt += s.dense[cell]++ == 0;
+          }
+        } else {
+          for (int64_t x = 0; x < vn.x; ++x) h.count[q.at64(static_cast<int64_t>(row[x]) * 64)]++;
+        }
+        isum += rs;
+        isum2 += rs2;
+        imn = std::min(imn, rmn);
+        imx = std::max(imx, rmx);
+        se += static_cast<double>(rse);
       }
+    s.touched.assign(touched, touched + nt);
     se /= 4096.0;
     sum = static_cast<double>(isum);
     sum2 = static_cast<double>(isum2);

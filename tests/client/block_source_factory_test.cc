@@ -37,7 +37,9 @@ TEST(BlockSourceFactory, DaemonWhenServedLocalOtherwiseSameBytes) {
   ASSERT_TRUE(store.ok());
   const auto cut = some_nodes((*store)->layout());
 
-  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", store_path});
+  // No apron cache in the daemon: each apron is copied from neighbours rebuilt afresh,
+  // by two workers at once, and must come out as the local source's (64 MiB cache) do.
+  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", "--apron-cache", "0", "--workers", "2", store_path});
   ASSERT_TRUE(d.wait_ready());
   auto viad = connect_or_local(store_path, d.socket());
   ASSERT_TRUE(viad.ok());
@@ -89,7 +91,9 @@ TEST(BlockSourceFactory, LeasesPinAndReleaseThroughTheDaemon) {
   const std::string store_path = ct_store(32);
   ASSERT_FALSE(store_path.empty());
   TempDir dir;
-  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", store_path});
+  // No apron cache in the daemon: each apron is copied from neighbours rebuilt afresh,
+  // by two workers at once, and must come out as the local source's (64 MiB cache) do.
+  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", "--apron-cache", "0", "--workers", "2", store_path});
   ASSERT_TRUE(d.wait_ready());
   auto c = Client::Connect(d.socket());
   ASSERT_TRUE(c.ok());
