@@ -232,9 +232,9 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   const Dims3 b = layout.block();
   s.block.resize(layout.voxels_with_apron() * sizeof(T));
   T* v = reinterpret_cast<T*>(s.block.data());
-  gather_block<T>(w, layout.tile(n), b, v, /*apron=*/false);
+  gather_block<T>(w, layout.tile(n), b, v, /*apron=*/opt.store_apron);
   EncodedNode enc;
-  RETURN_IF_ERROR(encode_node(layout, n, dtype_of<T>(), v, opt.threshold, opt.zstd_level, &enc));
+  RETURN_IF_ERROR(encode_node(layout, n, dtype_of<T>(), v, opt.threshold, opt.zstd_level, opt.store_apron, &enc));
   out->id = n;
   NodeRecord& r = out->rec;
   if (enc.constant) {
@@ -627,6 +627,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   meta.nodes = layout.node_count();
   meta.raw_bytes = info.dims.count() * static_cast<int64_t>(ts);
   meta.threshold = opt.threshold;
+  meta.format_version = opt.store_apron ? 2 : kStoreFormatVersion;
   meta.zstd_level = opt.zstd_level;
   meta.source = opt.source_name;
   progress("finish", 0, 1);

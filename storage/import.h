@@ -33,6 +33,9 @@ struct ImportOptions {
   size_t memory_limit = size_t{1} << 30;  // the import fails fast if slabs need more
   int threads = 0;               // 0 = hardware threads
   bool overwrite = false;        // replace an existing store
+  // Store each node's apron too (format 2): 18% more bytes on the CT, and a cut's blocks
+  // rebuild without their neighbours. Default: format 3, the apron assembled at rebuild.
+  bool store_apron = false;
   std::string source_name;       // recorded in the meta (the input file)
   std::function<void(const ImportProgress&)> progress;  // called from the import thread
 };

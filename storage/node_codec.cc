@@ -63,21 +63,42 @@ void for_each_detail(const Dims3& b, F&& f) {
   }
 }
 
+// Calls f(apron'd index, interior apron'd index it is next to) for every apron voxel, in
+// format 2's order: z, y, x from -1 to b.
+template <typename F>
+void for_each_apron(const Dims3& b, F&& f) {
+  for (int64_t z = -1; z <= b.z; ++z)
+    for (int64_t y = -1; y <= b.y; ++y) {
+      const bool edge_yz = z < 0 || z >= b.z || y < 0 || y >= b.y;
+      const int64_t cz = std::clamp<int64_t>(z, 0, b.z - 1), cy = std::clamp<int64_t>(y, 0, b.y - 1);
+      for (int64_t x = -1; x <= b.x; ++x) {
+        if (!edge_yz && x >= 0 && x < b.x) {
+          x = b.x - 1;  // skip the interior run
+          continue;
+        }
+        f(apron_index(b, x, y, z), apron_index(b, std::clamp<int64_t>(x, 0, b.x - 1), cy, cz));
+      }
+    }
+}
+
 int64_t apron_count(const Dims3& b) { return (b.x + 2) * (b.y + 2) * (b.z + 2) - b.count(); }
 
 template <typename T>
 Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold, int level,
-                    EncodedNode* out) {
+                    bool store_apron, EncodedNode* out) {
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
-  // Constant: every interior voxel equal (bitwise, so f32 -0 and NaN payloads survive).
+  // Constant: every voxel equal (bitwise, so f32 -0 and NaN payloads survive): the
+  // interior's (format 3), the apron's too (format 2, which would store the apron).
   const T first = v[apron_index(b, 0, 0, 0)];
+  auto same = [&](T x) { return std::memcmp(&x, &first, sizeof(T)) == 0; };
   out->constant = true;
   for (int64_t z = 0; z < b.z && out->constant; ++z)
     for (int64_t y = 0; y < b.y && out->constant; ++y) {
       const T* row = v + apron_index(b, 0, y, z);
-      out->constant = std::all_of(row, row + b.x, [&](T x) { return std::memcmp(&x, &first, sizeof(T)) == 0; });
+      out->constant = std::all_of(row, row + b.x, same);
     }
+  if (out->constant && store_apron) for_each_apron(b, [&](int64_t a, int64_t) { out->constant = out->constant && same(v[a]); });
   out->coef.clear();
   out->apron_bytes = 0;
   if (out->constant) {
@@ -95,7 +116,7 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
       W* dst = w.data() + (z * b.y + y) * b.x;
       for (int64_t x = 0; x < b.x; ++x) dst[x] = to_lift<T>(row[x]);
     }
-  out->coef.push_back(static_cast<char>(kFormat));
+  out->coef.push_back(static_cast<char>(store_apron ? kFormatWithApron : kFormat));
   const bool root = n.level() == 0;
   out->coef.push_back(static_cast<char>(root ? kRoot : kDetails));
   out->coef.append(4, '\0');
@@ -118,7 +139,16 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   encode_section(s.vals.data(), s.vals.size(), level, &out->coef);
   uint32_t len = static_cast<uint32_t>(out->coef.size() - start);
   std::memcpy(out->coef.data() + 2, &len, 4);
-  // No apron: the Reconstructor assembles it from the neighbours (FORMAT.md).
+  // Format 3 stores no apron: the Reconstructor assembles it from the neighbours
+  // (FORMAT.md). Format 2: each apron voxel minus the interior voxel it touches.
+  if (!store_apron) return Status::Ok();
+  s.vals.clear();
+  for_each_apron(b, [&](int64_t a, int64_t c) {
+    s.vals.push_back(static_cast<int64_t>(to_lift<T>(v[a])) - static_cast<int64_t>(to_lift<T>(v[c])));
+  });
+  const size_t apron_start = out->coef.size();
+  encode_section(s.vals.data(), s.vals.size(), level, &out->coef);
+  out->apron_bytes = static_cast<uint32_t>(out->coef.size() - apron_start);
   return Status::Ok();
 }
 
@@ -271,9 +301,8 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   }
   dv.resize(apron_count(b));
   RETURN_IF_ERROR(decode_section<W>(coef, &pos, dv.size(), dv.data()));
-  // Format 2's apron: each apron voxel minus the interior voxel it touches, z, y, x from -1
-  // to b: whole rows where y or z is outside the block (from the clamped interior row),
-  // else the two x ends.
+  // Format 2's apron in for_each_apron's order: whole rows where y or z is outside the
+  // block (from the clamped interior row), else the two x ends.
   const W* r = dv.data();
   for (int64_t z = -1; z <= b.z; ++z)
     for (int64_t y = -1; y <= b.y; ++y) {
@@ -297,10 +326,10 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
 }  // namespace
 
 Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* voxels,
-                   double threshold, int zstd_level, EncodedNode* out) {
+                   double threshold, int zstd_level, bool store_apron, EncodedNode* out) {
   return dispatch_dtype(dtype, [&](auto tag) {
     using T = decltype(tag);
-    return encode_typed<T>(layout, n, static_cast<const T*>(voxels), threshold, zstd_level, out);
+    return encode_typed<T>(layout, n, static_cast<const T*>(voxels), threshold, zstd_level, store_apron, out);
   });
 }
 

@@ -16,14 +16,15 @@ struct EncodedNode {
   std::string coef;        // empty when constant
   bool constant = false;
   double constant_value = 0;
-  uint32_t apron_bytes = 0;  // always 0: format 3 stores no apron
+  uint32_t apron_bytes = 0;  // 0 in format 3, which stores no apron
 };
 
 // REQUIRES: voxels is the node's canonical block in the apron layout (layout.h), `dtype`
-// values; only the interior is read. constant: every interior voxel is equal.
-// threshold: details with |d| <= threshold become 0 (0 = lossless).
+// values; the apron is read only with store_apron. threshold: details with |d| <= threshold
+// become 0 (0 = lossless). store_apron: format 2 (the apron stored after the details;
+// constant means the apron too), else format 3 (constant: every interior voxel equal).
 Status encode_node(const Layout& layout, NodeId n, DataType dtype, const void* voxels,
-                   double threshold, int zstd_level, EncodedNode* out);
+                   double threshold, int zstd_level, bool store_apron, EncodedNode* out);
 
 // Rebuilds the node's interior into `out` (apron layout) from the coefficients and the
 // parent's interior (in the apron layout; its apron is not read; nullptr for the root).

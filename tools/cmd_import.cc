@@ -31,6 +31,7 @@ int run_import(int argc, char** argv) {
                "Lossless by default; the format comes from the extension."};
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
   double threshold = 0;
+  bool opt_store_apron = false;
   int level = 3, threads = 0;
   int64_t header = 0;
   bool big_endian = false, force = false, json = false, quiet = false;
@@ -42,6 +43,9 @@ int run_import(int argc, char** argv) {
   app.add_option("--header-bytes", header, "raw: bytes to skip at the start");
   app.add_option("--spacing", spacing, "voxel spacing XxYxZ in mm (default from the file, else 1x1x1)");
   app.add_option("--block", block, "voxels per block: N or XxYxZ, even sides")->capture_default_str();
+  app.add_flag("--store-apron", opt_store_apron,
+               "also store each block's one-voxel apron (store format 2): ~18% larger, but a cut's "
+               "blocks rebuild without decoding their neighbours");
   app.add_option("--threshold", threshold, "zero detail coefficients with |d| <= T (0 = lossless)")->capture_default_str();
   app.add_option("--quantize", quantize, "non-byte data to 256 levels for the summary tables: uniform|histogram")->capture_default_str();
   app.add_option("--zstd-level", level, "zstd level for the coefficients (1..19)")->capture_default_str();
@@ -75,6 +79,7 @@ int run_import(int argc, char** argv) {
   if (!b) return fail("import", Status::InvalidArgument("--block '" + block + "': expected N or XxYxZ"));
   opt.block = *b;
   opt.threshold = threshold;
+  opt.store_apron = opt_store_apron;
   if (quantize == "uniform") opt.quantize = Quantizer::Mode::kUniform;
   else if (quantize == "histogram") opt.quantize = Quantizer::Mode::kHistogram;
   else return fail("import", Status::InvalidArgument("--quantize must be uniform or histogram"));

@@ -2,20 +2,24 @@
 // cache does (each child from its parent's voxels, depth first, one buffer per level) and
 // reports the volume's raw bytes per second of thread CPU time and of wall time.
 //
-//   voltree_bench_decode STORE [--repeat N] [--json]
+//   voltree_bench_decode STORE [--repeat N] [--json] [--cut N]
 //
 // "total" counts every node decoded (the whole tree, as a full-resolution export does);
 // "leaves" counts only the from_parent calls of leaf nodes against the leaves' bytes (what
 // refining a cut to full resolution costs when the parents are cached). The first pass
 // warms the page cache / LMDB map and is not counted; the best and the median of the
 // counted passes are reported (the machine is shared, so the best is the least disturbed).
+// --cut N instead rebuilds a view-dependent cut of about N blocks, cold, and counts the
+// decodes it takes against the cut's blocks and their ancestors.
 #include <time.h>
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
+#include <unordered_set>
 #include <vector>
 
 #include "storage/reconstruct.h"
@@ -75,6 +79,96 @@ class TreeWalk {
   std::vector<std::vector<char>> bufs_;
 };
 
+// A view-dependent cut of about n blocks: from the root, the node whose box is nearest to
+// `focus` relative to its size is refined first (what a viewer close to that point asks
+// for), so the cut spans several levels with many level boundaries.
+std::vector<NodeId> focus_cut(const Layout& L, size_t n, const double focus[3]) {
+  auto priority = [&](NodeId id) {
+    const Box3 w = L.world_box(id);
+    double d2 = 0;
+    const int64_t lo[3] = {w.lo.x, w.lo.y, w.lo.z}, hi[3] = {w.hi.x, w.hi.y, w.hi.z};
+    for (int a = 0; a < 3; ++a) {
+      const double c = std::clamp(focus[a], static_cast<double>(lo[a]), static_cast<double>(hi[a]));
+      d2 += (c - focus[a]) * (c - focus[a]);
+    }
+    return static_cast<double>(L.scale(id.level())) / (1.0 + std::sqrt(d2));
+  };
+  std::vector<NodeId> cut{L.root()};
+  while (true) {
+    size_t best = cut.size();
+    double bp = -1;
+    for (size_t i = 0; i < cut.size(); ++i)
+      if (!L.is_leaf(cut[i]) && priority(cut[i]) > bp) bp = priority(cut[best = i]);
+    if (best == cut.size()) break;
+    NodeId kids[8];
+    const int k = L.children(cut[best], kids);
+    if (cut.size() - 1 + static_cast<size_t>(k) > n) break;
+    cut.erase(cut.begin() + static_cast<ptrdiff_t>(best));
+    cut.insert(cut.end(), kids, kids + k);
+  }
+  return cut;
+}
+
+// Rebuilds a cut cold, as a viewer's first acquire makes a cache do: every block of the
+// cut through reconstruct() (its ancestors from the Reconstructor's cache, decoded on
+// the way), coarse levels first. Prints the decodes against the cut's blocks and their
+// ancestors (what a store with the apron stored needs: each of them once).
+int run_cut(const Store& store, size_t n, int repeat, bool json) {
+  const Layout& L = store.layout();
+  const Dims3 d = L.dims();
+  const double focus[3] = {d.x / 2.0, d.y / 2.0, d.z / 2.0};
+  std::vector<NodeId> cut = focus_cut(L, n, focus);
+  std::sort(cut.begin(), cut.end(), [](NodeId a, NodeId b) { return a.level() < b.level() || (a.level() == b.level() && a < b); });
+  std::unordered_set<NodeId> closure;
+  for (NodeId c : cut)
+    for (NodeId a = c;; a = L.parent(a)) {
+      if (!closure.insert(a).second || a.level() == 0) break;
+    }
+  int64_t closure_nonconst = 0, levels_lo = 99, levels_hi = 0;
+  for (NodeId a : closure) {
+    auto r = store.node(a);
+    if (r.ok() && !r->is_constant()) ++closure_nonconst;
+  }
+  for (NodeId c : cut) {
+    levels_lo = std::min<int64_t>(levels_lo, c.level());
+    levels_hi = std::max<int64_t>(levels_hi, c.level());
+  }
+  Reconstructor rec(store);
+  std::vector<char> out(rec.block_bytes());
+  double best = 1e30;
+  uint64_t decoded = 0;
+  for (int i = 0; i <= std::max(1, repeat); ++i) {
+    rec.drop_cache();
+    const Reconstructor::Stats before = rec.stats();
+    const double c0 = thread_cpu_seconds();
+    for (NodeId c : cut) {
+      Status s = rec.reconstruct(c, out.data());
+      if (!s.ok()) {
+        std::fprintf(stderr, "voltree_bench_decode: %s\n", s.ToString().c_str());
+        return 1;
+      }
+    }
+    const double t = thread_cpu_seconds() - c0;
+    if (i > 0) best = std::min(best, t);
+    decoded = rec.stats().decoded - before.decoded;
+  }
+  const double ratio = static_cast<double>(decoded) / static_cast<double>(std::max<int64_t>(1, closure_nonconst));
+  if (json) {
+    nlohmann::json j{{"cut", cut.size()}, {"levels", {levels_lo, levels_hi}}, {"closure", closure.size()},
+                     {"closure_nonconstant", closure_nonconst}, {"decoded", decoded},
+                     {"decodes_per_needed", ratio}, {"cpu_ms_best", best * 1e3}, {"format_version", store.meta().format_version}};
+    std::printf("%s\n", j.dump().c_str());
+    return 0;
+  }
+  std::printf("cut of %zu blocks (levels %lld-%lld), %zu with their ancestors (%lld not constant)\n", cut.size(),
+              static_cast<long long>(levels_lo), static_cast<long long>(levels_hi), closure.size(),
+              static_cast<long long>(closure_nonconst));
+  std::printf("  cold rebuild: %llu decodes (%.2f per block needed), %.2f ms CPU (best of %d), format %d\n",
+              static_cast<unsigned long long>(decoded), ratio, best * 1e3, std::max(1, repeat),
+              store.meta().format_version);
+  return 0;
+}
+
 int run(int argc, char** argv) {
   CLI::App app{"Single-core decode throughput of a voltree store (every node from its parent)."};
   std::string path;
@@ -82,7 +176,9 @@ int run(int argc, char** argv) {
   bool json = false;
   app.add_option("STORE", path, "store directory")->required();
   app.add_option("--repeat", repeat, "counted passes after one warm-up pass")->capture_default_str();
+  size_t cut = 0;
   app.add_flag("--json", json, "print one JSON object");
+  app.add_option("--cut", cut, "rebuild a view-dependent cut of about N blocks instead of the whole tree");
   CLI11_PARSE(app, argc, argv);
 
   auto store = Store::Open(path);
@@ -90,6 +186,7 @@ int run(int argc, char** argv) {
     std::fprintf(stderr, "voltree_bench_decode: %s\n", store.status().ToString().c_str());
     return 1;
   }
+  if (cut > 0) return run_cut(**store, cut, repeat, json);
   Reconstructor rec(**store);
   TreeWalk walk(**store, rec);
   std::vector<Pass> passes;

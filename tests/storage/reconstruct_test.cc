@@ -175,6 +175,47 @@ TEST(Apron, NarrowLiftingIsExactAtItsBound) {
   }
 }
 
+// --store-apron writes format 2 (the apron beside the coefficients). Its blocks, apron
+// included, are the same bytes as format 3's, which assembles the apron.
+TEST(Apron, StoredApronGivesTheSameBlocks) {
+  for (DataType t : {DataType::kU8, DataType::kI16, DataType::kF32}) {
+    TempDir dir;
+    const Dims3 dims{37, 29, 21};
+    auto bytes = testing::make_volume(dims, t, 9);
+    testing::write_file(dir / "v.raw", bytes);
+    RawOptions raw;
+    raw.dims = dims;
+    raw.dtype = t;
+    ImportOptions opt;
+    opt.block = Dims3{8, 8, 8};
+    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "f3.voltree", opt).ok());
+    opt.store_apron = true;
+    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "f2.voltree", opt).ok());
+    auto f3 = Store::Open(dir / "f3.voltree");
+    auto f2 = Store::Open(dir / "f2.voltree");
+    ASSERT_TRUE(f3.ok() && f2.ok());
+    EXPECT_EQ((*f3)->meta().format_version, 3);
+    EXPECT_EQ((*f2)->meta().format_version, 2);
+    EXPECT_EQ((*f3)->meta().apron_bytes, 0);
+    EXPECT_GT((*f2)->meta().apron_bytes, 0);
+    EXPECT_GT((*f2)->meta().stored_bytes, (*f3)->meta().stored_bytes);
+    // Format 3 counts a node constant when its interior is; format 2 only with its apron.
+    EXPECT_GE((*f3)->meta().empty_nodes, (*f2)->meta().empty_nodes);
+    EXPECT_GT((*f3)->meta().empty_nodes, 0);
+    Reconstructor r3(**f3), r2(**f2);
+    std::vector<char> a(r3.block_bytes()), b(r2.block_bytes());
+    const Layout& L = (*f3)->layout();
+    for (int level = 0; level < L.levels(); ++level)
+      for (NodeId n : L.level_nodes(level)) {
+        ASSERT_TRUE(r3.reconstruct(n, a.data()).ok());
+        ASSERT_TRUE(r2.reconstruct(n, b.data()).ok());
+        ASSERT_EQ(a, b) << dtype_name(t) << " " << n.ToString();
+      }
+    int64_t checked = 0;
+    EXPECT_EQ(apron_mismatches(**f2, true, &checked), 0);
+  }
+}
+
 // A store written by the format-2 import (apron stored beside the coefficients; a crop of
 // the CT head, 40x37x19 i16, 8^3 blocks, tests/data/) reads bit-exactly, apron included.
 TEST(Apron, Format2StoreStillReads) {
