@@ -40,25 +40,15 @@ std::vector<char> reconstruct_level(const Store& s, int level) {
   return out;
 }
 
-struct Case {
-  DataType type;
-  Dims3 dims, block;
-};
+using Case = testing::VolumeCase;
 
 class RoundTrip : public ::testing::TestWithParam<Case> {};
 
 TEST_P(RoundTrip, BitExactInEveryTypeAndOddDims) {
   const Case c = GetParam();
   TempDir dir;
-  auto bytes = testing::make_volume(c.dims, c.type, 11);
-  testing::write_file(dir / "v.raw", bytes);
-  RawOptions raw;
-  raw.dims = c.dims;
-  raw.dtype = c.type;
-  ImportOptions opt;
-  opt.block = c.block;
-  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
-  auto s = Store::Open(dir / "v.voltree");
+  std::vector<char> bytes;
+  auto s = testing::import_case(dir, c, 11, &bytes);
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   EXPECT_EQ((*s)->meta().dims, c.dims);
   if (c.dims.x / 3 >= c.block.x + 1) {

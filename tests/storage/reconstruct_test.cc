@@ -71,25 +71,15 @@ int64_t apron_mismatches(const Store& s, bool from_parent, int64_t* checked) {
   return bad;
 }
 
-struct Case {
-  DataType type;
-  Dims3 dims, block;
-};
+using Case = testing::VolumeCase;
 
 class Apron : public ::testing::TestWithParam<Case> {};
 
 TEST_P(Apron, IsTheNeighboursCanonicalVoxelsAtEveryLevel) {
   const Case c = GetParam();
   TempDir dir;
-  auto bytes = testing::make_volume(c.dims, c.type, 23);
-  testing::write_file(dir / "v.raw", bytes);
-  RawOptions raw;
-  raw.dims = c.dims;
-  raw.dtype = c.type;
-  ImportOptions opt;
-  opt.block = c.block;
-  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
-  auto s = Store::Open(dir / "v.voltree");
+  std::vector<char> bytes;
+  auto s = testing::import_case(dir, c, 23, &bytes);
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   // The leaves' interiors are the input (so `want` below is the truth at the leaf level).
   Reconstructor rec(**s);
@@ -118,16 +108,10 @@ INSTANTIATE_TEST_SUITE_P(
 TEST(Apron, TinyNeighbourCacheGivesTheSameVoxels) {
   TempDir dir;
   const Dims3 dims{45, 38, 29};
-  auto bytes = testing::make_volume(dims, DataType::kI16, 5);
-  testing::write_file(dir / "v.raw", bytes);
-  RawOptions raw;
-  raw.dims = dims;
-  raw.dtype = DataType::kI16;
   ImportOptions opt;
   opt.block = Dims3{8, 8, 8};
-  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
-  auto s = Store::Open(dir / "v.voltree");
-  ASSERT_TRUE(s.ok());
+  auto s = testing::import_bytes(dir, "v", testing::make_volume(dims, DataType::kI16, 5), dims, DataType::kI16, opt);
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
   Reconstructor big(**s), tiny(**s, /*neighbour_cache_bytes=*/1);
   std::vector<char> a(big.block_bytes()), t(big.block_bytes());
   const Layout& L = (*s)->layout();
@@ -159,15 +143,10 @@ TEST(Apron, NarrowLiftingIsExactAtItsBound) {
                                            : (odd ? lo + span : lo);
           v[(z * dims.y + y) * dims.x + x] = static_cast<int16_t>(val);
         }
-    testing::write_file(dir / "v.raw", bytes);
-    RawOptions raw;
-    raw.dims = dims;
-    raw.dtype = DataType::kI16;
     ImportOptions opt;
     opt.block = Dims3{8, 8, 8};
-    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
-    auto s = Store::Open(dir / "v.voltree");
-    ASSERT_TRUE(s.ok());
+    auto s = testing::import_bytes(dir, "v", bytes, dims, DataType::kI16, opt);
+    ASSERT_TRUE(s.ok()) << s.status().ToString();
     Reconstructor rec(**s);
     EXPECT_EQ(level_voxels(**s, rec, (*s)->layout().leaf_level()), bytes) << "span " << span;
     int64_t checked = 0;
@@ -181,18 +160,12 @@ TEST(Apron, StoredApronGivesTheSameBlocks) {
   for (DataType t : {DataType::kU8, DataType::kI16, DataType::kF32}) {
     TempDir dir;
     const Dims3 dims{37, 29, 21};
-    auto bytes = testing::make_volume(dims, t, 9);
-    testing::write_file(dir / "v.raw", bytes);
-    RawOptions raw;
-    raw.dims = dims;
-    raw.dtype = t;
+    const auto bytes = testing::make_volume(dims, t, 9);
     ImportOptions opt;
     opt.block = Dims3{8, 8, 8};
-    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "f3.voltree", opt).ok());
+    auto f3 = testing::import_bytes(dir, "f3", bytes, dims, t, opt);
     opt.store_apron = true;
-    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "f2.voltree", opt).ok());
-    auto f3 = Store::Open(dir / "f3.voltree");
-    auto f2 = Store::Open(dir / "f2.voltree");
+    auto f2 = testing::import_bytes(dir, "f2", bytes, dims, t, opt);
     ASSERT_TRUE(f3.ok() && f2.ok());
     EXPECT_EQ((*f3)->meta().format_version, 3);
     EXPECT_EQ((*f2)->meta().format_version, 2);

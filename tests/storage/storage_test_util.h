@@ -87,6 +87,32 @@ inline Status import_file(const std::string& input, const RawOptions& raw, const
   return import_volume([&]() { return open_volume(input, raw); }, out, opt, &rep);
 }
 
+// Writes `bytes` (dims, type t) as NAME.raw in dir, imports it as NAME.voltree, opens it.
+inline Result<std::unique_ptr<Store>> import_bytes(const TempDir& dir, const std::string& name,
+                                                   const std::vector<char>& bytes, Dims3 dims, DataType t,
+                                                   ImportOptions opt = {}) {
+  write_file(dir / (name + ".raw"), bytes);
+  RawOptions raw;
+  raw.dims = dims;
+  raw.dtype = t;
+  RETURN_IF_ERROR(import_file(dir / (name + ".raw"), raw, dir / (name + ".voltree"), opt));
+  return Store::Open(dir / (name + ".voltree"));
+}
+
+// A synthetic volume (make_volume) and its block shape, for parameterised tests.
+struct VolumeCase {
+  DataType type;
+  Dims3 dims, block;
+};
+// Imports make_volume(c.dims, c.type, seed) with c.block as NAME.voltree; *bytes gets the input.
+inline Result<std::unique_ptr<Store>> import_case(const TempDir& dir, const VolumeCase& c, uint32_t seed,
+                                                  std::vector<char>* bytes, const std::string& name = "v") {
+  *bytes = make_volume(c.dims, c.type, seed);
+  ImportOptions opt;
+  opt.block = c.block;
+  return import_bytes(dir, name, *bytes, c.dims, c.type, opt);
+}
+
 inline std::string voltree_bin() { return std::string(VOLTREE_BIN_DIR) + "/tools/voltree"; }
 inline std::string samples_dir() { return std::string(VOLTREE_SOURCE_DIR) + "/data/samples"; }
 
