@@ -199,6 +199,9 @@ class QuantLut {
   // Whether every value of the integer type over [min, max] and every parent value
   // interpolated from them has a table entry: then at64 answers for value × 64.
   bool exact() const { return !lut_.empty(); }
+  // When exact(): the level of value v64 / 64 is table()[v64 - lo64()], no check needed.
+  const uint8_t* table() const { return lut_.data(); }
+  int64_t lo64() const { return lo64_; }
   uint8_t at64(int64_t v64) const {
     const uint64_t k = static_cast<uint64_t>(v64 - lo64_);
     return k < lut_.size() ? lut_[k] : q_.quantize(static_cast<double>(v64) / 64.0);
@@ -294,18 +297,22 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
     // table's cells; a new cell is appended without a branch.
     s.touched_buf.resize(65537);
     int* touched = s.touched_buf.data();
+    uint32_t* const dense = s.dense.data();  // hoisted: touched's stores could alias it
+    const uint8_t* const lut = q.table();
+    const int64_t lo64 = q.lo64();
     size_t nt = 0, k = 0;
     for (int64_t z = 0; z < vn.z; ++z)
       for (int64_t y = 0; y < vn.y; ++y, k += static_cast<size_t>(vn.x)) {
         const T* row = v + apron_index(b, 0, y, z);
         const int32_t* ip = pw ? s.interp64.data() + k : nullptr;
-        int64_t rs = 0, rs2 = 0, rse = 0, rmn = INT64_MAX, rmx = INT64_MIN;
+        int64_t rs = 0, rs2 = 0, rse = 0;
+        T rmn = row[0], rmx = row[0];  // in T: min/max vectorise in the voxel's own width
         for (int64_t x = 0; x < vn.x; ++x) {
           const int64_t d = static_cast<int64_t>(row[x]);
           rs += d;
           rs2 += d * d;
-          rmn = std::min(rmn, d);
-          rmx = std::max(rmx, d);
+          rmn = std::min(rmn, row[x]);
+          rmx = std::max(rmx, row[x]);
         }
         if (pw) {
           for (int64_t x = 0; x < vn.x; ++x) {
@@ -313,17 +320,17 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
             rse += e * e;
           }
           for (int64_t x = 0; x < vn.x; ++x) {
-            const int cell = q.at64(ip[x]) * 256 + q.at64(static_cast<int64_t>(row[x]) * 64);
+            const int cell = lut[ip[x] - lo64] * 256 + lut[static_cast<int64_t>(row[x]) * 64 - lo64];
             touched[nt] = cell;
-            nt += s.dense[cell]++ == 0;
+            nt += dense[cell]++ == 0;
           }
         } else {
-          for (int64_t x = 0; x < vn.x; ++x) h.count[q.at64(static_cast<int64_t>(row[x]) * 64)]++;
+          for (int64_t x = 0; x < vn.x; ++x) h.count[lut[static_cast<int64_t>(row[x]) * 64 - lo64]]++;
         }
         isum += rs;
         isum2 += rs2;
-        imn = std::min(imn, rmn);
-        imx = std::max(imx, rmx);
+        imn = std::min(imn, static_cast<int64_t>(rmn));
+        imx = std::max(imx, static_cast<int64_t>(rmx));
         se += static_cast<double>(rse);
       }
     s.touched.assign(touched, touched + nt);
