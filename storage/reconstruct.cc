@@ -1,10 +1,12 @@
 #include "storage/reconstruct.h"
 
 #include <algorithm>
+#include <condition_variable>
 #include <cstring>
 #include <list>
 #include <mutex>
 #include <unordered_map>
+#include <unordered_set>
 
 #include "storage/node_codec.h"
 #include "storage/voxel.h"
@@ -42,13 +44,48 @@ class Reconstructor::InteriorCache {
   InteriorCache(size_t capacity_bytes, size_t block_bytes, size_t face_bytes)
       : capacity_(capacity_bytes), block_bytes_(block_bytes), face_bytes_(face_bytes) {}
 
-  Interior find(NodeId n) {
+  // n's entry. Or, when there is none and no other thread is rebuilding n, a claim: the
+  // caller rebuilds n, inserts it, and releases the claim (Claim below), so that two workers
+  // whose blocks touch never decode the same neighbour twice. While another thread
+  // holds n's claim this waits. A claim is held only while decoding, which waits for
+  // nothing but the node's ancestors, so the waits cannot form a cycle.
+  Interior find_or_claim(NodeId n, bool* claimed) {
+    std::unique_lock<std::mutex> l(mu_);
+    while (true) {
+      auto it = map_.find(n);
+      if (it != map_.end()) {
+        lru_.splice(lru_.begin(), lru_, it->second.pos);
+        ++hits_;
+        *claimed = false;
+        return it->second.block;
+      }
+      if (claims_.insert(n).second) {
+        *claimed = true;
+        return nullptr;
+      }
+      cv_.wait(l);
+    }
+  }
+
+  // The entries of those of ids[0..n) that are present (others left null), under one
+  // lock: an apron's 26 neighbours cost one lock, not 26 (workers share the cache).
+  void find_present(const NodeId* ids, int n, Interior* out) {
     std::lock_guard<std::mutex> l(mu_);
-    auto it = map_.find(n);
-    if (it == map_.end()) return nullptr;
-    lru_.splice(lru_.begin(), lru_, it->second.pos);
-    ++hits_;
-    return it->second.block;
+    for (int i = 0; i < n; ++i) {
+      auto it = map_.find(ids[i]);
+      if (it == map_.end()) continue;
+      lru_.splice(lru_.begin(), lru_, it->second.pos);
+      ++hits_;
+      out[i] = it->second.block;
+    }
+  }
+
+  void release(NodeId n) {
+    {
+      std::lock_guard<std::mutex> l(mu_);
+      claims_.erase(n);
+    }
+    cv_.notify_all();
   }
 
   // A buffer of `voxels` (block_bytes) or faces (face_bytes), recycled when one is free.
@@ -132,6 +169,8 @@ class Reconstructor::InteriorCache {
   std::mutex mu_;
   std::list<NodeId> lru_;
   std::unordered_map<NodeId, Entry> map_;
+  std::unordered_set<NodeId> claims_;  // nodes being rebuilt by some thread
+  std::condition_variable cv_;         // a claim was released
   std::vector<Buffer> free_voxels_, free_faces_;
   size_t used_ = 0;
   uint64_t hits_ = 0;
@@ -199,8 +238,26 @@ const void* Reconstructor::parent_voxels(const Block& p) const {
   return p.voxels ? p.voxels->data() : nullptr;
 }
 
+// A claim from find_or_claim, released when it goes out of scope (after the insert, or
+// on an error path without one).
+class Reconstructor::Claim {
+ public:
+  Claim(InteriorCache& c, NodeId n) : c_(c), n_(n) {}
+  ~Claim() {
+    if (held) c_.release(n_);
+  }
+  Claim(const Claim&) = delete;
+  Claim& operator=(const Claim&) = delete;
+  bool held = false;
+
+ private:
+  InteriorCache& c_;
+  NodeId n_;
+};
+
 Result<Reconstructor::Interior> Reconstructor::interior(NodeId n) const {
-  if (Interior hit = cache_->find(n)) return hit;
+  Claim claim(*cache_, n);
+  if (Interior hit = cache_->find_or_claim(n, &claim.held)) return hit;
   ASSIGN_OR_RETURN(NodeRecord rec, store_.node(n));
   auto b = std::make_shared<Block>();
   if (rec.is_constant()) {
@@ -233,7 +290,8 @@ Status Reconstructor::from_parent(NodeId n, const void* parent, void* out) const
     return Status::InvalidArgument(n.ToString() + ": parent needed");
   bool constant = false;
   double value = 0;
-  if (Interior hit = cache_->find(n); hit && (hit->constant || hit->voxels)) {
+  Claim claim(*cache_, n);
+  if (Interior hit = cache_->find_or_claim(n, &claim.held); hit && (hit->constant || hit->voxels)) {
     constant = hit->constant;
     value = hit->value;
     if (constant) {
@@ -264,6 +322,10 @@ Status Reconstructor::from_parent(NodeId n, const void* parent, void* out) const
       }
     }
     cache_->insert(n, std::move(b));
+  }
+  if (claim.held) {
+    claim.held = false;  // released before the apron, which waits for the neighbours
+    cache_->release(n);
   }
   if (apron_stored_) return Status::Ok();
   return dispatch_dtype(store_.meta().dtype, [&](auto tag) {
@@ -315,7 +377,27 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
     r[a][2] = side(b[a]);
   }
   const T self_value = static_cast<T>(value);
+  // The neighbours the ranges read from, fetched once each (several ranges can share one at
+  // the volume's edges): those cached in one go, the others rebuilt below.
   Interior held[27];
+  {
+    NodeId ids[27];
+    int slot[27], count = 0;
+    bool want[27] = {};
+    for (int iz = 0; iz < 3; ++iz)
+      for (int iy = 0; iy < 3; ++iy)
+        for (int ix = 0; ix < 3; ++ix) {
+          const int64_t ox = r[0][ix].offset, oy = r[1][iy].offset, oz = r[2][iz].offset;
+          const int k = static_cast<int>((ox + 1) + 3 * ((oy + 1) + 3 * (oz + 1)));
+          if ((ox == 0 && oy == 0 && oz == 0) || want[k]) continue;
+          want[k] = true;
+          ids[count] = NodeId::Make(n.level(), pos.x + ox, pos.y + oy, pos.z + oz);
+          slot[count++] = k;
+        }
+    Interior found[27];
+    cache_->find_present(ids, count, found);
+    for (int i = 0; i < count; ++i) held[slot[i]] = std::move(found[i]);
+  }
   for (int iz = 0; iz < 3; ++iz)
     for (int iy = 0; iy < 3; ++iy)
       for (int ix = 0; ix < 3; ++ix) {
@@ -329,7 +411,6 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
               std::copy_n(out + apron_index(b, rx.src, ry.src + y, rz.src + z), rx.count, dst(y, z));
           continue;
         }
-        // Several ranges can share one source at the volume's edges: fetch it once.
         Interior& h = held[(rx.offset + 1) + 3 * ((ry.offset + 1) + 3 * (rz.offset + 1))];
         if (!h) {
           ASSIGN_OR_RETURN(h, interior(NodeId::Make(n.level(), pos.x + rx.offset, pos.y + ry.offset,

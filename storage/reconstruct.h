@@ -59,6 +59,7 @@ class Reconstructor {
 
  private:
   class InteriorCache;
+  class Claim;
   // What the cache keeps of a rebuilt node: a constant node's value; else its six
   // boundary planes (what the neighbours' aprons copy, contiguous) and, for a node that
   // was rebuilt for a neighbour or that is a parent, all its voxels.

@@ -303,6 +303,7 @@ nlohmann::json bench_miss(const Options& o) {
   }
   double best_local = 1e9, best_local_cpu = 1e9;
   for (int rep = 0; rep < 4; ++rep) {  // the first pass touches the buffers: not counted
+    rec.drop_cache();  // cold, as the daemon starts: the aprons' neighbours rebuilt too
     auto t0 = Clock::now();
     double c0 = cpu_s();
     for (size_t i = 0; i < all.size(); ++i) {
