@@ -49,7 +49,7 @@ class Reconstructor::InteriorCache {
   // whose blocks touch never decode the same neighbour twice. While another thread
   // holds n's claim this waits. A claim is held only while decoding, which waits for
   // nothing but the node's ancestors, so the waits cannot form a cycle.
-  Interior find_or_claim(NodeId n, bool* claimed) {
+  Interior find_or_claim(NodeId n, bool* claimed, bool wait = true, bool* busy = nullptr) {
     std::unique_lock<std::mutex> l(mu_);
     while (true) {
       auto it = map_.find(n);
@@ -61,6 +61,11 @@ class Reconstructor::InteriorCache {
       }
       if (claims_.insert(n).second) {
         *claimed = true;
+        return nullptr;
+      }
+      if (!wait) {
+        *claimed = false;
+        *busy = true;
         return nullptr;
       }
       cv_.wait(l);
@@ -255,9 +260,11 @@ class Reconstructor::Claim {
   NodeId n_;
 };
 
-Result<Reconstructor::Interior> Reconstructor::interior(NodeId n) const {
+Result<Reconstructor::Interior> Reconstructor::interior(NodeId n, bool wait) const {
   Claim claim(*cache_, n);
-  if (Interior hit = cache_->find_or_claim(n, &claim.held)) return hit;
+  bool busy = false;
+  if (Interior hit = cache_->find_or_claim(n, &claim.held, wait, &busy)) return hit;
+  if (busy) return Interior();  // another thread is rebuilding it
   ASSIGN_OR_RETURN(NodeRecord rec, store_.node(n));
   auto b = std::make_shared<Block>();
   if (rec.is_constant()) {
@@ -396,6 +403,13 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
         }
     Interior found[27];
     cache_->find_present(ids, count, found);
+    // The missing ones: rebuild those nobody else is rebuilding first, then wait for the
+    // rest, which are then most likely done.
+    for (int pass = 0; pass < 2; ++pass)
+      for (int i = 0; i < count; ++i) {
+        if (found[i]) continue;
+        ASSIGN_OR_RETURN(found[i], interior(ids[i], /*wait=*/pass == 1));
+      }
     for (int i = 0; i < count; ++i) held[slot[i]] = std::move(found[i]);
   }
   for (int iz = 0; iz < 3; ++iz)
@@ -412,10 +426,7 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
           continue;
         }
         Interior& h = held[(rx.offset + 1) + 3 * ((ry.offset + 1) + 3 * (rz.offset + 1))];
-        if (!h) {
-          ASSIGN_OR_RETURN(h, interior(NodeId::Make(n.level(), pos.x + rx.offset, pos.y + ry.offset,
-                                                    pos.z + rz.offset)));
-        }
+        if (!h) return Status::Internal(n.ToString() + ": a neighbour of the apron was not fetched");
         if (h->constant) {
           const T v = static_cast<T>(h->value);
           // A constant node's apron already holds its value.

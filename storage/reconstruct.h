@@ -75,7 +75,8 @@ class Reconstructor {
   // Decodes non-constant n's interior (format 2: and its stored apron) into out.
   Status decode(NodeId n, const NodeRecord& rec, const void* parent_voxels, void* out) const;
   // n's interior: from the cache, or rebuilt from its parent's (also cached).
-  Result<Interior> interior(NodeId n) const;
+  // With wait false, returns null at once when another thread is rebuilding n.
+  Result<Interior> interior(NodeId n, bool wait = true) const;
   // Writes the apron of out (whose interior is n's) from the neighbours' interiors.
   // self_constant: n is constant with `value` (and its apron is filled with it).
   template <typename T>
