@@ -6,8 +6,10 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstring>
 #include <filesystem>
+#include <thread>
 
 #include "storage/block_source.h"
 #include "storage/reconstruct.h"
@@ -119,6 +121,41 @@ TEST(Apron, TinyNeighbourCacheGivesTheSameVoxels) {
     ASSERT_TRUE(big.reconstruct(n, a.data()).ok());
     ASSERT_TRUE(tiny.reconstruct(n, t.data()).ok());
     ASSERT_EQ(a, t) << n.ToString();
+  }
+}
+
+// Threads sharing one Reconstructor (the daemon's workers) get the same blocks as one
+// thread, with the cache shared, and with no cache at all; nothing deadlocks while they wait
+// for the neighbours another thread is rebuilding.
+TEST(Apron, ThreadsSharingAReconstructorGetTheSameBlocks) {
+  TempDir dir;
+  const Dims3 dims{61, 47, 39};
+  ImportOptions opt;
+  opt.block = Dims3{8, 8, 8};
+  auto s = testing::import_bytes(dir, "v", testing::make_volume(dims, DataType::kU16, 4), dims, DataType::kU16, opt);
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  const Layout& L = (*s)->layout();
+  std::vector<NodeId> all;
+  for (int level = 0; level < L.levels(); ++level)
+    for (NodeId n : L.level_nodes(level)) all.push_back(n);
+  Reconstructor one(**s);
+  std::vector<std::vector<char>> want(all.size(), std::vector<char>(one.block_bytes()));
+  for (size_t i = 0; i < all.size(); ++i) ASSERT_TRUE(one.reconstruct(all[i], want[i].data()).ok());
+  for (size_t cache : {Reconstructor::kDefaultNeighbourCacheBytes, size_t{0}}) {
+    Reconstructor shared(**s, cache);
+    std::vector<std::vector<char>> got(all.size(), std::vector<char>(one.block_bytes()));
+    std::atomic<size_t> next{0};
+    std::atomic<int> failures{0};
+    std::vector<std::thread> threads;
+    for (int t = 0; t < 4; ++t)
+      threads.emplace_back([&] {
+        // Interleaved: neighbouring blocks go to different threads at the same time.
+        for (size_t i; (i = next.fetch_add(1)) < all.size();)
+          if (!shared.reconstruct(all[i], got[i].data()).ok()) ++failures;
+      });
+    for (auto& t : threads) t.join();
+    EXPECT_EQ(failures.load(), 0);
+    for (size_t i = 0; i < all.size(); ++i) ASSERT_EQ(got[i], want[i]) << all[i].ToString() << " cache " << cache;
   }
 }
 
