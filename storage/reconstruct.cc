@@ -439,8 +439,12 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
         const T* f = reinterpret_cast<const T*>(h->faces->data());
         if (rx.offset != 0) {
           const T* plane = f + fo.at[0][rx.offset < 0 ? 1 : 0];
-          for (int64_t z = 0; z < rz.count; ++z)
-            for (int64_t y = 0; y < ry.count; ++y) *dst(y, z) = plane[(rz.src + z) * b.y + ry.src + y];
+          const int64_t row = b.x + 2;  // one voxel per row of the block: a column, strided
+          for (int64_t z = 0; z < rz.count; ++z) {
+            T* to = dst(0, z);
+            const T* from = plane + (rz.src + z) * b.y + ry.src;
+            for (int64_t y = 0; y < ry.count; ++y) to[y * row] = from[y];
+          }
         } else if (ry.offset != 0) {
           const T* plane = f + fo.at[1][ry.offset < 0 ? 1 : 0];
           for (int64_t z = 0; z < rz.count; ++z)
