@@ -109,10 +109,8 @@ INSTANTIATE_TEST_SUITE_P(
 // while a block's apron is being assembled).
 TEST(Apron, TinyNeighbourCacheGivesTheSameVoxels) {
   TempDir dir;
-  const Dims3 dims{45, 38, 29};
-  ImportOptions opt;
-  opt.block = Dims3{8, 8, 8};
-  auto s = testing::import_bytes(dir, "v", testing::make_volume(dims, DataType::kI16, 5), dims, DataType::kI16, opt);
+  std::vector<char> bytes;
+  auto s = testing::import_case(dir, {DataType::kI16, {45, 38, 29}, {8, 8, 8}}, 5, &bytes);
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   Reconstructor big(**s), tiny(**s, /*neighbour_cache_bytes=*/1);
   std::vector<char> a(big.block_bytes()), t(big.block_bytes());
@@ -129,10 +127,8 @@ TEST(Apron, TinyNeighbourCacheGivesTheSameVoxels) {
 // for the neighbours another thread is rebuilding.
 TEST(Apron, ThreadsSharingAReconstructorGetTheSameBlocks) {
   TempDir dir;
-  const Dims3 dims{61, 47, 39};
-  ImportOptions opt;
-  opt.block = Dims3{8, 8, 8};
-  auto s = testing::import_bytes(dir, "v", testing::make_volume(dims, DataType::kU16, 4), dims, DataType::kU16, opt);
+  std::vector<char> bytes;
+  auto s = testing::import_case(dir, {DataType::kU16, {61, 47, 39}, {8, 8, 8}}, 4, &bytes);
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   const Layout& L = (*s)->layout();
   std::vector<NodeId> all;
