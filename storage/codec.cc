@@ -76,12 +76,17 @@ Status read_frame(std::string_view in, size_t* pos, uint8_t* dst, size_t len) {
 }  // namespace
 
 void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out) {
+  // One pass: the low plane, the widest value and how many have a high byte.
+  Contexts& ctx = contexts();
+  if (ctx.planes.size() < n) ctx.planes.resize(n);
+  uint8_t* low = ctx.planes.data();
   uint64_t all = 0;
   size_t wide = 0;  // values with a high byte
   for (size_t i = 0; i < n; ++i) {
     const uint64_t u = zigzag_encode(values[i]);
     all |= u;
     wide += u > 0xff;
+    low[i] = static_cast<uint8_t>(u);
   }
   int w = 0;
   while (all) {
@@ -90,10 +95,7 @@ void encode_section(const int64_t* values, size_t n, int zstd_level, std::string
   }
   out->push_back(static_cast<char>(w));
   if (w == 0) return;
-  Contexts& ctx = contexts();
-  ctx.planes.resize(n);
-  for (size_t i = 0; i < n; ++i) ctx.planes[i] = static_cast<uint8_t>(zigzag_encode(values[i]));
-  append_frame(ctx.planes.data(), n, zstd_level, out);
+  append_frame(low, n, zstd_level, out);
   if (w == 1) return;
   // The high bytes of the few wide values: their count, byte 1 of each, byte 2 of each,
   // ..., then their positions as gaps (codec.h).

@@ -275,7 +275,8 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   bool uniform = kInteger && enc.constant;
   if (uniform && pw) {
     const T* P = reinterpret_cast<const T*>(s.parent.data());
-    uniform = std::all_of(P, P + layout.voxels_with_apron(), [&](T x) { return x == P[0]; });
+    // Bitwise equal throughout (integer types) when equal to itself shifted by one voxel.
+    uniform = std::memcmp(P, P + 1, sizeof(T) * static_cast<size_t>(layout.voxels_with_apron() - 1)) == 0;
   }
   if (uniform) {
     const int64_t count = vn.count(), c = static_cast<int64_t>(v[apron_index(b, 0, 0, 0)]);
@@ -293,42 +294,61 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   } else if (exact) {
     if (pw) interpolate_parent_x64(layout, n, dtype_of<T>(), s.parent.data(), &s.interp64);
     int64_t isum = 0, isum2 = 0, imn = INT64_MAX, imx = INT64_MIN;
-    // Two passes per row: the sums, range and squared error (which vectorise), then the
-    // table's cells; a new cell is appended without a branch.
+    // Per row: the range, the sums and the squared error, each in its own loop so that it
+    // vectorises (u8 sums in 32-bit lanes: a row of at most 512 voxels cannot overflow
+    // them), then the table's cells. Runs of one cell (the uniform stretches that mixing
+    // layers and backgrounds are made of) are counted in a register and added once: a
+    // counter bumped voxel after voxel would wait on its own store each time.
+    using Acc = std::conditional_t<sizeof(T) == 1, int32_t, int64_t>;
     s.touched_buf.resize(65537);
     int* touched = s.touched_buf.data();
     uint32_t* const dense = s.dense.data();  // hoisted: touched's stores could alias it
     const uint8_t* const lut = q.table();
     const int64_t lo64 = q.lo64();
     size_t nt = 0, k = 0;
+    auto add_run = [&](int cell, uint32_t run) {
+      touched[nt] = cell;
+      nt += dense[cell] == 0;
+      dense[cell] += run;
+    };
     for (int64_t z = 0; z < vn.z; ++z)
       for (int64_t y = 0; y < vn.y; ++y, k += static_cast<size_t>(vn.x)) {
         const T* row = v + apron_index(b, 0, y, z);
         const int32_t* ip = pw ? s.interp64.data() + k : nullptr;
-        int64_t rs = 0, rs2 = 0, rse = 0;
-        T rmn = row[0], rmx = row[0];  // in T: min/max vectorise in the voxel's own width
+        // In T and one loop each, written as selects: so they vectorise (std::min's
+        // reference return and a shared loop keep GCC 12 from it).
+        T rmn = row[0], rmx = row[0];
+        for (int64_t x = 0; x < vn.x; ++x) rmn = row[x] < rmn ? row[x] : rmn;
+        for (int64_t x = 0; x < vn.x; ++x) rmx = row[x] > rmx ? row[x] : rmx;
+        Acc rs = 0, rs2 = 0;
         for (int64_t x = 0; x < vn.x; ++x) {
-          const int64_t d = static_cast<int64_t>(row[x]);
+          const Acc d = static_cast<Acc>(row[x]);
           rs += d;
           rs2 += d * d;
-          rmn = std::min(rmn, row[x]);
-          rmx = std::max(rmx, row[x]);
         }
+        int64_t rse = 0;
         if (pw) {
           for (int64_t x = 0; x < vn.x; ++x) {
             const int64_t e = static_cast<int64_t>(row[x]) * 64 - ip[x];
             rse += e * e;
           }
+          int run_cell = lut[ip[0] - lo64] * 256 + lut[static_cast<int64_t>(row[0]) * 64 - lo64];
+          uint32_t run = 0;
           for (int64_t x = 0; x < vn.x; ++x) {
             const int cell = lut[ip[x] - lo64] * 256 + lut[static_cast<int64_t>(row[x]) * 64 - lo64];
-            touched[nt] = cell;
-            nt += dense[cell]++ == 0;
+            if (cell != run_cell) {
+              add_run(run_cell, run);
+              run_cell = cell;
+              run = 0;
+            }
+            ++run;
           }
+          add_run(run_cell, run);
         } else {
           for (int64_t x = 0; x < vn.x; ++x) h.count[lut[static_cast<int64_t>(row[x]) * 64 - lo64]]++;
         }
-        isum += rs;
-        isum2 += rs2;
+        isum += static_cast<int64_t>(rs);
+        isum2 += static_cast<int64_t>(rs2);
         imn = std::min(imn, static_cast<int64_t>(rmn));
         imx = std::max(imx, static_cast<int64_t>(rmx));
         se += static_cast<double>(rse);

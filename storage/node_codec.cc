@@ -92,11 +92,12 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   // interior's (format 3), the apron's too (format 2, which would store the apron).
   const T first = v[apron_index(b, 0, 0, 0)];
   auto same = [&](T x) { return std::memcmp(&x, &first, sizeof(T)) == 0; };
+  // A row is constant when it equals itself shifted by one voxel (memcmp: vectorised).
   out->constant = true;
   for (int64_t z = 0; z < b.z && out->constant; ++z)
     for (int64_t y = 0; y < b.y && out->constant; ++y) {
       const T* row = v + apron_index(b, 0, y, z);
-      out->constant = std::all_of(row, row + b.x, same);
+      out->constant = same(row[0]) && std::memcmp(row, row + 1, sizeof(T) * static_cast<size_t>(b.x - 1)) == 0;
     }
   if (out->constant && store_apron) for_each_apron(b, [&](int64_t a, int64_t) { out->constant = out->constant && same(v[a]); });
   out->coef.clear();
@@ -130,11 +131,13 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
     }
   } else {
     haar_forward<W>(w.data(), b, t.data());
-    for_each_detail(b, [&](int64_t i) {
-      int64_t d = w[i];
-      if (threshold > 0 && std::abs(static_cast<double>(d)) <= threshold) d = 0;
-      s.vals.push_back(d);
-    });
+    s.vals.resize(static_cast<size_t>(b.count() - b.count() / 8));
+    int64_t* d = s.vals.data();
+    if (threshold > 0) {
+      for_each_detail(b, [&](int64_t i) { *d++ = std::abs(static_cast<double>(w[i])) <= threshold ? 0 : w[i]; });
+    } else {
+      for_each_detail(b, [&](int64_t i) { *d++ = w[i]; });
+    }
   }
   encode_section(s.vals.data(), s.vals.size(), level, &out->coef);
   uint32_t len = static_cast<uint32_t>(out->coef.size() - start);
