@@ -155,13 +155,13 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   return Status::Ok();
 }
 
-// The x step of the inverse on one row (low-pass in [0, h), details in [h, 2h)), written
+// The x step of the inverse on one row: low-pass l and details d (h values each), written
 // out interleaved as voxels.
 template <typename T, typename W>
-inline void inverse_x_to(const W* __restrict r, int64_t h, T* __restrict out) {
+inline void inverse_x_to(const W* __restrict l, const W* __restrict d, int64_t h, T* __restrict out) {
   for (int64_t i = 0; i < h; ++i) {
-    const W bb = static_cast<W>(r[i] - (r[h + i] >> 1));
-    out[2 * i] = from_lift<T>(static_cast<W>(r[h + i] + bb));
+    const W bb = static_cast<W>(l[i] - (d[i] >> 1));
+    out[2 * i] = from_lift<T>(static_cast<W>(d[i] + bb));
     out[2 * i + 1] = from_lift<T>(bb);
   }
 }
@@ -169,52 +169,52 @@ inline void inverse_x_to(const W* __restrict r, int64_t h, T* __restrict out) {
 // Rebuilds a detail node's interior voxels straight from its decoded byte planes (Wb of
 // them) and the parent's octant: nothing of the size of the whole lifted block is built.
 // For each pair of z planes (i, hz + i) of the lifted block it gathers the pair's low
-// plane (the parent's octant where x < hx and y < hy, detail octants 1-3 elsewhere) and
-// high plane (octants 4-7), each row unzigzagged from the planes in place; then runs the
-// inverse z, y and x steps through buffers of a few planes, which stay in L1, and writes
-// the two output planes of voxels.
+// plane (the parent's octant and detail octants 1-3) and high plane (octants 4-7), then
+// runs the inverse z, y and x steps through buffers of a few planes, which stay in L1,
+// and writes the two output planes of voxels.
+// The planes are held quadrant by quadrant (quadrant q = x half + 2 y half, each hy rows
+// of hx), not row by row: an octant's rows for one z are contiguous in the stream, so a
+// quadrant is unzigzagged in one call, and the z and y steps run over whole quadrants.
+// Loops of hx values per row (16 for 32^3 blocks) spent more on their set-up than on
+// their work.
 // W is the lifting integer: LiftInt<T>, or int16_t for i16 nodes whose values span at most
 // 8191 (then every coefficient and every intermediate fits: |detail| <= 4 * span).
 template <typename T, typename W, int Wb>
 [[gnu::always_inline]] inline void inverse_details(const Dims3& b, int octant, const T* parent,
                                                    const SectionPlanes& d, T* out) {
   const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2, plane = b.x * b.y;
-  const int64_t band = hx * hy * hz;  // values of one detail octant in the stream
+  const int64_t quad = hx * hy;     // values of one quadrant
+  const int64_t band = quad * hz;   // values of one detail octant in the stream
   auto& buf = work<W>(scratch());
-  if (buf.size() < static_cast<size_t>(4 * plane + 2 * b.x)) buf.resize(4 * plane + 2 * b.x);
+  if (buf.size() < static_cast<size_t>(6 * plane)) buf.resize(6 * plane);
   W* lo = buf.data();
   W* hi = lo + plane;
   W* za = hi + plane;
   W* zb = za + plane;
-  W* ya = zb + plane;
-  W* yb = ya + b.x;
-  // Row (y, z) of detail octant o, in the octant's own coordinates: its stream index.
-  auto band_row = [&](int o, int64_t y, int64_t z) { return (o - 1) * band + (z * hy + y) * hx; };
+  W* ya = zb + plane;       // even output rows: quadrant x half 0, then 1
+  W* yb = ya + 2 * quad;    // odd output rows
   const int64_t px = (octant & 1) * hx, py = ((octant >> 1) & 1) * hy, pz = ((octant >> 2) & 1) * hz;
   for (int64_t i = 0; i < hz; ++i) {
-    for (int64_t y = 0; y < b.y; ++y) {
-      const bool yh = y >= hy;
-      const int64_t yy = yh ? y - hy : y;
-      W* l = lo + y * b.x;
-      W* h = hi + y * b.x;
-      if (yh) {
-        unzigzag_planes<W, Wb>(d.data, d.n, band_row(2, yy, i), hx, l);
-      } else {
-        const T* p = parent + apron_index(b, px, py + y, pz + i);
-        for (int64_t x = 0; x < hx; ++x) l[x] = static_cast<W>(to_lift<T>(p[x]));
-      }
-      unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 3 : 1, yy, i), hx, l + hx);
-      unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 6 : 4, yy, i), hx, h);
-      unzigzag_planes<W, Wb>(d.data, d.n, band_row(yh ? 7 : 5, yy, i), hx, h + hx);
+    // Quadrant 0 of the low plane: the parent's octant, row by row.
+    for (int64_t y = 0; y < hy; ++y) {
+      const T* p = parent + apron_index(b, px, py + y, pz + i);
+      W* l = lo + y * hx;
+      for (int64_t x = 0; x < hx; ++x) l[x] = static_cast<W>(to_lift<T>(p[x]));
+    }
+    // Octants 1-3 (low plane) and 4-7 (high plane): z row i of each, in one piece.
+    for (int o = 1; o < 8; ++o) {
+      W* q = (o < 4 ? lo : hi) + (o & 3) * quad;
+      unzigzag_planes<W, Wb>(d.data, d.n, (o - 1) * band + i * quad, quad, q);
     }
     haar_inverse_step(lo, hi, plane, za, zb);  // z: planes 2i and 2i + 1
     for (int k = 0; k < 2; ++k) {
       const W* zp = k ? zb : za;
       const int64_t z = 2 * i + k;
-      for (int64_t j = 0; j < hy; ++j) {
-        haar_inverse_step(zp + j * b.x, zp + (hy + j) * b.x, b.x, ya, yb);  // y: rows 2j, 2j + 1
-        inverse_x_to<T, W>(ya, hx, out + apron_index(b, 0, 2 * j, z));
-        inverse_x_to<T, W>(yb, hx, out + apron_index(b, 0, 2 * j + 1, z));
+      for (int xh = 0; xh < 2; ++xh)  // y: quadrant (xh, 0) low, (xh, 1) details
+        haar_inverse_step(zp + xh * quad, zp + (2 + xh) * quad, quad, ya + xh * quad, yb + xh * quad);
+      for (int64_t j = 0; j < hy; ++j) {  // x: rows 2j and 2j + 1
+        inverse_x_to<T, W>(ya + j * hx, ya + quad + j * hx, hx, out + apron_index(b, 0, 2 * j, z));
+        inverse_x_to<T, W>(yb + j * hx, yb + quad + j * hx, hx, out + apron_index(b, 0, 2 * j + 1, z));
       }
     }
   }
