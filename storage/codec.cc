@@ -2,7 +2,12 @@
 
 #include <zstd.h>
 
+#include <algorithm>
+#include <bit>
 #include <cstring>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace voltree {
 namespace {
@@ -12,7 +17,9 @@ struct Contexts {
   ZSTD_DCtx* d = ZSTD_createDCtx();
   std::vector<uint8_t> planes;  // decode_section_planes' output; the encoder's low plane
   std::vector<uint8_t> zeros;   // an all-zero section's one plane
-  std::string high;             // the sparse high bytes (both ways)
+  std::string high;             // the sparse high bytes or the escape bits (encoding)
+  std::vector<uint64_t> zig;    // the encoder's zigzagged values
+  std::vector<uint8_t> bits;    // an escaped section's bits, padded (decoding)
   ~Contexts() {
     ZSTD_freeCCtx(c);
     ZSTD_freeDCtx(d);
@@ -75,26 +82,119 @@ Status read_frame(std::string_view in, size_t* pos, uint8_t* dst, size_t len) {
 
 }  // namespace
 
-void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out) {
-  // One pass: the low plane, the widest value and how many have a high byte.
+namespace {
+
+constexpr uint8_t kEscapedFlag = 0x80;
+
+// The bits after an escaped section's frame, least significant first.
+class BitWriter {
+ public:
+  explicit BitWriter(std::string* out) : out_(out) {}
+  // REQUIRES: c <= 63, v < 2^c.
+  void put(uint64_t v, int c) {
+    if (c > 32) {
+      put(v & 0xffffffffu, 32);
+      put(v >> 32, c - 32);
+      return;
+    }
+    acc_ |= v << n_;
+    n_ += c;
+    while (n_ >= 8) {
+      out_->push_back(static_cast<char>(acc_));
+      acc_ >>= 8;
+      n_ -= 8;
+    }
+  }
+  void flush() {
+    if (n_ > 0) out_->push_back(static_cast<char>(acc_));
+    acc_ = 0;
+    n_ = 0;
+  }
+
+ private:
+  std::string* out_;
+  uint64_t acc_ = 0;
+  int n_ = 0;
+};
+
+class BitReader {
+ public:
+  BitReader(const uint8_t* p, const uint8_t* end) : p_(p), end_(end) {}
+  // False when the bits run out. REQUIRES: c <= 63.
+  bool get(int c, uint64_t* v) {
+    if (c > 32) {
+      uint64_t lo, hi;
+      if (!get(32, &lo) || !get(c - 32, &hi)) return false;
+      *v = lo | hi << 32;
+      return true;
+    }
+    while (n_ < c) {  // n_ < 32 here, so the accumulator never overflows
+      if (p_ == end_) return false;
+      acc_ |= static_cast<uint64_t>(*p_++) << n_;
+      n_ += 8;
+    }
+    *v = acc_ & ((uint64_t{1} << c) - 1);
+    acc_ >>= c;
+    n_ -= c;
+    return true;
+  }
+  bool at_end() const { return p_ == end_; }
+
+ private:
+  const uint8_t* p_;
+  const uint8_t* end_;
+  uint64_t acc_ = 0;
+  int n_ = 0;
+};
+
+int bit_length_minus_one(uint64_t m) { return 63 - std::countl_zero(m); }  // m >= 1
+
+// The fewest escape classes that code every u <= umax (codec.h).
+int escape_classes(uint64_t umax) {
+  for (int c = 0; c < 64; ++c) {
+    const uint64_t lit = 256 - static_cast<uint64_t>(c);
+    if (umax < lit) return c;
+    if (bit_length_minus_one(umax - lit + 1) < c) return c;
+  }
+  return 64;
+}
+
+void encode_escaped(const uint64_t* u, size_t n, int w, uint64_t umax, int zstd_level, std::string* out) {
+  const int classes = escape_classes(umax);
+  const uint64_t lit = 256 - static_cast<uint64_t>(classes);
+  out->push_back(static_cast<char>(kEscapedFlag | w));
+  out->push_back(static_cast<char>(classes));
   Contexts& ctx = contexts();
-  if (ctx.planes.size() < n) ctx.planes.resize(n);
+  uint8_t* sym = ctx.planes.data();  // n bytes, sized by the caller
+  std::string& bits = ctx.high;
+  bits.clear();
+  BitWriter bw(&bits);
+  for (size_t i = 0; i < n; ++i) {
+    if (u[i] < lit) {
+      sym[i] = static_cast<uint8_t>(u[i]);
+      continue;
+    }
+    const uint64_t m = u[i] - lit + 1;
+    const int c = bit_length_minus_one(m);
+    sym[i] = static_cast<uint8_t>(lit + static_cast<uint64_t>(c));
+    bw.put(m - (uint64_t{1} << c), c);
+  }
+  bw.flush();
+  append_frame(sym, n, zstd_level, out);
+  if (classes == 0) return;
+  put_varint(out, bits.size());
+  out->append(bits);
+}
+
+void encode_sparse(const uint64_t* u, size_t n, int w, int zstd_level, std::string* out) {
+  out->push_back(static_cast<char>(w));
+  Contexts& ctx = contexts();
   uint8_t* low = ctx.planes.data();
-  uint64_t all = 0;
   size_t wide = 0;  // values with a high byte
   for (size_t i = 0; i < n; ++i) {
-    const uint64_t u = zigzag_encode(values[i]);
-    all |= u;
-    wide += u > 0xff;
-    low[i] = static_cast<uint8_t>(u);
+    low[i] = static_cast<uint8_t>(u[i]);
+    wide += u[i] > 0xff;
   }
-  int w = 0;
-  while (all) {
-    ++w;
-    all >>= 8;
-  }
-  out->push_back(static_cast<char>(w));
-  if (w == 0) return;
   append_frame(low, n, zstd_level, out);
   if (w == 1) return;
   // The high bytes of the few wide values: their count, byte 1 of each, byte 2 of each,
@@ -103,39 +203,168 @@ void encode_section(const int64_t* values, size_t n, int zstd_level, std::string
   hi.clear();
   put_varint(&hi, wide);
   for (int k = 1; k < w; ++k)
-    for (size_t i = 0; i < n; ++i) {
-      const uint64_t u = zigzag_encode(values[i]);
-      if (u > 0xff) hi.push_back(static_cast<char>(u >> (8 * k)));
-    }
+    for (size_t i = 0; i < n; ++i)
+      if (u[i] > 0xff) hi.push_back(static_cast<char>(u[i] >> (8 * k)));
   size_t last = 0;
   for (size_t i = 0; i < n; ++i)
-    if (zigzag_encode(values[i]) > 0xff) {
+    if (u[i] > 0xff) {
       put_varint(&hi, i - last);
       last = i;
     }
   append_frame(hi.data(), hi.size(), zstd_level, out);
 }
 
+// Calls f(i) for each i < n with planes[i] >= lit, in order.
+template <typename F>
+[[gnu::always_inline]] inline void for_each_escape(const uint8_t* planes, size_t n, unsigned lit, F&& f) {
+  size_t i = 0;
+#if defined(__SSE2__)
+  // 64 symbols at a time (a symbol is an escape when max(s, L) == s), so that the loop over
+  // a mask's bits, whose length is random, is left mispredicted once per 64 symbols, not 16.
+  const __m128i vl = _mm_set1_epi8(static_cast<char>(lit));
+  auto mask16 = [&](size_t at) -> uint64_t {
+    const __m128i s = _mm_loadu_si128(reinterpret_cast<const __m128i*>(planes + at));
+    return static_cast<uint16_t>(_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_max_epu8(s, vl), s)));
+  };
+  for (; i + 64 <= n; i += 64) {
+    uint64_t m = mask16(i) | mask16(i + 16) << 16 | mask16(i + 32) << 32 | mask16(i + 48) << 48;
+    for (; m != 0; m &= m - 1) f(i + static_cast<size_t>(std::countr_zero(m)));
+  }
+#endif
+  for (; i < n; ++i)
+    if (planes[i] >= lit) f(i);
+}
+
+// Writes each escaped value of a section of width W <= 7 whole into the planes, its extra
+// bits read from bits[0, len). Branch-free per value: the reads are clamped into a copy of
+// the bits padded with 8 zero bytes, and what is wrong (a value wider than W bytes, bits
+// that run out or are left over) is collected and answered once at the end.
+template <int W>
+bool apply_escapes(uint8_t* planes, size_t n, unsigned lit, const uint8_t* bits, size_t len) {
+  static_assert(W >= 1 && W <= 7);
+  std::vector<uint8_t>& padded = contexts().bits;
+  padded.assign(bits, bits + len);
+  padded.resize(len + 8, 0);
+  const uint8_t* b = padded.data();
+  uint64_t pos = 0, bad = 0;
+  for_each_escape(planes, n, lit, [&](size_t i) {
+    const unsigned c = planes[i] - lit;  // < 64; a value of W <= 7 bytes has c <= 56
+    uint64_t word;
+    std::memcpy(&word, b + std::min<uint64_t>(pos >> 3, len), 8);
+    const uint64_t extra = (word >> (pos & 7)) & ((uint64_t{1} << c) - 1);
+    pos += c;
+    const uint64_t u = lit - 1 + (uint64_t{1} << c) + extra;
+    bad |= (c > 56) | (u >> (8 * W));
+    for (int k = 0; k < W; ++k) planes[static_cast<size_t>(k) * n + i] = static_cast<uint8_t>(u >> (8 * k));
+  });
+  // Every bit read, and whole bytes: the last byte holds at least one of them.
+  return bad == 0 && pos <= 8 * static_cast<uint64_t>(len) && (pos + 7) / 8 == len;
+}
+
+// Width 8 (f32's lifted bits): up to 63 extra bits, read with the checked reader.
+bool apply_escapes_wide(uint8_t* planes, size_t n, unsigned lit, const uint8_t* bits, size_t len) {
+  BitReader br(bits, bits + len);
+  bool ok = true;
+  for_each_escape(planes, n, lit, [&](size_t i) {
+    if (!ok) return;
+    const int c = planes[i] - static_cast<int>(lit);
+    uint64_t extra;
+    if (!br.get(c, &extra)) {
+      ok = false;
+      return;
+    }
+    const uint64_t u = lit + (uint64_t{1} << c) + extra - 1;
+    if (u < lit) ok = false;  // wrapped: wider than 64 bits
+    for (int k = 0; k < 8; ++k) planes[static_cast<size_t>(k) * n + i] = static_cast<uint8_t>(u >> (8 * k));
+  });
+  return ok && br.at_end();
+}
+
+// An escaped section after its first byte (width w): the classes, the symbols into
+// planes[0, n), then each escaped value written whole into the w planes (zeroed above
+// byte 0).
+Status decode_escaped(std::string_view in, size_t* pos, size_t n, int w, uint8_t* planes) {
+  if (*pos >= in.size()) return Status::Corruption("coefficients: missing escape classes");
+  const int classes = static_cast<uint8_t>(in[(*pos)++]);
+  if (classes > 64) return Status::Corruption("coefficients: bad escape classes");
+  RETURN_IF_ERROR(read_frame(in, pos, planes, n));
+  if (w > 1) std::memset(planes + n, 0, n * static_cast<size_t>(w - 1));
+  if (classes == 0) {
+    if (w != 1) return Status::Corruption("coefficients: wide section without escapes");
+    return Status::Ok();
+  }
+  const uint8_t* p = reinterpret_cast<const uint8_t*>(in.data()) + *pos;
+  const uint8_t* end = reinterpret_cast<const uint8_t*>(in.data()) + in.size();
+  uint64_t len;
+  if (!get_varint(&p, end, &len) || len > static_cast<uint64_t>(end - p))
+    return Status::Corruption("coefficients: bad escape bits");
+  *pos = static_cast<size_t>(p + len - reinterpret_cast<const uint8_t*>(in.data()));
+  const unsigned lit = 256 - static_cast<unsigned>(classes);
+  bool ok;
+  switch (w) {
+    case 1: ok = apply_escapes<1>(planes, n, lit, p, len); break;
+    case 2: ok = apply_escapes<2>(planes, n, lit, p, len); break;
+    case 3: ok = apply_escapes<3>(planes, n, lit, p, len); break;
+    case 4: ok = apply_escapes<4>(planes, n, lit, p, len); break;
+    case 5: ok = apply_escapes<5>(planes, n, lit, p, len); break;
+    case 6: ok = apply_escapes<6>(planes, n, lit, p, len); break;
+    case 7: ok = apply_escapes<7>(planes, n, lit, p, len); break;
+    default: ok = apply_escapes_wide(planes, n, lit, p, len); break;
+  }
+  if (!ok) return Status::Corruption("coefficients: bad escaped values");
+  return Status::Ok();
+}
+
+}  // namespace
+
+void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out,
+                    SectionCoding coding) {
+  Contexts& ctx = contexts();
+  ctx.zig.resize(n);
+  uint64_t* u = ctx.zig.data();
+  uint64_t all = 0, umax = 0;
+  for (size_t i = 0; i < n; ++i) {
+    u[i] = zigzag_encode(values[i]);
+    all |= u[i];
+    umax = std::max(umax, u[i]);
+  }
+  int w = 0;
+  while (all) {
+    ++w;
+    all >>= 8;
+  }
+  if (w == 0) {
+    out->push_back(0);
+    return;
+  }
+  if (ctx.planes.size() < n) ctx.planes.resize(n);
+  if (coding == SectionCoding::kEscaped) return encode_escaped(u, n, w, umax, zstd_level, out);
+  encode_sparse(u, n, w, zstd_level, out);
+}
+
 Status decode_section_planes(std::string_view in, size_t* pos, size_t n, int max_width,
                              SectionPlanes* out) {
   if (*pos >= in.size()) return Status::Corruption("coefficients: missing section");
-  const int w = static_cast<uint8_t>(in[(*pos)++]);
+  const int head = static_cast<uint8_t>(in[(*pos)++]);
+  const bool escaped = head & kEscapedFlag;
+  const int w = head & ~kEscapedFlag;
   Contexts& ctx = contexts();
   out->n = n;
-  if (w == 0) {
+  if (head == 0) {
     // Grows (and zeroes) only when n exceeds every earlier all-zero section.
     if (ctx.zeros.size() < n) ctx.zeros.resize(n);
     out->data = ctx.zeros.data();
     out->width = 1;
     return Status::Ok();
   }
-  if (w > max_width) return Status::Corruption("coefficients: bad value width");
+  if (w > max_width || w == 0) return Status::Corruption("coefficients: bad value width");
   // resize() only writes when it grows: after the first nodes this costs nothing.
   if (ctx.planes.size() < n * w) ctx.planes.resize(n * w);
   uint8_t* planes = ctx.planes.data();
-  RETURN_IF_ERROR(read_frame(in, pos, planes, n));
   out->data = planes;
   out->width = w;
+  if (escaped) return decode_escaped(in, pos, n, w, planes);
+  RETURN_IF_ERROR(read_frame(in, pos, planes, n));
   if (w == 1) return Status::Ok();
   // The sparse high bytes: at most n positions of at most 10 varint bytes, w - 1 bytes each.
   const unsigned long long len =

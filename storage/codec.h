@@ -7,15 +7,28 @@
 //   section 2   format 2 only: the apron, each apron voxel minus the interior voxel it is
 //               next to (format 3 stores none: reconstruct.h assembles it)
 //
-// A section of n values, zigzag-coded (u = 2|v|, or 2|v| - 1 for v < 0):
+// A section of n values, zigzag-coded (u = 2|v|, or 2|v| - 1 for v < 0), is one of:
+//
+// Escaped (written from store format 4 on):
+//   one byte 0x80 | w, w = bytes per value of the widest u (1..8);
+//   one byte C (0..64), the escape classes; L = 256 - C;
+//   a zstd frame of n symbols: u itself when u < L, else L + c, where m = u - L + 1 and
+//   c = floor(log2 m) (a value's bit length, as DEFLATE and JPEG code large values);
+//   when C > 0: varint B, then B bytes: for each escaped value in order, the c low bits of
+//   m, least significant bit first.
+//   The positions of the wide values are implicit (their symbols), and a section is one
+//   zstd frame, not two: the second frame of the sparse coding cost the CT's decode about
+//   a fifth of its entropy time (docs/bench/storage.md).
+// Sparse (formats 2 and 3; format 2 is still written by --store-apron):
 //   one byte w: bytes per value of the widest u (0: all zero, nothing follows);
 //   a zstd frame of the n low bytes (byte 0 of every u);
 //   when w >= 2, a zstd frame of the values with u > 0xff ("wide"): varint m (how many),
 //   byte 1 of each wide value, byte 2 of each, ..., byte w - 1 of each (m bytes per plane),
 //   then m varint gaps between their positions (the first from 0, the others >= 1).
-// Most details are small, so the high bytes are nearly all zero: stored sparsely they are
-// smaller than a dense byte plane and cost the decoder a scatter, not an entropy decode of
-// n more symbols (format 1 stored every byte plane densely in one frame).
+// An all-zero section is the one byte 0 in both codings.
+// Most details are small, so the high bytes are nearly all zero: stored sparsely or
+// escaped they are smaller than a dense byte plane and cost the decoder a scatter, not an
+// entropy decode of n more symbols (format 1 stored every byte plane densely in one frame).
 #pragma once
 
 #include <cstdint>
@@ -37,8 +50,10 @@ inline int64_t zigzag_decode(uint64_t u) {
   return static_cast<int64_t>(u >> 1) ^ -static_cast<int64_t>(u & 1);
 }
 
+enum class SectionCoding { kEscaped, kSparse };
 // Appends one section holding `n` values.
-void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out);
+void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out,
+                    SectionCoding coding = SectionCoding::kEscaped);
 // Reads one section of exactly `n` values at *pos; advances *pos. V: int16_t, int32_t or int64_t
 // (a value wider than V is Corruption).
 template <typename V>
@@ -54,6 +69,7 @@ struct SectionPlanes {
   int width = 0;
 };
 // As decode_section, without assembling the values. A width above max_width is Corruption.
+// Reads either coding.
 Status decode_section_planes(std::string_view in, size_t* pos, size_t n, int max_width,
                              SectionPlanes* out);
 

@@ -13,9 +13,11 @@
 namespace voltree {
 namespace {
 
-// codec.h. Format 3 (written): the details only. Format 2 (read): the details, then the
-// apron. Format 1 (dense byte planes) is not read.
-constexpr uint8_t kFormat = 3;
+// codec.h. Format 4 (written): the details only, in escaped sections. Format 3 (read):
+// the same in sparse sections. Format 2 (written with the apron stored): the details, then
+// the apron, in sparse sections. Format 1 (dense byte planes) is not read.
+constexpr uint8_t kFormat = 4;
+constexpr uint8_t kFormatSparse = 3;
 constexpr uint8_t kFormatWithApron = 2;
 enum Kind : uint8_t { kDetails = 0, kRoot = 1 };
 
@@ -139,7 +141,8 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
       for_each_detail(b, [&](int64_t i) { *d++ = w[i]; });
     }
   }
-  encode_section(s.vals.data(), s.vals.size(), level, &out->coef);
+  const SectionCoding coding = store_apron ? SectionCoding::kSparse : SectionCoding::kEscaped;
+  encode_section(s.vals.data(), s.vals.size(), level, &out->coef, coding);
   uint32_t len = static_cast<uint32_t>(out->coef.size() - start);
   std::memcpy(out->coef.data() + 2, &len, 4);
   // Format 3 stores no apron: the Reconstructor assembles it from the neighbours
@@ -150,7 +153,7 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
     s.vals.push_back(static_cast<int64_t>(to_lift<T>(v[a])) - static_cast<int64_t>(to_lift<T>(v[c])));
   });
   const size_t apron_start = out->coef.size();
-  encode_section(s.vals.data(), s.vals.size(), level, &out->coef);
+  encode_section(s.vals.data(), s.vals.size(), level, &out->coef, coding);
   out->apron_bytes = static_cast<uint32_t>(out->coef.size() - apron_start);
   return Status::Ok();
 }
@@ -258,7 +261,7 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
   const uint8_t format = coef.size() >= 6 ? static_cast<uint8_t>(coef[0]) : 0;
-  if (format != kFormat && format != kFormatWithApron)
+  if (format != kFormat && format != kFormatSparse && format != kFormatWithApron)
     return Status::Corruption(n.ToString() + ": unknown coefficient format");
   const bool root = static_cast<uint8_t>(coef[1]) == kRoot;
   if (root != (n.level() == 0)) return Status::Corruption(n.ToString() + ": wrong coefficient kind");
@@ -298,7 +301,7 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
         }
       }
   }
-  if (format == kFormat) {
+  if (format != kFormatWithApron) {
     if (pos != coef.size()) return Status::Corruption(n.ToString() + ": trailing coefficient bytes");
     return Status::Ok();
   }

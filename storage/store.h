@@ -33,9 +33,11 @@
 namespace voltree {
 
 inline constexpr char kStoreMagic[] = "voltree-store";
-// 3: no apron stored (the Reconstructor assembles it from the neighbours); 2: apron stored.
-// This build writes 3 and reads 2 and 3; format 1 (dense byte planes) is refused.
-inline constexpr int kStoreFormatVersion = 3;
+// 4: no apron stored (the Reconstructor assembles it from the neighbours), escaped
+// sections (codec.h); 3: the same with sparse sections; 2: apron stored, sparse sections.
+// This build writes 4 (and 2 with --store-apron) and reads 2 to 4; format 1 (dense byte
+// planes) is refused.
+inline constexpr int kStoreFormatVersion = 4;
 inline constexpr int kOldestReadableFormatVersion = 2;
 
 struct StoreMeta {

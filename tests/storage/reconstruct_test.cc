@@ -200,7 +200,7 @@ TEST(Apron, StoredApronGivesTheSameBlocks) {
     opt.store_apron = true;
     auto f2 = testing::import_bytes(dir, "f2", bytes, dims, t, opt);
     ASSERT_TRUE(f3.ok() && f2.ok());
-    EXPECT_EQ((*f3)->meta().format_version, 3);
+    EXPECT_EQ((*f3)->meta().format_version, kStoreFormatVersion);
     EXPECT_EQ((*f2)->meta().format_version, 2);
     EXPECT_EQ((*f3)->meta().apron_bytes, 0);
     EXPECT_GT((*f2)->meta().apron_bytes, 0);
@@ -238,6 +238,41 @@ TEST(Apron, Format2StoreStillReads) {
             testing::read_file(data + "/ct_crop_40x37x19_i16.raw"));
   int64_t checked = 0;
   EXPECT_EQ(apron_mismatches(**s, true, &checked), 0);
+}
+
+// A store written by the format-3 import (sparse sections: the wide values' high bytes in a
+// second zstd frame; 24x20x18 i16 of smooth waves, noise bands and extremes, so that every
+// node has values of 2 and 3 bytes; 8^3 blocks; tests/data/) reads bit-exactly.
+TEST(Apron, Format3StoreStillReads) {
+  const std::string data = std::string(VOLTREE_SOURCE_DIR) + "/tests/data";
+  TempDir dir;
+  std::filesystem::create_directories(dir / "f3.voltree");
+  std::filesystem::copy_file(data + "/wide_format3.voltree/data.mdb", dir / "f3.voltree/data.mdb");
+  auto s = Store::Open(dir / "f3.voltree");
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  EXPECT_EQ((*s)->meta().format_version, 3);
+  EXPECT_EQ((*s)->meta().dims, (Dims3{24, 20, 18}));
+  Reconstructor rec(**s);
+  const std::vector<char> raw = testing::read_file(data + "/wide_24x20x18_i16.raw");
+  EXPECT_EQ(level_voxels(**s, rec, (*s)->layout().leaf_level()), raw);
+  int64_t checked = 0;
+  EXPECT_EQ(apron_mismatches(**s, false, &checked), 0);
+  // The same volume imported now (escaped sections) gives the same blocks at every level.
+  auto f4 = testing::import_bytes(dir, "f4", raw, Dims3{24, 20, 18}, DataType::kI16, [] {
+    ImportOptions o;
+    o.block = Dims3{8, 8, 8};
+    return o;
+  }());
+  ASSERT_TRUE(f4.ok()) << f4.status().ToString();
+  EXPECT_EQ((*f4)->meta().format_version, kStoreFormatVersion);
+  Reconstructor rec4(**f4);
+  std::vector<char> a(rec.block_bytes()), b(rec.block_bytes());
+  for (int level = 0; level < (*s)->layout().levels(); ++level)
+    for (NodeId n : (*s)->layout().level_nodes(level)) {
+      ASSERT_TRUE(rec.reconstruct(n, a.data()).ok());
+      ASSERT_TRUE(rec4.reconstruct(n, b.data()).ok());
+      ASSERT_EQ(a, b) << n.ToString();
+    }
 }
 
 }  // namespace
