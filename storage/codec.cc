@@ -18,7 +18,7 @@ struct Contexts {
   std::vector<uint8_t> planes;  // decode_section_planes' output; the encoder's low plane
   std::vector<uint8_t> zeros;   // an all-zero section's one plane
   std::string high;             // the sparse high bytes or the escape bits (encoding)
-  std::vector<uint64_t> zig;    // the encoder's zigzagged values
+  std::vector<uint64_t> zig;    // the sparse encoder's zigzagged values
   std::vector<uint8_t> bits;    // an escaped section's bits, padded (decoding)
   ~Contexts() {
     ZSTD_freeCCtx(c);
@@ -149,7 +149,8 @@ class BitReader {
 
 int bit_length_minus_one(uint64_t m) { return 63 - std::countl_zero(m); }  // m >= 1
 
-// The fewest escape classes that code every u <= umax (codec.h).
+// The fewest escape classes that code every u <= umax (codec.h: umax is the largest value of
+// the widest value's bit length).
 int escape_classes(uint64_t umax) {
   for (int c = 0; c < 64; ++c) {
     const uint64_t lit = 256 - static_cast<uint64_t>(c);
@@ -159,7 +160,7 @@ int escape_classes(uint64_t umax) {
   return 64;
 }
 
-void encode_escaped(const uint64_t* u, size_t n, int w, uint64_t umax, int zstd_level, std::string* out) {
+void encode_escaped(const int64_t* values, size_t n, int w, uint64_t umax, int zstd_level, std::string* out) {
   const int classes = escape_classes(umax);
   const uint64_t lit = 256 - static_cast<uint64_t>(classes);
   out->push_back(static_cast<char>(kEscapedFlag | w));
@@ -170,11 +171,12 @@ void encode_escaped(const uint64_t* u, size_t n, int w, uint64_t umax, int zstd_
   bits.clear();
   BitWriter bw(&bits);
   for (size_t i = 0; i < n; ++i) {
-    if (u[i] < lit) {
-      sym[i] = static_cast<uint8_t>(u[i]);
+    const uint64_t u = zigzag_encode(values[i]);
+    if (u < lit) {
+      sym[i] = static_cast<uint8_t>(u);
       continue;
     }
-    const uint64_t m = u[i] - lit + 1;
+    const uint64_t m = u - lit + 1;
     const int c = bit_length_minus_one(m);
     sym[i] = static_cast<uint8_t>(lit + static_cast<uint64_t>(c));
     bw.put(m - (uint64_t{1} << c), c);
@@ -186,12 +188,15 @@ void encode_escaped(const uint64_t* u, size_t n, int w, uint64_t umax, int zstd_
   out->append(bits);
 }
 
-void encode_sparse(const uint64_t* u, size_t n, int w, int zstd_level, std::string* out) {
+void encode_sparse(const int64_t* values, size_t n, int w, int zstd_level, std::string* out) {
   out->push_back(static_cast<char>(w));
   Contexts& ctx = contexts();
   uint8_t* low = ctx.planes.data();
+  std::vector<uint64_t>& u = ctx.zig;
+  u.resize(n);
   size_t wide = 0;  // values with a high byte
   for (size_t i = 0; i < n; ++i) {
+    u[i] = zigzag_encode(values[i]);
     low[i] = static_cast<uint8_t>(u[i]);
     wide += u[i] > 0xff;
   }
@@ -319,27 +324,22 @@ Status decode_escaped(std::string_view in, size_t* pos, size_t n, int w, uint8_t
 
 void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out,
                     SectionCoding coding) {
-  Contexts& ctx = contexts();
-  ctx.zig.resize(n);
-  uint64_t* u = ctx.zig.data();
-  uint64_t all = 0, umax = 0;
-  for (size_t i = 0; i < n; ++i) {
-    u[i] = zigzag_encode(values[i]);
-    all |= u[i];
-    umax = std::max(umax, u[i]);
-  }
+  // The widest value, in one pass that vectorises (an OR; a max of 64-bit lanes does not):
+  // its byte width and, for the escapes, the largest value of that bit length bounds the
+  // widest value from above.
+  uint64_t all = 0;
+  for (size_t i = 0; i < n; ++i) all |= zigzag_encode(values[i]);
   int w = 0;
-  while (all) {
-    ++w;
-    all >>= 8;
-  }
+  for (uint64_t a = all; a; a >>= 8) ++w;
   if (w == 0) {
     out->push_back(0);
     return;
   }
+  Contexts& ctx = contexts();
   if (ctx.planes.size() < n) ctx.planes.resize(n);
-  if (coding == SectionCoding::kEscaped) return encode_escaped(u, n, w, umax, zstd_level, out);
-  encode_sparse(u, n, w, zstd_level, out);
+  const uint64_t bound = all >> 63 ? ~uint64_t{0} : (uint64_t{1} << std::bit_width(all)) - 1;
+  if (coding == SectionCoding::kEscaped) return encode_escaped(values, n, w, bound, zstd_level, out);
+  encode_sparse(values, n, w, zstd_level, out);
 }
 
 Status decode_section_planes(std::string_view in, size_t* pos, size_t n, int max_width,

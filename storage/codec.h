@@ -5,13 +5,13 @@
 //   bytes 2..5  length of the first section (u32 LE)
 //   section 1   the details (or the root's voxels as x-deltas)
 //   section 2   format 2 only: the apron, each apron voxel minus the interior voxel it is
-//               next to (format 3 stores none: reconstruct.h assembles it)
+//               next to (formats 3 and 4 store none: reconstruct.h assembles it)
 //
 // A section of n values, zigzag-coded (u = 2|v|, or 2|v| - 1 for v < 0), is one of:
 //
 // Escaped (written from store format 4 on):
 //   one byte 0x80 | w, w = bytes per value of the widest u (1..8);
-//   one byte C (0..64), the escape classes; L = 256 - C;
+//   one byte C (0..64), the escape classes (enough for the widest bit length); L = 256 - C;
 //   a zstd frame of n symbols: u itself when u < L, else L + c, where m = u - L + 1 and
 //   c = floor(log2 m) (a value's bit length, as DEFLATE and JPEG code large values);
 //   when C > 0: varint B, then B bytes: for each escaped value in order, the c low bits of

@@ -100,7 +100,7 @@ class Window {
 
 // Copies the block of `tile` out of a window (clamping at the level's edge) into the
 // apron layout: with its apron (a parent, whose apron the interpolation reads), or only
-// the interior (a node being coded: format 3 stores no apron).
+// the interior (a node being coded: formats 3 and 4 store no apron).
 template <typename T>
 void gather_block(const Window& w, const Box3& tile, const Dims3& b, T* out, bool apron = true) {
   const int64_t a = apron ? 1 : 0;

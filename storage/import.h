@@ -34,7 +34,7 @@ struct ImportOptions {
   int threads = 0;               // 0 = hardware threads
   bool overwrite = false;        // replace an existing store
   // Store each node's apron too (format 2): 18% more bytes on the CT, and a cut's blocks
-  // rebuild without their neighbours. Default: format 3, the apron assembled at rebuild.
+  // rebuild without their neighbours. Default: format 4, the apron assembled at rebuild.
   bool store_apron = false;
   std::string source_name;       // recorded in the meta (the input file)
   std::function<void(const ImportProgress&)> progress;  // called from the import thread

@@ -91,7 +91,7 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
   // Constant: every voxel equal (bitwise, so f32 -0 and NaN payloads survive): the
-  // interior's (format 3), the apron's too (format 2, which would store the apron).
+  // interior's (formats 3 and 4), the apron's too (format 2, which would store the apron).
   const T first = v[apron_index(b, 0, 0, 0)];
   auto same = [&](T x) { return std::memcmp(&x, &first, sizeof(T)) == 0; };
   // A row is constant when it equals itself shifted by one voxel (memcmp: vectorised).

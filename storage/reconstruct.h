@@ -2,7 +2,7 @@
 // store's data type, (bx+2)(by+2)(bz+2) values, x fastest. Lossless: at threshold 0 the
 // voxels are bit-identical to the imported volume (clamped at its edges).
 //
-// The store holds each voxel once (format 3): a node's coefficients give its interior,
+// The store holds each voxel once (formats 3 and 4): a node's coefficients give its interior,
 // and the apron is assembled from the interiors of the up to 26 neighbours at its level.
 // Those come from a bounded cache of recently rebuilt interiors, shared by every thread;
 // a neighbour not in it is rebuilt (from its parent's interior, also cached). Rebuilding
