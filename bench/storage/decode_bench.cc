@@ -22,6 +22,7 @@
 #include <unordered_set>
 #include <vector>
 
+#include "storage/codec.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
 
@@ -169,6 +170,30 @@ int run_cut(const Store& store, size_t n, int repeat, bool json) {
   return 0;
 }
 
+// The entropy stage alone: every non-constant node's detail section decoded into its
+// byte planes (zstd and the escapes or sparse high bytes, as the decoder runs them), and
+// nothing else. The best of `repeat` passes in CPU seconds: no decode can be faster.
+Result<double> entropy_only(const Store& store, int repeat) {
+  std::vector<NodeId> nodes;
+  RETURN_IF_ERROR(store.for_each_node([&](NodeId n, const NodeRecord& r) {
+    if (!r.is_constant() && n.level() > 0) nodes.push_back(n);
+    return Status::Ok();
+  }));
+  const size_t nv = static_cast<size_t>(store.layout().block().count() - store.layout().block().count() / 8);
+  double best = INFINITY;
+  for (int i = 0; i <= std::max(1, repeat); ++i) {
+    const double c0 = thread_cpu_seconds();
+    for (NodeId n : nodes)
+      RETURN_IF_ERROR(store.read_coefficients(n, [&](std::string_view coef) {
+        size_t pos = 6;  // codec.h: format, kind, length
+        SectionPlanes planes;
+        return decode_section_planes(coef, &pos, nv, 8, &planes);
+      }));
+    if (i > 0) best = std::min(best, thread_cpu_seconds() - c0);
+  }
+  return best;
+}
+
 int run(int argc, char** argv) {
   CLI::App app{"Single-core decode throughput of a voltree store (every node from its parent)."};
   std::string path;
@@ -216,6 +241,11 @@ int run(int argc, char** argv) {
   auto [cpu_best, cpu_med] = best_median([](const Pass& p) { return p.cpu; });
   auto [wall_best, wall_med] = best_median([](const Pass& p) { return p.wall; });
   auto [leaf_best, leaf_med] = best_median([](const Pass& p) { return p.leaf_cpu; });
+  auto entropy = entropy_only(**store, repeat);
+  if (!entropy.ok()) {
+    std::fprintf(stderr, "voltree_bench_decode: %s\n", entropy.status().ToString().c_str());
+    return 1;
+  }
   if (json) {
     nlohmann::json j{{"store", path},
                      {"raw_bytes", m.raw_bytes},
@@ -232,7 +262,8 @@ int run(int argc, char** argv) {
                      {"leaf_mb_per_s_cpu_best", mb / leaf_best},
                      {"leaf_mb_per_s_cpu_median", mb / leaf_med},
                      {"format_version", m.format_version},
-                     {"decodes_per_node", decodes_per_node}};
+                     {"decodes_per_node", decodes_per_node},
+                     {"entropy_mb_per_s_cpu_best", mb / *entropy}};
     std::printf("%s\n", j.dump().c_str());
     return 0;
   }
@@ -242,6 +273,8 @@ int run(int argc, char** argv) {
   std::printf("  whole tree : %7.0f MB/s per core (CPU, best)  %7.0f (median)  %7.0f (wall, best)\n",
               mb / cpu_best, mb / cpu_med, mb / wall_best);
   std::printf("  leaves only: %7.0f MB/s per core (CPU, best)  %7.0f (median)\n", mb / leaf_best, mb / leaf_med);
+  std::printf("  entropy only: %5.0f MB/s per core (CPU, best): the sections alone, the bound on both\n",
+              mb / *entropy);
   std::printf("  format %d, %.3f decodes per node\n", m.format_version, decodes_per_node);
   return 0;
 }
