@@ -166,7 +166,11 @@ void encode_escaped(const int64_t* values, size_t n, int w, uint64_t umax, int z
   out->push_back(static_cast<char>(kEscapedFlag | w));
   out->push_back(static_cast<char>(classes));
   Contexts& ctx = contexts();
-  uint8_t* sym = ctx.planes.data();  // n bytes, sized by the caller
+  uint8_t* sym = ctx.planes.data();  // n bytes, the low bytes (encode_section)
+  if (classes == 0) {  // every value below 256: the low bytes (written by the caller)
+    append_frame(sym, n, zstd_level, out);
+    return;
+  }
   std::string& bits = ctx.high;
   bits.clear();
   BitWriter bw(&bits);
@@ -191,19 +195,18 @@ void encode_escaped(const int64_t* values, size_t n, int w, uint64_t umax, int z
 void encode_sparse(const int64_t* values, size_t n, int w, int zstd_level, std::string* out) {
   out->push_back(static_cast<char>(w));
   Contexts& ctx = contexts();
-  uint8_t* low = ctx.planes.data();
+  const uint8_t* low = ctx.planes.data();  // the low bytes (encode_section)
+  append_frame(low, n, zstd_level, out);
+  if (w == 1) return;
+  // The high bytes of the few wide values: their count, byte 1 of each, byte 2 of each,
+  // ..., then their positions as gaps (codec.h).
   std::vector<uint64_t>& u = ctx.zig;
   u.resize(n);
   size_t wide = 0;  // values with a high byte
   for (size_t i = 0; i < n; ++i) {
     u[i] = zigzag_encode(values[i]);
-    low[i] = static_cast<uint8_t>(u[i]);
     wide += u[i] > 0xff;
   }
-  append_frame(low, n, zstd_level, out);
-  if (w == 1) return;
-  // The high bytes of the few wide values: their count, byte 1 of each, byte 2 of each,
-  // ..., then their positions as gaps (codec.h).
   std::string& hi = ctx.high;
   hi.clear();
   put_varint(&hi, wide);
@@ -324,19 +327,25 @@ Status decode_escaped(std::string_view in, size_t* pos, size_t n, int w, uint8_t
 
 void encode_section(const int64_t* values, size_t n, int zstd_level, std::string* out,
                     SectionCoding coding) {
-  // The widest value, in one pass that vectorises (an OR; a max of 64-bit lanes does not):
-  // its byte width and, for the escapes, the largest value of that bit length bounds the
-  // widest value from above.
+  // One pass: the widest value (an OR, which vectorises where a max of 64-bit lanes does
+  // not) and the low bytes, which are the whole symbol plane when every value is below
+  // 256 (most sections of 8-bit data): then no second pass.
+  Contexts& ctx = contexts();
+  if (ctx.planes.size() < n) ctx.planes.resize(n);
+  uint8_t* low = ctx.planes.data();
   uint64_t all = 0;
-  for (size_t i = 0; i < n; ++i) all |= zigzag_encode(values[i]);
+  for (size_t i = 0; i < n; ++i) {
+    const uint64_t u = zigzag_encode(values[i]);
+    all |= u;
+    low[i] = static_cast<uint8_t>(u);
+  }
   int w = 0;
   for (uint64_t a = all; a; a >>= 8) ++w;
   if (w == 0) {
     out->push_back(0);
     return;
   }
-  Contexts& ctx = contexts();
-  if (ctx.planes.size() < n) ctx.planes.resize(n);
+  // The largest value of the widest value's bit length bounds the widest from above.
   const uint64_t bound = all >> 63 ? ~uint64_t{0} : (uint64_t{1} << std::bit_width(all)) - 1;
   if (coding == SectionCoding::kEscaped) return encode_escaped(values, n, w, bound, zstd_level, out);
   encode_sparse(values, n, w, zstd_level, out);

@@ -214,6 +214,7 @@ class QuantLut {
 };
 
 struct NodeOut {
+  bool built = false;  // by build_node; else an empty slot
   NodeId id;
   NodeRecord rec;
   std::string coef, hist, corr;
@@ -238,6 +239,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   gather_block<T>(w, layout.tile(n), b, v, /*apron=*/opt.store_apron);
   EncodedNode enc;
   RETURN_IF_ERROR(encode_node(layout, n, dtype_of<T>(), v, opt.threshold, opt.zstd_level, opt.store_apron, &enc));
+  out->built = true;
   out->id = n;
   NodeRecord& r = out->rec;
   if (enc.constant) {
@@ -604,30 +606,12 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
     std::unique_ptr<Window> pw;
     if (pin) pw = std::make_unique<Window>(pin.get(), layout.level_dims(l - 1), dt);
     const Dims3 gl = layout.grid(l);
-    std::vector<NodeOut> outs(static_cast<size_t>(gl.x * gl.y));
-    for (int64_t bz = 0; bz < gl.z; ++bz) {
-      RETURN_IF_ERROR(w.advance(bz * b.z - 1, (bz + 1) * b.z + 1));
-      // The parent's whole tile with apron (shared by two consecutive child slabs).
-      if (pw) RETURN_IF_ERROR(pw->advance((bz / 2) * b.z - 1, (bz / 2 + 1) * b.z + 1));
-      std::atomic<int64_t> next{0};
-      std::vector<Status> errs(threads);
-      auto work = [&](int tid) {
-        for (int64_t i; (i = next.fetch_add(1)) < gl.x * gl.y;) {
-          outs[i] = NodeOut();
-          NodeId n = NodeId::Make(l, i % gl.x, i / gl.x, bz);
-          Status s = build_node<T>(layout, n, w, pw.get(), qlut, opt, scratch[tid], &outs[i]);
-          if (!s.ok()) {
-            errs[tid] = s;
-            return;
-          }
-        }
-      };
-      std::vector<std::thread> pool;
-      for (int t = 1; t < threads; ++t) pool.emplace_back(work, t);
-      work(0);
-      for (auto& th : pool) th.join();
-      for (const Status& s : errs) RETURN_IF_ERROR(s);
-      for (NodeOut& o : outs) {
+    // Two slabs of results: the workers build one while the calling thread writes the
+    // other to the store (LMDB takes one writer), so the writes do not stall the workers.
+    std::vector<NodeOut> outs(static_cast<size_t>(gl.x * gl.y)), written(outs.size());
+    auto write_slab = [&](std::vector<NodeOut>& slab) -> Status {
+      for (NodeOut& o : slab) {
+        if (!o.built) continue;  // none (the first slab's predecessor)
         if (!o.coef.empty()) RETURN_IF_ERROR(writer->put_coefficients(o.id, o.coef));
         RETURN_IF_ERROR(writer->put_histogram(o.id, o.hist));
         if (l > 0) RETURN_IF_ERROR(writer->put_correspondence(o.id, o.corr));
@@ -636,9 +620,45 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
         meta.table_bytes += static_cast<int64_t>(o.hist.size() + o.corr.size());
         if (o.rec.is_constant()) meta.empty_nodes++;
         recs[o.id] = o.rec;
+        o = NodeOut();
         progress("blocks", ++nodes_done, nodes_total);
       }
+      return Status::Ok();
+    };
+    // Work is handed out by family: the (up to) four children of one parent in this slab,
+    // to one thread in a row, so that the parent's block is gathered once per slab (in
+    // row order, siblings in y went to other threads and each gathered it again).
+    const int64_t fgx = (gl.x + 1) / 2, families = fgx * ((gl.y + 1) / 2);
+    for (int64_t bz = 0; bz < gl.z; ++bz) {
+      RETURN_IF_ERROR(w.advance(bz * b.z - 1, (bz + 1) * b.z + 1));
+      // The parent's whole tile with apron (shared by two consecutive child slabs).
+      if (pw) RETURN_IF_ERROR(pw->advance((bz / 2) * b.z - 1, (bz / 2 + 1) * b.z + 1));
+      std::atomic<int64_t> next{0};
+      std::vector<Status> errs(threads);
+      auto work = [&](int tid) {
+        for (int64_t f; (f = next.fetch_add(1)) < families;) {
+          for (int k = 0; k < 4; ++k) {
+            const int64_t x = 2 * (f % fgx) + (k & 1), y = 2 * (f / fgx) + (k >> 1);
+            if (x >= gl.x || y >= gl.y) continue;
+            const int64_t i = y * gl.x + x;
+            Status s = build_node<T>(layout, NodeId::Make(l, x, y, bz), w, pw.get(), qlut, opt, scratch[tid], &outs[i]);
+            if (!s.ok()) {
+              errs[tid] = s;
+              return;
+            }
+          }
+        }
+      };
+      std::vector<std::thread> pool;
+      for (int t = 1; t < threads; ++t) pool.emplace_back(work, t);
+      Status ws = write_slab(written);  // the previous slab, while this one is built
+      work(0);
+      for (auto& th : pool) th.join();
+      RETURN_IF_ERROR(ws);
+      for (const Status& e : errs) RETURN_IF_ERROR(e);
+      std::swap(outs, written);
     }
+    RETURN_IF_ERROR(write_slab(written));
   }
   aggregate_data_errors(layout, &recs);
   for (const auto& [n, r] : recs) RETURN_IF_ERROR(writer->put_node(n, r));
