@@ -213,6 +213,11 @@ class QuantLut {
   std::vector<uint8_t> lut_;
 };
 
+// The summary tables' run-length codes are packed at zstd level 1: on rm 512^3 and noise
+// 512^3 it is both faster than level 3 and 0.3-1.7% smaller (small inputs, where level 3's
+// longer match search finds nothing more).
+constexpr int kTableZstdLevel = 1;
+
 struct NodeOut {
   bool built = false;  // by build_node; else an empty slot
   NodeId id;
@@ -388,10 +393,10 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   r.mean = sum / count;
   r.min = mn;
   r.max = mx;
-  out->hist = zstd_pack(histogram_encode(h), 3);
+  out->hist = zstd_pack(histogram_encode(h), kTableZstdLevel);
 
   if (pw) {
-    out->corr = zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), 3);
+    out->corr = zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel);
     const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
     r.mse = se / count;
     r.snrmse = r.mse / (var + 1.0);
