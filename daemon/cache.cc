@@ -1,6 +1,7 @@
 #include "daemon/cache.h"
 
 #include <chrono>
+#include <cstdlib>
 
 #include <spdlog/spdlog.h>
 
@@ -188,15 +189,50 @@ int Cache::prefetch(const Dataset& ds, const std::vector<NodeId>& nodes, int max
 
 // ---- dispatch ------------------------------------------------------------------------
 
+// How many queue entries dispatch() looks past to find a job away from the running ones.
+constexpr size_t kSpreadLookahead = 8;
+
+bool Cache::near_running(const Job& j) const {
+  const Int3 p = j.key.node.position();
+  for (uint32_t r : running_ids_) {
+    const BlockKey& k = jobs_[r].key;
+    if (k.dataset != j.key.dataset || k.node.level() != j.key.node.level()) continue;
+    const Int3 q = k.node.position();
+    if (std::abs(q.x - p.x) <= 2 && std::abs(q.y - p.y) <= 2 && std::abs(q.z - p.z) <= 2) return true;
+  }
+  return false;
+}
+
+// Starts queued jobs, highest priority first, while orders may be in flight. With
+// opt_.spread, a job whose block is near a running one is set aside for a job of the same
+// priority further on (a cut's blocks of equal priority arrive in spatial order, so they
+// would otherwise be rebuilt side by side, each worker waiting for the apron neighbours the
+// other is decoding: 1.1-1.2x slower with two threads, voltree_bench_decode --threads 2).
+// A job of lower priority is never started before one set aside, and when every job in
+// reach is near, the first set aside goes anyway, so no worker is kept idle.
 void Cache::dispatch() {
-  while (running_ < opt_.max_inflight && !queue_.empty()) {
-    QueueEntry e = queue_.top();
-    queue_.pop();
+  set_aside_.clear();
+  while (running_ < opt_.max_inflight && (!queue_.empty() || !set_aside_.empty())) {
+    QueueEntry e;
+    bool forced = false;
+    if (!queue_.empty() && set_aside_.size() < kSpreadLookahead &&
+        (set_aside_.empty() || !(queue_.top().priority < set_aside_.front().priority))) {
+      e = queue_.top();
+      queue_.pop();
+    } else {
+      e = set_aside_.front();
+      set_aside_.erase(set_aside_.begin());
+      forced = true;
+    }
     Job& j = jobs_[e.job];
     if (j.state != JobState::kQueued || e.qgen != j.qgen) continue;  // stale entry
     if (j.interest == 0) {
       ++stats_.cancelled;
       free_job(e.job);
+      continue;
+    }
+    if (opt_.spread && !forced && !running_ids_.empty() && near_running(j)) {
+      set_aside_.push_back(e);
       continue;
     }
     Dispatch d = start(e.job);
@@ -205,6 +241,8 @@ void Cache::dispatch() {
       break;
     }
   }
+  for (const QueueEntry& e : set_aside_) queue_.push(e);
+  set_aside_.clear();
 }
 
 Cache::Dispatch Cache::start(uint32_t id) {
@@ -297,6 +335,7 @@ Cache::Dispatch Cache::start(uint32_t id) {
   j.state = JobState::kRunning;
   --queued_;
   ++running_;
+  running_ids_.push_back(id);
 
   o.job = id;
   o.job_gen = j.gen;
@@ -327,6 +366,7 @@ void Cache::finish(const Completion& c) {
   if (j.gen != c.job_gen || j.state != JobState::kRunning) return;
   const uint32_t now = now_;
   --running_;
+  std::erase(running_ids_, c.job);
   if (j.spill_disk_slot != kNoSlot) {
     disk_->commit(j.spill_disk_slot, c.spill_status);
     if (c.spill_status.ok()) ++stats_.spilled;

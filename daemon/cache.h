@@ -71,6 +71,9 @@ class Cache {
     LfuParams lfu;
     uint32_t decay_seconds = 60;  // one LFU counter step off per this many idle seconds
     uint32_t max_inflight = 4;    // orders handed to the workers at once
+    // Among jobs of equal priority, start first those away from the running ones (with
+    // more than one worker: two side by side wait for each other's apron neighbours).
+    bool spread = false;
     // The clock in decay periods (tests replace it).
     std::function<uint32_t()> now;
   };
@@ -149,6 +152,9 @@ class Cache {
   // false: the job must wait (parent queued, or no slot); true: handed to a worker or gone.
   enum class Dispatch { kStarted, kWaiting, kNoSlot, kDropped };
   Dispatch start(uint32_t id);
+  // Whether the job's block is within two blocks of a running one at its level (of one
+  // dataset): the two would rebuild the same apron neighbours, and one waits for the other.
+  bool near_running(const Job& j) const;
   void finish(const Completion& c);
   void fail(uint32_t id, const Status& s);
   void write_slot_info(uint32_t slot, const BlockKey& key, uint32_t bytes);
@@ -164,6 +170,8 @@ class Cache {
   std::vector<uint32_t> free_jobs_;
   std::unordered_map<BlockKey, uint32_t, BlockKeyHash> job_of_;
   std::priority_queue<QueueEntry> queue_;
+  std::vector<uint32_t> running_ids_;    // jobs handed to the workers
+  std::vector<QueueEntry> set_aside_;    // dispatch()'s scratch
   uint64_t seq_ = 0;
   uint32_t now_ = 0;  // decay periods, as of the last tick()
   uint32_t queued_ = 0, running_ = 0;

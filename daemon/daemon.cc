@@ -152,6 +152,7 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   copt.lfu.log_factor = std::clamp<uint32_t>(o.lfu_log_factor, 1, kLfuMaxLogFactor);
   copt.decay_seconds = std::max<uint32_t>(o.decay_seconds, 1);
   copt.max_inflight = static_cast<uint32_t>(workers) + 2;
+  copt.spread = workers > 1;
   p.server = std::make_unique<Server>(sopt, p.catalogue, *p.segment, p.disk.get(), *p.workers,
                                       copt);
   RETURN_IF_ERROR(p.server->listen());

@@ -2,7 +2,7 @@
 // cache does (each child from its parent's voxels, depth first, one buffer per level) and
 // reports the volume's raw bytes per second of thread CPU time and of wall time.
 //
-//   voltree_bench_decode STORE [--repeat N] [--json] [--cut N]
+//   voltree_bench_decode STORE [--repeat N] [--json] [--cut N | --threads N]
 //
 // "total" counts every node decoded (the whole tree, as a full-resolution export does);
 // "leaves" counts only the from_parent calls of leaf nodes against the leaves' bytes (what
@@ -10,15 +10,18 @@
 // warms the page cache / LMDB map and is not counted; the best and the median of the
 // counted passes are reported (the machine is shared, so the best is the least disturbed).
 // --cut N instead rebuilds a view-dependent cut of about N blocks, cold, and counts the
-// decodes it takes against the cut's blocks and their ancestors.
+// decodes it takes against the cut's blocks and their ancestors. --threads N compares N
+// threads sharing one Reconstructor on neighbouring nodes against spread-out ones.
 #include <time.h>
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
+#include <thread>
 #include <unordered_set>
 #include <vector>
 
@@ -194,6 +197,55 @@ Result<double> entropy_only(const Store& store, int repeat) {
   return best;
 }
 
+// Several threads sharing one Reconstructor (as the daemon's workers do) rebuild every
+// level, cold, coarse to fine, each node through reconstruct(). "adjacent": thread t takes
+// the level's nodes t, t + N, ... in key order, so threads work side by side and wait for
+// the apron neighbours another is decoding (what a FIFO of a cut's blocks gives the
+// workers); "spread": thread t takes the t-th contiguous range, so they work apart (what
+// the daemon's dispatch now aims for, daemon/cache.cc). Best wall seconds of `repeat`.
+int run_threads(const Store& store, int threads, int repeat, bool json) {
+  const Layout& L = store.layout();
+  double best[2] = {INFINITY, INFINITY};
+  for (int rep = 0; rep <= std::max(1, repeat); ++rep)
+    for (int spread = 0; spread < 2; ++spread) {
+      Reconstructor rec(store);
+      std::vector<std::vector<char>> bufs(static_cast<size_t>(threads), std::vector<char>(rec.block_bytes()));
+      std::atomic<bool> failed{false};
+      const auto t0 = std::chrono::steady_clock::now();
+      for (int l = 0; l < L.levels(); ++l) {
+        const std::vector<NodeId> nodes = L.level_nodes(l);
+        const size_t n = nodes.size(), per = (n + static_cast<size_t>(threads) - 1) / static_cast<size_t>(threads);
+        std::vector<std::thread> pool;
+        for (int t = 0; t < threads; ++t)
+          pool.emplace_back([&, t] {
+            const size_t tt = static_cast<size_t>(t);
+            for (size_t k = 0; k < per; ++k) {
+              const size_t i = spread ? tt * per + k : k * static_cast<size_t>(threads) + tt;
+              if (i >= n) break;
+              if (!rec.reconstruct(nodes[i], bufs[tt].data()).ok()) failed = true;
+            }
+          });
+        for (auto& th : pool) th.join();
+      }
+      const double sec = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      if (failed) {
+        std::fprintf(stderr, "voltree_bench_decode: a rebuild failed\n");
+        return 1;
+      }
+      if (rep > 0) best[spread] = std::min(best[spread], sec);
+    }
+  const double mb = static_cast<double>(store.meta().raw_bytes) / 1e6;
+  if (json) {
+    nlohmann::json j{{"threads", threads}, {"adjacent_mb_per_s_wall", mb / best[0]}, {"spread_mb_per_s_wall", mb / best[1]}};
+    std::printf("%s\n", j.dump().c_str());
+    return 0;
+  }
+  std::printf("%d threads, one Reconstructor, every level cold (wall, best of %d):\n", threads, std::max(1, repeat));
+  std::printf("  adjacent nodes: %7.0f MB/s\n  spread out    : %7.0f MB/s (%.2fx)\n", mb / best[0], mb / best[1],
+              best[0] / best[1]);
+  return 0;
+}
+
 int run(int argc, char** argv) {
   CLI::App app{"Single-core decode throughput of a voltree store (every node from its parent)."};
   std::string path;
@@ -204,6 +256,10 @@ int run(int argc, char** argv) {
   size_t cut = 0;
   app.add_flag("--json", json, "print one JSON object");
   app.add_option("--cut", cut, "rebuild a view-dependent cut of about N blocks instead of the whole tree");
+  int threads = 0;
+  app.add_option("--threads", threads,
+                 "instead: N threads sharing one Reconstructor rebuild every level, adjacent vs spread out")
+      ->check(CLI::Range(2, 64));
   CLI11_PARSE(app, argc, argv);
 
   auto store = Store::Open(path);
@@ -212,6 +268,7 @@ int run(int argc, char** argv) {
     return 1;
   }
   if (cut > 0) return run_cut(**store, cut, repeat, json);
+  if (threads > 0) return run_threads(**store, threads, repeat, json);
   Reconstructor rec(**store);
   TreeWalk walk(**store, rec);
   std::vector<Pass> passes;

@@ -8,6 +8,7 @@
 #include <poll.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstring>
 
 #include "integration/daemon_harness.h"
@@ -36,7 +37,7 @@ class Recorder final : public CacheListener {
 
 class CacheTest : public ::testing::Test {
  protected:
-  void build(uint32_t slots, int workers, uint32_t inflight, uint32_t disk_slots = 0) {
+  void build(uint32_t slots, int workers, uint32_t inflight, uint32_t disk_slots = 0, bool spread = false) {
     store_path_ = testing_daemon::ct_store(32);
     ASSERT_FALSE(store_path_.empty());
     ASSERT_TRUE(catalogue_.add(store_path_).ok());
@@ -59,6 +60,7 @@ class CacheTest : public ::testing::Test {
     workers_ = std::make_unique<WorkerPool>(workers, disk_.get());
     Cache::Options co;
     co.max_inflight = inflight;
+    co.spread = spread;
     co.now = [this] { return now_; };
     cache_ = std::make_unique<Cache>(*segment_, catalogue_, disk_.get(), *workers_, rec_, co);
     ref_ = std::make_unique<Reconstructor>(*ds_->store);
@@ -126,6 +128,35 @@ class CacheTest : public ::testing::Test {
     EXPECT_EQ(segment_->slot_info(slot)->bytes, ref_->block_bytes());
   }
   std::vector<NodeId> level(int l) { return ds_->store->layout().level_nodes(l); }
+
+  // One worker, two orders in flight: the eight leaves of the row y = z = 0, all of one
+  // priority, their parents cached. Returns the row indices in the order they completed
+  // (the worker runs orders first in, first out), each checked against direct rebuilds.
+  std::vector<uint32_t> row_order(bool spread) {
+    build(400, 1, 2, 0, spread);
+    auto warm = get(level(2));
+    release(warm);
+    drain();
+    rec_.events.clear();
+    std::vector<NodeId> row;
+    for (int64_t x = 0; x < 8; ++x) row.push_back(NodeId::Make(3, x, 0, 0));
+    for (uint32_t i = 0; i < row.size(); ++i) {
+      JobRef j;
+      EXPECT_EQ(cache_->acquire(*ds_, row[i], 1.0f, Waiter{1, 1, i}, &j), kNoSlot);
+    }
+    cache_->dispatch();
+    pump(row.size());
+    std::vector<uint32_t> order;
+    for (const Event& e : rec_.events) {
+      order.push_back(e.w.index);
+      expect_bytes(row[e.w.index], e.slot);
+    }
+    std::vector<uint32_t> sorted = order;
+    std::sort(sorted.begin(), sorted.end());
+    EXPECT_EQ(sorted, (std::vector<uint32_t>{0, 1, 2, 3, 4, 5, 6, 7})) << "every block once";
+    EXPECT_EQ(order.at(0), 0u);
+    return order;
+  }
 
   TempDir dir_;
   std::string store_path_;
@@ -221,6 +252,35 @@ TEST_F(CacheTest, MissingBlocksAreBuiltInPriorityOrder) {
   for (size_t e = 0; e < rec_.events.size(); ++e) {
     EXPECT_EQ(rec_.events[e].w.index, cut.size() - 1 - e) << "completion " << e;
   }
+}
+
+// With spread on, jobs of equal priority next to a running one wait for one further on:
+// one worker and two orders in flight run the row's blocks x = 0 then x = 3 (x = 1 and 2
+// are within two blocks of 0), and every block still arrives, with the right bytes.
+TEST_F(CacheTest, EqualPriorityJobsAreSpreadOut) {
+  EXPECT_EQ(row_order(/*spread=*/true)[1], 3u);
+}
+
+TEST_F(CacheTest, EqualPriorityJobsRunInOrderWithoutSpread) {
+  EXPECT_EQ(row_order(/*spread=*/false)[1], 1u);
+}
+
+// Spreading never reorders priorities: distinct priorities still build back to front.
+TEST_F(CacheTest, SpreadKeepsPriorityOrder) {
+  build(400, 1, 2, 0, /*spread=*/true);
+  auto warm = get(level(2));
+  release(warm);
+  drain();
+  rec_.events.clear();
+  std::vector<NodeId> row;
+  for (int64_t x = 0; x < 8; ++x) row.push_back(NodeId::Make(3, x, 0, 0));
+  for (uint32_t i = 0; i < row.size(); ++i) {
+    JobRef j;
+    ASSERT_EQ(cache_->acquire(*ds_, row[i], static_cast<float>(i), Waiter{1, 1, i}, &j), kNoSlot);
+  }
+  cache_->dispatch();
+  pump(row.size());
+  for (size_t e = 0; e < rec_.events.size(); ++e) EXPECT_EQ(rec_.events[e].w.index, row.size() - 1 - e);
 }
 
 TEST_F(CacheTest, ForgottenJobsAreCancelledBeforeTheyRun) {
