@@ -537,14 +537,15 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
     if (opt.progress) opt.progress({phase, done, total});
   };
 
-  // Memory check before any work: two level windows and a slab of results.
+  // Memory check before any work: two level windows and two slabs of results (one being
+  // built, one being written).
   const Dims3 b = opt.block;
   const size_t ts = sizeof(T);
   const size_t slab = static_cast<size_t>(info.dims.x * info.dims.y * (b.z + 2)) * ts;
   const size_t pslab = static_cast<size_t>(((info.dims.x + 1) / 2) * ((info.dims.y + 1) / 2) * (b.z + 2)) * ts;
   const Dims3 g = layout.grid(L - 1);
   const size_t results = static_cast<size_t>(g.x * g.y) * static_cast<size_t>(layout.voxels_with_apron()) * ts;
-  const size_t need = slab + pslab + results + (size_t{64} << 20);
+  const size_t need = slab + pslab + 2 * results + (size_t{64} << 20);
   if (need > opt.memory_limit)
     return Status::ResourceExhausted("import needs about " + std::to_string(need >> 20) +
                                      " MiB for one slab of blocks; raise --memory (now " +
