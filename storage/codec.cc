@@ -444,11 +444,16 @@ template Status decode_section<int64_t>(std::string_view, size_t*, size_t, int64
 
 namespace voltree {
 
-std::string zstd_pack(const std::string& in, int level) {
+void zstd_pack(const std::string& in, int level, std::string* out) {
   Contexts& ctx = contexts();
-  std::string out(ZSTD_compressBound(in.size()), '\0');
-  size_t got = ZSTD_compressCCtx(ctx.c, out.data(), out.size(), in.data(), in.size(), level);
-  out.resize(ZSTD_isError(got) ? 0 : got);
+  out->resize(ZSTD_compressBound(in.size()));
+  size_t got = ZSTD_compressCCtx(ctx.c, out->data(), out->size(), in.data(), in.size(), level);
+  out->resize(ZSTD_isError(got) ? 0 : got);
+}
+
+std::string zstd_pack(const std::string& in, int level) {
+  std::string out;
+  zstd_pack(in, level, &out);
   return out;
 }
 

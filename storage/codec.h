@@ -92,5 +92,7 @@ inline void unzigzag_planes(const uint8_t* planes, size_t stride, size_t i, size
 namespace voltree {
 // Plain zstd of a byte string (the summary tables' run-length codes are packed with it).
 std::string zstd_pack(const std::string& in, int level);
+// The same into *out (replacing its contents; its buffer is reused).
+void zstd_pack(const std::string& in, int level, std::string* out);
 Status zstd_unpack(const std::string& in, std::string* out);
 }  // namespace voltree

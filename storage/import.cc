@@ -243,6 +243,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   T* v = reinterpret_cast<T*>(s.block.data());
   gather_block<T>(w, layout.tile(n), b, v, /*apron=*/opt.store_apron);
   EncodedNode enc;
+  enc.coef.swap(out->coef);  // the slot's buffer from an earlier slab, reused (no page faults)
   RETURN_IF_ERROR(encode_node(layout, n, dtype_of<T>(), v, opt.threshold, opt.zstd_level, opt.store_apron, &enc));
   out->built = true;
   out->id = n;
@@ -253,7 +254,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   }
   r.coef_bytes = static_cast<uint32_t>(enc.coef.size());
   r.apron_bytes = enc.apron_bytes;
-  out->coef = std::move(enc.coef);
+  out->coef.swap(enc.coef);
 
   // Statistics, histogram and (for a child) the correspondence table and squared error
   // against the interpolated parent, over the valid voxels. Integer types with the
@@ -393,10 +394,10 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   r.mean = sum / count;
   r.min = mn;
   r.max = mx;
-  out->hist = zstd_pack(histogram_encode(h), kTableZstdLevel);
+  zstd_pack(histogram_encode(h), kTableZstdLevel, &out->hist);
 
   if (pw) {
-    out->corr = zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel);
+    zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel, &out->corr);
     const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
     r.mse = se / count;
     r.snrmse = r.mse / (var + 1.0);
@@ -626,7 +627,12 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
         meta.table_bytes += static_cast<int64_t>(o.hist.size() + o.corr.size());
         if (o.rec.is_constant()) meta.empty_nodes++;
         recs[o.id] = o.rec;
-        o = NodeOut();
+        // Emptied, keeping the buffers: the slab after next reuses them.
+        o.built = false;
+        o.rec = NodeRecord();
+        o.coef.clear();
+        o.hist.clear();
+        o.corr.clear();
         progress("blocks", ++nodes_done, nodes_total);
       }
       return Status::Ok();
