@@ -207,7 +207,7 @@ bool Cache::near_running(const Job& j) const {
 // opt_.spread, a job whose block is near a running one is set aside for a job of the same
 // priority further on (a cut's blocks of equal priority arrive in spatial order, so they
 // would otherwise be rebuilt side by side, each worker waiting for the apron neighbours the
-// other is decoding: 1.1-1.2x slower with two threads, voltree_bench_decode --threads 2).
+// other is decoding: 1.05-1.2x slower with two threads, voltree_bench_decode --threads 2).
 // A job of lower priority is never started before one set aside, and when every job in
 // reach is near, the first set aside goes anyway, so no worker is kept idle.
 void Cache::dispatch() {

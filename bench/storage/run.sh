@@ -95,7 +95,7 @@ print(json.dumps(dict(name=name, raw=raw, dims="x".join(map(str, info["dims"])),
   tables=info["table_bytes"], zstd19=$z19_bytes, xz=$xz_bytes,
   imp_wall=$imp_wall, imp_cpu=$imp_cpu, imp1_wall=$imp1_wall, imp1_cpu=$imp1_cpu, imp_rss=$imp_rss,
   z3_wall=$z3_wall, z3_cpu=$z3_cpu, z3all_wall=$z3all_wall, z19_cpu=$z19_cpu, xz_cpu=$xz_cpu, zd_cpu=$zd_cpu,
-  dec_cpu=dec["mb_per_s_cpu_best"], dec_cpu_med=dec["mb_per_s_cpu_median"], dec_leaf=dec["leaf_mb_per_s_cpu_best"],
+  dec_cpu=dec["mb_per_s_cpu_best"], dec_cpu_med=dec["mb_per_s_cpu_median"], dec_leaf=dec["leaf_mb_per_s_cpu_best"], dec_entropy=dec["entropy_mb_per_s_cpu_best"],
   exp_wall=$exp_wall, exp_cpu=$exp_cpu, identical="$identical")))
 EOF
 )"
@@ -163,11 +163,11 @@ big = json.loads(sys.argv[2]) if sys.argv[2] else None
 mb = lambda b: b / 1e6
 print("\nA. Lossless ratio (raw / stored) and decode, one core")
 print(f"{'set':8} {'dims':14} {'type':4} {'voltree':>8} {'zstd-19':>8} {'xz -9e':>8} {'empty':>9} "
-      f"{'decode MB/s':>11} {'(median)':>8} {'leaves':>7} {'export MB/s':>11} {'zstd -d':>8} {'exact':>5}")
+      f"{'decode MB/s':>11} {'(median)':>8} {'leaves':>7} {'entropy':>7} {'export MB/s':>11} {'zstd -d':>8} {'exact':>5}")
 for r in rows:
     xz = f"{r['raw'] / r['xz']:.2f}x" if r['xz'] else "-"
     print(f"{r['name']:8} {r['dims']:14} {r['type']:4} {r['raw'] / r['stored']:7.2f}x {r['raw'] / r['zstd19']:7.2f}x "
-          f"{xz:>8} {r['empty']:>4}/{r['nodes']:<4} {r['dec_cpu']:11.0f} {r['dec_cpu_med']:8.0f} {r['dec_leaf']:7.0f} "
+          f"{xz:>8} {r['empty']:>4}/{r['nodes']:<4} {r['dec_cpu']:11.0f} {r['dec_cpu_med']:8.0f} {r['dec_leaf']:7.0f} {r['dec_entropy']:7.0f} "
           f"{mb(r['raw']) / r['exp_wall']:11.0f} {mb(r['raw']) / r['zd_cpu'] if r['zd_cpu'] else 0:8.0f} {r['identical']:>5}")
 print("\nB. Import time against zstd -3 of the same raw file (seconds; wall, with CPU in brackets)")
 print(f"{'set':8} {'import 1 thr':>16} {'zstd -3 -T1':>16} {'ratio':>7} {'import all':>16} {'zstd -3 -T0':>12} {'ratio':>7}")
