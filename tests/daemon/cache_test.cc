@@ -129,10 +129,11 @@ class CacheTest : public ::testing::Test {
   }
   std::vector<NodeId> level(int l) { return ds_->store->layout().level_nodes(l); }
 
-  // One worker, two orders in flight: the eight leaves of the row y = z = 0, all of one
-  // priority, their parents cached. Returns the row indices in the order they completed
-  // (the worker runs orders first in, first out), each checked against direct rebuilds.
-  std::vector<uint32_t> row_order(bool spread) {
+  // One worker, two orders in flight: the eight leaves of the row y = z = 0, their parents
+  // cached, all of one priority (or with priority rising with x). Returns the row indices
+  // in the order they completed (the worker runs orders first in, first out), each checked
+  // against direct rebuilds.
+  std::vector<uint32_t> row_order(bool spread, bool rising_priority = false) {
     build(400, 1, 2, 0, spread);
     auto warm = get(level(2));
     release(warm);
@@ -142,7 +143,8 @@ class CacheTest : public ::testing::Test {
     for (int64_t x = 0; x < 8; ++x) row.push_back(NodeId::Make(3, x, 0, 0));
     for (uint32_t i = 0; i < row.size(); ++i) {
       JobRef j;
-      EXPECT_EQ(cache_->acquire(*ds_, row[i], 1.0f, Waiter{1, 1, i}, &j), kNoSlot);
+      const float priority = rising_priority ? static_cast<float>(i) : 1.0f;
+      EXPECT_EQ(cache_->acquire(*ds_, row[i], priority, Waiter{1, 1, i}, &j), kNoSlot);
     }
     cache_->dispatch();
     pump(row.size());
@@ -154,7 +156,6 @@ class CacheTest : public ::testing::Test {
     std::vector<uint32_t> sorted = order;
     std::sort(sorted.begin(), sorted.end());
     EXPECT_EQ(sorted, (std::vector<uint32_t>{0, 1, 2, 3, 4, 5, 6, 7})) << "every block once";
-    EXPECT_EQ(order.at(0), 0u);
     return order;
   }
 
@@ -258,29 +259,21 @@ TEST_F(CacheTest, MissingBlocksAreBuiltInPriorityOrder) {
 // one worker and two orders in flight run the row's blocks x = 0 then x = 3 (x = 1 and 2
 // are within two blocks of 0), and every block still arrives, with the right bytes.
 TEST_F(CacheTest, EqualPriorityJobsAreSpreadOut) {
-  EXPECT_EQ(row_order(/*spread=*/true)[1], 3u);
+  const std::vector<uint32_t> order = row_order(/*spread=*/true);
+  EXPECT_EQ(order.at(0), 0u);
+  EXPECT_EQ(order.at(1), 3u);
 }
 
 TEST_F(CacheTest, EqualPriorityJobsRunInOrderWithoutSpread) {
-  EXPECT_EQ(row_order(/*spread=*/false)[1], 1u);
+  const std::vector<uint32_t> order = row_order(/*spread=*/false);
+  EXPECT_EQ(order.at(0), 0u);
+  EXPECT_EQ(order.at(1), 1u);
 }
 
 // Spreading never reorders priorities: distinct priorities still build back to front.
 TEST_F(CacheTest, SpreadKeepsPriorityOrder) {
-  build(400, 1, 2, 0, /*spread=*/true);
-  auto warm = get(level(2));
-  release(warm);
-  drain();
-  rec_.events.clear();
-  std::vector<NodeId> row;
-  for (int64_t x = 0; x < 8; ++x) row.push_back(NodeId::Make(3, x, 0, 0));
-  for (uint32_t i = 0; i < row.size(); ++i) {
-    JobRef j;
-    ASSERT_EQ(cache_->acquire(*ds_, row[i], static_cast<float>(i), Waiter{1, 1, i}, &j), kNoSlot);
-  }
-  cache_->dispatch();
-  pump(row.size());
-  for (size_t e = 0; e < rec_.events.size(); ++e) EXPECT_EQ(rec_.events[e].w.index, row.size() - 1 - e);
+  EXPECT_EQ(row_order(/*spread=*/true, /*rising_priority=*/true),
+            (std::vector<uint32_t>{7, 6, 5, 4, 3, 2, 1, 0}));
 }
 
 TEST_F(CacheTest, ForgottenJobsAreCancelledBeforeTheyRun) {

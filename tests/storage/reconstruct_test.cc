@@ -224,12 +224,19 @@ TEST(Apron, StoredApronGivesTheSameBlocks) {
 
 // A store written by the format-2 import (apron stored beside the coefficients; a crop of
 // the CT head, 40x37x19 i16, 8^3 blocks, tests/data/) reads bit-exactly, apron included.
+const std::string kTestData = std::string(VOLTREE_SOURCE_DIR) + "/tests/data";
+
+// A store kept in tests/data (its data.mdb only), opened from a copy in dir.
+Result<std::unique_ptr<Store>> open_fixture(const TempDir& dir, const std::string& name) {
+  std::filesystem::create_directories(dir / name);
+  std::filesystem::copy_file(kTestData + "/" + name + "/data.mdb", dir / name + "/data.mdb");
+  return Store::Open(dir / name);
+}
+
 TEST(Apron, Format2StoreStillReads) {
-  const std::string data = std::string(VOLTREE_SOURCE_DIR) + "/tests/data";
+  const std::string& data = kTestData;
   TempDir dir;
-  std::filesystem::create_directories(dir / "f2.voltree");
-  std::filesystem::copy_file(data + "/ct_crop_format2.voltree/data.mdb", dir / "f2.voltree/data.mdb");
-  auto s = Store::Open(dir / "f2.voltree");
+  auto s = open_fixture(dir, "ct_crop_format2.voltree");
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   EXPECT_EQ((*s)->meta().dims, (Dims3{40, 37, 19}));
   EXPECT_GT((*s)->meta().apron_bytes, 0);
@@ -244,11 +251,9 @@ TEST(Apron, Format2StoreStillReads) {
 // second zstd frame; 24x20x18 i16 of smooth waves, noise bands and extremes, so that every
 // node has values of 2 and 3 bytes; 8^3 blocks; tests/data/) reads bit-exactly.
 TEST(Apron, Format3StoreStillReads) {
-  const std::string data = std::string(VOLTREE_SOURCE_DIR) + "/tests/data";
+  const std::string& data = kTestData;
   TempDir dir;
-  std::filesystem::create_directories(dir / "f3.voltree");
-  std::filesystem::copy_file(data + "/wide_format3.voltree/data.mdb", dir / "f3.voltree/data.mdb");
-  auto s = Store::Open(dir / "f3.voltree");
+  auto s = open_fixture(dir, "wide_format3.voltree");
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   EXPECT_EQ((*s)->meta().format_version, 3);
   EXPECT_EQ((*s)->meta().dims, (Dims3{24, 20, 18}));
