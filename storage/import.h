@@ -29,7 +29,11 @@ struct ImportOptions {
   Dims3 block{32, 32, 32};       // voxels per node (even on every axis)
   double threshold = 0;          // |detail| <= threshold -> 0; 0 = lossless
   Quantizer::Mode quantize = Quantizer::Mode::kUniform;  // non-u8 data, tables only
-  int zstd_level = 3;            // 1..19; 3 is zstd's default trade-off
+  // 1..19. 1 (zstd's fast strategy, minMatch 7 as set in codec.cc) against 3, same run
+  // (docs/bench/storage.md): the same ratio on the CT (2.7188 vs 2.7191) and slightly
+  // better on 8-bit data (noise 512^3 2.561 vs 2.545), 6-20% less import CPU on the 8-bit
+  // sets, decode within noise.
+  int zstd_level = 1;
   size_t memory_limit = size_t{1} << 30;  // the import fails fast if slabs need more
   int threads = 0;               // 0 = hardware threads
   bool overwrite = false;        // replace an existing store

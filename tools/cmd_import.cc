@@ -32,7 +32,7 @@ int run_import(int argc, char** argv) {
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
   double threshold = 0;
   bool opt_store_apron = false;
-  int level = 3, threads = 0;
+  int level = ImportOptions().zstd_level, threads = 0;
   int64_t header = 0;
   bool big_endian = false, force = false, json = false, quiet = false;
   app.add_option("INPUT", input, "volume file: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz")->required();
