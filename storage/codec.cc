@@ -187,7 +187,6 @@ void encode_escaped(const int64_t* values, size_t n, int w, uint64_t umax, int z
   }
   bw.flush();
   append_frame(sym, n, zstd_level, out);
-  if (classes == 0) return;
   put_varint(out, bits.size());
   out->append(bits);
 }
