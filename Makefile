@@ -2,8 +2,13 @@
 # Both install what is missing (scripts/install-deps.sh), build, and lay out the samples.
 BUILD ?= build
 CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVOLTREE_WERROR=ON
+# ccache, where a developer has it, shares objects between checkouts; CI builds without it.
+ifneq ($(shell command -v ccache),)
+CMAKE_FLAGS += -DCMAKE_CXX_COMPILER_LAUNCHER=ccache -DCMAKE_C_COMPILER_LAUNCHER=ccache
+export CCACHE_BASEDIR := $(abspath ..)
+endif
 
-.PHONY: all deps build samples test demo bench clean
+.PHONY: all deps build check-deps samples test demo bench clean
 
 all: build
 
@@ -17,7 +22,11 @@ build: deps
 samples: deps
 	@bash scripts/fetch-samples.sh
 
-test: build samples
+# Every package the build used must come from install-deps.sh (scripts/check-deps.sh).
+check-deps: build
+	@bash scripts/check-deps.sh $(BUILD)
+
+test: build check-deps samples
 	@cd $(BUILD) && ctest --output-on-failure -j 2
 
 demo: build samples

@@ -11,7 +11,8 @@ PACKAGES=(
   libepoxy-dev
   libgtest-dev libgmock-dev
   libcli11-dev nlohmann-json3-dev libspdlog-dev libfmt-dev
-  libpng-dev zlib1g-dev libniftiio-dev libxxhash-dev
+  libpng-dev zlib1g-dev libxxhash-dev
+  libniftiio-dev libnifti2-dev libznz-dev   # nifti1_io.h needs nifti1.h (libnifti2-dev) and znzlib
   redis-server memcached libhiredis-dev libmemcached-dev
   gnuplot-nox
   invesalius-examples mricron-data
