@@ -35,10 +35,20 @@ if [[ -z $files ]]; then
   exit 1
 fi
 
-# file -> owning package; "pkg:arch: /path" or "pkg1, pkg2: /path" (diversions are skipped).
-owners=$(echo "$files" | xargs -r dpkg -S 2>/dev/null | grep -v '^diversion' \
-         | sed 's/: \/.*$//' | tr ',' '\n' | sed 's/^ *//; s/:.*$//' | sed '/^$/d' | sort -u)
-unowned=$(echo "$files" | while read -r f; do dpkg -S "$f" >/dev/null 2>&1 || echo "$f"; done)
+# file -> owning package; dpkg -S prints "pkg:arch: /path" or "pkg1, pkg2: /path". On a
+# merged-/usr system a library the build saw as /usr/lib/X may be known to dpkg as /lib/X.
+owner_lines() { xargs -r dpkg -S 2>/dev/null | grep -v '^diversion' || true; }
+lines=$(echo "$files" | owner_lines)
+owned=$(echo "$lines" | sed -n 's/^[^/]*: \(\/.*\)$/\1/p' | sort -u)
+rest=$(comm -23 <(echo "$files") <(echo "$owned"))
+unowned=""
+if [[ -n $rest ]]; then
+  merged=$(echo "$rest" | sed -n 's|^/usr/|/|p' | owner_lines)
+  lines=$(printf '%s\n%s\n' "$lines" "$merged")
+  found=$(echo "$merged" | sed -n 's/^[^/]*: \/\(.*\)$/\/usr\/\1/p' | sort -u)
+  unowned=$(comm -23 <(echo "$rest") <(echo "$found") | sed '/^$/d')
+fi
+owners=$(echo "$lines" | sed 's/: \/.*$//' | tr ',' '\n' | sed 's/^ *//; s/:.*$//' | sed '/^$/d' | sort -u)
 
 closure=$(apt-cache depends --recurse --no-recommends --no-suggests --no-conflicts \
             --no-breaks --no-replaces --no-enhances $listed 2>/dev/null \
@@ -54,8 +64,8 @@ if [[ -n $missing ]]; then
   echo "check-deps: the build used packages that scripts/install-deps.sh does not install" >&2
   echo "check-deps: (present here by hand, absent on a fresh machine); add them to PACKAGES:" >&2
   for p in $missing; do
-    used_by=$(echo "$files" | xargs -r dpkg -S 2>/dev/null | grep -E "(^|, )$p(:[a-z0-9]+)?(,|:)" \
-              | sed 's/^.*: //' | head -3 | tr '\n' ' ')
+    used_by=$(echo "$lines" | grep -E "(^|, )$p(:[a-z0-9]+)?(,|:)" | sed 's/^.*: //' | head -3 \
+              | tr '\n' ' ')
     echo "  $p   (e.g. $used_by)" >&2
   done
   status=1
