@@ -40,12 +40,6 @@ include_directories(${CMAKE_SOURCE_DIR})
 enable_testing()
 include(GoogleTest)
 
-# Developers may leave out modules that are mid-change in a shared tree:
-# -DVOLTREE_SKIP_MODULES="render;daemon".
-set(VOLTREE_SKIP_MODULES "" CACHE STRING "modules not to build")
-add_subdirectory(storage)
-foreach(dir client daemon render tools bench tests)
-  if(EXISTS ${CMAKE_SOURCE_DIR}/${dir}/CMakeLists.txt AND NOT dir IN_LIST VOLTREE_SKIP_MODULES)
-    add_subdirectory(${dir})
-  endif()
+foreach(dir storage cli client daemon render tools bench tests)
+  add_subdirectory(${dir})
 endforeach()

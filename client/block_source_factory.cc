@@ -4,27 +4,44 @@
 
 #include "client/client.h"
 #include "client/daemon_block_source.h"
+#include "client/protocol.h"
 
 namespace voltree::client {
 
 namespace {
 
-// The daemon's source for store_path, or null (logged at debug level: no daemon is the
-// normal case for a tool run alone).
-std::unique_ptr<BlockSource> try_daemon(const std::string& store_path,
-                                        const std::string& socket_path) {
+std::string socket_or_default(const std::string& socket_path) {
+  return socket_path.empty() ? wire::default_socket_path() : socket_path;
+}
+
+// The daemon's source for store_path; null when the default socket has no daemon or its
+// daemon does not serve the store (logged at debug level: no daemon is the normal case for
+// a tool run alone); Unavailable for the same on a socket the user named.
+Result<std::unique_ptr<BlockSource>> try_daemon(const std::string& store_path,
+                                                const std::string& socket_path) {
+  const bool named = !socket_path.empty();
   auto c = Client::Connect(socket_path, std::chrono::milliseconds(2000));
   if (!c.ok()) {
+    if (named) {
+      return Status::Unavailable("no voltreed answers on --socket " + socket_path + " (" +
+                                 c.status().ToString() +
+                                 "); start it, or leave out --socket to reconstruct locally");
+    }
     spdlog::debug("no daemon ({}); reconstructing locally", c.status().ToString());
-    return nullptr;
+    return std::unique_ptr<BlockSource>();
   }
   auto src = DaemonBlockSource::Open(std::move(c).value(), store_path);
   if (!src.ok()) {
+    if (named) {
+      return Status::Unavailable("the voltreed on " + socket_path + " does not serve " +
+                                 store_path + " (" + src.status().ToString() +
+                                 "); add the store to its command line, or leave out --socket");
+    }
     spdlog::debug("daemon does not serve {} ({}); reconstructing locally", store_path,
                   src.status().ToString());
-    return nullptr;
+    return std::unique_ptr<BlockSource>();
   }
-  return std::move(src).value();
+  return std::unique_ptr<BlockSource>(std::move(src).value());
 }
 
 // The local source together with the store it reads.
@@ -50,17 +67,24 @@ class OwningLocalSource final : public BlockSource {
 Result<std::unique_ptr<BlockSource>> connect_or_local(const std::string& store_path,
                                                       const std::string& socket_path,
                                                       size_t local_cache_bytes) {
-  if (auto d = try_daemon(store_path, socket_path)) return d;
+  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d, try_daemon(store_path, socket_path));
+  if (d) return d;
   ASSIGN_OR_RETURN(std::unique_ptr<Store> store, Store::Open(store_path));
   return std::unique_ptr<BlockSource>(
       new OwningLocalSource(std::move(store), local_cache_bytes));
 }
 
-std::unique_ptr<BlockSource> connect_or_local(const Store& store,
-                                              const std::string& socket_path,
-                                              size_t local_cache_bytes) {
-  if (auto d = try_daemon(store.path(), socket_path)) return d;
+Result<std::unique_ptr<BlockSource>> connect_or_local(const Store& store,
+                                                      const std::string& socket_path,
+                                                      size_t local_cache_bytes) {
+  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d, try_daemon(store.path(), socket_path));
+  if (d) return d;
   return make_local_block_source(store, local_cache_bytes);
+}
+
+std::string describe_source(const BlockSource& source, const std::string& socket_path) {
+  if (std::string(source.kind()) == "daemon") return "voltreed at " + socket_or_default(socket_path);
+  return "local reconstruction (no voltreed serves the store at " + socket_or_default(socket_path) + ")";
 }
 
 }  // namespace voltree::client

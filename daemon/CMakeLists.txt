@@ -8,4 +8,4 @@ target_link_libraries(voltree_daemon_lib
   PRIVATE PkgConfig::XXHASH)
 
 add_executable(voltreed main.cc)
-target_link_libraries(voltreed PRIVATE voltree_daemon_lib CLI11::CLI11)
+target_link_libraries(voltreed PRIVATE voltree_daemon_lib voltree_cli)

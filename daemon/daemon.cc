@@ -34,33 +34,6 @@ std::string default_spill_dir() {
   return std::string(home && *home ? home : "/tmp") + "/.cache/voltree/spill";
 }
 
-bool parse_size(const std::string& s, uint64_t* out) {
-  if (s.empty()) return false;
-  char* end = nullptr;
-  double v = std::strtod(s.c_str(), &end);
-  if (end == s.c_str() || !std::isfinite(v) || v < 0) return false;
-  std::string unit(end);
-  for (auto& ch : unit) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
-  double mul = 1;
-  if (unit.empty() || unit == "b") {
-    mul = 1;
-  } else if (unit == "k" || unit == "kb" || unit == "kib") {
-    mul = 1024.0;
-  } else if (unit == "m" || unit == "mb" || unit == "mib") {
-    mul = 1024.0 * 1024;
-  } else if (unit == "g" || unit == "gb" || unit == "gib") {
-    mul = 1024.0 * 1024 * 1024;
-  } else if (unit == "t" || unit == "tb" || unit == "tib") {
-    mul = 1024.0 * 1024 * 1024 * 1024;
-  } else {
-    return false;
-  }
-  double b = v * mul;
-  if (b > 1.8e19) return false;
-  *out = static_cast<uint64_t>(b);
-  return true;
-}
-
 struct Daemon::Parts {
   Catalogue catalogue;
   std::unique_ptr<Segment> segment;

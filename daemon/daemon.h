@@ -35,8 +35,6 @@ struct DaemonOptions {
 uint64_t default_mem_bytes();
 // "$XDG_CACHE_HOME/voltree/spill" or "$HOME/.cache/voltree/spill".
 std::string default_spill_dir();
-// Parses "123", "64K", "512M", "2G", "1.5GiB", "1T" (binary units). False if malformed.
-bool parse_size(const std::string& s, uint64_t* out);
 
 class Daemon {
  public:

@@ -10,6 +10,7 @@
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
+#include "cli/cli.h"
 #include "client/protocol.h"
 #include "daemon/daemon.h"
 
@@ -33,8 +34,7 @@ int main(int argc, char** argv) {
       "read; spills to a disk tier, evicts the least frequently visited blocks, rebuilds "
       "missing ones with a worker pool."};
   app.add_option("stores", o.stores, "stores to serve (voltree import ... -o STORE)")
-      ->required()
-      ->check(CLI::ExistingPath);
+      ->required();
   app.add_option("--socket", o.socket_path,
                  "Unix socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock, else "
                  "/tmp/voltree-$UID/voltreed.sock)");
@@ -58,27 +58,24 @@ int main(int argc, char** argv) {
   app.add_flag("--no-prefetch", no_prefetch, "do not prefetch from the visibility board");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
   app.add_option("--log", log_file, "log to this file as well as stderr");
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
+  if (auto rc = voltree::cli::parse(app, argc, argv)) return *rc;
   o.prefault = !no_prefault;
   o.prefetch = !no_prefetch;
-  if (!mem.empty() && !voltree::daemon::parse_size(mem, &o.mem_bytes)) {
-    std::fprintf(stderr, "voltreed: --mem: cannot parse '%s'\n", mem.c_str());
-    return 2;
-  }
+  using voltree::cli::size_option;
+  if (!mem.empty() && !size_option(app, "--mem", mem, &o.mem_bytes)) return 2;
   if (o.mem_bytes == 0) o.mem_bytes = voltree::daemon::default_mem_bytes();
-  if (!apron_cache.empty() && !voltree::daemon::parse_size(apron_cache, &o.apron_cache_bytes)) {
-    std::fprintf(stderr, "voltreed: --apron-cache: cannot parse '%s'\n", apron_cache.c_str());
+  if (!apron_cache.empty() && !size_option(app, "--apron-cache", apron_cache, &o.apron_cache_bytes)) {
     return 2;
   }
   if (disk.empty()) {
     o.disk_bytes = 4 * o.mem_bytes;
-  } else if (!voltree::daemon::parse_size(disk, &o.disk_bytes)) {
-    std::fprintf(stderr, "voltreed: --disk: cannot parse '%s'\n", disk.c_str());
+  } else if (!size_option(app, "--disk", disk, &o.disk_bytes)) {
     return 2;
+  }
+  const auto level = spdlog::level::from_str(log_level);
+  if (level == spdlog::level::off && log_level != "off") {
+    return voltree::cli::usage_error(
+        app, "--log-level: expected trace, debug, info, warn, error or off, got '" + log_level + "'");
   }
 
   std::vector<spdlog::sink_ptr> sinks;
@@ -91,7 +88,10 @@ int main(int argc, char** argv) {
     }
   }
   auto logger = std::make_shared<spdlog::logger>("voltreed", sinks.begin(), sinks.end());
-  logger->set_level(spdlog::level::from_str(log_level));
+  logger->set_level(level);
+  // Every line reaches the file at once: a log read while the daemon runs, or after a
+  // kill -9, holds everything up to that moment.
+  logger->flush_on(spdlog::level::trace);
   logger->set_pattern("%Y-%m-%d %H:%M:%S.%e voltreed[%P] %l: %v");
   spdlog::set_default_logger(logger);
 

@@ -354,6 +354,10 @@ void Server::protocol_error(Connection& c, const std::string& why) {
 }
 
 void Server::send_error(Connection& c, uint32_t req, const Status& s) {
+  // Every refusal is in the log (a cut too large, a store not served, a limit reached), so
+  // that the daemon's side of a viewer's error can be found. Protocol errors are logged by
+  // protocol_error with their reason.
+  if (req != 0) spdlog::warn("connection {} (pid {}): request {} refused: {}", c.id, c.pid, req, s.ToString());
   wire::Writer w(&c.out);
   wire::encode_error(w, req, static_cast<uint32_t>(s.code()), s.message());
 }

@@ -18,7 +18,3 @@ add_library(voltree_render STATIC ${RENDER_SOURCES} ${SHADER_CC})
 target_link_libraries(voltree_render
   PUBLIC voltree_storage PkgConfig::EPOXY
   PRIVATE PkgConfig::EGL PNG::PNG ZLIB::ZLIB)
-if(TARGET voltree_client)
-  target_link_libraries(voltree_render PUBLIC voltree_client)
-  target_compile_definitions(voltree_render PUBLIC VOLTREE_HAVE_CLIENT=1)
-endif()

@@ -348,29 +348,6 @@ Status Store::for_each_node(const std::function<Status(NodeId, const NodeRecord&
   });
 }
 
-Result<Store::DbStats> Store::db_stats(const std::string& name) const {
-  int d = -1;
-  for (int i = 0; i < kNumDbs; ++i)
-    if (name == kDbs[i]) d = i;
-  if (d < 0) return Status::InvalidArgument("no database " + name);
-  DbStats out;
-  Status st = impl_->read([&](MDB_txn* txn) -> Status {
-    MDB_cursor* cur = nullptr;
-    int rc = mdb_cursor_open(txn, impl_->dbi[d], &cur);
-    if (rc) return mdb_status(rc, "cursor");
-    MDB_val key, val;
-    for (rc = mdb_cursor_get(cur, &key, &val, MDB_FIRST); rc == 0;
-         rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT)) {
-      out.entries++;
-      out.bytes += static_cast<int64_t>(val.mv_size);
-    }
-    mdb_cursor_close(cur);
-    return Status::Ok();
-  });
-  RETURN_IF_ERROR(st);
-  return out;
-}
-
 // ---- StoreWriter -----------------------------------------------------------------------
 
 struct StoreWriter::Impl {
@@ -447,19 +424,6 @@ Status StoreWriter::put_node(NodeId n, const NodeRecord& r) { return impl_->put(
 Status StoreWriter::put_coefficients(NodeId n, const std::string& c) { return impl_->put(kCoef, n, c); }
 Status StoreWriter::put_histogram(NodeId n, const std::string& c) { return impl_->put(kHist, n, c); }
 Status StoreWriter::put_correspondence(NodeId n, const std::string& c) { return impl_->put(kCorr, n, c); }
-
-Result<NodeRecord> StoreWriter::get_node(NodeId n) {
-  uint8_t k[8];
-  n.EncodeKey(k);
-  MDB_val key{8, k}, val;
-  int rc = mdb_get(impl_->txn, impl_->dbi[kNode], &key, &val);
-  if (rc) return mdb_status(rc, "node " + n.ToString());
-  std::string p;
-  RETURN_IF_ERROR(unseal(val, [&] { return "node " + n.ToString(); }, &p));
-  NodeRecord r;
-  RETURN_IF_ERROR(NodeRecord::Decode(p, &r));
-  return r;
-}
 
 Status StoreWriter::Finish(const StoreMeta& meta) {
   Impl& im = *impl_;

@@ -110,10 +110,6 @@ class Store {
   // Every node record, in key order (levels from the root down).
   Status for_each_node(const std::function<Status(NodeId, const NodeRecord&)>& fn) const;
 
-  // Bytes stored per database, for `voltree info`.
-  struct DbStats { int64_t entries = 0, bytes = 0; };
-  Result<DbStats> db_stats(const std::string& db) const;
-
  private:
   Store() = default;
   struct Impl;
@@ -138,8 +134,6 @@ class StoreWriter {
   Status put_coefficients(NodeId n, const std::string& coded);
   Status put_histogram(NodeId n, const std::string& coded);
   Status put_correspondence(NodeId child, const std::string& coded);
-  // Node records written so far may be read back (for the Eqn 1 pass).
-  Result<NodeRecord> get_node(NodeId n);
   // Writes the header, commits, syncs and renames PATH.partial -> PATH.
   Status Finish(const StoreMeta& meta);
 

@@ -1,6 +1,9 @@
 #include "storage/types.h"
 
+#include <cctype>
 #include <charconv>
+#include <cmath>
+#include <cstdlib>
 
 namespace voltree {
 
@@ -54,6 +57,43 @@ std::optional<Dims3> parse_dims(std::string_view s, bool allow_single) {
   if (n == 1 && allow_single) return Dims3{v[0], v[0], v[0]};
   if (n != 3) return std::nullopt;
   return Dims3{v[0], v[1], v[2]};
+}
+
+std::optional<uint64_t> parse_bytes(std::string_view s) {
+  double v = 0;
+  auto [end, ec] = std::from_chars(s.data(), s.data() + s.size(), v);  // decimal only: no "0x"
+  if (ec != std::errc() || !std::isfinite(v) || v < 0) return std::nullopt;
+  std::string unit(end, s.data() + s.size());
+  for (auto& ch : unit) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  if (unit.size() > 1 && unit.back() == 'b') unit.pop_back();  // "mb", "mib"
+  if (unit.size() > 1 && unit.back() == 'i') unit.pop_back();
+  int shift = 0;
+  if (unit.empty() || unit == "b") shift = 0;
+  else if (unit == "k") shift = 10;
+  else if (unit == "m") shift = 20;
+  else if (unit == "g") shift = 30;
+  else if (unit == "t") shift = 40;
+  else return std::nullopt;
+  double bytes = std::ldexp(v, shift);
+  if (bytes >= 18446744073709551616.0) return std::nullopt;
+  return static_cast<uint64_t>(bytes);
+}
+
+std::optional<Size2> parse_wxh(std::string_view s) {
+  int v[2];
+  const char* p = s.data();
+  const char* end = s.data() + s.size();
+  for (int i = 0; i < 2; ++i) {
+    auto [q, ec] = std::from_chars(p, end, v[i]);
+    if (ec != std::errc() || v[i] < 1 || v[i] > 16384) return std::nullopt;
+    p = q;
+    if (i == 0) {
+      if (p == end || (*p != 'x' && *p != 'X')) return std::nullopt;
+      ++p;
+    }
+  }
+  if (p != end) return std::nullopt;
+  return Size2{v[0], v[1]};
 }
 
 }  // namespace voltree

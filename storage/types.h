@@ -31,6 +31,17 @@ using Int3 = Dims3;
 // Parses "XxYxZ" (also "N" meaning NxNxN for block shapes).
 std::optional<Dims3> parse_dims(std::string_view s, bool allow_single = false);
 
+// The one parser of byte sizes on every command line: "123", "64K", "512M", "1.5G", "2T",
+// binary units, any case, an optional "B"/"iB" ("512MiB", "2gb"). Nullopt when malformed,
+// negative or past 2^64.
+std::optional<uint64_t> parse_bytes(std::string_view s);
+
+// The one parser of image sizes "WxH" (or "WXH"): both sides in [1, 16384].
+struct Size2 {
+  int w = 0, h = 0;
+};
+std::optional<Size2> parse_wxh(std::string_view s);
+
 struct Vec3 {
   double x = 0, y = 0, z = 0;
   double operator[](int a) const { return a == 0 ? x : (a == 1 ? y : z); }

@@ -13,6 +13,7 @@
 #include <optional>
 #include <sstream>
 
+#include "cli/cli.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
@@ -291,7 +292,11 @@ int run_compare(int argc, char** argv) {
                  "the budget whose cuts blocks_per_level.png shows (default: the middle one)");
   app.add_flag("--json", json_out, "print one JSON object (the summary and every row)");
   app.add_option("-o,--output", out_dir, "output folder (created)")->required();
-  CLI11_PARSE(app, argc, argv);
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (!parse_wxh(size_text)) {
+    return cli::usage_error(app, "--size: expected WxH with sides 1-16384, e.g. 256x256, got '" +
+                                     size_text + "'");
+  }
 
   std::vector<int64_t> budgets;
   if (!parse_budgets(budgets_text, &budgets)) {

@@ -3,6 +3,7 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
+#include "cli/cli.h"
 #include "render/image.h"
 #include "render/image_metrics.h"
 #include "tools/command.h"
@@ -18,7 +19,7 @@ int run_diff(int argc, char** argv) {
   app.add_option("B", b_path, "second PNG")->required();
   app.add_option("-o,--output", out, "write a colour-mapped ΔE image (PNG)");
   app.add_flag("--json", json, "print one JSON object");
-  CLI11_PARSE(app, argc, argv);
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
 
   auto a = render::read_png(a_path);
   if (!a.ok()) return fail("diff", a.status());

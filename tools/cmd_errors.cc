@@ -7,6 +7,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "cli/cli.h"
 #include "storage/errors.h"
 #include "storage/errors_reference.h"
 #include "storage/store.h"
@@ -45,11 +46,7 @@ int run_errors(int argc, char** argv) {
                "largest relative difference");
   app.add_option("--nodes", nodes_path, "write every node's errors to this CSV file");
   app.add_flag("--json", json, "print one JSON object");
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
   const auto metric = parse_error_metric(metric_name);
   if (!metric) {
     std::fprintf(stderr, "voltree errors: --metric '%s': expected image, mse or snrmse\n",

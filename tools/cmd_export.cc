@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <cstring>
 
+#include "cli/cli.h"
 #include "storage/block_source.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
@@ -23,7 +24,7 @@ int run_export(int argc, char** argv) {
   app.add_option("-o,--output", out, "raw file to write")->required();
   app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
-  CLI11_PARSE(app, argc, argv);
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
   auto st = Store::Open(path);
   if (!st.ok()) return fail("export", st.status());
   const Store& s = **st;

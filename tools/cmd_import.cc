@@ -3,28 +3,13 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
+#include "cli/cli.h"
 #include "storage/import.h"
 #include "tools/command.h"
 #include "tools/progress.h"
 
 namespace voltree::tools {
 namespace {
-
-// Sizes like "512M", "2G", "1.5GiB".
-bool parse_size(const std::string& s, size_t* out) {
-  char* end = nullptr;
-  double v = std::strtod(s.c_str(), &end);
-  if (end == s.c_str() || v <= 0) return false;
-  std::string u(end);
-  double m = 1;
-  if (u.empty() || u == "B") m = 1;
-  else if (u == "K" || u == "KiB" || u == "k") m = 1024.0;
-  else if (u == "M" || u == "MiB") m = 1024.0 * 1024;
-  else if (u == "G" || u == "GiB") m = 1024.0 * 1024 * 1024;
-  else return false;
-  *out = static_cast<size_t>(v * m);
-  return true;
-}
 
 int run_import(int argc, char** argv) {
   CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1).\n"
@@ -54,7 +39,7 @@ int run_import(int argc, char** argv) {
   app.add_flag("-f,--force", force, "replace an existing store");
   app.add_flag("--json", json, "print the result as one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
-  CLI11_PARSE(app, argc, argv);
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
 
   RawOptions raw;
   raw.big_endian = big_endian;
@@ -84,8 +69,9 @@ int run_import(int argc, char** argv) {
   else if (quantize == "histogram") opt.quantize = Quantizer::Mode::kHistogram;
   else return fail("import", Status::InvalidArgument("--quantize must be uniform or histogram"));
   opt.zstd_level = level;
-  if (!parse_size(memory, &opt.memory_limit))
-    return fail("import", Status::InvalidArgument("--memory '" + memory + "': expected a size like 512M or 2G"));
+  uint64_t memory_bytes = 0;
+  if (!cli::size_option(app, "--memory", memory, &memory_bytes)) return 2;
+  opt.memory_limit = memory_bytes;
   opt.threads = threads;
   opt.overwrite = force;
   opt.source_name = input;

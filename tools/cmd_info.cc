@@ -1,13 +1,28 @@
 // voltree info: what a store holds.
 #include <CLI/CLI.hpp>
 #include <cstdio>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 
+#include "cli/cli.h"
 #include "storage/store.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
 namespace {
+
+// What the store takes on disk, as `du -b` counts it: every file but LMDB's lock file
+// (a reader table, not data; it may not even exist for a read-only store).
+int64_t file_bytes(const std::string& path) {
+  std::error_code ec;
+  int64_t total = 0;
+  for (const auto& e : std::filesystem::directory_iterator(path, ec)) {
+    if (e.path().filename() == "lock.mdb" || !e.is_regular_file(ec)) continue;
+    const auto size = e.file_size(ec);
+    if (!ec) total += static_cast<int64_t>(size);
+  }
+  return total;
+}
 
 int run_info(int argc, char** argv) {
   CLI::App app{"Describe a store: dims, type, block shape, levels, node counts, sizes."};
@@ -15,7 +30,7 @@ int run_info(int argc, char** argv) {
   bool json = false;
   app.add_option("STORE", path, "store directory")->required();
   app.add_flag("--json", json, "print one JSON object");
-  CLI11_PARSE(app, argc, argv);
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
   auto st = Store::Open(path);
   if (!st.ok()) return fail("info", st.status());
   const Store& s = **st;
@@ -29,6 +44,11 @@ int run_info(int argc, char** argv) {
   });
   if (!it.ok()) return fail("info", it);
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
+  // The headline is the file, which is what the user's disk holds; the coefficients and the
+  // tables are parts of it, and the rest is the container (LMDB's pages and B-trees).
+  const int64_t on_disk = file_bytes(path);
+  const double disk_ratio = on_disk ? static_cast<double>(m.raw_bytes) / on_disk : 0;
+  const int64_t container = std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes);
   if (json) {
     nlohmann::json j{{"store", path},
                      {"dims", {m.dims.x, m.dims.y, m.dims.z}},
@@ -41,11 +61,15 @@ int run_info(int argc, char** argv) {
                      {"nodes_per_level", per_level},
                      {"empty_nodes_per_level", empty_level},
                      {"raw_bytes", m.raw_bytes},
+                     {"file_bytes", on_disk},
+                     {"file_ratio", disk_ratio},
+                     {"container_bytes", container},
                      {"stored_bytes", m.stored_bytes},
                      {"apron_bytes", m.apron_bytes},
                      {"format_version", m.format_version},
                      {"table_bytes", m.table_bytes},
                      {"ratio", ratio},
+                     {"coefficient_ratio", ratio},
                      {"lossless", m.threshold == 0},
                      {"value_min", m.value_min},
                      {"value_max", m.value_max},
@@ -64,15 +88,20 @@ int run_info(int argc, char** argv) {
   for (int l = 0; l < L.levels(); ++l)
     std::printf("  level %-3d  %8lld nodes  %8lld empty  grid %s\n", l, static_cast<long long>(per_level[l]),
                 static_cast<long long>(empty_level[l]), L.grid(l).ToString().c_str());
-  std::printf("raw          %.2f MiB\n", m.raw_bytes / 1048576.0);
+  std::printf("on disk      %.2f MiB: %.2fx smaller than the raw %.2f MiB, %s\n", on_disk / 1048576.0,
+              disk_ratio, m.raw_bytes / 1048576.0, m.threshold == 0 ? "lossless" : "lossy");
+  const double file = static_cast<double>(std::max<int64_t>(1, on_disk));
   if (m.apron_bytes > 0)
-    std::printf("stored       %.2f MiB (%.2fx, %s; apron %.2f MiB)\n", m.stored_bytes / 1048576.0, ratio,
-                m.threshold == 0 ? "lossless" : "lossy", m.apron_bytes / 1048576.0);
+    std::printf("  coefficients %.2f MiB (%.1f%% of the file; %.2fx of raw; apron %.2f MiB)\n",
+                m.stored_bytes / 1048576.0, 100.0 * m.stored_bytes / file, ratio, m.apron_bytes / 1048576.0);
   else
-    std::printf("stored       %.2f MiB (%.2fx, %s)\n", m.stored_bytes / 1048576.0, ratio,
-                m.threshold == 0 ? "lossless" : "lossy");
-  std::printf("tables       %.2f MiB (%.2f%% of raw), quantisation %s\n", m.table_bytes / 1048576.0,
+    std::printf("  coefficients %.2f MiB (%.1f%% of the file; %.2fx of raw)\n", m.stored_bytes / 1048576.0,
+                100.0 * m.stored_bytes / file, ratio);
+  std::printf("  tables       %.2f MiB (%.1f%% of the file; %.2f%% of raw), quantisation %s\n",
+              m.table_bytes / 1048576.0, 100.0 * m.table_bytes / file,
               100.0 * m.table_bytes / std::max<int64_t>(1, m.raw_bytes), Quantizer::mode_name(m.quantizer.mode()));
+  std::printf("  container    %.2f MiB (%.1f%% of the file: LMDB pages and B-trees)\n", container / 1048576.0,
+              100.0 * container / file);
   return 0;
 }
 

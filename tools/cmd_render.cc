@@ -5,13 +5,14 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
+#include "cli/cli.h"
 #include "client/block_source_factory.h"
 #include "render/camera.h"
 #include "render/gl_context.h"
 #include "render/image.h"
-#include "render/level_cut.h"
 #include "render/lod.h"
 #include "render/renderer.h"
+#include "render/single_volume.h"
 #include "render/visibility.h"
 #include "storage/block_source.h"
 #include "storage/errors.h"
@@ -25,19 +26,6 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-}
-
-// "WxH" with positive sides; anything else is a usage error.
-bool parse_size(const std::string& s, int* w, int* h) {
-  long long a = 0, b = 0;
-  char x = 0, extra = 0;
-  if (std::sscanf(s.c_str(), "%lld%c%lld%c", &a, &x, &b, &extra) != 3 || (x != 'x' && x != 'X')) {
-    return false;
-  }
-  if (a < -1000000000LL || a > 1000000000LL || b < -1000000000LL || b > 1000000000LL) return false;
-  *w = static_cast<int>(a);
-  *h = static_cast<int>(b);
-  return true;
 }
 
 int run_render(int argc, char** argv) {
@@ -78,28 +66,26 @@ int run_render(int argc, char** argv) {
                "reference mode: the whole volume at full resolution as one 3D texture");
   app.add_flag("--json", json, "print one JSON object");
   app.add_option("-o,--output", out, "output PNG")->required();
-  CLI11_PARSE(app, argc, argv);
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
 
-  int width = 0, height = 0;
-  if (!parse_size(size_text, &width, &height)) {
-    std::fprintf(stderr, "voltree render: --size: expected WxH, e.g. 512x512, got '%s'\n",
-                 size_text.c_str());
-    return 2;
+  const auto size = parse_wxh(size_text);
+  if (!size) {
+    return cli::usage_error(app, "--size: expected WxH with sides 1-16384, e.g. 512x512, got '" +
+                                     size_text + "'");
   }
-  if (width < 1 || height < 1) {
-    return fail("render", Status::InvalidArgument("image size " + size_text +
-                                                  " is impossible: both sides must be >= 1"));
-  }
+  const int width = size->w, height = size->h;
   // The estimate's camera: the image's, its pixels in tiles (VisibilityOptions), or exactly
   // --visibility-size.
   int vis_width = width, vis_height = height;
   render::VisibilityOptions vis_options;
   if (!visibility_size_text.empty()) vis_options.max_resolution = 0;
-  if (!visibility_size_text.empty() &&
-      (!parse_size(visibility_size_text, &vis_width, &vis_height) || vis_width < 1 || vis_height < 1)) {
-    std::fprintf(stderr, "voltree render: --visibility-size: expected WxH, got '%s'\n",
-                 visibility_size_text.c_str());
-    return 2;
+  if (!visibility_size_text.empty()) {
+    const auto vis = parse_wxh(visibility_size_text);
+    if (!vis) {
+      return cli::usage_error(app, "--visibility-size: expected WxH, got '" + visibility_size_text + "'");
+    }
+    vis_width = vis->w;
+    vis_height = vis->h;
   }
   if (!render::parse_lod_metric(metric_text)) {
     std::fprintf(stderr, "voltree render: --metric: expected image, mse, snrmse, screen or image-hist, got '%s'\n",
@@ -135,7 +121,9 @@ int run_render(int argc, char** argv) {
   const int64_t max_blocks = budget > 0 ? budget : layout.grid(layout.leaf_level()).count();
   const size_t cache_bytes = (static_cast<size_t>(max_blocks) * 2 + 64) *
                              static_cast<size_t>(layout.voxels_with_apron()) * dtype_size(meta.dtype);
-  std::unique_ptr<BlockSource> source = client::connect_or_local(**store, socket, cache_bytes);
+  auto opened_source = client::connect_or_local(**store, socket, cache_bytes);
+  if (!opened_source.ok()) return fail("render", opened_source.status());
+  std::unique_ptr<BlockSource> source = std::move(opened_source).value();
   const render::Camera camera =
       render::Camera::Orbit(*view, geometry.extent(), width, height);
 
@@ -252,13 +240,16 @@ int run_render(int argc, char** argv) {
                      {"draw_ms", frame->draw_seconds * 1e3},
                      {"total_ms", total_ms},
                      {"source", source->kind()},
+                     {"source_detail", client::describe_source(*source, socket)},
                      {"gl_renderer", (*ctx)->renderer()},
                      {"egl_platform", (*ctx)->platform()}};
     std::printf("%s\n", j.dump().c_str());
   } else {
-    std::printf("wrote %s: %dx%d, %d blocks at level %d (%d drawn), draw %.1f ms, total %.0f ms (%s)\n",
+    std::printf("wrote %s: %dx%d, %d blocks at level %d (%d drawn), draw %.1f ms, total %.0f ms (%s)\n"
+                "blocks from %s\n",
                 out.c_str(), width, height, frame->blocks, level, frame->drawn,
-                frame->draw_seconds * 1e3, total_ms, (*ctx)->renderer().c_str());
+                frame->draw_seconds * 1e3, total_ms, (*ctx)->renderer().c_str(),
+                client::describe_source(*source, socket).c_str());
   }
   return 0;
 }

@@ -3,6 +3,7 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
+#include "cli/cli.h"
 #include "client/client.h"
 #include "tools/command.h"
 
@@ -18,11 +19,7 @@ int run_stat(int argc, char** argv) {
   app.add_option("--socket", socket,
                  "the daemon's socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock)");
   app.add_flag("--json", json, "print one JSON object");
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
   auto c = client::Client::Connect(socket, std::chrono::milliseconds(3000));
   if (!c.ok()) return fail("stat", c.status());
   auto st = (*c)->stats();

@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
+#include "cli/cli.h"
 #include "storage/synth.h"
 #include "tools/command.h"
 #include "tools/progress.h"
@@ -27,7 +28,7 @@ int run_synth(int argc, char** argv) {
   app.add_option("--threads", threads, "generator threads (0 = all cores)")->capture_default_str();
   app.add_flag("--json", json, "print the result as one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
-  CLI11_PARSE(app, argc, argv);
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
 
   SynthOptions opt;
   auto k = parse_synth_kind(kind);

@@ -13,6 +13,7 @@
 #include <regex>
 #include <sstream>
 
+#include "cli/cli.h"
 #include "client/client.h"
 #include "storage/layout.h"
 #include "tools/command.h"
@@ -84,11 +85,7 @@ int run_warm(int argc, char** argv) {
   app.add_option("--timeout", timeout_s, "seconds to wait for one batch (default 600)");
   app.add_flag("--json", json, "print one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
 
   auto cr = client::Client::Connect(socket, std::chrono::milliseconds(3000));
   if (!cr.ok()) return fail("warm", cr.status());

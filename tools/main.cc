@@ -5,6 +5,7 @@
 #include <string>
 #include <unistd.h>
 
+#include "cli/cli.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
@@ -46,6 +47,10 @@ int main(int argc, char** argv) {
       !std::strcmp(argv[1], "-h")) {
     usage(stdout);
     return argc < 2 ? 2 : 0;
+  }
+  if (!std::strcmp(argv[1], "--version")) {
+    std::printf("voltree %s\n", voltree::cli::version());
+    return 0;
   }
   for (const auto& c : voltree::tools::commands()) {
     if (!std::strcmp(c.name, argv[1])) {

@@ -29,9 +29,22 @@ TEST(BlockSourceFactory, DaemonWhenServedLocalOtherwiseSameBytes) {
   TempDir dir;
   const std::string nowhere = dir / "nobody.sock";
 
-  auto local = connect_or_local(store_path, nowhere);
+  // A named socket with nobody behind it is an error (a mistyped --socket), not a fallback.
+  auto refused = connect_or_local(store_path, nowhere);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_TRUE(refused.status().code() == Status::Code::kUnavailable) << refused.status().ToString();
+  EXPECT_NE(refused.status().ToString().find(nowhere), std::string::npos);
+
+  // The default socket falls back: point it at an empty runtime dir.
+  ::unsetenv("VOLTREE_SOCKET");
+  const char* old_xdg = std::getenv("XDG_RUNTIME_DIR");
+  const std::string saved = old_xdg ? old_xdg : "";
+  ::setenv("XDG_RUNTIME_DIR", dir.path().c_str(), 1);
+  auto local = connect_or_local(store_path);
+  if (old_xdg) ::setenv("XDG_RUNTIME_DIR", saved.c_str(), 1); else ::unsetenv("XDG_RUNTIME_DIR");
   ASSERT_TRUE(local.ok()) << local.status().ToString();
   EXPECT_STREQ((*local)->kind(), "local");
+  EXPECT_NE(describe_source(**local, "").find("local"), std::string::npos);
 
   auto store = Store::Open(store_path);
   ASSERT_TRUE(store.ok());
@@ -45,7 +58,9 @@ TEST(BlockSourceFactory, DaemonWhenServedLocalOtherwiseSameBytes) {
   ASSERT_TRUE(viad.ok());
   EXPECT_STREQ((*viad)->kind(), "daemon");
   auto viad2 = connect_or_local(**store, d.socket());
-  EXPECT_STREQ(viad2->kind(), "daemon");
+  ASSERT_TRUE(viad2.ok());
+  EXPECT_STREQ((*viad2)->kind(), "daemon");
+  EXPECT_EQ(describe_source(**viad2, d.socket()), "voltreed at " + d.socket());
 
   auto a = (*local)->acquire(cut);
   auto b = (*viad)->acquire(cut);
@@ -74,16 +89,32 @@ TEST(BlockSourceFactory, DaemonWhenServedLocalOtherwiseSameBytes) {
   EXPECT_TRUE(d.running());
 }
 
-TEST(BlockSourceFactory, ADaemonThatDoesNotServeTheStoreMeansLocal) {
+// On a socket the user named, a daemon that does not serve the store is an error that says
+// so; on the default socket it means the local source.
+TEST(BlockSourceFactory, ADaemonThatDoesNotServeTheStore) {
   const std::string a = ct_store(32), b = ct_store(16);
   ASSERT_FALSE(a.empty() || b.empty());
   TempDir dir;
   DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", a});
   ASSERT_TRUE(d.wait_ready());
   auto src = connect_or_local(b, d.socket());
-  ASSERT_TRUE(src.ok());
-  EXPECT_STREQ((*src)->kind(), "local");
-  auto missing = connect_or_local(dir / "missing.voltree", d.socket());
+  ASSERT_FALSE(src.ok());
+  EXPECT_TRUE(src.status().code() == Status::Code::kUnavailable) << src.status().ToString();
+  EXPECT_NE(src.status().ToString().find("does not serve"), std::string::npos);
+
+  // The same daemon as the default one (XDG_RUNTIME_DIR/voltree/voltreed.sock).
+  TempDir runtime;
+  ::mkdir((runtime / "voltree").c_str(), 0700);
+  ASSERT_EQ(::symlink(d.socket().c_str(), (runtime / "voltree/voltreed.sock").c_str()), 0);
+  const char* old_xdg = std::getenv("XDG_RUNTIME_DIR");
+  const std::string saved = old_xdg ? old_xdg : "";
+  ::unsetenv("VOLTREE_SOCKET");
+  ::setenv("XDG_RUNTIME_DIR", runtime.path().c_str(), 1);
+  auto fallback = connect_or_local(b);
+  auto missing = connect_or_local(dir / "missing.voltree");
+  if (old_xdg) ::setenv("XDG_RUNTIME_DIR", saved.c_str(), 1); else ::unsetenv("XDG_RUNTIME_DIR");
+  ASSERT_TRUE(fallback.ok()) << fallback.status().ToString();
+  EXPECT_STREQ((*fallback)->kind(), "local");
   EXPECT_FALSE(missing.ok()) << "neither served nor openable";
 }
 

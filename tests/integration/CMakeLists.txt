@@ -1,7 +1,5 @@
 # Multi-process and fault tests: real voltreed processes, real client processes.
 voltree_test_suite(integration_tests ${CMAKE_CURRENT_SOURCE_DIR} voltree_client
                    voltree_daemon_lib voltree_storage)
-if(TARGET integration_tests)
-  target_include_directories(integration_tests PRIVATE ${CMAKE_SOURCE_DIR}/tests)
-  add_dependencies(integration_tests voltreed voltree)
-endif()
+target_include_directories(integration_tests PRIVATE ${CMAKE_SOURCE_DIR}/tests)
+add_dependencies(integration_tests voltreed voltree)

@@ -8,7 +8,6 @@
 #include <random>
 
 #include "render/image_metrics.h"
-#include "render/level_cut.h"
 #include "render/renderer.h"
 #include "render/visibility_order.h"
 #include "render_test_util.h"

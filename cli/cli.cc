@@ -1,0 +1,57 @@
+#include "cli/cli.h"
+
+#include <cstdio>
+
+#include "storage/types.h"
+
+#ifndef VOLTREE_VERSION
+#define VOLTREE_VERSION "unknown"
+#endif
+
+namespace voltree::cli {
+
+const char* version() { return VOLTREE_VERSION " (store formats 2-4)"; }
+
+std::optional<int> parse(CLI::App& app, int argc, char** argv) {
+  if (app.get_name().empty() && argc > 0) app.name(argv[0]);
+  app.set_version_flag("--version", std::string(app.get_name()) + " " + version());
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp&) {
+    std::fputs(app.help().c_str(), stdout);
+    return 0;
+  } catch (const CLI::CallForAllHelp&) {
+    std::fputs(app.help("", CLI::AppFormatMode::All).c_str(), stdout);
+    return 0;
+  } catch (const CLI::CallForVersion& e) {
+    std::printf("%s\n", e.what());
+    return 0;
+  } catch (const CLI::ParseError& e) {
+    // CLI11 checks required arguments before unknown ones; a mistyped flag is the more
+    // useful thing to name ("voltree info --jsn" is not "STORE is required").
+    const auto extras = app.remaining();
+    if (!extras.empty() && extras.front().rfind("-", 0) == 0) {
+      return usage_error(app, "unknown option " + extras.front());
+    }
+    return usage_error(app, e.what());
+  }
+  return std::nullopt;
+}
+
+int usage_error(const CLI::App& app, const std::string& message) {
+  std::fprintf(stderr, "%s: %s\nrun '%s --help' for the options\n", app.get_name().c_str(),
+               message.c_str(), app.get_name().c_str());
+  return 2;
+}
+
+bool size_option(const CLI::App& app, const char* option, std::string_view text, uint64_t* out) {
+  if (auto v = parse_bytes(text)) {
+    *out = *v;
+    return true;
+  }
+  usage_error(app, std::string(option) + ": expected a size like 512M, 2G or 1T, got '" +
+                       std::string(text) + "'");
+  return false;
+}
+
+}  // namespace voltree::cli

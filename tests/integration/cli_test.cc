@@ -1,0 +1,187 @@
+// The exit codes every command promises (README): 0 success and --help/--version, 1 a
+// failure with one line on stderr, 2 a usage error. Table-driven over every sub-command of
+// `voltree` and over voltreed; a command missing from the table fails the test.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <regex>
+#include <set>
+#include <sstream>
+
+#include "integration/daemon_harness.h"
+
+namespace voltree {
+namespace {
+
+using namespace testing_daemon;
+
+struct Ran {
+  int rc = -1;
+  std::string out, err;
+};
+
+// Runs `cmd` through the shell with stdout and stderr captured to files in `dir`.
+Ran run_captured(const TempDir& dir, const std::string& cmd) {
+  const std::string out = dir / "stdout", err = dir / "stderr";
+  Ran r;
+  r.rc = run(cmd + " > " + out + " 2> " + err + " < /dev/null");
+  auto slurp = [](const std::string& p) {
+    std::ifstream f(p);
+    std::stringstream ss;
+    ss << f.rdbuf();
+    return ss.str();
+  };
+  r.out = slurp(out);
+  r.err = slurp(err);
+  return r;
+}
+
+struct Case {
+  std::string command;       // sub-command of voltree, or "voltreed"
+  std::string missing_file;  // arguments that name a file that is not there (expects 1)
+};
+
+// Arguments are complete apart from the missing file, so the failure is the file's.
+std::vector<Case> cases(const TempDir& dir) {
+  const std::string nope = dir / "no-such-store.voltree";
+  const std::string sock = dir / "no-daemon.sock";
+  return {
+      {"import", dir / "no-such.raw" + " --dims 4x4x4 --type u8 -o " + (dir / "x.voltree")},
+      {"info", nope},
+      {"export", nope + " -o " + (dir / "x.raw")},
+      {"synth", "rm --dims 8x8x8 -o " + (dir / "no-such-dir/x.raw")},
+      {"errors", nope + " --tf ct-bone"},
+      {"render", nope + " --tf ct-bone -o " + (dir / "x.png")},
+      {"compare", nope + " --tf ct-bone --budgets 1 -o " + (dir / "cmp")},
+      {"diff", (dir / "a.png") + " " + (dir / "b.png")},
+      {"warm", nope + " --levels 0-1 --socket " + sock},
+      {"stat", "--socket " + sock},
+      {"verify", nope},
+      {"voltreed", "--socket " + sock + " " + nope},
+  };
+}
+
+std::string binary_for(const std::string& command) {
+  return command == "voltreed" ? voltreed_bin() : voltree_bin() + " " + command;
+}
+
+// The sub-commands `voltree help` lists.
+std::set<std::string> listed_commands(const TempDir& dir) {
+  Ran r = run_captured(dir, voltree_bin() + " help");
+  EXPECT_EQ(r.rc, 0);
+  std::set<std::string> names;
+  std::istringstream in(r.out);
+  std::string line;
+  bool in_list = false;
+  while (std::getline(in, line)) {
+    if (line == "commands:") {
+      in_list = true;
+      continue;
+    }
+    if (in_list && line.size() > 2 && line[0] == ' ') {
+      std::istringstream w(line);
+      std::string name;
+      w >> name;
+      names.insert(name);
+    }
+  }
+  return names;
+}
+
+TEST(ExitCodes, EveryCommandIsInTheTable) {
+  TempDir dir;
+  auto listed = listed_commands(dir);
+  ASSERT_FALSE(listed.empty());
+  std::set<std::string> tabled;
+  for (const auto& c : cases(dir))
+    if (c.command != "voltreed") tabled.insert(c.command);
+  EXPECT_EQ(listed, tabled);
+}
+
+TEST(ExitCodes, BogusFlagIsAUsageError) {
+  TempDir dir;
+  for (const auto& c : cases(dir)) {
+    Ran r = run_captured(dir, binary_for(c.command) + " --no-such-flag");
+    EXPECT_EQ(r.rc, 2) << c.command << ": " << r.err;
+    EXPECT_NE(r.err.find("--no-such-flag"), std::string::npos) << c.command << ": " << r.err;
+    EXPECT_NE(r.err.find("--help"), std::string::npos) << c.command << ": " << r.err;
+  }
+}
+
+TEST(ExitCodes, MissingRequiredArgumentIsAUsageError) {
+  TempDir dir;
+  for (const auto& c : cases(dir)) {
+    if (c.command == "stat") continue;  // takes no required argument
+    Ran r = run_captured(dir, binary_for(c.command));
+    EXPECT_EQ(r.rc, 2) << c.command << ": " << r.err;
+  }
+}
+
+TEST(ExitCodes, MissingFileIsAFailure) {
+  TempDir dir;
+  for (const auto& c : cases(dir)) {
+    Ran r = run_captured(dir, binary_for(c.command) + " " + c.missing_file);
+    EXPECT_EQ(r.rc, 1) << c.command << " " << c.missing_file << ": " << r.err;
+    EXPECT_FALSE(r.err.empty()) << c.command;
+    EXPECT_EQ(r.out, "") << c.command;
+  }
+}
+
+TEST(ExitCodes, HelpAndVersionSucceed) {
+  TempDir dir;
+  for (const auto& c : cases(dir)) {
+    Ran h = run_captured(dir, binary_for(c.command) + " --help");
+    EXPECT_EQ(h.rc, 0) << c.command << ": " << h.err;
+    EXPECT_NE(h.out.find("--help"), std::string::npos) << c.command;
+    Ran v = run_captured(dir, binary_for(c.command) + " --version");
+    EXPECT_EQ(v.rc, 0) << c.command << ": " << v.err;
+    EXPECT_NE(v.out.find("0."), std::string::npos) << c.command << ": " << v.out;
+  }
+  Ran v = run_captured(dir, voltree_bin() + " --version");
+  EXPECT_EQ(v.rc, 0);
+  EXPECT_EQ(v.out.rfind("voltree ", 0), 0u) << v.out;
+}
+
+TEST(ExitCodes, MalformedSizesAreUsageErrors) {
+  TempDir dir;
+  const std::string raw = samples_dir() + "/cranium.raw";
+  Ran r = run_captured(dir, voltree_bin() + " import " + raw +
+                                " --dims 256x256x108 --type i16 --memory 12Q -o " + (dir / "x.voltree"));
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_NE(r.err.find("--memory"), std::string::npos) << r.err;
+  r = run_captured(dir, voltreed_bin() + " --mem lots " + (dir / "x.voltree"));
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_NE(r.err.find("--mem"), std::string::npos) << r.err;
+  r = run_captured(dir, voltree_bin() + " render " + (dir / "x.voltree") +
+                            " --tf ct-bone --size 0x10 -o " + (dir / "x.png"));
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_NE(r.err.find("--size"), std::string::npos) << r.err;
+}
+
+// Every flag the README's command table (and its examples) lists for a command is one that
+// the command's --help knows.
+TEST(Readme, EveryFlagItListsExists) {
+  TempDir dir;
+  std::ifstream f(std::string(VOLTREE_SOURCE_DIR) + "/README.md");
+  std::stringstream ss;
+  ss << f.rdbuf();
+  const std::string readme = ss.str();
+  const std::regex usage("`(voltreed|voltree ([a-z]+))( [^`]*)?`");
+  const std::regex flag("--[a-z][a-z-]*");
+  int checked = 0;
+  for (std::sregex_iterator it(readme.begin(), readme.end(), usage), end; it != end; ++it) {
+    const std::string command = (*it)[1].str() == "voltreed" ? "voltreed" : (*it)[2].str();
+    const std::string text = (*it)[3].str();
+    Ran help = run_captured(dir, binary_for(command) + " --help");
+    ASSERT_EQ(help.rc, 0) << "README names `" << (*it)[1] << "`, which has no --help";
+    for (std::sregex_iterator g(text.begin(), text.end(), flag); g != end; ++g) {
+      EXPECT_NE(help.out.find(g->str()), std::string::npos)
+          << "README: `" << (*it)[0] << "`: " << command << " has no " << g->str();
+      ++checked;
+    }
+  }
+  EXPECT_GT(checked, 30);
+}
+
+}  // namespace
+}  // namespace voltree

@@ -1,0 +1,128 @@
+// voltree verify on a whole store, then on copies with one value damaged; voltree info's
+// sizes against the file on disk.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "integration/daemon_harness.h"
+#include "storage/store.h"
+
+namespace voltree {
+namespace {
+
+using namespace testing_daemon;
+
+std::string capture_out(const std::string& cmd, int* rc) {
+  std::string out;
+  FILE* f = ::popen(cmd.c_str(), "r");
+  if (!f) return out;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof(buf), f)) > 0) out.append(buf, n);
+  int s = ::pclose(f);
+  *rc = WIFEXITED(s) ? WEXITSTATUS(s) : 128;
+  return out;
+}
+
+std::string read_file(const std::string& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+// Flips one byte in the middle of the first occurrence of `needle` in `file`.
+bool damage(const std::string& file, const std::string& needle) {
+  std::string bytes = read_file(file);
+  const size_t at = bytes.find(needle);
+  if (at == std::string::npos || bytes.find(needle, at + 1) != std::string::npos) return false;
+  std::fstream f(file, std::ios::in | std::ios::out | std::ios::binary);
+  f.seekp(static_cast<std::streamoff>(at + needle.size() / 2));
+  const char c = static_cast<char>(bytes[at + needle.size() / 2] ^ 0x5a);
+  f.write(&c, 1);
+  return static_cast<bool>(f);
+}
+
+TEST(Verify, AWholeStoreIsOk) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  int rc = 0;
+  auto out = capture_out(voltree_bin() + " verify -q --json " + store, &rc);
+  ASSERT_EQ(rc, 0) << out;
+  auto j = nlohmann::json::parse(out);
+  EXPECT_TRUE(j["ok"].get<bool>());
+  EXPECT_EQ(j["nodes"], 293);
+  EXPECT_EQ(j["records"], 293);
+  EXPECT_EQ(j["problem_count"], 0);
+  EXPECT_GT(j["decoded"].get<int64_t>(), 0);
+  out = capture_out(voltree_bin() + " verify -q " + store, &rc);
+  EXPECT_EQ(rc, 0);
+  EXPECT_NE(out.find(": OK"), std::string::npos) << out;
+}
+
+TEST(Verify, ADamagedCoefficientIsFoundAndNamed) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  TempDir dir;
+  const std::string copy = dir / "ct.voltree";
+  std::filesystem::copy(store, copy, std::filesystem::copy_options::recursive);
+  // A leaf's coded coefficients, as they lie in data.mdb.
+  NodeId victim;
+  std::string coded;
+  {
+    auto s = Store::Open(copy);
+    ASSERT_TRUE(s.ok()) << s.status().ToString();
+    for (NodeId n : (*s)->layout().level_nodes((*s)->layout().leaf_level())) {
+      auto r = (*s)->node(n);
+      ASSERT_TRUE(r.ok());
+      if (r->is_constant() || r->coef_bytes < 2000) continue;
+      auto c = (*s)->coefficients(n);
+      ASSERT_TRUE(c.ok());
+      victim = n;
+      coded = *c;
+      break;
+    }
+  }
+  ASSERT_FALSE(coded.empty());
+  ASSERT_TRUE(damage(copy + "/data.mdb", coded.substr(coded.size() / 2 - 32, 64)));
+  // info reads the records only: still cheap and still fine.
+  int rc = 0;
+  capture_out(voltree_bin() + " info " + copy + " > /dev/null", &rc);
+  EXPECT_EQ(rc, 0);
+  auto out = capture_out(voltree_bin() + " verify -q --json " + copy, &rc);
+  EXPECT_EQ(rc, 1) << out;
+  auto j = nlohmann::json::parse(out);
+  EXPECT_FALSE(j["ok"].get<bool>());
+  EXPECT_GE(j["problem_count"].get<int>(), 1);
+  ASSERT_FALSE(j["problems"].empty());
+  EXPECT_NE(j["problems"][0].get<std::string>().find(victim.ToString()), std::string::npos) << j.dump();
+  // Text mode: the problems on stderr, nothing on stdout, exit 1.
+  out = capture_out(voltree_bin() + " verify -q " + copy + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1);
+  EXPECT_NE(out.find("damaged"), std::string::npos) << out;
+}
+
+TEST(Info, TheFileOnDiskComesFirst) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  int rc = 0;
+  auto j = nlohmann::json::parse(capture_out(voltree_bin() + " info --json " + store, &rc));
+  ASSERT_EQ(rc, 0);
+  const auto file = static_cast<int64_t>(std::filesystem::file_size(store + "/data.mdb"));
+  EXPECT_EQ(j["file_bytes"].get<int64_t>(), file);
+  EXPECT_NEAR(j["file_ratio"].get<double>(), double(j["raw_bytes"].get<int64_t>()) / file, 1e-9);
+  EXPECT_EQ(j["container_bytes"].get<int64_t>(),
+            file - j["stored_bytes"].get<int64_t>() - j["table_bytes"].get<int64_t>());
+  EXPECT_LT(j["file_ratio"].get<double>(), j["coefficient_ratio"].get<double>());
+  const std::string text = capture_out(voltree_bin() + " info " + store, &rc);
+  const size_t disk = text.find("on disk"), coef = text.find("coefficients");
+  ASSERT_NE(disk, std::string::npos) << text;
+  ASSERT_NE(coef, std::string::npos) << text;
+  EXPECT_LT(disk, coef) << "the file's size and ratio come first";
+}
+
+}  // namespace
+}  // namespace voltree

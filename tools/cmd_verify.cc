@@ -1,0 +1,157 @@
+// voltree verify: reads every value of a store, checks every checksum, decodes every node
+// and checks the decoded voxels against the node's record. `info` stays cheap (it reads the
+// records only); this is the slow, complete check, with a progress bar.
+#include <CLI/CLI.hpp>
+#include <cmath>
+#include <cstdio>
+#include <nlohmann/json.hpp>
+#include <vector>
+
+#include "cli/cli.h"
+#include "storage/reconstruct.h"
+#include "storage/store.h"
+#include "storage/voxel.h"
+#include "tools/command.h"
+#include "tools/progress.h"
+
+namespace voltree::tools {
+namespace {
+
+// The decoded node against its record: every valid voxel within [min, max], the mean of the
+// valid voxels equal to the record's (to rounding), a constant node all one value. Values
+// that are not finite are outside the summaries by design and are skipped.
+template <typename T>
+std::string check_voxels(const Layout& L, NodeId n, const NodeRecord& r, const void* block) {
+  const Dims3 b = L.block();
+  const Dims3 t = L.valid_tile(n).size();
+  const T* v = static_cast<const T*>(block);
+  double sum = 0, lo = INFINITY, hi = -INFINITY;
+  int64_t count = 0;
+  for (int64_t z = 0; z < t.z; ++z)
+    for (int64_t y = 0; y < t.y; ++y)
+      for (int64_t x = 0; x < t.x; ++x) {
+        const double d = to_double(v[apron_index(b, x, y, z)]);
+        if (!std::isfinite(d)) continue;
+        sum += d;
+        lo = std::min(lo, d);
+        hi = std::max(hi, d);
+        ++count;
+      }
+  if (count == 0) return "";
+  if (r.is_constant() && (lo != r.constant || hi != r.constant)) {
+    return "constant node decodes to values " + std::to_string(lo) + ".." + std::to_string(hi) +
+           ", record says " + std::to_string(r.constant);
+  }
+  if (lo < r.min || hi > r.max) {
+    return "voxels " + std::to_string(lo) + ".." + std::to_string(hi) + " outside the record's range " +
+           std::to_string(r.min) + ".." + std::to_string(r.max);
+  }
+  const double mean = sum / static_cast<double>(count);
+  const double tolerance = 1e-6 * std::max(1.0, std::fabs(r.max - r.min)) + 1e-9 * std::fabs(mean);
+  if (std::fabs(mean - r.mean) > tolerance) {
+    return "mean " + std::to_string(mean) + " differs from the record's " + std::to_string(r.mean);
+  }
+  return "";
+}
+
+int run_verify(int argc, char** argv) {
+  CLI::App app{"Check a whole store: every value read and its checksum verified, every node\n"
+               "decoded and compared with its record. Exit 0 when the store is whole, 1 when not."};
+  std::string path;
+  bool json = false, quiet = false;
+  int max_problems = 20;
+  app.add_option("STORE", path, "store directory")->required();
+  app.add_option("--max-problems", max_problems, "problems listed before the rest are only counted")
+      ->capture_default_str();
+  app.add_flag("--json", json, "print one JSON object");
+  app.add_flag("-q,--quiet", quiet, "no progress bar");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  auto opened = Store::Open(path);
+  if (!opened.ok()) return fail("verify", opened.status());
+  const Store& s = **opened;
+  const Layout& L = s.layout();
+  const DataType dtype = s.meta().dtype;
+
+  std::vector<std::string> problems;
+  int64_t problem_count = 0;
+  auto problem = [&](NodeId n, const std::string& what) {
+    ++problem_count;
+    if (static_cast<int>(problems.size()) < max_problems) problems.push_back(n.ToString() + ": " + what);
+  };
+
+  // The records as stored, in key order: the count, and no key that is not a node.
+  int64_t records = 0;
+  Status walk = s.for_each_node([&](NodeId n, const NodeRecord&) {
+    if (!L.exists(n)) problem(n, "a record for a node the layout does not have");
+    ++records;
+    return Status::Ok();
+  });
+  if (!walk.ok()) problem(L.root(), "walking the node records: " + walk.ToString());
+  if (records != s.meta().nodes) {
+    problem(L.root(), std::to_string(records) + " node records, the header says " +
+                          std::to_string(s.meta().nodes));
+  }
+
+  // Every node: record, coefficients, histogram, correspondence, then the decode. Level by
+  // level, so that the reconstructor's cache holds each node's parent when it is decoded.
+  Reconstructor rec(s);
+  std::vector<uint8_t> block(rec.block_bytes());
+  ProgressBar bar(!quiet && stderr_is_tty());
+  int64_t done = 0, decoded = 0, bytes_read = 0;
+  const int64_t total = s.meta().nodes;
+  for (int l = 0; l < L.levels(); ++l) {
+    for (NodeId n : L.level_nodes(l)) {
+      bar.update("verify", ++done, total);
+      auto r = s.node(n);
+      if (!r.ok()) {
+        problem(n, "record: " + r.status().ToString());
+        continue;
+      }
+      if (!r->is_constant()) {
+        Status c = s.read_coefficients(n, [&](std::string_view bytes) {
+          bytes_read += static_cast<int64_t>(bytes.size());
+          return Status::Ok();
+        });
+        if (!c.ok()) problem(n, "coefficients: " + c.ToString());
+      }
+      if (auto h = s.histogram(n); !h.ok()) problem(n, "histogram: " + h.status().ToString());
+      if (l > 0) {
+        if (auto t = s.correspondence(n); !t.ok()) problem(n, "correspondence: " + t.status().ToString());
+      }
+      Status d = rec.reconstruct(n, block.data());
+      if (!d.ok()) {
+        problem(n, "decode: " + d.ToString());
+        continue;
+      }
+      ++decoded;
+      std::string bad = dispatch_dtype(dtype, [&](auto t) {
+        return check_voxels<decltype(t)>(L, n, *r, block.data());
+      });
+      if (!bad.empty()) problem(n, bad);
+    }
+  }
+  bar.finish();
+
+  if (json) {
+    nlohmann::json j{{"store", path},        {"ok", problem_count == 0}, {"nodes", total},
+                     {"records", records},   {"decoded", decoded},       {"coefficient_bytes", bytes_read},
+                     {"problems", problems}, {"problem_count", problem_count}};
+    std::printf("%s\n", j.dump().c_str());
+  } else if (problem_count == 0) {
+    std::printf("%s: OK (%lld nodes decoded, %.2f MiB of coefficients, every checksum verified)\n",
+                path.c_str(), static_cast<long long>(decoded), bytes_read / 1048576.0);
+  } else {
+    for (const auto& p : problems) std::fprintf(stderr, "voltree verify: %s\n", p.c_str());
+    if (problem_count > static_cast<int64_t>(problems.size())) {
+      std::fprintf(stderr, "voltree verify: ... and %lld more\n",
+                   static_cast<long long>(problem_count - static_cast<int64_t>(problems.size())));
+    }
+    std::fprintf(stderr, "voltree verify: %s is damaged: %lld problems in %lld nodes\n", path.c_str(),
+                 static_cast<long long>(problem_count), static_cast<long long>(total));
+  }
+  return problem_count == 0 ? 0 : 1;
+}
+
+}  // namespace
+VOLTREE_COMMAND("verify", "check every checksum and decode every node of a store", run_verify);
+}  // namespace voltree::tools
