@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <sys/stat.h>
 #include <thread>
 #include <type_traits>
 #include <unordered_map>
@@ -16,6 +17,7 @@
 #include "storage/codec.h"
 #include "storage/haar.h"
 #include "storage/node_codec.h"
+#include "storage/output_path.h"
 #include "storage/reconstruct.h"
 #include "storage/summary_tables.h"
 #include "storage/voxel.h"
@@ -122,7 +124,7 @@ void gather_block(const Window& w, const Box3& tile, const Dims3& b, T* out, boo
 // Pass 1 for one level: V_l (reader) -> V_{l-1} (file), with the exact lifting low-pass.
 template <typename T>
 Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 od,
-                  double* vmin, double* vmax, std::vector<uint64_t>* hist16,
+                  double* vmin, double* vmax, int64_t* nonfinite, std::vector<uint64_t>* hist16,
                   const std::function<void(int64_t)>& tick) {
   using W = LiftInt<T>;
   FILE* fp = std::fopen(out_path.c_str(), "wb");
@@ -144,6 +146,10 @@ Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 
     } else {
       for (T v : p) {
         double x = to_double(v);
+        if (!std::isfinite(x)) {  // stored as is, left out of the range
+          ++*nonfinite;
+          continue;
+        }
         if (!(x >= *vmin)) *vmin = std::min(*vmin, x);
         if (!(x <= *vmax)) *vmax = std::max(*vmax, x);
       }
@@ -265,6 +271,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   const Dims3 vn = vt.size();
   Histogram h;
   double sum = 0, sum2 = 0, mn = INFINITY, mx = -INFINITY, se = 0;
+  int64_t finite = 0;  // f32: the voxels summarised
   constexpr bool kInteger = !std::is_same_v<T, float>;
   const bool exact = kInteger && q.exact();
   if (pw) {
@@ -376,6 +383,10 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
         const T* row = v + apron_index(b, 0, y, z);
         for (int64_t x = 0; x < vn.x; ++x, ++k) {
           const double d = to_double(row[x]);
+          // +-Inf and NaN (f32) are stored bit-exactly but summarised nowhere: the node's
+          // statistics, histogram, table and error are over its finite voxels.
+          if (!std::isfinite(d)) continue;
+          ++finite;
           sum += d;
           sum2 += d * d;
           mn = std::min(mn, d);
@@ -383,14 +394,16 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
           h.count[q(d)]++;
           if (!pw) continue;
           const double pv = s.interp[k];
-          se += (d - pv) * (d - pv);
+          if (std::isfinite(pv)) se += (d - pv) * (d - pv);
           const int cell = q(pv) * 256 + q(d);
           if (s.dense[cell]++ == 0) s.touched.push_back(cell);
         }
       }
   }
-  const double count = static_cast<double>(vn.count());
-  r.valid_voxels = static_cast<uint64_t>(vn.count());
+  if (kInteger) finite = vn.count();
+  const double count = static_cast<double>(std::max<int64_t>(finite, 1));
+  r.valid_voxels = static_cast<uint64_t>(finite);
+  if (finite == 0) mn = mx = 0;  // every voxel non-finite
   r.mean = sum / count;
   r.min = mn;
   r.max = mx;
@@ -407,20 +420,38 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
 
 class TempDir {
  public:
-  explicit TempDir(std::string p) : path_(std::move(p)) {
+  explicit TempDir(std::string p) : path_(std::move(p)) {}
+  // Clears a leftover of a killed import (a directory of level files only) and creates
+  // the directory. Anything else at the path is not ours: refused, never deleted.
+  Status Create() {
     std::error_code ec;
-    fs::remove_all(path_, ec);
-    fs::create_directories(path_, ec);
+    struct stat st;
+    if (::lstat(path_.c_str(), &st) == 0) {
+      bool ours = S_ISDIR(st.st_mode);
+      for (const auto& e : fs::directory_iterator(path_, ec)) {
+        const std::string name = e.path().filename().string();
+        if (name.rfind("level", 0) != 0 || e.path().extension() != ".raw" || !e.is_regular_file(ec)) ours = false;
+      }
+      if (!ours || ec)
+        return Status::InvalidArgument(path_ + " exists and is not a leftover of an import "
+                                       "(the scratch name of this store's levels); move it away");
+      fs::remove_all(path_, ec);
+    }
+    if (!fs::create_directories(path_, ec) || ec)
+      return Status::IoError(path_ + ": cannot create: " + (ec ? ec.message() : std::string("exists")));
+    created_ = true;
+    return Status::Ok();
   }
   ~TempDir() {
     std::error_code ec;
-    fs::remove_all(path_, ec);
+    if (created_) fs::remove_all(path_, ec);
   }
   std::string file(int level) const { return path_ + "/level" + std::to_string(level) + ".raw"; }
   const std::string& path() const { return path_; }
 
  private:
   std::string path_;
+  bool created_ = false;
 };
 
 Quantizer make_quantizer(DataType t, Quantizer::Mode mode, double lo, double hi,
@@ -512,8 +543,9 @@ Status measure_lossy_error(const ReaderFactory& open_input, const std::string& p
       for (int64_t z = t.lo.z; z < t.hi.z; ++z)
         for (int64_t y = t.lo.y; y < t.hi.y; ++y)
           for (int64_t x = t.lo.x; x < t.hi.x; ++x) {
-            double e = to_double(vox[apron_index(b, x - t.lo.x, y - t.lo.y, z - t.lo.z)]) -
-                       to_double(plane[((z - z0) * d.y + y) * d.x + x]);
+            const double want = to_double(plane[((z - z0) * d.y + y) * d.x + x]);
+            if (!std::isfinite(want)) continue;  // not summarised (the range is over finite voxels)
+            double e = to_double(vox[apron_index(b, x - t.lo.x, y - t.lo.y, z - t.lo.z)]) - want;
             se += e * e;
             mx = std::max(mx, std::abs(e));
           }
@@ -555,9 +587,11 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
 
   ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite));
   TempDir tmp(out + ".levels");
+  RETURN_IF_ERROR(tmp.Create());
 
   // Pass 1: the lower levels, stats and the 16-bit histogram.
   double vmin = INFINITY, vmax = -INFINITY;
+  int64_t nonfinite = 0;
   std::vector<uint64_t> hist16;
   if ((dt == DataType::kU16 || dt == DataType::kI16) && opt.quantize == Quantizer::Mode::kHistogram)
     hist16.assign(65536, 0);
@@ -569,8 +603,13 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
     for (int64_t z = 0; z < info.dims.z; ++z) {
       RETURN_IF_ERROR(in->read_planes(z, 1, p.data()));
       for (T v : p) {
-        vmin = std::min(vmin, to_double(v));
-        vmax = std::max(vmax, to_double(v));
+        const double x = to_double(v);
+        if (!std::isfinite(x)) {
+          ++nonfinite;
+          continue;
+        }
+        vmin = std::min(vmin, x);
+        vmax = std::max(vmax, x);
       }
     }
   }
@@ -583,7 +622,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
     }
     const bool first = l == L - 1;
     RETURN_IF_ERROR(downsample<T>(in.get(), layout.level_dims(l), tmp.file(l - 1), layout.level_dims(l - 1),
-                                  first ? &vmin : nullptr, first ? &vmax : nullptr,
+                                  first ? &vmin : nullptr, first ? &vmax : nullptr, &nonfinite,
                                   first ? &hist16 : nullptr,
                                   [&](int64_t) { progress("levels", ++planes_done, planes_total); }));
   }
@@ -683,6 +722,9 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   meta.quantizer = q;
   meta.value_min = vmin;
   meta.value_max = vmax;
+  meta.nonfinite_voxels = nonfinite;
+  meta.scale_slope = info.scale_slope;
+  meta.scale_inter = info.scale_inter;
   meta.nodes = layout.node_count();
   meta.raw_bytes = info.dims.count() * static_cast<int64_t>(ts);
   meta.threshold = opt.threshold;
@@ -717,18 +759,22 @@ Status import_volume(const ReaderFactory& open_input, const std::string& out,
   }
   if (info.dims.x <= 0 || info.dims.y <= 0 || info.dims.z <= 0)
     return Status::InvalidArgument("volume has no voxels");
+  // The input must survive the import: not the store, nor inside it or its scratch
+  // directories (each is replaced or deleted).
+  for (const std::string& o : {out, out + ".partial", out + ".levels"})
+    RETURN_IF_ERROR(check_not_an_input(info.files, o));
+  if (!std::isfinite(info.scale_slope) || info.scale_slope == 0 || !std::isfinite(info.scale_inter))
+    return Status::InvalidArgument("the input's value scaling is not usable (slope " +
+                                   std::to_string(info.scale_slope) + ")");
+  report->warnings = info.warnings;
   Layout probe(info.dims, b);
   if (probe.levels() > NodeId::kMaxLevels)
     return Status::InvalidArgument("volume too large for block " + b.ToString());
-  Status s = dispatch_dtype(info.dtype, [&](auto tag) {
+  // On failure the writer removes its PATH.partial and TempDir its levels, each only if
+  // it made them: a path that was refused is never deleted.
+  return dispatch_dtype(info.dtype, [&](auto tag) {
     return import_typed<decltype(tag)>(open_input, info, out, opt, report);
   });
-  if (!s.ok()) {
-    std::error_code ec;
-    fs::remove_all(out + ".partial", ec);
-    fs::remove_all(out + ".levels", ec);
-  }
-  return s;
 }
 
 }  // namespace voltree

@@ -12,6 +12,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "storage/quantizer.h"
 #include "storage/status.h"
@@ -52,12 +53,18 @@ struct ImportReport {
   // against the input, measured after the build by rebuilding every leaf.
   bool lossy = false;
   double max_abs_error = 0, rmse = 0, psnr_db = 0;
+  // The reader's warnings (VolumeInfo::warnings): the import went on with a fallback.
+  std::vector<std::string> warnings;
 };
 
 // Opens the input anew for each pass (readers stream and cannot rewind).
 using ReaderFactory = std::function<Result<std::unique_ptr<VolumeReader>>()>;
 
 // Builds the store at `out`. On any failure nothing is left at `out` that opens as a store.
+// Refuses (InvalidArgument) an `out` that is, or holds, one of the input's files, and an
+// existing `out` that is not a store (StoreWriter::Create). f32 voxels that are not finite
+// are stored bit-exactly and counted (StoreMeta::nonfinite_voxels); every summary is over
+// the finite voxels.
 Status import_volume(const ReaderFactory& open_input, const std::string& out,
                      const ImportOptions& options, ImportReport* report);
 

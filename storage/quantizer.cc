@@ -26,6 +26,9 @@ Quantizer Quantizer::Histogram(std::vector<double> edges, std::vector<double> ce
 }
 
 uint8_t Quantizer::quantize(double v) const {
+  // NaN (an f32 voxel, or a parent interpolated from one) would make every cast below
+  // undefined; +-Inf clamp to the end levels.
+  if (std::isnan(v)) return 0;
   switch (mode_) {
     case Mode::kIdentity: {
       double r = std::nearbyint(v);

@@ -3,13 +3,17 @@
 // vox_offset (gzip or plain). Types uint8, uint16, int16, float32.
 //
 // scl_slope / scl_inter are NOT applied: the reader hands out the stored values, so an
-// import stays lossless and bit-identical to the file's voxels. Spacing comes from
-// pixdim[1..3] (absolute values), converted to mm from xyz_units (metres, microns).
+// import stays lossless and bit-identical to the file's voxels; they are passed on in
+// VolumeInfo (the store records them, and transfer functions are in the scaled units).
+// Slope 0 (or not finite) means no scaling, as the NIfTI standard says. Spacing comes from
+// pixdim[1..3] (absolute values), converted to mm from xyz_units (metres, microns); a
+// pixdim that is 0, negative (after abs: 0) or not finite becomes 1, with a warning.
 #define HAVE_ZLIB 1  // match the ABI of Debian's libznz (built with zlib)
 #include <nifti1_io.h>
 #include <znzlib.h>
 
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <mutex>
 
@@ -25,15 +29,24 @@ class ZnzSource final : public ByteSource {
 
   Status read(void* out, int64_t n) override {
     size_t got = znzread(out, 1, static_cast<size_t>(n), f_);
+    if (got > static_cast<size_t>(n)) got = 0;  // znzread passes gzread's -1 on as a size_t
     pos_ += static_cast<int64_t>(got);
     if (static_cast<int64_t>(got) != n) {
-      // znzlib does not pass zlib's error text on; truncation and damage look alike here.
-      return Status::Corruption("image data ends or is damaged at byte " + std::to_string(pos_) +
+      // znzlib does not pass zlib's error text on; its gzFile does (a checksum mismatch is
+      // not a truncation).
+      if (gzipped()) {
+        int err = Z_OK;
+        gzerror(f_->zfptr, &err);
+        if (err != Z_OK && err != Z_STREAM_END) return gzip_status(f_->zfptr, pos_);
+      }
+      return Status::Corruption("truncated: image data ends at byte " + std::to_string(pos_) +
                                 " of the (decoded) file, " + std::to_string(n - static_cast<int64_t>(got)) +
                                 " bytes short");
     }
     return Status::Ok();
   }
+
+  Status finish() override { return gzipped() ? gzip_finish(f_->zfptr, pos_) : Status::Ok(); }
 
   Status skip(int64_t n) override {
     if (znzseek(f_, static_cast<znz_off_t>(pos_ + n), SEEK_SET) < 0) {
@@ -49,6 +62,7 @@ class ZnzSource final : public ByteSource {
   }
 
  private:
+  bool gzipped() const { return f_->withz && f_->zfptr != nullptr; }
   znzFile f_;
   int64_t pos_ = 0;
 };
@@ -144,6 +158,17 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     for (int a = 0; a < 3; ++a) {
       double v = std::fabs(static_cast<double>(px[a])) * mm;
       info.spacing[a] = (v > 0 && std::isfinite(v)) ? v : 1.0;
+      if (!(v > 0 && std::isfinite(v))) {
+        char w[160];
+        std::snprintf(w, sizeof w, "%s: pixdim[%d] is %g, not a spacing: 1 mm used", path.c_str(), a + 1,
+                      static_cast<double>(px[a]));
+        info.warnings.push_back(w);
+      }
+    }
+    const double slope = nim->scl_slope, inter = nim->scl_inter;
+    if (slope != 0 && std::isfinite(slope)) {
+      info.scale_slope = slope;
+      info.scale_inter = std::isfinite(inter) ? inter : 0.0;
     }
     offset = nim->iname_offset;
     // byteorder is MSB_FIRST or LSB_FIRST (private to nifti1_io.c); the host is little-endian.
@@ -152,6 +177,9 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
   }
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
+  if (raw.spacing) info.warnings.clear();  // the spacing given replaces pixdim's
+  info.files = {path};
+  if (data_file != path) info.files.push_back(data_file);
   if (offset < 348) {
     return Status::Corruption(path + ": vox_offset " + std::to_string(offset) + " lies inside the header");
   }

@@ -288,6 +288,8 @@ Result<std::unique_ptr<VolumeReader>> open_nrrd(const std::string& path, const R
   }
   ASSIGN_OR_RETURN(offset, skip_lines(data_file, offset, line_skip));
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
+  info.files = {path};
+  if (data_file != path) info.files.push_back(data_file);
 
   std::unique_ptr<ByteSource> source;
   if (gzip) {

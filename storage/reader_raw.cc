@@ -22,6 +22,7 @@ Result<std::unique_ptr<VolumeReader>> open_raw(const std::string& path, const Ra
   info.dims = *raw.dims;
   info.dtype = *raw.dtype;
   info.format = "raw";
+  info.files = {path};
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
   ASSIGN_OR_RETURN(int64_t size, file_size(path));
   if (size - raw.header_bytes != need) {

@@ -10,6 +10,8 @@
 #include <memory>
 #include <string>
 
+#include <zlib.h>
+
 #include "storage/status.h"
 #include "storage/types.h"
 #include "storage/volume_reader.h"
@@ -25,7 +27,17 @@ class ByteSource {
   virtual Status read(void* out, int64_t n) = 0;
   // Skips n bytes forward (seek for files, decode-and-drop for compressed streams).
   virtual Status skip(int64_t n) = 0;
+  // Called once the last voxel has been read. A gzip stream checks its trailer (CRC-32 and
+  // length) only when it is decoded past the data; this decodes that far, so a checksum
+  // mismatch is reported even when every byte needed came out.
+  virtual Status finish() { return Status::Ok(); }
 };
+
+// The Status for a failed gzread on gz (zlib's own state): a checksum mismatch, damaged
+// data, a stream cut short ("truncated") or an OS error. decoded: the bytes handed out.
+Status gzip_status(gzFile gz, int64_t decoded);
+// After the last needed byte: decodes one byte more, so that zlib checks the trailer.
+Status gzip_finish(gzFile gz, int64_t decoded);
 
 // A plain file from byte `offset` on. The caller has checked the file size.
 Result<std::unique_ptr<ByteSource>> open_file_source(const std::string& path, int64_t offset);

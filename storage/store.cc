@@ -2,14 +2,18 @@
 #include "storage/store.h"
 
 #include <lmdb.h>
+#include <fcntl.h>
 #include <sys/stat.h>
 #include <xxhash.h>
 
+#include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "storage/codec.h"
+#include "storage/output_path.h"
 
 namespace voltree {
 namespace fs = std::filesystem;
@@ -134,6 +138,8 @@ std::string store_meta_to_json(const StoreMeta& m) {
                    {"centers", m.quantizer.centers()}};
   j["value_min"] = m.value_min;
   j["value_max"] = m.value_max;
+  j["nonfinite_voxels"] = m.nonfinite_voxels;
+  j["scale"] = {{"slope", m.scale_slope}, {"inter", m.scale_inter}};
   j["nodes"] = m.nodes;
   j["empty_nodes"] = m.empty_nodes;
   j["raw_bytes"] = m.raw_bytes;
@@ -143,48 +149,141 @@ std::string store_meta_to_json(const StoreMeta& m) {
   j["threshold"] = m.threshold;
   j["zstd_level"] = m.zstd_level;
   j["source"] = m.source;
-  return j.dump();
+  // replace: a source name that is not UTF-8 (any byte string is a Linux file name) is
+  // recorded with U+FFFD instead of throwing.
+  return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
-Status store_meta_from_json(const std::string& text, StoreMeta* m) {
+namespace {
+
+// Each field read through these, so that a missing field, a null (what nlohmann writes for
+// a non-finite double) or a wrong type is a Corruption naming the field, not a bare
+// nlohmann message.
+const nlohmann::json& field(const nlohmann::json& j, const char* key, const char* where, Status* st) {
+  static const nlohmann::json kNull;
+  if (!st->ok()) return kNull;
+  if (!j.is_object() || !j.contains(key)) {
+    *st = Status::Corruption(std::string("store meta: ") + where + key + " is missing");
+    return kNull;
+  }
+  return j[key];
+}
+double num(const nlohmann::json& v, const char* key, Status* st) {
+  if (!st->ok()) return 0;
+  if (!v.is_number()) {
+    *st = Status::Corruption(std::string("store meta: ") + key + " is " +
+                             (v.is_null() ? "null (a non-finite value was recorded; re-import the volume)"
+                                          : std::string("a ") + v.type_name() + ", not a number"));
+    return 0;
+  }
+  return v.get<double>();
+}
+int64_t integer(const nlohmann::json& v, const char* key, Status* st) {
+  if (!st->ok()) return 0;
+  if (!v.is_number_integer()) {
+    *st = Status::Corruption(std::string("store meta: ") + key + " is " +
+                             (v.is_null() ? std::string("null") : std::string("a ") + v.type_name()) +
+                             ", not an integer");
+    return 0;
+  }
+  return v.get<int64_t>();
+}
+Vec3 vec3(const nlohmann::json& v, const char* key, Status* st) {
+  if (st->ok() && (!v.is_array() || v.size() != 3))
+    *st = Status::Corruption(std::string("store meta: ") + key + " is not a list of 3 numbers");
+  if (!st->ok()) return {};
+  return {num(v[0], key, st), num(v[1], key, st), num(v[2], key, st)};
+}
+Dims3 dims3(const nlohmann::json& v, const char* key, Status* st) {
+  if (st->ok() && (!v.is_array() || v.size() != 3))
+    *st = Status::Corruption(std::string("store meta: ") + key + " is not a list of 3 integers");
+  if (!st->ok()) return {};
+  return {integer(v[0], key, st), integer(v[1], key, st), integer(v[2], key, st)};
+}
+std::string text(const nlohmann::json& v, const char* key, Status* st) {
+  if (!st->ok()) return {};
+  if (!v.is_string()) {
+    *st = Status::Corruption(std::string("store meta: ") + key + " is not a string");
+    return {};
+  }
+  return v.get<std::string>();
+}
+std::vector<double> numbers(const nlohmann::json& v, const char* key, Status* st) {
+  std::vector<double> out;
+  if (st->ok() && !v.is_array()) *st = Status::Corruption(std::string("store meta: ") + key + " is not a list");
+  if (!st->ok()) return out;
+  for (const auto& x : v) out.push_back(num(x, key, st));
+  return out;
+}
+
+}  // namespace
+
+Status store_meta_from_json(const std::string& json, StoreMeta* m) {
+  // parse(..., allow_exceptions = false) answers a discarded value for bad JSON; nothing
+  // below throws (every access is type-checked first), and the try is the last guard.
   try {
-    auto j = nlohmann::json::parse(text);
-    if (j.value("magic", "") != std::string(kStoreMagic))
+    const auto j = nlohmann::json::parse(json, nullptr, /*allow_exceptions=*/false);
+    if (j.is_discarded()) return Status::Corruption("store meta: not valid JSON");
+    if (!j.is_object() || !j.contains("magic") || !j["magic"].is_string() ||
+        j["magic"].get<std::string>() != kStoreMagic)
       return Status::Corruption("not a voltree store (bad magic)");
-    int v = j.at("format_version").get<int>();
+    Status st;
+    const int v = static_cast<int>(integer(field(j, "format_version", "", &st), "format_version", &st));
+    RETURN_IF_ERROR(st);
     if (v < kOldestReadableFormatVersion || v > kStoreFormatVersion)
       return Status::Unsupported("store format version " + std::to_string(v) + ", this build reads " +
                                  std::to_string(kOldestReadableFormatVersion) + " to " +
                                  std::to_string(kStoreFormatVersion) + (v < kOldestReadableFormatVersion ? ": re-import it" : ""));
     m->format_version = v;
-    auto d3 = [](const nlohmann::json& a) { return Dims3{a[0].get<int64_t>(), a[1].get<int64_t>(), a[2].get<int64_t>()}; };
-    m->dims = d3(j.at("dims"));
-    auto t = parse_dtype(j.at("type").get<std::string>());
-    if (!t) return Status::Corruption("store meta: unknown type");
+    m->dims = dims3(field(j, "dims", "", &st), "dims", &st);
+    const std::string type = text(field(j, "type", "", &st), "type", &st);
+    RETURN_IF_ERROR(st);
+    auto t = parse_dtype(type);
+    if (!t) return Status::Corruption("store meta: unknown type " + type);
     m->dtype = *t;
-    auto sp = j.at("spacing");
-    m->spacing = {sp[0].get<double>(), sp[1].get<double>(), sp[2].get<double>()};
-    m->block = d3(j.at("block"));
-    m->levels = j.at("levels").get<int>();
-    auto q = j.at("quantize");
-    std::string mode = q.at("mode").get<std::string>();
-    if (mode == "identity") m->quantizer = Quantizer::Identity();
-    else if (mode == "uniform") m->quantizer = Quantizer::Uniform(q.at("lo").get<double>(), q.at("hi").get<double>());
-    else if (mode == "histogram")
-      m->quantizer = Quantizer::Histogram(q.at("edges").get<std::vector<double>>(),
-                                          q.at("centers").get<std::vector<double>>());
-    else return Status::Corruption("store meta: unknown quantisation " + mode);
-    m->value_min = j.at("value_min").get<double>();
-    m->value_max = j.at("value_max").get<double>();
-    m->nodes = j.at("nodes").get<int64_t>();
-    m->empty_nodes = j.at("empty_nodes").get<int64_t>();
-    m->raw_bytes = j.at("raw_bytes").get<int64_t>();
-    m->stored_bytes = j.at("stored_bytes").get<int64_t>();
-    m->apron_bytes = j.value("apron_bytes", int64_t{0});
-    m->table_bytes = j.at("table_bytes").get<int64_t>();
-    m->threshold = j.value("threshold", 0.0);
-    m->zstd_level = j.value("zstd_level", 0);
-    m->source = j.value("source", "");
+    m->spacing = vec3(field(j, "spacing", "", &st), "spacing", &st);
+    m->block = dims3(field(j, "block", "", &st), "block", &st);
+    m->levels = static_cast<int>(integer(field(j, "levels", "", &st), "levels", &st));
+    const nlohmann::json& q = field(j, "quantize", "", &st);
+    const std::string mode = text(field(q, "mode", "quantize.", &st), "quantize.mode", &st);
+    RETURN_IF_ERROR(st);
+    if (mode == "identity") {
+      m->quantizer = Quantizer::Identity();
+    } else if (mode == "uniform") {
+      const double lo = num(field(q, "lo", "quantize.", &st), "quantize.lo", &st);
+      const double hi = num(field(q, "hi", "quantize.", &st), "quantize.hi", &st);
+      m->quantizer = Quantizer::Uniform(lo, hi);
+    } else if (mode == "histogram") {
+      auto edges = numbers(field(q, "edges", "quantize.", &st), "quantize.edges", &st);
+      auto centers = numbers(field(q, "centers", "quantize.", &st), "quantize.centers", &st);
+      m->quantizer = Quantizer::Histogram(std::move(edges), std::move(centers));
+    } else {
+      return Status::Corruption("store meta: unknown quantisation " + mode);
+    }
+    m->value_min = num(field(j, "value_min", "", &st), "value_min", &st);
+    m->value_max = num(field(j, "value_max", "", &st), "value_max", &st);
+    m->nodes = integer(field(j, "nodes", "", &st), "nodes", &st);
+    m->empty_nodes = integer(field(j, "empty_nodes", "", &st), "empty_nodes", &st);
+    m->raw_bytes = integer(field(j, "raw_bytes", "", &st), "raw_bytes", &st);
+    m->stored_bytes = integer(field(j, "stored_bytes", "", &st), "stored_bytes", &st);
+    m->table_bytes = integer(field(j, "table_bytes", "", &st), "table_bytes", &st);
+    // Optional fields (older stores lack them).
+    m->apron_bytes = j.contains("apron_bytes") ? integer(j["apron_bytes"], "apron_bytes", &st) : 0;
+    m->threshold = j.contains("threshold") ? num(j["threshold"], "threshold", &st) : 0.0;
+    m->zstd_level = j.contains("zstd_level") ? static_cast<int>(integer(j["zstd_level"], "zstd_level", &st)) : 0;
+    m->source = j.contains("source") ? text(j["source"], "source", &st) : std::string();
+    m->nonfinite_voxels = j.contains("nonfinite_voxels") ? integer(j["nonfinite_voxels"], "nonfinite_voxels", &st) : 0;
+    m->scale_slope = 1;
+    m->scale_inter = 0;
+    if (j.contains("scale")) {
+      const nlohmann::json& sc = j["scale"];
+      m->scale_slope = num(field(sc, "slope", "scale.", &st), "scale.slope", &st);
+      m->scale_inter = num(field(sc, "inter", "scale.", &st), "scale.inter", &st);
+      if (st.ok() && m->scale_slope == 0) return Status::Corruption("store meta: scale.slope is 0");
+    }
+    RETURN_IF_ERROR(st);
+    if (!std::isfinite(m->value_min) || !std::isfinite(m->value_max))
+      return Status::Corruption("store meta: the value range is not finite");
   } catch (const std::exception& e) {
     return Status::Corruption(std::string("store meta: ") + e.what());
   }
@@ -225,6 +324,12 @@ struct Store::Impl {
 
 Store::~Store() = default;
 
+namespace {
+// LMDB's answer when lock.mdb cannot be opened for writing: no permission (another
+// user's store, a read-only file), a read-only file system, or not a file at all.
+bool lock_file_unwritable(int rc) { return rc == EACCES || rc == EPERM || rc == EROFS || rc == EISDIR; }
+}  // namespace
+
 Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   std::error_code ec;
   if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such store");
@@ -234,13 +339,27 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   s->impl_ = std::make_unique<Impl>();
   s->path_ = path;
   Impl& im = *s->impl_;
-  int rc = mdb_env_create(&im.env);
-  if (!rc) rc = mdb_env_set_maxdbs(im.env, kNumDbs);
-  if (!rc) rc = mdb_env_set_maxreaders(im.env, 1024);
-  if (!rc) rc = mdb_env_open(im.env, path.c_str(), MDB_RDONLY | MDB_NOTLS | MDB_NORDAHEAD, 0644);
+  const unsigned flags = MDB_RDONLY | MDB_NOTLS | MDB_NORDAHEAD;
+  auto open_env = [&](unsigned extra) {
+    if (im.env) mdb_env_close(im.env);
+    im.env = nullptr;
+    int rc = mdb_env_create(&im.env);
+    if (!rc) rc = mdb_env_set_maxdbs(im.env, kNumDbs);
+    if (!rc) rc = mdb_env_set_maxreaders(im.env, 1024);
+    if (!rc) rc = mdb_env_open(im.env, path.c_str(), flags | extra, 0644);
+    return rc;
+  };
+  int rc = open_env(0);
+  if (lock_file_unwritable(rc)) {
+    // Even a read-only LMDB reader opens lock.mdb for writing (its reader table). A store
+    // of another user, or in a read-only directory, is read without it: safe, since a
+    // store never changes once renamed into place (no writer to coordinate with).
+    rc = open_env(MDB_NOLOCK);
+  } else if (!rc) {
+    int dead = 0;
+    mdb_reader_check(im.env, &dead);  // clears reader slots of processes that died
+  }
   if (rc) return mdb_status(rc, path);
-  int dead = 0;
-  mdb_reader_check(im.env, &dead);  // clears reader slots of processes that died
   MDB_txn* txn = nullptr;
   rc = mdb_txn_begin(im.env, nullptr, MDB_RDONLY, &txn);
   if (rc) return mdb_status(rc, path);
@@ -417,16 +536,55 @@ struct StoreWriter::Impl {
 
 StoreWriter::~StoreWriter() = default;
 
+bool is_voltree_store(const std::string& path) {
+  struct stat st;
+  if (::lstat(path.c_str(), &st) != 0 || !S_ISDIR(st.st_mode)) return false;
+  auto s = Store::Open(path);
+  // Unsupported: the magic matched, the format version is one this build does not read.
+  return s.ok() || s.status().code() == Status::Code::kUnsupported;
+}
+
+namespace {
+
+// PATH.partial may be left by an import that was killed: a directory holding at most
+// LMDB's two files. Anything else there is not ours to delete.
+Status remove_stale_partial_store(const std::string& partial) {
+  struct stat st;
+  if (::lstat(partial.c_str(), &st) != 0) return Status::Ok();
+  bool ours = S_ISDIR(st.st_mode);
+  std::error_code ec;
+  if (ours) {
+    for (const auto& e : fs::directory_iterator(partial, ec)) {
+      const std::string name = e.path().filename().string();
+      if ((name != "data.mdb" && name != "lock.mdb") || !e.is_regular_file(ec)) ours = false;
+    }
+  }
+  if (!ours || ec)
+    return Status::InvalidArgument(partial + " exists and is not a leftover of an import "
+                                   "(the scratch name of this store); move it away");
+  fs::remove_all(partial, ec);
+  if (ec) return Status::IoError(partial + ": cannot remove a stale partial store: " + ec.message());
+  return Status::Ok();
+}
+
+}  // namespace
+
 Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path, bool overwrite) {
   std::error_code ec;
-  if (fs::exists(path, ec) && !overwrite)
-    return Status::InvalidArgument(path + " exists (use --force to replace it)");
+  struct stat st;
+  if (::lstat(path.c_str(), &st) == 0) {
+    if (!overwrite) return Status::InvalidArgument(path + " exists (use --force to replace it)");
+    // --force replaces a store, never an unrelated file or directory (or /dev/null).
+    if (!is_voltree_store(path))
+      return Status::InvalidArgument(path + " exists and is not a voltree store; --force replaces "
+                                     "only a store (remove it yourself if it is to go)");
+  }
   std::unique_ptr<StoreWriter> w(new StoreWriter());
   w->impl_ = std::make_unique<Impl>();
   Impl& im = *w->impl_;
   im.final_path = path;
+  RETURN_IF_ERROR(remove_stale_partial_store(path + ".partial"));
   im.work_path = path + ".partial";
-  fs::remove_all(im.work_path, ec);
   if (!fs::create_directories(im.work_path, ec) || ec)
     return Status::IoError(im.work_path + ": " + (ec ? ec.message() : "cannot create"));
   int rc = mdb_env_create(&im.env);
@@ -472,11 +630,45 @@ Status StoreWriter::Finish(const StoreMeta& meta) {
   if (rc) return mdb_status(rc, "sync");
   mdb_env_close(im.env);
   im.env = nullptr;
-  std::error_code ec;
-  if (fs::exists(im.final_path, ec)) fs::remove_all(im.final_path, ec);
-  fs::rename(im.work_path, im.final_path, ec);
-  if (ec) return Status::IoError(im.final_path + ": " + ec.message());
+  struct stat st;
+  if (::lstat(im.final_path.c_str(), &st) != 0) {
+    if (std::rename(im.work_path.c_str(), im.final_path.c_str()) != 0)
+      return Status::IoError(im.final_path + ": rename failed: " + std::strerror(errno));
+    im.finished = true;
+    return fsync_parent_dir(im.final_path);
+  }
+  // Replacing a store (checked at Create; again here, since time has passed).
+  if (!is_voltree_store(im.final_path))
+    return Status::InvalidArgument(im.final_path + " is no longer a voltree store; not replacing it");
+  // One atomic swap where the file system has it: PATH is the old store, then the new one.
+  const std::string old_path = im.work_path;  // after the swap the old store is here
+  if (::renameat2(AT_FDCWD, im.work_path.c_str(), AT_FDCWD, im.final_path.c_str(), RENAME_EXCHANGE) != 0) {
+    if (errno != EINVAL && errno != ENOSYS && errno != ENOTSUP)
+      return Status::IoError(im.final_path + ": exchange with " + im.work_path + " failed: " + std::strerror(errno));
+    // No RENAME_EXCHANGE: the old store aside, the new one in. A crash in between leaves
+    // both complete stores, under PATH.old and PATH.partial; never a mix.
+    const std::string aside = im.final_path + ".old";
+    std::error_code ec;
+    if (is_voltree_store(aside)) fs::remove_all(aside, ec);
+    if (std::rename(im.final_path.c_str(), aside.c_str()) != 0)
+      return Status::IoError(im.final_path + ": cannot move the old store aside: " + std::strerror(errno));
+    if (std::rename(im.work_path.c_str(), im.final_path.c_str()) != 0) {
+      const int e = errno;
+      std::rename(aside.c_str(), im.final_path.c_str());  // the old store back
+      return Status::IoError(im.final_path + ": rename failed: " + std::strerror(e));
+    }
+    im.finished = true;
+    RETURN_IF_ERROR(fsync_parent_dir(im.final_path));
+    fs::remove_all(aside, ec);
+    return Status::Ok();
+  }
   im.finished = true;
+  // The swap made durable before the old store is deleted: a crash here leaves the new
+  // store at PATH and the old one at PATH.partial (removed by the next import).
+  RETURN_IF_ERROR(fsync_parent_dir(im.final_path));
+  std::error_code ec;
+  fs::remove_all(old_path, ec);
+  if (ec) return Status::IoError(old_path + ": the old store could not be removed: " + ec.message());
   return Status::Ok();
 }
 

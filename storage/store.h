@@ -48,7 +48,14 @@ struct StoreMeta {
   Dims3 block{32, 32, 32};
   int levels = 0;
   Quantizer quantizer;
-  double value_min = 0, value_max = 0;  // over the whole volume, data units
+  double value_min = 0, value_max = 0;  // over the finite voxels of the volume, stored units
+  // f32 voxels that are +-Inf or NaN: stored bit-exactly, but left out of every summary
+  // (value range, node statistics, tables, errors), so that those stay finite.
+  int64_t nonfinite_voxels = 0;
+  // The file's scaling (NIfTI scl_slope, scl_inter): data value = slope * stored + inter.
+  // Voxels are stored as in the file; transfer functions and shown value ranges are in
+  // data units (transfer_function.h: in_stored_units). Identity for older stores.
+  double scale_slope = 1, scale_inter = 0;
   int64_t nodes = 0, empty_nodes = 0;
   int64_t raw_bytes = 0;     // dims.count() * dtype size
   int64_t stored_bytes = 0;  // coefficient (+ format 2: apron) values as stored (compressed)
@@ -91,7 +98,9 @@ class Store {
 
   // Opens an existing, complete store read-only. Errors: NotFound (no such store),
   // Corruption (bad magic, no header: an import that did not finish), Unsupported
-  // (format version).
+  // (format version). A store whose lock file cannot be written (another user's store, a
+  // read-only directory or file system) opens without LMDB's lock file (MDB_NOLOCK): a
+  // store is written once, into PATH.partial, and never changes under its readers.
   static Result<std::unique_ptr<Store>> Open(const std::string& path);
 
   const std::string& path() const { return path_; }
@@ -126,12 +135,17 @@ class Store {
 
 // Builds a new store. Values are buffered and committed in batches; the meta header is
 // written in the last transaction, so a store whose writer did not Finish() never opens.
-// The writer works in PATH.partial/ and renames it to PATH on Finish().
+// The writer works in PATH.partial/ and renames it to PATH on Finish(). Replacing a store
+// (overwrite) swaps the two directories in one rename (RENAME_EXCHANGE; where the file
+// system lacks it, the old store is renamed aside first), syncs the parent directory and
+// only then deletes the old store, so PATH is always one complete store or the other.
 // Thread-safety: one thread.
 class StoreWriter {
  public:
   ~StoreWriter();
-  // Fails if PATH exists (unless overwrite) or can't be created.
+  // Fails if PATH exists (unless overwrite) or can't be created. overwrite replaces only
+  // a voltree store (is_voltree_store): anything else at PATH is refused, and so is a
+  // PATH.partial that is not a leftover of an import.
   static Result<std::unique_ptr<StoreWriter>> Create(const std::string& path, bool overwrite);
 
   Status put_node(NodeId n, const NodeRecord& r);
@@ -148,6 +162,10 @@ class StoreWriter {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+// Whether PATH is a voltree store: a directory (not a symlink) whose meta record carries
+// the store magic (of any format version, readable by this build or not).
+bool is_voltree_store(const std::string& path);
 
 std::string store_meta_to_json(const StoreMeta& m);
 Status store_meta_from_json(const std::string& json, StoreMeta* out);

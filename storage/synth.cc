@@ -7,6 +7,8 @@
 // each coarser one, instead of eight hashes per voxel per octave.
 #include "storage/synth.h"
 
+#include "storage/output_path.h"
+
 #include <fcntl.h>
 #include <sys/statvfs.h>
 #include <unistd.h>
@@ -22,6 +24,8 @@
 #include <filesystem>
 #include <thread>
 #include <vector>
+
+#include "storage/output_path.h"
 
 namespace voltree {
 namespace {
@@ -487,8 +491,8 @@ Status write_sidecar(const SynthOptions& o, const std::string& raw_path, const s
                      " " + std::to_string(o.dims.z) + "\nspacings: 1 1 1\nendian: little\nencoding: raw\n" +
                      "data file: " + std::filesystem::path(raw_path).filename().string() + "\n";
   const std::string tmp = nhdr + ".partial";
-  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return Status::IoError(tmp + ": cannot create: " + std::strerror(errno));
+  RETURN_IF_ERROR(remove_stale_partial_file(tmp));
+  ASSIGN_OR_RETURN(int fd, create_exclusive(tmp));
   Status s = write_all(fd, text.data(), static_cast<int64_t>(text.size()), 0, tmp);
   ::close(fd);
   if (s.ok() && std::rename(tmp.c_str(), nhdr.c_str()) != 0) {
@@ -519,6 +523,9 @@ Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::s
   if (out.nhdr_path == raw_path) {
     return Status::InvalidArgument(raw_path + ": the output must not be the .nhdr sidecar itself");
   }
+  // Both outputs replace only regular files (never a directory, a store, /dev/null).
+  RETURN_IF_ERROR(check_output_file(raw_path, "output"));
+  RETURN_IF_ERROR(check_output_file(out.nhdr_path, "sidecar"));
 
   std::filesystem::path dir = std::filesystem::path(raw_path).parent_path();
   if (dir.empty()) dir = ".";
@@ -536,8 +543,8 @@ Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::s
   // After the space check: building the generator can take a plane or two of memory.
   ASSIGN_OR_RETURN(auto vol, SynthVolume::Create(options));
   const std::string partial = raw_path + ".partial";
-  int fd = ::open(partial.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return Status::IoError(raw_path + ": cannot create: " + std::strerror(errno));
+  RETURN_IF_ERROR(remove_stale_partial_file(partial));
+  ASSIGN_OR_RETURN(int fd, create_exclusive(partial));
 
   int threads = write.threads > 0 ? write.threads : static_cast<int>(std::thread::hardware_concurrency());
   threads = static_cast<int>(std::clamp<int64_t>(threads, 1, d.z));

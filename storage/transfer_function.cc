@@ -242,6 +242,20 @@ float to_unit_float(double v) { return static_cast<float>(std::clamp(v, 0.0, 1.0
 
 Result<TransferFunction> TransferFunction::ParseParaView(const std::string& text,
                                                          const std::string& origin) {
+  // Every nlohmann failure becomes a Status here: a number out of range (1e999 is an
+  // out_of_range, not a parse_error), and, as the last guard, any type error the checks
+  // below miss. No input may abort the process.
+  try {
+    return parse_paraview(text, origin);
+  } catch (const nlohmann::json::out_of_range& e) {
+    return invalid(origin, std::string("a number is out of range (") + e.what() + ")");
+  } catch (const std::exception& e) {
+    return invalid(origin, std::string("not a usable preset (") + e.what() + ")");
+  }
+}
+
+Result<TransferFunction> TransferFunction::parse_paraview(const std::string& text,
+                                                          const std::string& origin) {
   nlohmann::json doc;
   try {
     doc = nlohmann::json::parse(text);
@@ -369,6 +383,29 @@ Result<TransferFunction> TransferFunction::FromPoints(std::vector<ColourPoint> c
   tf.domain_min_ = std::min(tf.colour_.front().x, tf.opacity_.front().x);
   tf.domain_max_ = std::max(tf.colour_.back().x, tf.opacity_.back().x);
   return tf;
+}
+
+TransferFunction TransferFunction::in_stored_units(double slope, double inter) const {
+  if (slope == 0 || !std::isfinite(slope) || !std::isfinite(inter) || (slope == 1 && inter == 0))
+    return *this;
+  // data = slope * stored + inter, so a point at data value x sits at (x - inter) / slope.
+  std::vector<ColourPoint> colour = colour_;
+  std::vector<OpacityPoint> opacity = opacity_;
+  for (auto& p : colour) p.x = (p.x - inter) / slope;
+  for (auto& p : opacity) p.x = (p.x - inter) / slope;
+  if (slope < 0) {
+    // The order reverses. A segment's shape is held by its lower point, so each point
+    // takes the shape of the segment that now starts at it, mirrored (midpoint 1 - m;
+    // the sharpness curve is symmetric).
+    std::reverse(colour.begin(), colour.end());
+    std::reverse(opacity.begin(), opacity.end());
+    for (size_t j = 0; j + 1 < opacity.size(); ++j) {
+      opacity[j].midpoint = 1 - opacity[j + 1].midpoint;
+      opacity[j].sharpness = opacity[j + 1].sharpness;
+    }
+  }
+  auto tf = FromPoints(std::move(colour), std::move(opacity), space_, name_);
+  return tf.ok() ? *tf : *this;  // FromPoints fails only without colour points
 }
 
 // --- sampling --------------------------------------------------------------------------

@@ -60,6 +60,12 @@ class TransferFunction {
                                              ColourSpace space = ColourSpace::kRgb,
                                              std::string name = "");
 
+  // The same function over stored values, for a store whose data values are
+  // slope * stored + inter (StoreMeta::scale_slope, scale_inter; NIfTI scl_slope and
+  // scl_inter): every point's x mapped through the inverse. Identity (a copy) when slope
+  // is 1 and inter 0, or slope is 0 (no scaling, as NIfTI says).
+  TransferFunction in_stored_units(double slope, double inter) const;
+
   // Colour and opacity at a data value.
   Rgba sample(double value) const;
   // n samples evenly over [lo, hi], endpoints included (n == 1: lo). For the renderer's 1D
@@ -77,6 +83,7 @@ class TransferFunction {
   TransferFunction() = default;
 
  private:
+  static Result<TransferFunction> parse_paraview(const std::string& json, const std::string& origin);
   void sample_colour(double x, double rgb[3]) const;
   double sample_opacity(double x) const;
 

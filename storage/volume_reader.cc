@@ -43,7 +43,7 @@ class FileSource final : public ByteSource {
         return Status::IoError("read at byte " + std::to_string(pos_) + ": " + errno_text(errno));
       }
       if (r == 0) {
-        return Status::Corruption("data ends at byte " + std::to_string(pos_) + " of the file, " +
+        return Status::Corruption("truncated: data ends at byte " + std::to_string(pos_) + " of the file, " +
                                   std::to_string(n - done) + " bytes short");
       }
       done += r;
@@ -75,14 +75,14 @@ class GzipSource final : public ByteSource {
     while (done < n) {
       unsigned ask = static_cast<unsigned>(std::min<int64_t>(n - done, int64_t{1} << 30));
       int r = gzread(gz_, p + done, ask);
-      if (r < 0) return decode_error();
+      if (r < 0) return gzip_status(gz_, decoded_);
       done += r;
       decoded_ += r;
       if (static_cast<unsigned>(r) < ask) {
         int err = Z_OK;
         gzerror(gz_, &err);
-        if (err != Z_OK && err != Z_STREAM_END) return decode_error();
-        return Status::Corruption("gzip data ends after " + std::to_string(decoded_) +
+        if (err != Z_OK && err != Z_STREAM_END) return gzip_status(gz_, decoded_);
+        return Status::Corruption("truncated: gzip data ends after " + std::to_string(decoded_) +
                                   " decoded bytes, " + std::to_string(n - done) + " bytes short");
       }
     }
@@ -99,26 +99,9 @@ class GzipSource final : public ByteSource {
     return Status::Ok();
   }
 
- private:
-  Status decode_error() {
-    int err = Z_OK;
-    const char* msg = gzerror(gz_, &err);
-    if (err == Z_ERRNO) {
-      return Status::IoError("reading gzip data: " + errno_text(errno));
-    }
-    if (err == Z_BUF_ERROR) {  // zlib's "unexpected end of file"
-      return Status::Corruption("gzip data ends after " + std::to_string(decoded_) +
-                                " decoded bytes (the file is cut short)");
-    }
-    // gzerror prefixes the stream's name ("<fd:3>: "), which means nothing to a user.
-    std::string text = msg ? msg : "zlib error";
-    if (size_t colon = text.find(">: "); text.rfind("<fd:", 0) == 0 && colon != std::string::npos) {
-      text = text.substr(colon + 3);
-    }
-    return Status::Corruption("gzip data is damaged after " + std::to_string(decoded_) +
-                              " decoded bytes: " + text);
-  }
+  Status finish() override { return gzip_finish(gz_, decoded_); }
 
+ private:
   gzFile gz_;
   int64_t decoded_ = 0;
 };
@@ -158,11 +141,18 @@ class StreamVolumeReader final : public VolumeReader {
     if (s.ok() && nz > 0) s = source_->read(out, nz * plane_bytes_);
     if (!s.ok()) {
       // The stream position is unknown after a failure: every later read fails the same.
-      failed_ = s.WithContext(name_ + ": truncated or unreadable while reading planes " +
+      failed_ = s.WithContext(name_ + ": reading planes " +
                               std::to_string(z0) + ".." + std::to_string(z0 + nz - 1) + " of " +
                               std::to_string(info_.dims.z) + " (" + info_.dims.ToString() + " " +
                               dtype_name(info_.dtype) + ")");
       return failed_;
+    }
+    if (s.ok() && nz > 0 && z0 + nz == info_.dims.z) {
+      s = source_->finish();  // the gzip trailer's checksum, now that all data is in
+      if (!s.ok()) {
+        failed_ = s.WithContext(name_);
+        return failed_;
+      }
     }
     if (swap_) byte_swap(out, nz * info_.dims.x * info_.dims.y, dtype_size(info_.dtype));
     next_z_ = z0 + nz;
@@ -189,6 +179,47 @@ bool ends_with(const std::string& s, const std::string& suffix) {
 }
 
 }  // namespace
+
+Status gzip_status(gzFile gz, int64_t decoded) {
+  int err = Z_OK;
+  const char* msg = gzerror(gz, &err);
+  if (err == Z_ERRNO) {
+    return Status::IoError("reading gzip data: " + errno_text(errno));
+  }
+  if (err == Z_BUF_ERROR) {  // zlib's "unexpected end of file"
+    return Status::Corruption("truncated: gzip data ends after " + std::to_string(decoded) +
+                              " decoded bytes (the file is cut short)");
+  }
+  // gzerror prefixes the stream's name ("<fd:3>: "), which means nothing to a user.
+  std::string text = msg ? msg : "zlib error";
+  if (size_t colon = text.find(">: "); text.rfind("<fd:", 0) == 0 && colon != std::string::npos) {
+    text = text.substr(colon + 3);
+  }
+  // The trailer's checks (inflate's own words): the data decoded completely but differs
+  // from what was compressed. Not a truncation.
+  if (text.find("incorrect data check") != std::string::npos)
+    return Status::Corruption("gzip checksum error: the CRC-32 of the decoded data does not match the "
+                              "file's (the data is damaged), after " + std::to_string(decoded) + " decoded bytes");
+  if (text.find("incorrect length check") != std::string::npos)
+    return Status::Corruption("gzip checksum error: the decoded length does not match the file's trailer, after " +
+                              std::to_string(decoded) + " decoded bytes");
+  return Status::Corruption("gzip data is damaged after " + std::to_string(decoded) +
+                            " decoded bytes: " + text);
+}
+
+Status gzip_finish(gzFile gz, int64_t decoded) {
+  char extra;
+  const int r = gzread(gz, &extra, 1);
+  if (r < 0) return gzip_status(gz, decoded);
+  if (r == 0) {
+    int err = Z_OK;
+    gzerror(gz, &err);
+    // A clean end; a missing trailer (Z_BUF_ERROR) after all the data is left alone, as
+    // before: the voxels are all there, and nothing could check them.
+    if (err != Z_OK && err != Z_STREAM_END && err != Z_BUF_ERROR) return gzip_status(gz, decoded);
+  }
+  return Status::Ok();  // more data than the header needs: ignored, as before
+}
 
 Result<std::unique_ptr<ByteSource>> open_file_source(const std::string& path, int64_t offset) {
   ASSIGN_OR_RETURN(int fd, open_fd(path));

@@ -8,6 +8,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "storage/status.h"
 #include "storage/types.h"
@@ -19,6 +20,15 @@ struct VolumeInfo {
   DataType dtype = DataType::kU8;  // values handed out in host (little-endian) order
   Vec3 spacing{1, 1, 1};           // physical size of a voxel (mm)
   std::string format;              // "raw", "nrrd", "nifti"
+  // The file's scaling (NIfTI scl_slope, scl_inter): data value = slope * stored + inter.
+  // The reader hands out the stored values; slope 1, inter 0 when the file has none.
+  double scale_slope = 1, scale_inter = 0;
+  // The files the reader reads (a header and its data file, or one file), so that a
+  // writer can refuse to replace its own input.
+  std::vector<std::string> files;
+  // What the reader assumed for a bad header field, one line each ("pixdim[1] is 0:
+  // spacing 1 used"); the import passes them on (ImportReport::warnings).
+  std::vector<std::string> warnings;
 };
 
 class VolumeReader {

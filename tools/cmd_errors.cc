@@ -61,6 +61,7 @@ int run_errors(int argc, char** argv) {
   if (!tf.ok()) return fail("errors", tf.status());
   auto store = Store::Open(path);
   if (!store.ok()) return fail("errors", store.status());
+  *tf = tf->in_stored_units((*store)->meta().scale_slope, (*store)->meta().scale_inter);  // the TF is in data units
 
   auto t0 = Clock::now();
   auto model = ErrorModel::Load(**store);

@@ -3,8 +3,10 @@
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <cstring>
+#include <unistd.h>
 
 #include "storage/block_source.h"
+#include "storage/output_path.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
 #include "tools/command.h"
@@ -34,8 +36,27 @@ int run_export(int argc, char** argv) {
                                                   std::to_string(L.levels() - 1)));
   const Dims3 d = L.level_dims(level), g = L.grid(level), b = L.block();
   const size_t ts = dtype_size(s.meta().dtype);
-  FILE* fp = std::fopen(out.c_str(), "wb");
-  if (!fp) return fail("export", Status::IoError(out + ": " + std::strerror(errno)));
+  // Written to OUT.partial and renamed into place, as import and synth do: a failed
+  // export never leaves a half file under the real name. OUT may replace only a regular
+  // file, and never the store itself (or a file inside it).
+  Status ok = check_output_file(out, "--output");
+  if (ok.ok()) ok = check_not_an_input({path}, out);
+  const std::string partial = out + ".partial";
+  if (ok.ok()) ok = remove_stale_partial_file(partial);
+  if (!ok.ok()) return fail("export", ok);
+  auto fd = create_exclusive(partial);
+  if (!fd.ok()) return fail("export", fd.status());
+  FILE* fp = ::fdopen(*fd, "wb");
+  if (!fp) {
+    ::close(*fd);
+    ::unlink(partial.c_str());
+    return fail("export", Status::IoError(partial + ": " + std::strerror(errno)));
+  }
+  struct Unlink {  // the partial file goes unless it was renamed
+    const std::string& p;
+    bool keep = false;
+    ~Unlink() { if (!keep) ::unlink(p.c_str()); }
+  } cleanup{partial};
   // One slab of blocks at a time; the cache holds the slab's ancestors.
   auto source = make_local_block_source(s, static_cast<size_t>(g.x * g.y + 64) * Reconstructor(s).block_bytes());
   std::vector<char> slab(static_cast<size_t>(d.x * d.y * b.z) * ts);
@@ -68,7 +89,12 @@ int run_export(int argc, char** argv) {
     bar.update("export", bz + 1, g.z);
   }
   bar.finish();
-  if (std::fclose(fp) != 0) return fail("export", Status::IoError(out + ": close failed"));
+  const bool flushed = std::fflush(fp) == 0 && ::fsync(::fileno(fp)) == 0;
+  if (std::fclose(fp) != 0 || !flushed) return fail("export", Status::IoError(partial + ": close failed"));
+  if (std::rename(partial.c_str(), out.c_str()) != 0)
+    return fail("export", Status::IoError(out + ": rename failed: " + std::strerror(errno)));
+  cleanup.keep = true;
+  if (Status d = fsync_parent_dir(out); !d.ok()) return fail("export", d);
   std::fprintf(stderr, "%s: level %d, %s %s\n", out.c_str(), level, d.ToString().c_str(), dtype_name(s.meta().dtype));
   return 0;
 }

@@ -100,6 +100,7 @@ int run_import(int argc, char** argv) {
   ImportReport rep;
   Status s = import_volume(factory, output, opt, &rep);
   bar.finish();
+  for (const std::string& w : rep.warnings) std::fprintf(stderr, "voltree import: warning: %s\n", w.c_str());
   if (!s.ok()) return fail("import", s);
   const StoreMeta& m = rep.meta;
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
@@ -108,19 +109,23 @@ int run_import(int argc, char** argv) {
                      {"type", dtype_name(m.dtype)}, {"levels", m.levels}, {"nodes", m.nodes},
                      {"empty_nodes", m.empty_nodes}, {"raw_bytes", m.raw_bytes},
                      {"stored_bytes", m.stored_bytes}, {"apron_bytes", m.apron_bytes},
-                     {"table_bytes", m.table_bytes}, {"ratio", ratio}, {"seconds", rep.seconds}};
+                     {"table_bytes", m.table_bytes}, {"ratio", ratio}, {"seconds", rep.seconds},
+                     {"nonfinite_voxels", m.nonfinite_voxels}, {"warnings", rep.warnings}};
     if (rep.lossy) {
       j["max_abs_error"] = rep.max_abs_error;
       j["rmse"] = rep.rmse;
       j["psnr_db"] = rep.psnr_db;
     }
-    std::printf("%s\n", j.dump().c_str());
+    std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   } else {
     std::printf("%s: %s %s, %d levels, %lld nodes (%lld empty), %.2fx %s, tables %.2f%% of raw, %.2fs\n",
                 output.c_str(), m.dims.ToString().c_str(), dtype_name(m.dtype), m.levels,
                 static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), ratio,
                 m.threshold > 0 ? "lossy" : "lossless", 100.0 * m.table_bytes / m.raw_bytes, rep.seconds);
   }
+  if (m.nonfinite_voxels > 0 && !json)
+    std::printf("%lld non-finite voxels (Inf or NaN) stored exactly, left out of the value range and the tables\n",
+                static_cast<long long>(m.nonfinite_voxels));
   if (rep.lossy && !json)
     std::printf("lossy (threshold %g): max |error| %g, RMSE %.4g, PSNR %.2f dB\n", m.threshold,
                 rep.max_abs_error, rep.rmse, rep.psnr_db);

@@ -29,6 +29,11 @@ int run_info(int argc, char** argv) {
   });
   if (!it.ok()) return fail("info", it);
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
+  // Values are shown in data units (the file's scaling applied; a negative slope swaps
+  // the ends); the voxels are stored unscaled.
+  const bool scaled = m.scale_slope != 1 || m.scale_inter != 0;
+  double lo = m.scale_slope * m.value_min + m.scale_inter, hi = m.scale_slope * m.value_max + m.scale_inter;
+  if (lo > hi) std::swap(lo, hi);
   if (json) {
     nlohmann::json j{{"store", path},
                      {"dims", {m.dims.x, m.dims.y, m.dims.z}},
@@ -47,17 +52,27 @@ int run_info(int argc, char** argv) {
                      {"table_bytes", m.table_bytes},
                      {"ratio", ratio},
                      {"lossless", m.threshold == 0},
-                     {"value_min", m.value_min},
-                     {"value_max", m.value_max},
+                     {"value_min", lo},
+                     {"value_max", hi},
+                     {"stored_value_min", m.value_min},
+                     {"stored_value_max", m.value_max},
+                     {"scale", {{"slope", m.scale_slope}, {"inter", m.scale_inter}}},
+                     {"nonfinite_voxels", m.nonfinite_voxels},
                      {"quantize", Quantizer::mode_name(m.quantizer.mode())},
                      {"source", m.source}};
-    std::printf("%s\n", j.dump().c_str());
+    std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
     return 0;
   }
   std::printf("store        %s (format %d)\n", path.c_str(), m.format_version);
   std::printf("source       %s\n", m.source.c_str());
   std::printf("dims         %s %s, spacing %gx%gx%g mm, values %g..%g\n", m.dims.ToString().c_str(),
-              dtype_name(m.dtype), m.spacing.x, m.spacing.y, m.spacing.z, m.value_min, m.value_max);
+              dtype_name(m.dtype), m.spacing.x, m.spacing.y, m.spacing.z, lo, hi);
+  if (scaled)
+    std::printf("scaling      data = %g * stored + %g (stored values %g..%g; transfer functions are in data units)\n",
+                m.scale_slope, m.scale_inter, m.value_min, m.value_max);
+  if (m.nonfinite_voxels > 0)
+    std::printf("non-finite   %lld voxels (Inf or NaN): stored exactly, left out of the value range and the tables\n",
+                static_cast<long long>(m.nonfinite_voxels));
   std::printf("block        %s (+1 voxel apron per side, %s), %d levels\n", m.block.ToString().c_str(),
               m.format_version >= 3 ? "assembled from the neighbours" : "stored", m.levels);
   std::printf("nodes        %lld (%lld empty)\n", static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes));

@@ -117,6 +117,7 @@ int run_render(int argc, char** argv) {
   if (!store.ok()) return fail("render", store.status().WithContext("opening " + store_path));
   const StoreMeta& meta = (*store)->meta();
   const Layout& layout = (*store)->layout();
+  *tf = tf->in_stored_units(meta.scale_slope, meta.scale_inter);  // the TF is in data units
   render::VolumeGeometry geometry{layout, meta.spacing, meta.dtype};
 
   auto ctx = render::GlContext::Create();

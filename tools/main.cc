@@ -2,6 +2,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <cstring>
+#include <exception>
 #include <string>
 #include <unistd.h>
 
@@ -51,7 +52,16 @@ int main(int argc, char** argv) {
     if (!std::strcmp(c.name, argv[1])) {
       std::string name = std::string("voltree ") + c.name;
       argv[1] = name.data();
-      return c.run(argc - 1, argv + 1);
+      // The last guard of "exceptions never cross a module boundary": whatever a command
+      // let through (a JSON type error on odd input, bad_alloc) is one line and exit 1,
+      // never an abort.
+      try {
+        return c.run(argc - 1, argv + 1);
+      } catch (const std::exception& e) {
+        return voltree::tools::fail(c.name, voltree::Status::Internal(std::string("unexpected error: ") + e.what()));
+      } catch (...) {
+        return voltree::tools::fail(c.name, voltree::Status::Internal("unexpected error"));
+      }
     }
   }
   std::fprintf(stderr, "voltree: unknown command '%s'\n\n", argv[1]);

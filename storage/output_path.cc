@@ -1,0 +1,103 @@
+#include "storage/output_path.h"
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <climits>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+
+namespace voltree {
+namespace {
+
+const char* kind_of(mode_t m) {
+  if (S_ISDIR(m)) return "a directory";
+  if (S_ISLNK(m)) return "a symbolic link";
+  if (S_ISCHR(m)) return "a character device";
+  if (S_ISBLK(m)) return "a block device";
+  if (S_ISFIFO(m)) return "a FIFO";
+  if (S_ISSOCK(m)) return "a socket";
+  return "not a regular file";
+}
+
+// realpath, or "" when the path does not resolve.
+std::string real(const std::string& p) {
+  char buf[PATH_MAX];
+  return ::realpath(p.c_str(), buf) ? std::string(buf) : std::string();
+}
+
+}  // namespace
+
+Status check_output_file(const std::string& path, const std::string& what) {
+  struct stat st;
+  if (::lstat(path.c_str(), &st) != 0) return Status::Ok();  // nothing there
+  if (S_ISREG(st.st_mode)) return Status::Ok();
+  return Status::InvalidArgument(what + " " + path + " exists and is " + kind_of(st.st_mode) +
+                                 "; refusing to replace it (only a regular file is replaced)");
+}
+
+bool same_or_inside(const std::string& path, const std::string& other) {
+  struct stat o;
+  if (::stat(other.c_str(), &o) != 0) return false;
+  const std::string r = real(path);
+  if (r.empty()) return false;
+  // Walk up from the resolved path: each ancestor (the file itself first) against `other`.
+  for (std::filesystem::path p(r);; p = p.parent_path()) {
+    struct stat s;
+    if (::stat(p.c_str(), &s) == 0 && s.st_dev == o.st_dev && s.st_ino == o.st_ino) return true;
+    if (p == p.root_path() || p.empty()) return false;
+  }
+}
+
+Status check_not_an_input(const std::vector<std::string>& inputs, const std::string& output) {
+  for (const std::string& in : inputs) {
+    if (in.empty()) continue;
+    if (same_or_inside(in, output))
+      return Status::InvalidArgument("the output " + output + " is (or holds) the input " + in +
+                                     "; refusing to overwrite the input");
+    struct stat s;
+    if (::stat(in.c_str(), &s) == 0 && S_ISDIR(s.st_mode)) {
+      // The output does not exist yet: its directory must not be inside the input either.
+      std::filesystem::path parent = std::filesystem::path(output).parent_path();
+      if (parent.empty()) parent = ".";
+      if (same_or_inside(output, in) || same_or_inside(parent.string(), in))
+        return Status::InvalidArgument("the output " + output + " lies inside the input " + in +
+                                       "; refusing to write into it");
+    }
+  }
+  return Status::Ok();
+}
+
+Status remove_stale_partial_file(const std::string& partial) {
+  struct stat st;
+  if (::lstat(partial.c_str(), &st) != 0) return Status::Ok();
+  if (!S_ISREG(st.st_mode))
+    return Status::InvalidArgument(partial + " exists and is " + std::string(kind_of(st.st_mode)) +
+                                   "; it is the scratch name of this output, move it away");
+  if (::unlink(partial.c_str()) != 0)
+    return Status::IoError(partial + ": cannot remove a stale partial file: " + std::strerror(errno));
+  return Status::Ok();
+}
+
+Result<int> create_exclusive(const std::string& path) {
+  int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0644);
+  if (fd < 0) return Status::IoError(path + ": cannot create: " + std::strerror(errno));
+  return fd;
+}
+
+Status fsync_parent_dir(const std::string& path) {
+  std::filesystem::path parent = std::filesystem::path(path).parent_path();
+  if (parent.empty()) parent = ".";
+  int fd = ::open(parent.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) return Status::IoError(parent.string() + ": cannot open to sync: " + std::strerror(errno));
+  int rc = ::fsync(fd);
+  int e = errno;
+  ::close(fd);
+  if (rc != 0) return Status::IoError(parent.string() + ": fsync failed: " + std::strerror(e));
+  return Status::Ok();
+}
+
+}  // namespace voltree

@@ -1,0 +1,603 @@
+// Issue 13, "no command destroys, hides or misreads data": each case runs the real voltree
+// binary (or the module edge it calls) on real files and LMDB stores in a temp dir.
+#include <gtest/gtest.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+#include <zlib.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <limits>
+#include <nlohmann/json.hpp>
+
+#include "storage/output_path.h"
+#include "storage/transfer_function.h"
+#include "tests/storage/storage_test_util.h"
+
+namespace voltree {
+namespace {
+namespace fs = std::filesystem;
+using testing::TempDir;
+
+struct Cmd {
+  int rc = -1;
+  std::string out;  // stdout and stderr together
+};
+
+Cmd run(const std::string& args) {
+  Cmd r;
+  FILE* f = ::popen((testing::voltree_bin() + " " + args + " 2>&1").c_str(), "r");
+  if (!f) return r;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof buf, f)) > 0) r.out.append(buf, n);
+  int s = ::pclose(f);
+  r.rc = WIFEXITED(s) ? WEXITSTATUS(s) : 128 + (WIFSIGNALED(s) ? WTERMSIG(s) : 0);
+  return r;
+}
+
+std::string q(const std::string& p) { return "'" + p + "'"; }
+
+// A small u8 raw volume in dir, and the import arguments for it.
+std::string small_raw(const TempDir& dir, const std::string& name, uint32_t seed = 1) {
+  testing::write_file(dir / name, testing::make_volume({20, 18, 16}, DataType::kU8, seed));
+  return dir / name;
+}
+const char kRawArgs[] = " --dims 20x18x16 --type u8 --block 8 -q";
+
+std::string text_of(const std::string& path) {
+  auto b = testing::read_file(path);
+  return std::string(b.begin(), b.end());
+}
+
+// ---- 2: --force replaces only a store; outputs never replace an input --------------
+
+TEST(Trust, ForceRefusesARegularFileAndKeepsIt) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  testing::write_file(dir / "notes.txt", {'k', 'e', 'e', 'p'});
+  Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "notes.txt") + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("not a voltree store"), std::string::npos) << r.out;
+  EXPECT_EQ(text_of(dir / "notes.txt"), "keep");
+}
+
+TEST(Trust, ForceRefusesAnUnrelatedDirectoryAndKeepsIt) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  fs::create_directories(dir / "photos");
+  testing::write_file(dir / "photos/a.jpg", {'x'});
+  Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "photos") + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("not a voltree store"), std::string::npos) << r.out;
+  EXPECT_TRUE(fs::exists(dir / "photos/a.jpg"));
+}
+
+TEST(Trust, ForceRefusesAFifoAndASymlink) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  ASSERT_EQ(::mkfifo((dir / "fifo").c_str(), 0644), 0);
+  Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "fifo") + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  struct stat st;
+  ASSERT_EQ(::lstat((dir / "fifo").c_str(), &st), 0);
+  EXPECT_TRUE(S_ISFIFO(st.st_mode));
+  // A symlink to a store is not a store itself: the link would be replaced.
+  ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
+  fs::create_symlink(dir / "s.voltree", dir / "link.voltree");
+  r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "link.voltree") + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_TRUE(fs::is_symlink(dir / "link.voltree"));
+}
+
+TEST(Trust, TheInputIsNeverTheOutput) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  const auto before = testing::read_file(in);
+  Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(in) + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("input"), std::string::npos) << r.out;
+  EXPECT_EQ(testing::read_file(in), before);
+  // The same file by another name (a hard link) and by a relative path.
+  ASSERT_EQ(::link(in.c_str(), (dir / "alias.raw").c_str()), 0);
+  r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "alias.raw") + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_EQ(testing::read_file(in), before);
+
+  // The input inside the store it would replace.
+  ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
+  fs::copy_file(in, dir / "s.voltree/inside.raw");
+  r = run("import " + q(dir / "s.voltree/inside.raw") + kRawArgs + " -o " + q(dir / "s.voltree") + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("input"), std::string::npos) << r.out;
+  EXPECT_EQ(testing::read_file(dir / "s.voltree/inside.raw"), before);
+  // A NRRD header's detached data file counts as an input too.
+  fs::create_directories(dir / "d");
+  fs::copy_file(in, dir / "d/data.raw");
+  testing::write_file(dir / "d/h.nhdr", [] {
+    std::string h = "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 20 18 16\nencoding: raw\ndata file: data.raw\n";
+    return std::vector<char>(h.begin(), h.end());
+  }());
+  r = run("import " + q(dir / "d/h.nhdr") + " --block 8 -q -o " + q(dir / "d/data.raw") + " --force");
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_EQ(testing::read_file(dir / "d/data.raw"), before);
+}
+
+TEST(Trust, ForceReplacesAStoreAndLeavesNothingBeside) {
+  TempDir dir;
+  const std::string a = small_raw(dir, "a.raw", 1), b = small_raw(dir, "b.raw", 2);
+  ASSERT_EQ(run("import " + q(a) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
+  Cmd r = run("import " + q(b) + kRawArgs + " -o " + q(dir / "s.voltree"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("--force"), std::string::npos) << r.out;
+  r = run("import " + q(b) + kRawArgs + " -o " + q(dir / "s.voltree") + " --force");
+  ASSERT_EQ(r.rc, 0) << r.out;
+  auto s = Store::Open(dir / "s.voltree");
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  EXPECT_EQ((*s)->meta().source, b);
+  // No scratch directory and no old store left behind.
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir.path())) names.push_back(e.path().filename().string());
+  std::sort(names.begin(), names.end());
+  EXPECT_EQ(names, (std::vector<std::string>{"a.raw", "b.raw", "s.voltree"}));
+  // The export round-trips b: the new store is complete.
+  r = run("export " + q(dir / "s.voltree") + " -q -o " + q(dir / "out.raw"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_EQ(testing::read_file(dir / "out.raw"), testing::read_file(b));
+}
+
+TEST(Trust, ScratchPathsThatAreNotOursAreNeitherUsedNorDeleted) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  for (const char* scratch : {"s.voltree.partial", "s.voltree.levels"}) {
+    fs::create_directories(dir / scratch);
+    testing::write_file(dir / (std::string(scratch) + "/thesis.tex"), {'t'});
+    Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree"));
+    EXPECT_EQ(r.rc, 1) << scratch << ": " << r.out;
+    EXPECT_TRUE(fs::exists(dir / (std::string(scratch) + "/thesis.tex"))) << scratch;
+    EXPECT_FALSE(fs::exists(dir / "s.voltree")) << scratch;
+    fs::remove_all(dir / scratch);
+  }
+  // A leftover of a killed import (LMDB files only) is cleared.
+  fs::create_directories(dir / "s.voltree.partial");
+  testing::write_file(dir / "s.voltree.partial/data.mdb", {'x'});
+  Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree"));
+  EXPECT_EQ(r.rc, 0) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "s.voltree.partial"));
+}
+
+TEST(Trust, ExportRefusesANonRegularOutputAndTheStoreItself) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
+  fs::create_directories(dir / "adir");
+  Cmd r = run("export " + q(dir / "s.voltree") + " -q -o " + q(dir / "adir"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_TRUE(fs::is_directory(dir / "adir"));
+  ASSERT_EQ(::mkfifo((dir / "fifo").c_str(), 0644), 0);
+  r = run("export " + q(dir / "s.voltree") + " -q -o " + q(dir / "fifo"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  // Into the store's own directory, over its data file.
+  const auto data_before = testing::read_file(dir / "s.voltree/data.mdb");
+  r = run("export " + q(dir / "s.voltree") + " -q -o " + q(dir / "s.voltree/data.mdb"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_EQ(testing::read_file(dir / "s.voltree/data.mdb"), data_before);
+  r = run("export " + q(dir / "s.voltree") + " -q -o " + q(dir / "s.voltree/new.raw"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "s.voltree/new.raw"));
+  EXPECT_TRUE(Store::Open(dir / "s.voltree").ok());
+}
+
+// A store whose root coefficients are garbage: every export of it fails part-way.
+void write_broken_store(const std::string& path) {
+  auto w = StoreWriter::Create(path, false);
+  ASSERT_TRUE(w.ok()) << w.status().ToString();
+  StoreMeta m;
+  m.dims = {16, 16, 16};
+  m.block = {8, 8, 8};
+  Layout L(m.dims, m.block);
+  m.levels = L.levels();
+  m.dtype = DataType::kU8;
+  m.quantizer = Quantizer::Identity();
+  m.value_max = 255;
+  m.nodes = L.node_count();
+  for (int l = 0; l < L.levels(); ++l)
+    for (NodeId n : L.level_nodes(l)) {
+      NodeRecord r;
+      r.valid_voxels = static_cast<uint64_t>(L.valid_tile(n).size().count());
+      ASSERT_TRUE((*w)->put_node(n, r).ok());
+      ASSERT_TRUE((*w)->put_coefficients(n, std::string(40, '\x7f')).ok());
+    }
+  ASSERT_TRUE((*w)->Finish(m).ok());
+}
+
+TEST(Trust, AFailedExportLeavesTheOldOutputAndNoPartialFile) {
+  TempDir dir;
+  write_broken_store(dir / "broken.voltree");
+  testing::write_file(dir / "out.raw", {'o', 'l', 'd'});
+  Cmd r = run("export " + q(dir / "broken.voltree") + " -q -o " + q(dir / "out.raw"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_EQ(text_of(dir / "out.raw"), "old");
+  EXPECT_FALSE(fs::exists(dir / "out.raw.partial"));
+  r = run("export " + q(dir / "broken.voltree") + " -q -o " + q(dir / "new.raw"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "new.raw"));
+  EXPECT_FALSE(fs::exists(dir / "new.raw.partial"));
+}
+
+TEST(Trust, SynthReplacesOnlyRegularFiles) {
+  TempDir dir;
+  fs::create_directories(dir / "v.raw");
+  Cmd r = run("synth noise --dims 8x8x8 -q -o " + q(dir / "v.raw"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_TRUE(fs::is_directory(dir / "v.raw"));
+  ASSERT_EQ(::mkfifo((dir / "w.nhdr").c_str(), 0644), 0);
+  r = run("synth noise --dims 8x8x8 -q -o " + q(dir / "w.raw"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  struct stat st;
+  ASSERT_EQ(::lstat((dir / "w.nhdr").c_str(), &st), 0);
+  EXPECT_TRUE(S_ISFIFO(st.st_mode));
+  // A stale partial that is a symlink is not written through.
+  testing::write_file(dir / "victim", {'v'});
+  fs::create_symlink(dir / "victim", dir / "x.raw.partial");
+  r = run("synth noise --dims 8x8x8 -q -o " + q(dir / "x.raw"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_EQ(text_of(dir / "victim"), "v");
+  r = run("synth noise --dims 8x8x8 -q -o " + q(dir / "ok.raw"));
+  EXPECT_EQ(r.rc, 0) << r.out;
+  r = run("synth noise --dims 8x8x8 -q -o " + q(dir / "ok.raw"));  // a regular file: replaced
+  EXPECT_EQ(r.rc, 0) << r.out;
+}
+
+TEST(Trust, OutputPathChecks) {
+  TempDir dir;
+  testing::write_file(dir / "f", {'x'});
+  fs::create_directories(dir / "d/e");
+  EXPECT_TRUE(check_output_file(dir / "f", "-o").ok());
+  EXPECT_TRUE(check_output_file(dir / "none", "-o").ok());
+  EXPECT_TRUE(check_output_file(dir / "d", "-o").IsInvalidArgument());
+  EXPECT_TRUE(check_output_file("/dev/null", "-o").IsInvalidArgument());
+  EXPECT_TRUE(same_or_inside(dir / "f", dir / "f"));
+  EXPECT_TRUE(same_or_inside(dir / "d/e", dir / "d"));
+  EXPECT_TRUE(same_or_inside(dir / "d/../f", dir.path()));
+  EXPECT_FALSE(same_or_inside(dir / "d", dir / "d/e"));
+  EXPECT_FALSE(same_or_inside(dir / "f", dir / "none"));
+  EXPECT_TRUE(check_not_an_input({dir / "d"}, dir / "d/e/new.raw").IsInvalidArgument());
+  EXPECT_TRUE(check_not_an_input({dir / "f"}, dir / "d/new.raw").ok());
+}
+
+// ---- 3: non-finite f32 voxels --------------------------------------------------------
+
+TEST(Trust, NonFiniteFloatVoxelsAreStoredExactlyAndEveryCommandOpensTheStore) {
+  TempDir dir;
+  const Dims3 d{20, 18, 16};
+  auto bytes = testing::make_volume(d, DataType::kF32, 3);
+  float* v = reinterpret_cast<float*>(bytes.data());
+  v[5 * 20 * 18 + 7 * 20 + 9] = std::numeric_limits<float>::infinity();
+  v[100] = -std::numeric_limits<float>::infinity();
+  v[2000] = std::numeric_limits<float>::quiet_NaN();
+  testing::write_file(dir / "f.raw", bytes);
+  const std::string store = dir / "f.voltree";
+  Cmd r = run("import " + q(dir / "f.raw") + " --dims 20x18x16 --type f32 --block 8 -q -o " + q(store));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("3 non-finite"), std::string::npos) << r.out;
+
+  r = run("info " + q(store) + " --json");
+  ASSERT_EQ(r.rc, 0) << r.out;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["nonfinite_voxels"], 3);
+  ASSERT_TRUE(j["value_max"].is_number());
+  ASSERT_TRUE(j["value_min"].is_number());
+  EXPECT_LT(j["value_max"].get<double>(), 1e6);
+  r = run("info " + q(store));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("non-finite"), std::string::npos) << r.out;
+
+  r = run("export " + q(store) + " -q -o " + q(dir / "back.raw"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_EQ(testing::read_file(dir / "back.raw"), bytes);  // bit-exact, Inf and NaN included
+
+  r = run("errors " + q(store) + " --tf mri --json");
+  EXPECT_EQ(r.rc, 0) << r.out;
+
+  auto s = Store::Open(store);
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  Status it = (*s)->for_each_node([](NodeId n, const NodeRecord& rec) {
+    EXPECT_TRUE(std::isfinite(rec.mean) && std::isfinite(rec.min) && std::isfinite(rec.max)) << n.ToString();
+    EXPECT_TRUE(std::isfinite(rec.mse) && std::isfinite(rec.mse_error)) << n.ToString();
+    return Status::Ok();
+  });
+  EXPECT_TRUE(it.ok()) << it.ToString();
+}
+
+TEST(Trust, RenderOpensAStoreWithNonFiniteVoxels) {
+  TempDir dir;
+  auto bytes = testing::make_volume({16, 16, 16}, DataType::kF32, 4);
+  reinterpret_cast<float*>(bytes.data())[77] = std::numeric_limits<float>::infinity();
+  testing::write_file(dir / "f.raw", bytes);
+  ASSERT_EQ(run("import " + q(dir / "f.raw") + " --dims 16x16x16 --type f32 --block 8 -q -o " + q(dir / "f.voltree")).rc, 0);
+  Cmd r = run("render " + q(dir / "f.voltree") + " --tf mri --budget 0 --size 32x32 --socket " + q(dir / "none.sock") +
+              " -o " + q(dir / "f.png"));
+  if (r.out.find("EGL") != std::string::npos || r.out.find("OpenGL") != std::string::npos)
+    GTEST_SKIP() << "no GL here: " << r.out;
+  EXPECT_EQ(r.rc, 0) << r.out;
+}
+
+TEST(Trust, MetaWithNullOrWrongFieldsIsAClearCorruption) {
+  StoreMeta m;
+  m.dims = {4, 4, 4};
+  m.levels = 1;
+  m.quantizer = Quantizer::Identity();
+  auto j = nlohmann::json::parse(store_meta_to_json(m));
+  StoreMeta out;
+  ASSERT_TRUE(store_meta_from_json(j.dump(), &out).ok());
+  auto expect = [&](nlohmann::json bad, const std::string& needle) {
+    Status s = store_meta_from_json(bad.dump(), &out);
+    EXPECT_TRUE(s.IsCorruption()) << needle << ": " << s.ToString();
+    EXPECT_NE(s.message().find(needle), std::string::npos) << s.message();
+  };
+  auto k = j;
+  k["value_max"] = nullptr;  // what nlohmann writes for +Inf
+  expect(k, "value_max is null");
+  k = j;
+  k["dims"] = "4x4x4";
+  expect(k, "dims");
+  k = j;
+  k.erase("levels");
+  expect(k, "levels is missing");
+  k = j;
+  k["quantize"] = 3;
+  expect(k, "quantize.mode");
+  k = j;
+  k["spacing"] = {1, "a", 1};
+  expect(k, "spacing");
+  EXPECT_TRUE(store_meta_from_json(j.dump().substr(0, 30), &out).IsCorruption());
+  EXPECT_TRUE(store_meta_from_json("[1e999]", &out).IsCorruption());
+  EXPECT_TRUE(store_meta_from_json("", &out).IsCorruption());
+  // A source name that is not UTF-8 is written, not thrown on.
+  m.source = "scan\xff.raw";
+  EXPECT_TRUE(store_meta_from_json(store_meta_to_json(m), &out).ok());
+}
+
+// ---- 4: no JSON input aborts a command -----------------------------------------------
+
+TEST(Trust, TransferFunctionJsonNeverThrows) {
+  const char* bad[] = {
+      R"([{"RGBPoints": [1e999, 0, 0, 0, 1, 1, 1, 1]}])",
+      R"([{"RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1], "Points": [0, 1e999, 0.5, 0]}])",
+      R"({"RGBPoints": "0 0 0 0"})",
+      R"({"RGBPoints": [0, "r", 0, 0]})",
+      R"({"RGBPoints": [0, 0, 0, 0], "Points": {"a": 1}})",
+      R"({"RGBPoints": [0, 0, 0, 0], "ColorSpace": 3})",
+      R"({"RGBPoints": [0, 0, 0, 0], "Points": [null, 0, 0.5, 0]})",
+      R"({"Points": [0, 0, 0.5, 0]})",
+      R"([{"RGBPoints": [0, 0, 0, 0, 1, 1)",
+      R"([])",
+      R"(42)",
+      R"({"RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1], "Name": 7, "RGBPoints": [[0]]})",
+      "",
+  };
+  for (const char* text : bad) {
+    auto tf = TransferFunction::ParseParaView(text, "tf.json");
+    EXPECT_FALSE(tf.ok()) << text;
+    if (!tf.ok()) EXPECT_TRUE(tf.status().IsInvalidArgument()) << text << ": " << tf.status().ToString();
+  }
+}
+
+TEST(Trust, CommandsReportABadTransferFunctionInsteadOfAborting) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
+  const std::string tfs[] = {R"([{"RGBPoints": [1e999, 0, 0, 0, 1, 1, 1, 1]}])", R"({"RGBPoints": [0, "r", 0, 0]})",
+                             R"([{"RGBPoints": [0, 0)", R"({"Name": "no points"})"};
+  for (const std::string& t : tfs) {
+    testing::write_file(dir / "tf.json", std::vector<char>(t.begin(), t.end()));
+    for (const std::string cmd : {"errors", "render"}) {
+      Cmd r = run(cmd + " " + q(dir / "s.voltree") + " --tf " + q(dir / "tf.json") + " --socket " +
+                  q(dir / "none.sock") + (cmd == "render" ? " --size 16x16 -o " + q(dir / "x.png") : ""));
+      EXPECT_EQ(r.rc, 1) << cmd << " " << t << ": " << r.out;
+      EXPECT_NE(r.out.find("tf.json"), std::string::npos) << r.out;
+    }
+  }
+}
+
+// ---- 5: NIfTI scl_slope / scl_inter --------------------------------------------------
+
+std::string nifti_file(Dims3 d, float slope, float inter, const float pixdim[3], const std::vector<int16_t>& vox) {
+  std::string h(352, '\0');
+  auto put = [&](size_t off, const void* v, size_t n) { h.replace(off, n, static_cast<const char*>(v), n); };
+  int32_t sz = 348;
+  put(0, &sz, 4);
+  int16_t dim[8] = {3, static_cast<int16_t>(d.x), static_cast<int16_t>(d.y), static_cast<int16_t>(d.z), 1, 1, 1, 1};
+  for (int i = 0; i < 8; ++i) put(40 + 2 * i, &dim[i], 2);
+  int16_t datatype = 4, bitpix = 16;  // int16
+  put(70, &datatype, 2);
+  put(72, &bitpix, 2);
+  float pd[8] = {1, pixdim[0], pixdim[1], pixdim[2], 1, 1, 1, 1};
+  for (int i = 0; i < 8; ++i) put(76 + 4 * i, &pd[i], 4);
+  float off = 352;
+  put(108, &off, 4);
+  put(112, &slope, 4);
+  put(116, &inter, 4);
+  h[123] = 2;  // mm
+  h.replace(344, 4, std::string("n+1\0", 4));
+  return h + std::string(reinterpret_cast<const char*>(vox.data()), vox.size() * 2);
+}
+
+std::vector<int16_t> ramp(Dims3 d) {
+  std::vector<int16_t> v(static_cast<size_t>(d.count()));
+  for (size_t i = 0; i < v.size(); ++i) v[i] = static_cast<int16_t>(static_cast<int>(i % 700) - 100);
+  return v;
+}
+
+void write_text(const std::string& path, const std::string& s) { testing::write_file(path, std::vector<char>(s.begin(), s.end())); }
+
+TEST(Trust, NiftiScalingIsRecordedShownAndAppliedToTransferFunctions) {
+  TempDir dir;
+  const Dims3 d{16, 12, 10};
+  const float px[3] = {0.5f, 0.5f, 2};
+  const auto vox = ramp(d);
+  write_text(dir / "s.nii", nifti_file(d, 2.0f, -1000.0f, px, vox));
+  const std::string store = dir / "s.voltree";
+  Cmd r = run("import " + q(dir / "s.nii") + " --block 8 -q -o " + q(store));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  auto s = Store::Open(store);
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  EXPECT_EQ((*s)->meta().scale_slope, 2.0);
+  EXPECT_EQ((*s)->meta().scale_inter, -1000.0);
+  EXPECT_EQ((*s)->meta().value_min, -100);  // stored units: the voxels as in the file
+  EXPECT_EQ((*s)->meta().value_max, 599);
+  s->reset();
+
+  r = run("export " + q(store) + " -q -o " + q(dir / "back.raw"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  const auto back = testing::read_file(dir / "back.raw");
+  ASSERT_EQ(back.size(), vox.size() * 2);
+  EXPECT_EQ(0, std::memcmp(back.data(), vox.data(), back.size()));  // lossless, unscaled
+
+  r = run("info " + q(store) + " --json");
+  ASSERT_EQ(r.rc, 0) << r.out;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["scale"]["slope"], 2.0);
+  EXPECT_EQ(j["scale"]["inter"], -1000.0);
+  EXPECT_EQ(j["value_min"], -1200.0);  // data units
+  EXPECT_EQ(j["value_max"], 198.0);
+  EXPECT_EQ(j["stored_value_min"], -100.0);
+  r = run("info " + q(store));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("values -1200..198"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("data = 2 * stored + -1000"), std::string::npos) << r.out;
+
+  // Slope 0 means no scaling (NIfTI); the identity is recorded.
+  write_text(dir / "z.nii", nifti_file(d, 0.0f, 50.0f, px, vox));
+  ASSERT_EQ(run("import " + q(dir / "z.nii") + " --block 8 -q -o " + q(dir / "z.voltree")).rc, 0);
+  auto z = Store::Open(dir / "z.voltree");
+  ASSERT_TRUE(z.ok());
+  EXPECT_EQ((*z)->meta().scale_slope, 1.0);
+  EXPECT_EQ((*z)->meta().scale_inter, 0.0);
+
+  // A TF in data units, mapped to stored units: data 0 is stored 500.
+  auto tf = TransferFunction::FromPoints({{-1000, 0, 0, 0}, {0, 1, 1, 1}}, {{-1000, 0, 0.5, 0}, {0, 1, 0.5, 0}});
+  ASSERT_TRUE(tf.ok());
+  TransferFunction st = tf->in_stored_units(2, -1000);
+  EXPECT_DOUBLE_EQ(st.domain_min(), 0);
+  EXPECT_DOUBLE_EQ(st.domain_max(), 500);
+  for (double stored : {0.0, 100.0, 250.0, 499.0}) {
+    EXPECT_FLOAT_EQ(st.sample(stored).a, tf->sample(2 * stored - 1000).a) << stored;
+    EXPECT_FLOAT_EQ(st.sample(stored).r, tf->sample(2 * stored - 1000).r) << stored;
+  }
+  TransferFunction neg = tf->in_stored_units(-2, 0);  // data = -2 * stored
+  for (double stored : {0.0, 100.0, 250.0, 499.0})
+    EXPECT_FLOAT_EQ(neg.sample(stored).a, tf->sample(-2 * stored).a) << stored;
+  EXPECT_DOUBLE_EQ(tf->in_stored_units(0, 7).domain_max(), 0);  // slope 0: unchanged
+}
+
+TEST(Trust, OlderStoresReadAsUnscaled) {
+  auto s = Store::Open(std::string(VOLTREE_SOURCE_DIR) + "/tests/data/ct_crop_format2.voltree");
+  if (!s.ok()) GTEST_SKIP() << s.status().ToString();
+  EXPECT_EQ((*s)->meta().scale_slope, 1.0);
+  EXPECT_EQ((*s)->meta().scale_inter, 0.0);
+  EXPECT_EQ((*s)->meta().nonfinite_voxels, 0);
+}
+
+// ---- 6: read-only stores -------------------------------------------------------------
+
+TEST(Trust, AStoreWhoseLockFileCannotBeWrittenStillOpens) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  const std::string store = dir / "s.voltree";
+  ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(store)).rc, 0);
+  // lock.mdb a directory: it cannot be opened for writing by anyone, root included (EISDIR),
+  // as it cannot for another user's store (EACCES) or on a read-only mount (EROFS).
+  fs::remove(store + "/lock.mdb");
+  fs::create_directories(store + "/lock.mdb");
+  ::chmod((store + "/data.mdb").c_str(), 0444);
+  ::chmod(store.c_str(), 0555);
+  Cmd info = run("info " + q(store) + " --json");
+  Cmd exp = run("export " + q(store) + " -q -o " + q(dir / "back.raw"));
+  ::chmod(store.c_str(), 0755);
+  ASSERT_EQ(info.rc, 0) << info.out;
+  EXPECT_EQ(nlohmann::json::parse(info.out)["dims"], nlohmann::json({20, 18, 16}));
+  ASSERT_EQ(exp.rc, 0) << exp.out;
+  EXPECT_EQ(testing::read_file(dir / "back.raw"), testing::read_file(in));
+}
+
+// ---- 8: reader messages and warnings -------------------------------------------------
+
+std::string gzip(const std::string& in) {
+  uLongf cap = compressBound(static_cast<uLong>(in.size())) + 64;
+  std::string out(cap, '\0');
+  z_stream zs{};
+  deflateInit2(&zs, 6, Z_DEFLATED, 15 + 16, 8, Z_DEFAULT_STRATEGY);
+  zs.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(in.data()));
+  zs.avail_in = static_cast<uInt>(in.size());
+  zs.next_out = reinterpret_cast<Bytef*>(out.data());
+  zs.avail_out = static_cast<uInt>(out.size());
+  deflate(&zs, Z_FINISH);
+  out.resize(zs.total_out);
+  deflateEnd(&zs);
+  return out;
+}
+
+// The gzip trailer is CRC-32 then ISIZE (8 bytes at the end): a flipped CRC bit leaves
+// every voxel decodable.
+std::string bad_crc(std::string gz) {
+  gz[gz.size() - 8] = static_cast<char>(gz[gz.size() - 8] ^ 1);
+  return gz;
+}
+
+TEST(Trust, AGzipChecksumMismatchIsCalledAChecksumError) {
+  TempDir dir;
+  const Dims3 d{16, 12, 10};
+  const auto vox = ramp(d);
+  const std::string data(reinterpret_cast<const char*>(vox.data()), vox.size() * 2);
+  write_text(dir / "v.nrrd", "NRRD0004\ntype: short\ndimension: 3\nsizes: 16 12 10\nencoding: gzip\nendian: little\n\n" +
+                                 bad_crc(gzip(data)));
+  Cmd r = run("import " + q(dir / "v.nrrd") + " --block 8 -q -o " + q(dir / "a.voltree"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("checksum"), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("truncated"), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("short"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "a.voltree"));
+
+  const float px[3] = {1, 1, 1};
+  write_text(dir / "v.nii.gz", bad_crc(gzip(nifti_file(d, 1, 0, px, vox))));
+  r = run("import " + q(dir / "v.nii.gz") + " --block 8 -q -o " + q(dir / "b.voltree"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("checksum"), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("truncated"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "b.voltree"));
+
+  // The intact files import.
+  write_text(dir / "ok.nii.gz", gzip(nifti_file(d, 1, 0, px, vox)));
+  r = run("import " + q(dir / "ok.nii.gz") + " --block 8 -q -o " + q(dir / "c.voltree"));
+  EXPECT_EQ(r.rc, 0) << r.out;
+}
+
+TEST(Trust, ABadNiftiSpacingIsReplacedWithAWarning) {
+  TempDir dir;
+  const Dims3 d{16, 12, 10};
+  const float px[3] = {0.5f, 0.0f, std::numeric_limits<float>::quiet_NaN()};
+  write_text(dir / "p.nii", nifti_file(d, 1, 0, px, ramp(d)));
+  Cmd r = run("import " + q(dir / "p.nii") + " --block 8 -q -o " + q(dir / "p.voltree"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("warning: "), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("pixdim[2] is 0"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("pixdim[3] is nan"), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("pixdim[1]"), std::string::npos) << r.out;
+  auto s = Store::Open(dir / "p.voltree");
+  ASSERT_TRUE(s.ok());
+  EXPECT_EQ((*s)->meta().spacing.x, 0.5);
+  EXPECT_EQ((*s)->meta().spacing.y, 1.0);
+  EXPECT_EQ((*s)->meta().spacing.z, 1.0);
+  // --spacing given: nothing to warn about.
+  r = run("import " + q(dir / "p.nii") + " --block 8 -q --spacing 1x1x1 -o " + q(dir / "q.voltree"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_EQ(r.out.find("warning"), std::string::npos) << r.out;
+}
+
+}  // namespace
+}  // namespace voltree
