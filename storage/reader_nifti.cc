@@ -7,7 +7,8 @@
 // VolumeInfo (the store records them, and transfer functions are in the scaled units).
 // Slope 0 (or not finite) means no scaling, as the NIfTI standard says. Spacing comes from
 // pixdim[1..3] (absolute values), converted to mm from xyz_units (metres, microns); a
-// pixdim that is 0, negative (after abs: 0) or not finite becomes 1, with a warning.
+// pixdim that is 0 or not finite becomes 1, a negative one its absolute value, each with
+// a warning (VolumeInfo::warnings).
 #define HAVE_ZLIB 1  // match the ABI of Debian's libznz (built with zlib)
 #include <nifti1_io.h>
 #include <znzlib.h>
@@ -75,10 +76,15 @@ Result<std::unique_ptr<ZnzSource>> open_znz(const std::string& path) {
 
 // niftiio reports failures only on stderr, with no reason code. Checking the fixed part of
 // the header first gives the user one line saying what is wrong.
-Status precheck_header(const std::string& path) {
+// pixdim[1..3] as the file holds them: niftiio replaces 0 and non-finite ones by 1 without
+// a word, and the import must say so.
+Status precheck_header(const std::string& path, float raw_pixdim[3]) {
   ASSIGN_OR_RETURN(auto src, open_znz(path));
   unsigned char h[348];
-  if (!src->read(h, sizeof h).ok()) {
+  if (Status rs = src->read(h, sizeof h); !rs.ok()) {
+    // A small .nii.gz is decoded whole at the first read, so a damaged one (its checksum)
+    // fails here: that is said as it is, not as a short file.
+    if (rs.message().rfind("truncated", 0) != 0) return rs.WithContext(path);
     return Status::Corruption(path + ": file ends inside the 348-byte NIfTI-1 header");
   }
   int32_t sizeof_hdr;
@@ -95,6 +101,13 @@ Status precheck_header(const std::string& path) {
       return Status::Unsupported(path + ": two-file NIfTI (.hdr/.img) is not supported; use .nii");
     }
     return Status::Unsupported(path + ": no NIfTI-1 magic 'n+1' (an Analyze 7.5 header?)");
+  }
+  const bool swapped = sizeof_hdr != 348;
+  for (int a = 0; a < 3; ++a) {
+    uint32_t bits;
+    std::memcpy(&bits, h + 76 + 4 * (a + 1), 4);
+    if (swapped) bits = __builtin_bswap32(bits);
+    std::memcpy(&raw_pixdim[a], &bits, 4);
   }
   return Status::Ok();
 }
@@ -129,7 +142,8 @@ std::mutex& nifti_mutex() {
 }  // namespace
 
 Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const RawOptions& raw) {
-  RETURN_IF_ERROR(precheck_header(path));
+  float raw_pixdim[3];
+  RETURN_IF_ERROR(precheck_header(path, raw_pixdim));
   VolumeInfo info;
   info.format = "nifti";
   int64_t offset = 0;
@@ -158,10 +172,15 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     for (int a = 0; a < 3; ++a) {
       double v = std::fabs(static_cast<double>(px[a])) * mm;
       info.spacing[a] = (v > 0 && std::isfinite(v)) ? v : 1.0;
-      if (!(v > 0 && std::isfinite(v))) {
-        char w[160];
-        std::snprintf(w, sizeof w, "%s: pixdim[%d] is %g, not a spacing: 1 mm used", path.c_str(), a + 1,
-                      static_cast<double>(px[a]));
+      // The file's own value (niftiio has already replaced 0 and NaN by 1).
+      const double f = raw_pixdim[a];
+      if (!(f > 0 && std::isfinite(f))) {
+        char w[200];
+        if (f < 0 && std::isfinite(f))
+          std::snprintf(w, sizeof w, "%s: pixdim[%d] is %g: its absolute value used as the spacing", path.c_str(),
+                        a + 1, f);
+        else
+          std::snprintf(w, sizeof w, "%s: pixdim[%d] is %g, not a spacing: 1 used", path.c_str(), a + 1, f);
         info.warnings.push_back(w);
       }
     }

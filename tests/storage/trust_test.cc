@@ -383,7 +383,9 @@ TEST(Trust, TransferFunctionJsonNeverThrows) {
   for (const char* text : bad) {
     auto tf = TransferFunction::ParseParaView(text, "tf.json");
     EXPECT_FALSE(tf.ok()) << text;
-    if (!tf.ok()) EXPECT_TRUE(tf.status().IsInvalidArgument()) << text << ": " << tf.status().ToString();
+    if (!tf.ok()) {
+      EXPECT_TRUE(tf.status().IsInvalidArgument()) << text << ": " << tf.status().ToString();
+    }
   }
 }
 
@@ -396,8 +398,8 @@ TEST(Trust, CommandsReportABadTransferFunctionInsteadOfAborting) {
   for (const std::string& t : tfs) {
     testing::write_file(dir / "tf.json", std::vector<char>(t.begin(), t.end()));
     for (const std::string cmd : {"errors", "render"}) {
-      Cmd r = run(cmd + " " + q(dir / "s.voltree") + " --tf " + q(dir / "tf.json") + " --socket " +
-                  q(dir / "none.sock") + (cmd == "render" ? " --size 16x16 -o " + q(dir / "x.png") : ""));
+      Cmd r = run(cmd + " " + q(dir / "s.voltree") + " --tf " + q(dir / "tf.json") +
+                  (cmd == "render" ? " --size 16x16 --socket " + q(dir / "none.sock") + " -o " + q(dir / "x.png") : ""));
       EXPECT_EQ(r.rc, 1) << cmd << " " << t << ": " << r.out;
       EXPECT_NE(r.out.find("tf.json"), std::string::npos) << r.out;
     }
