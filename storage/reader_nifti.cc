@@ -3,13 +3,18 @@
 // vox_offset (gzip or plain). Types uint8, uint16, int16, float32.
 //
 // scl_slope / scl_inter are NOT applied: the reader hands out the stored values, so an
-// import stays lossless and bit-identical to the file's voxels. Spacing comes from
-// pixdim[1..3] (absolute values), converted to mm from xyz_units (metres, microns).
+// import stays lossless and bit-identical to the file's voxels; they are passed on in
+// VolumeInfo (the store records them, and transfer functions are in the scaled units).
+// Slope 0 (or not finite) means no scaling, as the NIfTI standard says. Spacing comes from
+// pixdim[1..3] (absolute values), converted to mm from xyz_units (metres, microns); a
+// pixdim that is 0 or not finite becomes 1, a negative one its absolute value, each with
+// a warning (VolumeInfo::warnings).
 #define HAVE_ZLIB 1  // match the ABI of Debian's libznz (built with zlib)
 #include <nifti1_io.h>
 #include <znzlib.h>
 
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <mutex>
 
@@ -25,15 +30,24 @@ class ZnzSource final : public ByteSource {
 
   Status read(void* out, int64_t n) override {
     size_t got = znzread(out, 1, static_cast<size_t>(n), f_);
+    if (got > static_cast<size_t>(n)) got = 0;  // znzread passes gzread's -1 on as a size_t
     pos_ += static_cast<int64_t>(got);
     if (static_cast<int64_t>(got) != n) {
-      // znzlib does not pass zlib's error text on; truncation and damage look alike here.
-      return Status::Corruption("image data ends or is damaged at byte " + std::to_string(pos_) +
+      // znzlib does not pass zlib's error text on; its gzFile does (a checksum mismatch is
+      // not a truncation).
+      if (gzipped()) {
+        int err = Z_OK;
+        gzerror(f_->zfptr, &err);
+        if (err != Z_OK && err != Z_STREAM_END) return gzip_status(f_->zfptr, pos_);
+      }
+      return Status::Corruption("truncated: image data ends at byte " + std::to_string(pos_) +
                                 " of the (decoded) file, " + std::to_string(n - static_cast<int64_t>(got)) +
                                 " bytes short");
     }
     return Status::Ok();
   }
+
+  Status finish() override { return gzipped() ? gzip_finish(f_->zfptr, pos_) : Status::Ok(); }
 
   Status skip(int64_t n) override {
     if (znzseek(f_, static_cast<znz_off_t>(pos_ + n), SEEK_SET) < 0) {
@@ -49,6 +63,7 @@ class ZnzSource final : public ByteSource {
   }
 
  private:
+  bool gzipped() const { return f_->withz && f_->zfptr != nullptr; }
   znzFile f_;
   int64_t pos_ = 0;
 };
@@ -61,10 +76,15 @@ Result<std::unique_ptr<ZnzSource>> open_znz(const std::string& path) {
 
 // niftiio reports failures only on stderr, with no reason code. Checking the fixed part of
 // the header first gives the user one line saying what is wrong.
-Status precheck_header(const std::string& path) {
+// pixdim[1..3] as the file holds them: niftiio replaces 0 and non-finite ones by 1 without
+// a word, and the import must say so.
+Status precheck_header(const std::string& path, float raw_pixdim[3]) {
   ASSIGN_OR_RETURN(auto src, open_znz(path));
   unsigned char h[348];
-  if (!src->read(h, sizeof h).ok()) {
+  if (Status rs = src->read(h, sizeof h); !rs.ok()) {
+    // A small .nii.gz is decoded whole at the first read, so a damaged one (its checksum)
+    // fails here: that is said as it is, not as a short file.
+    if (rs.message().rfind("truncated", 0) != 0) return rs.WithContext(path);
     return Status::Corruption(path + ": file ends inside the 348-byte NIfTI-1 header");
   }
   int32_t sizeof_hdr;
@@ -81,6 +101,13 @@ Status precheck_header(const std::string& path) {
       return Status::Unsupported(path + ": two-file NIfTI (.hdr/.img) is not supported; use .nii");
     }
     return Status::Unsupported(path + ": no NIfTI-1 magic 'n+1' (an Analyze 7.5 header?)");
+  }
+  const bool swapped = sizeof_hdr != 348;
+  for (int a = 0; a < 3; ++a) {
+    uint32_t bits;
+    std::memcpy(&bits, h + 76 + 4 * (a + 1), 4);
+    if (swapped) bits = __builtin_bswap32(bits);
+    std::memcpy(&raw_pixdim[a], &bits, 4);
   }
   return Status::Ok();
 }
@@ -115,7 +142,8 @@ std::mutex& nifti_mutex() {
 }  // namespace
 
 Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const RawOptions& raw) {
-  RETURN_IF_ERROR(precheck_header(path));
+  float raw_pixdim[3];
+  RETURN_IF_ERROR(precheck_header(path, raw_pixdim));
   VolumeInfo info;
   info.format = "nifti";
   int64_t offset = 0;
@@ -144,6 +172,22 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     for (int a = 0; a < 3; ++a) {
       double v = std::fabs(static_cast<double>(px[a])) * mm;
       info.spacing[a] = (v > 0 && std::isfinite(v)) ? v : 1.0;
+      // The file's own value (niftiio has already replaced 0 and NaN by 1).
+      const double f = raw_pixdim[a];
+      if (!(f > 0 && std::isfinite(f))) {
+        char w[200];
+        if (f < 0 && std::isfinite(f))
+          std::snprintf(w, sizeof w, "%s: pixdim[%d] is %g: its absolute value used as the spacing", path.c_str(),
+                        a + 1, f);
+        else
+          std::snprintf(w, sizeof w, "%s: pixdim[%d] is %g, not a spacing: 1 used", path.c_str(), a + 1, f);
+        info.warnings.push_back(w);
+      }
+    }
+    const double slope = nim->scl_slope, inter = nim->scl_inter;
+    if (slope != 0 && std::isfinite(slope)) {
+      info.scale_slope = slope;
+      info.scale_inter = std::isfinite(inter) ? inter : 0.0;
     }
     offset = nim->iname_offset;
     // byteorder is MSB_FIRST or LSB_FIRST (private to nifti1_io.c); the host is little-endian.
@@ -152,6 +196,9 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
   }
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
+  if (raw.spacing) info.warnings.clear();  // the spacing given replaces pixdim's
+  info.files = {path};
+  if (data_file != path) info.files.push_back(data_file);
   if (offset < 348) {
     return Status::Corruption(path + ": vox_offset " + std::to_string(offset) + " lies inside the header");
   }

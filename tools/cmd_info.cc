@@ -49,6 +49,11 @@ int run_info(int argc, char** argv) {
   const int64_t on_disk = file_bytes(path);
   const double disk_ratio = on_disk ? static_cast<double>(m.raw_bytes) / on_disk : 0;
   const int64_t container = std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes);
+  // Values are shown in data units (the file's scaling applied; a negative slope swaps
+  // the ends); the voxels are stored unscaled.
+  const bool scaled = m.scale_slope != 1 || m.scale_inter != 0;
+  double lo = m.scale_slope * m.value_min + m.scale_inter, hi = m.scale_slope * m.value_max + m.scale_inter;
+  if (lo > hi) std::swap(lo, hi);
   if (json) {
     nlohmann::json j{{"store", path},
                      {"dims", {m.dims.x, m.dims.y, m.dims.z}},
@@ -71,23 +76,18 @@ int run_info(int argc, char** argv) {
                      {"ratio", ratio},
                      {"coefficient_ratio", ratio},
                      {"lossless", m.threshold == 0},
-                     {"value_min", m.value_min},
-                     {"value_max", m.value_max},
+                     {"value_min", lo},
+                     {"value_max", hi},
+                     {"stored_value_min", m.value_min},
+                     {"stored_value_max", m.value_max},
+                     {"scale", {{"slope", m.scale_slope}, {"inter", m.scale_inter}}},
+                     {"nonfinite_voxels", m.nonfinite_voxels},
                      {"quantize", Quantizer::mode_name(m.quantizer.mode())},
                      {"source", m.source}};
-    std::printf("%s\n", j.dump().c_str());
+    std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
     return 0;
   }
   std::printf("store        %s (format %d)\n", path.c_str(), m.format_version);
-  std::printf("source       %s\n", m.source.c_str());
-  std::printf("dims         %s %s, spacing %gx%gx%g mm, values %g..%g\n", m.dims.ToString().c_str(),
-              dtype_name(m.dtype), m.spacing.x, m.spacing.y, m.spacing.z, m.value_min, m.value_max);
-  std::printf("block        %s (+1 voxel apron per side, %s), %d levels\n", m.block.ToString().c_str(),
-              m.format_version >= 3 ? "assembled from the neighbours" : "stored", m.levels);
-  std::printf("nodes        %lld (%lld empty)\n", static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes));
-  for (int l = 0; l < L.levels(); ++l)
-    std::printf("  level %-3d  %8lld nodes  %8lld empty  grid %s\n", l, static_cast<long long>(per_level[l]),
-                static_cast<long long>(empty_level[l]), L.grid(l).ToString().c_str());
   std::printf("on disk      %.2f MiB: %.2fx smaller than the raw %.2f MiB, %s\n", on_disk / 1048576.0,
               disk_ratio, m.raw_bytes / 1048576.0, m.threshold == 0 ? "lossless" : "lossy");
   const double file = static_cast<double>(std::max<int64_t>(1, on_disk));
@@ -102,6 +102,21 @@ int run_info(int argc, char** argv) {
               100.0 * m.table_bytes / std::max<int64_t>(1, m.raw_bytes), Quantizer::mode_name(m.quantizer.mode()));
   std::printf("  container    %.2f MiB (%.1f%% of the file: LMDB pages and B-trees)\n", container / 1048576.0,
               100.0 * container / file);
+  std::printf("source       %s\n", m.source.c_str());
+  std::printf("dims         %s %s, spacing %gx%gx%g mm, values %g..%g\n", m.dims.ToString().c_str(),
+              dtype_name(m.dtype), m.spacing.x, m.spacing.y, m.spacing.z, lo, hi);
+  if (scaled)
+    std::printf("scaling      data = %g * stored + %g (stored values %g..%g; transfer functions are in data units)\n",
+                m.scale_slope, m.scale_inter, m.value_min, m.value_max);
+  if (m.nonfinite_voxels > 0)
+    std::printf("non-finite   %lld voxels (Inf or NaN): stored exactly, left out of the value range and the tables\n",
+                static_cast<long long>(m.nonfinite_voxels));
+  std::printf("block        %s (+1 voxel apron per side, %s), %d levels\n", m.block.ToString().c_str(),
+              m.format_version >= 3 ? "assembled from the neighbours" : "stored", m.levels);
+  std::printf("nodes        %lld (%lld empty)\n", static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes));
+  for (int l = 0; l < L.levels(); ++l)
+    std::printf("  level %-3d  %8lld nodes  %8lld empty  grid %s\n", l, static_cast<long long>(per_level[l]),
+                static_cast<long long>(empty_level[l]), L.grid(l).ToString().c_str());
   return 0;
 }
 
