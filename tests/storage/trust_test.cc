@@ -579,6 +579,31 @@ TEST(Trust, AGzipChecksumMismatchIsCalledAChecksumError) {
   EXPECT_EQ(r.rc, 0) << r.out;
 }
 
+// Read in one piece larger than zlib's buffer (decoded straight into the caller's buffer),
+// a bad CRC is still a checksum error. (zlib checks the trailer as soon as its bytes are
+// in its input buffer; the reader's check after the last plane covers a trailer that is
+// not yet read in when the data ends.)
+TEST(Trust, AChecksumMismatchIsFoundWhenTheLastPlaneIsRead) {
+  TempDir dir;
+  const Dims3 d{128, 128, 64};
+  std::vector<char> v = testing::make_volume(d, DataType::kU8, 9);
+  const std::string data(v.begin(), v.end());
+  const std::string hdr = "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 128 128 64\nencoding: gzip\n\n";
+  write_text(dir / "bad.nrrd", hdr + bad_crc(gzip(data)));
+  write_text(dir / "ok.nrrd", hdr + gzip(data));
+  std::vector<char> buf(data.size());
+  auto ok = open_volume(dir / "ok.nrrd", RawOptions{});
+  ASSERT_TRUE(ok.ok()) << ok.status().ToString();
+  Status s = (*ok)->read_planes(0, d.z, buf.data());
+  EXPECT_TRUE(s.ok()) << s.ToString();
+  EXPECT_EQ(buf, v);
+  auto bad = open_volume(dir / "bad.nrrd", RawOptions{});
+  ASSERT_TRUE(bad.ok()) << bad.status().ToString();
+  s = (*bad)->read_planes(0, d.z, buf.data());
+  EXPECT_TRUE(s.IsCorruption()) << s.ToString();
+  EXPECT_NE(s.message().find("checksum"), std::string::npos) << s.message();
+}
+
 TEST(Trust, ABadNiftiSpacingIsReplacedWithAWarning) {
   TempDir dir;
   const Dims3 d{16, 12, 10};
