@@ -16,6 +16,8 @@ const char* lod_metric_name(LodMetric m) {
     case LodMetric::kSnrmse: return "snrmse";
     case LodMetric::kScreen: return "screen";
     case LodMetric::kImageHistogram: return "image-hist";
+    case LodMetric::kMsePaper: return "mse-paper";
+    case LodMetric::kSnrmsePaper: return "snrmse-paper";
   }
   return "?";
 }
@@ -26,6 +28,8 @@ std::optional<LodMetric> parse_lod_metric(std::string_view s) {
   if (s == "snrmse") return LodMetric::kSnrmse;
   if (s == "screen") return LodMetric::kScreen;
   if (s == "image-hist") return LodMetric::kImageHistogram;
+  if (s == "mse-paper") return LodMetric::kMsePaper;
+  if (s == "snrmse-paper") return LodMetric::kSnrmsePaper;
   return std::nullopt;
 }
 
@@ -33,8 +37,10 @@ ErrorMetric error_metric_for(LodMetric m) {
   switch (m) {
     case LodMetric::kImage:
     case LodMetric::kImageHistogram: return ErrorMetric::kImage;
-    case LodMetric::kSnrmse: return ErrorMetric::kSnrmse;
+    case LodMetric::kSnrmse:
+    case LodMetric::kSnrmsePaper: return ErrorMetric::kSnrmse;
     case LodMetric::kMse:
+    case LodMetric::kMsePaper:
     case LodMetric::kScreen: return ErrorMetric::kMse;
   }
   return ErrorMetric::kImage;
@@ -81,23 +87,14 @@ Result<LodSelector> LodSelector::Create(const ErrorModel& model, const Layout& l
 }
 
 void LodSelector::set_transfer_function(const TransferFunction& tf) {
-  // Prefix counts of the entries with opacity > 0 over the TF's domain; values outside
-  // it take the end opacities (ParaView's clamping), so indices clamp too.
-  constexpr int kEntries = 4096;
-  const double lo = tf.domain_min(), hi = tf.domain_max();
-  const std::vector<Rgba> table = tf.table(kEntries, lo, hi);
-  std::vector<int> prefix(kEntries + 1, 0);
-  for (int i = 0; i < kEntries; ++i) prefix[i + 1] = prefix[i] + (table[i].a > 0 ? 1 : 0);
-  const double span = hi > lo ? hi - lo : 1;
-  auto entry = [&](double v, bool up) {
-    const double u = (v - lo) / span * (kEntries - 1);
-    const double r = up ? std::ceil(u) : std::floor(u);
-    return static_cast<int>(std::clamp(r, 0.0, static_cast<double>(kEntries - 1)));
-  };
+  set_transfer_function(TfTables::Build(tf));
+}
+
+void LodSelector::set_transfer_function(const TfTables& tables) {
+  // Empty: every value any brick of the subtree could sample (apron included) is drawn
+  // transparent, by the rule the renderer culls with (TfTables::transparent).
   for (int64_t i = 0; i < node_count(); ++i) {
-    const NodeRecord& r = model_->record(i);
-    const int a = entry(r.min, false), b = entry(r.max, true);
-    empty_[i] = prefix[b + 1] - prefix[a] == 0 ? 1 : 0;
+    empty_[i] = tables.transparent(model_->subtree_min(i), model_->subtree_max(i)) ? 1 : 0;
   }
 }
 
@@ -172,6 +169,12 @@ void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float
         imp = error_[i] * nu;
         secondary = a * nu;
         break;
+      case LodMetric::kMsePaper:
+      case LodMetric::kSnrmsePaper:
+        // §V: "we directly used the multiresolution error as the importance value".
+        imp = error_[i];
+        secondary = a;
+        break;
       case LodMetric::kScreen:
         imp = error_[i] * a * nu;
         secondary = a * nu;
@@ -221,17 +224,17 @@ LodCut LodSelector::select(const Camera& camera, LodMetric metric, const float* 
     }
   };
   if (node_count() > 0 && costly(0) && limit >= 1) add(0);
-  while (!queue.empty() && count < limit) {
+  // One refinement order per view and TF (the queue's); the cut for a budget is its
+  // longest prefix that fits: the first refinement that would exceed the budget ends the
+  // selection (skipping it and going on would make cuts for growing budgets not nested).
+  while (!queue.empty()) {
     const Entry e = queue.top();
-    queue.pop();
     int costly_children = 0;
     for (int32_t c = child_begin_[e.index]; c < child_begin_[e.index + 1]; ++c) {
       if (inside_[child_[c]] && !empty_[child_[c]]) ++costly_children;
     }
-    if (count - 1 + costly_children > limit) {
-      cut.push_back(e.index);  // would exceed the budget: stays as it is
-      continue;
-    }
+    if (count - 1 + costly_children > limit) break;
+    queue.pop();
     ++out.refinements;
     --count;
     for (int32_t c = child_begin_[e.index]; c < child_begin_[e.index + 1]; ++c) {

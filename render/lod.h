@@ -10,6 +10,7 @@
 //   image   |CIELUV(c(m)α(m))| · e · t · a · ν   (e: image-based error, ErrorMetric::kImage)
 //   mse     e_mse · ν                             (the data-space errors the import stored)
 //   snrmse  e_snrmse · ν
+//   mse-paper, snrmse-paper   e_mse, e_snrmse alone (§V's protocol, no ν; ties: a)
 //   screen  e_mse · a · ν                         (Guthe et al. 2002: the block's error bound,
 //                                                  Eqn 1's max over the subtree, times its
 //                                                  projected size)
@@ -20,10 +21,13 @@
 // the emission, so such nodes are still refined in a sensible order.
 //
 // Cost: a node costs one block of the budget, except nodes outside the view frustum or
-// empty under the transfer function (opacity 0 over the node's [min, max]): they are left
-// out of the cut and never refined. Replacing a node by its children costs
-// (costly children − 1); a refinement that would exceed the budget is skipped, so the cut
-// never exceeds it. Budget 0: no limit (every non-empty visible leaf).
+// empty under the transfer function (TfTables::transparent over the node's subtree range,
+// ErrorModel::subtree_min/max: every value a brick of the node or of any descendant could
+// sample, apron included): they are left out of the cut and never refined. Replacing a
+// node by its children costs (costly children − 1). The refinements come in one order per
+// view, TF and metric (descending importance); the cut for a budget B is the longest
+// prefix of that order that fits in B, so cuts for growing budgets are nested, and the cut
+// never exceeds B. Budget 0: no limit (every non-empty visible leaf).
 //
 // Thread-safety: one thread per selector (select() reuses scratch arrays).
 #pragma once
@@ -38,6 +42,7 @@
 #include "storage/layout.h"
 #include "storage/node_id.h"
 #include "storage/status.h"
+#include "storage/tf_tables.h"
 #include "storage/transfer_function.h"
 #include "storage/types.h"
 
@@ -47,8 +52,11 @@ namespace voltree::render {
 // mean m. kImageHistogram: the same with the emission averaged over the block's histogram
 // (NodeErrors::histogram_emission), so that a block holding a thin visible layer in air
 // (mean: air, emission 0) keeps its importance — docs/RESULTS.md.
-enum class LodMetric { kImage, kMse, kSnrmse, kScreen, kImageHistogram };
-// "image", "mse", "snrmse", "screen", "image-hist"
+// kMsePaper / kSnrmsePaper: the baselines as §V ran them, "we directly used the
+// multiresolution error as the importance value" (e alone, no visibility); kMse / kSnrmse
+// multiply it by ν.
+enum class LodMetric { kImage, kMse, kSnrmse, kScreen, kImageHistogram, kMsePaper, kSnrmsePaper };
+// "image", "mse", "snrmse", "screen", "image-hist", "mse-paper", "snrmse-paper"
 const char* lod_metric_name(LodMetric m);
 std::optional<LodMetric> parse_lod_metric(std::string_view s);
 // The errors (ErrorModel::compute) an importance metric needs.
@@ -69,7 +77,9 @@ class LodSelector {
   static Result<LodSelector> Create(const ErrorModel& model, const Layout& layout,
                                     const Vec3& spacing);
 
-  // Which nodes are empty under `tf` (its opacity is 0 over the node's [min, max]).
+  // Which nodes are empty under the TF (transparent over the node's subtree range).
+  void set_transfer_function(const TfTables& tables);
+  // The same through TfTables::Build(tf).
   void set_transfer_function(const TransferFunction& tf);
   // The per-node errors of the metric to be used (ErrorModel::compute(tf, error_metric_for(m))).
   // REQUIRES: errors.error.size() == node_count().

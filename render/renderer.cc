@@ -61,42 +61,42 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(GlContext& context, const Vol
   r->vao_ = make_vertex_array();
   r->blocks_buffer_ = make_buffer();
   r->fbo_ = make_framebuffer();
-  r->tf_texture_ = make_texture(GL_TEXTURE_1D);
-  glTextureStorage1D(r->tf_texture_.get(), 1, GL_RGBA32F, options.tf_entries);
-  glTextureParameteri(r->tf_texture_.get(), GL_TEXTURE_MIN_FILTER, GL_LINEAR);
-  glTextureParameteri(r->tf_texture_.get(), GL_TEXTURE_MAG_FILTER, GL_LINEAR);
-  glTextureParameteri(r->tf_texture_.get(), GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
   RETURN_IF_ERROR(check_gl("creating the renderer"));
   return r;
 }
 
 Status Renderer::set_transfer_function(const TransferFunction& tf) {
-  double lo = tf.domain_min(), hi = tf.domain_max();
-  if (!(hi > lo)) {
-    lo -= 0.5;
-    hi += 0.5;
-  }
-  return set_transfer_function(tf, lo, hi);
+  return set_transfer_function(TfTables::Build(tf, options_.tf_entries));
 }
 
 Status Renderer::set_transfer_function(const TransferFunction& tf, double lo, double hi) {
   if (!(hi > lo) || !std::isfinite(lo) || !std::isfinite(hi)) {
     return Status::InvalidArgument("transfer function range must be finite with lo < hi");
   }
-  const int n = options_.tf_entries;
-  const std::vector<Rgba> table = tf.table(n, lo, hi);
-  // The texture's alpha holds the optical depth per reference length, -log2(1 - opacity),
-  // so that the shader's opacity correction is one exp2 per sample, and interpolating it
-  // between entries interpolates extinction (what composes along a ray), not opacity.
-  // Opacity 1 becomes a depth of 24: 2^-24 transmittance per reference length.
-  std::vector<Rgba> texels = table;
-  for (Rgba& t : texels) t.a = t.a <= 0 ? 0.0f : (t.a >= 1 ? 24.0f : static_cast<float>(-std::log2(1.0 - t.a)));
+  return set_transfer_function(TfTables::Build(tf, lo, hi, options_.tf_entries));
+}
+
+Status Renderer::set_transfer_function(const TfTables& tables) {
+  const int n = tables.entries();
+  if (n < 2 || n > context_->max_texture_size()) {
+    return Status::InvalidArgument("transfer function texture: entries must be within [2, " +
+                                   std::to_string(context_->max_texture_size()) + "]");
+  }
+  if (n != tf_tables_.entries() || !tf_set_) {
+    tf_texture_ = make_texture(GL_TEXTURE_1D);
+    glTextureStorage1D(tf_texture_.get(), 1, GL_RGBA32F, n);
+    glTextureParameteri(tf_texture_.get(), GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+    glTextureParameteri(tf_texture_.get(), GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+    glTextureParameteri(tf_texture_.get(), GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
+  }
+  // The texture's alpha holds the optical depth per reference length, -log2(1 - opacity)
+  // (TfTables::texels), so that the shader's opacity correction is one exp2 per sample, and
+  // interpolating it between entries interpolates extinction (what composes along a ray).
   static_assert(sizeof(Rgba) == 4 * sizeof(float));
-  glTextureSubImage1D(tf_texture_.get(), 0, 0, n, GL_RGBA, GL_FLOAT, texels.data());
-  tf_prefix_.assign(static_cast<size_t>(n) + 1, 0);
-  for (int i = 0; i < n; ++i) tf_prefix_[i + 1] = tf_prefix_[i] + (table[i].a > 0 ? 1 : 0);
-  tf_lo_ = lo;
-  tf_hi_ = hi;
+  glTextureSubImage1D(tf_texture_.get(), 0, 0, n, GL_RGBA, GL_FLOAT, tables.texels().data());
+  tf_tables_ = tables;
+  tf_lo_ = tables.lo();
+  tf_hi_ = tables.hi();
   tf_set_ = true;
   return check_gl("uploading the transfer function");
 }
@@ -168,18 +168,14 @@ Result<FrameStats> Renderer::draw(const Camera& camera, const std::vector<BlockV
 
   const double leaf_step = min_spacing(sp) / options_.sampling_rate;
   const Dims3 brick = pool_->brick();
-  const int n_tf = options_.tf_entries;
   std::vector<GpuBlock> gpu;
   gpu.reserve(views.size());
   for (size_t i = 0; i < views.size(); ++i) {
     const NodeId id = views[i]->id;
-    // Skip blocks the transfer function makes fully transparent (apron included).
+    // Skip blocks the transfer function makes fully transparent (apron included), by the
+    // rule the LOD uses too (TfTables::transparent).
     const BrickPool::Range& range = pool_->value_range(slots[i]);
-    const double u0 = (range.lo - tf_lo_) / (tf_hi_ - tf_lo_);
-    const double u1 = (range.hi - tf_lo_) / (tf_hi_ - tf_lo_);
-    const int i0 = std::clamp(static_cast<int>(std::floor(u0 * (n_tf - 1))), 0, n_tf - 1);
-    const int i1 = std::clamp(static_cast<int>(std::ceil(u1 * (n_tf - 1))), 0, n_tf - 1);
-    if (tf_prefix_[i1 + 1] - tf_prefix_[i0] == 0) continue;
+    if (tf_tables_.transparent(range.lo, range.hi)) continue;
 
     const int level = id.level();
     const double s = static_cast<double>(layout.scale(level));
@@ -251,7 +247,7 @@ Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector
   glProgramUniform1i(p, program_.uniform("accum"), 2);
   glProgramUniform3f(p, program_.uniform("atlas_inv_size"), static_cast<float>(1.0 / texture_dims.x),
                      static_cast<float>(1.0 / texture_dims.y), static_cast<float>(1.0 / texture_dims.z));
-  glProgramUniform1f(p, program_.uniform("tf_size"), static_cast<float>(options_.tf_entries));
+  glProgramUniform1f(p, program_.uniform("tf_size"), static_cast<float>(tf_tables_.entries()));
   const double k = normalised_to_value(volume_.dtype);
   glProgramUniform2f(p, program_.uniform("value_map"), static_cast<float>(k / (tf_hi_ - tf_lo_)),
                      static_cast<float>(-tf_lo_ / (tf_hi_ - tf_lo_)));

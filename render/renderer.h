@@ -35,6 +35,7 @@
 #include "storage/block_source.h"
 #include "storage/layout.h"
 #include "storage/status.h"
+#include "storage/tf_tables.h"
 #include "storage/transfer_function.h"
 #include "storage/types.h"
 
@@ -92,6 +93,11 @@ class Renderer {
   Status set_transfer_function(const TransferFunction& tf, double lo, double hi);
   // The same with the domain of the transfer function's control points.
   Status set_transfer_function(const TransferFunction& tf);
+  // The transfer function sampled once (storage/tf_tables.h), shared with the LOD, the
+  // visibility and the errors: its texels go into the 1D texture (re-allocated when the
+  // entry count differs from the last), and blocks are culled by its transparent().
+  Status set_transfer_function(const TfTables& tables);
+  const TfTables& tf_tables() const { return tf_tables_; }
 
   // The brick pool holds at least this many blocks (grows, never shrinks; growing drops
   // what was resident). A frame with a larger cut grows it too.
@@ -142,7 +148,7 @@ class Renderer {
   size_t blocks_buffer_bytes_ = 0;
   std::unique_ptr<BrickPool> pool_;
   Texture tf_texture_;
-  std::vector<int> tf_prefix_;  // prefix counts of entries with opacity > 0
+  TfTables tf_tables_;
   double tf_lo_ = 0, tf_hi_ = 1;
   bool tf_set_ = false;
   Texture single_texture_;

@@ -85,6 +85,12 @@ int default_visibility_level(const Layout& layout, int64_t max_voxels) {
 Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spacing, int level,
                                           const std::vector<BlockView>& views,
                                           const TransferFunction& tf) {
+  return make_opacity_volume(layout, spacing, level, views, TfTables::Build(tf));
+}
+
+Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spacing, int level,
+                                          const std::vector<BlockView>& views,
+                                          const TfTables& tables) {
   if (level < 0 || level >= layout.levels()) return Status::InvalidArgument("visibility: no such level");
   OpacityVolume v;
   v.level = level;
@@ -94,16 +100,16 @@ Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spac
   v.extent = {layout.dims().x * spacing.x, layout.dims().y * spacing.y, layout.dims().z * spacing.z};
   v.kappa.assign(v.dims.count(), -1.0f);
 
-  constexpr int kEntries = 4096;
-  const double lo = tf.domain_min(), hi = tf.domain_max();
-  const std::vector<Rgba> table = tf.table(kEntries, lo, hi);
+  // κ per entry of the shared table, interpolated at the entry coordinate of the value
+  // (TfTables::coordinate: the renderer's mapping).
+  const int kEntries = tables.entries();
+  const std::vector<Rgba>& table = tables.table();
   const double min_spacing = std::min({spacing.x, spacing.y, spacing.z});
   std::vector<float> kappa(kEntries);
   for (int i = 0; i < kEntries; ++i) {
     const double a = std::clamp(static_cast<double>(table[i].a), 0.0, 0.999999);
     kappa[i] = static_cast<float>(-std::log1p(-a) / min_spacing);
   }
-  const double to_entry = hi > lo ? (kEntries - 1) / (hi - lo) : 0;
 
   const Dims3 ad = layout.apron_dims();
   for (const BlockView& view : views) {
@@ -116,7 +122,7 @@ Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spac
       for (int64_t y = tile.lo.y; y < tile.hi.y; ++y) {
         for (int64_t x = tile.lo.x; x < tile.hi.x; ++x) {
           const int64_t k = ((z - full.lo.z + 1) * ad.y + (y - full.lo.y + 1)) * ad.x + (x - full.lo.x + 1);
-          const double u = std::clamp((value_at(view, k) - lo) * to_entry, 0.0, kEntries - 1.0);
+          const double u = tables.coordinate(value_at(view, k));
           const int i0 = static_cast<int>(u);
           const int i1 = std::min(i0 + 1, kEntries - 1);
           const double f = u - i0;

@@ -32,6 +32,7 @@
 #include "storage/block_source.h"
 #include "storage/layout.h"
 #include "storage/status.h"
+#include "storage/tf_tables.h"
 #include "storage/transfer_function.h"
 #include "storage/types.h"
 
@@ -55,6 +56,10 @@ int default_visibility_level(const Layout& layout, int64_t max_voxels = int64_t{
 Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spacing, int level,
                                           const std::vector<BlockView>& views,
                                           const TransferFunction& tf);
+// The same from the shared sampled transfer function (storage/tf_tables.h).
+Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spacing, int level,
+                                          const std::vector<BlockView>& views,
+                                          const TfTables& tables);
 
 enum class SatMethod {
   kDoubling,  // the paper's 2·log2(n) passes: T_i(x) = T_{i-1}(x) + T_{i-1}(x − 2^{i−1})

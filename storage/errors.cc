@@ -22,6 +22,10 @@ std::optional<ErrorMetric> parse_error_metric(std::string_view s) {
 }
 
 void ColourTables::build(const TransferFunction& tf, const Quantizer& q) {
+  build(TfTables::Build(tf), q);
+}
+
+void ColourTables::build(const TfTables& tf, const Quantizer& q) {
   for (int x = 0; x < 256; ++x) {
     f[x] = opacity_weighted_luv(tf.sample(q.level_value(x)));
     magnitude[x] = luv_magnitude(f[x]);
@@ -95,6 +99,45 @@ Status ErrorModel::finish(const Layout& layout) {
     if (id.level() > 0 && parent_[i] < 0)
       return Status::Corruption(id.ToString() + ": its parent has no record");
   }
+  // Subtree value ranges (errors.h): from the records, or bounded from min/max.
+  exact_ranges_ = n > 0;
+  for (int64_t i = 0; i < n; ++i) exact_ranges_ = exact_ranges_ && records_[i].has_ranges;
+  subtree_lo_.resize(n);
+  subtree_hi_.resize(n);
+  for (int64_t i = 0; i < n; ++i) {
+    const NodeRecord& r = records_[i];
+    if (exact_ranges_) {
+      subtree_lo_[i] = r.subtree_min;
+      subtree_hi_[i] = r.subtree_max;
+      continue;
+    }
+    // The brick bound: this node's and its same-level neighbours' [min, max].
+    const NodeId id(ids_[i]);
+    const Int3 p = id.position();
+    double lo = r.min, hi = r.max;
+    for (int dz = -1; dz <= 1; ++dz)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          if (p.x + dx < 0 || p.y + dy < 0 || p.z + dz < 0) continue;
+          const NodeId q = NodeId::Make(id.level(), p.x + dx, p.y + dy, p.z + dz);
+          if (!layout.exists(q)) continue;
+          const int64_t k = index_of(q);
+          if (k < 0) continue;
+          lo = std::min(lo, records_[k].min);
+          hi = std::max(hi, records_[k].max);
+        }
+    subtree_lo_[i] = lo;
+    subtree_hi_[i] = hi;
+  }
+  if (!exact_ranges_) {
+    // Children have larger indices than their parents: one backward sweep.
+    for (int64_t i = n - 1; i > 0; --i) {
+      const int32_t q = parent_[i];
+      if (q < 0) continue;
+      subtree_lo_[q] = std::min(subtree_lo_[q], subtree_lo_[i]);
+      subtree_hi_[q] = std::max(subtree_hi_[q], subtree_hi_[i]);
+    }
+  }
   entries_.shrink_to_fit();
   marginal_bins_.shrink_to_fit();
   hist_bins_.shrink_to_fit();
@@ -141,7 +184,7 @@ int64_t ErrorModel::memory_bytes() const {
   auto bytes = [](const auto& v) {
     return static_cast<int64_t>(v.capacity() * sizeof(typename std::decay_t<decltype(v)>::value_type));
   };
-  return bytes(ids_) + bytes(parent_) + bytes(level_) + bytes(mean_level_) + bytes(records_) +
+  return bytes(ids_) + bytes(subtree_lo_) + bytes(subtree_hi_) + bytes(parent_) + bytes(level_) + bytes(mean_level_) + bytes(records_) +
          bytes(entry_begin_) + bytes(entries_) + bytes(marginal_begin_) + bytes(marginal_bins_) +
          bytes(hist_begin_) + bytes(hist_bins_);
 }
@@ -188,6 +231,16 @@ void ErrorModel::aggregate(NodeErrors* out) const {
 }
 
 void ErrorModel::compute(const TransferFunction& tf, ErrorMetric metric, NodeErrors* out) const {
+  compute(TfTables::Build(tf), metric, out);
+}
+
+NodeErrors ErrorModel::compute(const TfTables& tf, ErrorMetric metric) const {
+  NodeErrors out;
+  compute(tf, metric, &out);
+  return out;
+}
+
+void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out) const {
   const int64_t n = node_count();
   out->metric = metric;
   out->error.resize(n);

@@ -35,6 +35,7 @@
 #include "storage/quantizer.h"
 #include "storage/status.h"
 #include "storage/store.h"
+#include "storage/tf_tables.h"
 #include "storage/transfer_function.h"
 
 namespace voltree {
@@ -62,7 +63,10 @@ struct ColourTables {
   std::array<Luv, 256> f{};
   std::array<double, 256> magnitude{};  // |F[x]|
   std::vector<double> d;                // 65536 entries once built
-  // Rebuilds both tables. Allocates only on the first call.
+  // Rebuilds both tables from the shared sampled TF (F[x] = CIELUV of
+  // TfTables::sample(level value), the renderer's lookup). Allocates only on the first call.
+  void build(const TfTables& tf, const Quantizer& q);
+  // The same through TfTables::Build(tf).
   void build(const TransferFunction& tf, const Quantizer& q);
   const double* row(int x) const { return d.data() + static_cast<size_t>(x) * 256; }
   // The packed index of the pair x < y among the 32640 (row-major upper triangle).
@@ -110,6 +114,9 @@ class ErrorModel {
   // emission factor). Reuses `out`'s storage: no allocation after the first call.
   void compute(const TransferFunction& tf, ErrorMetric metric, NodeErrors* out) const;
   NodeErrors compute(const TransferFunction& tf, ErrorMetric metric) const;
+  // The same from the shared sampled TF (the TransferFunction forms build it).
+  void compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out) const;
+  NodeErrors compute(const TfTables& tf, ErrorMetric metric) const;
 
   int64_t node_count() const { return static_cast<int64_t>(ids_.size()); }
   NodeId node(int64_t index) const { return NodeId(ids_[index]); }
@@ -117,6 +124,17 @@ class ErrorModel {
   int64_t index_of(NodeId n) const;
   int64_t parent_index(int64_t index) const { return parent_[index]; }  // -1 for the root
   const NodeRecord& record(int64_t index) const { return records_[index]; }
+  // The values any brick of the node's subtree could sample, apron included (issue 14):
+  // every emptiness decision (LOD, TfTables::transparent) uses this, never record().min/max,
+  // which for an inner node are of its averaged voxels and do not bound its descendants.
+  // From the records when the store wrote them (NodeRecord::has_ranges); for older stores
+  // computed at load, bottom-up, each brick bounded by the [min, max] of its node and its
+  // 26 same-level neighbours (the apron's voxels lie in those tiles or replicate the node's
+  // own edge): never narrower than the exact range, possibly wider.
+  double subtree_min(int64_t index) const { return subtree_lo_[index]; }
+  double subtree_max(int64_t index) const { return subtree_hi_[index]; }
+  // Whether subtree_min/max are the exact ranges the import wrote.
+  bool exact_ranges() const { return exact_ranges_; }
   bool is_leaf(int64_t index) const { return level_[index] == leaf_level_; }
   // The quantised mean of a node (level of the quantiser).
   uint8_t mean_level(int64_t index) const { return mean_level_[index]; }
@@ -158,6 +176,8 @@ class ErrorModel {
   std::vector<uint8_t> level_;
   std::vector<uint8_t> mean_level_;
   std::vector<NodeRecord> records_;
+  std::vector<double> subtree_lo_, subtree_hi_;
+  bool exact_ranges_ = false;
   // Per node as a child: its correspondence table (entries_[entry_begin_[i] ..
   // entry_begin_[i+1])) and that table's parent marginal (bins_), and per node its
   // histogram (hist_bins_).

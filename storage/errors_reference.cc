@@ -22,7 +22,7 @@ class Walk {
  public:
   Walk(const Store& store, const TransferFunction& tf, ErrorMetric metric,
        const ErrorOptions& options, ReferenceErrors* out)
-      : store_(store), layout_(store.layout()), rec_(store), tf_(tf), metric_(metric),
+      : store_(store), layout_(store.layout()), rec_(store), tf_(TfTables::Build(tf)), metric_(metric),
         options_(options), q_(store.meta().quantizer), dtype_(store.meta().dtype), out_(out) {
     blocks_.resize(layout_.levels());
     for (auto& b : blocks_) b.resize(rec_.block_bytes());
@@ -46,7 +46,8 @@ class Walk {
   std::unordered_map<NodeId, ReferenceNode>& nodes() { return nodes_; }
 
  private:
-  // The colour of a quantised level, computed afresh (no table): Eqn 9's f(c(x)α(x)).
+  // The colour of a quantised level, computed afresh (no ΔE table): Eqn 9's f(c(x)α(x)),
+  // with the TF sampled as everywhere else (TfTables::sample, the renderer's lookup).
   Luv colour(int level) const { return opacity_weighted_luv(tf_.sample(q_.level_value(level))); }
 
   // The valid voxels of a node's block (with apron), x fastest, as doubles.
@@ -151,7 +152,7 @@ class Walk {
   const Store& store_;
   const Layout& layout_;
   Reconstructor rec_;
-  const TransferFunction& tf_;
+  const TfTables tf_;
   ErrorMetric metric_;
   ErrorOptions options_;
   const Quantizer& q_;

@@ -119,6 +119,29 @@ void gather_block(const Window& w, const Box3& tile, const Dims3& b, T* out, boo
     }
 }
 
+// The range of the one-voxel shell around `tile` (the apron of its brick), clamped at the
+// level's edge as gather_block clamps: with the interior's range, the range of the brick
+// the Reconstructor hands out (NodeRecord::brick_min/max). NaNs are skipped.
+template <typename T>
+void apron_shell_range(const Window& w, const Box3& tile, const Dims3& b, double* lo, double* hi) {
+  auto take = [&](int64_t x, int64_t y, int64_t z) {
+    T v;
+    std::memcpy(&v, w.at(tile.lo.x + x, tile.lo.y + y, tile.lo.z + z), sizeof(T));
+    const double d = to_double(v);
+    if (d < *lo) *lo = d;
+    if (d > *hi) *hi = d;
+  };
+  for (int64_t z = -1; z <= b.z; ++z)
+    for (int64_t y = -1; y <= b.y; ++y) {
+      if (z == -1 || z == b.z || y == -1 || y == b.y) {
+        for (int64_t x = -1; x <= b.x; ++x) take(x, y, z);
+      } else {
+        take(-1, y, z);
+        take(b.x, y, z);
+      }
+    }
+}
+
 // Pass 1 for one level: V_l (reader) -> V_{l-1} (file), with the exact lifting low-pass.
 template <typename T>
 Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 od,
@@ -394,6 +417,10 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   r.mean = sum / count;
   r.min = mn;
   r.max = mx;
+  r.has_ranges = true;
+  r.brick_min = mn;
+  r.brick_max = mx;
+  apron_shell_range<T>(w, layout.tile(n), b, &r.brick_min, &r.brick_max);
   zstd_pack(histogram_encode(h), kTableZstdLevel, &out->hist);
 
   if (pw) {
@@ -486,6 +513,25 @@ void aggregate_data_errors(const Layout& layout, std::unordered_map<NodeId, Node
   for (auto& [n, r] : *recs) {
     if (xm > 0) r.mse_error /= xm;
     if (xs > 0) r.snrmse_error /= xs;
+  }
+}
+
+// NodeRecord::subtree_min/max bottom-up: a node's brick range united with its children's
+// subtree ranges.
+void aggregate_subtree_ranges(const Layout& layout, std::unordered_map<NodeId, NodeRecord>* recs) {
+  for (int l = layout.leaf_level(); l >= 0; --l) {
+    for (NodeId n : layout.level_nodes(l)) {
+      NodeRecord& r = (*recs)[n];
+      r.subtree_min = r.brick_min;
+      r.subtree_max = r.brick_max;
+      NodeId ch[8];
+      const int k = layout.children(n, ch);
+      for (int i = 0; i < k; ++i) {
+        const NodeRecord& c = (*recs)[ch[i]];
+        r.subtree_min = std::min(r.subtree_min, c.subtree_min);
+        r.subtree_max = std::max(r.subtree_max, c.subtree_max);
+      }
+    }
   }
 }
 
@@ -673,6 +719,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
     RETURN_IF_ERROR(write_slab(written));
   }
   aggregate_data_errors(layout, &recs);
+  aggregate_subtree_ranges(layout, &recs);
   for (const auto& [n, r] : recs) RETURN_IF_ERROR(writer->put_node(n, r));
 
   meta.dims = info.dims;

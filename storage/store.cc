@@ -100,6 +100,14 @@ std::string NodeRecord::Encode() const {
   put(&s, snrmse_error);
   put(&s, coef_bytes);
   put(&s, apron_bytes);
+  // The range extension: appended after the version-1 fields, so a reader of version 1
+  // (which ignores trailing bytes) still reads the record.
+  if (has_ranges) {
+    put(&s, brick_min);
+    put(&s, brick_max);
+    put(&s, subtree_min);
+    put(&s, subtree_max);
+  }
   return s;
 }
 
@@ -113,6 +121,13 @@ Status NodeRecord::Decode(const std::string& b, NodeRecord* r) {
             get(b, &pos, &r->snrmse_error) && get(b, &pos, &r->coef_bytes) &&
             get(b, &pos, &r->apron_bytes);
   if (!ok) return Status::Corruption("node record: bad layout");
+  r->has_ranges = false;
+  if (pos < b.size()) {
+    if (!(get(b, &pos, &r->brick_min) && get(b, &pos, &r->brick_max) &&
+          get(b, &pos, &r->subtree_min) && get(b, &pos, &r->subtree_max)))
+      return Status::Corruption("node record: bad range extension");
+    r->has_ranges = true;
+  }
   return Status::Ok();
 }
 

@@ -77,6 +77,17 @@ struct NodeRecord {
   double mse_error = 0, snrmse_error = 0;
   uint32_t coef_bytes = 0;   // stored size in "coef"
   uint32_t apron_bytes = 0;  // of which the apron
+  // Value ranges for emptiness decisions (issue 14; docs/FORMAT.md "node record"), an
+  // optional trailing extension of the record: written by imports from this build on
+  // (has_ranges), absent from older stores (ErrorModel computes a bound at load instead).
+  //   brick_min/max:   over the node's brick as the Reconstructor hands it out, apron
+  //                    included (the values its ray caster samples)
+  //   subtree_min/max: brick range of the node and of every descendant, united: the values
+  //                    any brick of its subtree could sample (an inner node's own min/max,
+  //                    of averaged voxels, do not bound its descendants)
+  bool has_ranges = false;
+  double brick_min = 0, brick_max = 0;
+  double subtree_min = 0, subtree_max = 0;
 
   bool is_constant() const { return flags & kConstant; }
   std::string Encode() const;

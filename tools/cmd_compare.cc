@@ -25,7 +25,10 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 constexpr double kNoticeable = 5.0;  // % of pixels with ΔE >= 6 that counts as "reached"
-const std::vector<std::string> kKnownMetrics = {"image", "mse", "snrmse", "screen", "image-hist"};
+// mse-paper, snrmse-paper: the baselines as the paper's §V ran them (the error alone, no
+// visibility): the "paper protocol" rows beside mse / snrmse (with ν).
+const std::vector<std::string> kKnownMetrics = {"image",      "mse",       "snrmse",      "screen",
+                                                "image-hist", "mse-paper", "snrmse-paper"};
 // Timing keys copied from `voltree render --json` (present ones only).
 const std::vector<std::string> kTimingKeys = {"errors_ms",  "visibility_ms", "prioritise_ms",
                                               "acquire_ms", "upload_ms",     "draw_ms",
@@ -283,7 +286,8 @@ int run_compare(int argc, char** argv) {
   app.add_option("--budgets", budgets_text, "block budgets N,N,... (0 = full resolution)")->required();
   app.add_option("--size", size_text, "image size WxH")->capture_default_str();
   app.add_option("--socket", socket, "the daemon's socket, passed to render");
-  app.add_option("--metrics", metrics_text, "metrics to compare: image,mse,snrmse,screen,image-hist (image also runs without visibility)")
+  app.add_option("--metrics", metrics_text, "metrics to compare: image,mse,snrmse,screen,image-hist,mse-paper,snrmse-paper (image also runs "
+                 "without visibility; *-paper: the paper's protocol, the error alone)")
       ->capture_default_str();
   app.add_option("--sampling-rate", sampling_rate,
                  "samples per voxel along each ray, passed to render (default: render's own)");
@@ -306,7 +310,7 @@ int run_compare(int argc, char** argv) {
   }
   for (const auto& m : metrics) {
     if (std::find(kKnownMetrics.begin(), kKnownMetrics.end(), m) == kKnownMetrics.end()) {
-      std::fprintf(stderr, "voltree compare: --metrics: unknown metric '%s' (image, mse, snrmse, screen, image-hist)\n", m.c_str());
+      std::fprintf(stderr, "voltree compare: --metrics: unknown metric '%s' (image, mse, snrmse, screen, image-hist, mse-paper, snrmse-paper)\n", m.c_str());
       return 2;
     }
   }

@@ -62,7 +62,8 @@ int run_render(int argc, char** argv) {
   app.add_option("--metric", metric_text,
                  "block importance: image (Eqn 5), mse, snrmse (data-space error), screen "
                  "(Guthe et al.: error x projected size), image-hist (Eqn 5 with the emission "
-                 "averaged over the block's histogram)")
+                 "averaged over the block's histogram), mse-paper, snrmse-paper (the error alone, "
+                 "as the paper's Section V ran them)")
       ->capture_default_str();
   app.add_flag("--no-visibility", no_visibility, "no visibility estimation (nu = 1)");
   app.add_option("--visibility-size", visibility_size_text,
@@ -102,7 +103,8 @@ int run_render(int argc, char** argv) {
     return 2;
   }
   if (!render::parse_lod_metric(metric_text)) {
-    std::fprintf(stderr, "voltree render: --metric: expected image, mse, snrmse, screen or image-hist, got '%s'\n",
+    std::fprintf(stderr, "voltree render: --metric: expected image, mse, snrmse, screen, image-hist, mse-paper or "
+                 "snrmse-paper, got '%s'\n",
                  metric_text.c_str());
     return 2;
   }
@@ -128,7 +130,9 @@ int run_render(int argc, char** argv) {
   auto renderer = render::Renderer::Create(**ctx, geometry, options);
   if (!renderer.ok()) return fail("render", renderer.status());
   render::Renderer& r = **renderer;
-  Status st = r.set_transfer_function(*tf);
+  // The TF sampled once: the renderer, the errors, the LOD and the visibility share it.
+  const TfTables tf_tables = TfTables::Build(*tf, options.tf_entries);
+  Status st = r.set_transfer_function(tf_tables);
   if (!st.ok()) return fail("render", st);
 
   const render::LodMetric metric = *render::parse_lod_metric(metric_text);
@@ -153,10 +157,10 @@ int run_render(int argc, char** argv) {
     auto model = ErrorModel::Load(**store);
     if (!model.ok()) return fail("render", model.status());
     NodeErrors errors;
-    model->compute(*tf, render::error_metric_for(metric), &errors);
+    model->compute(tf_tables, render::error_metric_for(metric), &errors);
     auto selector = render::LodSelector::Create(*model, layout, meta.spacing);
     if (!selector.ok()) return fail("render", selector.status());
-    selector->set_transfer_function(*tf);
+    selector->set_transfer_function(tf_tables);
     selector->set_errors(errors);
     errors_ms = ms_since(t_errors);
     // Visibility (render/visibility.h): the low-resolution level composited on the GPU.
@@ -169,7 +173,7 @@ int run_render(int argc, char** argv) {
       if (!vlease.ok()) return fail("render", vlease.status());
       st = (*vlease)->wait_all(std::chrono::minutes(10));
       if (!st.ok()) return fail("render", st);
-      auto volume = render::make_opacity_volume(layout, meta.spacing, vlevel, (*vlease)->ready(), *tf);
+      auto volume = render::make_opacity_volume(layout, meta.spacing, vlevel, (*vlease)->ready(), tf_tables);
       if (!volume.ok()) return fail("render", volume.status());
       std::vector<render::VisibilityBox> boxes(selector->node_count());
       for (int64_t i = 0; i < selector->node_count(); ++i) {

@@ -100,9 +100,11 @@ void expect_exact_cover(const LodSelector& s, const Camera& camera, const std::v
 
 TEST(Lod, MetricNames) {
   for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
-                      LodMetric::kImageHistogram}) {
+                      LodMetric::kImageHistogram, LodMetric::kMsePaper, LodMetric::kSnrmsePaper}) {
     EXPECT_EQ(parse_lod_metric(lod_metric_name(m)), m);
   }
+  EXPECT_EQ(error_metric_for(LodMetric::kMsePaper), ErrorMetric::kMse);
+  EXPECT_EQ(error_metric_for(LodMetric::kSnrmsePaper), ErrorMetric::kSnrmse);
   EXPECT_FALSE(parse_lod_metric("psnr").has_value());
 }
 
@@ -210,6 +212,31 @@ TEST(Lod, ImportanceFollowsEqn5) {
   EXPECT_GE(near[0], far[0]);
 }
 
+// §V's baselines: the multiresolution error alone, whatever the visibility.
+TEST(Lod, PaperBaselinesAreTheErrorAlone) {
+  Ct& c = ct();
+  const Camera camera = camera_for(View{30, 15, 1});
+  std::vector<float> nu(c.model.node_count(), 0.25f);
+  for (LodMetric m : {LodMetric::kMsePaper, LodMetric::kSnrmsePaper}) {
+    LodSelector s = make_selector(m);
+    const NodeErrors e = c.model.compute(c.tf, error_metric_for(m));
+    std::vector<double> imp, with_nu;
+    std::vector<uint8_t> inside;
+    s.prioritise(camera, m, nullptr, &imp, nullptr, &inside);
+    s.prioritise(camera, m, nu.data(), &with_nu);
+    for (int64_t i = 0; i < s.node_count(); ++i) {
+      EXPECT_EQ(imp[i], inside[i] ? e.error[i] : 0.0);
+      EXPECT_EQ(with_nu[i], imp[i]);
+    }
+  }
+  // mse (with ν) differs from mse-paper exactly by ν.
+  LodSelector s = make_selector(LodMetric::kMse);
+  std::vector<double> a, b;
+  s.prioritise(camera, LodMetric::kMse, nu.data(), &a);
+  s.prioritise(camera, LodMetric::kMsePaper, nu.data(), &b);
+  for (int64_t i = 0; i < s.node_count(); ++i) EXPECT_NEAR(a[i], 0.25 * b[i], 1e-12);
+}
+
 TEST(Lod, MetricsChooseDifferentCuts) {
   const Camera camera = camera_for(View{30, 15, 1});
   std::set<std::vector<NodeId>> cuts;
@@ -224,7 +251,7 @@ TEST(Lod, MetricsChooseDifferentCuts) {
 
 TEST(Lod, CmdRenderBudgetMetricJson) {
   testing::TempDir out;
-  for (const char* metric : {"image", "mse", "snrmse", "screen"}) {
+  for (const char* metric : {"image", "mse", "snrmse", "screen", "mse-paper", "snrmse-paper"}) {
     auto r = run_voltree("render " + ct_store() + " --tf ct-bone --size 64x64 --budget 40 --metric " +
                          metric + " --json -o " + out.path + "/a.png");
     ASSERT_EQ(r.code, 0) << r.err;

@@ -107,8 +107,10 @@ struct Direct {
   double top = 0;
 };
 Direct direct_errors(const MemoryTree& t, const TransferFunction& tf, const ErrorOptions& o) {
+  // The TF as everything samples it (storage/tf_tables.h).
+  const TfTables tt = TfTables::Build(tf);
   auto colour = [&](int level) {
-    return opacity_weighted_luv(tf.sample(t.quantizer.level_value(level)));
+    return opacity_weighted_luv(tt.sample(t.quantizer.level_value(level)));
   };
   Direct d;
   for (const auto& [id, v] : t.voxels) {
@@ -177,6 +179,7 @@ TEST(ErrorModelTest, TablesEqualDirectVoxelEvaluation) {
   const TransferFunction tf = test_tf();
   const NodeErrors e = model->compute(tf, ErrorMetric::kImage);
   const Direct d = direct_errors(t, tf, model->options());
+  const TfTables tt = TfTables::Build(tf);
   ASSERT_GT(d.top, 1.0);
   double max_rel = 0;
   for (int64_t i = 0; i < model->node_count(); ++i) {
@@ -191,14 +194,14 @@ TEST(ErrorModelTest, TablesEqualDirectVoxelEvaluation) {
     max_rel = std::max(max_rel, rel(e.error[i], d.raw.at(id) / d.top));
     EXPECT_GE(e.error[i], 0.0);
     EXPECT_LE(e.error[i], 1.0);
-    const Luv m = opacity_weighted_luv(tf.sample(t.quantizer.quantize(t.mean.at(id))));
+    const Luv m = opacity_weighted_luv(tt.sample(t.quantizer.quantize(t.mean.at(id))));
     EXPECT_EQ(e.emission[i], luv_magnitude(m));
     if (id.level() > 0) {
       // The histogram's emission: the mean over the node's voxels of |F(voxel)|.
       const auto& v = t.voxels.at(id).child;
       double sum = 0;
       for (int level : v) {
-        sum += luv_magnitude(opacity_weighted_luv(tf.sample(t.quantizer.level_value(level))));
+        sum += luv_magnitude(opacity_weighted_luv(tt.sample(t.quantizer.level_value(level))));
       }
       max_rel = std::max(max_rel, rel(e.histogram_emission[i], sum / static_cast<double>(v.size())));
     }
