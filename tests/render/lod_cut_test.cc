@@ -78,6 +78,12 @@ Drawn render(const std::string& store, const std::string& tf, int64_t budget,
   return d;
 }
 
+// The same blocks drawn from a brick pool of another size sit at other atlas positions, and
+// the GPU's trilinear filter (8 bits of sub-texel precision on llvmpipe) then rounds a few
+// samples differently; under a step TF (opacity 0 -> 1 within one data unit) that flips
+// one or two pixels (measured: 1 of 9216, ΔE 10). Same cut, same image up to that.
+constexpr double kAtlasPct = 0.05;
+
 int64_t foreground(const Image& img) {
   int64_t n = 0;
   for (size_t i = 0; i < img.rgb.size(); i += 3) n += img.rgb[i] + img.rgb[i + 1] + img.rgb[i + 2] > 0;
@@ -105,7 +111,7 @@ TEST(LodCut, ThinSlabsAreDrawnAtEveryBudget) {
                 static_cast<long long>(foreground(d.image)));
     if (budget >= full.drawn) {
       EXPECT_EQ(d.drawn, full.drawn);
-      EXPECT_EQ(testing::pct_noticeable(d.image, full.image), 0.0);
+      EXPECT_LE(testing::pct_noticeable(d.image, full.image), kAtlasPct);
     }
     // Whenever the budget can hold a leaf whatever the order (1 + 7 per level), the cut
     // holds leaves, and every leaf it holds is drawn: never a black image.
@@ -132,7 +138,7 @@ TEST(LodCut, APlaneInTheApronIsKept) {
     const Drawn d = render(store, tf, budget, "--view 60,20,1 --metric mse");
     std::printf("plane: budget %lld: %d blocks, %d drawn\n", static_cast<long long>(budget), d.blocks, d.drawn);
     EXPECT_EQ(d.drawn, full.drawn) << budget;
-    EXPECT_EQ(testing::pct_noticeable(d.image, full.image), 0.0) << budget;
+    EXPECT_LE(testing::pct_noticeable(d.image, full.image), kAtlasPct) << budget;
   }
 }
 
@@ -182,7 +188,7 @@ TEST(LodCut, Ct1500HuLeavesAreReachable) {
     for (const char* metric : {"image", "mse"}) {
       const Drawn d = render(ct, tf_path, budget, std::string("--metric ") + metric);
       EXPECT_EQ(d.drawn, full.drawn) << metric << " " << budget;
-      EXPECT_EQ(testing::pct_noticeable(d.image, full.image), 0.0) << metric << " " << budget;
+      EXPECT_LE(testing::pct_noticeable(d.image, full.image), kAtlasPct) << metric << " " << budget;
     }
   }
 }
