@@ -122,15 +122,16 @@ TEST(LodCut, ThinSlabsAreDrawnAtEveryBudget) {
   }
 }
 
-// A one-voxel plane on the first voxel plane of a column of blocks (x = 32, 16³ blocks): the
-// blocks on the other side of the face sample it through their apron, and the renderer
-// draws them; the LOD must keep them too.
+// A two-voxel plane on the first voxel planes of a column of blocks (x = 32, 33; 16³
+// blocks, 3 levels), opaque from 100 up, so that every level sees it (the root: 127): the
+// blocks on the other side of the face (x 16..31) hold it only in their apron, and the
+// renderer draws them; the LOD must keep them too (the record's own min/max say "air").
 TEST(LodCut, APlaneInTheApronIsKept) {
   testing::TempDir dir;
   const std::string store = import_u8(dir, "plane", {64, 64, 64}, 16, [](int64_t x, int64_t, int64_t) {
-    return static_cast<uint8_t>(x == 32 ? 255 : 0);
+    return static_cast<uint8_t>(x == 32 || x == 33 ? 255 : 0);
   });
-  const std::string tf = step_tf(dir, "above200", 0, 200, 255);
+  const std::string tf = step_tf(dir, "above100", 0, 100, 255);
   const Drawn full = render(store, tf, 0, "--view 60,20,1");
   std::printf("plane: budget 0 draws %d of %d blocks\n", full.drawn, full.blocks);
   EXPECT_EQ(full.drawn, 32);  // the column holding the plane and the one whose apron does
