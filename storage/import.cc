@@ -131,10 +131,27 @@ void apron_shell_range(const Window& w, const Box3& tile, const Dims3& b, double
     if (d < *lo) *lo = d;
     if (d > *hi) *hi = d;
   };
+  const bool inside_x = tile.lo.x >= 1 && tile.lo.x + b.x < w.dims().x;
   for (int64_t z = -1; z <= b.z; ++z)
     for (int64_t y = -1; y <= b.y; ++y) {
       if (z == -1 || z == b.z || y == -1 || y == b.y) {
-        for (int64_t x = -1; x <= b.x; ++x) take(x, y, z);
+        if (inside_x) {  // the row is contiguous in the window: no clamping per voxel
+          const T* row = reinterpret_cast<const T*>(w.at(tile.lo.x - 1, tile.lo.y + y, tile.lo.z + z));
+          T mn = row[0], mx = row[0];
+          for (int64_t x = 1; x < b.x + 2; ++x) {
+            mn = row[x] < mn ? row[x] : mn;
+            mx = row[x] > mx ? row[x] : mx;
+          }
+          const double dmn = to_double(mn), dmx = to_double(mx);
+          if (dmn < *lo) *lo = dmn;
+          if (dmx > *hi) *hi = dmx;
+          if constexpr (std::is_same_v<T, float>) {  // a NaN in row[0] would stick: redo
+            if (!(dmn == dmn) || !(dmx == dmx))
+              for (int64_t x = -1; x <= b.x; ++x) take(x, y, z);
+          }
+        } else {
+          for (int64_t x = -1; x <= b.x; ++x) take(x, y, z);
+        }
       } else {
         take(-1, y, z);
         take(b.x, y, z);
