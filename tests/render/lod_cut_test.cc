@@ -16,6 +16,8 @@
 #include "render/camera.h"
 #include "render/image.h"
 #include "render/lod.h"
+#include "render/renderer.h"
+#include "render/visibility.h"
 #include "render_test_util.h"
 #include "storage/errors.h"
 #include "storage/store.h"
@@ -253,6 +255,45 @@ TEST(LodCut, CutsAreNestedAndQualityIsMonotone) {
       }
     }
   }
+}
+
+
+// One sampling of the TF everywhere: the renderer's table (and so its cull), the LOD's
+// and the visibility's opacity are TfTables::Build(tf), also for a TF of one point (whose
+// domain is widened by ±0.5 alike; before, the LOD took a span of 1 from lo and the
+// visibility mapped every value to entry 0).
+TEST(LodCut, OneSampledTransferFunction) {
+  GlContext* ctx = testing::context();
+  ASSERT_NE(ctx, nullptr);
+  testing::MemoryVolume mv({32, 32, 32}, {16, 16, 16}, DataType::kU8, {1, 1, 1},
+                           [](int64_t x, int64_t y, int64_t z) { return static_cast<double>((x * 7 + y * 3 + z) % 256); });
+  auto r = Renderer::Create(*ctx, mv.geometry(), RenderOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  auto step = TransferFunction::FromPoints({{0, 1, 1, 1}, {255, 1, 0, 0}},
+                                           {{0, 0, 0.5, 0}, {120, 0, 0.5, 0}, {121, 1, 0.5, 0}, {255, 1, 0.5, 0}});
+  auto point = TransferFunction::FromPoints({{100, 1, 1, 1}}, {{100, 0.5, 0.5, 0}});
+  ASSERT_TRUE(step.ok() && point.ok());
+  for (const TransferFunction& tf : {*step, *point}) {
+    const TfTables t = TfTables::Build(tf);
+    ASSERT_TRUE((*r)->set_transfer_function(tf).ok());
+    const TfTables& rt = (*r)->tf_tables();
+    EXPECT_EQ(rt.lo(), t.lo());
+    EXPECT_EQ(rt.hi(), t.hi());
+    ASSERT_EQ(rt.entries(), t.entries());
+    for (int v = -10; v < 270; ++v) {
+      EXPECT_EQ(rt.transparent(v, v), t.transparent(v, v)) << v;
+      EXPECT_EQ(rt.coordinate(v + 0.25), t.coordinate(v + 0.25));
+    }
+    const int level = 1;
+    auto a = make_opacity_volume(mv.layout(), {1, 1, 1}, level, mv.level(level), tf);
+    auto b = make_opacity_volume(mv.layout(), {1, 1, 1}, level, mv.level(level), t);
+    ASSERT_TRUE(a.ok() && b.ok());
+    EXPECT_EQ(a->kappa, b->kappa);
+  }
+  EXPECT_TRUE(TfTables::Build(*step).transparent(0, 119));
+  EXPECT_FALSE(TfTables::Build(*step).transparent(0, 121));
+  EXPECT_EQ(TfTables::Build(*point).lo(), 99.5);
+  EXPECT_EQ(TfTables::Build(*point).hi(), 100.5);
 }
 
 }  // namespace
