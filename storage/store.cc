@@ -621,7 +621,12 @@ Result<NodeRecord> StoreWriter::get_node(NodeId n) {
 
 Status StoreWriter::Finish(const StoreMeta& meta) {
   Impl& im = *impl_;
-  std::string header = seal(store_meta_to_json(meta));
+  // Never a store that cannot be opened: the header is read back as Open will read it.
+  const std::string json = store_meta_to_json(meta);
+  StoreMeta check;
+  if (Status st = store_meta_from_json(json, &check); !st.ok())
+    return Status::Internal("refusing to write a store that would not open: " + st.message());
+  std::string header = seal(json);
   MDB_val key{6, const_cast<char*>("header")}, val{header.size(), header.data()};
   int rc = mdb_put(im.txn, im.dbi[kMeta], &key, &val, 0);
   if (rc) return mdb_status(rc, "writing meta");
