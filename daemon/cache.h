@@ -1,7 +1,7 @@
 // Cache: the block state machine of voltreed — RAM tier (slot table over the segment),
 // disk tier, rebuild jobs and their priority queue. The server thread owns it; nothing
 // here is thread-safe, and nothing here blocks: acquire() answers from the RAM tier at
-// once and queues the rest (DESIGN.md: "acquire is non-blocking").
+// once and queues the rest (docs/DESIGN.md: "acquire is non-blocking").
 //
 // A block (dataset, node) is in one of these states (daemon/README.md draws them):
 //

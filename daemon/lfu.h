@@ -9,7 +9,7 @@
 // decay period (default one minute), so a hot set from a finished session drains out in a
 // few hours at most (255 periods), and a cold block needs only a few visits to climb back.
 //
-// A visit is the block being part of an acquired cut (DESIGN.md): once per acquire.
+// A visit is the block being part of an acquired cut (docs/DESIGN.md): once per acquire.
 //
 // The counter is logarithmic in the sense Redis uses: going from counter c to c+1 takes
 // (c - kLfuInit) * log_factor + 1 visits, so after v visits c ~ kLfuInit + sqrt(2v/f), and

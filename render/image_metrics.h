@@ -1,4 +1,4 @@
-// Image-space quality (PAPER.md §8): per-pixel CIELUV colour difference ΔE between two
+// Image-space quality (docs/PAPER.md §8): per-pixel CIELUV colour difference ΔE between two
 // images (storage/colour.h: sRGB D65 -> L*u*v*), its statistics, and a colour-mapped
 // picture of it. ΔE >= 6 is the paper's "noticeable distortion".
 #pragma once

@@ -1,4 +1,4 @@
-// LOD selection (PAPER.md §3, §7): the importance of every node of the tree for a view,
+// LOD selection (docs/PAPER.md §3, §7): the importance of every node of the tree for a view,
 // and the greedy refinement of a cut from the root until a budget of blocks is met.
 //
 //   LodSelector::Create(model, layout, spacing)   once per store: node geometry, children

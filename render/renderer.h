@@ -1,4 +1,4 @@
-// Renderer: GPU ray casting of an LOD cut (PAPER.md §7), headless, into an offscreen
+// Renderer: GPU ray casting of an LOD cut (docs/PAPER.md §7), headless, into an offscreen
 // target that is read back as an image.
 //
 // A frame: sort the cut front to back (visibility_order.h), make its blocks resident in the

@@ -1,4 +1,4 @@
-// Visibility estimation (PAPER.md §6, Appendix): ν = 1 − ᾱ per block, ᾱ the mean
+// Visibility estimation (docs/PAPER.md §6, Appendix): ν = 1 − ᾱ per block, ᾱ the mean
 // accumulated opacity over the block's screen rectangle just before the first slice that
 // reaches the block.
 //

@@ -1,4 +1,4 @@
-// Colour science for the image-based error (PAPER.md §4, Eqns 9-10) and the image metrics:
+// Colour science for the image-based error (docs/PAPER.md §4, Eqns 9-10) and the image metrics:
 // sRGB (D65) -> CIE XYZ -> CIE L*u*v* (CIELUV) and CIE L*a*b*, and the CIELUV colour
 // difference ΔE.
 //

@@ -1,4 +1,4 @@
-// Multiresolution errors of a store's wavelet tree for a transfer function (PAPER.md §2,
+// Multiresolution errors of a store's wavelet tree for a transfer function (docs/PAPER.md §2,
 // §4, §5): the image-based error of Eqns 6-10 computed from the summary tables, or the
 // data-space MSE / SNRMSE the import stored, aggregated up the tree by Eqn 1 and
 // normalised to [0, 1]; per node also |CIELUV(c(m)·α(m))|, the emission factor of Eqn 5.

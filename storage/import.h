@@ -30,7 +30,7 @@ struct ImportOptions {
   Dims3 block{32, 32, 32};       // voxels per node (even on every axis)
   double threshold = 0;          // |detail| <= threshold -> 0; 0 = lossless
   Quantizer::Mode quantize = Quantizer::Mode::kUniform;  // non-u8 data, tables only
-  // 1..19. 1 (zstd's fast strategy, minMatch 7 as set in codec.cc) against 3, same run
+  // 1..22. 1 (zstd's fast strategy, minMatch 7 as set in codec.cc) against 3, same run
   // (docs/bench/storage.md): the same ratio on the CT (2.7188 vs 2.7191) and slightly
   // better on 8-bit data (noise 512^3 2.561 vs 2.545), 6-20% less import CPU on the 8-bit
   // sets, decode within noise.

@@ -345,6 +345,17 @@ namespace {
 bool lock_file_unwritable(int rc) { return rc == EACCES || rc == EPERM || rc == EROFS || rc == EISDIR; }
 }  // namespace
 
+int64_t Store::file_bytes() const {
+  std::error_code ec;
+  int64_t total = 0;
+  for (const auto& e : std::filesystem::directory_iterator(path_, ec)) {
+    if (e.path().filename() == "lock.mdb" || !e.is_regular_file(ec)) continue;
+    const auto size = e.file_size(ec);
+    if (!ec) total += static_cast<int64_t>(size);
+  }
+  return total;
+}
+
 Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   std::error_code ec;
   if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such store");

@@ -4,7 +4,7 @@
 //   db "meta"  : "header" -> JSON (magic, format version, dims, type, ...), written last:
 //                an import that did not finish leaves no header and the store won't open.
 //   db "node"  : NodeId key -> NodeRecord (fixed little-endian layout, below)
-//   db "coef"  : NodeId key -> zstd-coded detail coefficients (root: its voxels) + apron
+//   db "coef"  : NodeId key -> zstd-coded detail coefficients (root: its voxels); format 2 also the apron
 //   db "hist"  : NodeId key -> histogram (run-length coded, then zstd)
 //   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE, then zstd)
 //
@@ -115,6 +115,9 @@ class Store {
   static Result<std::unique_ptr<Store>> Open(const std::string& path);
 
   const std::string& path() const { return path_; }
+  // What the store takes on disk, as `du -b` counts it: every regular file in the store's
+  // directory but LMDB's lock file (a reader table, not data).
+  int64_t file_bytes() const;
   const StoreMeta& meta() const { return meta_; }
   const Layout& layout() const { return layout_; }
 

@@ -1,4 +1,4 @@
-// Summary tables (PAPER.md §5): a 256-bin histogram per node and a 256x256
+// Summary tables (docs/PAPER.md §5): a 256-bin histogram per node and a 256x256
 // correspondence table per parent-child pair, with their zigzag run-length coding.
 #pragma once
 

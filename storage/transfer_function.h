@@ -1,4 +1,4 @@
-// Transfer functions: data value -> colour and opacity (c and α of PAPER.md §3-4).
+// Transfer functions: data value -> colour and opacity (c and α of docs/PAPER.md §3-4).
 //
 // The format users bring is ParaView's colour-map preset JSON, the file ParaView's preset
 // export writes: a list of objects (or one object), the first of which is used, with

@@ -1,4 +1,4 @@
-// voltree compare: the paper's evaluation (PAPER.md §8). Renders the full-resolution
+// voltree compare: the paper's evaluation (docs/PAPER.md §8). Renders the full-resolution
 // reference and, for each budget and each metric, the LOD image and its ΔE image, by
 // running the real `voltree render --json` and `voltree diff --json` as child processes;
 // writes results.csv/.json, two gnuplot plots, and prints the budget each metric needs
@@ -272,7 +272,7 @@ Status plot(const fs::path& dir, const std::vector<Variant>& variants, const std
 
 int run_compare(int argc, char** argv) {
   CLI::App app{
-      "Reproduce the paper's evaluation (PAPER.md §8): the full-resolution reference and, per "
+      "Reproduce the paper's evaluation (docs/PAPER.md §8): the full-resolution reference and, per "
       "budget and metric, the LOD image, its CIELUV ΔE image and the % of pixels with ΔE >= 6; "
       "results.csv/.json, pct_ge_6.png, blocks_per_level.png in DIR."};
   std::string store_path, tf_name, view_text = "30,15,1", size_text = "256x256", out_dir, socket;

@@ -1,4 +1,4 @@
-// voltree diff: per-pixel CIELUV ΔE between two images (PAPER.md §8).
+// voltree diff: per-pixel CIELUV ΔE between two images (docs/PAPER.md §8).
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <nlohmann/json.hpp>

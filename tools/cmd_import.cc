@@ -5,6 +5,7 @@
 
 #include "cli/cli.h"
 #include "storage/import.h"
+#include "storage/store.h"
 #include "tools/command.h"
 #include "tools/progress.h"
 
@@ -90,12 +91,17 @@ int run_import(int argc, char** argv) {
   if (!s.ok()) return fail("import", s);
   const StoreMeta& m = rep.meta;
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
+  // The headline is the store's file, what the disk holds (voltree info splits it).
+  int64_t file_bytes = 0;
+  if (auto opened = Store::Open(output); opened.ok()) file_bytes = (*opened)->file_bytes();
+  const double file_ratio = file_bytes ? static_cast<double>(m.raw_bytes) / file_bytes : 0;
   if (json) {
     nlohmann::json j{{"store", output}, {"dims", {m.dims.x, m.dims.y, m.dims.z}},
                      {"type", dtype_name(m.dtype)}, {"levels", m.levels}, {"nodes", m.nodes},
                      {"empty_nodes", m.empty_nodes}, {"raw_bytes", m.raw_bytes},
                      {"stored_bytes", m.stored_bytes}, {"apron_bytes", m.apron_bytes},
-                     {"table_bytes", m.table_bytes}, {"ratio", ratio}, {"seconds", rep.seconds},
+                     {"table_bytes", m.table_bytes}, {"ratio", ratio}, {"coefficient_ratio", ratio},
+                     {"file_bytes", file_bytes}, {"file_ratio", file_ratio}, {"seconds", rep.seconds},
                      {"nonfinite_voxels", m.nonfinite_voxels}, {"warnings", rep.warnings}};
     if (rep.lossy) {
       j["max_abs_error"] = rep.max_abs_error;
@@ -104,10 +110,11 @@ int run_import(int argc, char** argv) {
     }
     std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   } else {
-    std::printf("%s: %s %s, %d levels, %lld nodes (%lld empty), %.2fx %s, tables %.2f%% of raw, %.2fs\n",
-                output.c_str(), m.dims.ToString().c_str(), dtype_name(m.dtype), m.levels,
-                static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), ratio,
-                m.threshold > 0 ? "lossy" : "lossless", 100.0 * m.table_bytes / m.raw_bytes, rep.seconds);
+    std::printf("%s: %.2f MiB on disk, %.2fx smaller than the raw volume, %s (coefficients %.2fx, tables "
+                "%.2f%% of raw); %s %s, %d levels, %lld nodes (%lld empty), %.2fs\n",
+                output.c_str(), file_bytes / 1048576.0, file_ratio, m.threshold > 0 ? "lossy" : "lossless",
+                ratio, 100.0 * m.table_bytes / m.raw_bytes, m.dims.ToString().c_str(), dtype_name(m.dtype),
+                m.levels, static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), rep.seconds);
   }
   if (m.nonfinite_voxels > 0 && !json)
     std::printf("%lld non-finite voxels (Inf or NaN) stored exactly, left out of the value range and the tables\n",

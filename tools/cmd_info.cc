@@ -1,7 +1,6 @@
 // voltree info: what a store holds.
 #include <CLI/CLI.hpp>
 #include <cstdio>
-#include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "cli/cli.h"
@@ -10,19 +9,6 @@
 
 namespace voltree::tools {
 namespace {
-
-// What the store takes on disk, as `du -b` counts it: every file but LMDB's lock file
-// (a reader table, not data; it may not even exist for a read-only store).
-int64_t file_bytes(const std::string& path) {
-  std::error_code ec;
-  int64_t total = 0;
-  for (const auto& e : std::filesystem::directory_iterator(path, ec)) {
-    if (e.path().filename() == "lock.mdb" || !e.is_regular_file(ec)) continue;
-    const auto size = e.file_size(ec);
-    if (!ec) total += static_cast<int64_t>(size);
-  }
-  return total;
-}
 
 int run_info(int argc, char** argv) {
   CLI::App app{"Describe a store: dims, type, block shape, levels, node counts, sizes."};
@@ -46,7 +32,7 @@ int run_info(int argc, char** argv) {
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
   // The headline is the file, which is what the user's disk holds; the coefficients and the
   // tables are parts of it, and the rest is the container (LMDB's pages and B-trees).
-  const int64_t on_disk = file_bytes(path);
+  const int64_t on_disk = s.file_bytes();
   const double disk_ratio = on_disk ? static_cast<double>(m.raw_bytes) / on_disk : 0;
   const int64_t container = std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes);
   // Values are shown in data units (the file's scaling applied; a negative slope swaps

@@ -3,6 +3,7 @@
 // nobody visits any more does not stay.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <thread>
 
 #include "client/daemon_block_source.h"
@@ -23,6 +24,12 @@ class LfuEviction : public ::testing::Test {
     std::vector<std::string> args = {"--mem", mem_for_slots(40, kCtBlockBytes), "--disk", "0",
                                      "--workers", "2", "--no-prefetch"};
     args.insert(args.end(), extra.begin(), extra.end());
+    // The decay clock is the daemon's wall clock in periods (decay_seconds); a period
+    // boundary inside a test that is not about decay would age its counts and fail it now
+    // and then. A period of a year keeps such a test on one side of any boundary.
+    if (std::find(extra.begin(), extra.end(), "--decay-seconds") == extra.end()) {
+      args.insert(args.end(), {"--decay-seconds", "31536000"});
+    }
     args.push_back(store_);
     d_ = std::make_unique<DaemonProcess>(dir_, args);
     ASSERT_TRUE(d_->wait_ready());

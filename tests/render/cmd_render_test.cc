@@ -117,10 +117,11 @@ TEST(CmdRender, BadInputsAreClearErrors) {
   EXPECT_EQ(junk_tf.code, 1);
   EXPECT_NE(junk_tf.err.find("RGBPoints"), std::string::npos) << junk_tf.err;
 
+  // Sizes outside 1..16384 a side are malformed, like any other bad WxH (storage/types.h).
   for (const char* size : {"0x64", "100000x100000"}) {
     auto r = run_voltree("render " + store + " --tf ct-bone --size " + size + o);
-    EXPECT_EQ(r.code, 1) << size;
-    EXPECT_NE(r.err.find("impossible"), std::string::npos) << r.err;
+    EXPECT_EQ(r.code, 2) << size;
+    EXPECT_NE(r.err.find("--size"), std::string::npos) << r.err;
   }
   auto malformed = run_voltree("render " + store + " --tf ct-bone --size big" + o);
   EXPECT_EQ(malformed.code, 2);

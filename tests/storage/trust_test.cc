@@ -319,8 +319,7 @@ TEST(Trust, RenderOpensAStoreWithNonFiniteVoxels) {
   reinterpret_cast<float*>(bytes.data())[77] = std::numeric_limits<float>::infinity();
   testing::write_file(dir / "f.raw", bytes);
   ASSERT_EQ(run("import " + q(dir / "f.raw") + " --dims 16x16x16 --type f32 --block 8 -q -o " + q(dir / "f.voltree")).rc, 0);
-  Cmd r = run("render " + q(dir / "f.voltree") + " --tf mri --budget 0 --size 32x32 --socket " + q(dir / "none.sock") +
-              " -o " + q(dir / "f.png"));
+  Cmd r = run("render " + q(dir / "f.voltree") + " --tf mri --budget 0 --size 32x32 -o " + q(dir / "f.png"));
   if (r.out.find("EGL") != std::string::npos || r.out.find("OpenGL") != std::string::npos)
     GTEST_SKIP() << "no GL here: " << r.out;
   EXPECT_EQ(r.rc, 0) << r.out;
