@@ -408,6 +408,14 @@ Result<std::vector<float>> Renderer::read_rgba() const {
   return out;
 }
 
+Status Renderer::set_sampling_rate(double rate) {
+  if (!(rate >= 1.0) || rate > 64) {
+    return Status::InvalidArgument("sampling rate must be in [1, 64]");
+  }
+  options_.sampling_rate = rate;
+  return Status::Ok();
+}
+
 Result<Image> Renderer::read_image() const {
   ASSIGN_OR_RETURN(std::vector<float> rgba, read_rgba());
   Image img;

@@ -87,6 +87,8 @@ class Renderer {
   const RenderOptions& options() const { return options_; }
   void set_shading(bool on) { options_.shading = on; }
   void set_batch(int blocks) { options_.batch = blocks; }
+  // Samples per leaf voxel (RenderOptions::sampling_rate); InvalidArgument outside [1, 64].
+  Status set_sampling_rate(double rate);
 
   // Samples the transfer function over [lo, hi] (data units) into the 1D texture; values
   // outside take the end colours. REQUIRES lo < hi.

@@ -8,11 +8,11 @@
 #include "cli/cli.h"
 #include "client/block_source_factory.h"
 #include "render/camera.h"
+#include "render/frame.h"
 #include "render/gl_context.h"
 #include "render/image.h"
 #include "render/lod.h"
 #include "render/renderer.h"
-#include "render/single_volume.h"
 #include "render/visibility.h"
 #include "storage/block_source.h"
 #include "storage/errors.h"
@@ -106,22 +106,9 @@ int run_render(int argc, char** argv) {
   const StoreMeta& meta = (*store)->meta();
   const Layout& layout = (*store)->layout();
   *tf = tf->in_stored_units(meta.scale_slope, meta.scale_inter);  // the TF is in data units
-  render::VolumeGeometry geometry{layout, meta.spacing, meta.dtype};
 
   auto ctx = render::GlContext::Create();
   if (!ctx.ok()) return fail("render", ctx.status());
-  render::RenderOptions options;
-  options.shading = shading;
-  options.sampling_rate = rate;
-  options.batch = batch;
-  auto renderer = render::Renderer::Create(**ctx, geometry, options);
-  if (!renderer.ok()) return fail("render", renderer.status());
-  render::Renderer& r = **renderer;
-  // The TF sampled once: the renderer, the errors, the LOD and the visibility share it.
-  const TfTables tf_tables = TfTables::Build(*tf, options.tf_entries);
-  Status st = r.set_transfer_function(tf_tables);
-  if (!st.ok()) return fail("render", st);
-
   const render::LodMetric metric = *render::parse_lod_metric(metric_text);
   const int64_t max_blocks = budget > 0 ? budget : layout.grid(layout.leaf_level()).count();
   const size_t cache_bytes = (static_cast<size_t>(max_blocks) * 2 + 64) *
@@ -129,92 +116,37 @@ int run_render(int argc, char** argv) {
   auto opened_source = client::connect_or_local(**store, socket, cache_bytes);
   if (!opened_source.ok()) return fail("render", opened_source.status());
   std::unique_ptr<BlockSource> source = std::move(opened_source).value();
-  const render::Camera camera =
-      render::Camera::Orbit(*view, geometry.extent(), width, height);
 
-  // LOD selection (render/lod.h): errors for the TF, then the greedy cut for the budget.
-  int level = layout.leaf_level();
-  std::vector<NodeId> cut;
-  std::vector<int> blocks_per_level(layout.levels(), 0);
-  double errors_ms = 0, visibility_ms = 0, prioritise_ms = 0;
-  if (single || budget == 0) {
-    // Full resolution: the whole leaf level, as before LOD selection.
-    cut = layout.level_nodes(level);
-    blocks_per_level[level] = static_cast<int>(cut.size());
-  } else {
-    const auto t_errors = Clock::now();
-    auto model = ErrorModel::Load(**store);
-    if (!model.ok()) return fail("render", model.status());
-    NodeErrors errors;
-    model->compute(tf_tables, render::error_metric_for(metric), &errors);
-    auto selector = render::LodSelector::Create(*model, layout, meta.spacing);
-    if (!selector.ok()) return fail("render", selector.status());
-    selector->set_transfer_function(tf_tables);
-    selector->set_errors(errors);
-    errors_ms = ms_since(t_errors);
-    // Visibility (render/visibility.h): the low-resolution level composited on the GPU.
-    const float* visibility = nullptr;
-    std::vector<float> nu;
-    if (!no_visibility) {
-      const auto t_visibility = Clock::now();
-      const int vlevel = render::default_visibility_level(layout);
-      auto vlease = source->acquire(layout.level_nodes(vlevel));
-      if (!vlease.ok()) return fail("render", vlease.status());
-      st = (*vlease)->wait_all(std::chrono::minutes(10));
-      if (!st.ok()) return fail("render", st);
-      auto volume = render::make_opacity_volume(layout, meta.spacing, vlevel, (*vlease)->ready(), tf_tables);
-      if (!volume.ok()) return fail("render", volume.status());
-      std::vector<render::VisibilityBox> boxes(selector->node_count());
-      for (int64_t i = 0; i < selector->node_count(); ++i) {
-        selector->physical_box(i, &boxes[i].lo, &boxes[i].hi);
-      }
-      auto gpu = render::GpuVisibility::Create(**ctx);
-      if (!gpu.ok()) return fail("render", gpu.status());
-      const render::Camera vcamera =
-          render::Camera::Orbit(*view, geometry.extent(), vis_width, vis_height);
-      st = (*gpu)->estimate(vcamera, *volume, boxes, vis_options, &nu);
-      if (!st.ok()) return fail("render", st);
-      visibility = nu.data();
-      visibility_ms = ms_since(t_visibility);
-    }
-    const auto t_prioritise = Clock::now();
-    render::LodCut lod = selector->select(camera, metric, visibility, budget);
-    prioritise_ms = ms_since(t_prioritise);
-    if (visibility != nullptr && std::string(source->kind()) == "daemon") {
-      // Prefetch hints for the daemon: the cut's visibility.
-      std::vector<std::pair<NodeId, float>> published;
-      published.reserve(lod.nodes.size());
-      for (NodeId n : lod.nodes) published.emplace_back(n, nu[selector->index_of(n)]);
-      st = source->publish_visibility(published);
-      if (!st.ok()) return fail("render", st);
-    }
-    cut = std::move(lod.nodes);
-    blocks_per_level = lod.blocks_per_level;
-    level = 0;
-    for (int l = 0; l < layout.levels(); ++l) {
-      if (blocks_per_level[l] > 0) level = l;
-    }
+  // The frame pipeline (render/frame.h): the TF sampled once and shared by the renderer, the
+  // errors, the LOD and the visibility; then one frame.
+  render::FramePipelineOptions options;
+  options.render.shading = shading;
+  options.render.sampling_rate = rate;
+  options.render.batch = batch;
+  options.visibility = vis_options;
+  auto pipeline = render::FramePipeline::Create(**ctx, **store, *source, options);
+  if (!pipeline.ok()) return fail("render", pipeline.status());
+  Status st = (*pipeline)->set_transfer_function(*tf);
+  if (!st.ok()) return fail("render", st);
+  render::FrameRequest request;
+  request.view = *view;
+  request.width = width;
+  request.height = height;
+  request.budget = budget;
+  request.metric = metric;
+  request.visibility = !no_visibility;
+  if (!visibility_size_text.empty()) {
+    request.visibility_width = vis_width;
+    request.visibility_height = vis_height;
   }
-  constexpr std::chrono::minutes kWait{10};
-
-  const auto t_blocks = Clock::now();
-  Result<render::FrameStats> frame = Status::Internal("not drawn");
-  double acquire_ms = 0;
-  if (single) {
-    st = render::load_single_volume(r, *source, kWait);
-    if (!st.ok()) return fail("render", st);
-    acquire_ms = ms_since(t_blocks);
-    frame = r.draw_single(camera);
-  } else {
-    auto lease = source->acquire(cut);
-    if (!lease.ok()) return fail("render", lease.status());
-    st = (*lease)->wait_all(kWait);
-    if (!st.ok()) return fail("render", st);
-    acquire_ms = ms_since(t_blocks);
-    frame = r.draw(camera, (*lease)->ready());
-  }
+  request.single_texture = single;
+  auto frame = (*pipeline)->render(request);
   if (!frame.ok()) return fail("render", frame.status());
-  auto image = r.read_image();
+  const std::vector<int>& blocks_per_level = frame->blocks_per_level;
+  const int level = frame->level;
+  const double errors_ms = frame->errors_ms, visibility_ms = frame->visibility_ms,
+               prioritise_ms = frame->prioritise_ms, acquire_ms = frame->acquire_ms;
+  auto image = (*pipeline)->read_image();
   if (!image.ok()) return fail("render", image.status());
   st = render::write_png(out, *image);
   if (!st.ok()) return fail("render", st);
@@ -235,14 +167,14 @@ int run_render(int argc, char** argv) {
                      {"errors_ms", errors_ms},
                      {"visibility_ms", visibility_ms},
                      {"prioritise_ms", prioritise_ms},
-                     {"render_ms", (frame->upload_seconds + frame->draw_seconds) * 1e3},
-                     {"blocks", frame->blocks},
-                     {"drawn", frame->drawn},
-                     {"uploaded", frame->uploaded},
-                     {"draw_calls", frame->draw_calls},
+                     {"render_ms", frame->render_ms()},
+                     {"blocks", frame->stats.blocks},
+                     {"drawn", frame->stats.drawn},
+                     {"uploaded", frame->stats.uploaded},
+                     {"draw_calls", frame->stats.draw_calls},
                      {"acquire_ms", acquire_ms},
-                     {"upload_ms", frame->upload_seconds * 1e3},
-                     {"draw_ms", frame->draw_seconds * 1e3},
+                     {"upload_ms", frame->stats.upload_seconds * 1e3},
+                     {"draw_ms", frame->stats.draw_seconds * 1e3},
                      {"total_ms", total_ms},
                      {"source", source->kind()},
                      {"source_detail", client::describe_source(*source, socket)},
@@ -252,8 +184,8 @@ int run_render(int argc, char** argv) {
   } else {
     std::printf("wrote %s: %dx%d, %d blocks at level %d (%d drawn), draw %.1f ms, total %.0f ms (%s)\n"
                 "blocks from %s\n",
-                out.c_str(), width, height, frame->blocks, level, frame->drawn,
-                frame->draw_seconds * 1e3, total_ms, (*ctx)->renderer().c_str(),
+                out.c_str(), width, height, frame->stats.blocks, level, frame->stats.drawn,
+                frame->stats.draw_seconds * 1e3, total_ms, (*ctx)->renderer().c_str(),
                 client::describe_source(*source, socket).c_str());
   }
   return 0;

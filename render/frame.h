@@ -1,0 +1,137 @@
+// FramePipeline: the whole per-frame path of a viewer as one object (issue 15), used by
+// `voltree render` (one frame), `voltree view` (one per redraw) and the in-process tools.
+//
+//   FramePipeline::Create(context, store, source, options)   once: geometry, renderer
+//   set_transfer_function(tf)     per TF edit: TfTables sampled once, errors and the
+//                                 visibility level's opacity rebuilt lazily
+//   render(request)               per frame: visibility, LOD cut, blocks, draw
+//   read_image()                  the last frame as an 8-bit image
+//
+// What is kept between frames: the GL context (the caller's), the renderer (its brick pool:
+// bricks already resident are not uploaded again), the store's ErrorModel (loaded once, at
+// the first frame that needs it), the per-node errors per error metric (computed once per
+// TF), the LodSelector, the visibility level's opacity volume (once per TF) and the GPU
+// visibility estimator. A frame is a pure function of (view, size, TF, budget, metric,
+// visibility, render options): two pipelines given the same request draw the same image.
+//
+// REQUIRES: the GlContext is current on the calling thread for every call and the
+// destructor; `store` and `source` outlive the pipeline. One thread.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "render/camera.h"
+#include "render/gl_context.h"
+#include "render/image.h"
+#include "render/lod.h"
+#include "render/renderer.h"
+#include "render/visibility.h"
+#include "storage/block_source.h"
+#include "storage/errors.h"
+#include "storage/status.h"
+#include "storage/store.h"
+#include "storage/tf_tables.h"
+#include "storage/transfer_function.h"
+
+namespace voltree::render {
+
+struct FrameRequest {
+  View view;
+  int width = 512, height = 512;
+  int64_t budget = 0;                 // blocks in the cut; 0: every leaf (full resolution)
+  LodMetric metric = LodMetric::kImage;
+  bool visibility = true;             // false: ν = 1
+  // The visibility estimate's camera: 0 = the image's size in tiles (VisibilityOptions);
+  // otherwise exactly this size (and max_resolution 0).
+  int visibility_width = 0, visibility_height = 0;
+  bool single_texture = false;        // reference mode: the whole volume as one 3D texture
+  // Prefetch hints to a daemon source: the cut's visibility (as `voltree render` does).
+  bool publish_visibility = true;
+};
+
+// What a frame did, in the units `voltree render --json` prints.
+struct FrameReport {
+  int level = 0;                       // the finest level in the cut
+  std::vector<int> blocks_per_level;   // layout.levels() entries
+  double errors_ms = 0;                // error model, errors and selector (0 when reused)
+  double visibility_ms = 0;
+  double prioritise_ms = 0;
+  double acquire_ms = 0;               // the cut's blocks from the source
+  FrameStats stats;                    // the renderer's: blocks, drawn, uploads, draw time
+  double total_ms = 0;                 // the whole render() call
+  bool visibility_used = false;
+  double render_ms() const { return (stats.upload_seconds + stats.draw_seconds) * 1e3; }
+};
+
+struct FramePipelineOptions {
+  RenderOptions render;
+  VisibilityOptions visibility;
+  std::chrono::milliseconds wait{std::chrono::minutes(10)};  // per lease
+};
+
+class FramePipeline {
+ public:
+  // Errors: the renderer's (shaders, options).
+  static Result<std::unique_ptr<FramePipeline>> Create(GlContext& context, const Store& store,
+                                                       BlockSource& source,
+                                                       const FramePipelineOptions& options = {});
+  ~FramePipeline();
+
+  // `tf` in the store's stored units (TransferFunction::in_stored_units).
+  Status set_transfer_function(const TransferFunction& tf);
+  const TfTables& tf_tables() const { return tf_tables_; }
+
+  // One frame. REQUIRES: a transfer function was set. Errors: the source's (a lost daemon:
+  // Unavailable), the error model's, the renderer's.
+  Result<FrameReport> render(const FrameRequest& request);
+  // The last frame composited over the background.
+  Result<Image> read_image() const { return renderer_->read_image(); }
+
+  Renderer& renderer() { return *renderer_; }
+  const VolumeGeometry& geometry() const { return geometry_; }
+  const Layout& layout() const { return geometry_.layout; }
+  BlockSource& source() { return *source_; }
+  void set_shading(bool on) { renderer_->set_shading(on); }
+  // Samples per voxel along the ray (>= 1); takes effect at the next frame.
+  Status set_sampling_rate(double rate);
+  double sampling_rate() const { return renderer_->options().sampling_rate; }
+
+ private:
+  FramePipeline() = default;
+  Status ensure_selector();
+  Status ensure_errors(ErrorMetric metric);
+  Status ensure_opacity_volume();
+
+  GlContext* context_ = nullptr;
+  const Store* store_ = nullptr;
+  BlockSource* source_ = nullptr;
+  FramePipelineOptions options_;
+  VolumeGeometry geometry_;
+  std::unique_ptr<Renderer> renderer_;
+  TfTables tf_tables_;
+  bool tf_set_ = false;
+  uint64_t tf_generation_ = 0;
+  std::unique_ptr<ErrorModel> model_;
+  std::optional<LodSelector> selector_;
+  // Errors per ErrorMetric, for the TF of tf_generation_.
+  struct CachedErrors {
+    uint64_t generation = 0;
+    bool valid = false;
+    NodeErrors errors;
+  };
+  std::vector<CachedErrors> errors_;
+  int selector_errors_ = -1;  // which ErrorMetric the selector holds (-1: none)
+  std::optional<OpacityVolume> opacity_;
+  uint64_t opacity_generation_ = 0;
+  std::unique_ptr<GpuVisibility> gpu_visibility_;
+  std::vector<VisibilityBox> boxes_;
+  std::vector<float> nu_;
+  bool single_loaded_ = false;
+};
+
+}  // namespace voltree::render
