@@ -139,6 +139,14 @@ Camera Camera::Orbit(const View& view, const Vec3& extent, int width, int height
   if (std::fabs(dot(up, c.forward_)) > 0.999) up = {-std::sin(az), std::cos(az), 0};
   const Vec3 right = normalize(cross(c.forward_, up));
   const Vec3 true_up = cross(right, c.forward_);
+  if (view.pan_x != 0 || view.pan_y != 0) {
+    // Pan: target and eye moved together across the view (depths are unchanged).
+    const double px = view.pan_x * radius, py = view.pan_y * radius;
+    const Vec3 d{px * right.x + py * true_up.x, px * right.y + py * true_up.y,
+                 px * right.z + py * true_up.z};
+    c.target_ = {c.target_.x + d.x, c.target_.y + d.y, c.target_.z + d.z};
+    c.eye_ = {c.eye_.x + d.x, c.eye_.y + d.y, c.eye_.z + d.z};
+  }
 
   c.near_ = std::max(dist - radius, radius * 1e-3);
   c.far_ = dist + radius * 1.01;

@@ -33,6 +33,9 @@ struct View {
   double azimuth_deg = 30;
   double elevation_deg = 15;
   double zoom = 1;
+  // Pan (`voltree view`'s right drag): the target moved off the volume's centre along the
+  // image's right and up axes, in bounding-sphere radii. Not part of the --view text.
+  double pan_x = 0, pan_y = 0;
   std::string ToString() const;  // "30,15,1"
 };
 

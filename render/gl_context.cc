@@ -293,7 +293,30 @@ Result<std::unique_ptr<GlContext>> GlContext::CreateImpl(const ContextOptions& o
   return ctx;
 }
 
+Result<std::unique_ptr<GlContext>> GlContext::AdoptCurrent(const std::string& platform, int major,
+                                                           int minor) {
+  std::unique_ptr<GlContext> ctx(new GlContext());
+  ctx->platform_ = platform;
+  const int gl = epoxy_gl_version();
+  if (gl < major * 10 + minor) {
+    return Status::Unsupported("the window's context is OpenGL " + std::to_string(gl / 10) + "." +
+                               std::to_string(gl % 10) + ", not the " + std::to_string(major) +
+                               "." + std::to_string(minor) + " core profile the renderer needs");
+  }
+  auto str = [](GLenum name) {
+    const GLubyte* s = glGetString(name);
+    return s ? std::string(reinterpret_cast<const char*>(s)) : std::string();
+  };
+  ctx->vendor_ = str(GL_VENDOR);
+  ctx->renderer_ = str(GL_RENDERER);
+  ctx->version_ = str(GL_VERSION);
+  glGetIntegerv(GL_MAX_TEXTURE_SIZE, &ctx->max_texture_size_);
+  glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &ctx->max_3d_texture_size_);
+  return ctx;
+}
+
 Status GlContext::make_current() {
+  if (!egl_) return Status::Ok();  // adopted: the window's owner makes it current
   if (!eglMakeCurrent(egl_->display, egl_->surface, egl_->surface, egl_->context)) {
     return Status::Internal("eglMakeCurrent failed: " + egl_error_name(eglGetError()));
   }

@@ -46,10 +46,17 @@ class GlContext {
   // profile is not offered; the message says what is), Internal (other EGL failures).
   static Result<std::unique_ptr<GlContext>> Create(const ContextOptions& options = {});
 
+  // Wraps the context that is current on this thread, made by someone else (a window
+  // system: `voltree view`'s GLFW window); it owns nothing and make_current() is the
+  // owner's business (a no-op here). `platform`: what platform() reports ("glx", "egl-x11").
+  // Errors: Unsupported when no context is current or it offers less than major.minor.
+  static Result<std::unique_ptr<GlContext>> AdoptCurrent(const std::string& platform,
+                                                         int major = 4, int minor = 5);
+
   // Makes the context current on the calling thread again.
   Status make_current();
 
-  // "surfaceless" or "device".
+  // "surfaceless" or "device" (or the adopter's name).
   const std::string& platform() const { return platform_; }
   // GL_VENDOR, GL_RENDERER and GL_VERSION as the driver reports them.
   const std::string& vendor() const { return vendor_; }

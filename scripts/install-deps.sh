@@ -15,6 +15,8 @@ PACKAGES=(
   libniftiio-dev libnifti2-dev libznz-dev   # nifti1_io.h needs nifti1.h (libnifti2-dev) and znzlib
   redis-server memcached libhiredis-dev libmemcached-dev
   gnuplot-nox
+  libglfw3-dev libimgui-dev   # voltree view: the window and the panel (imgui backends compiled in)
+  xvfb xauth xdotool          # tests/view: a real X server and real input events
   invesalius-examples mricron-data
 )
 

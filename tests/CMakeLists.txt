@@ -15,7 +15,7 @@ function(voltree_test_suite name dir)
 endfunction()
 
 voltree_test_suite(storage_tests ${CMAKE_CURRENT_SOURCE_DIR}/storage voltree_storage)
-foreach(mod client daemon render integration compare)
+foreach(mod client daemon render integration compare view)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${mod}/CMakeLists.txt)
     add_subdirectory(${mod})
   endif()

@@ -3,3 +3,16 @@ file(GLOB TOOL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc)
 add_executable(voltree ${TOOL_SOURCES})
 target_link_libraries(voltree PRIVATE voltree_cli voltree_client voltree_render voltree_storage
                                       spdlog::spdlog)
+
+# `voltree view`: Dear ImGui's GLFW and OpenGL 3 backends, from libimgui-dev's sources, GL
+# through libepoxy (the renderer's loader) instead of the backend's own gl3w copy.
+set(IMGUI_BACKENDS_DIR /usr/share/doc/libimgui-dev/examples/backends)
+add_library(voltree_imgui_backends STATIC ${IMGUI_BACKENDS_DIR}/imgui_impl_glfw.cpp
+                                          ${IMGUI_BACKENDS_DIR}/imgui_impl_opengl3.cpp)
+target_include_directories(voltree_imgui_backends PUBLIC /usr/include/imgui/backends)
+target_compile_definitions(voltree_imgui_backends PUBLIC GLFW_INCLUDE_NONE
+                           PRIVATE IMGUI_IMPL_OPENGL_LOADER_CUSTOM)
+# Third-party code: its warnings are not ours.
+target_compile_options(voltree_imgui_backends PRIVATE -w -include epoxy/gl.h)
+target_link_libraries(voltree_imgui_backends PUBLIC PkgConfig::IMGUI PkgConfig::GLFW PkgConfig::EPOXY)
+target_link_libraries(voltree PRIVATE voltree_imgui_backends)

@@ -1,0 +1,6 @@
+#version 450 core
+// voltree view: one triangle that covers the window (generated from gl_VertexID).
+void main() {
+  const vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
+  gl_Position = vec4(p, 0.0, 1.0);
+}

@@ -1,0 +1,397 @@
+// voltree view in a real X server: Xvfb on a display it picks itself (-displayfd), the
+// built `voltree view` with real GL (llvmpipe through GLX), real input events through
+// XTEST (xdotool), and real voltreed processes. Every wait is on a file or a process, with
+// a deadline; nothing sleeps a fixed time.
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "integration/daemon_harness.h"
+
+namespace voltree {
+namespace {
+
+using namespace testing_daemon;
+using namespace std::chrono_literals;
+
+// Polls `pred` every 20 ms until it holds or `timeout` passes.
+bool wait_until(const std::function<bool()>& pred, std::chrono::milliseconds timeout) {
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < deadline) {
+    if (pred()) return true;
+    std::this_thread::sleep_for(20ms);
+  }
+  return pred();
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream f(path);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+// The JSON lines of a --frames-json file (complete lines only).
+std::vector<nlohmann::json> frames(const std::string& path) {
+  std::vector<nlohmann::json> out;
+  std::istringstream in(slurp(path));
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    auto j = nlohmann::json::parse(line, nullptr, false);
+    if (!j.is_discarded()) out.push_back(j);
+  }
+  return out;
+}
+
+// Xvfb on a free display: it writes the display number to the pipe once it accepts
+// connections.
+class XServer {
+ public:
+  XServer() {
+    int p[2];
+    if (::pipe(p) != 0) return;
+    pid_ = ::fork();
+    if (pid_ == 0) {
+      ::close(p[0]);
+      int null = ::open("/dev/null", O_WRONLY);
+      if (null >= 0) {
+        ::dup2(null, 1);
+        ::dup2(null, 2);
+      }
+      const std::string fd = std::to_string(p[1]);
+      ::execlp("Xvfb", "Xvfb", "-displayfd", fd.c_str(), "-screen", "0", "1024x768x24", "-nolisten",
+               "tcp", "-noreset", static_cast<char*>(nullptr));
+      ::_exit(127);
+    }
+    ::close(p[1]);
+    std::string got;
+    const auto deadline = std::chrono::steady_clock::now() + 30s;
+    while (got.find('\n') == std::string::npos && std::chrono::steady_clock::now() < deadline) {
+      pollfd pfd{p[0], POLLIN, 0};
+      if (::poll(&pfd, 1, 200) <= 0) continue;
+      char buf[32];
+      const ssize_t r = ::read(p[0], buf, sizeof buf);
+      if (r <= 0) break;
+      got.append(buf, static_cast<size_t>(r));
+    }
+    ::close(p[0]);
+    if (got.find('\n') != std::string::npos) display_ = ":" + got.substr(0, got.find('\n'));
+  }
+  ~XServer() {
+    if (pid_ <= 0) return;
+    ::kill(pid_, SIGTERM);
+    if (!wait_until([&] { return ::waitpid(pid_, nullptr, WNOHANG) == pid_; }, 10s)) {
+      ::kill(pid_, SIGKILL);
+      ::waitpid(pid_, nullptr, 0);
+    }
+  }
+  XServer(const XServer&) = delete;
+  XServer& operator=(const XServer&) = delete;
+  // ":N", or "" when Xvfb did not start.
+  const std::string& display() const { return display_; }
+
+ private:
+  pid_t pid_ = -1;
+  std::string display_;
+};
+
+// A command on the X display, output to `log`: `exec`ed by the shell, so pid() is its own.
+class Process {
+ public:
+  Process(const std::string& cmd, const std::string& display, const std::string& log) : log_(log) {
+    pid_ = ::fork();
+    if (pid_ == 0) {
+      ::setenv("DISPLAY", display.c_str(), 1);
+      int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      if (fd >= 0) {
+        ::dup2(fd, 1);
+        ::dup2(fd, 2);
+      }
+      const std::string line = "exec " + cmd + " < /dev/null";
+      ::execl("/bin/sh", "sh", "-c", line.c_str(), static_cast<char*>(nullptr));
+      ::_exit(127);
+    }
+  }
+  ~Process() {
+    if (running()) kill9();
+  }
+  Process(const Process&) = delete;
+  Process& operator=(const Process&) = delete;
+  pid_t pid() const { return pid_; }
+  std::string log() const { return slurp(log_); }
+  bool running() {
+    if (pid_ <= 0 || done_) return false;
+    int st = 0;
+    if (::waitpid(pid_, &st, WNOHANG) == pid_) {
+      done_ = true;
+      status_ = st;
+      return false;
+    }
+    return true;
+  }
+  // The exit code, or -1 when it did not exit in time (then it is killed) or died of a signal.
+  int wait(std::chrono::milliseconds timeout) {
+    if (!wait_until([&] { return !running(); }, timeout)) {
+      kill9();
+      return -1;
+    }
+    return WIFEXITED(status_) ? WEXITSTATUS(status_) : -1;
+  }
+  void kill9() {
+    if (pid_ <= 0 || done_) return;
+    ::kill(pid_, SIGKILL);
+    ::waitpid(pid_, &status_, 0);
+    done_ = true;
+  }
+  bool killed_by(int sig) const { return done_ && WIFSIGNALED(status_) && WTERMSIG(status_) == sig; }
+
+ private:
+  std::string log_;
+  pid_t pid_ = -1;
+  bool done_ = false;
+  int status_ = 0;
+};
+
+// Runs a command with DISPLAY set and returns its stdout.
+std::string capture(const std::string& display, const std::string& cmd, int* rc = nullptr) {
+  const std::string line = "DISPLAY=" + display + " " + cmd;
+  FILE* f = ::popen(line.c_str(), "r");
+  std::string out;
+  if (!f) return out;
+  char buf[512];
+  while (size_t n = std::fread(buf, 1, sizeof buf, f)) out.append(buf, n);
+  const int st = ::pclose(f);
+  if (rc) *rc = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+  return out;
+}
+
+// The viewer's X window (it sets _NET_WM_PID), waiting for it to be mapped.
+std::string window_of(const std::string& display, pid_t pid) {
+  std::string out = capture(display, "timeout 30 xdotool search --sync --onlyvisible --pid " +
+                                         std::to_string(pid) + " 2>/dev/null");
+  std::istringstream in(out);
+  std::string id;
+  in >> id;
+  return id;
+}
+
+// xdotool through XTEST (no synthetic XSendEvent): the pointer is moved into the window
+// first, and the keyboard focus (PointerRoot without a window manager) follows it.
+int xdotool(const std::string& display, const std::string& args) {
+  int rc = -1;
+  capture(display, "timeout 30 xdotool " + args + " 2>&1", &rc);
+  return rc;
+}
+
+// `voltree diff --json`: the % of pixels at CIELUV ΔE >= 6 (100 when it fails).
+double delta_e_pct(const std::string& a, const std::string& b) {
+  int rc = -1;
+  const std::string out = capture("", voltree_bin() + " diff --json " + a + " " + b, &rc);
+  if (rc != 0) return 100.0;
+  auto j = nlohmann::json::parse(out, nullptr, false);
+  return j.is_discarded() ? 100.0 : j["pct_ge_6"].get<double>();
+}
+
+bool have_tools() {
+  return run("command -v Xvfb >/dev/null && command -v xdotool >/dev/null") == 0;
+}
+
+// No daemon on the default socket: the viewer and `voltree render` reconstruct locally
+// unless a test names one.
+std::string local_env(const TempDir& dir) { return "VOLTREE_SOCKET=" + (dir / "none.sock") + " "; }
+
+TEST(View, ReplayScreenshotsEqualVoltreeRender) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  {
+    std::ofstream replay(dir / "replay.txt");
+    replay << "# azimuth,elevation,zoom [budget]\n"
+           << "30,15,1 40\n"
+           << "120,10,1.3 80\n"
+           << "\n"
+           << "200,-20,0.9\n";
+  }
+  Process viewer(local_env(dir) + voltree_bin() + " view " + store +
+                     " --tf ct-bone --size 256x256 --budget 0 --replay " + (dir / "replay.txt") +
+                     " --screenshots " + (dir / "shots") + " --frames-json " + (dir / "frames.json"),
+                 x.display(), dir / "viewer.log");
+  ASSERT_EQ(viewer.wait(300s), 0) << viewer.log();
+  const auto f = frames(dir / "frames.json");
+  ASSERT_EQ(f.size(), 3u) << slurp(dir / "frames.json");
+  const struct {
+    const char* view;
+    int budget;
+  } steps[] = {{"30,15,1", 40}, {"120,10,1.3", 80}, {"200,-20,0.9", 0}};
+  for (int i = 0; i < 3; ++i) {
+    char name[32];
+    std::snprintf(name, sizeof name, "step-%03d.png", i + 1);
+    const std::string shot = (dir / "shots") + "/" + name;
+    ASSERT_TRUE(std::filesystem::exists(shot)) << viewer.log();
+    EXPECT_EQ(f[i]["step"], i + 1);
+    EXPECT_EQ(f[i]["view"], steps[i].view);
+    EXPECT_EQ(f[i]["budget"], steps[i].budget);
+    EXPECT_EQ(f[i]["source"], "local");
+    if (steps[i].budget > 0) {
+      EXPECT_LE(f[i]["blocks"].get<int>(), steps[i].budget);
+    }
+    const std::string ref = dir / ("render-" + std::to_string(i + 1) + ".png");
+    ASSERT_EQ(run(local_env(dir) + voltree_bin() + " render " + store + " --tf ct-bone --size 256x256 --view " +
+                  steps[i].view + " --budget " + std::to_string(steps[i].budget) + " -o " + ref +
+                  " > /dev/null"),
+              0);
+    const double pct = delta_e_pct(shot, ref);
+    EXPECT_LE(pct, 0.1) << "step " << i + 1 << ": " << shot << " vs " << ref;
+    std::printf("step %d (%s, budget %d): %.4f%% of pixels at dE >= 6 vs voltree render; frame %.1f ms\n",
+                i + 1, steps[i].view, steps[i].budget, pct, f[i]["frame_ms"].get<double>());
+  }
+  // The steps differ from each other (the views do).
+  EXPECT_GT(delta_e_pct((dir / "shots") + "/step-001.png", (dir / "shots") + "/step-002.png"), 1.0);
+}
+
+TEST(View, MouseAndKeysMoveTheCameraAndTakeScreenshots) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  const std::string json = dir / "frames.json", shots = dir / "shots";
+  Process viewer(local_env(dir) + voltree_bin() + " view " + store +
+                     " --tf ct-bone --size 480x360 --budget 40 --screenshots " + shots +
+                     " --frames-json " + json,
+                 x.display(), dir / "viewer.log");
+  ASSERT_TRUE(wait_until([&] { return !frames(json).empty() || !viewer.running(); }, 120s))
+      << viewer.log();
+  ASSERT_TRUE(viewer.running()) << viewer.log();
+  const std::string w = window_of(x.display(), viewer.pid());
+  ASSERT_FALSE(w.empty()) << "no window for pid " << viewer.pid();
+  const nlohmann::json first = frames(json).front();
+  EXPECT_EQ(first["view"], "30,15,1");
+
+  // s: the initial view.
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 400 300 key s"), 0);
+  const std::string shot1 = shots + "/view-001.png";
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shot1); }, 60s)) << viewer.log();
+
+  // Left drag (orbit) and wheel up (zoom in), then s again.
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 400 300 mousedown 1 mousemove --window " +
+                                     w + " 450 320 mouseup 1"),
+            0);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 400 300 click 4"), 0);
+  ASSERT_TRUE(wait_until(
+      [&] {
+        const auto f = frames(json);
+        if (f.empty()) return false;
+        const auto& l = f.back();
+        const std::string v = l["view"];
+        return v != "30,15,1" && v.find(",1.15") != std::string::npos;
+      },
+      60s))
+      << slurp(json) << viewer.log();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 400 300 key s"), 0);
+  const std::string shot2 = shots + "/view-002.png";
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shot2); }, 60s)) << viewer.log();
+  const nlohmann::json moved = frames(json).back();
+  std::printf("after the drag and the wheel: view %s, frame %.1f ms\n",
+              moved["view"].get<std::string>().c_str(), moved["frame_ms"].get<double>());
+  // 50 px right: azimuth 30 - 0.4 * 50 = 10; 20 px down: elevation 15 + 8 = 23.
+  EXPECT_EQ(moved["view"], "10,23,1.15");
+  EXPECT_GT(delta_e_pct(shot1, shot2), 1.0);
+
+  // r: back to the initial view; q quits with 0.
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 400 300 key r"), 0);
+  ASSERT_TRUE(wait_until([&] { return frames(json).back()["view"] == "30,15,1"; }, 60s)) << slurp(json);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 400 300 key q"), 0);
+  EXPECT_EQ(viewer.wait(60s), 0) << viewer.log();
+}
+
+TEST(View, TwoViewersOnOneDaemonSurviveOneKilled) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  DaemonProcess d(dir, {"--mem", "256M", "--disk", "0", store});
+  ASSERT_TRUE(d.wait_ready());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  auto start = [&](const std::string& name) {
+    return std::make_unique<Process>(voltree_bin() + " view " + store + " --tf ct-bone --socket " + d.socket() +
+                                         " --size 320x320 --budget 40 --screenshots " + (dir / name) +
+                                         " --frames-json " + (dir / (name + ".json")),
+                                     x.display(), dir / (name + ".log"));
+  };
+  auto a = start("a");
+  auto b = start("b");
+  for (auto* p : {a.get(), b.get()}) {
+    const std::string name = p == a.get() ? "a" : "b";
+    ASSERT_TRUE(wait_until([&] { return !frames(dir / (name + ".json")).empty() || !p->running(); }, 120s))
+        << p->log();
+    ASSERT_TRUE(p->running()) << p->log();
+    EXPECT_EQ(frames(dir / (name + ".json")).front()["source"], "daemon") << p->log();
+  }
+  const std::string wb = window_of(x.display(), b->pid());
+  ASSERT_FALSE(wb.empty());
+
+  a->kill9();
+  EXPECT_TRUE(a->killed_by(SIGKILL));
+  ASSERT_TRUE(d.running()) << d.log();
+
+  // The other viewer goes on: ] doubles its budget (a new cut from the daemon), s saves it.
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + wb + " 300 300 key bracketright"), 0);
+  ASSERT_TRUE(wait_until([&] { return frames(dir / "b.json").back()["budget"] == 80; }, 60s))
+      << slurp(dir / "b.json") << b->log();
+  const auto last = frames(dir / "b.json").back();
+  EXPECT_EQ(last["source"], "daemon");
+  EXPECT_GT(last["blocks"].get<int>(), 40);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + wb + " 300 300 key s"), 0);
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists((dir / "b") + "/view-001.png"); }, 60s))
+      << b->log();
+  EXPECT_TRUE(b->running());
+  // The daemon still serves: its counters, and a third client's image.
+  EXPECT_EQ(run(voltree_bin() + " stat --socket " + d.socket() + " > /dev/null"), 0);
+  EXPECT_EQ(run(voltree_bin() + " render " + store + " --tf ct-bone --budget 40 --size 64x64 --socket " +
+                d.socket() + " -o " + (dir / "third.png") + " > /dev/null"),
+            0);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + wb + " 300 300 key q"), 0);
+  EXPECT_EQ(b->wait(60s), 0) << b->log();
+  EXPECT_TRUE(d.running()) << d.log();
+}
+
+TEST(View, NoDisplayIsAClearError) {
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  const std::string err = dir / "err";
+  const int rc = run("env -u DISPLAY -u WAYLAND_DISPLAY " + voltree_bin() + " view " + store +
+                     " > /dev/null 2> " + err);
+  EXPECT_EQ(rc, 1);
+  const std::string e = slurp(err);
+  EXPECT_NE(e.find("xvfb-run"), std::string::npos) << e;
+  EXPECT_NE(e.find("voltree render"), std::string::npos) << e;
+  // A display that is not there.
+  EXPECT_EQ(run("DISPLAY=:987 " + voltree_bin() + " view " + store + " > /dev/null 2> " + err), 1);
+  EXPECT_NE(slurp(err).find("xvfb-run"), std::string::npos) << slurp(err);
+}
+
+}  // namespace
+}  // namespace voltree

@@ -1,0 +1,574 @@
+// voltree view: the interactive viewer. A GLFW window with an OpenGL 4.5 core context; the
+// frame pipeline (render/frame.h) draws into the renderer's framebuffer, which is composited
+// over the background into the window (shaders/present.*.glsl) under a Dear ImGui panel.
+// Many viewers share one voltreed (the blocks come from its shared-memory cache).
+//
+// Scripted mode (--replay FILE): one view per line, each drawn, shown and saved as
+// DIR/step-NNN.png (--screenshots DIR), then exit 0. A step's screenshot is the renderer's
+// image, the same pixels `voltree render` writes for that view, TF, budget and metric.
+#include <epoxy/gl.h>
+// GLFW after epoxy, with GLFW_INCLUDE_NONE (tools/CMakeLists.txt): epoxy declares GL.
+#include <GLFW/glfw3.h>
+#include <imgui.h>
+#include <imgui_impl_glfw.h>
+#include <imgui_impl_opengl3.h>
+
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "cli/cli.h"
+#include "client/block_source_factory.h"
+#include "render/camera.h"
+#include "render/frame.h"
+#include "render/gl_context.h"
+#include "render/gl_objects.h"
+#include "render/image.h"
+#include "render/lod.h"
+#include "storage/block_source.h"
+#include "storage/store.h"
+#include "storage/transfer_function.h"
+#include "tools/command.h"
+
+namespace voltree::tools {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+constexpr std::array<render::LodMetric, 7> kMetrics = {
+    render::LodMetric::kImage,     render::LodMetric::kImageHistogram, render::LodMetric::kMse,
+    render::LodMetric::kSnrmse,    render::LodMetric::kScreen,         render::LodMetric::kMsePaper,
+    render::LodMetric::kSnrmsePaper};
+
+struct ReplayStep {
+  render::View view;
+  int64_t budget = -1;  // -1: --budget
+};
+
+// "AZ,EL,ZOOM [BUDGET]" per line; blank lines and '#' comments are skipped.
+Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return Status::NotFound("--replay: cannot open " + path);
+  std::vector<ReplayStep> steps;
+  std::string line;
+  int number = 0;
+  while (std::getline(in, line)) {
+    ++number;
+    const size_t hash = line.find('#');
+    if (hash != std::string::npos) line.erase(hash);
+    std::istringstream words(line);
+    std::string view_text, budget_text, extra;
+    if (!(words >> view_text)) continue;
+    const std::string where = path + ":" + std::to_string(number) + ": ";
+    ReplayStep step;
+    auto view = render::parse_view(view_text);
+    if (!view.ok()) return Status::InvalidArgument(where + view.status().message());
+    step.view = *view;
+    if (words >> budget_text) {
+      char* end = nullptr;
+      const long long b = std::strtoll(budget_text.c_str(), &end, 10);
+      if (end == budget_text.c_str() || *end != '\0' || b < 0) {
+        return Status::InvalidArgument(where + "expected a budget >= 0, got '" + budget_text + "'");
+      }
+      step.budget = b;
+    }
+    if (words >> extra) {
+      return Status::InvalidArgument(where + "expected AZ,EL,ZOOM [BUDGET], got more: '" + extra + "'");
+    }
+    steps.push_back(step);
+  }
+  if (steps.empty()) return Status::InvalidArgument("--replay: " + path + " has no steps");
+  return steps;
+}
+
+// Writes next to the target and renames, so that a reader never sees half a file.
+Status write_png_atomic(const std::string& path, const render::Image& image) {
+  const std::string tmp = path + ".partial";
+  RETURN_IF_ERROR(render::write_png(tmp, image));
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) return Status::IoError("renaming " + tmp + ": " + ec.message());
+  return Status::Ok();
+}
+
+struct Viewer {
+  GLFWwindow* window = nullptr;
+  render::View view, initial_view;
+  int64_t budget = 0, max_budget = 1;
+  int metric = 0;  // index into kMetrics
+  bool visibility = true, shading = false;
+  float sampling_rate = 1.0f;
+  bool dirty = true;
+  bool rotating = false, panning = false;
+  double last_x = 0, last_y = 0;
+  bool want_view_shot = false, want_window_shot = false, quit = false;
+  int window_height = 1;
+};
+
+Viewer& viewer_of(GLFWwindow* w) { return *static_cast<Viewer*>(glfwGetWindowUserPointer(w)); }
+
+void on_key(GLFWwindow* w, int key, int /*scancode*/, int action, int /*mods*/) {
+  if (action != GLFW_PRESS && action != GLFW_REPEAT) return;
+  if (ImGui::GetCurrentContext() != nullptr && ImGui::GetIO().WantTextInput) return;
+  Viewer& v = viewer_of(w);
+  switch (key) {
+    case GLFW_KEY_R:
+      v.view = v.initial_view;
+      v.dirty = true;
+      break;
+    case GLFW_KEY_S:
+      v.want_view_shot = true;
+      break;
+    case GLFW_KEY_P:
+      v.want_window_shot = true;
+      break;
+    case GLFW_KEY_LEFT_BRACKET:  // budget down: halve (from full resolution: half the leaves)
+      v.budget = v.budget == 0 ? std::max<int64_t>(1, v.max_budget / 2) : std::max<int64_t>(1, v.budget / 2);
+      v.dirty = true;
+      break;
+    case GLFW_KEY_RIGHT_BRACKET:  // budget up: double, up to full resolution (0)
+      if (v.budget != 0) v.budget = v.budget * 2 >= v.max_budget ? 0 : v.budget * 2;
+      v.dirty = true;
+      break;
+    case GLFW_KEY_M:
+      v.metric = (v.metric + 1) % static_cast<int>(kMetrics.size());
+      v.dirty = true;
+      break;
+    case GLFW_KEY_V:
+      v.visibility = !v.visibility;
+      v.dirty = true;
+      break;
+    case GLFW_KEY_Q:
+    case GLFW_KEY_ESCAPE:
+      v.quit = true;
+      break;
+    default:
+      break;
+  }
+}
+
+void on_mouse_button(GLFWwindow* w, int button, int action, int /*mods*/) {
+  Viewer& v = viewer_of(w);
+  if (action == GLFW_PRESS && ImGui::GetCurrentContext() != nullptr && ImGui::GetIO().WantCaptureMouse) return;
+  glfwGetCursorPos(w, &v.last_x, &v.last_y);
+  const bool down = action == GLFW_PRESS;
+  if (button == GLFW_MOUSE_BUTTON_LEFT) v.rotating = down;
+  if (button == GLFW_MOUSE_BUTTON_RIGHT || button == GLFW_MOUSE_BUTTON_MIDDLE) v.panning = down;
+}
+
+void on_cursor(GLFWwindow* w, double x, double y) {
+  Viewer& v = viewer_of(w);
+  const double dx = x - v.last_x, dy = y - v.last_y;
+  v.last_x = x;
+  v.last_y = y;
+  if (v.rotating) {
+    v.view.azimuth_deg = std::fmod(v.view.azimuth_deg - 0.4 * dx, 360.0);
+    v.view.elevation_deg = std::clamp(v.view.elevation_deg + 0.4 * dy, -89.0, 89.0);
+    v.dirty = true;
+  } else if (v.panning) {
+    // One window height is about two bounding-sphere radii at zoom 1.
+    const double per_pixel = 2.0 / (std::max(1, v.window_height) * v.view.zoom);
+    v.view.pan_x -= dx * per_pixel;
+    v.view.pan_y += dy * per_pixel;
+    v.dirty = true;
+  }
+}
+
+void on_scroll(GLFWwindow* w, double /*x*/, double y) {
+  if (ImGui::GetCurrentContext() != nullptr && ImGui::GetIO().WantCaptureMouse) return;
+  Viewer& v = viewer_of(w);
+  v.view.zoom = std::clamp(v.view.zoom * std::pow(1.15, y), 0.05, 100.0);
+  v.dirty = true;
+}
+
+std::string glfw_error_text;
+void on_glfw_error(int code, const char* text) {
+  glfw_error_text = std::string(text ? text : "") + " (GLFW error " + std::to_string(code) + ")";
+}
+
+struct GlfwSession {
+  GLFWwindow* window = nullptr;
+  bool imgui = false;
+  ~GlfwSession() {
+    if (imgui) {
+      ImGui_ImplOpenGL3_Shutdown();
+      ImGui_ImplGlfw_Shutdown();
+      ImGui::DestroyContext();
+    }
+    if (window) glfwDestroyWindow(window);
+    glfwTerminate();
+  }
+};
+
+nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, int height,
+                          const render::FrameReport& r, double present_ms, double loop_ms,
+                          const BlockSource& source) {
+  nlohmann::json j{{"frame", frame},
+                   {"view", v.view.ToString()},
+                   {"pan", {v.view.pan_x, v.view.pan_y}},
+                   {"width", width},
+                   {"height", height},
+                   {"budget", v.budget},
+                   {"metric", render::lod_metric_name(kMetrics[v.metric])},
+                   {"visibility", r.visibility_used},
+                   {"level", r.level},
+                   {"blocks_per_level", r.blocks_per_level},
+                   {"blocks", r.stats.blocks},
+                   {"drawn", r.stats.drawn},
+                   {"uploaded", r.stats.uploaded},
+                   {"draw_calls", r.stats.draw_calls},
+                   {"errors_ms", r.errors_ms},
+                   {"visibility_ms", r.visibility_ms},
+                   {"prioritise_ms", r.prioritise_ms},
+                   {"acquire_ms", r.acquire_ms},
+                   {"upload_ms", r.stats.upload_seconds * 1e3},
+                   {"draw_ms", r.stats.draw_seconds * 1e3},
+                   {"frame_ms", r.total_ms},
+                   {"present_ms", present_ms},  // the previous frame's present and loop
+                   {"loop_ms", loop_ms},
+                   {"source", source.kind()}};
+  if (step >= 0) j["step"] = step;
+  return j;
+}
+
+int run_view(int argc, char** argv) {
+  CLI::App app{"The interactive viewer: orbit, pan and zoom an LOD cut of a store in a window "
+               "(GLFW, OpenGL 4.5). Keys: r reset, s screenshot, p screenshot with the panel, "
+               "[ ] budget down/up, m metric, v visibility, q quit."};
+  std::string store_path, tf_name = "ct-bone", socket, size_text = "512x512", view_text = "30,15,1";
+  std::string metric_text = "image", screenshots = ".", replay_path, frames_json_path;
+  int64_t budget = 0;
+  bool no_visibility = false, shading = false;
+  double rate = 1.0;
+  app.add_option("STORE", store_path, "store directory")->required();
+  app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a "
+                                  "ParaView preset JSON file")
+      ->capture_default_str();
+  app.add_option("--socket", socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
+  app.add_option("--size", size_text, "window size WxH")->capture_default_str();
+  app.add_option("--view", view_text, "initial camera: azimuth,elevation (degrees),zoom")
+      ->capture_default_str();
+  app.add_option("--budget", budget, "blocks in the cut; 0 = every leaf (full resolution)")
+      ->capture_default_str();
+  app.add_option("--metric", metric_text,
+                 "block importance: image, image-hist, mse, snrmse, screen, mse-paper, snrmse-paper "
+                 "(voltree render --help)")
+      ->capture_default_str();
+  app.add_flag("--no-visibility", no_visibility, "start with visibility estimation off (nu = 1)");
+  app.add_flag("--shading", shading, "start with gradient shading on");
+  app.add_option("--sampling-rate", rate, "samples per voxel along each ray (1-64)")->capture_default_str();
+  app.add_option("--screenshots", screenshots, "directory of the screenshots (key s; --replay's steps)")
+      ->capture_default_str();
+  app.add_option("--replay", replay_path,
+                 "scripted mode: one step per line, 'AZ,EL,ZOOM [BUDGET]'; each step is drawn and "
+                 "saved as DIR/step-NNN.png (NNN from 001), then the viewer exits 0");
+  app.add_option("--frames-json", frames_json_path, "append one JSON object per drawn frame to FILE");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+
+  const auto size = parse_wxh(size_text);
+  if (!size) {
+    return cli::usage_error(app, "--size: expected WxH with sides 1-16384, e.g. 512x512, got '" +
+                                     size_text + "'");
+  }
+  const auto metric = render::parse_lod_metric(metric_text);
+  if (!metric) {
+    return cli::usage_error(app, "--metric: expected image, image-hist, mse, snrmse, screen, mse-paper "
+                                 "or snrmse-paper, got '" + metric_text + "'");
+  }
+  if (budget < 0) return cli::usage_error(app, "--budget must be >= 0");
+  if (!(rate >= 1.0) || rate > 64) return cli::usage_error(app, "--sampling-rate must be in [1, 64]");
+  auto view = render::parse_view(view_text);
+  if (!view.ok()) return cli::usage_error(app, view.status().message());
+  auto tf = TransferFunction::Load(tf_name);
+  if (!tf.ok()) return fail("view", tf.status());
+  std::vector<ReplayStep> steps;
+  if (!replay_path.empty()) {
+    auto read = read_replay(replay_path);
+    if (!read.ok()) return fail("view", read.status());
+    steps = std::move(read).value();
+  }
+  auto store = Store::Open(store_path);
+  if (!store.ok()) return fail("view", store.status().WithContext("opening " + store_path));
+  const StoreMeta& meta = (*store)->meta();
+  const Layout& layout = (*store)->layout();
+  *tf = tf->in_stored_units(meta.scale_slope, meta.scale_inter);  // the TF is in data units
+  std::error_code ec;
+  std::filesystem::create_directories(screenshots, ec);
+  if (ec) return fail("view", Status::IoError("--screenshots: " + screenshots + ": " + ec.message()));
+  std::ofstream frames_json;
+  if (!frames_json_path.empty()) {
+    frames_json.open(frames_json_path, std::ios::app);
+    if (!frames_json) return fail("view", Status::IoError("--frames-json: cannot write " + frames_json_path));
+  }
+
+  // The window. No display: say what to do instead.
+  const char* display = std::getenv("DISPLAY");
+  const char* wayland = std::getenv("WAYLAND_DISPLAY");
+  if ((display == nullptr || *display == '\0') && (wayland == nullptr || *wayland == '\0')) {
+    std::fprintf(stderr,
+                 "voltree view: no display ($DISPLAY is not set): run it under a virtual X server "
+                 "(xvfb-run -a voltree view ...), or use 'voltree render' for images without a window\n");
+    return 1;
+  }
+  glfwSetErrorCallback(on_glfw_error);
+  if (!glfwInit()) {
+    std::fprintf(stderr,
+                 "voltree view: cannot open the display '%s': %s; run it under a virtual X server "
+                 "(xvfb-run -a voltree view ...), or use 'voltree render' for images without a window\n",
+                 display ? display : "", glfw_error_text.c_str());
+    return 1;
+  }
+  GlfwSession session;
+  glfwWindowHint(GLFW_CONTEXT_VERSION_MAJOR, 4);
+  glfwWindowHint(GLFW_CONTEXT_VERSION_MINOR, 5);
+  glfwWindowHint(GLFW_OPENGL_PROFILE, GLFW_OPENGL_CORE_PROFILE);
+  glfwWindowHint(GLFW_OPENGL_FORWARD_COMPAT, GLFW_TRUE);
+  glfwWindowHint(GLFW_DOUBLEBUFFER, GLFW_TRUE);
+  const std::string title = "voltree view - " + store_path + " (pid " + std::to_string(::getpid()) + ")";
+  session.window = glfwCreateWindow(size->w, size->h, title.c_str(), nullptr, nullptr);
+  if (!session.window) {
+    std::fprintf(stderr, "voltree view: no OpenGL 4.5 core window on this display: %s\n",
+                 glfw_error_text.c_str());
+    return 1;
+  }
+  GLFWwindow* window = session.window;
+  glfwMakeContextCurrent(window);
+  glfwSwapInterval(steps.empty() ? 1 : 0);
+  auto ctx = render::GlContext::AdoptCurrent("glfw");
+  if (!ctx.ok()) return fail("view", ctx.status());
+
+  const int64_t leaves = layout.grid(layout.leaf_level()).count();
+  const size_t cache_bytes = (static_cast<size_t>(leaves) * 2 + 64) *
+                             static_cast<size_t>(layout.voxels_with_apron()) * dtype_size(meta.dtype);
+  auto opened_source = client::connect_or_local(**store, socket, std::min(cache_bytes, size_t{1} << 30));
+  if (!opened_source.ok()) return fail("view", opened_source.status());
+  std::unique_ptr<BlockSource> source = std::move(opened_source).value();
+  const std::string source_text = client::describe_source(*source, socket);
+
+  render::FramePipelineOptions options;
+  options.render.shading = shading;
+  options.render.sampling_rate = rate;
+  auto pipeline_or = render::FramePipeline::Create(**ctx, **store, *source, options);
+  if (!pipeline_or.ok()) return fail("view", pipeline_or.status());
+  render::FramePipeline& pipeline = **pipeline_or;
+  Status st = pipeline.set_transfer_function(*tf);
+  if (!st.ok()) return fail("view", st);
+  auto present = render::Program::Build(
+      {{GL_VERTEX_SHADER, "present.vert.glsl"}, {GL_FRAGMENT_SHADER, "present.frag.glsl"}});
+  if (!present.ok()) return fail("view", present.status());
+  render::VertexArray present_vao = render::make_vertex_array();
+
+  Viewer v;
+  v.window = window;
+  v.view = v.initial_view = *view;
+  v.budget = budget;
+  v.max_budget = std::max<int64_t>(1, leaves);
+  v.metric = static_cast<int>(std::find(kMetrics.begin(), kMetrics.end(), *metric) - kMetrics.begin());
+  v.visibility = !no_visibility;
+  v.shading = shading;
+  v.sampling_rate = static_cast<float>(rate);
+  glfwSetWindowUserPointer(window, &v);
+  // Ours first: ImGui's backend chains to the callbacks installed before it.
+  glfwSetKeyCallback(window, on_key);
+  glfwSetMouseButtonCallback(window, on_mouse_button);
+  glfwSetCursorPosCallback(window, on_cursor);
+  glfwSetScrollCallback(window, on_scroll);
+
+  IMGUI_CHECKVERSION();
+  ImGui::CreateContext();
+  ImGui::GetIO().IniFilename = nullptr;  // no imgui.ini in the user's directory
+  ImGui::StyleColorsDark();
+  session.imgui = true;
+  if (!ImGui_ImplGlfw_InitForOpenGL(window, true) || !ImGui_ImplOpenGL3_Init("#version 450 core")) {
+    return fail("view", Status::Internal("Dear ImGui's GLFW/OpenGL 3 backends failed to start"));
+  }
+  std::printf("voltree view: %s, %s; blocks from %s\n", store_path.c_str(), (*ctx)->renderer().c_str(),
+              source_text.c_str());
+  std::fflush(stdout);
+
+  render::FrameReport last;
+  bool have_frame = false;
+  int64_t frames = 0;
+  int shots = 0, window_shots = 0;
+  size_t step = 0;
+  double loop_ms = 0, present_ms = 0;
+  int drawn_w = 0, drawn_h = 0;
+  auto next_shot = [&](const char* prefix, int* counter) {
+    char name[64];
+    std::snprintf(name, sizeof name, "%s-%03d.png", prefix, ++*counter);
+    return (std::filesystem::path(screenshots) / name).string();
+  };
+  const bool replay = !steps.empty();
+  if (replay) {
+    v.view = steps[0].view;
+    if (steps[0].budget >= 0) v.budget = steps[0].budget;
+  }
+
+  while (!v.quit && !glfwWindowShouldClose(window)) {
+    const auto t_loop = Clock::now();
+    if (replay || v.dirty || v.want_view_shot || v.want_window_shot) {
+      glfwPollEvents();
+    } else {
+      glfwWaitEventsTimeout(0.25);
+    }
+    int fb_w = 0, fb_h = 0, win_w = 0, win_h = 0;
+    glfwGetFramebufferSize(window, &fb_w, &fb_h);
+    glfwGetWindowSize(window, &win_w, &win_h);
+    v.window_height = win_h;
+    if (fb_w <= 0 || fb_h <= 0) continue;  // minimised
+
+    // The panel (may change the state).
+    ImGui_ImplOpenGL3_NewFrame();
+    ImGui_ImplGlfw_NewFrame();
+    ImGui::NewFrame();
+    ImGui::SetNextWindowPos(ImVec2(8, 8), ImGuiCond_FirstUseEver);
+    ImGui::SetNextWindowSize(ImVec2(270, 0), ImGuiCond_FirstUseEver);
+    ImGui::SetNextWindowBgAlpha(0.7f);
+    if (ImGui::Begin("voltree view")) {
+      int b = static_cast<int>(std::min<int64_t>(v.budget, v.max_budget));
+      if (ImGui::SliderInt("budget", &b, 0, static_cast<int>(v.max_budget), b == 0 ? "full" : "%d")) {
+        v.budget = b;
+        v.dirty = true;
+      }
+      const char* names[kMetrics.size()];
+      for (size_t i = 0; i < kMetrics.size(); ++i) names[i] = render::lod_metric_name(kMetrics[i]);
+      if (ImGui::Combo("metric", &v.metric, names, static_cast<int>(kMetrics.size()))) v.dirty = true;
+      if (ImGui::SliderFloat("sampling", &v.sampling_rate, 1.0f, 4.0f, "%.2f /voxel")) v.dirty = true;
+      if (ImGui::Checkbox("shading", &v.shading)) v.dirty = true;
+      ImGui::SameLine();
+      if (ImGui::Checkbox("visibility", &v.visibility)) v.dirty = true;
+      ImGui::Text("view %s  pan %.2f,%.2f", v.view.ToString().c_str(), v.view.pan_x, v.view.pan_y);
+      ImGui::Separator();
+      if (have_frame) {
+        ImGui::Text("frame %.1f ms (loop %.1f ms)", last.total_ms, loop_ms);
+        ImGui::Text(" errors %.1f  visibility %.1f", last.errors_ms, last.visibility_ms);
+        ImGui::Text(" prioritise %.1f  acquire %.1f", last.prioritise_ms, last.acquire_ms);
+        ImGui::Text(" upload %.1f  draw %.1f", last.stats.upload_seconds * 1e3, last.stats.draw_seconds * 1e3);
+        ImGui::Text("blocks %d, drawn %d, uploaded %d", last.stats.blocks, last.stats.drawn, last.stats.uploaded);
+        std::string per_level = "per level:";
+        for (size_t l = 0; l < last.blocks_per_level.size(); ++l) {
+          per_level += " " + std::to_string(last.blocks_per_level[l]);
+        }
+        ImGui::TextUnformatted(per_level.c_str());
+      }
+      ImGui::TextWrapped("source: %s", source_text.c_str());
+      ImGui::TextDisabled("drag: orbit, right drag: pan, wheel: zoom\nr reset  s shot  [ ] budget  m metric\nv visibility  q quit");
+    }
+    ImGui::End();
+    ImGui::Render();
+
+    // The volume, when anything changed.
+    if (fb_w != drawn_w || fb_h != drawn_h) v.dirty = true;
+    if (v.dirty) {
+      pipeline.set_shading(v.shading);
+      st = pipeline.set_sampling_rate(v.sampling_rate);
+      if (!st.ok()) return fail("view", st);
+      render::FrameRequest rq;
+      rq.view = v.view;
+      rq.width = fb_w;
+      rq.height = fb_h;
+      rq.budget = v.budget;
+      rq.metric = kMetrics[v.metric];
+      rq.visibility = v.visibility;
+      auto report = pipeline.render(rq);
+      if (!report.ok()) return fail("view", report.status());
+      last = *report;
+      have_frame = true;
+      drawn_w = fb_w;
+      drawn_h = fb_h;
+      v.dirty = false;
+      ++frames;
+      if (frames_json.is_open()) {
+        frames_json << frame_json(frames, replay ? static_cast<int>(step) + 1 : -1, v, fb_w, fb_h, last,
+                                  present_ms, loop_ms, *source)
+                           .dump()
+                    << "\n";
+        frames_json.flush();
+      }
+      if (replay) v.want_view_shot = true;
+    }
+    if (v.want_view_shot) {
+      v.want_view_shot = false;
+      auto image = pipeline.read_image();
+      if (!image.ok()) return fail("view", image.status());
+      const std::string path = replay ? [&] {
+        char name[64];
+        std::snprintf(name, sizeof name, "step-%03zu.png", step + 1);
+        return (std::filesystem::path(screenshots) / name).string();
+      }()
+                                      : next_shot("view", &shots);
+      st = write_png_atomic(path, *image);
+      if (!st.ok()) return fail("view", st);
+      std::printf("wrote %s\n", path.c_str());
+      std::fflush(stdout);
+    }
+
+    // Present: the frame over the background, the panel over it.
+    const auto t_present = Clock::now();
+    glBindFramebuffer(GL_FRAMEBUFFER, 0);
+    glViewport(0, 0, fb_w, fb_h);
+    glDisable(GL_BLEND);
+    glDisable(GL_DEPTH_TEST);
+    glDisable(GL_SCISSOR_TEST);
+    glDisable(GL_CULL_FACE);
+    glUseProgram(present->id());
+    const auto& bg = pipeline.renderer().options().background;
+    glUniform3f(present->uniform("u_background"), bg[0], bg[1], bg[2]);
+    glBindTextureUnit(0, pipeline.renderer().color_texture());
+    glBindVertexArray(present_vao.get());
+    glDrawArrays(GL_TRIANGLES, 0, 3);
+    glBindVertexArray(0);
+    glUseProgram(0);
+    ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
+    if (v.want_window_shot) {
+      v.want_window_shot = false;
+      render::Image shot;
+      shot.width = fb_w;
+      shot.height = fb_h;
+      std::vector<uint8_t> rows(static_cast<size_t>(fb_w) * fb_h * 3);
+      glPixelStorei(GL_PACK_ALIGNMENT, 1);
+      glReadBuffer(GL_BACK);
+      glReadPixels(0, 0, fb_w, fb_h, GL_RGB, GL_UNSIGNED_BYTE, rows.data());
+      shot.rgb.resize(rows.size());
+      const size_t row = static_cast<size_t>(fb_w) * 3;
+      for (int y = 0; y < fb_h; ++y) {
+        std::copy_n(&rows[static_cast<size_t>(fb_h - 1 - y) * row], row, &shot.rgb[static_cast<size_t>(y) * row]);
+      }
+      const std::string path = next_shot("window", &window_shots);
+      st = write_png_atomic(path, shot);
+      if (!st.ok()) return fail("view", st);
+      std::printf("wrote %s\n", path.c_str());
+      std::fflush(stdout);
+    }
+    glfwSwapBuffers(window);
+    present_ms = ms_since(t_present);
+    loop_ms = ms_since(t_loop);
+
+    if (replay) {
+      ++step;
+      if (step >= steps.size()) break;
+      v.view = steps[step].view;
+      v.budget = steps[step].budget >= 0 ? steps[step].budget : budget;
+      v.dirty = true;
+    }
+  }
+  std::printf("voltree view: %lld frames\n", static_cast<long long>(frames));
+  return 0;
+}
+
+}  // namespace
+VOLTREE_COMMAND("view", "the interactive viewer (GLFW window; --replay: scripted)", run_view);
+}  // namespace voltree::tools
