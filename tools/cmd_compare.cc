@@ -1,6 +1,8 @@
 // voltree compare: the paper's evaluation (PAPER.md §8). Renders the full-resolution
-// reference and, for each budget and each metric, the LOD image and its ΔE image, by
-// running the real `voltree render --json` and `voltree diff --json` as child processes;
+// reference and, for each budget and each metric, the LOD image and its ΔE image, in
+// process through the FramePipeline that `voltree render` runs (render/frame.h: one GL
+// context, the store's tables loaded once, bricks resident between images), so every row
+// is the image and the JSON `voltree render --json` gives for it (tools/render_json.h);
 // writes results.csv/.json, two gnuplot plots, and prints the budget each metric needs
 // for <= 5% of pixels with ΔE >= 6.
 #include <CLI/CLI.hpp>
@@ -14,10 +16,16 @@
 #include <sstream>
 
 #include "cli/cli.h"
+#include "client/block_source_factory.h"
+#include "render/frame.h"
+#include "render/gl_context.h"
+#include "render/image.h"
+#include "render/image_metrics.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
 #include "tools/compare_process.h"
+#include "tools/render_json.h"
 
 namespace voltree::tools {
 namespace {
@@ -73,39 +81,6 @@ std::vector<std::string> split_list(const std::string& s) {
   std::string item;
   while (std::getline(ss, item, ',')) v.push_back(item);
   return v;
-}
-
-// The last non-empty line of a child's stdout, parsed as JSON.
-Result<json> parse_json_output(const std::string& out, const std::string& what) {
-  size_t end = out.find_last_not_of("\n\r ");
-  if (end == std::string::npos) return Status::Internal(what + " printed nothing on stdout");
-  size_t begin = out.rfind('\n', end);
-  begin = begin == std::string::npos ? 0 : begin + 1;
-  json j = json::parse(out.substr(begin, end + 1 - begin), nullptr, false);
-  if (j.is_discarded() || !j.is_object()) {
-    return Status::Internal(what + " printed no JSON object: " + out.substr(begin, end + 1 - begin));
-  }
-  return j;
-}
-
-// Runs `voltree ARGS` and returns its JSON; a failing child becomes an error carrying the
-// child's own stderr line.
-Result<json> run_voltree_json(const std::string& exe, const std::vector<std::string>& args,
-                              double* wall_ms) {
-  std::vector<std::string> argv{exe};
-  argv.insert(argv.end(), args.begin(), args.end());
-  std::string cmdline = "voltree";
-  for (const auto& a : args) cmdline += " " + a;
-  auto r = run_process(argv);
-  if (!r.ok()) return r.status().WithContext(cmdline);
-  if (wall_ms) *wall_ms = r->wall_ms;
-  if (r->exit_code != 0) {
-    std::string err = r->err;
-    while (!err.empty() && (err.back() == '\n' || err.back() == '\r')) err.pop_back();
-    return Status::Internal("`" + cmdline + "` failed (exit " + std::to_string(r->exit_code) +
-                            "): " + (err.empty() ? "no message" : err));
-  }
-  return parse_json_output(r->out, "`" + cmdline + "`");
 }
 
 // Reads render's blocks_per_level, as an array indexed by level or an object keyed by it.
@@ -319,64 +294,70 @@ int run_compare(int argc, char** argv) {
       return 2;
     }
   }
-  // Fail early, with the store's and the TF's own messages, before any child runs.
+  // Fail early, with the store's and the TF's own messages, before anything is drawn.
   auto store = Store::Open(store_path);
   if (!store.ok()) return fail("compare", store.status().WithContext("opening " + store_path));
-  const int64_t leaves = static_cast<int64_t>((*store)->layout().level_nodes((*store)->layout().leaf_level()).size());
-  store->reset();
+  const Layout& layout = (*store)->layout();
+  const StoreMeta& meta = (*store)->meta();
+  const int64_t leaves = static_cast<int64_t>(layout.level_nodes(layout.leaf_level()).size());
   auto tf = TransferFunction::Load(tf_name);
   if (!tf.ok()) return fail("compare", tf.status());
-  auto exe = self_executable();
-  if (!exe.ok()) return fail("compare", exe.status());
+  const auto size = parse_wxh(size_text);
+  auto view = render::parse_view(view_text);
+  if (!view.ok()) return fail("compare", view.status());
 
   std::error_code ec;
   fs::create_directories(out_dir, ec);
   if (ec) return fail("compare", Status::IoError("cannot create " + out_dir + ": " + ec.message()));
   const fs::path dir(out_dir);
 
-  // What this build's render can do: the LOD issue adds --metric and --no-visibility.
-  auto help = run_process({*exe, "render", "--help"});
-  if (!help.ok()) return fail("compare", help.status().WithContext("voltree render --help"));
-  const bool has_metric = help->out.find("--metric") != std::string::npos;
-  const bool has_visibility = help->out.find("--no-visibility") != std::string::npos;
+  // One GL context, one block source and one frame pipeline for every image.
+  auto ctx = render::GlContext::Create();
+  if (!ctx.ok()) return fail("compare", ctx.status());
+  const size_t cache_bytes = (static_cast<size_t>(leaves) * 2 + 64) *
+                             static_cast<size_t>(layout.voxels_with_apron()) * dtype_size(meta.dtype);
+  auto opened_source = client::connect_or_local(**store, socket, cache_bytes);
+  if (!opened_source.ok()) return fail("compare", opened_source.status());
+  std::unique_ptr<BlockSource> source = std::move(opened_source).value();
+  render::FramePipelineOptions options;
+  if (sampling_rate > 0) options.render.sampling_rate = sampling_rate;
+  auto pipeline = render::FramePipeline::Create(**ctx, **store, *source, options);
+  if (!pipeline.ok()) return fail("compare", pipeline.status());
+  Status st = (*pipeline)->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter));
+  if (!st.ok()) return fail("compare", st);
+  const std::string tf_label = tf->name().empty() ? tf_name : tf->name();
+
+  const bool has_metric = true, has_visibility = true;
   std::vector<Variant> variants;
-  if (has_metric) {
-    for (const auto& m : metrics) {
-      variants.push_back({m, false});
-      if (m == "image" && has_visibility) variants.push_back({m, true});
-    }
-  } else {
-    variants.push_back({"level", false});
-    std::fprintf(stderr,
-                 "voltree compare: this voltree render has no --metric: comparing the level-based cut "
-                 "(metric 'level') only\n");
+  for (const auto& m : metrics) {
+    variants.push_back({m, false});
+    if (m == "image") variants.push_back({m, true});
   }
 
-  std::vector<std::string> common{"--tf", tf_name, "--view", view_text, "--size", size_text, "--json"};
-  if (sampling_rate > 0) {
-    common.push_back("--sampling-rate");
-    common.push_back(fmt(sampling_rate, 3));
-  }
-  if (!socket.empty()) {
-    common.push_back("--socket");
-    common.push_back(socket);
-  }
-  auto render_args = [&](int64_t budget, const Variant* v, const std::string& png) {
-    std::vector<std::string> a{"render", store_path, "--budget", std::to_string(budget)};
-    if (v && v->metric != "level") {
-      a.push_back("--metric");
-      a.push_back(v->metric);
-      if (v->no_visibility) a.push_back("--no-visibility");
+  // One image as `voltree render --budget B [--metric M] [--no-visibility] --json` makes it.
+  auto render_one = [&](int64_t budget, const Variant* v, const std::string& png,
+                        render::Image* image, double* wall_ms) -> Result<json> {
+    const auto t0 = std::chrono::steady_clock::now();
+    render::FrameRequest rq;
+    rq.view = *view;
+    rq.width = size->w;
+    rq.height = size->h;
+    rq.budget = budget;
+    if (v) {
+      rq.metric = *render::parse_lod_metric(v->metric);
+      rq.visibility = !v->no_visibility;
     }
-    a.insert(a.end(), common.begin(), common.end());
-    a.push_back("-o");
-    a.push_back(png);
-    return a;
+    ASSIGN_OR_RETURN(render::FrameReport report, (*pipeline)->render(rq));
+    ASSIGN_OR_RETURN(*image, (*pipeline)->read_image());
+    RETURN_IF_ERROR(render::write_png(png, *image));
+    *wall_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    return render_json({png, tf_label, &rq, &report, *wall_ms, source.get(), socket, ctx->get()});
   };
 
   const std::string ref_png = (dir / "ref.png").string();
   double wall = 0;
-  auto ref = run_voltree_json(*exe, render_args(0, nullptr, ref_png), &wall);
+  render::Image ref_image;
+  auto ref = render_one(0, nullptr, ref_png, &ref_image, &wall);
   if (!ref.ok()) return fail("compare", ref.status().WithContext("the reference"));
   const int64_t ref_blocks = ref->value("blocks", int64_t{0});
   if (!json_out) {
@@ -391,7 +372,8 @@ int run_compare(int argc, char** argv) {
       row.budget = budget;
       row.image = file_label(v, budget) + ".png";
       row.diff_image = "de_" + file_label(v, budget) + ".png";
-      auto r = run_voltree_json(*exe, render_args(budget, &v, (dir / row.image).string()), &wall);
+      render::Image image;
+      auto r = render_one(budget, &v, (dir / row.image).string(), &image, &wall);
       if (!r.ok()) return fail("compare", r.status());
       row.blocks = r->value("blocks", int64_t{0});
       row.blocks_per_level = blocks_per_level(*r);
@@ -411,13 +393,14 @@ int run_compare(int argc, char** argv) {
         }
       }
       row.timings["wall_ms"] = wall;
-      auto d = run_voltree_json(
-          *exe, {"diff", ref_png, (dir / row.image).string(), "--json", "-o", (dir / row.diff_image).string()},
-          nullptr);
+      // `voltree diff ref.png IMAGE -o DIFF`: the same ΔE, on the same 8-bit images.
+      auto d = render::delta_e(ref_image, image);
       if (!d.ok()) return fail("compare", d.status());
-      row.pct_ge_6 = d->value("pct_ge_6", 0.0);
-      row.mean_de = d->value("mean", 0.0);
-      row.max_de = d->value("max", 0.0);
+      st = render::write_png((dir / row.diff_image).string(), render::delta_e_image(*d));
+      if (!st.ok()) return fail("compare", st);
+      row.pct_ge_6 = d->pct_ge_6;
+      row.mean_de = d->mean;
+      row.max_de = d->max;
       if (!json_out) {
         std::fprintf(stderr, "  %-14s budget %6lld: %6lld blocks, %7.3f%% ΔE>=6, mean ΔE %.3f (%.0f ms)\n",
                      v.label().c_str(), static_cast<long long>(budget), static_cast<long long>(row.blocks),
@@ -474,7 +457,7 @@ int run_compare(int argc, char** argv) {
            {"summary", summary},
            {"rows", json::array()}};
   for (const auto& r : rows) all["rows"].push_back(row_json(r));
-  Status st = write_text(dir / "results.csv", csv(rows));
+  st = write_text(dir / "results.csv", csv(rows));
   if (st.ok()) st = write_text(dir / "results.json", all.dump(2) + "\n");
   if (!st.ok()) return fail("compare", st);
   st = plot(dir, variants, rows, levels_budget,

@@ -19,6 +19,7 @@
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
+#include "tools/render_json.h"
 
 namespace voltree::tools {
 namespace {
@@ -142,10 +143,7 @@ int run_render(int argc, char** argv) {
   request.single_texture = single;
   auto frame = (*pipeline)->render(request);
   if (!frame.ok()) return fail("render", frame.status());
-  const std::vector<int>& blocks_per_level = frame->blocks_per_level;
   const int level = frame->level;
-  const double errors_ms = frame->errors_ms, visibility_ms = frame->visibility_ms,
-               prioritise_ms = frame->prioritise_ms, acquire_ms = frame->acquire_ms;
   auto image = (*pipeline)->read_image();
   if (!image.ok()) return fail("render", image.status());
   st = render::write_png(out, *image);
@@ -153,33 +151,8 @@ int run_render(int argc, char** argv) {
   const double total_ms = ms_since(t_start);
 
   if (json) {
-    nlohmann::json j{{"image", out},
-                     {"width", width},
-                     {"height", height},
-                     {"view", view->ToString()},
-                     {"tf", tf->name().empty() ? tf_name : tf->name()},
-                     {"budget", budget},
-                     {"mode", single ? "single-texture" : "blocks"},
-                     {"level", level},
-                     {"metric", render::lod_metric_name(metric)},
-                     {"visibility", !no_visibility && !single && budget != 0},
-                     {"blocks_per_level", blocks_per_level},
-                     {"errors_ms", errors_ms},
-                     {"visibility_ms", visibility_ms},
-                     {"prioritise_ms", prioritise_ms},
-                     {"render_ms", frame->render_ms()},
-                     {"blocks", frame->stats.blocks},
-                     {"drawn", frame->stats.drawn},
-                     {"uploaded", frame->stats.uploaded},
-                     {"draw_calls", frame->stats.draw_calls},
-                     {"acquire_ms", acquire_ms},
-                     {"upload_ms", frame->stats.upload_seconds * 1e3},
-                     {"draw_ms", frame->stats.draw_seconds * 1e3},
-                     {"total_ms", total_ms},
-                     {"source", source->kind()},
-                     {"source_detail", client::describe_source(*source, socket)},
-                     {"gl_renderer", (*ctx)->renderer()},
-                     {"egl_platform", (*ctx)->platform()}};
+    const nlohmann::json j = render_json({out, tf->name().empty() ? tf_name : tf->name(), &request,
+                                          &*frame, total_ms, source.get(), socket, ctx->get()});
     std::printf("%s\n", j.dump().c_str());
   } else {
     std::printf("wrote %s: %dx%d, %d blocks at level %d (%d drawn), draw %.1f ms, total %.0f ms (%s)\n"

@@ -1,6 +1,7 @@
 // `voltree compare` end to end: a synthetic volume made by the built `voltree synth`,
 // imported by `voltree import` into a temporary store, compared by `voltree compare`, which
-// runs the real `voltree render` and `voltree diff` (headless GL on llvmpipe).
+// renders in-process through `voltree render`'s FramePipeline and diffs as `voltree diff`
+// (headless GL on llvmpipe).
 #include <gtest/gtest.h>
 
 #include <algorithm>

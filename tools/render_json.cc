@@ -1,0 +1,40 @@
+#include "tools/render_json.h"
+
+#include "client/block_source_factory.h"
+#include "render/lod.h"
+
+namespace voltree::tools {
+
+nlohmann::json render_json(const RenderJsonInput& in) {
+  const render::FrameRequest& rq = *in.request;
+  const render::FrameReport& r = *in.report;
+  return nlohmann::json{{"image", in.image},
+                        {"width", rq.width},
+                        {"height", rq.height},
+                        {"view", rq.view.ToString()},
+                        {"tf", in.tf},
+                        {"budget", rq.budget},
+                        {"mode", rq.single_texture ? "single-texture" : "blocks"},
+                        {"level", r.level},
+                        {"metric", render::lod_metric_name(rq.metric)},
+                        {"visibility", rq.visibility && !rq.single_texture && rq.budget != 0},
+                        {"blocks_per_level", r.blocks_per_level},
+                        {"errors_ms", r.errors_ms},
+                        {"visibility_ms", r.visibility_ms},
+                        {"prioritise_ms", r.prioritise_ms},
+                        {"render_ms", r.render_ms()},
+                        {"blocks", r.stats.blocks},
+                        {"drawn", r.stats.drawn},
+                        {"uploaded", r.stats.uploaded},
+                        {"draw_calls", r.stats.draw_calls},
+                        {"acquire_ms", r.acquire_ms},
+                        {"upload_ms", r.stats.upload_seconds * 1e3},
+                        {"draw_ms", r.stats.draw_seconds * 1e3},
+                        {"total_ms", in.total_ms},
+                        {"source", in.source->kind()},
+                        {"source_detail", client::describe_source(*in.source, in.socket)},
+                        {"gl_renderer", in.context->renderer()},
+                        {"egl_platform", in.context->platform()}};
+}
+
+}  // namespace voltree::tools
