@@ -435,9 +435,9 @@ int run_view(int argc, char** argv) {
     ImGui_ImplGlfw_NewFrame();
     ImGui::NewFrame();
     ImGui::SetNextWindowPos(ImVec2(8, 8), ImGuiCond_FirstUseEver);
-    ImGui::SetNextWindowSize(ImVec2(270, 0), ImGuiCond_FirstUseEver);
     ImGui::SetNextWindowBgAlpha(0.7f);
-    if (ImGui::Begin("voltree view")) {
+    if (ImGui::Begin("voltree view", nullptr, ImGuiWindowFlags_AlwaysAutoResize)) {
+      ImGui::PushItemWidth(150);
       int b = static_cast<int>(std::min<int64_t>(v.budget, v.max_budget));
       if (ImGui::SliderInt("budget", &b, 0, static_cast<int>(v.max_budget), b == 0 ? "full" : "%d")) {
         v.budget = b;
@@ -450,6 +450,7 @@ int run_view(int argc, char** argv) {
       if (ImGui::Checkbox("shading", &v.shading)) v.dirty = true;
       ImGui::SameLine();
       if (ImGui::Checkbox("visibility", &v.visibility)) v.dirty = true;
+      ImGui::PopItemWidth();
       ImGui::Text("view %s  pan %.2f,%.2f", v.view.ToString().c_str(), v.view.pan_x, v.view.pan_y);
       ImGui::Separator();
       if (have_frame) {

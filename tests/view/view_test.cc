@@ -214,7 +214,7 @@ bool have_tools() {
 
 // No daemon on the default socket: the viewer and `voltree render` reconstruct locally
 // unless a test names one.
-std::string local_env(const TempDir& dir) { return "VOLTREE_SOCKET=" + (dir / "none.sock") + " "; }
+std::string local_env(const TempDir& dir) { return "env VOLTREE_SOCKET=" + (dir / "none.sock") + " "; }
 
 TEST(View, ReplayScreenshotsEqualVoltreeRender) {
   ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
