@@ -163,7 +163,8 @@ void on_key(GLFWwindow* w, int key, int /*scancode*/, int action, int /*mods*/) 
 void on_mouse_button(GLFWwindow* w, int button, int action, int /*mods*/) {
   Viewer& v = viewer_of(w);
   if (action == GLFW_PRESS && ImGui::GetCurrentContext() != nullptr && ImGui::GetIO().WantCaptureMouse) return;
-  glfwGetCursorPos(w, &v.last_x, &v.last_y);
+  // The drag starts where the last motion event put the pointer (on_cursor keeps it, in event
+  // order); glfwGetCursorPos would ask the server, which may have moved on already.
   const bool down = action == GLFW_PRESS;
   if (button == GLFW_MOUSE_BUTTON_LEFT) v.rotating = down;
   if (button == GLFW_MOUSE_BUTTON_RIGHT || button == GLFW_MOUSE_BUTTON_MIDDLE) v.panning = down;
@@ -381,6 +382,7 @@ int run_view(int argc, char** argv) {
   v.shading = shading;
   v.sampling_rate = static_cast<float>(rate);
   glfwSetWindowUserPointer(window, &v);
+  glfwGetCursorPos(window, &v.last_x, &v.last_y);
   // Ours first: ImGui's backend chains to the callbacks installed before it.
   glfwSetKeyCallback(window, on_key);
   glfwSetMouseButtonCallback(window, on_mouse_button);

@@ -302,9 +302,9 @@ TEST(View, MouseAndKeysMoveTheCameraAndTakeScreenshots) {
       [&] {
         const auto f = frames(json);
         if (f.empty()) return false;
-        const auto& l = f.back();
-        const std::string v = l["view"];
-        return v != "30,15,1" && v.find(",1.15") != std::string::npos;
+        // 50 px right: azimuth 30 - 0.4 * 50 = 10; 20 px down: elevation 15 + 8 = 23; one
+        // wheel step up: zoom 1.15.
+        return f.back()["view"] == "10,23,1.15";
       },
       60s))
       << slurp(json) << viewer.log();
@@ -314,7 +314,6 @@ TEST(View, MouseAndKeysMoveTheCameraAndTakeScreenshots) {
   const nlohmann::json moved = frames(json).back();
   std::printf("after the drag and the wheel: view %s, frame %.1f ms\n",
               moved["view"].get<std::string>().c_str(), moved["frame_ms"].get<double>());
-  // 50 px right: azimuth 30 - 0.4 * 50 = 10; 20 px down: elevation 15 + 8 = 23.
   EXPECT_EQ(moved["view"], "10,23,1.15");
   EXPECT_GT(delta_e_pct(shot1, shot2), 1.0);
 
