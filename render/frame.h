@@ -12,7 +12,8 @@
 // the first frame that needs it), the per-node errors per error metric (computed once per
 // TF), the LodSelector, the visibility level's opacity volume (once per TF) and the GPU
 // visibility estimator. A frame is a pure function of (view, size, TF, budget, metric,
-// visibility, render options): two pipelines given the same request draw the same image.
+// visibility, render options) up to the rounding of the brick atlas's coordinates: where a
+// brick sits in the atlas can change a few pixels by ΔE < 1 (tests/render/frame_test.cc).
 //
 // REQUIRES: the GlContext is current on the calling thread for every call and the
 // destructor; `store` and `source` outlive the pipeline. One thread.
@@ -72,6 +73,10 @@ struct FramePipelineOptions {
   RenderOptions render;
   VisibilityOptions visibility;
   std::chrono::milliseconds wait{std::chrono::minutes(10)};  // per lease
+  // The brick pool is reserved at creation for min(leaves, pool_bytes / brick) blocks (no
+  // cut has more nodes than there are leaves), so it is never regrown (which would drop every
+  // resident brick) and its atlas has the same shape whatever the frames before were.
+  int64_t pool_bytes = int64_t{256} << 20;
 };
 
 class FramePipeline {
