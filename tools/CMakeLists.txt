@@ -6,7 +6,14 @@ target_link_libraries(voltree PRIVATE voltree_cli voltree_client voltree_render 
 
 # `voltree view`: Dear ImGui's GLFW and OpenGL 3 backends, from libimgui-dev's sources, GL
 # through libepoxy (the renderer's loader) instead of the backend's own gl3w copy.
-set(IMGUI_BACKENDS_DIR /usr/share/doc/libimgui-dev/examples/backends)
+set(IMGUI_BACKENDS_DIR /usr/share/doc/libimgui-dev/examples/backends CACHE PATH
+    "where imgui_impl_glfw.cpp and imgui_impl_opengl3.cpp are (Debian: libimgui-dev)")
+foreach(f imgui_impl_glfw.cpp imgui_impl_opengl3.cpp)
+  if(NOT EXISTS ${IMGUI_BACKENDS_DIR}/${f})
+    message(FATAL_ERROR "${IMGUI_BACKENDS_DIR}/${f} not found: install libimgui-dev "
+                        "(scripts/install-deps.sh) or set IMGUI_BACKENDS_DIR")
+  endif()
+endforeach()
 add_library(voltree_imgui_backends STATIC ${IMGUI_BACKENDS_DIR}/imgui_impl_glfw.cpp
                                           ${IMGUI_BACKENDS_DIR}/imgui_impl_opengl3.cpp)
 target_include_directories(voltree_imgui_backends PUBLIC /usr/include/imgui/backends)
