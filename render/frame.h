@@ -45,7 +45,7 @@ struct FrameRequest {
   View view;
   int width = 512, height = 512;
   int64_t budget = 0;                 // blocks in the cut; 0: every leaf (full resolution)
-  LodMetric metric = LodMetric::kImage;
+  LodMetric metric = LodMetric::kScreen;  // the measured best (docs/RESULTS.md)
   bool visibility = true;             // false: ν = 1
   // The visibility estimate's camera: 0 = the image's size in tiles (VisibilityOptions);
   // otherwise exactly this size (and max_resolution 0).

@@ -36,7 +36,7 @@ int run_render(int argc, char** argv) {
   bool shading = false, json = false, single = false;
   double rate = 1.0;
   int batch = render::RenderOptions{}.batch;
-  std::string metric_text = "image";
+  std::string metric_text = "screen";  // the measured best: README, docs/RESULTS.md
   bool no_visibility = false;
   std::string visibility_size_text;
   app.add_option("STORE", store_path, "store directory")->required();

@@ -250,7 +250,7 @@ int run_view(int argc, char** argv) {
                "(GLFW, OpenGL 4.5). Keys: r reset, s screenshot, p screenshot with the panel, "
                "[ ] budget down/up, m metric, v visibility, q quit."};
   std::string store_path, tf_name = "ct-bone", socket, size_text = "512x512", view_text = "30,15,1";
-  std::string metric_text = "image", screenshots = ".", replay_path, frames_json_path;
+  std::string metric_text = "screen", screenshots = ".", replay_path, frames_json_path;
   int64_t budget = 0;
   bool no_visibility = false, shading = false;
   double rate = 1.0;
