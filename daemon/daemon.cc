@@ -121,6 +121,9 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   sopt.group_access = !o.group.empty();
   sopt.group = gid;
   sopt.prefetch = o.prefetch;
+  sopt.handshake_timeout_ms = std::max(o.handshake_timeout_ms, 1);
+  sopt.max_connections_per_uid = std::max<uint32_t>(o.max_connections_per_uid, 1);
+  sopt.max_output_total_bytes = static_cast<size_t>(std::max<uint64_t>(o.max_output_total_bytes, 1));
   Cache::Options copt;
   copt.lfu.log_factor = std::clamp<uint32_t>(o.lfu_log_factor, 1, kLfuMaxLogFactor);
   copt.decay_seconds = std::max<uint32_t>(o.decay_seconds, 1);

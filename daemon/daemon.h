@@ -29,6 +29,12 @@ struct DaemonOptions {
   bool prefetch = true;
   // Per store: the interiors the aprons are copied from (storage/reconstruct.h).
   uint64_t apron_cache_bytes = 64ull << 20;
+  // Connection limits (daemon/README.md, Budgets): a connection without hello after
+  // handshake_timeout_ms is closed; one uid holds at most max_connections_per_uid; all
+  // connections together queue at most max_output_total_bytes of replies.
+  int handshake_timeout_ms = 5000;
+  uint32_t max_connections_per_uid = 192;
+  uint64_t max_output_total_bytes = 64ull << 20;
 };
 
 // An eighth of physical memory, at least 64 MiB and at most 16 GiB.

@@ -54,6 +54,19 @@ int main(int argc, char** argv) {
   app.add_option("--decay-seconds", o.decay_seconds,
                  "an unvisited block loses one LFU step per this many seconds (default 60)")
       ->check(CLI::Range(1, 86400 * 365));
+  // Advanced, not in --help (daemon/README.md, Budgets); the tests set them small.
+  app.add_option("--handshake-timeout-ms", o.handshake_timeout_ms,
+                 "close a connection that sends no hello within this many ms (default 5000)")
+      ->check(CLI::Range(1, 3600 * 1000))
+      ->group("");
+  app.add_option("--max-connections-per-uid", o.max_connections_per_uid,
+                 "connections one uid may hold (default 192 of 256)")
+      ->check(CLI::Range(1, 256))
+      ->group("");
+  std::string max_output;
+  app.add_option("--max-output", max_output,
+                 "replies queued for all connections together (default 64M)")
+      ->group("");
   app.add_flag("--no-prefault", no_prefault, "do not pre-fault the segment");
   app.add_flag("--no-prefetch", no_prefetch, "do not prefetch from the visibility board");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
@@ -65,6 +78,9 @@ int main(int argc, char** argv) {
   if (!mem.empty() && !size_option(app, "--mem", mem, &o.mem_bytes)) return 2;
   if (o.mem_bytes == 0) o.mem_bytes = voltree::daemon::default_mem_bytes();
   if (!apron_cache.empty() && !size_option(app, "--apron-cache", apron_cache, &o.apron_cache_bytes)) {
+    return 2;
+  }
+  if (!max_output.empty() && !size_option(app, "--max-output", max_output, &o.max_output_total_bytes)) {
     return 2;
   }
   if (disk.empty()) {

@@ -2,6 +2,7 @@
 
 #include <grp.h>
 #include <pwd.h>
+#include <fcntl.h>
 #include <sys/epoll.h>
 #include <sys/eventfd.h>
 #include <sys/socket.h>
@@ -40,13 +41,37 @@ bool answers(const sockaddr_un& addr) {
   return live;
 }
 
-Status make_dirs(const std::filesystem::path& dir) {
+// The directories it creates are 0700, or 0750 and owned by `group` (members must be able
+// to reach the socket); an existing directory is left as it is.
+Status make_dirs(const std::filesystem::path& dir, gid_t group) {
   if (dir.empty() || std::filesystem::exists(dir)) return Status::Ok();
-  RETURN_IF_ERROR(make_dirs(dir.parent_path()));
-  if (::mkdir(dir.c_str(), 0700) != 0 && errno != EEXIST) {
+  RETURN_IF_ERROR(make_dirs(dir.parent_path(), group));
+  const bool grouped = group != static_cast<gid_t>(-1);
+  if (::mkdir(dir.c_str(), 0700) != 0) {
+    if (errno == EEXIST) return Status::Ok();
     return Status::IoError("mkdir " + dir.string() + ": " + std::strerror(errno));
   }
+  if (grouped) {
+    if (::chown(dir.c_str(), static_cast<uid_t>(-1), group) != 0) {
+      return Status::IoError("chown " + dir.string() + " to the group: " + std::strerror(errno));
+    }
+    // After the chown: the mode is not subject to the umask here.
+    if (::chmod(dir.c_str(), 0750) != 0) {
+      return Status::IoError("chmod " + dir.string() + ": " + std::strerror(errno));
+    }
+  }
   return Status::Ok();
+}
+
+size_t queued(const std::vector<uint8_t>& out, size_t sent) { return out.size() - sent; }
+
+// An error frame written straight to a socket about to be closed (best effort).
+void send_error_frame(int fd, Status::Code code, const std::string& why) {
+  std::vector<uint8_t> msg;
+  client::wire::Writer w(&msg);
+  client::wire::encode_error(w, 0, static_cast<uint32_t>(code), why);
+  ssize_t s = ::send(fd, msg.data(), msg.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+  (void)s;  // the peer may be gone already; it is closed either way
 }
 }  // namespace
 
@@ -60,6 +85,8 @@ Server::Server(ServerOptions options, const Catalogue& catalogue, Segment& segme
       cache_(segment, catalogue, disk, workers, *this, std::move(cache_options)) {
   started_ = unix_seconds();
   wake_fd_ = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+  if (wake_fd_ < 0) spdlog::error("eventfd: {}; request_stop() will not wake the loop", std::strerror(errno));
+  reserve_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
   scratch_.resize(kReadChunk);
 }
 
@@ -76,6 +103,7 @@ Server::~Server() {
   }
   if (epoll_fd_ >= 0) ::close(epoll_fd_);
   if (wake_fd_ >= 0) ::close(wake_fd_);
+  if (reserve_fd_ >= 0) ::close(reserve_fd_);
 }
 
 // ---- socket --------------------------------------------------------------------------
@@ -88,7 +116,8 @@ Status Server::listen() {
     return Status::InvalidArgument("socket path '" + path + "' is empty or too long");
   }
   std::memcpy(addr.sun_path, path.c_str(), path.size() + 1);
-  RETURN_IF_ERROR(make_dirs(std::filesystem::path(path).parent_path()));
+  RETURN_IF_ERROR(make_dirs(std::filesystem::path(path).parent_path(),
+                            opt_.group_access ? opt_.group : static_cast<gid_t>(-1)));
 
   struct stat st;
   if (::lstat(path.c_str(), &st) == 0) {
@@ -101,7 +130,9 @@ Status Server::listen() {
   if (::bind(listen_fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0) {
     return Status::IoError("bind " + path + ": " + std::strerror(errno));
   }
-  ::chmod(path.c_str(), opt_.group_access ? 0660 : 0600);
+  if (::chmod(path.c_str(), opt_.group_access ? 0660 : 0600) != 0) {
+    return Status::IoError("chmod " + path + ": " + std::strerror(errno));
+  }
   if (opt_.group_access && opt_.group != static_cast<gid_t>(-1) &&
       ::chown(path.c_str(), static_cast<uid_t>(-1), opt_.group) != 0) {
     return Status::IoError("chown " + path + " to the group: " + std::strerror(errno));
@@ -141,36 +172,89 @@ bool Server::peer_allowed(uid_t uid, gid_t gid) const {
   return false;
 }
 
+void Server::refuse(int fd, const std::string& why) {
+  ++refused_;
+  send_error_frame(fd, Status::Code::kUnavailable, why);
+  ::close(fd);
+}
+
+bool Server::shed_one_connection(int err) {
+  // Out of descriptors: the pending connection cannot be accepted, and the listener stays
+  // readable, so the loop would spin on it. Give up the reserve descriptor, take the
+  // connection, tell it why and close it, and take the reserve back.
+  auto now = std::chrono::steady_clock::now();
+  ++accept_errors_unlogged_;
+  if (now >= accept_log_at_) {
+    spdlog::warn("accept: {}; dropping connections while out of file descriptors ({} such "
+                 "errors since the last line; at most one line per 5 s)",
+                 std::strerror(err), accept_errors_unlogged_);
+    accept_errors_unlogged_ = 0;
+    accept_log_at_ = now + std::chrono::seconds(5);
+  }
+  if (reserve_fd_ < 0) return false;
+  ::close(reserve_fd_);
+  reserve_fd_ = -1;
+  int fd = ::accept4(listen_fd_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
+  if (fd >= 0) {
+    refuse(fd, "voltreed is out of file descriptors; try again later");
+  }
+  reserve_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
+  return fd >= 0;
+}
+
+void Server::park_listener(std::chrono::milliseconds for_how_long) {
+  // Not polled for a moment (ENFILE, or no reserve descriptor): no busy loop meanwhile.
+  epoll_event ev{};
+  ev.events = 0;
+  ev.data.u64 = kTagListen;
+  if (::epoll_ctl(epoll_fd_, EPOLL_CTL_MOD, listen_fd_, &ev) != 0) {
+    spdlog::error("epoll_ctl (listener): {}", std::strerror(errno));
+    return;
+  }
+  listen_parked_ = true;
+  listen_parked_until_ = std::chrono::steady_clock::now() + for_how_long;
+}
+
 void Server::accept_all() {
   for (;;) {
     int fd = ::accept4(listen_fd_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
     if (fd < 0) {
-      if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR) {
-        spdlog::warn("accept: {}", std::strerror(errno));
+      const int err = errno;
+      if (err == EMFILE || err == ENFILE || err == ENOBUFS || err == ENOMEM) {
+        if (shed_one_connection(err)) continue;
+        park_listener(std::chrono::milliseconds(100));
+        return;
       }
+      if (err != EAGAIN && err != EWOULDBLOCK && err != EINTR && err != ECONNABORTED) {
+        spdlog::warn("accept: {}", std::strerror(err));
+      }
+      if (err == ECONNABORTED) continue;
       return;
     }
     ucred cred{};
     socklen_t len = sizeof(cred);
     if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0 ||
         !peer_allowed(cred.uid, cred.gid)) {
-      ++refused_;
       spdlog::warn("refused a connection from pid {} uid {} (only uid {}{} may connect)",
                    cred.pid, cred.uid, ::geteuid(), opt_.group_access ? " and its group" : "");
-      std::vector<uint8_t> msg;
-      wire::Writer w(&msg);
-      wire::encode_error(w, 0, static_cast<uint32_t>(Status::Code::kUnavailable),
-                         "permission denied: voltreed serves only its own user");
-      ssize_t s = ::send(fd, msg.data(), msg.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
-      (void)s;
-      ::close(fd);
+      refuse(fd, "permission denied: voltreed serves only its own user");
       continue;
     }
     if (conns_.size() >= wire::kMaxConnections) {
-      ++refused_;
       spdlog::warn("refused a connection from pid {}: {} connections open", cred.pid,
                    conns_.size());
-      ::close(fd);
+      refuse(fd, "too many connections (" + std::to_string(conns_.size()) + " open)");
+      continue;
+    }
+    uint32_t of_uid = 0;
+    for (const auto& [id, other] : conns_) of_uid += other->uid == cred.uid ? 1 : 0;
+    if (of_uid >= opt_.max_connections_per_uid) {
+      spdlog::warn("refused a connection from pid {} uid {}: the uid holds {} connections "
+                   "(at most {})",
+                   cred.pid, cred.uid, of_uid, opt_.max_connections_per_uid);
+      refuse(fd, "too many connections of uid " + std::to_string(cred.uid) + " (" +
+                     std::to_string(of_uid) + " open, at most " +
+                     std::to_string(opt_.max_connections_per_uid) + ")");
       continue;
     }
     auto c = std::make_unique<Connection>();
@@ -178,16 +262,55 @@ void Server::accept_all() {
     c->fd = fd;
     c->pid = cred.pid;
     c->uid = cred.uid;
+    c->accepted = std::chrono::steady_clock::now();
     epoll_event ev{};
     ev.events = EPOLLIN | EPOLLRDHUP;
     ev.data.u64 = c->id;
     if (::epoll_ctl(epoll_fd_, EPOLL_CTL_ADD, fd, &ev) != 0) {
+      spdlog::warn("epoll_ctl (connection from pid {}): {}", cred.pid, std::strerror(errno));
       ::close(fd);
       continue;
     }
     spdlog::debug("connection {} from pid {}", c->id, c->pid);
     conns_.emplace(c->id, std::move(c));
   }
+}
+
+void Server::close_idle_handshakes() {
+  const auto now = std::chrono::steady_clock::now();
+  const auto limit = std::chrono::milliseconds(opt_.handshake_timeout_ms);
+  size_t n = 0;
+  for (auto& [id, c] : conns_) {
+    if (!c->hello && !c->closing && now - c->accepted >= limit) {
+      send_error(*c, 0, Status::Unavailable("no hello within " +
+                                            std::to_string(opt_.handshake_timeout_ms) + " ms"));
+      try_write(*c);
+      c->closing = true;
+      ++n;
+    }
+  }
+  if (n > 0) {
+    spdlog::warn("closed {} connection(s) that sent no hello within {} ms", n,
+                 opt_.handshake_timeout_ms);
+  }
+}
+
+// The loop's epoll timeout: no later than the next handshake deadline or the end of the
+// listener's parking.
+int Server::loop_timeout(int timeout) const {
+  const auto now = std::chrono::steady_clock::now();
+  auto until = [&](std::chrono::steady_clock::time_point t) {
+    return static_cast<int>(std::max<int64_t>(
+        std::chrono::duration_cast<std::chrono::milliseconds>(t - now).count() + 1, 0));
+  };
+  auto tighten = [&](int ms) { timeout = timeout < 0 ? ms : std::min(timeout, ms); };
+  if (listen_parked_) tighten(until(listen_parked_until_));
+  for (const auto& [id, c] : conns_) {
+    if (!c->hello) {
+      tighten(until(c->accepted + std::chrono::milliseconds(opt_.handshake_timeout_ms)));
+    }
+  }
+  return timeout;
 }
 
 // ---- loop ----------------------------------------------------------------------------
@@ -227,12 +350,22 @@ Status Server::run(int stop_fd) {
       }
       timeout = static_cast<int>(opt_.prefetch_idle_ms - quiet);
     }
-    int n = ::epoll_wait(epoll_fd_, events, 64, timeout);
+    int n = ::epoll_wait(epoll_fd_, events, 64, loop_timeout(timeout));
     if (n < 0) {
       if (errno == EINTR) continue;
       return Status::IoError(std::string("epoll_wait: ") + std::strerror(errno));
     }
-    if (n == 0) continue;
+    if (listen_parked_ && std::chrono::steady_clock::now() >= listen_parked_until_) {
+      epoll_event ev{};
+      ev.events = EPOLLIN;
+      ev.data.u64 = kTagListen;
+      if (::epoll_ctl(epoll_fd_, EPOLL_CTL_MOD, listen_fd_, &ev) == 0) {
+        listen_parked_ = false;
+      } else {
+        spdlog::error("epoll_ctl (listener): {}", std::strerror(errno));
+      }
+    }
+    close_idle_handshakes();  // with n == 0 too: a deadline may be what woke the loop
     cache_.tick();
     for (int i = 0; i < n; ++i) {
       const uint64_t tag = events[i].data.u64;
@@ -248,6 +381,12 @@ Status Server::run(int stop_fd) {
           auto it = conns_.find(tag);
           if (it == conns_.end()) continue;
           Connection& c = *it->second;
+          if (c.reading_paused && (what & (EPOLLERR | EPOLLHUP | EPOLLRDHUP))) {
+            // Gone (or done sending) while its replies are backed up: level-triggered, the
+            // event would come back every round while it is not read.
+            c.closing = true;
+            continue;
+          }
           if (what & (EPOLLIN | EPOLLERR | EPOLLHUP | EPOLLRDHUP)) on_readable(c);
           if (!c.closing && (what & EPOLLOUT)) try_write(c);
         }
@@ -270,6 +409,7 @@ Status Server::run(int stop_fd) {
     }
     cache_.dispatch();
     flush_ready();
+    resume_global_pauses();
     std::vector<uint64_t> closing;
     for (auto& [id, c] : conns_) {
       if (c->closing) closing.push_back(id);
@@ -325,9 +465,15 @@ void Server::on_readable(Connection& c) {
 void Server::process_input(Connection& c) {
   size_t off = 0;
   while (!c.closing && c.in.size() - off >= wire::kFrameHeaderBytes) {
-    if (c.out.size() - c.out_sent > wire::kMaxOutputBytes) {
-      // The client does not read its replies: stop reading its requests until it does.
+    account(c);
+    if (output_over(c)) {
+      // The client does not read its replies (or all clients together hold too much
+      // output): stop reading its requests until its output drains.
       c.reading_paused = true;
+      if (out_total_ > opt_.max_output_total_bytes) {
+        c.paused_global = true;
+        global_paused_ = true;
+      }
       update_events(c);
       break;
     }
@@ -636,12 +782,18 @@ void Server::try_write(Connection& c) {
   if (c.out_sent == c.out.size()) {
     c.out.clear();
     c.out_sent = 0;
+    // A burst's buffer is not kept: idle connections hold no memory.
+    if (c.out.capacity() > kReadChunk) std::vector<uint8_t>().swap(c.out);
   } else if (c.out_sent > (1u << 20)) {
     c.out.erase(c.out.begin(), c.out.begin() + static_cast<ptrdiff_t>(c.out_sent));
     c.out_sent = 0;
   }
+  account(c);
   bool want = !c.out.empty();
-  bool resume = c.reading_paused && c.out.size() - c.out_sent <= wire::kMaxOutputBytes / 2;
+  const size_t q = queued(c.out, c.out_sent);
+  bool resume = c.reading_paused && q <= wire::kMaxOutputBytes / 2 &&
+                (!c.paused_global || q == 0 || out_total_ <= opt_.max_output_total_bytes);
+  if (resume) c.paused_global = false;
   if (want != c.want_write || resume) {
     c.want_write = want;
     if (resume) c.reading_paused = false;
@@ -654,7 +806,35 @@ void Server::update_events(Connection& c) {
   ev.events = EPOLLRDHUP | (c.reading_paused ? 0u : uint32_t{EPOLLIN}) |
               (c.want_write ? uint32_t{EPOLLOUT} : 0u);
   ev.data.u64 = c.id;
-  ::epoll_ctl(epoll_fd_, EPOLL_CTL_MOD, c.fd, &ev);
+  if (::epoll_ctl(epoll_fd_, EPOLL_CTL_MOD, c.fd, &ev) != 0) {
+    // Its events cannot be changed (ENOMEM): the connection could stall or spin; close it.
+    spdlog::warn("connection {} (pid {}): epoll_ctl: {}; closing it", c.id, c.pid,
+                 std::strerror(errno));
+    c.closing = true;
+  }
+}
+
+void Server::account(Connection& c) {
+  const size_t q = queued(c.out, c.out_sent);
+  out_total_ = out_total_ - c.accounted + q;
+  c.accounted = q;
+}
+
+bool Server::output_over(const Connection& c) const {
+  const size_t q = queued(c.out, c.out_sent);
+  return q > wire::kMaxOutputBytes || (q > 0 && out_total_ > opt_.max_output_total_bytes);
+}
+
+void Server::resume_global_pauses() {
+  if (!global_paused_ || out_total_ > opt_.max_output_total_bytes) return;
+  global_paused_ = false;
+  for (auto& [id, c] : conns_) {
+    if (!c->paused_global) continue;
+    c->paused_global = false;
+    if (c->closing || queued(c->out, c->out_sent) > wire::kMaxOutputBytes / 2) continue;
+    c->reading_paused = false;  // its waiting input is picked up by the next round
+    update_events(*c);
+  }
 }
 
 void Server::close_connection(uint64_t id) {
@@ -665,6 +845,14 @@ void Server::close_connection(uint64_t id) {
   for (auto& [l, _] : c.leases) leases.push_back(l);
   for (uint32_t l : leases) release_lease(c, l);
   board_.forget(c.id);
+  // What is still queued (an error frame behind replies the client did not read) gets
+  // one last non-blocking write before the close.
+  if (c.out_sent < c.out.size()) {
+    ssize_t s = ::send(c.fd, c.out.data() + c.out_sent, c.out.size() - c.out_sent,
+                       MSG_NOSIGNAL | MSG_DONTWAIT);
+    (void)s;  // best effort: the connection is going either way
+  }
+  out_total_ -= c.accounted;
   if (epoll_fd_ >= 0) ::epoll_ctl(epoll_fd_, EPOLL_CTL_DEL, c.fd, nullptr);
   ::close(c.fd);
   spdlog::debug("connection {} (pid {}) closed", c.id, c.pid);

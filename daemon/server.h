@@ -35,6 +35,13 @@ struct ServerOptions {
   gid_t group = static_cast<gid_t>(-1);
   bool prefetch = true;        // visibility-board prefetch when idle
   int prefetch_idle_ms = 50;   // "idle": no event for this long and no job queued
+  // A connection that has not sent hello this long after it was accepted is closed.
+  int handshake_timeout_ms = 5000;
+  // Connections one uid may hold (the total is client::wire::kMaxConnections).
+  uint32_t max_connections_per_uid = 192;
+  // Output queued for all connections together: above it, every connection with output
+  // queued stops being read until the total is back under it.
+  size_t max_output_total_bytes = size_t{64} << 20;
 };
 
 // True when a daemon answers on the socket at `path` (checked before the segment is made).
@@ -74,7 +81,10 @@ class Server final : public CacheListener {
     bool hello = false;
     bool closing = false;
     bool reading_paused = false;
+    bool paused_global = false;  // paused by max_output_total_bytes
     bool want_write = false;
+    std::chrono::steady_clock::time_point accepted{};
+    size_t accounted = 0;  // queued output counted in out_total_
     std::vector<uint8_t> in;
     std::vector<uint8_t> out;
     size_t out_sent = 0;
@@ -86,6 +96,16 @@ class Server final : public CacheListener {
   };
 
   void accept_all();
+  // The listening socket on EMFILE/ENFILE: one pending connection taken with the reserve
+  // fd and closed; false when that failed too (the listener is then parked a moment).
+  bool shed_one_connection(int err);
+  void park_listener(std::chrono::milliseconds for_how_long);
+  void refuse(int fd, const std::string& why);
+  void close_idle_handshakes();
+  void account(Connection& c);
+  bool output_over(const Connection& c) const;
+  void resume_global_pauses();
+  int loop_timeout(int timeout) const;
   bool peer_allowed(uid_t uid, gid_t gid) const;
   void on_readable(Connection& c);
   void process_input(Connection& c);
@@ -118,6 +138,15 @@ class Server final : public CacheListener {
   uint64_t refused_ = 0, protocol_errors_ = 0, visibility_updates_ = 0;
   int64_t started_ = 0;
   std::vector<uint8_t> scratch_;
+  // fd exhaustion: a descriptor held on /dev/null, given up to accept and drop one
+  // connection; the listener parked (not polled) until listen_parked_until_.
+  int reserve_fd_ = -1;
+  bool listen_parked_ = false;
+  std::chrono::steady_clock::time_point listen_parked_until_{};
+  std::chrono::steady_clock::time_point accept_log_at_{};
+  uint64_t accept_errors_unlogged_ = 0;
+  size_t out_total_ = 0;
+  bool global_paused_ = false;
 };
 
 }  // namespace voltree::daemon

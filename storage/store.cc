@@ -3,10 +3,13 @@
 
 #include <lmdb.h>
 #include <fcntl.h>
+#include <setjmp.h>
+#include <signal.h>
 #include <sys/stat.h>
 #include <xxhash.h>
 
 #include <cmath>
+#include <mutex>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -47,6 +50,83 @@ Status mdb_status(int rc, const std::string& what) {
 // decode path of every block, and XXH3 checks the bytes several times faster than XXH64
 // (format 2; format 1 used XXH64).
 uint64_t checksum(const void* p, size_t n) { return XXH3_64bits(p, n); }
+
+// ---- reads that survive a damaged file ----
+//
+// LMDB maps data.mdb and follows the page numbers it finds in it. A damaged page (a disk
+// error, a bad copy) can hold a branch pointer past the end of the file, and LMDB 0.9.24
+// (Debian's) follows it without a bound check: the access is a SIGBUS (past the end of the
+// file, inside the map) or a SIGSEGV (past the map). Open checks the file against LMDB's
+// meta page (a truncated file); every LMDB call and every checksum over mapped bytes runs
+// under fault_guarded, where such a fault ends the read with a Corruption error instead of
+// the process. Only LMDB (C) and XXH3 run inside a guard: nothing with a destructor is
+// skipped by the jump. Faults outside a guard go to the previous handler (or the default
+// action: the process dies as it would have).
+thread_local sigjmp_buf* t_fault_jmp = nullptr;
+struct sigaction g_prev_bus, g_prev_segv;
+
+void on_fault(int sig, siginfo_t* info, void* ctx) {
+  if (sigjmp_buf* j = t_fault_jmp) {
+    t_fault_jmp = nullptr;
+    siglongjmp(*j, sig);
+  }
+  const struct sigaction& prev = sig == SIGBUS ? g_prev_bus : g_prev_segv;
+  if ((prev.sa_flags & SA_SIGINFO) && prev.sa_sigaction) {
+    prev.sa_sigaction(sig, info, ctx);
+    return;
+  }
+  if (!(prev.sa_flags & SA_SIGINFO) && prev.sa_handler != SIG_DFL && prev.sa_handler != SIG_IGN) {
+    prev.sa_handler(sig);
+    return;
+  }
+  ::signal(sig, SIG_DFL);  // returning re-runs the access: the default action, a core
+}
+
+void install_fault_handler() {
+  static std::once_flag once;
+  std::call_once(once, [] {
+    struct sigaction sa {};
+    sa.sa_sigaction = on_fault;
+    sa.sa_flags = SA_SIGINFO;
+    sigemptyset(&sa.sa_mask);
+    ::sigaction(SIGBUS, &sa, &g_prev_bus);
+    ::sigaction(SIGSEGV, &sa, &g_prev_segv);
+  });
+}
+
+// Runs f; false when it faulted on the map (the file is damaged).
+template <typename F>
+bool fault_guarded(F&& f) {
+  sigjmp_buf j;
+  if (sigsetjmp(j, 1) != 0) return false;  // the mask is restored: SIGBUS unblocked
+  t_fault_jmp = &j;
+  f();
+  t_fault_jmp = nullptr;
+  return true;
+}
+
+Status damaged(const std::string& what) {
+  return Status::Corruption(what + ": the store's file is damaged (LMDB followed a page "
+                                   "pointer past the end of data.mdb)");
+}
+
+// mdb_get plus the checksum over the value's bytes (which touches every mapped page of it),
+// under one guard; *sum_ok tells whether the checksum matched (when rc == 0).
+int guarded_get(MDB_txn* txn, MDB_dbi dbi, MDB_val* key, MDB_val* val, bool* faulted,
+                bool* sum_ok) {
+  int rc = MDB_CORRUPTED;
+  bool ok = false;
+  *faulted = !fault_guarded([&] {
+    rc = mdb_get(txn, dbi, key, val);
+    if (rc == 0 && val->mv_size >= 8) {
+      uint64_t want;
+      std::memcpy(&want, val->mv_data, 8);
+      ok = checksum(static_cast<const char*>(val->mv_data) + 8, val->mv_size - 8) == want;
+    }
+  });
+  *sum_ok = ok;
+  return rc;
+}
 
 std::string seal(const std::string& payload) {
   uint64_t h = checksum(payload.data(), payload.size());
@@ -318,7 +398,11 @@ struct Store::Impl {
   template <typename F>
   Status read(F&& fn) const {
     MDB_txn* txn = nullptr;
-    int rc = mdb_txn_begin(env, nullptr, MDB_RDONLY, &txn);
+    int rc = MDB_CORRUPTED;
+    if (!fault_guarded([&] { rc = mdb_txn_begin(env, nullptr, MDB_RDONLY, &txn); })) {
+      if (txn) mdb_txn_abort(txn);
+      return damaged("read transaction");
+    }
     if (rc) return mdb_status(rc, "read transaction");
     Status s = fn(txn);
     mdb_txn_abort(txn);
@@ -330,8 +414,12 @@ struct Store::Impl {
       uint8_t k[8];
       n.EncodeKey(k);
       MDB_val key{8, k}, val;
-      int rc = mdb_get(txn, dbi[db], &key, &val);
+      bool faulted, sum_ok;
+      int rc = guarded_get(txn, dbi[db], &key, &val, &faulted, &sum_ok);
+      if (faulted) return damaged(std::string(kDbs[db]) + " " + n.ToString());
       if (rc) return mdb_status(rc, std::string(kDbs[db]) + " " + n.ToString());
+      if (!sum_ok && val.mv_size >= 8)
+        return Status::Corruption(std::string(kDbs[db]) + " " + n.ToString() + ": checksum mismatch");
       return unseal(val, [&] { return std::string(kDbs[db]) + " " + n.ToString(); }, payload);
     });
   }
@@ -361,6 +449,7 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such store");
   if (!fs::exists(fs::path(path) / "data.mdb", ec))
     return Status::Corruption(path + ": not a voltree store (no data.mdb)");
+  install_fault_handler();
   std::unique_ptr<Store> s(new Store());
   s->impl_ = std::make_unique<Impl>();
   s->path_ = path;
@@ -386,11 +475,36 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
     mdb_reader_check(im.env, &dead);  // clears reader slots of processes that died
   }
   if (rc) return mdb_status(rc, path);
+  // The file must hold every page LMDB's meta says it has (mm_last_pg): a truncated file
+  // would fault on the first read of a page past its end.
+  {
+    MDB_envinfo info;
+    MDB_stat est;
+    struct stat fst;
+    rc = mdb_env_info(im.env, &info);
+    if (!rc) rc = mdb_env_stat(im.env, &est);
+    if (rc) return mdb_status(rc, path);
+    const std::string data = (fs::path(path) / "data.mdb").string();
+    if (::stat(data.c_str(), &fst) != 0)
+      return Status::IoError(data + ": " + std::strerror(errno));
+    const uint64_t need = (uint64_t{info.me_last_pgno} + 1) * est.ms_psize;
+    if (static_cast<uint64_t>(fst.st_size) < need)
+      return Status::Corruption(path + ": data.mdb is truncated (" + std::to_string(fst.st_size) +
+                                " bytes; its LMDB meta page says " + std::to_string(need) + ": " +
+                                std::to_string(info.me_last_pgno + 1) + " pages of " +
+                                std::to_string(est.ms_psize) + ")");
+  }
   MDB_txn* txn = nullptr;
-  rc = mdb_txn_begin(im.env, nullptr, MDB_RDONLY, &txn);
+  if (!fault_guarded([&] { rc = mdb_txn_begin(im.env, nullptr, MDB_RDONLY, &txn); })) {
+    if (txn) mdb_txn_abort(txn);
+    return damaged(path);
+  }
   if (rc) return mdb_status(rc, path);
   for (int d = 0; d < kNumDbs; ++d) {
-    rc = mdb_dbi_open(txn, kDbs[d], 0, &im.dbi[d]);
+    if (!fault_guarded([&] { rc = mdb_dbi_open(txn, kDbs[d], 0, &im.dbi[d]); })) {
+      mdb_txn_abort(txn);
+      return damaged(path + ": " + kDbs[d] + " database");
+    }
     if (rc) {
       mdb_txn_abort(txn);
       return rc == MDB_NOTFOUND ? Status::Corruption(path + ": incomplete store (no " +
@@ -399,7 +513,12 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
     }
   }
   MDB_val key{6, const_cast<char*>("header")}, val;
-  rc = mdb_get(txn, im.dbi[kMeta], &key, &val);
+  bool faulted, sum_ok;
+  rc = guarded_get(txn, im.dbi[kMeta], &key, &val, &faulted, &sum_ok);
+  if (faulted) {
+    mdb_txn_abort(txn);
+    return damaged(path + ": meta");
+  }
   std::string header;
   Status st = rc == MDB_NOTFOUND
                   ? Status::Corruption(path + ": incomplete store (the import did not finish)")
@@ -435,14 +554,13 @@ Status Store::read_coefficients(NodeId n, const std::function<Status(std::string
     uint8_t k[8];
     n.EncodeKey(k);
     MDB_val key{8, k}, val;
-    int rc = mdb_get(txn, impl_->dbi[kCoef], &key, &val);
+    bool faulted, sum_ok;
+    int rc = guarded_get(txn, impl_->dbi[kCoef], &key, &val, &faulted, &sum_ok);
+    if (faulted) return damaged("coef " + n.ToString());
     if (rc) return mdb_status(rc, "coef " + n.ToString());
     if (val.mv_size < 8) return Status::Corruption("coef " + n.ToString() + ": value too short");
     const char* p = static_cast<const char*>(val.mv_data);
-    uint64_t want;
-    std::memcpy(&want, p, 8);
-    if (checksum(p + 8, val.mv_size - 8) != want)
-      return Status::Corruption("coef " + n.ToString() + ": checksum mismatch");
+    if (!sum_ok) return Status::Corruption("coef " + n.ToString() + ": checksum mismatch");
     return fn(std::string_view(p + 8, val.mv_size - 8));
   });
 }
@@ -474,8 +592,20 @@ Status Store::for_each_node(const std::function<Status(NodeId, const NodeRecord&
     if (rc) return mdb_status(rc, "node cursor");
     MDB_val key, val;
     Status st;
-    for (rc = mdb_cursor_get(cur, &key, &val, MDB_FIRST); rc == 0;
-         rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT)) {
+    // Each step, and the checksum over the value it finds, under the fault guard.
+    auto step = [&](MDB_cursor_op op) {
+      uint64_t touched = 0;  // unseal below checks it; here it only reads every page once
+      if (!fault_guarded([&] {
+            rc = mdb_cursor_get(cur, &key, &val, op);
+            if (rc == 0) touched = checksum(val.mv_data, val.mv_size);
+          })) {
+        st = damaged("node cursor");
+        return false;
+      }
+      (void)touched;
+      return rc == 0;
+    };
+    for (bool more = step(MDB_FIRST); more; more = step(MDB_NEXT)) {
       if (key.mv_size != 8) { st = Status::Corruption("node: bad key"); break; }
       NodeId n = NodeId::DecodeKey(static_cast<const uint8_t*>(key.mv_data));
       std::string p;

@@ -385,5 +385,48 @@ TEST_F(Faults, TheGroupOptionLetsMembersIn) {
   EXPECT_EQ(stat(*admin_, "refused_connections"), 0u);
 }
 
+// --group: the socket's directory, when the daemon creates it, must let the group reach
+// the socket (it was 0700: members got EACCES). Nothing is chmodded by the test.
+TEST_F(Faults, TheGroupOptionMakesTheSocketDirectoryReachable) {
+  if (::geteuid() != 0) {
+    GTEST_SKIP() << "needs root to create a second user (CI runs as root)";
+  }
+  OtherUser other("voltree-test-gdir");
+  if (!other.ok()) GTEST_SKIP() << "useradd is not available here";
+  group* g = ::getgrgid(other.gid());
+  ASSERT_NE(g, nullptr);
+  // dir_ is 0755 (TempDir); the daemon creates run/ and run/sub/ itself.
+  DaemonProcess d(dir_, {"--group", g->gr_name, "--mem", mem_for_slots(400, kCtBlockBytes),
+                         "--disk", "0", store_},
+                  "run/sub/d");
+  ASSERT_TRUE(d.wait_ready());
+  for (const std::string sub : {"run", "run/sub"}) {
+    struct stat st;
+    ASSERT_EQ(::stat((dir_ / sub).c_str(), &st), 0);
+    EXPECT_EQ(st.st_mode & 0777, 0750u) << sub;
+    EXPECT_EQ(st.st_gid, other.gid()) << sub;
+  }
+  const std::string store = store_;
+  ChildProcess member([&](int fd) {
+    if (::setgroups(0, nullptr) != 0 || ::setgid(other.gid()) != 0 || ::setuid(other.uid()) != 0) {
+      return 20;
+    }
+    auto c = client::Client::Connect(d.socket(), std::chrono::milliseconds(3000));
+    if (!c.ok()) {
+      std::string m = c.status().ToString();
+      write_all(fd, m.data(), m.size());
+      return 1;
+    }
+    auto src = client::DaemonBlockSource::Open(*c, store);
+    if (!src.ok()) return 2;
+    auto l = (*src)->acquire({NodeId::Make(0, 0, 0, 0)});
+    if (!l.ok() || !(*l)->wait_all(std::chrono::seconds(10)).ok()) return 3;
+    return (*l)->ready().size() == 1 ? 0 : 4;
+  });
+  std::string msg = member.read_all(std::chrono::seconds(15));
+  EXPECT_EQ(member.wait(std::chrono::seconds(15)), 0) << msg;
+  EXPECT_EQ(d.stop(), 0);
+}
+
 }  // namespace
 }  // namespace voltree
