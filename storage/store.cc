@@ -87,7 +87,9 @@ void install_fault_handler() {
   std::call_once(once, [] {
     struct sigaction sa {};
     sa.sa_sigaction = on_fault;
-    sa.sa_flags = SA_SIGINFO;
+    // NODEFER: the handler leaves by siglongjmp without restoring a mask, so the signal
+    // must not be blocked while it runs (sigsetjmp(j, 0): no sigprocmask on every read).
+    sa.sa_flags = SA_SIGINFO | SA_NODEFER;
     sigemptyset(&sa.sa_mask);
     ::sigaction(SIGBUS, &sa, &g_prev_bus);
     ::sigaction(SIGSEGV, &sa, &g_prev_segv);
@@ -98,7 +100,7 @@ void install_fault_handler() {
 template <typename F>
 bool fault_guarded(F&& f) {
   sigjmp_buf j;
-  if (sigsetjmp(j, 1) != 0) return false;  // the mask is restored: SIGBUS unblocked
+  if (sigsetjmp(j, 0) != 0) return false;
   t_fault_jmp = &j;
   f();
   t_fault_jmp = nullptr;

@@ -145,16 +145,21 @@ class DamagedStore : public ::testing::Test {
     return copy;
   }
   // voltree info, verify and export, and voltreed with a viewer asking for every block:
-  // none may die of a signal; verify (which reads everything) must report corruption.
-  void expect_no_signal(const std::string& copy, const std::string& what) {
+  // none may die of a signal. True when verify (which reads everything) reported
+  // corruption; a page LMDB no longer uses (freed by the import's last commit) may be
+  // damaged without effect, so the callers require it of some pages, not all.
+  bool expect_no_signal(const std::string& copy, const std::string& what) {
     SCOPED_TRACE(what);
     std::string out;
     int rc = capture(voltree_bin() + " info " + copy, &out);
     EXPECT_LT(rc, 128) << "info: " << out;
     rc = capture(voltree_bin() + " verify -q " + copy, &out);
     EXPECT_LT(rc, 128) << "verify: " << out;
-    EXPECT_NE(rc, 0) << "verify: " << out;
-    EXPECT_NE(out.find("orrupt"), std::string::npos) << "verify: " << out;
+    const bool reported = rc != 0 && out.find("orrupt") != std::string::npos;
+    if (rc != 0) {
+      EXPECT_TRUE(reported) << "verify fails with another error: " << out;
+    }
+    std::printf("%s: verify exit %d: %s\n", what.c_str(), rc, out.substr(0, 200).c_str());
     rc = capture(voltree_bin() + " export " + copy + " -o " + (dir_ / "x.raw"), &out);
     EXPECT_LT(rc, 128) << "export: " << out;
 
@@ -173,7 +178,7 @@ class DamagedStore : public ::testing::Test {
       EXPECT_FALSE(d.running()) << "voltreed neither served nor exited";
       EXPECT_EQ(d.stop(), 1) << d.log();
       EXPECT_NE(d.log().find("orrupt"), std::string::npos) << d.log();
-      return;
+      return reported;
     }
     auto src = client::DaemonBlockSource::Open(c, copy);
     if (src.ok()) {
@@ -185,6 +190,7 @@ class DamagedStore : public ::testing::Test {
     }
     EXPECT_TRUE(d.running()) << d.log();
     EXPECT_EQ(d.stop(), 0) << d.log();
+    return reported;
   }
   TempDir dir_;
   std::string store_, original_;
@@ -198,13 +204,14 @@ TEST_F(DamagedStore, ATruncatedFileIsCorruptionNotASignal) {
     int rc = capture(voltree_bin() + " info " + copy, &out);
     EXPECT_EQ(rc, 1) << out;
     EXPECT_NE(out.find("truncated"), std::string::npos) << out;
-    expect_no_signal(copy, "truncated to " + std::to_string(keep));
+    EXPECT_TRUE(expect_no_signal(copy, "truncated to " + std::to_string(keep)));
   }
 }
 
 TEST_F(DamagedStore, BranchPointersPastTheEndAreCorruptionNotASignal) {
   ASSERT_FALSE(branches_.empty()) << "the CT store has no branch page";
   const uint64_t pages = original_.size() / kPage;
+  size_t reported = 0;
   for (size_t p : branches_) {
     std::string data = original_;
     char* page = data.data() + p * kPage;
@@ -218,9 +225,10 @@ TEST_F(DamagedStore, BranchPointersPastTheEndAreCorruptionNotASignal) {
       std::memcpy(page + off + 2, &hi, 2);
       std::memcpy(page + off + 4, &fl, 2);
     }
-    expect_no_signal(copy_with("branch" + std::to_string(p), data),
-                     "branch page " + std::to_string(p) + " pointing past the end");
+    reported += expect_no_signal(copy_with("branch" + std::to_string(p), data),
+                                 "branch page " + std::to_string(p) + " pointing past the end");
   }
+  EXPECT_GT(reported, 0u) << "no damaged branch page was noticed";
 }
 
 TEST_F(DamagedStore, ARandomPageIsCorruptionNotASignal) {
@@ -229,15 +237,17 @@ TEST_F(DamagedStore, ARandomPageIsCorruptionNotASignal) {
   if (!branches_.empty()) pick.push_back(branches_.front());
   for (size_t i = 0; i < leaves_.size() && pick.size() < 4; i += std::max<size_t>(leaves_.size() / 3, 1))
     pick.push_back(leaves_[i]);
+  size_t reported = 0;
   for (size_t p : pick) {
     std::string data = original_;
     for (size_t i = 0; i < kPage; i += 8) {
       const uint64_t r = rng();
       std::memcpy(data.data() + p * kPage + i, &r, 8);
     }
-    expect_no_signal(copy_with("random" + std::to_string(p), data),
-                     "page " + std::to_string(p) + " overwritten with random bytes");
+    reported += expect_no_signal(copy_with("random" + std::to_string(p), data),
+                                 "page " + std::to_string(p) + " overwritten with random bytes");
   }
+  EXPECT_GT(reported, 0u) << "no damaged page was noticed";
 }
 
 // ---- 2-4. the daemon's connection limits ------------------------------------------------
