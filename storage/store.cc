@@ -108,8 +108,8 @@ bool fault_guarded(F&& f) {
 }
 
 Status damaged(const std::string& what) {
-  return Status::Corruption(what + ": the store's file is damaged (LMDB followed a page "
-                                   "pointer past the end of data.mdb)");
+  return Status::Corruption(what + ": the store's file is damaged (a read ran past the end "
+                                   "of data.mdb)");
 }
 
 // mdb_get plus the checksum over the value's bytes (which touches every mapped page of it),

@@ -155,7 +155,10 @@ class DamagedStore : public ::testing::Test {
     EXPECT_LT(rc, 128) << "info: " << out;
     rc = capture(voltree_bin() + " verify -q " + copy, &out);
     EXPECT_LT(rc, 128) << "verify: " << out;
-    const bool reported = rc != 0 && out.find("orrupt") != std::string::npos;
+    // "corruption: ..." per value, or "... is damaged: N problems" (a B-tree damaged so
+    // that LMDB answers MDB_NOTFOUND for keys the node records name).
+    const bool reported = rc != 0 && (out.find("orrupt") != std::string::npos ||
+                                      out.find("is damaged") != std::string::npos);
     if (rc != 0) {
       EXPECT_TRUE(reported) << "verify fails with another error: " << out;
     }
@@ -229,6 +232,34 @@ TEST_F(DamagedStore, BranchPointersPastTheEndAreCorruptionNotASignal) {
                                  "branch page " + std::to_string(p) + " pointing past the end");
   }
   EXPECT_GT(reported, 0u) << "no damaged branch page was noticed";
+}
+
+// A leaf node of a large value (F_BIGDATA: the value is on overflow pages) whose size says
+// 256 MiB: LMDB hands back a value that runs past the end of the file (it checks the page
+// number, not the size), and reading it was a SIGBUS.
+TEST_F(DamagedStore, AValueRunningPastTheEndIsCorruptionNotASignal) {
+  constexpr uint16_t kBigData = 0x01;
+  size_t reported = 0, damaged_pages = 0;
+  for (auto it = leaves_.rbegin(); it != leaves_.rend() && damaged_pages < 3; ++it) {
+    const size_t p = *it;
+    std::string data = original_;
+    const uint16_t lower = u16_at(data, p * kPage + 12);
+    size_t changed = 0;
+    for (size_t i = 0; 16 + 2 * i < lower && 16 + 2 * i < kPage; ++i) {
+      const uint16_t off = u16_at(data, p * kPage + 16 + 2 * i);
+      if (size_t{off} + 8 > kPage || !(u16_at(data, p * kPage + off + 4) & kBigData)) continue;
+      const uint32_t size = 256u << 20;
+      std::memcpy(data.data() + p * kPage + off, &size, 4);
+      ++changed;
+    }
+    if (changed == 0) continue;
+    ++damaged_pages;
+    reported += expect_no_signal(copy_with("bigdata" + std::to_string(p), data),
+                                 "leaf page " + std::to_string(p) + ": " + std::to_string(changed) +
+                                     " values of 256 MiB");
+  }
+  ASSERT_GT(damaged_pages, 0u) << "no leaf page with overflow values";
+  EXPECT_GT(reported, 0u) << "no damaged value was noticed";
 }
 
 TEST_F(DamagedStore, ARandomPageIsCorruptionNotASignal) {
