@@ -53,10 +53,12 @@ uint64_t checksum(const void* p, size_t n) { return XXH3_64bits(p, n); }
 
 // ---- reads that survive a damaged file ----
 //
-// LMDB maps data.mdb and follows the page numbers it finds in it. A damaged page (a disk
-// error, a bad copy) can hold a branch pointer past the end of the file, and LMDB 0.9.24
-// (Debian's) follows it without a bound check: the access is a SIGBUS (past the end of the
-// file, inside the map) or a SIGSEGV (past the map). Open checks the file against LMDB's
+// LMDB maps data.mdb and follows the page numbers and sizes it finds in it. LMDB 0.9.24
+// (Debian's) refuses a page number past its meta's last page (MDB_PAGE_NOTFOUND), but not
+// a file shorter than that last page (truncated), nor a value whose size runs past the end
+// of the file, nor node offsets outside their page (a page overwritten with garbage):
+// reading those is a SIGBUS (past the end of the file, inside the map) or a SIGSEGV. Open
+// checks the file against LMDB's
 // meta page (a truncated file); every LMDB call and every checksum over mapped bytes runs
 // under fault_guarded, where such a fault ends the read with a Corruption error instead of
 // the process. Only LMDB (C) and XXH3 run inside a guard: nothing with a destructor is
