@@ -26,6 +26,7 @@ namespace {
 constexpr uint64_t kTagListen = 1, kTagWorkers = 2, kTagStop = 3, kTagWake = 4;
 constexpr size_t kReadChunk = 64 * 1024;
 constexpr int kReadsPerEvent = 4;  // then let other connections have a turn
+constexpr int kDrainMs = 1000;     // a closed connection's queued output gets this long
 
 int64_t unix_seconds() {
   return std::chrono::duration_cast<std::chrono::seconds>(
@@ -93,7 +94,7 @@ Server::Server(ServerOptions options, const Catalogue& catalogue, Segment& segme
 Server::~Server() {
   std::vector<uint64_t> ids;
   for (auto& [id, c] : conns_) ids.push_back(id);
-  for (uint64_t id : ids) close_connection(id);
+  for (uint64_t id : ids) close_connection(id, /*force=*/true);
   if (listen_fd_ >= 0) {
     ::close(listen_fd_);
     struct stat st;
@@ -281,7 +282,7 @@ void Server::close_idle_handshakes() {
   const auto limit = std::chrono::milliseconds(opt_.handshake_timeout_ms);
   size_t n = 0;
   for (auto& [id, c] : conns_) {
-    if (!c->hello && !c->closing && now - c->accepted >= limit) {
+    if (!c->hello && !c->closing && !c->draining && now - c->accepted >= limit) {
       send_error(*c, 0, Status::Unavailable("no hello within " +
                                             std::to_string(opt_.handshake_timeout_ms) + " ms"));
       try_write(*c);
@@ -306,6 +307,7 @@ int Server::loop_timeout(int timeout) const {
   auto tighten = [&](int ms) { timeout = timeout < 0 ? ms : std::min(timeout, ms); };
   if (listen_parked_) tighten(until(listen_parked_until_));
   for (const auto& [id, c] : conns_) {
+    if (c->draining) tighten(until(c->drain_until));
     if (!c->hello) {
       tighten(until(c->accepted + std::chrono::milliseconds(opt_.handshake_timeout_ms)));
     }
@@ -385,10 +387,12 @@ Status Server::run(int stop_fd) {
             // Gone (or done sending) while its replies are backed up: level-triggered, the
             // event would come back every round while it is not read.
             c.closing = true;
+            c.peer_gone = c.peer_gone || (what & (EPOLLERR | EPOLLHUP));
+            if (c.draining) c.peer_gone = true;
             continue;
           }
           if (what & (EPOLLIN | EPOLLERR | EPOLLHUP | EPOLLRDHUP)) on_readable(c);
-          if (!c.closing && (what & EPOLLOUT)) try_write(c);
+          if ((!c.closing || c.draining) && (what & EPOLLOUT)) try_write(c);
         }
       } catch (const std::exception& e) {
         // Never let anything out of the loop; a connection that caused it is closed.
@@ -449,11 +453,13 @@ void Server::on_readable(Connection& c) {
     ssize_t r = ::recv(c.fd, scratch_.data(), scratch_.size(), MSG_DONTWAIT);
     if (r == 0) {
       c.closing = true;  // the client went away (or crashed): its pins go with it
+      c.peer_gone = true;
       return;
     }
     if (r < 0) {
       if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) break;
       c.closing = true;
+      c.peer_gone = true;
       return;
     }
     c.in.insert(c.in.end(), scratch_.data(), scratch_.data() + r);
@@ -775,6 +781,7 @@ void Server::try_write(Connection& c) {
       if (errno == EINTR) continue;
       if (errno == EAGAIN || errno == EWOULDBLOCK) break;
       c.closing = true;
+      c.peer_gone = true;
       return;
     }
     c.out_sent += static_cast<size_t>(s);
@@ -791,7 +798,7 @@ void Server::try_write(Connection& c) {
   account(c);
   bool want = !c.out.empty();
   const size_t q = queued(c.out, c.out_sent);
-  bool resume = c.reading_paused && q <= wire::kMaxOutputBytes / 2 &&
+  bool resume = c.reading_paused && !c.draining && q <= wire::kMaxOutputBytes / 2 &&
                 (!c.paused_global || q == 0 || out_total_ <= opt_.max_output_total_bytes);
   if (resume) c.paused_global = false;
   if (want != c.want_write || resume) {
@@ -831,23 +838,40 @@ void Server::resume_global_pauses() {
   for (auto& [id, c] : conns_) {
     if (!c->paused_global) continue;
     c->paused_global = false;
-    if (c->closing || queued(c->out, c->out_sent) > wire::kMaxOutputBytes / 2) continue;
+    if (c->closing || c->draining || queued(c->out, c->out_sent) > wire::kMaxOutputBytes / 2) continue;
     c->reading_paused = false;  // its waiting input is picked up by the next round
     update_events(*c);
   }
 }
 
-void Server::close_connection(uint64_t id) {
+void Server::close_connection(uint64_t id, bool force) {
   auto it = conns_.find(id);
   if (it == conns_.end()) return;
   Connection& c = *it->second;
-  std::vector<uint32_t> leases;
-  for (auto& [l, _] : c.leases) leases.push_back(l);
-  for (uint32_t l : leases) release_lease(c, l);
-  board_.forget(c.id);
-  // What is still queued (an error frame behind replies the client did not read) gets
-  // one last non-blocking write before the close.
-  if (c.out_sent < c.out.size()) {
+  const auto now = std::chrono::steady_clock::now();
+  if (!c.draining) {
+    std::vector<uint32_t> leases;
+    for (auto& [l, _] : c.leases) leases.push_back(l);
+    for (uint32_t l : leases) release_lease(c, l);
+    board_.forget(c.id);
+    c.ready.clear();
+    dirty_.erase(id);
+    if (!force && !c.peer_gone && c.out_sent < c.out.size()) {
+      // Output still queued (an error frame behind replies the client did not read): the
+      // pins go now, the bytes get up to kDrainMs to leave.
+      c.draining = true;
+      c.drain_until = now + std::chrono::milliseconds(kDrainMs);
+      c.reading_paused = true;
+      c.want_write = true;
+      update_events(c);
+      try_write(c);
+      if (c.out_sent < c.out.size() && !c.peer_gone) return;
+    }
+  } else if (!force && !c.peer_gone && c.out_sent < c.out.size() && now < c.drain_until) {
+    return;  // still draining
+  }
+  // Whatever is left gets one last non-blocking write before the close.
+  if (!c.peer_gone && c.out_sent < c.out.size()) {
     ssize_t s = ::send(c.fd, c.out.data() + c.out_sent, c.out.size() - c.out_sent,
                        MSG_NOSIGNAL | MSG_DONTWAIT);
     (void)s;  // best effort: the connection is going either way
@@ -867,7 +891,7 @@ std::vector<uint64_t> Server::stats_values() const {
   const SlotTable& t = cache_.slots();
   uint64_t clients = 0, leases = 0;
   for (const auto& [id, c] : conns_) {
-    if (c->hello) ++clients;
+    if (c->hello && !c->draining) ++clients;
     leases += c->leases.size();
   }
   std::vector<uint64_t> v = {

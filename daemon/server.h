@@ -85,6 +85,12 @@ class Server final : public CacheListener {
     bool want_write = false;
     std::chrono::steady_clock::time_point accepted{};
     size_t accounted = 0;  // queued output counted in out_total_
+    // Closed by the daemon with output still queued (an error frame behind unread
+    // replies): its leases are gone, it is no longer read, and it is written to until the
+    // output is out, the peer is gone, or drain_until passes.
+    bool draining = false;
+    bool peer_gone = false;
+    std::chrono::steady_clock::time_point drain_until{};
     std::vector<uint8_t> in;
     std::vector<uint8_t> out;
     size_t out_sent = 0;
@@ -118,7 +124,8 @@ class Server final : public CacheListener {
   void flush_ready();
   void try_write(Connection& c);
   void update_events(Connection& c);
-  void close_connection(uint64_t id);
+  // force: now, without draining its queued output first (shutdown).
+  void close_connection(uint64_t id, bool force = false);
   void maybe_prefetch();
 
   ServerOptions opt_;

@@ -437,5 +437,37 @@ TEST_F(Limits, ClientsThatNeverReadDoNotGrowTheDaemon) {
   EXPECT_EQ(wait_stat(**c, "clients", [](uint64_t v) { return v == 1; }), 1u);
 }
 
+// A connection closed for a protocol error while ~1 MiB of its replies are unread (more
+// than the socket holds): the error frame comes after them, not lost at the close.
+TEST_F(Limits, TheErrorFrameBehindUnreadRepliesIsDelivered) {
+  start();
+  std::vector<uint8_t> bytes = msg_hello();
+  {
+    wire::Writer w(&bytes);
+    for (int i = 0; i < 4000; ++i) wire::encode_stats_request(w, 3);
+  }
+  std::vector<uint8_t> bad(wire::kFrameHeaderBytes);
+  const uint32_t len = 0;
+  const uint16_t type = 99;  // unknown message type: a protocol error
+  std::memcpy(bad.data(), &len, 4);
+  std::memcpy(bad.data() + 4, &type, 2);
+  bytes.insert(bytes.end(), bad.begin(), bad.end());
+  RawConnection raw(d_->socket());
+  ASSERT_TRUE(raw.connected());
+  ASSERT_TRUE(raw.send(bytes));
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // all processed, replies backed up
+  wire::FrameHeader h{};
+  std::vector<uint8_t> payload;
+  size_t frames = 0;
+  uint16_t last = 0;
+  while (raw.read_frame(&h, &payload, std::chrono::seconds(3))) {
+    ++frames;
+    last = h.type;
+  }
+  EXPECT_EQ(frames, 4000u + 1 + 1) << "hello reply, 4000 stats replies, the error";
+  EXPECT_EQ(last, static_cast<uint16_t>(wire::MessageType::kError));
+  EXPECT_TRUE(d_->running());
+}
+
 }  // namespace
 }  // namespace voltree
