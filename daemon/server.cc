@@ -192,6 +192,7 @@ bool Server::shed_one_connection(int err) {
     accept_errors_unlogged_ = 0;
     accept_log_at_ = now + std::chrono::seconds(5);
   }
+  if (reserve_fd_ < 0) reserve_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);  // ENFILE before
   if (reserve_fd_ < 0) return false;
   ::close(reserve_fd_);
   reserve_fd_ = -1;
