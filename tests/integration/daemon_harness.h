@@ -62,6 +62,19 @@ inline int run(const std::string& cmd) {
   return WIFEXITED(s) ? WEXITSTATUS(s) : 128;
 }
 
+// Runs a shell command; returns its stdout and sets *rc to its exit status.
+inline std::string capture(const std::string& cmd, int* rc) {
+  std::string out;
+  FILE* f = ::popen(cmd.c_str(), "r");
+  if (!f) return out;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof(buf), f)) > 0) out.append(buf, n);
+  int s = ::pclose(f);
+  *rc = WIFEXITED(s) ? WEXITSTATUS(s) : 128;
+  return out;
+}
+
 // The CT head imported once per test binary with the given block size (32 -> 293 nodes,
 // 16 -> 2,341 nodes). Fails the calling test if the sample or the binary is missing.
 inline std::string ct_store(int block = 32) {

@@ -11,18 +11,6 @@ namespace {
 
 using namespace testing_daemon;
 
-std::string capture(const std::string& cmd, int* rc) {
-  std::string out;
-  FILE* f = ::popen(cmd.c_str(), "r");
-  if (!f) return out;
-  char buf[4096];
-  size_t n;
-  while ((n = std::fread(buf, 1, sizeof(buf), f)) > 0) out.append(buf, n);
-  int s = ::pclose(f);
-  *rc = WIFEXITED(s) ? WEXITSTATUS(s) : 128;
-  return out;
-}
-
 TEST(Tools, WarmThenStat) {
   const std::string store = ct_store(32);
   ASSERT_FALSE(store.empty());

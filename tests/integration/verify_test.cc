@@ -15,18 +15,6 @@ namespace {
 
 using namespace testing_daemon;
 
-std::string capture_out(const std::string& cmd, int* rc) {
-  std::string out;
-  FILE* f = ::popen(cmd.c_str(), "r");
-  if (!f) return out;
-  char buf[4096];
-  size_t n;
-  while ((n = std::fread(buf, 1, sizeof(buf), f)) > 0) out.append(buf, n);
-  int s = ::pclose(f);
-  *rc = WIFEXITED(s) ? WEXITSTATUS(s) : 128;
-  return out;
-}
-
 std::string read_file(const std::string& p) {
   std::ifstream f(p, std::ios::binary);
   std::stringstream ss;
@@ -50,7 +38,7 @@ TEST(Verify, AWholeStoreIsOk) {
   const std::string store = ct_store(32);
   ASSERT_FALSE(store.empty());
   int rc = 0;
-  auto out = capture_out(voltree_bin() + " verify -q --json " + store, &rc);
+  auto out = capture(voltree_bin() + " verify -q --json " + store, &rc);
   ASSERT_EQ(rc, 0) << out;
   auto j = nlohmann::json::parse(out);
   EXPECT_TRUE(j["ok"].get<bool>());
@@ -58,7 +46,7 @@ TEST(Verify, AWholeStoreIsOk) {
   EXPECT_EQ(j["records"], 293);
   EXPECT_EQ(j["problem_count"], 0);
   EXPECT_GT(j["decoded"].get<int64_t>(), 0);
-  out = capture_out(voltree_bin() + " verify -q " + store, &rc);
+  out = capture(voltree_bin() + " verify -q " + store, &rc);
   EXPECT_EQ(rc, 0);
   EXPECT_NE(out.find(": OK"), std::string::npos) << out;
 }
@@ -90,9 +78,9 @@ TEST(Verify, ADamagedCoefficientIsFoundAndNamed) {
   ASSERT_TRUE(damage(copy + "/data.mdb", coded.substr(coded.size() / 2 - 32, 64)));
   // info reads the records only: still cheap and still fine.
   int rc = 0;
-  capture_out(voltree_bin() + " info " + copy + " > /dev/null", &rc);
+  capture(voltree_bin() + " info " + copy + " > /dev/null", &rc);
   EXPECT_EQ(rc, 0);
-  auto out = capture_out(voltree_bin() + " verify -q --json " + copy, &rc);
+  auto out = capture(voltree_bin() + " verify -q --json " + copy, &rc);
   EXPECT_EQ(rc, 1) << out;
   auto j = nlohmann::json::parse(out);
   EXPECT_FALSE(j["ok"].get<bool>());
@@ -100,7 +88,7 @@ TEST(Verify, ADamagedCoefficientIsFoundAndNamed) {
   ASSERT_FALSE(j["problems"].empty());
   EXPECT_NE(j["problems"][0].get<std::string>().find(victim.ToString()), std::string::npos) << j.dump();
   // Text mode: the problems on stderr, nothing on stdout, exit 1.
-  out = capture_out(voltree_bin() + " verify -q " + copy + " 2>&1", &rc);
+  out = capture(voltree_bin() + " verify -q " + copy + " 2>&1", &rc);
   EXPECT_EQ(rc, 1);
   EXPECT_NE(out.find("damaged"), std::string::npos) << out;
 }
@@ -109,7 +97,7 @@ TEST(Info, TheFileOnDiskComesFirst) {
   const std::string store = ct_store(32);
   ASSERT_FALSE(store.empty());
   int rc = 0;
-  auto j = nlohmann::json::parse(capture_out(voltree_bin() + " info --json " + store, &rc));
+  auto j = nlohmann::json::parse(capture(voltree_bin() + " info --json " + store, &rc));
   ASSERT_EQ(rc, 0);
   const auto file = static_cast<int64_t>(std::filesystem::file_size(store + "/data.mdb"));
   EXPECT_EQ(j["file_bytes"].get<int64_t>(), file);
@@ -117,7 +105,7 @@ TEST(Info, TheFileOnDiskComesFirst) {
   EXPECT_EQ(j["container_bytes"].get<int64_t>(),
             file - j["stored_bytes"].get<int64_t>() - j["table_bytes"].get<int64_t>());
   EXPECT_LT(j["file_ratio"].get<double>(), j["coefficient_ratio"].get<double>());
-  const std::string text = capture_out(voltree_bin() + " info " + store, &rc);
+  const std::string text = capture(voltree_bin() + " info " + store, &rc);
   const size_t disk = text.find("on disk"), coef = text.find("coefficients");
   ASSERT_NE(disk, std::string::npos) << text;
   ASSERT_NE(coef, std::string::npos) << text;
