@@ -277,20 +277,24 @@ Result<std::unique_ptr<GlContext>> GlContext::CreateImpl(const ContextOptions& o
                                std::to_string(options.major) + "." +
                                std::to_string(options.minor) + " asked for");
   }
-  auto str = [](GLenum name) {
-    const GLubyte* s = glGetString(name);
-    return s ? std::string(reinterpret_cast<const char*>(s)) : std::string();
-  };
-  ctx->vendor_ = str(GL_VENDOR);
-  ctx->renderer_ = str(GL_RENDERER);
-  ctx->version_ = str(GL_VERSION);
-  glGetIntegerv(GL_MAX_TEXTURE_SIZE, &ctx->max_texture_size_);
-  glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &ctx->max_3d_texture_size_);
+  ctx->read_context_facts();
   if (options.debug) {
     glEnable(GL_DEBUG_OUTPUT);
     glDebugMessageCallback(debug_callback, nullptr);
   }
   return ctx;
+}
+
+void GlContext::read_context_facts() {
+  auto str = [](GLenum name) {
+    const GLubyte* s = glGetString(name);
+    return s ? std::string(reinterpret_cast<const char*>(s)) : std::string();
+  };
+  vendor_ = str(GL_VENDOR);
+  renderer_ = str(GL_RENDERER);
+  version_ = str(GL_VERSION);
+  glGetIntegerv(GL_MAX_TEXTURE_SIZE, &max_texture_size_);
+  glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &max_3d_texture_size_);
 }
 
 Result<std::unique_ptr<GlContext>> GlContext::AdoptCurrent(const std::string& platform, int major,
@@ -303,15 +307,7 @@ Result<std::unique_ptr<GlContext>> GlContext::AdoptCurrent(const std::string& pl
                                std::to_string(gl % 10) + ", not the " + std::to_string(major) +
                                "." + std::to_string(minor) + " core profile the renderer needs");
   }
-  auto str = [](GLenum name) {
-    const GLubyte* s = glGetString(name);
-    return s ? std::string(reinterpret_cast<const char*>(s)) : std::string();
-  };
-  ctx->vendor_ = str(GL_VENDOR);
-  ctx->renderer_ = str(GL_RENDERER);
-  ctx->version_ = str(GL_VERSION);
-  glGetIntegerv(GL_MAX_TEXTURE_SIZE, &ctx->max_texture_size_);
-  glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &ctx->max_3d_texture_size_);
+  ctx->read_context_facts();
   return ctx;
 }
 

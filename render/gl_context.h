@@ -71,6 +71,8 @@ class GlContext {
 
  private:
   GlContext() = default;
+  // Vendor, renderer, version and texture limits of the current context.
+  void read_context_facts();
   static Result<std::unique_ptr<GlContext>> CreateImpl(const ContextOptions& options);
   struct Egl;
   std::unique_ptr<Egl> egl_;
