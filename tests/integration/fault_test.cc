@@ -313,6 +313,26 @@ class OtherUser {
   gid_t gid_ = 0;
 };
 
+// In a child process: becomes `user` (its primary group only), connects to `socket` and
+// acquires the root of `store`. 0 when served; 1 (the error written to fd) when the
+// connection fails; 2-4 for the later steps; 20 when the child could not become the user.
+int acquire_root_as(const OtherUser& user, const std::string& socket, const std::string& store, int fd) {
+  if (::setgroups(0, nullptr) != 0 || ::setgid(user.gid()) != 0 || ::setuid(user.uid()) != 0) {
+    return 20;
+  }
+  auto c = client::Client::Connect(socket, std::chrono::milliseconds(3000));
+  if (!c.ok()) {
+    std::string m = c.status().ToString();
+    write_all(fd, m.data(), m.size());
+    return 1;
+  }
+  auto src = client::DaemonBlockSource::Open(*c, store);
+  if (!src.ok()) return 2;
+  auto l = (*src)->acquire({NodeId::Make(0, 0, 0, 0)});
+  if (!l.ok() || !(*l)->wait_all(std::chrono::seconds(10)).ok()) return 3;
+  return (*l)->ready().size() == 1 ? 0 : 4;
+}
+
 TEST_F(Faults, AnotherUserIsRefused) {
   if (::geteuid() != 0) {
     GTEST_SKIP() << "needs root to create a second user (CI runs as root); the check is "
@@ -364,22 +384,7 @@ TEST_F(Faults, TheGroupOptionLetsMembersIn) {
   EXPECT_EQ(st.st_gid, other.gid());
 
   const std::string store = store_;
-  ChildProcess member([&](int fd) {
-    if (::setgroups(0, nullptr) != 0 || ::setgid(other.gid()) != 0 || ::setuid(other.uid()) != 0) {
-      return 20;
-    }
-    auto c = client::Client::Connect(d_->socket(), std::chrono::milliseconds(3000));
-    if (!c.ok()) {
-      std::string m = c.status().ToString();
-      write_all(fd, m.data(), m.size());
-      return 1;
-    }
-    auto src = client::DaemonBlockSource::Open(*c, store);
-    if (!src.ok()) return 2;
-    auto l = (*src)->acquire({NodeId::Make(0, 0, 0, 0)});
-    if (!l.ok() || !(*l)->wait_all(std::chrono::seconds(10)).ok()) return 3;
-    return (*l)->ready().size() == 1 ? 0 : 4;
-  });
+  ChildProcess member([&](int fd) { return acquire_root_as(other, d_->socket(), store, fd); });
   std::string msg = member.read_all(std::chrono::seconds(15));
   EXPECT_EQ(member.wait(std::chrono::seconds(15)), 0) << msg;
   EXPECT_EQ(stat(*admin_, "refused_connections"), 0u);
@@ -407,22 +412,7 @@ TEST_F(Faults, TheGroupOptionMakesTheSocketDirectoryReachable) {
     EXPECT_EQ(st.st_gid, other.gid()) << sub;
   }
   const std::string store = store_;
-  ChildProcess member([&](int fd) {
-    if (::setgroups(0, nullptr) != 0 || ::setgid(other.gid()) != 0 || ::setuid(other.uid()) != 0) {
-      return 20;
-    }
-    auto c = client::Client::Connect(d.socket(), std::chrono::milliseconds(3000));
-    if (!c.ok()) {
-      std::string m = c.status().ToString();
-      write_all(fd, m.data(), m.size());
-      return 1;
-    }
-    auto src = client::DaemonBlockSource::Open(*c, store);
-    if (!src.ok()) return 2;
-    auto l = (*src)->acquire({NodeId::Make(0, 0, 0, 0)});
-    if (!l.ok() || !(*l)->wait_all(std::chrono::seconds(10)).ok()) return 3;
-    return (*l)->ready().size() == 1 ? 0 : 4;
-  });
+  ChildProcess member([&](int fd) { return acquire_root_as(other, d.socket(), store, fd); });
   std::string msg = member.read_all(std::chrono::seconds(15));
   EXPECT_EQ(member.wait(std::chrono::seconds(15)), 0) << msg;
   EXPECT_EQ(d.stop(), 0);
