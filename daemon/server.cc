@@ -218,7 +218,11 @@ void Server::park_listener(std::chrono::milliseconds for_how_long) {
 }
 
 void Server::accept_all() {
-  for (;;) {
+  // A bounded batch: the listener is level-triggered, so what is left comes back on the
+  // next round, after the events of the connections already open (a flood of connects
+  // must not starve the viewers being served, nor delay the reaping of closed ones).
+  constexpr int kAcceptsPerRound = 64;
+  for (int round = 0; round < kAcceptsPerRound; ++round) {
     int fd = ::accept4(listen_fd_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
     if (fd < 0) {
       const int err = errno;

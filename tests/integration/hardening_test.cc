@@ -354,6 +354,13 @@ TEST_F(Limits, OutOfFileDescriptorsTheDaemonDoesNotSpin) {
 
 TEST_F(Limits, IdleConnectionsDoNotLockViewersOut) {
   start({"--handshake-timeout-ms", "1500"});
+  // A client held open throughout, once the daemon has reaped wait_ready()'s connection:
+  // otherwise that connection, still counted while its close is pending, frees a slot
+  // under the per-uid limit just after the idle ones fill it, and a viewer gets in
+  // without any handshake timeout (CI failed so).
+  auto witness = client::Client::Connect(d_->socket(), std::chrono::milliseconds(3000));
+  ASSERT_TRUE(witness.ok()) << witness.status().ToString();
+  ASSERT_EQ(wait_stat(**witness, "clients", [](uint64_t v) { return v == 1; }), 1u);
   // 300 connections that never say hello: more than the 256 slots.
   for (int i = 0; i < 300; ++i) {
     int fd = connect_raw(d_->socket());
@@ -383,14 +390,18 @@ TEST_F(Limits, IdleConnectionsDoNotLockViewersOut) {
     else std::this_thread::sleep_for(std::chrono::milliseconds(100));
   }
   ASSERT_TRUE(viewer) << "locked out";
+  const auto waited = std::chrono::steady_clock::now() - t0;
+  std::printf("the viewer was served after %.0f ms\n",
+              std::chrono::duration<double, std::milli>(waited).count());
   auto src = client::DaemonBlockSource::Open(viewer, store_);
   ASSERT_TRUE(src.ok()) << src.status().ToString();
   auto l = (*src)->acquire({NodeId::Make(0, 0, 0, 0)});
   ASSERT_TRUE(l.ok());
   EXPECT_TRUE((*l)->wait_all(std::chrono::seconds(10)).ok());
-  EXPECT_EQ(wait_stat(*viewer, "clients", [](uint64_t v) { return v == 1; }), 1u);
-  EXPECT_NE(d_->log().find("sent no hello within 1500 ms"), std::string::npos);
-  EXPECT_NE(d_->log().find("(at most 192)"), std::string::npos);
+  EXPECT_EQ(wait_stat(*viewer, "clients", [](uint64_t v) { return v == 2; }), 2u);
+  const std::string log = d_->log();
+  EXPECT_NE(log.find("sent no hello within 1500 ms"), std::string::npos) << log.substr(0, 4000);
+  EXPECT_NE(log.find("(at most 192)"), std::string::npos) << log.substr(0, 4000);
 }
 
 TEST_F(Limits, ClientsThatNeverReadDoNotGrowTheDaemon) {
