@@ -34,12 +34,15 @@ BrickPool::Range value_range_of(const BlockView& b) {
 
 TexelFormat texel_format(DataType t) {
   switch (t) {
-    case DataType::kU8: return {GL_R8, GL_UNSIGNED_BYTE};
-    case DataType::kU16: return {GL_R16, GL_UNSIGNED_SHORT};
-    case DataType::kI16: return {GL_R16_SNORM, GL_SHORT};
-    case DataType::kF32: return {GL_R32F, GL_FLOAT};
+    // u8 is stored in 16 bits (the upload widens it exactly, v/255 = 257v/65535): Mesa's
+    // llvmpipe filters 8-bit textures in 8-bit arithmetic, which put a mean ΔE of 0.2-0.7
+    // (max 6.8) on u8 volumes against an exact ray caster; the same data in 16 bits: 0.008.
+    case DataType::kU8: return {GL_R16, GL_UNSIGNED_BYTE, 2};
+    case DataType::kU16: return {GL_R16, GL_UNSIGNED_SHORT, 2};
+    case DataType::kI16: return {GL_R16_SNORM, GL_SHORT, 2};
+    case DataType::kF32: return {GL_R32F, GL_FLOAT, 4};
   }
-  return {GL_R8, GL_UNSIGNED_BYTE};
+  return {GL_R16, GL_UNSIGNED_BYTE, 2};
 }
 
 double normalised_to_value(DataType t) {

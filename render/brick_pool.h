@@ -11,7 +11,8 @@
 //
 // Texel format, per store type, chosen so that the GPU filters the values it was given
 // without a conversion pass on the CPU:
-//   u8 -> GL_R8 (value / 255)   u16 -> GL_R16 (value / 65535)
+//   u8 -> GL_R16 (value / 255: widened exactly at upload, so filtering has 16 bits)
+//   u16 -> GL_R16 (value / 65535)
 //   i16 -> GL_R16_SNORM (value / 32767)   f32 -> GL_R32F (value)
 // normalised_to_value() gives the factor back: data value = texel * factor. The ray caster
 // maps data values onto the transfer function's texture with it.
@@ -40,6 +41,7 @@ double normalised_to_value(DataType t);
 // The GL internal format and upload type of a store type (see above).
 struct TexelFormat {
   GLenum internal_format, type;
+  int gpu_bytes;  // bytes per texel on the GPU
 };
 TexelFormat texel_format(DataType t);
 

@@ -33,7 +33,7 @@ Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context,
   // leaves): never regrown, and its atlas has one shape whatever came before.
   const Layout& layout = p->geometry_.layout;
   const int64_t leaves = layout.grid(layout.leaf_level()).count();
-  const int64_t brick_bytes = layout.voxels_with_apron() * static_cast<int64_t>(dtype_size(meta.dtype));
+  const int64_t brick_bytes = layout.voxels_with_apron() * int64_t{texel_format(meta.dtype).gpu_bytes};
   const int64_t slots = std::clamp<int64_t>(options.pool_bytes / std::max<int64_t>(brick_bytes, 1), 1, leaves);
   RETURN_IF_ERROR(p->renderer_->reserve(static_cast<int>(std::min<int64_t>(slots, 1 << 30))));
   p->errors_.resize(3);

@@ -185,9 +185,41 @@ void hsv_to_rgb(const double hsv[3], double rgb[3]) {
   for (int k = 0; k < 3; ++k) rgb[k] = table[i][k];
 }
 
-Lab rgb_to_lab(const double rgb[3]) { return xyz_to_lab(srgb_to_xyz(rgb[0], rgb[1], rgb[2])); }
+// ParaView's "Lab" and "Diverging" maps interpolate in VTK's own CIELAB (vtkMath: rounded
+// sRGB matrices, white 0.9505/1/1.089, the 7.787 segment), not in the exact one of
+// storage/colour.h: hue decisions of the diverging map sit on thresholds, and a preset
+// must look as it does in ParaView. Out of gamut, VTK divides by the largest channel (the hue
+// survives) and then clips negatives; clamping each channel shifts the hue (by up to 47/255).
+Lab rgb_to_lab(const double rgb[3]) {
+  double c[3];
+  for (int k = 0; k < 3; ++k) {
+    c[k] = rgb[k] > 0.04045 ? std::pow((rgb[k] + 0.055) / 1.055, 2.4) : rgb[k] / 12.92;
+  }
+  auto f = [](double v) { return v > 0.008856 ? std::cbrt(v) : 7.787 * v + 16.0 / 116.0; };
+  const double fx = f((0.4124 * c[0] + 0.3576 * c[1] + 0.1805 * c[2]) / 0.9505);
+  const double fy = f(0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]);
+  const double fz = f((0.0193 * c[0] + 0.1192 * c[1] + 0.9505 * c[2]) / 1.089);
+  return {116 * fy - 16, 500 * (fx - fy), 200 * (fy - fz)};
+}
+
 void lab_to_rgb(const Lab& lab, double rgb[3]) {
-  xyz_to_srgb(lab_to_xyz(lab), &rgb[0], &rgb[1], &rgb[2]);
+  auto f_inv = [](double v) {
+    return v * v * v > 0.008856 ? v * v * v : (v - 16.0 / 116.0) / 7.787;
+  };
+  const double fy = (lab.l + 16) / 116;
+  const double x = 0.9505 * f_inv(lab.a / 500 + fy), y = f_inv(fy),
+               z = 1.089 * f_inv(fy - lab.b / 200);
+  rgb[0] = 3.2406 * x - 1.5372 * y - 0.4986 * z;
+  rgb[1] = -0.9689 * x + 1.8758 * y + 0.0415 * z;
+  rgb[2] = 0.0557 * x - 0.2040 * y + 1.0570 * z;
+  for (int k = 0; k < 3; ++k) {
+    rgb[k] = rgb[k] > 0.0031308 ? 1.055 * std::pow(rgb[k], 1 / 2.4) - 0.055 : 12.92 * rgb[k];
+  }
+  const double largest = std::max({rgb[0], rgb[1], rgb[2]});
+  for (int k = 0; k < 3; ++k) {
+    if (largest > 1) rgb[k] /= largest;
+    rgb[k] = std::max(rgb[k], 0.0);
+  }
 }
 
 // Moreland's diverging interpolation ("Diverging Color Maps for Scientific Visualization",
@@ -214,11 +246,15 @@ double adjust_hue(const Msh& sat, double unsat_m) {
   if (sat.m >= unsat_m - 0.1) return sat.h;
   const double spin = sat.s * std::sqrt(unsat_m * unsat_m - sat.m * sat.m) /
                       (sat.m * std::sin(sat.s));
-  return sat.h > -std::numbers::pi / 3 ? sat.h + spin : sat.h - spin;
+  // VTK's threshold (vtkColorTransferFunction.cxx): spin away from 0 except in purple hues,
+  // below -0.3π (not -π/3).
+  return sat.h > -0.3 * std::numbers::pi ? sat.h + spin : sat.h - spin;
 }
 void diverging(double t, const double rgb1[3], const double rgb2[3], double out[3]) {
   Msh a = lab_to_msh(rgb_to_lab(rgb1)), b = lab_to_msh(rgb_to_lab(rgb2));
-  if (a.s > 0.05 && b.s > 0.05 && angle_diff(a.h, b.h) > std::numbers::pi / 3) {
+  // Distinct saturated ends get a white middle when their hues differ by more than 0.33π
+  // (VTK's constant; π/3 would leave out hue pairs 59.4-60 degrees apart).
+  if (a.s > 0.05 && b.s > 0.05 && angle_diff(a.h, b.h) > 0.33 * std::numbers::pi) {
     const double mid = std::max({a.m, b.m, 88.0});
     if (t < 0.5) {
       b = {mid, 0, 0};

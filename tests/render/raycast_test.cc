@@ -110,6 +110,49 @@ TEST(RayCast, BlockByBlockEqualsSingleTexture) {
   }
 }
 
+// 8-bit volumes are filtered as exactly as 16-bit ones: the same data as u8 and as u16
+// (v * 257, the TF scaled alike) draw the same image. Before u8 was stored as GL_R8,
+// llvmpipe filtered it in 8 bits (mean ΔE 0.2-0.7 against an exact ray caster).
+TEST(RayCast, U8IsFilteredAsExactlyAsU16) {
+  auto smooth = [](int64_t x, int64_t y, int64_t z) {
+    const double r = std::sqrt((x - 40.0) * (x - 40.0) + (y - 36.0) * (y - 36.0) +
+                               (z - 30.0) * (z - 30.0));
+    return std::clamp(std::round(250.0 - 6.5 * r + 12.0 * std::sin(0.3 * x)), 0.0, 255.0);
+  };
+  MemoryVolume u8({80, 72, 60}, {16, 16, 16}, DataType::kU8, {1, 1, 1}, smooth);
+  MemoryVolume u16({80, 72, 60}, {16, 16, 16}, DataType::kU16, {1, 1, 1},
+                   [&](int64_t x, int64_t y, int64_t z) { return 257.0 * smooth(x, y, z); });
+  // A steep TF: an iso-like shell, where 1/255 of filtering error is a visible colour step.
+  auto tf_scaled = [](double k) {
+    auto tf = TransferFunction::FromPoints(
+        {{0, 0.1, 0.1, 0.6}, {k * 120, 0.9, 0.4, 0.1}, {k * 128, 1, 1, 0.9}, {k * 255, 1, 1, 1}},
+        {{0, 0, 0.5, 0}, {k * 118, 0, 0.5, 0}, {k * 124, 0.6, 0.5, 0}, {k * 255, 0.8, 0.5, 0}});
+    EXPECT_TRUE(tf.ok()) << tf.status().ToString();
+    return *tf;
+  };
+  std::vector<Image> images;
+  for (auto* vol : {&u8, &u16}) {
+    auto r = make_renderer(vol->geometry());
+    ASSERT_TRUE(r);
+    ASSERT_TRUE(r->set_transfer_function(tf_scaled(vol == &u8 ? 1 : 257)).ok());
+    r->set_shading(true);
+    const Camera cam = Camera::Orbit({35, 20, 1.4}, vol->geometry().extent(), kSize, kSize);
+    auto f = r->draw(cam, vol->level(vol->layout().leaf_level()));
+    ASSERT_TRUE(f.ok()) << f.status().ToString();
+    auto img = r->read_image();
+    ASSERT_TRUE(img.ok());
+    images.push_back(*img);
+  }
+  auto d = delta_e(images[0], images[1]);
+  ASSERT_TRUE(d.ok());
+  testing::save_for_inspection("u8_vs_u16_u8", images[0]);
+  testing::save_for_inspection("u8_vs_u16_u16", images[1]);
+  std::printf("u8 against u16: mean ΔE %.4f, max %.3f, %.3f%% >= 6\n", d->mean, d->max,
+              d->pct_ge_6);
+  EXPECT_LT(d->mean, 0.01);
+  EXPECT_LT(d->max, 1.0);
+}
+
 TEST(RayCast, OpacityCorrectionKeepsHomogeneousOpacityAtEveryLevel) {
   MemoryVolume vol({64, 64, 64}, {16, 16, 16}, DataType::kU8, {1, 1, 1},
                    [](int64_t, int64_t, int64_t) { return 100.0; });

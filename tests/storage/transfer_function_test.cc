@@ -1,7 +1,12 @@
 // Transfer functions (ParaView preset JSON, built-in presets) and colour conversion.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <array>
 #include <cmath>
+#include <cstdio>
+#include <random>
+#include <vector>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -306,6 +311,151 @@ TEST(TransferFunction, SourceTreePresetFilesMatchTheCompiledIn) {
     EXPECT_EQ(from_file->table(300, -2000, 4000)[123].a,
               TransferFunction::Preset(n)->table(300, -2000, 4000)[123].a);
   }
+}
+
+// ---- ParaView's colours, against VTK's own formulas ------------------------------------
+// An independent transcription of vtkMath's RGB<->Lab (its rounded constants) and of
+// vtkColorTransferFunction's Lab and Diverging interpolation, the reference ParaView users
+// see. Our conversions use the exact sRGB/D65 constants, so small differences remain.
+namespace vtk_reference {
+
+void rgb_to_lab(const double rgb[3], double lab[3]) {
+  double c[3];
+  for (int k = 0; k < 3; ++k) {
+    c[k] = rgb[k] > 0.04045 ? std::pow((rgb[k] + 0.055) / 1.055, 2.4) : rgb[k] / 12.92;
+  }
+  const double x = (c[0] * 0.4124 + c[1] * 0.3576 + c[2] * 0.1805) / 0.9505;
+  const double y = (c[0] * 0.2126 + c[1] * 0.7152 + c[2] * 0.0722) / 1.000;
+  const double z = (c[0] * 0.0193 + c[1] * 0.1192 + c[2] * 0.9505) / 1.089;
+  auto f = [](double v) { return v > 0.008856 ? std::cbrt(v) : 7.787 * v + 16.0 / 116.0; };
+  lab[0] = 116 * f(y) - 16;
+  lab[1] = 500 * (f(x) - f(y));
+  lab[2] = 200 * (f(y) - f(z));
+}
+
+void lab_to_rgb(const double lab[3], double rgb[3]) {
+  const double fy = (lab[0] + 16) / 116, fx = lab[1] / 500 + fy, fz = fy - lab[2] / 200;
+  auto g = [](double v) { return v * v * v > 0.008856 ? v * v * v : (v - 16.0 / 116.0) / 7.787; };
+  const double x = 0.9505 * g(fx), y = 1.000 * g(fy), z = 1.089 * g(fz);
+  rgb[0] = x * 3.2406 + y * -1.5372 + z * -0.4986;
+  rgb[1] = x * -0.9689 + y * 1.8758 + z * 0.0415;
+  rgb[2] = x * 0.0557 + y * -0.2040 + z * 1.0570;
+  for (int k = 0; k < 3; ++k) {
+    rgb[k] = rgb[k] > 0.0031308 ? 1.055 * std::pow(rgb[k], 1 / 2.4) - 0.055 : 12.92 * rgb[k];
+  }
+  const double m = std::max({rgb[0], rgb[1], rgb[2]});
+  for (int k = 0; k < 3; ++k) {
+    if (m > 1) rgb[k] /= m;
+    if (rgb[k] < 0) rgb[k] = 0;
+  }
+}
+
+void lab_interpolate(double t, const double a[3], const double b[3], double out[3]) {
+  double la[3], lb[3], l[3];
+  rgb_to_lab(a, la);
+  rgb_to_lab(b, lb);
+  for (int k = 0; k < 3; ++k) l[k] = (1 - t) * la[k] + t * lb[k];
+  lab_to_rgb(l, out);
+}
+
+void to_msh(const double lab[3], double msh[3]) {
+  msh[0] = std::sqrt(lab[0] * lab[0] + lab[1] * lab[1] + lab[2] * lab[2]);
+  msh[1] = msh[0] > 0.001 ? std::acos(lab[0] / msh[0]) : 0;
+  msh[2] = msh[1] > 0.001 ? std::atan2(lab[2], lab[1]) : 0;
+}
+
+double angle_diff(double a, double b) {
+  double d = std::fabs(a - b);
+  while (d >= 2 * M_PI) d -= 2 * M_PI;
+  return d > M_PI ? 2 * M_PI - d : d;
+}
+
+double adjust_hue(const double msh[3], double unsat_m) {
+  if (msh[0] >= unsat_m - 0.1) return msh[2];
+  const double spin = msh[1] * std::sqrt(unsat_m * unsat_m - msh[0] * msh[0]) /
+                      (msh[0] * std::sin(msh[1]));
+  return msh[2] > -0.3 * M_PI ? msh[2] + spin : msh[2] - spin;
+}
+
+void diverging(double s, const double rgb1[3], const double rgb2[3], double out[3]) {
+  double lab1[3], lab2[3], m1[3], m2[3];
+  rgb_to_lab(rgb1, lab1);
+  rgb_to_lab(rgb2, lab2);
+  to_msh(lab1, m1);
+  to_msh(lab2, m2);
+  if (m1[1] > 0.05 && m2[1] > 0.05 && angle_diff(m1[2], m2[2]) > 0.33 * M_PI) {
+    const double mid = std::max({m1[0], m2[0], 88.0});
+    if (s < 0.5) {
+      m2[0] = mid, m2[1] = 0, m2[2] = 0;
+      s = 2 * s;
+    } else {
+      m1[0] = mid, m1[1] = 0, m1[2] = 0;
+      s = 2 * s - 1;
+    }
+  }
+  if (m1[1] < 0.05 && m2[1] > 0.05) m1[2] = adjust_hue(m2, m1[0]);
+  else if (m2[1] < 0.05 && m1[1] > 0.05) m2[2] = adjust_hue(m1, m2[0]);
+  double m[3], lab[3];
+  for (int k = 0; k < 3; ++k) m[k] = (1 - s) * m1[k] + s * m2[k];
+  lab[0] = m[0] * std::cos(m[1]);
+  lab[1] = m[0] * std::sin(m[1]) * std::cos(m[2]);
+  lab[2] = m[0] * std::sin(m[1]) * std::sin(m[2]);
+  lab_to_rgb(lab, out);
+}
+
+}  // namespace vtk_reference
+
+// The largest channel difference between our preset sampling and VTK's, over pairs of
+// end colours and 21 points between them.
+double worst_against_vtk(const std::string& space,
+                         const std::vector<std::array<double, 6>>& pairs) {
+  double worst = 0;
+  for (const auto& p : pairs) {
+    char json[512];
+    std::snprintf(json, sizeof json,
+                  R"({"ColorSpace":"%s","RGBPoints":[0,%.17g,%.17g,%.17g, 1,%.17g,%.17g,%.17g]})",
+                  space.c_str(), p[0], p[1], p[2], p[3], p[4], p[5]);
+    auto tf = TransferFunction::ParseParaView(json, "inline");
+    EXPECT_TRUE(tf.ok()) << tf.status().ToString();
+    if (!tf.ok()) return 1;
+    for (int i = 0; i <= 20; ++i) {
+      const double t = i / 20.0;
+      double ref[3];
+      if (space == "Lab") vtk_reference::lab_interpolate(t, &p[0], &p[3], ref);
+      else vtk_reference::diverging(t, &p[0], &p[3], ref);
+      const Rgba got = tf->sample(t);
+      const double d = std::max({std::fabs(got.r - ref[0]), std::fabs(got.g - ref[1]),
+                                 std::fabs(got.b - ref[2])});
+      if (d > 1.0 / 255 && d > worst) std::printf("%s %s t=%.2f: ours %.4f %.4f %.4f, VTK %.4f %.4f %.4f\n",
+                                 space.c_str(), json, t, got.r, got.g, got.b, ref[0], ref[1], ref[2]);
+      worst = std::max(worst, d);
+    }
+  }
+  return worst;
+}
+
+std::vector<std::array<double, 6>> colour_pairs() {
+  std::vector<std::array<double, 6>> pairs = {
+      {0, 0, 1, 0, 1, 0},                 // blue to green: far out of gamut in between
+      {1, 0, 0, 0, 0, 1},                 // red to blue
+      {0.231, 0.298, 0.753, 0.706, 0.016, 0.149},  // Cool to Warm
+      {0.9, 0.1, 0.1, 0.5, 0.5, 0.5},     // saturated to grey (hue spin)
+      {0.5, 0.2, 0.9, 0.8, 0.8, 0.8},     // purple to light grey: the -0.3π rule
+  };
+  std::mt19937 r(2007);
+  std::uniform_real_distribution<double> u(0, 1);
+  for (int i = 0; i < 200; ++i) pairs.push_back({u(r), u(r), u(r), u(r), u(r), u(r)});
+  return pairs;
+}
+
+TEST(TransferFunction, LabAndDivergingMatchVtk) {
+  const auto pairs = colour_pairs();
+  const double lab = worst_against_vtk("Lab", pairs);
+  const double div = worst_against_vtk("Diverging", pairs);
+  std::printf("worst channel difference against VTK: Lab %.4f (%.1f/255), Diverging %.4f (%.1f/255)\n",
+              lab, lab * 255, div, div * 255);
+  EXPECT_LE(lab, 1.0 / 255);
+  EXPECT_LE(div, 1.0 / 255);
 }
 
 }  // namespace
