@@ -18,7 +18,8 @@ std::string socket_or_default(const std::string& socket_path) {
 // daemon does not serve the store (logged at debug level: no daemon is the normal case for
 // a tool run alone); Unavailable for the same on a socket the user named.
 Result<std::unique_ptr<BlockSource>> try_daemon(const std::string& store_path,
-                                                const std::string& socket_path) {
+                                                const std::string& socket_path,
+                                                uint64_t expected_fingerprint) {
   const bool named = !socket_path.empty();
   auto c = Client::Connect(socket_path, std::chrono::milliseconds(2000));
   if (!c.ok()) {
@@ -30,7 +31,11 @@ Result<std::unique_ptr<BlockSource>> try_daemon(const std::string& store_path,
     spdlog::debug("no daemon ({}); reconstructing locally", c.status().ToString());
     return std::unique_ptr<BlockSource>();
   }
-  auto src = DaemonBlockSource::Open(std::move(c).value(), store_path);
+  auto src = DaemonBlockSource::Open(std::move(c).value(), store_path, expected_fingerprint);
+  if (!src.ok() && src.status().code() == Status::Code::kUnavailable && !named) {
+    spdlog::warn("{}; reconstructing locally", src.status().ToString());
+    return std::unique_ptr<BlockSource>();
+  }
   if (!src.ok()) {
     if (named) {
       return Status::Unavailable("the voltreed on " + socket_path + " does not serve " +
@@ -67,7 +72,7 @@ class OwningLocalSource final : public BlockSource {
 Result<std::unique_ptr<BlockSource>> connect_or_local(const std::string& store_path,
                                                       const std::string& socket_path,
                                                       size_t local_cache_bytes) {
-  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d, try_daemon(store_path, socket_path));
+  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d, try_daemon(store_path, socket_path, 0));
   if (d) return d;
   ASSIGN_OR_RETURN(std::unique_ptr<Store> store, Store::Open(store_path));
   return std::unique_ptr<BlockSource>(
@@ -77,7 +82,8 @@ Result<std::unique_ptr<BlockSource>> connect_or_local(const std::string& store_p
 Result<std::unique_ptr<BlockSource>> connect_or_local(const Store& store,
                                                       const std::string& socket_path,
                                                       size_t local_cache_bytes) {
-  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d, try_daemon(store.path(), socket_path));
+  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d,
+                   try_daemon(store.path(), socket_path, store.fingerprint()));
   if (d) return d;
   return make_local_block_source(store, local_cache_bytes);
 }

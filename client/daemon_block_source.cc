@@ -155,8 +155,12 @@ DaemonBlockSource::DaemonBlockSource(std::shared_ptr<Client> client, DatasetInfo
 DaemonBlockSource::~DaemonBlockSource() = default;
 
 Result<std::unique_ptr<DaemonBlockSource>> DaemonBlockSource::Open(
-    std::shared_ptr<Client> client, const std::string& store_path) {
+    std::shared_ptr<Client> client, const std::string& store_path, uint64_t expected_fingerprint) {
   ASSIGN_OR_RETURN(DatasetInfo info, client->open(store_path));
+  if (expected_fingerprint != 0 && info.fingerprint != expected_fingerprint) {
+    return Status::Unavailable("voltreed serves another version of " + store_path +
+                               " than this process opened (the store was replaced since)");
+  }
   if (Layout(info.dims, info.block).levels() != info.levels) {
     return Status::Corruption("voltreed's geometry for " + store_path + " is inconsistent");
   }

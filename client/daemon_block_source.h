@@ -24,10 +24,14 @@ class BufferPool;
 
 class DaemonBlockSource final : public BlockSource {
  public:
-  // Opens `store_path` on the daemon behind `client`. Errors: NotFound (not served) and
-  // those of Client::open.
+  // Opens `store_path` on the daemon behind `client`. expected_fingerprint, when not 0, is
+  // Store::fingerprint() of the store the caller has open: a daemon serving another file at
+  // that path (the store was re-imported since one of the two opened it) is refused, since
+  // its blocks would not match the caller's tables. Errors: NotFound (not served),
+  // Unavailable (another version of the store), and those of Client::open.
   static Result<std::unique_ptr<DaemonBlockSource>> Open(std::shared_ptr<Client> client,
-                                                         const std::string& store_path);
+                                                         const std::string& store_path,
+                                                         uint64_t expected_fingerprint = 0);
   ~DaemonBlockSource() override;
 
   // Errors: InvalidArgument for an id not in the store (checked here; the daemon would

@@ -1,7 +1,6 @@
 #include "daemon/catalogue.h"
 
-#include <sys/stat.h>
-#include <xxhash.h>
+#include <spdlog/spdlog.h>
 
 #include <climits>
 #include <cstdlib>
@@ -14,38 +13,23 @@ std::string canonical_path(const std::string& path) {
   return path;
 }
 
-Result<uint64_t> store_fingerprint(const Store& store) {
-  std::string meta = store_meta_to_json(store.meta());
-  XXH64_state_t* st = XXH64_createState();
-  XXH64_reset(st, 0x766f6c74726565ull);
-  XXH64_update(st, meta.data(), meta.size());
-  // The LMDB environment is a directory holding data.mdb (or a single file).
-  struct stat sb;
-  std::string data = store.path() + "/data.mdb";
-  if (::stat(data.c_str(), &sb) != 0 && ::stat(store.path().c_str(), &sb) != 0) {
-    XXH64_freeState(st);
-    return Status::IoError("cannot stat store " + store.path());
-  }
-  int64_t facts[3] = {static_cast<int64_t>(sb.st_size), static_cast<int64_t>(sb.st_mtim.tv_sec),
-                      static_cast<int64_t>(sb.st_mtim.tv_nsec)};
-  XXH64_update(st, facts, sizeof(facts));
-  uint64_t h = XXH64_digest(st);
-  XXH64_freeState(st);
-  return h;
-}
-
 Status Catalogue::add(const std::string& path, size_t apron_cache_bytes) {
   std::string canon = canonical_path(path);
   if (find_by_path(canon)) return Status::InvalidArgument("store " + path + " given twice");
+  apron_cache_bytes_ = apron_cache_bytes;
+  return open_dataset(canon);
+}
+
+Status Catalogue::open_dataset(const std::string& canon) {
   auto d = std::make_unique<Dataset>();
   d->id = static_cast<uint32_t>(datasets_.size());
   d->path = canon;
   ASSIGN_OR_RETURN(d->store, Store::Open(canon));
-  d->reconstructor = std::make_unique<Reconstructor>(*d->store, apron_cache_bytes);
+  d->reconstructor = std::make_unique<Reconstructor>(*d->store, apron_cache_bytes_);
   d->geometry = client::wire::NodeGeometry(d->store->layout());
-  ASSIGN_OR_RETURN(d->fingerprint, store_fingerprint(*d->store));
-  if (find_by_fingerprint(d->fingerprint)) {
-    return Status::InvalidArgument("store " + path + " is the same store as one given before");
+  d->fingerprint = d->store->fingerprint();
+  if (const Dataset* same = find_by_fingerprint(d->fingerprint)) {
+    return Status::InvalidArgument("store " + canon + " is the same store as " + same->path);
   }
   d->block_bytes = static_cast<uint32_t>(d->reconstructor->block_bytes());
   datasets_.push_back(std::move(d));
@@ -54,10 +38,35 @@ Status Catalogue::add(const std::string& path, size_t apron_cache_bytes) {
 
 const Dataset* Catalogue::find_by_path(const std::string& path) const {
   std::string canon = canonical_path(path);
-  for (const auto& d : datasets_) {
-    if (d->path == canon) return d.get();
+  for (auto it = datasets_.rbegin(); it != datasets_.rend(); ++it) {
+    if ((*it)->path == canon) return it->get();
   }
   return nullptr;
+}
+
+Result<const Dataset*> Catalogue::current(const std::string& path, uint32_t max_slot_bytes) {
+  const Dataset* ds = find_by_path(path);
+  if (!ds) return Status::NotFound("voltreed does not serve " + path);
+  auto now = Store::CurrentFileId(ds->path);
+  if (!now.ok()) {
+    // Gone, or mid-replacement: the old file is still open and whole, but it is no longer
+    // what the path names, so serving it would hand out a store the user removed.
+    return Status::NotFound(path + " is no longer there (" + now.status().ToString() + ")");
+  }
+  if (*now == ds->store->file_id()) return ds;
+  const std::string canon = ds->path;
+  RETURN_IF_ERROR(open_dataset(canon).WithContext(path + " changed on disk; reopening it"));
+  const Dataset* fresh = datasets_.back().get();
+  spdlog::info("{} changed on disk: serving the new store as dataset {} (dataset {} keeps its "
+               "leases)",
+               canon, fresh->id, ds->id);
+  if (fresh->block_bytes > max_slot_bytes) {
+    return Status::Unavailable(
+        path + " was replaced by a store with " + std::to_string(fresh->block_bytes) +
+        "-byte blocks, larger than voltreed's " + std::to_string(max_slot_bytes) +
+        "-byte slots; restart voltreed to serve it");
+  }
+  return fresh;
 }
 
 const Dataset* Catalogue::find_by_fingerprint(uint64_t fingerprint) const {

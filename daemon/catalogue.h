@@ -2,9 +2,15 @@
 // opened read-only once for the daemon's lifetime, with its reconstructor and a content
 // fingerprint that keys its blocks in the disk tier across restarts.
 //
-// Thread-safety: built before the server starts, then read-only; Dataset pointers stay
-// valid for the catalogue's lifetime and may be used from every thread (Store and
-// Reconstructor are thread-safe).
+// A store replaced on disk while served (`voltree import ... -o SAME --force`) is noticed when
+// a client opens it: current() opens the new file as a new dataset (a new id and fingerprint)
+// and serves that from then on; leases on the old dataset stay valid, and the old file stays
+// open (and readable) for the daemon's lifetime.
+//
+// Thread-safety: add() before the server starts; afterwards only the server's thread calls
+// current() (the one mutation) and the lookups. Dataset pointers stay valid for the
+// catalogue's lifetime and may be used from every thread (Store and Reconstructor are
+// thread-safe).
 #pragma once
 
 #include <cstdint>
@@ -29,10 +35,6 @@ struct Dataset {
   uint32_t block_bytes = 0;
 };
 
-// XXH64 over the store's meta header and its data file's size and modification time: a
-// re-imported store at the same path gets a new fingerprint, so its old spilled blocks
-// are never served for it.
-Result<uint64_t> store_fingerprint(const Store& store);
 
 class Catalogue {
  public:
@@ -45,13 +47,23 @@ class Catalogue {
   const Dataset* get(uint32_t id) const {
     return id < datasets_.size() ? datasets_[id].get() : nullptr;
   }
-  // By any path naming the store (canonicalised); nullptr if not served.
+  // By any path naming the store (canonicalised): the newest dataset of that path; nullptr
+  // if not served.
   const Dataset* find_by_path(const std::string& path) const;
+  // The dataset to serve for `path` now: find_by_path(path), or, when the store's data file
+  // at that path is no longer the one that dataset reads, the new file opened as a new
+  // dataset. Errors: NotFound (not served), those of Store::Open for the new file, and
+  // Unavailable when the new store's blocks exceed max_slot_bytes (the segment's
+  // slots, fixed at start).
+  Result<const Dataset*> current(const std::string& path, uint32_t max_slot_bytes);
   const Dataset* find_by_fingerprint(uint64_t fingerprint) const;
   uint32_t max_block_bytes() const;
 
  private:
+  Status open_dataset(const std::string& canonical);
+
   std::vector<std::unique_ptr<Dataset>> datasets_;
+  size_t apron_cache_bytes_ = Reconstructor::kDefaultNeighbourCacheBytes;
 };
 
 // realpath(path), or path itself when it cannot be resolved.

@@ -76,7 +76,7 @@ void send_error_frame(int fd, Status::Code code, const std::string& why) {
 }
 }  // namespace
 
-Server::Server(ServerOptions options, const Catalogue& catalogue, Segment& segment,
+Server::Server(ServerOptions options, Catalogue& catalogue, Segment& segment,
                DiskTier* disk, WorkerPool& workers, Cache::Options cache_options)
     : opt_(std::move(options)),
       catalogue_(catalogue),
@@ -558,11 +558,13 @@ bool Server::handle(Connection& c, const wire::FrameHeader& h, const uint8_t* pa
         protocol_error(c, "malformed open");
         return false;
       }
-      const Dataset* ds = catalogue_.find_by_path(m.path);
-      if (!ds) {
-        send_error(c, h.request, Status::NotFound("voltreed does not serve " + m.path));
+      // current(): a store re-imported at the path since is opened anew, never served stale.
+      auto found = catalogue_.current(m.path, static_cast<uint32_t>(segment_.slot_stride()));
+      if (!found.ok()) {
+        send_error(c, h.request, found.status());
         return true;
       }
+      const Dataset* ds = *found;
       c.opened.insert(ds->id);
       wire::OpenReply rep;
       rep.dataset = ds->id;

@@ -50,7 +50,7 @@ bool socket_in_use(const std::string& path);
 class Server final : public CacheListener {
  public:
   // Everything passed must outlive the server.
-  Server(ServerOptions options, const Catalogue& catalogue, Segment& segment, DiskTier* disk,
+  Server(ServerOptions options, Catalogue& catalogue, Segment& segment, DiskTier* disk,
          WorkerPool& workers, Cache::Options cache_options);
   ~Server() override;
 
@@ -129,7 +129,7 @@ class Server final : public CacheListener {
   void maybe_prefetch();
 
   ServerOptions opt_;
-  const Catalogue& catalogue_;
+  Catalogue& catalogue_;
   Segment& segment_;
   DiskTier* disk_;
   WorkerPool& workers_;

@@ -8,6 +8,7 @@
 #include <sys/stat.h>
 #include <xxhash.h>
 
+#include <cerrno>
 #include <cmath>
 #include <mutex>
 #include <cstdio>
@@ -448,6 +449,38 @@ int64_t Store::file_bytes() const {
   return total;
 }
 
+namespace {
+StoreFileId file_id_of(const struct stat& st) {
+  return {static_cast<uint64_t>(st.st_dev), static_cast<uint64_t>(st.st_ino),
+          static_cast<int64_t>(st.st_size),
+          static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec};
+}
+}  // namespace
+
+Result<StoreFileId> Store::CurrentFileId(const std::string& path) {
+  const std::string data = (fs::path(path) / "data.mdb").string();
+  struct stat st;
+  if (::stat(data.c_str(), &st) != 0) {
+    const int err = errno;
+    if (err == ENOENT || err == ENOTDIR) return Status::NotFound(path + ": no such store");
+    return Status::IoError(data + ": " + std::strerror(err));
+  }
+  return file_id_of(st);
+}
+
+uint64_t Store::fingerprint() const {
+  const std::string m = store_meta_to_json(meta_);
+  XXH64_state_t* st = XXH64_createState();
+  XXH64_reset(st, 0x766f6c74726565ull);
+  XXH64_update(st, m.data(), m.size());
+  const uint64_t facts[4] = {file_id_.dev, file_id_.ino, static_cast<uint64_t>(file_id_.size),
+                             static_cast<uint64_t>(file_id_.mtime_ns)};
+  XXH64_update(st, facts, sizeof(facts));
+  const uint64_t h = XXH64_digest(st);
+  XXH64_freeState(st);
+  return h;
+}
+
 Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   std::error_code ec;
   if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such store");
@@ -488,9 +521,13 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
     rc = mdb_env_info(im.env, &info);
     if (!rc) rc = mdb_env_stat(im.env, &est);
     if (rc) return mdb_status(rc, path);
+    // The file LMDB opened (not the path, which a re-import may have replaced since).
     const std::string data = (fs::path(path) / "data.mdb").string();
-    if (::stat(data.c_str(), &fst) != 0)
-      return Status::IoError(data + ": " + std::strerror(errno));
+    mdb_filehandle_t fd;
+    rc = mdb_env_get_fd(im.env, &fd);
+    if (rc) return mdb_status(rc, path);
+    if (::fstat(fd, &fst) != 0) return Status::IoError(data + ": " + std::strerror(errno));
+    s->file_id_ = file_id_of(fst);
     const uint64_t need = (uint64_t{info.me_last_pgno} + 1) * est.ms_psize;
     if (static_cast<uint64_t>(fst.st_size) < need)
       return Status::Corruption(path + ": data.mdb is truncated (" + std::to_string(fst.st_size) +

@@ -101,6 +101,14 @@ struct NodeRecord {
   static Status Decode(const std::string& bytes, NodeRecord* out);
 };
 
+// Which data file a store is: a store re-imported at the same path (`import --force` renames
+// a new directory into place) is another file, even when its header is the same.
+struct StoreFileId {
+  uint64_t dev = 0, ino = 0;
+  int64_t size = 0, mtime_ns = 0;
+  bool operator==(const StoreFileId&) const = default;
+};
+
 class Store {
  public:
   ~Store();
@@ -118,6 +126,14 @@ class Store {
   // What the store takes on disk, as `du -b` counts it: every regular file in the store's
   // directory but LMDB's lock file (a reader table, not data).
   int64_t file_bytes() const;
+  // The data file this object reads, as it was when opened (fstat of LMDB's descriptor).
+  const StoreFileId& file_id() const { return file_id_; }
+  // The data file at `path` now: differs from file_id() once the store was replaced there.
+  // Errors: NotFound (no store at path now), IoError.
+  static Result<StoreFileId> CurrentFileId(const std::string& path);
+  // XXH64 of the meta header and file_id(): what the daemon and its clients compare to
+  // agree on the store's content, and what keys its blocks in the daemon's disk tier.
+  uint64_t fingerprint() const;
   const StoreMeta& meta() const { return meta_; }
   const Layout& layout() const { return layout_; }
 
@@ -138,6 +154,7 @@ class Store {
   struct Impl;
   std::unique_ptr<Impl> impl_;
   std::string path_;
+  StoreFileId file_id_;
   StoreMeta meta_;
   Layout layout_;
   friend class StoreWriter;
