@@ -10,7 +10,6 @@
 #include <sys/stat.h>
 #include <thread>
 #include <type_traits>
-#include <unordered_map>
 #include <vector>
 
 #include "storage/block_source.h"
@@ -533,54 +532,42 @@ Quantizer make_quantizer(DataType t, Quantizer::Mode mode, double lo, double hi,
   return Quantizer::Histogram(std::move(edges), std::move(centers));
 }
 
-// Eqn 1 over the data-space errors: e(b) = sum_j e_bj + max_j e(b_j), leaves 0, then
-// normalised so that the largest is 1.
-void aggregate_data_errors(const Layout& layout, std::unordered_map<NodeId, NodeRecord>* recs) {
-  for (int l = layout.leaf_level(); l >= 0; --l) {
-    for (NodeId n : layout.level_nodes(l)) {
-      NodeRecord& r = (*recs)[n];
-      NodeId ch[8];
-      int k = layout.children(n, ch);
-      double sm = 0, ss = 0, mm = 0, ms = 0;
-      for (int i = 0; i < k; ++i) {
-        const NodeRecord& c = (*recs)[ch[i]];
-        sm += c.mse;
-        ss += c.snrmse;
-        mm = std::max(mm, c.mse_error);
-        ms = std::max(ms, c.snrmse_error);
-      }
-      r.mse_error = sm + mm;
-      r.snrmse_error = ss + ms;
-    }
+// What a node's record takes from its children's, which were written a level before:
+// Eqn 1 over the data-space errors, e(b) = sum_j e_bj + max_j e(b_j) (leaves 0), not yet
+// normalised; and NodeRecord::subtree_min/max, the node's brick range united with its
+// children's subtree ranges. Read back from the writer, so no record stays in memory
+// (issue 16: ~2 GiB of records for 1 TiB of u16 in 32³ blocks).
+Status aggregate_from_children(const Layout& layout, StoreWriter& writer, NodeId n,
+                               NodeRecord* r) {
+  r->subtree_min = r->brick_min;
+  r->subtree_max = r->brick_max;
+  NodeId ch[8];
+  const int k = n.level() < layout.leaf_level() ? layout.children(n, ch) : 0;
+  double sm = 0, ss = 0, mm = 0, ms = 0;
+  for (int i = 0; i < k; ++i) {
+    ASSIGN_OR_RETURN(NodeRecord c, writer.get_node(ch[i]));
+    sm += c.mse;
+    ss += c.snrmse;
+    mm = std::max(mm, c.mse_error);
+    ms = std::max(ms, c.snrmse_error);
+    r->subtree_min = std::min(r->subtree_min, c.subtree_min);
+    r->subtree_max = std::max(r->subtree_max, c.subtree_max);
   }
-  double xm = 0, xs = 0;
-  for (auto& [n, r] : *recs) {
-    xm = std::max(xm, r.mse_error);
-    xs = std::max(xs, r.snrmse_error);
-  }
-  for (auto& [n, r] : *recs) {
-    if (xm > 0) r.mse_error /= xm;
-    if (xs > 0) r.snrmse_error /= xs;
-  }
+  r->mse_error = sm + mm;
+  r->snrmse_error = ss + ms;
+  return Status::Ok();
 }
 
-// NodeRecord::subtree_min/max bottom-up: a node's brick range united with its children's
-// subtree ranges.
-void aggregate_subtree_ranges(const Layout& layout, std::unordered_map<NodeId, NodeRecord>* recs) {
-  for (int l = layout.leaf_level(); l >= 0; --l) {
-    for (NodeId n : layout.level_nodes(l)) {
-      NodeRecord& r = (*recs)[n];
-      r.subtree_min = r.brick_min;
-      r.subtree_max = r.brick_max;
-      NodeId ch[8];
-      const int k = layout.children(n, ch);
-      for (int i = 0; i < k; ++i) {
-        const NodeRecord& c = (*recs)[ch[i]];
-        r.subtree_min = std::min(r.subtree_min, c.subtree_min);
-        r.subtree_max = std::max(r.subtree_max, c.subtree_max);
-      }
-    }
-  }
+// Eqn 1's errors normalised so that the largest is 1: e(b) >= e(b_j), so the largest is
+// the root's, known once the root is written; one more pass over the records.
+Status normalise_data_errors(StoreWriter& writer) {
+  ASSIGN_OR_RETURN(NodeRecord root, writer.get_node(NodeId::Make(0, 0, 0, 0)));
+  const double xm = root.mse_error, xs = root.snrmse_error;
+  if (!(xm > 0) && !(xs > 0)) return Status::Ok();
+  return writer.rewrite_nodes([&](NodeId, NodeRecord* r) {
+    if (xm > 0) r->mse_error /= xm;
+    if (xs > 0) r->snrmse_error /= xs;
+  });
 }
 
 // Rebuilds every leaf of the finished store and compares it with the input, slab by slab.
@@ -696,8 +683,6 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   // Pass 2: every node, level by level from the leaves.
   const int threads = opt.threads > 0 ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
   std::vector<ThreadScratch> scratch(threads);
-  std::unordered_map<NodeId, NodeRecord> recs;
-  recs.reserve(static_cast<size_t>(layout.node_count()));
   StoreMeta meta;
   int64_t nodes_done = 0;
   const int64_t nodes_total = layout.node_count();
@@ -728,7 +713,8 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
         meta.apron_bytes += o.rec.apron_bytes;
         meta.table_bytes += static_cast<int64_t>(o.hist.size() + o.corr.size());
         if (o.rec.is_constant()) meta.empty_nodes++;
-        recs[o.id] = o.rec;
+        RETURN_IF_ERROR(aggregate_from_children(layout, *writer, o.id, &o.rec));
+        RETURN_IF_ERROR(writer->put_node(o.id, o.rec));
         // Emptied, keeping the buffers: the slab after next reuses them.
         o.built = false;
         o.rec = NodeRecord();
@@ -774,9 +760,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
     }
     RETURN_IF_ERROR(write_slab(written));
   }
-  aggregate_data_errors(layout, &recs);
-  aggregate_subtree_ranges(layout, &recs);
-  for (const auto& [n, r] : recs) RETURN_IF_ERROR(writer->put_node(n, r));
+  RETURN_IF_ERROR(normalise_data_errors(*writer));
 
   meta.dims = info.dims;
   meta.dtype = dt;

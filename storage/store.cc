@@ -8,9 +8,11 @@
 #include <sys/stat.h>
 #include <xxhash.h>
 
+#include <array>
 #include <cerrno>
 #include <cmath>
 #include <mutex>
+#include <optional>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -776,6 +778,71 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
 }
 
 Status StoreWriter::put_node(NodeId n, const NodeRecord& r) { return impl_->put(kNode, n, r.Encode()); }
+Result<NodeRecord> StoreWriter::get_node(NodeId n) {
+  uint8_t k[8];
+  n.EncodeKey(k);
+  MDB_val key{8, k}, val;
+  const int rc = mdb_get(impl_->txn, impl_->dbi[kNode], &key, &val);
+  if (rc == MDB_NOTFOUND) return Status::NotFound("node " + n.ToString() + " not written yet");
+  if (rc) return mdb_status(rc, "reading node " + n.ToString());
+  std::string payload;
+  RETURN_IF_ERROR(unseal(val, [&] { return "node " + n.ToString(); }, &payload));
+  NodeRecord r;
+  RETURN_IF_ERROR(NodeRecord::Decode(payload, &r));
+  return r;
+}
+
+Status StoreWriter::rewrite_nodes(const std::function<void(NodeId, NodeRecord*)>& fn) {
+  Impl& im = *impl_;
+  // Batches of records read, changed and put back, each batch one transaction: a cursor
+  // does not survive the commit, so each batch starts again at the key after the last.
+  constexpr size_t kBatch = 4096;
+  std::optional<std::array<uint8_t, 8>> after;
+  for (;;) {
+    std::vector<std::pair<std::array<uint8_t, 8>, std::string>> batch;
+    MDB_cursor* cur = nullptr;
+    int rc = mdb_cursor_open(im.txn, im.dbi[kNode], &cur);
+    if (rc) return mdb_status(rc, "node cursor");
+    MDB_val key, val;
+    if (after) {
+      key = {8, after->data()};
+      rc = mdb_cursor_get(cur, &key, &val, MDB_SET_RANGE);
+      if (rc == 0 && key.mv_size == 8 && std::memcmp(key.mv_data, after->data(), 8) == 0) {
+        rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT);
+      }
+    } else {
+      rc = mdb_cursor_get(cur, &key, &val, MDB_FIRST);
+    }
+    for (; rc == 0 && batch.size() < kBatch; rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT)) {
+      if (key.mv_size != 8) {
+        mdb_cursor_close(cur);
+        return Status::Corruption("a node key of " + std::to_string(key.mv_size) + " bytes");
+      }
+      std::array<uint8_t, 8> k;
+      std::memcpy(k.data(), key.mv_data, 8);
+      std::string payload;
+      Status st = unseal(val, [&] { return NodeId::DecodeKey(k.data()).ToString(); }, &payload);
+      if (!st.ok()) {
+        mdb_cursor_close(cur);
+        return st;
+      }
+      batch.emplace_back(k, std::move(payload));
+    }
+    mdb_cursor_close(cur);
+    if (rc != 0 && rc != MDB_NOTFOUND) return mdb_status(rc, "node cursor");
+    if (batch.empty()) return Status::Ok();
+    for (auto& [k, payload] : batch) {
+      NodeRecord r;
+      RETURN_IF_ERROR(NodeRecord::Decode(payload, &r));
+      const NodeId n = NodeId::DecodeKey(k.data());
+      fn(n, &r);
+      RETURN_IF_ERROR(im.put(kNode, n, r.Encode()));
+    }
+    after = batch.back().first;
+    if (rc == MDB_NOTFOUND) return Status::Ok();
+  }
+}
+
 Status StoreWriter::put_coefficients(NodeId n, const std::string& c) { return impl_->put(kCoef, n, c); }
 Status StoreWriter::put_histogram(NodeId n, const std::string& c) { return impl_->put(kHist, n, c); }
 Status StoreWriter::put_correspondence(NodeId n, const std::string& c) { return impl_->put(kCorr, n, c); }

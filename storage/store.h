@@ -176,6 +176,11 @@ class StoreWriter {
   static Result<std::unique_ptr<StoreWriter>> Create(const std::string& path, bool overwrite);
 
   Status put_node(NodeId n, const NodeRecord& r);
+  // A record put before (committed or not). Errors: NotFound, Corruption.
+  Result<NodeRecord> get_node(NodeId n);
+  // Calls fn on every record put so far, in key order, and writes back what it leaves;
+  // committed in batches, so it takes bounded memory whatever the node count.
+  Status rewrite_nodes(const std::function<void(NodeId, NodeRecord*)>& fn);
   Status put_coefficients(NodeId n, const std::string& coded);
   Status put_histogram(NodeId n, const std::string& coded);
   Status put_correspondence(NodeId child, const std::string& coded);
