@@ -36,7 +36,7 @@ Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context,
   const int64_t brick_bytes = layout.voxels_with_apron() * static_cast<int64_t>(dtype_size(meta.dtype));
   const int64_t slots = std::clamp<int64_t>(options.pool_bytes / std::max<int64_t>(brick_bytes, 1), 1, leaves);
   RETURN_IF_ERROR(p->renderer_->reserve(static_cast<int>(std::min<int64_t>(slots, 1 << 30))));
-  p->errors_.resize(3);
+  p->errors_.resize(kErrorMetricCount);
   return p;
 }
 
@@ -114,18 +114,25 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
   const Camera camera = Camera::Orbit(rq.view, geometry_.extent(), rq.width, rq.height);
 
   std::vector<NodeId> cut;
-  if (rq.single_texture || rq.budget == 0) {
+  if (rq.cut != nullptr && !rq.single_texture) {
+    cut = *rq.cut;
+    report.level = 0;
+    for (NodeId n : cut) {
+      ++report.blocks_per_level[n.level()];
+      report.level = std::max(report.level, n.level());
+    }
+  } else if (rq.single_texture || rq.budget == 0) {
     // Full resolution: the whole leaf level, as before LOD selection.
     cut = layout.level_nodes(report.level);
     report.blocks_per_level[report.level] = static_cast<int>(cut.size());
   } else {
     const auto t_errors = Clock::now();
     RETURN_IF_ERROR(ensure_selector());
-    RETURN_IF_ERROR(ensure_errors(error_metric_for(rq.metric)));
+    RETURN_IF_ERROR(ensure_errors(rq.reading.error));
     report.errors_ms = ms_since(t_errors);
     // Visibility (render/visibility.h): the low-resolution level composited on the GPU.
     const float* visibility = nullptr;
-    if (rq.visibility) {
+    if (rq.reading.visibility) {
       const auto t_visibility = Clock::now();
       RETURN_IF_ERROR(ensure_opacity_volume());
       VisibilityOptions vis_options = options_.visibility;
@@ -143,7 +150,7 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
       report.visibility_used = true;
     }
     const auto t_prioritise = Clock::now();
-    LodCut lod = selector_->select(camera, rq.metric, visibility, rq.budget);
+    LodCut lod = selector_->select(camera, rq.reading, visibility, rq.budget);
     report.prioritise_ms = ms_since(t_prioritise);
     if (visibility != nullptr && rq.publish_visibility && std::string(source_->kind()) == "daemon") {
       // Prefetch hints for the daemon: the cut's visibility.

@@ -45,8 +45,11 @@ struct FrameRequest {
   View view;
   int width = 512, height = 512;
   int64_t budget = 0;                 // blocks in the cut; 0: every leaf (full resolution)
-  LodMetric metric = LodMetric::kScreen;  // the measured best (docs/RESULTS.md)
-  bool visibility = true;             // false: ν = 1
+  // The importance (render/lod.h); its visibility off: ν = 1 and no estimate is made.
+  LodReading reading = reading_preset(LodMetric::kScreen);  // the measured best (docs/RESULTS.md)
+  // An explicit cut, front to back, drawn in place of the LOD's (the oracle of `voltree
+  // compare`); null: the LOD selects one.
+  const std::vector<NodeId>* cut = nullptr;
   // The visibility estimate's camera: 0 = the image's size in tiles (VisibilityOptions);
   // otherwise exactly this size (and max_resolution 0).
   int visibility_width = 0, visibility_height = 0;

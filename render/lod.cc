@@ -33,17 +33,75 @@ std::optional<LodMetric> parse_lod_metric(std::string_view s) {
   return std::nullopt;
 }
 
-ErrorMetric error_metric_for(LodMetric m) {
+LodReading reading_preset(LodMetric m) {
+  LodReading r;  // mse × none × thickness off × area on × visibility on
   switch (m) {
     case LodMetric::kImage:
-    case LodMetric::kImageHistogram: return ErrorMetric::kImage;
-    case LodMetric::kSnrmse:
-    case LodMetric::kSnrmsePaper: return ErrorMetric::kSnrmse;
+    case LodMetric::kImageHistogram:
+      r.error = ErrorMetric::kImage;
+      r.emission = m == LodMetric::kImage ? LodEmission::kMean : LodEmission::kHistogram;
+      r.thickness = LodThickness::kOn;
+      break;
     case LodMetric::kMse:
+    case LodMetric::kSnrmse:
     case LodMetric::kMsePaper:
-    case LodMetric::kScreen: return ErrorMetric::kMse;
+    case LodMetric::kSnrmsePaper:
+      r.error = m == LodMetric::kMse || m == LodMetric::kMsePaper ? ErrorMetric::kMse
+                                                                  : ErrorMetric::kSnrmse;
+      r.area = false;
+      // §V: "we directly used the multiresolution error as the importance value".
+      r.visibility = m == LodMetric::kMse || m == LodMetric::kSnrmse;
+      break;
+    case LodMetric::kScreen: break;
   }
-  return ErrorMetric::kImage;
+  return r;
+}
+
+std::optional<LodMetric> preset_of(const LodReading& r) {
+  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
+                      LodMetric::kImageHistogram, LodMetric::kMsePaper, LodMetric::kSnrmsePaper}) {
+    if (reading_preset(m) == r) return m;
+  }
+  return std::nullopt;
+}
+
+const char* lod_emission_name(LodEmission e) {
+  switch (e) {
+    case LodEmission::kMean: return "mean";
+    case LodEmission::kHistogram: return "hist";
+    case LodEmission::kNone: return "none";
+  }
+  return "?";
+}
+
+std::optional<LodEmission> parse_lod_emission(std::string_view s) {
+  if (s == "mean") return LodEmission::kMean;
+  if (s == "hist") return LodEmission::kHistogram;
+  if (s == "none") return LodEmission::kNone;
+  return std::nullopt;
+}
+
+const char* lod_thickness_name(LodThickness t) {
+  switch (t) {
+    case LodThickness::kOff: return "off";
+    case LodThickness::kOn: return "on";
+    case LodThickness::kOpacity: return "opacity";
+  }
+  return "?";
+}
+
+std::optional<LodThickness> parse_lod_thickness(std::string_view s) {
+  if (s == "off") return LodThickness::kOff;
+  if (s == "on") return LodThickness::kOn;
+  if (s == "opacity") return LodThickness::kOpacity;
+  return std::nullopt;
+}
+
+std::string reading_label(const LodReading& r) {
+  if (auto m = preset_of(r)) return lod_metric_name(*m);
+  return std::string("error=") + error_metric_name(r.error) + " emission=" +
+         lod_emission_name(r.emission) + " thickness=" + lod_thickness_name(r.thickness) +
+         " area=" + (r.area ? "on" : "off") + " visibility=" + (r.visibility ? "on" : "off");
 }
 
 Result<LodSelector> LodSelector::Create(const ErrorModel& model, const Layout& layout,
@@ -102,6 +160,8 @@ void LodSelector::set_errors(const NodeErrors& errors) {
   error_ = errors.error;
   emission_ = errors.emission;
   histogram_emission_ = errors.histogram_emission;
+  histogram_opacity_ = errors.histogram_opacity;
+  histogram_opacity_.resize(node_count(), 0);
   error_.resize(node_count(), 0);
   emission_.resize(node_count(), 0);
   histogram_emission_.resize(node_count(), 0);
@@ -113,7 +173,37 @@ void LodSelector::physical_box(int64_t i, Vec3* lo, Vec3* hi) const {
   *hi = {b[3], b[4], b[5]};
 }
 
-void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float* visibility,
+namespace {
+
+// t: the block's volume over the area of its box projected on the plane normal to the ray
+// from the eye through its centre, in voxels of the finest axis.
+double average_thickness(const Vec3& lo, const Vec3& hi, const Vec3& eye, double min_spacing) {
+  const double sx = hi.x - lo.x, sy = hi.y - lo.y, sz = hi.z - lo.z;
+  double dx = 0.5 * (lo.x + hi.x) - eye.x, dy = 0.5 * (lo.y + hi.y) - eye.y,
+         dz = 0.5 * (lo.z + hi.z) - eye.z;
+  const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
+  if (len > 0) {
+    dx /= len;
+    dy /= len;
+    dz /= len;
+  } else {
+    dz = 1;
+  }
+  const double projected = sy * sz * std::abs(dx) + sx * sz * std::abs(dy) + sx * sy * std::abs(dz);
+  return projected > 0 ? sx * sy * sz / projected / min_spacing : 0;
+}
+
+// (1 - (1 - α)^t) / α: the opacity accumulated through thickness t per unit of α (→ t as
+// α → 0, written with log1p/expm1 so that small α does not cancel).
+double accumulated_opacity_factor(double alpha, double t) {
+  if (alpha <= 1e-12) return t;
+  if (alpha >= 1) return 1;
+  return -std::expm1(t * std::log1p(-alpha)) / alpha;
+}
+
+}  // namespace
+
+void LodSelector::prioritise(const Camera& camera, const LodReading& reading, const float* visibility,
                              std::vector<double>* importance, std::vector<double>* tie,
                              std::vector<uint8_t>* inside) const {
   const int64_t n = node_count();
@@ -123,13 +213,13 @@ void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float
   const double inv_pixels = 1.0 / (static_cast<double>(camera.width()) * camera.height());
   const double min_spacing = std::min({spacing_.x, spacing_.y, spacing_.z});
   const Vec3 eye = camera.eye();
+  const auto& m = camera.view_projection();
   for (int64_t i = 0; i < n; ++i) {
     const float* b = &box_[i * 6];
     const Vec3 lo{b[0], b[1], b[2]}, hi{b[3], b[4], b[5]};
     bool front = false;
     for (int k = 0; k < 8 && !front; ++k) {
       const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
-      const auto& m = camera.view_projection();
       const double w = m.at(3, 0) * q.x + m.at(3, 1) * q.y + m.at(3, 2) * q.z + m.at(3, 3);
       front = w > 0;
     }
@@ -142,42 +232,25 @@ void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float
     }
     if (inside) (*inside)[i] = 1;
     const double a = static_cast<double>(r.x1 - r.x0) * (r.y1 - r.y0) * inv_pixels;
-    const double nu = visibility ? static_cast<double>(visibility[i]) : 1.0;
+    const double nu = visibility && reading.visibility ? static_cast<double>(visibility[i]) : 1.0;
+    double thickness = 1;
+    if (reading.thickness != LodThickness::kOff) {
+      const double t = average_thickness(lo, hi, eye, min_spacing);
+      thickness = reading.thickness == LodThickness::kOn
+                      ? t
+                      : accumulated_opacity_factor(histogram_opacity_[i], t);
+    }
+    const double size = thickness * (reading.area ? a : 1.0) * nu;
     double imp = 0, secondary = 0;
-    switch (metric) {
-      case LodMetric::kImage:
-      case LodMetric::kImageHistogram: {
-        const double sx = hi.x - lo.x, sy = hi.y - lo.y, sz = hi.z - lo.z;
-        double dx = 0.5 * (lo.x + hi.x) - eye.x, dy = 0.5 * (lo.y + hi.y) - eye.y,
-               dz = 0.5 * (lo.z + hi.z) - eye.z;
-        const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
-        if (len > 0) {
-          dx /= len;
-          dy /= len;
-          dz /= len;
-        } else {
-          dz = 1;
-        }
-        const double projected = sy * sz * std::abs(dx) + sx * sz * std::abs(dy) + sx * sy * std::abs(dz);
-        const double t = projected > 0 ? sx * sy * sz / projected / min_spacing : 0;
-        secondary = error_[i] * t * a * nu;
-        imp = (metric == LodMetric::kImage ? emission_[i] : histogram_emission_[i]) * secondary;
+    switch (reading.emission) {
+      case LodEmission::kMean:
+      case LodEmission::kHistogram:
+        secondary = error_[i] * size;
+        imp = (reading.emission == LodEmission::kMean ? emission_[i] : histogram_emission_[i]) * secondary;
         break;
-      }
-      case LodMetric::kMse:
-      case LodMetric::kSnrmse:
-        imp = error_[i] * nu;
-        secondary = a * nu;
-        break;
-      case LodMetric::kMsePaper:
-      case LodMetric::kSnrmsePaper:
-        // §V: "we directly used the multiresolution error as the importance value".
-        imp = error_[i];
-        secondary = a;
-        break;
-      case LodMetric::kScreen:
-        imp = error_[i] * a * nu;
-        secondary = a * nu;
+      case LodEmission::kNone:
+        imp = error_[i] * size;
+        secondary = thickness * a * nu;
         break;
     }
     (*importance)[i] = imp;
@@ -185,9 +258,9 @@ void LodSelector::prioritise(const Camera& camera, LodMetric metric, const float
   }
 }
 
-LodCut LodSelector::select(const Camera& camera, LodMetric metric, const float* visibility,
+LodCut LodSelector::select(const Camera& camera, const LodReading& reading, const float* visibility,
                            int64_t budget) {
-  prioritise(camera, metric, visibility, &importance_, &tie_, &inside_);
+  prioritise(camera, reading, visibility, &importance_, &tie_, &inside_);
   LodCut out;
   out.blocks_per_level.assign(layout_.levels(), 0);
   const int64_t limit = budget <= 0 ? INT64_MAX : budget;

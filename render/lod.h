@@ -6,19 +6,31 @@
 //   set_errors(errors)                           per TF edit: e and |CIELUV(c(m)α(m))|
 //   select(camera, metric, visibility, budget)   per frame: the cut, front to back
 //
-// Importance (Eqn 5 and the baselines; ν = 1 when visibility is off):
-//   image   |CIELUV(c(m)α(m))| · e · t · a · ν   (e: image-based error, ErrorMetric::kImage)
-//   mse     e_mse · ν                             (the data-space errors the import stored)
-//   snrmse  e_snrmse · ν
-//   mse-paper, snrmse-paper   e_mse, e_snrmse alone (§V's protocol, no ν; ties: a)
-//   screen  e_mse · a · ν                         (Guthe et al. 2002: the block's error bound,
-//                                                  Eqn 1's max over the subtree, times its
-//                                                  projected size)
+// Importance: the readings of Eqn 5 as orthogonal choices (issue 14), a `LodReading`:
+//   I = E · e · T · A · N
+//   e  --error      image (Eqn 6 as written), image-cd, image-de (storage/errors.h), mse,
+//                   snrmse: the normalised multiresolution error of that reading
+//   E  --emission   mean: |CIELUV(c(m)α(m))| at the block's mean m (Eqn 5); hist: averaged
+//                   over the block's histogram; none: 1
+//   T  --thickness  on: t; off: 1; opacity: (1 - (1 - ᾱ)^t) / ᾱ, so that E·T is the colour
+//                   times the opacity accumulated through the block rather than α·t (ᾱ: the
+//                   histogram's mean opacity; → t as ᾱ → 0)
+//   A  --area       on: a; off: 1
+//   N  --visibility on: ν (when the caller passes one); off: 1
+// The --metric names are presets of these (reading_preset):
+//   image         image  × mean × area on  × thickness on  × visibility on   (Eqn 5)
+//   image-hist    image  × hist × area on  × thickness on  × visibility on
+//   mse, snrmse   mse/snrmse × none × area off × thickness off × visibility on (e·ν)
+//   mse-paper, snrmse-paper   the same with visibility off: e alone, as §V ran them
+//   screen        mse × none × area on × thickness off × visibility on (Guthe et al. 2002:
+//                 the block's error bound, Eqn 1's max over the subtree, times its
+//                 projected size)
 // t: the average thickness of the block along the view, volume / area of the box projected
 // on the plane normal to the ray through its centre (in voxels of the finest axis); a: the
 // block's screen rectangle as a fraction of the image. Ties (e.g. nodes whose mean is
 // transparent, so that the emission factor is 0) are broken by the same product without
-// the emission, so such nodes are still refined in a sensible order.
+// the emission (e·T·A·N); without an emission factor, by T·A·N with A = a even when the
+// area is off, so such nodes are still refined in a sensible order.
 //
 // Cost: a node costs one block of the budget, except nodes outside the view frustum or
 // empty under the transfer function (TfTables::transparent over the node's subtree range,
@@ -34,6 +46,7 @@
 
 #include <cstdint>
 #include <optional>
+#include <string>
 #include <string_view>
 #include <vector>
 
@@ -48,19 +61,41 @@
 
 namespace voltree::render {
 
-// kImage: Eqn 5 as the paper writes it, the emission |CIELUV(c(m)α(m))| at the block's
-// mean m. kImageHistogram: the same with the emission averaged over the block's histogram
-// (NodeErrors::histogram_emission), so that a block holding a thin visible layer in air
-// (mean: air, emission 0) keeps its importance — docs/RESULTS.md.
-// kMsePaper / kSnrmsePaper: the baselines as §V ran them, "we directly used the
-// multiresolution error as the importance value" (e alone, no visibility); kMse / kSnrmse
-// multiply it by ν.
+// The presets of `--metric` (LodReading below).
 enum class LodMetric { kImage, kMse, kSnrmse, kScreen, kImageHistogram, kMsePaper, kSnrmsePaper };
 // "image", "mse", "snrmse", "screen", "image-hist", "mse-paper", "snrmse-paper"
 const char* lod_metric_name(LodMetric m);
 std::optional<LodMetric> parse_lod_metric(std::string_view s);
-// The errors (ErrorModel::compute) an importance metric needs.
-ErrorMetric error_metric_for(LodMetric m);
+
+enum class LodEmission { kMean, kHistogram, kNone };
+enum class LodThickness { kOff, kOn, kOpacity };
+const char* lod_emission_name(LodEmission e);    // "mean", "hist", "none"
+std::optional<LodEmission> parse_lod_emission(std::string_view s);
+const char* lod_thickness_name(LodThickness t);  // "off", "on", "opacity"
+std::optional<LodThickness> parse_lod_thickness(std::string_view s);
+
+// One reading of the importance (the table at the top of this file).
+struct LodReading {
+  ErrorMetric error = ErrorMetric::kMse;
+  LodEmission emission = LodEmission::kNone;
+  LodThickness thickness = LodThickness::kOff;
+  bool area = true;
+  bool visibility = true;
+  bool operator==(const LodReading& o) const {
+    return error == o.error && emission == o.emission && thickness == o.thickness &&
+           area == o.area && visibility == o.visibility;
+  }
+  bool operator!=(const LodReading& o) const { return !(*this == o); }
+};
+LodReading reading_preset(LodMetric m);
+// The preset this reading is, if it is one.
+std::optional<LodMetric> preset_of(const LodReading& r);
+// "image" for a preset, else "error=image-de emission=none thickness=off area=on
+// visibility=on" (the full reading, as the JSON and compare's rows name it).
+std::string reading_label(const LodReading& r);
+// The errors (ErrorModel::compute) a reading needs.
+inline ErrorMetric error_metric_for(const LodReading& r) { return r.error; }
+inline ErrorMetric error_metric_for(LodMetric m) { return reading_preset(m).error; }
 
 struct LodCut {
   std::vector<NodeId> nodes;           // front to back
@@ -86,14 +121,28 @@ class LodSelector {
   void set_errors(const NodeErrors& errors);
 
   // Importance of every node for `camera` (dense index); `visibility` (dense index, may be
-  // null: ν = 1) multiplies it. Nodes outside the frustum get 0; `inside` (may be null)
-  // receives 1 for nodes in the frustum. Pure function of its inputs.
-  void prioritise(const Camera& camera, LodMetric metric, const float* visibility,
+  // null: ν = 1) multiplies it when the reading's visibility is on. Nodes outside the
+  // frustum get 0; `inside` (may be null) receives 1 for nodes in the frustum. Pure
+  // function of its inputs.
+  void prioritise(const Camera& camera, const LodReading& reading, const float* visibility,
                   std::vector<double>* importance, std::vector<double>* tie = nullptr,
                   std::vector<uint8_t>* inside = nullptr) const;
+  void prioritise(const Camera& camera, LodMetric metric, const float* visibility,
+                  std::vector<double>* importance, std::vector<double>* tie = nullptr,
+                  std::vector<uint8_t>* inside = nullptr) const {
+    prioritise(camera, reading_preset(metric), visibility, importance, tie, inside);
+  }
 
   // The cut for `budget` blocks (0: no limit), sorted front to back.
-  LodCut select(const Camera& camera, LodMetric metric, const float* visibility, int64_t budget);
+  LodCut select(const Camera& camera, const LodReading& reading, const float* visibility,
+                int64_t budget);
+  LodCut select(const Camera& camera, LodMetric metric, const float* visibility, int64_t budget) {
+    return select(camera, reading_preset(metric), visibility, budget);
+  }
+
+  // The children of node i (dense indices), for tools that walk the tree themselves.
+  const int32_t* children_begin(int64_t i) const { return child_.data() + child_begin_[i]; }
+  const int32_t* children_end(int64_t i) const { return child_.data() + child_begin_[i + 1]; }
 
   int64_t node_count() const { return static_cast<int64_t>(ids_.size()); }
   NodeId node(int64_t i) const { return NodeId(ids_[i]); }
@@ -115,7 +164,7 @@ class LodSelector {
   std::vector<int32_t> child_begin_;   // CSR: children of i are child_[child_begin_[i] ..
   std::vector<int32_t> child_;         //                                child_begin_[i+1])
   std::vector<uint8_t> empty_;
-  std::vector<double> error_, emission_, histogram_emission_;
+  std::vector<double> error_, emission_, histogram_emission_, histogram_opacity_;
   // Scratch of select().
   std::vector<double> importance_, tie_;
   std::vector<uint8_t> inside_;

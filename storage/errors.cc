@@ -10,6 +10,8 @@ const char* error_metric_name(ErrorMetric m) {
     case ErrorMetric::kImage: return "image";
     case ErrorMetric::kMse: return "mse";
     case ErrorMetric::kSnrmse: return "snrmse";
+    case ErrorMetric::kImageCd: return "image-cd";
+    case ErrorMetric::kImageDe: return "image-de";
   }
   return "?";
 }
@@ -18,6 +20,8 @@ std::optional<ErrorMetric> parse_error_metric(std::string_view s) {
   if (s == "image") return ErrorMetric::kImage;
   if (s == "mse") return ErrorMetric::kMse;
   if (s == "snrmse") return ErrorMetric::kSnrmse;
+  if (s == "image-cd") return ErrorMetric::kImageCd;
+  if (s == "image-de") return ErrorMetric::kImageDe;
   return std::nullopt;
 }
 
@@ -27,7 +31,9 @@ void ColourTables::build(const TransferFunction& tf, const Quantizer& q) {
 
 void ColourTables::build(const TfTables& tf, const Quantizer& q) {
   for (int x = 0; x < 256; ++x) {
-    f[x] = opacity_weighted_luv(tf.sample(q.level_value(x)));
+    const Rgba c = tf.sample(q.level_value(x));
+    f[x] = opacity_weighted_luv(c);
+    opacity[x] = c.a;
     magnitude[x] = luv_magnitude(f[x]);
   }
   d.resize(256 * 256);
@@ -247,8 +253,9 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
   out->raw_error.resize(n);
   out->emission.resize(n);
   out->histogram_emission.resize(n);
+  out->histogram_opacity.resize(n);
   out->pair_error.resize(n);
-  const bool image = metric == ErrorMetric::kImage;
+  const bool image = is_image_metric(metric);
   out->covariance.resize(image ? n : 0);
   out->luminance.resize(image ? n : 0);
   out->contrast.resize(image ? n : 0);
@@ -257,13 +264,15 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
   tables.build(tf, quantizer_);
   for (int64_t i = 0; i < n; ++i) {
     out->emission[i] = tables.magnitude[mean_level_[i]];
-    double sum = 0;
+    double sum = 0, alpha = 0;
     uint64_t voxels = 0;
     for (uint64_t k = hist_begin_[i], end = hist_begin_[i + 1]; k < end; ++k) {
       sum += static_cast<double>(hist_bins_[k].count) * tables.magnitude[hist_bins_[k].level];
+      alpha += static_cast<double>(hist_bins_[k].count) * tables.opacity[hist_bins_[k].level];
       voxels += hist_bins_[k].count;
     }
     out->histogram_emission[i] = voxels > 0 ? sum / static_cast<double>(voxels) : 0;
+    out->histogram_opacity[i] = voxels > 0 ? alpha / static_cast<double>(voxels) : 0;
   }
 
   const Entry* entries = entries_.data();
@@ -288,8 +297,20 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
     const double* ri = tables.row(mean_level_[p]);
     const double* rj = tables.row(mean_level_[j]);
     double cov = 0, var_i = 0, var_j = 0;
-    for (uint64_t k = entry_begin_[j], end = entry_begin_[j + 1]; k < end; ++k)
-      cov += static_cast<double>(entries[k].count) * ri[entries[k].parent] * rj[entries[k].child];
+    if (metric == ErrorMetric::kImage) {
+      for (uint64_t k = entry_begin_[j], end = entry_begin_[j + 1]; k < end; ++k)
+        cov += static_cast<double>(entries[k].count) * ri[entries[k].parent] * rj[entries[k].child];
+    } else {
+      // D(x, y): the distance between the interpolated parent's and the child's colour.
+      for (uint64_t k = entry_begin_[j], end = entry_begin_[j + 1]; k < end; ++k)
+        cov += static_cast<double>(entries[k].count) * tables.row(entries[k].parent)[entries[k].child];
+      if (metric == ErrorMetric::kImageDe) {
+        const uint64_t voxels = std::max<uint64_t>(records_[j].valid_voxels, 1);
+        out->pair_error[j] = out->covariance[j] = cov / static_cast<double>(voxels);
+        out->luminance[j] = out->contrast[j] = 1;
+        continue;
+      }
+    }
     for (uint64_t k = marginal_begin_[j], end = marginal_begin_[j + 1]; k < end; ++k) {
       const double d = ri[marg[k].level];
       var_i += static_cast<double>(marg[k].count) * d * d;

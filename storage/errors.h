@@ -40,9 +40,22 @@
 
 namespace voltree {
 
-enum class ErrorMetric { kImage, kMse, kSnrmse };
-const char* error_metric_name(ErrorMetric m);  // "image", "mse", "snrmse"
+// The per-pair error e_ij (issue 14: the readings of Eqns 6-9 as choices):
+//   kImage    Eqn 6 as written above (σ̃_ij from d_i(x) d_j(y))
+//   kImageCd  Eqn 6 with σ̃_ij = Σ_(x,y) C(x,y) D(x,y) / (N-1): the colour distance between
+//             each child voxel and the interpolated parent, what "σ̃_ij ← C, D" suggests
+//   kImageDe  e_ij = Σ_(x,y) C(x,y) D(x,y) / N alone: the mean ΔE between the child's
+//             voxels and the parent interpolated at them (no SSIM factors)
+//   kMse, kSnrmse   the data-space errors the import stored
+enum class ErrorMetric { kImage, kMse, kSnrmse, kImageCd, kImageDe };
+constexpr int kErrorMetricCount = 5;
+// "image", "mse", "snrmse", "image-cd", "image-de"
+const char* error_metric_name(ErrorMetric m);
 std::optional<ErrorMetric> parse_error_metric(std::string_view s);
+// Whether the metric is one of the image-space readings (needs F and D).
+inline bool is_image_metric(ErrorMetric m) {
+  return m == ErrorMetric::kImage || m == ErrorMetric::kImageCd || m == ErrorMetric::kImageDe;
+}
 
 // Constants of the error. Defaults: see docs/ERRORS.md.
 struct ErrorOptions {
@@ -62,6 +75,7 @@ struct ErrorOptions {
 struct ColourTables {
   std::array<Luv, 256> f{};
   std::array<double, 256> magnitude{};  // |F[x]|
+  std::array<double, 256> opacity{};    // α at level x (the TF's, per sample)
   std::vector<double> d;                // 65536 entries once built
   // Rebuilds both tables from the shared sampled TF (F[x] = CIELUV of
   // TfTables::sample(level value), the renderer's lookup). Allocates only on the first call.
@@ -82,8 +96,12 @@ struct NodeErrors {
   // Σ_x H(x)|F[x]| / N over the node's histogram: the mean emission of its voxels rather
   // than the emission of its mean (LodMetric::kImageHistogram; docs/RESULTS.md says why).
   std::vector<double> histogram_emission;
+  // Σ_x H(x) α(x) / N: the mean opacity of the node's voxels (the thickness reading
+  // "opacity" of the LOD: 1 - (1 - ᾱ)^t, render/lod.h).
+  std::vector<double> histogram_opacity;
   std::vector<double> pair_error;  // e_ij between this node (the child) and its parent; root 0
-  // Image metric only (else left empty): the factors of Eqn 6 per pair, by child index.
+  // Image metrics only (else left empty): the factors of Eqn 6 per pair, by child index
+  // (kImageDe: covariance = the mean ΔE, luminance = contrast = 1).
   std::vector<double> covariance, luminance, contrast;
   double normaliser = 1;           // raw_error / normaliser = error
   ColourTables tables;             // F and D of the last image-metric compute

@@ -129,17 +129,24 @@ class Walk {
 
     const Luv mi = colour(q_.quantize(rp.mean)), mj = colour(q_.quantize(rc.mean));
     node->emission = luv_magnitude(mj);
-    if (metric_ != ErrorMetric::kImage) {
+    if (!is_image_metric(metric_)) {
       node->pair_error = metric_ == ErrorMetric::kMse ? node->mse : node->snrmse;
       return;
     }
     double cov = 0, var_i = 0, var_j = 0;
     for (size_t k = 0; k < n; ++k) {
-      const double di = delta_e(colour(q_.quantize(interp_[k])), mi);
-      const double dj = delta_e(colour(q_.quantize(child_[k])), mj);
-      cov += di * dj;
+      const Luv ci = colour(q_.quantize(interp_[k])), cj = colour(q_.quantize(child_[k]));
+      const double di = delta_e(ci, mi), dj = delta_e(cj, mj);
+      // kImage: Eqn 7's product of the distances from the means; kImageCd, kImageDe: the
+      // distance between the interpolated parent and the child at the voxel.
+      cov += metric_ == ErrorMetric::kImage ? di * dj : delta_e(ci, cj);
       var_i += di * di;
       var_j += dj * dj;
+    }
+    if (metric_ == ErrorMetric::kImageDe) {
+      node->pair_error = node->covariance = cov / count;
+      node->luminance = node->contrast = 1;
+      return;
     }
     const auto t = ErrorModel::image_pair_error(cov, var_i, var_j, n, luv_magnitude(mi),
                                                 luv_magnitude(mj), options_);

@@ -24,7 +24,9 @@
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
+#include "tools/compare_oracle.h"
 #include "tools/compare_process.h"
+#include "tools/reading_options.h"
 #include "tools/render_json.h"
 
 namespace voltree::tools {
@@ -34,21 +36,64 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 constexpr double kNoticeable = 5.0;  // % of pixels with ΔE >= 6 that counts as "reached"
-// mse-paper, snrmse-paper: the baselines as the paper's §V ran them (the error alone, no
-// visibility): the "paper protocol" rows beside mse / snrmse (with ν).
-const std::vector<std::string> kKnownMetrics = {"image",      "mse",       "snrmse",      "screen",
-                                                "image-hist", "mse-paper", "snrmse-paper"};
+// The named row sets (--rows). like: every reading with the same factors around it (ν
+// on), like for like; paper: §V's protocol, Eqn 5 with ν against the baselines as the
+// paper ran them (the error alone); all: both, and image without visibility.
+const std::map<std::string, std::vector<std::string>> kRowSets = {
+    {"like", {"image", "image-hist", "mse", "snrmse", "screen"}},
+    {"paper", {"image", "mse-paper", "snrmse-paper"}},
+    {"all", {"image", "image+visibility=off", "image-hist", "mse", "snrmse", "mse-paper", "snrmse-paper",
+             "screen"}},
+};
 // Timing keys copied from `voltree render --json` (present ones only).
 const std::vector<std::string> kTimingKeys = {"errors_ms",  "visibility_ms", "prioritise_ms",
                                               "acquire_ms", "upload_ms",     "draw_ms",
                                               "render_ms",  "total_ms"};
 
-// One LOD configuration: a metric and whether visibility is passed on or switched off.
+// One LOD configuration: a reading (a --metric preset with its flags overridden:
+// "PRESET[+FLAG=VALUE...]", e.g. "screen+error=image-de", FLAG one of error, emission,
+// thickness, area, visibility), or the oracle (tools/compare_oracle.h).
 struct Variant {
-  std::string metric;  // "level" when render has no --metric (a whole level of the tree)
-  bool no_visibility = false;
-  std::string label() const { return no_visibility ? metric + "-novis" : metric; }
+  std::string spec;
+  render::LodReading reading;
+  bool oracle = false;
+  std::string label() const { return spec; }
 };
+
+Result<Variant> parse_variant(const std::string& spec) {
+  Variant v;
+  v.spec = spec;
+  if (spec == "oracle") {
+    v.oracle = true;
+    return v;
+  }
+  std::vector<std::string> parts;
+  std::stringstream ss(spec);
+  std::string item;
+  while (std::getline(ss, item, '+')) parts.push_back(item);
+  if (parts.empty()) return Status::InvalidArgument("--metrics: an empty entry");
+  ReadingOptions o;
+  o.metric = parts[0];
+  for (size_t k = 1; k < parts.size(); ++k) {
+    const size_t eq = parts[k].find('=');
+    const std::string key = parts[k].substr(0, eq), value = eq == std::string::npos ? "" : parts[k].substr(eq + 1);
+    std::string* field = key == "error"       ? &o.error
+                         : key == "emission"  ? &o.emission
+                         : key == "thickness" ? &o.thickness
+                         : key == "area"      ? &o.area
+                         : key == "visibility" ? &o.visibility
+                                               : nullptr;
+    if (field == nullptr || value.empty()) {
+      return Status::InvalidArgument("--metrics: '" + parts[k] + "' in '" + spec +
+                                     "': expected error=, emission=, thickness=, area= or visibility=");
+    }
+    *field = value;
+  }
+  auto r = resolve_reading(o);
+  if (!r.ok()) return Status::InvalidArgument("--metrics: '" + spec + "': " + r.status().message());
+  v.reading = *r;
+  return v;
+}
 
 struct Row {
   Variant variant;
@@ -132,7 +177,7 @@ std::string csv(const std::vector<Row>& rows) {
     for (const auto& [l, n] : r.blocks_per_level) {
       bpl += (bpl.empty() ? "" : ";") + std::to_string(l) + ":" + std::to_string(n);
     }
-    s += r.variant.metric + "," + r.visibility + "," + std::to_string(r.budget) + "," +
+    s += r.variant.label() + "," + r.visibility + "," + std::to_string(r.budget) + "," +
          std::to_string(r.blocks) + "," + fmt(r.pct_ge_6, 4) + "," + fmt(r.mean_de, 4) + "," +
          fmt(r.max_de, 3) + "," + bpl;
     for (const auto& k : kTimingKeys) {
@@ -147,7 +192,9 @@ std::string csv(const std::vector<Row>& rows) {
 json row_json(const Row& r) {
   json bpl = json::object();
   for (const auto& [l, n] : r.blocks_per_level) bpl[std::to_string(l)] = n;
-  return json{{"metric", r.variant.metric}, {"visibility", r.visibility}, {"budget", r.budget},
+  return json{{"metric", r.variant.label()},
+              {"reading", r.variant.oracle ? "oracle" : render::reading_label(r.variant.reading)},
+              {"visibility", r.visibility}, {"budget", r.budget},
               {"blocks", r.blocks},         {"pct_ge_6", r.pct_ge_6},     {"mean_de", r.mean_de},
               {"max_de", r.max_de},         {"blocks_per_level", bpl},    {"timings", r.timings},
               {"image", r.image},           {"diff_image", r.diff_image}};
@@ -251,7 +298,9 @@ int run_compare(int argc, char** argv) {
       "budget and metric, the LOD image, its CIELUV ΔE image and the % of pixels with ΔE >= 6; "
       "results.csv/.json, pct_ge_6.png, blocks_per_level.png in DIR."};
   std::string store_path, tf_name, view_text = "30,15,1", size_text = "256x256", out_dir, socket;
-  std::string budgets_text, metrics_text = "image,mse,snrmse,screen";
+  std::string budgets_text, metrics_text, rows_text;
+  double oracle_stop = kNoticeable;
+  std::string oracle_gain = "per-block";
   int64_t levels_budget = -1;
   double sampling_rate = 0;
   bool json_out = false;
@@ -262,8 +311,23 @@ int run_compare(int argc, char** argv) {
   app.add_option("--budgets", budgets_text, "block budgets N,N,... (0 = full resolution)")->required();
   app.add_option("--size", size_text, "image size WxH")->capture_default_str();
   app.add_option("--socket", socket, "the daemon's socket, passed to render");
-  app.add_option("--metrics", metrics_text, "metrics to compare: image,mse,snrmse,screen,image-hist,mse-paper,snrmse-paper (image also runs "
-                 "without visibility; *-paper: the paper's protocol, the error alone)")
+  app.add_option("--rows", rows_text,
+                 "named row sets: like (image, image-hist, mse, snrmse, screen: every reading with nu), "
+                 "paper (the paper's protocol: image with nu against mse-paper and snrmse-paper, the "
+                 "error alone), all (both, and image without visibility); default like when --metrics "
+                 "is not given");
+  app.add_option("--metrics", metrics_text,
+                 "more rows: --metric presets (voltree render --help), each optionally with its "
+                 "factors overridden, PRESET+FLAG=VALUE... (FLAG: error, emission, thickness, area, "
+                 "visibility; e.g. screen+error=image-de), or oracle (refines the block that removes "
+                 "the most pixels at dE >= 6, each candidate rendered; slow: use small images)");
+  app.add_option("--oracle-stop", oracle_stop,
+                 "the oracle stops refining once this % of pixels or fewer have dE >= 6 (larger "
+                 "budgets get its last cut)")
+      ->capture_default_str();
+  app.add_option("--oracle-gain", oracle_gain,
+                 "the oracle's gain of a refinement: per-block (pixels at dE >= 6 removed per block "
+                 "added) or pixels (removed)")
       ->capture_default_str();
   app.add_option("--sampling-rate", sampling_rate,
                  "samples per voxel along each ray, passed to render (default: render's own)");
@@ -283,16 +347,26 @@ int run_compare(int argc, char** argv) {
                  budgets_text.c_str());
     return 2;
   }
-  std::vector<std::string> metrics = split_list(metrics_text);
-  if (metrics.empty()) {
-    std::fprintf(stderr, "voltree compare: --metrics: empty list\n");
-    return 2;
+  if (oracle_gain != "per-block" && oracle_gain != "pixels") {
+    return cli::usage_error(app, "--oracle-gain: expected per-block or pixels, got '" + oracle_gain + "'");
   }
-  for (const auto& m : metrics) {
-    if (std::find(kKnownMetrics.begin(), kKnownMetrics.end(), m) == kKnownMetrics.end()) {
-      std::fprintf(stderr, "voltree compare: --metrics: unknown metric '%s' (image, mse, snrmse, screen, image-hist, mse-paper, snrmse-paper)\n", m.c_str());
-      return 2;
+  std::vector<std::string> specs;
+  if (rows_text.empty() && metrics_text.empty()) rows_text = "like";
+  if (!rows_text.empty()) {
+    auto set = kRowSets.find(rows_text);
+    if (set == kRowSets.end()) {
+      return cli::usage_error(app, "--rows: expected like, paper or all, got '" + rows_text + "'");
     }
+    specs = set->second;
+  }
+  for (const auto& m : split_list(metrics_text)) specs.push_back(m);
+  std::vector<Variant> variants;
+  for (const auto& spec : specs) {
+    auto v = parse_variant(spec);
+    if (!v.ok()) return cli::usage_error(app, v.status().message());
+    const bool seen = std::any_of(variants.begin(), variants.end(),
+                                  [&](const Variant& o) { return o.label() == v->label(); });
+    if (!seen) variants.push_back(*v);
   }
   // Fail early, with the store's and the TF's own messages, before anything is drawn.
   auto store = Store::Open(store_path);
@@ -328,25 +402,19 @@ int run_compare(int argc, char** argv) {
   const std::string tf_label = tf->name().empty() ? tf_name : tf->name();
 
   const bool has_metric = true, has_visibility = true;
-  std::vector<Variant> variants;
-  for (const auto& m : metrics) {
-    variants.push_back({m, false});
-    if (m == "image") variants.push_back({m, true});
-  }
 
   // One image as `voltree render --budget B [--metric M] [--no-visibility] --json` makes it.
   auto render_one = [&](int64_t budget, const Variant* v, const std::string& png,
-                        render::Image* image, double* wall_ms) -> Result<json> {
+                        render::Image* image, double* wall_ms,
+                        const std::vector<NodeId>* cut = nullptr) -> Result<json> {
     const auto t0 = std::chrono::steady_clock::now();
     render::FrameRequest rq;
     rq.view = *view;
     rq.width = size->w;
     rq.height = size->h;
     rq.budget = budget;
-    if (v) {
-      rq.metric = *render::parse_lod_metric(v->metric);
-      rq.visibility = !v->no_visibility;
-    }
+    if (v) rq.reading = v->reading;
+    rq.cut = cut;
     ASSIGN_OR_RETURN(render::FrameReport report, (*pipeline)->render(rq));
     ASSIGN_OR_RETURN(*image, (*pipeline)->read_image());
     RETURN_IF_ERROR(render::write_png(png, *image));
@@ -364,6 +432,44 @@ int run_compare(int argc, char** argv) {
     std::fprintf(stderr, "reference: %lld blocks, %.0f ms\n", static_cast<long long>(ref_blocks), wall);
   }
 
+  // The oracle: its refinement order once (the largest budget), its cuts per budget below.
+  std::optional<OracleRun> oracle;
+  std::optional<render::LodSelector> oracle_selector;
+  std::unique_ptr<ErrorModel> oracle_model;
+  const bool want_oracle = std::any_of(variants.begin(), variants.end(), [](const Variant& v) { return v.oracle; });
+  if (want_oracle) {
+    auto model = ErrorModel::Load(**store);
+    if (!model.ok()) return fail("compare", model.status());
+    oracle_model = std::make_unique<ErrorModel>(std::move(*model));
+    auto sel = render::LodSelector::Create(*oracle_model, layout, meta.spacing);
+    if (!sel.ok()) return fail("compare", sel.status());
+    oracle_selector.emplace(std::move(*sel));
+    oracle_selector->set_transfer_function((*pipeline)->tf_tables());
+    oracle_selector->set_errors(oracle_model->compute((*pipeline)->tf_tables(), ErrorMetric::kMse));
+    int64_t max_budget = 0;
+    for (int64_t b : budgets) max_budget = b == 0 ? leaves : std::max(max_budget, b);
+    render::FrameRequest rq;
+    rq.view = *view;
+    rq.width = size->w;
+    rq.height = size->h;
+    const auto t0 = std::chrono::steady_clock::now();
+    auto run = run_oracle(**pipeline, *oracle_selector, rq, ref_image, max_budget, oracle_stop,
+                          oracle_gain == "per-block");
+    if (!run.ok()) return fail("compare", run.status().WithContext("the oracle"));
+    oracle = std::move(*run);
+    const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    if (!json_out) {
+      int64_t reached = -1;
+      for (size_t k = 0; k < oracle->blocks.size() && reached < 0; ++k) {
+        if (oracle->pct_ge_6[k] <= kNoticeable) reached = oracle->blocks[k];
+      }
+      std::fprintf(stderr, "oracle: %zu refinements, %lld renders, %.0f ms; <= %.0f%% at %lld blocks\n",
+                   oracle->refined.size(), static_cast<long long>(oracle->renders), ms, kNoticeable,
+                   static_cast<long long>(reached));
+    }
+  }
+  const render::Camera camera = render::Camera::Orbit(*view, (*pipeline)->geometry().extent(), size->w, size->h);
+
   std::vector<Row> rows;
   for (int64_t budget : budgets) {
     for (const auto& v : variants) {
@@ -373,7 +479,11 @@ int run_compare(int argc, char** argv) {
       row.image = file_label(v, budget) + ".png";
       row.diff_image = "de_" + file_label(v, budget) + ".png";
       render::Image image;
-      auto r = render_one(budget, &v, (dir / row.image).string(), &image, &wall);
+      std::vector<NodeId> cut;
+      const bool oracle_cut_row = v.oracle && budget > 0;  // budget 0: full resolution
+      if (oracle_cut_row) cut = oracle_cut(*oracle, *oracle_selector, camera, budget);
+      auto r = render_one(budget, &v, (dir / row.image).string(), &image, &wall,
+                          oracle_cut_row ? &cut : nullptr);
       if (!r.ok()) return fail("compare", r.status());
       row.blocks = r->value("blocks", int64_t{0});
       row.blocks_per_level = blocks_per_level(*r);
@@ -382,8 +492,9 @@ int run_compare(int argc, char** argv) {
       } else if (r->contains("visibility") && (*r)["visibility"].is_string()) {
         row.visibility = (*r)["visibility"].get<std::string>();
       } else {
-        row.visibility = has_visibility ? (v.no_visibility ? "off" : "on") : "n/a";
+        row.visibility = has_visibility ? (v.reading.visibility ? "on" : "off") : "n/a";
       }
+      if (v.oracle) row.visibility = "n/a";
       for (const auto& k : kTimingKeys) {
         if (r->contains(k) && (*r)[k].is_number()) row.timings[k] = (*r)[k].get<double>();
       }
@@ -418,7 +529,7 @@ int run_compare(int argc, char** argv) {
     return (a == 0 ? INT64_MAX : a) < (b == 0 ? INT64_MAX : b);
   });
   for (const auto& v : variants) {
-    json s{{"metric", v.metric}, {"visibility", "n/a"}, {"label", v.label()}, {"budget", nullptr},
+    json s{{"metric", v.label()}, {"visibility", "n/a"}, {"label", v.label()}, {"budget", nullptr},
            {"blocks", nullptr},  {"pct_ge_6", nullptr}};
     for (int64_t b : sorted) {
       auto it = std::find_if(rows.begin(), rows.end(),

@@ -19,6 +19,7 @@
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
+#include "tools/reading_options.h"
 #include "tools/render_json.h"
 
 namespace voltree::tools {
@@ -36,8 +37,7 @@ int run_render(int argc, char** argv) {
   bool shading = false, json = false, single = false;
   double rate = 1.0;
   int batch = render::RenderOptions{}.batch;
-  std::string metric_text = "screen";  // the measured best: README, docs/RESULTS.md
-  bool no_visibility = false;
+  ReadingOptions reading_options;
   std::string visibility_size_text;
   app.add_option("STORE", store_path, "store directory")->required();
   app.add_option("--tf", tf_name,
@@ -48,13 +48,8 @@ int run_render(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--budget", budget, "blocks in the cut; 0 = every leaf (full resolution)")
       ->capture_default_str();
-  app.add_option("--metric", metric_text,
-                 "block importance: image (Eqn 5), mse, snrmse (data-space error), screen "
-                 "(Guthe et al.: error x projected size), image-hist (Eqn 5 with the emission "
-                 "averaged over the block's histogram), mse-paper, snrmse-paper (the error alone, "
-                 "as the paper's Section V ran them)")
-      ->capture_default_str();
-  app.add_flag("--no-visibility", no_visibility, "no visibility estimation (nu = 1)");
+  add_reading_options(app, &reading_options);
+  app.footer(reading_help());
   app.add_option("--visibility-size", visibility_size_text,
                  "resolution of the visibility estimate WxH (default: the image's in tiles, at most 128 "
                  "on the longer side; render/visibility.h)");
@@ -89,12 +84,8 @@ int run_render(int argc, char** argv) {
     vis_width = vis->w;
     vis_height = vis->h;
   }
-  if (!render::parse_lod_metric(metric_text)) {
-    std::fprintf(stderr, "voltree render: --metric: expected image, mse, snrmse, screen, image-hist, mse-paper or "
-                 "snrmse-paper, got '%s'\n",
-                 metric_text.c_str());
-    return 2;
-  }
+  const auto reading = resolve_reading(reading_options);
+  if (!reading.ok()) return cli::usage_error(app, reading.status().message());
   if (budget < 0) return fail("render", Status::InvalidArgument("--budget must be >= 0"));
   auto view = render::parse_view(view_text);
   if (!view.ok()) return fail("render", view.status());
@@ -110,7 +101,6 @@ int run_render(int argc, char** argv) {
 
   auto ctx = render::GlContext::Create();
   if (!ctx.ok()) return fail("render", ctx.status());
-  const render::LodMetric metric = *render::parse_lod_metric(metric_text);
   const int64_t max_blocks = budget > 0 ? budget : layout.grid(layout.leaf_level()).count();
   const size_t cache_bytes = (static_cast<size_t>(max_blocks) * 2 + 64) *
                              static_cast<size_t>(layout.voxels_with_apron()) * dtype_size(meta.dtype);
@@ -134,8 +124,7 @@ int run_render(int argc, char** argv) {
   request.width = width;
   request.height = height;
   request.budget = budget;
-  request.metric = metric;
-  request.visibility = !no_visibility;
+  request.reading = *reading;
   if (!visibility_size_text.empty()) {
     request.visibility_width = vis_width;
     request.visibility_height = vis_height;

@@ -39,6 +39,7 @@
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
+#include "tools/reading_options.h"
 
 namespace voltree::tools {
 namespace {
@@ -109,6 +110,9 @@ struct Viewer {
   render::View view, initial_view;
   int64_t budget = 0, max_budget = 1;
   int metric = 0;  // index into kMetrics
+  // The command line's reading (its flags over its preset), used while its preset is chosen.
+  int start_metric = 0;
+  render::LodReading start_reading;
   bool visibility = true, shading = false;
   float sampling_rate = 1.0f;
   bool dirty = true;
@@ -214,6 +218,12 @@ struct GlfwSession {
   }
 };
 
+render::LodReading reading_of(const Viewer& v) {
+  render::LodReading r = v.metric == v.start_metric ? v.start_reading : render::reading_preset(kMetrics[v.metric]);
+  r.visibility = v.visibility;
+  return r;
+}
+
 nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, int height,
                           const render::FrameReport& r, double present_ms, double loop_ms,
                           const BlockSource& source) {
@@ -223,7 +233,7 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
                    {"width", width},
                    {"height", height},
                    {"budget", v.budget},
-                   {"metric", render::lod_metric_name(kMetrics[v.metric])},
+                   {"metric", render::reading_label(reading_of(v))},
                    {"visibility", r.visibility_used},
                    {"level", r.level},
                    {"blocks_per_level", r.blocks_per_level},
@@ -250,9 +260,10 @@ int run_view(int argc, char** argv) {
                "(GLFW, OpenGL 4.5). Keys: r reset, s screenshot, p screenshot with the panel, "
                "[ ] budget down/up, m metric, v visibility, q quit."};
   std::string store_path, tf_name = "ct-bone", socket, size_text = "512x512", view_text = "30,15,1";
-  std::string metric_text = "screen", screenshots = ".", replay_path, frames_json_path;
+  std::string screenshots = ".", replay_path, frames_json_path;
+  ReadingOptions reading_options;
   int64_t budget = 0;
-  bool no_visibility = false, shading = false;
+  bool shading = false;
   double rate = 1.0;
   app.add_option("STORE", store_path, "store directory")->required();
   app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a "
@@ -264,11 +275,7 @@ int run_view(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--budget", budget, "blocks in the cut; 0 = every leaf (full resolution)")
       ->capture_default_str();
-  app.add_option("--metric", metric_text,
-                 "block importance: image, image-hist, mse, snrmse, screen, mse-paper, snrmse-paper "
-                 "(voltree render --help)")
-      ->capture_default_str();
-  app.add_flag("--no-visibility", no_visibility, "start with visibility estimation off (nu = 1)");
+  add_reading_options(app, &reading_options);  // the start; keys m and v change it
   app.add_flag("--shading", shading, "start with gradient shading on");
   app.add_option("--sampling-rate", rate, "samples per voxel along each ray (1-64)")->capture_default_str();
   app.add_option("--screenshots", screenshots, "directory of the screenshots (key s; --replay's steps)")
@@ -284,11 +291,9 @@ int run_view(int argc, char** argv) {
     return cli::usage_error(app, "--size: expected WxH with sides 1-16384, e.g. 512x512, got '" +
                                      size_text + "'");
   }
-  const auto metric = render::parse_lod_metric(metric_text);
-  if (!metric) {
-    return cli::usage_error(app, "--metric: expected image, image-hist, mse, snrmse, screen, mse-paper "
-                                 "or snrmse-paper, got '" + metric_text + "'");
-  }
+  const auto reading = resolve_reading(reading_options);
+  if (!reading.ok()) return cli::usage_error(app, reading.status().message());
+  const auto metric = render::parse_lod_metric(reading_options.metric);
   if (budget < 0) return cli::usage_error(app, "--budget must be >= 0");
   if (!(rate >= 1.0) || rate > 64) return cli::usage_error(app, "--sampling-rate must be in [1, 64]");
   auto view = render::parse_view(view_text);
@@ -378,7 +383,9 @@ int run_view(int argc, char** argv) {
   v.budget = budget;
   v.max_budget = std::max<int64_t>(1, leaves);
   v.metric = static_cast<int>(std::find(kMetrics.begin(), kMetrics.end(), *metric) - kMetrics.begin());
-  v.visibility = !no_visibility;
+  v.start_metric = v.metric;
+  v.start_reading = *reading;
+  v.visibility = reading->visibility;
   v.shading = shading;
   v.sampling_rate = static_cast<float>(rate);
   glfwSetWindowUserPointer(window, &v);
@@ -484,8 +491,7 @@ int run_view(int argc, char** argv) {
       rq.width = fb_w;
       rq.height = fb_h;
       rq.budget = v.budget;
-      rq.metric = kMetrics[v.metric];
-      rq.visibility = v.visibility;
+      rq.reading = reading_of(v);
       auto report = pipeline.render(rq);
       if (!report.ok()) return fail("view", report.status());
       last = *report;

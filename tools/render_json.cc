@@ -8,6 +8,8 @@ namespace voltree::tools {
 nlohmann::json render_json(const RenderJsonInput& in) {
   const render::FrameRequest& rq = *in.request;
   const render::FrameReport& r = *in.report;
+  const render::LodReading& reading = rq.reading;
+  const auto preset = render::preset_of(reading);
   return nlohmann::json{{"image", in.image},
                         {"width", rq.width},
                         {"height", rq.height},
@@ -16,8 +18,18 @@ nlohmann::json render_json(const RenderJsonInput& in) {
                         {"budget", rq.budget},
                         {"mode", rq.single_texture ? "single-texture" : "blocks"},
                         {"level", r.level},
-                        {"metric", render::lod_metric_name(rq.metric)},
-                        {"visibility", rq.visibility && !rq.single_texture && rq.budget != 0},
+                        // The preset's name, or "custom" where a flag changed it; "reading"
+                        // names every factor either way.
+                        {"metric", preset ? render::lod_metric_name(*preset) : "custom"},
+                        {"reading",
+                         {{"label", render::reading_label(reading)},
+                          {"error", error_metric_name(reading.error)},
+                          {"emission", render::lod_emission_name(reading.emission)},
+                          {"thickness", render::lod_thickness_name(reading.thickness)},
+                          {"area", reading.area},
+                          {"visibility", reading.visibility}}},
+                        {"visibility", reading.visibility && !rq.single_texture && rq.budget != 0 &&
+                                           rq.cut == nullptr},
                         {"blocks_per_level", r.blocks_per_level},
                         {"errors_ms", r.errors_ms},
                         {"visibility_ms", r.visibility_ms},

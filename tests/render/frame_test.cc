@@ -74,7 +74,7 @@ TEST(FramePipeline, ReusesBricksAndErrorsAndDrawsTheSameImage) {
   // bricks stayed in their slots of an atlas that was sized once), and equal to what a
   // fresh pipeline draws for it.
   FrameRequest other = request("200,-20,1.4", 80);
-  other.metric = LodMetric::kMse;
+  other.reading = reading_preset(LodMetric::kMse);
   ASSERT_TRUE(a.pipeline->render(other).ok());
   ASSERT_TRUE(a.pipeline->render(request("90,30,1", 0)).ok());
   ASSERT_TRUE(a.pipeline->render(rq).ok());

@@ -108,6 +108,67 @@ TEST(Lod, MetricNames) {
   EXPECT_FALSE(parse_lod_metric("psnr").has_value());
 }
 
+// The readings as orthogonal choices: each preset is one combination of the factors, and a
+// flag changes exactly its factor of the importance.
+TEST(Lod, ReadingsAreFactorsOfOneProduct) {
+  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
+                      LodMetric::kImageHistogram, LodMetric::kMsePaper, LodMetric::kSnrmsePaper}) {
+    EXPECT_EQ(preset_of(reading_preset(m)), m);
+    EXPECT_EQ(reading_label(reading_preset(m)), lod_metric_name(m));
+  }
+  LodReading custom = reading_preset(LodMetric::kScreen);
+  custom.error = ErrorMetric::kImageDe;
+  EXPECT_FALSE(preset_of(custom).has_value());
+  EXPECT_EQ(reading_label(custom), "error=image-de emission=none thickness=off area=on visibility=on");
+  for (LodThickness t : {LodThickness::kOff, LodThickness::kOn, LodThickness::kOpacity})
+    EXPECT_EQ(parse_lod_thickness(lod_thickness_name(t)), t);
+  for (LodEmission e : {LodEmission::kMean, LodEmission::kHistogram, LodEmission::kNone})
+    EXPECT_EQ(parse_lod_emission(lod_emission_name(e)), e);
+
+  LodSelector s = make_selector(LodMetric::kImage);
+  const Camera camera = camera_for(View{30, 15, 1});
+  std::vector<float> nu(s.node_count(), 0.5f);
+  auto importance = [&](const LodReading& r, const float* v = nullptr) {
+    std::vector<double> imp;
+    s.prioritise(camera, r, v, &imp);
+    return imp;
+  };
+  // image-hist: under ct-bone most means are transparent (Eqn 5's emission 0).
+  const LodReading image = reading_preset(LodMetric::kImageHistogram);
+  LodReading no_area = image, no_thickness = image, no_emission = image, opacity = image, no_vis = image;
+  no_area.area = false;
+  no_thickness.thickness = LodThickness::kOff;
+  no_emission.emission = LodEmission::kNone;
+  opacity.thickness = LodThickness::kOpacity;
+  no_vis.visibility = false;
+  const auto full = importance(image), a = importance(no_area), t = importance(no_thickness),
+             e = importance(no_emission), o = importance(opacity), half = importance(image, nu.data()),
+             ignored = importance(no_vis, nu.data());
+  std::vector<double> tie;
+  std::vector<uint8_t> inside;
+  std::vector<double> scratch;
+  s.prioritise(camera, image, nullptr, &scratch, &tie, &inside);
+  Ct& c = ct();
+  const NodeErrors errors = c.model.compute(c.tf, ErrorMetric::kImage);
+  int saturated = 0, checked = 0;
+  for (int64_t i = 0; i < s.node_count(); ++i) {
+    if (!inside[i] || full[i] == 0) continue;
+    ++checked;
+    const double tol = 1e-9 * full[i];
+    EXPECT_NEAR(half[i], 0.5 * full[i], tol);
+    EXPECT_EQ(ignored[i], full[i]);
+    EXPECT_NEAR(e[i] * errors.histogram_emission[i], full[i], tol);  // E removed
+    // T·A: dropping one factor leaves the other; their product is the tie-break e·t·a.
+    EXPECT_NEAR(full[i] / a[i] * (full[i] / t[i]), tie[i] / errors.error[i], 1e-9 * tie[i] / errors.error[i]);
+    // opacity: (1-(1-ᾱ)^t)/ᾱ <= t, equal as ᾱ -> 0.
+    EXPECT_LE(o[i], full[i] * (1 + 1e-12));
+    EXPECT_GT(o[i], 0);
+    if (o[i] < 0.9 * full[i]) ++saturated;
+  }
+  EXPECT_GT(checked, 10);
+  EXPECT_GT(saturated, 0) << "opaque blocks accumulate less than α·t";
+}
+
 TEST(Lod, CutNeverExceedsBudgetAndCoversExactlyOnce) {
   for (LodMetric metric : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
                            LodMetric::kImageHistogram}) {
@@ -269,6 +330,34 @@ TEST(Lod, CmdRenderBudgetMetricJson) {
   }
   auto bad = run_voltree("render " + ct_store() + " --tf ct-bone --metric psnr -o " + out.path + "/b.png");
   EXPECT_EQ(bad.code, 2);
+  // A preset with one factor overridden: the JSON names the full reading.
+  auto custom = run_voltree("render " + ct_store() + " --tf ct-bone --size 64x64 --budget 40 --metric screen "
+                            "--error image-de --thickness opacity --visibility off --json -o " + out.path + "/c.png");
+  ASSERT_EQ(custom.code, 0) << custom.err;
+  auto j = nlohmann::json::parse(custom.out, nullptr, false);
+  ASSERT_FALSE(j.is_discarded()) << custom.out;
+  EXPECT_EQ(j["metric"], "custom");
+  EXPECT_EQ(j["reading"]["error"], "image-de");
+  EXPECT_EQ(j["reading"]["emission"], "none");
+  EXPECT_EQ(j["reading"]["thickness"], "opacity");
+  EXPECT_EQ(j["reading"]["area"], true);
+  EXPECT_EQ(j["reading"]["visibility"], false);
+  EXPECT_EQ(j["visibility"], false);
+  EXPECT_LE(j["blocks"].get<int>(), 40);
+  // Flags that set a preset's own values leave it that preset.
+  auto same = run_voltree("render " + ct_store() + " --tf ct-bone --size 64x64 --budget 40 --metric mse "
+                          "--area off --emission none --json -o " + out.path + "/d.png");
+  ASSERT_EQ(same.code, 0) << same.err;
+  EXPECT_EQ(nlohmann::json::parse(same.out, nullptr, false)["metric"], "mse");
+  for (const char* wrong : {"--area maybe", "--error psnr", "--emission max", "--thickness 2",
+                            "--no-visibility --visibility on"}) {
+    auto r = run_voltree("render " + ct_store() + " --tf ct-bone " + wrong + " -o " + out.path + "/e.png");
+    EXPECT_EQ(r.code, 2) << wrong;
+  }
+  auto help = run_voltree("render --help");
+  EXPECT_EQ(help.code, 0);
+  for (const char* k : {"--error", "--emission", "--thickness", "--area", "--visibility", "mse-paper", "Eqn 5"})
+    EXPECT_NE(help.out.find(k), std::string::npos) << k;
 }
 
 }  // namespace

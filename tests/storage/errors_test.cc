@@ -437,7 +437,7 @@ void expect_matches_reference(const Store& store, const TransferFunction& tf, Er
     const NodeRecord& rec = model->record(i);
     worst = std::max({worst, rel(e.pair_error[i], r->pair_error), rel(e.raw_error[i], r->raw_error),
                       rel(e.error[i], r->error), rel(e.emission[i], r->emission)});
-    if (metric == ErrorMetric::kImage && id.level() > 0)
+    if (is_image_metric(metric) && id.level() > 0)
       worst = std::max({worst, rel(e.covariance[i], r->covariance),
                         rel(e.luminance[i], r->luminance), rel(e.contrast[i], r->contrast)});
     // The reference recomputes the data-space statistics from the voxels: the import's.
@@ -469,6 +469,37 @@ TEST(ErrorsOnStores, CtImageErrorsEqualTheReference) {
   ASSERT_NE(ct, nullptr) << "data/samples/cranium.raw: run scripts/fetch-samples.sh";
   expect_matches_reference(*ct, *TransferFunction::Preset("ct-skin-bone"), ErrorMetric::kImage);
   expect_matches_reference(*ct, *TransferFunction::Preset("ct-bone"), ErrorMetric::kImage);
+}
+
+// Every error reading (issue 14: --error image|image-cd|image-de|mse|snrmse) against the
+// voxel-by-voxel evaluation, on the CT and on a volume with partial blocks on every axis.
+TEST(ErrorsOnStores, EveryErrorReadingEqualsTheReference) {
+  const Store* ct = ct_store();
+  ASSERT_NE(ct, nullptr) << "data/samples/cranium.raw: run scripts/fetch-samples.sh";
+  const Dims3 d{75, 41, 37};
+  const std::string raw = write_two_materials<uint8_t>(d, 10, 90, 140, 250, "every8.raw");
+  auto synthetic = import_raw(raw, d, DataType::kU8, {8, 8, 4}, Quantizer::Mode::kUniform, "every8.voltree");
+  ASSERT_NE(synthetic, nullptr);
+  for (int m = 0; m < kErrorMetricCount; ++m) {
+    const ErrorMetric metric = static_cast<ErrorMetric>(m);
+    SCOPED_TRACE(error_metric_name(metric));
+    EXPECT_EQ(parse_error_metric(error_metric_name(metric)), metric);
+    expect_matches_reference(*ct, *TransferFunction::Preset("ct-skin-bone"), metric);
+    expect_matches_reference(*synthetic, *TransferFunction::Preset("mri"), metric);
+  }
+  // The readings differ: image-cd and image-de are not Eqn 6 under another name.
+  auto model = *ErrorModel::Load(*ct);
+  const auto tf = *TransferFunction::Preset("ct-skin-bone");
+  const NodeErrors image = model.compute(tf, ErrorMetric::kImage);
+  const NodeErrors cd = model.compute(tf, ErrorMetric::kImageCd);
+  const NodeErrors de = model.compute(tf, ErrorMetric::kImageDe);
+  int differ_cd = 0, differ_de = 0;
+  for (int64_t i = 1; i < model.node_count(); ++i) {
+    if (rel(image.pair_error[i], cd.pair_error[i]) > 1e-3) ++differ_cd;
+    if (rel(cd.pair_error[i], de.pair_error[i]) > 1e-3) ++differ_de;
+  }
+  EXPECT_GT(differ_cd, model.node_count() / 4);
+  EXPECT_GT(differ_de, model.node_count() / 4);
 }
 
 TEST(ErrorsOnStores, CtDataSpaceErrorsEqualTheStoredOnes) {
