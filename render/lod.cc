@@ -261,6 +261,21 @@ void LodSelector::prioritise(const Camera& camera, const LodReading& reading, co
 LodCut LodSelector::select(const Camera& camera, const LodReading& reading, const float* visibility,
                            int64_t budget) {
   prioritise(camera, reading, visibility, &importance_, &tie_, &inside_);
+  return refine_in_order(camera, budget);
+}
+
+LodCut LodSelector::select_by(const Camera& camera, const std::vector<double>& importance,
+                              const std::vector<double>& tie, int64_t budget) {
+  std::vector<double> unused;
+  prioritise(camera, LodMetric::kScreen, nullptr, &unused, nullptr, &inside_);
+  importance_ = importance;
+  tie_ = tie;
+  importance_.resize(node_count(), 0);
+  tie_.resize(node_count(), 0);
+  return refine_in_order(camera, budget);
+}
+
+LodCut LodSelector::refine_in_order(const Camera& camera, int64_t budget) {
   LodCut out;
   out.blocks_per_level.assign(layout_.levels(), 0);
   const int64_t limit = budget <= 0 ? INT64_MAX : budget;

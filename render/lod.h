@@ -140,6 +140,11 @@ class LodSelector {
     return select(camera, reading_preset(metric), visibility, budget);
   }
 
+  // The cut for `budget` by an importance (and tie-break key) the caller measured, dense
+  // index (the oracle of `voltree compare`); the frustum and emptiness as in select().
+  LodCut select_by(const Camera& camera, const std::vector<double>& importance,
+                   const std::vector<double>& tie, int64_t budget);
+
   // The children of node i (dense indices), for tools that walk the tree themselves.
   const int32_t* children_begin(int64_t i) const { return child_.data() + child_begin_[i]; }
   const int32_t* children_end(int64_t i) const { return child_.data() + child_begin_[i + 1]; }
@@ -155,6 +160,8 @@ class LodSelector {
 
  private:
   LodSelector() = default;
+  // select()'s refinement from importance_, tie_ and inside_.
+  LodCut refine_in_order(const Camera& camera, int64_t budget);
 
   const ErrorModel* model_ = nullptr;
   Layout layout_;

@@ -63,7 +63,7 @@ struct Variant {
 Result<Variant> parse_variant(const std::string& spec) {
   Variant v;
   v.spec = spec;
-  if (spec == "oracle") {
+  if (spec == "oracle" || spec == "oracle-greedy") {
     v.oracle = true;
     return v;
   }
@@ -300,7 +300,7 @@ int run_compare(int argc, char** argv) {
   std::string store_path, tf_name, view_text = "30,15,1", size_text = "256x256", out_dir, socket;
   std::string budgets_text, metrics_text, rows_text;
   double oracle_stop = kNoticeable;
-  std::string oracle_gain = "per-block";
+  std::string oracle_gain = "mean-de";
   int64_t levels_budget = -1;
   double sampling_rate = 0;
   bool json_out = false;
@@ -319,15 +319,17 @@ int run_compare(int argc, char** argv) {
   app.add_option("--metrics", metrics_text,
                  "more rows: --metric presets (voltree render --help), each optionally with its "
                  "factors overridden, PRESET+FLAG=VALUE... (FLAG: error, emission, thickness, area, "
-                 "visibility; e.g. screen+error=image-de), or oracle (refines the block that removes "
-                 "the most pixels at dE >= 6, each candidate rendered; slow: use small images)");
+                 "visibility; e.g. screen+error=image-de), oracle (each block's importance measured: "
+                 "the image with it alone coarse; one render per block) or oracle-greedy (refines "
+                 "step by step the block that removes the most dE, every candidate rendered at "
+                 "every step; slow): use small images for both");
   app.add_option("--oracle-stop", oracle_stop,
                  "the oracle stops refining once this % of pixels or fewer have dE >= 6 (larger "
                  "budgets get its last cut)")
       ->capture_default_str();
   app.add_option("--oracle-gain", oracle_gain,
-                 "the oracle's gain of a refinement: per-block (pixels at dE >= 6 removed per block "
-                 "added) or pixels (removed)")
+                 "the oracle's gain of a refinement: pixels (at dE >= 6, removed), per-block (the "
+                 "same per block added) or mean-de (the drop of the mean dE per block added)")
       ->capture_default_str();
   app.add_option("--sampling-rate", sampling_rate,
                  "samples per voxel along each ray, passed to render (default: render's own)");
@@ -347,8 +349,11 @@ int run_compare(int argc, char** argv) {
                  budgets_text.c_str());
     return 2;
   }
-  if (oracle_gain != "per-block" && oracle_gain != "pixels") {
-    return cli::usage_error(app, "--oracle-gain: expected per-block or pixels, got '" + oracle_gain + "'");
+  const std::map<std::string, OracleGain> gains = {{"pixels", OracleGain::kPixels},
+                                                    {"per-block", OracleGain::kPixelsPerBlock},
+                                                    {"mean-de", OracleGain::kMeanDePerBlock}};
+  if (!gains.count(oracle_gain)) {
+    return cli::usage_error(app, "--oracle-gain: expected pixels, per-block or mean-de, got '" + oracle_gain + "'");
   }
   std::vector<std::string> specs;
   if (rows_text.empty() && metrics_text.empty()) rows_text = "like";
@@ -434,9 +439,14 @@ int run_compare(int argc, char** argv) {
 
   // The oracle: its refinement order once (the largest budget), its cuts per budget below.
   std::optional<OracleRun> oracle;
+  std::optional<OracleImportance> oracle_importance;
   std::optional<render::LodSelector> oracle_selector;
   std::unique_ptr<ErrorModel> oracle_model;
   const bool want_oracle = std::any_of(variants.begin(), variants.end(), [](const Variant& v) { return v.oracle; });
+  const bool want_greedy =
+      std::any_of(variants.begin(), variants.end(), [](const Variant& v) { return v.spec == "oracle-greedy"; });
+  const bool want_importance =
+      std::any_of(variants.begin(), variants.end(), [](const Variant& v) { return v.spec == "oracle"; });
   if (want_oracle) {
     auto model = ErrorModel::Load(**store);
     if (!model.ok()) return fail("compare", model.status());
@@ -446,15 +456,31 @@ int run_compare(int argc, char** argv) {
     oracle_selector.emplace(std::move(*sel));
     oracle_selector->set_transfer_function((*pipeline)->tf_tables());
     oracle_selector->set_errors(oracle_model->compute((*pipeline)->tf_tables(), ErrorMetric::kMse));
-    int64_t max_budget = 0;
-    for (int64_t b : budgets) max_budget = b == 0 ? leaves : std::max(max_budget, b);
     render::FrameRequest rq;
     rq.view = *view;
     rq.width = size->w;
     rq.height = size->h;
+    if (want_importance) {
+      const auto t0 = std::chrono::steady_clock::now();
+      auto imp = measure_oracle_importance(**pipeline, *oracle_selector, rq, ref_image);
+      if (!imp.ok()) return fail("compare", imp.status().WithContext("the oracle"));
+      oracle_importance = std::move(*imp);
+      if (!json_out) {
+        std::fprintf(stderr, "oracle: %lld renders, %.0f ms\n", static_cast<long long>(oracle_importance->renders),
+                     std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      }
+    }
+  }
+  if (want_greedy) {
+    render::FrameRequest rq;
+    rq.view = *view;
+    rq.width = size->w;
+    rq.height = size->h;
+    int64_t max_budget = 0;
+    for (int64_t b : budgets) max_budget = b == 0 ? leaves : std::max(max_budget, b);
     const auto t0 = std::chrono::steady_clock::now();
     auto run = run_oracle(**pipeline, *oracle_selector, rq, ref_image, max_budget, oracle_stop,
-                          oracle_gain == "per-block");
+                          gains.at(oracle_gain));
     if (!run.ok()) return fail("compare", run.status().WithContext("the oracle"));
     oracle = std::move(*run);
     const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -463,7 +489,7 @@ int run_compare(int argc, char** argv) {
       for (size_t k = 0; k < oracle->blocks.size() && reached < 0; ++k) {
         if (oracle->pct_ge_6[k] <= kNoticeable) reached = oracle->blocks[k];
       }
-      std::fprintf(stderr, "oracle: %zu refinements, %lld renders, %.0f ms; <= %.0f%% at %lld blocks\n",
+      std::fprintf(stderr, "oracle-greedy: %zu refinements, %lld renders, %.0f ms; <= %.0f%% at %lld blocks\n",
                    oracle->refined.size(), static_cast<long long>(oracle->renders), ms, kNoticeable,
                    static_cast<long long>(reached));
     }
@@ -481,7 +507,10 @@ int run_compare(int argc, char** argv) {
       render::Image image;
       std::vector<NodeId> cut;
       const bool oracle_cut_row = v.oracle && budget > 0;  // budget 0: full resolution
-      if (oracle_cut_row) cut = oracle_cut(*oracle, *oracle_selector, camera, budget);
+      if (oracle_cut_row && v.spec == "oracle-greedy") cut = oracle_cut(*oracle, *oracle_selector, camera, budget);
+      if (oracle_cut_row && v.spec == "oracle") {
+        cut = oracle_selector->select_by(camera, oracle_importance->importance, oracle_importance->tie, budget).nodes;
+      }
       auto r = render_one(budget, &v, (dir / row.image).string(), &image, &wall,
                           oracle_cut_row ? &cut : nullptr);
       if (!r.ok()) return fail("compare", r.status());

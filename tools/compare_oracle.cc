@@ -1,6 +1,6 @@
 #include "tools/compare_oracle.h"
 
-#include <queue>
+#include <algorithm>
 
 #include "render/image_metrics.h"
 #include "render/visibility_order.h"
@@ -49,7 +49,7 @@ int64_t refine(const Tree& t, int32_t i, std::vector<uint8_t>* in_cut) {
 
 Result<OracleRun> run_oracle(render::FramePipeline& pipeline, const render::LodSelector& selector,
                              const render::FrameRequest& request, const render::Image& reference,
-                             int64_t max_blocks, double stop_pct, bool per_block) {
+                             int64_t max_blocks, double stop_pct, OracleGain gain_kind) {
   const render::Camera camera = render::Camera::Orbit(request.view, pipeline.geometry().extent(),
                                                       request.width, request.height);
   std::vector<double> screen, tie;
@@ -62,7 +62,7 @@ Result<OracleRun> run_oracle(render::FramePipeline& pipeline, const render::LodS
   in_cut[0] = 1;
   run.root_blocks = 1;
 
-  auto measure = [&](const std::vector<uint8_t>& cut) -> Result<double> {
+  auto measure = [&](const std::vector<uint8_t>& cut) -> Result<render::DeltaEStats> {
     const std::vector<NodeId> nodes = front_to_back_nodes(selector, cut, camera);
     render::FrameRequest rq = request;
     rq.cut = &nodes;
@@ -71,68 +71,102 @@ Result<OracleRun> run_oracle(render::FramePipeline& pipeline, const render::LodS
     ASSIGN_OR_RETURN(render::Image image, pipeline.read_image());
     ASSIGN_OR_RETURN(render::DeltaEStats d, render::delta_e(reference, image));
     ++run.renders;
-    return d.pct_ge_6;
+    return d;
   };
-  ASSIGN_OR_RETURN(double current, measure(in_cut));
+  ASSIGN_OR_RETURN(render::DeltaEStats now, measure(in_cut));
+  double current = now.pct_ge_6, current_mean = now.mean;
   run.root_pct_ge_6 = current;
   int64_t blocks = 1;
 
+  // Every step measures every refinable node of the cut afresh (gains are not additive: a
+  // pixel is right only once every block along its ray is fine enough, so a gain measured
+  // earlier says little after the next refinement).
   struct Candidate {
-    double gain, tie;
-    int32_t node;
-    int64_t step;  // the refinement count its gain was measured at
-    double pct;    // the cut's % after refining it, as measured then
-    bool operator<(const Candidate& o) const {
-      if (gain != o.gain) return gain < o.gain;
-      if (tie != o.tie) return tie < o.tie;
-      return node > o.node;
+    double gain = -1e300, tie = 0;
+    int32_t node = -1;
+    int64_t added = 0;
+    double pct = 0, mean = 0;
+    bool better_than(const Candidate& o) const {
+      if (gain != o.gain) return gain > o.gain;
+      if (tie != o.tie) return tie > o.tie;
+      return node < o.node;
     }
   };
-  std::priority_queue<Candidate> queue;
-  int64_t step = 0;
-  auto evaluate = [&](int32_t i) -> Result<Candidate> {
-    std::vector<uint8_t> trial = in_cut;
-    const int64_t added = refine(tree, i, &trial);
-    ASSIGN_OR_RETURN(double pct, measure(trial));
-    const double per = per_block ? static_cast<double>(std::max<int64_t>(added, 1)) : 1.0;
-    return Candidate{(current - pct) / per, screen[i], i, step, pct};
-  };
-  auto push_children_of = [&](int32_t i) -> Status {
-    for (const int32_t* c = selector.children_begin(i); c != selector.children_end(i); ++c) {
-      if (tree.costly(*c) && tree.refinable(*c)) {
-        ASSIGN_OR_RETURN(Candidate cand, evaluate(*c));
-        queue.push(cand);
-      }
+  while (current > stop_pct) {
+    Candidate best;
+    for (int32_t i = 0; i < static_cast<int32_t>(selector.node_count()); ++i) {
+      if (!in_cut[i] || !tree.refinable(i)) continue;
+      std::vector<uint8_t> trial = in_cut;
+      const int64_t added = refine(tree, i, &trial);
+      if (blocks + added > max_blocks) continue;
+      ASSIGN_OR_RETURN(render::DeltaEStats d, measure(trial));
+      const double per = gain_kind == OracleGain::kPixels ? 1.0 : static_cast<double>(std::max<int64_t>(added, 1));
+      const double drop = gain_kind == OracleGain::kMeanDePerBlock ? current_mean - d.mean : current - d.pct_ge_6;
+      const Candidate c{drop / per, screen[i], i, added, d.pct_ge_6, d.mean};
+      if (best.node < 0 || c.better_than(best)) best = c;
     }
-    return Status::Ok();
-  };
-  if (tree.refinable(0)) {
-    ASSIGN_OR_RETURN(Candidate root, evaluate(0));
-    queue.push(root);
-  }
-  while (!queue.empty() && current > stop_pct) {
-    Candidate top = queue.top();
-    queue.pop();
-    if (top.step != step) {
-      ASSIGN_OR_RETURN(top, evaluate(top.node));
-      if (!queue.empty() && top < queue.top()) {  // another candidate is now ahead
-        queue.push(top);
-        continue;
-      }
-    }
-    std::vector<uint8_t> next = in_cut;
-    const int64_t added = refine(tree, top.node, &next);
-    if (blocks + added > max_blocks) break;
-    in_cut = std::move(next);
-    blocks += added;
-    current = top.pct;
-    ++step;
-    run.refined.push_back(top.node);
+    if (best.node < 0) break;
+    refine(tree, best.node, &in_cut);
+    blocks += best.added;
+    current = best.pct;
+    current_mean = best.mean;
+    run.refined.push_back(best.node);
     run.blocks.push_back(blocks);
     run.pct_ge_6.push_back(current);
-    RETURN_IF_ERROR(push_children_of(top.node));
   }
   return run;
+}
+
+Result<OracleImportance> measure_oracle_importance(render::FramePipeline& pipeline,
+                                                   const render::LodSelector& selector,
+                                                   const render::FrameRequest& request,
+                                                   const render::Image& reference) {
+  const render::Camera camera = render::Camera::Orbit(request.view, pipeline.geometry().extent(),
+                                                      request.width, request.height);
+  std::vector<double> screen;
+  std::vector<uint8_t> inside;
+  selector.prioritise(camera, render::LodMetric::kScreen, nullptr, &screen, nullptr, &inside);
+  const Tree tree{selector, inside};
+  const int64_t n = selector.node_count();
+  OracleImportance out;
+  out.importance.assign(n, 0);
+  out.tie.assign(n, 0);
+  // The full-resolution cut: every costly leaf under costly ancestors.
+  std::vector<uint8_t> full(n, 0);
+  std::vector<int32_t> stack;
+  if (n > 0 && tree.costly(0)) stack.push_back(0);
+  while (!stack.empty()) {
+    const int32_t i = stack.back();
+    stack.pop_back();
+    if (!tree.refinable(i)) full[i] = 1;
+    for (const int32_t* c = selector.children_begin(i); c != selector.children_end(i); ++c) {
+      if (tree.costly(*c)) stack.push_back(*c);
+    }
+  }
+  for (int32_t i = 0; i < static_cast<int32_t>(n); ++i) {
+    if (!tree.costly(i) || !tree.refinable(i)) continue;
+    // Node i alone coarse: its subtree's leaves out, i in.
+    std::vector<uint8_t> cut = full;
+    stack.assign(1, i);
+    while (!stack.empty()) {
+      const int32_t k = stack.back();
+      stack.pop_back();
+      cut[k] = 0;
+      for (const int32_t* c = selector.children_begin(k); c != selector.children_end(k); ++c) stack.push_back(*c);
+    }
+    cut[i] = 1;
+    const std::vector<NodeId> nodes = front_to_back_nodes(selector, cut, camera);
+    render::FrameRequest rq = request;
+    rq.cut = &nodes;
+    ASSIGN_OR_RETURN(render::FrameReport report, pipeline.render(rq));
+    (void)report;
+    ASSIGN_OR_RETURN(render::Image image, pipeline.read_image());
+    ASSIGN_OR_RETURN(render::DeltaEStats d, render::delta_e(reference, image));
+    ++out.renders;
+    out.importance[i] = d.pct_ge_6;
+    out.tie[i] = d.mean;
+  }
+  return out;
 }
 
 std::vector<NodeId> oracle_cut(const OracleRun& run, const render::LodSelector& selector,
