@@ -149,6 +149,55 @@ TEST(Compare, IdenticalAcrossRunsForAFixedView) {
   EXPECT_EQ(ja["summary"], jb["summary"]);
 }
 
+// --rows names the paper's protocol and the like-for-like set; --metrics adds readings
+// (PRESET+FLAG=VALUE) and the oracles, whose cuts fit the budget and, at a budget holding
+// every leaf, are the reference.
+TEST(Compare, RowSetsReadingsAndTheOracle) {
+  TempDir out;
+  auto r = run_voltree("compare " + store() + " --tf mri --view 30,20,1 --size 64x64 --budgets 1,8,20,64 "
+                       "--rows paper --metrics screen+error=image-de+thickness=opacity,oracle,oracle-greedy -o " +
+                       out.path);
+  ASSERT_EQ(r.code, 0) << r.err;
+  json j = results(out.path);
+  ASSERT_FALSE(j.is_discarded());
+  std::vector<std::string> labels;
+  for (const auto& s : j["summary"]) labels.push_back(s["metric"]);
+  EXPECT_EQ(labels, (std::vector<std::string>{"image", "mse-paper", "snrmse-paper",
+                                              "screen+error=image-de+thickness=opacity", "oracle",
+                                              "oracle-greedy"}));
+  const int64_t ref_blocks = j["reference"]["blocks"];
+  for (const auto& row : j["rows"]) {
+    const std::string m = row["metric"];
+    if (m == "mse-paper") {
+      EXPECT_EQ(row["reading"], "mse-paper");
+      EXPECT_EQ(row["visibility"], "off");  // the paper's baseline: e alone
+    }
+    if (m == "image") {
+      EXPECT_EQ(row["visibility"], "on");
+    }
+    if (m.rfind("screen+", 0) == 0) {
+      EXPECT_EQ(row["reading"], "error=image-de emission=none thickness=opacity area=on visibility=on");
+    }
+    if (m.rfind("oracle", 0) == 0) {
+      EXPECT_EQ(row["reading"], "oracle");
+      EXPECT_LE(row["blocks"].get<int64_t>(), row["budget"].get<int64_t>()) << row.dump();
+      if (row["budget"] == 64 && m == "oracle-greedy") {
+        EXPECT_LE(row["pct_ge_6"].get<double>(), 5.0) << row.dump();  // it stops at --oracle-stop
+      } else if (row["budget"] == 64) {
+        EXPECT_EQ(row["blocks"], ref_blocks) << row.dump();
+        EXPECT_EQ(row["pct_ge_6"].get<double>(), 0.0) << row.dump();
+      }
+    }
+  }
+  auto rows = run_voltree("compare " + store() + " --tf mri --budgets 1 --rows most -o " + out.path);
+  EXPECT_EQ(rows.code, 2);
+  EXPECT_NE(rows.err.find("--rows"), std::string::npos) << rows.err;
+  for (const char* bad : {"screen+colour=on", "screen+area", "screen+error=psnr", "best"}) {
+    auto b = run_voltree("compare " + store() + " --tf mri --budgets 1 --metrics " + std::string(bad) + " -o " + out.path);
+    EXPECT_EQ(b.code, 2) << bad;
+  }
+}
+
 TEST(Compare, BadInputIsAClearError) {
   TempDir out;
   auto missing = run_voltree("compare /nonexistent/store.voltree --tf mri --budgets 1,2 -o " + out.path);
