@@ -4,7 +4,7 @@
 //   LodSelector::Create(model, layout, spacing)   once per store: node geometry, children
 //   set_transfer_function(tf)                    per TF edit: which nodes are empty under it
 //   set_errors(errors)                           per TF edit: e and |CIELUV(c(m)α(m))|
-//   select(camera, metric, visibility, budget)   per frame: the cut, front to back
+//   select(camera, reading, visibility, budget)  per frame: the cut, front to back
 //
 // Importance: the readings of Eqn 5 as orthogonal choices (issue 14), a `LodReading`:
 //   I = E · e · T · A · N
