@@ -1,9 +1,13 @@
 #include "render/frame.h"
 
 #include <algorithm>
+#include <cmath>
+#include <numbers>
 #include <string>
+#include <unordered_map>
 #include <utility>
 
+#include "render/progressive.h"
 #include "render/single_volume.h"
 
 namespace voltree::render {
@@ -13,6 +17,7 @@ using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
+double dot(const Vec3& a, const Vec3& b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
 }  // namespace
 
@@ -102,6 +107,110 @@ Status FramePipeline::ensure_opacity_volume() {
   return Status::Ok();
 }
 
+Status FramePipeline::estimate_visibility(const FrameRequest& rq, FrameReport* report) {
+  const auto t_visibility = Clock::now();
+  RETURN_IF_ERROR(ensure_opacity_volume());
+  VisibilityOptions vis_options = options_.visibility;
+  int vw = rq.width, vh = rq.height;
+  if (rq.visibility_width > 0 && rq.visibility_height > 0) {
+    vis_options.max_resolution = 0;
+    vw = rq.visibility_width;
+    vh = rq.visibility_height;
+  }
+  const Camera vcamera = Camera::Orbit(rq.view, geometry_.extent(), vw, vh);
+  report->visibility_used = true;
+  if (rq.progressive && visibility_reusable(rq, vcamera)) {
+    report->visibility_reused = true;
+    report->visibility_ms = ms_since(t_visibility);
+    return Status::Ok();
+  }
+  if (rq.progressive) vis_options.front_fraction = std::clamp(rq.front_fraction, 0.05, 1.0);
+  // A full estimate starts afresh (as `voltree render`); a front part keeps the ν behind it
+  // from the last estimate of this TF.
+  if (vis_options.front_fraction >= 1.0 || !last_estimate_.valid || last_estimate_.generation != tf_generation_) {
+    nu_.clear();
+  }
+  RETURN_IF_ERROR(gpu_visibility_->estimate(vcamera, *opacity_, boxes_, vis_options, &nu_));
+  last_estimate_ = {true, vis_options.front_fraction >= 1.0, rq.view, vw, vh, tf_generation_, vcamera.forward()};
+  report->visibility_ms = ms_since(t_visibility);
+  return Status::Ok();
+}
+
+// The paper's reuse: the last estimate stands while the view turned less than θ (scaled by
+// the distance, so zooming in re-estimates sooner; a pan or zoom re-estimates). With θ = 0
+// only an exact repeat of the last full estimate is reused (a still view refining).
+bool FramePipeline::visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const {
+  const LastEstimate& e = last_estimate_;
+  if (!e.valid || e.generation != tf_generation_ || e.width != vcamera.width() ||
+      e.height != vcamera.height() || nu_.size() != boxes_.size()) {
+    return false;
+  }
+  const bool same_place = e.view.zoom == rq.view.zoom && e.view.pan_x == rq.view.pan_x &&
+                          e.view.pan_y == rq.view.pan_y;
+  if (rq.visibility_theta_deg <= 0) {
+    return e.full && same_place && e.view.azimuth_deg == rq.view.azimuth_deg &&
+           e.view.elevation_deg == rq.view.elevation_deg;
+  }
+  if (!same_place) return false;
+  const double c = std::clamp(dot(vcamera.forward(), e.forward), -1.0, 1.0);
+  const double angle = std::acos(c) * 180.0 / std::numbers::pi;
+  // The eye's distance is the distance at zoom 1 over the zoom (render/camera.h).
+  const double theta = rq.visibility_theta_deg * std::min(1.0, 1.0 / rq.view.zoom);
+  return angle < theta;
+}
+
+Result<size_t> FramePipeline::poll_arrivals() {
+  size_t arrived = 0;
+  for (auto& lease : leases_) {
+    ASSIGN_OR_RETURN(const size_t n, lease->poll());
+    arrived += n;
+  }
+  return arrived;
+}
+
+// Progressive mode: the blocks of `cut` resident now, stand-ins for the rest, and a
+// request for the rest that does not wait.
+Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<NodeId>& cut,
+                                                           FrameReport* report) {
+  const Layout& layout = geometry_.layout;
+  if (!base_lease_) {
+    // Once: the coarse levels, a few small blocks, so that every block has a stand-in.
+    std::vector<NodeId> base;
+    for (int l = 0; l <= default_visibility_level(layout); ++l) {
+      const std::vector<NodeId> nodes = layout.level_nodes(l);
+      base.insert(base.end(), nodes.begin(), nodes.end());
+    }
+    ASSIGN_OR_RETURN(base_lease_, source_->acquire(base));
+    RETURN_IF_ERROR(base_lease_->wait_all(options_.wait));
+  }
+  for (auto& lease : leases_) RETURN_IF_ERROR(lease->poll().status());
+  if (leases_.empty() || cut != lease_cut_) {
+    ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source_->acquire(cut));
+    report->new_lease = true;
+    report->hits = static_cast<int>(lease->ready().size());
+    report->requested = static_cast<int>(lease->pending());
+    leases_.push_back(std::move(lease));
+    lease_cut_ = cut;
+    // The last few cuts' blocks stand in while the camera moves; older ones are released.
+    constexpr size_t kKeptLeases = 3;
+    if (leases_.size() > kKeptLeases) leases_.erase(leases_.begin(), leases_.end() - kKeptLeases);
+  }
+  if (leases_.back()->pending() == 0 && leases_.size() > 1) {
+    leases_.erase(leases_.begin(), leases_.end() - 1);  // the newest has all it asked for
+  }
+  std::unordered_map<NodeId, BlockView> resident;
+  resident.reserve(cut.size() * 2);
+  for (const BlockView& v : base_lease_->ready()) resident.emplace(v.id, v);
+  for (const auto& lease : leases_) {
+    for (const BlockView& v : lease->ready()) resident.emplace(v.id, v);
+  }
+  StandInCut drawable = stand_in_cut(layout, cut, resident);
+  report->missing = drawable.missing;
+  report->stand_ins = drawable.stand_ins;
+  report->complete = drawable.missing == 0;
+  return std::move(drawable.draw);
+}
+
 Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
   if (!tf_set_) return Status::InvalidArgument("FramePipeline: no transfer function set");
   if (rq.width <= 0 || rq.height <= 0) return Status::InvalidArgument("FramePipeline: empty image");
@@ -112,6 +221,10 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
   report.blocks_per_level.assign(layout.levels(), 0);
   report.level = layout.leaf_level();
   const Camera camera = Camera::Orbit(rq.view, geometry_.extent(), rq.width, rq.height);
+  const double scale = std::clamp(rq.draw_scale, 1e-3, 1.0);
+  report.draw_width = std::max(1, static_cast<int>(std::lround(rq.width * scale)));
+  report.draw_height = std::max(1, static_cast<int>(std::lround(rq.height * scale)));
+  const Camera draw_camera = Camera::Orbit(rq.view, geometry_.extent(), report.draw_width, report.draw_height);
 
   std::vector<NodeId> cut;
   if (rq.single_texture || rq.budget == 0) {
@@ -126,26 +239,14 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
     // Visibility (render/visibility.h): the low-resolution level composited on the GPU.
     const float* visibility = nullptr;
     if (rq.visibility) {
-      const auto t_visibility = Clock::now();
-      RETURN_IF_ERROR(ensure_opacity_volume());
-      VisibilityOptions vis_options = options_.visibility;
-      int vw = rq.width, vh = rq.height;
-      if (rq.visibility_width > 0 && rq.visibility_height > 0) {
-        vis_options.max_resolution = 0;
-        vw = rq.visibility_width;
-        vh = rq.visibility_height;
-      }
-      const Camera vcamera = Camera::Orbit(rq.view, geometry_.extent(), vw, vh);
-      nu_.clear();  // a full estimate each frame (front_fraction 1), as `voltree render`
-      RETURN_IF_ERROR(gpu_visibility_->estimate(vcamera, *opacity_, boxes_, vis_options, &nu_));
+      RETURN_IF_ERROR(estimate_visibility(rq, &report));
       visibility = nu_.data();
-      report.visibility_ms = ms_since(t_visibility);
-      report.visibility_used = true;
     }
     const auto t_prioritise = Clock::now();
     LodCut lod = selector_->select(camera, rq.metric, visibility, rq.budget);
     report.prioritise_ms = ms_since(t_prioritise);
-    if (visibility != nullptr && rq.publish_visibility && std::string(source_->kind()) == "daemon") {
+    if (visibility != nullptr && !report.visibility_reused && rq.publish_visibility &&
+        std::string(source_->kind()) == "daemon") {
       // Prefetch hints for the daemon: the cut's visibility.
       std::vector<std::pair<NodeId, float>> published;
       published.reserve(lod.nodes.size());
@@ -167,12 +268,19 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
       single_loaded_ = true;
     }
     report.acquire_ms = ms_since(t_blocks);
-    ASSIGN_OR_RETURN(report.stats, renderer_->draw_single(camera));
+    ASSIGN_OR_RETURN(report.stats, renderer_->draw_single(draw_camera));
+  } else if (rq.progressive) {
+    ASSIGN_OR_RETURN(std::vector<BlockView> drawn, resident_cut(cut, &report));
+    report.acquire_ms = ms_since(t_blocks);
+    ASSIGN_OR_RETURN(report.stats, renderer_->draw(draw_camera, drawn));
   } else {
     ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source_->acquire(cut));
+    report.new_lease = true;
+    report.hits = static_cast<int>(lease->ready().size());
+    report.requested = static_cast<int>(lease->pending());
     RETURN_IF_ERROR(lease->wait_all(options_.wait));
     report.acquire_ms = ms_since(t_blocks);
-    ASSIGN_OR_RETURN(report.stats, renderer_->draw(camera, lease->ready()));
+    ASSIGN_OR_RETURN(report.stats, renderer_->draw(draw_camera, lease->ready()));
   }
   report.total_ms = ms_since(t_start);
   return report;

@@ -53,6 +53,19 @@ struct FrameRequest {
   bool single_texture = false;        // reference mode: the whole volume as one 3D texture
   // Prefetch hints to a daemon source: the cut's visibility (as `voltree render` does).
   bool publish_visibility = true;
+
+  // Progressive mode (the viewer, issue 15 item 4): never waits for the source. The frame
+  // draws the blocks resident now, the nearest resident ancestor standing in for one not
+  // here yet (render/progressive.h); the next frame of the same cut takes in what arrived.
+  bool progressive = false;
+  // The draw at (width, height) × draw_scale, (0, 1]; the cut and the visibility are still
+  // those of the full size, so that the cut does not change when the scale comes back to 1.
+  double draw_scale = 1.0;
+  // The paper's two visibility savings: no new estimate while the view direction turned
+  // less than θ since the last one (0: a new estimate unless the view, size and TF are those
+  // of the last full one), and the front part of the slices only (render/visibility.h).
+  double visibility_theta_deg = 0;
+  double front_fraction = 1.0;
 };
 
 // What a frame did, in the units `voltree render --json` prints.
@@ -66,6 +79,16 @@ struct FrameReport {
   FrameStats stats;                    // the renderer's: blocks, drawn, uploads, draw time
   double total_ms = 0;                 // the whole render() call
   bool visibility_used = false;
+  bool visibility_reused = false;      // the last estimate kept (the view turned < θ)
+  // The cut against the source: ready at acquire (resident in its cache: a daemon's hits),
+  // asked for then, and in progressive mode the blocks not drawn themselves this frame.
+  int hits = 0;
+  int requested = 0;
+  bool new_lease = false;              // this frame acquired its cut (otherwise polled it)
+  int missing = 0;
+  int stand_ins = 0;
+  bool complete = true;                // every block of the cut drawn at its own level
+  int draw_width = 0, draw_height = 0; // the drawn image (the request's size × draw_scale)
   double render_ms() const { return (stats.upload_seconds + stats.draw_seconds) * 1e3; }
 };
 
@@ -94,6 +117,9 @@ class FramePipeline {
   // One frame. REQUIRES: a transfer function was set. Errors: the source's (a lost daemon:
   // Unavailable), the error model's, the renderer's.
   Result<FrameReport> render(const FrameRequest& request);
+  // Progressive mode: takes in the blocks that arrived since the last frame, without
+  // drawing; returns how many (0: the next frame would draw the same).
+  Result<size_t> poll_arrivals();
   // The last frame composited over the background.
   Result<Image> read_image() const { return renderer_->read_image(); }
 
@@ -111,6 +137,9 @@ class FramePipeline {
   Status ensure_selector();
   Status ensure_errors(ErrorMetric metric);
   Status ensure_opacity_volume();
+  Status estimate_visibility(const FrameRequest& rq, FrameReport* report);
+  bool visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const;
+  Result<std::vector<BlockView>> resident_cut(const std::vector<NodeId>& cut, FrameReport* report);
 
   GlContext* context_ = nullptr;
   const Store* store_ = nullptr;
@@ -137,6 +166,21 @@ class FramePipeline {
   std::vector<VisibilityBox> boxes_;
   std::vector<float> nu_;
   bool single_loaded_ = false;
+  // The last visibility estimate (for the savings).
+  struct LastEstimate {
+    bool valid = false, full = false;  // full: front_fraction 1
+    View view;
+    int width = 0, height = 0;
+    uint64_t generation = 0;
+    Vec3 forward;
+  };
+  LastEstimate last_estimate_;
+  // Progressive mode: the coarse levels (0 .. the visibility level), acquired once, stand in
+  // for anything; the leases of the last cuts (newest last) keep what arrived for them
+  // resident until the newest is complete.
+  std::unique_ptr<Lease> base_lease_;
+  std::vector<std::unique_ptr<Lease>> leases_;
+  std::vector<NodeId> lease_cut_;  // the newest lease's cut
 };
 
 }  // namespace voltree::render

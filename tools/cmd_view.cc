@@ -35,10 +35,13 @@
 #include "render/gl_objects.h"
 #include "render/image.h"
 #include "render/lod.h"
+#include "storage/background_block_source.h"
 #include "storage/block_source.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
+#include "tools/view_schedule.h"
+#include "tools/view_tf.h"
 
 namespace voltree::tools {
 namespace {
@@ -56,9 +59,10 @@ constexpr std::array<render::LodMetric, 7> kMetrics = {
 struct ReplayStep {
   render::View view;
   int64_t budget = -1;  // -1: --budget
+  std::string tf;       // tf=NAME: a TF edit at the step's start ("": the one before)
 };
 
-// "AZ,EL,ZOOM [BUDGET]" per line; blank lines and '#' comments are skipped.
+// "AZ,EL,ZOOM [BUDGET] [tf=NAME]" per line; blank lines and '#' comments are skipped.
 Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
   std::ifstream in(path);
   if (!in) return Status::NotFound("--replay: cannot open " + path);
@@ -77,7 +81,14 @@ Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
     auto view = render::parse_view(view_text);
     if (!view.ok()) return Status::InvalidArgument(where + view.status().message());
     step.view = *view;
-    if (words >> budget_text) {
+    std::vector<std::string> rest;
+    for (std::string w; words >> w;) rest.push_back(w);
+    if (!rest.empty() && rest.back().rfind("tf=", 0) == 0) {
+      step.tf = rest.back().substr(3);
+      rest.pop_back();
+    }
+    std::istringstream others(rest.empty() ? "" : rest[0] + (rest.size() > 1 ? " " + rest[1] : ""));
+    if (others >> budget_text) {
       char* end = nullptr;
       const long long b = std::strtoll(budget_text.c_str(), &end, 10);
       if (end == budget_text.c_str() || *end != '\0' || b < 0) {
@@ -85,8 +96,8 @@ Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
       }
       step.budget = b;
     }
-    if (words >> extra) {
-      return Status::InvalidArgument(where + "expected AZ,EL,ZOOM [BUDGET], got more: '" + extra + "'");
+    if (others >> extra) {
+      return Status::InvalidArgument(where + "expected AZ,EL,ZOOM [BUDGET] [tf=NAME], got more: '" + extra + "'");
     }
     steps.push_back(step);
   }
@@ -117,6 +128,11 @@ struct Viewer {
   bool want_view_shot = false, want_window_shot = false, quit = false;
   int window_height = 1;
 };
+
+bool same_view(const render::View& a, const render::View& b) {
+  return a.azimuth_deg == b.azimuth_deg && a.elevation_deg == b.elevation_deg && a.zoom == b.zoom &&
+         a.pan_x == b.pan_x && a.pan_y == b.pan_y;
+}
 
 Viewer& viewer_of(GLFWwindow* w) { return *static_cast<Viewer*>(glfwGetWindowUserPointer(w)); }
 
@@ -215,9 +231,20 @@ struct GlfwSession {
 };
 
 nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, int height,
-                          const render::FrameReport& r, double present_ms, double loop_ms,
-                          const BlockSource& source) {
+                          const render::FrameReport& r, const char* phase, double present_ms,
+                          double loop_ms, double t_ms, const BlockSource& source) {
   nlohmann::json j{{"frame", frame},
+                   {"phase", phase},
+                   {"t_ms", t_ms},
+                   {"draw_width", r.draw_width},
+                   {"draw_height", r.draw_height},
+                   {"hits", r.hits},
+                   {"requested", r.requested},
+                   {"new_lease", r.new_lease},
+                   {"missing", r.missing},
+                   {"stand_ins", r.stand_ins},
+                   {"complete", r.complete},
+                   {"visibility_reused", r.visibility_reused},
                    {"view", v.view.ToString()},
                    {"pan", {v.view.pan_x, v.view.pan_y}},
                    {"width", width},
@@ -238,7 +265,7 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
                    {"upload_ms", r.stats.upload_seconds * 1e3},
                    {"draw_ms", r.stats.draw_seconds * 1e3},
                    {"frame_ms", r.total_ms},
-                   {"present_ms", present_ms},  // the previous frame's present and loop
+                   {"present_ms", present_ms},  // this frame's present pass and whole loop
                    {"loop_ms", loop_ms},
                    {"source", source.kind()}};
   if (step >= 0) j["step"] = step;
@@ -358,6 +385,8 @@ int run_view(int argc, char** argv) {
   if (!opened_source.ok()) return fail("view", opened_source.status());
   std::unique_ptr<BlockSource> source = std::move(opened_source).value();
   const std::string source_text = client::describe_source(*source, socket);
+  // The local source rebuilds a cut inside acquire: a worker thread makes it progressive.
+  if (std::string(source->kind()) == "local") source = make_background_block_source(std::move(source));
 
   render::FramePipelineOptions options;
   options.render.shading = shading;
@@ -408,23 +437,66 @@ int run_view(int argc, char** argv) {
   size_t step = 0;
   double loop_ms = 0, present_ms = 0;
   int drawn_w = 0, drawn_h = 0;
+  // Progressive drawing (tools/view_schedule.h).
+  ViewSchedule schedule;
+  render::View drawn_view;
+  bool last_moving = false, step_first = true, step_done = false;
+  const char* phase = "final";
+  int hits = 0, requested = 0;  // at the last acquire of a cut
+  const auto t_start = Clock::now();
+  auto step_start = t_start;
+  nlohmann::json frame_line;  // this frame's, written after its present pass
   auto next_shot = [&](const char* prefix, int* counter) {
     char name[64];
     std::snprintf(name, sizeof name, "%s-%03d.png", prefix, ++*counter);
     return (std::filesystem::path(screenshots) / name).string();
   };
   const bool replay = !steps.empty();
+  double tf_ms = -1;  // a TF just set: its cost, reported with the next frame
+  // A TF edit: sampled, the errors recomputed through the tables at the next frame.
+  auto set_tf = [&](const std::string& name) -> Status {
+    const auto t0 = Clock::now();
+    ASSIGN_OR_RETURN(TransferFunction next, load_stored_tf(name, meta));
+    RETURN_IF_ERROR(pipeline.set_transfer_function(next));
+    tf_ms = ms_since(t0);
+    v.dirty = true;
+    return Status::Ok();
+  };
+  auto begin_step = [&](size_t i) -> Status {
+    v.view = steps[i].view;
+    v.budget = steps[i].budget >= 0 ? steps[i].budget : budget;
+    v.dirty = true;
+    step_first = true;
+    step_done = false;
+    step_start = Clock::now();
+    if (!steps[i].tf.empty()) RETURN_IF_ERROR(set_tf(steps[i].tf));
+    return Status::Ok();
+  };
+  // --tf FILE edited on disk (by hand or another program): reloaded at the next loop.
+  TfFileWatch tf_watch(tf_name);
   if (replay) {
-    v.view = steps[0].view;
-    if (steps[0].budget >= 0) v.budget = steps[0].budget;
+    st = begin_step(0);
+    if (!st.ok()) return fail("view", st);
   }
 
   while (!v.quit && !glfwWindowShouldClose(window)) {
     const auto t_loop = Clock::now();
-    if (replay || v.dirty || v.want_view_shot || v.want_window_shot) {
+    // Refining (blocks to come, or full resolution after a move): a short wait for events.
+    const bool refining = have_frame && (!last.complete || last_moving);
+    if (v.dirty || v.want_window_shot) {
       glfwPollEvents();
     } else {
-      glfwWaitEventsTimeout(0.25);
+      glfwWaitEventsTimeout(refining ? 0.005 : 0.25);
+    }
+    if (tf_watch.changed()) {
+      st = set_tf(tf_watch.path());
+      if (st.ok()) {
+        std::printf("voltree view: reloaded %s\n", tf_watch.path().c_str());
+      } else {  // half-written or broken: keep the last one, say why
+        std::fprintf(stderr, "voltree view: %s: %s (kept the last transfer function)\n",
+                     tf_watch.path().c_str(), st.ToString().c_str());
+      }
+      std::fflush(stdout);
     }
     int fb_w = 0, fb_h = 0, win_w = 0, win_h = 0;
     glfwGetFramebufferSize(window, &fb_w, &fb_h);
@@ -461,6 +533,10 @@ int run_view(int argc, char** argv) {
         ImGui::Text(" prioritise %.1f  acquire %.1f", last.prioritise_ms, last.acquire_ms);
         ImGui::Text(" upload %.1f  draw %.1f", last.stats.upload_seconds * 1e3, last.stats.draw_seconds * 1e3);
         ImGui::Text("blocks %d, drawn %d, uploaded %d", last.stats.blocks, last.stats.drawn, last.stats.uploaded);
+        ImGui::Text("%s at %dx%d%s", phase, last.draw_width, last.draw_height,
+                    last.visibility_reused ? ", visibility kept" : "");
+        ImGui::Text("missing %d (%d stand-ins)", last.missing, last.stand_ins);
+        ImGui::Text("%s hits %d, requested %d", source->kind(), hits, requested);
         std::string per_level = "per level:";
         for (size_t l = 0; l < last.blocks_per_level.size(); ++l) {
           per_level += " " + std::to_string(last.blocks_per_level[l]);
@@ -473,9 +549,18 @@ int run_view(int argc, char** argv) {
     ImGui::End();
     ImGui::Render();
 
-    // The volume, when anything changed.
+    // The volume, when anything changed, after a move (full resolution), or as blocks arrive.
     if (fb_w != drawn_w || fb_h != drawn_h) v.dirty = true;
-    if (v.dirty) {
+    const auto now = Clock::now();
+    if (have_frame && !replay && !same_view(v.view, drawn_view)) schedule.moved(now);
+    const bool is_moving = replay ? step_first : schedule.moving(now);
+    bool draw = v.dirty || (have_frame && last_moving && !is_moving);
+    if (!draw && have_frame && !last.complete) {
+      auto arrived = pipeline.poll_arrivals();
+      if (!arrived.ok()) return fail("view", arrived.status());
+      draw = *arrived > 0;
+    }
+    if (draw) {
       pipeline.set_shading(v.shading);
       st = pipeline.set_sampling_rate(v.sampling_rate);
       if (!st.ok()) return fail("view", st);
@@ -486,24 +571,41 @@ int run_view(int argc, char** argv) {
       rq.budget = v.budget;
       rq.metric = kMetrics[v.metric];
       rq.visibility = v.visibility;
+      schedule.apply(is_moving, fb_w, fb_h, &rq);
       auto report = pipeline.render(rq);
       if (!report.ok()) return fail("view", report.status());
       last = *report;
+      schedule.drawn(last);
       have_frame = true;
       drawn_w = fb_w;
       drawn_h = fb_h;
+      drawn_view = v.view;
+      last_moving = is_moving;
+      step_first = false;
       v.dirty = false;
+      if (last.new_lease) {
+        hits = last.hits;
+        requested = last.requested;
+      }
+      phase = frame_phase(last, is_moving);
       ++frames;
       if (frames_json.is_open()) {
-        frames_json << frame_json(frames, replay ? static_cast<int>(step) + 1 : -1, v, fb_w, fb_h, last,
-                                  present_ms, loop_ms, *source)
-                           .dump()
-                    << "\n";
-        frames_json.flush();
+        frame_line = frame_json(frames, replay ? static_cast<int>(step) + 1 : -1, v, fb_w, fb_h, last, phase,
+                                0, 0, ms_since(t_start), *source);
+        if (replay && !is_moving && last.complete) frame_line["step_ms"] = ms_since(step_start);
+        if (tf_ms >= 0) frame_line["tf_ms"] = tf_ms;
       }
-      if (replay) v.want_view_shot = true;
+      tf_ms = -1;
+      // A replayed step ends at its final refinement: full resolution, every block there.
+      if (replay && !is_moving && last.complete) {
+        v.want_view_shot = true;
+        step_done = true;
+      }
     }
-    if (v.want_view_shot) {
+    // Key s: the view at window size, so it waits for the final refinement of a still view.
+    const bool refined = have_frame && !last_moving && last.complete && last.draw_width == fb_w &&
+                         last.draw_height == fb_h;
+    if (v.want_view_shot && refined) {
       v.want_view_shot = false;
       auto image = pipeline.read_image();
       if (!image.ok()) return fail("view", image.status());
@@ -530,6 +632,9 @@ int run_view(int argc, char** argv) {
     glUseProgram(present->id());
     const auto& bg = pipeline.renderer().options().background;
     glUniform3f(present->uniform("u_background"), bg[0], bg[1], bg[2]);
+    // A frame drawn at a reduced scale while moving is upscaled (bilinear) to the window.
+    glUniform2f(present->uniform("u_scale"), have_frame ? static_cast<float>(last.draw_width) / fb_w : 1.0f,
+                have_frame ? static_cast<float>(last.draw_height) / fb_h : 1.0f);
     glBindTextureUnit(0, pipeline.renderer().color_texture());
     glBindVertexArray(present_vao.get());
     glDrawArrays(GL_TRIANGLES, 0, 3);
@@ -559,13 +664,19 @@ int run_view(int argc, char** argv) {
     glfwSwapBuffers(window);
     present_ms = ms_since(t_present);
     loop_ms = ms_since(t_loop);
+    if (!frame_line.is_null()) {
+      frame_line["present_ms"] = present_ms;
+      frame_line["loop_ms"] = loop_ms;
+      frames_json << frame_line.dump() << "\n";
+      frames_json.flush();
+      frame_line = nullptr;
+    }
 
-    if (replay) {
+    if (replay && step_done) {
       ++step;
       if (step >= steps.size()) break;
-      v.view = steps[step].view;
-      v.budget = steps[step].budget >= 0 ? steps[step].budget : budget;
-      v.dirty = true;
+      st = begin_step(step);
+      if (!st.ok()) return fail("view", st);
     }
   }
   std::printf("voltree view: %lld frames\n", static_cast<long long>(frames));

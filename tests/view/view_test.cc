@@ -9,7 +9,9 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -199,13 +201,14 @@ int xdotool(const std::string& display, const std::string& args) {
   return rc;
 }
 
-// `voltree diff --json`: the % of pixels at CIELUV ΔE >= 6 (100 when it fails).
+// `voltree diff --json`: the % of pixels at CIELUV ΔE >= 6 (NaN when it fails, e.g. the
+// sizes differ: every comparison with it fails).
 double delta_e_pct(const std::string& a, const std::string& b) {
   int rc = -1;
   const std::string out = capture("", voltree_bin() + " diff --json " + a + " " + b, &rc);
-  if (rc != 0) return 100.0;
+  if (rc != 0) return std::nan("");
   auto j = nlohmann::json::parse(out, nullptr, false);
-  return j.is_discarded() ? 100.0 : j["pct_ge_6"].get<double>();
+  return j.is_discarded() ? std::nan("") : j["pct_ge_6"].get<double>();
 }
 
 bool have_tools() {
@@ -236,8 +239,23 @@ TEST(View, ReplayScreenshotsEqualVoltreeRender) {
                      " --screenshots " + (dir / "shots") + " --frames-json " + (dir / "frames.json"),
                  x.display(), dir / "viewer.log");
   ASSERT_EQ(viewer.wait(300s), 0) << viewer.log();
-  const auto f = frames(dir / "frames.json");
+  // Each step: a first frame as the camera moves (a reduced draw scale), refined at full
+  // resolution until every block of the cut is drawn (the final frame, screenshot).
+  const auto all = frames(dir / "frames.json");
+  std::vector<nlohmann::json> f;
+  for (const auto& j : all) {
+    if (j["phase"] == "final") f.push_back(j);
+  }
   ASSERT_EQ(f.size(), 3u) << slurp(dir / "frames.json");
+  for (int i = 0; i < 3; ++i) {
+    auto first = std::find_if(all.begin(), all.end(), [&](const nlohmann::json& j) { return j["step"] == i + 1; });
+    ASSERT_NE(first, all.end());
+    EXPECT_EQ((*first)["phase"], "moving") << first->dump();
+    EXPECT_EQ(f[i]["width"], 256);
+    EXPECT_EQ(f[i]["draw_width"], 256);
+    EXPECT_EQ(f[i]["missing"], 0);
+    EXPECT_GE(f[i]["loop_ms"].get<double>(), f[i]["frame_ms"].get<double>());  // this frame's
+  }
   const struct {
     const char* view;
     int budget;
@@ -374,6 +392,51 @@ TEST(View, TwoViewersOnOneDaemonSurviveOneKilled) {
   ASSERT_EQ(xdotool(x.display(), "mousemove --window " + wb + " 300 300 key q"), 0);
   EXPECT_EQ(b->wait(60s), 0) << b->log();
   EXPECT_TRUE(d.running()) << d.log();
+}
+
+// Issue 15 item 5: the second viewer's first frame of a store the first one has shown comes
+// from the daemon's RAM: every block of its cut is a hit, none is requested.
+TEST(View, TheSecondViewerOfAStoreHitsTheDaemonsCache) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(16);
+  ASSERT_FALSE(store.empty());
+  DaemonProcess d(dir, {"--mem", "256M", "--disk", "0", store});
+  ASSERT_TRUE(d.wait_ready());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  {
+    std::ofstream replay(dir / "replay.txt");
+    replay << "40,20,1.1 120\n";
+  }
+  auto show = [&](const std::string& name) {
+    Process p(voltree_bin() + " view " + store + " --tf ct-bone --socket " + d.socket() +
+                  " --size 256x256 --replay " + (dir / "replay.txt") + " --screenshots " + (dir / name) +
+                  " --frames-json " + (dir / (name + ".json")),
+              x.display(), dir / (name + ".log"));
+    EXPECT_EQ(p.wait(300s), 0) << p.log();
+    return frames(dir / (name + ".json"));
+  };
+  const auto a = show("a");
+  ASSERT_FALSE(a.empty());
+  EXPECT_EQ(a.front()["source"], "daemon");
+  EXPECT_GT(a.front()["requested"].get<int>(), 0) << a.front().dump();  // a cold daemon
+  const auto b = show("b");
+  ASSERT_FALSE(b.empty());
+  int leases = 0;
+  for (const auto& f : b) {
+    if (!f["new_lease"].get<bool>()) continue;
+    ++leases;
+    EXPECT_EQ(f["requested"], 0) << f.dump();
+    EXPECT_GT(f["hits"].get<int>(), 0) << f.dump();
+  }
+  EXPECT_GE(leases, 1);
+  EXPECT_EQ(b.front()["missing"], 0) << b.front().dump();  // drawn whole at once
+  EXPECT_EQ(b.back()["phase"], "final");
+  std::printf("first viewer: %d hits, %d requested; second: %d hits, %d requested\n",
+              a.front()["hits"].get<int>(), a.front()["requested"].get<int>(), b.front()["hits"].get<int>(),
+              b.front()["requested"].get<int>());
+  EXPECT_LE(delta_e_pct((dir / "a") + "/step-001.png", (dir / "b") + "/step-001.png"), 0.1);
 }
 
 TEST(View, NoDisplayIsAClearError) {

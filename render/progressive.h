@@ -1,0 +1,27 @@
+// Progressive drawing (issue 15 item 4): a frame draws what is resident now. A block of the
+// cut that is not here yet is stood in for by its nearest resident ancestor, which covers
+// its region at a coarser level; the cut's blocks under that ancestor are then not drawn
+// (the drawn set must not overlap), until the missing one arrives.
+#pragma once
+
+#include <unordered_map>
+#include <vector>
+
+#include "storage/block_source.h"
+#include "storage/layout.h"
+#include "storage/node_id.h"
+
+namespace voltree::render {
+
+struct StandInCut {
+  std::vector<BlockView> draw;  // distinct, non-overlapping
+  int missing = 0;              // blocks of the cut not drawn themselves
+  int stand_ins = 0;            // ancestors drawn in their place
+  int uncovered = 0;            // blocks of the cut with no resident ancestor (not drawn)
+};
+
+// The drawable cut for `cut` (non-overlapping nodes) from the `resident` views.
+StandInCut stand_in_cut(const Layout& layout, const std::vector<NodeId>& cut,
+                        const std::unordered_map<NodeId, BlockView>& resident);
+
+}  // namespace voltree::render

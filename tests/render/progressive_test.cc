@@ -1,0 +1,188 @@
+// Progressive drawing (issue 15 item 4): the stand-in cut (render/progressive.h), the
+// background source over the local one (storage/background_block_source.h), and a
+// progressive FramePipeline that refines to the image of a blocking one.
+#include "render/progressive.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstring>
+#include <set>
+#include <thread>
+
+#include "render/frame.h"
+#include "render/image.h"
+#include "render/image_metrics.h"
+#include "render_test_util.h"
+#include "storage/background_block_source.h"
+#include "storage/block_source.h"
+#include "storage/store.h"
+#include "storage/transfer_function.h"
+
+namespace voltree::render {
+namespace {
+
+using namespace std::chrono_literals;
+
+BlockView view_of(const Layout& layout, NodeId n) {
+  BlockView v;
+  v.id = n;
+  v.level = n.level();
+  v.world_box = layout.world_box(n);
+  return v;
+}
+
+std::set<NodeId> ids(const std::vector<BlockView>& views) {
+  std::set<NodeId> out;
+  for (const BlockView& v : views) out.insert(v.id);
+  return out;
+}
+
+TEST(StandInCut, AMissingBlockIsCoveredByItsNearestResidentAncestor) {
+  const Layout layout(Dims3{64, 64, 64}, Dims3{16, 16, 16});
+  NodeId kids[8];
+  ASSERT_EQ(layout.children(layout.root(), kids), 8);
+  NodeId grandkids[8];
+  ASSERT_EQ(layout.children(kids[0], grandkids), 8);
+  // The cut: kids[0]'s eight children and the other seven kids.
+  std::vector<NodeId> cut(grandkids, grandkids + 8);
+  cut.insert(cut.end(), kids + 1, kids + 8);
+
+  std::unordered_map<NodeId, BlockView> resident;
+  for (NodeId n : cut) resident.emplace(n, view_of(layout, n));
+  StandInCut all = stand_in_cut(layout, cut, resident);
+  EXPECT_EQ(ids(all.draw), std::set<NodeId>(cut.begin(), cut.end()));
+  EXPECT_EQ(all.missing, 0);
+  EXPECT_EQ(all.stand_ins, 0);
+
+  // One grandchild missing: kids[0] stands in for its eight children (no overlap), the rest
+  // are drawn themselves.
+  resident.erase(grandkids[3]);
+  resident.emplace(kids[0], view_of(layout, kids[0]));
+  StandInCut one = stand_in_cut(layout, cut, resident);
+  std::set<NodeId> expected(kids, kids + 8);
+  EXPECT_EQ(ids(one.draw), expected);
+  EXPECT_EQ(one.missing, 8);
+  EXPECT_EQ(one.stand_ins, 1);
+
+  // kids[0] not there either: the root covers everything.
+  resident.erase(kids[0]);
+  resident.emplace(layout.root(), view_of(layout, layout.root()));
+  StandInCut root = stand_in_cut(layout, cut, resident);
+  EXPECT_EQ(ids(root.draw), std::set<NodeId>{layout.root()});
+  EXPECT_EQ(root.missing, static_cast<int>(cut.size()));
+  EXPECT_EQ(root.uncovered, 0);
+
+  // Nothing resident: nothing drawn, every block uncovered.
+  StandInCut none = stand_in_cut(layout, cut, {});
+  EXPECT_TRUE(none.draw.empty());
+  EXPECT_EQ(none.uncovered, static_cast<int>(cut.size()));
+}
+
+TEST(BackgroundBlockSource, DeliversTheWholeCutWithoutBlockingAcquire) {
+  auto store = Store::Open(testing::ct_store());
+  ASSERT_TRUE(store.ok()) << store.status().ToString();
+  auto source = make_background_block_source(make_local_block_source(**store, size_t{64} << 20), 4);
+  const Layout& layout = (*store)->layout();
+  const std::vector<NodeId> cut = layout.level_nodes(layout.leaf_level());
+  auto lease = source->acquire(cut);
+  ASSERT_TRUE(lease.ok()) << lease.status().ToString();
+  EXPECT_EQ((*lease)->ready().size() + (*lease)->pending(), cut.size());
+  ASSERT_TRUE((*lease)->wait_all(120s).ok());
+  EXPECT_EQ((*lease)->pending(), 0u);
+  EXPECT_EQ(ids((*lease)->ready()), std::set<NodeId>(cut.begin(), cut.end()));
+  // The same voxels as the local source's.
+  auto direct_source = make_local_block_source(**store, size_t{64} << 20);
+  auto direct = direct_source->acquire({cut[5]});
+  ASSERT_TRUE(direct.ok());
+  const size_t bytes = static_cast<size_t>(layout.voxels_with_apron()) * dtype_size((*store)->meta().dtype);
+  const auto& ready = (*lease)->ready();
+  auto it = std::find_if(ready.begin(), ready.end(), [&](const BlockView& v) { return v.id == cut[5]; });
+  ASSERT_NE(it, ready.end());
+  EXPECT_EQ(std::memcmp(it->voxels, (*direct)->ready()[0].voxels, bytes), 0);
+  // A lease dropped before it is served costs nothing more and breaks nothing.
+  { ASSERT_TRUE(source->acquire(cut).ok()); }
+  auto again = source->acquire({cut[0], cut[1]});
+  ASSERT_TRUE(again.ok());
+  ASSERT_TRUE((*again)->wait_all(60s).ok());
+  EXPECT_EQ((*again)->ready().size(), 2u);
+}
+
+TEST(FramePipeline, ProgressiveFramesRefineToTheBlockingImage) {
+  auto store = Store::Open(testing::ct_store());
+  ASSERT_TRUE(store.ok()) << store.status().ToString();
+  const StoreMeta& meta = (*store)->meta();
+  auto tf = TransferFunction::Load("ct-bone");
+  ASSERT_TRUE(tf.ok());
+  const TransferFunction stored = tf->in_stored_units(meta.scale_slope, meta.scale_inter);
+  FrameRequest rq;
+  rq.view = *parse_view("60,20,1.2");
+  rq.width = 160;
+  rq.height = 128;
+  rq.budget = 60;
+
+  auto local = make_local_block_source(**store, size_t{256} << 20);
+  auto blocking = FramePipeline::Create(*testing::context(), **store, *local);
+  ASSERT_TRUE(blocking.ok());
+  ASSERT_TRUE((*blocking)->set_transfer_function(stored).ok());
+  auto want = (*blocking)->render(rq);
+  ASSERT_TRUE(want.ok()) << want.status().ToString();
+  auto want_image = (*blocking)->read_image();
+  ASSERT_TRUE(want_image.ok());
+
+  auto background = make_background_block_source(make_local_block_source(**store, size_t{256} << 20), 2);
+  auto progressive = FramePipeline::Create(*testing::context(), **store, *background);
+  ASSERT_TRUE(progressive.ok());
+  ASSERT_TRUE((*progressive)->set_transfer_function(stored).ok());
+  // A moving frame: half the resolution, the savings on.
+  FrameRequest moving = rq;
+  moving.progressive = true;
+  moving.draw_scale = 0.5;
+  moving.visibility_theta_deg = 5;
+  moving.front_fraction = 0.6;
+  auto first = (*progressive)->render(moving);
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  EXPECT_EQ(first->draw_width, 80);
+  EXPECT_EQ(first->draw_height, 64);
+  EXPECT_TRUE(first->new_lease);
+  EXPECT_GT(first->stats.drawn + first->missing, 0);
+  // Turned by 2° < θ: the estimate is kept.
+  moving.view.azimuth_deg += 2;
+  auto turned = (*progressive)->render(moving);
+  ASSERT_TRUE(turned.ok());
+  EXPECT_TRUE(turned->visibility_reused);
+
+  // Still: full resolution, redrawn as blocks arrive until the cut is complete.
+  FrameRequest still = rq;
+  still.progressive = true;
+  FrameReport last;
+  bool first_reused = true;
+  const auto deadline = std::chrono::steady_clock::now() + 120s;
+  int frames = 0;
+  do {
+    auto r = (*progressive)->render(still);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    last = *r;
+    if (frames == 0) first_reused = last.visibility_reused;
+    ++frames;
+    if (!last.complete) std::this_thread::sleep_for(5ms);
+  } while (!last.complete && std::chrono::steady_clock::now() < deadline);
+  ASSERT_TRUE(last.complete) << "missing " << last.missing;
+  EXPECT_FALSE(first_reused);  // the first still frame estimates afresh (exactly)...
+  if (frames > 1) {
+    EXPECT_TRUE(last.visibility_reused);  // ...and later ones keep it
+  }
+  EXPECT_EQ(last.draw_width, 160);
+  EXPECT_EQ(last.stats.blocks, want->stats.blocks);
+  EXPECT_EQ(last.blocks_per_level, want->blocks_per_level);
+  auto image = (*progressive)->read_image();
+  ASSERT_TRUE(image.ok());
+  auto de = delta_e(*image, *want_image);
+  ASSERT_TRUE(de.ok());
+  EXPECT_LE(de->pct_ge_6, 0.1);
+  std::printf("refined in %d frames\n", frames);
+}
+
+}  // namespace
+}  // namespace voltree::render

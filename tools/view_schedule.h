@@ -1,0 +1,59 @@
+// voltree view's progressive schedule (issue 15 item 4): what the next frame is.
+//
+//   moving    the camera changed within the last `still_after`: the draw at a reduced
+//             scale chosen so that it fits `moving_ms` at the measured cost per pixel
+//             (1/4 .. 1, in eighths), the visibility savings on (θ, front fraction);
+//   refining  still: full resolution, an exact visibility estimate, redrawn as blocks
+//             arrive;
+//   final     still, full resolution and every block of the cut drawn at its own level.
+#pragma once
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+
+#include "render/frame.h"
+
+namespace voltree::tools {
+
+struct ViewSchedule {
+  using Clock = std::chrono::steady_clock;
+  double moving_ms = 80;                   // the draw's target while the camera moves
+  std::chrono::milliseconds still_after{150};
+  double theta_deg = 5.0;                  // docs/PAPER.md §6: the paper's θ
+  double front_fraction = 0.6;             // and its front part
+  double ms_per_pixel = 0;                 // the draw's measured cost (0: not yet)
+  Clock::time_point moved_at{};
+  bool ever_moved = false;
+
+  void moved(Clock::time_point now) {
+    moved_at = now;
+    ever_moved = true;
+  }
+  bool moving(Clock::time_point now) const { return ever_moved && now - moved_at < still_after; }
+  // The draw's scale for a moving frame of w×h.
+  double moving_scale(int w, int h) const {
+    if (ms_per_pixel <= 0) return 0.5;
+    const double s = std::sqrt(moving_ms / (ms_per_pixel * std::max(1, w) * std::max(1, h)));
+    return std::clamp(std::floor(s * 8) / 8, 0.25, 1.0);
+  }
+  void apply(bool is_moving, int w, int h, render::FrameRequest* rq) const {
+    rq->progressive = true;
+    rq->draw_scale = is_moving ? moving_scale(w, h) : 1.0;
+    rq->visibility_theta_deg = is_moving ? theta_deg : 0.0;
+    rq->front_fraction = is_moving ? front_fraction : 1.0;
+  }
+  // Learns the cost of a draw (an average that follows the last few frames).
+  void drawn(const render::FrameReport& r) {
+    const double pixels = std::max(1, r.draw_width) * static_cast<double>(std::max(1, r.draw_height));
+    const double cost = r.stats.draw_seconds * 1e3 / pixels;
+    ms_per_pixel = ms_per_pixel <= 0 ? cost : 0.5 * ms_per_pixel + 0.5 * cost;
+  }
+};
+
+inline const char* frame_phase(const render::FrameReport& r, bool is_moving) {
+  if (is_moving) return "moving";
+  return r.complete ? "final" : "refining";
+}
+
+}  // namespace voltree::tools
