@@ -42,6 +42,7 @@
 #include "tools/command.h"
 #include "tools/view_schedule.h"
 #include "tools/view_tf.h"
+#include "tools/view_tf_editor.h"
 
 namespace voltree::tools {
 namespace {
@@ -453,14 +454,24 @@ int run_view(int argc, char** argv) {
   };
   const bool replay = !steps.empty();
   double tf_ms = -1;  // a TF just set: its cost, reported with the next frame
-  // A TF edit: sampled, the errors recomputed through the tables at the next frame.
-  auto set_tf = [&](const std::string& name) -> Status {
+  auto data_tf = TransferFunction::Load(tf_name);
+  if (!data_tf.ok()) return fail("view", data_tf.status());
+  auto editor_or = TfEditor::Create(**store, *data_tf);
+  if (!editor_or.ok()) return fail("view", editor_or.status());
+  TfEditor& editor = *editor_or;
+  // A TF edit (data units): sampled, and at this loop's frame the errors recomputed through
+  // the tables and the cut made again.
+  auto apply_tf = [&](const TransferFunction& data) -> Status {
     const auto t0 = Clock::now();
-    ASSIGN_OR_RETURN(TransferFunction next, load_stored_tf(name, meta));
-    RETURN_IF_ERROR(pipeline.set_transfer_function(next));
+    RETURN_IF_ERROR(pipeline.set_transfer_function(data.in_stored_units(meta.scale_slope, meta.scale_inter)));
     tf_ms = ms_since(t0);
     v.dirty = true;
     return Status::Ok();
+  };
+  auto set_tf = [&](const std::string& name) -> Status {
+    ASSIGN_OR_RETURN(TransferFunction next, TransferFunction::Load(name));
+    editor.set(next);
+    return apply_tf(next);
   };
   auto begin_step = [&](size_t i) -> Status {
     v.view = steps[i].view;
@@ -544,6 +555,12 @@ int run_view(int argc, char** argv) {
         ImGui::TextUnformatted(per_level.c_str());
       }
       ImGui::TextWrapped("source: %s", source_text.c_str());
+      bool tf_dragging = false;
+      if (editor.draw(&tf_dragging)) {
+        st = apply_tf(editor.tf());
+        if (!st.ok()) return fail("view", st);
+        if (tf_dragging) schedule.moved(Clock::now());  // a drag draws as a moving camera does
+      }
       ImGui::TextDisabled("drag: orbit, right drag: pan, wheel: zoom\nr reset  s shot  [ ] budget  m metric\nv visibility  q quit");
     }
     ImGui::End();

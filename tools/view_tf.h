@@ -1,21 +1,13 @@
-// voltree view's transfer functions: loading one in the store's units, and noticing that a
-// --tf FILE changed on disk (its modification time or size, polled).
+// voltree view: noticing that a --tf FILE changed on disk (its modification time or size,
+// polled once a loop).
 #pragma once
 
 #include <filesystem>
 #include <string>
 
-#include "storage/status.h"
-#include "storage/store.h"
-#include "storage/transfer_function.h"
+#include <cstdint>
 
 namespace voltree::tools {
-
-// A preset name or a ParaView JSON file, mapped from data units to the store's.
-inline Result<TransferFunction> load_stored_tf(const std::string& name, const StoreMeta& meta) {
-  ASSIGN_OR_RETURN(TransferFunction tf, TransferFunction::Load(name));
-  return tf.in_stored_units(meta.scale_slope, meta.scale_inter);
-}
 
 class TfFileWatch {
  public:

@@ -439,6 +439,49 @@ TEST(View, TheSecondViewerOfAStoreHitsTheDaemonsCache) {
   EXPECT_LE(delta_e_pct((dir / "a") + "/step-001.png", (dir / "b") + "/step-001.png"), 0.1);
 }
 
+// Issue 15 item 3: a --tf FILE that changes on disk is reloaded; the next screenshot changes.
+TEST(View, ATransferFunctionFileChangedOnDiskIsReloaded) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  const std::string presets = std::string(VOLTREE_SOURCE_DIR) + "/presets/";
+  const std::string tf = dir / "tf.json";
+  std::filesystem::copy_file(presets + "ct-bone.json", tf);
+  const std::string json = dir / "frames.json", shots = dir / "shots";
+  Process viewer(local_env(dir) + voltree_bin() + " view " + store + " --tf " + tf +
+                     " --size 320x240 --budget 60 --screenshots " + shots + " --frames-json " + json,
+                 x.display(), dir / "viewer.log");
+  ASSERT_TRUE(wait_until([&] { return !frames(json).empty() || !viewer.running(); }, 120s)) << viewer.log();
+  const std::string w = window_of(x.display(), viewer.pid());
+  ASSERT_FALSE(w.empty()) << "no window for pid " << viewer.pid();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 200 key s"), 0);
+  const std::string shot1 = shots + "/view-001.png";
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shot1); }, 60s)) << viewer.log();
+
+  // Another TF, written next to the file and renamed over it (as editors save).
+  std::filesystem::copy_file(presets + "ct-skin-bone.json", tf + ".new");
+  std::filesystem::rename(tf + ".new", tf);
+  ASSERT_TRUE(wait_until(
+      [&] {
+        for (const auto& f : frames(json)) {
+          if (f.contains("tf_ms")) return true;
+        }
+        return false;
+      },
+      60s))
+      << slurp(json) << viewer.log();
+  EXPECT_NE(viewer.log().find("reloaded " + tf), std::string::npos) << viewer.log();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 200 key s"), 0);
+  const std::string shot2 = shots + "/view-002.png";
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shot2); }, 60s)) << viewer.log();
+  EXPECT_GT(delta_e_pct(shot1, shot2), 1.0);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 200 key q"), 0);
+  EXPECT_EQ(viewer.wait(60s), 0) << viewer.log();
+}
+
 TEST(View, NoDisplayIsAClearError) {
   TempDir dir;
   const std::string store = ct_store(32);
