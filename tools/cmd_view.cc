@@ -592,7 +592,7 @@ int run_view(int argc, char** argv) {
       auto report = pipeline.render(rq);
       if (!report.ok()) return fail("view", report.status());
       last = *report;
-      schedule.drawn(last);
+      schedule.drawn(last, is_moving);
       have_frame = true;
       drawn_w = fb_w;
       drawn_h = fb_h;

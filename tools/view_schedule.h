@@ -22,7 +22,9 @@ struct ViewSchedule {
   std::chrono::milliseconds still_after{150};
   double theta_deg = 5.0;                  // docs/PAPER.md §6: the paper's θ
   double front_fraction = 0.6;             // and its front part
-  double ms_per_pixel = 0;                 // the draw's measured cost (0: not yet)
+  // The draw's measured cost per pixel (0: not yet), of moving frames and of full ones
+  // apart: a draw has a fixed part per block, so a small image costs more per pixel.
+  double moving_ms_per_pixel = 0, full_ms_per_pixel = 0;
   Clock::time_point moved_at{};
   bool ever_moved = false;
 
@@ -33,8 +35,9 @@ struct ViewSchedule {
   bool moving(Clock::time_point now) const { return ever_moved && now - moved_at < still_after; }
   // The draw's scale for a moving frame of w×h.
   double moving_scale(int w, int h) const {
-    if (ms_per_pixel <= 0) return 0.5;
-    const double s = std::sqrt(moving_ms / (ms_per_pixel * std::max(1, w) * std::max(1, h)));
+    const double cost = moving_ms_per_pixel > 0 ? moving_ms_per_pixel : full_ms_per_pixel;
+    if (cost <= 0) return 0.5;
+    const double s = std::sqrt(moving_ms / (cost * std::max(1, w) * std::max(1, h)));
     return std::clamp(std::floor(s * 8) / 8, 0.25, 1.0);
   }
   void apply(bool is_moving, int w, int h, render::FrameRequest* rq) const {
@@ -44,10 +47,11 @@ struct ViewSchedule {
     rq->front_fraction = is_moving ? front_fraction : 1.0;
   }
   // Learns the cost of a draw (an average that follows the last few frames).
-  void drawn(const render::FrameReport& r) {
+  void drawn(const render::FrameReport& r, bool was_moving) {
     const double pixels = std::max(1, r.draw_width) * static_cast<double>(std::max(1, r.draw_height));
     const double cost = r.stats.draw_seconds * 1e3 / pixels;
-    ms_per_pixel = ms_per_pixel <= 0 ? cost : 0.5 * ms_per_pixel + 0.5 * cost;
+    double& learnt = was_moving ? moving_ms_per_pixel : full_ms_per_pixel;
+    learnt = learnt <= 0 ? cost : 0.5 * learnt + 0.5 * cost;
   }
 };
 
