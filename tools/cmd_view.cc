@@ -127,6 +127,7 @@ struct Viewer {
   bool rotating = false, panning = false;
   double last_x = 0, last_y = 0;
   bool want_view_shot = false, want_window_shot = false, quit = false;
+  bool show_tf = false;  // the transfer-function editor's window (key t)
   int window_height = 1;
 };
 
@@ -167,6 +168,9 @@ void on_key(GLFWwindow* w, int key, int /*scancode*/, int action, int /*mods*/) 
     case GLFW_KEY_V:
       v.visibility = !v.visibility;
       v.dirty = true;
+      break;
+    case GLFW_KEY_T:
+      v.show_tf = !v.show_tf;
       break;
     case GLFW_KEY_Q:
     case GLFW_KEY_ESCAPE:
@@ -276,7 +280,7 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
 int run_view(int argc, char** argv) {
   CLI::App app{"The interactive viewer: orbit, pan and zoom an LOD cut of a store in a window "
                "(GLFW, OpenGL 4.5). Keys: r reset, s screenshot, p screenshot with the panel, "
-               "[ ] budget down/up, m metric, v visibility, q quit."};
+               "[ ] budget down/up, m metric, v visibility, t transfer-function editor, q quit."};
   std::string store_path, tf_name = "ct-bone", socket, size_text = "512x512", view_text = "30,15,1";
   std::string metric_text = "screen", screenshots = ".", replay_path, frames_json_path;
   int64_t budget = 0;
@@ -555,15 +559,26 @@ int run_view(int argc, char** argv) {
         ImGui::TextUnformatted(per_level.c_str());
       }
       ImGui::TextWrapped("source: %s", source_text.c_str());
-      bool tf_dragging = false;
-      if (editor.draw(&tf_dragging)) {
-        st = apply_tf(editor.tf());
-        if (!st.ok()) return fail("view", st);
-        if (tf_dragging) schedule.moved(Clock::now());  // a drag draws as a moving camera does
-      }
-      ImGui::TextDisabled("drag: orbit, right drag: pan, wheel: zoom\nr reset  s shot  [ ] budget  m metric\nv visibility  q quit");
+
+      ImGui::TextDisabled("drag: orbit, right drag: pan, wheel: zoom\nr reset  s shot  [ ] budget  m metric\nv visibility  t transfer function  q quit");
     }
     ImGui::End();
+    // The transfer-function editor, its own window in the bottom right corner.
+    ImGui::SetNextWindowPos(ImVec2(static_cast<float>(win_w) - 8, static_cast<float>(win_h) - 8),
+                            ImGuiCond_FirstUseEver, ImVec2(1, 1));
+    ImGui::SetNextWindowBgAlpha(0.7f);
+    if (v.show_tf) {
+      // End is due whatever Begin returned (collapsed, or closed by its button).
+      if (ImGui::Begin("transfer function", &v.show_tf, ImGuiWindowFlags_AlwaysAutoResize)) {
+        bool tf_dragging = false;
+        if (editor.draw(&tf_dragging)) {
+          st = apply_tf(editor.tf());
+          if (!st.ok()) return fail("view", st);
+          if (tf_dragging) schedule.moved(Clock::now());  // a drag draws as a moving camera does
+        }
+      }
+      ImGui::End();
+    }
     ImGui::Render();
 
     // The volume, when anything changed, after a move (full resolution), or as blocks arrive.

@@ -92,12 +92,9 @@ bool TfEditor::rebuild() {
 }
 
 bool TfEditor::draw(bool* dragging) {
-  bool changed = false;
-  if (ImGui::CollapsingHeader("transfer function", ImGuiTreeNodeFlags_DefaultOpen)) {
-    changed |= draw_canvas(dragging);
-    changed |= draw_files();
-    if (!message_.empty()) ImGui::TextColored(ImVec4(1, 0.4f, 0.3f, 1), "%s", message_.c_str());
-  }
+  bool changed = draw_canvas(dragging);
+  changed |= draw_files();
+  if (!message_.empty()) ImGui::TextColored(ImVec4(1, 0.4f, 0.3f, 1), "%s", message_.c_str());
   return changed;
 }
 

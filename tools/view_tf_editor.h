@@ -27,7 +27,7 @@ class TfEditor {
   // The histogram from the root's summary table, in data units over the volume's range.
   static Result<TfEditor> Create(const Store& store, const TransferFunction& data_tf);
 
-  // The panel section. True when the TF changed; `dragging` says a drag is in progress.
+  // The editor, in the current ImGui window. True when the TF changed; `dragging` says a drag is in progress.
   bool draw(bool* dragging);
   const TransferFunction& tf() const { return tf_; }
   void set(const TransferFunction& data_tf);
