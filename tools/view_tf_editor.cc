@@ -155,20 +155,25 @@ bool TfEditor::draw_canvas(bool* dragging) {
     }
     return best;
   };
-  if (hovered && ImGui::IsMouseDoubleClicked(ImGuiMouseButton_Left)) {
+  if (hovered && ImGui::IsMouseClicked(ImGuiMouseButton_Left)) {
+    // On a point: drag it. Elsewhere: a new point there (dragged until the release).
     const double v = value_at(m.x);
-    if (on_bar) {
+    drag_opacity_ = on_bar ? -1 : nearest_opacity();
+    drag_colour_ = on_bar ? nearest_colour() : -1;
+    if (on_bar && drag_colour_ < 0) {
       const Rgba c = tf_.sample(v);
       colour_.push_back({v, c.r, c.g, c.b});
       std::sort(colour_.begin(), colour_.end(), [](const auto& a, const auto& b) { return a.x < b.x; });
-    } else {
+      drag_colour_ = static_cast<int>(std::find_if(colour_.begin(), colour_.end(), [&](const auto& p) { return p.x == v; }) -
+                                      colour_.begin());
+      changed = rebuild();
+    } else if (!on_bar && drag_opacity_ < 0) {
       opacity_.push_back({v, opacity_at(m.y), 0.5, 0.0});
       std::sort(opacity_.begin(), opacity_.end(), [](const auto& a, const auto& b) { return a.x < b.x; });
+      drag_opacity_ = static_cast<int>(std::find_if(opacity_.begin(), opacity_.end(), [&](const auto& p) { return p.x == v; }) -
+                                       opacity_.begin());
+      changed = rebuild();
     }
-    changed = rebuild();
-  } else if (hovered && ImGui::IsMouseClicked(ImGuiMouseButton_Left)) {
-    drag_opacity_ = on_bar ? -1 : nearest_opacity();
-    drag_colour_ = on_bar ? nearest_colour() : -1;
     if (drag_colour_ >= 0) selected_colour_ = drag_colour_;
   } else if (hovered && ImGui::IsMouseClicked(ImGuiMouseButton_Right)) {
     const int o = on_bar ? -1 : nearest_opacity(), c = on_bar ? nearest_colour() : -1;
@@ -195,7 +200,7 @@ bool TfEditor::draw_canvas(bool* dragging) {
     changed = rebuild();
   }
   *dragging = drag_opacity_ >= 0 || drag_colour_ >= 0;
-  ImGui::Text("%.0f .. %.0f  (double-click: add, right-click: remove)", lo_, hi_);
+  ImGui::Text("%.0f .. %.0f  (click: add or drag, right-click: remove)", lo_, hi_);
   if (!colour_.empty()) {
     auto& c = colour_[selected_colour_];
     float rgb[3] = {static_cast<float>(c.r), static_cast<float>(c.g), static_cast<float>(c.b)};

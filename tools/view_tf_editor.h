@@ -1,8 +1,8 @@
 // voltree view's transfer-function editor (issue 15 item 3): an ImGui canvas over the
 // store's value histogram (the root's summary histogram: no voxel pass), with the opacity
 // points as a polyline and the colour points on a gradient bar below. Drag a point to move
-// it; double-click the canvas to add an opacity point, the bar to add a colour point;
-// right-click a point to remove it; the selected colour point's colour is edited below.
+// it; click elsewhere on the canvas to add an opacity point there, on the bar a colour
+// point (and drag it on); right-click a point to remove it; the selected colour point's colour is edited below.
 // Presets, and load / save as ParaView JSON.
 //
 // The editor keeps the TF in data units; draw() returns true when it changed (the caller

@@ -482,6 +482,51 @@ TEST(View, ATransferFunctionFileChangedOnDiskIsReloaded) {
   EXPECT_EQ(viewer.wait(60s), 0) << viewer.log();
 }
 
+// Issue 15 items 3 and 7: a TF edit through the panel (key t opens the editor; a click on
+// its canvas adds an opacity point) recomputes the errors and recuts: the cut and the image
+// change.
+TEST(View, AnEditInTheTransferFunctionPanelChangesTheCut) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  const std::string json = dir / "frames.json", shots = dir / "shots";
+  Process viewer(local_env(dir) + voltree_bin() + " view " + store +
+                     " --tf ct-bone --size 640x480 --budget 60 --screenshots " + shots + " --frames-json " + json,
+                 x.display(), dir / "viewer.log");
+  ASSERT_TRUE(wait_until([&] { return !frames(json).empty() || !viewer.running(); }, 120s)) << viewer.log();
+  const std::string w = window_of(x.display(), viewer.pid());
+  ASSERT_FALSE(w.empty()) << "no window for pid " << viewer.pid();
+  // Away from both panels: the view, then the editor opened (p: a loop has drawn it).
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key s"), 0);
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shots + "/view-001.png"); }, 60s)) << viewer.log();
+  const auto before = frames(json).back();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key t key p"), 0);
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shots + "/window-001.png"); }, 60s)) << viewer.log();
+  // The editor sits in the bottom right corner; its canvas (300x110) starts about 372 px left
+  // of the window's right edge and 234 px above its bottom. A click at a low value (soft
+  // tissue, hidden by ct-bone) with a high opacity adds a point there.
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 268 click 1"), 0);
+  ASSERT_TRUE(wait_until(
+      [&] {
+        for (const auto& f : frames(json)) {
+          if (f.contains("tf_ms")) return true;
+        }
+        return false;
+      },
+      60s))
+      << slurp(json) << viewer.log();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key s"), 0);
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shots + "/view-002.png"); }, 60s)) << viewer.log();
+  const auto after = frames(json).back();
+  EXPECT_NE(after["blocks_per_level"], before["blocks_per_level"]) << before.dump() << "\n" << after.dump();
+  EXPECT_GT(delta_e_pct(shots + "/view-001.png", shots + "/view-002.png"), 1.0);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key q"), 0);
+  EXPECT_EQ(viewer.wait(60s), 0) << viewer.log();
+}
+
 TEST(View, NoDisplayIsAClearError) {
   TempDir dir;
   const std::string store = ct_store(32);
