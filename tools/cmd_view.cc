@@ -603,7 +603,7 @@ int run_view(int argc, char** argv) {
       rq.budget = v.budget;
       rq.metric = kMetrics[v.metric];
       rq.visibility = v.visibility;
-      schedule.apply(is_moving, fb_w, fb_h, &rq);
+      schedule.apply(is_moving, v.max_budget, &rq);
       auto report = pipeline.render(rq);
       if (!report.ok()) return fail("view", report.status());
       last = *report;
@@ -626,6 +626,7 @@ int run_view(int argc, char** argv) {
                                 0, 0, ms_since(t_start), *source);
         if (replay && !is_moving && last.complete) frame_line["step_ms"] = ms_since(step_start);
         if (tf_ms >= 0) frame_line["tf_ms"] = tf_ms;
+        frame_line["cut_budget"] = rq.budget;  // a moving frame's may be smaller
       }
       tf_ms = -1;
       // A replayed step ends at its final refinement: full resolution, every block there.

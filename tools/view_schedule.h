@@ -2,7 +2,10 @@
 //
 //   moving    the camera changed within the last `still_after`: the draw at a reduced
 //             scale chosen so that it fits `moving_ms` at the measured cost per pixel
-//             (1/4 .. 1, in eighths), the visibility savings on (θ, front fraction);
+//             (1/4 .. 1, in eighths), and a smaller budget when that is not enough (a draw
+//             costs per block too: the fraction of the budget falls by 0.7 after a moving
+//             draw over `moving_ms`, and grows back by 1.25 under half of it), the
+//             visibility savings on (θ, front fraction);
 //   refining  still: full resolution, an exact visibility estimate, redrawn as blocks
 //             arrive;
 //   final     still, full resolution and every block of the cut drawn at its own level.
@@ -11,6 +14,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 
 #include "render/frame.h"
 
@@ -25,6 +29,7 @@ struct ViewSchedule {
   // The draw's measured cost per pixel (0: not yet), of moving frames and of full ones
   // apart: a draw has a fixed part per block, so a small image costs more per pixel.
   double moving_ms_per_pixel = 0, full_ms_per_pixel = 0;
+  double budget_fraction = 1.0;             // of the budget, while moving (1/16 .. 1)
   Clock::time_point moved_at{};
   bool ever_moved = false;
 
@@ -40,8 +45,17 @@ struct ViewSchedule {
     const double s = std::sqrt(moving_ms / (cost * std::max(1, w) * std::max(1, h)));
     return std::clamp(std::floor(s * 8) / 8, 0.25, 1.0);
   }
-  void apply(bool is_moving, int w, int h, render::FrameRequest* rq) const {
+  // The budget of a moving frame (`leaves` stands for budget 0, full resolution).
+  int64_t moving_budget(int64_t budget, int64_t leaves) const {
+    if (budget_fraction >= 1.0) return budget;
+    const int64_t full = budget == 0 ? leaves : budget;
+    return std::max<int64_t>(std::min<int64_t>(full, 64), std::llround(full * budget_fraction));
+  }
+  // REQUIRES: rq's size and budget set.
+  void apply(bool is_moving, int64_t leaves, render::FrameRequest* rq) const {
+    const int w = rq->width, h = rq->height;
     rq->progressive = true;
+    if (is_moving) rq->budget = moving_budget(rq->budget, leaves);
     rq->draw_scale = is_moving ? moving_scale(w, h) : 1.0;
     rq->visibility_theta_deg = is_moving ? theta_deg : 0.0;
     rq->front_fraction = is_moving ? front_fraction : 1.0;
@@ -52,6 +66,11 @@ struct ViewSchedule {
     const double cost = r.stats.draw_seconds * 1e3 / pixels;
     double& learnt = was_moving ? moving_ms_per_pixel : full_ms_per_pixel;
     learnt = learnt <= 0 ? cost : 0.5 * learnt + 0.5 * cost;
+    if (was_moving) {
+      const double ms = r.stats.draw_seconds * 1e3;
+      if (ms > moving_ms) budget_fraction = std::max(1.0 / 16, budget_fraction * 0.7);
+      if (ms < 0.5 * moving_ms) budget_fraction = std::min(1.0, budget_fraction * 1.25);
+    }
   }
 };
 
