@@ -9,7 +9,9 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -199,13 +201,14 @@ int xdotool(const std::string& display, const std::string& args) {
   return rc;
 }
 
-// `voltree diff --json`: the % of pixels at CIELUV ΔE >= 6 (100 when it fails).
+// `voltree diff --json`: the % of pixels at CIELUV ΔE >= 6 (NaN when it fails, e.g. the
+// sizes differ: every comparison with it fails).
 double delta_e_pct(const std::string& a, const std::string& b) {
   int rc = -1;
   const std::string out = capture("", voltree_bin() + " diff --json " + a + " " + b, &rc);
-  if (rc != 0) return 100.0;
+  if (rc != 0) return std::nan("");
   auto j = nlohmann::json::parse(out, nullptr, false);
-  return j.is_discarded() ? 100.0 : j["pct_ge_6"].get<double>();
+  return j.is_discarded() ? std::nan("") : j["pct_ge_6"].get<double>();
 }
 
 bool have_tools() {
@@ -236,8 +239,23 @@ TEST(View, ReplayScreenshotsEqualVoltreeRender) {
                      " --screenshots " + (dir / "shots") + " --frames-json " + (dir / "frames.json"),
                  x.display(), dir / "viewer.log");
   ASSERT_EQ(viewer.wait(300s), 0) << viewer.log();
-  const auto f = frames(dir / "frames.json");
+  // Each step: a first frame as the camera moves (a reduced draw scale), refined at full
+  // resolution until every block of the cut is drawn (the final frame, screenshot).
+  const auto all = frames(dir / "frames.json");
+  std::vector<nlohmann::json> f;
+  for (const auto& j : all) {
+    if (j["phase"] == "final") f.push_back(j);
+  }
   ASSERT_EQ(f.size(), 3u) << slurp(dir / "frames.json");
+  for (int i = 0; i < 3; ++i) {
+    auto first = std::find_if(all.begin(), all.end(), [&](const nlohmann::json& j) { return j["step"] == i + 1; });
+    ASSERT_NE(first, all.end());
+    EXPECT_EQ((*first)["phase"], "moving") << first->dump();
+    EXPECT_EQ(f[i]["width"], 256);
+    EXPECT_EQ(f[i]["draw_width"], 256);
+    EXPECT_EQ(f[i]["missing"], 0);
+    EXPECT_GE(f[i]["loop_ms"].get<double>(), f[i]["frame_ms"].get<double>());  // this frame's
+  }
   const struct {
     const char* view;
     int budget;
@@ -374,6 +392,139 @@ TEST(View, TwoViewersOnOneDaemonSurviveOneKilled) {
   ASSERT_EQ(xdotool(x.display(), "mousemove --window " + wb + " 300 300 key q"), 0);
   EXPECT_EQ(b->wait(60s), 0) << b->log();
   EXPECT_TRUE(d.running()) << d.log();
+}
+
+// Issue 15 item 5: the second viewer's first frame of a store the first one has shown comes
+// from the daemon's RAM: every block of its cut is a hit, none is requested.
+TEST(View, TheSecondViewerOfAStoreHitsTheDaemonsCache) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(16);
+  ASSERT_FALSE(store.empty());
+  DaemonProcess d(dir, {"--mem", "256M", "--disk", "0", store});
+  ASSERT_TRUE(d.wait_ready());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  {
+    std::ofstream replay(dir / "replay.txt");
+    replay << "40,20,1.1 120\n";
+  }
+  auto show = [&](const std::string& name) {
+    Process p(voltree_bin() + " view " + store + " --tf ct-bone --socket " + d.socket() +
+                  " --size 256x256 --replay " + (dir / "replay.txt") + " --screenshots " + (dir / name) +
+                  " --frames-json " + (dir / (name + ".json")),
+              x.display(), dir / (name + ".log"));
+    EXPECT_EQ(p.wait(300s), 0) << p.log();
+    return frames(dir / (name + ".json"));
+  };
+  const auto a = show("a");
+  ASSERT_FALSE(a.empty());
+  EXPECT_EQ(a.front()["source"], "daemon");
+  EXPECT_GT(a.front()["requested"].get<int>(), 0) << a.front().dump();  // a cold daemon
+  const auto b = show("b");
+  ASSERT_FALSE(b.empty());
+  int leases = 0;
+  for (const auto& f : b) {
+    if (!f["new_lease"].get<bool>()) continue;
+    ++leases;
+    EXPECT_EQ(f["requested"], 0) << f.dump();
+    EXPECT_GT(f["hits"].get<int>(), 0) << f.dump();
+  }
+  EXPECT_GE(leases, 1);
+  EXPECT_EQ(b.front()["missing"], 0) << b.front().dump();  // drawn whole at once
+  EXPECT_EQ(b.back()["phase"], "final");
+  std::printf("first viewer: %d hits, %d requested; second: %d hits, %d requested\n",
+              a.front()["hits"].get<int>(), a.front()["requested"].get<int>(), b.front()["hits"].get<int>(),
+              b.front()["requested"].get<int>());
+  EXPECT_LE(delta_e_pct((dir / "a") + "/step-001.png", (dir / "b") + "/step-001.png"), 0.1);
+}
+
+// Issue 15 item 3: a --tf FILE that changes on disk is reloaded; the next screenshot changes.
+TEST(View, ATransferFunctionFileChangedOnDiskIsReloaded) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  const std::string presets = std::string(VOLTREE_SOURCE_DIR) + "/presets/";
+  const std::string tf = dir / "tf.json";
+  std::filesystem::copy_file(presets + "ct-bone.json", tf);
+  const std::string json = dir / "frames.json", shots = dir / "shots";
+  Process viewer(local_env(dir) + voltree_bin() + " view " + store + " --tf " + tf +
+                     " --size 320x240 --budget 60 --screenshots " + shots + " --frames-json " + json,
+                 x.display(), dir / "viewer.log");
+  ASSERT_TRUE(wait_until([&] { return !frames(json).empty() || !viewer.running(); }, 120s)) << viewer.log();
+  const std::string w = window_of(x.display(), viewer.pid());
+  ASSERT_FALSE(w.empty()) << "no window for pid " << viewer.pid();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 200 key s"), 0);
+  const std::string shot1 = shots + "/view-001.png";
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shot1); }, 60s)) << viewer.log();
+
+  // Another TF, written next to the file and renamed over it (as editors save).
+  std::filesystem::copy_file(presets + "ct-skin-bone.json", tf + ".new");
+  std::filesystem::rename(tf + ".new", tf);
+  ASSERT_TRUE(wait_until(
+      [&] {
+        for (const auto& f : frames(json)) {
+          if (f.contains("tf_ms")) return true;
+        }
+        return false;
+      },
+      60s))
+      << slurp(json) << viewer.log();
+  EXPECT_NE(viewer.log().find("reloaded " + tf), std::string::npos) << viewer.log();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 200 key s"), 0);
+  const std::string shot2 = shots + "/view-002.png";
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shot2); }, 60s)) << viewer.log();
+  EXPECT_GT(delta_e_pct(shot1, shot2), 1.0);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 200 key q"), 0);
+  EXPECT_EQ(viewer.wait(60s), 0) << viewer.log();
+}
+
+// Issue 15 items 3 and 7: a TF edit through the panel (key t opens the editor; a click on
+// its canvas adds an opacity point) recomputes the errors and recuts: the cut and the image
+// change.
+TEST(View, AnEditInTheTransferFunctionPanelChangesTheCut) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  const std::string json = dir / "frames.json", shots = dir / "shots";
+  Process viewer(local_env(dir) + voltree_bin() + " view " + store +
+                     " --tf ct-bone --size 640x480 --budget 60 --screenshots " + shots + " --frames-json " + json,
+                 x.display(), dir / "viewer.log");
+  ASSERT_TRUE(wait_until([&] { return !frames(json).empty() || !viewer.running(); }, 120s)) << viewer.log();
+  const std::string w = window_of(x.display(), viewer.pid());
+  ASSERT_FALSE(w.empty()) << "no window for pid " << viewer.pid();
+  // Away from both panels: the view, then the editor opened (p: a loop has drawn it).
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key s"), 0);
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shots + "/view-001.png"); }, 60s)) << viewer.log();
+  const auto before = frames(json).back();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key t key p"), 0);
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shots + "/window-001.png"); }, 60s)) << viewer.log();
+  // The editor sits in the bottom right corner; its canvas (300x110) starts about 372 px left
+  // of the window's right edge and 234 px above its bottom. A click at a low value (soft
+  // tissue, hidden by ct-bone) with a high opacity adds a point there.
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 268 click 1"), 0);
+  ASSERT_TRUE(wait_until(
+      [&] {
+        for (const auto& f : frames(json)) {
+          if (f.contains("tf_ms")) return true;
+        }
+        return false;
+      },
+      60s))
+      << slurp(json) << viewer.log();
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key s"), 0);
+  ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shots + "/view-002.png"); }, 60s)) << viewer.log();
+  const auto after = frames(json).back();
+  EXPECT_NE(after["blocks_per_level"], before["blocks_per_level"]) << before.dump() << "\n" << after.dump();
+  EXPECT_GT(delta_e_pct(shots + "/view-001.png", shots + "/view-002.png"), 1.0);
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key q"), 0);
+  EXPECT_EQ(viewer.wait(60s), 0) << viewer.log();
 }
 
 TEST(View, NoDisplayIsAClearError) {
