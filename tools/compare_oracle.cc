@@ -32,6 +32,21 @@ std::vector<NodeId> front_to_back_nodes(const render::LodSelector& s, const std:
   return out;
 }
 
+// ΔE of the image of an explicit cut (front to back) against the reference.
+Result<render::DeltaEStats> delta_e_of_cut(render::FramePipeline& pipeline,
+                                           const render::LodSelector& selector,
+                                           const render::FrameRequest& request,
+                                           const render::Image& reference,
+                                           const std::vector<uint8_t>& cut,
+                                           const render::Camera& camera) {
+  const std::vector<NodeId> nodes = front_to_back_nodes(selector, cut, camera);
+  render::FrameRequest rq = request;
+  rq.cut = &nodes;
+  RETURN_IF_ERROR(pipeline.render(rq).status());
+  ASSIGN_OR_RETURN(render::Image image, pipeline.read_image());
+  return render::delta_e(reference, image);
+}
+
 // Replaces node i of the cut by its costly children; returns the change in blocks.
 int64_t refine(const Tree& t, int32_t i, std::vector<uint8_t>* in_cut) {
   (*in_cut)[i] = 0;
@@ -63,15 +78,8 @@ Result<OracleRun> run_oracle(render::FramePipeline& pipeline, const render::LodS
   run.root_blocks = 1;
 
   auto measure = [&](const std::vector<uint8_t>& cut) -> Result<render::DeltaEStats> {
-    const std::vector<NodeId> nodes = front_to_back_nodes(selector, cut, camera);
-    render::FrameRequest rq = request;
-    rq.cut = &nodes;
-    ASSIGN_OR_RETURN(render::FrameReport report, pipeline.render(rq));
-    (void)report;
-    ASSIGN_OR_RETURN(render::Image image, pipeline.read_image());
-    ASSIGN_OR_RETURN(render::DeltaEStats d, render::delta_e(reference, image));
     ++run.renders;
-    return d;
+    return delta_e_of_cut(pipeline, selector, request, reference, cut, camera);
   };
   ASSIGN_OR_RETURN(render::DeltaEStats now, measure(in_cut));
   double current = now.pct_ge_6, current_mean = now.mean;
@@ -155,13 +163,8 @@ Result<OracleImportance> measure_oracle_importance(render::FramePipeline& pipeli
       for (const int32_t* c = selector.children_begin(k); c != selector.children_end(k); ++c) stack.push_back(*c);
     }
     cut[i] = 1;
-    const std::vector<NodeId> nodes = front_to_back_nodes(selector, cut, camera);
-    render::FrameRequest rq = request;
-    rq.cut = &nodes;
-    ASSIGN_OR_RETURN(render::FrameReport report, pipeline.render(rq));
-    (void)report;
-    ASSIGN_OR_RETURN(render::Image image, pipeline.read_image());
-    ASSIGN_OR_RETURN(render::DeltaEStats d, render::delta_e(reference, image));
+    ASSIGN_OR_RETURN(render::DeltaEStats d,
+                     delta_e_of_cut(pipeline, selector, request, reference, cut, camera));
     ++out.renders;
     out.importance[i] = d.pct_ge_6;
     out.tie[i] = d.mean;

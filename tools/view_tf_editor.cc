@@ -71,6 +71,16 @@ Result<TfEditor> TfEditor::Create(const Store& store, const TransferFunction& da
   return e;
 }
 
+bool TfEditor::adopt(const Result<TransferFunction>& loaded) {
+  if (!loaded.ok()) {
+    message_ = loaded.status().message();
+    return false;
+  }
+  set(*loaded);
+  message_.clear();
+  return true;
+}
+
 void TfEditor::set(const TransferFunction& data_tf) {
   tf_ = data_tf;
   colour_ = data_tf.colour_points();
@@ -229,14 +239,7 @@ bool TfEditor::draw_files() {
     for (size_t i = 0; i < names.size(); ++i) {
       if (ImGui::Selectable(names[i].c_str(), static_cast<int>(i) == preset_)) {
         preset_ = static_cast<int>(i);
-        auto tf = TransferFunction::Load(names[i]);
-        if (tf.ok()) {
-          set(*tf);
-          changed = true;
-          message_.clear();
-        } else {
-          message_ = tf.status().message();
-        }
+        changed = adopt(TransferFunction::Load(names[i])) || changed;
       }
     }
     ImGui::EndCombo();
@@ -245,14 +248,7 @@ bool TfEditor::draw_files() {
   ImGui::InputText("##path", path_, sizeof path_);
   ImGui::SameLine();
   if (ImGui::Button("load")) {
-    auto tf = TransferFunction::LoadParaView(path_);
-    if (tf.ok()) {
-      set(*tf);
-      changed = true;
-      message_.clear();
-    } else {
-      message_ = tf.status().message();
-    }
+    changed = adopt(TransferFunction::LoadParaView(path_)) || changed;
   }
   ImGui::SameLine();
   if (ImGui::Button("save")) {

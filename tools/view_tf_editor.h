@@ -39,6 +39,8 @@ class TfEditor {
   bool rebuild();  // tf_ from the points; false (and message_) when they are invalid
   bool draw_canvas(bool* dragging);
   bool draw_files();
+  // A loaded TF taken into the editor (true), or its error kept in message_ (false).
+  bool adopt(const Result<TransferFunction>& loaded);
 
   double lo_ = 0, hi_ = 1;           // the canvas's value range, data units
   std::vector<float> bars_;          // log-scaled counts in [0, 1], evenly over [lo, hi]
