@@ -27,7 +27,13 @@ Result<std::unique_ptr<BlockSource>> try_daemon(const std::string& store_path,
                                  c.status().ToString() +
                                  "); start it, or leave out --socket to reconstruct locally");
     }
-    spdlog::debug("no daemon ({}); reconstructing locally", c.status().ToString());
+    // No daemon is the normal case for a tool run alone; a socket we refuse to trust is not.
+    if (c.status().code() == Status::Code::kUnavailable) {
+      spdlog::debug("no daemon ({}); reconstructing locally", c.status().ToString());
+    } else {
+      spdlog::warn("not using the default voltreed socket: {}; reconstructing locally",
+                   c.status().ToString());
+    }
     return std::unique_ptr<BlockSource>();
   }
   auto src = DaemonBlockSource::Open(std::move(c).value(), store_path);

@@ -42,8 +42,9 @@ struct DatasetInfo {
 class Client {
  public:
   // Connects and says hello. Errors: Unavailable (no daemon on the socket, refused, or
-  // no answer within timeout), Unsupported (protocol version), and those of
-  // SegmentView::Attach. socket_path "" means wire::default_socket_path().
+  // no answer within timeout), Unsupported (protocol version), IoError (the socket's
+  // directory may be changed by another user, or the daemon runs as another user than us
+  // or root: docs/SECURITY.md), and those of SegmentView::Attach. socket_path "" means wire::default_socket_path().
   static Result<std::shared_ptr<Client>> Connect(
       const std::string& socket_path = "",
       std::chrono::milliseconds timeout = std::chrono::milliseconds(5000));

@@ -1,5 +1,7 @@
 #include "client/segment_view.h"
 
+#include <sys/stat.h>
+
 #include <boost/interprocess/mapped_region.hpp>
 #include <boost/interprocess/shared_memory_object.hpp>
 #include <cerrno>
@@ -18,11 +20,18 @@ struct SegmentView::Impl {
 SegmentView::~SegmentView() = default;
 
 Result<std::unique_ptr<SegmentView>> SegmentView::Attach(const std::string& name,
-                                                         uint64_t expected_bytes) {
+                                                         uint64_t expected_bytes,
+                                                         uid_t owner) {
   std::unique_ptr<SegmentView> v(new SegmentView());
   v->impl_ = std::make_unique<Impl>();
   try {
     v->impl_->shm.emplace(bip::open_only, name.c_str(), bip::read_only);
+    struct stat st;
+    if (owner != static_cast<uid_t>(-1) &&
+        (::fstat(v->impl_->shm->get_mapping_handle().handle, &st) != 0 || st.st_uid != owner)) {
+      return Status::IoError("segment " + name + " does not belong to the daemon's uid " +
+                             std::to_string(owner) + "; refusing to read it");
+    }
     bip::offset_t size = 0;
     if (!v->impl_->shm->get_size(size) || static_cast<uint64_t>(size) != expected_bytes) {
       return Status::Corruption("segment " + name + " is " + std::to_string(size) +

@@ -8,6 +8,8 @@
 // Thread-safety: immutable after Attach; any thread.
 #pragma once
 
+#include <sys/types.h>
+
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -19,9 +21,12 @@ namespace voltree::client {
 
 class SegmentView {
  public:
-  // Errors: NotFound (no such segment), Corruption (bad magic/version/sizes), IoError.
+  // Errors: NotFound (no such segment), Corruption (bad magic/version/sizes), IoError
+  // (also: the segment does not belong to `owner`, the daemon's uid, when one is given;
+  // another user could have created a segment of that name first).
   static Result<std::unique_ptr<SegmentView>> Attach(const std::string& name,
-                                                     uint64_t expected_bytes);
+                                                     uint64_t expected_bytes,
+                                                     uid_t owner = static_cast<uid_t>(-1));
   ~SegmentView();
   SegmentView(const SegmentView&) = delete;
   SegmentView& operator=(const SegmentView&) = delete;

@@ -17,6 +17,7 @@
 #include "daemon/segment.h"
 #include "daemon/server.h"
 #include "daemon/workers.h"
+#include "storage/secure_dir.h"
 
 namespace voltree::daemon {
 
@@ -46,6 +47,8 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   if (o.stores.empty()) return Status::InvalidArgument("no store to serve");
   const std::string socket =
       o.socket_path.empty() ? client::wire::default_socket_path() : o.socket_path;
+  // Before anything connects to it: a socket in another user's directory may be theirs.
+  RETURN_IF_ERROR(check_socket_dir(socket));
   if (socket_in_use(socket)) return Status::Unavailable("another voltreed is serving " + socket);
   std::unique_ptr<Daemon> d(new Daemon());
   d->parts_ = std::make_unique<Parts>();

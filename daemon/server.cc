@@ -17,6 +17,8 @@
 
 #include <spdlog/spdlog.h>
 
+#include "storage/secure_dir.h"
+
 namespace voltree::daemon {
 
 namespace wire = client::wire;
@@ -119,6 +121,7 @@ Status Server::listen() {
   std::memcpy(addr.sun_path, path.c_str(), path.size() + 1);
   RETURN_IF_ERROR(make_dirs(std::filesystem::path(path).parent_path(),
                             opt_.group_access ? opt_.group : static_cast<gid_t>(-1)));
+  RETURN_IF_ERROR(check_socket_dir(path));
 
   struct stat st;
   if (::lstat(path.c_str(), &st) == 0) {

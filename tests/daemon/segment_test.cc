@@ -59,6 +59,14 @@ TEST(Segment, LayoutModeAndReadOnlyAttach) {
 
   auto wrong = client::SegmentView::Attach(name, s.bytes() + 4096);
   EXPECT_FALSE(wrong.ok()) << "size disagrees with the daemon's word";
+
+  // The client names the daemon's uid (SO_PEERCRED): a segment of that name made by
+  // anyone else is not read.
+  EXPECT_TRUE(client::SegmentView::Attach(name, s.bytes(), ::geteuid()).ok());
+  auto foreign = client::SegmentView::Attach(name, s.bytes(), ::geteuid() + 1);
+  ASSERT_FALSE(foreign.ok());
+  EXPECT_NE(foreign.status().message().find("does not belong to the daemon's uid"),
+            std::string::npos) << foreign.status().ToString();
 }
 
 TEST(SegmentDeathTest, ClientsCannotWrite) {
