@@ -13,6 +13,8 @@
 
 #include <spdlog/spdlog.h>
 
+#include "storage/secure_dir.h"
+
 namespace voltree::daemon {
 
 namespace {
@@ -100,8 +102,36 @@ uint64_t slot_header_checksum(const DiskSlotHeader& h) {
 }  // namespace
 
 Result<std::unique_ptr<BlockFile>> open_posix_block_file(const std::string& path) {
-  int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0600);
-  if (fd < 0) return errno_status(path + ": open");
+  // Never through a symlink, and a new file only where none was (O_EXCL): a link planted
+  // where the file goes would otherwise have its target overwritten (as root: any file).
+  int fd = ::open(path.c_str(), O_RDWR | O_CLOEXEC | O_NOFOLLOW);
+  if (fd < 0 && errno == ENOENT) {
+    fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0600);
+  }
+  if (fd < 0) {
+    if (errno == ELOOP) {
+      return Status::IoError(path + " is a symbolic link; refusing to follow it: remove it");
+    }
+    return errno_status(path + ": open");
+  }
+  struct stat st;
+  if (::fstat(fd, &st) != 0) {
+    Status s = errno_status(path + ": stat");
+    ::close(fd);
+    return s;
+  }
+  // A hard link to someone else's file passes O_NOFOLLOW; it has their owner or a second link.
+  if (!S_ISREG(st.st_mode) || st.st_uid != ::geteuid() || st.st_nlink != 1) {
+    ::close(fd);
+    return Status::IoError(path + " is not a plain file of yours with one link (owner uid " +
+                           std::to_string(st.st_uid) + ", " + std::to_string(st.st_nlink) +
+                           " links); refusing to write it: remove it");
+  }
+  if ((st.st_mode & 077) && ::fchmod(fd, 0600) != 0) {
+    Status s = errno_status(path + ": chmod 0600");
+    ::close(fd);
+    return s;
+  }
   if (::flock(fd, LOCK_EX | LOCK_NB) != 0) {
     int e = errno;
     ::close(fd);
@@ -114,6 +144,29 @@ Result<std::unique_ptr<BlockFile>> open_posix_block_file(const std::string& path
   return std::unique_ptr<BlockFile>(new PosixBlockFile(fd, path));
 }
 
+namespace {
+
+// The spill directory, created if missing, must be one that only we (or root) can
+// change; it is made 0700 when it is ours (spilled blocks are the volume's voxels).
+Status prepare_spill_dir(const std::string& dir) {
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) return Status::IoError("spill dir " + dir + ": " + ec.message());
+  ASSIGN_OR_RETURN(int fd, open_private_dir(dir, "spill dir",
+                                            "remove it, or name another with --spill-dir"));
+  struct stat st;
+  Status s;
+  if (::fstat(fd, &st) != 0) {
+    s = errno_status("spill dir " + dir + ": stat");
+  } else if ((st.st_mode & 077) && st.st_uid == ::geteuid() && ::fchmod(fd, 0700) != 0) {
+    s = errno_status("spill dir " + dir + ": chmod 0700");
+  }
+  ::close(fd);
+  return s;
+}
+
+}  // namespace
+
 Result<std::unique_ptr<DiskTier>> DiskTier::Open(const Options& o,
                                                  std::unique_ptr<BlockFile> file) {
   if (o.payload_capacity == 0) return Status::InvalidArgument("disk tier: zero payload size");
@@ -121,10 +174,7 @@ Result<std::unique_ptr<DiskTier>> DiskTier::Open(const Options& o,
   t->opt_ = o;
   t->stride_ = round_up(sizeof(DiskSlotHeader) + o.payload_capacity, 4096);
   if (!file) {
-    std::error_code ec;
-    std::filesystem::create_directories(o.dir, ec);
-    if (ec) return Status::IoError("spill dir " + o.dir + ": " + ec.message());
-    ::chmod(o.dir.c_str(), 0700);
+    RETURN_IF_ERROR(prepare_spill_dir(o.dir));
     ASSIGN_OR_RETURN(file, open_posix_block_file(o.dir + "/blocks.dat"));
   }
   t->file_ = std::move(file);

@@ -53,8 +53,9 @@ class BlockFile {
   virtual Status sync() = 0;
 };
 
-// Opens (creating) `path` with an exclusive, non-blocking flock. Errors: IoError;
-// Unavailable when another process holds the lock.
+// Opens (creating) `path` with an exclusive, non-blocking flock; never through a symlink
+// (O_NOFOLLOW), created with O_EXCL, and only a regular file of ours with one link (made
+// 0600). Errors: IoError; Unavailable when another process holds the lock.
 Result<std::unique_ptr<BlockFile>> open_posix_block_file(const std::string& path);
 
 // Stored on disk: do not change (bump kDiskFormatVersion).

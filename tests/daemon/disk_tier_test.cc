@@ -3,12 +3,15 @@
 
 #include <fcntl.h>
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <random>
+#include <sstream>
 
 namespace voltree::daemon {
 namespace {
@@ -232,6 +235,113 @@ TEST(DiskTier, OneDaemonPerSpillDir) {
   auto b = DiskTier::Open(opts(dir.path, 4));
   ASSERT_FALSE(b.ok());
   EXPECT_EQ(b.status().code(), Status::Code::kUnavailable) << b.status().ToString();
+}
+
+
+// ---- issue 17 item 7: the spill directory and blocks.dat are never someone else's ----
+
+std::string slurp(const std::string& path) {
+  std::ifstream f(path);
+  std::stringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+
+mode_t mode_of(const std::string& path) {
+  struct stat st;
+  return ::lstat(path.c_str(), &st) == 0 ? st.st_mode & 07777 : 0;
+}
+
+// A blocks.dat symlink planted in the spill dir pointed the daemon at its target, which
+// it then truncated and formatted (as root: any file on the machine).
+TEST(DiskTierPaths, APlantedSymlinkIsRefusedAndItsTargetIsUntouched) {
+  TempDir dir;
+  const std::string target = dir.path + "/precious";
+  { std::ofstream(target) << "do not overwrite"; }
+  ASSERT_EQ(::symlink(target.c_str(), (dir.path + "/blocks.dat").c_str()), 0);
+  auto t = DiskTier::Open(opts(dir.path, 4));
+  ASSERT_FALSE(t.ok());
+  EXPECT_NE(t.status().message().find("symbolic link"), std::string::npos) << t.status().ToString();
+  EXPECT_NE(t.status().message().find(dir.path + "/blocks.dat"), std::string::npos);
+  EXPECT_EQ(slurp(target), "do not overwrite");
+}
+
+// O_NOFOLLOW does not see a hard link: the second link gives it away.
+TEST(DiskTierPaths, AHardLinkedBlocksFileIsRefused) {
+  TempDir dir;
+  const std::string other = dir.path + "/other";
+  { std::ofstream(other) << "someone's data"; }
+  ASSERT_EQ(::link(other.c_str(), (dir.path + "/blocks.dat").c_str()), 0);
+  auto t = DiskTier::Open(opts(dir.path, 4));
+  ASSERT_FALSE(t.ok());
+  EXPECT_NE(t.status().message().find("2 links"), std::string::npos) << t.status().ToString();
+  EXPECT_EQ(slurp(other), "someone's data");
+}
+
+TEST(DiskTierPaths, ASymlinkedSpillDirIsRefused) {
+  TempDir dir;
+  ASSERT_EQ(::mkdir((dir.path + "/real").c_str(), 0700), 0);
+  ASSERT_EQ(::symlink((dir.path + "/real").c_str(), (dir.path + "/spill").c_str()), 0);
+  auto t = DiskTier::Open(opts(dir.path + "/spill", 4));
+  ASSERT_FALSE(t.ok());
+  EXPECT_NE(t.status().message().find("symbolic link"), std::string::npos) << t.status().ToString();
+  EXPECT_FALSE(std::filesystem::exists(dir.path + "/real/blocks.dat"));
+}
+
+TEST(DiskTierPaths, AWorldWritableSpillDirIsRefused) {
+  TempDir dir;
+  const std::string spill = dir.path + "/spill";
+  ASSERT_EQ(::mkdir(spill.c_str(), 0700), 0);
+  ASSERT_EQ(::chmod(spill.c_str(), 0777), 0);
+  auto t = DiskTier::Open(opts(spill, 4));
+  ASSERT_FALSE(t.ok());
+  EXPECT_NE(t.status().message().find("writable by every user"), std::string::npos)
+      << t.status().ToString();
+  EXPECT_FALSE(std::filesystem::exists(spill + "/blocks.dat"));
+}
+
+// Needs root to give a directory to another uid (CI runs as root).
+TEST(DiskTierPaths, AnotherUsersSpillDirIsRefused) {
+  if (::geteuid() != 0) GTEST_SKIP() << "needs root to chown a directory to another uid";
+  TempDir dir;
+  const std::string spill = dir.path + "/spill";
+  ASSERT_EQ(::mkdir(spill.c_str(), 0755), 0);
+  ASSERT_EQ(::chown(spill.c_str(), 54321, 54321), 0);
+  auto t = DiskTier::Open(opts(spill, 4));
+  ASSERT_FALSE(t.ok());
+  EXPECT_NE(t.status().message().find("belongs to uid 54321"), std::string::npos)
+      << t.status().ToString();
+  EXPECT_FALSE(std::filesystem::exists(spill + "/blocks.dat"));
+}
+
+TEST(DiskTierPaths, AnotherUsersBlocksFileIsRefused) {
+  if (::geteuid() != 0) GTEST_SKIP() << "needs root to chown a file to another uid";
+  TempDir dir;
+  const std::string file = dir.path + "/blocks.dat";
+  { std::ofstream(file) << "theirs"; }
+  ASSERT_EQ(::chown(file.c_str(), 54321, 54321), 0);
+  auto t = DiskTier::Open(opts(dir.path, 4));
+  ASSERT_FALSE(t.ok());
+  EXPECT_NE(t.status().message().find("owner uid 54321"), std::string::npos) << t.status().ToString();
+  EXPECT_EQ(slurp(file), "theirs");
+}
+
+// What the tier makes, and what it tightens: spilled blocks are the volume's voxels.
+TEST(DiskTierPaths, TheSpillDirIsMade0700AndTheFile0600) {
+  TempDir dir;
+  const std::string spill = dir.path + "/a/spill";
+  ASSERT_EQ(::mkdir((dir.path + "/a").c_str(), 0755), 0);
+  ASSERT_EQ(::mkdir(spill.c_str(), 0755), 0);
+  {
+    auto t = open_tier(opts(spill, 4));
+    ASSERT_TRUE(t);
+  }
+  EXPECT_EQ(mode_of(spill), 0700u);
+  EXPECT_EQ(mode_of(spill + "/blocks.dat"), 0600u);
+  ASSERT_EQ(::chmod((spill + "/blocks.dat").c_str(), 0644), 0);
+  auto t = open_tier(opts(spill, 4));
+  ASSERT_TRUE(t);
+  EXPECT_EQ(mode_of(spill + "/blocks.dat"), 0600u);
 }
 
 }  // namespace
