@@ -317,6 +317,36 @@ std::vector<double> numbers(const nlohmann::json& v, const char* key, Status* st
 
 }  // namespace
 
+namespace {
+// What Layout needs of a meta before it is built from it (Store::Open): the block shapes
+// the import writes (even sides, 2..512), dims that give at most NodeId::kMaxLevels levels,
+// and a voxel count far from int64 overflow (2^48). A hostile meta (block 0, dims -1, ...)
+// looped forever in Layout or overflowed its arithmetic (seen while writing
+// fuzz/fuzz_store_values, which runs this path).
+Status check_geometry(const StoreMeta& m) {
+  for (int a = 0; a < 3; ++a) {
+    const int64_t b = m.block[a], d = m.dims[a];
+    if (b < 2 || b > 512 || b % 2) {
+      return Status::Corruption("store meta: block " + m.block.ToString() +
+                                ": sides must be even and in 2..512");
+    }
+    if (d < 1 || d > (b << (NodeId::kMaxLevels - 1))) {
+      return Status::Corruption("store meta: dims " + m.dims.ToString() + " out of range for block " +
+                                m.block.ToString());
+    }
+  }
+  int64_t xy = 0, xyz = 0;
+  if (__builtin_mul_overflow(m.dims.x, m.dims.y, &xy) || __builtin_mul_overflow(xy, m.dims.z, &xyz) ||
+      xyz > (int64_t{1} << 48)) {
+    return Status::Corruption("store meta: dims " + m.dims.ToString() + ": too many voxels");
+  }
+  if (m.levels < 1 || m.levels > NodeId::kMaxLevels) {
+    return Status::Corruption("store meta: levels " + std::to_string(m.levels) + " out of range");
+  }
+  return Status::Ok();
+}
+}  // namespace
+
 Status store_meta_from_json(const std::string& json, StoreMeta* m) {
   // parse(..., allow_exceptions = false) answers a discarded value for bad JSON; nothing
   // below throws (every access is type-checked first), and the try is the last guard.
@@ -381,6 +411,7 @@ Status store_meta_from_json(const std::string& json, StoreMeta* m) {
       if (st.ok() && m->scale_slope == 0) return Status::Corruption("store meta: scale.slope is 0");
     }
     RETURN_IF_ERROR(st);
+    RETURN_IF_ERROR(check_geometry(*m));
     if (!std::isfinite(m->value_min) || !std::isfinite(m->value_max))
       return Status::Corruption("store meta: the value range is not finite");
   } catch (const std::exception& e) {
@@ -536,9 +567,23 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   return s;
 }
 
+// LMDB answers NOTFOUND when a damaged page hides a key (a flipped bit in the key, a
+// branch that leads elsewhere): for a value that the layout or the node's record says is
+// stored, that is damage, never "nothing stored" (a constant node, served as such).
+namespace {
+Status missing_is_corruption(Status s, const char* what, NodeId n, bool stored) {
+  if (!s.IsNotFound() || !stored) return s;
+  return Status::Corruption(std::string(what) + " " + n.ToString() +
+                            ": missing from the store, though " +
+                            (std::string(what) == "coef" ? "its node record says it is stored"
+                                                         : "the layout has the node") +
+                            " (the LMDB file is damaged)");
+}
+}  // namespace
+
 Result<NodeRecord> Store::node(NodeId n) const {
   std::string p;
-  RETURN_IF_ERROR(impl_->get(kNode, n, &p));
+  RETURN_IF_ERROR(missing_is_corruption(impl_->get(kNode, n, &p), "node", n, layout_.exists(n)));
   NodeRecord r;
   Status st = NodeRecord::Decode(p, &r);
   if (!st.ok()) return st.WithContext(n.ToString());
@@ -546,10 +591,11 @@ Result<NodeRecord> Store::node(NodeId n) const {
 }
 
 Result<std::string> Store::coefficients(NodeId n) const {
+  ASSIGN_OR_RETURN(NodeRecord r, node(n));
   std::string p;
   Status s = impl_->get(kCoef, n, &p);
-  if (s.IsNotFound()) return std::string();  // constant node: nothing stored
-  RETURN_IF_ERROR(s);
+  if (s.IsNotFound() && r.is_constant()) return std::string();  // nothing stored
+  RETURN_IF_ERROR(missing_is_corruption(s, "coef", n, true));
   return p;
 }
 
@@ -571,7 +617,7 @@ Status Store::read_coefficients(NodeId n, const std::function<Status(std::string
 
 Result<Histogram> Store::histogram(NodeId n) const {
   std::string p;
-  RETURN_IF_ERROR(impl_->get(kHist, n, &p));
+  RETURN_IF_ERROR(missing_is_corruption(impl_->get(kHist, n, &p), "histogram", n, layout_.exists(n)));
   std::string rle;
   RETURN_IF_ERROR(zstd_unpack(p, &rle).WithContext("histogram " + n.ToString()));
   Histogram h;
@@ -581,7 +627,8 @@ Result<Histogram> Store::histogram(NodeId n) const {
 
 Result<CorrTable> Store::correspondence(NodeId child) const {
   std::string p;
-  RETURN_IF_ERROR(impl_->get(kCorr, child, &p));
+  RETURN_IF_ERROR(missing_is_corruption(impl_->get(kCorr, child, &p), "correspondence", child,
+                                        child.level() > 0 && layout_.exists(child)));
   std::string rle;
   RETURN_IF_ERROR(zstd_unpack(p, &rle).WithContext("correspondence " + child.ToString()));
   CorrTable t;

@@ -122,7 +122,7 @@ class Store {
   const Layout& layout() const { return layout_; }
 
   Result<NodeRecord> node(NodeId n) const;
-  // The coded coefficients of n (see codec.h), checksum verified. Empty for constant nodes.
+  // The coded coefficients of n (codec.h), checksum verified; empty for constant nodes, Corruption if missing else.
   Result<std::string> coefficients(NodeId n) const;
   // The same without a copy: calls fn with the bytes in the map. They are valid only
   // during fn. fn is not called for constant nodes (NotFound is returned).

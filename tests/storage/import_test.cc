@@ -173,6 +173,67 @@ TEST(Import, DataErrorsFollowEqn1AndAreNormalised) {
   for (int i = 0; i < k; ++i) EXPECT_GE(root->mse_error, (*s)->node(ch[i])->mse_error);
 }
 
+// A damaged key hides a value from LMDB, which then answers NOTFOUND. For a node whose
+// record says its coefficients are stored that is corruption: Store::coefficients took it
+// for a constant node (nothing stored) and answered with no bytes, silently.
+TEST(Store, AMissingCoefficientKeyIsCorruptionNotAConstantNode) {
+  TempDir dir;
+  Dims3 d{32, 32, 32};
+  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kU16, 3));
+  RawOptions raw;
+  raw.dims = d;
+  raw.dtype = DataType::kU16;
+  ImportOptions opt;
+  opt.block = {16, 16, 16};
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  // The last key of the coef database (the last non-constant node in key order): its
+  // key can be changed to one that sorts after it without breaking the page's order.
+  NodeId victim;
+  std::string coef;
+  {
+    auto s = Store::Open(dir / "v.voltree");
+    ASSERT_TRUE(s.ok());
+    ASSERT_TRUE((*s)->for_each_node([&](NodeId n, const NodeRecord& r) {
+                  if (!r.is_constant()) victim = n;
+                  return Status::Ok();
+                }).ok());
+    coef = *(*s)->coefficients(victim);
+    ASSERT_FALSE(coef.empty());
+  }
+  // LMDB's leaf node: data size (u16 lo, u16 hi), flags (u16), key size (u16), the key.
+  uint8_t key[8];
+  victim.EncodeKey(key);
+  const uint32_t sealed = static_cast<uint32_t>(coef.size() + 8);  // checksum + payload
+  auto file = testing::read_file(dir / "v.voltree/data.mdb");
+  int found = 0;
+  for (size_t i = 8; i + 8 <= file.size(); ++i) {
+    const auto* b = reinterpret_cast<const uint8_t*>(file.data()) + i;
+    if (std::memcmp(b, key, 8) != 0 || b[-2] != 8 || b[-1] != 0) continue;
+    if ((b[-8] | b[-7] << 8 | b[-6] << 16 | b[-5] << 24) != static_cast<int>(sealed)) continue;
+    file[i] = static_cast<char>(file[i] | 0x02);  // NodeId's reserved bit 57: no node has it
+    ++found;
+  }
+  ASSERT_EQ(found, 1) << "the coef key of " << victim.ToString() << " in data.mdb";
+  testing::write_file(dir / "v.voltree/data.mdb", file);
+
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok());
+  auto r = (*s)->node(victim);
+  ASSERT_TRUE(r.ok()) << "only the coef key was touched";
+  EXPECT_FALSE(r->is_constant());
+  auto c = (*s)->coefficients(victim);
+  ASSERT_FALSE(c.ok()) << "served " << c->size() << " bytes for a node that has " << coef.size();
+  EXPECT_TRUE(c.status().IsCorruption()) << c.status().ToString();
+  EXPECT_NE(c.status().message().find("coef " + victim.ToString() + ": missing"), std::string::npos)
+      << c.status().ToString();
+  // The path that serves blocks (daemon and local) says the same.
+  Reconstructor rec(**s);
+  std::vector<char> out(rec.block_bytes());
+  Status b = rec.reconstruct(victim, out.data());
+  EXPECT_TRUE(b.IsCorruption()) << b.ToString();
+  EXPECT_NE(b.ToString().find(victim.ToString()), std::string::npos) << b.ToString();
+}
+
 // A flipped bit in a stored value is reported as corruption, never served.
 TEST(Store, FlippedBitIsCorruption) {
   TempDir dir;
