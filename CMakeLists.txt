@@ -12,7 +12,10 @@ set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O3 -g")
 
 option(VOLTREE_WERROR "Treat warnings as errors (on in CI)" OFF)
 # -Wno-restrict: GCC 12 at -O3 reports false positives inside std::string (GCC bug 105329).
-add_compile_options(-Wall -Wextra -Wno-restrict)
+add_compile_options(-Wall -Wextra)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  add_compile_options(-Wno-restrict)
+endif()
 if(VOLTREE_WERROR)
   add_compile_options(-Werror)
 endif()
@@ -41,9 +44,28 @@ find_library(ZNZ_LIBRARY znz REQUIRED)
 
 include_directories(${CMAKE_SOURCE_DIR})
 
+# make fuzz (fuzz/): clang's libFuzzer; every object instrumented for it, ASan and UBSan.
+option(VOLTREE_FUZZ "Build the libFuzzer targets in fuzz/ (clang only)" OFF)
+# make test-asan: the whole build and its tests under ASan and UBSan (GCC or clang).
+option(VOLTREE_SANITIZE "Build with -fsanitize=address,undefined" OFF)
+if(VOLTREE_FUZZ)
+  add_compile_options(-fsanitize=fuzzer-no-link)
+endif()
+if(VOLTREE_SANITIZE)
+  # -O1: a third of -O3's compile time, and ASan's reports keep their frames.
+  set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O1 -g")
+endif()
+if(VOLTREE_FUZZ OR VOLTREE_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 enable_testing()
 include(GoogleTest)
 
 foreach(dir storage cli client daemon render tools bench tests)
   add_subdirectory(${dir})
 endforeach()
+if(VOLTREE_FUZZ)
+  add_subdirectory(fuzz)
+endif()

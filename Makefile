@@ -8,7 +8,7 @@ CMAKE_FLAGS += -DCMAKE_CXX_COMPILER_LAUNCHER=ccache -DCMAKE_C_COMPILER_LAUNCHER=
 export CCACHE_BASEDIR := $(abspath ..)
 endif
 
-.PHONY: all deps build check-deps samples test demo bench clean
+.PHONY: all deps build check-deps samples test demo bench clean fuzz test-asan
 
 all: build
 
@@ -35,5 +35,23 @@ demo: build samples
 bench: build samples
 	@bash bench/run_all.sh $(BUILD)
 
+# make fuzz: the libFuzzer targets of fuzz/ (clang-14, ASan + UBSan) in their own build
+# directory, each run for FUZZ_SECONDS (default 60); not part of make test.
+FUZZ_BUILD ?= build-fuzz
+FUZZ_SECONDS ?= 60
+fuzz: samples
+	@bash scripts/install-deps.sh --fuzz
+	@CC=clang-14 CXX=clang++-14 cmake -S . -B $(FUZZ_BUILD) -G Ninja $(CMAKE_FLAGS) -DVOLTREE_WERROR=OFF -DVOLTREE_FUZZ=ON >/dev/null
+	@cmake --build $(FUZZ_BUILD) --target fuzz_all -j $$(nproc)
+	@bash fuzz/run.sh $(FUZZ_BUILD) $(FUZZ_SECONDS)
+
+# make test-asan: everything built with ASan + UBSan in build-asan/, and the test suites
+# run there (scripts/test-asan.sh says which, and what is suppressed).
+ASAN_BUILD ?= build-asan
+test-asan: samples
+	@cmake -S . -B $(ASAN_BUILD) -G Ninja $(CMAKE_FLAGS) -DVOLTREE_SANITIZE=ON >/dev/null
+	@cmake --build $(ASAN_BUILD) -j $$(nproc)
+	@bash scripts/test-asan.sh $(ASAN_BUILD)
+
 clean:
-	rm -rf $(BUILD) out
+	rm -rf $(BUILD) $(FUZZ_BUILD) $(ASAN_BUILD) out

@@ -254,7 +254,7 @@ class Writer {
   void raw(const void* p, size_t n) {
     size_t at = out_->size();
     out_->resize(at + n);
-    std::memcpy(out_->data() + at, p, n);
+    if (n) std::memcpy(out_->data() + at, p, n);  // p may be null when n is 0
   }
   // Reserves n bytes and returns where they start (for bulk entries).
   uint8_t* grow(size_t n) {
@@ -464,7 +464,7 @@ inline bool decode(Reader& r, AcquireReply* m) {
   const uint8_t* p = r.entries(n, sizeof(SlotRef));
   if (!p) return false;
   m->ready.resize(n);
-  std::memcpy(m->ready.data(), p, n * sizeof(SlotRef));
+  if (n) std::memcpy(m->ready.data(), p, n * sizeof(SlotRef));  // data() is null when empty
   return true;
 }
 
@@ -476,7 +476,7 @@ inline bool decode_ready(Reader& r, uint32_t* lease, std::vector<ReadyEntry>* ou
   if (!p) return false;
   size_t at = out->size();
   out->resize(at + n);
-  std::memcpy(out->data() + at, p, n * sizeof(ReadyEntry));
+  if (n) std::memcpy(out->data() + at, p, n * sizeof(ReadyEntry));
   return true;
 }
 
@@ -523,7 +523,7 @@ inline bool decode_stats_reply(Reader& r, std::vector<uint64_t>* values) {
   const uint8_t* p = r.entries(n, 8);
   if (!p) return false;
   values->resize(n);
-  std::memcpy(values->data(), p, n * 8);
+  if (n) std::memcpy(values->data(), p, n * 8);  // fuzz_wire: memcpy from/to null is UB
   return true;
 }
 

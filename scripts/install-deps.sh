@@ -19,6 +19,9 @@ PACKAGES=(
   xvfb xauth xdotool          # tests/view: a real X server and real input events
   invesalius-examples mricron-data
 )
+# make fuzz only (scripts/install-deps.sh --fuzz): clang with libFuzzer and the sanitizer runtimes.
+FUZZ_PACKAGES=(clang-14 libclang-rt-14-dev)
+if [[ ${1:-} == --fuzz ]]; then PACKAGES+=("${FUZZ_PACKAGES[@]}"); fi
 
 missing=()
 for p in "${PACKAGES[@]}"; do

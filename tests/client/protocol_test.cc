@@ -210,6 +210,67 @@ TEST(Protocol, ReadyAndVisibilityAndStats) {
   EXPECT_EQ(vals, (std::vector<uint64_t>{1, 2, 3}));
 }
 
+// fuzz_wire's first finding: replies with zero entries memcpy'd to or from a null
+// pointer (an empty vector's data(), or a null entry array), undefined behaviour that
+// UBSan stops on (make test-asan runs this under it).
+TEST(Protocol, EmptyRepliesAndCutsAreDecodedWithoutNullCopies) {
+  std::vector<uint8_t> b;
+  Writer w(&b);
+  encode_acquire(w, 1, 0, nullptr, 0);
+  w.begin(MessageType::kStatsReply, 2);
+  w.u32(0);
+  w.end();
+  w.begin(MessageType::kReady, 3);
+  w.u32(5);
+  w.u32(0);
+  w.end();
+  w.begin(MessageType::kAcquireReply, 4);
+  for (uint32_t v : {9u, 0u, 0u}) w.u32(v);
+  w.end();
+  size_t off = 0;
+  std::vector<FrameHeader> headers;
+  while (off < b.size()) {
+    FrameHeader h;
+    ASSERT_TRUE(parse_frame_header(b.data() + off, &h));
+    Reader r(b.data() + off + kFrameHeaderBytes, h.length);
+    switch (static_cast<MessageType>(h.type)) {
+      case MessageType::kAcquire: {
+        uint32_t ds, n;
+        const CutEntry* e;
+        EXPECT_TRUE(decode_acquire(r, &ds, &e, &n));
+        EXPECT_EQ(n, 0u);
+        break;
+      }
+      case MessageType::kStatsReply: {
+        std::vector<uint64_t> v;
+        EXPECT_TRUE(decode_stats_reply(r, &v));
+        EXPECT_TRUE(v.empty());
+        break;
+      }
+      case MessageType::kReady: {
+        uint32_t lease;
+        std::vector<ReadyEntry> v;
+        EXPECT_TRUE(decode_ready(r, &lease, &v));
+        EXPECT_EQ(lease, 5u);
+        EXPECT_TRUE(v.empty());
+        break;
+      }
+      case MessageType::kAcquireReply: {
+        AcquireReply m;
+        EXPECT_TRUE(decode(r, &m));
+        EXPECT_EQ(m.lease, 9u);
+        EXPECT_TRUE(m.ready.empty());
+        break;
+      }
+      default:
+        ADD_FAILURE() << "type " << h.type;
+    }
+    headers.push_back(h);
+    off += kFrameHeaderBytes + h.length;
+  }
+  EXPECT_EQ(headers.size(), 4u);
+}
+
 TEST(Protocol, ErrorAndStringBounds) {
   std::vector<uint8_t> b;
   Writer w(&b);

@@ -1,0 +1,12 @@
+# libFuzzer targets (`make fuzz`, fuzz/run.sh): configured only with -DVOLTREE_FUZZ=ON and
+# clang, in a build directory of their own; every library is built with ASan and UBSan
+# (top-level CMakeLists.txt) and the targets link libFuzzer's main.
+set(FUZZ_TARGETS fuzz_wire fuzz_store_values fuzz_tf_json fuzz_readers)
+foreach(t ${FUZZ_TARGETS})
+  add_executable(${t} ${t}.cc)
+  target_link_libraries(${t} PRIVATE voltree_storage Boost::headers)
+  target_link_options(${t} PRIVATE -fsanitize=fuzzer)
+endforeach()
+add_executable(make_seeds make_seeds.cc)
+target_link_libraries(make_seeds PRIVATE voltree_storage ZLIB::ZLIB Boost::headers)
+add_custom_target(fuzz_all DEPENDS ${FUZZ_TARGETS} make_seeds)

@@ -1,0 +1,88 @@
+// The store's value decoders, as Store and the Reconstructor run them on what LMDB hands
+// back from a (possibly hostile) data.mdb once its checksum passed: the first byte picks
+// the decoder, the rest is the value.
+//   0 node record   1 store meta (JSON, then the layout Store::Open builds from it)
+//   2 histogram     3 correspondence table   4 zstd section   5 node coefficients
+#include <cstdint>
+#include <cstdlib>
+#include <string>
+#include <vector>
+
+#include "storage/codec.h"
+#include "storage/layout.h"
+#include "storage/node_codec.h"
+#include "storage/store.h"
+#include "storage/summary_tables.h"
+#include "storage/voxel.h"
+
+using namespace voltree;
+
+namespace {
+
+void check(bool ok) {
+  if (!ok) std::abort();
+}
+
+void node_record(const std::string& v) {
+  NodeRecord r;
+  if (!NodeRecord::Decode(v, &r).ok()) return;
+  NodeRecord again;
+  check(NodeRecord::Decode(r.Encode(), &again).ok());
+}
+
+void store_meta(const std::string& v) {
+  StoreMeta m;
+  if (!store_meta_from_json(v, &m).ok()) return;
+  Layout L(m.dims, m.block);  // what Store::Open does next
+  (void)(L.levels() == m.levels);
+}
+
+// Coefficients of one node of a small store (the test data's 40x37x19 CT crop, 16^3
+// blocks); byte 1 picks the node and the dtype, byte 2 the narrow lane path.
+void coefficients(const std::string& v) {
+  if (v.size() < 2) return;
+  static const Layout L(Dims3{40, 37, 19}, Dims3{16, 16, 16});
+  static const std::vector<NodeId> all = [] {
+    std::vector<NodeId> n;
+    for (int l = 0; l < L.levels(); ++l) {
+      for (NodeId id : L.level_nodes(l)) n.push_back(id);
+    }
+    return n;
+  }();
+  const NodeId n = all[static_cast<uint8_t>(v[0]) % all.size()];
+  const DataType types[] = {DataType::kU8, DataType::kU16, DataType::kI16, DataType::kF32};
+  const DataType t = types[(static_cast<uint8_t>(v[0]) >> 6) & 3];
+  const bool narrow = t == DataType::kI16 && (v[1] & 1);
+  const size_t bytes = static_cast<size_t>(L.voxels_with_apron()) * dtype_size(t);
+  std::vector<uint8_t> parent(bytes, 0), out(bytes);
+  (void)decode_node(L, n, t, std::string_view(v).substr(2), n.level() > 0 ? parent.data() : nullptr,
+                    narrow, out.data());
+}
+
+}  // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  if (size < 1) return 0;
+  const std::string v(reinterpret_cast<const char*>(data) + 1, size - 1);
+  switch (data[0] % 6) {
+    case 0: node_record(v); break;
+    case 1: store_meta(v); break;
+    case 2: {
+      Histogram h;
+      (void)histogram_decode(v, &h);
+      break;
+    }
+    case 3: {
+      CorrTable t;
+      (void)zigzag_rle_decode(v, &t);
+      break;
+    }
+    case 4: {
+      std::string out;
+      (void)zstd_unpack(v, &out);
+      break;
+    }
+    case 5: coefficients(v); break;
+  }
+  return 0;
+}
