@@ -11,7 +11,12 @@ function(voltree_test_suite name dir)
   target_compile_definitions(${name} PRIVATE
     VOLTREE_BIN_DIR="${CMAKE_BINARY_DIR}"
     VOLTREE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
+  set(env "")
+  if(VOLTREE_SANITIZE AND name MATCHES "^(render|compare|view)_tests$")
+    # make test-asan: Mesa's llvmpipe keeps allocations to exit (not ours); leaks unchecked.
+    set(env ENVIRONMENT "ASAN_OPTIONS=detect_leaks=0:abort_on_error=0")
+  endif()
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900 ${env})
 endfunction()
 
 voltree_test_suite(storage_tests ${CMAKE_CURRENT_SOURCE_DIR}/storage voltree_storage)
