@@ -3,6 +3,11 @@ file(GLOB TOOL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc)
 add_executable(voltree ${TOOL_SOURCES})
 target_link_libraries(voltree PRIVATE voltree_cli voltree_client voltree_render voltree_storage
                                       spdlog::spdlog)
+if(VOLTREE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  # GCC 12 with -fsanitize at -O1 calls std::regex's std::function maybe uninitialized
+  # (cmd_warm.cc): a false positive of the instrumentation, fatal under -Werror.
+  set_source_files_properties(cmd_warm.cc PROPERTIES COMPILE_OPTIONS -Wno-maybe-uninitialized)
+endif()
 
 # `voltree view`: Dear ImGui's GLFW and OpenGL 3 backends, from libimgui-dev's sources, GL
 # through libepoxy (the renderer's loader) instead of the backend's own gl3w copy.

@@ -125,8 +125,9 @@ TEST(Protocol, AcquireChecksCountSizeAndPriorities) {
     ASSERT_EQ(n, 2u);
     CutEntry e1;
     std::memcpy(&e1, reinterpret_cast<const uint8_t*>(e) + sizeof(CutEntry), sizeof(e1));
-    EXPECT_EQ(e1.node, cut[1].node);
-    EXPECT_EQ(e1.priority, 0.5f);
+    // By value: EXPECT_EQ binds references, and a packed member may be misaligned (UBSan).
+    EXPECT_EQ(uint64_t{e1.node}, uint64_t{cut[1].node});
+    EXPECT_EQ(float{e1.priority}, 0.5f);
   }
   auto decodes = [](std::vector<uint8_t> payload) {
     Reader r(payload.data(), payload.size());
