@@ -259,7 +259,8 @@ Status Client::acquire(uint32_t dataset, const wire::CutEntry* cut, uint32_t cou
     return Status::Corruption("malformed acquire reply from voltreed");
   }
   a->ready.resize(n);
-  std::memcpy(a->ready.data(), refs, n * sizeof(wire::SlotRef));
+  // data() is null when nothing is ready (make test-asan: UBSan stops on memcpy from null).
+  if (n) std::memcpy(a->ready.data(), refs, n * sizeof(wire::SlotRef));
   for (const auto& s : a->ready) {
     if (s.index >= count || s.slot >= segment_->slot_count()) {
       broken_ = true;

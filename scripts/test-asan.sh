@@ -10,7 +10,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 build=${1:-build-asan}
-export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=0:detect_stack_use_after_return=0}
+# quarantine_size_mb=8: ASan's default 256 MiB quarantine of freed memory shows up in RSS,
+# and Limits.ClientsThatNeverReadDoNotGrowTheDaemon bounds the daemon's RSS (370 MiB with
+# the default, 141 MiB with 8, the bound is 160 MiB above the start).
+export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=0:quarantine_size_mb=8}
 export UBSAN_OPTIONS=${UBSAN_OPTIONS:-print_stacktrace=1:halt_on_error=1}
 start=$(date +%s)
 status=0
