@@ -18,20 +18,22 @@ constexpr size_t kReadChunk = 64 * 1024;
 
 Status lost(const std::string& why) { return Status::Unavailable("daemon connection: " + why); }
 
-// The uid of the process that listens on the socket, if it is ours or root's: anyone else
-// could be a fake daemon naming a forged segment.
-Result<uid_t> trusted_peer(int fd, const std::string& socket_path) {
+// The uid of the process that listens on the socket, if it is ours, root's, or that of the
+// owner of a socket directory the user named (a shared daemon): anyone else could be a
+// fake daemon naming a forged segment.
+Result<uid_t> trusted_peer(int fd, const std::string& socket_path, uid_t dir_owner) {
   ucred cred{};
   socklen_t len = sizeof(cred);
   if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len) != 0) {
     return Status::IoError("SO_PEERCRED on " + socket_path + ": " + std::strerror(errno));
   }
-  if (!trusted_uid(cred.uid)) {
+  if (!trusted_uid(cred.uid) && cred.uid != dir_owner) {
     return Status::IoError("the process serving " + socket_path + " (pid " +
                            std::to_string(cred.pid) + ") runs as uid " +
                            std::to_string(cred.uid) + ", not as you (uid " +
                            std::to_string(::geteuid()) +
-                           ") or root; refusing to trust it: stop it, or use a socket in a "
+                           ") or root (nor as the owner of a socket directory shared with "
+                           "your group); refusing to trust it: stop it, or use a socket in a "
                            "directory that only you can change (--socket or $VOLTREE_SOCKET)");
   }
   return cred.uid;
@@ -48,14 +50,21 @@ Result<std::shared_ptr<Client>> Client::Connect(const std::string& socket_path,
     return Status::InvalidArgument("socket path too long: " + c->socket_path_);
   }
   std::memcpy(addr.sun_path, c->socket_path_.c_str(), c->socket_path_.size() + 1);
-  RETURN_IF_ERROR(check_socket_dir(c->socket_path_));
+  // The default socket must be in a directory of our own; a socket the user named may be
+  // another user's shared daemon (--group), trusted when it runs as the directory's owner.
+  uid_t dir_owner = ::geteuid();
+  if (socket_path.empty()) {
+    RETURN_IF_ERROR(check_socket_dir(c->socket_path_));
+  } else {
+    RETURN_IF_ERROR(check_shared_socket_dir(c->socket_path_, &dir_owner));
+  }
   c->fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
   if (c->fd_ < 0) return Status::IoError(std::string("socket: ") + std::strerror(errno));
   if (::connect(c->fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0) {
     return Status::Unavailable("no voltreed at " + c->socket_path_ + ": " +
                                std::strerror(errno));
   }
-  ASSIGN_OR_RETURN(const uid_t daemon_uid, trusted_peer(c->fd_, c->socket_path_));
+  ASSIGN_OR_RETURN(const uid_t daemon_uid, trusted_peer(c->fd_, c->socket_path_, dir_owner));
   std::lock_guard<std::mutex> l(c->mu_);
   std::vector<uint8_t> msg;
   wire::Writer w(&msg);

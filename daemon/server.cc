@@ -157,7 +157,8 @@ bool socket_in_use(const std::string& path) {
 }
 
 bool Server::peer_allowed(uid_t uid, gid_t gid) const {
-  if (uid == ::geteuid()) return true;
+  // Root may connect to any user's daemon: it could read the segment anyway.
+  if (uid == ::geteuid() || uid == 0) return true;
   if (!opt_.group_access || opt_.group == static_cast<gid_t>(-1)) return false;
   if (gid == opt_.group) return true;
   // Supplementary groups of the peer's user.

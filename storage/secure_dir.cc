@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <vector>
 
 namespace voltree {
 
@@ -39,8 +40,28 @@ Status check_ancestors(const std::filesystem::path& dir, const std::string& what
 
 bool trusted_uid(uid_t uid) { return uid == ::geteuid() || uid == 0; }
 
-Result<int> open_private_dir(const std::string& dir, const std::string& what,
-                             const std::string& fix) {
+namespace {
+
+// A directory of another user that only its owner and its group can enter (no permission
+// for others at all), where we are in that group: how --group shares a daemon. A user can
+// give a directory only a group they belong to, so its owner is one of the group.
+bool group_shared_with_me(const struct stat& st) {
+  if ((st.st_mode & 0007) != 0) return false;
+  if (st.st_gid == ::getegid()) return true;
+  const int n = ::getgroups(0, nullptr);
+  if (n <= 0) return false;
+  std::vector<gid_t> groups(static_cast<size_t>(n));
+  const int got = ::getgroups(n, groups.data());
+  for (int i = 0; i < got; ++i) {
+    if (groups[static_cast<size_t>(i)] == st.st_gid) return true;
+  }
+  return false;
+}
+
+// open_private_dir's check; with any_owner, a directory of another user passes too when it
+// is shared with our group only (group_shared_with_me), and *owner tells who that is.
+Result<int> open_checked_dir(const std::string& dir, const std::string& what,
+                             const std::string& fix, bool any_owner, uid_t* owner) {
   std::error_code ec;
   const std::filesystem::path abs = std::filesystem::absolute(dir, ec).lexically_normal();
   const std::string name = ec ? dir : abs.string();
@@ -61,7 +82,7 @@ Result<int> open_private_dir(const std::string& dir, const std::string& what,
   Status bad;
   if (::fstat(fd, &st) != 0) {
     bad = Status::IoError(what + " " + name + ": " + std::strerror(errno));
-  } else if (!trusted_uid(st.st_uid)) {
+  } else if (!trusted_uid(st.st_uid) && !(any_owner && group_shared_with_me(st))) {
     bad = Status::IoError(what + " " + name + " belongs to uid " + std::to_string(st.st_uid) +
                           ", not to you (uid " + std::to_string(::geteuid()) +
                           ") or root: another user may have planted it; " + fix);
@@ -76,7 +97,15 @@ Result<int> open_private_dir(const std::string& dir, const std::string& what,
     ::close(fd);
     return bad;
   }
+  if (owner) *owner = st.st_uid;
   return fd;
+}
+
+}  // namespace
+
+Result<int> open_private_dir(const std::string& dir, const std::string& what,
+                             const std::string& fix) {
+  return open_checked_dir(dir, what, fix, false, nullptr);
 }
 
 Status check_private_dir(const std::string& dir, const std::string& what,
@@ -86,14 +115,28 @@ Status check_private_dir(const std::string& dir, const std::string& what,
   return Status::Ok();
 }
 
-Status check_socket_dir(const std::string& socket_path) {
+namespace {
+constexpr const char* kSocketDirFix =
+    "remove it, or use a socket in a directory that only you can change (--socket or "
+    "$VOLTREE_SOCKET)";
+std::string socket_dir_of(const std::string& socket_path) {
   std::string dir = std::filesystem::path(socket_path).parent_path().string();
-  if (dir.empty()) dir = ".";
-  Status s = check_private_dir(
-      dir, "socket directory",
-      "remove it, or use a socket in a directory that only you can change (--socket or "
-      "$VOLTREE_SOCKET)");
+  return dir.empty() ? "." : dir;
+}
+}  // namespace
+
+Status check_socket_dir(const std::string& socket_path) {
+  Status s = check_private_dir(socket_dir_of(socket_path), "socket directory", kSocketDirFix);
   return s.IsNotFound() ? Status::Ok() : s;
+}
+
+Status check_shared_socket_dir(const std::string& socket_path, uid_t* owner) {
+  *owner = ::geteuid();
+  auto fd = open_checked_dir(socket_dir_of(socket_path), "socket directory", kSocketDirFix,
+                             true, owner);
+  if (!fd.ok()) return fd.status().IsNotFound() ? Status::Ok() : fd.status();
+  ::close(*fd);
+  return Status::Ok();
 }
 
 }  // namespace voltree

@@ -30,6 +30,14 @@ Status check_private_dir(const std::string& dir, const std::string& what,
 // connect to, and the daemon creates it 0700 (0750 with --group).
 Status check_socket_dir(const std::string& socket_path);
 
+// A client's check of a socket the user named (--socket): the same, except that the
+// directory may belong to another user when it is shared with one of our groups and
+// nobody else (mode ---rwx---- or less for others; a daemon shared through --group makes
+// its directory 0750 with that group): *owner gets the directory's owner, the one other uid
+// whose daemon may then be trusted behind that socket. A directory others may enter
+// (another user's 0755 squat) is refused as before.
+Status check_shared_socket_dir(const std::string& socket_path, uid_t* owner);
+
 // Whether a peer process or a file owner with this uid may be trusted: ourselves or root.
 bool trusted_uid(uid_t uid);
 

@@ -107,7 +107,10 @@ inline std::string ct_store(int block = 32) {
 // SIGTERM and waits; the destructor kills a daemon still running and removes its segment.
 class DaemonProcess {
  public:
-  DaemonProcess(const TempDir& dir, std::vector<std::string> args, std::string name = "d")
+  // become, when given, runs in the child before the exec (e.g. to drop to another user);
+  // the child exits 126 when it returns false.
+  DaemonProcess(const TempDir& dir, std::vector<std::string> args, std::string name = "d",
+                const std::function<bool()>& become = nullptr)
       : socket_(dir / (name + ".sock")), log_(dir / (name + ".log")) {
     args.insert(args.begin(), {"--socket", socket_});
     pid_ = ::fork();
@@ -117,6 +120,7 @@ class DaemonProcess {
         ::dup2(fd, 1);
         ::dup2(fd, 2);
       }
+      if (become && !become()) ::_exit(126);
       std::vector<char*> argv;
       std::string bin = voltreed_bin();
       argv.push_back(bin.data());

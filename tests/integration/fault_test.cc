@@ -316,8 +316,11 @@ class OtherUser {
 // In a child process: becomes `user` (its primary group only), connects to `socket` and
 // acquires the root of `store`. 0 when served; 1 (the error written to fd) when the
 // connection fails; 2-4 for the later steps; 20 when the child could not become the user.
-int acquire_root_as(const OtherUser& user, const std::string& socket, const std::string& store, int fd) {
-  if (::setgroups(0, nullptr) != 0 || ::setgid(user.gid()) != 0 || ::setuid(user.uid()) != 0) {
+// gid: the group to run with (default: the user's primary group).
+int acquire_root_as(const OtherUser& user, const std::string& socket, const std::string& store,
+                    int fd, gid_t gid = static_cast<gid_t>(-1)) {
+  if (gid == static_cast<gid_t>(-1)) gid = user.gid();
+  if (::setgroups(0, nullptr) != 0 || ::setgid(gid) != 0 || ::setuid(user.uid()) != 0) {
     return 20;
   }
   auto c = client::Client::Connect(socket, std::chrono::milliseconds(3000));
@@ -415,6 +418,50 @@ TEST_F(Faults, TheGroupOptionMakesTheSocketDirectoryReachable) {
   ChildProcess member([&](int fd) { return acquire_root_as(other, d.socket(), store, fd); });
   std::string msg = member.read_all(std::chrono::seconds(15));
   EXPECT_EQ(member.wait(std::chrono::seconds(15)), 0) << msg;
+  EXPECT_EQ(d.stop(), 0);
+}
+
+// The case --group is for: a daemon run by one user (a lab's service account), its clients
+// run by the members of its group. The socket directory is the owner's (0750), so a
+// member's client must trust that owner's daemon behind a socket it names, and nobody
+// else's (docs/SECURITY.md).
+TEST_F(Faults, AGroupMemberUsesAnotherUsersSharedDaemon) {
+  if (::geteuid() != 0) {
+    GTEST_SKIP() << "needs root to create two users (CI runs as root)";
+  }
+  OtherUser owner("voltree-test-sown"), member("voltree-test-smem");
+  if (!owner.ok() || !member.ok()) GTEST_SKIP() << "useradd is not available here";
+  group* g = ::getgrgid(owner.gid());
+  ASSERT_NE(g, nullptr);
+  const std::string group_name = g->gr_name;
+  // A home for the owner's daemon: its log and socket directory, reachable by the group.
+  const std::string home = dir_ / "owner";
+  ASSERT_EQ(::mkdir(home.c_str(), 0750), 0);
+  ASSERT_EQ(::chown(home.c_str(), owner.uid(), owner.gid()), 0);
+  ASSERT_EQ(::chmod(dir_.path().c_str(), 0755), 0);
+  DaemonProcess d(dir_,
+                  {"--group", group_name, "--mem", mem_for_slots(400, kCtBlockBytes), "--disk",
+                   "0", store_},
+                  "owner/d", [&] {
+                    return ::setgroups(0, nullptr) == 0 && ::setgid(owner.gid()) == 0 &&
+                           ::setuid(owner.uid()) == 0;
+                  });
+  // Not wait_ready(): this process (root) is not in the group, so its client would not
+  // trust the owner's directory; the log says when the daemon listens.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (d.log().find("listening on") == std::string::npos && d.running() &&
+         std::chrono::steady_clock::now() < deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_NE(d.log().find("listening on"), std::string::npos) << d.log();
+  const std::string store = store_;
+  ChildProcess client([&](int fd) {
+    return acquire_root_as(member, d.socket(), store, fd, owner.gid());
+  });
+  std::string msg = client.read_all(std::chrono::seconds(15));
+  EXPECT_EQ(client.wait(std::chrono::seconds(15)), 0) << msg << "\n" << d.log();
+  // The refusals (a daemon whose uid does not own its directory, and the rest) are
+  // SocketTrust.* in security_test.cc.
   EXPECT_EQ(d.stop(), 0);
 }
 
