@@ -1,10 +1,11 @@
 // voltree view's progressive schedule (issue 15 item 4): what the next frame is.
 //
 //   moving    the camera changed within the last `still_after`: the draw at a reduced
-//             scale chosen so that it fits `moving_ms` at the measured cost per pixel
+//             scale chosen so that the frame fits `moving_ms` (its learnt work outside the
+//             draw taken off) at the measured cost per pixel
 //             (1/4 .. 1, in eighths), and a smaller budget when that is not enough (a draw
 //             costs per block too: the fraction of the budget falls by 0.7 after a moving
-//             draw over `moving_ms`, and grows back by 1.25 under half of it), the
+//             frame over `moving_ms`, and grows back by 1.25 under half of it), the
 //             visibility savings on (θ, front fraction);
 //   refining  still: full resolution, an exact visibility estimate, redrawn as blocks
 //             arrive;
@@ -30,6 +31,9 @@ struct ViewSchedule {
   // apart: a draw has a fixed part per block, so a small image costs more per pixel.
   double moving_ms_per_pixel = 0, full_ms_per_pixel = 0;
   double budget_fraction = 1.0;             // of the budget, while moving (1/16 .. 1)
+  // A moving frame's work outside the draw (visibility, selection, uploads), learnt: the
+  // draw gets what is left of moving_ms (at least a quarter of it).
+  double moving_overhead_ms = 0;
   Clock::time_point moved_at{};
   bool ever_moved = false;
 
@@ -42,7 +46,8 @@ struct ViewSchedule {
   double moving_scale(int w, int h) const {
     const double cost = moving_ms_per_pixel > 0 ? moving_ms_per_pixel : full_ms_per_pixel;
     if (cost <= 0) return 0.5;
-    const double s = std::sqrt(moving_ms / (cost * std::max(1, w) * std::max(1, h)));
+    const double room = std::max(moving_ms - moving_overhead_ms, 0.25 * moving_ms);
+    const double s = std::sqrt(room / (cost * std::max(1, w) * std::max(1, h)));
     return std::clamp(std::floor(s * 8) / 8, 0.25, 1.0);
   }
   // The budget of a moving frame (`leaves` stands for budget 0, full resolution).
@@ -67,7 +72,10 @@ struct ViewSchedule {
     double& learnt = was_moving ? moving_ms_per_pixel : full_ms_per_pixel;
     learnt = learnt <= 0 ? cost : 0.5 * learnt + 0.5 * cost;
     if (was_moving) {
-      const double ms = r.stats.draw_seconds * 1e3;
+      // The whole frame counts (what the user waits for), not the draw alone.
+      const double ms = std::max(r.total_ms, r.stats.draw_seconds * 1e3);
+      const double overhead = ms - r.stats.draw_seconds * 1e3;
+      moving_overhead_ms = moving_overhead_ms <= 0 ? overhead : 0.5 * moving_overhead_ms + 0.5 * overhead;
       if (ms > moving_ms) budget_fraction = std::max(1.0 / 16, budget_fraction * 0.7);
       if (ms < 0.5 * moving_ms) budget_fraction = std::min(1.0, budget_fraction * 1.25);
     }
