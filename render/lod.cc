@@ -6,31 +6,35 @@
 #include <string>
 
 #include "render/visibility_order.h"
+#include "storage/enum_names.h"
 
 namespace voltree::render {
 
-const char* lod_metric_name(LodMetric m) {
-  switch (m) {
-    case LodMetric::kImage: return "image";
-    case LodMetric::kMse: return "mse";
-    case LodMetric::kSnrmse: return "snrmse";
-    case LodMetric::kScreen: return "screen";
-    case LodMetric::kImageHistogram: return "image-hist";
-    case LodMetric::kMsePaper: return "mse-paper";
-    case LodMetric::kSnrmsePaper: return "snrmse-paper";
-  }
-  return "?";
-}
+namespace {
+constexpr EnumNames<LodMetric, 7> kMetricNames{{{LodMetric::kImage, "image"},
+                                                {LodMetric::kMse, "mse"},
+                                                {LodMetric::kSnrmse, "snrmse"},
+                                                {LodMetric::kScreen, "screen"},
+                                                {LodMetric::kImageHistogram, "image-hist"},
+                                                {LodMetric::kMsePaper, "mse-paper"},
+                                                {LodMetric::kSnrmsePaper, "snrmse-paper"}}};
+constexpr EnumNames<LodEmission, 3> kEmissionNames{{{LodEmission::kMean, "mean"},
+                                                    {LodEmission::kHistogram, "hist"},
+                                                    {LodEmission::kNone, "none"}}};
+constexpr EnumNames<LodThickness, 3> kThicknessNames{{{LodThickness::kOff, "off"},
+                                                      {LodThickness::kOn, "on"},
+                                                      {LodThickness::kOpacity, "opacity"}}};
+}  // namespace
 
-std::optional<LodMetric> parse_lod_metric(std::string_view s) {
-  if (s == "image") return LodMetric::kImage;
-  if (s == "mse") return LodMetric::kMse;
-  if (s == "snrmse") return LodMetric::kSnrmse;
-  if (s == "screen") return LodMetric::kScreen;
-  if (s == "image-hist") return LodMetric::kImageHistogram;
-  if (s == "mse-paper") return LodMetric::kMsePaper;
-  if (s == "snrmse-paper") return LodMetric::kSnrmsePaper;
-  return std::nullopt;
+const char* lod_metric_name(LodMetric m) { return enum_name(kMetricNames, m); }
+std::optional<LodMetric> parse_lod_metric(std::string_view s) { return parse_enum(kMetricNames, s); }
+const char* lod_emission_name(LodEmission e) { return enum_name(kEmissionNames, e); }
+std::optional<LodEmission> parse_lod_emission(std::string_view s) {
+  return parse_enum(kEmissionNames, s);
+}
+const char* lod_thickness_name(LodThickness t) { return enum_name(kThicknessNames, t); }
+std::optional<LodThickness> parse_lod_thickness(std::string_view s) {
+  return parse_enum(kThicknessNames, s);
 }
 
 LodReading reading_preset(LodMetric m) {
@@ -58,42 +62,9 @@ LodReading reading_preset(LodMetric m) {
 }
 
 std::optional<LodMetric> preset_of(const LodReading& r) {
-  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
-                      LodMetric::kImageHistogram, LodMetric::kMsePaper, LodMetric::kSnrmsePaper}) {
+  for (const auto& [m, name] : kMetricNames) {
     if (reading_preset(m) == r) return m;
   }
-  return std::nullopt;
-}
-
-const char* lod_emission_name(LodEmission e) {
-  switch (e) {
-    case LodEmission::kMean: return "mean";
-    case LodEmission::kHistogram: return "hist";
-    case LodEmission::kNone: return "none";
-  }
-  return "?";
-}
-
-std::optional<LodEmission> parse_lod_emission(std::string_view s) {
-  if (s == "mean") return LodEmission::kMean;
-  if (s == "hist") return LodEmission::kHistogram;
-  if (s == "none") return LodEmission::kNone;
-  return std::nullopt;
-}
-
-const char* lod_thickness_name(LodThickness t) {
-  switch (t) {
-    case LodThickness::kOff: return "off";
-    case LodThickness::kOn: return "on";
-    case LodThickness::kOpacity: return "opacity";
-  }
-  return "?";
-}
-
-std::optional<LodThickness> parse_lod_thickness(std::string_view s) {
-  if (s == "off") return LodThickness::kOff;
-  if (s == "on") return LodThickness::kOn;
-  if (s == "opacity") return LodThickness::kOpacity;
   return std::nullopt;
 }
 

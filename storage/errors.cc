@@ -3,27 +3,20 @@
 #include <algorithm>
 #include <cmath>
 
+#include "storage/enum_names.h"
+
 namespace voltree {
 
-const char* error_metric_name(ErrorMetric m) {
-  switch (m) {
-    case ErrorMetric::kImage: return "image";
-    case ErrorMetric::kMse: return "mse";
-    case ErrorMetric::kSnrmse: return "snrmse";
-    case ErrorMetric::kImageCd: return "image-cd";
-    case ErrorMetric::kImageDe: return "image-de";
-  }
-  return "?";
-}
+namespace {
+constexpr EnumNames<ErrorMetric, 5> kErrorNames{{{ErrorMetric::kImage, "image"},
+                                                 {ErrorMetric::kMse, "mse"},
+                                                 {ErrorMetric::kSnrmse, "snrmse"},
+                                                 {ErrorMetric::kImageCd, "image-cd"},
+                                                 {ErrorMetric::kImageDe, "image-de"}}};
+}  // namespace
 
-std::optional<ErrorMetric> parse_error_metric(std::string_view s) {
-  if (s == "image") return ErrorMetric::kImage;
-  if (s == "mse") return ErrorMetric::kMse;
-  if (s == "snrmse") return ErrorMetric::kSnrmse;
-  if (s == "image-cd") return ErrorMetric::kImageCd;
-  if (s == "image-de") return ErrorMetric::kImageDe;
-  return std::nullopt;
-}
+const char* error_metric_name(ErrorMetric m) { return enum_name(kErrorNames, m); }
+std::optional<ErrorMetric> parse_error_metric(std::string_view s) { return parse_enum(kErrorNames, s); }
 
 void ColourTables::build(const TransferFunction& tf, const Quantizer& q) {
   build(TfTables::Build(tf), q);
