@@ -12,6 +12,7 @@ PACKAGES=(
   libgtest-dev libgmock-dev
   libcli11-dev nlohmann-json3-dev libspdlog-dev libfmt-dev
   libpng-dev zlib1g-dev libxxhash-dev
+  libgdcm-dev libtiff-dev     # import of DICOM series and TIFF stacks
   libniftiio-dev libnifti2-dev libznz-dev   # nifti1_io.h needs nifti1.h (libnifti2-dev) and znzlib
   redis-server memcached libhiredis-dev libmemcached-dev
   gnuplot-nox

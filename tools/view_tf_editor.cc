@@ -8,6 +8,8 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "storage/value_histogram.h"
+
 namespace voltree::tools {
 namespace {
 
@@ -49,21 +51,12 @@ std::string paraview_json(const TransferFunction& tf) {
 
 Result<TfEditor> TfEditor::Create(const Store& store, const TransferFunction& data_tf) {
   TfEditor e;
-  const StoreMeta& meta = store.meta();
-  ASSIGN_OR_RETURN(Histogram h, store.histogram(store.layout().root()));
-  const bool scaled = meta.scale_slope != 0 && !(meta.scale_slope == 1 && meta.scale_inter == 0);
-  auto to_data = [&](double stored) { return scaled ? meta.scale_slope * stored + meta.scale_inter : stored; };
-  e.lo_ = std::min(to_data(meta.value_min), to_data(meta.value_max));
-  e.hi_ = std::max(to_data(meta.value_min), to_data(meta.value_max));
-  if (!(e.hi_ > e.lo_)) e.hi_ = e.lo_ + 1;
-  // The 256 levels re-binned evenly over the range (a histogram quantiser's levels are not
-  // even), heights on a log scale (a few values hold most voxels).
-  std::vector<double> counts(kBars, 0.0);
-  for (int k = 0; k < 256; ++k) {
-    const double v = to_data(meta.quantizer.level_value(k));
-    const int bin = std::clamp(static_cast<int>((v - e.lo_) / (e.hi_ - e.lo_) * kBars), 0, kBars - 1);
-    counts[bin] += h.count[k];
-  }
+  // The same histogram as `voltree hist` (summary tables, no voxel pass), in even bins
+  // over the range, heights on a log scale (a few values hold most voxels).
+  ASSIGN_OR_RETURN(ValueHistogram h, value_histogram(store, kBars));
+  e.lo_ = h.lo;
+  e.hi_ = h.hi;
+  const std::vector<double>& counts = h.bins;
   const double top = std::log1p(*std::max_element(counts.begin(), counts.end()));
   e.bars_.resize(kBars);
   for (int i = 0; i < kBars; ++i) e.bars_[i] = top > 0 ? static_cast<float>(std::log1p(counts[i]) / top) : 0.0f;

@@ -1,5 +1,5 @@
 // voltree view's transfer-function editor (issue 15 item 3): an ImGui canvas over the
-// store's value histogram (the root's summary histogram: no voxel pass), with the opacity
+// store's value histogram (summary tables: no voxel pass; storage/value_histogram.h), with the opacity
 // points as a polyline and the colour points on a gradient bar below. Drag a point to move
 // it; click elsewhere on the canvas to add an opacity point there, on the bar a colour
 // point (and drag it on); right-click a point to remove it; the selected colour point's colour is edited below.
@@ -24,7 +24,7 @@ std::string paraview_json(const TransferFunction& tf);
 
 class TfEditor {
  public:
-  // The histogram from the root's summary table, in data units over the volume's range.
+  // The histogram of voltree hist (the node histograms of one level), in data units over the volume's range.
   static Result<TfEditor> Create(const Store& store, const TransferFunction& data_tf);
 
   // The editor, in the current ImGui window. True when the TF changed; `dragging` says a drag is in progress.
