@@ -71,5 +71,9 @@ Status apply_header_overrides(const std::string& path, const RawOptions& raw, Vo
 Result<std::unique_ptr<VolumeReader>> open_raw(const std::string& path, const RawOptions& raw);
 Result<std::unique_ptr<VolumeReader>> open_nrrd(const std::string& path, const RawOptions& raw);
 Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const RawOptions& raw);
+// A DICOM series: a folder, or one of its files (reader_dicom.cc, GDCM).
+Result<std::unique_ptr<VolumeReader>> open_dicom(const std::string& path, const RawOptions& raw);
+// True when the file has the DICOM preamble ("DICM" at byte 128).
+bool looks_like_dicom(const std::string& path);
 
 }  // namespace voltree::reader

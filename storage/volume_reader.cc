@@ -12,6 +12,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <limits>
 
 #include "storage/reader_stream.h"
@@ -327,10 +328,15 @@ Status apply_header_overrides(const std::string& path, const RawOptions& raw, Vo
 }  // namespace reader
 
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) return reader::open_dicom(path, raw);
   // Existence first, so a missing file is NotFound whatever its extension.
   RETURN_IF_ERROR(reader::file_size(path).status());
   std::string l = reader::lower(path);
   using reader::ends_with;
+  if (ends_with(l, ".dcm") || ends_with(l, ".dicom") || reader::looks_like_dicom(path)) {
+    return reader::open_dicom(path, raw);
+  }
   if (ends_with(l, ".raw") || ends_with(l, ".bin") || ends_with(l, ".dat")) {
     return reader::open_raw(path, raw);
   }
@@ -338,7 +344,7 @@ Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const
   if (ends_with(l, ".nii") || ends_with(l, ".nii.gz")) return reader::open_nifti(path, raw);
   return Status::InvalidArgument(
       path + ": unknown volume format; expected .raw/.bin/.dat (with --dims and --type), "
-             ".nrrd, .nhdr, .nii or .nii.gz");
+             ".nrrd, .nhdr, .nii, .nii.gz, a DICOM file or a folder of a DICOM series");
 }
 
 }  // namespace voltree

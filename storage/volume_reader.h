@@ -1,4 +1,4 @@
-// Volume readers: raw, NRRD (raw and gzip encodings), NIfTI-1 (.nii, .nii.gz).
+// Volume readers: raw, NRRD (raw and gzip encodings), NIfTI-1 (.nii, .nii.gz), DICOM series.
 // Every reader streams: it hands out z-planes in increasing order and never holds the
 // whole volume. Bad input (truncated file, dims that disagree with the file size, unknown
 // type) is reported as a Status with one clear line, never a crash.
@@ -48,10 +48,12 @@ struct RawOptions {
   bool big_endian = false;
   std::optional<Vec3> spacing;
   int64_t header_bytes = 0;  // bytes to skip at the start of a raw file
+  std::string dicom_series;  // a folder of several DICOM series: the Series Instance UID to read
 };
 
-// Opens a volume file; the format comes from the extension (.raw/.bin/.dat need
-// raw.dims and raw.dtype; .nrrd/.nhdr; .nii/.nii.gz).
+// Opens a volume; the format comes from the extension (.raw/.bin/.dat need raw.dims and
+// raw.dtype; .nrrd/.nhdr; .nii/.nii.gz; .dcm or a file with the DICOM preamble: its
+// series) or, for a folder, from what it holds (a DICOM series).
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw);
 
 }  // namespace voltree

@@ -13,15 +13,19 @@ namespace voltree::tools {
 namespace {
 
 int run_import(int argc, char** argv) {
-  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1).\n"
-               "Lossless by default; the format comes from the extension."};
+  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1, a DICOM series).\n"
+               "Lossless by default; the format comes from the extension (a folder: DICOM)."};
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
   double threshold = 0;
   bool opt_store_apron = false;
   int level = ImportOptions().zstd_level, threads = 0;
   int64_t header = 0;
   bool big_endian = false, force = false, json = false, quiet = false;
-  app.add_option("INPUT", input, "volume file: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz")->required();
+  std::string series;
+  app.add_option("INPUT", input,
+                 "volume: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz, or a DICOM "
+                 "series (its folder, or one of its files)")->required();
+  app.add_option("--series", series, "DICOM: the Series Instance UID to read from a folder of several series");
   app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
   app.add_option("--type", type, "raw: voxel type u8|u16|i16|f32");
@@ -45,6 +49,7 @@ int run_import(int argc, char** argv) {
   RawOptions raw;
   raw.big_endian = big_endian;
   raw.header_bytes = header;
+  raw.dicom_series = series;
   if (!dims.empty()) {
     raw.dims = parse_dims(dims);
     if (!raw.dims) return fail("import", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));

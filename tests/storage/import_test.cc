@@ -18,27 +18,7 @@ namespace voltree {
 namespace {
 using testing::TempDir;
 
-// Reconstructs every valid voxel of level `level` into a dense array.
-std::vector<char> reconstruct_level(const Store& s, int level) {
-  const Layout& L = s.layout();
-  const size_t ts = dtype_size(s.meta().dtype);
-  const Dims3 d = L.level_dims(level), b = L.block();
-  std::vector<char> out(static_cast<size_t>(d.count()) * ts);
-  auto src = make_local_block_source(s, size_t{64} << 20);
-  auto lease = src->acquire(L.level_nodes(level));
-  EXPECT_TRUE(lease.ok()) << lease.status().ToString();
-  if (!lease.ok()) return out;
-  for (const BlockView& v : (*lease)->ready()) {
-    Box3 t = L.valid_tile(v.id);
-    for (int64_t z = t.lo.z; z < t.hi.z; ++z)
-      for (int64_t y = t.lo.y; y < t.hi.y; ++y)
-        std::memcpy(out.data() + ((z * d.y + y) * d.x + t.lo.x) * ts,
-                    static_cast<const char*>(v.voxels) +
-                        apron_index(b, 0, y - t.lo.y, z - t.lo.z) * ts,
-                    (t.hi.x - t.lo.x) * ts);
-  }
-  return out;
-}
+using testing::reconstruct_level;
 
 using Case = testing::VolumeCase;
 

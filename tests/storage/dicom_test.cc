@@ -1,0 +1,258 @@
+// DICOM series (storage/reader_dicom.cc): series written with GDCM from a crop of the CT
+// sample, in every lossless transfer syntax scanners use, read back bit-identically; the
+// slice order comes from the positions, the spacing and scaling from the headers; gaps,
+// mixed orientations and mixed series are clear errors.
+#include <gdcmAttribute.h>
+#include <gdcmImageChangeTransferSyntax.h>
+#include <gdcmImageWriter.h>
+#include <gdcmTrace.h>
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+
+#include "storage/volume_reader.h"
+#include "storage_test_util.h"
+
+namespace voltree {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::samples_dir;
+using testing::TempDir;
+
+// The crop: x, y in [64, 192), planes [40, 64) of the CT head (256x256x108 i16).
+constexpr int kX0 = 64, kY0 = 64, kZ0 = 40, kW = 128, kH = 128, kD = 24;
+constexpr double kPixel = 0.957, kSlice = 1.5;
+
+std::vector<int16_t> ct_crop() {
+  std::ifstream f(samples_dir() + "/cranium.raw", std::ios::binary);
+  std::vector<int16_t> all(256 * 256 * 108);
+  f.read(reinterpret_cast<char*>(all.data()), static_cast<std::streamsize>(all.size() * 2));
+  if (!f) return {};
+  std::vector<int16_t> crop;
+  for (int z = 0; z < kD; ++z)
+    for (int y = 0; y < kH; ++y)
+      for (int x = 0; x < kW; ++x) crop.push_back(all[((kZ0 + z) * 256 + kY0 + y) * 256 + kX0 + x]);
+  return crop;
+}
+
+struct SeriesSpec {
+  std::string uid = "1.2.826.0.1.3680043.2.1125.1";
+  gdcm::TransferSyntax::TSType syntax = gdcm::TransferSyntax::ExplicitVRLittleEndian;
+  gdcm::PixelFormat format{1, 16, 16, 15, 0};  // samples, allocated, stored, high bit, signed
+  double intercept = -1024;
+  int first = 0, count = kD;  // planes of the crop
+  std::string prefix = "IM";
+  // Row direction; the column direction is (0, 1, 0).
+  double row[3] = {1, 0, 0};
+  // The value stored for crop voxel v (HU): by default v + 1024, unsigned, intercept -1024.
+  std::function<uint16_t(int16_t)> store = [](int16_t v) { return static_cast<uint16_t>(v + 1024); };
+};
+
+// Writes one file per plane, named so that their name order is not the plane order.
+void write_series(const std::string& dir, const std::vector<int16_t>& crop, const SeriesSpec& spec) {
+  gdcm::Trace::SetWarning(false);
+  fs::create_directories(dir);
+  for (int k = 0; k < spec.count; ++k) {
+    const int z = spec.first + k;
+    std::vector<uint16_t> px(kW * kH);
+    for (int i = 0; i < kW * kH; ++i) px[i] = spec.store(crop[static_cast<size_t>(z) * kW * kH + i]);
+    gdcm::SmartPointer<gdcm::Image> im = new gdcm::Image;
+    im->SetNumberOfDimensions(2);
+    im->SetDimension(0, kW);
+    im->SetDimension(1, kH);
+    im->SetPixelFormat(spec.format);
+    im->SetPhotometricInterpretation(gdcm::PhotometricInterpretation::MONOCHROME2);
+    im->SetTransferSyntax(gdcm::TransferSyntax::ExplicitVRLittleEndian);
+    gdcm::DataElement pixels(gdcm::Tag(0x7fe0, 0x0010));
+    pixels.SetByteValue(reinterpret_cast<const char*>(px.data()), static_cast<uint32_t>(px.size() * 2));
+    im->SetDataElement(pixels);
+    im->SetSpacing(0, kPixel);
+    im->SetSpacing(1, kPixel);
+    im->SetSpacing(2, kSlice);
+    im->SetOrigin(0, kX0 * kPixel);
+    im->SetOrigin(1, kY0 * kPixel);
+    im->SetOrigin(2, -200 + (kZ0 + z) * kSlice);
+    const double cosines[6] = {spec.row[0], spec.row[1], spec.row[2], 0, 1, 0};
+    im->SetDirectionCosines(cosines);
+    im->SetIntercept(spec.intercept);
+    im->SetSlope(1);
+    gdcm::ImageChangeTransferSyntax change;
+    change.SetTransferSyntax(spec.syntax);
+    change.SetInput(*im);
+    ASSERT_TRUE(change.Change()) << "GDCM cannot encode " << gdcm::TransferSyntax(spec.syntax).GetString();
+    gdcm::ImageWriter w;
+    w.SetImage(change.GetOutput());
+    gdcm::DataSet& ds = w.GetFile().GetDataSet();
+    gdcm::Attribute<0x0008, 0x0016> sop;
+    sop.SetValue("1.2.840.10008.5.1.4.1.1.2");  // CT Image Storage
+    ds.Replace(sop.GetAsDataElement());
+    gdcm::Attribute<0x0020, 0x000e> series;
+    series.SetValue(spec.uid);
+    ds.Replace(series.GetAsDataElement());
+    gdcm::Attribute<0x0008, 0x0060> modality;
+    modality.SetValue("CT");
+    ds.Replace(modality.GetAsDataElement());
+    const std::string name = dir + "/" + spec.prefix + std::to_string((k * 7) % spec.count + 1000 * (k % 2));
+    w.SetFileName(name.c_str());
+    ASSERT_TRUE(w.Write()) << name;
+  }
+}
+
+std::vector<uint16_t> read_all(VolumeReader& r) {
+  const Dims3 d = r.info().dims;
+  std::vector<uint16_t> v(static_cast<size_t>(d.count()));
+  EXPECT_TRUE(r.read_planes(0, d.z, v.data()).ok());
+  return v;
+}
+
+class DicomSeries : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    crop_ = ct_crop();
+    ASSERT_FALSE(crop_.empty()) << "the CT sample is missing: run scripts/fetch-samples.sh";
+  }
+  std::string dir(const std::string& name) { return tmp_.path() + "/" + name; }
+  std::vector<int16_t> crop_;
+  TempDir tmp_;
+};
+
+TEST_F(DicomSeries, EveryLosslessTransferSyntaxReadsBackBitIdentically) {
+  for (auto syntax : {gdcm::TransferSyntax::ExplicitVRLittleEndian, gdcm::TransferSyntax::ImplicitVRLittleEndian,
+                      gdcm::TransferSyntax::JPEGLosslessProcess14_1, gdcm::TransferSyntax::JPEGLSLossless,
+                      gdcm::TransferSyntax::JPEG2000Lossless, gdcm::TransferSyntax::RLELossless}) {
+    const std::string name = gdcm::TransferSyntax(syntax).GetString();
+    SCOPED_TRACE(name);
+    SeriesSpec spec;
+    spec.syntax = syntax;
+    const std::string d = dir(std::to_string(static_cast<int>(syntax)));
+    write_series(d, crop_, spec);
+    auto r = open_volume(d, RawOptions{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const VolumeInfo& info = (*r)->info();
+    EXPECT_EQ(info.format, "dicom");
+    EXPECT_EQ(info.dims, (Dims3{kW, kH, kD}));
+    EXPECT_EQ(info.dtype, DataType::kU16);
+    EXPECT_NEAR(info.spacing.x, kPixel, 1e-9);
+    EXPECT_NEAR(info.spacing.y, kPixel, 1e-9);
+    EXPECT_NEAR(info.spacing.z, kSlice, 1e-6) << "from the positions";
+    EXPECT_EQ(info.scale_slope, 1);
+    EXPECT_EQ(info.scale_inter, -1024);
+    EXPECT_EQ(info.files.size(), static_cast<size_t>(kD));
+    const std::vector<uint16_t> got = read_all(**r);
+    size_t bad = 0;
+    for (size_t i = 0; i < got.size(); ++i) bad += got[i] != static_cast<uint16_t>(crop_[i] + 1024);
+    EXPECT_EQ(bad, 0u) << "voxels that differ from the CT";
+  }
+}
+
+TEST_F(DicomSeries, SignedPixelsWithBitsAboveBitsStoredAreSignExtended) {
+  SeriesSpec spec;
+  spec.format = gdcm::PixelFormat(1, 16, 13, 12, 1);  // 13-bit signed: -4096..4095
+  spec.intercept = 0;
+  // Bits 13..15 hold junk (an overlay, say), which must not reach the volume.
+  spec.store = [](int16_t v) { return static_cast<uint16_t>((static_cast<uint16_t>(v) & 0x1fff) | 0xa000); };
+  write_series(dir("signed"), crop_, spec);
+  auto r = open_volume(dir("signed"), RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ((*r)->info().dtype, DataType::kI16);
+  const std::vector<uint16_t> got = read_all(**r);
+  size_t bad = 0;
+  for (size_t i = 0; i < got.size(); ++i) bad += static_cast<int16_t>(got[i]) != crop_[i];
+  EXPECT_EQ(bad, 0u);
+}
+
+TEST_F(DicomSeries, AMissingSliceIsAnError) {
+  SeriesSpec spec;
+  write_series(dir("gap"), crop_, spec);
+  // The file of plane 11 (k = 11: (11 * 7) % 24 + 1000).
+  ASSERT_TRUE(fs::remove(dir("gap") + "/IM1005"));
+  auto r = open_volume(dir("gap"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), Status::Code::kInvalidArgument);
+  EXPECT_NE(r.status().message().find("a slice is missing"), std::string::npos) << r.status().ToString();
+}
+
+TEST_F(DicomSeries, AVaryingOrientationIsAnError) {
+  SeriesSpec a;
+  a.count = 12;
+  write_series(dir("tilt"), crop_, a);
+  SeriesSpec b;
+  b.first = 12;
+  b.count = 12;
+  b.prefix = "JM";
+  b.row[0] = std::cos(0.2), b.row[2] = std::sin(0.2);
+  write_series(dir("tilt"), crop_, b);
+  auto r = open_volume(dir("tilt"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("orientation varies"), std::string::npos) << r.status().ToString();
+}
+
+TEST_F(DicomSeries, SeveralSeriesAreListedAndOneIsChosen) {
+  SeriesSpec a;
+  write_series(dir("two"), crop_, a);
+  SeriesSpec b;
+  b.uid = "1.2.826.0.1.3680043.2.1125.2";
+  b.first = 4;
+  b.count = 10;
+  b.prefix = "SCOUT";
+  write_series(dir("two"), crop_, b);
+
+  auto r = open_volume(dir("two"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  const std::string m = r.status().message();
+  EXPECT_NE(m.find("holds 2 series"), std::string::npos) << m;
+  EXPECT_NE(m.find(a.uid + " (24 slices, 128x128, CT)"), std::string::npos) << m;
+  EXPECT_NE(m.find(b.uid + " (10 slices"), std::string::npos) << m;
+
+  RawOptions pick;
+  pick.dicom_series = b.uid;
+  r = open_volume(dir("two"), pick);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ((*r)->info().dims.z, 10);
+  const std::vector<uint16_t> got = read_all(**r);
+  EXPECT_EQ(got[0], static_cast<uint16_t>(crop_[4 * kW * kH] + 1024)) << "plane 4 of the crop comes first";
+
+  // One file of a series stands for its series.
+  r = open_volume(dir("two") + "/SCOUT0", RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ((*r)->info().dims.z, 10);
+
+  pick.dicom_series = "1.2.3";
+  r = open_volume(dir("two"), pick);
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), Status::Code::kNotFound);
+}
+
+TEST_F(DicomSeries, ImportsAsAStoreWithTheScalingAndReconstructsBitExactly) {
+  SeriesSpec spec;
+  spec.syntax = gdcm::TransferSyntax::JPEGLSLossless;
+  write_series(dir("ct"), crop_, spec);
+  ASSERT_TRUE(testing::import_file(dir("ct"), RawOptions{}, dir("ct.voltree")).ok());
+  auto s = Store::Open(dir("ct.voltree"));
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  const StoreMeta& m = (*s)->meta();
+  EXPECT_EQ(m.dims, (Dims3{kW, kH, kD}));
+  EXPECT_EQ(m.scale_inter, -1024);
+  EXPECT_NEAR(m.spacing.z, kSlice, 1e-6);
+  std::vector<uint16_t> expected(crop_.size());
+  for (size_t i = 0; i < crop_.size(); ++i) expected[i] = static_cast<uint16_t>(crop_[i] + 1024);
+  const std::vector<char> got = testing::reconstruct_level(**s, (*s)->layout().leaf_level());
+  ASSERT_EQ(got.size(), expected.size() * 2);
+  EXPECT_EQ(std::memcmp(got.data(), expected.data(), got.size()), 0);
+}
+
+TEST_F(DicomSeries, AFolderWithoutImagesIsAnError) {
+  fs::create_directories(dir("empty"));
+  std::ofstream(dir("empty") + "/README.txt") << "not DICOM\n";
+  auto r = open_volume(dir("empty"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("no DICOM image"), std::string::npos) << r.status().ToString();
+}
+
+}  // namespace
+}  // namespace voltree
