@@ -40,6 +40,8 @@ pkg_check_modules(IMGUI REQUIRED IMPORTED_TARGET imgui)
 find_package(Boost 1.74 REQUIRED)
 # DICOM series (storage/reader_dicom.cc): GDCM decodes every transfer syntax scanners write.
 find_package(GDCM REQUIRED)
+# TIFF stacks (storage/reader_tiff.cc).
+find_package(TIFF REQUIRED)
 find_path(NIFTI_INCLUDE_DIR nifti1_io.h PATH_SUFFIXES nifti REQUIRED)
 find_library(NIFTI_LIBRARY niftiio REQUIRED)
 find_library(ZNZ_LIBRARY znz REQUIRED)

@@ -75,5 +75,13 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
 Result<std::unique_ptr<VolumeReader>> open_dicom(const std::string& path, const RawOptions& raw);
 // True when the file has the DICOM preamble ("DICM" at byte 128).
 bool looks_like_dicom(const std::string& path);
+// A multi-page TIFF, or a folder of numbered TIFFs (reader_tiff.cc, libtiff).
+Result<std::unique_ptr<VolumeReader>> open_tiff(const std::string& path, const RawOptions& raw);
+// True when the folder holds a .tif or .tiff file.
+bool folder_holds_tiff(const std::string& dir);
+
+// Lower-cased copy, and suffix test (extensions).
+std::string lower(std::string s);
+bool ends_with(const std::string& s, const std::string& suffix);
 
 }  // namespace voltree::reader

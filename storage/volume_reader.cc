@@ -170,6 +170,8 @@ class StreamVolumeReader final : public VolumeReader {
   Status failed_;
 };
 
+}  // namespace
+
 std::string lower(std::string s) {
   for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   return s;
@@ -178,8 +180,6 @@ std::string lower(std::string s) {
 bool ends_with(const std::string& s, const std::string& suffix) {
   return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
-
-}  // namespace
 
 Status gzip_status(gzFile gz, int64_t decoded) {
   int err = Z_OK;
@@ -329,7 +329,9 @@ Status apply_header_overrides(const std::string& path, const RawOptions& raw, Vo
 
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw) {
   std::error_code ec;
-  if (std::filesystem::is_directory(path, ec)) return reader::open_dicom(path, raw);
+  if (std::filesystem::is_directory(path, ec)) {
+    return reader::folder_holds_tiff(path) ? reader::open_tiff(path, raw) : reader::open_dicom(path, raw);
+  }
   // Existence first, so a missing file is NotFound whatever its extension.
   RETURN_IF_ERROR(reader::file_size(path).status());
   std::string l = reader::lower(path);
@@ -341,10 +343,11 @@ Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const
     return reader::open_raw(path, raw);
   }
   if (ends_with(l, ".nrrd") || ends_with(l, ".nhdr")) return reader::open_nrrd(path, raw);
+  if (ends_with(l, ".tif") || ends_with(l, ".tiff")) return reader::open_tiff(path, raw);
   if (ends_with(l, ".nii") || ends_with(l, ".nii.gz")) return reader::open_nifti(path, raw);
   return Status::InvalidArgument(
       path + ": unknown volume format; expected .raw/.bin/.dat (with --dims and --type), "
-             ".nrrd, .nhdr, .nii, .nii.gz, a DICOM file or a folder of a DICOM series");
+             ".nrrd, .nhdr, .nii, .nii.gz, .tif/.tiff, a DICOM file, or a folder of a DICOM series or of TIFFs");
 }
 
 }  // namespace voltree

@@ -1,4 +1,5 @@
-// Volume readers: raw, NRRD (raw and gzip encodings), NIfTI-1 (.nii, .nii.gz), DICOM series.
+// Volume readers: raw, NRRD (raw and gzip encodings), NIfTI-1 (.nii, .nii.gz), DICOM series,
+// TIFF stacks.
 // Every reader streams: it hands out z-planes in increasing order and never holds the
 // whole volume. Bad input (truncated file, dims that disagree with the file size, unknown
 // type) is reported as a Status with one clear line, never a crash.
@@ -52,8 +53,9 @@ struct RawOptions {
 };
 
 // Opens a volume; the format comes from the extension (.raw/.bin/.dat need raw.dims and
-// raw.dtype; .nrrd/.nhdr; .nii/.nii.gz; .dcm or a file with the DICOM preamble: its
-// series) or, for a folder, from what it holds (a DICOM series).
+// raw.dtype; .nrrd/.nhdr; .nii/.nii.gz; .tif/.tiff: its pages; .dcm or a file with the
+// DICOM preamble: its series) or, for a folder, from what it holds (numbered TIFFs, else a
+// DICOM series).
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw);
 
 }  // namespace voltree

@@ -13,8 +13,8 @@ namespace voltree::tools {
 namespace {
 
 int run_import(int argc, char** argv) {
-  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1, a DICOM series).\n"
-               "Lossless by default; the format comes from the extension (a folder: DICOM)."};
+  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1, a DICOM series, a TIFF stack).\n"
+               "Lossless by default; the format comes from the extension (a folder: TIFFs or DICOM)."};
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
   double threshold = 0;
   bool opt_store_apron = false;
@@ -23,8 +23,8 @@ int run_import(int argc, char** argv) {
   bool big_endian = false, force = false, json = false, quiet = false;
   std::string series;
   app.add_option("INPUT", input,
-                 "volume: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz, or a DICOM "
-                 "series (its folder, or one of its files)")->required();
+                 "volume: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz, .tif/.tiff "
+                 "(a page per plane), a folder of numbered TIFFs, or a DICOM series (its folder, or one of its files)")->required();
   app.add_option("--series", series, "DICOM: the Series Instance UID to read from a folder of several series");
   app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
