@@ -7,6 +7,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -79,6 +80,11 @@ bool looks_like_dicom(const std::string& path);
 Result<std::unique_ptr<VolumeReader>> open_tiff(const std::string& path, const RawOptions& raw);
 // True when the folder holds a .tif or .tiff file.
 bool folder_holds_tiff(const std::string& dir);
+
+// Runs decode(k) for k in [0, n) on `threads` threads (0: one per core, at most 8): the
+// files of a series decode independently (a DICOM slice, a TIFF of a folder). Returns the
+// error of the lowest k that failed, as a serial loop would have.
+Status decode_in_parallel(int64_t n, int threads, const std::function<Status(int64_t)>& decode);
 
 // Lower-cased copy, and suffix test (extensions).
 std::string lower(std::string s);

@@ -202,9 +202,10 @@ bool is_tiff_name(const std::string& name) {
 // Planes from the pages of one file, or from one page of each file in order.
 class TiffReader final : public VolumeReader {
  public:
-  TiffReader(std::string name, VolumeInfo info, Page page, std::vector<std::string> files, TiffPtr stack)
+  TiffReader(std::string name, VolumeInfo info, Page page, std::vector<std::string> files, TiffPtr stack,
+             int threads)
       : name_(std::move(name)), info_(std::move(info)), page_(page), files_(std::move(files)),
-        stack_(std::move(stack)) {}
+        stack_(std::move(stack)), threads_(threads) {}
   const VolumeInfo& info() const override { return info_; }
 
   Status read_planes(int64_t z0, int64_t nz, void* out) override {
@@ -213,25 +214,30 @@ class TiffReader final : public VolumeReader {
                                      ") out of order or past z = " + std::to_string(info_.dims.z));
     }
     const int64_t plane = info_.dims.x * info_.dims.y * static_cast<int64_t>(dtype_size(info_.dtype));
-    for (int64_t z = z0; z < z0 + nz; ++z) {
-      RETURN_IF_ERROR(read_plane(z, static_cast<char*>(out) + (z - z0) * plane));
+    auto into = [&](int64_t z) { return static_cast<char*>(out) + (z - z0) * plane; };
+    if (stack_) {
+      for (int64_t z = z0; z < z0 + nz; ++z) RETURN_IF_ERROR(read_stack_page(z, into(z)));
+    } else {  // one file per plane: decoded side by side
+      RETURN_IF_ERROR(decode_in_parallel(nz, threads_, [&](int64_t k) { return read_file(z0 + k, into(z0 + k)); }));
     }
     next_z_ = z0 + nz;
     return Status::Ok();
   }
 
  private:
-  Status read_plane(int64_t z, char* out) {
-    if (stack_) {
-      if (!TIFFSetDirectory(stack_.get(), static_cast<tdir_t>(z))) return tiff_error(name_, "no page " + std::to_string(z));
-      return check_and_read(stack_.get(), name_ + " page " + std::to_string(z), out);
-    }
+  Status read_stack_page(int64_t z, char* out) {
+    if (!TIFFSetDirectory(stack_.get(), static_cast<tdir_t>(z))) return tiff_error(name_, "no page " + std::to_string(z));
+    return check_and_read(stack_.get(), name_ + " page " + std::to_string(z), out);
+  }
+
+  // Thread-safe: each call opens its own file (libtiff's errors are kept per thread).
+  Status read_file(int64_t z, char* out) const {
     TiffPtr t(TIFFOpen(files_[z].c_str(), "r"));
     if (!t) return tiff_error(files_[z], "cannot open as TIFF");
     return check_and_read(t.get(), files_[z], out);
   }
 
-  Status check_and_read(TIFF* t, const std::string& what, char* out) {
+  Status check_and_read(TIFF* t, const std::string& what, char* out) const {
     ASSIGN_OR_RETURN(Page p, describe_page(t, what));
     if (!(p == page_))
       return Status::InvalidArgument(what + ": " + std::to_string(p.width) + "x" + std::to_string(p.height) + " " +
@@ -245,6 +251,7 @@ class TiffReader final : public VolumeReader {
   Page page_;
   std::vector<std::string> files_;
   TiffPtr stack_;  // a multi-page file, or null for a folder
+  int threads_;
   int64_t next_z_ = 0;
 };
 
@@ -311,7 +318,8 @@ Result<std::unique_ptr<VolumeReader>> open_tiff(const std::string& path, const R
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
   TiffPtr stack = files.size() == 1 && !fs::is_directory(path, ec) ? std::move(first) : nullptr;
   return std::unique_ptr<VolumeReader>(
-      std::make_unique<TiffReader>(path, std::move(info), page, std::move(files), std::move(stack)));
+      std::make_unique<TiffReader>(path, std::move(info), page, std::move(files), std::move(stack),
+                                   raw.decode_threads));
 }
 
 }  // namespace voltree::reader

@@ -11,7 +11,9 @@
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
+#include <atomic>
 #include <cstring>
+#include <thread>
 #include <filesystem>
 #include <limits>
 
@@ -171,6 +173,26 @@ class StreamVolumeReader final : public VolumeReader {
 };
 
 }  // namespace
+
+Status decode_in_parallel(int64_t n, int want, const std::function<Status(int64_t)>& decode) {
+  const int64_t cores = want > 0 ? want : std::min<int64_t>(std::max(1u, std::thread::hardware_concurrency()), 8);
+  const int64_t threads = std::min<int64_t>(n, cores);
+  if (threads <= 1) {
+    for (int64_t k = 0; k < n; ++k) RETURN_IF_ERROR(decode(k));
+    return Status::Ok();
+  }
+  std::vector<Status> results(static_cast<size_t>(n));
+  std::atomic<int64_t> next{0};
+  auto work = [&] {
+    for (int64_t k; (k = next.fetch_add(1)) < n;) results[static_cast<size_t>(k)] = decode(k);
+  };
+  std::vector<std::thread> pool;
+  for (int64_t t = 1; t < threads; ++t) pool.emplace_back(work);
+  work();
+  for (auto& t : pool) t.join();
+  for (const Status& s : results) RETURN_IF_ERROR(s);
+  return Status::Ok();
+}
 
 std::string lower(std::string s) {
   for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));

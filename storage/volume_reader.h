@@ -50,6 +50,7 @@ struct RawOptions {
   std::optional<Vec3> spacing;
   int64_t header_bytes = 0;  // bytes to skip at the start of a raw file
   std::string dicom_series;  // a folder of several DICOM series: the Series Instance UID to read
+  int decode_threads = 0;    // a series of files (DICOM, TIFF folder): threads decoding them (0: a core each)
 };
 
 // Opens a volume; the format comes from the extension (.raw/.bin/.dat need raw.dims and
