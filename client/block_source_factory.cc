@@ -5,6 +5,7 @@
 #include "client/client.h"
 #include "client/daemon_block_source.h"
 #include "client/protocol.h"
+#include "client/reconnecting_source.h"
 
 namespace voltree::client {
 
@@ -17,9 +18,12 @@ std::string socket_or_default(const std::string& socket_path) {
 // The daemon's source for store_path; null when the default socket has no daemon or its
 // daemon does not serve the store (logged at debug level: no daemon is the normal case for
 // a tool run alone); Unavailable for the same on a socket the user named.
+// The daemon's source survives a restart of the daemon (ReconnectingSource); `fallback`
+// makes the local source it falls back to on the default socket.
 Result<std::unique_ptr<BlockSource>> try_daemon(const std::string& store_path,
                                                 const std::string& socket_path,
-                                                uint64_t expected_fingerprint) {
+                                                uint64_t expected_fingerprint,
+                                                ReconnectingSource::LocalFallback fallback) {
   const bool named = !socket_path.empty();
   auto c = Client::Connect(socket_path, std::chrono::milliseconds(2000));
   if (!c.ok()) {
@@ -52,7 +56,10 @@ Result<std::unique_ptr<BlockSource>> try_daemon(const std::string& store_path,
                   src.status().ToString());
     return std::unique_ptr<BlockSource>();
   }
-  return std::unique_ptr<BlockSource>(std::move(src).value());
+  ReconnectingSource::LocalFallback local;
+  if (!named) local = std::move(fallback);
+  return std::unique_ptr<BlockSource>(std::make_unique<ReconnectingSource>(
+      std::move(src).value(), store_path, socket_path, expected_fingerprint, std::move(local)));
 }
 
 // The local source together with the store it reads.
@@ -78,20 +85,25 @@ class OwningLocalSource final : public BlockSource {
 Result<std::unique_ptr<BlockSource>> connect_or_local(const std::string& store_path,
                                                       const std::string& socket_path,
                                                       size_t local_cache_bytes) {
-  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d, try_daemon(store_path, socket_path, 0));
+  auto local = [store_path, local_cache_bytes]() -> Result<std::unique_ptr<BlockSource>> {
+    ASSIGN_OR_RETURN(std::unique_ptr<Store> store, Store::Open(store_path));
+    return std::unique_ptr<BlockSource>(new OwningLocalSource(std::move(store), local_cache_bytes));
+  };
+  ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d, try_daemon(store_path, socket_path, 0, local));
   if (d) return d;
-  ASSIGN_OR_RETURN(std::unique_ptr<Store> store, Store::Open(store_path));
-  return std::unique_ptr<BlockSource>(
-      new OwningLocalSource(std::move(store), local_cache_bytes));
+  return local();
 }
 
 Result<std::unique_ptr<BlockSource>> connect_or_local(const Store& store,
                                                       const std::string& socket_path,
                                                       size_t local_cache_bytes) {
+  auto local = [&store, local_cache_bytes]() -> Result<std::unique_ptr<BlockSource>> {
+    return make_local_block_source(store, local_cache_bytes);
+  };
   ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> d,
-                   try_daemon(store.path(), socket_path, store.fingerprint()));
+                   try_daemon(store.path(), socket_path, store.fingerprint(), local));
   if (d) return d;
-  return make_local_block_source(store, local_cache_bytes);
+  return local();
 }
 
 std::string describe_source(const BlockSource& source, const std::string& socket_path) {

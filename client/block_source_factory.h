@@ -3,7 +3,9 @@
 // local one (in-process reconstruction with a private cache), so every tool works with
 // no daemon running. The fallback is only for the default socket: a socket the user
 // named (--socket) must answer and serve the store, or the call fails, so a mistyped
-// path is an error and not a silently slower, private cache.
+// path is an error and not a silently slower, private cache. The daemon's source survives a
+// restart of the daemon (client/reconnecting_source.h): it reconnects, or on the default
+// socket falls back to local reconstruction then.
 #pragma once
 
 #include <cstddef>

@@ -78,6 +78,12 @@ class Client {
   Result<std::vector<std::pair<std::string, uint64_t>>> stats();
 
   const SegmentView& segment() const { return *segment_; }
+  // False once the connection broke: a send failed, the daemon closed it, or a protocol
+  // error. Every request fails from then on; a new Client is needed.
+  bool connected() const {
+    std::lock_guard<std::mutex> l(mu_);
+    return !broken_;
+  }
   uint32_t daemon_pid() const { return daemon_pid_; }
   const std::string& socket_path() const { return socket_path_; }
 

@@ -42,6 +42,8 @@ class DaemonBlockSource final : public BlockSource {
 
   const DatasetInfo& dataset() const { return *info_; }
   Client& client() { return *client_; }
+  // False once the connection broke (the daemon exited or closed it).
+  bool connected() const { return client_->connected(); }
 
  private:
   DaemonBlockSource(std::shared_ptr<Client> client, DatasetInfo info);
