@@ -26,6 +26,12 @@ Status Catalogue::open_dataset(const std::string& canon) {
   d->path = canon;
   ASSIGN_OR_RETURN(d->store, Store::Open(canon));
   d->reconstructor = std::make_unique<Reconstructor>(*d->store, apron_cache_bytes_);
+  // A damaged block costs its neighbours only their apron on its side: they are served, and
+  // the log says which (voltree verify lists everything a damaged store loses).
+  d->reconstructor->set_damage_listener([path = canon](NodeId block, NodeId damaged) {
+    spdlog::warn("{}: {} served with its apron towards {} clamped: {} is damaged (voltree verify)", path,
+                 block.ToString(), damaged.ToString(), damaged.ToString());
+  });
   d->geometry = client::wire::NodeGeometry(d->store->layout());
   d->fingerprint = d->store->fingerprint();
   if (const Dataset* same = find_by_fingerprint(d->fingerprint)) {

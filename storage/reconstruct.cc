@@ -191,7 +191,7 @@ Reconstructor::Reconstructor(const Store& store, size_t neighbour_cache_bytes)
 Reconstructor::~Reconstructor() = default;
 
 Reconstructor::Stats Reconstructor::stats() const {
-  return {decoded_.load(), indirect_decoded_.load(), cache_->hits()};
+  return {decoded_.load(), indirect_decoded_.load(), cache_->hits(), clamped_aprons_.load()};
 }
 
 void Reconstructor::drop_cache() const { cache_->clear(); }
@@ -387,6 +387,7 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
   // The neighbours the ranges read from, fetched once each (several ranges can share one at
   // the volume's edges): those cached in one go, the others rebuilt below.
   Interior held[27];
+  bool damaged[27] = {};  // a neighbour whose rebuild found damaged values: clamped to our own
   {
     NodeId ids[27];
     int slot[27], count = 0;
@@ -405,12 +406,27 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
     cache_->find_present(ids, count, found);
     // The missing ones: rebuild those nobody else is rebuilding first, then wait for the
     // rest, which are then most likely done.
+    bool lost[27] = {};
     for (int pass = 0; pass < 2; ++pass)
       for (int i = 0; i < count; ++i) {
-        if (found[i]) continue;
-        ASSIGN_OR_RETURN(found[i], interior(ids[i], /*wait=*/pass == 1));
+        if (found[i] || lost[i]) continue;
+        auto got = interior(ids[i], /*wait=*/pass == 1);
+        if (got.ok()) {
+          found[i] = std::move(got).value();
+        } else if (got.status().IsCorruption()) {
+          lost[i] = true;
+        } else {
+          return got.status();
+        }
       }
-    for (int i = 0; i < count; ++i) held[slot[i]] = std::move(found[i]);
+    bool any = false;
+    for (int i = 0; i < count; ++i) {
+      held[slot[i]] = std::move(found[i]);
+      damaged[slot[i]] = lost[i];
+      any |= lost[i];
+      if (lost[i] && damage_listener_) damage_listener_(n, ids[i]);
+    }
+    if (any) ++clamped_aprons_;
   }
   for (int iz = 0; iz < 3; ++iz)
     for (int iy = 0; iy < 3; ++iy)
@@ -425,7 +441,21 @@ Status Reconstructor::fill_apron(NodeId n, bool self_constant, double value, T* 
               std::copy_n(out + apron_index(b, rx.src, ry.src + y, rz.src + z), rx.count, dst(y, z));
           continue;
         }
-        Interior& h = held[(rx.offset + 1) + 3 * ((ry.offset + 1) + 3 * (rz.offset + 1))];
+        const int k = static_cast<int>((rx.offset + 1) + 3 * ((ry.offset + 1) + 3 * (rz.offset + 1)));
+        if (damaged[k]) {
+          if (self_constant) continue;  // the apron holds our value already
+          // Our own nearest voxels, as at the volume's edge.
+          auto near = [&](const Range& rg, int64_t side) { return rg.offset < 0 ? 0 : rg.offset > 0 ? side - 1 : rg.src; };
+          const int64_t sx = near(rx, b.x), sy = near(ry, b.y), sz = near(rz, b.z);
+          for (int64_t z = 0; z < rz.count; ++z)
+            for (int64_t y = 0; y < ry.count; ++y) {
+              const T* from = out + apron_index(b, sx, ry.offset ? sy : sy + y, rz.offset ? sz : sz + z);
+              if (rx.offset) std::fill_n(dst(y, z), rx.count, *from);
+              else std::copy_n(from, rx.count, dst(y, z));
+            }
+          continue;
+        }
+        Interior& h = held[k];
         if (!h) return Status::Internal(n.ToString() + ": a neighbour of the apron was not fetched");
         if (h->constant) {
           const T v = static_cast<T>(h->value);

@@ -13,6 +13,7 @@
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <vector>
 
@@ -54,8 +55,18 @@ class Reconstructor {
     uint64_t decoded = 0;           // nodes decoded from their coefficients
     uint64_t indirect_decoded = 0;  // of which for an apron or an ancestor, not asked for
     uint64_t cache_hits = 0;        // interiors found in the cache
+    uint64_t clamped_aprons = 0;    // blocks served with a clamped apron (a damaged neighbour)
   };
   Stats stats() const;
+
+  // A damaged neighbour (its values, or an ancestor's, fail their checksum) costs a block
+  // only the apron on that side: the block is served with that part of its apron clamped
+  // to its own boundary voxels (as at the volume's edge), and `listener` hears of it once
+  // per (block, damaged neighbour). The damaged node itself, and its descendants, which
+  // are rebuilt from it, still fail with Corruption. Set before use; called from the
+  // rebuilding threads.
+  using DamageListener = std::function<void(NodeId block, NodeId damaged_neighbour)>;
+  void set_damage_listener(DamageListener listener) { damage_listener_ = std::move(listener); }
 
  private:
   class InteriorCache;
@@ -89,8 +100,9 @@ class Reconstructor {
   const Store& store_;
   size_t block_bytes_;
   bool apron_stored_;  // format 2
+  DamageListener damage_listener_;
   std::unique_ptr<InteriorCache> cache_;
-  mutable std::atomic<uint64_t> decoded_{0}, indirect_decoded_{0};
+  mutable std::atomic<uint64_t> decoded_{0}, indirect_decoded_{0}, clamped_aprons_{0};
 };
 
 // The interior voxel (x, y, z) of a block with apron; -1 and b are apron positions.

@@ -5,6 +5,8 @@
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
+#include <mutex>
+#include <set>
 #include <vector>
 
 #include "cli/cli.h"
@@ -95,6 +97,16 @@ int run_verify(int argc, char** argv) {
   // Every node: record, coefficients, histogram, correspondence, then the decode. Level by
   // level, so that the reconstructor's cache holds each node's parent when it is decoded.
   Reconstructor rec(s);
+  // What a damaged node costs the rest: its descendants are lost (rebuilt from it), its
+  // neighbours are served with a clamped apron (reconstruct.h).
+  std::mutex clamped_mu;
+  std::set<uint64_t> clamped;
+  rec.set_damage_listener([&](NodeId block, NodeId) {
+    std::lock_guard<std::mutex> l(clamped_mu);
+    clamped.insert(block.raw());
+  });
+  std::vector<std::string> lost;
+  int64_t lost_count = 0;
   std::vector<uint8_t> block(rec.block_bytes());
   ProgressBar bar(!quiet && stderr_is_tty());
   int64_t done = 0, decoded = 0, bytes_read = 0;
@@ -121,6 +133,8 @@ int run_verify(int argc, char** argv) {
       Status d = rec.reconstruct(n, block.data());
       if (!d.ok()) {
         problem(n, "decode: " + d.ToString());
+        if (static_cast<int>(lost.size()) < max_problems) lost.push_back(n.ToString());
+        ++lost_count;
         continue;
       }
       ++decoded;
@@ -132,10 +146,16 @@ int run_verify(int argc, char** argv) {
   }
   bar.finish();
 
+  std::vector<std::string> clamped_names;
+  for (uint64_t raw : clamped) {
+    if (static_cast<int>(clamped_names.size()) < max_problems) clamped_names.push_back(NodeId(raw).ToString());
+  }
   if (json) {
     nlohmann::json j{{"store", path},        {"ok", problem_count == 0}, {"nodes", total},
                      {"records", records},   {"decoded", decoded},       {"coefficient_bytes", bytes_read},
-                     {"problems", problems}, {"problem_count", problem_count}};
+                     {"problems", problems}, {"problem_count", problem_count},
+                     {"lost_nodes", lost_count}, {"lost", lost},
+                     {"clamped_apron_nodes", clamped.size()}, {"clamped_apron", clamped_names}};
     std::printf("%s\n", j.dump().c_str());
   } else if (problem_count == 0) {
     std::printf("%s: OK (%lld nodes decoded, %.2f MiB of coefficients, every checksum verified)\n",
@@ -148,6 +168,12 @@ int run_verify(int argc, char** argv) {
     }
     std::fprintf(stderr, "voltree verify: %s is damaged: %lld problems in %lld nodes\n", path.c_str(),
                  static_cast<long long>(problem_count), static_cast<long long>(total));
+    std::fprintf(stderr,
+                 "voltree verify: what a viewer loses: %lld nodes cannot be rebuilt (damaged, or under a damaged "
+                 "ancestor); %zu more are served with the apron towards a damaged neighbour clamped; the other %lld "
+                 "are whole\n",
+                 static_cast<long long>(lost_count), clamped.size(),
+                 static_cast<long long>(total - lost_count - static_cast<int64_t>(clamped.size())));
   }
   return problem_count == 0 ? 0 : 1;
 }

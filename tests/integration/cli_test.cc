@@ -48,6 +48,7 @@ std::vector<Case> cases(const TempDir& dir) {
   return {
       {"import", dir / "no-such.raw" + " --dims 4x4x4 --type u8 -o " + (dir / "x.voltree")},
       {"info", nope},
+      {"hist", nope},
       {"export", nope + " -o " + (dir / "x.raw")},
       {"synth", "rm --dims 8x8x8 -o " + (dir / "no-such-dir/x.raw")},
       {"errors", nope + " --tf ct-bone"},

@@ -3,6 +3,8 @@
 // connection from another user (refused).
 #include <grp.h>
 #include <gtest/gtest.h>
+
+#include <set>
 #include <pwd.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -75,8 +77,9 @@ TEST_F(Faults, AViewerKilledWithNineFreesItsPins) {
 }
 
 // A block the store cannot give back (a flipped bit in its coefficients) is reported to
-// the viewer as failed — with its descendants and the neighbours whose aprons it fills —
-// and never handed out; the rest is served.
+// the viewer as failed — with its descendants, which are rebuilt from it — and never
+// handed out; its neighbours are served with the apron towards it clamped (logged), and
+// the rest as usual.
 TEST_F(Faults, AStoreErrorIsReportedNotServed) {
   const std::string copy = dir_ / "bad.voltree";
   std::filesystem::copy(store_, copy, std::filesystem::copy_options::recursive);
@@ -106,8 +109,8 @@ TEST_F(Faults, AStoreErrorIsReportedNotServed) {
   Layout L((*src)->dataset().dims, (*src)->dataset().block);
   NodeId kids[8];
   ASSERT_GT(L.children(victim, kids), 0);
-  // A neighbour's apron holds the victim's voxels, so it fails too; a block two tiles away
-  // does not.
+  // A neighbour's apron holds the victim's voxels: it is served with that side clamped; a
+  // block two tiles away is whole.
   const NodeId neighbour = NodeId::Make(2, 0, 0, 0), fine = NodeId::Make(2, 3, 3, 0);
   ASSERT_TRUE(L.exists(fine));
   auto lease = (*src)->acquire({victim, fine, kids[0], neighbour});
@@ -115,11 +118,15 @@ TEST_F(Faults, AStoreErrorIsReportedNotServed) {
   Status s = (*lease)->wait_all(std::chrono::seconds(30));
   EXPECT_TRUE(s.IsCorruption()) << s.ToString();
   EXPECT_EQ((*lease)->pending(), 0u);
-  ASSERT_EQ((*lease)->ready().size(), 1u) << "only the good block is handed out";
-  EXPECT_EQ((*lease)->ready()[0].id, fine);
-  EXPECT_EQ(stat(*admin_, "failed_blocks"), 3u) << "the bad block, its child and its neighbour";
+  std::set<uint64_t> served;
+  for (const BlockView& v : (*lease)->ready()) served.insert(v.id.raw());
+  EXPECT_EQ(served, (std::set<uint64_t>{fine.raw(), neighbour.raw()})) << "the victim and its child are not handed out";
+  EXPECT_EQ(stat(*admin_, "failed_blocks"), 2u) << "the bad block and its child";
   EXPECT_TRUE(d_->running());
   EXPECT_NE(d_->log().find("checksum"), std::string::npos) << d_->log();
+  EXPECT_NE(d_->log().find(neighbour.ToString() + " served with its apron towards " + victim.ToString() + " clamped"),
+            std::string::npos)
+      << d_->log();
 }
 
 // Frames the client library would never send.

@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <set>
 #include <sstream>
 
 #include "integration/daemon_harness.h"
@@ -110,6 +111,73 @@ TEST(Info, TheFileOnDiskComesFirst) {
   ASSERT_NE(disk, std::string::npos) << text;
   ASSERT_NE(coef, std::string::npos) << text;
   EXPECT_LT(disk, coef) << "the file's size and ratio come first";
+}
+
+}  // namespace
+}  // namespace voltree
+
+namespace voltree {
+namespace {
+
+// One damaged inner node: verify reports its subtree as lost (rebuilt from it) and, as
+// served with a clamped apron, exactly the blocks next to a lost one at the same level.
+TEST(Verify, ADamagedInnerNodeLosesItsSubtreeAndClampsItsNeighbours) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  TempDir dir;
+  const std::string copy = dir / "ct.voltree";
+  std::filesystem::copy(store, copy, std::filesystem::copy_options::recursive);
+  NodeId victim;
+  std::string coded;
+  std::unique_ptr<Layout> layout;
+  {
+    auto s = Store::Open(copy);
+    ASSERT_TRUE(s.ok()) << s.status().ToString();
+    layout = std::make_unique<Layout>((*s)->layout());
+    for (NodeId n : layout->level_nodes(layout->leaf_level() - 1)) {
+      auto r = (*s)->node(n);
+      ASSERT_TRUE(r.ok());
+      if (r->is_constant() || r->coef_bytes < 2000) continue;
+      victim = n;
+      coded = *(*s)->coefficients(n);
+      break;
+    }
+  }
+  ASSERT_FALSE(coded.empty());
+  ASSERT_TRUE(damage(copy + "/data.mdb", coded.substr(coded.size() / 2 - 32, 64)));
+
+  // The expected loss from the layout alone.
+  std::set<uint64_t> lost{victim.raw()}, clamped;
+  std::vector<NodeId> frontier{victim};
+  for (int l = victim.level(); l < layout->levels(); ++l) {
+    std::vector<NodeId> next;
+    for (NodeId n : frontier) {
+      NodeId kids[8];
+      const int k = l + 1 < layout->levels() ? layout->children(n, kids) : 0;
+      for (int i = 0; i < k; ++i) lost.insert(kids[i].raw()), next.push_back(kids[i]);
+    }
+    for (NodeId m : layout->level_nodes(l)) {
+      if (lost.count(m.raw())) continue;
+      for (NodeId n : frontier) {
+        const Int3 a = m.position(), b = n.position();
+        if (std::abs(a.x - b.x) <= 1 && std::abs(a.y - b.y) <= 1 && std::abs(a.z - b.z) <= 1) clamped.insert(m.raw());
+      }
+    }
+    frontier = next;
+  }
+
+  int rc = 0;
+  auto out = capture(voltree_bin() + " verify -q --json --max-problems 1000 " + copy, &rc);
+  EXPECT_EQ(rc, 1) << out;
+  auto j = nlohmann::json::parse(out);
+  EXPECT_EQ(j["lost_nodes"].get<size_t>(), lost.size()) << j.dump();
+  EXPECT_EQ(j["clamped_apron_nodes"].get<size_t>(), clamped.size()) << j.dump();
+  std::set<std::string> named, expected;
+  for (const auto& n : j["clamped_apron"]) named.insert(n.get<std::string>());
+  for (uint64_t raw : clamped) expected.insert(NodeId(raw).ToString());
+  EXPECT_EQ(named, expected);
+  out = capture(voltree_bin() + " verify -q " + copy + " 2>&1", &rc);
+  EXPECT_NE(out.find(std::to_string(lost.size()) + " nodes cannot be rebuilt"), std::string::npos) << out;
 }
 
 }  // namespace

@@ -8,6 +8,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
 
 #include "storage/block_source.h"
 #include "storage/reconstruct.h"
@@ -248,12 +249,49 @@ TEST(Store, FlippedBitIsCorruption) {
   std::vector<char> out(rec.block_bytes());
   Status r = rec.reconstruct(victim, out.data());
   EXPECT_TRUE(r.IsCorruption()) << r.ToString();
-  // Its parent is unaffected. Its neighbours' aprons hold its voxels, so they are not
-  // served either, and say which node is corrupt.
+  // Its parent is unaffected, and so are its neighbours: they are served with the apron
+  // towards it clamped to their own boundary, and say so. (Its descendants, rebuilt from
+  // it, would be lost: Damage.VerifyReportsWhatIsLostAndWhatIsClamped.)
   EXPECT_TRUE(rec.reconstruct(NodeId::Make(0, 0, 0, 0), out.data()).ok());
-  Status n = rec.reconstruct(NodeId::Make(1, 0, 0, 0), out.data());
-  EXPECT_TRUE(n.IsCorruption()) << n.ToString();
-  EXPECT_NE(n.ToString().find(victim.ToString()), std::string::npos) << n.ToString();
+  std::vector<std::pair<NodeId, NodeId>> heard;
+  std::mutex mu;
+  rec.set_damage_listener([&](NodeId block, NodeId damaged) {
+    std::lock_guard<std::mutex> l(mu);
+    heard.emplace_back(block, damaged);
+  });
+  const NodeId neighbour = NodeId::Make(1, 0, 1, 1);  // below the victim along x
+  Status n = rec.reconstruct(neighbour, out.data());
+  ASSERT_TRUE(n.ok()) << n.ToString();
+  EXPECT_EQ(rec.stats().clamped_aprons, 1u);
+  ASSERT_EQ(heard.size(), 1u);
+  EXPECT_EQ(heard[0].first, neighbour);
+  EXPECT_EQ(heard[0].second, victim);
+  // Its interior and the rest of its apron are exact: as an undamaged store rebuilds it.
+  {
+    TempDir clean;
+    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, clean / "v.voltree", opt).ok());
+    auto whole = Store::Open(clean / "v.voltree");
+    ASSERT_TRUE(whole.ok());
+    Reconstructor good(**whole);
+    std::vector<char> expected(good.block_bytes());
+    ASSERT_TRUE(good.reconstruct(neighbour, expected.data()).ok());
+    const Dims3 b = opt.block;
+    const auto* got = reinterpret_cast<const uint16_t*>(out.data());
+    const auto* want = reinterpret_cast<const uint16_t*>(expected.data());
+    int64_t differ = 0;
+    for (int64_t z = -1; z <= b.z; ++z)
+      for (int64_t y = -1; y <= b.y; ++y)
+        for (int64_t x = -1; x <= b.x; ++x) {
+          const int64_t i = apron_index(b, x, y, z);
+          if (x == b.x && y >= 0 && y < b.y && z >= 0 && z < b.z) {
+            // The face towards the victim: our own last column.
+            EXPECT_EQ(got[i], got[apron_index(b, b.x - 1, y, z)]);
+          } else if (x < b.x) {
+            differ += got[i] != want[i];
+          }
+        }
+    EXPECT_EQ(differ, 0) << "voxels off the damaged side differ";
+  }
 }
 
 TEST(Store, OpenRejectsMissingAndNonStores) {
