@@ -42,8 +42,9 @@ find_package(Boost 1.74 REQUIRED)
 find_package(GDCM REQUIRED)
 # TIFF stacks (storage/reader_tiff.cc).
 find_package(TIFF REQUIRED)
-find_path(NIFTI_INCLUDE_DIR nifti1_io.h PATH_SUFFIXES nifti REQUIRED)
-find_library(NIFTI_LIBRARY niftiio REQUIRED)
+# nifti2_io reads NIfTI-1 and NIfTI-2 headers (libnifti2-dev).
+find_path(NIFTI_INCLUDE_DIR nifti2_io.h PATH_SUFFIXES nifti REQUIRED)
+find_library(NIFTI2_LIBRARY nifti2 REQUIRED)
 find_library(ZNZ_LIBRARY znz REQUIRED)
 
 include_directories(${CMAKE_SOURCE_DIR})

@@ -4,4 +4,4 @@ target_include_directories(voltree_storage PRIVATE ${NIFTI_INCLUDE_DIR})
 target_link_libraries(voltree_storage
   PUBLIC Threads::Threads nlohmann_json::nlohmann_json
   PRIVATE PkgConfig::LMDB PkgConfig::ZSTD PkgConfig::XXHASH ZLIB::ZLIB
-          ${NIFTI_LIBRARY} ${ZNZ_LIBRARY} gdcmMSFF TIFF::TIFF m)
+          ${NIFTI2_LIBRARY} ${ZNZ_LIBRARY} gdcmMSFF TIFF::TIFF m)

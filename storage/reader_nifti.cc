@@ -1,6 +1,7 @@
-// NIfTI-1 single-file volumes (.nii, .nii.gz) through Debian's nifti_clib: niftiio parses
-// the header (nifti_image_read(path, 0): header only), znzlib streams the voxels from
-// vox_offset (gzip or plain). Types uint8, uint16, int16, float32.
+// NIfTI-1 and NIfTI-2 single-file volumes (.nii, .nii.gz) through Debian's nifti_clib:
+// nifti2_io parses either header (nifti_image_read(path, 0): header only; 64-bit dims and
+// offsets), znzlib streams the voxels from vox_offset (gzip or plain). Types uint8,
+// uint16, int16, float32.
 //
 // scl_slope / scl_inter are NOT applied: the reader hands out the stored values, so an
 // import stays lossless and bit-identical to the file's voxels; they are passed on in
@@ -10,7 +11,7 @@
 // pixdim that is 0 or not finite becomes 1, a negative one its absolute value, each with
 // a warning (VolumeInfo::warnings).
 #define HAVE_ZLIB 1  // match the ABI of Debian's libznz (built with zlib)
-#include <nifti1_io.h>
+#include <nifti2_io.h>
 #include <znzlib.h>
 
 #include <cmath>
@@ -78,10 +79,10 @@ Result<std::unique_ptr<ZnzSource>> open_znz(const std::string& path) {
 // the header first gives the user one line saying what is wrong.
 // pixdim[1..3] as the file holds them: niftiio replaces 0 and non-finite ones by 1 without
 // a word, and the import must say so.
-Status precheck_header(const std::string& path, float raw_pixdim[3]) {
+Status precheck_header(const std::string& path, double raw_pixdim[3]) {
   ASSIGN_OR_RETURN(auto src, open_znz(path));
-  unsigned char h[348];
-  if (Status rs = src->read(h, sizeof h); !rs.ok()) {
+  unsigned char h[540];
+  if (Status rs = src->read(h, 348); !rs.ok()) {
     // A small .nii.gz is decoded whole at the first read, so a damaged one (its checksum)
     // fails here: that is said as it is, not as a short file.
     if (rs.message().rfind("truncated", 0) != 0) return rs.WithContext(path);
@@ -89,12 +90,29 @@ Status precheck_header(const std::string& path, float raw_pixdim[3]) {
   }
   int32_t sizeof_hdr;
   std::memcpy(&sizeof_hdr, h, 4);
-  if (sizeof_hdr == 540 || __builtin_bswap32(static_cast<uint32_t>(sizeof_hdr)) == 540) {
-    return Status::Unsupported(path + ": NIfTI-2 files are not supported (NIfTI-1 only)");
+  const bool swapped2 = __builtin_bswap32(static_cast<uint32_t>(sizeof_hdr)) == 540;
+  if (sizeof_hdr == 540 || swapped2) {
+    // NIfTI-2: 64-bit dims and offsets, double pixdim (at byte 104), magic "n+2" at byte 4.
+    if (Status rs = src->read(h + 348, 540 - 348); !rs.ok()) {
+      if (rs.message().rfind("truncated", 0) != 0) return rs.WithContext(path);
+      return Status::Corruption(path + ": file ends inside the 540-byte NIfTI-2 header");
+    }
+    if (std::memcmp(h + 4, "n+2", 4) != 0) {
+      if (std::memcmp(h + 4, "ni2", 4) == 0)
+        return Status::Unsupported(path + ": two-file NIfTI (.hdr/.img) is not supported; use .nii");
+      return Status::Corruption(path + ": a 540-byte header without the NIfTI-2 magic 'n+2'");
+    }
+    for (int a = 0; a < 3; ++a) {
+      uint64_t bits;
+      std::memcpy(&bits, h + 104 + 8 * (a + 1), 8);
+      if (swapped2) bits = __builtin_bswap64(bits);
+      std::memcpy(&raw_pixdim[a], &bits, 8);
+    }
+    return Status::Ok();
   }
   if (sizeof_hdr != 348 && __builtin_bswap32(static_cast<uint32_t>(sizeof_hdr)) != 348) {
-    return Status::Corruption(path + ": not a NIfTI-1 file (sizeof_hdr is " + std::to_string(sizeof_hdr) +
-                              ", not 348)");
+    return Status::Corruption(path + ": not a NIfTI file (sizeof_hdr is " + std::to_string(sizeof_hdr) +
+                              ", not 348 or 540)");
   }
   if (std::memcmp(h + 344, "n+1", 4) != 0) {
     if (std::memcmp(h + 344, "ni1", 4) == 0) {
@@ -107,7 +125,9 @@ Status precheck_header(const std::string& path, float raw_pixdim[3]) {
     uint32_t bits;
     std::memcpy(&bits, h + 76 + 4 * (a + 1), 4);
     if (swapped) bits = __builtin_bswap32(bits);
-    std::memcpy(&raw_pixdim[a], &bits, 4);
+    float f;
+    std::memcpy(&f, &bits, 4);
+    raw_pixdim[a] = f;
   }
   return Status::Ok();
 }
@@ -142,7 +162,7 @@ std::mutex& nifti_mutex() {
 }  // namespace
 
 Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const RawOptions& raw) {
-  float raw_pixdim[3];
+  double raw_pixdim[3];
   RETURN_IF_ERROR(precheck_header(path, raw_pixdim));
   VolumeInfo info;
   info.format = "nifti";
@@ -153,13 +173,13 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     std::lock_guard<std::mutex> lock(nifti_mutex());
     nifti_set_debug_level(0);
     nifti_image* nim = nifti_image_read(path.c_str(), 0);
-    if (nim == nullptr) return Status::Corruption(path + ": niftiio could not parse the NIfTI-1 header");
+    if (nim == nullptr) return Status::Corruption(path + ": nifti2_io could not parse the NIfTI header");
     struct Free {
       nifti_image* p;
       ~Free() { nifti_image_free(p); }
     } free_nim{nim};
     int64_t extra = 1;
-    for (int d = 4; d <= 7; ++d) extra *= std::max(1, nim->dim[d]);
+    for (int d = 4; d <= 7; ++d) extra *= std::max<int64_t>(1, nim->dim[d]);
     if (nim->dim[0] > 3 && extra > 1) {
       return Status::Unsupported(path + ": a " + std::to_string(nim->dim[0]) +
                                  "-D NIfTI image (dim[4..] = " + std::to_string(extra) +
@@ -168,7 +188,7 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     ASSIGN_OR_RETURN(info.dtype, map_datatype(path, nim->datatype));
     info.dims = Dims3{nim->nx, nim->ny, nim->dim[0] >= 3 ? nim->nz : 1};
     const double mm = units_to_mm(nim->xyz_units);
-    const float px[3] = {nim->dx, nim->dy, nim->dz};
+    const double px[3] = {nim->dx, nim->dy, nim->dz};
     for (int a = 0; a < 3; ++a) {
       double v = std::fabs(static_cast<double>(px[a])) * mm;
       info.spacing[a] = (v > 0 && std::isfinite(v)) ? v : 1.0;
@@ -190,7 +210,7 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
       info.scale_inter = std::isfinite(inter) ? inter : 0.0;
     }
     offset = nim->iname_offset;
-    // byteorder is MSB_FIRST or LSB_FIRST (private to nifti1_io.c); the host is little-endian.
+    // byteorder is MSB_FIRST or LSB_FIRST (private to nifti2_io.c); the host is little-endian.
     big_endian = nim->byteorder != nifti_short_order();
     data_file = nim->iname ? nim->iname : path;
   }
@@ -199,7 +219,7 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
   if (raw.spacing) info.warnings.clear();  // the spacing given replaces pixdim's
   info.files = {path};
   if (data_file != path) info.files.push_back(data_file);
-  if (offset < 348) {
+  if (offset < 348) {  // (NIfTI-2: nifti2_io refuses an offset inside its 540 bytes)
     return Status::Corruption(path + ": vox_offset " + std::to_string(offset) + " lies inside the header");
   }
   if (!nifti_is_gzfile(data_file.c_str())) {

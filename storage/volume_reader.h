@@ -1,4 +1,4 @@
-// Volume readers: raw, NRRD (raw and gzip encodings), NIfTI-1 (.nii, .nii.gz), DICOM series,
+// Volume readers: raw, NRRD (raw and gzip encodings), NIfTI-1 and -2 (.nii, .nii.gz), DICOM series,
 // TIFF stacks.
 // Every reader streams: it hands out z-planes in increasing order and never holds the
 // whole volume. Bad input (truncated file, dims that disagree with the file size, unknown

@@ -13,7 +13,7 @@ namespace voltree::tools {
 namespace {
 
 int run_import(int argc, char** argv) {
-  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1, a DICOM series, a TIFF stack).\n"
+  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1 or -2, a DICOM series, a TIFF stack).\n"
                "Lossless by default; the format comes from the extension (a folder: TIFFs or DICOM)."};
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
   double threshold = 0;

@@ -482,6 +482,64 @@ TEST_F(ReaderTest, Ch2SampleMatchesZlibFromVoxOffset) {
   EXPECT_GT(nonzero, got.size() / 4);  // a brain, not an empty volume
 }
 
+// A hand-built NIfTI-2 header (offsets from nifti2.h): 540 bytes, 64-bit dims, doubles.
+std::string nifti2_header(Dims3 d, int16_t datatype, int16_t bitpix, int64_t vox_offset, bool big,
+                          const double pixdim[3], double slope, double inter) {
+  std::string h(static_cast<size_t>(vox_offset), '\0');
+  auto put = [&](size_t off, const void* v, size_t n) {
+    std::string b(static_cast<const char*>(v), n);
+    if (big) std::reverse(b.begin(), b.end());
+    h.replace(off, n, b);
+  };
+  int32_t sz = 540;
+  put(0, &sz, 4);
+  h.replace(4, 8, std::string("n+2\0\r\n\032\n", 8));
+  put(12, &datatype, 2);
+  put(14, &bitpix, 2);
+  int64_t dim[8] = {3, d.x, d.y, d.z, 1, 1, 1, 1};
+  for (int i = 0; i < 8; ++i) put(16 + 8 * i, &dim[i], 8);
+  double pd[8] = {1, pixdim[0], pixdim[1], pixdim[2], 1, 1, 1, 1};
+  for (int i = 0; i < 8; ++i) put(104 + 8 * i, &pd[i], 8);
+  put(168, &vox_offset, 8);
+  put(176, &slope, 8);
+  put(184, &inter, 8);
+  int32_t units = 2;  // xyzt_units: mm
+  put(500, &units, 4);
+  return h;
+}
+
+TEST_F(ReaderTest, Nifti2FilesBothEndiansWithScaling) {
+  // Dims past NIfTI-1's 32767 need NIfTI-2; a thin slab keeps the test small.
+  const Dims3 d{40000, 2, 3};
+  const double px[3] = {0.5, 0.25, 3.0};
+  auto i16 = pattern<int16_t>(static_cast<size_t>(d.count()), 31);
+  std::string p = write("be2.nii", nifti2_header(d, 4, 16, 544, true, px, 0.5, 10) + big_endian_bytes(i16));
+  auto r = open_volume(p, RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ((*r)->info().dims, d);
+  EXPECT_EQ((*r)->info().dtype, DataType::kI16);
+  EXPECT_DOUBLE_EQ((*r)->info().spacing.x, 0.5);
+  EXPECT_DOUBLE_EQ((*r)->info().spacing.z, 3.0);
+  EXPECT_DOUBLE_EQ((*r)->info().scale_slope, 0.5);
+  EXPECT_DOUBLE_EQ((*r)->info().scale_inter, 10);
+  Status s;
+  EXPECT_EQ(read_all<int16_t>(**r, 1, &s), i16);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+
+  auto u8 = pattern<uint8_t>(static_cast<size_t>(d.count()), 32);
+  std::string pz = write("le2.nii.gz", gzip_bytes(nifti2_header(d, 2, 8, 544, false, px, 0, 0) +
+                                                  bytes_of(u8.data(), u8.size())));
+  auto z = open_volume(pz, RawOptions{});
+  ASSERT_TRUE(z.ok()) << z.status().ToString();
+  EXPECT_EQ((*z)->info().scale_slope, 1) << "slope 0: no scaling";
+  EXPECT_EQ(read_all<uint8_t>(**z, 3, &s), u8);
+
+  std::string bad = nifti2_header(d, 2, 8, 544, false, px, 0, 0) + bytes_of(u8.data(), u8.size());
+  bad.replace(4, 3, "xyz");
+  expect_open_error(write("bad2.nii", bad), "without the NIfTI-2 magic");
+  expect_open_error(write("short2.nii", bad.substr(0, 400)), "ends inside the 540-byte NIfTI-2 header");
+}
+
 TEST_F(ReaderTest, NiftiWrittenFilesBothEndiansNoScaling) {
   const Dims3 d{6, 5, 4};
   const float px[3] = {0.8f, 0.9f, 2.5f};
@@ -524,7 +582,7 @@ TEST_F(ReaderTest, NiftiBadInputs) {
                     "only 3-D");
   expect_open_error(write("short.nii", std::string(100, '\0')), "ends inside the 348-byte NIfTI-1 header");
   std::string garbage(600, '\x7f');
-  expect_open_error(write("garbage.nii", garbage), "not a NIfTI-1 file");
+  expect_open_error(write("garbage.nii", garbage), "not a NIfTI file");
   std::string no_magic = nifti_header(d, 3, 2, 8, 352, false, px) + data;
   no_magic.replace(344, 4, std::string(4, '\0'));
   expect_open_error(write("analyze.nii", no_magic), "no NIfTI-1 magic");
