@@ -2,6 +2,8 @@
 
 #include <spdlog/spdlog.h>
 
+#include "storage/series.h"
+
 #include <climits>
 #include <cstdlib>
 
@@ -14,6 +16,11 @@ std::string canonical_path(const std::string& path) {
 }
 
 Status Catalogue::add(const std::string& path, size_t apron_cache_bytes) {
+  if (is_series(path)) {  // a time series: every step is a store of its own
+    ASSIGN_OR_RETURN(SeriesInfo series, open_series(path));
+    for (const std::string& step : series.steps) RETURN_IF_ERROR(add(step, apron_cache_bytes));
+    return Status::Ok();
+  }
   std::string canon = canonical_path(path);
   if (find_by_path(canon)) return Status::InvalidArgument("store " + path + " given twice");
   apron_cache_bytes_ = apron_cache_bytes;

@@ -166,7 +166,7 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
   RETURN_IF_ERROR(precheck_header(path, raw_pixdim));
   VolumeInfo info;
   info.format = "nifti";
-  int64_t offset = 0;
+  int64_t offset = 0, steps = 1;
   bool big_endian = false;
   std::string data_file;
   {
@@ -179,11 +179,17 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
       ~Free() { nifti_image_free(p); }
     } free_nim{nim};
     int64_t extra = 1;
-    for (int d = 4; d <= 7; ++d) extra *= std::max<int64_t>(1, nim->dim[d]);
-    if (nim->dim[0] > 3 && extra > 1) {
+    for (int d = 5; d <= 7; ++d) extra *= std::max<int64_t>(1, nim->dim[d]);
+    if (nim->dim[0] > 4 && extra > 1) {
       return Status::Unsupported(path + ": a " + std::to_string(nim->dim[0]) +
-                                 "-D NIfTI image (dim[4..] = " + std::to_string(extra) +
-                                 " volumes) is not supported; only 3-D");
+                                 "-D NIfTI image (dim[5..] = " + std::to_string(extra) +
+                                 " volumes per time step) is not supported; only 3-D and 4-D (time)");
+    }
+    steps = nim->dim[0] >= 4 ? std::max<int64_t>(1, nim->dim[4]) : 1;
+    if (steps > 1 && (raw.time_step < 0 || raw.time_step >= steps)) {
+      return Status::InvalidArgument(path + ": a 4-D NIfTI of " + std::to_string(steps) +
+                                     " time steps: `voltree import` makes a time series of it" +
+                                     (raw.time_step >= 0 ? " (step " + std::to_string(raw.time_step) + " out of range)" : ""));
     }
     ASSIGN_OR_RETURN(info.dtype, map_datatype(path, nim->datatype));
     info.dims = Dims3{nim->nx, nim->ny, nim->dim[0] >= 3 ? nim->nz : 1};
@@ -224,16 +230,31 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
   }
   if (!nifti_is_gzfile(data_file.c_str())) {
     ASSIGN_OR_RETURN(int64_t size, file_size(data_file));
-    if (size < offset + need) {
+    if (size < offset + steps * need) {
       return Status::Corruption(path + ": truncated: file is " + std::to_string(size) +
-                                " bytes, but the header's " + info.dims.ToString() + " " +
+                                " bytes, but the header's " + (steps > 1 ? std::to_string(steps) + " x " : std::string()) +
+                                info.dims.ToString() + " " +
                                 dtype_name(info.dtype) + " from vox_offset " + std::to_string(offset) +
-                                " needs " + std::to_string(offset + need));
+                                " needs " + std::to_string(offset + steps * need));
     }
   }
   ASSIGN_OR_RETURN(auto src, open_znz(data_file));
+  // A time step of a 4-D file: its volume follows the earlier ones.
+  if (steps > 1) offset += static_cast<int64_t>(raw.time_step) * need;
   RETURN_IF_ERROR(src->seek_to(offset).WithContext(path));
   return make_stream_reader(path, info, big_endian, std::move(src));
+}
+
+Result<int64_t> nifti_time_steps(const std::string& path) {
+  double raw_pixdim[3];
+  RETURN_IF_ERROR(precheck_header(path, raw_pixdim));
+  std::lock_guard<std::mutex> lock(nifti_mutex());
+  nifti_set_debug_level(0);
+  nifti_image* nim = nifti_image_read(path.c_str(), 0);
+  if (nim == nullptr) return Status::Corruption(path + ": nifti2_io could not parse the NIfTI header");
+  const int64_t steps = nim->dim[0] >= 4 ? std::max<int64_t>(1, nim->dim[4]) : 1;
+  nifti_image_free(nim);
+  return steps;
 }
 
 }  // namespace voltree::reader

@@ -10,6 +10,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include <zlib.h>
 
@@ -85,6 +86,13 @@ bool folder_holds_tiff(const std::string& dir);
 // files of a series decode independently (a DICOM slice, a TIFF of a folder). Returns the
 // error of the lowest k that failed, as a serial loop would have.
 Status decode_in_parallel(int64_t n, int threads, const std::function<Status(int64_t)>& decode);
+
+// Numbers compared by value, the rest by character: slice2 before slice10.
+bool natural_less(const std::string& a, const std::string& b);
+// The volume files of a folder (.nii, .nii.gz, .nrrd, .nhdr), in natural order.
+std::vector<std::string> folder_volume_files(const std::string& dir);
+// dim[4] of a NIfTI file (1 for a 3-D one).
+Result<int64_t> nifti_time_steps(const std::string& path);
 
 // Lower-cased copy, and suffix test (extensions).
 std::string lower(std::string s);

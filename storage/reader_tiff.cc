@@ -172,28 +172,6 @@ Vec3 imagej_spacing(TIFF* t, const ImageJ& j, const std::string& file, std::vect
   return s;
 }
 
-// Numbers compared by value, the rest by character: slice2.tif before slice10.tif.
-bool natural_less(const std::string& a, const std::string& b) {
-  size_t i = 0, j = 0;
-  while (i < a.size() && j < b.size()) {
-    if (std::isdigit(static_cast<unsigned char>(a[i])) && std::isdigit(static_cast<unsigned char>(b[j]))) {
-      size_t i1 = i, j1 = j;
-      while (i1 < a.size() && std::isdigit(static_cast<unsigned char>(a[i1]))) ++i1;
-      while (j1 < b.size() && std::isdigit(static_cast<unsigned char>(b[j1]))) ++j1;
-      std::string na = a.substr(i, i1 - i), nb = b.substr(j, j1 - j);
-      na.erase(0, std::min(na.find_first_not_of('0'), na.size()));
-      nb.erase(0, std::min(nb.find_first_not_of('0'), nb.size()));
-      if (na.size() != nb.size()) return na.size() < nb.size();
-      if (na != nb) return na < nb;
-      i = i1, j = j1;
-    } else {
-      if (a[i] != b[j]) return a[i] < b[j];
-      ++i, ++j;
-    }
-  }
-  return a.size() - i < b.size() - j;
-}
-
 bool is_tiff_name(const std::string& name) {
   std::string l = lower(name);
   return ends_with(l, ".tif") || ends_with(l, ".tiff");

@@ -1,6 +1,8 @@
 // The only file that includes lmdb.h: every MDB_* code becomes a Status here.
 #include "storage/store.h"
 
+#include "storage/series.h"
+
 #include <lmdb.h>
 #include <fcntl.h>
 #include <setjmp.h>
@@ -517,6 +519,7 @@ uint64_t Store::fingerprint() const {
 Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   std::error_code ec;
   if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such store");
+  if (is_series(path)) return resolve_step(path, std::nullopt).status();  // "give --time 0..N-1"
   if (!fs::exists(fs::path(path) / "data.mdb", ec))
     return Status::Corruption(path + ": not a voltree store (no data.mdb)");
   install_fault_handler();

@@ -194,6 +194,40 @@ Status decode_in_parallel(int64_t n, int want, const std::function<Status(int64_
   return Status::Ok();
 }
 
+bool natural_less(const std::string& a, const std::string& b) {
+  size_t i = 0, j = 0;
+  while (i < a.size() && j < b.size()) {
+    if (std::isdigit(static_cast<unsigned char>(a[i])) && std::isdigit(static_cast<unsigned char>(b[j]))) {
+      size_t i1 = i, j1 = j;
+      while (i1 < a.size() && std::isdigit(static_cast<unsigned char>(a[i1]))) ++i1;
+      while (j1 < b.size() && std::isdigit(static_cast<unsigned char>(b[j1]))) ++j1;
+      std::string na = a.substr(i, i1 - i), nb = b.substr(j, j1 - j);
+      na.erase(0, std::min(na.find_first_not_of('0'), na.size()));
+      nb.erase(0, std::min(nb.find_first_not_of('0'), nb.size()));
+      if (na.size() != nb.size()) return na.size() < nb.size();
+      if (na != nb) return na < nb;
+      i = i1, j = j1;
+    } else {
+      if (a[i] != b[j]) return a[i] < b[j];
+      ++i, ++j;
+    }
+  }
+  return a.size() - i < b.size() - j;
+}
+
+std::vector<std::string> folder_volume_files(const std::string& dir) {
+  std::vector<std::string> files;
+  std::error_code ec;
+  for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+    const std::string name = e.path().filename().string(), l = lower(name);
+    if (!e.is_regular_file(ec) || name[0] == '.') continue;
+    if (ends_with(l, ".nii") || ends_with(l, ".nii.gz") || ends_with(l, ".nrrd") || ends_with(l, ".nhdr"))
+      files.push_back(e.path().string());
+  }
+  std::sort(files.begin(), files.end(), natural_less);
+  return files;
+}
+
 std::string lower(std::string s) {
   for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   return s;
@@ -352,7 +386,16 @@ Status apply_header_overrides(const std::string& path, const RawOptions& raw, Vo
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) {
-    return reader::folder_holds_tiff(path) ? reader::open_tiff(path, raw) : reader::open_dicom(path, raw);
+    if (reader::folder_holds_tiff(path)) return reader::open_tiff(path, raw);
+    const std::vector<std::string> steps = reader::folder_volume_files(path);
+    if (steps.empty()) return reader::open_dicom(path, raw);
+    if (raw.time_step < 0 || raw.time_step >= static_cast<int64_t>(steps.size())) {
+      return Status::InvalidArgument(path + ": a folder of " + std::to_string(steps.size()) +
+                                     " volumes, the steps of a time series: `voltree import` makes a series of it");
+    }
+    RawOptions one = raw;
+    one.time_step = -1;
+    return open_volume(steps[static_cast<size_t>(raw.time_step)], one);
   }
   // Existence first, so a missing file is NotFound whatever its extension.
   RETURN_IF_ERROR(reader::file_size(path).status());
@@ -370,6 +413,19 @@ Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const
   return Status::InvalidArgument(
       path + ": unknown volume format; expected .raw/.bin/.dat (with --dims and --type), "
              ".nrrd, .nhdr, .nii, .nii.gz, .tif/.tiff, a DICOM file, or a folder of a DICOM series or of TIFFs");
+}
+
+Result<int64_t> count_time_steps(const std::string& path, const RawOptions& raw) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) {
+    if (reader::folder_holds_tiff(path)) return int64_t{1};
+    const size_t n = reader::folder_volume_files(path).size();
+    return static_cast<int64_t>(std::max<size_t>(n, 1));
+  }
+  const std::string l = reader::lower(path);
+  (void)raw;
+  if (reader::ends_with(l, ".nii") || reader::ends_with(l, ".nii.gz")) return reader::nifti_time_steps(path);
+  return int64_t{1};
 }
 
 }  // namespace voltree

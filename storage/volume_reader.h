@@ -51,6 +51,7 @@ struct RawOptions {
   int64_t header_bytes = 0;  // bytes to skip at the start of a raw file
   std::string dicom_series;  // a folder of several DICOM series: the Series Instance UID to read
   int decode_threads = 0;    // a series of files (DICOM, TIFF folder): threads decoding them (0: a core each)
+  int time_step = -1;        // a time series (4-D NIfTI, a folder of volumes): the step to read
 };
 
 // Opens a volume; the format comes from the extension (.raw/.bin/.dat need raw.dims and
@@ -58,5 +59,10 @@ struct RawOptions {
 // DICOM preamble: its series) or, for a folder, from what it holds (numbered TIFFs, else a
 // DICOM series).
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw);
+
+// The time steps of an input: dim[4] of a NIfTI, the files of a folder of volumes (.nii,
+// .nii.gz, .nrrd, .nhdr, in natural order), 1 for everything else. An input of several
+// steps opens only with raw.time_step set (storage/series.h imports each step).
+Result<int64_t> count_time_steps(const std::string& path, const RawOptions& raw);
 
 }  // namespace voltree

@@ -305,6 +305,8 @@ int run_compare(int argc, char** argv) {
   double sampling_rate = 0;
   bool json_out = false;
   app.add_option("STORE", store_path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a ParaView preset JSON file")
       ->required();
   app.add_option("--view", view_text, "camera: azimuth,elevation (degrees),zoom")->capture_default_str();
@@ -338,6 +340,7 @@ int run_compare(int argc, char** argv) {
   app.add_flag("--json", json_out, "print one JSON object (the summary and every row)");
   app.add_option("-o,--output", out_dir, "output folder (created)")->required();
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("compare", &store_path, time_step)) return *rc;
   if (!parse_wxh(size_text)) {
     return cli::usage_error(app, "--size: expected WxH with sides 1-16384, e.g. 256x256, got '" +
                                      size_text + "'");

@@ -33,6 +33,8 @@ int run_errors(int argc, char** argv) {
   bool json = false, reference = false;
   int repeat = 5;
   app.add_option("STORE", path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_option("--tf", tf_name,
                  "transfer function: a built-in preset (ct-bone, ct-skin-bone, mri; aliases "
                  "bone, skin) or a ParaView colour-map preset JSON file")
@@ -47,6 +49,7 @@ int run_errors(int argc, char** argv) {
   app.add_option("--nodes", nodes_path, "write every node's errors to this CSV file");
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("errors", &path, time_step)) return *rc;
   const auto metric = parse_error_metric(metric_name);
   if (!metric) {
     std::fprintf(stderr, "voltree errors: --metric '%s': expected image, mse or snrmse\n",

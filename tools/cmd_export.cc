@@ -23,10 +23,13 @@ int run_export(int argc, char** argv) {
   int level = -1;
   bool quiet = false;
   app.add_option("STORE", path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_option("-o,--output", out, "raw file to write")->required();
   app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("export", &path, time_step)) return *rc;
   auto st = Store::Open(path);
   if (!st.ok()) return fail("export", st.status());
   const Store& s = **st;

@@ -122,6 +122,8 @@ int run_hist(int argc, char** argv) {
   bool json = false;
   int bins = 64, level = -1;
   app.add_option("STORE", path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_flag("--json", json, "print one JSON object (bins and the 256 quantiser levels)");
   app.add_option("-o,--output", png, "write the histogram as a PNG image");
   app.add_option("--tf", tf_name, "draw this transfer function (preset or ParaView JSON) over the PNG");
@@ -129,6 +131,7 @@ int run_hist(int argc, char** argv) {
   app.add_option("--level", level, "tree level to count (0 = root; default: the deepest with <= 4096 nodes)")
       ->check(CLI::NonNegativeNumber);
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("hist", &path, time_step)) return *rc;
   if (!tf_name.empty() && png.empty()) return cli::usage_error(app, "--tf draws over the PNG: give -o FILE.png too");
 
   std::optional<TransferFunction> tf;

@@ -5,6 +5,7 @@
 
 #include "cli/cli.h"
 #include "storage/import.h"
+#include "storage/series.h"
 #include "storage/store.h"
 #include "tools/command.h"
 #include "tools/progress.h"
@@ -91,7 +92,26 @@ int run_import(int argc, char** argv) {
     return v;
   };
   ImportReport rep;
-  Status s = import_volume(factory, output, opt, &rep);
+  auto steps = count_time_steps(input, raw);
+  if (!steps.ok()) return fail("import", steps.status());
+  Status s;
+  if (*steps > 1) {  // a time series: one store per step (storage/series.h)
+    auto open_step = [&](int t) -> ReaderFactory {
+      return [&, t]() -> Result<std::unique_ptr<VolumeReader>> {
+        RawOptions step = raw;
+        step.time_step = t;
+        return open_volume(input, step);
+      };
+    };
+    const int64_t n = *steps;
+    s = import_series(static_cast<int>(n), open_step, output, opt, &rep, [&](int t) {
+      opt.progress = [&, t](const ImportProgress& p) {
+        bar.update("step " + std::to_string(t + 1) + "/" + std::to_string(n) + " " + p.phase, p.done, p.total);
+      };
+    });
+  } else {
+    s = import_volume(factory, output, opt, &rep);
+  }
   bar.finish();
   for (const std::string& w : rep.warnings) std::fprintf(stderr, "voltree import: warning: %s\n", w.c_str());
   if (!s.ok()) return fail("import", s);
@@ -99,8 +119,17 @@ int run_import(int argc, char** argv) {
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
   // The headline is the store's file, what the disk holds (voltree info splits it).
   int64_t file_bytes = 0;
-  if (auto opened = Store::Open(output); opened.ok()) file_bytes = (*opened)->file_bytes();
-  const double file_ratio = file_bytes ? static_cast<double>(m.raw_bytes) / file_bytes : 0;
+  int64_t series_steps = 1;
+  if (auto series = open_series(output); series.ok()) {
+    series_steps = static_cast<int64_t>(series->steps.size());
+    for (const std::string& step : series->steps) {
+      if (auto opened = Store::Open(step); opened.ok()) file_bytes += (*opened)->file_bytes();
+    }
+  } else if (auto opened = Store::Open(output); opened.ok()) {
+    file_bytes = (*opened)->file_bytes();
+  }
+  const int64_t raw_bytes = m.raw_bytes * series_steps;
+  const double file_ratio = file_bytes ? static_cast<double>(raw_bytes) / file_bytes : 0;
   if (json) {
     nlohmann::json j{{"store", output}, {"dims", {m.dims.x, m.dims.y, m.dims.z}},
                      {"type", dtype_name(m.dtype)}, {"levels", m.levels}, {"nodes", m.nodes},
@@ -108,7 +137,8 @@ int run_import(int argc, char** argv) {
                      {"stored_bytes", m.stored_bytes}, {"apron_bytes", m.apron_bytes},
                      {"table_bytes", m.table_bytes}, {"ratio", ratio}, {"coefficient_ratio", ratio},
                      {"file_bytes", file_bytes}, {"file_ratio", file_ratio}, {"seconds", rep.seconds},
-                     {"nonfinite_voxels", m.nonfinite_voxels}, {"warnings", rep.warnings}};
+                     {"nonfinite_voxels", m.nonfinite_voxels}, {"warnings", rep.warnings},
+                     {"time_steps", series_steps}};
     if (rep.lossy) {
       j["max_abs_error"] = rep.max_abs_error;
       j["rmse"] = rep.rmse;
@@ -116,6 +146,9 @@ int run_import(int argc, char** argv) {
     }
     std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   } else {
+    if (series_steps > 1)
+      std::printf("%s: a time series of %lld steps (--time 0..%lld); the last step:\n", output.c_str(),
+                  static_cast<long long>(series_steps), static_cast<long long>(series_steps - 1));
     std::printf("%s: %.2f MiB on disk, %.2fx smaller than the raw volume, %s (coefficients %.2fx, tables "
                 "%.2f%% of raw); %s %s, %d levels, %lld nodes (%lld empty), %.2fs\n",
                 output.c_str(), file_bytes / 1048576.0, file_ratio, m.threshold > 0 ? "lossy" : "lossless",

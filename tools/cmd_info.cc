@@ -15,8 +15,11 @@ int run_info(int argc, char** argv) {
   std::string path;
   bool json = false;
   app.add_option("STORE", path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("info", &path, time_step)) return *rc;
   auto st = Store::Open(path);
   if (!st.ok()) return fail("info", st.status());
   const Store& s = **st;

@@ -40,6 +40,8 @@ int run_render(int argc, char** argv) {
   ReadingOptions reading_options;
   std::string visibility_size_text;
   app.add_option("STORE", store_path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_option("--tf", tf_name,
                  "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a ParaView preset "
                  "JSON file")
@@ -64,6 +66,7 @@ int run_render(int argc, char** argv) {
   app.add_flag("--json", json, "print one JSON object");
   app.add_option("-o,--output", out, "output PNG")->required();
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("render", &store_path, time_step)) return *rc;
 
   const auto size = parse_wxh(size_text);
   if (!size) {

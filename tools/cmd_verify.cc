@@ -63,11 +63,14 @@ int run_verify(int argc, char** argv) {
   bool json = false, quiet = false;
   int max_problems = 20;
   app.add_option("STORE", path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_option("--max-problems", max_problems, "problems listed before the rest are only counted")
       ->capture_default_str();
   app.add_flag("--json", json, "print one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("verify", &path, time_step)) return *rc;
   auto opened = Store::Open(path);
   if (!opened.ok()) return fail("verify", opened.status());
   const Store& s = **opened;

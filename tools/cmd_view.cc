@@ -298,6 +298,8 @@ int run_view(int argc, char** argv) {
   bool shading = false;
   double rate = 1.0;
   app.add_option("STORE", store_path, "store directory")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a "
                                   "ParaView preset JSON file")
       ->capture_default_str();
@@ -317,6 +319,7 @@ int run_view(int argc, char** argv) {
                  "saved as DIR/step-NNN.png (NNN from 001), then the viewer exits 0");
   app.add_option("--frames-json", frames_json_path, "append one JSON object per drawn frame to FILE");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("view", &store_path, time_step)) return *rc;
 
   const auto size = parse_wxh(size_text);
   if (!size) {

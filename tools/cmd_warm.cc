@@ -77,6 +77,8 @@ int run_warm(int argc, char** argv) {
   bool json = false, quiet = false;
   int timeout_s = 600;
   app.add_option("STORE", store, "a store the daemon serves")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
   auto* lv = app.add_option("--levels", levels,
                             "levels A-B (or one level A), root = 0 (default: from the root down "
                             "as far as half the daemon's RAM tier holds)");
@@ -86,6 +88,7 @@ int run_warm(int argc, char** argv) {
   app.add_flag("--json", json, "print one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (auto rc = apply_time("warm", &store, time_step)) return *rc;
 
   auto cr = client::Client::Connect(socket, std::chrono::milliseconds(3000));
   if (!cr.ok()) return fail("warm", cr.status());

@@ -4,6 +4,7 @@
 // Exit codes of every command: 0 success, 1 failure (one clear line on stderr), 2 usage.
 #pragma once
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -25,6 +26,17 @@ int fail(const char* command, const Status& s);
 
 // True when stderr is a terminal (progress bars only then).
 bool stderr_is_tty();
+
+// `--time T`, for every command that reads a store: step T of a time series
+// (storage/series.h). After parsing, apply_time turns the STORE argument into the step's
+// store; it returns the exit code (1, with the message) when that fails.
+}  // namespace voltree::tools
+namespace CLI {
+class App;
+}
+namespace voltree::tools {
+void add_time_option(CLI::App& app, int* time);
+std::optional<int> apply_time(const char* command, std::string* store, int time);
 
 }  // namespace voltree::tools
 

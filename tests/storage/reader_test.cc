@@ -579,7 +579,7 @@ TEST_F(ReaderTest, NiftiBadInputs) {
   expect_open_error(write("int32.nii", nifti_header(d, 3, 8, 32, 352, false, px) + data + data + data + data),
                     "is not supported (uint8, uint16, int16, float32)");
   expect_open_error(write("4d.nii", nifti_header(d, 4, 2, 8, 352, false, px, 3) + data + data + data),
-                    "only 3-D");
+                    "a 4-D NIfTI of 3 time steps: `voltree import` makes a time series of it");
   expect_open_error(write("short.nii", std::string(100, '\0')), "ends inside the 348-byte NIfTI-1 header");
   std::string garbage(600, '\x7f');
   expect_open_error(write("garbage.nii", garbage), "not a NIfTI file");

@@ -1,0 +1,137 @@
+// Time series (storage/series.h): a 4-D NIfTI and a folder of volumes import as one store
+// per step; `--time T` reads step T in every command and through the daemon; a series
+// without --time, or a step out of range, is a clear error.
+#include <gtest/gtest.h>
+
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "integration/daemon_harness.h"
+
+namespace voltree {
+namespace {
+
+using namespace testing_daemon;
+
+constexpr int kX = 40, kY = 36, kZ = 20, kSteps = 3;
+
+// Step t of a moving blob, i16.
+std::string step_bytes(int t) {
+  std::string out;
+  for (int z = 0; z < kZ; ++z)
+    for (int y = 0; y < kY; ++y)
+      for (int x = 0; x < kX; ++x) {
+        const double dx = x - 10 - 8 * t, dy = y - 18, dz = z - 10;
+        const int16_t v = static_cast<int16_t>(1000 * std::exp(-(dx * dx + dy * dy + dz * dz) / 40.0) + (x * 7 + y * 3 + z) % 11);
+        out.append(reinterpret_cast<const char*>(&v), 2);
+      }
+  return out;
+}
+
+// A 4-D NIfTI-1 (little-endian, int16, mm) of the given steps.
+std::string nifti_4d(int steps) {
+  std::string h(352, '\0');
+  auto put = [&](size_t off, const void* v, size_t n) { std::memcpy(&h[off], v, n); };
+  const int32_t sz = 348;
+  put(0, &sz, 4);
+  const int16_t dim[8] = {4, kX, kY, kZ, static_cast<int16_t>(steps), 1, 1, 1};
+  put(40, dim, 16);
+  const int16_t datatype = 4, bitpix = 16;
+  put(70, &datatype, 2);
+  put(72, &bitpix, 2);
+  const float pixdim[8] = {1, 1, 1, 2, 1, 1, 1, 1};
+  put(76, pixdim, 32);
+  const float offset = 352;
+  put(108, &offset, 4);
+  h[123] = 2;
+  std::memcpy(&h[344], "n+1\0", 4);
+  for (int t = 0; t < steps; ++t) h += step_bytes(t);
+  return h;
+}
+
+std::string slurp(const std::string& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+TEST(Series, A4dNiftiImportsAsOneStorePerStep) {
+  TempDir dir;
+  { std::ofstream(dir / "v.nii", std::ios::binary) << nifti_4d(kSteps); }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " import " + (dir / "v.nii") + " -q --block 16 --json -o " + (dir / "s.voltree"), &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_EQ(nlohmann::json::parse(out)["time_steps"], kSteps);
+  EXPECT_FALSE(std::filesystem::exists(dir / "s.voltree.partial"));
+
+  // Every step reconstructs its own voxels.
+  for (int t = 0; t < kSteps; ++t) {
+    out = capture(voltree_bin() + " export " + (dir / "s.voltree") + " --time " + std::to_string(t) + " -o " +
+                      (dir / "x.raw") + " 2>&1",
+                  &rc);
+    ASSERT_EQ(rc, 0) << out;
+    EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(t)) << "step " << t;
+  }
+  // A series needs --time; a step must exist; a single store has no step 1.
+  out = capture(voltree_bin() + " info " + (dir / "s.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1);
+  EXPECT_NE(out.find("time series of 3 steps: give --time 0..2"), std::string::npos) << out;
+  out = capture(voltree_bin() + " hist " + (dir / "s.voltree") + " --time 3 2>&1", &rc);
+  EXPECT_EQ(rc, 1);
+  EXPECT_NE(out.find("out of range"), std::string::npos) << out;
+  out = capture(voltree_bin() + " info " + (dir / "s.voltree/t0000.voltree") + " --time 1 2>&1", &rc);
+  EXPECT_EQ(rc, 1);
+  EXPECT_NE(out.find("not a time series"), std::string::npos) << out;
+  out = capture(voltree_bin() + " hist " + (dir / "s.voltree") + " --time 2 --json", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_EQ(nlohmann::json::parse(out)["voxels"], kX * kY * kZ);
+
+  // Replaced only with --force.
+  out = capture(voltree_bin() + " import " + (dir / "v.nii") + " -q --block 16 -o " + (dir / "s.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  out = capture(voltree_bin() + " import " + (dir / "v.nii") + " -q --block 16 -f -o " + (dir / "s.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_FALSE(std::filesystem::exists(dir / "s.voltree.old"));
+}
+
+TEST(Series, AFolderOfVolumesIsASeriesInNaturalOrder) {
+  TempDir dir;
+  std::filesystem::create_directories(dir / "steps");
+  const char* names[kSteps] = {"vol2.nrrd", "vol9.nrrd", "vol10.nrrd"};  // name order: 10, 2, 9
+  for (int t = 0; t < kSteps; ++t) {
+    std::ofstream f(dir / ("steps/" + std::string(names[t])), std::ios::binary);
+    f << "NRRD0004\ntype: short\ndimension: 3\nsizes: " << kX << " " << kY << " " << kZ
+      << "\nendian: little\nencoding: raw\n\n"
+      << step_bytes(t);
+  }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " import " + (dir / "steps") + " -q --block 16 -o " + (dir / "s.voltree") + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  out = capture(voltree_bin() + " export " + (dir / "s.voltree") + " --time 2 -o " + (dir / "x.raw") + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(2)) << "step 2 is vol10";
+}
+
+TEST(Series, TheDaemonServesEveryStep) {
+  TempDir dir;
+  { std::ofstream(dir / "v.nii", std::ios::binary) << nifti_4d(kSteps); }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " import " + (dir / "v.nii") + " -q --block 16 -o " + (dir / "s.voltree") + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  DaemonProcess d(dir, {"--mem", "32M", "--disk", "0", dir / "s.voltree"});
+  ASSERT_TRUE(d.wait_ready());
+  for (int t = 0; t < kSteps; ++t) {
+    out = capture(voltree_bin() + " warm " + (dir / "s.voltree") + " --time " + std::to_string(t) +
+                      " --levels 0-1 --json --socket " + d.socket(),
+                  &rc);
+    ASSERT_EQ(rc, 0) << out;
+    EXPECT_GT(nlohmann::json::parse(out)["blocks"].get<int>(), 0);
+  }
+}
+
+}  // namespace
+}  // namespace voltree
