@@ -27,6 +27,7 @@
 
 #include "storage/status.h"
 #include "storage/types.h"
+#include "storage/volume_reader.h"
 
 namespace voltree {
 
@@ -89,5 +90,27 @@ std::string synth_nhdr_path(const std::string& raw_path);
 // never leaves a full-looking volume. Checks free disk space first (ResourceExhausted).
 Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::string& raw_path,
                                        const SynthWriteOptions& write = {});
+
+}  // namespace voltree
+
+namespace voltree {
+
+// `voltree import synth:KIND:WxHxD`: a procedural volume as an import source, no file on
+// disk. "synth:rm:4096x4096x4096" (KIND as parse_synth_kind, dims as parse_dims).
+constexpr std::string_view kSynthSpecPrefix = "synth:";
+inline bool is_synth_spec(std::string_view input) { return input.substr(0, kSynthSpecPrefix.size()) == kSynthSpecPrefix; }
+// Fills options->kind and options->dims from the spec (the type and seed are left as they
+// are: they come from flags). InvalidArgument naming what is wrong and the syntax.
+Status parse_synth_spec(std::string_view spec, SynthOptions* options);
+
+// A VolumeReader over the generator: the planes voltree synth would write, bit for bit
+// (the import of a synth:... spec equals the import of the written file). info(): format
+// "synth", spacing 1x1x1 (the .nhdr voltree synth writes) unless `spacing` is given, no files. Planes are generated
+// on demand by `threads` long-lived threads (0 = hardware threads; the calling thread is
+// one of them), a read of fewer planes than threads generating a batch ahead that the
+// next reads are served from. Memory: one batch of planes (when reads are smaller than the
+// batch) plus each thread's scratch (about three planes of floats).
+Result<std::unique_ptr<VolumeReader>> open_synth_reader(const SynthOptions& options, int threads = 0,
+                                                        std::optional<Vec3> spacing = std::nullopt);
 
 }  // namespace voltree

@@ -49,7 +49,7 @@ std::optional<Dims3> parse_dims(std::string_view s, bool allow_single) {
     if (ec != std::errc() || v[n] <= 0) return std::nullopt;
     ++n;
     p = q;
-    if (p == end) break;
+    if (p == end || n == 3) break;  // no separator after the last side ("8x8x8x")
     if (*p != 'x' && *p != 'X') return std::nullopt;
     ++p;
   }

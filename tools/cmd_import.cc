@@ -6,6 +6,7 @@
 #include "cli/cli.h"
 #include "storage/import.h"
 #include "storage/store.h"
+#include "storage/synth.h"
 #include "tools/command.h"
 #include "tools/progress.h"
 
@@ -13,18 +14,25 @@ namespace voltree::tools {
 namespace {
 
 int run_import(int argc, char** argv) {
-  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1).\n"
+  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1), or from a procedural\n"
+               "volume generated on the fly: INPUT synth:KIND:WxHxD (KIND rm, noise, marschner-lobb;\n"
+               "--type and --seed as for voltree synth, default u8 and 1), the same store as\n"
+               "voltree synth to a file and its import, without the file.\n"
                "Lossless by default; the format comes from the extension."};
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
   double threshold = 0;
   bool opt_store_apron = false;
   int level = ImportOptions().zstd_level, threads = 0;
   int64_t header = 0;
+  uint64_t seed = 1;
   bool big_endian = false, force = false, json = false, quiet = false;
-  app.add_option("INPUT", input, "volume file: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz")->required();
+  app.add_option("INPUT", input,
+                 "volume file: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz; or "
+                 "synth:KIND:WxHxD (e.g. synth:rm:2048x2048x2048)")->required();
   app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
-  app.add_option("--type", type, "raw: voxel type u8|u16|i16|f32");
+  app.add_option("--type", type, "raw and synth: voxel type u8|u16|i16|f32 (synth: default u8)");
+  app.add_option("--seed", seed, "synth: random seed (as voltree synth --seed)")->capture_default_str();
   app.add_flag("--big-endian", big_endian, "raw: values are big-endian");
   app.add_option("--header-bytes", header, "raw: bytes to skip at the start");
   app.add_option("--spacing", spacing, "voxel spacing XxYxZ in mm (default from the file, else 1x1x1)");
@@ -84,6 +92,20 @@ int run_import(int argc, char** argv) {
     std::unique_ptr<VolumeReader> v = std::move(r).value();
     return v;
   };
+  if (is_synth_spec(input)) {
+    SynthOptions synth;
+    if (Status s = parse_synth_spec(input, &synth); !s.ok()) return fail("import", s) + 1;  // usage: 2
+    if (raw.dims || big_endian || header != 0)
+      return fail("import", Status::InvalidArgument("--dims, --big-endian and --header-bytes are for raw files; a synth: "
+                                                    "input has its dims in the spec")) + 1;
+    synth.dtype = raw.dtype.value_or(DataType::kU8);
+    synth.seed = seed;
+    opt.source_name = input + " --type " + dtype_name(synth.dtype) + " --seed " + std::to_string(seed);
+    const std::optional<Vec3> spacing_override = raw.spacing;
+    factory = [synth, spacing_override, threads]() -> Result<std::unique_ptr<VolumeReader>> {
+      return open_synth_reader(synth, threads, spacing_override);
+    };
+  }
   ImportReport rep;
   Status s = import_volume(factory, output, opt, &rep);
   bar.finish();

@@ -14,6 +14,9 @@
 #include <string>
 #include <vector>
 
+#include "storage/import.h"
+#include "storage/store.h"
+#include "storage/summary_tables.h"
 #include "storage/synth.h"
 #include "storage/volume_reader.h"
 
@@ -259,3 +262,97 @@ TEST_F(SynthTest, WriterErrors) {
 
 }  // namespace
 }  // namespace voltree
+
+// --- voltree import synth:KIND:WxHxD (the generator as an import source) ----------------
+
+TEST(SynthSpec, ParsesKindAndDimsAndNamesTheSyntaxOnErrors) {
+  SynthOptions o;
+  o.dtype = DataType::kU16;
+  ASSERT_TRUE(parse_synth_spec("synth:noise:8x9x10", &o).ok());
+  EXPECT_EQ(o.kind, SynthKind::kNoise);
+  EXPECT_EQ(o.dims.x, 8);
+  EXPECT_EQ(o.dims.y, 9);
+  EXPECT_EQ(o.dims.z, 10);
+  EXPECT_EQ(o.dtype, DataType::kU16);  // left to the flags
+  ASSERT_TRUE(parse_synth_spec("synth:ml:4x4x4", &o).ok());
+  EXPECT_EQ(o.kind, SynthKind::kMarschnerLobb);
+  for (const char* bad : {"synth:", "synth:rm", "synth:rm:", "synth:sphere:8x8x8", "synth:rm:8x8", "synth:rm:0x8x8",
+                          "rm:8x8x8", "synth:rm:8x8x8x"}) {
+    Status s = parse_synth_spec(bad, &o);
+    EXPECT_EQ(s.code(), Status::Code::kInvalidArgument) << bad;
+    EXPECT_NE(s.message().find("synth:KIND:WxHxD"), std::string::npos) << bad << ": " << s.message();
+  }
+}
+
+// The reader hands out what the generator writes, for any read pattern (one plane at a
+// time as the import's first pass, a window of planes as its second, gaps skipped).
+TEST_F(SynthTest, ReaderPlanesEqualTheGeneratorForAnyReadPattern) {
+  for (SynthKind k : kKinds) {
+    SynthOptions o = opts(k, {13, 7, 23});
+    o.dtype = DataType::kI16;
+    auto vol = SynthVolume::Create(o);
+    ASSERT_TRUE(vol.ok());
+    const size_t plane = 13 * 7 * 2;
+    std::vector<char> want(plane * 23);
+    (*vol)->generate(0, 23, want.data());
+    for (int threads : {1, 2, 3}) {
+      auto r = open_synth_reader(o, threads);
+      ASSERT_TRUE(r.ok());
+      EXPECT_EQ((*r)->info().format, "synth");
+      EXPECT_EQ((*r)->info().dims.z, 23);
+      std::vector<char> got(plane * 23);
+      const int64_t steps[][2] = {{0, 1}, {1, 1}, {2, 5}, {9, 2}, {14, 9}};  // planes 7, 8 skipped
+      for (const auto& s : steps) ASSERT_TRUE((*r)->read_planes(s[0], s[1], got.data() + s[0] * plane).ok());
+      for (const auto& s : steps)
+        EXPECT_EQ(std::memcmp(got.data() + s[0] * plane, want.data() + s[0] * plane, s[1] * plane), 0)
+            << synth_kind_name(k) << " threads " << threads << " planes " << s[0] << "+" << s[1];
+      EXPECT_FALSE((*r)->read_planes(20, 4, got.data()).ok());  // past the end
+    }
+  }
+}
+
+// Importing synth:KIND:WxHxD gives the store that writing the file with voltree synth and
+// importing it gives: the same node records, coefficients, histograms and tables.
+TEST_F(SynthTest, ImportOfTheGeneratorEqualsImportOfTheWrittenFile) {
+  for (SynthKind k : kKinds) {
+    SynthOptions o = opts(k, {40, 36, 30});  // several blocks and levels, odd edges
+    const std::string raw = (dir_ / (std::string(synth_kind_name(k)) + ".raw")).string();
+    auto written = write_synth_volume(o, raw);
+    ASSERT_TRUE(written.ok()) << written.status().ToString();
+    ImportOptions io;
+    io.block = {8, 8, 8};
+    ImportReport from_file_report, from_synth_report;
+    const std::string from_file = (dir_ / "file.voltree").string(), from_synth = (dir_ / "synth.voltree").string();
+    io.overwrite = true;
+    ASSERT_TRUE(import_volume([&]() { return open_volume(written->nhdr_path, {}); }, from_file, io, &from_file_report).ok());
+    ASSERT_TRUE(import_volume([&]() { return open_synth_reader(o, 2); }, from_synth, io, &from_synth_report).ok());
+    auto a = Store::Open(from_file);
+    auto b = Store::Open(from_synth);
+    ASSERT_TRUE(a.ok() && b.ok());
+    EXPECT_EQ((*a)->meta().value_min, (*b)->meta().value_min);
+    EXPECT_EQ((*a)->meta().value_max, (*b)->meta().value_max);
+    int64_t nodes = 0;
+    Status s = (*a)->for_each_node([&](NodeId id, const NodeRecord& ra) -> Status {
+      ++nodes;
+      auto rb = (*b)->node(id);
+      EXPECT_TRUE(rb.ok()) << id.ToString();
+      if (!rb.ok()) return Status::Ok();
+      EXPECT_EQ(ra.Encode(), rb->Encode()) << synth_kind_name(k) << " " << id.ToString();
+      EXPECT_EQ(*(*a)->coefficients(id), *(*b)->coefficients(id)) << id.ToString();
+      EXPECT_EQ((*a)->histogram(id)->count, (*b)->histogram(id)->count) << id.ToString();
+      if (id.level() > 0) {
+        auto ca = (*a)->correspondence(id), cb = (*b)->correspondence(id);
+        EXPECT_EQ(ca->entries.size(), cb->entries.size()) << id.ToString();
+        for (size_t e = 0; e < std::min(ca->entries.size(), cb->entries.size()); ++e) {
+          EXPECT_EQ(ca->entries[e].parent, cb->entries[e].parent);
+          EXPECT_EQ(ca->entries[e].child, cb->entries[e].child);
+          EXPECT_EQ(ca->entries[e].count, cb->entries[e].count);
+        }
+      }
+      return Status::Ok();
+    });
+    ASSERT_TRUE(s.ok());
+    EXPECT_EQ(nodes, (*b)->layout().node_count());
+    EXPECT_GT(nodes, 9);
+  }
+}
