@@ -78,14 +78,18 @@ Status FramePipeline::ensure_selector() {
 Status FramePipeline::ensure_errors(ErrorMetric metric) {
   const int m = static_cast<int>(metric);
   CachedErrors& c = errors_[m];
+  if (!c.lazy) {
+    c.lazy = std::make_unique<LazyErrors>(*model_);
+    c.lazy->set_metric(metric);
+  }
   if (!c.valid || c.generation != tf_generation_) {
-    model_->compute(tf_tables_, metric, &c.errors);
+    c.lazy->set_transfer_function(tf_tables_);
     c.generation = tf_generation_;
     c.valid = true;
     selector_errors_ = -1;
   }
   if (selector_errors_ != m) {
-    selector_->set_errors(c.errors);
+    selector_->set_lazy_errors(c.lazy.get());
     selector_errors_ = m;
   }
   return Status::Ok();

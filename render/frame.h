@@ -34,6 +34,7 @@
 #include "render/visibility.h"
 #include "storage/block_source.h"
 #include "storage/errors.h"
+#include "storage/lazy_errors.h"
 #include "storage/status.h"
 #include "storage/store.h"
 #include "storage/tf_tables.h"
@@ -155,11 +156,12 @@ class FramePipeline {
   uint64_t tf_generation_ = 0;
   std::unique_ptr<ErrorModel> model_;
   std::optional<LodSelector> selector_;
-  // Errors per ErrorMetric, for the TF of tf_generation_.
+  // Errors per ErrorMetric, for the TF of tf_generation_: computed on demand, for the nodes
+  // the selection reaches (storage/lazy_errors.h); a TF edit only rebuilds the tables.
   struct CachedErrors {
     uint64_t generation = 0;
     bool valid = false;
-    NodeErrors errors;
+    std::unique_ptr<LazyErrors> lazy;
   };
   std::vector<CachedErrors> errors_;
   int selector_errors_ = -1;  // which ErrorMetric the selector holds (-1: none)

@@ -109,9 +109,6 @@ Result<LodSelector> LodSelector::Create(const ErrorModel& model, const Layout& l
     }
   }
   s.child_begin_[n] = static_cast<int32_t>(s.child_.size());
-  s.empty_.assign(n, 0);
-  s.error_.assign(n, 0);
-  s.emission_.assign(n, 0);
   return s;
 }
 
@@ -121,10 +118,10 @@ void LodSelector::set_transfer_function(const TransferFunction& tf) {
 
 void LodSelector::set_transfer_function(const TfTables& tables) {
   // Empty: every value any brick of the subtree could sample (apron included) is drawn
-  // transparent, by the rule the renderer culls with (TfTables::transparent).
-  for (int64_t i = 0; i < node_count(); ++i) {
-    empty_[i] = tables.transparent(model_->subtree_min(i), model_->subtree_max(i)) ? 1 : 0;
-  }
+  // transparent, by the rule the renderer culls with (TfTables::transparent); decided per
+  // node when the refinement reaches it (is_empty), so a TF edit costs no pass over the tree.
+  tf_ = tables;
+  have_tf_ = true;
 }
 
 void LodSelector::set_errors(const NodeErrors& errors) {
@@ -164,6 +161,11 @@ double average_thickness(const Vec3& lo, const Vec3& hi, const Vec3& eye, double
   return projected > 0 ? sx * sy * sz / projected / min_spacing : 0;
 }
 
+// A value of set_errors' arrays; 0 before any (as a selector with no errors yet).
+double stored(const std::vector<double>& values, int64_t i) {
+  return i < static_cast<int64_t>(values.size()) ? values[i] : 0.0;
+}
+
 // (1 - (1 - α)^t) / α: the opacity accumulated through thickness t per unit of α (→ t as
 // α → 0, written with log1p/expm1 so that small α does not cancel).
 double accumulated_opacity_factor(double alpha, double t) {
@@ -174,6 +176,66 @@ double accumulated_opacity_factor(double alpha, double t) {
 
 }  // namespace
 
+LodSelector::ViewTerms LodSelector::view_terms(const Camera& camera, const LodReading& reading,
+                                               const float* visibility) const {
+  return {&camera,
+          &reading,
+          visibility,
+          1.0 / (static_cast<double>(camera.width()) * camera.height()),
+          std::min({spacing_.x, spacing_.y, spacing_.z}),
+          camera.eye()};
+}
+
+// The node's screen rectangle, empty when it is outside the frustum or behind the eye.
+Camera::Rect LodSelector::screen_rect(int64_t i, const ViewTerms& v) const {
+  const auto& m = v.camera->view_projection();
+  const float* b = &box_[i * 6];
+  const Vec3 lo{b[0], b[1], b[2]}, hi{b[3], b[4], b[5]};
+  bool front = false;
+  for (int k = 0; k < 8 && !front; ++k) {
+    const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
+    const double w = m.at(3, 0) * q.x + m.at(3, 1) * q.y + m.at(3, 2) * q.z + m.at(3, 3);
+    front = w > 0;
+  }
+  return front ? v.camera->screen_rect(lo, hi) : Camera::Rect{};
+}
+
+LodSelector::Priority LodSelector::priority(int64_t i, const ViewTerms& v) const {
+  const LodReading& reading = *v.reading;
+  const float* b = &box_[i * 6];
+  const Vec3 lo{b[0], b[1], b[2]}, hi{b[3], b[4], b[5]};
+  const Camera::Rect r = screen_rect(i, v);
+  Priority p;
+  if (r.empty()) return p;
+  p.inside = true;
+  const double a = static_cast<double>(r.x1 - r.x0) * (r.y1 - r.y0) * v.inv_pixels;
+  const double nu = v.visibility && reading.visibility ? static_cast<double>(v.visibility[i]) : 1.0;
+  double thickness = 1;
+  if (reading.thickness != LodThickness::kOff) {
+    const double t = average_thickness(lo, hi, v.eye, v.min_spacing);
+    const double opacity = lazy_ ? lazy_->histogram_opacity(i) : stored(histogram_opacity_, i);
+    thickness = reading.thickness == LodThickness::kOn ? t : accumulated_opacity_factor(opacity, t);
+  }
+  const double size = thickness * (reading.area ? a : 1.0) * nu;
+  const double error = lazy_ ? lazy_->error(i) : stored(error_, i);
+  switch (reading.emission) {
+    case LodEmission::kMean:
+    case LodEmission::kHistogram: {
+      p.tie = error * size;
+      const double emission = reading.emission == LodEmission::kMean
+                                  ? (lazy_ ? lazy_->emission(i) : stored(emission_, i))
+                                  : (lazy_ ? lazy_->histogram_emission(i) : stored(histogram_emission_, i));
+      p.importance = emission * p.tie;
+      break;
+    }
+    case LodEmission::kNone:
+      p.importance = error * size;
+      p.tie = thickness * a * nu;
+      break;
+  }
+  return p;
+}
+
 void LodSelector::prioritise(const Camera& camera, const LodReading& reading, const float* visibility,
                              std::vector<double>* importance, std::vector<double>* tie,
                              std::vector<uint8_t>* inside) const {
@@ -181,81 +243,61 @@ void LodSelector::prioritise(const Camera& camera, const LodReading& reading, co
   importance->resize(n);
   if (tie) tie->resize(n);
   if (inside) inside->resize(n);
-  const double inv_pixels = 1.0 / (static_cast<double>(camera.width()) * camera.height());
-  const double min_spacing = std::min({spacing_.x, spacing_.y, spacing_.z});
-  const Vec3 eye = camera.eye();
-  const auto& m = camera.view_projection();
+  const ViewTerms v = view_terms(camera, reading, visibility);
   for (int64_t i = 0; i < n; ++i) {
-    const float* b = &box_[i * 6];
-    const Vec3 lo{b[0], b[1], b[2]}, hi{b[3], b[4], b[5]};
-    bool front = false;
-    for (int k = 0; k < 8 && !front; ++k) {
-      const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
-      const double w = m.at(3, 0) * q.x + m.at(3, 1) * q.y + m.at(3, 2) * q.z + m.at(3, 3);
-      front = w > 0;
-    }
-    const Camera::Rect r = front ? camera.screen_rect(lo, hi) : Camera::Rect{};
-    if (r.empty()) {
-      (*importance)[i] = 0;
-      if (tie) (*tie)[i] = 0;
-      if (inside) (*inside)[i] = 0;
-      continue;
-    }
-    if (inside) (*inside)[i] = 1;
-    const double a = static_cast<double>(r.x1 - r.x0) * (r.y1 - r.y0) * inv_pixels;
-    const double nu = visibility && reading.visibility ? static_cast<double>(visibility[i]) : 1.0;
-    double thickness = 1;
-    if (reading.thickness != LodThickness::kOff) {
-      const double t = average_thickness(lo, hi, eye, min_spacing);
-      thickness = reading.thickness == LodThickness::kOn
-                      ? t
-                      : accumulated_opacity_factor(histogram_opacity_[i], t);
-    }
-    const double size = thickness * (reading.area ? a : 1.0) * nu;
-    double imp = 0, secondary = 0;
-    switch (reading.emission) {
-      case LodEmission::kMean:
-      case LodEmission::kHistogram:
-        secondary = error_[i] * size;
-        imp = (reading.emission == LodEmission::kMean ? emission_[i] : histogram_emission_[i]) * secondary;
-        break;
-      case LodEmission::kNone:
-        imp = error_[i] * size;
-        secondary = thickness * a * nu;
-        break;
-    }
-    (*importance)[i] = imp;
-    if (tie) (*tie)[i] = secondary;
+    const Priority p = priority(i, v);
+    (*importance)[i] = p.importance;
+    if (tie) (*tie)[i] = p.tie;
+    if (inside) (*inside)[i] = p.inside ? 1 : 0;
   }
 }
 
 LodCut LodSelector::select(const Camera& camera, const LodReading& reading, const float* visibility,
                            int64_t budget) {
-  prioritise(camera, reading, visibility, &importance_, &tie_, &inside_);
-  return refine_in_order(camera, budget);
+  const ViewTerms v = view_terms(camera, reading, visibility);
+  return refine_in_order(
+      camera, budget, [&](int32_t i) { return !screen_rect(i, v).empty(); },
+      [&](int32_t i) { return priority(i, v); });
 }
 
 LodCut LodSelector::select_by(const Camera& camera, const std::vector<double>& importance,
                               const std::vector<double>& tie, int64_t budget) {
-  std::vector<double> unused;
-  prioritise(camera, LodMetric::kScreen, nullptr, &unused, nullptr, &inside_);
-  importance_ = importance;
-  tie_ = tie;
-  importance_.resize(node_count(), 0);
-  tie_.resize(node_count(), 0);
-  return refine_in_order(camera, budget);
+  const LodReading screen = reading_preset(LodMetric::kScreen);
+  const ViewTerms v = view_terms(camera, screen, nullptr);
+  return refine_in_order(
+      camera, budget, [&](int32_t i) { return !screen_rect(i, v).empty(); },
+      [&](int32_t i) {  // the caller's keys
+        Priority p;
+        p.inside = true;
+        p.importance = i < static_cast<int64_t>(importance.size()) ? importance[i] : 0;
+        p.tie = i < static_cast<int64_t>(tie.size()) ? tie[i] : 0;
+        return p;
+      });
 }
 
-LodCut LodSelector::refine_in_order(const Camera& camera, int64_t budget) {
+template <typename InsideOf, typename PriorityOf>
+LodCut LodSelector::refine_in_order(const Camera& camera, int64_t budget, InsideOf&& inside_of,
+                                    PriorityOf&& priority_of) {
   LodCut out;
   out.blocks_per_level.assign(layout_.levels(), 0);
+  nodes_evaluated_ = 0;
   const int64_t limit = budget <= 0 ? INT64_MAX : budget;
-  auto costly = [&](int32_t i) {
-    if (!inside_[i]) {
+  // Whether a node is in the view and empty, decided when the refinement first reaches it
+  // (as the root, or as a child of a node being refined); its keys (and so its error) only
+  // when it is added to the cut.
+  struct Reached {
+    bool inside, empty;
+  };
+  auto reach = [&](int32_t i) {
+    ++nodes_evaluated_;
+    return Reached{inside_of(i), is_empty(i)};
+  };
+  auto costly = [&](const Reached& r) {
+    if (!r.inside) {
       ++out.skipped_outside;
       return false;
     }
-    if (empty_[i]) {
+    if (r.empty) {
       ++out.skipped_empty;
       return false;
     }
@@ -277,27 +319,34 @@ LodCut LodSelector::refine_in_order(const Camera& camera, int64_t budget) {
   auto add = [&](int32_t i) {
     ++count;
     if (child_begin_[i + 1] > child_begin_[i]) {
-      queue.push({importance_[i], tie_[i], i});
+      const Priority p = priority_of(i);
+      queue.push({p.importance, p.tie, i});
     } else {
       cut.push_back(i);
     }
   };
-  if (node_count() > 0 && costly(0) && limit >= 1) add(0);
+  if (node_count() > 0 && limit >= 1) {
+    const Reached root = reach(0);
+    if (costly(root)) add(0);
+  }
   // One refinement order per view and TF (the queue's); the cut for a budget is its
   // longest prefix that fits: the first refinement that would exceed the budget ends the
   // selection (skipping it and going on would make cuts for growing budgets not nested).
+  Reached kids[8];
   while (!queue.empty()) {
     const Entry e = queue.top();
+    const int32_t first = child_begin_[e.index], last = child_begin_[e.index + 1];
     int costly_children = 0;
-    for (int32_t c = child_begin_[e.index]; c < child_begin_[e.index + 1]; ++c) {
-      if (inside_[child_[c]] && !empty_[child_[c]]) ++costly_children;
+    for (int32_t c = first; c < last; ++c) {
+      kids[c - first] = reach(child_[c]);
+      if (kids[c - first].inside && !kids[c - first].empty) ++costly_children;
     }
     if (count - 1 + costly_children > limit) break;
     queue.pop();
     ++out.refinements;
     --count;
-    for (int32_t c = child_begin_[e.index]; c < child_begin_[e.index + 1]; ++c) {
-      if (costly(child_[c])) add(child_[c]);
+    for (int32_t c = first; c < last; ++c) {
+      if (costly(kids[c - first])) add(child_[c]);
     }
   }
   while (!queue.empty()) {

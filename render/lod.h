@@ -53,6 +53,7 @@
 #include "render/camera.h"
 #include "storage/errors.h"
 #include "storage/layout.h"
+#include "storage/lazy_errors.h"
 #include "storage/node_id.h"
 #include "storage/status.h"
 #include "storage/tf_tables.h"
@@ -119,6 +120,11 @@ class LodSelector {
   // The per-node errors of the metric to be used (ErrorModel::compute(tf, error_metric_for(m))).
   // REQUIRES: errors.error.size() == node_count().
   void set_errors(const NodeErrors& errors);
+  // Or: errors computed on demand (issue 21), for the nodes the refinement looks at; the
+  // caller keeps `lazy` on this TF (LazyErrors::set_transfer_function) and on the metric of
+  // the reading passed to select() (set_metric). The cuts equal those of set_errors with
+  // ErrorModel::compute's arrays, node for node. Null: back to the arrays of set_errors.
+  void set_lazy_errors(LazyErrors* lazy) { lazy_ = lazy; }
 
   // Importance of every node for `camera` (dense index); `visibility` (dense index, may be
   // null: ν = 1) multiplies it when the reading's visibility is on. Nodes outside the
@@ -133,7 +139,8 @@ class LodSelector {
     prioritise(camera, reading_preset(metric), visibility, importance, tie, inside);
   }
 
-  // The cut for `budget` blocks (0: no limit), sorted front to back.
+  // The cut for `budget` blocks (0: no limit), sorted front to back. Evaluates only the
+  // nodes the refinement reaches: the cut and its frontier (the children of refined nodes).
   LodCut select(const Camera& camera, const LodReading& reading, const float* visibility,
                 int64_t budget);
   LodCut select(const Camera& camera, LodMetric metric, const float* visibility, int64_t budget) {
@@ -152,7 +159,11 @@ class LodSelector {
   int64_t node_count() const { return static_cast<int64_t>(ids_.size()); }
   NodeId node(int64_t i) const { return NodeId(ids_[i]); }
   int64_t index_of(NodeId n) const { return model_->index_of(n); }
-  bool is_empty(int64_t i) const { return empty_[i] != 0; }
+  bool is_empty(int64_t i) const {
+    return have_tf_ && tf_.transparent(model_->subtree_min(i), model_->subtree_max(i));
+  }
+  // Nodes whose importance the last select() computed.
+  int64_t nodes_evaluated() const { return nodes_evaluated_; }
   // The node's world box in physical units (leaf voxels × spacing).
   void physical_box(int64_t i, Vec3* lo, Vec3* hi) const;
   const Layout& layout() const { return layout_; }
@@ -160,8 +171,29 @@ class LodSelector {
 
  private:
   LodSelector() = default;
-  // select()'s refinement from importance_, tie_ and inside_.
-  LodCut refine_in_order(const Camera& camera, int64_t budget);
+  // What the refinement needs of a node: whether it is in the frustum, its importance and
+  // the tie-break key.
+  struct Priority {
+    bool inside = false;
+    double importance = 0, tie = 0;
+  };
+  // The per-view terms shared by every node's priority.
+  struct ViewTerms {
+    const Camera* camera;
+    const LodReading* reading;
+    const float* visibility;
+    double inv_pixels, min_spacing;
+    Vec3 eye;
+  };
+  ViewTerms view_terms(const Camera& camera, const LodReading& reading, const float* visibility) const;
+  // The node's screen rectangle; empty outside the frustum or behind the eye.
+  Camera::Rect screen_rect(int64_t i, const ViewTerms& v) const;
+  // Node i's priority (prioritise() for one node); the errors from the arrays or `lazy_`.
+  Priority priority(int64_t i, const ViewTerms& v) const;
+  // The greedy refinement, asking `inside_of(i)` of each node it reaches and
+  // `priority_of(i)` of each inner node it adds to the cut.
+  template <typename InsideOf, typename PriorityOf>
+  LodCut refine_in_order(const Camera& camera, int64_t budget, InsideOf&& inside_of, PriorityOf&& priority_of);
 
   const ErrorModel* model_ = nullptr;
   Layout layout_;
@@ -170,11 +202,11 @@ class LodSelector {
   std::vector<float> box_;             // 6 per node: physical lo, hi
   std::vector<int32_t> child_begin_;   // CSR: children of i are child_[child_begin_[i] ..
   std::vector<int32_t> child_;         //                                child_begin_[i+1])
-  std::vector<uint8_t> empty_;
+  TfTables tf_;  // emptiness is decided per node when asked (is_empty)
+  bool have_tf_ = false;
   std::vector<double> error_, emission_, histogram_emission_, histogram_opacity_;
-  // Scratch of select().
-  std::vector<double> importance_, tie_;
-  std::vector<uint8_t> inside_;
+  LazyErrors* lazy_ = nullptr;
+  int64_t nodes_evaluated_ = 0;
 };
 
 }  // namespace voltree::render

@@ -172,6 +172,7 @@ class ErrorModel {
   void aggregate(NodeErrors* out) const;
 
  private:
+  friend class LazyErrors;  // the same sums for the nodes asked for (storage/lazy_errors.h)
   struct Entry {  // one non-zero cell of a correspondence table
     uint8_t parent, child;
     uint32_t count;

@@ -1,0 +1,314 @@
+#include "storage/lazy_errors.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <limits>
+
+namespace voltree {
+
+namespace {
+
+constexpr double kBoundMargin = 1.0 + 1e-6;
+
+// x rounded up to a float: the stored X never falls below the bound it represents.
+float round_up(double x) {
+  float f = static_cast<float>(x);
+  if (static_cast<double>(f) < x) f = std::nextafter(f, std::numeric_limits<float>::infinity());
+  return f;
+}
+
+// 1/(N−1) of Eqns 7-8 as image_pair_error divides (a one-voxel child by 1).
+double pair_denominator(uint64_t voxels) { return voxels > 1 ? static_cast<double>(voxels - 1) : 1.0; }
+
+int metric_slot(ErrorMetric m) { return static_cast<int>(m); }
+
+}  // namespace
+
+LazyErrors::LazyErrors(const ErrorModel& model) : model_(&model), bound_x_(kErrorMetricCount) {
+  const int64_t n = model.node_count();
+  // Children in CSR from the parent links (children have larger indices than parents, and
+  // a counting pass keeps them ascending).
+  child_begin_.assign(n + 1, 0);
+  for (int64_t i = 1; i < n; ++i)
+    if (model.parent_[i] >= 0) ++child_begin_[model.parent_[i] + 1];
+  for (int64_t i = 0; i < n; ++i) child_begin_[i + 1] += child_begin_[i];
+  child_.resize(child_begin_[n]);
+  std::vector<int32_t> fill(child_begin_.begin(), child_begin_.end() - 1);
+  for (int64_t i = 1; i < n; ++i)
+    if (model.parent_[i] >= 0) child_[fill[model.parent_[i]]++] = static_cast<int32_t>(i);
+  range_lo_.resize(n);
+  range_hi_.resize(n);
+  const Quantizer& q = model.quantizer_;
+  for (int64_t i = 0; i < n; ++i) {
+    const double lo = model.subtree_min(i), hi = model.subtree_max(i);
+    // An empty or non-finite range bounds nothing: the whole level span.
+    if (!(lo <= hi)) {
+      range_lo_[i] = 0;
+      range_hi_[i] = 255;
+      continue;
+    }
+    range_lo_[i] = q.quantize(lo);
+    range_hi_[i] = q.quantize(hi);
+    if (range_lo_[i] > range_hi_[i]) std::swap(range_lo_[i], range_hi_[i]);
+  }
+}
+
+void LazyErrors::forget() {
+  raw_.clear();
+  normaliser_ = -1;
+  nodes_evaluated_ = pairs_computed_ = 0;
+}
+
+void LazyErrors::forget_changed(const ColourTables& before) {
+  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) return;  // no TF in them
+  // changed[x + 1] - changed[a]: how many levels of [a, x] changed.
+  int changed[257] = {0};
+  for (int x = 0; x < 256; ++x) {
+    const Luv& f0 = before.f[x];
+    const Luv& f1 = tables_.f[x];
+    const bool same = f0.l == f1.l && f0.u == f1.u && f0.v == f1.v && before.magnitude[x] == tables_.magnitude[x] &&
+                      before.opacity[x] == tables_.opacity[x];
+    changed[x + 1] = changed[x] + (same ? 0 : 1);
+  }
+  if (changed[256] == 0) return;  // the same colours: every error stands
+  for (auto it = raw_.begin(); it != raw_.end();) {
+    const int32_t i = it->first;
+    if (changed[range_hi_[i] + 1] - changed[range_lo_[i]] != 0)
+      it = raw_.erase(it);
+    else
+      ++it;
+  }
+  normaliser_ = -1;
+  nodes_evaluated_ = pairs_computed_ = 0;
+}
+
+void LazyErrors::set_transfer_function(const TfTables& tf) {
+  const bool keep = have_tf_;
+  ColourTables before;
+  if (keep) {
+    before.f = tables_.f;
+    before.magnitude = tables_.magnitude;
+    before.opacity = tables_.opacity;
+  }
+  tables_.build(tf, model_->quantizer_);
+  have_tf_ = true;
+  nodes_evaluated_ = pairs_computed_ = 0;
+  lipschitz_.assign(256 * 256, 0);
+  d_max_.assign(256 * 256, 0);
+  m_min_.assign(256 * 256, 0);
+  m_max_.assign(256 * 256, 0);
+  for (int a = 0; a < 256; ++a) m_min_[a * 256 + a] = m_max_[a * 256 + a] = tables_.magnitude[a];
+  // Each range [a, b] from its two sub-ranges one level shorter and the pair (a, b).
+  for (int len = 1; len < 256; ++len) {
+    for (int a = 0; a + len < 256; ++a) {
+      const int b = a + len, k = a * 256 + b, left = a * 256 + (b - 1), down = (a + 1) * 256 + b;
+      const double d = tables_.row(a)[b];
+      lipschitz_[k] = std::max({lipschitz_[left], lipschitz_[down], d / len});
+      d_max_[k] = std::max({d_max_[left], d_max_[down], d});
+      m_min_[k] = std::min(m_min_[left], m_min_[down]);
+      m_max_[k] = std::max(m_max_[left], m_max_[down]);
+    }
+  }
+  if (keep)
+    forget_changed(before);
+  else
+    forget();
+}
+
+void LazyErrors::set_metric(ErrorMetric metric) {
+  if (metric != metric_) forget();
+  metric_ = metric;
+  if (bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
+}
+
+// x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate.
+void LazyErrors::build_bounds(ErrorMetric metric) {
+  const ErrorModel& m = *model_;
+  const int64_t n = m.node_count();
+  std::vector<double> x(n, 0.0), sum(n, 0.0), best(n, 0.0);
+  for (int64_t j = 0; j < n; ++j) {
+    const int32_t p = m.parent_[j];
+    if (p < 0) continue;
+    const NodeRecord& r = m.records_[j];
+    if (metric == ErrorMetric::kMse || metric == ErrorMetric::kSnrmse) {
+      x[j] = metric == ErrorMetric::kMse ? r.mse : r.snrmse;
+      continue;
+    }
+    double s = 0;
+    const int mp = m.mean_level_[p], mj = m.mean_level_[j];
+    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k) {
+      const ErrorModel::Entry& e = m.entries_[k];
+      const double c = static_cast<double>(e.count);
+      if (metric == ErrorMetric::kImage)
+        s += c * std::abs(e.parent - mp) * std::abs(e.child - mj);
+      else
+        s += c * std::abs(e.parent - e.child);
+    }
+    x[j] = metric == ErrorMetric::kImageDe ? s / static_cast<double>(std::max<uint64_t>(r.valid_voxels, 1))
+                                           : s / pair_denominator(r.valid_voxels);
+  }
+  std::vector<float>& out = bound_x_[metric_slot(metric)];
+  out.assign(n, 0.0f);
+  for (int64_t i = n - 1; i >= 0; --i) {
+    const double e = m.is_leaf(i) ? 0.0 : sum[i] + best[i];
+    out[i] = round_up(e * kBoundMargin);
+    const int32_t p = m.parent_[i];
+    if (p >= 0) {
+      sum[p] += x[i];
+      best[p] = std::max(best[p], e);
+    }
+  }
+}
+
+double LazyErrors::tf_factor(int lo, int hi) const {
+  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) return 1.0;
+  const int k = lo * 256 + hi;
+  const double lip = lipschitz_[k];
+  if (lip == 0) return 0.0;  // one colour over the range: every pair error is exactly 0
+  if (metric_ == ErrorMetric::kImageDe) return lip;
+  const ErrorOptions& o = model_->options_;
+  const double inf = std::numeric_limits<double>::infinity();
+  const double lum_den = 2 * m_min_[k] * m_min_[k] + o.c1;
+  const double lum = lum_den > 0 ? (2 * m_max_[k] * m_max_[k] + o.c1) / lum_den : inf;
+  const double con = o.c2 > 0 ? 1 + 4 * d_max_[k] * d_max_[k] / o.c2 : inf;
+  return (metric_ == ErrorMetric::kImage ? lip * lip : lip) * lum * con;
+}
+
+double LazyErrors::bound(int32_t node) const {
+  const double c = model_->options_.leaf_error;
+  if (c < 0) return std::numeric_limits<double>::infinity();  // max(0, ·) in Eqn 1: no pruning
+  const double x = bound_x_[metric_slot(metric_)][node];
+  const double k = x == 0 ? 0.0 : tf_factor(range_lo_[node], range_hi_[node]);
+  return (c + k * x) * kBoundMargin;
+}
+
+// ErrorModel::compute's per-pair arithmetic, term for term.
+double LazyErrors::pair_error(int32_t j) const {
+  const ErrorModel& m = *model_;
+  const int32_t p = m.parent_[j];
+  if (p < 0) return 0;
+  if (metric_ == ErrorMetric::kMse) return m.records_[j].mse;
+  if (metric_ == ErrorMetric::kSnrmse) return m.records_[j].snrmse;
+  const ColourTables& tables = tables_;
+  const ErrorModel::Entry* entries = m.entries_.data();
+  const ErrorModel::Bin* marg = m.marginal_bins_.data();
+  const ErrorModel::Bin* hist = m.hist_bins_.data();
+  const double* ri = tables.row(m.mean_level_[p]);
+  const double* rj = tables.row(m.mean_level_[j]);
+  double cov = 0, var_i = 0, var_j = 0;
+  if (metric_ == ErrorMetric::kImage) {
+    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k)
+      cov += static_cast<double>(entries[k].count) * ri[entries[k].parent] * rj[entries[k].child];
+  } else {
+    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k)
+      cov += static_cast<double>(entries[k].count) * tables.row(entries[k].parent)[entries[k].child];
+    if (metric_ == ErrorMetric::kImageDe) {
+      const uint64_t voxels = std::max<uint64_t>(m.records_[j].valid_voxels, 1);
+      return cov / static_cast<double>(voxels);
+    }
+  }
+  for (uint64_t k = m.marginal_begin_[j], end = m.marginal_begin_[j + 1]; k < end; ++k) {
+    const double d = ri[marg[k].level];
+    var_i += static_cast<double>(marg[k].count) * d * d;
+  }
+  for (uint64_t k = m.hist_begin_[j], end = m.hist_begin_[j + 1]; k < end; ++k) {
+    const double d = rj[hist[k].level];
+    var_j += static_cast<double>(hist[k].count) * d * d;
+  }
+  return ErrorModel::image_pair_error(cov, var_i, var_j, m.records_[j].valid_voxels,
+                                      tables.magnitude[m.mean_level_[p]],
+                                      tables.magnitude[m.mean_level_[j]], m.options_)
+      .error;
+}
+
+// Eqn 1 as ErrorModel::aggregate sums it: Σ_j e_ij over the children in decreasing index
+// (its backward sweep), plus the largest child error, starting from 0.
+double LazyErrors::evaluate(int32_t node) {
+  if (model_->is_leaf(node)) return model_->options_.leaf_error;
+  if (auto it = raw_.find(node); it != raw_.end()) return it->second;
+  ++nodes_evaluated_;
+  const int32_t* begin = children_begin(node);
+  const int32_t* end = children_end(node);
+  double sum = 0;
+  for (const int32_t* c = end; c != begin;) {
+    sum += pair_error(*--c);
+    ++pairs_computed_;
+  }
+  // The children by decreasing bound; the first whose bound cannot beat the best so far
+  // ends the search (ties broken by index, so the order is deterministic).
+  struct Candidate {
+    double bound;
+    int32_t index;
+  };
+  Candidate order[8];
+  int count = 0;
+  for (const int32_t* c = begin; c != end && count < 8; ++c) order[count++] = {bound(*c), *c};
+  std::sort(order, order + count, [](const Candidate& a, const Candidate& b) {
+    return a.bound != b.bound ? a.bound > b.bound : a.index < b.index;
+  });
+  double best = 0;
+  for (int k = 0; k < count; ++k) {
+    if (order[k].bound <= best) break;
+    best = std::max(best, evaluate(order[k].index));
+  }
+  const double e = sum + best;
+  raw_.emplace(node, e);
+  return e;
+}
+
+double LazyErrors::raw_error(int64_t i) { return evaluate(static_cast<int32_t>(i)); }
+
+double LazyErrors::normaliser() {
+  if (normaliser_ < 0) {
+    // The root's error is the largest (every e_ij >= 0, so a parent's e is at least each
+    // child's): the eager pass's max over all nodes.
+    const double top = model_->node_count() > 0 ? evaluate(0) : 0.0;
+    normaliser_ = top > 0 ? top : 1.0;
+  }
+  return normaliser_;
+}
+
+double LazyErrors::error(int64_t i) {
+  const double n = normaliser();
+  return raw_error(i) / n;
+}
+
+double LazyErrors::emission(int64_t i) const { return tables_.magnitude[model_->mean_level_[i]]; }
+
+double LazyErrors::histogram_emission(int64_t i) const {
+  const ErrorModel& m = *model_;
+  double sum = 0;
+  uint64_t voxels = 0;
+  for (uint64_t k = m.hist_begin_[i], end = m.hist_begin_[i + 1]; k < end; ++k) {
+    sum += static_cast<double>(m.hist_bins_[k].count) * tables_.magnitude[m.hist_bins_[k].level];
+    voxels += m.hist_bins_[k].count;
+  }
+  return voxels > 0 ? sum / static_cast<double>(voxels) : 0;
+}
+
+double LazyErrors::histogram_opacity(int64_t i) const {
+  const ErrorModel& m = *model_;
+  double alpha = 0;
+  uint64_t voxels = 0;
+  for (uint64_t k = m.hist_begin_[i], end = m.hist_begin_[i + 1]; k < end; ++k) {
+    alpha += static_cast<double>(m.hist_bins_[k].count) * tables_.opacity[m.hist_bins_[k].level];
+    voxels += m.hist_bins_[k].count;
+  }
+  return voxels > 0 ? alpha / static_cast<double>(voxels) : 0;
+}
+
+int64_t LazyErrors::memory_bytes() const {
+  int64_t b = static_cast<int64_t>((child_begin_.capacity() + child_.capacity()) * sizeof(int32_t) +
+                                   range_lo_.capacity() + range_hi_.capacity());
+  for (const auto& x : bound_x_) b += static_cast<int64_t>(x.capacity() * sizeof(float));
+  b += static_cast<int64_t>((lipschitz_.capacity() + d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
+                            sizeof(double)) +
+       static_cast<int64_t>(tables_.d.capacity() * sizeof(double));
+  // An unordered_map node: the pair, the next pointer and the cached hash; one bucket each.
+  b += static_cast<int64_t>(raw_.size() * (sizeof(std::pair<const int32_t, double>) + 2 * sizeof(void*)) +
+                            raw_.bucket_count() * sizeof(void*));
+  return b;
+}
+
+}  // namespace voltree

@@ -1,0 +1,105 @@
+// The multiresolution errors of ErrorModel::compute, computed only for the nodes that are
+// asked for (issue 21): a transfer-function edit rebuilds the global tables F and D and
+// forgets; a node's error is computed when the LOD refinement first looks at it. The
+// values are exactly those of the eager pass (the same sums in the same order), so a cut
+// selected from them is the eager cut, node for node.
+//
+// Eqn 1 needs the maximum over a node's subtree, e(b_i) = Σ_j e_ij + max_j e(b_j), and the
+// normaliser is the root's e, the largest of all. Both are found by branch and bound over
+// the subtree: each child's e is bounded from above, children are visited in decreasing
+// bound, and a child whose bound does not exceed the largest e found so far is skipped
+// (its e cannot be the maximum). The bound of a node c is
+//     U(c) = C + K(range(c)) · X(c)
+// where range(c) is the quantised value range of c's subtree (ErrorModel::subtree_min/max:
+// every value of a brick of the subtree, so every level of every table of every pair
+// below c, the parents' interpolated values and the means included), K a factor of the TF
+// over that range and X(c) Eqn 1 over a TF-independent per-pair quantity x, computed once
+// per store and metric:
+//   image-de  e_ij = Σ C(x,y) D(x,y) / N        ≤ L · Σ C(x,y)|x−y| / N
+//   image-cd  e_ij = σ̃_ij · lum · con with σ̃_ij = Σ C(x,y) D(x,y)/(N−1)
+//                                              ≤ L · Σ C(x,y)|x−y|/(N−1) · lum⁺ · con⁺
+//   image     σ̃_ij = Σ C(x,y) d_i(x) d_j(y)/(N−1), d_i(x) = D(x, q(m_i)) ≤ L |x − q(m_i)|
+//                                              ≤ L² · Σ C(x,y)|x−q(m_i)||y−q(m_j)|/(N−1) · lum⁺ · con⁺
+//   mse, snrmse   the stored pair errors themselves (K = 1: TF-independent)
+// with, over the levels [a, b] of the range: L = max D(x,y)/|x−y| (the colour's Lipschitz
+// constant), lum⁺ = (2 M⁺² + C1)/(2 M⁻² + C1) (M± the largest and smallest |F|) and
+// con⁺ = 1 + 4 D⁺²/C2 (D⁺ = max D: every σ̃² ≤ D⁺² N/(N−1) ≤ 2 D⁺²). A TF constant in colour
+// over a subtree's range gives K = 0: the subtree is never visited. Bounds carry a relative
+// margin of 1e-6 against rounding, far above the error of the sums.
+//
+// Memory: per node of the store, once: the children (CSR, 8 bytes), the quantised range
+// (2 bytes) and X of each metric used (4 bytes); per TF: 4 tables of 256×256; per computed
+// node: an entry of a hash map. Not thread-safe (one per selector).
+#pragma once
+
+#include <cstdint>
+#include <unordered_map>
+#include <vector>
+
+#include "storage/errors.h"
+
+namespace voltree {
+
+class LazyErrors {
+ public:
+  // REQUIRES: `model` outlives this object.
+  explicit LazyErrors(const ErrorModel& model);
+
+  // A new TF (or the first): F, D and the range tables. A node's error is kept when the
+  // edit changed the colour of no level of its subtree's range (then none of the tables
+  // below it meets a changed entry: its Eqn 1 is the same arithmetic on the same numbers);
+  // the others are forgotten. Dragging one control point changes the levels between its
+  // neighbours only, so an edit recomputes the subtrees whose values reach them.
+  void set_transfer_function(const TfTables& tf);
+  // The metric of error(); forgets when it changes. The metric's X is built on first use
+  // (one pass over the correspondence tables, once per store and metric).
+  void set_metric(ErrorMetric metric);
+  ErrorMetric metric() const { return metric_; }
+
+  // NodeErrors::error[i] of ErrorModel::compute(tf, metric), bit for bit.
+  double error(int64_t i);
+  // NodeErrors::raw_error[i] and normaliser.
+  double raw_error(int64_t i);
+  double normaliser();
+  // NodeErrors::emission, histogram_emission, histogram_opacity (need only the TF).
+  double emission(int64_t i) const;
+  double histogram_emission(int64_t i) const;
+  double histogram_opacity(int64_t i) const;
+
+  const ErrorModel& model() const { return *model_; }
+  // Children of node i (dense indices, ascending).
+  const int32_t* children_begin(int64_t i) const { return child_.data() + child_begin_[i]; }
+  const int32_t* children_end(int64_t i) const { return child_.data() + child_begin_[i + 1]; }
+
+  // Work since the last TF or metric change: nodes whose Eqn 1 was evaluated, pair errors
+  // computed from the tables.
+  int64_t nodes_evaluated() const { return nodes_evaluated_; }
+  int64_t pairs_computed() const { return pairs_computed_; }
+  // Bytes held: the per-store arrays, the per-TF tables and the computed nodes.
+  int64_t memory_bytes() const;
+
+ private:
+  void forget();
+  // Forgets the nodes whose range meets a level whose F, |F| or α changed.
+  void forget_changed(const ColourTables& before);
+  void build_bounds(ErrorMetric metric);
+  double pair_error(int32_t child) const;  // e_ij of the child with its parent, as compute()
+  double bound(int32_t node) const;        // U(node) >= raw_error(node)
+  double tf_factor(int lo, int hi) const;  // K over the levels [lo, hi]
+  double evaluate(int32_t node);           // Eqn 1, by branch and bound
+
+  const ErrorModel* model_;
+  std::vector<int32_t> child_begin_, child_;
+  std::vector<uint8_t> range_lo_, range_hi_;          // quantised subtree range
+  std::vector<std::vector<float>> bound_x_;           // X per metric (rounded up), empty until used
+  ErrorMetric metric_ = ErrorMetric::kImage;
+  ColourTables tables_;
+  bool have_tf_ = false;
+  // Over [a, b] (index a * 256 + b, a <= b): max D / |x − y|, max D, min and max |F|.
+  std::vector<double> lipschitz_, d_max_, m_min_, m_max_;
+  std::unordered_map<int32_t, double> raw_;
+  double normaliser_ = -1;  // < 0: not yet computed
+  int64_t nodes_evaluated_ = 0, pairs_computed_ = 0;
+};
+
+}  // namespace voltree

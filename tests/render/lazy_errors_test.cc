@@ -1,0 +1,258 @@
+// Lazy errors (storage/lazy_errors.h, issue 21): every node's error, asked in any order, is
+// bit for bit the eager pass's (ErrorModel::compute), and the cuts selected from them are
+// the eager cuts, node for node and in the same order, on every store and transfer
+// function the suite uses, for every error reading and every preset; and the selection
+// evaluates only the nodes it reaches.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <numeric>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "render/camera.h"
+#include "render/lod.h"
+#include "render_test_util.h"
+#include "storage/errors.h"
+#include "storage/lazy_errors.h"
+#include "storage/store.h"
+
+namespace voltree::render {
+namespace {
+
+using testing::run_voltree;
+
+struct Case {
+  std::string name;
+  std::unique_ptr<Store> store;
+  std::unique_ptr<ErrorModel> model;
+};
+
+// The stores of the suite: the CT at 32³ (the shared fixture) and 16³ blocks, the MRI, the
+// stores of earlier formats in tests/data (their subtree ranges bounded at load), and
+// procedural volumes imported from synth: specs (u8 plateaus; dense u16 noise).
+std::vector<Case>& cases() {
+  static testing::TempDir dir;
+  static std::vector<Case> all = [] {
+    std::vector<std::pair<std::string, std::string>> paths;
+    paths.push_back({"ct32", testing::ct_store()});
+    const std::string src = VOLTREE_SOURCE_DIR;
+    auto import = [&](const std::string& name, const std::string& args) {
+      const std::string out = dir.path + "/" + name + ".voltree";
+      auto r = run_voltree("import " + args + " -q -o " + out);
+      EXPECT_EQ(r.code, 0) << name << ": " << r.err;
+      if (r.code == 0) paths.push_back({name, out});
+    };
+    import("ct16", src + "/data/samples/cranium.raw --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5 --block 16");
+    import("mri", src + "/data/samples/ch2.nii.gz --block 16");
+    import("rm", "synth:rm:96x80x64 --block 16");
+    import("noise-u16", "synth:noise:48x48x40 --type u16 --block 8");
+    paths.push_back({"ct-crop-format2", src + "/tests/data/ct_crop_format2.voltree"});
+    paths.push_back({"wide-format3", src + "/tests/data/wide_format3.voltree"});
+    std::vector<Case> out;
+    for (auto& [name, path] : paths) {
+      if (path.empty()) continue;
+      auto s = Store::Open(path);
+      EXPECT_TRUE(s.ok()) << name << ": " << s.status().ToString();
+      if (!s.ok()) continue;
+      auto m = ErrorModel::Load(**s);
+      EXPECT_TRUE(m.ok()) << name << ": " << m.status().ToString();
+      if (!m.ok()) continue;
+      out.push_back({name, std::move(*s), std::make_unique<ErrorModel>(std::move(*m))});
+    }
+    return out;
+  }();
+  return all;
+}
+
+std::vector<TfTables> transfer_functions() {
+  std::vector<TfTables> out;
+  for (const char* name : {"ct-bone", "ct-skin-bone", "mri"}) {
+    auto tf = TransferFunction::Load(name);
+    EXPECT_TRUE(tf.ok()) << name;
+    if (tf.ok()) out.push_back(TfTables::Build(*tf));
+  }
+  return out;
+}
+
+const ErrorMetric kMetrics[] = {ErrorMetric::kImage, ErrorMetric::kMse, ErrorMetric::kSnrmse,
+                                ErrorMetric::kImageCd, ErrorMetric::kImageDe};
+
+TEST(LazyErrors, EveryNodeEqualsTheEagerPassBitForBitInAnyOrder) {
+  ASSERT_GE(cases().size(), 6u);
+  const std::vector<TfTables> tfs = transfer_functions();
+  for (Case& c : cases()) {
+    LazyErrors lazy(*c.model);
+    const int64_t n = c.model->node_count();
+    std::vector<int64_t> order(n);
+    std::iota(order.begin(), order.end(), 0);
+    std::mt19937 rng(7);
+    for (size_t t = 0; t < tfs.size(); ++t) {
+      for (ErrorMetric metric : kMetrics) {
+        SCOPED_TRACE(c.name + " tf " + std::to_string(t) + " " + error_metric_name(metric));
+        const NodeErrors eager = c.model->compute(tfs[t], metric);
+        lazy.set_metric(metric);
+        lazy.set_transfer_function(tfs[t]);
+        // Leaves first in a shuffled order, so that branch and bound meets nodes whose
+        // subtrees are partly known.
+        std::shuffle(order.begin(), order.end(), rng);
+        int64_t wrong = 0;
+        for (int64_t i : order) {
+          if (lazy.error(i) != eager.error[i] || lazy.raw_error(i) != eager.raw_error[i]) ++wrong;
+          if (lazy.emission(i) != eager.emission[i] || lazy.histogram_emission(i) != eager.histogram_emission[i] ||
+              lazy.histogram_opacity(i) != eager.histogram_opacity[i])
+            ++wrong;
+        }
+        EXPECT_EQ(wrong, 0);
+        EXPECT_EQ(lazy.normaliser(), eager.normaliser);
+      }
+    }
+  }
+}
+
+// The readings of `--metric` and of the `--error` flag over the other factors.
+std::vector<LodReading> readings() {
+  std::vector<LodReading> out;
+  for (LodMetric m : {LodMetric::kImage, LodMetric::kMse, LodMetric::kSnrmse, LodMetric::kScreen,
+                      LodMetric::kImageHistogram, LodMetric::kMsePaper, LodMetric::kSnrmsePaper})
+    out.push_back(reading_preset(m));
+  for (ErrorMetric e : {ErrorMetric::kImageCd, ErrorMetric::kImageDe}) {
+    LodReading r = reading_preset(LodMetric::kScreen);
+    r.error = e;
+    out.push_back(r);
+    r.thickness = LodThickness::kOpacity;
+    r.emission = LodEmission::kHistogram;
+    out.push_back(r);
+  }
+  return out;
+}
+
+TEST(LazyErrors, CutsEqualTheEagerCutsNodeForNode) {
+  const std::vector<TfTables> tfs = transfer_functions();
+  int64_t compared = 0;
+  for (Case& c : cases()) {
+    const Layout& layout = c.store->layout();
+    const Vec3 sp = c.store->meta().spacing;
+    const Dims3 d = layout.dims();
+    const Vec3 extent{d.x * sp.x, d.y * sp.y, d.z * sp.z};
+    auto eager = LodSelector::Create(*c.model, layout, sp);
+    auto lazy = LodSelector::Create(*c.model, layout, sp);
+    ASSERT_TRUE(eager.ok() && lazy.ok());
+    std::vector<std::unique_ptr<LazyErrors>> lazy_errors(kErrorMetricCount);
+    // A visibility that varies from node to node, as an estimate gives.
+    std::vector<float> nu(c.model->node_count());
+    for (size_t i = 0; i < nu.size(); ++i) nu[i] = 0.2f + 0.8f * static_cast<float>((i * 37) % 101) / 100.0f;
+    for (size_t t = 0; t < tfs.size(); ++t) {
+      eager->set_transfer_function(tfs[t]);
+      lazy->set_transfer_function(tfs[t]);
+      for (const LodReading& reading : readings()) {
+        const ErrorMetric metric = error_metric_for(reading);
+        std::unique_ptr<LazyErrors>& le = lazy_errors[static_cast<int>(metric)];
+        if (!le) {
+          le = std::make_unique<LazyErrors>(*c.model);
+          le->set_metric(metric);
+        }
+        le->set_transfer_function(tfs[t]);
+        eager->set_errors(c.model->compute(tfs[t], metric));
+        lazy->set_lazy_errors(le.get());
+        for (const View& view : {View{30, 15, 1}, View{200, -40, 2.5}}) {
+          const Camera camera = Camera::Orbit(view, extent, 120, 90);
+          for (int64_t budget : {int64_t{1}, int64_t{9}, int64_t{40}, int64_t{150}, int64_t{0}}) {
+            for (const float* v : {static_cast<const float*>(nullptr), static_cast<const float*>(nu.data())}) {
+              SCOPED_TRACE(c.name + " tf " + std::to_string(t) + " " + reading_label(reading) + " budget " +
+                           std::to_string(budget) + (v ? " nu" : ""));
+              const LodCut a = eager->select(camera, reading, v, budget);
+              const LodCut b = lazy->select(camera, reading, v, budget);
+              ASSERT_EQ(a.nodes, b.nodes);
+              EXPECT_EQ(a.refinements, b.refinements);
+              EXPECT_EQ(a.skipped_empty, b.skipped_empty);
+              EXPECT_EQ(a.skipped_outside, b.skipped_outside);
+              ++compared;
+            }
+          }
+        }
+      }
+    }
+  }
+  EXPECT_GT(compared, 1000);
+}
+
+// ct-bone with its second opacity point moved by `dx` (an edit in the TF editor: the
+// levels between its neighbours change colour, the rest keep theirs).
+TransferFunction dragged_ct_bone(double dx) {
+  auto tf = TransferFunction::Load("ct-bone");
+  EXPECT_TRUE(tf.ok());
+  std::vector<TransferFunction::OpacityPoint> opacity = tf->opacity_points();
+  EXPECT_GE(opacity.size(), 3u);
+  opacity[1].x += dx;
+  opacity[1].opacity = std::min(1.0, opacity[1].opacity + 0.1);
+  auto edited = TransferFunction::FromPoints(tf->colour_points(), opacity, tf->colour_space(), "dragged");
+  EXPECT_TRUE(edited.ok()) << edited.status().ToString();
+  return *edited;
+}
+
+// The lazy pass computes Eqn 1 only where the refinement and branch and bound need it: on
+// the CT at 16³ blocks a cut of 60 evaluates a fraction of the inner nodes for the
+// data-space errors (TF-independent, tight bounds) and few more after a TF edit; after
+// an edit that moves one control point every cut is still the eager one.
+TEST(LazyErrors, ACutAndATfEditEvaluateOnlyWhatTheyReach) {
+  Case* ct16 = nullptr;
+  for (Case& c : cases())
+    if (c.name == "ct16") ct16 = &c;
+  ASSERT_NE(ct16, nullptr);
+  auto tf = TransferFunction::Load("ct-bone");
+  ASSERT_TRUE(tf.ok());
+  const TfTables first = TfTables::Build(*tf);
+  const Layout& layout = ct16->store->layout();
+  const Vec3 sp = ct16->store->meta().spacing;
+  const Dims3 d = layout.dims();
+  const Camera camera = Camera::Orbit(View{30, 15, 1}, {d.x * sp.x, d.y * sp.y, d.z * sp.z}, 120, 90);
+  const int64_t inner = layout.node_count() - layout.grid(layout.leaf_level()).count();
+  auto lazy_sel = LodSelector::Create(*ct16->model, layout, sp);
+  auto eager_sel = LodSelector::Create(*ct16->model, layout, sp);
+  ASSERT_TRUE(lazy_sel.ok() && eager_sel.ok());
+  for (ErrorMetric metric : kMetrics) {
+    SCOPED_TRACE(error_metric_name(metric));
+    LodReading reading = reading_preset(LodMetric::kScreen);
+    reading.error = metric;
+    LazyErrors lazy(*ct16->model);
+    lazy.set_metric(metric);
+    lazy.set_transfer_function(first);
+    lazy_sel->set_transfer_function(first);
+    lazy_sel->set_lazy_errors(&lazy);
+    const LodCut cut = lazy_sel->select(camera, reading, nullptr, 60);
+    EXPECT_LE(cut.nodes.size(), 60u);
+    EXPECT_LT(lazy_sel->nodes_evaluated(), layout.node_count() / 4);
+    const int64_t first_evaluated = lazy.nodes_evaluated();
+    EXPECT_GT(first_evaluated, 0);
+    const bool data_space = metric == ErrorMetric::kMse || metric == ErrorMetric::kSnrmse;
+    if (data_space) {
+      EXPECT_LT(first_evaluated, inner / 2) << "of " << inner << " inner nodes";
+    }
+    for (double dx : {5.0, 40.0, -25.0}) {
+      const TfTables edited = TfTables::Build(dragged_ct_bone(dx));
+      lazy.set_transfer_function(edited);
+      lazy_sel->set_transfer_function(edited);
+      eager_sel->set_transfer_function(edited);
+      eager_sel->set_errors(ct16->model->compute(edited, metric));
+      const LodCut a = eager_sel->select(camera, reading, nullptr, 60);
+      const LodCut b = lazy_sel->select(camera, reading, nullptr, 60);
+      EXPECT_EQ(a.nodes, b.nodes) << "drag " << dx;
+      // The data-space errors do not depend on the TF: only the nodes the new emptiness
+      // lets the refinement reach are computed. (The image errors of the CT's blocks mostly
+      // span the dragged point's levels: recomputed.)
+      if (data_space) {
+        EXPECT_LT(lazy.nodes_evaluated(), first_evaluated / 4) << "drag " << dx;
+      }
+      std::printf("%s drag %+.0f: %lld of %lld inner nodes recomputed (first TF: %lld)\n", error_metric_name(metric),
+                  dx, static_cast<long long>(lazy.nodes_evaluated()), static_cast<long long>(inner),
+                  static_cast<long long>(first_evaluated));
+    }
+  }
+}
+
+}  // namespace
+}  // namespace voltree::render
