@@ -94,7 +94,6 @@ void LazyErrors::set_transfer_function(const TfTables& tf) {
   tables_.build(tf, model_->quantizer_);
   have_tf_ = true;
   nodes_evaluated_ = pairs_computed_ = 0;
-  lipschitz_.assign(256 * 256, 0);
   d_max_.assign(256 * 256, 0);
   m_min_.assign(256 * 256, 0);
   m_max_.assign(256 * 256, 0);
@@ -104,11 +103,17 @@ void LazyErrors::set_transfer_function(const TfTables& tf) {
     for (int a = 0; a + len < 256; ++a) {
       const int b = a + len, k = a * 256 + b, left = a * 256 + (b - 1), down = (a + 1) * 256 + b;
       const double d = tables_.row(a)[b];
-      lipschitz_[k] = std::max({lipschitz_[left], lipschitz_[down], d / len});
       d_max_[k] = std::max({d_max_[left], d_max_[down], d});
       m_min_[k] = std::min(m_min_[left], m_min_[down]);
       m_max_[k] = std::max(m_max_[left], m_max_[down]);
     }
+  }
+  // The largest colour step between neighbouring levels in each bucket: ΔE is a distance,
+  // so D(x, y) is at most the sum of the steps between x and y.
+  for (int b = 0; b < kBuckets; ++b) {
+    double step = 0;
+    for (int x = b * kBucketLevels; x < std::min(255, (b + 1) * kBucketLevels); ++x) step = std::max(step, tables_.row(x)[x + 1]);
+    bucket_step_[b] = step;
   }
   if (keep)
     forget_changed(before);
@@ -122,65 +127,91 @@ void LazyErrors::set_metric(ErrorMetric metric) {
   if (bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
 }
 
-// x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate.
+// x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate,
+// per bucket of levels for the image errors.
 void LazyErrors::build_bounds(ErrorMetric metric) {
   const ErrorModel& m = *model_;
   const int64_t n = m.node_count();
-  std::vector<double> x(n, 0.0), sum(n, 0.0), best(n, 0.0);
+  const bool data_space = metric == ErrorMetric::kMse || metric == ErrorMetric::kSnrmse;
+  const int width = data_space ? 1 : kBuckets;
+  std::vector<double> x(static_cast<size_t>(n) * width, 0.0);
+  // Adds `count` for every level step of [a, b) (either order) to its bucket of `row`.
+  auto cross = [](double* row, int a, int b, double count) {
+    if (a > b) std::swap(a, b);
+    while (a < b) {
+      const int bucket = a / kBucketLevels, end = std::min(b, (bucket + 1) * kBucketLevels);
+      row[bucket] += count * (end - a);
+      a = end;
+    }
+  };
   for (int64_t j = 0; j < n; ++j) {
     const int32_t p = m.parent_[j];
     if (p < 0) continue;
     const NodeRecord& r = m.records_[j];
-    if (metric == ErrorMetric::kMse || metric == ErrorMetric::kSnrmse) {
-      x[j] = metric == ErrorMetric::kMse ? r.mse : r.snrmse;
+    double* row = &x[static_cast<size_t>(j) * width];
+    if (data_space) {
+      row[0] = metric == ErrorMetric::kMse ? r.mse : r.snrmse;
       continue;
     }
-    double s = 0;
     const int mp = m.mean_level_[p], mj = m.mean_level_[j];
     for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k) {
       const ErrorModel::Entry& e = m.entries_[k];
       const double c = static_cast<double>(e.count);
-      if (metric == ErrorMetric::kImage)
-        s += c * std::abs(e.parent - mp) * std::abs(e.child - mj);
-      else
-        s += c * std::abs(e.parent - e.child);
+      if (metric == ErrorMetric::kImage) {
+        cross(row, e.parent, mp, c);
+        cross(row, e.child, mj, c);
+      } else {
+        cross(row, e.parent, e.child, c);
+      }
     }
-    x[j] = metric == ErrorMetric::kImageDe ? s / static_cast<double>(std::max<uint64_t>(r.valid_voxels, 1))
-                                           : s / pair_denominator(r.valid_voxels);
+    const double denom = metric == ErrorMetric::kImageDe ? static_cast<double>(std::max<uint64_t>(r.valid_voxels, 1))
+                                                         : pair_denominator(r.valid_voxels);
+    for (int b = 0; b < width; ++b) row[b] /= denom;
   }
   std::vector<float>& out = bound_x_[metric_slot(metric)];
-  out.assign(n, 0.0f);
+  out.assign(static_cast<size_t>(n) * width, 0.0f);
+  std::vector<double> sum(static_cast<size_t>(n) * width, 0.0), best(static_cast<size_t>(n) * width, 0.0);
   for (int64_t i = n - 1; i >= 0; --i) {
-    const double e = m.is_leaf(i) ? 0.0 : sum[i] + best[i];
-    out[i] = round_up(e * kBoundMargin);
     const int32_t p = m.parent_[i];
-    if (p >= 0) {
-      sum[p] += x[i];
-      best[p] = std::max(best[p], e);
+    for (int b = 0; b < width; ++b) {
+      const size_t k = static_cast<size_t>(i) * width + b;
+      const double e = m.is_leaf(i) ? 0.0 : sum[k] + best[k];
+      out[k] = round_up(e * kBoundMargin);
+      if (p >= 0) {
+        const size_t q = static_cast<size_t>(p) * width + b;
+        sum[q] += x[k];
+        best[q] = std::max(best[q], e);
+      }
     }
   }
 }
 
 double LazyErrors::tf_factor(int lo, int hi) const {
-  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) return 1.0;
+  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse || metric_ == ErrorMetric::kImageDe) return 1.0;
   const int k = lo * 256 + hi;
-  const double lip = lipschitz_[k];
-  if (lip == 0) return 0.0;  // one colour over the range: every pair error is exactly 0
-  if (metric_ == ErrorMetric::kImageDe) return lip;
+  if (d_max_[k] == 0) return 0.0;  // one colour over the range: every pair error is exactly 0
   const ErrorOptions& o = model_->options_;
   const double inf = std::numeric_limits<double>::infinity();
   const double lum_den = 2 * m_min_[k] * m_min_[k] + o.c1;
   const double lum = lum_den > 0 ? (2 * m_max_[k] * m_max_[k] + o.c1) / lum_den : inf;
+  if (metric_ == ErrorMetric::kImage) return lum * d_max_[k] / 2;
   const double con = o.c2 > 0 ? 1 + 4 * d_max_[k] * d_max_[k] / o.c2 : inf;
-  return (metric_ == ErrorMetric::kImage ? lip * lip : lip) * lum * con;
+  return lum * con;
 }
 
 double LazyErrors::bound(int32_t node) const {
   const double c = model_->options_.leaf_error;
   if (c < 0) return std::numeric_limits<double>::infinity();  // max(0, ·) in Eqn 1: no pruning
-  const double x = bound_x_[metric_slot(metric_)][node];
-  const double k = x == 0 ? 0.0 : tf_factor(range_lo_[node], range_hi_[node]);
-  return (c + k * x) * kBoundMargin;
+  const std::vector<float>& x = bound_x_[metric_slot(metric_)];
+  double sum = 0;
+  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) {
+    sum = x[node];
+  } else {
+    const float* row = &x[static_cast<size_t>(node) * kBuckets];
+    for (int b = 0; b < kBuckets; ++b) sum += bucket_step_[b] * row[b];
+  }
+  const double k = sum == 0 ? 0.0 : tf_factor(range_lo_[node], range_hi_[node]);
+  return (c + k * sum) * kBoundMargin;
 }
 
 // ErrorModel::compute's per-pair arithmetic, term for term.
@@ -302,7 +333,7 @@ int64_t LazyErrors::memory_bytes() const {
   int64_t b = static_cast<int64_t>((child_begin_.capacity() + child_.capacity()) * sizeof(int32_t) +
                                    range_lo_.capacity() + range_hi_.capacity());
   for (const auto& x : bound_x_) b += static_cast<int64_t>(x.capacity() * sizeof(float));
-  b += static_cast<int64_t>((lipschitz_.capacity() + d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
+  b += static_cast<int64_t>((d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
                             sizeof(double)) +
        static_cast<int64_t>(tables_.d.capacity() * sizeof(double));
   // An unordered_map node: the pair, the next pointer and the cached hash; one bucket each.

@@ -9,29 +9,31 @@
 // the subtree: each child's e is bounded from above, children are visited in decreasing
 // bound, and a child whose bound does not exceed the largest e found so far is skipped
 // (its e cannot be the maximum). The bound of a node c is
-//     U(c) = C + K(range(c)) · X(c)
+//     U(c) = C + K(range(c)) · Σ_b s_b · X_b(c)
 // where range(c) is the quantised value range of c's subtree (ErrorModel::subtree_min/max:
 // every value of a brick of the subtree, so every level of every table of every pair
-// below c, the parents' interpolated values and the means included), K a factor of the TF
-// over that range and X(c) Eqn 1 over a TF-independent per-pair quantity x, computed once
-// per store and metric:
-//   image-de  e_ij = Σ C(x,y) D(x,y) / N        ≤ L · Σ C(x,y)|x−y| / N
-//   image-cd  e_ij = σ̃_ij · lum · con with σ̃_ij = Σ C(x,y) D(x,y)/(N−1)
-//                                              ≤ L · Σ C(x,y)|x−y|/(N−1) · lum⁺ · con⁺
-//   image     σ̃_ij = Σ C(x,y) d_i(x) d_j(y)/(N−1), d_i(x) = D(x, q(m_i)) ≤ L |x − q(m_i)|
-//                                              ≤ L² · Σ C(x,y)|x−q(m_i)||y−q(m_j)|/(N−1) · lum⁺ · con⁺
-//   mse, snrmse   the stored pair errors themselves (K = 1: TF-independent)
-// with, over the levels [a, b] of the range: L = max D(x,y)/|x−y| (the colour's Lipschitz
-// constant), lum⁺ = (2 M⁺² + C1)/(2 M⁻² + C1) (M± the largest and smallest |F|) and
-// con⁺ = 1 + 4 D⁺²/C2 (D⁺ = max D: every σ̃² ≤ D⁺² N/(N−1) ≤ 2 D⁺²). A TF constant in colour
-// over a subtree's range gives K = 0: the subtree is never visited. Bounds carry a relative
-// margin of 1e-6 against rounding, far above the error of the sums.
+// below c, the parents' interpolated values and the means included), s_b the TF's largest
+// colour step D(k, k+1) in bucket b of 16 levels, and X_b(c) Eqn 1 over a TF-independent
+// per-pair count w_b, computed once per store and metric. ΔE is a distance, so
+// D(x, y) ≤ Σ_{x ≤ k < y} D(k, k+1) ≤ Σ_b s_b · (steps of [x, y) in bucket b), hence
+//   image-de  e_ij = Σ C(x,y) D(x,y) / N        ≤ Σ_b s_b w_b,  w_b = Σ C · steps_b(x, y) / N
+//   image-cd  e_ij = Σ C D/(N−1) · lum · con     ≤ lum⁺ con⁺ Σ_b s_b w_b,  w_b with /(N−1)
+//   image     e_ij = σ̃_ij · lum · con ≤ lum · (σ̃_i² + σ̃_j²)/2 (Cauchy–Schwarz: σ̃_ij ≤ σ̃_i σ̃_j,
+//             and g·con is largest at g = σ̃_i σ̃_j = their mean) ≤ lum⁺ · D⁺/2 · Σ_b s_b w_b,
+//             w_b = Σ C · (steps_b(x, q(m_i)) + steps_b(y, q(m_j))) / (N−1)   (as d² ≤ D⁺ d)
+//   mse, snrmse   the stored pair errors themselves (TF-independent)
+// with, over the levels of the range: lum⁺ = (2 M⁺² + C1)/(2 M⁻² + C1) (M± the largest and
+// smallest |F|), D⁺ = max D and con⁺ = 1 + 4 D⁺²/C2 (every σ̃² ≤ D⁺² N/(N−1) ≤ 2 D⁺²). A TF
+// constant in colour over a subtree's levels gives 0: the subtree is never visited.
+// Bounds carry a relative margin of 1e-6 against rounding, far above the error of the sums.
 //
 // Memory: per node of the store, once: the children (CSR, 8 bytes), the quantised range
-// (2 bytes) and X of each metric used (4 bytes); per TF: 4 tables of 256×256; per computed
+// (2 bytes) and X of each metric used (4 bytes; 64 for an image error); per TF: 4 tables
+// of 256×256; per computed
 // node: an entry of a hash map. Not thread-safe (one per selector).
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <unordered_map>
 #include <vector>
@@ -91,12 +93,18 @@ class LazyErrors {
   const ErrorModel* model_;
   std::vector<int32_t> child_begin_, child_;
   std::vector<uint8_t> range_lo_, range_hi_;          // quantised subtree range
-  std::vector<std::vector<float>> bound_x_;           // X per metric (rounded up), empty until used
+  // Level steps k -> k+1 in buckets of kBucketLevels: the image bounds count, per bucket,
+  // the steps their tables' level pairs cross.
+  static constexpr int kBucketLevels = 16, kBuckets = 256 / kBucketLevels;
+  std::array<double, kBuckets> bucket_step_{};  // per TF: the largest step D(k, k+1) in the bucket
+  // X per metric (rounded up), empty until used: one value per node for mse and snrmse,
+  // kBuckets for the image errors.
+  std::vector<std::vector<float>> bound_x_;
   ErrorMetric metric_ = ErrorMetric::kImage;
   ColourTables tables_;
   bool have_tf_ = false;
-  // Over [a, b] (index a * 256 + b, a <= b): max D / |x − y|, max D, min and max |F|.
-  std::vector<double> lipschitz_, d_max_, m_min_, m_max_;
+  // Over [a, b] (index a * 256 + b, a <= b): max D, min and max |F|.
+  std::vector<double> d_max_, m_min_, m_max_;
   std::unordered_map<int32_t, double> raw_;
   double normaliser_ = -1;  // < 0: not yet computed
   int64_t nodes_evaluated_ = 0, pairs_computed_ = 0;

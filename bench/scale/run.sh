@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Per-frame work against the tree's size (issue 21), eager and lazy errors side by side in
+# one run (bench/scale/scale_bench.cc): TF edit -> new cut, camera move -> new cut, the
+# visibility estimate over every node, and what a viewer's selection holds.
+# Stores: the CT sample (32³ and 16³ blocks) and procedural rm volumes imported straight
+# from the generator (`voltree import synth:rm:NxNxN`, no raw file).
+#
+# usage: bench/scale/run.sh [BUILD_DIR]       (default: build)
+#   WORK=/tmp/voltree-bench-scale   scratch folder (stores are kept: KEEP=1)
+#   SIZES=1024                      rm volumes; SIZES="1024 2048" for docs/BENCHMARKS.md (2048³: a
+#                                   1.3 GB store, ~3 min CPU to import, 3 GB RSS to run)
+#   REPEAT=3 STEPS=5 METRICS="screen image"
+set -euo pipefail
+root=$(cd "$(dirname "$0")/../.." && pwd)
+build=${1:-$root/build}
+V=$build/tools/voltree
+B=$build/bench/scale/voltree_bench_scale
+WORK=${WORK:-/tmp/voltree-bench-scale}
+for b in "$V" "$B"; do
+  [[ -x $b ]] || { echo "run.sh: $b not built (ninja -C $build voltree voltree_bench_scale)" >&2; exit 1; }
+done
+mkdir -p "$WORK"
+[[ ${KEEP:-0} == 1 ]] || trap 'rm -rf "$WORK"' EXIT
+ct=$root/data/samples/cranium.raw
+[[ -f $ct ]] || bash "$root/scripts/fetch-samples.sh"
+for blk in 32 16; do
+  [[ -d $WORK/ct$blk.voltree ]] || "$V" import "$ct" --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5 \
+    --block $blk -q -o "$WORK/ct$blk.voltree" >/dev/null
+done
+metrics=()
+for m in ${METRICS:-screen image}; do metrics+=(--metric "$m"); done
+echo "load before: $(cat /proc/loadavg)"
+"$B" --store "$WORK/ct32.voltree" --store "$WORK/ct16.voltree" --tf ct-bone --other ct-skin-bone \
+  --repeat "${REPEAT:-3}" --steps "${STEPS:-5}" "${metrics[@]}"
+rm_stores=()
+for n in ${SIZES:-1024}; do
+  s=$WORK/rm$n.voltree
+  [[ -d $s ]] || /usr/bin/time -f "import synth:rm:${n}^3: %e s wall, %U s user, %M KiB max RSS" \
+    "$V" import "synth:rm:${n}x${n}x${n}" --memory 3G -q -o "$s" >/dev/null
+  rm_stores+=(--store "$s")
+done
+"$B" "${rm_stores[@]}" --tf mri --other ct-bone --repeat "${REPEAT:-3}" --steps "${STEPS:-5}" "${metrics[@]}"
+echo "load after: $(cat /proc/loadavg)"

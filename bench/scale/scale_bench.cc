@@ -1,0 +1,258 @@
+// Per-frame work against the size of the tree (issue 21), eager and lazy side by side in
+// one run, on each store given:
+//   TF edit -> new cut    eager: ErrorModel::compute for every node, the importance of every
+//                         node, the refinement (the path before issue 21); lazy: the F/D
+//                         tables, then the refinement computing the errors it reaches
+//                         (storage/lazy_errors.h). Two edits: one control point dragged (the
+//                         TF editor), and a switch to another preset.
+//   camera move -> new cut   a 6° orbit step, errors known: eager prioritises every node,
+//                         lazy evaluates the nodes the refinement reaches.
+//   visibility            the estimate over every node's box as the frame pipeline runs it
+//                         (GPU on this machine's GL), reported beside: still O(nodes).
+//   bytes                 what a viewer's selection holds: the error model (all nodes'
+//                         records and tables), the selector, the lazy state or the eager
+//                         arrays; and the process RSS after each step.
+// Every lazy cut is checked equal to the eager one (node list and order).
+//
+//   voltree_bench_scale --store A.voltree [--store B ...] --tf mri --other ct-bone
+//                       [--metric screen --metric image] [--budget 1000] [--repeat 5]
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "render/camera.h"
+#include "render/gl_context.h"
+#include "render/lod.h"
+#include "render/visibility.h"
+#include "storage/block_source.h"
+#include "storage/errors.h"
+#include "storage/lazy_errors.h"
+#include "storage/store.h"
+#include "storage/transfer_function.h"
+
+namespace voltree::render {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0 : v[v.size() / 2];
+}
+double rss_mib() {
+  std::ifstream f("/proc/self/status");
+  std::string key;
+  while (f >> key) {
+    if (key == "VmRSS:") {
+      double kb = 0;
+      f >> kb;
+      return kb / 1024;
+    }
+  }
+  return 0;
+}
+double mib(int64_t bytes) { return static_cast<double>(bytes) / (1 << 20); }
+template <typename V>
+int64_t bytes_of(const V& v) {
+  return static_cast<int64_t>(v.capacity() * sizeof(typename V::value_type));
+}
+int64_t node_errors_bytes(const NodeErrors& e) {
+  return bytes_of(e.error) + bytes_of(e.raw_error) + bytes_of(e.emission) + bytes_of(e.histogram_emission) +
+         bytes_of(e.histogram_opacity) + bytes_of(e.pair_error) + bytes_of(e.covariance) + bytes_of(e.luminance) +
+         bytes_of(e.contrast) + bytes_of(e.tables.d);
+}
+
+// `tf` with its middle opacity point moved by a tenth of the domain and raised a little
+// (one drag in the TF editor).
+TransferFunction dragged(const TransferFunction& tf) {
+  std::vector<TransferFunction::OpacityPoint> o = tf.opacity_points();
+  const size_t k = o.size() / 2;
+  const double w = tf.domain_max() - tf.domain_min();
+  o[k].x = std::clamp(o[k].x + 0.1 * w, k > 0 ? o[k - 1].x : tf.domain_min(), k + 1 < o.size() ? o[k + 1].x : tf.domain_max());
+  o[k].opacity = std::min(1.0, o[k].opacity + 0.1);
+  auto r = TransferFunction::FromPoints(tf.colour_points(), o, tf.colour_space(), tf.name() + "-dragged");
+  return r.ok() ? *r : tf;
+}
+
+int run(int argc, char** argv) {
+  CLI::App app{"Per-frame work against the tree's size: eager vs lazy errors"};
+  std::vector<std::string> stores, metrics{"screen", "image"};
+  std::string tf_name = "mri", other_name = "ct-bone";
+  int64_t budget = 1000;
+  int repeat = 5, steps = 8;
+  bool visibility = true;
+  app.add_option("--store", stores, "store(s)")->required();
+  app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
+  app.add_option("--other", other_name, "the preset an edit switches to")->capture_default_str();
+  app.add_option("--metric", metrics, "LOD metric presets")->capture_default_str();
+  app.add_option("--budget", budget, "blocks")->capture_default_str();
+  app.add_option("--repeat", repeat, "TF edits of each kind (median)")->capture_default_str();
+  app.add_option("--steps", steps, "camera steps (median)")->capture_default_str();
+  app.add_option("--visibility", visibility, "also time the visibility estimate (GL)")->capture_default_str();
+  CLI11_PARSE(app, argc, argv);
+  auto tf = TransferFunction::Load(tf_name);
+  auto other = TransferFunction::Load(other_name);
+  if (!tf.ok() || !other.ok()) {
+    std::fprintf(stderr, "bad --tf or --other\n");
+    return 1;
+  }
+  const TfTables base = TfTables::Build(*tf), drag = TfTables::Build(dragged(*tf)), swap = TfTables::Build(*other);
+
+  std::printf("%-14s %8s %-7s | %-28s | %-25s | %-19s | %s\n", "store", "nodes", "metric",
+              "TF drag -> cut ms eager/lazy", "preset switch eager/lazy", "camera eager/lazy", "lazy evaluated");
+  for (const std::string& path : stores) {
+    auto store = Store::Open(path);
+    if (!store.ok()) {
+      std::fprintf(stderr, "%s: %s\n", path.c_str(), store.status().ToString().c_str());
+      return 1;
+    }
+    const Layout& layout = (*store)->layout();
+    const Vec3 sp = (*store)->meta().spacing;
+    const Vec3 extent{layout.dims().x * sp.x, layout.dims().y * sp.y, layout.dims().z * sp.z};
+    const double rss0 = rss_mib();
+    auto t0 = Clock::now();
+    auto model = ErrorModel::Load(**store);
+    if (!model.ok()) return 1;
+    const double load_ms = ms_since(t0);
+    const double rss_model = rss_mib();
+    auto eager_sel = LodSelector::Create(*model, layout, sp);
+    const double rss_sel0 = rss_mib();
+    auto lazy_sel = LodSelector::Create(*model, layout, sp);
+    if (!eager_sel.ok() || !lazy_sel.ok()) return 1;
+    const double rss_sel = rss_mib();
+    const int64_t n = model->node_count();
+    std::string name = path.substr(path.find_last_of('/') + 1);
+    struct Memory {
+      std::string metric;
+      int64_t lazy_bytes, eager_bytes;
+      int64_t evaluated;
+    };
+    std::vector<Memory> memory;
+    for (const std::string& mname : metrics) {
+      auto m = parse_lod_metric(mname);
+      if (!m) return 1;
+      const LodReading reading = reading_preset(*m);
+      const ErrorMetric em = error_metric_for(reading);
+      NodeErrors eager_errors;
+      std::vector<double> imp, tie;
+      LazyErrors lazy(*model);
+      lazy.set_metric(em);
+      lazy_sel->set_lazy_errors(&lazy);
+      bool same = true;
+      auto eager_cut = [&](const Camera& camera) {
+        eager_sel->prioritise(camera, reading, nullptr, &imp, &tie);
+        return eager_sel->select_by(camera, imp, tie, budget);
+      };
+      auto eager_tf = [&](const TfTables& t, const Camera& camera) {
+        model->compute(t, em, &eager_errors);
+        eager_sel->set_transfer_function(t);
+        eager_sel->set_errors(eager_errors);
+        return eager_cut(camera);
+      };
+      auto lazy_tf = [&](const TfTables& t, const Camera& camera) {
+        lazy.set_transfer_function(t);
+        lazy_sel->set_transfer_function(t);
+        return lazy_sel->select(camera, reading, nullptr, budget);
+      };
+      const Camera camera0 = Camera::Orbit(View{30, 15, 1}, extent, 512, 512);
+      // Warm: the first TF for both.
+      eager_tf(base, camera0);
+      lazy_tf(base, camera0);
+      std::vector<double> drag_e, drag_l, swap_e, swap_l, cam_e, cam_l;
+      int64_t evaluated_drag = 0, evaluated_swap = 0, evaluated_cam = 0;
+      for (int r = 0; r < repeat; ++r) {
+        for (int kind = 0; kind < 2; ++kind) {
+          const TfTables& t = kind == 0 ? drag : swap;
+          // Edit and back: both directions are edits.
+          for (const TfTables* step : {&t, &base}) {
+            t0 = Clock::now();
+            const LodCut a = eager_tf(*step, camera0);
+            (kind == 0 ? drag_e : swap_e).push_back(ms_since(t0));
+            t0 = Clock::now();
+            const LodCut b = lazy_tf(*step, camera0);
+            (kind == 0 ? drag_l : swap_l).push_back(ms_since(t0));
+            same = same && a.nodes == b.nodes;
+            (kind == 0 ? evaluated_drag : evaluated_swap) = std::max(kind == 0 ? evaluated_drag : evaluated_swap, lazy.nodes_evaluated());
+          }
+        }
+      }
+      lazy_tf(base, camera0);
+      eager_tf(base, camera0);
+      const int64_t before = lazy.nodes_evaluated();
+      for (int s = 1; s <= steps; ++s) {
+        const Camera camera = Camera::Orbit(View{30.0 + 6 * s, 15, 1}, extent, 512, 512);
+        t0 = Clock::now();
+        const LodCut a = eager_cut(camera);
+        cam_e.push_back(ms_since(t0));
+        t0 = Clock::now();
+        const LodCut b = lazy_sel->select(camera, reading, nullptr, budget);
+        cam_l.push_back(ms_since(t0));
+        same = same && a.nodes == b.nodes;
+      }
+      evaluated_cam = lazy.nodes_evaluated() - before;
+      char drag_cell[64], swap_cell[64], cam_cell[64], eval_cell[96];
+      std::snprintf(drag_cell, sizeof drag_cell, "%8.1f / %7.1f (%5.1fx)", median(drag_e), median(drag_l),
+                    median(drag_e) / std::max(1e-3, median(drag_l)));
+      std::snprintf(swap_cell, sizeof swap_cell, "%7.1f / %7.1f (%5.1fx)", median(swap_e), median(swap_l),
+                    median(swap_e) / std::max(1e-3, median(swap_l)));
+      std::snprintf(cam_cell, sizeof cam_cell, "%6.1f / %5.1f (%4.0fx)", median(cam_e), median(cam_l),
+                    median(cam_e) / std::max(1e-3, median(cam_l)));
+      std::snprintf(eval_cell, sizeof eval_cell, "drag %lld, switch %lld, camera %lld of %lld inner; cuts %s",
+                    static_cast<long long>(evaluated_drag), static_cast<long long>(evaluated_swap),
+                    static_cast<long long>(evaluated_cam),
+                    static_cast<long long>(n - layout.grid(layout.leaf_level()).count()), same ? "equal" : "DIFFER");
+      std::printf("%-14s %8lld %-7s | %-28s | %-25s | %-19s | %s\n", name.c_str(), static_cast<long long>(n),
+                  mname.c_str(), drag_cell, swap_cell, cam_cell, eval_cell);
+      std::fflush(stdout);
+      memory.push_back({mname, lazy.memory_bytes(), node_errors_bytes(eager_errors), lazy.nodes_evaluated()});
+      if (!same) return 1;
+    }
+    // Visibility over every node's box, as FramePipeline runs it (ν is per node).
+    double vis_ms = -1;
+    if (visibility) {
+      auto ctx = GlContext::Create();
+      if (ctx.ok()) {
+        const int level = default_visibility_level(layout);
+        auto source = make_local_block_source(**store, size_t{256} << 20);
+        auto lease = source->acquire(layout.level_nodes(level));
+        if (lease.ok() && (*lease)->wait_all(std::chrono::minutes(10)).ok()) {
+          auto vol = make_opacity_volume(layout, sp, level, (*lease)->ready(), base);
+          auto gpu = GpuVisibility::Create(**ctx);
+          if (vol.ok() && gpu.ok() && (*gpu)->set_volume(*vol).ok()) {
+            std::vector<VisibilityBox> boxes(n);
+            for (int64_t i = 0; i < n; ++i) eager_sel->physical_box(i, &boxes[i].lo, &boxes[i].hi);
+            std::vector<double> tv;
+            std::vector<float> nu;
+            for (int k = 0; k < 3; ++k) {
+              const Camera vc = Camera::Orbit(View{30.0 + 6 * k, 15, 1}, extent, 512, 512);
+              t0 = Clock::now();
+              nu.clear();
+              if (!(*gpu)->estimate(vc, *vol, boxes, VisibilityOptions{}, &nu).ok()) break;
+              tv.push_back(ms_since(t0));
+            }
+            vis_ms = median(tv);
+          }
+        }
+      }
+    }
+    std::printf("%-14s   load %.0f ms; RSS MiB: start %.0f, +model %.0f (ErrorModel::memory_bytes %.1f), +selector %.1f each; "
+                "visibility over all %lld boxes %.1f ms\n",
+                name.c_str(), load_ms, rss0, rss_model - rss0, mib(model->memory_bytes()), (rss_sel - rss_sel0),
+                static_cast<long long>(n), vis_ms);
+    for (const Memory& m : memory)
+      std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed) vs eager arrays %.2f MiB\n", name.c_str(),
+                  m.metric.c_str(), mib(m.lazy_bytes), static_cast<long long>(m.evaluated), mib(m.eager_bytes));
+    std::printf("%-14s   RSS at the end %.0f MiB\n", name.c_str(), rss_mib());
+  }
+  return 0;
+}
+
+}  // namespace
+}  // namespace voltree::render
+
+int main(int argc, char** argv) { return voltree::render::run(argc, argv); }
