@@ -260,9 +260,6 @@ TEST_F(SynthTest, WriterErrors) {
   EXPECT_TRUE(fs::is_empty(dir_));
 }
 
-}  // namespace
-}  // namespace voltree
-
 // --- voltree import synth:KIND:WxHxD (the generator as an import source) ----------------
 
 TEST(SynthSpec, ParsesKindAndDimsAndNamesTheSyntaxOnErrors) {
@@ -356,3 +353,6 @@ TEST_F(SynthTest, ImportOfTheGeneratorEqualsImportOfTheWrittenFile) {
     EXPECT_GT(nodes, 9);
   }
 }
+
+}  // namespace
+}  // namespace voltree
