@@ -91,9 +91,33 @@ void LazyErrors::set_transfer_function(const TfTables& tf) {
     before.magnitude = tables_.magnitude;
     before.opacity = tables_.opacity;
   }
-  tables_.build(tf, model_->quantizer_);
+  // F as ColourTables::build makes it; D and the bound tables only for an image error (the
+  // data-space errors and the emission need F alone).
+  const Quantizer& q = model_->quantizer_;
+  for (int x = 0; x < 256; ++x) {
+    const Rgba c = tf.sample(q.level_value(x));
+    tables_.f[x] = opacity_weighted_luv(c);
+    tables_.opacity[x] = c.a;
+    tables_.magnitude[x] = luv_magnitude(tables_.f[x]);
+  }
   have_tf_ = true;
+  image_tables_ = false;
+  if (is_image_metric(metric_)) build_image_tables();
   nodes_evaluated_ = pairs_computed_ = 0;
+  if (keep)
+    forget_changed(before);
+  else
+    forget();
+}
+
+void LazyErrors::build_image_tables() {
+  // D as ColourTables::build makes it.
+  std::vector<double>& d = tables_.d;
+  d.resize(256 * 256);
+  for (int x = 0; x < 256; ++x) {
+    d[x * 256 + x] = 0;
+    for (int y = x + 1; y < 256; ++y) d[x * 256 + y] = d[y * 256 + x] = delta_e(tables_.f[x], tables_.f[y]);
+  }
   d_max_.assign(256 * 256, 0);
   m_min_.assign(256 * 256, 0);
   m_max_.assign(256 * 256, 0);
@@ -102,8 +126,7 @@ void LazyErrors::set_transfer_function(const TfTables& tf) {
   for (int len = 1; len < 256; ++len) {
     for (int a = 0; a + len < 256; ++a) {
       const int b = a + len, k = a * 256 + b, left = a * 256 + (b - 1), down = (a + 1) * 256 + b;
-      const double d = tables_.row(a)[b];
-      d_max_[k] = std::max({d_max_[left], d_max_[down], d});
+      d_max_[k] = std::max({d_max_[left], d_max_[down], d[a * 256 + b]});
       m_min_[k] = std::min(m_min_[left], m_min_[down]);
       m_max_[k] = std::max(m_max_[left], m_max_[down]);
     }
@@ -112,19 +135,17 @@ void LazyErrors::set_transfer_function(const TfTables& tf) {
   // so D(x, y) is at most the sum of the steps between x and y.
   for (int b = 0; b < kBuckets; ++b) {
     double step = 0;
-    for (int x = b * kBucketLevels; x < std::min(255, (b + 1) * kBucketLevels); ++x) step = std::max(step, tables_.row(x)[x + 1]);
+    for (int x = b * kBucketLevels; x < std::min(255, (b + 1) * kBucketLevels); ++x) step = std::max(step, d[x * 256 + x + 1]);
     bucket_step_[b] = step;
   }
-  if (keep)
-    forget_changed(before);
-  else
-    forget();
+  image_tables_ = true;
 }
 
 void LazyErrors::set_metric(ErrorMetric metric) {
   if (metric != metric_) forget();
   metric_ = metric;
   if (bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
+  if (have_tf_ && is_image_metric(metric) && !image_tables_) build_image_tables();
 }
 
 // x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate,

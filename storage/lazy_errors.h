@@ -47,7 +47,7 @@ class LazyErrors {
   // REQUIRES: `model` outlives this object.
   explicit LazyErrors(const ErrorModel& model);
 
-  // A new TF (or the first): F, D and the range tables. A node's error is kept when the
+  // A new TF (or the first): F, and for an image error D and the range tables. A node's error is kept when the
   // edit changed the colour of no level of its subtree's range (then none of the tables
   // below it meets a changed entry: its Eqn 1 is the same arithmetic on the same numbers);
   // the others are forgotten. Dragging one control point changes the levels between its
@@ -85,6 +85,7 @@ class LazyErrors {
   // Forgets the nodes whose range meets a level whose F, |F| or α changed.
   void forget_changed(const ColourTables& before);
   void build_bounds(ErrorMetric metric);
+  void build_image_tables();  // D, the range tables and the bucket steps from F
   double pair_error(int32_t child) const;  // e_ij of the child with its parent, as compute()
   double bound(int32_t node) const;        // U(node) >= raw_error(node)
   double tf_factor(int lo, int hi) const;  // K over the levels [lo, hi]
@@ -103,6 +104,7 @@ class LazyErrors {
   ErrorMetric metric_ = ErrorMetric::kImage;
   ColourTables tables_;
   bool have_tf_ = false;
+  bool image_tables_ = false;  // D and the bound tables are of the current F
   // Over [a, b] (index a * 256 + b, a <= b): max D, min and max |F|.
   std::vector<double> d_max_, m_min_, m_max_;
   std::unordered_map<int32_t, double> raw_;
