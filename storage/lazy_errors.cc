@@ -52,6 +52,15 @@ LazyErrors::LazyErrors(const ErrorModel& model) : model_(&model), bound_x_(kErro
     range_hi_[i] = q.quantize(hi);
     if (range_lo_[i] > range_hi_[i]) std::swap(range_lo_[i], range_hi_[i]);
   }
+  // The largest gap between a parent's and a child's quantised mean over the subtree's pairs
+  // (the luminance factor of Eqn 6 grows with it).
+  mean_gap_.assign(n, 0);
+  for (int64_t i = n - 1; i > 0; --i) {
+    const int32_t p = model.parent_[i];
+    if (p < 0) continue;
+    const int gap = std::abs(static_cast<int>(model.mean_level_[p]) - static_cast<int>(model.mean_level_[i]));
+    mean_gap_[p] = std::max({mean_gap_[p], mean_gap_[i], static_cast<uint8_t>(gap)});
+  }
 }
 
 void LazyErrors::forget() {
@@ -207,14 +216,23 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
   }
 }
 
-double LazyErrors::tf_factor(int lo, int hi) const {
+double LazyErrors::tf_factor(int32_t node) const {
   if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse || metric_ == ErrorMetric::kImageDe) return 1.0;
-  const int k = lo * 256 + hi;
+  const int lo = range_lo_[node], hi = range_hi_[node], k = lo * 256 + hi;
   if (d_max_[k] == 0) return 0.0;  // one colour over the range: every pair error is exactly 0
   const ErrorOptions& o = model_->options_;
   const double inf = std::numeric_limits<double>::infinity();
+  // lum = (m_i² + m_j² + C1)/(2 m_i m_j + C1): at most its value over the range's extreme
+  // magnitudes, and at most 1 + (m_i − m_j)²/C1 with |m_i − m_j| ≤ D(q(m_i), q(m_j)), no more
+  // than the mean gap times the largest step in the range (or D⁺).
   const double lum_den = 2 * m_min_[k] * m_min_[k] + o.c1;
-  const double lum = lum_den > 0 ? (2 * m_max_[k] * m_max_[k] + o.c1) / lum_den : inf;
+  double lum = lum_den > 0 ? (2 * m_max_[k] * m_max_[k] + o.c1) / lum_den : inf;
+  if (o.c1 > 0) {
+    double step = 0;
+    for (int b = lo / kBucketLevels; b <= std::min(hi, 254) / kBucketLevels; ++b) step = std::max(step, bucket_step_[b]);
+    const double gap = std::min(d_max_[k], mean_gap_[node] * step);
+    lum = std::min(lum, 1 + gap * gap / o.c1);
+  }
   if (metric_ == ErrorMetric::kImage) return lum * d_max_[k] / 2;
   const double con = o.c2 > 0 ? 1 + 4 * d_max_[k] * d_max_[k] / o.c2 : inf;
   return lum * con;
@@ -231,7 +249,7 @@ double LazyErrors::bound(int32_t node) const {
     const float* row = &x[static_cast<size_t>(node) * kBuckets];
     for (int b = 0; b < kBuckets; ++b) sum += bucket_step_[b] * row[b];
   }
-  const double k = sum == 0 ? 0.0 : tf_factor(range_lo_[node], range_hi_[node]);
+  const double k = sum == 0 ? 0.0 : tf_factor(node);
   return (c + k * sum) * kBoundMargin;
 }
 

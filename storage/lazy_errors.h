@@ -23,7 +23,8 @@
 //             w_b = Σ C · (steps_b(x, q(m_i)) + steps_b(y, q(m_j))) / (N−1)   (as d² ≤ D⁺ d)
 //   mse, snrmse   the stored pair errors themselves (TF-independent)
 // with, over the levels of the range: lum⁺ = (2 M⁺² + C1)/(2 M⁻² + C1) (M± the largest and
-// smallest |F|), D⁺ = max D and con⁺ = 1 + 4 D⁺²/C2 (every σ̃² ≤ D⁺² N/(N−1) ≤ 2 D⁺²). A TF
+// smallest |F|; also ≤ 1 + (G(c)·s⁺)²/C1, G the largest gap between a parent's and a child's
+// quantised mean below c and s⁺ the largest step in the range), D⁺ = max D and con⁺ = 1 + 4 D⁺²/C2 (every σ̃² ≤ D⁺² N/(N−1) ≤ 2 D⁺²). A TF
 // constant in colour over a subtree's levels gives 0: the subtree is never visited.
 // Bounds carry a relative margin of 1e-6 against rounding, far above the error of the sums.
 //
@@ -88,12 +89,13 @@ class LazyErrors {
   void build_image_tables();  // D, the range tables and the bucket steps from F
   double pair_error(int32_t child) const;  // e_ij of the child with its parent, as compute()
   double bound(int32_t node) const;        // U(node) >= raw_error(node)
-  double tf_factor(int lo, int hi) const;  // K over the levels [lo, hi]
+  double tf_factor(int32_t node) const;  // K over the node's subtree
   double evaluate(int32_t node);           // Eqn 1, by branch and bound
 
   const ErrorModel* model_;
   std::vector<int32_t> child_begin_, child_;
   std::vector<uint8_t> range_lo_, range_hi_;          // quantised subtree range
+  std::vector<uint8_t> mean_gap_;  // largest |q(m_parent) − q(m_child)| over the subtree's pairs
   // Level steps k -> k+1 in buckets of kBucketLevels: the image bounds count, per bucket,
   // the steps their tables' level pairs cross.
   static constexpr int kBucketLevels = 16, kBuckets = 256 / kBucketLevels;
