@@ -7,6 +7,7 @@
 #include "storage/import.h"
 #include "storage/series.h"
 #include "storage/store.h"
+#include "storage/synth.h"
 #include "tools/command.h"
 #include "tools/progress.h"
 
@@ -14,22 +15,29 @@ namespace voltree::tools {
 namespace {
 
 int run_import(int argc, char** argv) {
-  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1 or -2, a DICOM series, a TIFF stack).\n"
-               "Lossless by default; the format comes from the extension (a folder: TIFFs or DICOM)."};
+  CLI::App app{"Build a wavelet-tree store from a volume (raw, NRRD, NIfTI-1 or -2, a DICOM series, a TIFF\n"
+               "stack), or from a procedural volume generated on the fly: INPUT synth:KIND:WxHxD (KIND rm,\n"
+               "noise, marschner-lobb; --type and --seed as for voltree synth, default u8 and 1), the same\n"
+               "store as voltree synth to a file and its import, without the file. A 4-D NIfTI or a folder\n"
+               "of volumes makes a time series (one store per step; --time T reads one).\n"
+               "Lossless by default; the format comes from the extension (a folder: TIFFs, volumes or DICOM)."};
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform", memory = "1G";
   double threshold = 0;
   bool opt_store_apron = false;
   int level = ImportOptions().zstd_level, threads = 0;
   int64_t header = 0;
+  uint64_t seed = 1;
   bool big_endian = false, force = false, json = false, quiet = false;
   std::string series;
   app.add_option("INPUT", input,
                  "volume: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz, .tif/.tiff "
-                 "(a page per plane), a folder of numbered TIFFs, or a DICOM series (its folder, or one of its files)")->required();
+                 "(a page per plane), a folder of numbered TIFFs or of volumes (a time series), a DICOM series "
+                 "(its folder, or one of its files); or synth:KIND:WxHxD (e.g. synth:rm:2048x2048x2048)")->required();
   app.add_option("--series", series, "DICOM: the Series Instance UID to read from a folder of several series");
   app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
-  app.add_option("--type", type, "raw: voxel type u8|u16|i16|f32");
+  app.add_option("--type", type, "raw and synth: voxel type u8|u16|i16|f32 (synth: default u8)");
+  app.add_option("--seed", seed, "synth: random seed (as voltree synth --seed)")->capture_default_str();
   app.add_flag("--big-endian", big_endian, "raw: values are big-endian");
   app.add_option("--header-bytes", header, "raw: bytes to skip at the start");
   app.add_option("--spacing", spacing, "voxel spacing XxYxZ in mm (default from the file, else 1x1x1)");
@@ -91,6 +99,20 @@ int run_import(int argc, char** argv) {
     std::unique_ptr<VolumeReader> v = std::move(r).value();
     return v;
   };
+  if (is_synth_spec(input)) {
+    SynthOptions synth;
+    if (Status s = parse_synth_spec(input, &synth); !s.ok()) return fail("import", s) + 1;  // usage: 2
+    if (raw.dims || big_endian || header != 0)
+      return fail("import", Status::InvalidArgument("--dims, --big-endian and --header-bytes are for raw files; a synth: "
+                                                    "input has its dims in the spec")) + 1;
+    synth.dtype = raw.dtype.value_or(DataType::kU8);
+    synth.seed = seed;
+    opt.source_name = input + " --type " + dtype_name(synth.dtype) + " --seed " + std::to_string(seed);
+    const std::optional<Vec3> spacing_override = raw.spacing;
+    factory = [synth, spacing_override, threads]() -> Result<std::unique_ptr<VolumeReader>> {
+      return open_synth_reader(synth, threads, spacing_override);
+    };
+  }
   ImportReport rep;
   auto steps = count_time_steps(input, raw);
   if (!steps.ok()) return fail("import", steps.status());

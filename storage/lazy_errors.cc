@@ -1,0 +1,384 @@
+#include "storage/lazy_errors.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <limits>
+
+namespace voltree {
+
+namespace {
+
+constexpr double kBoundMargin = 1.0 + 1e-6;
+
+// x rounded up to a float: the stored X never falls below the bound it represents.
+float round_up(double x) {
+  float f = static_cast<float>(x);
+  if (static_cast<double>(f) < x) f = std::nextafter(f, std::numeric_limits<float>::infinity());
+  return f;
+}
+
+// 1/(N−1) of Eqns 7-8 as image_pair_error divides (a one-voxel child by 1).
+double pair_denominator(uint64_t voxels) { return voxels > 1 ? static_cast<double>(voxels - 1) : 1.0; }
+
+int metric_slot(ErrorMetric m) { return static_cast<int>(m); }
+
+}  // namespace
+
+LazyErrors::LazyErrors(const ErrorModel& model) : model_(&model), bound_x_(kErrorMetricCount) {
+  const int64_t n = model.node_count();
+  // Children in CSR from the parent links (children have larger indices than parents, and
+  // a counting pass keeps them ascending).
+  child_begin_.assign(n + 1, 0);
+  for (int64_t i = 1; i < n; ++i)
+    if (model.parent_[i] >= 0) ++child_begin_[model.parent_[i] + 1];
+  for (int64_t i = 0; i < n; ++i) child_begin_[i + 1] += child_begin_[i];
+  child_.resize(child_begin_[n]);
+  std::vector<int32_t> fill(child_begin_.begin(), child_begin_.end() - 1);
+  for (int64_t i = 1; i < n; ++i)
+    if (model.parent_[i] >= 0) child_[fill[model.parent_[i]]++] = static_cast<int32_t>(i);
+  range_lo_.resize(n);
+  range_hi_.resize(n);
+  const Quantizer& q = model.quantizer_;
+  for (int64_t i = 0; i < n; ++i) {
+    const double lo = model.subtree_min(i), hi = model.subtree_max(i);
+    // An empty or non-finite range bounds nothing: the whole level span.
+    if (!(lo <= hi)) {
+      range_lo_[i] = 0;
+      range_hi_[i] = 255;
+      continue;
+    }
+    range_lo_[i] = q.quantize(lo);
+    range_hi_[i] = q.quantize(hi);
+    if (range_lo_[i] > range_hi_[i]) std::swap(range_lo_[i], range_hi_[i]);
+  }
+  // The largest gap between a parent's and a child's quantised mean over the subtree's pairs
+  // (the luminance factor of Eqn 6 grows with it).
+  mean_gap_.assign(n, 0);
+  for (int64_t i = n - 1; i > 0; --i) {
+    const int32_t p = model.parent_[i];
+    if (p < 0) continue;
+    const int gap = std::abs(static_cast<int>(model.mean_level_[p]) - static_cast<int>(model.mean_level_[i]));
+    mean_gap_[p] = std::max({mean_gap_[p], mean_gap_[i], static_cast<uint8_t>(gap)});
+  }
+}
+
+void LazyErrors::forget() {
+  raw_.clear();
+  normaliser_ = -1;
+  nodes_evaluated_ = pairs_computed_ = 0;
+}
+
+void LazyErrors::forget_changed(const ColourTables& before) {
+  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) return;  // no TF in them
+  // changed[x + 1] - changed[a]: how many levels of [a, x] changed.
+  int changed[257] = {0};
+  for (int x = 0; x < 256; ++x) {
+    const Luv& f0 = before.f[x];
+    const Luv& f1 = tables_.f[x];
+    const bool same = f0.l == f1.l && f0.u == f1.u && f0.v == f1.v && before.magnitude[x] == tables_.magnitude[x] &&
+                      before.opacity[x] == tables_.opacity[x];
+    changed[x + 1] = changed[x] + (same ? 0 : 1);
+  }
+  if (changed[256] == 0) return;  // the same colours: every error stands
+  for (auto it = raw_.begin(); it != raw_.end();) {
+    const int32_t i = it->first;
+    if (changed[range_hi_[i] + 1] - changed[range_lo_[i]] != 0)
+      it = raw_.erase(it);
+    else
+      ++it;
+  }
+  normaliser_ = -1;
+  nodes_evaluated_ = pairs_computed_ = 0;
+}
+
+void LazyErrors::set_transfer_function(const TfTables& tf) {
+  const bool keep = have_tf_;
+  ColourTables before;
+  if (keep) {
+    before.f = tables_.f;
+    before.magnitude = tables_.magnitude;
+    before.opacity = tables_.opacity;
+  }
+  // F as ColourTables::build makes it; D and the bound tables only for an image error (the
+  // data-space errors and the emission need F alone).
+  const Quantizer& q = model_->quantizer_;
+  for (int x = 0; x < 256; ++x) {
+    const Rgba c = tf.sample(q.level_value(x));
+    tables_.f[x] = opacity_weighted_luv(c);
+    tables_.opacity[x] = c.a;
+    tables_.magnitude[x] = luv_magnitude(tables_.f[x]);
+  }
+  have_tf_ = true;
+  image_tables_ = false;
+  if (is_image_metric(metric_)) build_image_tables();
+  nodes_evaluated_ = pairs_computed_ = 0;
+  if (keep)
+    forget_changed(before);
+  else
+    forget();
+}
+
+void LazyErrors::build_image_tables() {
+  // D as ColourTables::build makes it.
+  std::vector<double>& d = tables_.d;
+  d.resize(256 * 256);
+  for (int x = 0; x < 256; ++x) {
+    d[x * 256 + x] = 0;
+    for (int y = x + 1; y < 256; ++y) d[x * 256 + y] = d[y * 256 + x] = delta_e(tables_.f[x], tables_.f[y]);
+  }
+  d_max_.assign(256 * 256, 0);
+  m_min_.assign(256 * 256, 0);
+  m_max_.assign(256 * 256, 0);
+  for (int a = 0; a < 256; ++a) m_min_[a * 256 + a] = m_max_[a * 256 + a] = tables_.magnitude[a];
+  // Each range [a, b] from its two sub-ranges one level shorter and the pair (a, b).
+  for (int len = 1; len < 256; ++len) {
+    for (int a = 0; a + len < 256; ++a) {
+      const int b = a + len, k = a * 256 + b, left = a * 256 + (b - 1), down = (a + 1) * 256 + b;
+      d_max_[k] = std::max({d_max_[left], d_max_[down], d[a * 256 + b]});
+      m_min_[k] = std::min(m_min_[left], m_min_[down]);
+      m_max_[k] = std::max(m_max_[left], m_max_[down]);
+    }
+  }
+  // The largest colour step between neighbouring levels in each bucket: ΔE is a distance,
+  // so D(x, y) is at most the sum of the steps between x and y.
+  for (int b = 0; b < kBuckets; ++b) {
+    double step = 0;
+    for (int x = b * kBucketLevels; x < std::min(255, (b + 1) * kBucketLevels); ++x) step = std::max(step, d[x * 256 + x + 1]);
+    bucket_step_[b] = step;
+  }
+  image_tables_ = true;
+}
+
+void LazyErrors::set_metric(ErrorMetric metric) {
+  if (metric != metric_) forget();
+  metric_ = metric;
+  if (bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
+  if (have_tf_ && is_image_metric(metric) && !image_tables_) build_image_tables();
+}
+
+// x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate,
+// per bucket of levels for the image errors.
+void LazyErrors::build_bounds(ErrorMetric metric) {
+  const ErrorModel& m = *model_;
+  const int64_t n = m.node_count();
+  const bool data_space = metric == ErrorMetric::kMse || metric == ErrorMetric::kSnrmse;
+  const int width = data_space ? 1 : kBuckets;
+  std::vector<double> x(static_cast<size_t>(n) * width, 0.0);
+  // Adds `count` for every level step of [a, b) (either order) to its bucket of `row`.
+  auto cross = [](double* row, int a, int b, double count) {
+    if (a > b) std::swap(a, b);
+    while (a < b) {
+      const int bucket = a / kBucketLevels, end = std::min(b, (bucket + 1) * kBucketLevels);
+      row[bucket] += count * (end - a);
+      a = end;
+    }
+  };
+  for (int64_t j = 0; j < n; ++j) {
+    const int32_t p = m.parent_[j];
+    if (p < 0) continue;
+    const NodeRecord& r = m.records_[j];
+    double* row = &x[static_cast<size_t>(j) * width];
+    if (data_space) {
+      row[0] = metric == ErrorMetric::kMse ? r.mse : r.snrmse;
+      continue;
+    }
+    const int mp = m.mean_level_[p], mj = m.mean_level_[j];
+    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k) {
+      const ErrorModel::Entry& e = m.entries_[k];
+      const double c = static_cast<double>(e.count);
+      if (metric == ErrorMetric::kImage) {
+        cross(row, e.parent, mp, c);
+        cross(row, e.child, mj, c);
+      } else {
+        cross(row, e.parent, e.child, c);
+      }
+    }
+    const double denom = metric == ErrorMetric::kImageDe ? static_cast<double>(std::max<uint64_t>(r.valid_voxels, 1))
+                                                         : pair_denominator(r.valid_voxels);
+    for (int b = 0; b < width; ++b) row[b] /= denom;
+  }
+  std::vector<float>& out = bound_x_[metric_slot(metric)];
+  out.assign(static_cast<size_t>(n) * width, 0.0f);
+  std::vector<double> sum(static_cast<size_t>(n) * width, 0.0), best(static_cast<size_t>(n) * width, 0.0);
+  for (int64_t i = n - 1; i >= 0; --i) {
+    const int32_t p = m.parent_[i];
+    for (int b = 0; b < width; ++b) {
+      const size_t k = static_cast<size_t>(i) * width + b;
+      const double e = m.is_leaf(i) ? 0.0 : sum[k] + best[k];
+      out[k] = round_up(e * kBoundMargin);
+      if (p >= 0) {
+        const size_t q = static_cast<size_t>(p) * width + b;
+        sum[q] += x[k];
+        best[q] = std::max(best[q], e);
+      }
+    }
+  }
+}
+
+double LazyErrors::tf_factor(int32_t node) const {
+  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse || metric_ == ErrorMetric::kImageDe) return 1.0;
+  const int lo = range_lo_[node], hi = range_hi_[node], k = lo * 256 + hi;
+  if (d_max_[k] == 0) return 0.0;  // one colour over the range: every pair error is exactly 0
+  const ErrorOptions& o = model_->options_;
+  const double inf = std::numeric_limits<double>::infinity();
+  // lum = (m_i² + m_j² + C1)/(2 m_i m_j + C1): at most its value over the range's extreme
+  // magnitudes, and at most 1 + (m_i − m_j)²/C1 with |m_i − m_j| ≤ D(q(m_i), q(m_j)), no more
+  // than the mean gap times the largest step in the range (or D⁺).
+  const double lum_den = 2 * m_min_[k] * m_min_[k] + o.c1;
+  double lum = lum_den > 0 ? (2 * m_max_[k] * m_max_[k] + o.c1) / lum_den : inf;
+  if (o.c1 > 0) {
+    double step = 0;
+    for (int b = lo / kBucketLevels; b <= std::min(hi, 254) / kBucketLevels; ++b) step = std::max(step, bucket_step_[b]);
+    const double gap = std::min(d_max_[k], mean_gap_[node] * step);
+    lum = std::min(lum, 1 + gap * gap / o.c1);
+  }
+  if (metric_ == ErrorMetric::kImage) return lum * d_max_[k] / 2;
+  const double con = o.c2 > 0 ? 1 + 4 * d_max_[k] * d_max_[k] / o.c2 : inf;
+  return lum * con;
+}
+
+double LazyErrors::bound(int32_t node) const {
+  const double c = model_->options_.leaf_error;
+  if (c < 0) return std::numeric_limits<double>::infinity();  // max(0, ·) in Eqn 1: no pruning
+  const std::vector<float>& x = bound_x_[metric_slot(metric_)];
+  double sum = 0;
+  if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) {
+    sum = x[node];
+  } else {
+    const float* row = &x[static_cast<size_t>(node) * kBuckets];
+    for (int b = 0; b < kBuckets; ++b) sum += bucket_step_[b] * row[b];
+  }
+  const double k = sum == 0 ? 0.0 : tf_factor(node);
+  return (c + k * sum) * kBoundMargin;
+}
+
+// ErrorModel::compute's per-pair arithmetic, term for term.
+double LazyErrors::pair_error(int32_t j) const {
+  const ErrorModel& m = *model_;
+  const int32_t p = m.parent_[j];
+  if (p < 0) return 0;
+  if (metric_ == ErrorMetric::kMse) return m.records_[j].mse;
+  if (metric_ == ErrorMetric::kSnrmse) return m.records_[j].snrmse;
+  const ColourTables& tables = tables_;
+  const ErrorModel::Entry* entries = m.entries_.data();
+  const ErrorModel::Bin* marg = m.marginal_bins_.data();
+  const ErrorModel::Bin* hist = m.hist_bins_.data();
+  const double* ri = tables.row(m.mean_level_[p]);
+  const double* rj = tables.row(m.mean_level_[j]);
+  double cov = 0, var_i = 0, var_j = 0;
+  if (metric_ == ErrorMetric::kImage) {
+    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k)
+      cov += static_cast<double>(entries[k].count) * ri[entries[k].parent] * rj[entries[k].child];
+  } else {
+    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k)
+      cov += static_cast<double>(entries[k].count) * tables.row(entries[k].parent)[entries[k].child];
+    if (metric_ == ErrorMetric::kImageDe) {
+      const uint64_t voxels = std::max<uint64_t>(m.records_[j].valid_voxels, 1);
+      return cov / static_cast<double>(voxels);
+    }
+  }
+  for (uint64_t k = m.marginal_begin_[j], end = m.marginal_begin_[j + 1]; k < end; ++k) {
+    const double d = ri[marg[k].level];
+    var_i += static_cast<double>(marg[k].count) * d * d;
+  }
+  for (uint64_t k = m.hist_begin_[j], end = m.hist_begin_[j + 1]; k < end; ++k) {
+    const double d = rj[hist[k].level];
+    var_j += static_cast<double>(hist[k].count) * d * d;
+  }
+  return ErrorModel::image_pair_error(cov, var_i, var_j, m.records_[j].valid_voxels,
+                                      tables.magnitude[m.mean_level_[p]],
+                                      tables.magnitude[m.mean_level_[j]], m.options_)
+      .error;
+}
+
+// Eqn 1 as ErrorModel::aggregate sums it: Σ_j e_ij over the children in decreasing index
+// (its backward sweep), plus the largest child error, starting from 0.
+double LazyErrors::evaluate(int32_t node) {
+  if (model_->is_leaf(node)) return model_->options_.leaf_error;
+  if (auto it = raw_.find(node); it != raw_.end()) return it->second;
+  ++nodes_evaluated_;
+  const int32_t* begin = children_begin(node);
+  const int32_t* end = children_end(node);
+  double sum = 0;
+  for (const int32_t* c = end; c != begin;) {
+    sum += pair_error(*--c);
+    ++pairs_computed_;
+  }
+  // The children by decreasing bound; the first whose bound cannot beat the best so far
+  // ends the search (ties broken by index, so the order is deterministic).
+  struct Candidate {
+    double bound;
+    int32_t index;
+  };
+  Candidate order[8];
+  int count = 0;
+  for (const int32_t* c = begin; c != end && count < 8; ++c) order[count++] = {bound(*c), *c};
+  std::sort(order, order + count, [](const Candidate& a, const Candidate& b) {
+    return a.bound != b.bound ? a.bound > b.bound : a.index < b.index;
+  });
+  double best = 0;
+  for (int k = 0; k < count; ++k) {
+    if (order[k].bound <= best) break;
+    best = std::max(best, evaluate(order[k].index));
+  }
+  const double e = sum + best;
+  raw_.emplace(node, e);
+  return e;
+}
+
+double LazyErrors::raw_error(int64_t i) { return evaluate(static_cast<int32_t>(i)); }
+
+double LazyErrors::normaliser() {
+  if (normaliser_ < 0) {
+    // The root's error is the largest (every e_ij >= 0, so a parent's e is at least each
+    // child's): the eager pass's max over all nodes.
+    const double top = model_->node_count() > 0 ? evaluate(0) : 0.0;
+    normaliser_ = top > 0 ? top : 1.0;
+  }
+  return normaliser_;
+}
+
+double LazyErrors::error(int64_t i) {
+  const double n = normaliser();
+  return raw_error(i) / n;
+}
+
+double LazyErrors::emission(int64_t i) const { return tables_.magnitude[model_->mean_level_[i]]; }
+
+double LazyErrors::histogram_emission(int64_t i) const {
+  const ErrorModel& m = *model_;
+  double sum = 0;
+  uint64_t voxels = 0;
+  for (uint64_t k = m.hist_begin_[i], end = m.hist_begin_[i + 1]; k < end; ++k) {
+    sum += static_cast<double>(m.hist_bins_[k].count) * tables_.magnitude[m.hist_bins_[k].level];
+    voxels += m.hist_bins_[k].count;
+  }
+  return voxels > 0 ? sum / static_cast<double>(voxels) : 0;
+}
+
+double LazyErrors::histogram_opacity(int64_t i) const {
+  const ErrorModel& m = *model_;
+  double alpha = 0;
+  uint64_t voxels = 0;
+  for (uint64_t k = m.hist_begin_[i], end = m.hist_begin_[i + 1]; k < end; ++k) {
+    alpha += static_cast<double>(m.hist_bins_[k].count) * tables_.opacity[m.hist_bins_[k].level];
+    voxels += m.hist_bins_[k].count;
+  }
+  return voxels > 0 ? alpha / static_cast<double>(voxels) : 0;
+}
+
+int64_t LazyErrors::memory_bytes() const {
+  int64_t b = static_cast<int64_t>((child_begin_.capacity() + child_.capacity()) * sizeof(int32_t) +
+                                   range_lo_.capacity() + range_hi_.capacity());
+  for (const auto& x : bound_x_) b += static_cast<int64_t>(x.capacity() * sizeof(float));
+  b += static_cast<int64_t>((d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
+                            sizeof(double)) +
+       static_cast<int64_t>(tables_.d.capacity() * sizeof(double));
+  // An unordered_map node: the pair, the next pointer and the cached hash; one bucket each.
+  b += static_cast<int64_t>(raw_.size() * (sizeof(std::pair<const int32_t, double>) + 2 * sizeof(void*)) +
+                            raw_.bucket_count() * sizeof(void*));
+  return b;
+}
+
+}  // namespace voltree
