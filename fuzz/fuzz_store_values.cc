@@ -3,6 +3,7 @@
 // the decoder, the rest is the value.
 //   0 node record   1 store meta (JSON, then the layout Store::Open builds from it)
 //   2 histogram     3 correspondence table   4 zstd section   5 node coefficients
+//   6 a pack (format 5): its directory checked, then every member found and its parts checked
 #include <cstdint>
 #include <cstdlib>
 #include <string>
@@ -11,6 +12,7 @@
 #include "storage/codec.h"
 #include "storage/layout.h"
 #include "storage/node_codec.h"
+#include "storage/pack.h"
 #include "storage/store.h"
 #include "storage/summary_tables.h"
 #include "storage/voxel.h"
@@ -59,12 +61,28 @@ void coefficients(const std::string& v) {
                     narrow, out.data());
 }
 
+// What Store does with a pack LMDB hands back: check the directory, then find a member
+// and check one of its parts (only after the check passed).
+void pack_value(const std::string& v) {
+  if (pack::check(v.data(), v.size()) != pack::Damage::kNone) return;
+  for (uint32_t i = 0; i < pack::count(v.data()); ++i) {
+    pack::Spans spans, again;
+    const NodeId n = pack::member(v.data(), i, &spans);
+    check(pack::find(v.data(), n, &again));
+    for (const pack::Span& s : spans) {
+      if (s.length == 0) continue;
+      check(size_t{s.offset} + s.length <= v.size());
+      (void)pack::part_intact(v.data(), s);
+    }
+  }
+}
+
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size < 1) return 0;
   const std::string v(reinterpret_cast<const char*>(data) + 1, size - 1);
-  switch (data[0] % 6) {
+  switch (data[0] % 7) {
     case 0: node_record(v); break;
     case 1: store_meta(v); break;
     case 2: {
@@ -83,6 +101,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       break;
     }
     case 5: coefficients(v); break;
+    case 6: pack_value(v); break;
   }
   return 0;
 }

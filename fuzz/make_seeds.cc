@@ -14,6 +14,7 @@
 
 #include "client/protocol.h"
 #include "storage/layout.h"
+#include "storage/pack.h"
 #include "storage/store.h"
 #include "storage/summary_tables.h"
 
@@ -95,6 +96,15 @@ void store_seeds(const fs::path& store, const fs::path& out) {
     }
     if (n.level() == 1) {
       if (auto t = (*s)->correspondence(n); t.ok()) put(out, std::string(1, '\3') + zigzag_rle_encode(*t));
+    }
+    if (n.level() == 0) {  // fuzz_store_values' selector 6: the root's pack, as format 5 stores it
+      pack::Builder b;
+      auto coef = (*s)->coefficients(n);
+      auto hist = (*s)->histogram(n);
+      const std::string c = coef.ok() ? *coef : std::string();
+      const std::string h = histogram_encode(hist.ok() ? *hist : Histogram{});
+      b.add(n, {rec.Encode(), h, std::string(), c});
+      put(out, std::string(1, '\6') + b.finish());
     }
     if (!rec.is_constant() && coefs < 6) {
       if (auto c = (*s)->coefficients(n); c.ok()) {

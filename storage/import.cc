@@ -635,7 +635,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
                                      std::to_string(opt.memory_limit >> 20) + " MiB)");
   report->peak_slab_bytes = need;
 
-  ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite));
+  ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite, opt.store_apron ? 2 : kStoreFormatVersion));
   TempDir tmp(out + ".levels");
   RETURN_IF_ERROR(tmp.Create());
 
@@ -782,7 +782,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   progress("finish", 0, 1);
   RETURN_IF_ERROR(writer->Finish(meta));
   progress("finish", 1, 1);
-  report->meta = meta;
+  report->meta = writer->written_meta();
   report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (opt.threshold > 0) RETURN_IF_ERROR(measure_lossy_error<T>(open_input, out, report));
   return Status::Ok();

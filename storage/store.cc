@@ -20,6 +20,7 @@
 
 #include "storage/codec.h"
 #include "storage/output_path.h"
+#include "storage/pack.h"
 
 namespace voltree {
 namespace fs = std::filesystem;
@@ -28,8 +29,21 @@ namespace {
 
 constexpr size_t kMapSize = size_t{1} << 40;  // 1 TiB of address space; the file grows as needed
 constexpr size_t kBatchBytes = size_t{64} << 20;
-const char* kDbs[] = {"meta", "node", "coef", "hist", "corr"};
-enum Db { kMeta = 0, kNode, kCoef, kHist, kCorr, kNumDbs };
+constexpr char kScratchFile[] = "build.mdb";  // format 5: the per-node values before packing
+// Formats 2-4 (and the import's scratch file): meta, node, coef, hist, corr. Format 5:
+// meta and pack (storage/pack.h: each node's record, tables and coefficients in its pack).
+const char* kDbs[] = {"meta", "node", "coef", "hist", "corr", "pack"};
+enum Db { kMeta = 0, kNode, kCoef, kHist, kCorr, kPack, kNumDbs };
+constexpr Db kPerNodeDbs[] = {kNode, kCoef, kHist, kCorr};
+// The part of a pack that each per-node database's value became.
+pack::Part part_of(Db db) {
+  switch (db) {
+    case kCoef: return pack::kCoefficients;
+    case kHist: return pack::kHistogram;
+    case kCorr: return pack::kCorrespondence;
+    default: return pack::kRecord;
+  }
+}
 
 Status mdb_status(int rc, const std::string& what) {
   if (rc == MDB_SUCCESS) return Status::Ok();
@@ -248,6 +262,7 @@ std::string store_meta_to_json(const StoreMeta& m) {
   j["stored_bytes"] = m.stored_bytes;
   j["apron_bytes"] = m.apron_bytes;
   j["table_bytes"] = m.table_bytes;
+  if (m.record_bytes > 0) j["record_bytes"] = m.record_bytes;
   j["threshold"] = m.threshold;
   j["zstd_level"] = m.zstd_level;
   j["source"] = m.source;
@@ -399,6 +414,7 @@ Status store_meta_from_json(const std::string& json, StoreMeta* m) {
     m->raw_bytes = integer(field(j, "raw_bytes", "", &st), "raw_bytes", &st);
     m->stored_bytes = integer(field(j, "stored_bytes", "", &st), "stored_bytes", &st);
     m->table_bytes = integer(field(j, "table_bytes", "", &st), "table_bytes", &st);
+  m->record_bytes = j.contains("record_bytes") ? integer(j["record_bytes"], "record_bytes", &st) : 0;
     // Optional fields (older stores lack them).
     m->apron_bytes = j.contains("apron_bytes") ? integer(j["apron_bytes"], "apron_bytes", &st) : 0;
     m->threshold = j.contains("threshold") ? num(j["threshold"], "threshold", &st) : 0.0;
@@ -428,6 +444,7 @@ Status store_meta_from_json(const std::string& json, StoreMeta* m) {
 struct Store::Impl {
   MDB_env* env = nullptr;
   MDB_dbi dbi[kNumDbs] = {};
+  bool packed = false;  // format 5: the values are in packs
   ~Impl() {
     if (env) mdb_env_close(env);
   }
@@ -447,7 +464,114 @@ struct Store::Impl {
     return s;
   }
 
+  // A node's part in its pack (format 5), checked: the pack's directory and the part's own
+  // bytes, under the fault guard. *data points into the map (valid while txn lives).
+  // NotFound: no pack, no such member, or the part is absent.
+  Status get_part(MDB_txn* txn, Db db, NodeId n, const char** data, size_t* size) const {
+    const pack::Part part = part_of(db);
+    uint8_t k[8];
+    pack::pack_of(n).EncodeKey(k);
+    MDB_val key{8, k}, val;
+    int rc = MDB_CORRUPTED;
+    pack::Damage damage = pack::Damage::kNone;
+    pack::Spans spans;
+    bool found = false, intact = false;
+    const bool ran = fault_guarded([&] {
+      rc = mdb_get(txn, dbi[kPack], &key, &val);
+      if (rc) return;
+      const char* v = static_cast<const char*>(val.mv_data);
+      damage = pack::check(v, val.mv_size);
+      if (damage != pack::Damage::kNone) return;
+      found = pack::find(v, n, &spans);
+      if (found && spans[part].length) intact = pack::part_intact(v, spans[part]);
+    });
+    auto what = [&] { return std::string(kDbs[db]) + " " + n.ToString(); };
+    if (!ran) return damaged(what());
+    if (rc) return mdb_status(rc, what() + " (pack " + pack::pack_of(n).ToString() + ")");
+    if (damage != pack::Damage::kNone)
+      return Status::Corruption(what() + ": " + pack::damage_text(damage) + " (pack " +
+                                pack::pack_of(n).ToString() + ")");
+    if (!found) return Status::NotFound(what() + ": not in its pack");
+    if (!spans[part].length) return Status::NotFound(what() + ": not stored");
+    if (!intact) return Status::Corruption(what() + ": checksum mismatch");
+    *data = static_cast<const char*>(val.mv_data) + spans[part].offset + 8;
+    *size = spans[part].length - 8;
+    return Status::Ok();
+  }
+
+  // Every record of every pack, in key order: each step of the cursor, the directory's
+  // check and every record's checksum under the fault guard; the records are decoded and
+  // handed to fn outside it (their pages were read under it).
+  Status for_each_packed_node(const std::function<Status(NodeId, const NodeRecord&)>& fn) const {
+    return read([&](MDB_txn* txn) -> Status {
+      MDB_cursor* cur = nullptr;
+      int rc = mdb_cursor_open(txn, dbi[kPack], &cur);
+      if (rc) return mdb_status(rc, "pack cursor");
+      MDB_val key, val;
+      Status st;
+      pack::Damage damage = pack::Damage::kNone;
+      bool records_intact = false;
+      auto step = [&](MDB_cursor_op op) {
+        if (!fault_guarded([&] {
+              rc = mdb_cursor_get(cur, &key, &val, op);
+              if (rc) return;
+              const char* v = static_cast<const char*>(val.mv_data);
+              damage = pack::check(v, val.mv_size);
+              if (damage != pack::Damage::kNone) return;
+              records_intact = true;
+              for (uint32_t i = 0; i < pack::count(v) && records_intact; ++i) {
+                pack::Spans sp;
+                pack::member(v, i, &sp);
+                records_intact = sp[pack::kRecord].length >= 8 && pack::part_intact(v, sp[pack::kRecord]);
+              }
+            })) {
+          st = damaged("pack cursor");
+          return false;
+        }
+        return rc == 0;
+      };
+      for (bool more = step(MDB_FIRST); more; more = step(MDB_NEXT)) {
+        if (key.mv_size != 8) { st = Status::Corruption("pack: bad key"); break; }
+        const NodeId pk = NodeId::DecodeKey(static_cast<const uint8_t*>(key.mv_data));
+        if (damage != pack::Damage::kNone) {
+          st = Status::Corruption("pack " + pk.ToString() + ": " + pack::damage_text(damage));
+          break;
+        }
+        if (!records_intact) {
+          st = Status::Corruption("pack " + pk.ToString() + ": a node record's checksum mismatch");
+          break;
+        }
+        const char* v = static_cast<const char*>(val.mv_data);
+        for (uint32_t i = 0; i < pack::count(v) && st.ok(); ++i) {
+          pack::Spans sp;
+          const NodeId n = pack::member(v, i, &sp);
+          if (pack::pack_of(n) != pk) {
+            st = Status::Corruption("pack " + pk.ToString() + " holds " + n.ToString() + ", not one of its nodes");
+            break;
+          }
+          const std::string p(v + sp[pack::kRecord].offset + 8, sp[pack::kRecord].length - 8);
+          NodeRecord r;
+          st = NodeRecord::Decode(p, &r).WithContext(n.ToString());
+          if (st.ok()) st = fn(n, r);
+        }
+        if (!st.ok()) break;
+      }
+      mdb_cursor_close(cur);
+      if (st.ok() && rc != MDB_NOTFOUND) st = mdb_status(rc, "pack cursor");
+      return st;
+    });
+  }
+
   Status get(Db db, NodeId n, std::string* payload) const {
+    if (packed) {
+      return read([&](MDB_txn* txn) {
+        const char* p = nullptr;
+        size_t size = 0;
+        RETURN_IF_ERROR(get_part(txn, db, n, &p, &size));
+        payload->assign(p, size);
+        return Status::Ok();
+      });
+    }
     return read([&](MDB_txn* txn) {
       uint8_t k[8];
       n.EncodeKey(k);
@@ -574,32 +698,41 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
     return damaged(path);
   }
   if (rc) return mdb_status(rc, path);
-  for (int d = 0; d < kNumDbs; ++d) {
-    if (!fault_guarded([&] { rc = mdb_dbi_open(txn, kDbs[d], 0, &im.dbi[d]); })) {
-      mdb_txn_abort(txn);
+  // The meta first: its format version says which databases hold the values.
+  auto open_db = [&](Db d) -> Status {
+    if (!fault_guarded([&] { rc = mdb_dbi_open(txn, kDbs[d], 0, &im.dbi[d]); }))
       return damaged(path + ": " + kDbs[d] + " database");
-    }
-    if (rc) {
-      mdb_txn_abort(txn);
-      return rc == MDB_NOTFOUND ? Status::Corruption(path + ": incomplete store (no " +
-                                                     std::string(kDbs[d]) + " database)")
-                                : mdb_status(rc, path);
-    }
-  }
-  MDB_val key{6, const_cast<char*>("header")}, val;
-  bool faulted, sum_ok;
-  rc = guarded_get(txn, im.dbi[kMeta], &key, &val, &faulted, &sum_ok);
-  if (faulted) {
-    mdb_txn_abort(txn);
-    return damaged(path + ": meta");
-  }
+    if (rc == MDB_NOTFOUND)
+      return Status::Corruption(path + ": incomplete store (no " + std::string(kDbs[d]) + " database)");
+    return mdb_status(rc, path);
+  };
+  Status st = open_db(kMeta);
   std::string header;
-  Status st = rc == MDB_NOTFOUND
-                  ? Status::Corruption(path + ": incomplete store (the import did not finish)")
-                  : (rc ? mdb_status(rc, path) : unseal(val, [&] { return path + ": meta"; }, &header));
+  if (st.ok()) {
+    MDB_val key{6, const_cast<char*>("header")}, val;
+    bool faulted, sum_ok;
+    rc = guarded_get(txn, im.dbi[kMeta], &key, &val, &faulted, &sum_ok);
+    st = faulted ? damaged(path + ": meta")
+         : rc == MDB_NOTFOUND
+             ? Status::Corruption(path + ": incomplete store (the import did not finish)")
+             : (rc ? mdb_status(rc, path) : unseal(val, [&] { return path + ": meta"; }, &header));
+  }
+  if (st.ok()) st = store_meta_from_json(header, &s->meta_).WithContext(path);
+  if (st.ok()) {
+    im.packed = s->meta_.format_version >= kFirstPackedFormatVersion;
+    if (im.packed) {
+      st = open_db(kPack);
+    } else {
+      for (Db d : kPerNodeDbs) {
+        if (st.ok()) st = open_db(d);
+      }
+    }
+  }
+  if (!st.ok()) {
+    mdb_txn_abort(txn);
+    return st;
+  }
   mdb_txn_commit(txn);  // keeps the dbi handles
-  RETURN_IF_ERROR(st);
-  RETURN_IF_ERROR(store_meta_from_json(header, &s->meta_).WithContext(path));
   s->layout_ = Layout(s->meta_.dims, s->meta_.block);
   if (s->layout_.levels() != s->meta_.levels)
     return Status::Corruption(path + ": meta levels disagree with dims and block");
@@ -639,6 +772,14 @@ Result<std::string> Store::coefficients(NodeId n) const {
 }
 
 Status Store::read_coefficients(NodeId n, const std::function<Status(std::string_view)>& fn) const {
+  if (impl_->packed) {
+    return impl_->read([&](MDB_txn* txn) -> Status {
+      const char* p = nullptr;
+      size_t size = 0;
+      RETURN_IF_ERROR(impl_->get_part(txn, kCoef, n, &p, &size));
+      return fn(std::string_view(p, size));
+    });
+  }
   return impl_->read([&](MDB_txn* txn) -> Status {
     uint8_t k[8];
     n.EncodeKey(k);
@@ -656,7 +797,14 @@ Status Store::read_coefficients(NodeId n, const std::function<Status(std::string
 
 Result<Histogram> Store::histogram(NodeId n) const {
   std::string p;
-  RETURN_IF_ERROR(missing_is_corruption(impl_->get(kHist, n, &p), "histogram", n, layout_.exists(n)));
+  Status got = impl_->get(kHist, n, &p);
+  // Format 5 stores a child's histogram only where it is not its table's child marginal
+  // (always is, as the import builds them): the table is stored, the histogram derived.
+  if (got.IsNotFound() && impl_->packed && n.level() > 0) {
+    ASSIGN_OR_RETURN(CorrTable t, correspondence(n));
+    return t.child_marginal();
+  }
+  RETURN_IF_ERROR(missing_is_corruption(got, "histogram", n, layout_.exists(n)));
   std::string rle;
   RETURN_IF_ERROR(zstd_unpack(p, &rle).WithContext("histogram " + n.ToString()));
   Histogram h;
@@ -676,6 +824,7 @@ Result<CorrTable> Store::correspondence(NodeId child) const {
 }
 
 Status Store::for_each_node(const std::function<Status(NodeId, const NodeRecord&)>& fn) const {
+  if (impl_->packed) return impl_->for_each_packed_node(fn);
   return impl_->read([&](MDB_txn* txn) -> Status {
     MDB_cursor* cur = nullptr;
     int rc = mdb_cursor_open(txn, impl_->dbi[kNode], &cur);
@@ -715,13 +864,141 @@ Status Store::for_each_node(const std::function<Status(NodeId, const NodeRecord&
 
 // ---- StoreWriter -----------------------------------------------------------------------
 
+namespace {
+// Whether a stored histogram is its correspondence table's child marginal (so that format
+// 5 need not store it): both as the import coded them.
+bool histogram_is_child_marginal(const std::string& hist, const std::string& corr) {
+  std::string h_rle, c_rle;
+  Histogram h;
+  CorrTable t;
+  if (!zstd_unpack(hist, &h_rle).ok() || !histogram_decode(h_rle, &h).ok()) return false;
+  if (!zstd_unpack(corr, &c_rle).ok() || !zigzag_rle_decode(c_rle, &t).ok()) return false;
+  return t.child_marginal().count == h.count;
+}
+}  // namespace
+
 struct StoreWriter::Impl {
   std::string final_path, work_path;
+  int format_version = kStoreFormatVersion;
+  // The per-node databases: data.mdb itself (formats 2-4), or the scratch file that
+  // Finish packs into data.mdb (format 5).
   MDB_env* env = nullptr;
   MDB_txn* txn = nullptr;
   MDB_dbi dbi[kNumDbs] = {};
   size_t pending = 0;
   bool finished = false;
+  StoreMeta written;
+
+  bool packed() const { return format_version >= kFirstPackedFormatVersion; }
+  std::string scratch_file() const { return (fs::path(work_path) / kScratchFile).string(); }
+
+  // A value of the scratch file, unsealed; empty when absent.
+  Status scratch_value(MDB_txn* t, Db db, NodeId n, std::string* payload) {
+    uint8_t k[8];
+    n.EncodeKey(k);
+    MDB_val key{8, k}, val;
+    payload->clear();
+    const int rc = mdb_get(t, dbi[db], &key, &val);
+    if (rc == MDB_NOTFOUND) return Status::Ok();
+    if (rc) return mdb_status(rc, std::string("reading ") + kDbs[db] + " " + n.ToString());
+    return unseal(val, [&] { return std::string(kDbs[db]) + " " + n.ToString(); }, payload);
+  }
+
+  // Format 5: every node's values, read from the scratch file in key order, into packs in
+  // data.mdb (appended in key order: full B-tree pages, nothing freed), then the header
+  // with the bytes as packed; synced; the scratch file removed.
+  Status pack_into_data_file(StoreMeta* meta) {
+    struct Env {
+      MDB_env* e = nullptr;
+      ~Env() { if (e) mdb_env_close(e); }
+    } out;
+    struct Txn {
+      MDB_txn* t = nullptr;
+      ~Txn() { if (t) mdb_txn_abort(t); }
+    } wtx, rtx;
+    int rc = mdb_env_create(&out.e);
+    if (!rc) rc = mdb_env_set_maxdbs(out.e, kNumDbs);
+    if (!rc) rc = mdb_env_set_mapsize(out.e, kMapSize);
+    if (!rc) rc = mdb_env_open(out.e, work_path.c_str(), MDB_NOSYNC, 0644);
+    if (rc) return mdb_status(rc, work_path);
+    MDB_dbi meta_dbi, pack_dbi;
+    auto begin_out = [&] {
+      int r = mdb_txn_begin(out.e, nullptr, 0, &wtx.t);
+      if (!r) r = mdb_dbi_open(wtx.t, kDbs[kMeta], MDB_CREATE, &meta_dbi);
+      if (!r) r = mdb_dbi_open(wtx.t, kDbs[kPack], MDB_CREATE, &pack_dbi);
+      return mdb_status(r, work_path);
+    };
+    auto commit_out = [&] {
+      const int r = mdb_txn_commit(wtx.t);
+      wtx.t = nullptr;
+      return mdb_status(r, "commit");
+    };
+    RETURN_IF_ERROR(begin_out());
+    rc = mdb_txn_begin(env, nullptr, MDB_RDONLY, &rtx.t);
+    if (rc) return mdb_status(rc, scratch_file());
+
+    pack::Builder builder;
+    NodeId current;
+    size_t batch = 0;
+    std::array<int64_t, pack::kParts> bytes{};
+    auto flush = [&]() -> Status {
+      for (int k = 0; k < pack::kParts; ++k) bytes[k] += builder.payload_bytes()[k];
+      std::string v = builder.finish();
+      uint8_t k[8];
+      current.EncodeKey(k);
+      MDB_val key{8, k}, val{v.size(), v.data()};
+      const int r = mdb_put(wtx.t, pack_dbi, &key, &val, MDB_APPEND);
+      if (r) return mdb_status(r, "writing pack " + current.ToString());
+      batch += v.size();
+      if (batch < kBatchBytes) return Status::Ok();
+      batch = 0;
+      RETURN_IF_ERROR(commit_out());
+      return begin_out();
+    };
+    MDB_cursor* cur = nullptr;
+    rc = mdb_cursor_open(rtx.t, dbi[kNode], &cur);
+    if (rc) return mdb_status(rc, "node cursor");
+    MDB_val key, val;
+    Status st;
+    std::string record, coef, hist, corr;
+    for (rc = mdb_cursor_get(cur, &key, &val, MDB_FIRST); rc == 0 && st.ok();
+         rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT)) {
+      const NodeId n = NodeId::DecodeKey(static_cast<const uint8_t*>(key.mv_data));
+      st = unseal(val, [&] { return "node " + n.ToString(); }, &record);
+      if (st.ok()) st = scratch_value(rtx.t, kCoef, n, &coef);
+      if (st.ok()) st = scratch_value(rtx.t, kHist, n, &hist);
+      if (st.ok()) st = scratch_value(rtx.t, kCorr, n, &corr);
+      if (!st.ok()) break;
+      if (n.level() > 0 && !corr.empty() && histogram_is_child_marginal(hist, corr)) hist.clear();
+      if (!builder.empty() && pack::pack_of(n) != current) st = flush();
+      current = pack::pack_of(n);
+      builder.add(n, {record, hist, corr, coef});
+    }
+    mdb_cursor_close(cur);
+    RETURN_IF_ERROR(st);
+    if (rc != MDB_NOTFOUND) return mdb_status(rc, "node cursor");
+    if (!builder.empty()) RETURN_IF_ERROR(flush());
+
+    meta->stored_bytes = bytes[pack::kCoefficients];
+    meta->table_bytes = bytes[pack::kHistogram] + bytes[pack::kCorrespondence];
+    meta->record_bytes = bytes[pack::kRecord];
+    std::string header = seal(store_meta_to_json(*meta));
+    MDB_val hkey{6, const_cast<char*>("header")}, hval{header.size(), header.data()};
+    rc = mdb_put(wtx.t, meta_dbi, &hkey, &hval, 0);
+    if (rc) return mdb_status(rc, "writing meta");
+    RETURN_IF_ERROR(commit_out());
+    rc = mdb_env_sync(out.e, 1);
+    if (rc) return mdb_status(rc, "sync");
+    mdb_txn_abort(rtx.t);
+    rtx.t = nullptr;
+    mdb_env_close(env);
+    env = nullptr;
+    std::error_code ec;
+    fs::remove(scratch_file(), ec);
+    fs::remove(scratch_file() + "-lock", ec);
+    if (ec) return Status::IoError(scratch_file() + ": " + ec.message());
+    return Status::Ok();
+  }
 
   ~Impl() {
     if (txn) mdb_txn_abort(txn);
@@ -770,7 +1047,8 @@ bool is_voltree_store(const std::string& path) {
 namespace {
 
 // PATH.partial may be left by an import that was killed: a directory holding at most
-// LMDB's two files. Anything else there is not ours to delete.
+// LMDB's two files and the scratch file of a format-5 import (and its lock). Anything else
+// there is not ours to delete.
 Status remove_stale_partial_store(const std::string& partial) {
   struct stat st;
   if (::lstat(partial.c_str(), &st) != 0) return Status::Ok();
@@ -779,7 +1057,9 @@ Status remove_stale_partial_store(const std::string& partial) {
   if (ours) {
     for (const auto& e : fs::directory_iterator(partial, ec)) {
       const std::string name = e.path().filename().string();
-      if ((name != "data.mdb" && name != "lock.mdb") || !e.is_regular_file(ec)) ours = false;
+      const bool lmdb = name == "data.mdb" || name == "lock.mdb" || name == kScratchFile ||
+                        name == std::string(kScratchFile) + "-lock";
+      if (!lmdb || !e.is_regular_file(ec)) ours = false;
     }
   }
   if (!ours || ec)
@@ -792,7 +1072,10 @@ Status remove_stale_partial_store(const std::string& partial) {
 
 }  // namespace
 
-Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path, bool overwrite) {
+Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path, bool overwrite,
+                                                          int format_version) {
+  if (format_version < kOldestReadableFormatVersion || format_version > kStoreFormatVersion)
+    return Status::InvalidArgument("cannot write store format " + std::to_string(format_version));
   std::error_code ec;
   struct stat st;
   if (::lstat(path.c_str(), &st) == 0) {
@@ -806,6 +1089,7 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
   w->impl_ = std::make_unique<Impl>();
   Impl& im = *w->impl_;
   im.final_path = path;
+  im.format_version = format_version;
   RETURN_IF_ERROR(remove_stale_partial_store(path + ".partial"));
   im.work_path = path + ".partial";
   if (!fs::create_directories(im.work_path, ec) || ec)
@@ -814,10 +1098,15 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
   if (!rc) rc = mdb_env_set_maxdbs(im.env, kNumDbs);
   if (!rc) rc = mdb_env_set_mapsize(im.env, kMapSize);
   // NOSYNC while building: the store only becomes valid after the final sync and rename.
-  if (!rc) rc = mdb_env_open(im.env, im.work_path.c_str(), MDB_NOSYNC, 0644);
-  if (rc) return mdb_status(rc, im.work_path);
+  if (im.packed()) {
+    if (!rc) rc = mdb_env_open(im.env, im.scratch_file().c_str(), MDB_NOSYNC | MDB_NOSUBDIR, 0644);
+    if (rc) return mdb_status(rc, im.scratch_file());
+  } else {
+    if (!rc) rc = mdb_env_open(im.env, im.work_path.c_str(), MDB_NOSYNC, 0644);
+    if (rc) return mdb_status(rc, im.work_path);
+  }
   RETURN_IF_ERROR(im.begin());
-  for (int d = 0; d < kNumDbs; ++d) {
+  for (Db d : {kMeta, kNode, kCoef, kHist, kCorr}) {
     rc = mdb_dbi_open(im.txn, kDbs[d], MDB_CREATE, &im.dbi[d]);
     if (rc) return mdb_status(rc, im.work_path);
   }
@@ -894,6 +1183,8 @@ Status StoreWriter::put_coefficients(NodeId n, const std::string& c) { return im
 Status StoreWriter::put_histogram(NodeId n, const std::string& c) { return impl_->put(kHist, n, c); }
 Status StoreWriter::put_correspondence(NodeId n, const std::string& c) { return impl_->put(kCorr, n, c); }
 
+const StoreMeta& StoreWriter::written_meta() const { return impl_->written; }
+
 Status StoreWriter::Finish(const StoreMeta& meta) {
   Impl& im = *impl_;
   // Never a store that cannot be opened: the header is read back as Open will read it.
@@ -901,15 +1192,24 @@ Status StoreWriter::Finish(const StoreMeta& meta) {
   StoreMeta check;
   if (Status st = store_meta_from_json(json, &check); !st.ok())
     return Status::Internal("refusing to write a store that would not open: " + st.message());
-  std::string header = seal(json);
-  MDB_val key{6, const_cast<char*>("header")}, val{header.size(), header.data()};
-  int rc = mdb_put(im.txn, im.dbi[kMeta], &key, &val, 0);
-  if (rc) return mdb_status(rc, "writing meta");
-  RETURN_IF_ERROR(im.commit());
-  rc = mdb_env_sync(im.env, 1);
-  if (rc) return mdb_status(rc, "sync");
-  mdb_env_close(im.env);
-  im.env = nullptr;
+  if (im.packed() != (meta.format_version >= kFirstPackedFormatVersion))
+    return Status::Internal("the store's meta says format " + std::to_string(meta.format_version) +
+                            ", its writer writes " + std::to_string(im.format_version));
+  im.written = meta;
+  if (im.packed()) {
+    RETURN_IF_ERROR(im.commit());
+    RETURN_IF_ERROR(im.pack_into_data_file(&im.written));
+  } else {
+    std::string header = seal(json);
+    MDB_val key{6, const_cast<char*>("header")}, val{header.size(), header.data()};
+    int rc = mdb_put(im.txn, im.dbi[kMeta], &key, &val, 0);
+    if (rc) return mdb_status(rc, "writing meta");
+    RETURN_IF_ERROR(im.commit());
+    rc = mdb_env_sync(im.env, 1);
+    if (rc) return mdb_status(rc, "sync");
+    mdb_env_close(im.env);
+    im.env = nullptr;
+  }
   struct stat st;
   if (::lstat(im.final_path.c_str(), &st) != 0) {
     if (std::rename(im.work_path.c_str(), im.final_path.c_str()) != 0)

@@ -33,11 +33,14 @@
 namespace voltree {
 
 inline constexpr char kStoreMagic[] = "voltree-store";
+// 5: the values of up to 64 nodes in one LMDB value (a pack, storage/pack.h; db "pack"
+// instead of node/coef/hist/corr), a child's histogram derived from its table; otherwise 4.
 // 4: no apron stored (the Reconstructor assembles it from the neighbours), escaped
 // sections (codec.h); 3: the same with sparse sections; 2: apron stored, sparse sections.
-// This build writes 4 (and 2 with --store-apron) and reads 2 to 4; format 1 (dense byte
+// This build writes 5 (and 2 with --store-apron) and reads 2 to 5; format 1 (dense byte
 // planes) is refused.
-inline constexpr int kStoreFormatVersion = 4;
+inline constexpr int kStoreFormatVersion = 5;
+inline constexpr int kFirstPackedFormatVersion = 5;
 inline constexpr int kOldestReadableFormatVersion = 2;
 
 struct StoreMeta {
@@ -61,6 +64,7 @@ struct StoreMeta {
   int64_t stored_bytes = 0;  // coefficient (+ format 2: apron) values as stored (compressed)
   int64_t apron_bytes = 0;   // of which the apron (format 2; 0 from format 3 on)
   int64_t table_bytes = 0;   // histograms + correspondence tables as stored
+  int64_t record_bytes = 0;  // node records as stored (format 5; older stores: 0, not recorded)
   double threshold = 0;      // detail threshold; 0 = lossless
   int zstd_level = 0;
   std::string source;        // input file name
@@ -173,7 +177,11 @@ class StoreWriter {
   // Fails if PATH exists (unless overwrite) or can't be created. overwrite replaces only
   // a voltree store (is_voltree_store): anything else at PATH is refused, and so is a
   // PATH.partial that is not a leftover of an import.
-  static Result<std::unique_ptr<StoreWriter>> Create(const std::string& path, bool overwrite);
+  // format_version: kStoreFormatVersion (packs: the values are put into a scratch file
+  // PATH.partial/build.mdb and packed into data.mdb by Finish) or an older one (2: the
+  // per-node databases of data.mdb, written as they come).
+  static Result<std::unique_ptr<StoreWriter>> Create(const std::string& path, bool overwrite,
+                                                     int format_version = kStoreFormatVersion);
 
   Status put_node(NodeId n, const NodeRecord& r);
   // A record put before (committed or not). Errors: NotFound, Corruption.
@@ -184,8 +192,12 @@ class StoreWriter {
   Status put_coefficients(NodeId n, const std::string& coded);
   Status put_histogram(NodeId n, const std::string& coded);
   Status put_correspondence(NodeId child, const std::string& coded);
+  // Format 5: packs every node's values into data.mdb (its histogram left out where it is
+  // its table's child marginal; meta's table and record bytes are what is stored then).
   // Writes the header, commits, syncs and renames PATH.partial -> PATH.
   Status Finish(const StoreMeta& meta);
+  // The header Finish wrote (format 5: with the byte counts as packed).
+  const StoreMeta& written_meta() const;
 
  private:
   StoreWriter() = default;

@@ -34,7 +34,8 @@ int run_info(int argc, char** argv) {
   // tables are parts of it, and the rest is the container (LMDB's pages and B-trees).
   const int64_t on_disk = s.file_bytes();
   const double disk_ratio = on_disk ? static_cast<double>(m.raw_bytes) / on_disk : 0;
-  const int64_t container = std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes);
+  // Format 5 records its node records' bytes; older stores do not (0: in the container).
+  const int64_t container = std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes - m.record_bytes);
   // Values are shown in data units (the file's scaling applied; a negative slope swaps
   // the ends); the voxels are stored unscaled.
   const bool scaled = m.scale_slope != 1 || m.scale_inter != 0;
@@ -59,6 +60,9 @@ int run_info(int argc, char** argv) {
                      {"apron_bytes", m.apron_bytes},
                      {"format_version", m.format_version},
                      {"table_bytes", m.table_bytes},
+                     {"record_bytes", m.record_bytes},
+                     {"container_share", container / static_cast<double>(std::max<int64_t>(1, on_disk))},
+                     {"table_share_of_raw", m.table_bytes / static_cast<double>(std::max<int64_t>(1, m.raw_bytes))},
                      {"ratio", ratio},
                      {"coefficient_ratio", ratio},
                      {"lossless", m.threshold == 0},
@@ -86,8 +90,11 @@ int run_info(int argc, char** argv) {
   std::printf("  tables       %.2f MiB (%.1f%% of the file; %.2f%% of raw), quantisation %s\n",
               m.table_bytes / 1048576.0, 100.0 * m.table_bytes / file,
               100.0 * m.table_bytes / std::max<int64_t>(1, m.raw_bytes), Quantizer::mode_name(m.quantizer.mode()));
-  std::printf("  container    %.2f MiB (%.1f%% of the file: LMDB pages and B-trees)\n", container / 1048576.0,
-              100.0 * container / file);
+  if (m.record_bytes > 0)
+    std::printf("  node records %.2f MiB (%.1f%% of the file; %.2f%% of raw)\n", m.record_bytes / 1048576.0,
+                100.0 * m.record_bytes / file, 100.0 * m.record_bytes / std::max<int64_t>(1, m.raw_bytes));
+  std::printf("  container    %.2f MiB (%.1f%% of the file: LMDB pages, overflow rounding, free pages%s)\n",
+              container / 1048576.0, 100.0 * container / file, m.record_bytes > 0 ? "" : ", node records");
   std::printf("source       %s\n", m.source.c_str());
   std::printf("dims         %s %s, spacing %gx%gx%g mm, values %g..%g\n", m.dims.ToString().c_str(),
               dtype_name(m.dtype), m.spacing.x, m.spacing.y, m.spacing.z, lo, hi);

@@ -10,6 +10,7 @@
 #include <fstream>
 
 #include "storage/block_source.h"
+#include "storage/pack.h"
 #include "storage/reconstruct.h"
 #include "storage/summary_tables.h"
 #include "tests/storage/storage_test_util.h"
@@ -185,6 +186,7 @@ TEST(Store, AMissingCoefficientKeyIsCorruptionNotAConstantNode) {
   raw.dtype = DataType::kU16;
   ImportOptions opt;
   opt.block = {16, 16, 16};
+  opt.store_apron = true;  // format 2: per-node databases (format 5's packs: the test below)
   ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
   // The last key of the coef database (the last non-constant node in key order): its
   // key can be changed to one that sorts after it without breaking the page's order.
@@ -227,6 +229,52 @@ TEST(Store, AMissingCoefficientKeyIsCorruptionNotAConstantNode) {
   EXPECT_NE(c.status().message().find("coef " + victim.ToString() + ": missing"), std::string::npos)
       << c.status().ToString();
   // The path that serves blocks (daemon and local) says the same.
+  Reconstructor rec(**s);
+  std::vector<char> out(rec.block_bytes());
+  Status b = rec.reconstruct(victim, out.data());
+  EXPECT_TRUE(b.IsCorruption()) << b.ToString();
+  EXPECT_NE(b.ToString().find(victim.ToString()), std::string::npos) << b.ToString();
+}
+
+// Format 5: a damaged pack key hides the pack from LMDB (NOTFOUND); every node of it that
+// the layout has is then Corruption, named, never a constant node or an absent table.
+TEST(Store, AMissingPackIsCorruptionForEachOfItsNodes) {
+  TempDir dir;
+  Dims3 d{32, 32, 32};
+  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kU16, 3));
+  RawOptions raw;
+  raw.dims = d;
+  raw.dtype = DataType::kU16;
+  ImportOptions opt;
+  opt.block = {16, 16, 16};
+  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  // The last pack in key order (the leaves' only one here) gets a key that sorts after
+  // it: LMDB's leaf node holds the data size (u32), flags (u16), key size (u16), the key.
+  const NodeId victim = NodeId::Make(1, 1, 1, 1);
+  uint8_t key[8];
+  pack::pack_of(victim).EncodeKey(key);
+  auto file = testing::read_file(dir / "v.voltree/data.mdb");
+  int found = 0;
+  for (size_t i = 8; i + 8 <= file.size(); ++i) {
+    const auto* b = reinterpret_cast<const uint8_t*>(file.data()) + i;
+    if (std::memcmp(b, key, 8) != 0 || b[-2] != 8 || b[-1] != 0) continue;
+    file[i] = static_cast<char>(file[i] | 0x02);  // NodeId's reserved bit 57: no node has it
+    ++found;
+  }
+  ASSERT_EQ(found, 1) << "the key of pack " << pack::pack_of(victim).ToString() << " in data.mdb";
+  testing::write_file(dir / "v.voltree/data.mdb", file);
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_TRUE(s.ok());
+  EXPECT_TRUE((*s)->node(NodeId::Make(0, 0, 0, 0)).ok()) << "another pack";
+  auto r = (*s)->node(victim);
+  ASSERT_FALSE(r.ok());
+  EXPECT_TRUE(r.status().IsCorruption()) << r.status().ToString();
+  EXPECT_NE(r.status().message().find("node " + victim.ToString() + ": missing"), std::string::npos)
+      << r.status().ToString();
+  for (auto st : {(*s)->coefficients(victim).status(), (*s)->histogram(victim).status(),
+                  (*s)->correspondence(victim).status()}) {
+    EXPECT_TRUE(st.IsCorruption()) << st.ToString();
+  }
   Reconstructor rec(**s);
   std::vector<char> out(rec.block_bytes());
   Status b = rec.reconstruct(victim, out.data());
