@@ -4,6 +4,7 @@
 //   0 node record   1 store meta (JSON, then the layout Store::Open builds from it)
 //   2 histogram     3 correspondence table   4 zstd section   5 node coefficients
 //   6 a pack (format 5): its directory checked, then every member found and its parts checked
+//   7 a correspondence table as format 5 codes it (table_coder.h), decoded, re-coded, decoded
 #include <cstdint>
 #include <cstdlib>
 #include <string>
@@ -15,6 +16,7 @@
 #include "storage/pack.h"
 #include "storage/store.h"
 #include "storage/summary_tables.h"
+#include "storage/table_coder.h"
 #include "storage/voxel.h"
 
 using namespace voltree;
@@ -82,7 +84,7 @@ void pack_value(const std::string& v) {
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size < 1) return 0;
   const std::string v(reinterpret_cast<const char*>(data) + 1, size - 1);
-  switch (data[0] % 7) {
+  switch (data[0] % 8) {
     case 0: node_record(v); break;
     case 1: store_meta(v); break;
     case 2: {
@@ -102,6 +104,12 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     }
     case 5: coefficients(v); break;
     case 6: pack_value(v); break;
+    case 7: {
+      CorrTable t, again;
+      if (!corr_table_decode(v, &t).ok()) break;
+      check(corr_table_decode(corr_table_encode(t), &again).ok() && again.entries.size() == t.entries.size());
+      break;
+    }
   }
   return 0;
 }

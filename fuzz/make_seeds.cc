@@ -16,6 +16,7 @@
 #include "storage/layout.h"
 #include "storage/pack.h"
 #include "storage/store.h"
+#include "storage/table_coder.h"
 #include "storage/summary_tables.h"
 
 using namespace voltree;
@@ -95,7 +96,10 @@ void store_seeds(const fs::path& store, const fs::path& out) {
       put(out, std::string(1, '\2') + histogram_encode(*h));
     }
     if (n.level() == 1) {
-      if (auto t = (*s)->correspondence(n); t.ok()) put(out, std::string(1, '\3') + zigzag_rle_encode(*t));
+      if (auto t = (*s)->correspondence(n); t.ok()) {
+        put(out, std::string(1, '\3') + zigzag_rle_encode(*t));
+        put(out, std::string(1, '\7') + corr_table_encode(*t));
+      }
     }
     if (n.level() == 0) {  // fuzz_store_values' selector 6: the root's pack, as format 5 stores it
       pack::Builder b;

@@ -17,6 +17,7 @@
 #include "storage/haar.h"
 #include "storage/node_codec.h"
 #include "storage/output_path.h"
+#include "storage/table_coder.h"
 #include "storage/reconstruct.h"
 #include "storage/summary_tables.h"
 #include "storage/voxel.h"
@@ -453,7 +454,11 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   zstd_pack(histogram_encode(h), kTableZstdLevel, &out->hist);
 
   if (pw) {
-    zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel, &out->corr);
+    // Format 5: context-modelled (table_coder.h); format 2 (--store-apron): zigzag runs, zstd.
+    if (opt.store_apron)
+      zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel, &out->corr);
+    else
+      out->corr = corr_table_encode_touched(s.dense.data(), s.touched);
     const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
     r.mse = se / count;
     r.snrmse = r.mse / (var + 1.0);

@@ -21,6 +21,7 @@
 #include "storage/codec.h"
 #include "storage/output_path.h"
 #include "storage/pack.h"
+#include "storage/table_coder.h"
 
 namespace voltree {
 namespace fs = std::filesystem;
@@ -816,9 +817,13 @@ Result<CorrTable> Store::correspondence(NodeId child) const {
   std::string p;
   RETURN_IF_ERROR(missing_is_corruption(impl_->get(kCorr, child, &p), "correspondence", child,
                                         child.level() > 0 && layout_.exists(child)));
+  CorrTable t;
+  if (impl_->packed) {
+    RETURN_IF_ERROR(corr_table_decode(p, &t).WithContext(child.ToString()));
+    return t;
+  }
   std::string rle;
   RETURN_IF_ERROR(zstd_unpack(p, &rle).WithContext("correspondence " + child.ToString()));
-  CorrTable t;
   RETURN_IF_ERROR(zigzag_rle_decode(rle, &t).WithContext(child.ToString()));
   return t;
 }
@@ -868,11 +873,11 @@ namespace {
 // Whether a stored histogram is its correspondence table's child marginal (so that format
 // 5 need not store it): both as the import coded them.
 bool histogram_is_child_marginal(const std::string& hist, const std::string& corr) {
-  std::string h_rle, c_rle;
+  std::string h_rle;
   Histogram h;
   CorrTable t;
   if (!zstd_unpack(hist, &h_rle).ok() || !histogram_decode(h_rle, &h).ok()) return false;
-  if (!zstd_unpack(corr, &c_rle).ok() || !zigzag_rle_decode(c_rle, &t).ok()) return false;
+  if (!corr_table_decode(corr, &t).ok()) return false;
   return t.child_marginal().count == h.count;
 }
 }  // namespace
