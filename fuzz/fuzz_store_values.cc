@@ -70,7 +70,8 @@ void pack_value(const std::string& v) {
   for (uint32_t i = 0; i < pack::count(v.data()); ++i) {
     pack::Spans spans, again;
     const NodeId n = pack::member(v.data(), i, &spans);
-    check(pack::find(v.data(), n, &again));
+    if (pack::ascending(v.data(), i)) (void)pack::find(v.data(), n, &again);
+    if (pack::check_spans(v.data(), v.size(), spans) != pack::Damage::kNone) continue;
     for (const pack::Span& s : spans) {
       if (s.length == 0) continue;
       check(size_t{s.offset} + s.length <= v.size());

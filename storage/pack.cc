@@ -84,19 +84,20 @@ Damage check(const char* v, size_t size) {
   const size_t dir = kHeader + size_t{n} * kEntry;
   if (size < dir) return Damage::kShort;
   if (XXH3_64bits(v + 8, dir - 8) != at<uint64_t>(v)) return Damage::kChecksum;
-  uint64_t last = 0;
-  for (uint32_t i = 0; i < n; ++i) {
-    const char* e = v + kHeader + size_t{i} * kEntry;
-    const uint64_t node = at<uint64_t>(e);
-    if (i > 0 && node <= last) return Damage::kOrder;
-    last = node;
-    for (int k = 0; k < kParts; ++k) {
-      const uint64_t off = at<uint32_t>(e + 8 + k * 8), len = at<uint32_t>(e + 12 + k * 8);
-      if (len == 0) continue;
-      if (len < 8 || off < dir || off + len > size) return Damage::kSpan;
-    }
+  return Damage::kNone;
+}
+
+Damage check_spans(const char* v, size_t size, const Spans& spans) {
+  const uint64_t dir = kHeader + uint64_t{count(v)} * kEntry;
+  for (const Span& s : spans) {
+    if (s.length == 0) continue;
+    if (s.length < 8 || s.offset < dir || uint64_t{s.offset} + s.length > size) return Damage::kSpan;
   }
   return Damage::kNone;
+}
+
+bool ascending(const char* v, uint32_t i) {
+  return i == 0 || at<uint64_t>(v + kHeader + size_t{i - 1} * kEntry) < at<uint64_t>(v + kHeader + size_t{i} * kEntry);
 }
 
 uint32_t count(const char* v) { return at<uint32_t>(v + 8); }

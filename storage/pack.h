@@ -63,13 +63,19 @@ class Builder {
 enum class Damage { kNone, kShort, kChecksum, kSpan, kOrder };
 const char* damage_text(Damage d);
 
-// Checks a value's directory: its size, its checksum, every span inside the value and
-// after the directory, the nodes ascending. What follows may be used only if it passed.
+// Checks a value's directory: its size and its checksum. What follows may be used only if
+// it passed. A block read costs the directory's checksum (40 bytes a member), nothing more.
 Damage check(const char* v, size_t size);
+// Checks a member's spans: each present part inside the value, after the directory. Run on
+// the spans of a member before they are used.
+Damage check_spans(const char* v, size_t size, const Spans& spans);
+// Whether member i's node is above member i-1's (find() relies on it; a directory that
+// passed its checksum is, unless written by something else than the Builder).
+bool ascending(const char* v, uint32_t i);
 uint32_t count(const char* v);
 // Member i's node and spans. REQUIRES: check passed, i < count.
 NodeId member(const char* v, uint32_t i, Spans* spans);
-// Binary search for n; false when n is not a member.
+// Binary search for n; false when n is not a member (or the members are out of order).
 bool find(const char* v, NodeId n, Spans* spans);
 // Whether a present part's payload matches its checksum. REQUIRES: s.length >= 8.
 bool part_intact(const char* v, Span s);

@@ -484,7 +484,9 @@ struct Store::Impl {
       damage = pack::check(v, val.mv_size);
       if (damage != pack::Damage::kNone) return;
       found = pack::find(v, n, &spans);
-      if (found && spans[part].length) intact = pack::part_intact(v, spans[part]);
+      if (found) damage = pack::check_spans(v, val.mv_size, spans);
+      if (found && damage == pack::Damage::kNone && spans[part].length)
+        intact = pack::part_intact(v, spans[part]);
     });
     auto what = [&] { return std::string(kDbs[db]) + " " + n.ToString(); };
     if (!ran) return damaged(what());
@@ -523,6 +525,9 @@ struct Store::Impl {
               for (uint32_t i = 0; i < pack::count(v) && records_intact; ++i) {
                 pack::Spans sp;
                 pack::member(v, i, &sp);
+                if (!pack::ascending(v, i)) damage = pack::Damage::kOrder;
+                if (damage == pack::Damage::kNone) damage = pack::check_spans(v, val.mv_size, sp);
+                if (damage != pack::Damage::kNone) return;
                 records_intact = sp[pack::kRecord].length >= 8 && pack::part_intact(v, sp[pack::kRecord]);
               }
             })) {

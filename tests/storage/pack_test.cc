@@ -84,6 +84,7 @@ TEST(Pack, EveryFlippedBitIsCaughtByItsOwnPartOnly) {
     for (const Member& x : members) {
       pack::Spans s;
       ASSERT_TRUE(pack::find(d.data(), x.id, &s));
+      ASSERT_EQ(pack::check_spans(d.data(), d.size(), s), pack::Damage::kNone);
       for (const pack::Span& p : s) {
         if (p.length == 0) continue;
         const bool inside = i >= p.offset && i < size_t{p.offset} + p.length;
@@ -97,9 +98,15 @@ TEST(Pack, EveryFlippedBitIsCaughtByItsOwnPartOnly) {
 
 TEST(Pack, ShortOrGarbageValuesAreDamaged) {
   const std::string v = build(some_members());
-  for (size_t keep : {size_t{0}, size_t{8}, size_t{20}, size_t{100}, v.size() - 1}) {
+  for (size_t keep : {size_t{0}, size_t{8}, size_t{20}, size_t{100}}) {
     EXPECT_NE(pack::check(v.data(), keep), pack::Damage::kNone) << keep;
   }
+  // A span past the end (a directory of another size: the checksum matched, the value is
+  // shorter) is caught by check_spans before any part is read.
+  pack::Spans s;
+  const auto members = some_members();
+  ASSERT_TRUE(pack::find(v.data(), members.back().id, &s));
+  EXPECT_EQ(pack::check_spans(v.data(), v.size() - 1, s), pack::Damage::kSpan);
   std::string big = v;
   const uint32_t count = 1000;
   std::memcpy(big.data() + 8, &count, 4);
