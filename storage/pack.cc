@@ -42,6 +42,15 @@ void Builder::add(NodeId n, const std::array<std::string_view, kParts>& payloads
   ++count_;
 }
 
+int pack_shift_for(int64_t block_raw_bytes) {
+  constexpr int64_t kMaxRaw = int64_t{16} << 20;
+  if (64 * block_raw_bytes <= kMaxRaw) return 6;
+  if (8 * block_raw_bytes <= kMaxRaw) return 3;
+  return 0;
+}
+
+size_t Builder::size() const { return kHeader + nodes_.size() + parts_.size(); }
+
 std::string Builder::finish() {
   const size_t dir = kHeader + nodes_.size();
   // Offsets were relative to the parts' start: shift the present ones past the directory.
@@ -57,7 +66,7 @@ std::string Builder::finish() {
   v.reserve(dir + parts_.size());
   put(&v, uint64_t{0});
   put(&v, static_cast<uint32_t>(count_));
-  put(&v, uint32_t{0});
+  put(&v, static_cast<uint32_t>(dir + parts_.size()));
   v.append(nodes_);
   const uint64_t sum = XXH3_64bits(v.data() + 8, v.size() - 8);
   std::memcpy(v.data(), &sum, 8);
@@ -73,6 +82,7 @@ const char* damage_text(Damage d) {
     case Damage::kChecksum: return "pack directory checksum mismatch";
     case Damage::kSpan: return "a part outside its pack";
     case Damage::kOrder: return "pack members out of order";
+    case Damage::kSize: return "the pack's value is not of the size its directory says";
   }
   return "damaged pack";
 }
@@ -84,6 +94,7 @@ Damage check(const char* v, size_t size) {
   const size_t dir = kHeader + size_t{n} * kEntry;
   if (size < dir) return Damage::kShort;
   if (XXH3_64bits(v + 8, dir - 8) != at<uint64_t>(v)) return Damage::kChecksum;
+  if (at<uint32_t>(v + 12) != size) return Damage::kSize;
   return Damage::kNone;
 }
 

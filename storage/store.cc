@@ -264,6 +264,7 @@ std::string store_meta_to_json(const StoreMeta& m) {
   j["apron_bytes"] = m.apron_bytes;
   j["table_bytes"] = m.table_bytes;
   if (m.record_bytes > 0) j["record_bytes"] = m.record_bytes;
+  if (m.format_version >= kFirstPackedFormatVersion) j["pack_shift"] = m.pack_shift;
   j["threshold"] = m.threshold;
   j["zstd_level"] = m.zstd_level;
   j["source"] = m.source;
@@ -416,6 +417,12 @@ Status store_meta_from_json(const std::string& json, StoreMeta* m) {
     m->stored_bytes = integer(field(j, "stored_bytes", "", &st), "stored_bytes", &st);
     m->table_bytes = integer(field(j, "table_bytes", "", &st), "table_bytes", &st);
   m->record_bytes = j.contains("record_bytes") ? integer(j["record_bytes"], "record_bytes", &st) : 0;
+    m->pack_shift = 6;
+    if (v >= kFirstPackedFormatVersion) {
+      m->pack_shift = static_cast<int>(integer(field(j, "pack_shift", "", &st), "pack_shift", &st));
+      if (st.ok() && m->pack_shift != 0 && m->pack_shift != 3 && m->pack_shift != 6)
+        return Status::Corruption("store meta: pack_shift " + std::to_string(m->pack_shift) + " is not 0, 3 or 6");
+    }
     // Optional fields (older stores lack them).
     m->apron_bytes = j.contains("apron_bytes") ? integer(j["apron_bytes"], "apron_bytes", &st) : 0;
     m->threshold = j.contains("threshold") ? num(j["threshold"], "threshold", &st) : 0.0;
@@ -446,6 +453,7 @@ struct Store::Impl {
   MDB_env* env = nullptr;
   MDB_dbi dbi[kNumDbs] = {};
   bool packed = false;  // format 5: the values are in packs
+  int pack_shift = 6;
   ~Impl() {
     if (env) mdb_env_close(env);
   }
@@ -471,7 +479,7 @@ struct Store::Impl {
   Status get_part(MDB_txn* txn, Db db, NodeId n, const char** data, size_t* size) const {
     const pack::Part part = part_of(db);
     uint8_t k[8];
-    pack::pack_of(n).EncodeKey(k);
+    pack::pack_of(n, pack_shift).EncodeKey(k);
     MDB_val key{8, k}, val;
     int rc = MDB_CORRUPTED;
     pack::Damage damage = pack::Damage::kNone;
@@ -490,10 +498,10 @@ struct Store::Impl {
     });
     auto what = [&] { return std::string(kDbs[db]) + " " + n.ToString(); };
     if (!ran) return damaged(what());
-    if (rc) return mdb_status(rc, what() + " (pack " + pack::pack_of(n).ToString() + ")");
+    if (rc) return mdb_status(rc, what() + " (pack " + pack::pack_of(n, pack_shift).ToString() + ")");
     if (damage != pack::Damage::kNone)
       return Status::Corruption(what() + ": " + pack::damage_text(damage) + " (pack " +
-                                pack::pack_of(n).ToString() + ")");
+                                pack::pack_of(n, pack_shift).ToString() + ")");
     if (!found) return Status::NotFound(what() + ": not in its pack");
     if (!spans[part].length) return Status::NotFound(what() + ": not stored");
     if (!intact) return Status::Corruption(what() + ": checksum mismatch");
@@ -551,7 +559,7 @@ struct Store::Impl {
         for (uint32_t i = 0; i < pack::count(v) && st.ok(); ++i) {
           pack::Spans sp;
           const NodeId n = pack::member(v, i, &sp);
-          if (pack::pack_of(n) != pk) {
+          if (pack::pack_of(n, pack_shift) != pk) {
             st = Status::Corruption("pack " + pk.ToString() + " holds " + n.ToString() + ", not one of its nodes");
             break;
           }
@@ -726,6 +734,7 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   if (st.ok()) st = store_meta_from_json(header, &s->meta_).WithContext(path);
   if (st.ok()) {
     im.packed = s->meta_.format_version >= kFirstPackedFormatVersion;
+    im.pack_shift = s->meta_.pack_shift;
     if (im.packed) {
       st = open_db(kPack);
     } else {
@@ -980,8 +989,11 @@ struct StoreWriter::Impl {
       if (st.ok()) st = scratch_value(rtx.t, kCorr, n, &corr);
       if (!st.ok()) break;
       if (n.level() > 0 && !corr.empty() && histogram_is_child_marginal(hist, corr)) hist.clear();
-      if (!builder.empty() && pack::pack_of(n) != current) st = flush();
-      current = pack::pack_of(n);
+      if (!builder.empty() && pack::pack_of(n, meta->pack_shift) != current) st = flush();
+      if (!st.ok()) break;
+      if (builder.size() + 72 + record.size() + hist.size() + corr.size() + coef.size() > 0xffffffffu)
+        return Status::Internal("pack " + current.ToString() + ": over 4 GiB");
+      current = pack::pack_of(n, meta->pack_shift);
       builder.add(n, {record, hist, corr, coef});
     }
     mdb_cursor_close(cur);
@@ -1206,6 +1218,7 @@ Status StoreWriter::Finish(const StoreMeta& meta) {
     return Status::Internal("the store's meta says format " + std::to_string(meta.format_version) +
                             ", its writer writes " + std::to_string(im.format_version));
   im.written = meta;
+  im.written.pack_shift = pack::pack_shift_for(meta.block.count() * static_cast<int64_t>(dtype_size(meta.dtype)));
   if (im.packed()) {
     RETURN_IF_ERROR(im.commit());
     RETURN_IF_ERROR(im.pack_into_data_file(&im.written));

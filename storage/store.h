@@ -65,6 +65,7 @@ struct StoreMeta {
   int64_t apron_bytes = 0;   // of which the apron (format 2; 0 from format 3 on)
   int64_t table_bytes = 0;   // histograms + correspondence tables as stored
   int64_t record_bytes = 0;  // node records as stored (format 5; older stores: 0, not recorded)
+  int pack_shift = 6;        // format 5: the cube of blocks in a pack (pack.h: 6, 3 or 0)
   double threshold = 0;      // detail threshold; 0 = lossless
   int zstd_level = 0;
   std::string source;        // input file name

@@ -126,8 +126,11 @@ uint16_t u16_at(const std::string& b, size_t at) {
 
 class DamagedStore : public ::testing::Test {
  protected:
-  void SetUp() override {
-    store_ = ct_store(32);
+  void SetUp() override { load(ct_store(32)); }
+  void load(const std::string& store) {
+    store_ = store;
+    branches_.clear();
+    leaves_.clear();
     ASSERT_FALSE(store_.empty());
     original_ = slurp(store_ + "/data.mdb");
     ASSERT_GT(original_.size(), 8 * kPage);
@@ -212,6 +215,9 @@ TEST_F(DamagedStore, ATruncatedFileIsCorruptionNotASignal) {
 }
 
 TEST_F(DamagedStore, BranchPointersPastTheEndAreCorruptionNotASignal) {
+  // Format 5 packs up to 64 blocks in one LMDB value: at 32^3 blocks the CT has a handful
+  // of keys on one leaf page, at 8^3 some 300 packs, on leaf pages under a branch page.
+  load(ct_store(8));
   ASSERT_FALSE(branches_.empty()) << "the CT store has no branch page";
   const uint64_t pages = original_.size() / kPage;
   size_t reported = 0;

@@ -103,7 +103,8 @@ TEST(Info, TheFileOnDiskComesFirst) {
   EXPECT_EQ(j["file_bytes"].get<int64_t>(), file);
   EXPECT_NEAR(j["file_ratio"].get<double>(), double(j["raw_bytes"].get<int64_t>()) / file, 1e-9);
   EXPECT_EQ(j["container_bytes"].get<int64_t>(),
-            file - j["stored_bytes"].get<int64_t>() - j["table_bytes"].get<int64_t>());
+            file - j["stored_bytes"].get<int64_t>() - j["table_bytes"].get<int64_t>() -
+                j["record_bytes"].get<int64_t>());
   EXPECT_LT(j["file_ratio"].get<double>(), j["coefficient_ratio"].get<double>());
   const std::string text = capture(voltree_bin() + " info " + store, &rc);
   const size_t disk = text.find("on disk"), coef = text.find("coefficients");

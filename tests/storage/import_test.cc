@@ -252,7 +252,7 @@ TEST(Store, AMissingPackIsCorruptionForEachOfItsNodes) {
   // it: LMDB's leaf node holds the data size (u32), flags (u16), key size (u16), the key.
   const NodeId victim = NodeId::Make(1, 1, 1, 1);
   uint8_t key[8];
-  pack::pack_of(victim).EncodeKey(key);
+  pack::pack_of(victim, (*Store::Open(dir / "v.voltree"))->meta().pack_shift).EncodeKey(key);
   auto file = testing::read_file(dir / "v.voltree/data.mdb");
   int found = 0;
   for (size_t i = 8; i + 8 <= file.size(); ++i) {
@@ -261,7 +261,7 @@ TEST(Store, AMissingPackIsCorruptionForEachOfItsNodes) {
     file[i] = static_cast<char>(file[i] | 0x02);  // NodeId's reserved bit 57: no node has it
     ++found;
   }
-  ASSERT_EQ(found, 1) << "the key of pack " << pack::pack_of(victim).ToString() << " in data.mdb";
+  ASSERT_EQ(found, 1) << "the key of pack " << pack::pack_of(victim, (*Store::Open(dir / "v.voltree"))->meta().pack_shift).ToString() << " in data.mdb";
   testing::write_file(dir / "v.voltree/data.mdb", file);
   auto s = Store::Open(dir / "v.voltree");
   ASSERT_TRUE(s.ok());

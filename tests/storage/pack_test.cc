@@ -96,6 +96,18 @@ TEST(Pack, EveryFlippedBitIsCaughtByItsOwnPartOnly) {
   }
 }
 
+// 32^3 blocks of any type pack 64 to a value; larger blocks fewer, so that a pack stays
+// within 16 MiB raw (and its 32-bit offsets).
+TEST(Pack, LargeBlocksPackFewer) {
+  EXPECT_EQ(pack::pack_shift_for(32 * 32 * 32 * 4), 6);
+  EXPECT_EQ(pack::pack_shift_for(64 * 64 * 64 * 2), 3);
+  EXPECT_EQ(pack::pack_shift_for(256 * 256 * 256), 0);
+  const NodeId n = NodeId::Make(5, 13, 6, 7);
+  EXPECT_EQ(pack::pack_of(n, 6), NodeId::Make(5, 3, 1, 1));
+  EXPECT_EQ(pack::pack_of(n, 3), NodeId::Make(5, 6, 3, 3));
+  EXPECT_EQ(pack::pack_of(n, 0), n);
+}
+
 TEST(Pack, ShortOrGarbageValuesAreDamaged) {
   const std::string v = build(some_members());
   for (size_t keep : {size_t{0}, size_t{8}, size_t{20}, size_t{100}}) {
@@ -111,6 +123,9 @@ TEST(Pack, ShortOrGarbageValuesAreDamaged) {
   const uint32_t count = 1000;
   std::memcpy(big.data() + 8, &count, 4);
   EXPECT_EQ(pack::check(big.data(), big.size()), pack::Damage::kShort);
+  // Longer than its directory says (LMDB's size of the value damaged): caught.
+  const std::string longer = v + "x";
+  EXPECT_EQ(pack::check(longer.data(), longer.size()), pack::Damage::kSize);
 }
 
 // The same volume as format 5 (packs) and as format 2 (per-node values, --store-apron):
@@ -135,6 +150,7 @@ TEST(Format5, PacksHoldWhatThePerNodeLayoutHolds) {
   EXPECT_EQ((*o)->meta().format_version, 2);
   EXPECT_FALSE(std::filesystem::exists(dir / "p.voltree/build.mdb")) << "the scratch file is removed";
   EXPECT_GT((*p)->meta().record_bytes, 0);
+  EXPECT_EQ((*p)->meta().pack_shift, 6);
   EXPECT_LT((*p)->meta().table_bytes, (*o)->meta().table_bytes) << "child histograms are not stored";
   int64_t nodes = 0;
   ASSERT_TRUE((*p)->for_each_node([&](NodeId n, const NodeRecord& r) {
