@@ -454,11 +454,17 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   zstd_pack(histogram_encode(h), kTableZstdLevel, &out->hist);
 
   if (pw) {
-    // Format 5: context-modelled (table_coder.h); format 2 (--store-apron): zigzag runs, zstd.
-    if (opt.store_apron)
+    // Format 5: context-modelled (table_coder.h), and the histogram left out where it is
+    // the table's child marginal (both count the valid voxels by level: always); format 2
+    // (--store-apron): zigzag runs, zstd.
+    if (opt.store_apron) {
       zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel, &out->corr);
-    else
+    } else {
+      std::array<uint32_t, 256> marginal{};
+      for (int cell : s.touched) marginal[static_cast<size_t>(cell & 0xff)] += s.dense[static_cast<size_t>(cell)];
+      if (marginal == h.count) out->hist.clear();
       out->corr = corr_table_encode_touched(s.dense.data(), s.touched);
+    }
     const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
     r.mse = se / count;
     r.snrmse = r.mse / (var + 1.0);
@@ -712,7 +718,8 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
       for (NodeOut& o : slab) {
         if (!o.built) continue;  // none (the first slab's predecessor)
         if (!o.coef.empty()) RETURN_IF_ERROR(writer->put_coefficients(o.id, o.coef));
-        RETURN_IF_ERROR(writer->put_histogram(o.id, o.hist));
+        // Empty: format 5, where the histogram is its table's child marginal.
+        if (!o.hist.empty()) RETURN_IF_ERROR(writer->put_histogram(o.id, o.hist));
         if (l > 0) RETURN_IF_ERROR(writer->put_correspondence(o.id, o.corr));
         meta.stored_bytes += static_cast<int64_t>(o.coef.size());
         meta.apron_bytes += o.rec.apron_bytes;

@@ -9,6 +9,7 @@
 #include <xxhash.h>
 
 #include <array>
+#include <atomic>
 #include <cerrno>
 #include <cmath>
 #include <mutex>
@@ -31,6 +32,7 @@ namespace {
 constexpr size_t kMapSize = size_t{1} << 40;  // 1 TiB of address space; the file grows as needed
 constexpr size_t kBatchBytes = size_t{64} << 20;
 constexpr char kScratchFile[] = "build.mdb";  // format 5: the per-node values before packing
+std::atomic<uint64_t> g_store_serial{0};       // Store::Impl::serial
 // Formats 2-4 (and the import's scratch file): meta, node, coef, hist, corr. Format 5:
 // meta and pack (storage/pack.h: each node's record, tables and coefficients in its pack).
 const char* kDbs[] = {"meta", "node", "coef", "hist", "corr", "pack"};
@@ -454,6 +456,7 @@ struct Store::Impl {
   MDB_dbi dbi[kNumDbs] = {};
   bool packed = false;  // format 5: the values are in packs
   int pack_shift = 6;
+  uint64_t serial = 0;  // this Store's number in the process (the decoded-table cache's key)
   ~Impl() {
     if (env) mdb_env_close(env);
   }
@@ -734,6 +737,7 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   if (st.ok()) st = store_meta_from_json(header, &s->meta_).WithContext(path);
   if (st.ok()) {
     im.packed = s->meta_.format_version >= kFirstPackedFormatVersion;
+    im.serial = ++g_store_serial;
     im.pack_shift = s->meta_.pack_shift;
     if (im.packed) {
       st = open_db(kPack);
@@ -827,13 +831,28 @@ Result<Histogram> Store::histogram(NodeId n) const {
   return h;
 }
 
+namespace {
+// The table a thread decoded last (format 5): ErrorModel::Load asks for a node's histogram,
+// which is its table's child marginal, and then for the table itself; one decode serves
+// both. Keyed by the Store's serial number (never reused), not its address.
+struct LastTable {
+  uint64_t store = 0;
+  NodeId node;
+  CorrTable table;
+};
+thread_local LastTable t_last_table;
+}  // namespace
+
 Result<CorrTable> Store::correspondence(NodeId child) const {
+  LastTable& last = t_last_table;
+  if (impl_->packed && last.store == impl_->serial && last.node == child) return last.table;
   std::string p;
   RETURN_IF_ERROR(missing_is_corruption(impl_->get(kCorr, child, &p), "correspondence", child,
                                         child.level() > 0 && layout_.exists(child)));
   CorrTable t;
   if (impl_->packed) {
     RETURN_IF_ERROR(corr_table_decode(p, &t).WithContext(child.ToString()));
+    last = {impl_->serial, child, t};
     return t;
   }
   std::string rle;
@@ -883,18 +902,6 @@ Status Store::for_each_node(const std::function<Status(NodeId, const NodeRecord&
 
 // ---- StoreWriter -----------------------------------------------------------------------
 
-namespace {
-// Whether a stored histogram is its correspondence table's child marginal (so that format
-// 5 need not store it): both as the import coded them.
-bool histogram_is_child_marginal(const std::string& hist, const std::string& corr) {
-  std::string h_rle;
-  Histogram h;
-  CorrTable t;
-  if (!zstd_unpack(hist, &h_rle).ok() || !histogram_decode(h_rle, &h).ok()) return false;
-  if (!corr_table_decode(corr, &t).ok()) return false;
-  return t.child_marginal().count == h.count;
-}
-}  // namespace
 
 struct StoreWriter::Impl {
   std::string final_path, work_path;
@@ -988,7 +995,6 @@ struct StoreWriter::Impl {
       if (st.ok()) st = scratch_value(rtx.t, kHist, n, &hist);
       if (st.ok()) st = scratch_value(rtx.t, kCorr, n, &corr);
       if (!st.ok()) break;
-      if (n.level() > 0 && !corr.empty() && histogram_is_child_marginal(hist, corr)) hist.clear();
       if (!builder.empty() && pack::pack_of(n, meta->pack_shift) != current) st = flush();
       if (!st.ok()) break;
       if (builder.size() + 72 + record.size() + hist.size() + corr.size() + coef.size() > 0xffffffffu)

@@ -130,13 +130,13 @@ struct Model {
   }
 };
 
-// The counts of a table on a padded (diagonal, parent) grid: row r = d - dmin + 2, column
-// p + 2, so that every neighbour a context reads is inside it (and 0 outside the box).
+// The counts of a table on a padded (diagonal, parent) grid: row d + 255 + 2, column p + 2,
+// so that every neighbour a context reads is inside it (and 0 where nothing was set). One
+// per thread, all zero between tables: each coding clears the cells it set.
 class Grid {
  public:
-  static constexpr int kColumns = 260;
-  Grid(int dmin, int dmax) : dmin_(dmin), cells_(static_cast<size_t>(dmax - dmin + 5) * kColumns, 0) {}
-  uint32_t& at(int d, int p) { return cells_[static_cast<size_t>(d - dmin_ + 2) * kColumns + static_cast<size_t>(p + 2)]; }
+  static constexpr int kColumns = 260, kRows = 511 + 4;
+  uint32_t& at(int d, int p) { return cells_[static_cast<size_t>(d + 257) * kColumns + static_cast<size_t>(p + 2)]; }
   // The context of cell (d, p) from the cells coded before it: (d, p-1), (d, p-2) on its
   // diagonal, (d-1, p-1), (d-1, p), (d-1, p+1) on the diagonal before.
   int context(int d, int p) {
@@ -145,11 +145,18 @@ class Grid {
     const uint64_t pred = 2ull * row[-1] + row[-2] + prev[-1] + 2ull * prev[0] + prev[1];
     return std::min(kContexts - 1, static_cast<int>(std::bit_width(pred)));
   }
+  void clear(const std::vector<CorrEntry>& cells) {
+    for (const CorrEntry& e : cells) at(e.child - e.parent, e.parent) = 0;
+  }
 
  private:
-  int dmin_;
-  std::vector<uint32_t> cells_;
+  std::vector<uint32_t> cells_ = std::vector<uint32_t>(size_t{kRows} * kColumns, 0);
 };
+
+Grid& grid() {
+  thread_local Grid g;
+  return g;
+}
 
 void put_varint(std::string* out, uint64_t v) {
   while (v >= 0x80) {
@@ -173,8 +180,6 @@ bool get_varint(std::string_view in, size_t* pos, uint64_t* v) {
 
 constexpr uint8_t kVersion = 1;
 
-// Zigzag order of the diagonals (summary_tables.h): 0, +1, -1, +2, -2, ...
-int diagonal_rank(int d) { return d > 0 ? 2 * d - 1 : -2 * d; }
 
 }  // namespace
 
@@ -193,7 +198,7 @@ std::string corr_table_encode(const CorrTable& t) {
     put_varint(&out, 0);
     return out;
   }
-  Grid g(dmin, dmax);
+  Grid& g = grid();
   uint64_t k = 0;
   for (const CorrEntry& e : t.entries) {
     if (e.count == 0) continue;
@@ -230,6 +235,7 @@ std::string corr_table_encode(const CorrTable& t) {
     }
   }
   enc.flush();
+  g.clear(t.entries);
   return out;
 }
 
@@ -251,7 +257,7 @@ Status corr_table_decode(std::string_view in, CorrTable* out) {
   const int dmin = static_cast<int>(dl) - 255, dmax = static_cast<int>(dh) - 255;
   if (pmin > pmax || dmin > dmax || dmin < -255 || dmax > 255)
     return Status::Corruption("correspondence table: bad bounds");
-  Grid g(dmin, dmax);
+  Grid& g = grid();
   Model m;
   Decoder dec(reinterpret_cast<const uint8_t*>(in.data()) + pos, in.size() - pos);
   out->entries.reserve(k);
@@ -272,14 +278,25 @@ Status corr_table_decode(std::string_view in, CorrTable* out) {
       out->entries.push_back({static_cast<uint8_t>(p), static_cast<uint8_t>(p + d), v});
     }
   }
+  g.clear(out->entries);
   if (left > 0 || dec.overran()) {
     out->entries.clear();
     return Status::Corruption("correspondence table: the coded cells end early");
   }
-  // Walked by diagonal from dmin; handed out in zigzag order (stable: parents ascending).
-  std::stable_sort(out->entries.begin(), out->entries.end(), [](const CorrEntry& a, const CorrEntry& b) {
-    return diagonal_rank(a.child - a.parent) < diagonal_rank(b.child - b.parent);
-  });
+  // Walked by diagonal from dmin, parents ascending; handed out in zigzag order (diagonals
+  // 0, +1, -1, ...), each diagonal's run moved whole.
+  std::vector<uint32_t> begin(static_cast<size_t>(dmax - dmin + 2), 0);
+  for (const CorrEntry& e : out->entries) ++begin[static_cast<size_t>(e.child - e.parent - dmin + 1)];
+  for (size_t i = 1; i < begin.size(); ++i) begin[i] += begin[i - 1];
+  std::vector<CorrEntry> zigzag;
+  zigzag.reserve(out->entries.size());
+  for (int r = 0; r <= 2 * 255; ++r) {
+    const int d = r % 2 ? (r + 1) / 2 : -(r / 2);
+    if (d < dmin || d > dmax) continue;
+    const size_t i = static_cast<size_t>(d - dmin);
+    zigzag.insert(zigzag.end(), out->entries.begin() + begin[i], out->entries.begin() + begin[i + 1]);
+  }
+  out->entries.swap(zigzag);
   return Status::Ok();
 }
 

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Storage benchmarks (issue 2), side by side in one run, printed as tables:
-#   A. lossless ratio (raw bytes / stored coefficient bytes, `voltree info --json`) against
-#      zstd -19 and xz -9e of the same raw voxels; decode throughput per core
+#   A. lossless ratio on disk (raw bytes / the store's file bytes, what `du -b` counts), then
+#      the split (coefficients, summary tables, node records, container: `voltree info --json`),
+#      against zstd -19 and xz -9e of the same raw voxels; decode throughput per core
 #      (voltree_bench_decode: every node from its parent, thread CPU time) and
 #      `voltree export` (full resolution, checked bit-identical), with zstd -d beside it.
 #   B. import time against `zstd -3` of the same raw file, one thread each and all threads.
@@ -92,6 +93,7 @@ import json, sys
 name, raw, info, dec = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3]), json.loads(sys.argv[4])
 print(json.dumps(dict(name=name, raw=raw, dims="x".join(map(str, info["dims"])), type=info["type"],
   nodes=info["nodes"], empty=info["empty_nodes"], stored=info["stored_bytes"], apron=info["apron_bytes"],
+  file=info["file_bytes"], records=info.get("record_bytes", 0), container=info["container_bytes"],
   tables=info["table_bytes"], zstd19=$z19_bytes, xz=$xz_bytes,
   imp_wall=$imp_wall, imp_cpu=$imp_cpu, imp1_wall=$imp1_wall, imp1_cpu=$imp1_cpu, imp_rss=$imp_rss,
   z3_wall=$z3_wall, z3_cpu=$z3_cpu, z3all_wall=$z3all_wall, z19_cpu=$z19_cpu, xz_cpu=$xz_cpu, zd_cpu=$zd_cpu,
@@ -161,12 +163,15 @@ import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
 big = json.loads(sys.argv[2]) if sys.argv[2] else None
 mb = lambda b: b / 1e6
-print("\nA. Lossless ratio (raw / stored) and decode, one core")
-print(f"{'set':8} {'dims':14} {'type':4} {'voltree':>8} {'zstd-19':>8} {'xz -9e':>8} {'empty':>9} "
+print("\nA. Lossless ratio on disk (raw / du -b STORE), its split, and decode, one core")
+print(f"{'set':8} {'dims':14} {'type':4} {'on disk':>8} {'coefs':>7} {'tables':>7} {'records':>7} {'contain.':>8} "
+      f"{'zstd-19':>8} {'xz -9e':>8} {'empty':>9} "
       f"{'decode MB/s':>11} {'(median)':>8} {'leaves':>7} {'entropy':>7} {'export MB/s':>11} {'zstd -d':>8} {'exact':>5}")
 for r in rows:
     xz = f"{r['raw'] / r['xz']:.2f}x" if r['xz'] else "-"
-    print(f"{r['name']:8} {r['dims']:14} {r['type']:4} {r['raw'] / r['stored']:7.2f}x {r['raw'] / r['zstd19']:7.2f}x "
+    print(f"{r['name']:8} {r['dims']:14} {r['type']:4} {r['raw'] / r['file']:7.2f}x {r['raw'] / r['stored']:6.2f}x "
+          f"{100 * r['tables'] / r['raw']:6.2f}% {100 * r['records'] / r['raw']:6.2f}% {100 * r['container'] / r['file']:7.2f}% "
+          f"{r['raw'] / r['zstd19']:7.2f}x "
           f"{xz:>8} {r['empty']:>4}/{r['nodes']:<4} {r['dec_cpu']:11.0f} {r['dec_cpu_med']:8.0f} {r['dec_leaf']:7.0f} {r['dec_entropy']:7.0f} "
           f"{mb(r['raw']) / r['exp_wall']:11.0f} {mb(r['raw']) / r['zd_cpu'] if r['zd_cpu'] else 0:8.0f} {r['identical']:>5}")
 print("\nB. Import time against zstd -3 of the same raw file (seconds; wall, with CPU in brackets)")

@@ -379,8 +379,13 @@ TEST(Import, KilledImportLeavesNoValidStore) {
           "--zstd-level", "19", "--block", "16", "-o", out.c_str(), static_cast<char*>(nullptr));
     _exit(127);
   }
-  // Wait until the import has started writing, then kill it.
-  for (int i = 0; i < 400 && !std::filesystem::exists(dir / "big.voltree.partial/data.mdb"); ++i) usleep(10000);
+  // Wait until the import has started writing (format 5: into its scratch file, packed
+  // into data.mdb at the end), then kill it.
+  auto writing = [&] {
+    return std::filesystem::exists(dir / "big.voltree.partial/build.mdb") ||
+           std::filesystem::exists(dir / "big.voltree.partial/data.mdb");
+  };
+  for (int i = 0; i < 400 && !writing(); ++i) usleep(10000);
   usleep(300000);
   kill(pid, SIGKILL);
   int status = 0;
