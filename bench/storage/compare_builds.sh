@@ -3,12 +3,13 @@
 # run (issue 19): for each volume, `du -b` of the store each build imports (default
 # options), xz -9e, zstd -19 and zstd -3 -T1 of the raw voxels; whole-tree decode MB/s per
 # core (voltree_bench_decode, best and median of REPEAT passes, each build on its own
-# store); import CPU time (one thread) against zstd -3 -T1's CPU time. Prints a markdown
+# store, ROUNDS rounds interleaved); import CPU time (one thread) against zstd -3 -T1's CPU time. Prints a markdown
 # table with the load average before and after.
 #
 # usage: bench/storage/compare_builds.sh OLD_BUILD NEW_BUILD
 #   SYNTH=256x256x256   dims of the synthetic noise and rm volumes
 #   REPEAT=5            counted passes of the decode bench
+#   ROUNDS=3            decode rounds, old and new interleaved
 #   WORK=/tmp/voltree-bench-compare   scratch folder, deleted at the end
 set -euo pipefail
 
@@ -17,6 +18,7 @@ old=${1:?usage: compare_builds.sh OLD_BUILD NEW_BUILD}
 new=${2:?usage: compare_builds.sh OLD_BUILD NEW_BUILD}
 SYNTH=${SYNTH:-256x256x256}
 REPEAT=${REPEAT:-5}
+ROUNDS=${ROUNDS:-3}
 WORK=${WORK:-/tmp/voltree-bench-compare}
 for b in "$old" "$new"; do
   for t in tools/voltree bench/storage/voltree_bench_decode; do
@@ -61,13 +63,20 @@ one() {
   local line="{\"name\": \"$name\", \"raw\": $raw_bytes, \"xz\": $xz, \"zstd19\": $zs19, \"zstd3\": $z3, \"z3cpu\": $z3cpu"
   for which in old new; do
     local b=${!which} store=$WORK/$name-$which.voltree
-    local icpu disk dec
+    local icpu disk
     icpu=$(cpu "$b/tools/voltree" import "$input" -o "$store" -q --threads 1 "$@")
     disk=$(du -sb "$store" | cut -f1)
-    dec=$(decode "$b" "$store")
-    line+=", \"${which}_disk\": $disk, \"${which}_icpu\": $icpu, \"${which}_dec\": \"$dec\""
-    rm -rf "$store"
+    line+=", \"${which}_disk\": $disk, \"${which}_icpu\": $icpu"
   done
+  # Decode: ROUNDS rounds, old and new interleaved (the machine's speed drifts); the best
+  # pass of all, and the median of the rounds' medians.
+  local old_dec="" new_dec=""
+  for ((r = 0; r < ROUNDS; ++r)); do
+    old_dec+="$(decode "$old" "$WORK/$name-old.voltree");"
+    new_dec+="$(decode "$new" "$WORK/$name-new.voltree");"
+  done
+  line+=", \"old_dec\": \"$old_dec\", \"new_dec\": \"$new_dec\""
+  rm -rf "$WORK/$name-old.voltree" "$WORK/$name-new.voltree"
   echo "$line}" >>"$RES"
 }
 
@@ -95,8 +104,12 @@ print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 for r in rows:
     raw = r["raw"]
     x = lambda b: f"{raw / b:.2f}x"
-    od, om = r["old_dec"].split()
-    nd, nm = r["new_dec"].split()
+    def dec(runs):
+        pairs = [tuple(map(int, p.split())) for p in runs.split(";") if p.strip()]
+        meds = sorted(m for _, m in pairs)
+        return max(b for b, _ in pairs), meds[len(meds) // 2]
+    od, om = dec(r["old_dec"])
+    nd, nm = dec(r["new_dec"])
     print(f"| {r['name']} | {raw / 1e6:.1f} | {x(r['old_disk'])} | **{x(r['new_disk'])}** | {x(r['xz'])} | {x(r['zstd19'])} | "
           f"{x(r['zstd3'])} | {od} ({om}) | {nd} ({nm}) | {r['old_icpu']:.2f} | {r['new_icpu']:.2f} | {r['z3cpu']:.2f} | "
           f"{r['new_icpu'] / max(r['z3cpu'], 1e-3):.1f}x |")
