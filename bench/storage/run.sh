@@ -163,7 +163,7 @@ import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
 big = json.loads(sys.argv[2]) if sys.argv[2] else None
 mb = lambda b: b / 1e6
-print("\nA. Lossless ratio on disk (raw / du -b STORE), its split, and decode, one core")
+print("\nA. Lossless ratio on disk (raw / the store's files, voltree info: du -b less the lock file), its split, and decode, one core")
 print(f"{'set':8} {'dims':14} {'type':4} {'on disk':>8} {'coefs':>7} {'tables':>7} {'records':>7} {'contain.':>8} "
       f"{'zstd-19':>8} {'xz -9e':>8} {'empty':>9} "
       f"{'decode MB/s':>11} {'(median)':>8} {'leaves':>7} {'entropy':>7} {'export MB/s':>11} {'zstd -d':>8} {'exact':>5}")
