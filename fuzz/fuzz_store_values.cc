@@ -3,6 +3,8 @@
 // the decoder, the rest is the value.
 //   0 node record   1 store meta (JSON, then the layout Store::Open builds from it)
 //   2 histogram     3 correspondence table   4 zstd section   5 node coefficients
+//   6 a pack (format 5): its directory checked, then every member found and its parts checked
+//   7 a correspondence table as format 5 codes it (table_coder.h), decoded, re-coded, decoded
 #include <cstdint>
 #include <cstdlib>
 #include <string>
@@ -11,8 +13,10 @@
 #include "storage/codec.h"
 #include "storage/layout.h"
 #include "storage/node_codec.h"
+#include "storage/pack.h"
 #include "storage/store.h"
 #include "storage/summary_tables.h"
+#include "storage/table_coder.h"
 #include "storage/voxel.h"
 
 using namespace voltree;
@@ -59,12 +63,29 @@ void coefficients(const std::string& v) {
                     narrow, out.data());
 }
 
+// What Store does with a pack LMDB hands back: check the directory, then find a member
+// and check one of its parts (only after the check passed).
+void pack_value(const std::string& v) {
+  if (pack::check(v.data(), v.size()) != pack::Damage::kNone) return;
+  for (uint32_t i = 0; i < pack::count(v.data()); ++i) {
+    pack::Spans spans, again;
+    const NodeId n = pack::member(v.data(), i, &spans);
+    if (pack::ascending(v.data(), i)) (void)pack::find(v.data(), n, &again);
+    if (pack::check_spans(v.data(), v.size(), spans) != pack::Damage::kNone) continue;
+    for (const pack::Span& s : spans) {
+      if (s.length == 0) continue;
+      check(size_t{s.offset} + s.length <= v.size());
+      (void)pack::part_intact(v.data(), s);
+    }
+  }
+}
+
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size < 1) return 0;
   const std::string v(reinterpret_cast<const char*>(data) + 1, size - 1);
-  switch (data[0] % 6) {
+  switch (data[0] % 8) {
     case 0: node_record(v); break;
     case 1: store_meta(v); break;
     case 2: {
@@ -83,6 +104,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       break;
     }
     case 5: coefficients(v); break;
+    case 6: pack_value(v); break;
+    case 7: {
+      CorrTable t, again;
+      if (!corr_table_decode(v, &t).ok()) break;
+      check(corr_table_decode(corr_table_encode(t), &again).ok() && again.entries.size() == t.entries.size());
+      break;
+    }
   }
   return 0;
 }

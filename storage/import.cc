@@ -17,6 +17,7 @@
 #include "storage/haar.h"
 #include "storage/node_codec.h"
 #include "storage/output_path.h"
+#include "storage/table_coder.h"
 #include "storage/reconstruct.h"
 #include "storage/summary_tables.h"
 #include "storage/voxel.h"
@@ -453,7 +454,17 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   zstd_pack(histogram_encode(h), kTableZstdLevel, &out->hist);
 
   if (pw) {
-    zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel, &out->corr);
+    // Format 5: context-modelled (table_coder.h), and the histogram left out where it is
+    // the table's child marginal (both count the valid voxels by level: always); format 2
+    // (--store-apron): zigzag runs, zstd.
+    if (opt.store_apron) {
+      zstd_pack(zigzag_rle_encode_touched(s.dense.data(), s.touched), kTableZstdLevel, &out->corr);
+    } else {
+      std::array<uint32_t, 256> marginal{};
+      for (int cell : s.touched) marginal[static_cast<size_t>(cell & 0xff)] += s.dense[static_cast<size_t>(cell)];
+      if (marginal == h.count) out->hist.clear();
+      out->corr = corr_table_encode_touched(s.dense.data(), s.touched);
+    }
     const double var = std::max(0.0, sum2 / count - r.mean * r.mean);
     r.mse = se / count;
     r.snrmse = r.mse / (var + 1.0);
@@ -635,7 +646,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
                                      std::to_string(opt.memory_limit >> 20) + " MiB)");
   report->peak_slab_bytes = need;
 
-  ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite));
+  ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite, opt.store_apron ? 2 : kStoreFormatVersion));
   TempDir tmp(out + ".levels");
   RETURN_IF_ERROR(tmp.Create());
 
@@ -707,7 +718,8 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
       for (NodeOut& o : slab) {
         if (!o.built) continue;  // none (the first slab's predecessor)
         if (!o.coef.empty()) RETURN_IF_ERROR(writer->put_coefficients(o.id, o.coef));
-        RETURN_IF_ERROR(writer->put_histogram(o.id, o.hist));
+        // Empty: format 5, where the histogram is its table's child marginal.
+        if (!o.hist.empty()) RETURN_IF_ERROR(writer->put_histogram(o.id, o.hist));
         if (l > 0) RETURN_IF_ERROR(writer->put_correspondence(o.id, o.corr));
         meta.stored_bytes += static_cast<int64_t>(o.coef.size());
         meta.apron_bytes += o.rec.apron_bytes;
@@ -782,7 +794,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   progress("finish", 0, 1);
   RETURN_IF_ERROR(writer->Finish(meta));
   progress("finish", 1, 1);
-  report->meta = meta;
+  report->meta = writer->written_meta();
   report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (opt.threshold > 0) RETURN_IF_ERROR(measure_lossy_error<T>(open_input, out, report));
   return Status::Ok();
