@@ -114,10 +114,7 @@ class DicomReader final : public VolumeReader {
   const VolumeInfo& info() const override { return info_; }
 
   Status read_planes(int64_t z0, int64_t nz, void* out) override {
-    if (nz < 0 || z0 < next_z_ || z0 + nz > info_.dims.z) {
-      return Status::InvalidArgument(name_ + ": read_planes(" + std::to_string(z0) + ", " + std::to_string(nz) +
-                                     ") out of order or past z = " + std::to_string(info_.dims.z));
-    }
+    RETURN_IF_ERROR(check_plane_range(name_, z0, nz, next_z_, info_.dims.z));
     const int64_t plane = info_.dims.x * info_.dims.y * static_cast<int64_t>(dtype_size(info_.dtype));
     RETURN_IF_ERROR(decode_in_parallel(
         nz, threads_, [&](int64_t k) { return read_slice(z0 + k, static_cast<char*>(out) + k * plane, plane); }));

@@ -87,6 +87,10 @@ bool folder_holds_tiff(const std::string& dir);
 // error of the lowest k that failed, as a serial loop would have.
 Status decode_in_parallel(int64_t n, int threads, const std::function<Status(int64_t)>& decode);
 
+// The readers' contract on read_planes(z0, nz): planes in increasing order, none past the
+// volume. InvalidArgument naming `name` otherwise.
+Status check_plane_range(const std::string& name, int64_t z0, int64_t nz, int64_t next_z, int64_t depth);
+
 // Numbers compared by value, the rest by character: slice2 before slice10.
 bool natural_less(const std::string& a, const std::string& b);
 // The volume files of a folder (.nii, .nii.gz, .nrrd, .nhdr), in natural order.

@@ -133,12 +133,7 @@ class StreamVolumeReader final : public VolumeReader {
 
   Status read_planes(int64_t z0, int64_t nz, void* out) override {
     if (!failed_.ok()) return failed_;
-    if (nz < 0 || z0 < next_z_ || z0 + nz > info_.dims.z) {
-      return Status::InvalidArgument(name_ + ": read_planes(" + std::to_string(z0) + ", " +
-                                     std::to_string(nz) + ") out of order or past z = " +
-                                     std::to_string(info_.dims.z) + " (next plane is " +
-                                     std::to_string(next_z_) + ")");
-    }
+    RETURN_IF_ERROR(check_plane_range(name_, z0, nz, next_z_, info_.dims.z));
     Status s = Status::Ok();
     if (z0 > next_z_) s = source_->skip((z0 - next_z_) * plane_bytes_);
     if (s.ok() && nz > 0) s = source_->read(out, nz * plane_bytes_);
@@ -213,6 +208,13 @@ bool natural_less(const std::string& a, const std::string& b) {
     }
   }
   return a.size() - i < b.size() - j;
+}
+
+Status check_plane_range(const std::string& name, int64_t z0, int64_t nz, int64_t next_z, int64_t depth) {
+  if (nz >= 0 && z0 >= next_z && z0 + nz <= depth) return Status::Ok();
+  return Status::InvalidArgument(name + ": read_planes(" + std::to_string(z0) + ", " + std::to_string(nz) +
+                                 ") out of order or past z = " + std::to_string(depth) + " (next plane is " +
+                                 std::to_string(next_z) + ")");
 }
 
 std::vector<std::string> folder_volume_files(const std::string& dir) {

@@ -35,6 +35,31 @@ bool damage(const std::string& file, const std::string& needle) {
   return static_cast<bool>(f);
 }
 
+// A copy of the CT store with the coded coefficients of its first non-constant node of
+// `level` (over 2000 bytes) damaged in data.mdb; *victim names the node.
+::testing::AssertionResult damaged_copy(const std::string& copy, int level, NodeId* victim) {
+  std::filesystem::copy(ct_store(32), copy, std::filesystem::copy_options::recursive);
+  std::string coded;
+  {
+    auto s = Store::Open(copy);
+    if (!s.ok()) return ::testing::AssertionFailure() << s.status().ToString();
+    const Layout& L = (*s)->layout();
+    for (NodeId n : L.level_nodes(level < 0 ? L.leaf_level() : level)) {
+      auto r = (*s)->node(n);
+      if (!r.ok() || r->is_constant() || r->coef_bytes < 2000) continue;
+      auto c = (*s)->coefficients(n);
+      if (!c.ok()) return ::testing::AssertionFailure() << c.status().ToString();
+      *victim = n;
+      coded = *c;
+      break;
+    }
+  }
+  if (coded.empty()) return ::testing::AssertionFailure() << "no node to damage";
+  if (!damage(copy + "/data.mdb", coded.substr(coded.size() / 2 - 32, 64)))
+    return ::testing::AssertionFailure() << "its bytes are not in data.mdb once";
+  return ::testing::AssertionSuccess();
+}
+
 TEST(Verify, AWholeStoreIsOk) {
   const std::string store = ct_store(32);
   ASSERT_FALSE(store.empty());
@@ -57,26 +82,9 @@ TEST(Verify, ADamagedCoefficientIsFoundAndNamed) {
   ASSERT_FALSE(store.empty());
   TempDir dir;
   const std::string copy = dir / "ct.voltree";
-  std::filesystem::copy(store, copy, std::filesystem::copy_options::recursive);
   // A leaf's coded coefficients, as they lie in data.mdb.
   NodeId victim;
-  std::string coded;
-  {
-    auto s = Store::Open(copy);
-    ASSERT_TRUE(s.ok()) << s.status().ToString();
-    for (NodeId n : (*s)->layout().level_nodes((*s)->layout().leaf_level())) {
-      auto r = (*s)->node(n);
-      ASSERT_TRUE(r.ok());
-      if (r->is_constant() || r->coef_bytes < 2000) continue;
-      auto c = (*s)->coefficients(n);
-      ASSERT_TRUE(c.ok());
-      victim = n;
-      coded = *c;
-      break;
-    }
-  }
-  ASSERT_FALSE(coded.empty());
-  ASSERT_TRUE(damage(copy + "/data.mdb", coded.substr(coded.size() / 2 - 32, 64)));
+  ASSERT_TRUE(damaged_copy(copy, -1, &victim));
   // info reads the records only: still cheap and still fine.
   int rc = 0;
   capture(voltree_bin() + " info " + copy + " > /dev/null", &rc);
@@ -127,25 +135,11 @@ TEST(Verify, ADamagedInnerNodeLosesItsSubtreeAndClampsItsNeighbours) {
   ASSERT_FALSE(store.empty());
   TempDir dir;
   const std::string copy = dir / "ct.voltree";
-  std::filesystem::copy(store, copy, std::filesystem::copy_options::recursive);
+  auto opened = Store::Open(store);
+  ASSERT_TRUE(opened.ok());
+  const auto layout = std::make_unique<Layout>((*opened)->layout());
   NodeId victim;
-  std::string coded;
-  std::unique_ptr<Layout> layout;
-  {
-    auto s = Store::Open(copy);
-    ASSERT_TRUE(s.ok()) << s.status().ToString();
-    layout = std::make_unique<Layout>((*s)->layout());
-    for (NodeId n : layout->level_nodes(layout->leaf_level() - 1)) {
-      auto r = (*s)->node(n);
-      ASSERT_TRUE(r.ok());
-      if (r->is_constant() || r->coef_bytes < 2000) continue;
-      victim = n;
-      coded = *(*s)->coefficients(n);
-      break;
-    }
-  }
-  ASSERT_FALSE(coded.empty());
-  ASSERT_TRUE(damage(copy + "/data.mdb", coded.substr(coded.size() / 2 - 32, 64)));
+  ASSERT_TRUE(damaged_copy(copy, layout->leaf_level() - 1, &victim));
 
   // The expected loss from the layout alone.
   std::set<uint64_t> lost{victim.raw()}, clamped;

@@ -28,17 +28,7 @@ using testing::TempDir;
 constexpr int kX0 = 64, kY0 = 64, kZ0 = 40, kW = 128, kH = 128, kD = 24;
 constexpr double kPixel = 0.957, kSlice = 1.5;
 
-std::vector<int16_t> ct_crop() {
-  std::ifstream f(samples_dir() + "/cranium.raw", std::ios::binary);
-  std::vector<int16_t> all(256 * 256 * 108);
-  f.read(reinterpret_cast<char*>(all.data()), static_cast<std::streamsize>(all.size() * 2));
-  if (!f) return {};
-  std::vector<int16_t> crop;
-  for (int z = 0; z < kD; ++z)
-    for (int y = 0; y < kH; ++y)
-      for (int x = 0; x < kW; ++x) crop.push_back(all[((kZ0 + z) * 256 + kY0 + y) * 256 + kX0 + x]);
-  return crop;
-}
+std::vector<int16_t> ct_crop() { return testing::ct_crop(kX0, kY0, kZ0, kW, kH, kD); }
 
 struct SeriesSpec {
   std::string uid = "1.2.826.0.1.3680043.2.1125.1";

@@ -143,4 +143,19 @@ inline Result<std::unique_ptr<Store>> import_case(const TempDir& dir, const Volu
 inline std::string voltree_bin() { return std::string(VOLTREE_BIN_DIR) + "/tools/voltree"; }
 inline std::string samples_dir() { return std::string(VOLTREE_SOURCE_DIR) + "/data/samples"; }
 
+// A box of the CT sample (data/samples/cranium.raw, 256x256x108 i16): w x h x d voxels
+// from (x0, y0, z0), x fastest. Empty when the sample is missing.
+inline std::vector<int16_t> ct_crop(int x0, int y0, int z0, int w, int h, int d) {
+  std::FILE* f = std::fopen((samples_dir() + "/cranium.raw").c_str(), "rb");
+  std::vector<int16_t> all(256 * 256 * 108);
+  const bool whole = f && std::fread(all.data(), 2, all.size(), f) == all.size();
+  if (f) std::fclose(f);
+  if (!whole) return {};
+  std::vector<int16_t> crop;
+  for (int z = 0; z < d; ++z)
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) crop.push_back(all[(static_cast<size_t>(z0 + z) * 256 + y0 + y) * 256 + x0 + x]);
+  return crop;
+}
+
 }  // namespace voltree::testing

@@ -21,17 +21,7 @@ using testing::TempDir;
 
 constexpr int kW = 100, kH = 90, kD = 12;  // odd sizes: partial strips and tiles
 
-std::vector<int16_t> ct_crop() {
-  std::ifstream f(samples_dir() + "/cranium.raw", std::ios::binary);
-  std::vector<int16_t> all(256 * 256 * 108);
-  f.read(reinterpret_cast<char*>(all.data()), static_cast<std::streamsize>(all.size() * 2));
-  if (!f) return {};
-  std::vector<int16_t> crop;
-  for (int z = 0; z < kD; ++z)
-    for (int y = 0; y < kH; ++y)
-      for (int x = 0; x < kW; ++x) crop.push_back(all[((50 + z) * 256 + 80 + y) * 256 + 70 + x]);
-  return crop;
-}
+std::vector<int16_t> ct_crop() { return testing::ct_crop(70, 80, 50, kW, kH, kD); }
 
 struct TiffSpec {
   TiffSpec(uint16_t bits_, uint16_t format_, uint16_t compression_ = COMPRESSION_NONE, uint16_t predictor_ = 0,
