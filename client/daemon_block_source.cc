@@ -52,7 +52,8 @@ class DaemonLease final : public Lease {
         scratch_(buf_->scratch),
         lease_(buf_->acquired.lease) {}
   ~DaemonLease() override {
-    client_->release(lease_);
+    // Fails only on a broken connection, whose pins the daemon has dropped already.
+    (void)client_->release(lease_);
     pool_->give(std::move(buf_));
   }
 

@@ -10,7 +10,7 @@
 
 namespace voltree {
 
-class Status {
+class [[nodiscard]] Status {
  public:
   // Do not reorder: codes are reported in JSON and exit codes.
   enum class Code { kOk = 0, kInvalidArgument, kNotFound, kCorruption, kIoError, kUnsupported,
@@ -48,7 +48,7 @@ class Status {
 
 // A value or the Status explaining why there is none.
 template <typename T>
-class Result {
+class [[nodiscard]] Result {
  public:
   Result(T value) : v_(std::move(value)) {}                 // NOLINT: implicit by design
   Result(Status status) : v_(std::move(status)) { assert(!std::get<Status>(v_).ok()); }  // NOLINT

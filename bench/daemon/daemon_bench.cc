@@ -241,7 +241,7 @@ nlohmann::json bench_acquire(const Options& o, const Daemon& d, const std::vecto
     auto a = (*c)->acquire(info.id, e.data(), static_cast<uint32_t>(e.size()));
     auto t1 = Clock::now();
     if (!a.ok()) std::exit(1);
-    (*c)->release(a->lease);
+    if (!(*c)->release(a->lease).ok()) std::exit(1);
     if (i >= 100) wire_us.push_back(secs(t1 - t0) * 1e6);
   }
   // The floor: a round trip that carries no blocks.
