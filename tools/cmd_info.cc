@@ -4,11 +4,45 @@
 #include <nlohmann/json.hpp>
 
 #include "cli/cli.h"
+#include "storage/series.h"
 #include "storage/store.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
 namespace {
+
+// A time series without --time: its steps, each one's size on disk, and the whole.
+int series_info(const std::string& path, bool json) {
+  auto series = open_series(path);
+  if (!series.ok()) return fail("info", series.status());
+  int64_t total = 0, raw = 0;
+  std::vector<int64_t> sizes;
+  std::string geometry;
+  for (const std::string& step : series->steps) {
+    auto st = Store::Open(step);
+    if (!st.ok()) return fail("info", st.status());
+    sizes.push_back((*st)->file_bytes());
+    total += sizes.back();
+    raw += (*st)->meta().raw_bytes;
+    if (geometry.empty())
+      geometry = (*st)->meta().dims.ToString() + " " + dtype_name((*st)->meta().dtype) + ", block " +
+                 (*st)->meta().block.ToString();
+  }
+  const double ratio = total ? static_cast<double>(raw) / static_cast<double>(total) : 0;
+  if (json) {
+    nlohmann::json j{{"series", path}, {"steps", series->steps}, {"file_bytes", sizes},
+                     {"total_file_bytes", total}, {"raw_bytes", raw}, {"file_ratio", ratio}};
+    std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
+    return 0;
+  }
+  std::printf("series       %s: %zu time steps of %s (--time 0..%zu)\n", path.c_str(), series->steps.size(),
+              geometry.c_str(), series->steps.size() - 1);
+  std::printf("on disk      %.2f MiB: %.2fx smaller than the raw %.2f MiB\n", total / 1048576.0, ratio,
+              raw / 1048576.0);
+  for (size_t t = 0; t < sizes.size(); ++t)
+    std::printf("  step %-4zu  %.2f MiB  %s\n", t, sizes[t] / 1048576.0, series->steps[t].c_str());
+  return 0;
+}
 
 int run_info(int argc, char** argv) {
   CLI::App app{"Describe a store: dims, type, block shape, levels, node counts, sizes."};
@@ -19,6 +53,7 @@ int run_info(int argc, char** argv) {
   add_time_option(app, &time_step);
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (time_step < 0 && is_series(path)) return series_info(path, json);
   if (auto rc = apply_time("info", &path, time_step)) return *rc;
   auto st = Store::Open(path);
   if (!st.ok()) return fail("info", st.status());

@@ -77,9 +77,18 @@ TEST(Series, A4dNiftiImportsAsOneStorePerStep) {
     EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(t)) << "step " << t;
   }
   // A series needs --time; a step must exist; a single store has no step 1.
-  out = capture(voltree_bin() + " info " + (dir / "s.voltree") + " 2>&1", &rc);
+  out = capture(voltree_bin() + " export " + (dir / "s.voltree") + " -o " + (dir / "y.raw") + " 2>&1", &rc);
   EXPECT_EQ(rc, 1);
   EXPECT_NE(out.find("time series of 3 steps: give --time 0..2"), std::string::npos) << out;
+  // info without --time describes the series.
+  out = capture(voltree_bin() + " info " + (dir / "s.voltree") + " --json", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  auto info = nlohmann::json::parse(out);
+  EXPECT_EQ(info["steps"].size(), 3u);
+  EXPECT_EQ(info["raw_bytes"], 3 * kX * kY * kZ * 2);
+  out = capture(voltree_bin() + " info " + (dir / "s.voltree"), &rc);
+  EXPECT_EQ(rc, 0);
+  EXPECT_NE(out.find("3 time steps of 40x36x20 i16"), std::string::npos) << out;
   out = capture(voltree_bin() + " hist " + (dir / "s.voltree") + " --time 3 2>&1", &rc);
   EXPECT_EQ(rc, 1);
   EXPECT_NE(out.find("out of range"), std::string::npos) << out;
