@@ -107,23 +107,23 @@ std::string describe(const SeriesScan& s, const gdcm::Scanner& scan) {
 
 class DicomReader final : public VolumeReader {
  public:
-  DicomReader(std::string name, VolumeInfo info, std::vector<std::string> slices, int bits_stored, bool is_signed,
-              int threads)
+  DicomReader(std::string name, VolumeInfo info, std::vector<std::string> slices, int bits_stored, bool is_signed)
       : name_(std::move(name)), info_(std::move(info)), slices_(std::move(slices)), bits_stored_(bits_stored),
-        signed_(is_signed), threads_(threads) {}
+        signed_(is_signed) {}
   const VolumeInfo& info() const override { return info_; }
 
   Status read_planes(int64_t z0, int64_t nz, void* out) override {
     RETURN_IF_ERROR(check_plane_range(name_, z0, nz, next_z_, info_.dims.z));
     const int64_t plane = info_.dims.x * info_.dims.y * static_cast<int64_t>(dtype_size(info_.dtype));
-    RETURN_IF_ERROR(decode_in_parallel(
-        nz, threads_, [&](int64_t k) { return read_slice(z0 + k, static_cast<char*>(out) + k * plane, plane); }));
+    // One slice at a time: GDCM is not known to be safe with readers on several threads
+    // (SimpleITK has seen rare crashes reading DICOM concurrently), and a crash in an
+    // import is worse than a slower one.
+    for (int64_t k = 0; k < nz; ++k) RETURN_IF_ERROR(read_slice(z0 + k, static_cast<char*>(out) + k * plane, plane));
     next_z_ = z0 + nz;
     return Status::Ok();
   }
 
  private:
-  // Thread-safe: each call has its own GDCM reader.
   Status read_slice(int64_t z, char* out, int64_t bytes) const {
     const std::string& file = slices_[z];
     gdcm::ImageReader r;
@@ -162,7 +162,6 @@ class DicomReader final : public VolumeReader {
   std::vector<std::string> slices_;
   int bits_stored_;
   bool signed_;
-  int threads_;
   int64_t next_z_ = 0;
 };
 
@@ -328,8 +327,7 @@ Result<std::unique_ptr<VolumeReader>> open_dicom(const std::string& path, const 
   info.files = ordered;
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
   return std::unique_ptr<VolumeReader>(
-      std::make_unique<DicomReader>(path, std::move(info), std::move(ordered), stored, is_signed,
-                                    raw.decode_threads));
+      std::make_unique<DicomReader>(path, std::move(info), std::move(ordered), stored, is_signed));
 }
 
 }  // namespace voltree::reader

@@ -83,7 +83,8 @@ Result<std::unique_ptr<VolumeReader>> open_tiff(const std::string& path, const R
 bool folder_holds_tiff(const std::string& dir);
 
 // Runs decode(k) for k in [0, n) on `threads` threads (0: one per core, at most 8): the
-// files of a series decode independently (a DICOM slice, a TIFF of a folder). Returns the
+// files of a TIFF folder decode independently (libtiff is safe with one handle per
+// thread; GDCM is not known to be, so DICOM slices decode one at a time). Returns the
 // error of the lowest k that failed, as a serial loop would have.
 Status decode_in_parallel(int64_t n, int threads, const std::function<Status(int64_t)>& decode);
 

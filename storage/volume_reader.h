@@ -50,7 +50,7 @@ struct RawOptions {
   std::optional<Vec3> spacing;
   int64_t header_bytes = 0;  // bytes to skip at the start of a raw file
   std::string dicom_series;  // a folder of several DICOM series: the Series Instance UID to read
-  int decode_threads = 0;    // a series of files (DICOM, TIFF folder): threads decoding them (0: a core each)
+  int decode_threads = 0;    // a folder of TIFFs: threads decoding its files (0: a core each; DICOM: one)
   int time_step = -1;        // a time series (4-D NIfTI, a folder of volumes): the step to read
 };
 

@@ -59,7 +59,7 @@ int run_import(int argc, char** argv) {
   raw.big_endian = big_endian;
   raw.header_bytes = header;
   raw.dicom_series = series;
-  raw.decode_threads = threads;  // a series of files decodes on the import's threads
+  raw.decode_threads = threads;  // a folder of TIFFs decodes on the import's threads
   if (!dims.empty()) {
     raw.dims = parse_dims(dims);
     if (!raw.dims) return fail("import", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));

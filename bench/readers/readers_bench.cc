@@ -151,13 +151,13 @@ int main(int argc, char** argv) {
     const char* name;
     std::string path;
     RawOptions opt;
-    bool files;  // a series of files: decoded on a thread per core unless told one
+    bool files;  // a folder of TIFFs: decoded on a thread per core unless told one (DICOM: always one)
   };
   RawOptions serial;
   serial.decode_threads = 1;
   const Input inputs[] = {{"raw", out + "/ct.raw", raw, false},
-                          {"dicom, explicit VR LE (108 files)", out + "/dicom-raw", {}, true},
-                          {"dicom, JPEG-LS lossless (108 files)", out + "/dicom-jpegls", {}, true},
+                          {"dicom, explicit VR LE (108 files)", out + "/dicom-raw", {}, false},
+                          {"dicom, JPEG-LS lossless (108 files)", out + "/dicom-jpegls", {}, false},
                           {"tiff, one multi-page file", out + "/ct.tif", {}, false},
                           {"tiff, 108 deflate files", out + "/tiff-deflate", {}, true}};
   const double mb = static_cast<double>(kW) * kH * kD * 2 / 1e6;
