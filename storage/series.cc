@@ -1,5 +1,6 @@
 #include "storage/series.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -20,6 +21,26 @@ std::string step_name(int t) {
 }
 
 std::string manifest(const std::string& dir) { return dir + "/series.json"; }
+
+// A partial series left by a killed import holds only step stores (whole or partial) and
+// the manifest: it is removed. Anything else at that path is not ours and is refused.
+Status remove_stale_partial_series(const std::string& partial) {
+  std::error_code ec;
+  const fs::file_status st = fs::symlink_status(partial, ec);
+  if (!fs::exists(st)) return Status::Ok();
+  if (!fs::is_directory(st))
+    return Status::InvalidArgument(partial + " exists and is not a partial series: not replaced");
+  for (const auto& e : fs::directory_iterator(partial, ec)) {
+    const std::string name = e.path().filename().string();
+    const bool step = name.size() >= 13 && name[0] == 't' && name.compare(5, 8, ".voltree") == 0 &&
+                      std::all_of(name.begin() + 1, name.begin() + 5, [](char c) { return c >= '0' && c <= '9'; });
+    if (name != "series.json" && !step)
+      return Status::InvalidArgument(partial + " holds " + name + ", which a series import does not write: not removed");
+  }
+  fs::remove_all(partial, ec);
+  if (ec) return Status::IoError(partial + ": cannot remove: " + ec.message());
+  return Status::Ok();
+}
 
 }  // namespace
 
@@ -77,7 +98,7 @@ Status import_series(int steps, const std::function<ReaderFactory(int)>& open_st
                                                   : std::string(" and is not a voltree store or series: not replaced")));
   }
   const std::string partial = out + ".partial";
-  fs::remove_all(partial, ec);
+  RETURN_IF_ERROR(remove_stale_partial_series(partial));
   if (!fs::create_directories(partial, ec) || ec) return Status::IoError(partial + ": cannot create: " + ec.message());
   auto fail = [&](Status s) {
     fs::remove_all(partial, ec);

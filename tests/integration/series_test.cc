@@ -105,6 +105,14 @@ TEST(Series, A4dNiftiImportsAsOneStorePerStep) {
   out = capture(voltree_bin() + " import " + (dir / "v.nii") + " -q --block 16 -f -o " + (dir / "s.voltree") + " 2>&1", &rc);
   EXPECT_EQ(rc, 0) << out;
   EXPECT_FALSE(std::filesystem::exists(dir / "s.voltree.old"));
+
+  // Something of the user's at the scratch path is refused, never removed.
+  std::filesystem::create_directories(dir / "t.voltree.partial");
+  { std::ofstream(dir / "t.voltree.partial/notes.txt") << "mine\n"; }
+  out = capture(voltree_bin() + " import " + (dir / "v.nii") + " -q --block 16 -o " + (dir / "t.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("not removed"), std::string::npos) << out;
+  EXPECT_TRUE(std::filesystem::exists(dir / "t.voltree.partial/notes.txt"));
 }
 
 TEST(Series, AFolderOfVolumesIsASeriesInNaturalOrder) {
