@@ -239,6 +239,16 @@ NodeErrors ErrorModel::compute(const TfTables& tf, ErrorMetric metric) const {
   return out;
 }
 
+double ErrorModel::histogram_mean(int64_t i, const std::array<double, 256>& per_level) const {
+  double sum = 0;
+  uint64_t voxels = 0;
+  for (uint64_t k = hist_begin_[i], end = hist_begin_[i + 1]; k < end; ++k) {
+    sum += static_cast<double>(hist_bins_[k].count) * per_level[hist_bins_[k].level];
+    voxels += hist_bins_[k].count;
+  }
+  return voxels > 0 ? sum / static_cast<double>(voxels) : 0;
+}
+
 void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out) const {
   const int64_t n = node_count();
   out->metric = metric;
@@ -257,15 +267,8 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
   tables.build(tf, quantizer_);
   for (int64_t i = 0; i < n; ++i) {
     out->emission[i] = tables.magnitude[mean_level_[i]];
-    double sum = 0, alpha = 0;
-    uint64_t voxels = 0;
-    for (uint64_t k = hist_begin_[i], end = hist_begin_[i + 1]; k < end; ++k) {
-      sum += static_cast<double>(hist_bins_[k].count) * tables.magnitude[hist_bins_[k].level];
-      alpha += static_cast<double>(hist_bins_[k].count) * tables.opacity[hist_bins_[k].level];
-      voxels += hist_bins_[k].count;
-    }
-    out->histogram_emission[i] = voxels > 0 ? sum / static_cast<double>(voxels) : 0;
-    out->histogram_opacity[i] = voxels > 0 ? alpha / static_cast<double>(voxels) : 0;
+    out->histogram_emission[i] = histogram_mean(i, tables.magnitude);
+    out->histogram_opacity[i] = histogram_mean(i, tables.opacity);
   }
 
   const Entry* entries = entries_.data();

@@ -170,6 +170,9 @@ class ErrorModel {
                                     const ErrorOptions& o);
   // Eqn 1 bottom-up over pair_error, then normalisation; fills raw_error, error, normaliser.
   void aggregate(NodeErrors* out) const;
+  // The mean of per_level over node i's histogram (0 for a node with no valid voxel): the
+  // histogram emission (per_level = |F|) and opacity (α) of the eager and the lazy errors.
+  double histogram_mean(int64_t i, const std::array<double, 256>& per_level) const;
 
  private:
   friend class LazyErrors;  // the same sums for the nodes asked for (storage/lazy_errors.h)

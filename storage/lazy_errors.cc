@@ -346,27 +346,9 @@ double LazyErrors::error(int64_t i) {
 
 double LazyErrors::emission(int64_t i) const { return tables_.magnitude[model_->mean_level_[i]]; }
 
-double LazyErrors::histogram_emission(int64_t i) const {
-  const ErrorModel& m = *model_;
-  double sum = 0;
-  uint64_t voxels = 0;
-  for (uint64_t k = m.hist_begin_[i], end = m.hist_begin_[i + 1]; k < end; ++k) {
-    sum += static_cast<double>(m.hist_bins_[k].count) * tables_.magnitude[m.hist_bins_[k].level];
-    voxels += m.hist_bins_[k].count;
-  }
-  return voxels > 0 ? sum / static_cast<double>(voxels) : 0;
-}
+double LazyErrors::histogram_emission(int64_t i) const { return model_->histogram_mean(i, tables_.magnitude); }
 
-double LazyErrors::histogram_opacity(int64_t i) const {
-  const ErrorModel& m = *model_;
-  double alpha = 0;
-  uint64_t voxels = 0;
-  for (uint64_t k = m.hist_begin_[i], end = m.hist_begin_[i + 1]; k < end; ++k) {
-    alpha += static_cast<double>(m.hist_bins_[k].count) * tables_.opacity[m.hist_bins_[k].level];
-    voxels += m.hist_bins_[k].count;
-  }
-  return voxels > 0 ? alpha / static_cast<double>(voxels) : 0;
-}
+double LazyErrors::histogram_opacity(int64_t i) const { return model_->histogram_mean(i, tables_.opacity); }
 
 int64_t LazyErrors::memory_bytes() const {
   int64_t b = static_cast<int64_t>((child_begin_.capacity() + child_.capacity()) * sizeof(int32_t) +

@@ -417,7 +417,7 @@ Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const
              ".nrrd, .nhdr, .nii, .nii.gz, .tif/.tiff, a DICOM file, or a folder of a DICOM series or of TIFFs");
 }
 
-Result<int64_t> count_time_steps(const std::string& path, const RawOptions& raw) {
+Result<int64_t> count_time_steps(const std::string& path) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) {
     if (reader::folder_holds_tiff(path)) return int64_t{1};
@@ -425,7 +425,6 @@ Result<int64_t> count_time_steps(const std::string& path, const RawOptions& raw)
     return static_cast<int64_t>(std::max<size_t>(n, 1));
   }
   const std::string l = reader::lower(path);
-  (void)raw;
   if (reader::ends_with(l, ".nii") || reader::ends_with(l, ".nii.gz")) return reader::nifti_time_steps(path);
   return int64_t{1};
 }

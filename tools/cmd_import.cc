@@ -114,7 +114,7 @@ int run_import(int argc, char** argv) {
     };
   }
   ImportReport rep;
-  auto steps = count_time_steps(input, raw);
+  auto steps = count_time_steps(input);
   if (!steps.ok()) return fail("import", steps.status());
   Status s;
   if (*steps > 1) {  // a time series: one store per step (storage/series.h)

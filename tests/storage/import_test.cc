@@ -155,20 +155,25 @@ TEST(Import, DataErrorsFollowEqn1AndAreNormalised) {
   for (int i = 0; i < k; ++i) EXPECT_GE(root->mse_error, (*s)->node(ch[i])->mse_error);
 }
 
+// The damage tests' store, dir/v.voltree: a 32³ u16 volume in 16³ blocks (9 nodes), as
+// format 5 (packs) or, with per_node, format 2 (one LMDB value per node and kind).
+::testing::AssertionResult import_damage_store(const TempDir& dir, bool per_node = false) {
+  const Dims3 d{32, 32, 32};
+  ImportOptions opt;
+  opt.block = {16, 16, 16};
+  opt.store_apron = per_node;
+  auto s = testing::import_bytes(dir, "v", testing::make_volume(d, DataType::kU16, 3), d, DataType::kU16, opt);
+  if (!s.ok()) return ::testing::AssertionFailure() << s.status().ToString();
+  return ::testing::AssertionSuccess();
+}
+
 // A damaged key hides a value from LMDB, which then answers NOTFOUND. For a node whose
 // record says its coefficients are stored that is corruption: Store::coefficients took it
 // for a constant node (nothing stored) and answered with no bytes, silently.
 TEST(Store, AMissingCoefficientKeyIsCorruptionNotAConstantNode) {
   TempDir dir;
-  Dims3 d{32, 32, 32};
-  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kU16, 3));
-  RawOptions raw;
-  raw.dims = d;
-  raw.dtype = DataType::kU16;
-  ImportOptions opt;
-  opt.block = {16, 16, 16};
-  opt.store_apron = true;  // format 2: per-node databases (format 5's packs: the test below)
-  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  // Format 2: per-node databases (format 5's packs: the test below).
+  ASSERT_TRUE(import_damage_store(dir, /*per_node=*/true));
   // The last key of the coef database (the last non-constant node in key order): its
   // key can be changed to one that sorts after it without breaking the page's order.
   NodeId victim;
@@ -221,14 +226,7 @@ TEST(Store, AMissingCoefficientKeyIsCorruptionNotAConstantNode) {
 // the layout has is then Corruption, named, never a constant node or an absent table.
 TEST(Store, AMissingPackIsCorruptionForEachOfItsNodes) {
   TempDir dir;
-  Dims3 d{32, 32, 32};
-  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kU16, 3));
-  RawOptions raw;
-  raw.dims = d;
-  raw.dtype = DataType::kU16;
-  ImportOptions opt;
-  opt.block = {16, 16, 16};
-  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  ASSERT_TRUE(import_damage_store(dir));
   // The last pack in key order (the leaves' only one here) gets a key that sorts after
   // it: LMDB's leaf node holds the data size (u32), flags (u16), key size (u16), the key.
   const NodeId victim = NodeId::Make(1, 1, 1, 1);
@@ -266,14 +264,7 @@ TEST(Store, AMissingPackIsCorruptionForEachOfItsNodes) {
 // A flipped bit in a stored value is reported as corruption, never served.
 TEST(Store, FlippedBitIsCorruption) {
   TempDir dir;
-  Dims3 d{32, 32, 32};
-  testing::write_file(dir / "v.raw", testing::make_volume(d, DataType::kU16, 3));
-  RawOptions raw;
-  raw.dims = d;
-  raw.dtype = DataType::kU16;
-  ImportOptions opt;
-  opt.block = {16, 16, 16};
-  ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt).ok());
+  ASSERT_TRUE(import_damage_store(dir));
   NodeId victim = NodeId::Make(1, 1, 1, 1);
   std::string coef;
   {
@@ -317,13 +308,13 @@ TEST(Store, FlippedBitIsCorruption) {
   // Its interior and the rest of its apron are exact: as an undamaged store rebuilds it.
   {
     TempDir clean;
-    ASSERT_TRUE(testing::import_file(dir / "v.raw", raw, clean / "v.voltree", opt).ok());
+    ASSERT_TRUE(import_damage_store(clean));
     auto whole = Store::Open(clean / "v.voltree");
     ASSERT_TRUE(whole.ok());
     Reconstructor good(**whole);
     std::vector<char> expected(good.block_bytes());
     ASSERT_TRUE(good.reconstruct(neighbour, expected.data()).ok());
-    const Dims3 b = opt.block;
+    const Dims3 b{16, 16, 16};
     const auto* got = reinterpret_cast<const uint16_t*>(out.data());
     const auto* want = reinterpret_cast<const uint16_t*>(expected.data());
     int64_t differ = 0;
