@@ -55,6 +55,41 @@ Status FramePipeline::set_transfer_function(const TransferFunction& tf) {
   return Status::Ok();
 }
 
+Status FramePipeline::set_store(const Store& store, BlockSource& source, std::unique_ptr<ErrorModel> model) {
+  const StoreMeta& meta = store.meta();
+  const Layout& layout = store.layout();
+  const Vec3& a = meta.spacing;
+  const Vec3& b = geometry_.spacing;
+  if (!(layout.dims() == geometry_.layout.dims()) || !(layout.block() == geometry_.layout.block()) ||
+      meta.dtype != geometry_.dtype || a.x != b.x || a.y != b.y || a.z != b.z) {
+    return Status::InvalidArgument("FramePipeline::set_store: the store's layout, type or spacing differ");
+  }
+  // Leases first: they pin blocks of the old source.
+  leases_.clear();
+  lease_cut_.clear();
+  base_lease_.reset();
+  store_ = &store;
+  source_ = &source;
+  // What points into the old model goes before it.
+  for (CachedErrors& c : errors_) c = CachedErrors{};
+  selector_.reset();
+  model_ = std::move(model);
+  selector_errors_ = -1;
+  opacity_.reset();
+  last_estimate_ = {};
+  nu_.clear();
+  single_loaded_ = false;
+  renderer_->forget_bricks();
+  return Status::Ok();
+}
+
+std::unique_ptr<ErrorModel> FramePipeline::release_error_model() {
+  for (CachedErrors& c : errors_) c = CachedErrors{};
+  selector_.reset();
+  selector_errors_ = -1;
+  return std::move(model_);
+}
+
 Status FramePipeline::set_sampling_rate(double rate) { return renderer_->set_sampling_rate(rate); }
 
 Status FramePipeline::ensure_selector() {

@@ -116,6 +116,20 @@ class FramePipeline {
 
   // `tf` in the store's stored units (TransferFunction::in_stored_units).
   Status set_transfer_function(const TransferFunction& tf);
+  // Another store of the same geometry, e.g. the next step of a time series: what came
+  // from the old store's tables or voxels (error model, selector, errors, the visibility
+  // level's opacity, the leases, the resident bricks) is dropped; the GL objects, the brick
+  // pool's atlas and the transfer function are kept. `store` and `source` outlive the
+  // pipeline (or the next set_store). `model`: `store`'s ErrorModel when the caller loaded
+  // it already (in the background, say), else null: loaded at the first frame that needs it.
+  // Errors: InvalidArgument when the layout, the type or the spacing differ.
+  Status set_store(const Store& store, BlockSource& source, std::unique_ptr<ErrorModel> model = nullptr);
+  // The current store's ErrorModel, handed over (null when not loaded yet): a caller that
+  // goes back to this store later gives it back to set_store. The next frame that needs
+  // it loads it again.
+  std::unique_ptr<ErrorModel> release_error_model();
+  // The cut of the last progressive frame (what a prefetch for a neighbouring step asks for).
+  const std::vector<NodeId>& last_cut() const { return lease_cut_; }
   const TfTables& tf_tables() const { return tf_tables_; }
 
   // One frame. REQUIRES: a transfer function was set. Errors: the source's (a lost daemon:
@@ -131,6 +145,7 @@ class FramePipeline {
   const VolumeGeometry& geometry() const { return geometry_; }
   const Layout& layout() const { return geometry_.layout; }
   BlockSource& source() { return *source_; }
+  const Store& store() const { return *store_; }
   void set_shading(bool on) { renderer_->set_shading(on); }
   // Samples per voxel along the ray (>= 1); takes effect at the next frame.
   Status set_sampling_rate(double rate);

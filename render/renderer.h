@@ -104,6 +104,10 @@ class Renderer {
   // The brick pool holds at least this many blocks (grows, never shrinks; growing drops
   // what was resident). A frame with a larger cut grows it too.
   Status reserve(int blocks);
+  // Drops every resident brick (their voxels belong to a store no longer drawn).
+  void forget_bricks() {
+    if (pool_) pool_->clear();
+  }
   const BrickPool* pool() const { return pool_.get(); }
 
   // Draws a cut. `blocks`: the views of its nodes (distinct ids, layout's brick dims and

@@ -272,7 +272,34 @@ void diverging(double t, const double rgb1[3], const double rgb2[3], double out[
 
 float to_unit_float(double v) { return static_cast<float>(std::clamp(v, 0.0, 1.0)); }
 
+const char* space_name(TransferFunction::ColourSpace s) {
+  switch (s) {
+    case TransferFunction::ColourSpace::kHsv: return "HSV";
+    case TransferFunction::ColourSpace::kLab: return "Lab";
+    case TransferFunction::ColourSpace::kDiverging: return "Diverging";
+    case TransferFunction::ColourSpace::kStep: return "Step";
+    case TransferFunction::ColourSpace::kRgb: break;
+  }
+  return "RGB";
+}
+
 }  // namespace
+
+std::string TransferFunction::ToParaView() const {
+  nlohmann::json rgb = nlohmann::json::array(), points = nlohmann::json::array();
+  for (const auto& p : colour_) {
+    for (double v : {p.x, p.r, p.g, p.b}) rgb.push_back(v);
+  }
+  for (const auto& p : opacity_) {
+    for (double v : {p.x, p.opacity, p.midpoint, p.sharpness}) points.push_back(v);
+  }
+  // nlohmann prints doubles with max_digits10: they read back exactly.
+  nlohmann::json preset{{"Name", name_.empty() ? "voltree view" : name_},
+                        {"ColorSpace", space_name(space_)},
+                        {"RGBPoints", rgb},
+                        {"Points", points}};
+  return nlohmann::json::array({preset}).dump(2) + "\n";
+}
 
 // --- loading ---------------------------------------------------------------------------
 

@@ -53,6 +53,10 @@ class TransferFunction {
   static std::vector<std::string> preset_names();
   // The JSON text of a built-in preset (what presets/NAME.json holds). NotFound otherwise.
   static Result<std::string> preset_json(const std::string& name);
+  // This function as a ParaView preset (one array element), what ParseParaView reads back
+  // to the same points, colour space and name (an unnamed one as "voltree view"; numbers
+  // printed exactly).
+  std::string ToParaView() const;
 
   // REQUIRES: colour points non-empty, sorted by x (FromPoints sorts and validates).
   static Result<TransferFunction> FromPoints(std::vector<ColourPoint> colour,

@@ -22,6 +22,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <future>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
@@ -37,6 +38,7 @@
 #include "render/lod.h"
 #include "storage/background_block_source.h"
 #include "storage/block_source.h"
+#include "storage/series.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
@@ -62,44 +64,57 @@ struct ReplayStep {
   render::View view;
   int64_t budget = -1;  // -1: --budget
   std::string tf;       // tf=NAME: a TF edit at the step's start ("": the one before)
+  int time = -1;        // time=T: a time series' step T (-1: the one before)
+  int hold_ms = 0;      // hold=MS: stay on the step this long after its final frame
 };
 
-// "AZ,EL,ZOOM [BUDGET] [tf=NAME]" per line; blank lines and '#' comments are skipped.
+// "AZ,EL,ZOOM [BUDGET] [tf=NAME] [time=T] [hold=MS]" per line; blank lines and '#' comments are skipped.
 Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
   std::ifstream in(path);
   if (!in) return Status::NotFound("--replay: cannot open " + path);
   std::vector<ReplayStep> steps;
   std::string line;
   int number = 0;
+  auto whole_number = [](const std::string& text, long long* n) {
+    char* end = nullptr;
+    *n = std::strtoll(text.c_str(), &end, 10);
+    return end != text.c_str() && *end == '\0' && *n >= 0;
+  };
   while (std::getline(in, line)) {
     ++number;
     const size_t hash = line.find('#');
     if (hash != std::string::npos) line.erase(hash);
     std::istringstream words(line);
-    std::string view_text, budget_text, extra;
+    std::string view_text;
     if (!(words >> view_text)) continue;
     const std::string where = path + ":" + std::to_string(number) + ": ";
     ReplayStep step;
     auto view = render::parse_view(view_text);
     if (!view.ok()) return Status::InvalidArgument(where + view.status().message());
     step.view = *view;
-    std::vector<std::string> rest;
-    for (std::string w; words >> w;) rest.push_back(w);
-    if (!rest.empty() && rest.back().rfind("tf=", 0) == 0) {
-      step.tf = rest.back().substr(3);
-      rest.pop_back();
-    }
-    std::istringstream others(rest.empty() ? "" : rest[0] + (rest.size() > 1 ? " " + rest[1] : ""));
-    if (others >> budget_text) {
-      char* end = nullptr;
-      const long long b = std::strtoll(budget_text.c_str(), &end, 10);
-      if (end == budget_text.c_str() || *end != '\0' || b < 0) {
-        return Status::InvalidArgument(where + "expected a budget >= 0, got '" + budget_text + "'");
+    bool have_budget = false;
+    for (std::string w; words >> w;) {
+      long long n = 0;
+      if (w.rfind("tf=", 0) == 0) {
+        step.tf = w.substr(3);
+      } else if (w.rfind("time=", 0) == 0) {
+        if (!whole_number(w.substr(5), &n) || n > (1 << 30)) {
+          return Status::InvalidArgument(where + "expected time=T with T >= 0, got '" + w + "'");
+        }
+        step.time = static_cast<int>(n);
+      } else if (w.rfind("hold=", 0) == 0) {
+        if (!whole_number(w.substr(5), &n) || n > 3'600'000) {
+          return Status::InvalidArgument(where + "expected hold=MS with 0 <= MS <= 3600000, got '" + w + "'");
+        }
+        step.hold_ms = static_cast<int>(n);
+      } else if (!have_budget) {
+        if (!whole_number(w, &n)) return Status::InvalidArgument(where + "expected a budget >= 0, got '" + w + "'");
+        step.budget = n;
+        have_budget = true;
+      } else {
+        return Status::InvalidArgument(where + "expected AZ,EL,ZOOM [BUDGET] [tf=NAME] [time=T] [hold=MS], got more: '" +
+                                       w + "'");
       }
-      step.budget = b;
-    }
-    if (others >> extra) {
-      return Status::InvalidArgument(where + "expected AZ,EL,ZOOM [BUDGET] [tf=NAME], got more: '" + extra + "'");
     }
     steps.push_back(step);
   }
@@ -132,6 +147,8 @@ struct Viewer {
   double last_x = 0, last_y = 0;
   bool want_view_shot = false, want_window_shot = false, quit = false;
   bool show_tf = false;  // the transfer-function editor's window (key t)
+  int time_step_by = 0;  // keys , and . (a time series): -1 or +1, taken by the loop
+  int want_time = -1;    // the time slider's step
   int window_height = 1;
 };
 
@@ -175,6 +192,15 @@ void on_key(GLFWwindow* w, int key, int /*scancode*/, int action, int /*mods*/) 
       break;
     case GLFW_KEY_T:
       v.show_tf = !v.show_tf;
+      v.dirty = true;  // a frame that reports where the editor is (--frames-json)
+      break;
+    case GLFW_KEY_COMMA:  // a time series' previous and next step
+    case GLFW_KEY_LEFT:
+      v.time_step_by = -1;
+      break;
+    case GLFW_KEY_PERIOD:
+    case GLFW_KEY_RIGHT:
+      v.time_step_by = 1;
       break;
     case GLFW_KEY_Q:
     case GLFW_KEY_ESCAPE:
@@ -290,7 +316,8 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
 int run_view(int argc, char** argv) {
   CLI::App app{"The interactive viewer: orbit, pan and zoom an LOD cut of a store in a window "
                "(GLFW, OpenGL 4.5). Keys: r reset, s screenshot, p screenshot with the panel, "
-               "[ ] budget down/up, m metric, v visibility, t transfer-function editor, q quit."};
+               "[ ] budget down/up, m metric, v visibility, t transfer-function editor, , and . a time "
+               "series' previous and next step, q quit."};
   std::string store_path, tf_name = "ct-bone", socket, size_text = "512x512", view_text = "30,15,1";
   std::string screenshots = ".", replay_path, frames_json_path;
   ReadingOptions reading_options;
@@ -315,11 +342,25 @@ int run_view(int argc, char** argv) {
   app.add_option("--screenshots", screenshots, "directory of the screenshots (key s; --replay's steps)")
       ->capture_default_str();
   app.add_option("--replay", replay_path,
-                 "scripted mode: one step per line, 'AZ,EL,ZOOM [BUDGET]'; each step is drawn and "
+                 "scripted mode: one step per line, 'AZ,EL,ZOOM [BUDGET] [tf=NAME] [time=T] [hold=MS]'; each step is drawn and "
                  "saved as DIR/step-NNN.png (NNN from 001), then the viewer exits 0");
   app.add_option("--frames-json", frames_json_path, "append one JSON object per drawn frame to FILE");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
-  if (auto rc = apply_time("view", &store_path, time_step)) return *rc;
+  // A time series: every step can be shown (the time slider; keys , and .), from --time on
+  // (default 0), its neighbours prefetched.
+  std::vector<std::string> step_paths;
+  int time_now = 0;
+  if (is_series(store_path)) {
+    auto series = open_series(store_path);
+    if (!series.ok()) return fail("view", series.status());
+    step_paths = series->steps;
+    time_now = std::max(time_step, 0);
+    auto first = resolve_step(store_path, time_now);
+    if (!first.ok()) return fail("view", first.status());
+    store_path = *first;
+  } else if (auto rc = apply_time("view", &store_path, time_step)) {
+    return *rc;
+  }
 
   const auto size = parse_wxh(size_text);
   if (!size) {
@@ -346,6 +387,14 @@ int run_view(int argc, char** argv) {
   const StoreMeta& meta = (*store)->meta();
   const Layout& layout = (*store)->layout();
   *tf = tf->in_stored_units(meta.scale_slope, meta.scale_inter);  // the TF is in data units
+  for (const ReplayStep& rs : steps) {
+    if (rs.time > 0 && rs.time >= static_cast<int>(step_paths.size())) {
+      return fail("view", Status::InvalidArgument("--replay: time=" + std::to_string(rs.time) + ", but " +
+                                                  (step_paths.empty() ? std::string("the store is not a time series")
+                                                                      : "the series has steps 0.." +
+                                                                            std::to_string(step_paths.size() - 1))));
+    }
+  }
   std::error_code ec;
   std::filesystem::create_directories(screenshots, ec);
   if (ec) return fail("view", Status::IoError("--screenshots: " + screenshots + ": " + ec.message()));
@@ -399,7 +448,41 @@ int run_view(int argc, char** argv) {
   std::unique_ptr<BlockSource> source = std::move(opened_source).value();
   const std::string source_text = client::describe_source(*source, socket);
   // The local source rebuilds a cut inside acquire: a worker thread makes it progressive.
-  if (std::string(source->kind()) == "local") source = make_background_block_source(std::move(source));
+  auto progressive_source = [](std::unique_ptr<BlockSource> s) {
+    return std::string(s->kind()) == "local" ? make_background_block_source(std::move(s)) : std::move(s);
+  };
+  source = progressive_source(std::move(source));
+  // The steps of a time series, opened when first shown or prefetched.
+  struct TimeStep {
+    std::unique_ptr<Store> owned_store;
+    std::unique_ptr<BlockSource> owned_source;
+    const Store* store = nullptr;
+    BlockSource* source = nullptr;
+    std::unique_ptr<Lease> prefetch;  // the local source's: pins what it rebuilds
+    std::vector<NodeId> prefetched;   // the cut last asked for
+    // Its ErrorModel: loaded in the background while it is a neighbour, or kept from when it
+    // was shown (a step's first frame would otherwise spend most of its time loading it).
+    std::unique_ptr<ErrorModel> model;
+    std::future<Result<ErrorModel>> loading;
+  };
+  std::vector<TimeStep> time_steps(step_paths.size());
+  if (!time_steps.empty()) {
+    time_steps[time_now].store = store->get();
+    time_steps[time_now].source = source.get();
+  }
+  auto open_step = [&](int t) -> Status {
+    TimeStep& s = time_steps[static_cast<size_t>(t)];
+    if (s.source != nullptr) return Status::Ok();
+    auto opened = Store::Open(step_paths[static_cast<size_t>(t)]);
+    if (!opened.ok()) return opened.status().WithContext("opening " + step_paths[static_cast<size_t>(t)]);
+    s.owned_store = std::move(opened).value();
+    ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> step_source,
+                     client::connect_or_local(*s.owned_store, socket, std::min(cache_bytes, size_t{1} << 30)));
+    s.owned_source = progressive_source(std::move(step_source));
+    s.store = s.owned_store.get();
+    s.source = s.owned_source.get();
+    return Status::Ok();
+  };
 
   render::FramePipelineOptions options;
   options.render.shading = shading;
@@ -456,6 +539,7 @@ int run_view(int argc, char** argv) {
   ViewSchedule schedule;
   render::View drawn_view;
   bool last_moving = false, step_first = true, step_done = false;
+  Clock::time_point step_done_at{};
   const char* phase = "final";
   int hits = 0, requested = 0;  // at the last acquire of a cut
   const auto t_start = Clock::now();
@@ -477,7 +561,8 @@ int run_view(int argc, char** argv) {
   // the tables and the cut made again.
   auto apply_tf = [&](const TransferFunction& data) -> Status {
     const auto t0 = Clock::now();
-    RETURN_IF_ERROR(pipeline.set_transfer_function(data.in_stored_units(meta.scale_slope, meta.scale_inter)));
+    const StoreMeta& shown = pipeline.store().meta();
+    RETURN_IF_ERROR(pipeline.set_transfer_function(data.in_stored_units(shown.scale_slope, shown.scale_inter)));
     tf_ms = ms_since(t0);
     v.dirty = true;
     return Status::Ok();
@@ -487,7 +572,57 @@ int run_view(int argc, char** argv) {
     editor.set(next);
     return apply_tf(next);
   };
+  // Step t of the time series: the pipeline switched to its store (the TF kept, in its units).
+  auto show_time = [&](int t) -> Status {
+    if (t == time_now) return Status::Ok();
+    RETURN_IF_ERROR(open_step(t));
+    TimeStep& s = time_steps[static_cast<size_t>(t)];
+    if (!s.model && s.loading.valid()) {
+      auto loaded = s.loading.get();  // started as a neighbour: mostly done by now
+      if (loaded.ok()) s.model = std::make_unique<ErrorModel>(std::move(loaded).value());
+    }
+    time_steps[static_cast<size_t>(time_now)].model = pipeline.release_error_model();
+    RETURN_IF_ERROR(pipeline.set_store(*s.store, *s.source, std::move(s.model)));
+    time_now = t;
+    v.dirty = true;
+    return apply_tf(editor.tf());
+  };
+  // After a final frame: the neighbouring steps build this cut's blocks (a daemon through the
+  // visibility it prefetches from when idle, the local source through a lease), so that the
+  // next or previous step comes from memory. Steps further away let theirs go.
+  int prefetched_blocks = 0;
+  auto prefetch_neighbours = [&]() -> Status {
+    const std::vector<NodeId>& cut = pipeline.last_cut();
+    for (int t = 0; t < static_cast<int>(time_steps.size()); ++t) {
+      TimeStep& s = time_steps[static_cast<size_t>(t)];
+      if (t != time_now - 1 && t != time_now + 1) {
+        s.prefetch.reset();
+        s.prefetched.clear();
+        // A load still running is left to finish (its future would wait here).
+        if (!s.loading.valid()) s.model.reset();
+        continue;
+      }
+      if (cut.empty() || s.prefetched == cut) continue;
+      RETURN_IF_ERROR(open_step(t));
+      if (!s.model && !s.loading.valid()) {
+        s.loading = std::async(std::launch::async, [store = s.store] { return ErrorModel::Load(*store); });
+      }
+      if (std::string(s.source->kind()) == "daemon") {
+        std::vector<std::pair<NodeId, float>> hints;
+        hints.reserve(cut.size());
+        // The cut's order is its priority: the first blocks the most wanted.
+        for (size_t i = 0; i < cut.size(); ++i) hints.emplace_back(cut[i], 1.0f - 0.5f * i / cut.size());
+        RETURN_IF_ERROR(s.source->publish_visibility(hints));
+      } else {
+        ASSIGN_OR_RETURN(s.prefetch, s.source->acquire(cut));
+      }
+      s.prefetched = cut;
+      prefetched_blocks += static_cast<int>(cut.size());
+    }
+    return Status::Ok();
+  };
   auto begin_step = [&](size_t i) -> Status {
+    if (steps[i].time >= 0) RETURN_IF_ERROR(show_time(steps[i].time));
     v.view = steps[i].view;
     v.budget = steps[i].budget >= 0 ? steps[i].budget : budget;
     v.dirty = true;
@@ -497,6 +632,9 @@ int run_view(int argc, char** argv) {
     if (!steps[i].tf.empty()) RETURN_IF_ERROR(set_tf(steps[i].tf));
     return Status::Ok();
   };
+  // The editor's canvas: in the last loop, and last reported settled in --frames-json.
+  TfEditor::Rect last_loop_canvas, reported_canvas;
+  bool canvas_settled = false;
   // --tf FILE edited on disk (by hand or another program): reloaded at the next loop.
   TfFileWatch tf_watch(tf_name);
   if (replay) {
@@ -511,7 +649,9 @@ int run_view(int argc, char** argv) {
     if (v.dirty || v.want_window_shot) {
       glfwPollEvents();
     } else {
-      glfwWaitEventsTimeout(refining ? 0.005 : 0.25);
+      double wait_s = refining ? 0.005 : 0.25;
+      if (replay && step_done) wait_s = std::clamp((steps[step].hold_ms - ms_since(step_done_at)) / 1e3, 0.001, wait_s);
+      glfwWaitEventsTimeout(wait_s);
     }
     if (tf_watch.changed()) {
       st = set_tf(tf_watch.path());
@@ -550,6 +690,10 @@ int run_view(int argc, char** argv) {
       ImGui::SameLine();
       if (ImGui::Checkbox("visibility", &v.visibility)) v.dirty = true;
       ImGui::PopItemWidth();
+      if (time_steps.size() > 1) {
+        int t = time_now;
+        if (ImGui::SliderInt("time", &t, 0, static_cast<int>(time_steps.size()) - 1)) v.want_time = t;
+      }
       ImGui::Text("view %s  pan %.2f,%.2f", v.view.ToString().c_str(), v.view.pan_x, v.view.pan_y);
       ImGui::Separator();
       if (have_frame) {
@@ -561,7 +705,8 @@ int run_view(int argc, char** argv) {
         ImGui::Text("%s at %dx%d%s", phase, last.draw_width, last.draw_height,
                     last.visibility_reused ? ", visibility kept" : "");
         ImGui::Text("missing %d (%d stand-ins)", last.missing, last.stand_ins);
-        ImGui::Text("%s hits %d, requested %d", source->kind(), hits, requested);
+        ImGui::Text("%s hits %d, requested %d", pipeline.source().kind(), hits, requested);
+        if (time_steps.size() > 1) ImGui::Text("time step %d of 0..%zu", time_now, time_steps.size() - 1);
         std::string per_level = "per level:";
         for (size_t l = 0; l < last.blocks_per_level.size(); ++l) {
           per_level += " " + std::to_string(last.blocks_per_level[l]);
@@ -570,7 +715,7 @@ int run_view(int argc, char** argv) {
       }
       ImGui::TextWrapped("source: %s", source_text.c_str());
 
-      ImGui::TextDisabled("drag: orbit, right drag: pan, wheel: zoom\nr reset  s shot  [ ] budget  m metric\nv visibility  t transfer function  q quit");
+      ImGui::TextDisabled("drag: orbit, right drag: pan, wheel: zoom\nr reset  s shot  [ ] budget  m metric\nv visibility  t transfer function  , . time  q quit");
     }
     ImGui::End();
     // The transfer-function editor, its own window in the bottom right corner.
@@ -588,8 +733,26 @@ int run_view(int argc, char** argv) {
         }
       }
       ImGui::End();
+      // The editor settles its size over its first frames: frames are drawn until the place
+      // of its canvas, the same two loops in a row, is reported (--frames-json: a scripted
+      // click aims there).
+      canvas_settled = editor.canvas() == last_loop_canvas;
+      last_loop_canvas = editor.canvas();
+      if (frames_json.is_open() && !(canvas_settled && editor.canvas() == reported_canvas)) v.dirty = true;
     }
     ImGui::Render();
+
+    // A time step asked for (slider, keys , and .).
+    if (!time_steps.empty() && (v.want_time >= 0 || v.time_step_by != 0)) {
+      const int last_step = static_cast<int>(time_steps.size()) - 1;
+      const int t = std::clamp(v.want_time >= 0 ? v.want_time : time_now + v.time_step_by, 0, last_step);
+      v.want_time = -1;
+      v.time_step_by = 0;
+      st = show_time(t);
+      if (!st.ok()) return fail("view", st);
+    }
+    v.want_time = -1;
+    v.time_step_by = 0;
 
     // The volume, when anything changed, after a move (full resolution), or as blocks arrive.
     if (fb_w != drawn_w || fb_h != drawn_h) v.dirty = true;
@@ -632,16 +795,31 @@ int run_view(int argc, char** argv) {
       ++frames;
       if (frames_json.is_open()) {
         frame_line = frame_json(frames, replay ? static_cast<int>(step) + 1 : -1, v, fb_w, fb_h, last, phase,
-                                0, 0, ms_since(t_start), *source);
+                                0, 0, ms_since(t_start), pipeline.source());
         if (replay && !is_moving && last.complete) frame_line["step_ms"] = ms_since(step_start);
         if (tf_ms >= 0) frame_line["tf_ms"] = tf_ms;
         frame_line["cut_budget"] = rq.budget;  // a moving frame's may be smaller
       }
       tf_ms = -1;
+      if (!is_moving && last.complete && time_steps.size() > 1) {
+        st = prefetch_neighbours();
+        if (!st.ok()) return fail("view", st);
+      }
+      if (frames_json.is_open() && v.show_tf) {
+        const TfEditor::Rect& c = editor.canvas();
+        frame_line["tf_canvas"] = {c.x0, c.y0, c.x1, c.y1};
+        frame_line["tf_canvas_settled"] = canvas_settled;
+        if (canvas_settled) reported_canvas = c;
+      }
+      if (frames_json.is_open() && !time_steps.empty()) {
+        frame_line["time"] = time_now;
+        frame_line["prefetched"] = prefetched_blocks;  // blocks asked of the neighbouring steps so far
+      }
       // A replayed step ends at its final refinement: full resolution, every block there.
       if (replay && !is_moving && last.complete) {
         v.want_view_shot = true;
         step_done = true;
+        step_done_at = Clock::now();
       }
     }
     // Key s: the view at window size, so it waits for the final refinement of a still view.
@@ -714,6 +892,8 @@ int run_view(int argc, char** argv) {
       frame_line = nullptr;
     }
 
+    // hold=MS: the step stays shown (blocks arrive, prefetches run) before the next.
+    if (replay && step_done && ms_since(step_done_at) < steps[step].hold_ms) continue;
     if (replay && step_done) {
       ++step;
       if (step >= steps.size()) break;

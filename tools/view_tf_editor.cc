@@ -16,38 +16,12 @@ namespace {
 constexpr float kCanvasW = 300, kCanvasH = 110, kBarH = 14, kPick = 6;
 constexpr int kBars = 120;
 
-const char* space_name(TransferFunction::ColourSpace s) {
-  switch (s) {
-    case TransferFunction::ColourSpace::kHsv: return "HSV";
-    case TransferFunction::ColourSpace::kLab: return "Lab";
-    case TransferFunction::ColourSpace::kDiverging: return "Diverging";
-    case TransferFunction::ColourSpace::kStep: return "Step";
-    case TransferFunction::ColourSpace::kRgb: break;
-  }
-  return "RGB";
-}
-
 ImU32 colour_of(const Rgba& c, float alpha = 1.0f) {
   return IM_COL32(static_cast<int>(std::clamp(c.r, 0.0f, 1.0f) * 255), static_cast<int>(std::clamp(c.g, 0.0f, 1.0f) * 255),
                   static_cast<int>(std::clamp(c.b, 0.0f, 1.0f) * 255), static_cast<int>(alpha * 255));
 }
 
 }  // namespace
-
-std::string paraview_json(const TransferFunction& tf) {
-  nlohmann::json rgb = nlohmann::json::array(), points = nlohmann::json::array();
-  for (const auto& p : tf.colour_points()) {
-    for (double v : {p.x, p.r, p.g, p.b}) rgb.push_back(v);
-  }
-  for (const auto& p : tf.opacity_points()) {
-    for (double v : {p.x, p.opacity, p.midpoint, p.sharpness}) points.push_back(v);
-  }
-  nlohmann::json preset{{"Name", tf.name().empty() ? "voltree view" : tf.name()},
-                        {"ColorSpace", space_name(tf.colour_space())},
-                        {"RGBPoints", rgb},
-                        {"Points", points}};
-  return nlohmann::json::array({preset}).dump(2) + "\n";
-}
 
 Result<TfEditor> TfEditor::Create(const Store& store, const TransferFunction& data_tf) {
   TfEditor e;
@@ -104,6 +78,7 @@ bool TfEditor::draw(bool* dragging) {
 bool TfEditor::draw_canvas(bool* dragging) {
   const ImVec2 p0 = ImGui::GetCursorScreenPos();
   const float bar_y = p0.y + kCanvasH + 4;
+  canvas_ = {p0.x, p0.y, p0.x + kCanvasW, p0.y + kCanvasH};
   ImGui::InvisibleButton("tf canvas", ImVec2(kCanvasW, kCanvasH + 4 + kBarH),
                          ImGuiButtonFlags_MouseButtonLeft | ImGuiButtonFlags_MouseButtonRight);
   const bool hovered = ImGui::IsItemHovered();
@@ -248,7 +223,7 @@ bool TfEditor::draw_files() {
     const std::string path = path_, tmp = path + ".partial";
     {
       std::ofstream out(tmp);
-      out << paraview_json(tf_);
+      out << tf_.ToParaView();
     }
     std::filesystem::rename(tmp, path, ec);
     message_ = ec ? "saving " + path + ": " + ec.message() : "";

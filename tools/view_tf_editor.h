@@ -19,9 +19,6 @@
 
 namespace voltree::tools {
 
-// The ParaView preset JSON of a TF (what TransferFunction::LoadParaView reads back).
-std::string paraview_json(const TransferFunction& tf);
-
 class TfEditor {
  public:
   // The histogram of voltree hist (the node histograms of one level), in data units over the volume's range.
@@ -31,6 +28,13 @@ class TfEditor {
   bool draw(bool* dragging);
   const TransferFunction& tf() const { return tf_; }
   void set(const TransferFunction& data_tf);
+  // Where the opacity canvas was last drawn, in window coordinates (what a scripted click
+  // aims at; --frames-json reports it).
+  struct Rect {
+    float x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+    bool operator==(const Rect&) const = default;
+  };
+  const Rect& canvas() const { return canvas_; }
   // Why the last load or save failed ("" when it did not).
   const std::string& message() const { return message_; }
 
@@ -52,6 +56,7 @@ class TfEditor {
   int preset_ = -1;
   char path_[256] = "tf.json";
   std::string message_;
+  Rect canvas_;
 };
 
 }  // namespace voltree::tools

@@ -273,6 +273,49 @@ TEST(TransferFunction, PresetsByNameAndAliasFromAnyDirectory) {
   EXPECT_TRUE(TransferFunction::Preset("nonesuch").status().IsNotFound());
 }
 
+// What the viewer's editor saves (ToParaView) reads back to the same function: every
+// preset, and points with odd midpoints, sharpness and values that print long.
+TEST(TransferFunction, SavedParaViewJsonReadsBackTheSameFunction) {
+  std::vector<TransferFunction> tfs;
+  for (const std::string& name : TransferFunction::preset_names()) {
+    auto tf = TransferFunction::Preset(name);
+    ASSERT_TRUE(tf.ok()) << name;
+    tfs.push_back(*tf);
+  }
+  for (auto space : {TransferFunction::ColourSpace::kRgb, TransferFunction::ColourSpace::kHsv,
+                     TransferFunction::ColourSpace::kLab, TransferFunction::ColourSpace::kDiverging,
+                     TransferFunction::ColourSpace::kStep}) {
+    auto tf = TransferFunction::FromPoints({{-1024.125, 0.1, 0.2, 0.3}, {1.0 / 3, 0.9, 0.05, 0.7}, {2986, 1, 1, 0}},
+                                           {{-1000, 0, 0.5, 0}, {0.1 + 0.2, 0.3333333333333333, 0.25, 0.75},
+                                            {2900, 1, 0.5, 1}},
+                                           space, "odd points");
+    ASSERT_TRUE(tf.ok()) << tf.status().ToString();
+    tfs.push_back(*tf);
+  }
+  for (const TransferFunction& tf : tfs) {
+    const std::string json = tf.ToParaView();
+    auto back = TransferFunction::ParseParaView(json, "saved");
+    ASSERT_TRUE(back.ok()) << back.status().ToString() << "\n" << json;
+    EXPECT_EQ(back->name(), tf.name());
+    EXPECT_EQ(back->colour_space(), tf.colour_space()) << json;
+    ASSERT_EQ(back->colour_points().size(), tf.colour_points().size());
+    for (size_t i = 0; i < tf.colour_points().size(); ++i) {
+      const auto &a = tf.colour_points()[i], &b = back->colour_points()[i];
+      EXPECT_TRUE(a.x == b.x && a.r == b.r && a.g == b.g && a.b == b.b) << tf.name() << " colour point " << i;
+    }
+    ASSERT_EQ(back->opacity_points().size(), tf.opacity_points().size());
+    for (size_t i = 0; i < tf.opacity_points().size(); ++i) {
+      const auto &a = tf.opacity_points()[i], &b = back->opacity_points()[i];
+      EXPECT_TRUE(a.x == b.x && a.opacity == b.opacity && a.midpoint == b.midpoint && a.sharpness == b.sharpness)
+          << tf.name() << " opacity point " << i;
+    }
+    for (double v = tf.domain_min(); v <= tf.domain_max(); v += (tf.domain_max() - tf.domain_min()) / 97) {
+      const Rgba x = tf.sample(v), y = back->sample(v);
+      EXPECT_TRUE(x.r == y.r && x.g == y.g && x.b == y.b && x.a == y.a) << tf.name() << " at " << v;
+    }
+  }
+}
+
 TEST(TransferFunction, PresetsLookLikeTheirMaterials) {
   auto bone = *TransferFunction::Preset("ct-bone");
   EXPECT_EQ(bone.sample(-1000).a, 0.0f);  // air

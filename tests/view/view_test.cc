@@ -505,10 +505,26 @@ TEST(View, AnEditInTheTransferFunctionPanelChangesTheCut) {
   const auto before = frames(json).back();
   ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key t key p"), 0);
   ASSERT_TRUE(wait_until([&] { return std::filesystem::exists(shots + "/window-001.png"); }, 60s)) << viewer.log();
-  // The editor sits in the bottom right corner; its canvas (300x110) starts about 372 px left
-  // of the window's right edge and 234 px above its bottom. A click at a low value (soft
-  // tissue, hidden by ct-bone) with a high opacity adds a point there.
-  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 300 268 click 1"), 0);
+  // Where the editor's canvas is (the viewer reports it once the editor is open). A click
+  // at a low value (soft tissue, hidden by ct-bone) with a high opacity adds a point there.
+  // It settles over its first frames: the viewer says when it has.
+  nlohmann::json canvas;
+  ASSERT_TRUE(wait_until(
+      [&] {
+        for (const auto& f : frames(json)) {
+          if (f.value("tf_canvas_settled", false)) canvas = f["tf_canvas"];
+        }
+        return !canvas.is_null();
+      },
+      60s))
+      << slurp(json) << viewer.log();
+  const double x0 = canvas[0], y0 = canvas[1], x1 = canvas[2], y1 = canvas[3];
+  ASSERT_GT(x1 - x0, 50) << canvas.dump();
+  const int click_x = static_cast<int>(std::lround(x0 + 0.107 * (x1 - x0)));
+  const int click_y = static_cast<int>(std::lround(y0 + 0.2 * (y1 - y0)));
+  ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " " + std::to_string(click_x) + " " +
+                                     std::to_string(click_y) + " click 1"),
+            0);
   ASSERT_TRUE(wait_until(
       [&] {
         for (const auto& f : frames(json)) {
@@ -525,6 +541,70 @@ TEST(View, AnEditInTheTransferFunctionPanelChangesTheCut) {
   EXPECT_GT(delta_e_pct(shots + "/view-001.png", shots + "/view-002.png"), 1.0);
   ASSERT_EQ(xdotool(x.display(), "mousemove --window " + w + " 600 40 key q"), 0);
   EXPECT_EQ(viewer.wait(60s), 0) << viewer.log();
+}
+
+// A time series (a folder of volumes imported as one store per step): replayed steps name
+// their time; each step's screenshot is `voltree render --time T` of that view, the steps
+// differ, and once a step is refined its neighbours are asked for the same cut.
+TEST(View, ATimeSeriesShowsEachStepAndPrefetchesItsNeighbours) {
+  ASSERT_TRUE(have_tools()) << "Xvfb and xdotool: scripts/install-deps.sh";
+  TempDir dir;
+  constexpr int kX = 48, kY = 40, kZ = 32, kSteps = 3;
+  std::filesystem::create_directories(dir / "steps");
+  for (int t = 0; t < kSteps; ++t) {
+    // A dense ball (i16, in HU) that moves along x.
+    std::string bytes;
+    for (int z = 0; z < kZ; ++z)
+      for (int y = 0; y < kY; ++y)
+        for (int x = 0; x < kX; ++x) {
+          const double dx = x - 12 - 10 * t, dy = y - 20, dz = z - 16;
+          const int16_t v = dx * dx + dy * dy + dz * dz < 80 ? 1600 : -1000 + (x * 7 + y * 3 + z) % 11;
+          bytes.append(reinterpret_cast<const char*>(&v), 2);
+        }
+    std::ofstream f(dir / ("steps/t" + std::to_string(t) + ".nrrd"), std::ios::binary);
+    f << "NRRD0004\ntype: short\ndimension: 3\nsizes: " << kX << " " << kY << " " << kZ
+      << "\nendian: little\nencoding: raw\n\n"
+      << bytes;
+  }
+  const std::string series = dir / "s.voltree";
+  ASSERT_EQ(run(voltree_bin() + " import " + (dir / "steps") + " -q --block 8 -o " + series + " > /dev/null"), 0);
+  XServer x;
+  ASSERT_FALSE(x.display().empty()) << "Xvfb did not start";
+  {
+    std::ofstream replay(dir / "replay.txt");
+    replay << "30,15,1 0 time=0\n"
+           << "30,15,1 0 time=2\n"
+           << "30,15,1 0 time=1\n";
+  }
+  Process viewer(local_env(dir) + voltree_bin() + " view " + series + " --tf ct-bone --size 192x192 --replay " +
+                     (dir / "replay.txt") + " --screenshots " + (dir / "shots") + " --frames-json " +
+                     (dir / "frames.json"),
+                 x.display(), dir / "viewer.log");
+  ASSERT_EQ(viewer.wait(300s), 0) << viewer.log();
+  std::vector<nlohmann::json> finals;
+  for (const auto& j : frames(dir / "frames.json")) {
+    if (j["phase"] == "final") finals.push_back(j);
+  }
+  ASSERT_EQ(finals.size(), 3u) << slurp(dir / "frames.json");
+  const int times[] = {0, 2, 1};
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(finals[i]["time"], times[i]) << finals[i].dump();
+    char name[32];
+    std::snprintf(name, sizeof name, "step-%03d.png", i + 1);
+    const std::string shot = (dir / "shots") + "/" + name;
+    const std::string ref = dir / ("render-t" + std::to_string(times[i]) + ".png");
+    ASSERT_EQ(run(local_env(dir) + voltree_bin() + " render " + series + " --time " + std::to_string(times[i]) +
+                  " --tf ct-bone --size 192x192 --view 30,15,1 --budget 0 -o " + ref + " > /dev/null"),
+              0);
+    EXPECT_LE(delta_e_pct(shot, ref), 0.1) << "time " << times[i];
+  }
+  // The ball moved: the steps' images differ.
+  EXPECT_GT(delta_e_pct((dir / "shots") + "/step-001.png", (dir / "shots") + "/step-002.png"), 1.0);
+  // Step 0 refined: step 1 was asked for its cut. Step 2: step 1 again (a new cut there is
+  // the same, so not asked twice). Step 1: steps 0 and 2.
+  const int cut = finals[0]["blocks"];
+  EXPECT_EQ(finals[0]["prefetched"], cut) << finals[0].dump();
+  EXPECT_GE(finals[2]["prefetched"].get<int>(), 2 * cut) << finals[2].dump();
 }
 
 TEST(View, NoDisplayIsAClearError) {
