@@ -6,6 +6,7 @@ foreach(t ${FUZZ_TARGETS})
   add_executable(${t} ${t}.cc)
   target_link_libraries(${t} PRIVATE voltree_storage Boost::headers)
   target_link_options(${t} PRIVATE -fsanitize=fuzzer)
+  add_dependencies(${t} voltree_dicom)  # fuzz_readers reaches the DICOM reader
 endforeach()
 add_executable(make_seeds make_seeds.cc)
 target_link_libraries(make_seeds PRIVATE voltree_storage ZLIB::ZLIB Boost::headers)

@@ -1,7 +1,19 @@
 file(GLOB STORAGE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc)
 add_library(voltree_storage STATIC ${STORAGE_SOURCES})
+# Position-independent: the DICOM module below links it too.
+set_target_properties(voltree_storage PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_include_directories(voltree_storage PRIVATE ${NIFTI_INCLUDE_DIR})
 target_link_libraries(voltree_storage
   PUBLIC Threads::Threads nlohmann_json::nlohmann_json
   PRIVATE PkgConfig::LMDB PkgConfig::ZSTD PkgConfig::XXHASH ZLIB::ZLIB
-          ${NIFTI2_LIBRARY} ${ZNZ_LIBRARY} gdcmMSFF TIFF::TIFF m)
+          ${NIFTI2_LIBRARY} ${ZNZ_LIBRARY} TIFF::TIFF ${CMAKE_DL_LIBS} m)
+
+# The DICOM reader (GDCM) as a module loaded on the first DICOM input
+# (reader_dicom_loader.cc): GDCM linked into a program costs ~70 ms at every start. It has
+# its own copy of the storage code it calls and exports one symbol.
+add_library(voltree_dicom MODULE dicom/reader_dicom.cc)
+set_target_properties(voltree_dicom PROPERTIES PREFIX "lib" CXX_VISIBILITY_PRESET hidden
+                                               VISIBILITY_INLINES_HIDDEN ON)
+target_link_libraries(voltree_dicom PRIVATE voltree_storage gdcmMSFF)
+target_link_options(voltree_dicom PRIVATE -Wl,--exclude-libs,ALL -Wl,--no-undefined)
+target_compile_definitions(voltree_storage PRIVATE VOLTREE_DICOM_MODULE="$<TARGET_FILE:voltree_dicom>")

@@ -8,6 +8,7 @@ function(voltree_test_suite name dir)
   endif()
   add_executable(${name} ${srcs})
   target_link_libraries(${name} PRIVATE ${ARGN} GTest::gtest GTest::gtest_main)
+  add_dependencies(${name} voltree_dicom)  # loaded on the first DICOM input
   target_compile_definitions(${name} PRIVATE
     VOLTREE_BIN_DIR="${CMAKE_BINARY_DIR}"
     VOLTREE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

@@ -5,6 +5,10 @@
 // volume's scaling, as for NIfTI: voxels are stored as in the files. Any transfer syntax
 // GDCM decodes is read (raw, JPEG lossless, JPEG-LS, JPEG 2000, RLE). A folder of several
 // series is listed and one is chosen with RawOptions::dicom_series (`--series UID`).
+//
+// Built as the module libvoltree_dicom.so, loaded on the first DICOM input
+// (storage/reader_dicom_loader.cc): linked into a program, GDCM's dictionaries are built at
+// every start (~70 ms, for `voltree info` as much as for an import of DICOM).
 #include <gdcmImageReader.h>
 #include <gdcmScanner.h>
 #include <gdcmTag.h>
@@ -212,16 +216,7 @@ Status order_slices(const std::string& name, SeriesScan& s, Vec3* spacing, std::
 
 }  // namespace
 
-bool looks_like_dicom(const std::string& path) {
-  char magic[4] = {};
-  FILE* f = std::fopen(path.c_str(), "rb");
-  if (!f) return false;
-  const bool ok = std::fseek(f, 128, SEEK_SET) == 0 && std::fread(magic, 1, 4, f) == 4;
-  std::fclose(f);
-  return ok && std::memcmp(magic, "DICM", 4) == 0;
-}
-
-Result<std::unique_ptr<VolumeReader>> open_dicom(const std::string& path, const RawOptions& raw) {
+Result<std::unique_ptr<VolumeReader>> open_dicom_gdcm(const std::string& path, const RawOptions& raw) {
   gdcm::Trace::SetWarning(false);
   gdcm::Trace::SetDebug(false);
   gdcm::Trace::SetError(false);
@@ -331,3 +326,8 @@ Result<std::unique_ptr<VolumeReader>> open_dicom(const std::string& path, const 
 }
 
 }  // namespace voltree::reader
+
+// The module's one entry point (storage/reader_dicom_loader.cc finds it with dlsym).
+extern "C" __attribute__((visibility("default"))) void* voltree_dicom_open_function() {
+  return reinterpret_cast<void*>(&voltree::reader::open_dicom_gdcm);
+}
