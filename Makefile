@@ -8,7 +8,7 @@ CMAKE_FLAGS += -DCMAKE_CXX_COMPILER_LAUNCHER=ccache -DCMAKE_C_COMPILER_LAUNCHER=
 export CCACHE_BASEDIR := $(abspath ..)
 endif
 
-.PHONY: all deps build check-deps samples test demo bench clean fuzz test-asan
+.PHONY: all deps build check-deps samples test demo bench clean fuzz test-asan test-tsan
 
 all: build
 
@@ -53,5 +53,14 @@ test-asan: samples
 	@cmake --build $(ASAN_BUILD) -j $$(nproc)
 	@bash scripts/test-asan.sh $(ASAN_BUILD)
 
+# make test-tsan: the daemon, client and integration suites (and the voltreed and voltree
+# they start) built with ThreadSanitizer in build-tsan/ (scripts/test-tsan.sh).
+TSAN_BUILD ?= build-tsan
+TSAN_TARGETS = voltreed voltree daemon_tests client_tests integration_tests
+test-tsan: samples
+	@cmake -S . -B $(TSAN_BUILD) -G Ninja $(CMAKE_FLAGS) -DVOLTREE_TSAN=ON >/dev/null
+	@cmake --build $(TSAN_BUILD) -j $$(nproc) --target $(TSAN_TARGETS)
+	@bash scripts/test-tsan.sh $(TSAN_BUILD)
+
 clean:
-	rm -rf $(BUILD) $(FUZZ_BUILD) $(ASAN_BUILD) out
+	rm -rf $(BUILD) $(FUZZ_BUILD) $(ASAN_BUILD) $(TSAN_BUILD) out

@@ -17,7 +17,7 @@ function(voltree_test_suite name dir)
     # make test-asan: Mesa's llvmpipe keeps allocations to exit (not ours); leaks unchecked.
     set(env ENVIRONMENT "ASAN_OPTIONS=detect_leaks=0:abort_on_error=0")
   endif()
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900 ${env})
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900 LABELS ${name} ${env})
 endfunction()
 
 voltree_test_suite(storage_tests ${CMAKE_CURRENT_SOURCE_DIR}/storage voltree_storage gdcmMSFF TIFF::TIFF)

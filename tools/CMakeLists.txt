@@ -4,7 +4,7 @@ add_executable(voltree ${TOOL_SOURCES})
 add_dependencies(voltree voltree_dicom)  # storage/reader_dicom_loader.cc loads it
 target_link_libraries(voltree PRIVATE voltree_cli voltree_client voltree_render voltree_storage
                                       spdlog::spdlog)
-if(VOLTREE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+if((VOLTREE_SANITIZE OR VOLTREE_TSAN) AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   # GCC 12 with -fsanitize at -O1 calls std::regex's std::function maybe uninitialized
   # (cmd_warm.cc): a false positive of the instrumentation, fatal under -Werror.
   set_source_files_properties(cmd_warm.cc PROPERTIES COMPILE_OPTIONS -Wno-maybe-uninitialized)

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# make test-tsan: the suites where threads and processes meet (daemon, client, integration)
+# of a ThreadSanitizer build (-DVOLTREE_TSAN=ON), under ctest as make test runs them. The
+# voltreed and voltree those tests start are the same instrumented binaries, so a race in
+# the daemon fails its test too (halt_on_error: the first report ends the process with 66).
+#
+# usage: scripts/test-tsan.sh [BUILD_DIR]     (default: build-tsan)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+build=${1:-build-tsan}
+export TSAN_OPTIONS=${TSAN_OPTIONS:-halt_on_error=1:exitcode=66:second_deadlock_stack=1}
+start=$(date +%s)
+status=0
+(cd "$build" && ctest --output-on-failure -j 2 -L "^(daemon_tests|client_tests|integration_tests)$") || status=$?
+echo "test-tsan: $(( $(date +%s) - start )) s of tests; load average $(cut -d' ' -f1-3 /proc/loadavg)"
+exit $status
