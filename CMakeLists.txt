@@ -68,7 +68,7 @@ endif()
 enable_testing()
 include(GoogleTest)
 
-foreach(dir storage cli client daemon render tools bench tests)
+foreach(dir storage cli client daemon render tools mpi bench tests)
   add_subdirectory(${dir})
 endforeach()
 if(VOLTREE_FUZZ)

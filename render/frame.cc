@@ -215,30 +215,23 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
   return std::move(drawable.draw);
 }
 
-Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
+Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, FrameReport* report_out) {
   if (!tf_set_) return Status::InvalidArgument("FramePipeline: no transfer function set");
-  if (rq.width <= 0 || rq.height <= 0) return Status::InvalidArgument("FramePipeline: empty image");
   if (rq.budget < 0) return Status::InvalidArgument("--budget must be >= 0");
-  const auto t_start = Clock::now();
   const Layout& layout = geometry_.layout;
-  FrameReport report;
+  FrameReport& report = *report_out;
   report.blocks_per_level.assign(layout.levels(), 0);
   report.level = layout.leaf_level();
   const Camera camera = Camera::Orbit(rq.view, geometry_.extent(), rq.width, rq.height);
-  const double scale = std::clamp(rq.draw_scale, 1e-3, 1.0);
-  report.draw_width = std::max(1, static_cast<int>(std::lround(rq.width * scale)));
-  report.draw_height = std::max(1, static_cast<int>(std::lround(rq.height * scale)));
-  const Camera draw_camera = Camera::Orbit(rq.view, geometry_.extent(), report.draw_width, report.draw_height);
-
   std::vector<NodeId> cut;
-  if (rq.cut != nullptr && !rq.single_texture) {
+  if (rq.cut != nullptr) {
     cut = *rq.cut;
     report.level = 0;
     for (NodeId n : cut) {
       ++report.blocks_per_level[n.level()];
       report.level = std::max(report.level, n.level());
     }
-  } else if (rq.single_texture || rq.budget == 0) {
+  } else if (rq.budget == 0) {
     // Full resolution: the whole leaf level, as before LOD selection.
     cut = layout.level_nodes(report.level);
     report.blocks_per_level[report.level] = static_cast<int>(cut.size());
@@ -270,6 +263,30 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
     for (int l = 0; l < layout.levels(); ++l) {
       if (report.blocks_per_level[l] > 0) report.level = l;
     }
+  }
+  return cut;
+}
+
+Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
+  if (!tf_set_) return Status::InvalidArgument("FramePipeline: no transfer function set");
+  if (rq.width <= 0 || rq.height <= 0) return Status::InvalidArgument("FramePipeline: empty image");
+  if (rq.budget < 0) return Status::InvalidArgument("--budget must be >= 0");
+  const auto t_start = Clock::now();
+  const Layout& layout = geometry_.layout;
+  FrameReport report;
+  report.blocks_per_level.assign(layout.levels(), 0);
+  report.level = layout.leaf_level();
+  const double scale = std::clamp(rq.draw_scale, 1e-3, 1.0);
+  report.draw_width = std::max(1, static_cast<int>(std::lround(rq.width * scale)));
+  report.draw_height = std::max(1, static_cast<int>(std::lround(rq.height * scale)));
+  const Camera draw_camera = Camera::Orbit(rq.view, geometry_.extent(), report.draw_width, report.draw_height);
+
+  std::vector<NodeId> cut;
+  if (rq.single_texture) {
+    cut = layout.level_nodes(report.level);
+    report.blocks_per_level[report.level] = static_cast<int>(cut.size());
+  } else {
+    ASSIGN_OR_RETURN(cut, select_cut(rq, &report));
   }
 
   const auto t_blocks = Clock::now();

@@ -121,6 +121,12 @@ class FramePipeline {
   // One frame. REQUIRES: a transfer function was set. Errors: the source's (a lost daemon:
   // Unavailable), the error model's, the renderer's.
   Result<FrameReport> render(const FrameRequest& request);
+  // The cut render() would draw for `request` (front to back for an LOD cut; an explicit
+  // request.cut as given), without acquiring or drawing it; fills the report's cut fields
+  // (level, blocks_per_level) and its errors, visibility and prioritise times. Sort-last
+  // rendering (mpi/) selects once, splits the cut among ranks, and each rank renders its
+  // part as an explicit cut. REQUIRES: not single_texture.
+  Result<std::vector<NodeId>> select_cut(const FrameRequest& request, FrameReport* report);
   // Progressive mode: takes in the blocks that arrived since the last frame, without
   // drawing; returns how many (0: the next frame would draw the same).
   Result<size_t> poll_arrivals();

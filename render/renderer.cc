@@ -418,12 +418,16 @@ Status Renderer::set_sampling_rate(double rate) {
 
 Result<Image> Renderer::read_image() const {
   ASSIGN_OR_RETURN(std::vector<float> rgba, read_rgba());
+  return over_background(rgba, width_, height_, options_.background);
+}
+
+Image over_background(const std::vector<float>& rgba, int width, int height,
+                      const std::array<float, 3>& bg) {
   Image img;
-  img.width = width_;
-  img.height = height_;
-  img.rgb.resize(static_cast<size_t>(width_) * height_ * 3);
-  const auto& bg = options_.background;
-  for (size_t i = 0, n = static_cast<size_t>(width_) * height_; i < n; ++i) {
+  img.width = width;
+  img.height = height;
+  img.rgb.resize(static_cast<size_t>(width) * height * 3);
+  for (size_t i = 0, n = static_cast<size_t>(width) * height; i < n; ++i) {
     const float a = rgba[4 * i + 3];
     for (int c = 0; c < 3; ++c) {
       const float v = rgba[4 * i + c] + (1.0f - a) * bg[c];

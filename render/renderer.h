@@ -159,4 +159,10 @@ class Renderer {
   int width_ = 0, height_ = 0;
 };
 
+// Premultiplied RGBA (width * height * 4 floats) composited over `background` into 8-bit
+// sRGB: what read_image() makes of a frame, and what sort-last rendering (mpi/) makes of the
+// composited frame.
+Image over_background(const std::vector<float>& rgba, int width, int height,
+                      const std::array<float, 3>& background);
+
 }  // namespace voltree::render

@@ -18,6 +18,7 @@ PACKAGES=(
   gnuplot-nox
   libglfw3-dev libimgui-dev   # voltree view: the window and the panel (imgui backends compiled in)
   xvfb xauth xdotool          # tests/view: a real X server and real input events
+  openmpi-bin libopenmpi-dev paraview-dev   # voltree-mpi (mpi/): MPI, and IceT (shipped in paraview-dev)
   invesalius-examples mricron-data
 )
 # make fuzz only (scripts/install-deps.sh --fuzz): clang with libFuzzer and the sanitizer runtimes.

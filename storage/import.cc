@@ -10,11 +10,13 @@
 #include <sys/stat.h>
 #include <thread>
 #include <type_traits>
+#include <unordered_map>
 #include <vector>
 
 #include "storage/block_source.h"
 #include "storage/codec.h"
 #include "storage/haar.h"
+#include "storage/import_parts.h"
 #include "storage/node_codec.h"
 #include "storage/output_path.h"
 #include "storage/table_coder.h"
@@ -60,10 +62,16 @@ class LevelFile final : public VolumeReader {
   int64_t next_ = 0;
 };
 
-// A window of consecutive planes [lo, hi) of one level, advanced in increasing z.
+// A window of consecutive planes [lo, hi) of one level, advanced in increasing z; or (the
+// parts of an import, import_parts.h) a box of a level held whole.
 class Window {
  public:
-  Window(VolumeReader* r, Dims3 dims, DataType t) : r_(r), dims_(dims), ts_(dtype_size(t)) {}
+  Window(VolumeReader* r, Dims3 dims, DataType t)
+      : r_(r), dims_(dims), ts_(dtype_size(t)), nx_(dims.x), ny_(dims.y) {}
+  // The voxels of `box` (inside the level, x fastest), already in memory.
+  Window(Dims3 dims, DataType t, const Box3& box, std::vector<char> voxels)
+      : r_(nullptr), dims_(dims), ts_(dtype_size(t)), buf_(std::move(voxels)), lo_(box.lo.z), hi_(box.hi.z),
+        x0_(box.lo.x), y0_(box.lo.y), nx_(box.hi.x - box.lo.x), ny_(box.hi.y - box.lo.y) {}
   size_t plane_bytes() const { return static_cast<size_t>(dims_.x * dims_.y) * ts_; }
   // Makes planes [lo, hi) (clipped to the level) resident.
   Status advance(int64_t lo, int64_t hi) {
@@ -82,12 +90,12 @@ class Window {
     return Status::Ok();
   }
   // Voxel at level coordinates, clamped to the level's extent.
-  // REQUIRES: the clamped z is resident.
+  // REQUIRES: the clamped voxel is resident.
   const char* at(int64_t x, int64_t y, int64_t z) const {
     x = std::clamp<int64_t>(x, 0, dims_.x - 1);
     y = std::clamp<int64_t>(y, 0, dims_.y - 1);
     z = std::clamp<int64_t>(z, 0, dims_.z - 1);
-    return buf_.data() + ((z - lo_) * dims_.y * dims_.x + y * dims_.x + x) * ts_;
+    return buf_.data() + (((z - lo_) * ny_ + (y - y0_)) * nx_ + (x - x0_)) * static_cast<int64_t>(ts_);
   }
   const Dims3& dims() const { return dims_; }
   size_t bytes() const { return buf_.size(); }
@@ -98,6 +106,7 @@ class Window {
   size_t ts_;
   std::vector<char> buf_;
   int64_t lo_ = 0, hi_ = 0;
+  int64_t x0_ = 0, y0_ = 0, nx_, ny_;  // the resident box in x and y (whole planes when streamed)
 };
 
 // Copies the block of `tile` out of a window (clamping at the level's edge) into the
@@ -161,6 +170,36 @@ void apron_shell_range(const Window& w, const Box3& tile, const Dims3& b, double
     }
 }
 
+// Pass 1's statistics of n voxels: the range of the finite ones, the non-finite count and
+// (when not empty) the 16-bit histogram.
+template <typename T>
+void voxel_stats(const T* p, size_t n, double* vmin, double* vmax, int64_t* nonfinite, std::vector<uint64_t>* hist16) {
+  if (n == 0) return;
+  if constexpr (std::is_integral_v<T>) {  // branch-free, vectorised
+    T lo = p[0], hi = p[0];
+    for (size_t i = 0; i < n; ++i) {
+      lo = std::min(lo, p[i]);
+      hi = std::max(hi, p[i]);
+    }
+    *vmin = std::min(*vmin, to_double(lo));
+    *vmax = std::max(*vmax, to_double(hi));
+  } else {
+    for (size_t i = 0; i < n; ++i) {
+      double x = to_double(p[i]);
+      if (!std::isfinite(x)) {  // stored as is, left out of the range
+        ++*nonfinite;
+        continue;
+      }
+      if (!(x >= *vmin)) *vmin = std::min(*vmin, x);
+      if (!(x <= *vmax)) *vmax = std::max(*vmax, x);
+    }
+  }
+  if (hist16 && !hist16->empty()) {
+    for (size_t i = 0; i < n; ++i)
+      (*hist16)[static_cast<uint16_t>(static_cast<int32_t>(p[i]) + (std::is_signed_v<T> ? 32768 : 0))]++;
+  }
+}
+
 // Pass 1 for one level: V_l (reader) -> V_{l-1} (file), with the exact lifting low-pass.
 template <typename T>
 Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 od,
@@ -174,29 +213,7 @@ Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 
   std::vector<T> o(static_cast<size_t>(od.x * od.y));
   Status st;
   auto stats = [&](const std::vector<T>& p) {
-    if (!vmin) return;
-    if constexpr (std::is_integral_v<T>) {  // branch-free, vectorised
-      T lo = p[0], hi = p[0];
-      for (T v : p) {
-        lo = std::min(lo, v);
-        hi = std::max(hi, v);
-      }
-      *vmin = std::min(*vmin, to_double(lo));
-      *vmax = std::max(*vmax, to_double(hi));
-    } else {
-      for (T v : p) {
-        double x = to_double(v);
-        if (!std::isfinite(x)) {  // stored as is, left out of the range
-          ++*nonfinite;
-          continue;
-        }
-        if (!(x >= *vmin)) *vmin = std::min(*vmin, x);
-        if (!(x <= *vmax)) *vmax = std::max(*vmax, x);
-      }
-    }
-    if (hist16 && !hist16->empty()) {
-      for (T v : p) (*hist16)[static_cast<uint16_t>(static_cast<int32_t>(v) + (std::is_signed_v<T> ? 32768 : 0))]++;
-    }
+    if (vmin) voxel_stats<T>(p.data(), p.size(), vmin, vmax, nonfinite, hist16);
   };
   for (int64_t pz = 0; pz < od.z && st.ok(); ++pz) {
     int64_t z0 = 2 * pz, z1 = std::min(2 * pz + 1, d.z - 1);
@@ -547,16 +564,17 @@ Quantizer make_quantizer(DataType t, Quantizer::Mode mode, double lo, double hi,
 // Eqn 1 over the data-space errors, e(b) = sum_j e_bj + max_j e(b_j) (leaves 0), not yet
 // normalised; and NodeRecord::subtree_min/max, the node's brick range united with its
 // children's subtree ranges. Read back from the writer, so no record stays in memory
-// (issue 16: ~2 GiB of records for 1 TiB of u16 in 32³ blocks).
-Status aggregate_from_children(const Layout& layout, StoreWriter& writer, NodeId n,
-                               NodeRecord* r) {
+// (issue 16: ~2 GiB of records for 1 TiB of u16 in 32³ blocks); a subtree coded on its own
+// (import_parts.h) keeps its last level's records.
+template <typename GetRecord>
+Status aggregate_from_children(const Layout& layout, NodeId n, NodeRecord* r, const GetRecord& get_node) {
   r->subtree_min = r->brick_min;
   r->subtree_max = r->brick_max;
   NodeId ch[8];
   const int k = n.level() < layout.leaf_level() ? layout.children(n, ch) : 0;
   double sm = 0, ss = 0, mm = 0, ms = 0;
   for (int i = 0; i < k; ++i) {
-    ASSIGN_OR_RETURN(NodeRecord c, writer.get_node(ch[i]));
+    ASSIGN_OR_RETURN(NodeRecord c, get_node(ch[i]));
     sm += c.mse;
     ss += c.snrmse;
     mm = std::max(mm, c.mse_error);
@@ -618,6 +636,125 @@ Status measure_lossy_error(const ReaderFactory& open_input, const std::string& p
   const double range = rep->meta.value_max - rep->meta.value_min;
   rep->psnr_db = rep->rmse > 0 ? 20 * std::log10(std::max(range, 1.0) / rep->rmse) : INFINITY;
   return Status::Ok();
+}
+
+// Writes one coded node's values and record; the meta's byte and node counts grow by it.
+// aggregate: the record's Eqn 1 and subtree range taken from its children's records (put
+// before) now; else they are in it already (a subtree coded on its own, import_parts.h).
+Status put_coded_node(const Layout& layout, StoreWriter& writer, NodeId id, NodeRecord* rec, const std::string& coef,
+                      const std::string& hist, const std::string& corr, bool aggregate, StoreMeta* meta) {
+  if (!coef.empty()) RETURN_IF_ERROR(writer.put_coefficients(id, coef));
+  // Empty: format 5, where the histogram is its table's child marginal.
+  if (!hist.empty()) RETURN_IF_ERROR(writer.put_histogram(id, hist));
+  if (id.level() > 0) RETURN_IF_ERROR(writer.put_correspondence(id, corr));
+  meta->stored_bytes += static_cast<int64_t>(coef.size());
+  meta->apron_bytes += rec->apron_bytes;
+  meta->table_bytes += static_cast<int64_t>(hist.size() + corr.size());
+  if (rec->is_constant()) meta->empty_nodes++;
+  if (aggregate) {
+    RETURN_IF_ERROR(aggregate_from_children(layout, id, rec, [&](NodeId c) { return writer.get_node(c); }));
+  }
+  return writer.put_node(id, *rec);
+}
+
+// Pass 2 for levels `top` .. 0: every node of each level coded from that level's voxels
+// and its parent level's (open_level(l): a reader of level l's planes), written level by
+// level from `top` up, each record aggregated from its children's (level top + 1's must be
+// in the writer already when top is not the leaf level).
+template <typename T>
+Status code_levels(const Layout& layout, int top, const std::function<Result<std::unique_ptr<VolumeReader>>(int)>& open_level,
+                   StoreWriter& writer, const QuantLut& qlut, const ImportOptions& opt, StoreMeta* meta,
+                   int64_t* nodes_done) {
+  const DataType dt = dtype_of<T>();
+  const Dims3 b = layout.block();
+  const int threads = opt.threads > 0 ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
+  std::vector<ThreadScratch> scratch(threads);
+  const int64_t nodes_total = layout.node_count();
+  for (int l = top; l >= 0; --l) {
+    ASSIGN_OR_RETURN(std::unique_ptr<VolumeReader> in, open_level(l));
+    std::unique_ptr<VolumeReader> pin;
+    if (l > 0) {
+      ASSIGN_OR_RETURN(pin, open_level(l - 1));
+    }
+    Window w(in.get(), layout.level_dims(l), dt);
+    std::unique_ptr<Window> pw;
+    if (pin) pw = std::make_unique<Window>(pin.get(), layout.level_dims(l - 1), dt);
+    const Dims3 gl = layout.grid(l);
+    // Two slabs of results: the workers build one while the calling thread writes the
+    // other to the store (LMDB takes one writer), so the writes do not stall the workers.
+    std::vector<NodeOut> outs(static_cast<size_t>(gl.x * gl.y)), written(outs.size());
+    auto write_slab = [&](std::vector<NodeOut>& slab) -> Status {
+      for (NodeOut& o : slab) {
+        if (!o.built) continue;  // none (the first slab's predecessor)
+        RETURN_IF_ERROR(put_coded_node(layout, writer, o.id, &o.rec, o.coef, o.hist, o.corr, /*aggregate=*/true, meta));
+        // Emptied, keeping the buffers: the slab after next reuses them.
+        o.built = false;
+        o.rec = NodeRecord();
+        o.coef.clear();
+        o.hist.clear();
+        o.corr.clear();
+        if (opt.progress) opt.progress({"blocks", ++*nodes_done, nodes_total});
+      }
+      return Status::Ok();
+    };
+    // Work is handed out by family: the (up to) four children of one parent in this slab,
+    // to one thread in a row, so that the parent's block is gathered once per slab (in
+    // row order, siblings in y went to other threads and each gathered it again).
+    const int64_t fgx = (gl.x + 1) / 2, families = fgx * ((gl.y + 1) / 2);
+    for (int64_t bz = 0; bz < gl.z; ++bz) {
+      RETURN_IF_ERROR(w.advance(bz * b.z - 1, (bz + 1) * b.z + 1));
+      // The parent's whole tile with apron (shared by two consecutive child slabs).
+      if (pw) RETURN_IF_ERROR(pw->advance((bz / 2) * b.z - 1, (bz / 2 + 1) * b.z + 1));
+      std::atomic<int64_t> next{0};
+      std::vector<Status> errs(threads);
+      auto work = [&](int tid) {
+        for (int64_t f; (f = next.fetch_add(1)) < families;) {
+          for (int k = 0; k < 4; ++k) {
+            const int64_t x = 2 * (f % fgx) + (k & 1), y = 2 * (f / fgx) + (k >> 1);
+            if (x >= gl.x || y >= gl.y) continue;
+            const int64_t i = y * gl.x + x;
+            Status s = build_node<T>(layout, NodeId::Make(l, x, y, bz), w, pw.get(), qlut, opt, scratch[tid], &outs[i]);
+            if (!s.ok()) {
+              errs[tid] = s;
+              return;
+            }
+          }
+        }
+      };
+      std::vector<std::thread> pool;
+      for (int t = 1; t < threads; ++t) pool.emplace_back(work, t);
+      Status ws = write_slab(written);  // the previous slab, while this one is built
+      work(0);
+      for (auto& th : pool) th.join();
+      RETURN_IF_ERROR(ws);
+      for (const Status& e : errs) RETURN_IF_ERROR(e);
+      std::swap(outs, written);
+    }
+    RETURN_IF_ERROR(write_slab(written));
+  }
+  return Status::Ok();
+}
+
+// The header's fields that describe the volume and the build (the counts are the coding's).
+void fill_meta(const VolumeInfo& info, const Layout& layout, const ImportOptions& opt, const Quantizer& q, double vmin,
+               double vmax, int64_t nonfinite, StoreMeta* meta) {
+  meta->dims = info.dims;
+  meta->dtype = info.dtype;
+  meta->spacing = info.spacing;
+  meta->block = layout.block();
+  meta->levels = layout.levels();
+  meta->quantizer = q;
+  meta->value_min = vmin;
+  meta->value_max = vmax;
+  meta->nonfinite_voxels = nonfinite;
+  meta->scale_slope = info.scale_slope;
+  meta->scale_inter = info.scale_inter;
+  meta->nodes = layout.node_count();
+  meta->raw_bytes = info.dims.count() * static_cast<int64_t>(dtype_size(info.dtype));
+  meta->threshold = opt.threshold;
+  meta->format_version = opt.store_apron ? 2 : kStoreFormatVersion;
+  meta->zstd_level = opt.zstd_level;
+  meta->source = opt.source_name;
 }
 
 template <typename T>
@@ -692,105 +829,17 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   const QuantLut qlut(q, dt, vmin, vmax);
 
   // Pass 2: every node, level by level from the leaves.
-  const int threads = opt.threads > 0 ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
-  std::vector<ThreadScratch> scratch(threads);
   StoreMeta meta;
   int64_t nodes_done = 0;
-  const int64_t nodes_total = layout.node_count();
-  for (int l = L - 1; l >= 0; --l) {
-    std::unique_ptr<VolumeReader> in, pin;
-    if (l == L - 1) {
-      ASSIGN_OR_RETURN(in, open_input());
-    } else {
-      ASSIGN_OR_RETURN(in, LevelFile::Open(tmp.file(l), layout.level_dims(l), dt));
-    }
-    if (l > 0) {
-      ASSIGN_OR_RETURN(pin, LevelFile::Open(tmp.file(l - 1), layout.level_dims(l - 1), dt));
-    }
-    Window w(in.get(), layout.level_dims(l), dt);
-    std::unique_ptr<Window> pw;
-    if (pin) pw = std::make_unique<Window>(pin.get(), layout.level_dims(l - 1), dt);
-    const Dims3 gl = layout.grid(l);
-    // Two slabs of results: the workers build one while the calling thread writes the
-    // other to the store (LMDB takes one writer), so the writes do not stall the workers.
-    std::vector<NodeOut> outs(static_cast<size_t>(gl.x * gl.y)), written(outs.size());
-    auto write_slab = [&](std::vector<NodeOut>& slab) -> Status {
-      for (NodeOut& o : slab) {
-        if (!o.built) continue;  // none (the first slab's predecessor)
-        if (!o.coef.empty()) RETURN_IF_ERROR(writer->put_coefficients(o.id, o.coef));
-        // Empty: format 5, where the histogram is its table's child marginal.
-        if (!o.hist.empty()) RETURN_IF_ERROR(writer->put_histogram(o.id, o.hist));
-        if (l > 0) RETURN_IF_ERROR(writer->put_correspondence(o.id, o.corr));
-        meta.stored_bytes += static_cast<int64_t>(o.coef.size());
-        meta.apron_bytes += o.rec.apron_bytes;
-        meta.table_bytes += static_cast<int64_t>(o.hist.size() + o.corr.size());
-        if (o.rec.is_constant()) meta.empty_nodes++;
-        RETURN_IF_ERROR(aggregate_from_children(layout, *writer, o.id, &o.rec));
-        RETURN_IF_ERROR(writer->put_node(o.id, o.rec));
-        // Emptied, keeping the buffers: the slab after next reuses them.
-        o.built = false;
-        o.rec = NodeRecord();
-        o.coef.clear();
-        o.hist.clear();
-        o.corr.clear();
-        progress("blocks", ++nodes_done, nodes_total);
-      }
-      return Status::Ok();
-    };
-    // Work is handed out by family: the (up to) four children of one parent in this slab,
-    // to one thread in a row, so that the parent's block is gathered once per slab (in
-    // row order, siblings in y went to other threads and each gathered it again).
-    const int64_t fgx = (gl.x + 1) / 2, families = fgx * ((gl.y + 1) / 2);
-    for (int64_t bz = 0; bz < gl.z; ++bz) {
-      RETURN_IF_ERROR(w.advance(bz * b.z - 1, (bz + 1) * b.z + 1));
-      // The parent's whole tile with apron (shared by two consecutive child slabs).
-      if (pw) RETURN_IF_ERROR(pw->advance((bz / 2) * b.z - 1, (bz / 2 + 1) * b.z + 1));
-      std::atomic<int64_t> next{0};
-      std::vector<Status> errs(threads);
-      auto work = [&](int tid) {
-        for (int64_t f; (f = next.fetch_add(1)) < families;) {
-          for (int k = 0; k < 4; ++k) {
-            const int64_t x = 2 * (f % fgx) + (k & 1), y = 2 * (f / fgx) + (k >> 1);
-            if (x >= gl.x || y >= gl.y) continue;
-            const int64_t i = y * gl.x + x;
-            Status s = build_node<T>(layout, NodeId::Make(l, x, y, bz), w, pw.get(), qlut, opt, scratch[tid], &outs[i]);
-            if (!s.ok()) {
-              errs[tid] = s;
-              return;
-            }
-          }
-        }
-      };
-      std::vector<std::thread> pool;
-      for (int t = 1; t < threads; ++t) pool.emplace_back(work, t);
-      Status ws = write_slab(written);  // the previous slab, while this one is built
-      work(0);
-      for (auto& th : pool) th.join();
-      RETURN_IF_ERROR(ws);
-      for (const Status& e : errs) RETURN_IF_ERROR(e);
-      std::swap(outs, written);
-    }
-    RETURN_IF_ERROR(write_slab(written));
-  }
+  auto open_level = [&](int l) -> Result<std::unique_ptr<VolumeReader>> {
+    if (l == L - 1) return open_input();
+    ASSIGN_OR_RETURN(auto f, LevelFile::Open(tmp.file(l), layout.level_dims(l), dt));
+    return std::unique_ptr<VolumeReader>(std::move(f));
+  };
+  RETURN_IF_ERROR(code_levels<T>(layout, L - 1, open_level, *writer, qlut, opt, &meta, &nodes_done));
   RETURN_IF_ERROR(normalise_data_errors(*writer));
 
-  meta.dims = info.dims;
-  meta.dtype = dt;
-  meta.spacing = info.spacing;
-  meta.block = b;
-  meta.levels = L;
-  meta.quantizer = q;
-  meta.value_min = vmin;
-  meta.value_max = vmax;
-  meta.nonfinite_voxels = nonfinite;
-  meta.scale_slope = info.scale_slope;
-  meta.scale_inter = info.scale_inter;
-  meta.nodes = layout.node_count();
-  meta.raw_bytes = info.dims.count() * static_cast<int64_t>(ts);
-  meta.threshold = opt.threshold;
-  meta.format_version = opt.store_apron ? 2 : kStoreFormatVersion;
-  meta.zstd_level = opt.zstd_level;
-  meta.source = opt.source_name;
+  fill_meta(info, layout, opt, q, vmin, vmax, nonfinite, &meta);
   progress("finish", 0, 1);
   RETURN_IF_ERROR(writer->Finish(meta));
   progress("finish", 1, 1);
@@ -802,8 +851,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
 
 }  // namespace
 
-Status import_volume(const ReaderFactory& open_input, const std::string& out,
-                     const ImportOptions& opt, ImportReport* report) {
+Status check_import_options(const ImportOptions& opt) {
   const Dims3 b = opt.block;
   if (b.x < 2 || b.y < 2 || b.z < 2 || b.x % 2 || b.y % 2 || b.z % 2)
     return Status::InvalidArgument("block " + b.ToString() + ": every side must be even and >= 2");
@@ -812,11 +860,12 @@ Status import_volume(const ReaderFactory& open_input, const std::string& out,
   if (opt.zstd_level < 1 || opt.zstd_level > 22)
     return Status::InvalidArgument("zstd level must be 1..22");
   if (opt.threshold < 0) return Status::InvalidArgument("threshold must be >= 0");
-  VolumeInfo info;
-  {
-    ASSIGN_OR_RETURN(auto in, open_input());
-    info = in->info();
-  }
+  return Status::Ok();
+}
+
+Status check_import(const ImportOptions& opt, const VolumeInfo& info, const std::string& out) {
+  RETURN_IF_ERROR(check_import_options(opt));
+  const Dims3 b = opt.block;
   if (info.dims.x <= 0 || info.dims.y <= 0 || info.dims.z <= 0)
     return Status::InvalidArgument("volume has no voxels");
   // The input must survive the import: not the store, nor inside it or its scratch
@@ -826,15 +875,279 @@ Status import_volume(const ReaderFactory& open_input, const std::string& out,
   if (!std::isfinite(info.scale_slope) || info.scale_slope == 0 || !std::isfinite(info.scale_inter))
     return Status::InvalidArgument("the input's value scaling is not usable (slope " +
                                    std::to_string(info.scale_slope) + ")");
-  report->warnings = info.warnings;
   Layout probe(info.dims, b);
   if (probe.levels() > NodeId::kMaxLevels)
     return Status::InvalidArgument("volume too large for block " + b.ToString());
+  return Status::Ok();
+}
+
+Status import_volume(const ReaderFactory& open_input, const std::string& out,
+                     const ImportOptions& opt, ImportReport* report) {
+  RETURN_IF_ERROR(check_import_options(opt));
+  VolumeInfo info;
+  {
+    ASSIGN_OR_RETURN(auto in, open_input());
+    info = in->info();
+  }
+  RETURN_IF_ERROR(check_import(opt, info, out));
+  report->warnings = info.warnings;
   // On failure the writer removes its PATH.partial and TempDir its levels, each only if
   // it made them: a path that was refused is never deleted.
   return dispatch_dtype(info.dtype, [&](auto tag) {
     return import_typed<decltype(tag)>(open_input, info, out, opt, report);
   });
+}
+
+// ---- The import in parts (import_parts.h) ----
+
+void ImportStats::add(const ImportStats& o) {
+  vmin = std::min(vmin, o.vmin);
+  vmax = std::max(vmax, o.vmax);
+  nonfinite += o.nonfinite;
+  if (hist16.size() == o.hist16.size()) {
+    for (size_t i = 0; i < hist16.size(); ++i) hist16[i] += o.hist16[i];
+  }
+}
+
+ImportStats empty_import_stats(DataType t, Quantizer::Mode mode) {
+  ImportStats s;
+  if ((t == DataType::kU16 || t == DataType::kI16) && mode == Quantizer::Mode::kHistogram) s.hist16.assign(65536, 0);
+  return s;
+}
+
+void add_voxel_stats(DataType t, const void* voxels, size_t n, ImportStats* s) {
+  dispatch_dtype(t, [&](auto tag) {
+    using T = decltype(tag);
+    voxel_stats<T>(static_cast<const T*>(voxels), n, &s->vmin, &s->vmax, &s->nonfinite, &s->hist16);
+  });
+}
+
+int import_split_level(const Layout& layout, int64_t min_subtrees) {
+  const int deepest = std::max(0, layout.levels() - 2);
+  for (int l = 0; l < deepest; ++l) {
+    if (layout.grid(l).count() >= min_subtrees) return l;
+  }
+  return deepest;
+}
+
+namespace {
+
+// The subtree's region at level l grown by `halo` voxels, clipped to the level.
+Box3 grown_region(const Layout& layout, NodeId root, int level, int64_t halo) {
+  const int64_t k = int64_t{1} << (level - root.level());
+  const Box3 tile = layout.tile(root);
+  const Dims3 d = layout.level_dims(level);
+  Box3 box;
+  for (int a = 0; a < 3; ++a) {
+    box.lo[a] = std::max<int64_t>(0, tile.lo[a] * k - halo);
+    box.hi[a] = std::min<int64_t>(d[a], tile.hi[a] * k + halo);
+  }
+  return box;
+}
+
+// The halo at level l: one voxel at the root's level, doubling per level below.
+int64_t halo_at(NodeId root, int level) { return int64_t{1} << (level - root.level()); }
+
+// Level l - 1 over `box` from level l (window `fine`), by the import's own low-pass.
+template <typename T>
+std::vector<char> downsample_box(const Window& fine, const Box3& box) {
+  using W = LiftInt<T>;
+  const Dims3 d = fine.dims();
+  const Dims3 n = box.size();
+  std::vector<char> out(static_cast<size_t>(n.count()) * sizeof(T));
+  T* o = reinterpret_cast<T*>(out.data());
+  std::vector<int64_t> x0(static_cast<size_t>(n.x)), x1(static_cast<size_t>(n.x));
+  for (int64_t i = 0; i < n.x; ++i) {
+    x0[i] = 2 * (box.lo.x + i);
+    x1[i] = std::min(x0[i] + 1, d.x - 1);
+  }
+  for (int64_t pz = box.lo.z; pz < box.hi.z; ++pz) {
+    const int64_t z0 = 2 * pz, z1 = std::min(2 * pz + 1, d.z - 1);
+    for (int64_t py = box.lo.y; py < box.hi.y; ++py) {
+      const int64_t y0 = 2 * py, y1 = std::min(2 * py + 1, d.y - 1);
+      // Rows of the fine box are contiguous in x from 2 * box.lo.x.
+      const int64_t xb = 2 * box.lo.x;
+      const T* a0 = reinterpret_cast<const T*>(fine.at(xb, y0, z0)) - xb;
+      const T* a1 = reinterpret_cast<const T*>(fine.at(xb, y1, z0)) - xb;
+      const T* b0 = reinterpret_cast<const T*>(fine.at(xb, y0, z1)) - xb;
+      const T* b1 = reinterpret_cast<const T*>(fine.at(xb, y1, z1)) - xb;
+      for (int64_t i = 0; i < n.x; ++i) {
+        const int64_t xa = x0[i], xc = x1[i];
+        W l = haar_lowpass_cell<W>(to_lift<T>(a0[xa]), to_lift<T>(a0[xc]), to_lift<T>(a1[xa]), to_lift<T>(a1[xc]),
+                                   to_lift<T>(b0[xa]), to_lift<T>(b0[xc]), to_lift<T>(b1[xa]), to_lift<T>(b1[xc]));
+        *o++ = from_lift<T>(l);
+      }
+    }
+  }
+  return out;
+}
+
+template <typename T>
+Status code_subtree_typed(const Layout& layout, NodeId root, std::vector<char> leaf_voxels, const ImportStats& st,
+                          const ImportOptions& opt, const std::function<Status(const CodedNode&)>& emit,
+                          std::vector<char>* root_voxels) {
+  const DataType dt = dtype_of<T>();
+  const int leaf = layout.leaf_level(), top = root.level();
+  double vmin = st.vmin, vmax = st.vmax;
+  if (!(vmin <= vmax)) vmin = vmax = 0;
+  const Quantizer q = make_quantizer(dt, opt.quantize, vmin, vmax, st.hist16);
+  const QuantLut qlut(q, dt, vmin, vmax);
+  // Every level's box, from the leaves up.
+  std::vector<std::unique_ptr<Window>> win(static_cast<size_t>(leaf + 1));
+  const Box3 leaf_box = grown_region(layout, root, leaf, halo_at(root, leaf));
+  if (leaf_voxels.size() != static_cast<size_t>(leaf_box.size().count()) * sizeof(T)) {
+    return Status::InvalidArgument("code_subtree: the leaf voxels are not the subtree's input box");
+  }
+  win[leaf] = std::make_unique<Window>(layout.level_dims(leaf), dt, leaf_box, std::move(leaf_voxels));
+  for (int l = leaf - 1; l >= top; --l) {
+    const Box3 box = grown_region(layout, root, l, halo_at(root, l));
+    win[l] = std::make_unique<Window>(layout.level_dims(l), dt, box, downsample_box<T>(*win[l + 1], box));
+  }
+  // The nodes, level by level from the leaves; each level's records kept for its parents.
+  ThreadScratch scratch;
+  NodeOut out;
+  std::unordered_map<uint64_t, NodeRecord> below, here;
+  const Int3 p = root.position();
+  for (int l = leaf; l > top; --l) {
+    const int64_t k = int64_t{1} << (l - top);
+    const Dims3 g = layout.grid(l);
+    here.clear();
+    for (int64_t z = p.z * k; z < std::min(g.z, (p.z + 1) * k); ++z)
+      for (int64_t y = p.y * k; y < std::min(g.y, (p.y + 1) * k); ++y)
+        for (int64_t x = p.x * k; x < std::min(g.x, (p.x + 1) * k); ++x) {
+          const NodeId n = NodeId::Make(l, x, y, z);
+          out.rec = NodeRecord();
+          out.hist.clear();
+          out.corr.clear();
+          RETURN_IF_ERROR(build_node<T>(layout, n, *win[l], win[l - 1].get(), qlut, opt, scratch, &out));
+          RETURN_IF_ERROR(aggregate_from_children(layout, n, &out.rec, [&](NodeId c) -> Result<NodeRecord> {
+            auto it = below.find(c.raw());
+            if (it == below.end()) return Status::Internal("code_subtree: no record of child " + c.ToString());
+            return it->second;
+          }));
+          here.emplace(n.raw(), out.rec);
+          CodedNode coded{n, out.rec, out.coef, out.hist, out.corr};
+          RETURN_IF_ERROR(emit(coded));
+        }
+    std::swap(below, here);
+    win[l].reset();  // no longer needed: its parents are coded
+  }
+  // The root's voxels over its valid tile.
+  const Box3 vt = layout.valid_tile(root);
+  const Dims3 n = vt.size();
+  root_voxels->resize(static_cast<size_t>(n.count()) * sizeof(T));
+  char* dst = root_voxels->data();
+  for (int64_t z = vt.lo.z; z < vt.hi.z; ++z)
+    for (int64_t y = vt.lo.y; y < vt.hi.y; ++y, dst += n.x * sizeof(T)) {
+      std::memcpy(dst, win[top]->at(vt.lo.x, y, z), static_cast<size_t>(n.x) * sizeof(T));
+    }
+  return Status::Ok();
+}
+
+}  // namespace
+
+Box3 subtree_input_box(const Layout& layout, NodeId root) {
+  return grown_region(layout, root, layout.leaf_level(), halo_at(root, layout.leaf_level()));
+}
+
+Status code_subtree(const Layout& layout, DataType t, NodeId root, const std::vector<char>& leaf_voxels,
+                    const ImportStats& stats, const ImportOptions& options,
+                    const std::function<Status(const CodedNode&)>& emit, std::vector<char>* root_voxels) {
+  if (options.threshold != 0 || options.store_apron) {
+    return Status::InvalidArgument("an import in parts is lossless and format 5 (no --threshold, no --store-apron)");
+  }
+  if (root.level() >= layout.leaf_level()) return Status::InvalidArgument("code_subtree: the root is a leaf");
+  return dispatch_dtype(t, [&](auto tag) {
+    return code_subtree_typed<decltype(tag)>(layout, root, leaf_voxels, stats, options, emit, root_voxels);
+  });
+}
+
+struct ImportAssembler::Impl {
+  std::string out;
+  VolumeInfo info;
+  ImportOptions opt;
+  ImportStats stats;
+  Layout layout;
+  int split = 0;
+  std::unique_ptr<StoreWriter> writer;
+  std::unique_ptr<TempDir> tmp;
+  StoreMeta meta;  // the counts so far
+  std::chrono::steady_clock::time_point t0;
+
+  template <typename T>
+  Status finish_typed(const std::vector<char>& split_voxels, ImportReport* report) {
+    const DataType dt = info.dtype;
+    if (split_voxels.size() != static_cast<size_t>(layout.level_dims(split).count()) * sizeof(T)) {
+      return Status::InvalidArgument("ImportAssembler: the split level's voxels have the wrong size");
+    }
+    {  // The split level as a level file, and the levels above it from it (pass 1's way).
+      FILE* f = std::fopen(tmp->file(split).c_str(), "wb");
+      if (!f) return Status::IoError(tmp->file(split) + ": " + std::strerror(errno));
+      const bool wrote = std::fwrite(split_voxels.data(), 1, split_voxels.size(), f) == split_voxels.size();
+      if (std::fclose(f) != 0 || !wrote) return Status::IoError(tmp->file(split) + ": write failed (disk full?)");
+    }
+    for (int l = split; l > 0; --l) {
+      ASSIGN_OR_RETURN(auto in, LevelFile::Open(tmp->file(l), layout.level_dims(l), dt));
+      RETURN_IF_ERROR(downsample<T>(in.get(), layout.level_dims(l), tmp->file(l - 1), layout.level_dims(l - 1), nullptr,
+                                    nullptr, nullptr, nullptr, [](int64_t) {}));
+    }
+    double vmin = stats.vmin, vmax = stats.vmax;
+    if (!(vmin <= vmax)) vmin = vmax = 0;
+    const Quantizer q = make_quantizer(dt, opt.quantize, vmin, vmax, stats.hist16);
+    const QuantLut qlut(q, dt, vmin, vmax);
+    auto open_level = [&](int l) -> Result<std::unique_ptr<VolumeReader>> {
+      ASSIGN_OR_RETURN(auto f, LevelFile::Open(tmp->file(l), layout.level_dims(l), dt));
+      return std::unique_ptr<VolumeReader>(std::move(f));
+    };
+    int64_t done = 0;
+    RETURN_IF_ERROR(code_levels<T>(layout, split, open_level, *writer, qlut, opt, &meta, &done));
+    RETURN_IF_ERROR(normalise_data_errors(*writer));
+    fill_meta(info, layout, opt, q, vmin, vmax, stats.nonfinite, &meta);
+    RETURN_IF_ERROR(writer->Finish(meta));
+    report->meta = writer->written_meta();
+    report->warnings = info.warnings;
+    report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return Status::Ok();
+  }
+};
+
+ImportAssembler::~ImportAssembler() = default;
+
+Result<std::unique_ptr<ImportAssembler>> ImportAssembler::Create(const std::string& out, const VolumeInfo& info,
+                                                                 const ImportOptions& options,
+                                                                 const ImportStats& stats, int split) {
+  RETURN_IF_ERROR(check_import(options, info, out));
+  if (options.threshold != 0 || options.store_apron) {
+    return Status::InvalidArgument("an import in parts is lossless and format 5 (no --threshold, no --store-apron)");
+  }
+  std::unique_ptr<ImportAssembler> a(new ImportAssembler());
+  a->impl_ = std::make_unique<Impl>();
+  Impl& m = *a->impl_;
+  m.t0 = std::chrono::steady_clock::now();
+  m.out = out;
+  m.info = info;
+  m.opt = options;
+  m.stats = stats;
+  m.layout = Layout(info.dims, options.block);
+  m.split = split;
+  if (split < 0 || split >= m.layout.leaf_level()) return Status::InvalidArgument("ImportAssembler: bad split level");
+  ASSIGN_OR_RETURN(m.writer, StoreWriter::Create(out, options.overwrite, kStoreFormatVersion));
+  m.tmp = std::make_unique<TempDir>(out + ".levels");
+  RETURN_IF_ERROR(m.tmp->Create());
+  return a;
+}
+
+Status ImportAssembler::put(const CodedNode& node) {
+  Impl& m = *impl_;
+  if (node.id.level() <= m.split) return Status::InvalidArgument("ImportAssembler: " + node.id.ToString() + " is the top's");
+  NodeRecord rec = node.rec;
+  return put_coded_node(m.layout, *m.writer, node.id, &rec, node.coef, node.hist, node.corr, /*aggregate=*/false,
+                        &m.meta);
+}
+
+Status ImportAssembler::finish(const std::vector<char>& split_voxels, ImportReport* report) {
+  return dispatch_dtype(impl_->info.dtype,
+                        [&](auto tag) { return impl_->finish_typed<decltype(tag)>(split_voxels, report); });
 }
 
 }  // namespace voltree

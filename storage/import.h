@@ -68,4 +68,10 @@ using ReaderFactory = std::function<Result<std::unique_ptr<VolumeReader>>()>;
 Status import_volume(const ReaderFactory& open_input, const std::string& out,
                      const ImportOptions& options, ImportReport* report);
 
+// What import_volume checks before it builds anything: the options (block shape, zstd
+// level, threshold), and with the input's info, that the output is not an input, the
+// scaling is usable and the tree fits NodeId. InvalidArgument naming the problem.
+Status check_import_options(const ImportOptions& options);
+Status check_import(const ImportOptions& options, const VolumeInfo& info, const std::string& out);
+
 }  // namespace voltree

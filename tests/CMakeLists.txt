@@ -20,7 +20,7 @@ function(voltree_test_suite name dir)
 endfunction()
 
 voltree_test_suite(storage_tests ${CMAKE_CURRENT_SOURCE_DIR}/storage voltree_storage gdcmMSFF TIFF::TIFF)
-foreach(mod client daemon render integration compare view)
+foreach(mod client daemon render integration compare view mpi)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${mod}/CMakeLists.txt)
     add_subdirectory(${mod})
   endif()

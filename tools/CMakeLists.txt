@@ -1,8 +1,17 @@
+# What `voltree` shares with `voltree-mpi` (mpi/): the command registry, --time, the render
+# command's options and its JSON.
+set(TOOL_COMMON_SOURCES command.cc time_option.cc reading_options.cc render_options.cc render_json.cc)
+add_library(voltree_tool_common STATIC ${TOOL_COMMON_SOURCES})
+target_link_libraries(voltree_tool_common PUBLIC voltree_cli voltree_client voltree_render voltree_storage
+                                                 CLI11::CLI11 nlohmann_json::nlohmann_json)
+
 # One binary, `voltree`; every tools/cmd_*.cc registers one sub-command (command.h).
 file(GLOB TOOL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc)
+list(TRANSFORM TOOL_COMMON_SOURCES PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/)
+list(REMOVE_ITEM TOOL_SOURCES ${TOOL_COMMON_SOURCES})
 add_executable(voltree ${TOOL_SOURCES})
-target_link_libraries(voltree PRIVATE voltree_cli voltree_client voltree_render voltree_storage
-                                      spdlog::spdlog)
+target_link_libraries(voltree PRIVATE voltree_tool_common voltree_cli voltree_client voltree_render
+                                      voltree_storage spdlog::spdlog)
 if(VOLTREE_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   # GCC 12 with -fsanitize at -O1 calls std::regex's std::function maybe uninitialized
   # (cmd_warm.cc): a false positive of the instrumentation, fatal under -Werror.

@@ -1,0 +1,86 @@
+#include "tools/render_options.h"
+
+#include "cli/cli.h"
+#include "render/camera.h"
+#include "tools/command.h"
+
+namespace voltree::tools {
+
+void add_render_flags(CLI::App& app, RenderFlags* f) {
+  app.add_option("STORE", f->store_path, "store directory")->required();
+  add_time_option(app, &f->time_step);
+  app.add_option("--tf", f->tf_name,
+                 "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a ParaView preset "
+                 "JSON file")
+      ->required();
+  app.add_option("--view", f->view_text, "camera: azimuth,elevation (degrees),zoom")
+      ->capture_default_str();
+  app.add_option("--budget", f->budget, "blocks in the cut; 0 = every leaf (full resolution)")
+      ->capture_default_str();
+  add_reading_options(app, &f->reading);
+  app.footer(reading_help());
+  app.add_option("--visibility-size", f->visibility_size_text,
+                 "resolution of the visibility estimate WxH (default: the image's in tiles, at most 128 "
+                 "on the longer side; render/visibility.h)");
+  app.add_option("--size", f->size_text, "image size WxH")->capture_default_str();
+  app.add_flag("--shading", f->shading, "gradient shading (headlight)");
+  app.add_option("--socket", f->socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
+  app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (>= 1)")
+      ->capture_default_str();
+  app.add_option("--batch", f->batch, "blocks per draw call (0: one call)")->capture_default_str();
+  app.add_flag("--single-texture", f->single,
+               "reference mode: the whole volume at full resolution as one 3D texture");
+  app.add_flag("--json", f->json, "print one JSON object");
+  app.add_option("-o,--output", f->out, "output PNG")->required();
+}
+
+std::optional<int> resolve_render_flags(const char* command, const CLI::App& app, RenderFlags* f,
+                                        RenderPlan* plan) {
+  if (auto rc = apply_time(command, &f->store_path, f->time_step)) return *rc;
+  const auto size = parse_wxh(f->size_text);
+  if (!size) {
+    return cli::usage_error(app, "--size: expected WxH with sides 1-16384, e.g. 512x512, got '" +
+                                     f->size_text + "'");
+  }
+  render::FrameRequest& request = plan->request;
+  request.width = size->w;
+  request.height = size->h;
+  // The estimate's camera: the image's, its pixels in tiles (VisibilityOptions), or exactly
+  // --visibility-size.
+  render::VisibilityOptions vis_options;
+  if (!f->visibility_size_text.empty()) {
+    const auto vis = parse_wxh(f->visibility_size_text);
+    if (!vis) {
+      return cli::usage_error(app, "--visibility-size: expected WxH, got '" + f->visibility_size_text + "'");
+    }
+    vis_options.max_resolution = 0;
+    request.visibility_width = vis->w;
+    request.visibility_height = vis->h;
+  }
+  const auto reading = resolve_reading(f->reading);
+  if (!reading.ok()) return cli::usage_error(app, reading.status().message());
+  if (f->budget < 0) return fail(command, Status::InvalidArgument("--budget must be >= 0"));
+  auto view = render::parse_view(f->view_text);
+  if (!view.ok()) return fail(command, view.status());
+  auto tf = TransferFunction::Load(f->tf_name);
+  if (!tf.ok()) return fail(command, tf.status());
+  plan->tf = std::move(tf).value();
+  request.view = *view;
+  request.budget = f->budget;
+  request.reading = *reading;
+  request.single_texture = f->single;
+  plan->options.render.shading = f->shading;
+  plan->options.render.sampling_rate = f->rate;
+  plan->options.render.batch = f->batch;
+  plan->options.visibility = vis_options;
+  return std::nullopt;
+}
+
+size_t render_cache_bytes(const Store& store, int64_t budget) {
+  const Layout& layout = store.layout();
+  const int64_t max_blocks = budget > 0 ? budget : layout.grid(layout.leaf_level()).count();
+  return (static_cast<size_t>(max_blocks) * 2 + 64) * static_cast<size_t>(layout.voxels_with_apron()) *
+         dtype_size(store.meta().dtype);
+}
+
+}  // namespace voltree::tools
