@@ -168,13 +168,18 @@ TEST(Readme, EveryFlagItListsExists) {
   std::stringstream ss;
   ss << f.rdbuf();
   const std::string readme = ss.str();
-  const std::regex usage("`(voltreed|voltree ([a-z]+))( [^`]*)?`");
+  const std::regex usage("`(voltreed|voltree-mpi ([a-z]+)|voltree ([a-z]+))( [^`]*)?`");
   const std::regex flag("--[a-z][a-z-]*");
   int checked = 0;
   for (std::sregex_iterator it(readme.begin(), readme.end(), usage), end; it != end; ++it) {
-    const std::string command = (*it)[1].str() == "voltreed" ? "voltreed" : (*it)[2].str();
-    const std::string text = (*it)[3].str();
-    Ran help = run_captured(dir, binary_for(command) + " --help");
+    // voltree-mpi COMMAND --help runs as one MPI rank without mpirun (a singleton).
+    const std::string command = (*it)[1].str() == "voltreed" ? "voltreed"
+                                : (*it)[2].matched           ? (*it)[2].str()
+                                                             : (*it)[3].str();
+    const std::string binary = (*it)[2].matched ? std::string(VOLTREE_BIN_DIR) + "/mpi/voltree-mpi " + command
+                                                : binary_for(command);
+    const std::string text = (*it)[4].str();
+    Ran help = run_captured(dir, binary + " --help");
     ASSERT_EQ(help.rc, 0) << "README names `" << (*it)[1] << "`, which has no --help";
     for (std::sregex_iterator g(text.begin(), text.end(), flag); g != end; ++g) {
       EXPECT_NE(help.out.find(g->str()), std::string::npos)
