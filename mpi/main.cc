@@ -41,7 +41,11 @@ int dispatch(int argc, char** argv) {
     try {
       return c.run(argc - 1, argv + 1);
     } catch (const std::exception& e) {
-      return voltree::tools::fail(c.name, voltree::Status::Internal(std::string("unexpected error: ") + e.what()));
+      // One rank alone cannot leave: the others may wait in a collective for it. Every
+      // rank is stopped.
+      voltree::tools::fail(c.name, voltree::Status::Internal(std::string("unexpected error: ") + e.what()));
+      MPI_Abort(MPI_COMM_WORLD, 1);
+      return 1;
     }
   }
   std::fprintf(stderr, "voltree-mpi: unknown command '%s'\n\n", argv[1]);

@@ -26,9 +26,10 @@ listed=$(sed -n '/^PACKAGES=(/,/^)/p' scripts/install-deps.sh | sed '1d;$d' | se
          | tr -s ' \n' '\n' | sed '/^$/d' | sort -u)
 
 # Every file under /usr the build read: headers from the compiler's depfiles, libraries
-# from the cache (find_library results and pkg-config link lines).
+# from the cache (find_library results and pkg-config link lines; FindMPI lists its
+# libraries in brackets, "[/usr/.../libmpi_cxx.so][/usr/.../libmpi.so]").
 files=$( { ninja -C "$build" -t deps 2>/dev/null | awk '/^    \/usr\//{print $1}'
-           grep -oE '/usr/[^;" ]+\.(so|a)(\.[0-9.]+)?' "$build/CMakeCache.txt" || true; } \
+           grep -oE '/usr/[^][;" ]+\.(so|a)(\.[0-9.]+)?' "$build/CMakeCache.txt" || true; } \
          | sort -u | xargs -r realpath -e 2>/dev/null | sort -u)
 if [[ -z $files ]]; then
   echo "check-deps: no dependency records in $build (was it built with Ninja?)" >&2

@@ -31,8 +31,8 @@ WORK=${WORK:-/tmp/voltree-bench-mpi}
 mkdir -p "$WORK"
 [[ ${KEEP:-0} == 1 ]] || trap 'rm -rf "$WORK"' EXIT
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 LP_NUM_THREADS=${LP_NUM_THREADS:-1}
-mpi() { local np=$1; shift; mpirun --oversubscribe --bind-to none --mca btl self,vader -x LP_NUM_THREADS -np "$np" "$M" "$@"; }
-MPIRUN=(mpirun --oversubscribe --bind-to none --mca btl self,vader -x LP_NUM_THREADS -np)
+mpi() { local np=$1; shift; mpirun --oversubscribe --bind-to none --mca btl self,vader --mca btl_vader_single_copy_mechanism none -x LP_NUM_THREADS -np "$np" "$M" "$@"; }
+MPIRUN=(mpirun --oversubscribe --bind-to none --mca btl self,vader --mca btl_vader_single_copy_mechanism none -x LP_NUM_THREADS -np)
 input="synth:rm:${N}x${N}x${N}"
 echo "voltree-mpi on $(nproc) cores ($(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //')); $input u8, 32³ blocks"
 echo "load before: $(cat /proc/loadavg)"

@@ -1,5 +1,6 @@
 // Running voltree-mpi under mpirun in tests: N ranks on this machine however many cores
-// it has (--oversubscribe), shared memory between them, llvmpipe on one thread per rank so
+// it has (--oversubscribe), shared memory between them (copied through the segment: no
+// cross-process reads, which containers often forbid), llvmpipe on one thread per rank so
 // that the ranks do not fight over the cores, and mpirun's root guard lifted (CI runs as root).
 #pragma once
 
