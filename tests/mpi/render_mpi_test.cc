@@ -1,7 +1,8 @@
 // voltree-mpi render against voltree render: the same store, view, TF and budget drawn on
 // 1, 2 and 4 ranks (sort-last, IceT) gives the image one process draws (ΔE >= 6 on at most
 // 0.1% of the pixels), for the full-resolution cut and for mixed-level LOD cuts, from views
-// whose visibility order of the ranks differs.
+// whose visibility order of the ranks differs, and for a cut of one block (ranks with nothing
+// to draw).
 #include <gtest/gtest.h>
 
 #include <nlohmann/json.hpp>
@@ -33,6 +34,7 @@ TEST_P(RenderMpi, EqualsOneProcess) {
       {"full", "--tf ct-bone --view 30,15,1 --budget 0"},
       {"lod", "--tf ct-skin-bone --view 200,-20,1.3 --budget 60"},
       {"lod-shaded", "--tf ct-bone --view 110,40,1 --budget 25 --shading --metric mse"},
+      {"one-block", "--tf ct-bone --view 300,5,1 --budget 1"},  // one rank draws, the others blend nothing
   };
   for (const Case& c : cases) {
     SCOPED_TRACE(c.name);
