@@ -175,7 +175,8 @@ Result<std::unique_ptr<VolumeReader>> open_input(const FarmOptions& o) {
   return open_volume(o.input, raw);
 }
 
-Result<Plan> make_plan(const FarmOptions& o, const std::string& out) {
+// split >= 0: that split level and slab thickness (a restart keeping the first run's tasks).
+Result<Plan> make_plan(const FarmOptions& o, const std::string& out, int split = -1, int64_t slab_planes = 0) {
   Plan p;
   {
     ASSIGN_OR_RETURN(auto in, open_input(o));
@@ -191,11 +192,12 @@ Result<Plan> make_plan(const FarmOptions& o, const std::string& out) {
   }
   p.ts = dtype_size(p.info.dtype);
   const int64_t min_tasks = o.min_tasks > 0 ? o.min_tasks : 4 * int64_t{ranks()};
-  p.split = import_split_level(p.layout, min_tasks);
+  p.split = split >= 0 ? split : import_split_level(p.layout, min_tasks);
+  if (p.split >= p.layout.leaf_level()) return Status::InvalidArgument("the scratch folder's split level is not of this tree");
   p.split_grid = p.layout.grid(p.split);
   p.subtrees = p.split_grid.count();
   p.slabs = std::min<int64_t>(p.info.dims.z, min_tasks);
-  p.slab_planes = (p.info.dims.z + p.slabs - 1) / p.slabs;
+  p.slab_planes = slab_planes > 0 ? slab_planes : (p.info.dims.z + p.slabs - 1) / p.slabs;
   p.slabs = (p.info.dims.z + p.slab_planes - 1) / p.slab_planes;
   p.brick_offset.assign(static_cast<size_t>(p.subtrees + 1), 0);
   for (int64_t i = 0; i < p.subtrees; ++i) {
@@ -458,11 +460,40 @@ int64_t kill_after() {
   return -1;
 }
 
+// Without --min-tasks the tasks follow the rank count; a run that resumes a scratch folder
+// made on another number of ranks keeps its tasks (the split level and slab thickness in its
+// plan.json, when everything else there is this import's).
+std::vector<uint64_t> tasks_of_earlier_run(const FarmOptions& o, const Plan& p, const std::string& dir) {
+  std::vector<uint64_t> kept;
+  if (rank() == 0 && o.min_tasks == 0) {
+    auto text = read_whole(dir + "/plan.json");
+    auto old = text.ok() ? nlohmann::json::parse(*text, nullptr, false) : nlohmann::json();
+    nlohmann::json mine = plan_json(o, p);
+    if (old.is_object() && old.contains("split_level") && old.contains("slab_planes") &&
+        old["split_level"].is_number_integer() && old["slab_planes"].is_number_integer()) {
+      const int split = old["split_level"].get<int>();
+      const int64_t slab_planes = old["slab_planes"].get<int64_t>();
+      for (const char* k : {"split_level", "slab_planes", "bricks_bytes"}) {
+        old.erase(k);
+        mine.erase(k);
+      }
+      if (old == mine && split >= 0 && slab_planes > 0) kept = {static_cast<uint64_t>(split), static_cast<uint64_t>(slab_planes)};
+    }
+  }
+  broadcast(&kept);
+  return kept;
+}
+
 }  // namespace
 
 Status run_import_farm(const FarmOptions& o, const std::string& out, FarmReport* report) {
   auto planned = make_plan(o, out);
   RETURN_IF_ERROR(agree(planned.status()));
+  const std::vector<uint64_t> kept = tasks_of_earlier_run(o, *planned, out + ".mpi");
+  if (!kept.empty()) {
+    planned = make_plan(o, out, static_cast<int>(kept[0]), static_cast<int64_t>(kept[1]));
+    RETURN_IF_ERROR(agree(planned.status()));
+  }
   const Plan& p = *planned;
   report->split_level = p.split;
   report->slabs = p.slabs;

@@ -13,7 +13,8 @@
 //
 // Each file is written under NAME.partial and renamed when complete, so a file that exists
 // is a finished task: a killed run, started again with the same command, redoes only the
-// tasks whose file is missing (and any shard that fails its checksum). Rank 0 then merges
+// tasks whose file is missing (and any shard that fails its checksum). Started on another
+// number of ranks it keeps the first run's tasks (unless --min-tasks names others: refused). Rank 0 then merges
 // the shards into one store (ImportAssembler: the top levels are built there) and removes
 // the scratch folder. Tasks are handed out first come, first served (an atomic counter in
 // an MPI window), so ranks that draw empty subtrees take more.

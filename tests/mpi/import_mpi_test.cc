@@ -128,6 +128,24 @@ TEST(ImportMpiRestart, ARankKilledAmongFourThenARestart) {
   expect_same_store(ref, out);
 }
 
+// Without --min-tasks the tasks follow the rank count (4 per rank); a restart on another
+// number of ranks keeps the first run's tasks and finishes them.
+TEST(ImportMpiRestart, ARestartOnOtherRanksKeepsTheFirstRunsTasks) {
+  TempDir dir;
+  const std::string args = "synth:ml:130x120x110 --type u16 --block 16";
+  const std::string ref = dir.path + "/ref.voltree", out = dir.path + "/out.voltree";
+  auto r = run_voltree("import " + args + " -o " + ref + " -q");
+  ASSERT_EQ(r.code, 0) << r.err;
+  auto killed = run_mpi(1, "import " + args + " -o " + out, "VOLTREE_MPI_KILL_AFTER=0:2");
+  EXPECT_NE(killed.code, 0);
+  auto again = run_mpi(4, "import " + args + " -o " + out + " --json");
+  ASSERT_EQ(again.code, 0) << again.err;
+  const auto j = nlohmann::json::parse(again.out);
+  EXPECT_EQ(j["subtrees_done_before"], 2);
+  EXPECT_LT(j["subtrees"].get<int>(), 16);  // one rank's tasks (4 at least), not four ranks' (16)
+  expect_same_store(ref, out);
+}
+
 TEST(ImportMpiCli, RefusesWhatItMustNotOverwrite) {
   TempDir dir;
   const std::string out = dir.path + "/x.voltree";
