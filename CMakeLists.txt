@@ -69,6 +69,12 @@ if(VOLTREE_SANITIZE)
   # -O1: a third of -O3's compile time, and ASan's reports keep their frames.
   set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O1 -g")
 endif()
+if((VOLTREE_SANITIZE OR VOLTREE_TSAN) AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  # GCC 12 with -fsanitize at -O1 calls std::regex's std::function maybe uninitialized
+  # (tools/cmd_warm.cc, tests/integration/cli_test.cc): a false positive of the
+  # instrumentation, fatal under -Werror. The -O3 build keeps the warning.
+  add_compile_options(-Wno-maybe-uninitialized)
+endif()
 if(VOLTREE_FUZZ OR VOLTREE_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
@@ -77,7 +83,7 @@ endif()
 enable_testing()
 include(GoogleTest)
 
-foreach(dir storage cli client daemon render tools bench tests)
+foreach(dir storage cli client daemon render tools mpi bench tests)
   add_subdirectory(${dir})
 endforeach()
 if(VOLTREE_FUZZ)
