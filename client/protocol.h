@@ -400,7 +400,7 @@ inline bool decode(Reader& r, OpenReply* m) {
   for (int a = 0; a < 3; ++a) ok = ok && r.i64(&m->dims[a]);
   for (int a = 0; a < 3; ++a) ok = ok && r.i64(&m->block[a]);
   ok = ok && r.u8(&t) && r.u32(&m->levels) && r.u32(&m->block_bytes) && r.done();
-  if (!ok || t < 1 || t > 4 || m->levels < 1 || m->levels > NodeId::kMaxLevels) return false;
+  if (!ok || !dtype_known(t) || m->levels < 1 || m->levels > NodeId::kMaxLevels) return false;
   m->dtype = static_cast<DataType>(t);
   return true;
 }

@@ -4,59 +4,77 @@
 #include <chrono>
 #include <cmath>
 #include <string>
+#include <type_traits>
 #include <unordered_set>
+
+#include "storage/voxel.h"
 
 namespace voltree::render {
 
 namespace {
-template <typename T>
-BrickPool::Range range_of(const void* voxels, size_t n) {
-  const T* v = static_cast<const T*>(voxels);
-  T lo = v[0], hi = v[0];
-  for (size_t i = 1; i < n; ++i) {
-    lo = std::min(lo, v[i]);
-    hi = std::max(hi, v[i]);
-  }
-  return {static_cast<double>(lo), static_cast<double>(hi)};
-}
-
 BrickPool::Range value_range_of(const BlockView& b) {
   const size_t n = static_cast<size_t>(b.dims.count());
-  switch (b.dtype) {
-    case DataType::kU8: return range_of<uint8_t>(b.voxels, n);
-    case DataType::kU16: return range_of<uint16_t>(b.voxels, n);
-    case DataType::kI16: return range_of<int16_t>(b.voxels, n);
-    case DataType::kF32: return range_of<float>(b.voxels, n);
-  }
-  return {};
+  return dispatch_dtype(b.dtype, [&](auto tag) {
+    using T = decltype(tag);
+    const T* v = static_cast<const T*>(b.voxels);
+    T lo = v[0], hi = v[0];
+    for (size_t i = 1; i < n; ++i) {
+      lo = std::min(lo, v[i]);
+      hi = std::max(hi, v[i]);
+    }
+    return BrickPool::Range{static_cast<double>(lo), static_cast<double>(hi)};
+  });
 }
+
+// The GL formats of the types uploaded as they are; the others are converted (brick_pool.h).
+template <typename T>
+constexpr bool kUploadedAsIs = std::is_same_v<T, uint8_t> || std::is_same_v<T, uint16_t> ||
+                               std::is_same_v<T, int16_t> || std::is_same_v<T, float>;
 }  // namespace
 
+bool texels_converted(DataType t) {
+  return dispatch_dtype(t, [](auto tag) { return !kUploadedAsIs<decltype(tag)>; });
+}
+
 TexelFormat texel_format(DataType t) {
-  switch (t) {
+  return dispatch_dtype(t, [](auto tag) -> TexelFormat {
+    using T = decltype(tag);
     // u8 is stored in 16 bits (the upload widens it exactly, v/255 = 257v/65535): Mesa's
     // llvmpipe filters 8-bit textures in 8-bit arithmetic, which put a mean ΔE of 0.2-0.7
     // (max 6.8) on u8 volumes against an exact ray caster; the same data in 16 bits: 0.008.
-    case DataType::kU8: return {GL_R16, GL_UNSIGNED_BYTE, 2};
-    case DataType::kU16: return {GL_R16, GL_UNSIGNED_SHORT, 2};
-    case DataType::kI16: return {GL_R16_SNORM, GL_SHORT, 2};
-    case DataType::kF32: return {GL_R32F, GL_FLOAT, 4};
-  }
-  return {GL_R16, GL_UNSIGNED_BYTE, 2};
+    if constexpr (std::is_same_v<T, uint8_t>) return {GL_R16, GL_UNSIGNED_BYTE, 2};
+    else if constexpr (std::is_same_v<T, uint16_t>) return {GL_R16, GL_UNSIGNED_SHORT, 2};
+    else if constexpr (std::is_same_v<T, int16_t>) return {GL_R16_SNORM, GL_SHORT, 2};
+    else return {GL_R32F, GL_FLOAT, 4};  // f32, and the converted types
+  });
 }
 
-double normalised_to_value(DataType t) {
-  switch (t) {
-    case DataType::kU8: return 255.0;
-    case DataType::kU16: return 65535.0;
-    case DataType::kI16: return 32767.0;
-    case DataType::kF32: return 1.0;
-  }
-  return 1.0;
+TexelMap texel_map(DataType t, double value_min, double value_max) {
+  return dispatch_dtype(t, [&](auto tag) -> TexelMap {
+    using T = decltype(tag);
+    if constexpr (std::is_same_v<T, uint8_t>) return {255.0, 0};
+    else if constexpr (std::is_same_v<T, uint16_t>) return {65535.0, 0};
+    else if constexpr (std::is_same_v<T, int16_t>) return {32767.0, 0};
+    else if constexpr (std::is_same_v<T, float>) return {1.0, 0};
+    else {
+      const double range = value_max - value_min;
+      const double offset = std::isfinite(value_min) ? value_min : 0.0;
+      return {std::isfinite(range) && range > 0 ? range : 1.0, offset};
+    }
+  });
+}
+
+void convert_to_texels(DataType t, const TexelMap& map, const void* voxels, size_t n, float* out) {
+  dispatch_dtype(t, [&](auto tag) {
+    using T = decltype(tag);
+    const T* v = static_cast<const T*>(voxels);
+    const double inv = 1.0 / map.scale;
+    for (size_t i = 0; i < n; ++i) out[i] = static_cast<float>((static_cast<double>(v[i]) - map.offset) * inv);
+  });
 }
 
 Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick, int capacity,
-                                                     int max_3d_texture_size) {
+                                                     int max_3d_texture_size, TexelMap map) {
   if (capacity < 1) return Status::InvalidArgument("brick pool: capacity must be >= 1");
   if (brick.x < 1 || brick.y < 1 || brick.z < 1) {
     return Status::InvalidArgument("brick pool: brick dims must be positive, got " + brick.ToString());
@@ -89,6 +107,7 @@ Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick
   }
   std::unique_ptr<BrickPool> pool(new BrickPool());
   pool->dtype_ = dtype;
+  pool->map_ = map;
   pool->brick_ = brick;
   pool->slots_ = slots;
   pool->capacity_ = static_cast<int>(slots.count());
@@ -127,11 +146,17 @@ Status BrickPool::upload(const BlockView& v, int slot) {
   const Int3 o = slot_origin(slot);
   const TexelFormat f = texel_format(dtype_);
   const auto t0 = std::chrono::steady_clock::now();
+  const void* texels = v.voxels;
+  if (texels_converted(dtype_)) {
+    converted_.resize(static_cast<size_t>(brick_.count()));
+    convert_to_texels(dtype_, map_, v.voxels, converted_.size(), converted_.data());
+    texels = converted_.data();
+  }
   glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
   glTextureSubImage3D(texture_.get(), 0, static_cast<GLint>(o.x), static_cast<GLint>(o.y),
                       static_cast<GLint>(o.z), static_cast<GLsizei>(brick_.x),
                       static_cast<GLsizei>(brick_.y), static_cast<GLsizei>(brick_.z), GL_RED,
-                      f.type, v.voxels);
+                      f.type, texels);
   stats_.upload_seconds +=
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   ++stats_.uploads;

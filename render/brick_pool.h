@@ -14,8 +14,15 @@
 //   u8 -> GL_R16 (value / 255: widened exactly at upload, so filtering has 16 bits)
 //   u16 -> GL_R16 (value / 65535)
 //   i16 -> GL_R16_SNORM (value / 32767)   f32 -> GL_R32F (value)
-// normalised_to_value() gives the factor back: data value = texel * factor. The ray caster
-// maps data values onto the transfer function's texture with it.
+//   i8, u32, i32, f64 -> GL_R32F ((value - min) / (max - min), converted at upload)
+// The last four have no texture format that filters them as they are (integer textures
+// do not filter, 8-bit signed normalised ones clamp -128 to -127 and filter in 8 bits on
+// llvmpipe, and GL has no 64-bit float texture): they are converted on the CPU at upload,
+// through the store's value range, so that the range lands on [0, 1] with float's 24 bits
+// of precision whatever its magnitude (u32 values near 4e9 that differ by 1, f64 values
+// near 1e10 that differ by 1e-3: subtracting the minimum in double first keeps them apart).
+// texel_map() gives the way back: data value = texel * scale + offset. The ray caster maps
+// data values onto the transfer function's texture with it.
 //
 // REQUIRES: a current GlContext; thread-compatible (one thread, the context's).
 #pragma once
@@ -36,8 +43,17 @@
 
 namespace voltree::render {
 
-// Data value = normalised texel value * this factor (see above).
-double normalised_to_value(DataType t);
+// Data value = texel * scale + offset (see above).
+struct TexelMap {
+  double scale = 1, offset = 0;
+};
+// The map of a store type, given the store's value range (StoreMeta::value_min/max: used by
+// the converted types only).
+TexelMap texel_map(DataType t, double value_min, double value_max);
+// Whether voxels of type t are converted to floats at upload (see above).
+bool texels_converted(DataType t);
+// n voxels of type t as the texels of `map`. REQUIRES: texels_converted(t).
+void convert_to_texels(DataType t, const TexelMap& map, const void* voxels, size_t n, float* out);
 // The GL internal format and upload type of a store type (see above).
 struct TexelFormat {
   GLenum internal_format, type;
@@ -58,8 +74,9 @@ class BrickPool {
   // max_3d_texture_size: the driver's GL_MAX_3D_TEXTURE_SIZE (GlContext). Errors:
   // InvalidArgument (capacity < 1, brick not positive), ResourceExhausted (the atlas does
   // not fit the texture limits or GPU memory).
+  // map: how the converted types' voxels become texels (texel_map; ignored by the others).
   static Result<std::unique_ptr<BrickPool>> Create(DataType dtype, Dims3 brick, int capacity,
-                                                   int max_3d_texture_size);
+                                                   int max_3d_texture_size, TexelMap map = {});
 
   DataType dtype() const { return dtype_; }
   const Dims3& brick() const { return brick_; }
@@ -96,6 +113,8 @@ class BrickPool {
   Status upload(const BlockView& v, int slot);
 
   DataType dtype_ = DataType::kU8;
+  TexelMap map_;
+  std::vector<float> converted_;  // one brick's texels, for the converted types
   Dims3 brick_, slots_;
   int capacity_ = 0;
   Texture texture_;

@@ -32,7 +32,7 @@ Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context,
   p->source_ = &source;
   p->options_ = options;
   const StoreMeta& meta = store.meta();
-  p->geometry_ = VolumeGeometry{store.layout(), meta.spacing, meta.dtype};
+  p->geometry_ = VolumeGeometry{store.layout(), meta.spacing, meta.dtype, meta.value_min, meta.value_max};
   ASSIGN_OR_RETURN(p->renderer_, Renderer::Create(context, p->geometry_, options.render));
   // The brick pool sized once for any cut (a cut never has more nodes than there are
   // leaves): never regrown, and its atlas has one shape whatever came before.

@@ -105,7 +105,8 @@ Status Renderer::reserve(int blocks) {
   if (pool_ && pool_->capacity() >= blocks) return Status::Ok();
   pool_.reset();
   ASSIGN_OR_RETURN(pool_, BrickPool::Create(volume_.dtype, volume_.layout.apron_dims(),
-                                            std::max(blocks, 1), context_->max_3d_texture_size()));
+                                            std::max(blocks, 1), context_->max_3d_texture_size(),
+                                            texel_map(volume_.dtype, volume_.value_min, volume_.value_max)));
   return Status::Ok();
 }
 
@@ -248,9 +249,10 @@ Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector
   glProgramUniform3f(p, program_.uniform("atlas_inv_size"), static_cast<float>(1.0 / texture_dims.x),
                      static_cast<float>(1.0 / texture_dims.y), static_cast<float>(1.0 / texture_dims.z));
   glProgramUniform1f(p, program_.uniform("tf_size"), static_cast<float>(tf_tables_.entries()));
-  const double k = normalised_to_value(volume_.dtype);
-  glProgramUniform2f(p, program_.uniform("value_map"), static_cast<float>(k / (tf_hi_ - tf_lo_)),
-                     static_cast<float>(-tf_lo_ / (tf_hi_ - tf_lo_)));
+  // TF coordinate = (data value - lo) / (hi - lo), data value = texel * scale + offset.
+  const TexelMap tm = texel_map(volume_.dtype, volume_.value_min, volume_.value_max);
+  glProgramUniform2f(p, program_.uniform("value_map"), static_cast<float>(tm.scale / (tf_hi_ - tf_lo_)),
+                     static_cast<float>((tm.offset - tf_lo_) / (tf_hi_ - tf_lo_)));
   glProgramUniform1f(p, program_.uniform("ref_length"),
                      static_cast<float>(min_spacing(volume_.spacing)));
   glProgramUniform1i(p, program_.uniform("shading"), options_.shading ? 1 : 0);
@@ -303,9 +305,17 @@ Status Renderer::set_single_volume(const void* voxels_with_border) {
   glTextureStorage3D(tex, 1, f.internal_format, static_cast<GLsizei>(t.x), static_cast<GLsizei>(t.y),
                      static_cast<GLsizei>(t.z));
   RETURN_IF_ERROR(check_gl(("single-texture mode: allocating " + t.ToString()).c_str()));
+  const void* texels = voxels_with_border;
+  std::vector<float> converted;
+  if (texels_converted(volume_.dtype)) {
+    converted.resize(static_cast<size_t>(t.count()));
+    convert_to_texels(volume_.dtype, texel_map(volume_.dtype, volume_.value_min, volume_.value_max),
+                      voxels_with_border, converted.size(), converted.data());
+    texels = converted.data();
+  }
   glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
   glTextureSubImage3D(tex, 0, 0, 0, 0, static_cast<GLsizei>(t.x), static_cast<GLsizei>(t.y),
-                      static_cast<GLsizei>(t.z), GL_RED, f.type, voxels_with_border);
+                      static_cast<GLsizei>(t.z), GL_RED, f.type, texels);
   glTextureParameteri(tex, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
   glTextureParameteri(tex, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
   glTextureParameteri(tex, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);

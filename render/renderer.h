@@ -46,6 +46,9 @@ struct VolumeGeometry {
   Layout layout;
   Vec3 spacing{1, 1, 1};
   DataType dtype = DataType::kU8;
+  // The store's value range (StoreMeta::value_min/max, stored units): the texels of the
+  // types converted at upload are mapped through it (brick_pool.h texel_map).
+  double value_min = 0, value_max = 0;
   // Physical extent of the volume: dims * spacing.
   Vec3 extent() const;
 };

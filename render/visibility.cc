@@ -9,6 +9,8 @@
 #include <limits>
 #include <string>
 
+#include "storage/voxel.h"
+
 namespace voltree::render {
 namespace {
 
@@ -18,13 +20,9 @@ double seconds_since(Clock::time_point t0) {
 }
 
 double value_at(const BlockView& v, int64_t i) {
-  switch (v.dtype) {
-    case DataType::kU8: return static_cast<const uint8_t*>(v.voxels)[i];
-    case DataType::kU16: return static_cast<const uint16_t*>(v.voxels)[i];
-    case DataType::kI16: return static_cast<const int16_t*>(v.voxels)[i];
-    case DataType::kF32: return static_cast<const float*>(v.voxels)[i];
-  }
-  return 0;
+  return dispatch_dtype(v.dtype, [&](auto tag) {
+    return static_cast<double>(static_cast<const decltype(tag)*>(v.voxels)[i]);
+  });
 }
 
 double dot(const Vec3& a, const Vec3& b) { return a.x * b.x + a.y * b.y + a.z * b.z; }

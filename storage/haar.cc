@@ -2,6 +2,8 @@
 
 #include <cstring>
 
+#include "storage/voxel.h"
+
 namespace voltree {
 namespace {
 
@@ -69,6 +71,7 @@ void haar_inverse_zy(W* v, const Dims3& b, W* tmp) {
 template void haar_inverse_zy<int16_t>(int16_t*, const Dims3&, int16_t*);
 template void haar_inverse_zy<int32_t>(int32_t*, const Dims3&, int32_t*);
 template void haar_inverse_zy<int64_t>(int64_t*, const Dims3&, int64_t*);
+template void haar_inverse_zy<int128>(int128*, const Dims3&, int128*);
 
 template <typename W>
 void haar_forward(W* v, const Dims3& b, W* tmp) {
@@ -90,5 +93,7 @@ template void haar_forward<int64_t>(int64_t*, const Dims3&, int64_t*);
 template void haar_inverse<int16_t>(int16_t*, const Dims3&, int16_t*);
 template void haar_inverse<int32_t>(int32_t*, const Dims3&, int32_t*);
 template void haar_inverse<int64_t>(int64_t*, const Dims3&, int64_t*);
+template void haar_forward<int128>(int128*, const Dims3&, int128*);
+template void haar_inverse<int128>(int128*, const Dims3&, int128*);
 
 }  // namespace voltree

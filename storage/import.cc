@@ -147,7 +147,7 @@ void apron_shell_range(const Window& w, const Box3& tile, const Dims3& b, double
           const double dmn = to_double(mn), dmx = to_double(mx);
           if (dmn < *lo) *lo = dmn;
           if (dmx > *hi) *hi = dmx;
-          if constexpr (std::is_same_v<T, float>) {  // a NaN in row[0] would stick: redo
+          if constexpr (std::is_floating_point_v<T>) {  // a NaN in row[0] would stick: redo
             if (!(dmn == dmn) || !(dmx == dmx))
               for (int64_t x = -1; x <= b.x; ++x) take(x, y, z);
           }
@@ -230,7 +230,7 @@ Status downsample(VolumeReader* in, Dims3 d, const std::string& out_path, Dims3 
 class QuantLut {
  public:
   QuantLut(const Quantizer& q, DataType t, double lo, double hi) : q_(q) {
-    if (t == DataType::kF32 || !(hi >= lo) || (hi - lo) * 64 > (1 << 23)) return;
+    if (!small_int_dtype(t) || !(hi >= lo) || (hi - lo) * 64 > (1 << 23)) return;
     lo64_ = static_cast<int64_t>(lo) * 64;
     lut_.resize(static_cast<size_t>((static_cast<int64_t>(hi) - static_cast<int64_t>(lo)) * 64 + 1));
     for (size_t k = 0; k < lut_.size(); ++k) lut_[k] = q.quantize(static_cast<double>(lo64_ + static_cast<int64_t>(k)) / 64.0);
@@ -312,8 +312,11 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   Histogram h;
   double sum = 0, sum2 = 0, mn = INFINITY, mx = -INFINITY, se = 0;
   int64_t finite = 0;  // f32: the voxels summarised
-  constexpr bool kInteger = !std::is_same_v<T, float>;
-  const bool exact = kInteger && q.exact();
+  constexpr bool kInteger = std::is_integral_v<T>;
+  // The paths in integers: the voxel types of at most 16 bits (voxel.h kSmallIntVoxel); u32
+  // and i32 are summarised in double, as the floats are (exactly: every sum below 2^53 per
+  // voxel), their squares and products being past 64-bit integers.
+  const bool exact = kSmallIntVoxel<T> && q.exact();
   if (pw) {
     // The parent's voxels with apron, as the Reconstructor will hand them out.
     NodeId p = layout.parent(n);
@@ -327,7 +330,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
   // An empty node (one value throughout) under a parent block of one value, apron included
   // (in practice: outside the structure): every sum in closed form, the same numbers the
   // loops give for integers.
-  bool uniform = kInteger && enc.constant;
+  bool uniform = kSmallIntVoxel<T> && enc.constant;
   if (uniform && pw) {
     const T* P = reinterpret_cast<const T*>(s.parent.data());
     // Bitwise equal throughout (integer types) when equal to itself shifted by one voxel.
@@ -423,7 +426,7 @@ Status build_node(const Layout& layout, NodeId n, const Window& w, const Window*
         const T* row = v + apron_index(b, 0, y, z);
         for (int64_t x = 0; x < vn.x; ++x, ++k) {
           const double d = to_double(row[x]);
-          // +-Inf and NaN (f32) are stored bit-exactly but summarised nowhere: the node's
+          // +-Inf and NaN (f32, f64) are stored bit-exactly but summarised nowhere: the node's
           // statistics, histogram, table and error are over its finite voxels.
           if (!std::isfinite(d)) continue;
           ++finite;

@@ -28,9 +28,11 @@ struct TypedScratch {
 };
 struct Scratch {
   std::vector<int64_t> vals;  // the encoder's values, and the root's
+  std::vector<int64_t> high;  // f64 details: the high parts (split_wide)
   TypedScratch<int16_t> s16;
   TypedScratch<int32_t> s32;
   TypedScratch<int64_t> s64;
+  TypedScratch<int128> s128;
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -39,7 +41,8 @@ Scratch& scratch() {
 
 template <typename W>
 TypedScratch<W>& typed(Scratch& s) {
-  if constexpr (sizeof(W) == 8) return s.s64;
+  if constexpr (sizeof(W) == 16) return s.s128;
+  else if constexpr (sizeof(W) == 8) return s.s64;
   else if constexpr (sizeof(W) == 4) return s.s32;
   else return s.s16;
 }
@@ -85,6 +88,26 @@ void for_each_apron(const Dims3& b, F&& f) {
 
 int64_t apron_count(const Dims3& b) { return (b.x + 2) * (b.y + 2) * (b.z + 2) - b.count(); }
 
+// Differences and sums modulo 2^64: the root's x-deltas and format 2's apron deltas of f64
+// voxels (whose lifting integers take all 64 bits) wrap, and wrap back, exactly.
+inline int64_t wrapping_sub(int64_t a, int64_t b) {
+  return static_cast<int64_t>(static_cast<uint64_t>(a) - static_cast<uint64_t>(b));
+}
+inline int64_t wrapping_add(int64_t a, int64_t b) {
+  return static_cast<int64_t>(static_cast<uint64_t>(a) + static_cast<uint64_t>(b));
+}
+
+// A detail of f64 voxels (up to 67 bits) as two 64-bit values, v = high * 2^64 + low, low
+// being v modulo 2^64 read as signed: small details have high 0, so the second section is
+// all zero (one byte) on any smooth volume.
+inline void split_wide(int128 v, int64_t* low, int64_t* high) {
+  *low = static_cast<int64_t>(static_cast<uint64_t>(v));
+  *high = static_cast<int64_t>((v - *low) / (static_cast<int128>(1) << 64));
+}
+inline int128 join_wide(int64_t low, int64_t high) {
+  return static_cast<int128>(high) * (static_cast<int128>(1) << 64) + low;
+}
+
 template <typename T>
 Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold, int level,
                     bool store_apron, EncodedNode* out) {
@@ -125,24 +148,34 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   out->coef.append(4, '\0');
   size_t start = out->coef.size();
   s.vals.clear();
+  constexpr bool kWide = sizeof(W) > 8;
   if (root) {
-    W prev = 0;
+    int64_t prev = 0;  // every lifting integer of a voxel fits 64 bits (f64's: exactly)
     for (int64_t i = 0; i < b.count(); ++i) {
-      s.vals.push_back(static_cast<int64_t>(w[i]) - static_cast<int64_t>(prev));
-      prev = w[i];
+      s.vals.push_back(wrapping_sub(static_cast<int64_t>(w[i]), prev));
+      prev = static_cast<int64_t>(w[i]);
     }
   } else {
     haar_forward<W>(w.data(), b, t.data());
-    s.vals.resize(static_cast<size_t>(b.count() - b.count() / 8));
-    int64_t* d = s.vals.data();
+    const size_t nd = static_cast<size_t>(b.count() - b.count() / 8);
+    s.vals.resize(nd);
+    if constexpr (kWide) s.high.resize(nd);
+    size_t k = 0;
+    auto put = [&](W v) {
+      if constexpr (kWide) split_wide(v, &s.vals[k], &s.high[k]);
+      else s.vals[k] = v;
+      ++k;
+    };
     if (threshold > 0) {
-      for_each_detail(b, [&](int64_t i) { *d++ = std::abs(static_cast<double>(w[i])) <= threshold ? 0 : w[i]; });
+      for_each_detail(b, [&](int64_t i) { put(std::abs(static_cast<double>(w[i])) <= threshold ? W{0} : w[i]); });
     } else {
-      for_each_detail(b, [&](int64_t i) { *d++ = w[i]; });
+      for_each_detail(b, [&](int64_t i) { put(w[i]); });
     }
   }
   const SectionCoding coding = store_apron ? SectionCoding::kSparse : SectionCoding::kEscaped;
   encode_section(s.vals.data(), s.vals.size(), level, &out->coef, coding);
+  // f64 details: the high parts follow in a section of their own (FORMAT.md).
+  if (kWide && !root) encode_section(s.high.data(), s.high.size(), level, &out->coef, coding);
   uint32_t len = static_cast<uint32_t>(out->coef.size() - start);
   std::memcpy(out->coef.data() + 2, &len, 4);
   // Format 3 stores no apron: the Reconstructor assembles it from the neighbours
@@ -150,7 +183,7 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
   if (!store_apron) return Status::Ok();
   s.vals.clear();
   for_each_apron(b, [&](int64_t a, int64_t c) {
-    s.vals.push_back(static_cast<int64_t>(to_lift<T>(v[a])) - static_cast<int64_t>(to_lift<T>(v[c])));
+    s.vals.push_back(wrapping_sub(static_cast<int64_t>(to_lift<T>(v[a])), static_cast<int64_t>(to_lift<T>(v[c]))));
   });
   const size_t apron_start = out->coef.size();
   encode_section(s.vals.data(), s.vals.size(), level, &out->coef, coding);
@@ -255,6 +288,46 @@ VOLTREE_DECODE_CLONES void inverse_details_any(const Dims3& b, int octant, const
   }
 }
 
+// f64 details (LiftInt is 128 bits): the two sections (low and high parts, split_wide)
+// joined into the whole lifted block with the parent's octant, and one inverse lifting.
+// Simpler than inverse_details' plane by plane kernels, and f64 volumes are rare enough.
+template <typename T>
+Status decode_wide_details(const Dims3& b, int octant, std::string_view coef, size_t* pos,
+                           const T* parent, T* out) {
+  using W = LiftInt<T>;
+  Scratch& s = scratch();
+  const size_t nd = static_cast<size_t>(b.count() - b.count() / 8);
+  s.vals.resize(nd);
+  s.high.resize(nd);
+  RETURN_IF_ERROR(decode_section<int64_t>(coef, pos, nd, s.vals.data()));
+  RETURN_IF_ERROR(decode_section<int64_t>(coef, pos, nd, s.high.data()));
+  auto& w = work<W>(s);
+  auto& t = tmp<W>(s);
+  w.resize(static_cast<size_t>(b.count()));
+  t.resize(static_cast<size_t>(b.count()));
+  const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2;
+  const int64_t px = (octant & 1) * hx, py = ((octant >> 1) & 1) * hy, pz = ((octant >> 2) & 1) * hz;
+  for (int64_t z = 0; z < hz; ++z)
+    for (int64_t y = 0; y < hy; ++y) {
+      const T* p = parent + apron_index(b, px, py + y, pz + z);
+      W* dst = w.data() + (z * b.y + y) * b.x;
+      for (int64_t x = 0; x < hx; ++x) dst[x] = to_lift<T>(p[x]);
+    }
+  size_t k = 0;
+  for_each_detail(b, [&](int64_t i) {
+    w[static_cast<size_t>(i)] = join_wide(s.vals[k], s.high[k]);
+    ++k;
+  });
+  haar_inverse<W>(w.data(), b, t.data());
+  for (int64_t z = 0; z < b.z; ++z)
+    for (int64_t y = 0; y < b.y; ++y) {
+      T* row = out + apron_index(b, 0, y, z);
+      const W* src = w.data() + (z * b.y + y) * b.x;
+      for (int64_t x = 0; x < b.x; ++x) row[x] = from_lift<T>(src[x]);
+    }
+  return Status::Ok();
+}
+
 template <typename T>
 Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const T* parent,
                     bool narrow, T* out) {
@@ -268,7 +341,9 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   if (!root && parent == nullptr) return Status::InvalidArgument(n.ToString() + ": parent needed");
   Scratch& s = scratch();
   size_t pos = 6;
-  auto& dv = vals<W>(s);
+  // Format 2's apron deltas: in W, or modulo 2^64 for f64 (wrapping_sub).
+  using ApronW = std::conditional_t<(sizeof(W) > 8), int64_t, W>;
+  auto& dv = vals<ApronW>(s);
   if (root) {
     s.vals.resize(b.count());
     RETURN_IF_ERROR(decode_section<int64_t>(coef, &pos, s.vals.size(), s.vals.data()));
@@ -277,8 +352,13 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
       for (int64_t y = 0; y < b.y; ++y) {
         T* row = out + apron_index(b, 0, y, z);
         const int64_t* src = s.vals.data() + (z * b.y + y) * b.x;
-        for (int64_t x = 0; x < b.x; ++x) row[x] = from_lift<T>(static_cast<W>(prev += src[x]));
+        for (int64_t x = 0; x < b.x; ++x) {
+          prev = wrapping_add(prev, src[x]);
+          row[x] = from_lift<T>(static_cast<W>(prev));
+        }
       }
+  } else if constexpr (sizeof(W) > 8) {
+    RETURN_IF_ERROR(decode_wide_details<T>(b, Layout::octant(n), coef, &pos, parent, out));
   } else {
     SectionPlanes d;
     RETURN_IF_ERROR(decode_section_planes(coef, &pos, b.count() - b.count() / 8, sizeof(W), &d));
@@ -306,10 +386,10 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
     return Status::Ok();
   }
   dv.resize(apron_count(b));
-  RETURN_IF_ERROR(decode_section<W>(coef, &pos, dv.size(), dv.data()));
+  RETURN_IF_ERROR(decode_section<ApronW>(coef, &pos, dv.size(), dv.data()));
   // Format 2's apron in for_each_apron's order: whole rows where y or z is outside the
   // block (from the clamped interior row), else the two x ends.
-  const W* r = dv.data();
+  const ApronW* r = dv.data();
   for (int64_t z = -1; z <= b.z; ++z)
     for (int64_t y = -1; y <= b.y; ++y) {
       T* row = out + apron_index(b, -1, y, z);

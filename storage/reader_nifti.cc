@@ -138,9 +138,14 @@ Result<DataType> map_datatype(const std::string& path, int dt) {
     case DT_UINT16: return DataType::kU16;
     case DT_INT16: return DataType::kI16;
     case DT_FLOAT32: return DataType::kF32;
+    case DT_INT8: return DataType::kI8;
+    case DT_UINT32: return DataType::kU32;
+    case DT_INT32: return DataType::kI32;
+    case DT_FLOAT64: return DataType::kF64;
     default:
       return Status::Unsupported(path + ": NIfTI datatype " + nifti_datatype_string(dt) + " (" +
-                                 std::to_string(dt) + ") is not supported (uint8, uint16, int16, float32)");
+                                 std::to_string(dt) + ") is not supported (int8, uint8, int16, uint16, "
+                                 "int32, uint32, float32, float64)");
   }
 }
 

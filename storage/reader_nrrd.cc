@@ -100,11 +100,18 @@ Result<DataType> parse_type(const std::string& path, const std::string& t) {
       {"uint16_t", DataType::kU16},       {"short", DataType::kI16},
       {"short int", DataType::kI16},      {"signed short", DataType::kI16},
       {"signed short int", DataType::kI16}, {"int16", DataType::kI16},
-      {"int16_t", DataType::kI16},        {"float", DataType::kF32}};
+      {"int16_t", DataType::kI16},        {"float", DataType::kF32},
+      {"signed char", DataType::kI8},     {"int8", DataType::kI8},
+      {"int8_t", DataType::kI8},          {"uint", DataType::kU32},
+      {"unsigned int", DataType::kU32},   {"uint32", DataType::kU32},
+      {"uint32_t", DataType::kU32},       {"int", DataType::kI32},
+      {"signed int", DataType::kI32},     {"int32", DataType::kI32},
+      {"int32_t", DataType::kI32},        {"double", DataType::kF64}};
   auto it = kTypes.find(lower_copy(t));
   if (it == kTypes.end()) {
     return Status::Unsupported(path + ": NRRD type '" + t +
-                               "' is not supported (uchar, ushort, short or float)");
+                               "' is not supported (int8, uchar, short, ushort, int, uint, float "
+                               "or double; not the 64-bit integers nor block)");
   }
   return it->second;
 }

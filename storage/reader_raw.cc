@@ -12,7 +12,7 @@ Result<std::unique_ptr<VolumeReader>> open_raw(const std::string& path, const Ra
     return Status::InvalidArgument(path + ": a raw volume needs its dimensions (--dims XxYxZ)");
   }
   if (!raw.dtype) {
-    return Status::InvalidArgument(path + ": a raw volume needs its voxel type (--type u8|u16|i16|f32)");
+    return Status::InvalidArgument(path + ": a raw volume needs its voxel type (--type " + dtype_choices() + ")");
   }
   if (raw.header_bytes < 0) {
     return Status::InvalidArgument(path + ": header bytes " + std::to_string(raw.header_bytes) +

@@ -1,5 +1,5 @@
 // TIFF stacks (libtiff): one multi-page TIFF (a page per plane) or a folder of numbered
-// single-page TIFFs, in natural order (slice2 before slice10). u8, u16, i16 and f32 grey
+// single-page TIFFs, in natural order (slice2 before slice10). u8, i8, u16, i16, u32, i32, f32 and f64 grey
 // pages, in strips or tiles, with any compression libtiff decodes. The spacing comes from
 // --spacing, else from ImageJ's metadata (ImageDescription "spacing=", "unit=" and the X/Y
 // resolution), converted to mm.
@@ -74,10 +74,14 @@ Result<Page> describe_page(TIFF* t, const std::string& file) {
   else if (bits == 16 && format == SAMPLEFORMAT_UINT) p.dtype = DataType::kU16;
   else if (bits == 16 && format == SAMPLEFORMAT_INT) p.dtype = DataType::kI16;
   else if (bits == 32 && format == SAMPLEFORMAT_IEEEFP) p.dtype = DataType::kF32;
+  else if (bits == 8 && format == SAMPLEFORMAT_INT) p.dtype = DataType::kI8;
+  else if (bits == 32 && format == SAMPLEFORMAT_UINT) p.dtype = DataType::kU32;
+  else if (bits == 32 && format == SAMPLEFORMAT_INT) p.dtype = DataType::kI32;
+  else if (bits == 64 && format == SAMPLEFORMAT_IEEEFP) p.dtype = DataType::kF64;
   else
     return Status::InvalidArgument(file + ": " + std::to_string(bits) + "-bit " +
                                    (format == SAMPLEFORMAT_INT ? "signed" : format == SAMPLEFORMAT_IEEEFP ? "float" : "unsigned") +
-                                   " pixels; voltree reads u8, u16, i16 and f32 TIFF");
+                                   " pixels; voltree reads u8, i8, u16, i16, u32, i32, f32 and f64 TIFF");
   return p;
 }
 

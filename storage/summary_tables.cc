@@ -223,7 +223,7 @@ void interpolate_parent_x64(const Layout& layout, NodeId child, DataType dtype,
   out->resize(static_cast<size_t>(n.count()));
   dispatch_dtype(dtype, [&](auto tag) {
     using T = decltype(tag);
-    if constexpr (std::is_same_v<T, float>) {
+    if constexpr (!kSmallIntVoxel<T>) {
       return;  // REQUIRES excludes it
     } else {
       const T* P = static_cast<const T*>(parent_voxels);
@@ -262,7 +262,7 @@ void interpolate_parent_x64(const Layout& layout, NodeId child, DataType dtype,
 
 void interpolate_parent(const Layout& layout, NodeId child, DataType dtype,
                         const void* parent_voxels, std::vector<double>* out) {
-  if (dtype != DataType::kF32) {
+  if (small_int_dtype(dtype)) {
     // Exact either way (multiples of 1/64 far inside double's precision); the integer
     // path is the separable one.
     thread_local std::vector<int32_t> x64;

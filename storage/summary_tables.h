@@ -70,9 +70,12 @@ namespace voltree {
 // any reference computation must use it too.
 void interpolate_parent(const Layout& layout, NodeId child, DataType dtype,
                         const void* parent_voxels, std::vector<double>* out);
-// The same for the integer types, exactly, in integers: every value times 64 (the weights
-// 1/4, 3/4 per axis make each one a multiple of 1/64), computed separably (along x, then
-// y, then z). interpolate_parent's values are these over 64. REQUIRES: dtype != kF32.
+// The same for the integer types of at most 16 bits, exactly, in integers: every value
+// times 64 (the weights 1/4, 3/4 per axis make each one a multiple of 1/64), computed
+// separably (along x, then y, then z), in 32-bit lanes. interpolate_parent's values are
+// these over 64. REQUIRES: small_int_dtype(dtype) (voxel.h): not f32, f64 (not integers),
+// nor u32, i32 (a value times 64 overflows the lanes; interpolate_parent takes them in
+// double, where it is exact too).
 void interpolate_parent_x64(const Layout& layout, NodeId child, DataType dtype,
                             const void* parent_voxels, std::vector<int32_t>* out);
 

@@ -22,10 +22,13 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <limits>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #include "storage/output_path.h"
+#include "storage/voxel.h"
 
 namespace voltree {
 namespace {
@@ -440,12 +443,21 @@ void SynthVolume::generate(int64_t z0, int64_t nz, void* out) const {
     float* f = sc.acc.data();
     impl_->plane(z0 + k, f, sc);
     void* dst = static_cast<char*>(out) + static_cast<size_t>(k * n) * size;
-    switch (impl_->opt.dtype) {
-      case DataType::kU8: quantize(f, n, static_cast<uint8_t*>(dst), 255.0f, 0); break;
-      case DataType::kU16: quantize(f, n, static_cast<uint16_t*>(dst), 65535.0f, 0); break;
-      case DataType::kI16: quantize(f, n, static_cast<int16_t*>(dst), 65535.0f, -32768); break;
-      case DataType::kF32: std::memcpy(dst, f, static_cast<size_t>(n) * 4); break;
-    }
+    // The field's [0, 1] over the integer type's whole range; floats as they are.
+    dispatch_dtype(impl_->opt.dtype, [&](auto tag) {
+      using T = decltype(tag);
+      T* o = static_cast<T*>(dst);
+      constexpr double lo = static_cast<double>(std::numeric_limits<T>::lowest());
+      constexpr double hi = static_cast<double>(std::numeric_limits<T>::max());
+      if constexpr (std::is_floating_point_v<T>) {
+        for (int64_t i = 0; i < n; ++i) o[i] = static_cast<T>(f[i]);
+      } else if constexpr (sizeof(T) <= 2) {  // in float, as the first stores were made
+        quantize(f, n, o, static_cast<float>(hi - lo), static_cast<int32_t>(lo));
+      } else {  // 32 bits: in double (float has 24 bits)
+        for (int64_t i = 0; i < n; ++i)
+          o[i] = static_cast<T>(std::clamp(std::floor(static_cast<double>(f[i]) * (hi - lo) + 0.5) + lo, lo, hi));
+      }
+    });
   }
 }
 
@@ -473,20 +485,10 @@ Status write_all(int fd, const void* data, int64_t n, int64_t offset, const std:
   return Status::Ok();
 }
 
-const char* nrrd_type(DataType t) {
-  switch (t) {
-    case DataType::kU8: return "uint8";
-    case DataType::kU16: return "uint16";
-    case DataType::kI16: return "int16";
-    case DataType::kF32: return "float";
-  }
-  return "?";
-}
-
 Status write_sidecar(const SynthOptions& o, const std::string& raw_path, const std::string& nhdr) {
   std::string text = "NRRD0004\n# voltree synth " + std::string(synth_kind_name(o.kind)) + " --dims " +
                      o.dims.ToString() + " --type " + dtype_name(o.dtype) + " --seed " +
-                     std::to_string(o.seed) + "\ntype: " + nrrd_type(o.dtype) +
+                     std::to_string(o.seed) + "\ntype: " + dtype_nrrd_name(o.dtype) +
                      "\ndimension: 3\nsizes: " + std::to_string(o.dims.x) + " " + std::to_string(o.dims.y) +
                      " " + std::to_string(o.dims.z) + "\nspacings: 1 1 1\nendian: little\nencoding: raw\n" +
                      "data file: " + std::filesystem::path(raw_path).filename().string() + "\n";

@@ -7,33 +7,59 @@
 
 namespace voltree {
 
+namespace {
+// The one table of the types' names and sizes.
+struct TypeNames {
+  DataType t;
+  size_t size;
+  const char* name;
+  const char* nrrd;  // the NRRD type name voltree writes (synth's .nhdr)
+  const char* alias[3];
+};
+constexpr TypeNames kTypes[] = {
+    {DataType::kU8, 1, "u8", "uint8", {"uint8", nullptr, nullptr}},
+    {DataType::kU16, 2, "u16", "uint16", {"uint16", nullptr, nullptr}},
+    {DataType::kI16, 2, "i16", "int16", {"int16", nullptr, nullptr}},
+    {DataType::kF32, 4, "f32", "float", {"float", "float32", nullptr}},
+    {DataType::kI8, 1, "i8", "int8", {"int8", nullptr, nullptr}},
+    {DataType::kU32, 4, "u32", "uint32", {"uint32", nullptr, nullptr}},
+    {DataType::kI32, 4, "i32", "int32", {"int32", nullptr, nullptr}},
+    {DataType::kF64, 8, "f64", "double", {"double", "float64", nullptr}},
+};
+const TypeNames* find_type(DataType t) {
+  for (const TypeNames& n : kTypes)
+    if (n.t == t) return &n;
+  return nullptr;
+}
+}  // namespace
+
 size_t dtype_size(DataType t) {
-  switch (t) {
-    case DataType::kU8: return 1;
-    case DataType::kU16: return 2;
-    case DataType::kI16: return 2;
-    case DataType::kF32: return 4;
-  }
-  return 0;
+  const TypeNames* n = find_type(t);
+  return n ? n->size : 0;
 }
 
 const char* dtype_name(DataType t) {
-  switch (t) {
-    case DataType::kU8: return "u8";
-    case DataType::kU16: return "u16";
-    case DataType::kI16: return "i16";
-    case DataType::kF32: return "f32";
-  }
-  return "?";
+  const TypeNames* n = find_type(t);
+  return n ? n->name : "?";
 }
 
 std::optional<DataType> parse_dtype(std::string_view s) {
-  if (s == "u8" || s == "uint8") return DataType::kU8;
-  if (s == "u16" || s == "uint16") return DataType::kU16;
-  if (s == "i16" || s == "int16") return DataType::kI16;
-  if (s == "f32" || s == "float" || s == "float32") return DataType::kF32;
+  for (const TypeNames& n : kTypes) {
+    if (s == n.name) return n.t;
+    for (const char* a : n.alias)
+      if (a && s == a) return n.t;
+  }
   return std::nullopt;
 }
+
+const char* dtype_nrrd_name(DataType t) {
+  const TypeNames* n = find_type(t);
+  return n ? n->nrrd : "?";
+}
+
+bool dtype_known(uint8_t v) { return find_type(static_cast<DataType>(v)) != nullptr; }
+
+const char* dtype_choices() { return "u8|u16|i16|f32|i8|u32|i32|f64"; }
 
 std::string Dims3::ToString() const {
   return std::to_string(x) + "x" + std::to_string(y) + "x" + std::to_string(z);

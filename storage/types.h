@@ -10,12 +10,23 @@
 
 namespace voltree {
 
-// Voxel type of a volume. Values are stored on disk (store meta): do not change.
-enum class DataType : uint8_t { kU8 = 1, kU16 = 2, kI16 = 3, kF32 = 4 };
+// Voxel type of a volume. Values are stored on disk (store meta, by name) and on the wire
+// (protocol.h, by number): do not change them; new types take new numbers.
+enum class DataType : uint8_t {
+  kU8 = 1, kU16 = 2, kI16 = 3, kF32 = 4,
+  kI8 = 5, kU32 = 6, kI32 = 7, kF64 = 8,
+};
 
 size_t dtype_size(DataType t);
-const char* dtype_name(DataType t);  // "u8", "u16", "i16", "f32"
+const char* dtype_name(DataType t);  // "u8", "u16", "i16", "f32", "i8", "u32", "i32", "f64"
+// The short names above and the C / NRRD ones ("uint32", "int8", "double", "float64", ...).
 std::optional<DataType> parse_dtype(std::string_view s);
+// The NRRD "type:" name of t ("uint8", "int32", "double", ...).
+const char* dtype_nrrd_name(DataType t);
+// Whether a byte is a DataType this build knows (the wire and damaged stores).
+bool dtype_known(uint8_t v);
+// The type names for usage texts: "u8|u16|i16|f32|i8|u32|i32|f64".
+const char* dtype_choices();
 
 // Integer 3-vector: dimensions, voxel coordinates, block grid positions.
 struct Dims3 {

@@ -36,7 +36,7 @@ int run_import(int argc, char** argv) {
   app.add_option("--series", series, "DICOM: the Series Instance UID to read from a folder of several series");
   app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
-  app.add_option("--type", type, "raw and synth: voxel type u8|u16|i16|f32 (synth: default u8)");
+  app.add_option("--type", type, std::string("raw and synth: voxel type ") + dtype_choices() + " (synth: default u8)");
   app.add_option("--seed", seed, "synth: random seed (as voltree synth --seed)")->capture_default_str();
   app.add_flag("--big-endian", big_endian, "raw: values are big-endian");
   app.add_option("--header-bytes", header, "raw: bytes to skip at the start");
@@ -66,7 +66,7 @@ int run_import(int argc, char** argv) {
   }
   if (!type.empty()) {
     raw.dtype = parse_dtype(type);
-    if (!raw.dtype) return fail("import", Status::InvalidArgument("--type '" + type + "': expected u8, u16, i16 or f32"));
+    if (!raw.dtype) return fail("import", Status::InvalidArgument("--type '" + type + "': expected " + dtype_choices()));
   }
   if (!spacing.empty()) {
     double x, y, z;

@@ -23,7 +23,7 @@ int run_synth(int argc, char** argv) {
   app.add_option("KIND", kind, "rm | noise | marschner-lobb")->required();
   app.add_option("--dims", dims, "dimensions XxYxZ (x fastest), any sizes")->required();
   app.add_option("-o,--output", output, "raw file to write (OUT.raw; OUT.nhdr is written beside it)")->required();
-  app.add_option("--type", type, "voxel type u8|u16|i16|f32")->capture_default_str();
+  app.add_option("--type", type, std::string("voxel type ") + dtype_choices())->capture_default_str();
   app.add_option("--seed", seed, "random seed")->capture_default_str();
   app.add_option("--threads", threads, "generator threads (0 = all cores)")->capture_default_str();
   app.add_flag("--json", json, "print the result as one JSON object");
@@ -38,7 +38,7 @@ int run_synth(int argc, char** argv) {
   if (!d) return fail("synth", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));
   opt.dims = *d;
   auto t = parse_dtype(type);
-  if (!t) return fail("synth", Status::InvalidArgument("--type '" + type + "': expected u8, u16, i16 or f32"));
+  if (!t) return fail("synth", Status::InvalidArgument("--type '" + type + "': expected " + dtype_choices()));
   opt.dtype = *t;
   opt.seed = seed;
 

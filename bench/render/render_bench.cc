@@ -86,7 +86,7 @@ int run(int argc, char** argv) {
                  view.status().ToString().c_str(), ctx.status().ToString().c_str());
     return 1;
   }
-  VolumeGeometry geometry{layout, meta.spacing, meta.dtype};
+  VolumeGeometry geometry{layout, meta.spacing, meta.dtype, meta.value_min, meta.value_max};
   RenderOptions options;
   options.shading = shading;
   auto renderer = Renderer::Create(**ctx, geometry, options);
@@ -125,7 +125,7 @@ int run(int argc, char** argv) {
     // Upload: a fresh pool, every block copied once, finished on the GPU.
     {
       auto pool = BrickPool::Create(meta.dtype, layout.apron_dims(), static_cast<int>(views.size()),
-                                    (*ctx)->max_3d_texture_size());
+                                    (*ctx)->max_3d_texture_size(), texel_map(meta.dtype, meta.value_min, meta.value_max));
       std::vector<const BlockView*> ptrs;
       for (const BlockView& v : views) ptrs.push_back(&v);
       std::vector<int> slots;

@@ -8,6 +8,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <mutex>
 
 #include "storage/block_source.h"
@@ -53,7 +54,93 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{DataType::kI16, {70, 33, 45}, {16, 16, 32}},
                       Case{DataType::kF32, {29, 31, 23}, {8, 8, 8}},
                       Case{DataType::kU8, {5, 3, 2}, {8, 8, 8}},       // smaller than a block
-                      Case{DataType::kI16, {64, 64, 64}, {16, 16, 16}}));
+                      Case{DataType::kI16, {64, 64, 64}, {16, 16, 16}},
+                      Case{DataType::kI8, {37, 21, 19}, {8, 8, 8}},
+                      Case{DataType::kU32, {33, 40, 17}, {8, 8, 8}},
+                      Case{DataType::kI32, {70, 33, 45}, {16, 16, 32}},
+                      Case{DataType::kF64, {29, 31, 23}, {8, 8, 8}}));
+
+// The new types at their extremes: every bit pattern of the type at random (f64: NaNs with
+// payloads, signalling ones, +-Inf, denormals, -0.0; u32/i32: the whole range) and a
+// checkerboard of the two extreme values (the largest details the lifting makes: 35 bits
+// for u32/i32, 67 for f64). Every level decodes; the leaves are the input bit for bit; a
+// coarse voxel lies within its children in the lifting's order (the exact low-pass, not a
+// wrapped one).
+template <typename T>
+std::vector<char> extreme_volume(Dims3 d, uint32_t seed) {
+  std::mt19937_64 rng(seed);
+  std::vector<char> bytes(static_cast<size_t>(d.count()) * sizeof(T));
+  T* v = reinterpret_cast<T*>(bytes.data());
+  using Bits = std::conditional_t<sizeof(T) == 8, uint64_t, std::conditional_t<sizeof(T) == 4, uint32_t, uint8_t>>;
+  Bits lo_bits, hi_bits;
+  if constexpr (std::is_floating_point_v<T>) {
+    // The extremes of the order-preserving integers: -NaN with every payload bit, +NaN too.
+    lo_bits = ~Bits{0};
+    hi_bits = ~Bits{0} >> 1;
+  } else {
+    const T lo = std::numeric_limits<T>::lowest(), hi = std::numeric_limits<T>::max();
+    std::memcpy(&lo_bits, &lo, sizeof(T));
+    std::memcpy(&hi_bits, &hi, sizeof(T));
+  }
+  for (int64_t z = 0; z < d.z; ++z)
+    for (int64_t y = 0; y < d.y; ++y)
+      for (int64_t x = 0; x < d.x; ++x) {
+        Bits b;
+        if (z < d.z / 2) b = static_cast<Bits>(rng());               // any pattern
+        else b = ((x + y + z) % 2) ? hi_bits : lo_bits;               // the extremes, alternating
+        std::memcpy(&v[(z * d.y + y) * d.x + x], &b, sizeof(T));
+      }
+  if constexpr (std::is_same_v<T, double>) {
+    const double special[] = {0.0, -0.0, std::numeric_limits<double>::denorm_min(), -4.9e-320,
+                              std::numeric_limits<double>::infinity(), -std::numeric_limits<double>::infinity(),
+                              std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::signaling_NaN(),
+                              std::numeric_limits<double>::max(), std::numeric_limits<double>::lowest(), 4.0, -1.0};
+    for (size_t i = 0; i < std::size(special); ++i) v[3 * i + 1] = special[i];
+  }
+  return bytes;
+}
+
+template <typename T>
+void check_extremes(DataType t) {
+  TempDir dir;
+  const Dims3 d{19, 17, 22};
+  const std::vector<char> bytes = extreme_volume<T>(d, 5);
+  ImportOptions opt;
+  opt.block = {8, 8, 8};
+  auto s = testing::import_bytes(dir, "x", bytes, d, t, opt);
+  ASSERT_TRUE(s.ok()) << dtype_name(t) << ": " << s.status().ToString();
+  const Layout& L = (*s)->layout();
+  EXPECT_EQ(reconstruct_level(**s, L.leaf_level()), bytes) << dtype_name(t);
+  for (int l = L.leaf_level(); l > 0; --l) {
+    const auto fine = reconstruct_level(**s, l), coarse = reconstruct_level(**s, l - 1);
+    const Dims3 fd = L.level_dims(l), cd = L.level_dims(l - 1);
+    const T* f = reinterpret_cast<const T*>(fine.data());
+    const T* c = reinterpret_cast<const T*>(coarse.data());
+    int64_t outside = 0;
+    for (int64_t z = 0; z < cd.z; ++z)
+      for (int64_t y = 0; y < cd.y; ++y)
+        for (int64_t x = 0; x < cd.x; ++x) {
+          auto lo = to_lift<T>(f[(2 * z * fd.y + 2 * y) * fd.x + 2 * x]), hi = lo;
+          for (int k = 0; k < 8; ++k) {
+            const int64_t fx = std::min(2 * x + (k & 1), fd.x - 1), fy = std::min(2 * y + ((k >> 1) & 1), fd.y - 1),
+                          fz = std::min(2 * z + (k >> 2), fd.z - 1);
+            const auto w = to_lift<T>(f[(fz * fd.y + fy) * fd.x + fx]);
+            lo = std::min(lo, w);
+            hi = std::max(hi, w);
+          }
+          const auto m = to_lift<T>(c[(z * cd.y + y) * cd.x + x]);
+          outside += m < lo || m > hi;
+        }
+    EXPECT_EQ(outside, 0) << dtype_name(t) << " level " << l - 1;
+  }
+}
+
+TEST(Import, NewTypesRoundTripAtTheirExtremes) {
+  check_extremes<int8_t>(DataType::kI8);
+  check_extremes<uint32_t>(DataType::kU32);
+  check_extremes<int32_t>(DataType::kI32);
+  check_extremes<double>(DataType::kF64);
+}
 
 TEST(Import, CtHeadRoundTripsBitExactly) {
   const std::string ct = testing::samples_dir() + "/cranium.raw";

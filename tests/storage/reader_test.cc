@@ -120,6 +120,10 @@ TEST_F(ReaderTest, RawEveryTypeBothEndians) {
     check_raw_round_trip<uint16_t>(this, "b.raw", DataType::kU16, big);
     check_raw_round_trip<int16_t>(this, "c.bin", DataType::kI16, big);
     check_raw_round_trip<float>(this, "d.dat", DataType::kF32, big);
+    check_raw_round_trip<int8_t>(this, "e.raw", DataType::kI8, big);
+    check_raw_round_trip<uint32_t>(this, "f.raw", DataType::kU32, big);
+    check_raw_round_trip<int32_t>(this, "g.raw", DataType::kI32, big);
+    check_raw_round_trip<double>(this, "h.raw", DataType::kF64, big);
   }
 }
 
@@ -279,7 +283,11 @@ TEST_F(ReaderTest, NrrdTypeSpellings) {
       {"uint8_t", DataType::kU8}, {"ushort", DataType::kU16},       {"uint16_t", DataType::kU16},
       {"unsigned short int", DataType::kU16}, {"short", DataType::kI16}, {"short int", DataType::kI16},
       {"signed short", DataType::kI16}, {"signed short int", DataType::kI16}, {"int16", DataType::kI16},
-      {"int16_t", DataType::kI16}, {"float", DataType::kF32}};
+      {"int16_t", DataType::kI16}, {"float", DataType::kF32},
+      {"signed char", DataType::kI8}, {"int8", DataType::kI8}, {"int8_t", DataType::kI8},
+      {"uint", DataType::kU32}, {"unsigned int", DataType::kU32}, {"uint32", DataType::kU32},
+      {"uint32_t", DataType::kU32}, {"int", DataType::kI32}, {"signed int", DataType::kI32},
+      {"int32", DataType::kI32}, {"int32_t", DataType::kI32}, {"double", DataType::kF64}};
   for (const auto& [name, t] : kSpellings) {
     std::string p = write("t.nrrd", nrrd_header(name, d, "raw", "little") + "\n" +
                                         std::string(8 * dtype_size(t), '\1'));
@@ -340,8 +348,8 @@ void expect_open_error(const std::string& p, const std::string& needle) {
 TEST_F(ReaderTest, NrrdBadInputs) {
   const Dims3 d{4, 4, 4};
   const std::string data(128, '\2');
-  expect_open_error(write("t1.nrrd", nrrd_header("double", d, "raw", "little") + "\n" + data),
-                    "type 'double' is not supported");
+  expect_open_error(write("t1.nrrd", nrrd_header("int64", d, "raw", "little") + "\n" + data),
+                    "type 'int64' is not supported");
   expect_open_error(write("t2.nrrd", nrrd_header("short", d, "ascii", "little") + "\n" + data),
                     "encoding 'ascii' is not supported");
   expect_open_error(write("t3.nrrd", nrrd_header("short", d, "raw", "") + "\n" + data),
@@ -570,14 +578,42 @@ TEST_F(ReaderTest, NiftiWrittenFilesBothEndiansNoScaling) {
   EXPECT_EQ(read_all<uint16_t>(**u, 4, &s), u16);
 }
 
+// DT_INT8, DT_UINT32, DT_INT32, DT_FLOAT64 in both byte orders: the values as in the file.
+template <typename T>
+void check_nifti_type(ReaderTest* t, int16_t datatype, DataType want, bool big) {
+  const Dims3 d{6, 5, 4};
+  const float px[3] = {1, 1, 1};
+  auto v = pattern<T>(static_cast<size_t>(d.count()), 31);
+  const std::string name = std::string("t") + std::to_string(datatype) + (big ? "be" : "le") + ".nii";
+  std::string p = t->write(name, nifti_header(d, 3, datatype, static_cast<int16_t>(8 * sizeof(T)), 352, big, px) +
+                                     (big ? big_endian_bytes(v) : bytes_of(v.data(), v.size() * sizeof(T))));
+  auto r = open_volume(p, RawOptions{});
+  ASSERT_TRUE(r.ok()) << name << ": " << r.status().ToString();
+  EXPECT_EQ((*r)->info().dtype, want) << name;
+  Status s;
+  auto got = read_all<T>(**r, 3, &s);
+  ASSERT_TRUE(s.ok()) << s.ToString();
+  EXPECT_EQ(0, std::memcmp(got.data(), v.data(), v.size() * sizeof(T))) << name;
+}
+
+TEST_F(ReaderTest, NiftiWiderAndSignedByteTypes) {
+  for (bool big : {false, true}) {
+    check_nifti_type<int8_t>(this, 256, DataType::kI8, big);
+    check_nifti_type<uint32_t>(this, 768, DataType::kU32, big);
+    check_nifti_type<int32_t>(this, 8, DataType::kI32, big);
+    check_nifti_type<double>(this, 64, DataType::kF64, big);
+  }
+}
+
 TEST_F(ReaderTest, NiftiBadInputs) {
   const Dims3 d{6, 5, 4};
   const float px[3] = {1, 1, 1};
   const std::string data(240, '\3');
   expect_open_error(write("trunc.nii", nifti_header(d, 3, 2, 8, 352, false, px) + data.substr(0, 100)),
                     "truncated: file is 452 bytes, but the header's 6x5x4 u8 from vox_offset 352 needs 472");
-  expect_open_error(write("int32.nii", nifti_header(d, 3, 8, 32, 352, false, px) + data + data + data + data),
-                    "is not supported (uint8, uint16, int16, float32)");
+  expect_open_error(write("complex.nii", nifti_header(d, 3, 32, 64, 352, false, px) + data + data + data + data +
+                                             data + data + data + data),
+                    "is not supported (int8, uint8, int16, uint16, int32, uint32, float32, float64)");
   expect_open_error(write("4d.nii", nifti_header(d, 4, 2, 8, 352, false, px, 3) + data + data + data),
                     "a 4-D NIfTI of 3 time steps: `voltree import` makes a time series of it");
   expect_open_error(write("short.nii", std::string(100, '\0')), "ends inside the 348-byte NIfTI-1 header");

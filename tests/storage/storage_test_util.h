@@ -57,8 +57,12 @@ inline std::vector<char> make_volume(Dims3 d, DataType t, uint32_t seed) {
           }
           T out;
           if constexpr (std::is_same_v<T, float>) out = static_cast<float>(s * 0.37 - 20);
+          else if constexpr (std::is_same_v<T, double>) out = s * 3.7e-4 - 0.02;
           else if constexpr (std::is_same_v<T, int16_t>) out = static_cast<T>(s * 20 - 2000);
           else if constexpr (std::is_same_v<T, uint16_t>) out = static_cast<T>(s * 200);
+          else if constexpr (std::is_same_v<T, uint32_t>) out = static_cast<T>(std::clamp(s, 0.0, 210.0) * 2e7);
+          else if constexpr (std::is_same_v<T, int32_t>) out = static_cast<T>(std::clamp(s, 0.0, 210.0) * 2e7 - 2e9);
+          else if constexpr (std::is_same_v<T, int8_t>) out = static_cast<T>(std::clamp(s - 128, -128.0, 127.0));
           else out = static_cast<T>(std::clamp(s, 0.0, 255.0));
           v[(z * d.y + y) * d.x + x] = out;
         }
