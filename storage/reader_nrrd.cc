@@ -151,8 +151,9 @@ Result<std::vector<T>> parse_numbers(const std::string& path, const std::string&
   return out;
 }
 
-// "space directions: (a,b,c) (d,e,f) (g,h,i)" -> the three vector lengths.
-Result<Vec3> parse_space_directions(const std::string& path, const std::string& value) {
+// "space directions: (a,b,c) (d,e,f) (g,h,i)" -> the three vector lengths; a 4-D NRRD's
+// fourth axis (time) has no direction: "... none".
+Result<Vec3> parse_space_directions(const std::string& path, const std::string& value, size_t axes) {
   Vec3 out;
   size_t pos = 0;
   for (int a = 0; a < 3; ++a) {
@@ -182,6 +183,12 @@ Result<Vec3> parse_space_directions(const std::string& path, const std::string& 
     }
     out[a] = std::sqrt(sum);
     pos = close + 1;
+  }
+  if (axes == 4) {
+    const size_t rest = value.find_first_not_of(" \t", pos);
+    if (rest == std::string::npos || value.compare(rest, 4, "none") != 0)
+      return Status::Corruption(path + ": NRRD 'space directions' of a 4-D volume: the fourth (time) axis "
+                                "must be 'none': '" + value + "'");
   }
   return out;
 }
@@ -213,7 +220,49 @@ Result<int64_t> skip_lines(const std::string& file, int64_t offset, int64_t line
   return offset;
 }
 
+// The axes and their sizes: 3-D, or 4-D with the time axis last (the slowest, so that a
+// step is one contiguous volume: `kinds: domain domain domain time`, or `list`, or no
+// kinds at all). A 4-D NRRD whose per-voxel axis comes first (vectors, colours, DWI
+// gradients: `kinds: vector domain domain domain`) interleaves its steps voxel by voxel and
+// is refused with that reason.
+Result<std::vector<int64_t>> parse_axes(const std::string& path, const NrrdHeader& h) {
+  ASSIGN_OR_RETURN(std::string dimension, required(path, h, "dimension"));
+  const std::string dim = trim(dimension);
+  if (dim != "3" && dim != "4") {
+    return Status::Unsupported(path + ": NRRD dimension " + dimension +
+                               ": only 3-D volumes and 4-D time series (the time axis last) are supported");
+  }
+  const size_t axes = dim == "4" ? 4 : 3;
+  ASSIGN_OR_RETURN(std::string sizes_text, required(path, h, "sizes"));
+  ASSIGN_OR_RETURN(auto sizes, parse_numbers<int64_t>(path, "sizes", sizes_text, axes));
+  if (axes == 4 && sizes[3] < 1)
+    return Status::Corruption(path + ": NRRD sizes '" + sizes_text + "': the time axis has no steps");
+  if (const std::string* k = field(h, "kinds"); k && axes == 4) {
+    std::istringstream in(lower_copy(*k));
+    std::vector<std::string> kinds;
+    for (std::string t; in >> t;) kinds.push_back(t);
+    if (kinds.size() != 4) return Status::Corruption(path + ": NRRD 'kinds' names " + std::to_string(kinds.size()) + " axes of 4");
+    auto spatial = [](const std::string& t) { return t == "domain" || t == "space" || t == "???" || t == "none"; };
+    for (int a = 0; a < 3; ++a)
+      if (!spatial(kinds[static_cast<size_t>(a)]))
+        return Status::Unsupported(path + ": NRRD axis " + std::to_string(a) + " is '" + kinds[static_cast<size_t>(a)] +
+                                   "': voltree reads a 4-D NRRD as a time series with the time axis last "
+                                   "(kinds: domain domain domain time), not per-voxel components");
+    const std::string& t = kinds[3];
+    if (!(t == "time" || t == "list" || t == "domain" || t == "space" || t == "???" || t == "none"))
+      return Status::Unsupported(path + ": NRRD axis 3 is '" + t + "': a 4-D NRRD is read as a time series "
+                                 "(kinds: ... time or list)");
+  }
+  return sizes;
+}
+
 }  // namespace
+
+Result<int64_t> nrrd_time_steps(const std::string& path) {
+  ASSIGN_OR_RETURN(NrrdHeader h, read_header(path));
+  ASSIGN_OR_RETURN(auto sizes, parse_axes(path, h));
+  return sizes.size() == 4 ? sizes[3] : int64_t{1};
+}
 
 Result<std::unique_ptr<VolumeReader>> open_nrrd(const std::string& path, const RawOptions& raw) {
   ASSIGN_OR_RETURN(NrrdHeader h, read_header(path));
@@ -222,19 +271,24 @@ Result<std::unique_ptr<VolumeReader>> open_nrrd(const std::string& path, const R
 
   ASSIGN_OR_RETURN(std::string type, required(path, h, "type"));
   ASSIGN_OR_RETURN(info.dtype, parse_type(path, type));
-  ASSIGN_OR_RETURN(std::string dimension, required(path, h, "dimension"));
-  if (trim(dimension) != "3") {
-    return Status::Unsupported(path + ": NRRD dimension " + dimension + ": only 3-D volumes are supported");
-  }
-  ASSIGN_OR_RETURN(std::string sizes_text, required(path, h, "sizes"));
-  ASSIGN_OR_RETURN(auto sizes, parse_numbers<int64_t>(path, "sizes", sizes_text, 3));
+  ASSIGN_OR_RETURN(auto sizes, parse_axes(path, h));
+  const size_t axes = sizes.size();
   info.dims = Dims3{sizes[0], sizes[1], sizes[2]};
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
+  // A 4-D NRRD is a time series (storage/series.h imports it step by step): a step is
+  // read as a 3-D volume, the steps before it skipped.
+  const int64_t steps = axes == 4 ? sizes[3] : 1;
+  if (steps > 1 && (raw.time_step < 0 || raw.time_step >= steps)) {
+    return Status::InvalidArgument(path + ": a 4-D NRRD of " + std::to_string(steps) +
+                                   " time steps: `voltree import` makes a time series of it" +
+                                   (raw.time_step >= 0 ? " (step " + std::to_string(raw.time_step) + " out of range)" : ""));
+  }
+  const int64_t step_offset = steps > 1 ? raw.time_step * need : 0;
 
   if (const std::string* sd = field(h, "space directions")) {
-    ASSIGN_OR_RETURN(info.spacing, parse_space_directions(path, *sd));
+    ASSIGN_OR_RETURN(info.spacing, parse_space_directions(path, *sd, axes));
   } else if (const std::string* sp = field(h, "spacings")) {
-    ASSIGN_OR_RETURN(auto s, parse_numbers<double>(path, "spacings", *sp, 3));
+    ASSIGN_OR_RETURN(auto s, parse_numbers<double>(path, "spacings", *sp, axes));
     for (int a = 0; a < 3; ++a) info.spacing[a] = std::isnan(s[a]) ? 1.0 : std::fabs(s[a]);
   }
 
@@ -303,15 +357,17 @@ Result<std::unique_ptr<VolumeReader>> open_nrrd(const std::string& path, const R
     // Decoded size is only known by decoding; truncation is reported by the read that hits it.
     ASSIGN_OR_RETURN(source, open_gzip_source(data_file, offset));
     RETURN_IF_ERROR(source->skip(byte_skip).WithContext(data_file + ": byte skip"));
+    if (step_offset > 0) RETURN_IF_ERROR(source->skip(step_offset).WithContext(data_file + ": the steps before"));
   } else {
-    offset = byte_skip == -1 ? data_size - need : offset + byte_skip;
-    if (offset < 0 || data_size - offset != need) {
+    offset = byte_skip == -1 ? data_size - need * steps : offset + byte_skip;
+    if (offset < 0 || data_size - offset != need * steps) {
       std::string where = data_file == path ? "after the header" : "from byte " + std::to_string(offset);
       return Status::Corruption(data_file + ": holds " + std::to_string(std::max<int64_t>(0, data_size - offset)) +
                                 " data bytes " + where + ", but " + info.dims.ToString() + " " +
-                                dtype_name(info.dtype) + " needs " + std::to_string(need));
+                                dtype_name(info.dtype) + (steps > 1 ? " x " + std::to_string(steps) + " steps" : "") +
+                                " needs " + std::to_string(need * steps));
     }
-    ASSIGN_OR_RETURN(source, open_file_source(data_file, offset));
+    ASSIGN_OR_RETURN(source, open_file_source(data_file, offset + step_offset));
   }
   return make_stream_reader(data_file, info, big_endian, std::move(source));
 }

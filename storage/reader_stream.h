@@ -98,6 +98,8 @@ bool natural_less(const std::string& a, const std::string& b);
 std::vector<std::string> folder_volume_files(const std::string& dir);
 // dim[4] of a NIfTI file (1 for a 3-D one).
 Result<int64_t> nifti_time_steps(const std::string& path);
+// The steps of a NRRD: the fourth size of a 4-D one (its time axis last), else 1.
+Result<int64_t> nrrd_time_steps(const std::string& path);
 
 // Lower-cased copy, and suffix test (extensions).
 std::string lower(std::string s);

@@ -1,9 +1,9 @@
-// Time series: the steps of a 4-D volume (a NIfTI with dim[4] > 1, or a folder of numbered
-// volumes) as one folder holding `series.json` and one ordinary store per step
-// (t0000.voltree, t0001.voltree, ...), all of one geometry (dims, type, block). A step is a
-// store like any other, so every tool, the daemon and the viewer read it unchanged;
-// `--time T` names step T of a series (resolve_step), and voltreed given a series serves
-// every step.
+// Time series: the steps of a 4-D volume (a NIfTI with dim[4] > 1, a 4-D NRRD with its time
+// axis last, or a folder of numbered volumes) as one folder holding `series.json` and one
+// ordinary store per step (t0000.voltree, t0001.voltree, ...), all of one geometry (dims,
+// type, block). A step is a store like any other, so every tool, the daemon and the viewer
+// read it unchanged; `--time T` names step T of a series (resolve_step), and voltreed given
+// a series serves every step.
 #pragma once
 
 #include <optional>

@@ -426,6 +426,7 @@ Result<int64_t> count_time_steps(const std::string& path) {
   }
   const std::string l = reader::lower(path);
   if (reader::ends_with(l, ".nii") || reader::ends_with(l, ".nii.gz")) return reader::nifti_time_steps(path);
+  if (reader::ends_with(l, ".nrrd") || reader::ends_with(l, ".nhdr")) return reader::nrrd_time_steps(path);
   return int64_t{1};
 }
 

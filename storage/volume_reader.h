@@ -60,7 +60,7 @@ struct RawOptions {
 // DICOM series).
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw);
 
-// The time steps of an input: dim[4] of a NIfTI, the files of a folder of volumes (.nii,
+// The time steps of an input: dim[4] of a NIfTI, the fourth size of a 4-D NRRD, the files of a folder of volumes (.nii,
 // .nii.gz, .nrrd, .nhdr, in natural order), 1 for everything else. An input of several
 // steps opens only with raw.time_step set (storage/series.h imports each step).
 Result<int64_t> count_time_steps(const std::string& path);

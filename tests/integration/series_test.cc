@@ -133,6 +133,58 @@ TEST(Series, AFolderOfVolumesIsASeriesInNaturalOrder) {
   EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(2)) << "step 2 is vol10";
 }
 
+// Writes a 4-D NRRD of kSteps steps (the time axis last), attached raw or detached gzip.
+std::string nrrd_4d_header(const std::string& kinds, const std::string& encoding, const std::string& data_file) {
+  std::ostringstream h;
+  h << "NRRD0004\ntype: short\ndimension: 4\nsizes: " << kX << " " << kY << " " << kZ << " " << kSteps
+    << "\nendian: little\nencoding: " << encoding << "\n" << kinds
+    << "space directions: (0.5,0,0) (0,0.5,0) (0,0,2) none\n" << data_file << "\n";
+  return h.str();
+}
+
+TEST(Series, A4dNrrdImportsAsOneStorePerStep) {
+  TempDir dir;
+  std::string all;
+  for (int t = 0; t < kSteps; ++t) all += step_bytes(t);
+  { std::ofstream(dir / "v.nrrd", std::ios::binary) << nrrd_4d_header("kinds: domain domain domain time\n", "raw", "") << all; }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " import " + (dir / "v.nrrd") + " -q --block 16 --json -o " + (dir / "s.voltree"), &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_EQ(nlohmann::json::parse(out)["time_steps"], kSteps);
+  for (int t = 0; t < kSteps; ++t) {
+    out = capture(voltree_bin() + " export " + (dir / "s.voltree") + " --time " + std::to_string(t) + " -q -o " +
+                      (dir / "x.raw") + " 2>&1", &rc);
+    ASSERT_EQ(rc, 0) << out;
+    EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(t)) << "step " << t;
+  }
+  out = capture(voltree_bin() + " info " + (dir / "s.voltree") + " --time 1 --json", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_DOUBLE_EQ(nlohmann::json::parse(out)["spacing"][2].get<double>(), 2.0);
+
+  // Detached and gzipped, no kinds (the fourth axis is the time), the same steps.
+  {
+    std::ofstream(dir / "d.nhdr") << nrrd_4d_header("", "gzip", "data file: d.raw.gz\n");
+    std::ofstream(dir / "d.raw", std::ios::binary) << all;
+  }
+  ASSERT_EQ(std::system(("gzip -n " + (dir / "d.raw")).c_str()), 0);
+  out = capture(voltree_bin() + " import " + (dir / "d.nhdr") + " -q --block 16 -o " + (dir / "g.voltree") + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  out = capture(voltree_bin() + " export " + (dir / "g.voltree") + " --time 2 -q -o " + (dir / "y.raw") + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_TRUE(slurp(dir / "y.raw") == step_bytes(2));
+
+  // Per-voxel components first (a vector axis) are not a time series: refused, with why.
+  { std::ofstream(dir / "c.nrrd", std::ios::binary) << nrrd_4d_header("kinds: vector domain domain domain\n", "raw", "") << all; }
+  out = capture(voltree_bin() + " import " + (dir / "c.nrrd") + " -q -o " + (dir / "c.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("time axis last"), std::string::npos) << out;
+  // A short file names what the steps need.
+  { std::ofstream(dir / "t.nrrd", std::ios::binary) << nrrd_4d_header("", "raw", "") << all.substr(0, all.size() - 2); }
+  out = capture(voltree_bin() + " import " + (dir / "t.nrrd") + " -q -o " + (dir / "t.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("x 3 steps needs"), std::string::npos) << out;
+}
+
 TEST(Series, TheDaemonServesEveryStep) {
   TempDir dir;
   { std::ofstream(dir / "v.nii", std::ios::binary) << nifti_4d(kSteps); }
