@@ -17,6 +17,7 @@
 #include <filesystem>
 #include <map>
 #include <sstream>
+#include <type_traits>
 
 #include "storage/reader_stream.h"
 
@@ -145,14 +146,22 @@ class DicomReader final : public VolumeReader {
   // Bits above Bits Stored may hold anything (overlays, noise): masked off, or the sign
   // extended for signed pixels.
   void fix_unused_bits(char* out, int64_t bytes) const {
-    if (info_.dtype == DataType::kU8 || bits_stored_ >= 16) return;
-    const int shift = 16 - bits_stored_;
-    auto* v = reinterpret_cast<uint16_t*>(out);
-    for (int64_t i = 0; i < bytes / 2; ++i) {
+    const size_t size = dtype_size(info_.dtype);
+    if (bits_stored_ >= static_cast<int>(8 * size)) return;
+    if (size == 1) fix_bits(reinterpret_cast<uint8_t*>(out), bytes);
+    else if (size == 2) fix_bits(reinterpret_cast<uint16_t*>(out), bytes / 2);
+    else fix_bits(reinterpret_cast<uint32_t*>(out), bytes / 4);
+  }
+  template <typename U>
+  void fix_bits(U* v, int64_t n) const {
+    using S = std::make_signed_t<U>;
+    const int shift = static_cast<int>(8 * sizeof(U)) - bits_stored_;
+    const U mask = static_cast<U>((U{1} << bits_stored_) - 1);
+    for (int64_t i = 0; i < n; ++i) {
       if (signed_) {
-        v[i] = static_cast<uint16_t>(static_cast<int16_t>(static_cast<uint16_t>(v[i] << shift)) >> shift);
+        v[i] = static_cast<U>(static_cast<S>(static_cast<U>(v[i] << shift)) >> shift);
       } else {
-        v[i] = static_cast<uint16_t>(v[i] & ((1u << bits_stored_) - 1));
+        v[i] = static_cast<U>(v[i] & mask);
       }
     }
   }
@@ -295,11 +304,12 @@ Result<std::unique_ptr<VolumeReader>> open_dicom(const std::string& path, const 
   const int stored = first(scan, f0, kBitsStored).empty() ? bits : std::atoi(first(scan, f0, kBitsStored).c_str());
   const bool is_signed = first(scan, f0, kPixelRepresentation) == "1";
   VolumeInfo info;
-  if (bits == 8 && !is_signed) info.dtype = DataType::kU8;
+  if (bits == 8) info.dtype = is_signed ? DataType::kI8 : DataType::kU8;
   else if (bits == 16) info.dtype = is_signed ? DataType::kI16 : DataType::kU16;
+  else if (bits == 32) info.dtype = is_signed ? DataType::kI32 : DataType::kU32;  // RT dose grids, say
   else
     return Status::InvalidArgument(f0 + ": " + std::to_string(bits) + "-bit " + (is_signed ? "signed" : "unsigned") +
-                                   " pixels; voltree reads 8-bit unsigned and 16-bit DICOM");
+                                   " pixels; voltree reads 8, 16 and 32-bit DICOM");
   if (stored < 1 || stored > bits)
     return Status::InvalidArgument(f0 + ": Bits Stored " + std::to_string(stored) + " of " + std::to_string(bits));
 

@@ -1,5 +1,7 @@
 #include "render_test_util.h"
 
+#include "storage/voxel.h"
+
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -91,24 +93,10 @@ const std::vector<uint8_t>& MemoryVolume::block(NodeId n) {
     for (int64_t j = 0; j < a.y; ++j)
       for (int64_t h = 0; h < a.x; ++h, ++i) {
         const double v = level_value(n.level(), tile.lo.x - 1 + h, tile.lo.y - 1 + j, tile.lo.z - 1 + k);
-        switch (dtype_) {
-          case DataType::kU8: bytes[i] = static_cast<uint8_t>(v); break;
-          case DataType::kU16: {
-            const auto u = static_cast<uint16_t>(v);
-            std::memcpy(&bytes[2 * i], &u, 2);
-            break;
-          }
-          case DataType::kI16: {
-            const auto s = static_cast<int16_t>(v);
-            std::memcpy(&bytes[2 * i], &s, 2);
-            break;
-          }
-          case DataType::kF32: {
-            const auto f = static_cast<float>(v);
-            std::memcpy(&bytes[4 * i], &f, 4);
-            break;
-          }
-        }
+        dispatch_dtype(dtype_, [&](auto tag) {
+          const auto x = static_cast<decltype(tag)>(v);
+          std::memcpy(&bytes[es * i], &x, es);
+        });
       }
   blocks_.emplace_back(n, std::move(bytes));
   return blocks_.back().second;

@@ -94,7 +94,9 @@ Rendered import_export_render(const std::string& dir, const std::string& name, c
   EXPECT_EQ(info.code, 0) << info.err;
   auto j = nlohmann::json::parse(info.out, nullptr, false);
   EXPECT_FALSE(j.is_discarded());
-  if (!j.is_discarded()) EXPECT_EQ(j["type"], type) << name;
+  if (!j.is_discarded()) {
+    EXPECT_EQ(j["type"], type) << name;
+  }
   Rendered r;
   r.png = dir + "/" + name + ".png";
   auto rd = run_voltree("render " + store + " --tf " + tf + " --budget 0 --view 30,20,1 --size 96x96 -o " + r.png);

@@ -41,6 +41,8 @@ struct SeriesSpec {
   double row[3] = {1, 0, 0};
   // The value stored for crop voxel v (HU): by default v + 1024, unsigned, intercept -1024.
   std::function<uint16_t(int16_t)> store = [](int16_t v) { return static_cast<uint16_t>(v + 1024); };
+  // 32 bits allocated: the value stored for crop voxel v.
+  std::function<uint32_t(int16_t)> store32;
 };
 
 // Writes one file per plane, named so that their name order is not the plane order.
@@ -49,8 +51,17 @@ void write_series(const std::string& dir, const std::vector<int16_t>& crop, cons
   fs::create_directories(dir);
   for (int k = 0; k < spec.count; ++k) {
     const int z = spec.first + k;
-    std::vector<uint16_t> px(kW * kH);
-    for (int i = 0; i < kW * kH; ++i) px[i] = spec.store(crop[static_cast<size_t>(z) * kW * kH + i]);
+    std::string px;
+    for (int i = 0; i < kW * kH; ++i) {
+      const int16_t v = crop[static_cast<size_t>(z) * kW * kH + i];
+      if (spec.format.GetBitsAllocated() == 32) {
+        const uint32_t w = spec.store32(v);
+        px.append(reinterpret_cast<const char*>(&w), 4);
+      } else {
+        const uint16_t w = spec.store(v);
+        px.append(reinterpret_cast<const char*>(&w), 2);
+      }
+    }
     gdcm::SmartPointer<gdcm::Image> im = new gdcm::Image;
     im->SetNumberOfDimensions(2);
     im->SetDimension(0, kW);
@@ -59,7 +70,7 @@ void write_series(const std::string& dir, const std::vector<int16_t>& crop, cons
     im->SetPhotometricInterpretation(gdcm::PhotometricInterpretation::MONOCHROME2);
     im->SetTransferSyntax(gdcm::TransferSyntax::ExplicitVRLittleEndian);
     gdcm::DataElement pixels(gdcm::Tag(0x7fe0, 0x0010));
-    pixels.SetByteValue(reinterpret_cast<const char*>(px.data()), static_cast<uint32_t>(px.size() * 2));
+    pixels.SetByteValue(px.data(), static_cast<uint32_t>(px.size()));
     im->SetDataElement(pixels);
     im->SetSpacing(0, kPixel);
     im->SetSpacing(1, kPixel);
@@ -154,6 +165,30 @@ TEST_F(DicomSeries, SignedPixelsWithBitsAboveBitsStoredAreSignExtended) {
   size_t bad = 0;
   for (size_t i = 0; i < got.size(); ++i) bad += static_cast<int16_t>(got[i]) != crop_[i];
   EXPECT_EQ(bad, 0u);
+}
+
+TEST_F(DicomSeries, ThirtyTwoBitPixelsReadAsU32AndI32BitIdentically) {
+  for (const bool is_signed : {false, true}) {
+    SCOPED_TRACE(is_signed ? "signed" : "unsigned");
+    SeriesSpec spec;
+    spec.format = gdcm::PixelFormat(1, 32, 32, 31, is_signed ? 1 : 0);
+    spec.intercept = 0;
+    // Past 16 bits both ways: the high half carries the CT, the low half a pattern.
+    spec.store32 = [is_signed](int16_t v) {
+      return is_signed ? static_cast<uint32_t>(static_cast<int32_t>(v) * 65536 - 3)
+                       : static_cast<uint32_t>(v + 32768) * 65536u + 5u;
+    };
+    const std::string d = dir(is_signed ? "i32" : "u32");
+    write_series(d, crop_, spec);
+    auto r = open_volume(d, RawOptions{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    EXPECT_EQ((*r)->info().dtype, is_signed ? DataType::kI32 : DataType::kU32);
+    std::vector<uint32_t> got(static_cast<size_t>((*r)->info().dims.count()));
+    ASSERT_TRUE((*r)->read_planes(0, (*r)->info().dims.z, got.data()).ok());
+    size_t bad = 0;
+    for (size_t i = 0; i < got.size(); ++i) bad += got[i] != spec.store32(crop_[i]);
+    EXPECT_EQ(bad, 0u);
+  }
 }
 
 TEST_F(DicomSeries, AMissingSliceIsAnError) {

@@ -106,11 +106,19 @@ class TiffStack : public ::testing::Test {
       u8_.push_back(static_cast<char>(std::clamp((v + 1024) / 16, 0, 255)));
       const float f = static_cast<float>(v) * 0.25f;
       f32_.append(reinterpret_cast<const char*>(&f), 4);
+      const int8_t s8 = static_cast<int8_t>(std::clamp(v / 16, -128, 127));
+      i8_.push_back(static_cast<char>(s8));
+      const uint32_t u32 = static_cast<uint32_t>(v + 32768) * 65536u + 4321u;  // the whole u32 range
+      u32_.append(reinterpret_cast<const char*>(&u32), 4);
+      const int32_t i = static_cast<int32_t>(v) * 65536 - 7;
+      i32_.append(reinterpret_cast<const char*>(&i), 4);
+      const double d = static_cast<double>(v) * 1e-3 + 1e6;
+      f64_.append(reinterpret_cast<const char*>(&d), 8);
     }
   }
   std::string path(const std::string& name) { return tmp_.path() + "/" + name; }
   std::vector<char> bytes(const std::string& s) { return std::vector<char>(s.begin(), s.end()); }
-  std::string i16_, u16_, u8_, f32_;
+  std::string i16_, u16_, u8_, f32_, i8_, u32_, i32_, f64_;
   TempDir tmp_;
 };
 
@@ -129,6 +137,15 @@ TEST_F(TiffStack, MultiPageFilesReadBackBitIdentically) {
       {"u8 packbits tiles", TiffSpec(8, SAMPLEFORMAT_UINT, COMPRESSION_PACKBITS, 0, 32), DataType::kU8, &u8_},
       {"f32 deflate float predictor", TiffSpec(32, SAMPLEFORMAT_IEEEFP, COMPRESSION_ADOBE_DEFLATE, PREDICTOR_FLOATINGPOINT, 0, 5),
        DataType::kF32, &f32_},
+      {"i8 strips", TiffSpec(8, SAMPLEFORMAT_INT, COMPRESSION_NONE, 0, 0, 9), DataType::kI8, &i8_},
+      {"u32 LZW strips", TiffSpec(32, SAMPLEFORMAT_UINT, COMPRESSION_LZW, PREDICTOR_HORIZONTAL, 0, 11), DataType::kU32, &u32_},
+      {"i32 big-endian tiles", TiffSpec(32, SAMPLEFORMAT_INT, COMPRESSION_NONE, 0, 32, 7, "wb"), DataType::kI32, &i32_},
+      // (Debian 12's libtiff does not round-trip big-endian files with the floating-point
+      // predictor, f32 neither, by its own read of its own write: hence two f64 cases.)
+      {"f64 deflate float predictor", TiffSpec(64, SAMPLEFORMAT_IEEEFP, COMPRESSION_ADOBE_DEFLATE,
+                                               PREDICTOR_FLOATINGPOINT, 0, 5),
+       DataType::kF64, &f64_},
+      {"f64 big-endian tiles", TiffSpec(64, SAMPLEFORMAT_IEEEFP, COMPRESSION_NONE, 0, 16, 7, "wb"), DataType::kF64, &f64_},
   };
   for (const Case& c : cases) {
     SCOPED_TRACE(c.name);
