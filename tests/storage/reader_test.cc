@@ -605,6 +605,33 @@ TEST_F(ReaderTest, NiftiWiderAndSignedByteTypes) {
   }
 }
 
+// The orientation is not applied yet: a flip of the voxel axes is said, once; a header
+// whose axes are the world's (or that gives no transform) says nothing.
+TEST_F(ReaderTest, NiftiOrientationThatWouldShowIsWarnedAbout) {
+  const Dims3 d{6, 5, 4};
+  const float px[3] = {1, 1, 1};
+  const std::string data(240, '\3');
+  auto with_sform = [&](float xx) {
+    std::string h = nifti_header(d, 3, 2, 8, 352, false, px);
+    const int16_t code = 2;  // aligned
+    h.replace(254, 2, std::string(reinterpret_cast<const char*>(&code), 2));
+    const float srow[12] = {xx, 0, 0, 10, 0, 1, 0, -5, 0, 0, 1, 3};
+    h.replace(280, 48, std::string(reinterpret_cast<const char*>(srow), 48));
+    return h + data;
+  };
+  auto flipped = open_volume(write("flip.nii", with_sform(-1)), RawOptions{});
+  ASSERT_TRUE(flipped.ok()) << flipped.status().ToString();
+  ASSERT_EQ((*flipped)->info().warnings.size(), 1u);
+  EXPECT_NE((*flipped)->info().warnings[0].find("sform (code 2) orients the voxel axes LAS"), std::string::npos)
+      << (*flipped)->info().warnings[0];
+  auto shifted = open_volume(write("shift.nii", with_sform(1)), RawOptions{});
+  ASSERT_TRUE(shifted.ok()) << shifted.status().ToString();
+  EXPECT_TRUE((*shifted)->info().warnings.empty());
+  auto none = open_volume(write("none.nii", nifti_header(d, 3, 2, 8, 352, false, px) + data), RawOptions{});
+  ASSERT_TRUE(none.ok()) << none.status().ToString();
+  EXPECT_TRUE((*none)->info().warnings.empty());
+}
+
 TEST_F(ReaderTest, NiftiBadInputs) {
   const Dims3 d{6, 5, 4};
   const float px[3] = {1, 1, 1};
