@@ -42,7 +42,9 @@ void store_meta(const std::string& v) {
 }
 
 // Coefficients of one node of a small store (the test data's 40x37x19 CT crop, 16^3
-// blocks); byte 1 picks the node and the dtype, byte 2 the narrow lane path.
+// blocks); byte 1 picks the node and (its top two bits) the dtype, byte 2 the narrow lane
+// path (bit 0) and which four dtypes (bit 1: i8, u32, i32, f64, whose f64 details are two
+// sections decoded by a path of their own).
 void coefficients(const std::string& v) {
   if (v.size() < 2) return;
   static const Layout L(Dims3{40, 37, 19}, Dims3{16, 16, 16});
@@ -54,8 +56,9 @@ void coefficients(const std::string& v) {
     return n;
   }();
   const NodeId n = all[static_cast<uint8_t>(v[0]) % all.size()];
-  const DataType types[] = {DataType::kU8, DataType::kU16, DataType::kI16, DataType::kF32};
-  const DataType t = types[(static_cast<uint8_t>(v[0]) >> 6) & 3];
+  const DataType types[] = {DataType::kU8, DataType::kU16, DataType::kI16, DataType::kF32,
+                            DataType::kI8, DataType::kU32, DataType::kI32, DataType::kF64};
+  const DataType t = types[((static_cast<uint8_t>(v[0]) >> 6) & 3) | ((static_cast<uint8_t>(v[1]) & 2) << 1)];
   const bool narrow = t == DataType::kI16 && (v[1] & 1);
   const size_t bytes = static_cast<size_t>(L.voxels_with_apron()) * dtype_size(t);
   std::vector<uint8_t> parent(bytes, 0), out(bytes);

@@ -301,6 +301,11 @@ Status decode_wide_details(const Dims3& b, int octant, std::string_view coef, si
   s.high.resize(nd);
   RETURN_IF_ERROR(decode_section<int64_t>(coef, pos, nd, s.vals.data()));
   RETURN_IF_ERROR(decode_section<int64_t>(coef, pos, nd, s.high.data()));
+  // A detail of 64-bit integers is below 2^66 in magnitude (three differences): its high
+  // part is in [-4, 3]. Anything else is damage, and would overflow the 128-bit lifting.
+  int64_t bad = 0;
+  for (int64_t h : s.high) bad += h < -4 || h > 3;
+  if (bad) return Status::Corruption("f64 details: " + std::to_string(bad) + " high parts out of [-4, 3]");
   auto& w = work<W>(s);
   auto& t = tmp<W>(s);
   w.resize(static_cast<size_t>(b.count()));
@@ -358,7 +363,7 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
         }
       }
   } else if constexpr (sizeof(W) > 8) {
-    RETURN_IF_ERROR(decode_wide_details<T>(b, Layout::octant(n), coef, &pos, parent, out));
+    RETURN_IF_ERROR(decode_wide_details<T>(b, Layout::octant(n), coef, &pos, parent, out).WithContext(n.ToString()));
   } else {
     SectionPlanes d;
     RETURN_IF_ERROR(decode_section_planes(coef, &pos, b.count() - b.count() / 8, sizeof(W), &d));

@@ -12,6 +12,8 @@
 #include <mutex>
 
 #include "storage/block_source.h"
+#include "storage/codec.h"
+#include "storage/node_codec.h"
 #include "storage/pack.h"
 #include "storage/reconstruct.h"
 #include "storage/summary_tables.h"
@@ -133,6 +135,31 @@ void check_extremes(DataType t) {
         }
     EXPECT_EQ(outside, 0) << dtype_name(t) << " level " << l - 1;
   }
+}
+
+// f64 details are two sections (FORMAT.md); a high part outside [-4, 3] cannot come from
+// 64-bit integers and would overflow the 128-bit lifting: Corruption, not a decode.
+TEST(NodeCodec, F64HighPartsOutOfRangeAreCorruption) {
+  const Layout L(Dims3{16, 16, 16}, Dims3{8, 8, 8});
+  const NodeId n = L.level_nodes(1)[3];
+  const size_t nd = 512 - 64;
+  std::vector<int64_t> low(nd, -3), high(nd, 0);
+  auto coef = [&] {
+    std::string c = {4, 0, 0, 0, 0, 0};  // format 4, details, length of section 1
+    encode_section(low.data(), nd, 3, &c);
+    const uint32_t len = static_cast<uint32_t>(c.size() - 6);
+    std::memcpy(&c[2], &len, 4);
+    encode_section(high.data(), nd, 3, &c);
+    return c;
+  };
+  std::vector<double> parent(static_cast<size_t>(L.voxels_with_apron()), 1.5), out(parent.size());
+  high[17] = 3;
+  high[18] = -4;
+  EXPECT_TRUE(decode_node(L, n, DataType::kF64, coef(), parent.data(), false, out.data()).ok());
+  high[17] = 4;
+  const Status s = decode_node(L, n, DataType::kF64, coef(), parent.data(), false, out.data());
+  EXPECT_TRUE(s.IsCorruption()) << s.ToString();
+  EXPECT_NE(s.message().find("high parts out of [-4, 3]"), std::string::npos) << s.ToString();
 }
 
 TEST(Import, NewTypesRoundTripAtTheirExtremes) {
