@@ -788,6 +788,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   meta.nonfinite_voxels = nonfinite;
   meta.scale_slope = info.scale_slope;
   meta.scale_inter = info.scale_inter;
+  meta.orientation = info.orientation;
   meta.nodes = layout.node_count();
   meta.raw_bytes = info.dims.count() * static_cast<int64_t>(ts);
   meta.threshold = opt.threshold;

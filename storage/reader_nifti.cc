@@ -164,9 +164,28 @@ std::mutex& nifti_mutex() {
   return m;
 }
 
-// The orientation a NIfTI viewer places the volume by (the sform, else the qform) is not
-// kept yet (issue 20 item 3: the store has no voxel-to-world matrix, the renderer draws in
-// voxel order). Where it would show, a flip or a turn of the voxel axes, the import says so
+// The qform and sform as given (codes > 0 only; a matrix with a non-finite entry is dropped,
+// the JSON meta could not hold it).
+Orientation orientation_of(const nifti_image* nim) {
+  Orientation o;
+  auto take = [](const auto& m, std::array<double, 16>* out) {
+    for (int r = 0; r < 4; ++r)
+      for (int c = 0; c < 4; ++c) {
+        (*out)[static_cast<size_t>(4 * r + c)] = static_cast<double>(m[r][c]);
+        if (!std::isfinite((*out)[static_cast<size_t>(4 * r + c)])) return false;
+      }
+    return true;
+  };
+  if (nim->qform_code > 0 && take(nim->qto_xyz.m, &o.qform)) o.qform_code = nim->qform_code;
+  if (nim->sform_code > 0 && take(nim->sto_xyz.m, &o.sform)) o.sform_code = nim->sform_code;
+  if (o.qform_code == 0) o.qform = {};
+  if (o.sform_code == 0) o.sform = {};
+  return o;
+}
+
+// The orientation a NIfTI viewer places the volume by (the sform, else the qform) is kept
+// in the store but not applied by the renderer yet (issue 20 item 3: it draws in voxel
+// order). Where that would show, a flip or a turn of the voxel axes, the import says so
 // rather than render a mirrored head in silence; a shift or a scale alone changes nothing
 // voltree shows. Empty when the voxel axes are the world's (or no transform is given).
 std::string orientation_warning(const std::string& path, const nifti_image* nim) {
@@ -191,7 +210,7 @@ std::string orientation_warning(const std::string& path, const nifti_image* nim)
   }
   return path + ": its " + (sform ? "sform" : "qform") + " (code " +
          std::to_string(sform ? nim->sform_code : nim->qform_code) + ") orients the voxel axes " + dirs +
-         " (+x, +y, +z towards), not RAS; voltree does not apply it yet: the volume is drawn in voxel order";
+         " (+x, +y, +z towards), not RAS; it is kept (voltree info) but not applied yet: the volume is drawn in voxel order";
 }
 
 }  // namespace
@@ -255,6 +274,7 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     big_endian = nim->byteorder != nifti_short_order();
     data_file = nim->iname ? nim->iname : path;
     orientation = orientation_warning(path, nim);
+    info.orientation = orientation_of(nim);
   }
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));

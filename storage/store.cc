@@ -10,6 +10,7 @@
 #include <sys/stat.h>
 #include <xxhash.h>
 
+#include <algorithm>
 #include <array>
 #include <atomic>
 #include <cerrno>
@@ -261,6 +262,9 @@ std::string store_meta_to_json(const StoreMeta& m) {
   j["value_max"] = m.value_max;
   j["nonfinite_voxels"] = m.nonfinite_voxels;
   j["scale"] = {{"slope", m.scale_slope}, {"inter", m.scale_inter}};
+  if (m.orientation.present())
+    j["orientation"] = {{"qform_code", m.orientation.qform_code}, {"qform", m.orientation.qform},
+                        {"sform_code", m.orientation.sform_code}, {"sform", m.orientation.sform}};
   j["nodes"] = m.nodes;
   j["empty_nodes"] = m.empty_nodes;
   j["raw_bytes"] = m.raw_bytes;
@@ -440,6 +444,18 @@ Status store_meta_from_json(const std::string& json, StoreMeta* m) {
       m->scale_slope = num(field(sc, "slope", "scale.", &st), "scale.slope", &st);
       m->scale_inter = num(field(sc, "inter", "scale.", &st), "scale.inter", &st);
       if (st.ok() && m->scale_slope == 0) return Status::Corruption("store meta: scale.slope is 0");
+    }
+    m->orientation = Orientation();
+    if (j.contains("orientation")) {  // optional: NIfTI inputs only, stores since issue 20
+      const nlohmann::json& o = j["orientation"];
+      m->orientation.qform_code = static_cast<int>(integer(field(o, "qform_code", "orientation.", &st), "orientation.qform_code", &st));
+      m->orientation.sform_code = static_cast<int>(integer(field(o, "sform_code", "orientation.", &st), "orientation.sform_code", &st));
+      const auto q = numbers(field(o, "qform", "orientation.", &st), "orientation.qform", &st);
+      const auto s = numbers(field(o, "sform", "orientation.", &st), "orientation.sform", &st);
+      RETURN_IF_ERROR(st);
+      if (q.size() != 16 || s.size() != 16) return Status::Corruption("store meta: orientation matrices are not 4x4");
+      std::copy(q.begin(), q.end(), m->orientation.qform.begin());
+      std::copy(s.begin(), s.end(), m->orientation.sform.begin());
     }
     RETURN_IF_ERROR(st);
     RETURN_IF_ERROR(check_geometry(*m));

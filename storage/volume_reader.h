@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "storage/status.h"
+#include "storage/orientation.h"
 #include "storage/types.h"
 
 namespace voltree {
@@ -24,6 +25,8 @@ struct VolumeInfo {
   // The file's scaling (NIfTI scl_slope, scl_inter): data value = slope * stored + inter.
   // The reader hands out the stored values; slope 1, inter 0 when the file has none.
   double scale_slope = 1, scale_inter = 0;
+  // The file's placement in world space (NIfTI qform/sform); absent (codes 0) otherwise.
+  Orientation orientation;
   // The files the reader reads (a header and its data file, or one file), so that a
   // writer can refuse to replace its own input.
   std::vector<std::string> files;

@@ -112,6 +112,13 @@ int run_info(int argc, char** argv) {
                      {"nonfinite_voxels", m.nonfinite_voxels},
                      {"quantize", Quantizer::mode_name(m.quantizer.mode())},
                      {"source", m.source}};
+    if (m.orientation.present())
+      j["orientation"] = {{"method", m.orientation.uses_sform() ? "sform" : "qform"},
+                          {"code", m.orientation.code()},
+                          {"space", orientation_code_name(m.orientation.code())},
+                          {"voxel_to_world", m.orientation.voxel_to_world()},
+                          {"qform_code", m.orientation.qform_code}, {"qform", m.orientation.qform},
+                          {"sform_code", m.orientation.sform_code}, {"sform", m.orientation.sform}};
     std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
     return 0;
   }
@@ -142,6 +149,15 @@ int run_info(int argc, char** argv) {
   if (m.nonfinite_voxels > 0)
     std::printf("non-finite   %lld voxels (Inf or NaN): stored exactly, left out of the value range and the tables\n",
                 static_cast<long long>(m.nonfinite_voxels));
+  if (m.orientation.present()) {
+    const Orientation& o = m.orientation;
+    std::printf("orientation  %s (code %d, %s), voxel (i,j,k) -> world mm; kept, not applied when rendering\n",
+                o.uses_sform() ? "sform" : "qform", o.code(), orientation_code_name(o.code()).c_str());
+    for (int r = 0; r < 3; ++r) {
+      const auto& w = o.voxel_to_world();
+      std::printf("               [%9.4g %9.4g %9.4g %9.4g ]\n", w[4 * r], w[4 * r + 1], w[4 * r + 2], w[4 * r + 3]);
+    }
+  }
   std::printf("block        %s (+1 voxel apron per side, %s), %d levels\n", m.block.ToString().c_str(),
               m.format_version >= 3 ? "assembled from the neighbours" : "stored", m.levels);
   std::printf("nodes        %lld (%lld empty)\n", static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes));

@@ -603,6 +603,53 @@ TEST(Trust, AChecksumMismatchIsFoundWhenTheLastPlaneIsRead) {
   EXPECT_NE(s.message().find("checksum"), std::string::npos) << s.message();
 }
 
+// The NIfTI orientation (issue 20 item 3, the part done): the sform and qform are kept in
+// the store's meta and shown by `voltree info`; the flip is warned about at import, since the
+// renderer does not apply it yet. A store of another input has none.
+TEST(Trust, NiftiOrientationIsKeptAndShown) {
+  TempDir dir;
+  const Dims3 d{16, 12, 10};
+  const float px[3] = {0.5f, 0.5f, 2.0f};
+  std::string f = nifti_file(d, 1, 0, px, ramp(d));
+  const int16_t qcode = 1, scode = 4;  // scanner, MNI
+  f.replace(252, 2, std::string(reinterpret_cast<const char*>(&qcode), 2));
+  f.replace(254, 2, std::string(reinterpret_cast<const char*>(&scode), 2));
+  const float srow[12] = {-0.5f, 0, 0, 90, 0, 0.5f, 0, -126, 0, 0, 2, -72};  // x flipped: LAS
+  f.replace(280, 48, std::string(reinterpret_cast<const char*>(srow), 48));
+  write_text(dir / "o.nii", f);  // quatern b, c, d 0 and qfac 0 (read as 1): the qform is diag(pixdim)
+  Cmd r = run("import " + q(dir / "o.nii") + " --block 8 -q -o " + q(dir / "o.voltree"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("sform (code 4) orients the voxel axes LAS"), std::string::npos) << r.out;
+  auto s = Store::Open(dir / "o.voltree");
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  const Orientation& o = (*s)->meta().orientation;
+  EXPECT_EQ(o.sform_code, 4);
+  EXPECT_EQ(o.qform_code, 1);
+  const std::array<double, 16> want_s = {-0.5, 0, 0, 90, 0, 0.5, 0, -126, 0, 0, 2, -72, 0, 0, 0, 1};
+  EXPECT_EQ(o.sform, want_s);
+  EXPECT_EQ(o.qform[0], 0.5);
+  EXPECT_EQ(o.qform[10], 2.0);
+  r = run("info " + q(dir / "o.voltree"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("orientation  sform (code 4, mni)"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("[     -0.5         0         0        90 ]"), std::string::npos) << r.out;
+  r = run("info " + q(dir / "o.voltree") + " --json");
+  ASSERT_EQ(r.rc, 0) << r.out;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["orientation"]["method"], "sform");
+  EXPECT_EQ(j["orientation"]["voxel_to_world"][3].get<double>(), 90.0);
+  EXPECT_EQ(j["orientation"]["qform_code"], 1);
+  // Without a transform: no orientation in the meta, none shown.
+  write_text(dir / "p.nii", nifti_file(d, 1, 0, px, ramp(d)));
+  r = run("import " + q(dir / "p.nii") + " --block 8 -q -o " + q(dir / "p.voltree"));
+  ASSERT_EQ(r.rc, 0) << r.out;
+  r = run("info " + q(dir / "p.voltree"));
+  EXPECT_EQ(r.out.find("orientation"), std::string::npos) << r.out;
+  auto p = Store::Open(dir / "p.voltree");
+  ASSERT_TRUE(p.ok());
+  EXPECT_FALSE((*p)->meta().orientation.present());
+}
+
 TEST(Trust, ABadNiftiSpacingIsReplacedWithAWarning) {
   TempDir dir;
   const Dims3 d{16, 12, 10};
