@@ -173,6 +173,33 @@ Camera Camera::Orbit(const View& view, const Vec3& extent, int width, int height
   return c;
 }
 
+Camera Camera::OrbitInWorld(const View& view, const Vec3& extent, const Mat4& local_to_world, int width,
+                            int height) {
+  // The local orbit, moved onto the world centre: world view = orbit view * T(-shift).
+  Camera c = Orbit(view, extent, width, height);
+  const std::array<double, 4> centre = local_to_world * std::array<double, 4>{extent.x / 2, extent.y / 2, extent.z / 2, 1};
+  Mat4 unshift = Mat4::Identity();
+  for (int a = 0; a < 3; ++a) unshift.at(a, 3) = -(centre[a] - extent[a] / 2);
+  c.view_ = c.view_ * unshift * local_to_world;
+  const Mat4 to_local = local_to_world.inverse();
+  auto local = [&](const Vec3& p) {  // an orbit point (about extent/2) -> the physical frame
+    const auto w = to_local * std::array<double, 4>{p.x + centre[0] - extent.x / 2, p.y + centre[1] - extent.y / 2,
+                                                    p.z + centre[2] - extent.z / 2, 1};
+    return Vec3{w[0], w[1], w[2]};
+  };
+  c.eye_ = local(c.eye_);
+  c.target_ = local(c.target_);
+  c.forward_ = normalize(sub(c.target_, c.eye_));
+  const Mat4& m = local_to_world;
+  const double det = m.at(0, 0) * (m.at(1, 1) * m.at(2, 2) - m.at(1, 2) * m.at(2, 1)) -
+                     m.at(0, 1) * (m.at(1, 0) * m.at(2, 2) - m.at(1, 2) * m.at(2, 0)) +
+                     m.at(0, 2) * (m.at(1, 0) * m.at(2, 1) - m.at(1, 1) * m.at(2, 0));
+  c.mirrored_ = det < 0;
+  c.view_proj_ = c.proj_ * c.view_;
+  c.inv_view_proj_ = c.view_proj_.inverse();
+  return c;
+}
+
 Camera::Projected Camera::project(const Vec3& q) const {
   const auto clip = view_proj_ * std::array<double, 4>{q.x, q.y, q.z, 1};
   const double w = clip[3];

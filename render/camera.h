@@ -5,6 +5,8 @@
 // (degrees, about the volume's z axis; 0 looks from -y towards +y, 90 from +x) and
 // elevation EL (degrees above the xy plane), looking at the centre with z up. At ZOOM 1 the
 // volume's bounding sphere just fits the vertical field of view; ZOOM 2 halves the distance.
+// A store with a NIfTI orientation is orbited in world space instead (OrbitInWorld): the
+// same angles about the world axes (RAS+).
 #pragma once
 
 #include <array>
@@ -49,6 +51,18 @@ class Camera {
   // volume_extent: the volume's size in physical units (dims * spacing); the volume spans
   // [0, extent]. REQUIRES: width, height > 0, extent positive.
   static Camera Orbit(const View& view, const Vec3& volume_extent, int width, int height);
+  // The same orbit in world space (a NIfTI orientation, orientation.h): `local_to_world`
+  // takes the physical frame above to world mm. The eye orbits the volume's world centre
+  // with world +z up and azimuth 0 looking from world -y towards +y (RAS+: from behind,
+  // superior up; 90 from the right), so a flipped or turned volume is seen as a NIfTI viewer
+  // shows it. The camera returned works in the physical frame (its view matrix is the
+  // world one times local_to_world): every consumer is unchanged.
+  // REQUIRES: local_to_world rigid (a rotation, possibly with a flip, and a shift).
+  static Camera OrbitInWorld(const View& view, const Vec3& volume_extent, const Mat4& local_to_world,
+                             int width, int height);
+  // Whether local_to_world flips (negative determinant): the faces then wind the other way
+  // on screen.
+  bool mirrored() const { return mirrored_; }
 
   const Vec3& eye() const { return eye_; }
   const Vec3& target() const { return target_; }
@@ -75,6 +89,7 @@ class Camera {
 
  private:
   Vec3 eye_, target_, forward_;
+  bool mirrored_ = false;
   double near_ = 0, far_ = 0;
   int width_ = 0, height_ = 0;
   Mat4 view_, proj_, view_proj_, inv_view_proj_;

@@ -33,6 +33,10 @@ Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context,
   p->options_ = options;
   const StoreMeta& meta = store.meta();
   p->geometry_ = VolumeGeometry{store.layout(), meta.spacing, meta.dtype, meta.value_min, meta.value_max};
+  if (meta.orientation.present()) {  // placed in world space as a NIfTI viewer shows it
+    p->geometry_.placed = true;
+    p->geometry_.local_to_world = local_to_world_of(meta.orientation, meta.dims, meta.spacing);
+  }
   ASSIGN_OR_RETURN(p->renderer_, Renderer::Create(context, p->geometry_, options.render));
   // The brick pool sized once for any cut (a cut never has more nodes than there are
   // leaves): never regrown, and its atlas has one shape whatever came before.
@@ -121,7 +125,7 @@ Status FramePipeline::estimate_visibility(const FrameRequest& rq, FrameReport* r
     vw = rq.visibility_width;
     vh = rq.visibility_height;
   }
-  const Camera vcamera = Camera::Orbit(rq.view, geometry_.extent(), vw, vh);
+  const Camera vcamera = geometry_.camera(rq.view, vw, vh);
   report->visibility_used = true;
   if (rq.progressive && visibility_reusable(rq, vcamera)) {
     report->visibility_reused = true;
@@ -224,11 +228,11 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
   FrameReport report;
   report.blocks_per_level.assign(layout.levels(), 0);
   report.level = layout.leaf_level();
-  const Camera camera = Camera::Orbit(rq.view, geometry_.extent(), rq.width, rq.height);
+  const Camera camera = geometry_.camera(rq.view, rq.width, rq.height);
   const double scale = std::clamp(rq.draw_scale, 1e-3, 1.0);
   report.draw_width = std::max(1, static_cast<int>(std::lround(rq.width * scale)));
   report.draw_height = std::max(1, static_cast<int>(std::lround(rq.height * scale)));
-  const Camera draw_camera = Camera::Orbit(rq.view, geometry_.extent(), report.draw_width, report.draw_height);
+  const Camera draw_camera = geometry_.camera(rq.view, report.draw_width, report.draw_height);
 
   std::vector<NodeId> cut;
   if (rq.cut != nullptr && !rq.single_texture) {

@@ -36,6 +36,32 @@ Vec3 VolumeGeometry::extent() const {
           static_cast<double>(d.z) * spacing.z};
 }
 
+Camera VolumeGeometry::camera(const View& view, int width, int height) const {
+  if (!placed) return Camera::Orbit(view, extent(), width, height);
+  return Camera::OrbitInWorld(view, extent(), local_to_world, width, height);
+}
+
+Mat4 local_to_world_of(const Orientation& o, const Dims3& dims, const Vec3& spacing) {
+  const auto& m = o.voxel_to_world();  // row-major
+  Mat4 w = Mat4::Identity();
+  for (int c = 0; c < 3; ++c) {
+    double norm = 0;
+    for (int r = 0; r < 3; ++r) norm += m[4 * r + c] * m[4 * r + c];
+    norm = std::sqrt(norm);
+    for (int r = 0; r < 3; ++r) w.at(r, c) = norm > 0 ? m[4 * r + c] / norm : (r == c ? 1.0 : 0.0);
+  }
+  // The volume's centre: voxel (dims - 1) / 2 in the file, extent / 2 in the physical frame.
+  for (int r = 0; r < 3; ++r) {
+    double world = m[4 * r + 3], local = 0;
+    for (int c = 0; c < 3; ++c) {
+      world += m[4 * r + c] * (static_cast<double>(dims[c]) - 1) / 2;
+      local += w.at(r, c) * static_cast<double>(dims[c]) * spacing[c] / 2;
+    }
+    w.at(r, 3) = world - local;
+  }
+  return w;
+}
+
 Renderer::~Renderer() = default;
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(GlContext& context, const VolumeGeometry& volume,
@@ -263,7 +289,7 @@ Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector
   glDisable(GL_SCISSOR_TEST);
   glEnable(GL_CULL_FACE);
   glCullFace(GL_FRONT);
-  glFrontFace(GL_CCW);
+  glFrontFace(camera.mirrored() ? GL_CW : GL_CCW);  // a flipping world placement turns the winding
   glEnable(GL_BLEND);
   glBlendFunc(GL_ONE_MINUS_DST_ALPHA, GL_ONE);
   glBlendEquation(GL_FUNC_ADD);

@@ -33,6 +33,7 @@
 #include "render/gl_objects.h"
 #include "render/image.h"
 #include "storage/block_source.h"
+#include "storage/orientation.h"
 #include "storage/layout.h"
 #include "storage/status.h"
 #include "storage/tf_tables.h"
@@ -49,9 +50,21 @@ struct VolumeGeometry {
   // The store's value range (StoreMeta::value_min/max, stored units): the texels of the
   // types converted at upload are mapped through it (brick_pool.h texel_map).
   double value_min = 0, value_max = 0;
+  // Where the volume sits in world space (a NIfTI orientation: StoreMeta::orientation), as
+  // the physical frame [0, extent] -> world mm; none: the physical frame is the world.
+  // camera() orbits in it (camera.h OrbitInWorld).
+  bool placed = false;
+  Mat4 local_to_world = Mat4::Identity();
+  Camera camera(const View& view, int width, int height) const;
   // Physical extent of the volume: dims * spacing.
   Vec3 extent() const;
 };
+
+// The physical frame of a volume of `dims` and `spacing` (voxel i's centre at (i + 0.5) *
+// spacing) -> world mm under a NIfTI orientation's voxel_to_world, kept rigid: the matrix's
+// columns normalised (its scale is the spacing; a shear is not kept), the volume's centre
+// mapped where the matrix maps it.
+Mat4 local_to_world_of(const Orientation& o, const Dims3& dims, const Vec3& spacing);
 
 struct RenderOptions {
   // Samples per leaf voxel along the ray (of the finest spacing); level-l blocks take

@@ -1,7 +1,7 @@
 // A volume's placement in world space, as NIfTI records it: the qform and the sform, each a
 // voxel (i, j, k) -> world (x, y, z) mm affine with its method code. Kept in the store's
-// meta (FORMAT.md `orientation`) and shown by `voltree info`; the renderer does not apply
-// it yet (it draws in voxel order: issue 20 item 3).
+// meta (FORMAT.md `orientation`), shown by `voltree info`, and the renderer orbits the
+// volume in world space by it (render/camera.h OrbitInWorld).
 #pragma once
 
 #include <array>

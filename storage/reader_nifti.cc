@@ -183,36 +183,6 @@ Orientation orientation_of(const nifti_image* nim) {
   return o;
 }
 
-// The orientation a NIfTI viewer places the volume by (the sform, else the qform) is kept
-// in the store but not applied by the renderer yet (issue 20 item 3: it draws in voxel
-// order). Where that would show, a flip or a turn of the voxel axes, the import says so
-// rather than render a mirrored head in silence; a shift or a scale alone changes nothing
-// voltree shows. Empty when the voxel axes are the world's (or no transform is given).
-std::string orientation_warning(const std::string& path, const nifti_image* nim) {
-  const bool sform = nim->sform_code > 0;
-  if (!sform && nim->qform_code <= 0) return "";
-  const auto& m = sform ? nim->sto_xyz.m : nim->qto_xyz.m;
-  bool voxel_order = true;
-  for (int c = 0; c < 3; ++c) {  // the world axis each voxel axis runs along most, and which way
-    int r = 0;
-    for (int k = 1; k < 3; ++k)
-      if (std::fabs(m[k][c]) > std::fabs(m[r][c])) r = k;
-    voxel_order = voxel_order && r == c && m[r][c] > 0;
-  }
-  if (voxel_order) return "";
-  const char* axis[3][2] = {{"L", "R"}, {"P", "A"}, {"I", "S"}};
-  std::string dirs;
-  for (int c = 0; c < 3; ++c) {
-    int r = 0;
-    for (int k = 1; k < 3; ++k)
-      if (std::fabs(m[k][c]) > std::fabs(m[r][c])) r = k;
-    dirs += axis[r][m[r][c] > 0 ? 1 : 0];
-  }
-  return path + ": its " + (sform ? "sform" : "qform") + " (code " +
-         std::to_string(sform ? nim->sform_code : nim->qform_code) + ") orients the voxel axes " + dirs +
-         " (+x, +y, +z towards), not RAS; it is kept (voltree info) but not applied yet: the volume is drawn in voxel order";
-}
-
 }  // namespace
 
 Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const RawOptions& raw) {
@@ -222,7 +192,7 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
   info.format = "nifti";
   int64_t offset = 0, steps = 1;
   bool big_endian = false;
-  std::string data_file, orientation;
+  std::string data_file;
   {
     std::lock_guard<std::mutex> lock(nifti_mutex());
     nifti_set_debug_level(0);
@@ -273,13 +243,11 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     // byteorder is MSB_FIRST or LSB_FIRST (private to nifti2_io.c); the host is little-endian.
     big_endian = nim->byteorder != nifti_short_order();
     data_file = nim->iname ? nim->iname : path;
-    orientation = orientation_warning(path, nim);
     info.orientation = orientation_of(nim);
   }
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
   if (raw.spacing) info.warnings.clear();  // the spacing given replaces pixdim's
-  if (!orientation.empty()) info.warnings.push_back(orientation);
   info.files = {path};
   if (data_file != path) info.files.push_back(data_file);
   if (offset < 348) {  // (NIfTI-2: nifti2_io refuses an offset inside its 540 bytes)

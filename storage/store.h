@@ -60,8 +60,8 @@ struct StoreMeta {
   // Voxels are stored as in the file; transfer functions and shown value ranges are in
   // data units (transfer_function.h: in_stored_units). Identity for older stores.
   double scale_slope = 1, scale_inter = 0;
-  // The input's placement in world space (NIfTI qform/sform, orientation.h); kept and shown,
-  // not yet applied by the renderer. Absent (codes 0) for other inputs and older stores.
+  // The input's placement in world space (NIfTI qform/sform, orientation.h): shown by info,
+  // rendered by. Absent (codes 0) for other inputs and older stores.
   Orientation orientation;
   int64_t nodes = 0, empty_nodes = 0;
   int64_t raw_bytes = 0;     // dims.count() * dtype size

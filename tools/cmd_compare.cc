@@ -497,7 +497,7 @@ int run_compare(int argc, char** argv) {
                    static_cast<long long>(reached));
     }
   }
-  const render::Camera camera = render::Camera::Orbit(*view, (*pipeline)->geometry().extent(), size->w, size->h);
+  const render::Camera camera = (*pipeline)->geometry().camera(*view, size->w, size->h);
 
   std::vector<Row> rows;
   for (int64_t budget : budgets) {

@@ -151,7 +151,7 @@ int run_info(int argc, char** argv) {
                 static_cast<long long>(m.nonfinite_voxels));
   if (m.orientation.present()) {
     const Orientation& o = m.orientation;
-    std::printf("orientation  %s (code %d, %s), voxel (i,j,k) -> world mm; kept, not applied when rendering\n",
+    std::printf("orientation  %s (code %d, %s), voxel (i,j,k) -> world mm; render places the volume by it\n",
                 o.uses_sform() ? "sform" : "qform", o.code(), orientation_code_name(o.code()).c_str());
     for (int r = 0; r < 3; ++r) {
       const auto& w = o.voxel_to_world();

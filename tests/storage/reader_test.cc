@@ -605,31 +605,28 @@ TEST_F(ReaderTest, NiftiWiderAndSignedByteTypes) {
   }
 }
 
-// The orientation is not applied yet: a flip of the voxel axes is said, once; a header
-// whose axes are the world's (or that gives no transform) says nothing.
-TEST_F(ReaderTest, NiftiOrientationThatWouldShowIsWarnedAbout) {
+// The qform and sform come out as the file gives them (codes > 0 only).
+TEST_F(ReaderTest, NiftiOrientationIsRead) {
   const Dims3 d{6, 5, 4};
   const float px[3] = {1, 1, 1};
   const std::string data(240, '\3');
-  auto with_sform = [&](float xx) {
-    std::string h = nifti_header(d, 3, 2, 8, 352, false, px);
-    const int16_t code = 2;  // aligned
-    h.replace(254, 2, std::string(reinterpret_cast<const char*>(&code), 2));
-    const float srow[12] = {xx, 0, 0, 10, 0, 1, 0, -5, 0, 0, 1, 3};
-    h.replace(280, 48, std::string(reinterpret_cast<const char*>(srow), 48));
-    return h + data;
-  };
-  auto flipped = open_volume(write("flip.nii", with_sform(-1)), RawOptions{});
+  std::string h = nifti_header(d, 3, 2, 8, 352, false, px);
+  const int16_t code = 2;  // aligned
+  h.replace(254, 2, std::string(reinterpret_cast<const char*>(&code), 2));
+  const float srow[12] = {-1, 0, 0, 10, 0, 1, 0, -5, 0, 0, 1, 3};
+  h.replace(280, 48, std::string(reinterpret_cast<const char*>(srow), 48));
+  auto flipped = open_volume(write("flip.nii", h + data), RawOptions{});
   ASSERT_TRUE(flipped.ok()) << flipped.status().ToString();
-  ASSERT_EQ((*flipped)->info().warnings.size(), 1u);
-  EXPECT_NE((*flipped)->info().warnings[0].find("sform (code 2) orients the voxel axes LAS"), std::string::npos)
-      << (*flipped)->info().warnings[0];
-  auto shifted = open_volume(write("shift.nii", with_sform(1)), RawOptions{});
-  ASSERT_TRUE(shifted.ok()) << shifted.status().ToString();
-  EXPECT_TRUE((*shifted)->info().warnings.empty());
+  const Orientation& o = (*flipped)->info().orientation;
+  EXPECT_EQ(o.sform_code, 2);
+  EXPECT_EQ(o.qform_code, 0);
+  EXPECT_TRUE(o.uses_sform());
+  const std::array<double, 16> want = {-1, 0, 0, 10, 0, 1, 0, -5, 0, 0, 1, 3, 0, 0, 0, 1};
+  EXPECT_EQ(o.voxel_to_world(), want);
+  EXPECT_TRUE((*flipped)->info().warnings.empty());
   auto none = open_volume(write("none.nii", nifti_header(d, 3, 2, 8, 352, false, px) + data), RawOptions{});
   ASSERT_TRUE(none.ok()) << none.status().ToString();
-  EXPECT_TRUE((*none)->info().warnings.empty());
+  EXPECT_FALSE((*none)->info().orientation.present());
 }
 
 TEST_F(ReaderTest, NiftiBadInputs) {

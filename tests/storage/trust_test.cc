@@ -603,9 +603,9 @@ TEST(Trust, AChecksumMismatchIsFoundWhenTheLastPlaneIsRead) {
   EXPECT_NE(s.message().find("checksum"), std::string::npos) << s.message();
 }
 
-// The NIfTI orientation (issue 20 item 3, the part done): the sform and qform are kept in
-// the store's meta and shown by `voltree info`; the flip is warned about at import, since the
-// renderer does not apply it yet. A store of another input has none.
+// The NIfTI orientation (issue 20 item 3): the sform and qform are kept in the store's meta
+// and shown by `voltree info` (tests/render/orientation_test.cc renders by it). A store of
+// another input has none.
 TEST(Trust, NiftiOrientationIsKeptAndShown) {
   TempDir dir;
   const Dims3 d{16, 12, 10};
@@ -619,7 +619,6 @@ TEST(Trust, NiftiOrientationIsKeptAndShown) {
   write_text(dir / "o.nii", f);  // quatern b, c, d 0 and qfac 0 (read as 1): the qform is diag(pixdim)
   Cmd r = run("import " + q(dir / "o.nii") + " --block 8 -q -o " + q(dir / "o.voltree"));
   ASSERT_EQ(r.rc, 0) << r.out;
-  EXPECT_NE(r.out.find("sform (code 4) orients the voxel axes LAS"), std::string::npos) << r.out;
   auto s = Store::Open(dir / "o.voltree");
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   const Orientation& o = (*s)->meta().orientation;
