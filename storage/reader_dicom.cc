@@ -174,6 +174,30 @@ class DicomReader final : public VolumeReader {
   int64_t next_z_ = 0;
 };
 
+// Voxel (i, j, k) -> world RAS mm from Image Orientation / Position (Patient), as a NIfTI
+// sform of code 1 (scanner): x along the row direction, y along the column direction, z
+// along their normal (the slices in position order), from the first slice's position.
+// DICOM's patient axes are LPS: x and y negated. REQUIRES: s's slices in order.
+Orientation dicom_orientation(const SeriesScan& s, const Vec3& spacing) {
+  const std::vector<double>& o = s.slices.front().orientation;
+  const Vec row{o[0], o[1], o[2]}, col{o[3], o[4], o[5]};
+  const Vec normal = cross(row, col);
+  const Vec& p = s.slices.front().position;
+  Orientation out;
+  out.sform_code = 1;
+  for (int r = 0; r < 3; ++r) {
+    const double ras = r < 2 ? -1 : 1;
+    out.sform[static_cast<size_t>(4 * r + 0)] = ras * row[r] * spacing.x;
+    out.sform[static_cast<size_t>(4 * r + 1)] = ras * col[r] * spacing.y;
+    out.sform[static_cast<size_t>(4 * r + 2)] = ras * normal[r] * spacing.z;
+    out.sform[static_cast<size_t>(4 * r + 3)] = ras * p[r];
+  }
+  out.sform[15] = 1;
+  for (double v : out.sform)
+    if (!std::isfinite(v)) return Orientation();
+  return out;
+}
+
 // The slices of one series in position order, with their spacing checked.
 Status order_slices(const std::string& name, SeriesScan& s, Vec3* spacing, std::vector<std::string>* warnings) {
   const std::vector<double>& o = s.slices.front().orientation;
@@ -327,6 +351,7 @@ Result<std::unique_ptr<VolumeReader>> open_dicom(const std::string& path, const 
   }
   RETURN_IF_ERROR(order_slices(path, s, &info.spacing, &info.warnings));
   if (s.slices.size() == 1) info.warnings.push_back(path + ": a single slice: z spacing 1 mm");
+  info.orientation = dicom_orientation(s, info.spacing);
   const std::vector<double> slope = decimals(first(scan, f0, kSlope)), inter = decimals(first(scan, f0, kIntercept));
   if (slope.size() == 1 && slope[0] != 0) info.scale_slope = slope[0];
   if (inter.size() == 1) info.scale_inter = inter[0];

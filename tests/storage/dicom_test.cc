@@ -191,6 +191,26 @@ TEST_F(DicomSeries, ThirtyTwoBitPixelsReadAsU32AndI32BitIdentically) {
   }
 }
 
+// Image Orientation / Position become the volume's world placement (an sform of code 1,
+// scanner), LPS turned to RAS; a series whose rows run along -x is placed mirrored.
+TEST_F(DicomSeries, OrientationAndPositionBecomeTheWorldPlacement) {
+  SeriesSpec spec;
+  write_series(dir("axial"), crop_, spec);
+  auto r = open_volume(dir("axial"), RawOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  const Orientation& o = (*r)->info().orientation;
+  EXPECT_EQ(o.sform_code, 1);
+  const std::array<double, 16> want = {-kPixel, 0, 0, -kX0 * kPixel, 0, -kPixel, 0, -kY0 * kPixel,
+                                       0, 0, kSlice, -200 + kZ0 * kSlice, 0, 0, 0, 1};
+  for (int i = 0; i < 16; ++i) EXPECT_NEAR(o.sform[static_cast<size_t>(i)], want[static_cast<size_t>(i)], 1e-6) << i;
+  spec.row[0] = -1;
+  spec.uid += ".2";
+  write_series(dir("mirrored"), crop_, spec);
+  auto m = open_volume(dir("mirrored"), RawOptions{});
+  ASSERT_TRUE(m.ok()) << m.status().ToString();
+  EXPECT_NEAR(m->get()->info().orientation.sform[0], kPixel, 1e-6);  // rows towards -x (R): +x in RAS
+}
+
 TEST_F(DicomSeries, AMissingSliceIsAnError) {
   SeriesSpec spec;
   write_series(dir("gap"), crop_, spec);
