@@ -65,8 +65,7 @@ int64_t refine(const Tree& t, int32_t i, std::vector<uint8_t>* in_cut) {
 Result<OracleRun> run_oracle(render::FramePipeline& pipeline, const render::LodSelector& selector,
                              const render::FrameRequest& request, const render::Image& reference,
                              int64_t max_blocks, double stop_pct, OracleGain gain_kind) {
-  const render::Camera camera = render::Camera::Orbit(request.view, pipeline.geometry().extent(),
-                                                      request.width, request.height);
+  const render::Camera camera = pipeline.geometry().camera(request.view, request.width, request.height);
   std::vector<double> screen, tie;
   std::vector<uint8_t> inside;
   selector.prioritise(camera, render::LodMetric::kScreen, nullptr, &screen, &tie, &inside);
@@ -129,8 +128,7 @@ Result<OracleImportance> measure_oracle_importance(render::FramePipeline& pipeli
                                                    const render::LodSelector& selector,
                                                    const render::FrameRequest& request,
                                                    const render::Image& reference) {
-  const render::Camera camera = render::Camera::Orbit(request.view, pipeline.geometry().extent(),
-                                                      request.width, request.height);
+  const render::Camera camera = pipeline.geometry().camera(request.view, request.width, request.height);
   std::vector<double> screen;
   std::vector<uint8_t> inside;
   selector.prioritise(camera, render::LodMetric::kScreen, nullptr, &screen, nullptr, &inside);
