@@ -151,8 +151,8 @@ int run_mpi_render(int argc, char** argv) {
   const auto t_wait = Clock::now();
   barrier_sleeping();
   me.wait_ms = ms_since(t_wait);
-  const render::Camera camera = render::Camera::Orbit(request.view, (*pipeline)->geometry().extent(),
-                                                      request.width, request.height);
+  // In the volume's own frame (an oriented store's camera is turned into it), as the split is.
+  const render::Camera camera = (*pipeline)->geometry().camera(request.view, request.width, request.height);
   const Vec3& sp = meta.spacing;
   const Vec3 eye_leaf{camera.eye().x / sp.x, camera.eye().y / sp.y, camera.eye().z / sp.z};
   const std::vector<int> order = split.visibility_order(eye_leaf);

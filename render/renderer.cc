@@ -36,6 +36,32 @@ Vec3 VolumeGeometry::extent() const {
           static_cast<double>(d.z) * spacing.z};
 }
 
+Camera VolumeGeometry::camera(const View& view, int width, int height) const {
+  if (!placed) return Camera::Orbit(view, extent(), width, height);
+  return Camera::OrbitInWorld(view, extent(), local_to_world, width, height);
+}
+
+Mat4 local_to_world_of(const Orientation& o, const Dims3& dims, const Vec3& spacing) {
+  const auto& m = o.voxel_to_world();  // row-major
+  Mat4 w = Mat4::Identity();
+  for (int c = 0; c < 3; ++c) {
+    double norm = 0;
+    for (int r = 0; r < 3; ++r) norm += m[4 * r + c] * m[4 * r + c];
+    norm = std::sqrt(norm);
+    for (int r = 0; r < 3; ++r) w.at(r, c) = norm > 0 ? m[4 * r + c] / norm : (r == c ? 1.0 : 0.0);
+  }
+  // The volume's centre: voxel (dims - 1) / 2 in the file, extent / 2 in the physical frame.
+  for (int r = 0; r < 3; ++r) {
+    double world = m[4 * r + 3], local = 0;
+    for (int c = 0; c < 3; ++c) {
+      world += m[4 * r + c] * (static_cast<double>(dims[c]) - 1) / 2;
+      local += w.at(r, c) * static_cast<double>(dims[c]) * spacing[c] / 2;
+    }
+    w.at(r, 3) = world - local;
+  }
+  return w;
+}
+
 Renderer::~Renderer() = default;
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(GlContext& context, const VolumeGeometry& volume,
@@ -105,7 +131,8 @@ Status Renderer::reserve(int blocks) {
   if (pool_ && pool_->capacity() >= blocks) return Status::Ok();
   pool_.reset();
   ASSIGN_OR_RETURN(pool_, BrickPool::Create(volume_.dtype, volume_.layout.apron_dims(),
-                                            std::max(blocks, 1), context_->max_3d_texture_size()));
+                                            std::max(blocks, 1), context_->max_3d_texture_size(),
+                                            texel_map(volume_.dtype, volume_.value_min, volume_.value_max)));
   return Status::Ok();
 }
 
@@ -248,9 +275,10 @@ Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector
   glProgramUniform3f(p, program_.uniform("atlas_inv_size"), static_cast<float>(1.0 / texture_dims.x),
                      static_cast<float>(1.0 / texture_dims.y), static_cast<float>(1.0 / texture_dims.z));
   glProgramUniform1f(p, program_.uniform("tf_size"), static_cast<float>(tf_tables_.entries()));
-  const double k = normalised_to_value(volume_.dtype);
-  glProgramUniform2f(p, program_.uniform("value_map"), static_cast<float>(k / (tf_hi_ - tf_lo_)),
-                     static_cast<float>(-tf_lo_ / (tf_hi_ - tf_lo_)));
+  // TF coordinate = (data value - lo) / (hi - lo), data value = texel * scale + offset.
+  const TexelMap tm = texel_map(volume_.dtype, volume_.value_min, volume_.value_max);
+  glProgramUniform2f(p, program_.uniform("value_map"), static_cast<float>(tm.scale / (tf_hi_ - tf_lo_)),
+                     static_cast<float>((tm.offset - tf_lo_) / (tf_hi_ - tf_lo_)));
   glProgramUniform1f(p, program_.uniform("ref_length"),
                      static_cast<float>(min_spacing(volume_.spacing)));
   glProgramUniform1i(p, program_.uniform("shading"), options_.shading ? 1 : 0);
@@ -261,7 +289,7 @@ Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector
   glDisable(GL_SCISSOR_TEST);
   glEnable(GL_CULL_FACE);
   glCullFace(GL_FRONT);
-  glFrontFace(GL_CCW);
+  glFrontFace(camera.mirrored() ? GL_CW : GL_CCW);  // a flipping world placement turns the winding
   glEnable(GL_BLEND);
   glBlendFunc(GL_ONE_MINUS_DST_ALPHA, GL_ONE);
   glBlendEquation(GL_FUNC_ADD);
@@ -303,9 +331,17 @@ Status Renderer::set_single_volume(const void* voxels_with_border) {
   glTextureStorage3D(tex, 1, f.internal_format, static_cast<GLsizei>(t.x), static_cast<GLsizei>(t.y),
                      static_cast<GLsizei>(t.z));
   RETURN_IF_ERROR(check_gl(("single-texture mode: allocating " + t.ToString()).c_str()));
+  const void* texels = voxels_with_border;
+  std::vector<float> converted;
+  if (texels_converted(volume_.dtype)) {
+    converted.resize(static_cast<size_t>(t.count()));
+    convert_to_texels(volume_.dtype, texel_map(volume_.dtype, volume_.value_min, volume_.value_max),
+                      voxels_with_border, converted.size(), converted.data());
+    texels = converted.data();
+  }
   glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
   glTextureSubImage3D(tex, 0, 0, 0, 0, static_cast<GLsizei>(t.x), static_cast<GLsizei>(t.y),
-                      static_cast<GLsizei>(t.z), GL_RED, f.type, voxels_with_border);
+                      static_cast<GLsizei>(t.z), GL_RED, f.type, texels);
   glTextureParameteri(tex, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
   glTextureParameteri(tex, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
   glTextureParameteri(tex, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);

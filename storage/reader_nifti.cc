@@ -138,9 +138,14 @@ Result<DataType> map_datatype(const std::string& path, int dt) {
     case DT_UINT16: return DataType::kU16;
     case DT_INT16: return DataType::kI16;
     case DT_FLOAT32: return DataType::kF32;
+    case DT_INT8: return DataType::kI8;
+    case DT_UINT32: return DataType::kU32;
+    case DT_INT32: return DataType::kI32;
+    case DT_FLOAT64: return DataType::kF64;
     default:
       return Status::Unsupported(path + ": NIfTI datatype " + nifti_datatype_string(dt) + " (" +
-                                 std::to_string(dt) + ") is not supported (uint8, uint16, int16, float32)");
+                                 std::to_string(dt) + ") is not supported (int8, uint8, int16, uint16, "
+                                 "int32, uint32, float32, float64)");
   }
 }
 
@@ -157,6 +162,25 @@ double units_to_mm(int units) {
 std::mutex& nifti_mutex() {
   static std::mutex m;
   return m;
+}
+
+// The qform and sform as given (codes > 0 only; a matrix with a non-finite entry is dropped,
+// the JSON meta could not hold it).
+Orientation orientation_of(const nifti_image* nim) {
+  Orientation o;
+  auto take = [](const auto& m, std::array<double, 16>* out) {
+    for (int r = 0; r < 4; ++r)
+      for (int c = 0; c < 4; ++c) {
+        (*out)[static_cast<size_t>(4 * r + c)] = static_cast<double>(m[r][c]);
+        if (!std::isfinite((*out)[static_cast<size_t>(4 * r + c)])) return false;
+      }
+    return true;
+  };
+  if (nim->qform_code > 0 && take(nim->qto_xyz.m, &o.qform)) o.qform_code = nim->qform_code;
+  if (nim->sform_code > 0 && take(nim->sto_xyz.m, &o.sform)) o.sform_code = nim->sform_code;
+  if (o.qform_code == 0) o.qform = {};
+  if (o.sform_code == 0) o.sform = {};
+  return o;
 }
 
 }  // namespace
@@ -219,6 +243,7 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     // byteorder is MSB_FIRST or LSB_FIRST (private to nifti2_io.c); the host is little-endian.
     big_endian = nim->byteorder != nifti_short_order();
     data_file = nim->iname ? nim->iname : path;
+    info.orientation = orientation_of(nim);
   }
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
   RETURN_IF_ERROR(apply_header_overrides(path, raw, info));

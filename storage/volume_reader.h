@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "storage/status.h"
+#include "storage/orientation.h"
 #include "storage/types.h"
 
 namespace voltree {
@@ -24,6 +25,8 @@ struct VolumeInfo {
   // The file's scaling (NIfTI scl_slope, scl_inter): data value = slope * stored + inter.
   // The reader hands out the stored values; slope 1, inter 0 when the file has none.
   double scale_slope = 1, scale_inter = 0;
+  // The file's placement in world space (NIfTI qform/sform); absent (codes 0) otherwise.
+  Orientation orientation;
   // The files the reader reads (a header and its data file, or one file), so that a
   // writer can refuse to replace its own input.
   std::vector<std::string> files;
@@ -60,7 +63,7 @@ struct RawOptions {
 // DICOM series).
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw);
 
-// The time steps of an input: dim[4] of a NIfTI, the files of a folder of volumes (.nii,
+// The time steps of an input: dim[4] of a NIfTI, the fourth size of a 4-D NRRD, the files of a folder of volumes (.nii,
 // .nii.gz, .nrrd, .nhdr, in natural order), 1 for everything else. An input of several
 // steps opens only with raw.time_step set (storage/series.h imports each step).
 Result<int64_t> count_time_steps(const std::string& path);

@@ -21,6 +21,7 @@
 #include <filesystem>
 #include <map>
 #include <sstream>
+#include <type_traits>
 
 #include "storage/reader_stream.h"
 
@@ -149,14 +150,22 @@ class DicomReader final : public VolumeReader {
   // Bits above Bits Stored may hold anything (overlays, noise): masked off, or the sign
   // extended for signed pixels.
   void fix_unused_bits(char* out, int64_t bytes) const {
-    if (info_.dtype == DataType::kU8 || bits_stored_ >= 16) return;
-    const int shift = 16 - bits_stored_;
-    auto* v = reinterpret_cast<uint16_t*>(out);
-    for (int64_t i = 0; i < bytes / 2; ++i) {
+    const size_t size = dtype_size(info_.dtype);
+    if (bits_stored_ >= static_cast<int>(8 * size)) return;
+    if (size == 1) fix_bits(reinterpret_cast<uint8_t*>(out), bytes);
+    else if (size == 2) fix_bits(reinterpret_cast<uint16_t*>(out), bytes / 2);
+    else fix_bits(reinterpret_cast<uint32_t*>(out), bytes / 4);
+  }
+  template <typename U>
+  void fix_bits(U* v, int64_t n) const {
+    using S = std::make_signed_t<U>;
+    const int shift = static_cast<int>(8 * sizeof(U)) - bits_stored_;
+    const U mask = static_cast<U>((U{1} << bits_stored_) - 1);
+    for (int64_t i = 0; i < n; ++i) {
       if (signed_) {
-        v[i] = static_cast<uint16_t>(static_cast<int16_t>(static_cast<uint16_t>(v[i] << shift)) >> shift);
+        v[i] = static_cast<U>(static_cast<S>(static_cast<U>(v[i] << shift)) >> shift);
       } else {
-        v[i] = static_cast<uint16_t>(v[i] & ((1u << bits_stored_) - 1));
+        v[i] = static_cast<U>(v[i] & mask);
       }
     }
   }
@@ -168,6 +177,30 @@ class DicomReader final : public VolumeReader {
   bool signed_;
   int64_t next_z_ = 0;
 };
+
+// Voxel (i, j, k) -> world RAS mm from Image Orientation / Position (Patient), as a NIfTI
+// sform of code 1 (scanner): x along the row direction, y along the column direction, z
+// along their normal (the slices in position order), from the first slice's position.
+// DICOM's patient axes are LPS: x and y negated. REQUIRES: s's slices in order.
+Orientation dicom_orientation(const SeriesScan& s, const Vec3& spacing) {
+  const std::vector<double>& o = s.slices.front().orientation;
+  const Vec row{o[0], o[1], o[2]}, col{o[3], o[4], o[5]};
+  const Vec normal = cross(row, col);
+  const Vec& p = s.slices.front().position;
+  Orientation out;
+  out.sform_code = 1;
+  for (int r = 0; r < 3; ++r) {
+    const double ras = r < 2 ? -1 : 1;
+    out.sform[static_cast<size_t>(4 * r + 0)] = ras * row[r] * spacing.x;
+    out.sform[static_cast<size_t>(4 * r + 1)] = ras * col[r] * spacing.y;
+    out.sform[static_cast<size_t>(4 * r + 2)] = ras * normal[r] * spacing.z;
+    out.sform[static_cast<size_t>(4 * r + 3)] = ras * p[r];
+  }
+  out.sform[15] = 1;
+  for (double v : out.sform)
+    if (!std::isfinite(v)) return Orientation();
+  return out;
+}
 
 // The slices of one series in position order, with their spacing checked.
 Status order_slices(const std::string& name, SeriesScan& s, Vec3* spacing, std::vector<std::string>* warnings) {
@@ -290,11 +323,12 @@ Result<std::unique_ptr<VolumeReader>> open_dicom_gdcm(const std::string& path, c
   const int stored = first(scan, f0, kBitsStored).empty() ? bits : std::atoi(first(scan, f0, kBitsStored).c_str());
   const bool is_signed = first(scan, f0, kPixelRepresentation) == "1";
   VolumeInfo info;
-  if (bits == 8 && !is_signed) info.dtype = DataType::kU8;
+  if (bits == 8) info.dtype = is_signed ? DataType::kI8 : DataType::kU8;
   else if (bits == 16) info.dtype = is_signed ? DataType::kI16 : DataType::kU16;
+  else if (bits == 32) info.dtype = is_signed ? DataType::kI32 : DataType::kU32;  // RT dose grids, say
   else
     return Status::InvalidArgument(f0 + ": " + std::to_string(bits) + "-bit " + (is_signed ? "signed" : "unsigned") +
-                                   " pixels; voltree reads 8-bit unsigned and 16-bit DICOM");
+                                   " pixels; voltree reads 8, 16 and 32-bit DICOM");
   if (stored < 1 || stored > bits)
     return Status::InvalidArgument(f0 + ": Bits Stored " + std::to_string(stored) + " of " + std::to_string(bits));
 
@@ -312,6 +346,7 @@ Result<std::unique_ptr<VolumeReader>> open_dicom_gdcm(const std::string& path, c
   }
   RETURN_IF_ERROR(order_slices(path, s, &info.spacing, &info.warnings));
   if (s.slices.size() == 1) info.warnings.push_back(path + ": a single slice: z spacing 1 mm");
+  info.orientation = dicom_orientation(s, info.spacing);
   const std::vector<double> slope = decimals(first(scan, f0, kSlope)), inter = decimals(first(scan, f0, kIntercept));
   if (slope.size() == 1 && slope[0] != 0) info.scale_slope = slope[0];
   if (inter.size() == 1) info.scale_inter = inter[0];
