@@ -9,3 +9,8 @@ target_link_libraries(voltree_daemon_lib
 
 add_executable(voltreed main.cc)
 target_link_libraries(voltreed PRIVATE voltree_daemon_lib voltree_cli)
+if(VOLTREE_TSAN)
+  # The segment header's release fence publishes it to other processes, which ThreadSanitizer
+  # does not see anyway; GCC warns (-Wtsan, fatal under -Werror) that it cannot model a fence.
+  set_source_files_properties(segment.cc PROPERTIES COMPILE_OPTIONS -Wno-tsan)
+endif()

@@ -142,11 +142,10 @@ TempDir::~TempDir() {
   std::filesystem::remove_all(path, ec);
 }
 
-RunResult run_voltree(const std::string& args, const std::string& env) {
+RunResult run_shell(const std::string& command) {
   TempDir tmp;
   const std::string out = tmp.path + "/out", err = tmp.path + "/err";
-  const std::string cmd = env + (env.empty() ? "" : " ") + std::string(VOLTREE_BIN_DIR) + "/tools/voltree " + args + " >" + out +
-                          " 2>" + err;
+  const std::string cmd = command + " >" + out + " 2>" + err + " </dev/null";
   RunResult r;
   const int status = std::system(cmd.c_str());
   r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
@@ -159,6 +158,10 @@ RunResult run_voltree(const std::string& args, const std::string& env) {
   r.out = slurp(out);
   r.err = slurp(err);
   return r;
+}
+
+RunResult run_voltree(const std::string& args, const std::string& env) {
+  return run_shell(env + (env.empty() ? "" : " ") + std::string(VOLTREE_BIN_DIR) + "/tools/voltree " + args);
 }
 
 const std::string& ct_store() {

@@ -65,6 +65,8 @@ struct RunResult {
 };
 // `env`: assignments put before the command, e.g. "VAR=value".
 RunResult run_voltree(const std::string& args, const std::string& env = "");
+// A shell command line (no redirections of its own), its stdout and stderr captured.
+RunResult run_shell(const std::string& command);
 
 // The CT sample (data/samples/cranium.raw) imported once per process by the built
 // `voltree import` (32³ blocks, its spacing) into a temporary store: its path, or "" with
