@@ -257,8 +257,10 @@ template <typename T, typename W, int Wb>
 }
 
 // On x86-64 also compiled for AVX2 (the kernel, inlined, is all 32-bit lanes: twice the
-// width of the baseline's SSE2), picked at load time by the CPU it runs on.
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+// width of the baseline's SSE2), picked at load time by the CPU it runs on. Not under
+// ThreadSanitizer: the picking (an ifunc resolver) runs while the program is relocated,
+// before the sanitizer's runtime, and its instrumented entry crashes there.
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && !defined(__SANITIZE_THREAD__)
 #define VOLTREE_DECODE_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define VOLTREE_DECODE_CLONES

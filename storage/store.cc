@@ -33,6 +33,24 @@ namespace fs = std::filesystem;
 namespace {
 
 constexpr size_t kMapSize = size_t{1} << 40;  // 1 TiB of address space; the file grows as needed
+
+// Creates and opens a writable environment at `path` with a map of kMapSize, or of an
+// eighth of it at a time down to 1 GiB where the address space refuses the reservation
+// (ENOMEM: `ulimit -v`, or ThreadSanitizer's shadow layout). On failure *env is null.
+int open_env_shrinking(MDB_env** env, const std::string& path, unsigned flags, int max_dbs) {
+  int rc = ENOMEM;
+  for (size_t map = kMapSize; rc == ENOMEM && map >= (size_t{1} << 30); map /= 8) {
+    rc = mdb_env_create(env);
+    if (!rc) rc = mdb_env_set_maxdbs(*env, max_dbs);
+    if (!rc) rc = mdb_env_set_mapsize(*env, map);
+    if (!rc) rc = mdb_env_open(*env, path.c_str(), flags, 0644);
+    if (rc && *env) {
+      mdb_env_close(*env);
+      *env = nullptr;
+    }
+  }
+  return rc;
+}
 constexpr size_t kBatchBytes = size_t{64} << 20;
 constexpr char kScratchFile[] = "build.mdb";  // format 5: the per-node values before packing
 std::atomic<uint64_t> g_store_serial{0};       // Store::Impl::serial
@@ -961,10 +979,7 @@ struct StoreWriter::Impl {
       MDB_txn* t = nullptr;
       ~Txn() { if (t) mdb_txn_abort(t); }
     } wtx, rtx;
-    int rc = mdb_env_create(&out.e);
-    if (!rc) rc = mdb_env_set_maxdbs(out.e, kNumDbs);
-    if (!rc) rc = mdb_env_set_mapsize(out.e, kMapSize);
-    if (!rc) rc = mdb_env_open(out.e, work_path.c_str(), MDB_NOSYNC, 0644);
+    int rc = open_env_shrinking(&out.e, work_path, MDB_NOSYNC, kNumDbs);
     if (rc) return mdb_status(rc, work_path);
     MDB_dbi meta_dbi, pack_dbi;
     auto begin_out = [&] {
@@ -1141,17 +1156,15 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
   im.work_path = path + ".partial";
   if (!fs::create_directories(im.work_path, ec) || ec)
     return Status::IoError(im.work_path + ": " + (ec ? ec.message() : "cannot create"));
-  int rc = mdb_env_create(&im.env);
-  if (!rc) rc = mdb_env_set_maxdbs(im.env, kNumDbs);
-  if (!rc) rc = mdb_env_set_mapsize(im.env, kMapSize);
   // NOSYNC while building: the store only becomes valid after the final sync and rename.
   if (im.packed()) {
-    if (!rc) rc = mdb_env_open(im.env, im.scratch_file().c_str(), MDB_NOSYNC | MDB_NOSUBDIR, 0644);
+    const int rc = open_env_shrinking(&im.env, im.scratch_file(), MDB_NOSYNC | MDB_NOSUBDIR, kNumDbs);
     if (rc) return mdb_status(rc, im.scratch_file());
   } else {
-    if (!rc) rc = mdb_env_open(im.env, im.work_path.c_str(), MDB_NOSYNC, 0644);
+    const int rc = open_env_shrinking(&im.env, im.work_path, MDB_NOSYNC, kNumDbs);
     if (rc) return mdb_status(rc, im.work_path);
   }
+  int rc = 0;
   RETURN_IF_ERROR(im.begin());
   for (Db d : {kMeta, kNode, kCoef, kHist, kCorr}) {
     rc = mdb_dbi_open(im.txn, kDbs[d], MDB_CREATE, &im.dbi[d]);
