@@ -703,12 +703,18 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   s->path_ = path;
   Impl& im = *s->impl_;
   const unsigned flags = MDB_RDONLY | MDB_NOTLS | MDB_NORDAHEAD;
+  // A store never grows once written: the map is its data file's size, not the 1 TiB its
+  // writer reserved (refused under `ulimit -v` or ThreadSanitizer, and held once per store a
+  // daemon opens). LMDB raises it to the committed pages if the file is shorter.
+  std::error_code size_ec;
+  const uintmax_t data_bytes = fs::file_size(fs::path(path) / "data.mdb", size_ec);
   auto open_env = [&](unsigned extra) {
     if (im.env) mdb_env_close(im.env);
     im.env = nullptr;
     int rc = mdb_env_create(&im.env);
     if (!rc) rc = mdb_env_set_maxdbs(im.env, kNumDbs);
     if (!rc) rc = mdb_env_set_maxreaders(im.env, 1024);
+    if (!rc && !size_ec && data_bytes > 0) rc = mdb_env_set_mapsize(im.env, static_cast<size_t>(data_bytes));
     if (!rc) rc = mdb_env_open(im.env, path.c_str(), flags | extra, 0644);
     return rc;
   };
