@@ -9,8 +9,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 build=${1:-build-tsan}
 export TSAN_OPTIONS=${TSAN_OPTIONS:-halt_on_error=1:exitcode=66:second_deadlock_stack=1}
+# Left out: Limits.ClientsThatNeverReadDoNotGrowTheDaemon bounds the daemon's RSS (160 MiB
+# above its start), and ThreadSanitizer's shadow memory alone exceeds that (278 MiB of
+# RssAnon for the same 60 clients); the plain and ASan runs keep it.
+exclude=${TSAN_EXCLUDE:-^Limits\.ClientsThatNeverReadDoNotGrowTheDaemon$}
 start=$(date +%s)
 status=0
-(cd "$build" && ctest --output-on-failure -j 2 -L "^(daemon_tests|client_tests|integration_tests)$") || status=$?
+(cd "$build" && ctest --output-on-failure -j 2 -L "^(daemon_tests|client_tests|integration_tests)$" -E "$exclude") || status=$?
 echo "test-tsan: $(( $(date +%s) - start )) s of tests; load average $(cut -d' ' -f1-3 /proc/loadavg)"
 exit $status
