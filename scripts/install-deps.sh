@@ -23,7 +23,13 @@ PACKAGES=(
 )
 # make fuzz only (scripts/install-deps.sh --fuzz): clang with libFuzzer and the sanitizer runtimes.
 FUZZ_PACKAGES=(clang-14 libclang-rt-14-dev)
-if [[ ${1:-} == --fuzz ]]; then PACKAGES+=("${FUZZ_PACKAGES[@]}"); fi
+# A developer's machine (scripts/install-deps.sh --dev): ccache, which the Makefile uses when
+# it is installed, so that checkouts and worktrees share objects. CI builds without it.
+DEV_PACKAGES=(ccache)
+case ${1:-} in
+  --fuzz) PACKAGES+=("${FUZZ_PACKAGES[@]}") ;;
+  --dev) PACKAGES+=("${DEV_PACKAGES[@]}") ;;
+esac
 
 missing=()
 for p in "${PACKAGES[@]}"; do
