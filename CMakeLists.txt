@@ -58,7 +58,7 @@ if(VOLTREE_TSAN AND (VOLTREE_SANITIZE OR VOLTREE_FUZZ))
   message(FATAL_ERROR "VOLTREE_TSAN does not combine with VOLTREE_SANITIZE or VOLTREE_FUZZ (one runtime per program)")
 endif()
 if(VOLTREE_TSAN)
-  set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O1 -g")
+  set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O1 -g1")
   add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
   add_link_options(-fsanitize=thread)
 endif()
@@ -66,8 +66,9 @@ if(VOLTREE_FUZZ)
   add_compile_options(-fsanitize=fuzzer-no-link)
 endif()
 if(VOLTREE_SANITIZE)
-  # -O1: a third of -O3's compile time, and ASan's reports keep their frames.
-  set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O1 -g")
+  # -O1: a third of -O3's compile time, and ASan's reports keep their frames. -g1 (line
+  # tables): the reports name file and line, at a fraction of full debug info's compile time.
+  set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O1 -g1")
 endif()
 if((VOLTREE_SANITIZE OR VOLTREE_TSAN) AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   # GCC 12 with -fsanitize at -O1 calls std::regex's std::function maybe uninitialized

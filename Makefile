@@ -47,10 +47,15 @@ fuzz: samples
 
 # make test-asan: everything built with ASan + UBSan in build-asan/, and the test suites
 # run there (scripts/test-asan.sh says which, and what is suppressed).
+# The sanitized builds build what the tests run (every suite and the programs they start),
+# not the benchmarks.
+TEST_SUITES = storage_tests client_tests daemon_tests render_tests integration_tests \
+  compare_tests view_tests mpi_tests
 ASAN_BUILD ?= build-asan
+ASAN_TARGETS = voltreed voltree voltree-mpi voltree_dicom $(TEST_SUITES)
 test-asan: samples
 	@cmake -S . -B $(ASAN_BUILD) -G Ninja $(CMAKE_FLAGS) -DVOLTREE_SANITIZE=ON >/dev/null
-	@cmake --build $(ASAN_BUILD) -j $$(nproc)
+	@cmake --build $(ASAN_BUILD) -j $$(nproc) --target $(ASAN_TARGETS)
 	@bash scripts/test-asan.sh $(ASAN_BUILD)
 
 # make test-tsan: the daemon, client and integration suites (and the voltreed and voltree
