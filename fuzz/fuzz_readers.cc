@@ -17,9 +17,12 @@ using namespace voltree;
 
 namespace {
 
+// In memory (/dev/shm) where there is one: a file is written, opened and removed per input.
 const std::string& scratch_dir() {
   static const std::string d = [] {
-    std::string p = "/tmp/voltree-fuzz-" + std::to_string(::getpid());
+    std::error_code ec;
+    const char* base = std::filesystem::is_directory("/dev/shm", ec) ? "/dev/shm" : "/tmp";
+    std::string p = std::string(base) + "/voltree-fuzz-" + std::to_string(::getpid());
     std::filesystem::create_directories(p);
     return p;
   }();
@@ -40,7 +43,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (r.ok()) {
     const VolumeInfo& info = (*r)->info();
     const int64_t plane = info.dims.x * info.dims.y * static_cast<int64_t>(dtype_size(info.dtype));
-    if (plane > 0 && plane * info.dims.z <= (int64_t{4} << 20)) {
+    if (plane > 0 && plane * info.dims.z <= (int64_t{256} << 10)) {  // gzip, skips, swaps: all in 256 KiB
       std::vector<char> buf(static_cast<size_t>(plane));
       for (int64_t z = 0; z < info.dims.z; ++z) {
         if (!(*r)->read_planes(z, 1, buf.data()).ok()) break;

@@ -5,6 +5,9 @@
 # BUILD/artifacts/ and makes the run fail; reproduce with `BUILD/fuzz/TARGET FILE`, fix it,
 # add a test, and keep the input in fuzz/regressions/TARGET-NAME.
 #
+# FUZZ_RUNS=N runs each target for N executions instead (no time limit): the campaign of
+# issue 17 is FUZZ_RUNS=10000000.
+#
 # usage: fuzz/run.sh [BUILD_DIR] [SECONDS] [TARGET...]
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -18,6 +21,8 @@ seeds=$build/seeds corpus=$build/corpus artifacts=$build/artifacts
 mkdir -p "$corpus" "$artifacts"
 "$build/fuzz/make_seeds" "$PWD" "$seeds" || exit 1
 
+limit="-max_total_time=$seconds"
+if [[ -n ${FUZZ_RUNS:-} ]]; then limit="-runs=$FUZZ_RUNS"; fi
 printf '%-18s %8s %12s %10s %8s %8s  %s\n' target seconds execs execs/s cov corpus result
 failed=0
 for t in "${targets[@]}"; do
@@ -25,9 +30,10 @@ for t in "${targets[@]}"; do
   # Every input a run found once (fuzz/regressions/TARGET-*) is run again first.
   for f in fuzz/regressions/"$t"-*; do [[ -f $f ]] && cp "$f" "$seeds/$t/"; done
   log=$build/$t.log
+  t0=$(date +%s)
   # Leaks are findings too; stdin at /dev/null so that a header naming /dev/stdin ends.
   ASAN_OPTIONS=detect_leaks=1:allocator_may_return_null=1 UBSAN_OPTIONS=print_stacktrace=1 \
-    "$build/fuzz/$t" -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2048 \
+    "$build/fuzz/$t" $limit -timeout=10 -rss_limit_mb=2048 \
     -print_final_stats=1 -artifact_prefix="$artifacts/$t-" "$corpus/$t" "$seeds/$t" \
     </dev/null >"$log" 2>&1
   rc=$?
@@ -40,7 +46,7 @@ for t in "${targets[@]}"; do
     result="FINDING (exit $rc): $(grep -m1 -E 'ERROR|runtime error|Timeout|out-of-memory' "$log" | cut -c1-120); log $log"
     failed=1
   fi
-  printf '%-18s %8s %12s %10s %8s %8s  %s\n' "$t" "$seconds" "${execs:-?}" "${rate:-?}" \
+  printf '%-18s %8s %12s %10s %8s %8s  %s\n' "$t" "$(( $(date +%s) - t0 ))" "${execs:-?}" "${rate:-?}" \
     "${cov:-?}" "$files" "$result"
 done
 echo "load average: $(cut -d' ' -f1-3 /proc/loadavg)"

@@ -15,5 +15,10 @@ add_library(voltree_dicom MODULE dicom/reader_dicom.cc)
 set_target_properties(voltree_dicom PROPERTIES PREFIX "lib" CXX_VISIBILITY_PRESET hidden
                                                VISIBILITY_INLINES_HIDDEN ON)
 target_link_libraries(voltree_dicom PRIVATE voltree_storage gdcmMSFF)
-target_link_options(voltree_dicom PRIVATE -Wl,--exclude-libs,ALL -Wl,--no-undefined)
+target_link_options(voltree_dicom PRIVATE -Wl,--exclude-libs,ALL)
+# Every symbol resolved at link time, except where clang's sanitizers instrument the module:
+# their runtime lives in the program that loads it (make fuzz), not in a shared library.
+if(NOT (CMAKE_CXX_COMPILER_ID MATCHES "Clang" AND (VOLTREE_FUZZ OR VOLTREE_SANITIZE OR VOLTREE_TSAN)))
+  target_link_options(voltree_dicom PRIVATE -Wl,--no-undefined)
+endif()
 target_compile_definitions(voltree_storage PRIVATE VOLTREE_DICOM_MODULE="$<TARGET_FILE:voltree_dicom>")
