@@ -8,6 +8,12 @@ foreach(t ${FUZZ_TARGETS})
   target_link_options(${t} PRIVATE -fsanitize=fuzzer)
   add_dependencies(${t} voltree_dicom)  # fuzz_readers reaches the DICOM reader
 endforeach()
+# fuzz_server: a live daemon in the process, serving the test data's CT crop.
+add_executable(fuzz_server fuzz_server.cc)
+target_link_libraries(fuzz_server PRIVATE voltree_daemon_lib)
+target_link_options(fuzz_server PRIVATE -fsanitize=fuzzer)
+target_compile_definitions(fuzz_server PRIVATE
+  VOLTREE_FUZZ_STORE="${CMAKE_SOURCE_DIR}/tests/data/ct_crop_format2.voltree")
 add_executable(make_seeds make_seeds.cc)
 target_link_libraries(make_seeds PRIVATE voltree_storage ZLIB::ZLIB Boost::headers)
-add_custom_target(fuzz_all DEPENDS ${FUZZ_TARGETS} make_seeds)
+add_custom_target(fuzz_all DEPENDS ${FUZZ_TARGETS} fuzz_server make_seeds)

@@ -82,6 +82,47 @@ void wire_seeds(const fs::path& out) {
   put(out, bytes(replies));
 }
 
+// Sessions of a viewer with the live daemon of fuzz_server, which serves `store`: hello,
+// open, acquires of cuts of its nodes (one overlapping the other, as a viewer's next cut
+// does), visibility, release, stats. Dataset ids 0 and 1 both, whichever the daemon gives.
+void server_seeds(const fs::path& store, const fs::path& out) {
+  auto s = Store::Open(store.string());
+  if (!s.ok()) {
+    std::fprintf(stderr, "make_seeds: %s: %s\n", store.c_str(), s.status().ToString().c_str());
+    return;
+  }
+  const Layout& L = (*s)->layout();
+  std::vector<wire::CutEntry> coarse, fine;
+  std::vector<wire::VisibilityEntry> vis;
+  for (int l = 0; l < L.levels(); ++l) {
+    for (NodeId n : L.level_nodes(l)) {
+      if (l + 1 < L.levels()) coarse.push_back({n.raw(), 1.0f});
+      if (l > 0) fine.push_back({n.raw(), 0.5f});
+      vis.push_back({n.raw(), 0.25f});
+    }
+  }
+  for (uint32_t ds : {0u, 1u}) {
+    std::vector<uint8_t> a, b;
+    wire::Writer w(&a);
+    wire::encode(w, 1, wire::Hello{});
+    wire::encode(w, 2, wire::Open{fs::absolute(store).string()});
+    wire::encode_acquire(w, 3, ds, coarse.data(), static_cast<uint32_t>(coarse.size()));
+    wire::encode_release(w, 4, 1);
+    wire::encode_stats_request(w, 5);
+    put(out, bytes(a));
+    wire::Writer v(&b);
+    wire::encode(v, 1, wire::Hello{});
+    wire::encode(v, 2, wire::Open{fs::absolute(store).string()});
+    wire::encode_acquire(v, 3, ds, coarse.data(), static_cast<uint32_t>(coarse.size()));
+    wire::encode_visibility(v, 4, ds, vis.data(), static_cast<uint32_t>(vis.size()));
+    wire::encode_acquire(v, 5, ds, fine.data(), static_cast<uint32_t>(fine.size()));
+    wire::encode_release(v, 6, 1);
+    wire::encode_release(v, 7, 2);
+    wire::encode_stats_request(v, 8);
+    put(out, bytes(b));
+  }
+}
+
 void store_seeds(const fs::path& store, const fs::path& out) {
   auto s = Store::Open(store.string());
   if (!s.ok()) {
@@ -168,6 +209,7 @@ int main(int argc, char** argv) {
   }
   const fs::path src = argv[1], out = argv[2];
   wire_seeds(out / "fuzz_wire");
+  server_seeds(src / "tests/data/ct_crop_format2.voltree", out / "fuzz_server");
   store_seeds(src / "tests/data/ct_crop_format2.voltree", out / "fuzz_store_values");
   store_seeds(src / "tests/data/wide_format3.voltree", out / "fuzz_store_values");
   for (const char* p : {"ct-bone", "ct-skin-bone", "mri"}) {
