@@ -64,13 +64,20 @@ class DaemonLease final : public Lease {
     const SegmentView& seg = client_->segment();
     const wire::SlotInfo& si = seg.slot_info(slot);
     const NodeId id = cut_[index];
-    // The daemon writes SlotInfo before naming a slot; a mismatch is a daemon bug, and
-    // serving it would be serving the wrong block.
-    if (si.node != id.raw() || si.dataset != info_->id || si.bytes != info_->block_bytes) {
+    // The daemon writes SlotInfo, then makes the generation even, before it names a slot;
+    // an odd or changing generation or a mismatch is a daemon bug (or a slot reused after
+    // the connection was lost), and serving it would be serving the wrong block.
+    const uint64_t gen = seg.generation(slot);
+    const bool match =
+        si.node == id.raw() && si.dataset == info_->id && si.bytes == info_->block_bytes;
+    __atomic_thread_fence(__ATOMIC_ACQUIRE);
+    if ((gen & 1) || !match || __atomic_load_n(seg.generation_word(slot), __ATOMIC_RELAXED) != gen) {
       return Status::Internal("slot " + std::to_string(slot) + " does not hold " +
-                              id.ToString());
+                              id.ToString() + " (generation " + std::to_string(gen) + ")");
     }
     BlockView v;
+    v.generation = seg.generation_word(slot);
+    v.expected_generation = gen;
     v.id = id;
     v.voxels = seg.slot(slot);
     v.dtype = info_->dtype;
@@ -103,7 +110,20 @@ class DaemonLease final : public Lease {
       auto r = take(left);
       if (!r.ok()) return r.status();
     }
-    return first_error_;
+    RETURN_IF_ERROR(first_error_);
+    return check();
+  }
+
+  Status check() const override {
+    // A daemon that closed the connection dropped the lease's pins: its slots may be
+    // reused at any time, even where they have not been yet.
+    if (!client_->connected()) {
+      return Status::Unavailable("lease " + std::to_string(lease_) +
+                                 ": the connection to voltreed was lost; its " +
+                                 std::to_string(views_.size()) + " blocks are no longer pinned");
+    }
+    for (const BlockView& v : views_) RETURN_IF_ERROR(v.check());
+    return Status::Ok();
   }
 
  private:
@@ -189,6 +209,13 @@ Result<std::unique_ptr<Lease>> DaemonBlockSource::acquire(const std::vector<Node
   auto lease = std::make_unique<DaemonLease>(client_, info_, geometry_, pool_, std::move(buf));
   RETURN_IF_ERROR(lease->start());
   return std::unique_ptr<Lease>(std::move(lease));
+}
+
+uint32_t DaemonBlockSource::max_batch_blocks() const {
+  const SegmentView& seg = client_->segment();
+  uint32_t share = seg.connection_share();
+  if (share == 0) share = std::max<uint32_t>(seg.slot_count() / 2, 1);  // not published yet
+  return std::min<uint32_t>(share, wire::kMaxCutBlocks);
 }
 
 Status DaemonBlockSource::publish_visibility(

@@ -40,6 +40,15 @@ class DaemonBlockSource final : public BlockSource {
   Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) override;
   const char* kind() const override { return "daemon"; }
 
+  // The most blocks one acquire should ask for: this connection's fair share of the
+  // daemon's cache now (SegmentHeader::connection_share; it changes as viewers come and
+  // go). A cut larger than that is best acquired in batches of this size, each released
+  // before the next: a lease over the share waits until this connection holds nothing
+  // else, and one over the cache's lease capacity is refused (ResourceExhausted).
+  uint32_t max_batch_blocks() const;
+  // The most blocks one acquire may ask for at all (SegmentHeader::lease_capacity).
+  uint32_t lease_capacity() const { return client_->segment().lease_capacity(); }
+
   const DatasetInfo& dataset() const { return *info_; }
   Client& client() { return *client_; }
   // False once the connection broke (the daemon exited or closed it).

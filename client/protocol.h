@@ -44,6 +44,7 @@
 #include <algorithm>
 #include <bit>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -122,13 +123,19 @@ inline constexpr const char* kStatNames[] = {
     "datasets",              // stores served
     "uptime_seconds",
     "visibility_updates",    // visibility messages accepted (viewers publishing their view)
+    "waiting_requests",      // acquires admitted later: waiting for slots (FIFO), now
+    "waiting_blocks",        // the blocks of those requests
+    "lease_blocks",          // distinct blocks held by admitted leases (pinned or being built)
+    "lease_capacity",        // the most lease_blocks may reach: slots less the rebuild reserve
+    "connection_share",      // a connection's fair share of lease_capacity now
+    "waited_requests",       // acquires that had to wait, since start
 };
 inline constexpr size_t kStatCount = sizeof(kStatNames) / sizeof(kStatNames[0]);
 
 // ---- The segment -----------------------------------------------------------------
 
 inline constexpr char kSegmentMagic[16] = "voltreed-segmnt";  // 15 chars + NUL
-inline constexpr uint32_t kSegmentLayoutVersion = 1;
+inline constexpr uint32_t kSegmentLayoutVersion = 2;  // 2: SlotInfo generation, header shares
 inline constexpr uint64_t kSegmentHeaderBytes = 4096;
 inline constexpr uint64_t kSlotAlignment = 64;
 
@@ -143,17 +150,32 @@ struct SegmentHeader {
   uint32_t slot_count;
   uint32_t daemon_pid;
   uint64_t created_unix_ns;
+  // Live (the daemon updates them; read with an atomic load, segment_view.h): the blocks
+  // all admitted leases together may hold (slots less the rebuild reserve: the most one
+  // acquire may ask for), and one connection's fair share of them now. A client that cuts
+  // a large cut into batches takes batches of connection_share blocks (daemon/README.md,
+  // "Capacity").
+  uint32_t lease_capacity;
+  uint32_t connection_share;
 };
-static_assert(std::is_trivially_copyable_v<SegmentHeader> && sizeof(SegmentHeader) == 72);
+static_assert(std::is_trivially_copyable_v<SegmentHeader> && sizeof(SegmentHeader) == 80);
+static_assert(offsetof(SegmentHeader, lease_capacity) == 72 &&
+              offsetof(SegmentHeader, connection_share) == 76);
 
 // What a slot holds, written by the daemon before it names the slot to a client.
-//   bits: node = NodeId::raw(); dataset = kOpenReply's id; bytes = voxel bytes held.
+//   bits: node = NodeId::raw(); dataset = kOpenReply's id; bytes = voxel bytes held;
+//   generation: a seqlock. The daemon makes it odd before the slot is (re)filled and even
+//   again once node, dataset and bytes describe the new contents, so every reuse of a
+//   slot changes it. A client records it when it is handed the slot and compares it
+//   before and after it reads the voxels (BlockView::check): a change means the slot was
+//   reused under it (its lease is gone), and the bytes it read must not be used.
 struct SlotInfo {
   uint64_t node;
   uint32_t dataset;
   uint32_t bytes;
+  uint64_t generation;  // atomic: __atomic_load_n / __atomic_store_n, never a plain access
 };
-static_assert(std::is_trivially_copyable_v<SlotInfo> && sizeof(SlotInfo) == 16);
+static_assert(std::is_trivially_copyable_v<SlotInfo> && sizeof(SlotInfo) == 24);
 
 inline constexpr uint32_t kNoDataset = 0xffffffffu;
 

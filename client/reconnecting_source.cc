@@ -65,6 +65,7 @@ class ReconnectingLease final : public Lease {
 
   const std::vector<BlockView>& ready() const override { return inner_->ready(); }
   size_t pending() const override { return inner_->pending(); }
+  Status check() const override { return inner_->check(); }
 
   Result<size_t> poll() override {
     auto r = inner_->poll();
@@ -135,6 +136,12 @@ Status ReconnectingSource::publish_visibility(const std::vector<std::pair<NodeId
 }
 
 const char* ReconnectingSource::kind() const { return shared_->get()->kind(); }
+
+uint32_t ReconnectingSource::max_batch_blocks() const {
+  std::shared_ptr<BlockSource> src = shared_->get();
+  const auto* d = dynamic_cast<const DaemonBlockSource*>(src.get());
+  return d ? d->max_batch_blocks() : 0;
+}
 
 int ReconnectingSource::replacements() const {
   std::lock_guard<std::mutex> l(shared_->mu);

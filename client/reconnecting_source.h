@@ -36,6 +36,9 @@ class ReconnectingSource final : public BlockSource {
   const char* kind() const override;
   // How many times the connection was replaced (a reconnect or the fallback).
   int replacements() const;
+  // DaemonBlockSource::max_batch_blocks of the current connection; 0 (no bound) after a
+  // fallback to the local source.
+  uint32_t max_batch_blocks() const;
 
   struct Shared;  // the current source, shared with the leases (which may outlive this)
 

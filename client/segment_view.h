@@ -41,9 +41,22 @@ class SegmentView {
   const wire::SlotInfo& slot_info(uint32_t i) const {
     return reinterpret_cast<const wire::SlotInfo*>(base_ + header_.slot_info_offset)[i];
   }
+  // Slot i's generation (protocol.h, SlotInfo), loaded with acquire: odd while the daemon
+  // refills the slot.
+  const uint64_t* generation_word(uint32_t i) const { return &slot_info(i).generation; }
+  uint64_t generation(uint32_t i) const {
+    return __atomic_load_n(generation_word(i), __ATOMIC_ACQUIRE);
+  }
+  // The header's live fields, as the daemon last wrote them.
+  uint32_t lease_capacity() const { return live_u32(&wire::SegmentHeader::lease_capacity); }
+  uint32_t connection_share() const { return live_u32(&wire::SegmentHeader::connection_share); }
 
  private:
   SegmentView() = default;
+  uint32_t live_u32(uint32_t wire::SegmentHeader::*field) const {
+    const auto* h = reinterpret_cast<const wire::SegmentHeader*>(base_);
+    return __atomic_load_n(&(h->*field), __ATOMIC_RELAXED);
+  }
   struct Impl;
   std::unique_ptr<Impl> impl_;
   const uint8_t* base_ = nullptr;

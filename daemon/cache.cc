@@ -330,6 +330,9 @@ Cache::Dispatch Cache::start(uint32_t id) {
       j.spill_disk_slot = *r;
     }
   }
+  // Clients that still read the slot's old block (a lease lost with its connection) see
+  // the generation change (protocol.h, SlotInfo).
+  segment_.begin_fill(alloc->slot);
   table_.set_job(alloc->slot, id);
   j.slot = alloc->slot;
   j.state = JobState::kRunning;
@@ -357,7 +360,11 @@ void Cache::on_worker_events() {
 }
 
 void Cache::write_slot_info(uint32_t slot, const BlockKey& key, uint32_t bytes) {
-  *segment_.slot_info(slot) = client::wire::SlotInfo{key.node.raw(), key.dataset, bytes};
+  client::wire::SlotInfo* si = segment_.slot_info(slot);
+  si->node = key.node.raw();
+  si->dataset = key.dataset;
+  si->bytes = bytes;
+  segment_.end_fill(slot);  // the generation last: even, the new block described
 }
 
 void Cache::finish(const Completion& c) {
@@ -386,6 +393,7 @@ void Cache::finish(const Completion& c) {
   if (!c.status.ok()) {
     spdlog::error("rebuilding {} of {}: {}", j.key.node.ToString(), j.ds->path,
                   c.status.ToString());
+    write_slot_info(j.slot, BlockKey{client::wire::kNoDataset, NodeId(0)}, 0);
     table_.release(j.slot);
     fail(c.job, c.status);
     return;

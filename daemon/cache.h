@@ -108,6 +108,7 @@ class Cache {
   bool busy() const { return running_ > 0 || queued_ > 0; }
   uint32_t queued_jobs() const { return queued_; }
   uint32_t running_jobs() const { return running_; }
+  uint32_t max_inflight() const { return opt_.max_inflight; }
   const SlotTable& slots() const { return table_; }
   const CacheStats& stats() const { return stats_; }
   uint32_t now() const { return now_; }

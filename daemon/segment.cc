@@ -119,12 +119,33 @@ Result<std::unique_ptr<Segment>> Segment::Create(const std::string& name, const 
           std::chrono::system_clock::now().time_since_epoch())
           .count());
   for (uint32_t i = 0; i < o.slot_count; ++i) {
-    *seg->slot_info(i) = wire::SlotInfo{0, wire::kNoDataset, 0};
+    *seg->slot_info(i) = wire::SlotInfo{0, wire::kNoDataset, 0, 0};
   }
   // The magic goes last: a client that attaches early sees no magic and retries/fails.
   __atomic_thread_fence(__ATOMIC_RELEASE);
   std::memcpy(h->magic, wire::kSegmentMagic, sizeof(h->magic));
   return seg;
+}
+
+void Segment::begin_fill(uint32_t i) const {
+  uint64_t* g = &slot_info(i)->generation;
+  const uint64_t v = __atomic_load_n(g, __ATOMIC_RELAXED);
+  __atomic_store_n(g, v + 1 + (v & 1), __ATOMIC_RELAXED);  // odd, and changed
+  // Seqlock writer: the odd generation is visible before any byte of the new block.
+  __atomic_thread_fence(__ATOMIC_RELEASE);
+}
+
+void Segment::end_fill(uint32_t i) const {
+  uint64_t* g = &slot_info(i)->generation;
+  // Release: the block's bytes and its SlotInfo fields before the even generation.
+  const uint64_t v = __atomic_load_n(g, __ATOMIC_RELAXED);
+  __atomic_store_n(g, v + 2 - (v & 1), __ATOMIC_RELEASE);  // even, and changed
+}
+
+void Segment::set_capacity(uint32_t lease_capacity, uint32_t connection_share) const {
+  auto* h = reinterpret_cast<wire::SegmentHeader*>(base_);
+  __atomic_store_n(&h->lease_capacity, lease_capacity, __ATOMIC_RELAXED);
+  __atomic_store_n(&h->connection_share, connection_share, __ATOMIC_RELAXED);
 }
 
 Segment::~Segment() {

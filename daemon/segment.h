@@ -53,6 +53,13 @@ class Segment {
   client::wire::SlotInfo* slot_info(uint32_t i) const {
     return reinterpret_cast<client::wire::SlotInfo*>(base_ + header()->slot_info_offset) + i;
   }
+  // The slot's generation (protocol.h, SlotInfo): begin_fill makes it odd before the slot
+  // is written for another block, end_fill even once its SlotInfo names the new contents
+  // (or no block, after a failed rebuild). Server thread only; clients read it.
+  void begin_fill(uint32_t i) const;
+  void end_fill(uint32_t i) const;
+  // Publishes the lease capacity and the connection share (SegmentHeader's live fields).
+  void set_capacity(uint32_t lease_capacity, uint32_t connection_share) const;
   // Seconds the pre-fault took (logged).
   double prefault_seconds() const { return prefault_seconds_; }
 

@@ -10,6 +10,7 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cstring>
@@ -91,6 +92,12 @@ Server::Server(ServerOptions options, Catalogue& catalogue, Segment& segment,
   if (wake_fd_ < 0) spdlog::error("eventfd: {}; request_stop() will not wake the loop", std::strerror(errno));
   reserve_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
   scratch_.resize(kReadChunk);
+  // Rebuilding a cut pins the parents of its queued blocks (about one block in seven of a
+  // cut is a parent) and fills up to max_inflight slots at once; leases may hold the rest.
+  const uint32_t slots = segment_.slot_count();
+  const uint32_t reserve = std::min(slots / 2, slots / 8 + 2 * cache_.max_inflight());
+  capacity_ = std::max<uint32_t>(slots - reserve, 1);
+  publish_capacity();
 }
 
 Server::~Server() {
@@ -420,15 +427,16 @@ Status Server::run(int stop_fd) {
         }
       }
     }
-    cache_.dispatch();
-    flush_ready();
-    resume_global_pauses();
     std::vector<uint64_t> closing;
     for (auto& [id, c] : conns_) {
       if (c->closing) closing.push_back(id);
     }
-    for (uint64_t id : closing) close_connection(id);
-    if (!closing.empty()) cache_.dispatch();  // their pins are gone: waiting jobs may start
+    for (uint64_t id : closing) close_connection(id);  // their pins go: room for others
+    if (admit_dirty_) admit_waiting();
+    publish_capacity();
+    cache_.dispatch();
+    flush_ready();
+    resume_global_pauses();
   }
   spdlog::info("stopping: {} connections open", conns_.size());
   return Status::Ok();
@@ -664,60 +672,222 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
       return false;
     }
   }
-  // Well-formed requests over a resource bound are refused; the connection stays.
-  if (n > std::max<uint32_t>(segment_.slot_count() / 2, 1)) {
+  // Well-formed requests over a resource bound are refused; the connection stays. A cut
+  // that fits even if every entry were a new block needs no counting (a viewer's warm cut).
+  const bool sure = waitq_.empty() && n <= capacity_ && held_all_.size() + n <= capacity_ &&
+                    (c.held.empty() || c.held.size() + n <= share());
+  const CutCount k = sure ? CutCount{n, n, n} : count_cut(c, dsid, entries, n);
+  if (k.distinct > capacity_) {
     send_error(c, req,
-               Status::ResourceExhausted("a cut of " + std::to_string(n) +
-                                         " blocks does not fit the cache (" +
-                                         std::to_string(segment_.slot_count()) +
-                                         " slots; a cut may use half); raise --mem"));
+               Status::ResourceExhausted(
+                   "a cut of " + std::to_string(k.distinct) + " blocks does not fit the cache: " +
+                   "leases may hold " + std::to_string(capacity_) + " of its " +
+                   std::to_string(segment_.slot_count()) + " slots (the rest is kept for " +
+                   "rebuilding parents); acquire it in batches of at most " +
+                   std::to_string(share()) + " blocks, or raise --mem"));
     return true;
+  }
+  if (c.held.size() + k.new_to_connection > capacity_) {
+    // Not refused: it waits until this connection's other leases are released (a viewer
+    // keeps its last cuts as stand-ins until the new one is complete).
+    spdlog::warn("connection {} (pid {}): its leases hold {} blocks; a cut of {} more waits "
+                 "until they are released (leases may hold {} of the cache's {} slots)",
+                 c.id, c.pid, c.held.size(), k.new_to_connection, capacity_,
+                 segment_.slot_count());
   }
   if (c.leases.size() >= wire::kMaxLeasesPerConnection) {
     send_error(c, req, Status::ResourceExhausted("too many open leases on this connection"));
     return true;
   }
-  if (uint64_t{c.pins} + c.pending + n > wire::kMaxPinsPerConnection) {
+  if (uint64_t{c.pins} + c.pending + c.waiting_blocks + n > wire::kMaxPinsPerConnection) {
     send_error(c, req, Status::ResourceExhausted("too many pinned blocks on this connection"));
     return true;
   }
   const uint32_t lease_id = c.next_lease++;
   Lease& lease = c.leases[lease_id];
-  lease.slots.assign(n, kNoSlot);
-  lease.jobs.assign(n, JobRef{});
+  lease.dataset = dsid;
+  lease.cut.resize(n);
+  if (n) std::memcpy(lease.cut.data(), entries, size_t{n} * sizeof(wire::CutEntry));
+
+  // Admitted now only if nobody waits before it (FIFO) and it fits; otherwise it waits
+  // with its whole cut pending, and its blocks come as kReady once it is admitted.
+  if (!sure && (!waitq_.empty() || admissible(c, k, false) != Admit::kYes)) {
+    lease.waiting = true;
+    ++c.waiting;
+    c.waiting_blocks += n;
+    waitq_.emplace_back(c.id, lease_id);
+    ++waited_total_;
+    admit_dirty_ = true;
+    spdlog::debug("connection {} (pid {}): lease {} of {} blocks waits (held {}, all {} of {})",
+                  c.id, c.pid, lease_id, n, c.held.size(), held_all_.size(), capacity_);
+    wire::Writer w(&c.out);
+    w.begin(wire::MessageType::kAcquireReply, req);
+    w.u32(lease_id);
+    w.u32(n);  // pending: every block
+    w.u32(0);  // none ready
+    w.end();
+    return true;
+  }
+  admit(c, lease_id, lease, /*deferred=*/false);
 
   wire::Writer w(&c.out);
   w.begin(wire::MessageType::kAcquireReply, req);
   w.u32(lease_id);
-  const size_t pending_at = c.out.size();
-  w.u32(0);  // pending, patched below
-  w.u32(0);  // ready count
-  const size_t refs_at = c.out.size();
-  w.grow(size_t{n} * sizeof(wire::SlotRef));  // trimmed to the ready count below
+  w.u32(lease.pending);
   uint32_t ready = 0;
+  const size_t count_at = c.out.size();
+  w.u32(0);  // ready count, patched below
   for (uint32_t i = 0; i < n; ++i) {
-    wire::CutEntry e;
-    std::memcpy(&e, bytes + i * sizeof(e), sizeof(e));
+    if (lease.slots[i] == kNoSlot) continue;
+    wire::SlotRef ref{i, lease.slots[i]};
+    w.raw(&ref, sizeof(ref));
+    ++ready;
+  }
+  std::memcpy(c.out.data() + count_at, &ready, 4);
+  w.end();
+  return true;
+}
+
+// ---- capacity ------------------------------------------------------------------------
+
+Server::CutCount Server::count_cut(const Connection& c, uint32_t dsid, const wire::CutEntry* e,
+                                   uint32_t n) {
+  // A cut may name a block twice; it holds one slot.
+  cut_scratch_.resize(n);
+  const auto* bytes = reinterpret_cast<const uint8_t*>(e);
+  for (uint32_t i = 0; i < n; ++i) std::memcpy(&cut_scratch_[i], bytes + i * sizeof(*e), 8);
+  std::sort(cut_scratch_.begin(), cut_scratch_.end());
+  cut_scratch_.erase(std::unique(cut_scratch_.begin(), cut_scratch_.end()), cut_scratch_.end());
+  CutCount k;
+  k.distinct = static_cast<uint32_t>(cut_scratch_.size());
+  for (uint64_t node : cut_scratch_) {
+    const BlockKey key{dsid, NodeId(node)};
+    if (c.held.contains(key)) continue;
+    ++k.new_to_connection;
+    if (!held_all_.contains(key)) ++k.new_to_all;
+  }
+  return k;
+}
+
+uint32_t Server::share() const {
+  // Among the connections that hold or wait for blocks; at least an eighth of the
+  // capacity each (and 16 blocks where the cache is that small).
+  uint32_t active = 0;
+  for (const auto& [id, c] : conns_) {
+    if (!c->held.empty() || c->waiting > 0) ++active;
+  }
+  const uint32_t floor = std::max(capacity_ / 8, std::min<uint32_t>(capacity_, 16));
+  return std::max(floor, capacity_ / std::max<uint32_t>(active, 1));
+}
+
+Server::Admit Server::admissible(const Connection& c, const CutCount& k,
+                                 bool others_waiting) const {
+  if (held_all_.size() + k.new_to_all > capacity_) return Admit::kNoRoom;
+  // Within its share; or over it but holding nothing else (a cut larger than a share goes
+  // once the connection's other leases are released); or nobody else is waiting.
+  if (c.held.size() + k.new_to_connection <= share() || c.held.empty() || !others_waiting) {
+    return Admit::kYes;
+  }
+  return Admit::kOverShare;
+}
+
+void Server::hold(Connection& c, const BlockKey& k) {
+  if (c.held.increment(k) == 1) held_all_.increment(k);
+}
+
+void Server::unhold(Connection& c, const BlockKey& k) {
+  if (c.held.decrement(k) == 0) (void)held_all_.decrement(k);
+}
+
+void Server::admit(Connection& c, uint32_t lease_id, Lease& lease, bool deferred) {
+  const Dataset* ds = catalogue_.get(lease.dataset);
+  const uint32_t n = static_cast<uint32_t>(lease.cut.size());
+  lease.waiting = false;
+  lease.slots.assign(n, kNoSlot);
+  lease.jobs.assign(n, JobRef{});
+  lease.pending = 0;
+  for (uint32_t i = 0; i < n; ++i) {
+    const wire::CutEntry e = lease.cut[i];
+    hold(c, BlockKey{ds->id, NodeId(e.node)});
     JobRef job;
     uint32_t slot = cache_.acquire(*ds, NodeId(e.node), e.priority, Waiter{c.id, lease_id, i},
                                    &job);
     if (slot != kNoSlot) {
       lease.slots[i] = slot;
       ++c.pins;
-      wire::SlotRef ref{i, slot};
-      std::memcpy(c.out.data() + refs_at + size_t{ready} * sizeof(ref), &ref, sizeof(ref));
-      ++ready;
+      if (deferred) c.ready[lease_id].push_back(wire::ReadyEntry{i, slot, 0});
     } else {
       lease.jobs[i] = job;
       ++lease.pending;
       ++c.pending;
     }
   }
-  c.out.resize(refs_at + size_t{ready} * sizeof(wire::SlotRef));
-  std::memcpy(c.out.data() + pending_at, &lease.pending, 4);
-  std::memcpy(c.out.data() + pending_at + 4, &ready, 4);
-  w.end();
-  return true;
+  if (deferred) dirty_.insert(c.id);
+}
+
+void Server::admit_waiting() {
+  admit_dirty_ = false;
+  for (bool progress = true; progress && !waitq_.empty();) {
+    progress = false;
+    std::unordered_set<uint64_t> passed;  // connections with a request left waiting this round
+    std::deque<std::pair<uint64_t, uint32_t>> keep;
+    std::pair<uint64_t, uint32_t> fallback{0, 0};
+    bool have_fallback = false, blocked = false;
+    for (auto [cid, lid] : waitq_) {
+      auto ct = conns_.find(cid);
+      if (ct == conns_.end() || ct->second->closing) continue;
+      Connection& c = *ct->second;
+      auto lt = c.leases.find(lid);
+      if (lt == c.leases.end() || !lt->second.waiting) continue;  // released meanwhile
+      if (blocked || passed.count(cid)) {  // FIFO: behind a request that does not fit
+        keep.emplace_back(cid, lid);
+        continue;
+      }
+      Lease& lease = lt->second;
+      bool others = false;
+      for (const auto& [oid, o] : conns_) {
+        if (oid != cid && o->waiting > 0) others = true;
+      }
+      const CutCount k = count_cut(c, lease.dataset, lease.cut.data(),
+                                   static_cast<uint32_t>(lease.cut.size()));
+      const Admit a = admissible(c, k, others);
+      if (a == Admit::kYes) {
+        --c.waiting;
+        c.waiting_blocks -= static_cast<uint32_t>(lease.cut.size());
+        admit(c, lid, lease, /*deferred=*/true);
+        progress = true;
+        continue;
+      }
+      if (a == Admit::kNoRoom) {
+        blocked = true;  // later requests wait behind it, so that a large one is not starved
+      } else if (!have_fallback) {
+        fallback = {cid, lid};
+        have_fallback = true;
+      }
+      passed.insert(cid);
+      keep.emplace_back(cid, lid);
+    }
+    waitq_ = std::move(keep);
+    if (!progress && have_fallback) {
+      // Every request that fits is over its share: rather than leave the room unused (a
+      // viewer that keeps its old leases while it waits would wait for itself), the first
+      // of them goes.
+      Connection& c = *conns_.at(fallback.first);
+      Lease& lease = c.leases.at(fallback.second);
+      --c.waiting;
+      c.waiting_blocks -= static_cast<uint32_t>(lease.cut.size());
+      admit(c, fallback.second, lease, /*deferred=*/true);
+      std::erase(waitq_, fallback);
+      progress = true;
+    }
+  }
+}
+
+void Server::publish_capacity() {
+  const uint32_t s = share();
+  if (s == published_share_) return;
+  published_share_ = s;
+  segment_.set_capacity(capacity_, s);
 }
 
 bool Server::on_block(const Waiter& wt, uint32_t slot, const Status& status) {
@@ -739,6 +909,9 @@ bool Server::on_block(const Waiter& wt, uint32_t slot, const Status& status) {
     lease.slots[wt.index] = slot;
     ++c.pins;
     e.slot = slot;
+  } else {
+    unhold(c, BlockKey{lease.dataset, NodeId(lease.cut[wt.index].node)});  // never comes
+    admit_dirty_ = true;
   }
   c.ready[wt.lease].push_back(e);
   dirty_.insert(c.id);
@@ -749,13 +922,22 @@ void Server::release_lease(Connection& c, uint32_t lease_id) {
   auto it = c.leases.find(lease_id);
   if (it == c.leases.end()) return;
   Lease& lease = it->second;
+  admit_dirty_ = true;  // room, or a smaller share
+  if (lease.waiting) {
+    --c.waiting;
+    c.waiting_blocks -= static_cast<uint32_t>(lease.cut.size());
+    std::erase(waitq_, std::make_pair(c.id, lease_id));
+  }
   for (size_t i = 0; i < lease.slots.size(); ++i) {
+    const BlockKey key{lease.dataset, NodeId(lease.cut[i].node)};
     if (lease.slots[i] != kNoSlot) {
       cache_.unpin(lease.slots[i]);
       --c.pins;
+      unhold(c, key);
     } else if (lease.jobs[i].valid()) {
       cache_.forget(lease.jobs[i]);
       --c.pending;
+      unhold(c, key);
     }
   }
   c.leases.erase(it);
@@ -900,10 +1082,12 @@ void Server::close_connection(uint64_t id, bool force) {
 std::vector<uint64_t> Server::stats_values() const {
   const CacheStats& s = cache_.stats();
   const SlotTable& t = cache_.slots();
-  uint64_t clients = 0, leases = 0;
+  uint64_t clients = 0, leases = 0, waiting_requests = 0, waiting_blocks = 0;
   for (const auto& [id, c] : conns_) {
     if (c->hello && !c->draining) ++clients;
     leases += c->leases.size();
+    waiting_requests += c->waiting;
+    waiting_blocks += c->waiting_blocks;
   }
   std::vector<uint64_t> v = {
       t.ready_slots(),
@@ -937,8 +1121,14 @@ std::vector<uint64_t> Server::stats_values() const {
       catalogue_.size(),
       static_cast<uint64_t>(std::max<int64_t>(unix_seconds() - started_, 0)),
       visibility_updates_,
+      waiting_requests,
+      waiting_blocks,
+      held_all_.size(),
+      capacity_,
+      share(),
+      waited_total_,
   };
-  static_assert(wire::kStatCount == 31);
+  static_assert(wire::kStatCount == 37);
   return v;
 }
 

@@ -17,12 +17,14 @@
 
 #include <chrono>
 #include <cstdint>
+#include <deque>
 #include <memory>
 #include <string>
 #include <unordered_map>
 #include <unordered_set>
 #include <vector>
 
+#include "daemon/block_counts.h"
 #include "daemon/cache.h"
 #include "daemon/catalogue.h"
 #include "daemon/visibility_board.h"
@@ -69,9 +71,13 @@ class Server final : public CacheListener {
 
  private:
   struct Lease {
+    uint32_t dataset = 0;
+    std::vector<client::wire::CutEntry> cut;
     std::vector<uint32_t> slots;  // per cut entry: the pinned slot, or kNoSlot
     std::vector<JobRef> jobs;     // per cut entry: the job it waits for
     uint32_t pending = 0;
+    // Not admitted yet (in waitq_): it holds nothing; its whole cut is pending.
+    bool waiting = false;
   };
   struct Connection {
     uint64_t id = 0;
@@ -98,6 +104,10 @@ class Server final : public CacheListener {
     std::unordered_map<uint32_t, Lease> leases;
     uint32_t next_lease = 1;
     uint32_t pins = 0, pending = 0;
+    // The distinct blocks its admitted leases hold (pinned, or pending a rebuild), each
+    // with the number of its lease entries: what its share is counted in.
+    BlockCounts held;
+    uint32_t waiting = 0, waiting_blocks = 0;  // leases not admitted yet, and their entries
     std::unordered_map<uint32_t, std::vector<client::wire::ReadyEntry>> ready;
   };
 
@@ -119,6 +129,26 @@ class Server final : public CacheListener {
   bool handle(Connection& c, const client::wire::FrameHeader& h, const uint8_t* payload);
   bool handle_acquire(Connection& c, uint32_t req, client::wire::Reader& r);
   void release_lease(Connection& c, uint32_t lease);
+  // ---- capacity (daemon/README.md, "Capacity") ----
+  // Counts the distinct blocks of a cut, those the connection does not hold yet, and
+  // those no admitted lease holds.
+  struct CutCount {
+    uint32_t distinct = 0, new_to_connection = 0, new_to_all = 0;
+  };
+  CutCount count_cut(const Connection& c, uint32_t dataset, const client::wire::CutEntry* e,
+                     uint32_t n);
+  // A connection's fair share of capacity_ now.
+  uint32_t share() const;
+  enum class Admit { kYes, kOverShare, kNoRoom };
+  Admit admissible(const Connection& c, const CutCount& k, bool others_waiting) const;
+  // Pins or queues the lease's blocks (it is admitted); deferred: resident blocks go out as
+  // kReady entries (the acquire reply went out when the lease was queued).
+  void admit(Connection& c, uint32_t lease_id, Lease& lease, bool deferred);
+  // Admits waiting leases in FIFO order while they fit (after releases and closes).
+  void admit_waiting();
+  void hold(Connection& c, const BlockKey& k);
+  void unhold(Connection& c, const BlockKey& k);
+  void publish_capacity();
   void protocol_error(Connection& c, const std::string& why);
   void send_error(Connection& c, uint32_t req, const Status& s);
   void flush_ready();
@@ -154,6 +184,15 @@ class Server final : public CacheListener {
   uint64_t accept_errors_unlogged_ = 0;
   size_t out_total_ = 0;
   bool global_paused_ = false;
+  // Capacity: admitted leases together hold at most capacity_ distinct blocks (the slots
+  // less a reserve for the parents that rebuilds pin); waiting leases in arrival order.
+  uint32_t capacity_ = 0;
+  BlockCounts held_all_;  // block -> connections holding it
+  std::deque<std::pair<uint64_t, uint32_t>> waitq_;  // (connection, lease)
+  bool admit_dirty_ = false;
+  uint32_t published_share_ = 0;
+  uint64_t waited_total_ = 0;
+  std::vector<uint64_t> cut_scratch_;
 };
 
 }  // namespace voltree::daemon

@@ -6,6 +6,8 @@
 
 #include <chrono>
 #include <cstddef>
+#include <cstdint>
+#include <cstring>
 #include <memory>
 #include <utility>
 #include <vector>
@@ -26,7 +28,35 @@ struct BlockView {
   Dims3 dims;                    // with the apron: block + 2 on every axis
   int level = 0;
   Box3 world_box;                // in full-resolution voxels (Layout::world_box)
+  // The daemon's blocks: the slot's generation in the segment (client/protocol.h,
+  // SlotInfo) and its value when the view was made. Null for the local source, whose
+  // buffers cannot be reused under a lease.
+  const uint64_t* generation = nullptr;
+  uint64_t expected_generation = 0;
+
+  // Seqlock check: true while the voxels are this block's. Call it after reading them
+  // (and before, to skip the read): false means the daemon reused the slot — the lease was
+  // lost with its connection — and whatever was read must be thrown away.
+  bool intact() const {
+    if (!generation) return true;
+    __atomic_thread_fence(__ATOMIC_ACQUIRE);  // the voxel reads before the load below
+    return __atomic_load_n(generation, __ATOMIC_RELAXED) == expected_generation;
+  }
+  // intact() as a Status (Unavailable, naming the block).
+  Status check() const {
+    if (intact()) return Status::Ok();
+    return Status::Unavailable("the daemon's slot of " + id.ToString() +
+                               " was reused under its lease (the connection was lost)");
+  }
 };
+
+// Copies a view's voxels (bytes of them) to dst, checked before and after the copy: a
+// block whose slot was reused meanwhile is Unavailable, never wrong bytes.
+inline Status copy_block(const BlockView& v, void* dst, size_t bytes) {
+  RETURN_IF_ERROR(v.check());
+  std::memcpy(dst, v.voxels, bytes);
+  return v.check();
+}
 
 // The blocks of one acquired cut. Pins them (they are not evicted) until destroyed.
 class Lease {
@@ -40,6 +70,10 @@ class Lease {
   virtual Status wait_all(std::chrono::milliseconds timeout) = 0;
   // Takes in what became ready since the last call without blocking; returns how many.
   virtual Result<size_t> poll() = 0;
+  // Whether every view handed out still holds its block (BlockView::intact) and the lease
+  // still pins them: Unavailable once the daemon's connection is lost. wait_all and poll
+  // report the same; the local source's leases are always valid.
+  virtual Status check() const { return Status::Ok(); }
 };
 
 class BlockSource {

@@ -3,8 +3,9 @@
 //
 // --cuts FILE: one cut per line, node ids separated by spaces or commas, each written as
 // NodeId::ToString prints it ("L2(3,1,0)") or as the raw 64-bit id in decimal; '#' starts
-// a comment. Blocks are acquired in batches (at most half the daemon's slots each), waited
-// for, and released, so they count as visits and stay in the LFU order of a real session.
+// a comment. Blocks are acquired in batches (at most this connection's fair share of the
+// daemon's cache: daemon/README.md, "Capacity"), waited for, and released, so they count
+// as visits and stay in the LFU order of a real session.
 #include <CLI/CLI.hpp>
 #include <chrono>
 #include <cstdio>
@@ -81,7 +82,7 @@ int run_warm(int argc, char** argv) {
   add_time_option(app, &time_step);
   auto* lv = app.add_option("--levels", levels,
                             "levels A-B (or one level A), root = 0 (default: from the root down "
-                            "as far as half the daemon's RAM tier holds)");
+                            "as far as one share of the daemon's RAM tier holds)");
   app.add_option("--cuts", cuts_file, "a file of recorded cuts, one per line")->excludes(lv);
   app.add_option("--socket", socket, "the daemon's socket");
   app.add_option("--timeout", timeout_s, "seconds to wait for one batch (default 600)");
@@ -96,8 +97,11 @@ int run_warm(int argc, char** argv) {
   auto info = c.open(store);
   if (!info.ok()) return fail("warm", info.status());
   const Layout layout(info->dims, info->block);
-  const uint32_t batch_max =
-      std::min<uint32_t>(client::wire::kMaxCutBlocks, std::max<uint32_t>(c.segment().slot_count() / 2, 1));
+  // This connection's share of the daemon's cache (each batch is released before the next).
+  const uint32_t share = c.segment().connection_share();
+  const uint32_t batch_max = std::min<uint32_t>(
+      client::wire::kMaxCutBlocks,
+      share ? share : std::max<uint32_t>(c.segment().slot_count() / 2, 1));
 
   std::vector<std::vector<NodeId>> cuts;
   if (!cuts_file.empty()) {

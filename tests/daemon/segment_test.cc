@@ -11,6 +11,7 @@
 #include <cstring>
 
 #include "client/segment_view.h"
+#include "storage/block_source.h"
 
 namespace voltree::daemon {
 namespace {
@@ -47,7 +48,7 @@ TEST(Segment, LayoutModeAndReadOnlyAttach) {
   EXPECT_LE(s.slot(9) + 1024, reinterpret_cast<uint8_t*>(const_cast<wire::SegmentHeader*>(s.header())) + s.bytes());
 
   std::memset(s.slot(3), 0xab, 1000);
-  *s.slot_info(3) = wire::SlotInfo{42, 1, 1000};
+  *s.slot_info(3) = wire::SlotInfo{42, 1, 1000, 0};
   auto view = client::SegmentView::Attach(name, s.bytes());
   ASSERT_TRUE(view.ok()) << view.status().ToString();
   EXPECT_EQ((*view)->slot_count(), 10u);
@@ -67,6 +68,50 @@ TEST(Segment, LayoutModeAndReadOnlyAttach) {
   ASSERT_FALSE(foreign.ok());
   EXPECT_NE(foreign.status().message().find("does not belong to the daemon's uid"),
             std::string::npos) << foreign.status().ToString();
+}
+
+// The slot generation is a seqlock: odd while a slot is refilled, even once its SlotInfo
+// names the new block, different after every reuse; a client sees each step through its
+// read-only mapping, and the header's live capacity fields too.
+TEST(Segment, GenerationsChangeOnEveryRefillAndTheSharesAreLive) {
+  const std::string name = unique_name("g");
+  Segment::Options o;
+  o.slot_count = 4;
+  o.slot_bytes = 256;
+  auto seg = Segment::Create(name, o);
+  ASSERT_TRUE(seg.ok()) << seg.status().ToString();
+  Segment& s = **seg;
+  auto view = client::SegmentView::Attach(name, s.bytes());
+  ASSERT_TRUE(view.ok()) << view.status().ToString();
+  const client::SegmentView& v = **view;
+  EXPECT_EQ(v.generation(2), 0u);
+  BlockView b;
+  b.id = NodeId(0);
+  b.generation = v.generation_word(2);
+  b.expected_generation = v.generation(2);
+  EXPECT_TRUE(b.intact());
+  uint64_t last = v.generation(2);
+  for (int i = 0; i < 3; ++i) {
+    s.begin_fill(2);
+    EXPECT_EQ(v.generation(2) % 2, 1u) << "odd while refilled";
+    EXPECT_FALSE(b.intact()) << "a reader of the old block sees the refill";
+    s.end_fill(2);
+    EXPECT_EQ(v.generation(2) % 2, 0u);
+    EXPECT_GT(v.generation(2), last);
+    last = v.generation(2);
+  }
+  EXPECT_FALSE(b.intact());
+  std::vector<uint8_t> dst(256);
+  Status st = copy_block(b, dst.data(), dst.size());
+  EXPECT_EQ(st.code(), Status::Code::kUnavailable) << st.ToString();
+  b.expected_generation = last;
+  EXPECT_TRUE(copy_block(b, dst.data(), dst.size()).ok());
+  EXPECT_EQ(v.generation(1), 0u) << "other slots untouched";
+
+  EXPECT_EQ(v.lease_capacity(), 0u);
+  s.set_capacity(3, 2);
+  EXPECT_EQ(v.lease_capacity(), 3u);
+  EXPECT_EQ(v.connection_share(), 2u);
 }
 
 TEST(SegmentDeathTest, ClientsCannotWrite) {

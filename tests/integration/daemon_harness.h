@@ -386,7 +386,7 @@ inline uint64_t fnv1a(const void* p, size_t n) {
 // --mem for a segment of about n slots of the store's blocks.
 inline std::string mem_for_slots(uint32_t n, uint64_t block_bytes) {
   uint64_t stride = (block_bytes + 63) / 64 * 64;
-  return std::to_string(2 * 4096 + uint64_t{n} * (stride + 16) + 100);
+  return std::to_string(2 * 4096 + uint64_t{n} * (stride + sizeof(client::wire::SlotInfo)) + 100);
 }
 
 }  // namespace voltree::testing_daemon

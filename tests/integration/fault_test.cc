@@ -31,8 +31,8 @@ class Faults : public ::testing::Test {
     store_ = ct_store(32);
     ASSERT_FALSE(store_.empty());
   }
-  void start(std::vector<std::string> extra = {}) {
-    std::vector<std::string> args = {"--mem", mem_for_slots(400, kCtBlockBytes), "--disk", "0"};
+  void start(std::vector<std::string> extra = {}, uint32_t slots = 400) {
+    std::vector<std::string> args = {"--mem", mem_for_slots(slots, kCtBlockBytes), "--disk", "0"};
     args.insert(args.end(), extra.begin(), extra.end());
     args.push_back(store_);
     d_ = std::make_unique<DaemonProcess>(dir_, args);
@@ -248,7 +248,7 @@ TEST_F(Faults, BadMessagesCloseOnlyTheirConnection) {
 }
 
 TEST_F(Faults, RefusableRequestsGetAnErrorAndKeepTheConnection) {
-  start();
+  start({}, 200);  // leases may hold at most 200 - 25 - 2 x (workers + 2) < 210 blocks
   RawConnection raw(d_->socket());
   ASSERT_TRUE(raw.send(hello()));
   wire::FrameHeader h;
@@ -259,7 +259,7 @@ TEST_F(Faults, RefusableRequestsGetAnErrorAndKeepTheConnection) {
   ASSERT_TRUE(raw.send(open_msg("/no/such.voltree")));
   ASSERT_TRUE(raw.read_frame(&h, &p, std::chrono::seconds(5)));
   EXPECT_EQ(h.type, static_cast<uint16_t>(wire::MessageType::kError));
-  // A cut larger than half the cache: ResourceExhausted.
+  // A cut larger than the cache's lease capacity: ResourceExhausted.
   ASSERT_TRUE(raw.send(open_msg(store_)));
   ASSERT_TRUE(raw.read_frame(&h, &p, std::chrono::seconds(5)));
   ASSERT_EQ(h.type, static_cast<uint16_t>(wire::MessageType::kOpenReply));

@@ -1,0 +1,304 @@
+// The capacity contract (daemon/README.md, "Capacity"): leases together hold at most the
+// cache's lease capacity; a request that does not fit now waits in order and is admitted
+// as pins are released; one that can never fit is refused with its numbers; viewers that
+// keep their last cut while acquiring the next are not starved. And leases that cannot lie
+// (protocol.h, SlotInfo generation): a slot reused under a lost lease is reported, never
+// read as the block. Real voltreed processes and real client processes throughout.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <cstring>
+
+#include "client/daemon_block_source.h"
+#include "integration/daemon_harness.h"
+#include "storage/reconstruct.h"
+#include "storage/store.h"
+
+namespace voltree {
+namespace {
+
+using namespace testing_daemon;
+
+constexpr uint64_t kCtBlockBytes = 34 * 34 * 34 * 2;
+
+// Lease capacity for a cache of `slots` slots and `workers` workers (server.cc).
+uint32_t capacity_of(uint32_t slots, uint32_t workers) {
+  return slots - std::min(slots / 2, slots / 8 + 2 * (workers + 2));
+}
+
+// A client process: acquires `cut` (in batches of `batch` blocks, each released before the
+// next; 0: one lease), waits for it, checks every block against its own reconstruction.
+// Exit codes: 0 all good, 3 a wrong block, 10+ a failure on the way.
+int whole_cut_client(const std::string& store_path, const std::string& socket,
+                     const std::vector<NodeId>& cut, size_t batch) {
+  auto c = client::Client::Connect(socket);
+  if (!c.ok()) return 10;
+  auto src = client::DaemonBlockSource::Open(*c, store_path);
+  if (!src.ok()) return 11;
+  auto store = Store::Open(store_path);
+  if (!store.ok()) return 12;
+  Reconstructor rec(**store);
+  std::vector<uint8_t> want(rec.block_bytes()), got(rec.block_bytes());
+  if (batch == 0) batch = cut.size();
+  for (size_t at = 0; at < cut.size(); at += batch) {
+    std::vector<NodeId> part(cut.begin() + at, cut.begin() + std::min(cut.size(), at + batch));
+    auto lease = (*src)->acquire(part);
+    if (!lease.ok()) return 13;
+    if (!(*lease)->wait_all(std::chrono::seconds(120)).ok()) return 14;
+    if ((*lease)->ready().size() != part.size()) return 15;
+    for (const BlockView& v : (*lease)->ready()) {
+      if (!copy_block(v, got.data(), got.size()).ok()) return 16;
+      if (!rec.reconstruct(v.id, want.data()).ok()) return 17;
+      if (got != want) return 3;
+    }
+  }
+  return 0;
+}
+
+class Capacity : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    store_ = ct_store(32);
+    ASSERT_FALSE(store_.empty());
+    auto s = Store::Open(store_);
+    ASSERT_TRUE(s.ok());
+    leaves_ = (*s)->layout().level_nodes(3);
+    ASSERT_EQ(leaves_.size(), 256u);
+  }
+  void start(uint32_t slots, uint32_t workers) {
+    d_ = std::make_unique<DaemonProcess>(
+        dir_, std::vector<std::string>{"--mem", mem_for_slots(slots, kCtBlockBytes), "--disk", "0",
+                                       "--workers", std::to_string(workers), "--no-prefetch",
+                                       store_});
+    ASSERT_TRUE(d_->wait_ready());
+    auto c = client::Client::Connect(d_->socket());
+    ASSERT_TRUE(c.ok());
+    admin_ = *c;
+    ASSERT_EQ(stat(*admin_, "slots"), slots);
+    ASSERT_EQ(stat(*admin_, "lease_capacity"), capacity_of(slots, workers));
+  }
+  std::vector<NodeId> leaves(size_t from, size_t n) const {
+    return {leaves_.begin() + from, leaves_.begin() + from + n};
+  }
+  TempDir dir_;
+  std::string store_;
+  std::vector<NodeId> leaves_;
+  std::unique_ptr<DaemonProcess> d_;
+  std::shared_ptr<client::Client> admin_;
+};
+
+// The pin stall of issue 16: clients whose cuts together exceed the cache each got part of
+// their cut and waited for the rest forever. Now each cut waits whole until it fits.
+TEST_F(Capacity, FourClientsWhoseCutsTogetherAreThreeTimesTheCacheAllFinish) {
+  start(100, 2);  // capacity 80
+  // A holder takes the coarse levels first (37 blocks, in no client's cut), so that all
+  // four requests must wait: 37 + 75 > 80.
+  auto hc = client::Client::Connect(d_->socket());
+  ASSERT_TRUE(hc.ok());
+  auto holder_src = client::DaemonBlockSource::Open(*hc, store_);
+  ASSERT_TRUE(holder_src.ok());
+  std::vector<NodeId> coarse;
+  {
+    auto s = Store::Open(store_);
+    ASSERT_TRUE(s.ok());
+    for (int l = 0; l <= 2; ++l) {
+      auto nodes = (*s)->layout().level_nodes(l);
+      coarse.insert(coarse.end(), nodes.begin(), nodes.end());
+    }
+  }
+  ASSERT_EQ(coarse.size(), 37u);
+  auto held = (*holder_src)->acquire(coarse);
+  ASSERT_TRUE(held.ok());
+  ASSERT_TRUE((*held)->wait_all(std::chrono::seconds(60)).ok());
+
+  // Four cuts of 75 distinct blocks (300 = 3x the 100 slots), overlapping by 15.
+  std::vector<std::unique_ptr<ChildProcess>> kids;
+  for (int k = 0; k < 4; ++k) {
+    const std::vector<NodeId> cut = leaves(size_t(k) * 60, 75);
+    kids.push_back(std::make_unique<ChildProcess>(
+        [&, cut](int) { return whole_cut_client(store_, d_->socket(), cut, 0); }));
+  }
+  EXPECT_EQ(wait_stat(*admin_, "waiting_requests", [](uint64_t v) { return v == 4; },
+                      std::chrono::seconds(30)),
+            4u);
+  EXPECT_EQ(stat(*admin_, "waiting_blocks"), 300u);
+  EXPECT_EQ(stat(*admin_, "lease_blocks"), 37u);
+  // `voltree stat` shows them.
+  int rc = -1;
+  const std::string out = capture(voltree_bin() + " stat --socket " + d_->socket(), &rc);
+  EXPECT_EQ(rc, 0);
+  const size_t at = out.find("waiting_requests");
+  ASSERT_NE(at, std::string::npos) << out;
+  EXPECT_EQ(std::strtoull(out.c_str() + at + std::strlen("waiting_requests"), nullptr, 10), 4u)
+      << out;
+
+  held.value().reset();  // room: the four are admitted one after another
+  for (int k = 0; k < 4; ++k) {
+    EXPECT_EQ(kids[size_t(k)]->wait(std::chrono::seconds(240)), 0) << "client " << k;
+  }
+  EXPECT_EQ(stat(*admin_, "waiting_requests"), 0u);
+  EXPECT_GE(stat(*admin_, "waited_requests"), 4u);
+  EXPECT_EQ(wait_stat(*admin_, "lease_blocks", [](uint64_t v) { return v == 0; }), 0u);
+  EXPECT_EQ(wait_stat(*admin_, "pinned_blocks", [](uint64_t v) { return v == 0; }), 0u);
+  EXPECT_EQ(stat(*admin_, "failed_blocks"), 0u);
+  EXPECT_EQ(d_->stop(), 0);
+}
+
+// The same in batches of the connection's share, all four at once: no wait for the whole
+// cache, and still every byte right.
+TEST_F(Capacity, ClientsAcquiringInBatchesOfTheirShareAllFinish) {
+  start(100, 2);
+  auto c = client::Client::Connect(d_->socket());
+  ASSERT_TRUE(c.ok());
+  auto src = client::DaemonBlockSource::Open(*c, store_);
+  ASSERT_TRUE(src.ok());
+  const uint32_t cap = capacity_of(100, 2);
+  EXPECT_EQ((*src)->lease_capacity(), cap);
+  EXPECT_EQ((*src)->max_batch_blocks(), cap) << "one connection alone: the whole capacity";
+  std::vector<std::unique_ptr<ChildProcess>> kids;
+  for (int k = 0; k < 4; ++k) {
+    const std::vector<NodeId> cut = leaves(size_t(k) * 60, 75);
+    kids.push_back(std::make_unique<ChildProcess>(
+        [&, cut](int) { return whole_cut_client(store_, d_->socket(), cut, cap / 4); }));
+  }
+  for (int k = 0; k < 4; ++k) {
+    EXPECT_EQ(kids[size_t(k)]->wait(std::chrono::seconds(240)), 0) << "client " << k;
+  }
+  EXPECT_EQ(wait_stat(*admin_, "lease_blocks", [](uint64_t v) { return v == 0; }), 0u);
+  EXPECT_EQ(d_->stop(), 0);
+}
+
+// A cut that can never fit is refused at once, with the numbers; the connection stays.
+TEST_F(Capacity, ACutOverTheLeaseCapacityIsRefusedWithItsNumbers) {
+  start(100, 2);
+  auto src = client::DaemonBlockSource::Open(admin_, store_);
+  ASSERT_TRUE(src.ok());
+  auto big = (*src)->acquire(leaves(0, 81));
+  ASSERT_FALSE(big.ok());
+  EXPECT_EQ(big.status().code(), Status::Code::kResourceExhausted);
+  EXPECT_NE(big.status().message().find("a cut of 81 blocks"), std::string::npos)
+      << big.status().ToString();
+  EXPECT_NE(big.status().message().find("80 of its 100 slots"), std::string::npos)
+      << big.status().ToString();
+  // A cut naming one block twice holds one slot: 80 distinct blocks fit.
+  std::vector<NodeId> cut = leaves(0, 80);
+  cut.push_back(cut.front());
+  auto fits = (*src)->acquire(cut);
+  ASSERT_TRUE(fits.ok()) << fits.status().ToString();
+  EXPECT_TRUE((*fits)->wait_all(std::chrono::seconds(60)).ok());
+  EXPECT_EQ(stat(*admin_, "lease_blocks"), 80u);
+  EXPECT_EQ(stat(*admin_, "protocol_errors"), 0u);
+}
+
+// The viewer's pattern (render/frame.cc): it keeps its previous cuts while it acquires the
+// next, which mostly overlaps them, and drops them once the new one is complete. Two
+// renderers acquire large batches meanwhile. The viewer's overlap costs it nothing, and
+// its over-share requests are admitted when the room is there: it never waits on itself.
+TEST_F(Capacity, AViewerKeepingItsLastCutWhileAcquiringTheNextIsNotStarved) {
+  start(120, 2);  // capacity 97
+  const uint32_t cap = capacity_of(120, 2);
+  ChildProcess viewer([&](int) {
+    auto c = client::Client::Connect(d_->socket());
+    if (!c.ok()) return 10;
+    auto src = client::DaemonBlockSource::Open(*c, store_);
+    if (!src.ok()) return 11;
+    std::vector<std::unique_ptr<Lease>> kept;
+    for (int step = 0; step < 12; ++step) {
+      // A window of 40 blocks moving by 8: each cut overlaps the last by 32.
+      auto lease = (*src)->acquire(leaves(size_t(step) * 8, 40));
+      if (!lease.ok()) return 12;
+      // Old leases stay while the new one fills in (stand-ins), as the viewer does.
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);
+      while ((*lease)->pending() > 0) {
+        if (std::chrono::steady_clock::now() > deadline) return 13;
+        if (!(*lease)->poll().ok()) return 14;
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      }
+      if (!(*lease)->check().ok()) return 15;
+      kept.push_back(std::move(lease).value());
+      if (kept.size() > 2) kept.erase(kept.begin(), kept.end() - 2);
+    }
+    return 0;
+  });
+  std::vector<std::unique_ptr<ChildProcess>> renderers;
+  for (int k = 0; k < 2; ++k) {
+    renderers.push_back(std::make_unique<ChildProcess>([&, k](int) {
+      // Batches of three quarters of the capacity, round and round the leaves.
+      for (int round = 0; round < 4; ++round) {
+        const size_t from = size_t(k * 100 + round * 37) % (256 - cap);
+        int rc = whole_cut_client(store_, d_->socket(), leaves(from, cap * 3 / 4), 0);
+        if (rc != 0) return rc;
+      }
+      return 0;
+    }));
+  }
+  EXPECT_EQ(viewer.wait(std::chrono::seconds(300)), 0);
+  for (auto& r : renderers) EXPECT_EQ(r->wait(std::chrono::seconds(300)), 0);
+  EXPECT_EQ(wait_stat(*admin_, "lease_blocks", [](uint64_t v) { return v == 0; }), 0u);
+  EXPECT_EQ(stat(*admin_, "waiting_requests"), 0u);
+  EXPECT_EQ(d_->stop(), 0);
+}
+
+// Leases that cannot lie: the daemon closes a connection (a protocol error here), drops its
+// pins, and reuses its slots for another client. The lost lease says so, and every view
+// whose slot was reused fails its check instead of handing out another block's bytes.
+TEST_F(Capacity, ASlotReusedUnderALostLeaseIsReportedNeverRead) {
+  start(40, 1);  // capacity 29
+  auto c = client::Client::Connect(d_->socket());
+  ASSERT_TRUE(c.ok());
+  auto src = client::DaemonBlockSource::Open(*c, store_);
+  ASSERT_TRUE(src.ok());
+  auto lease = (*src)->acquire(leaves(0, 20));
+  ASSERT_TRUE(lease.ok());
+  ASSERT_TRUE((*lease)->wait_all(std::chrono::seconds(60)).ok());
+  ASSERT_TRUE((*lease)->check().ok());
+  const std::vector<BlockView> views = (*lease)->ready();
+  for (const BlockView& v : views) {
+    ASSERT_NE(v.generation, nullptr);
+    EXPECT_EQ(v.expected_generation % 2, 0u) << "even: filled";
+    EXPECT_TRUE(v.intact());
+  }
+  // A frame with a bad type: the daemon closes the connection and drops the lease's pins.
+  std::vector<uint8_t> bad(client::wire::kFrameHeaderBytes, 0);
+  bad[4] = 200;
+  ASSERT_TRUE((*c)->send_raw_for_test(bad).ok());
+  EXPECT_EQ(wait_stat(*admin_, "leases", [](uint64_t v) { return v == 0; }), 0u);
+  // The lease reports the loss (poll reads the daemon's error, then the close).
+  auto polled = (*lease)->poll();
+  EXPECT_FALSE(polled.ok());
+  Status lost = (*lease)->check();
+  EXPECT_EQ(lost.code(), Status::Code::kUnavailable) << lost.ToString();
+  EXPECT_FALSE((*lease)->wait_all(std::chrono::seconds(1)).ok());
+
+  // Another client fills the cache: the lost lease's slots are reused.
+  auto other = client::Client::Connect(d_->socket());
+  ASSERT_TRUE(other.ok());
+  auto osrc = client::DaemonBlockSource::Open(*other, store_);
+  ASSERT_TRUE(osrc.ok());
+  auto olease = (*osrc)->acquire(leaves(100, 29));
+  ASSERT_TRUE(olease.ok());
+  ASSERT_TRUE((*olease)->wait_all(std::chrono::seconds(60)).ok());
+
+  auto store = Store::Open(store_);
+  ASSERT_TRUE(store.ok());
+  Reconstructor rec(**store);
+  std::vector<uint8_t> want(rec.block_bytes()), got(rec.block_bytes());
+  int reused = 0;
+  for (const BlockView& v : views) {
+    Status s = copy_block(v, got.data(), got.size());
+    if (!s.ok()) {
+      ++reused;
+      EXPECT_FALSE(v.intact());
+      EXPECT_EQ(s.code(), Status::Code::kUnavailable);
+      EXPECT_NE(s.message().find(v.id.ToString()), std::string::npos) << s.ToString();
+      continue;
+    }
+    // Not reused (yet): still the block's bytes.
+    ASSERT_TRUE(rec.reconstruct(v.id, want.data()).ok());
+    EXPECT_EQ(got, want) << v.id.ToString();
+  }
+  EXPECT_GE(reused, 1) << "29 new blocks in 40 slots must evict some of the 20";
+}
+
+}  // namespace
+}  // namespace voltree
