@@ -15,6 +15,7 @@
 #include <chrono>
 #include <cstring>
 #include <filesystem>
+#include <optional>
 
 #include <spdlog/spdlog.h>
 
@@ -92,10 +93,11 @@ Server::Server(ServerOptions options, Catalogue& catalogue, Segment& segment,
   if (wake_fd_ < 0) spdlog::error("eventfd: {}; request_stop() will not wake the loop", std::strerror(errno));
   reserve_fd_ = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
   scratch_.resize(kReadChunk);
-  // Rebuilding a cut pins the parents of its queued blocks (about one block in seven of a
-  // cut is a parent) and fills up to max_inflight slots at once; leases may hold the rest.
+  // Leases hold their blocks and the ancestors their rebuilds pin (cut_ancestors); the
+  // reserve is for what else is in flight: the slots being filled for jobs of released
+  // leases and for prefetch, and their parents.
   const uint32_t slots = segment_.slot_count();
-  const uint32_t reserve = std::min(slots / 2, slots / 8 + 2 * cache_.max_inflight());
+  const uint32_t reserve = std::min(slots / 2, slots / 16 + 2 * cache_.max_inflight());
   capacity_ = std::max<uint32_t>(slots - reserve, 1);
   publish_capacity();
 }
@@ -673,17 +675,23 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
     }
   }
   // Well-formed requests over a resource bound are refused; the connection stays. A cut
-  // that fits even if every entry were a new block needs no counting (a viewer's warm cut).
-  const bool sure = waitq_.empty() && n <= capacity_ && held_all_.size() + n <= capacity_ &&
-                    (c.held.empty() || c.held.size() + n <= share());
-  const CutCount k = sure ? CutCount{n, n, n} : count_cut(c, dsid, entries, n);
+  // that fits even if every entry were a new block needs no counting (a viewer's warm cut,
+  // whose blocks are resident: no ancestors).
+  cut_ancestors(*ds, entries, n, &anc_scratch_);
+  const uint32_t bound = n + static_cast<uint32_t>(anc_scratch_.size());
+  const bool sure = waitq_.empty() && bound <= capacity_ &&
+                    held_all_.size() + bound <= capacity_ &&
+                    (c.held.empty() || c.held.size() + bound <= share());
+  const CutCount k =
+      sure ? CutCount{n, bound, bound, bound} : count_cut(c, dsid, entries, n, anc_scratch_);
   if (k.distinct > capacity_) {
     send_error(c, req,
                Status::ResourceExhausted(
-                   "a cut of " + std::to_string(k.distinct) + " blocks does not fit the cache: " +
-                   "leases may hold " + std::to_string(capacity_) + " of its " +
-                   std::to_string(segment_.slot_count()) + " slots (the rest is kept for " +
-                   "rebuilding parents); acquire it in batches of at most " +
+                   "a cut of " + std::to_string(k.cut) + " blocks (" +
+                   std::to_string(k.distinct) + " with the parents its rebuilds need) does " +
+                   "not fit the cache: leases may hold " + std::to_string(capacity_) +
+                   " of its " + std::to_string(segment_.slot_count()) + " slots (the rest is " +
+                   "kept for the rebuilds in flight); acquire it in batches of at most " +
                    std::to_string(share()) + " blocks, or raise --mem"));
     return true;
   }
@@ -728,6 +736,7 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
     w.end();
     return true;
   }
+  lease.ancestors = anc_scratch_;
   admit(c, lease_id, lease, /*deferred=*/false);
 
   wire::Writer w(&c.out);
@@ -750,15 +759,45 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
 
 // ---- capacity ------------------------------------------------------------------------
 
+void Server::cut_ancestors(const Dataset& ds, const wire::CutEntry* e, uint32_t n,
+                           std::vector<uint64_t>* out) const {
+  const SlotTable& t = cache_.slots();
+  const Layout& layout = ds.store->layout();
+  auto resident = [&](NodeId node) {
+    const uint32_t s = t.find(BlockKey{ds.id, node});
+    return s != kNoSlot && t.slot(s).state == SlotState::kReady;
+  };
+  out->clear();
+  const auto* bytes = reinterpret_cast<const uint8_t*>(e);
+  for (uint32_t i = 0; i < n; ++i) {
+    uint64_t raw;
+    std::memcpy(&raw, bytes + i * sizeof(*e), 8);
+    NodeId node(raw);
+    if (resident(node)) continue;  // pinned as it is admitted: no rebuild
+    // A rebuild pins its parent; a parent not resident is rebuilt first, from its own.
+    while (node.level() > 0) {
+      node = layout.parent(node);
+      out->push_back(node.raw());
+      if (resident(node)) break;
+    }
+  }
+  std::sort(out->begin(), out->end());
+  out->erase(std::unique(out->begin(), out->end()), out->end());
+}
+
 Server::CutCount Server::count_cut(const Connection& c, uint32_t dsid, const wire::CutEntry* e,
-                                   uint32_t n) {
-  // A cut may name a block twice; it holds one slot.
+                                   uint32_t n, const std::vector<uint64_t>& ancestors) {
+  // A cut may name a block twice, or a block and its parent; each holds one slot.
   cut_scratch_.resize(n);
   const auto* bytes = reinterpret_cast<const uint8_t*>(e);
   for (uint32_t i = 0; i < n; ++i) std::memcpy(&cut_scratch_[i], bytes + i * sizeof(*e), 8);
   std::sort(cut_scratch_.begin(), cut_scratch_.end());
   cut_scratch_.erase(std::unique(cut_scratch_.begin(), cut_scratch_.end()), cut_scratch_.end());
   CutCount k;
+  k.cut = static_cast<uint32_t>(cut_scratch_.size());
+  cut_scratch_.insert(cut_scratch_.end(), ancestors.begin(), ancestors.end());
+  std::inplace_merge(cut_scratch_.begin(), cut_scratch_.begin() + k.cut, cut_scratch_.end());
+  cut_scratch_.erase(std::unique(cut_scratch_.begin(), cut_scratch_.end()), cut_scratch_.end());
   k.distinct = static_cast<uint32_t>(cut_scratch_.size());
   for (uint64_t node : cut_scratch_) {
     const BlockKey key{dsid, NodeId(node)};
@@ -806,6 +845,7 @@ void Server::admit(Connection& c, uint32_t lease_id, Lease& lease, bool deferred
   lease.slots.assign(n, kNoSlot);
   lease.jobs.assign(n, JobRef{});
   lease.pending = 0;
+  for (uint64_t a : lease.ancestors) hold(c, BlockKey{ds->id, NodeId(a)});
   for (uint32_t i = 0; i < n; ++i) {
     const wire::CutEntry e = lease.cut[i];
     hold(c, BlockKey{ds->id, NodeId(e.node)});
@@ -822,64 +862,78 @@ void Server::admit(Connection& c, uint32_t lease_id, Lease& lease, bool deferred
       ++c.pending;
     }
   }
-  if (deferred) dirty_.insert(c.id);
+  if (deferred) {
+    dirty_.insert(c.id);
+    spdlog::debug("connection {} (pid {}): lease {} of {} blocks admitted ({} pending; "
+                  "held {}, all {} of {})", c.id, c.pid, lease_id, n, lease.pending,
+                  c.held.size(), held_all_.size(), capacity_);
+  }
 }
 
 void Server::admit_waiting() {
   admit_dirty_ = false;
+  using Entry = std::pair<uint64_t, uint32_t>;
   for (bool progress = true; progress && !waitq_.empty();) {
     progress = false;
     std::unordered_set<uint64_t> passed;  // connections with a request left waiting this round
-    std::deque<std::pair<uint64_t, uint32_t>> keep;
-    std::pair<uint64_t, uint32_t> fallback{0, 0};
-    bool have_fallback = false, blocked = false;
-    for (auto [cid, lid] : waitq_) {
-      auto ct = conns_.find(cid);
+    std::deque<Entry> keep;
+    // When nothing goes in order: the first request over its share that fits, else the
+    // first request behind one that does not fit whose connection holds leases (it may be
+    // what that connection waits for before it releases them: a viewer keeps its last cuts
+    // until the new one is complete).
+    std::optional<Entry> over_share, holder;
+    bool blocked = false;
+    for (const Entry& e : waitq_) {
+      auto ct = conns_.find(e.first);
       if (ct == conns_.end() || ct->second->closing) continue;
       Connection& c = *ct->second;
-      auto lt = c.leases.find(lid);
+      auto lt = c.leases.find(e.second);
       if (lt == c.leases.end() || !lt->second.waiting) continue;  // released meanwhile
-      if (blocked || passed.count(cid)) {  // FIFO: behind a request that does not fit
-        keep.emplace_back(cid, lid);
+      if (passed.count(e.first)) {  // its connection's requests go in order
+        keep.push_back(e);
         continue;
       }
       Lease& lease = lt->second;
-      bool others = false;
-      for (const auto& [oid, o] : conns_) {
-        if (oid != cid && o->waiting > 0) others = true;
+      const uint32_t n = static_cast<uint32_t>(lease.cut.size());
+      cut_ancestors(*catalogue_.get(lease.dataset), lease.cut.data(), n, &anc_scratch_);
+      const CutCount k = count_cut(c, lease.dataset, lease.cut.data(), n, anc_scratch_);
+      if (!blocked) {
+        bool others = false;
+        for (const auto& [oid, o] : conns_) {
+          if (oid != e.first && o->waiting > 0) others = true;
+        }
+        const Admit a = admissible(c, k, others);
+        if (a == Admit::kYes) {
+          --c.waiting;
+          c.waiting_blocks -= n;
+          lease.ancestors = anc_scratch_;
+          admit(c, e.second, lease, /*deferred=*/true);
+          progress = true;
+          continue;
+        }
+        // One that does not fit stops those behind it, so that it is not starved by
+        // smaller ones; one over its share waits for its connection's releases.
+        if (a == Admit::kNoRoom) blocked = true;
+        else if (!over_share) over_share = e;
+      } else if (!holder && !c.held.empty() && held_all_.size() + k.new_to_all <= capacity_) {
+        holder = e;
       }
-      const CutCount k = count_cut(c, lease.dataset, lease.cut.data(),
-                                   static_cast<uint32_t>(lease.cut.size()));
-      const Admit a = admissible(c, k, others);
-      if (a == Admit::kYes) {
-        --c.waiting;
-        c.waiting_blocks -= static_cast<uint32_t>(lease.cut.size());
-        admit(c, lid, lease, /*deferred=*/true);
-        progress = true;
-        continue;
-      }
-      if (a == Admit::kNoRoom) {
-        blocked = true;  // later requests wait behind it, so that a large one is not starved
-      } else if (!have_fallback) {
-        fallback = {cid, lid};
-        have_fallback = true;
-      }
-      passed.insert(cid);
-      keep.emplace_back(cid, lid);
+      passed.insert(e.first);
+      keep.push_back(e);
     }
     waitq_ = std::move(keep);
-    if (!progress && have_fallback) {
-      // Every request that fits is over its share: rather than leave the room unused (a
-      // viewer that keeps its old leases while it waits would wait for itself), the first
-      // of them goes.
-      Connection& c = *conns_.at(fallback.first);
-      Lease& lease = c.leases.at(fallback.second);
-      --c.waiting;
-      c.waiting_blocks -= static_cast<uint32_t>(lease.cut.size());
-      admit(c, fallback.second, lease, /*deferred=*/true);
-      std::erase(waitq_, fallback);
-      progress = true;
-    }
+    if (progress) continue;
+    const std::optional<Entry> go = over_share ? over_share : holder;
+    if (!go) break;
+    Connection& c = *conns_.at(go->first);
+    Lease& lease = c.leases.at(go->second);
+    const uint32_t n = static_cast<uint32_t>(lease.cut.size());
+    --c.waiting;
+    c.waiting_blocks -= n;
+    cut_ancestors(*catalogue_.get(lease.dataset), lease.cut.data(), n, &lease.ancestors);
+    admit(c, go->second, lease, /*deferred=*/true);
+    std::erase(waitq_, *go);
+    progress = true;
   }
 }
 
@@ -927,6 +981,9 @@ void Server::release_lease(Connection& c, uint32_t lease_id) {
     --c.waiting;
     c.waiting_blocks -= static_cast<uint32_t>(lease.cut.size());
     std::erase(waitq_, std::make_pair(c.id, lease_id));
+  }
+  if (!lease.waiting) {
+    for (uint64_t a : lease.ancestors) unhold(c, BlockKey{lease.dataset, NodeId(a)});
   }
   for (size_t i = 0; i < lease.slots.size(); ++i) {
     const BlockKey key{lease.dataset, NodeId(lease.cut[i].node)};

@@ -75,6 +75,7 @@ class Server final : public CacheListener {
     std::vector<client::wire::CutEntry> cut;
     std::vector<uint32_t> slots;  // per cut entry: the pinned slot, or kNoSlot
     std::vector<JobRef> jobs;     // per cut entry: the job it waits for
+    std::vector<uint64_t> ancestors;  // held too, for the rebuilds (cut_ancestors)
     uint32_t pending = 0;
     // Not admitted yet (in waitq_): it holds nothing; its whole cut is pending.
     bool waiting = false;
@@ -130,13 +131,17 @@ class Server final : public CacheListener {
   bool handle_acquire(Connection& c, uint32_t req, client::wire::Reader& r);
   void release_lease(Connection& c, uint32_t lease);
   // ---- capacity (daemon/README.md, "Capacity") ----
-  // Counts the distinct blocks of a cut, those the connection does not hold yet, and
-  // those no admitted lease holds.
+  // The ancestors a cut's rebuilds will pin: the parent of every block that is not
+  // resident, and on up while the parent is not resident either. Sorted and distinct.
+  void cut_ancestors(const Dataset& ds, const client::wire::CutEntry* e, uint32_t n,
+                     std::vector<uint64_t>* out) const;
+  // Counts the distinct blocks of a cut and its ancestors, those the connection does not
+  // hold yet, and those no admitted lease holds.
   struct CutCount {
-    uint32_t distinct = 0, new_to_connection = 0, new_to_all = 0;
+    uint32_t cut = 0, distinct = 0, new_to_connection = 0, new_to_all = 0;
   };
   CutCount count_cut(const Connection& c, uint32_t dataset, const client::wire::CutEntry* e,
-                     uint32_t n);
+                     uint32_t n, const std::vector<uint64_t>& ancestors);
   // A connection's fair share of capacity_ now.
   uint32_t share() const;
   enum class Admit { kYes, kOverShare, kNoRoom };
@@ -192,7 +197,7 @@ class Server final : public CacheListener {
   bool admit_dirty_ = false;
   uint32_t published_share_ = 0;
   uint64_t waited_total_ = 0;
-  std::vector<uint64_t> cut_scratch_;
+  std::vector<uint64_t> cut_scratch_, anc_scratch_;
 };
 
 }  // namespace voltree::daemon

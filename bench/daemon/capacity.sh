@@ -21,7 +21,7 @@ SLOTS=${SLOTS:-100}
 CUT=${CUT:-75}
 CLIENTS=${CLIENTS:-4}
 TIMEOUT=${TIMEOUT:-30}
-PNG=${PNG:-$root/docs/bench/capacity.png}
+PNG=${PNG-$root/docs/bench/capacity.png}
 ct=$root/data/samples/cranium.raw
 [[ -f $ct ]] || { echo "capacity.sh: $ct missing (scripts/fetch-samples.sh)" >&2; exit 1; }
 for b in "$build/tools/voltree" "$build/daemon/voltreed"; do

@@ -87,6 +87,7 @@ TEST(Segment, GenerationsChangeOnEveryRefillAndTheSharesAreLive) {
   EXPECT_EQ(v.generation(2), 0u);
   BlockView b;
   b.id = NodeId(0);
+  b.voxels = v.slot(2);
   b.generation = v.generation_word(2);
   b.expected_generation = v.generation(2);
   EXPECT_TRUE(b.intact());

@@ -8,6 +8,7 @@
 
 #include <cstdlib>
 #include <cstring>
+#include <set>
 
 #include "client/daemon_block_source.h"
 #include "integration/daemon_harness.h"
@@ -23,7 +24,21 @@ constexpr uint64_t kCtBlockBytes = 34 * 34 * 34 * 2;
 
 // Lease capacity for a cache of `slots` slots and `workers` workers (server.cc).
 uint32_t capacity_of(uint32_t slots, uint32_t workers) {
-  return slots - std::min(slots / 2, slots / 8 + 2 * (workers + 2));
+  return slots - std::min(slots / 2, slots / 16 + 2 * (workers + 2));
+}
+
+// The ancestors of a cut's blocks: what the daemon counts beside a cold cut (server.cc,
+// cut_ancestors).
+size_t ancestors_of(const Layout& layout, const std::vector<NodeId>& cut) {
+  std::set<uint64_t> in_cut, up;
+  for (NodeId n : cut) in_cut.insert(n.raw());
+  for (NodeId n : cut) {
+    while (n.level() > 0) {
+      n = layout.parent(n);
+      if (!in_cut.count(n.raw())) up.insert(n.raw());
+    }
+  }
+  return up.size();
 }
 
 // A client process: acquires `cut` (in batches of `batch` blocks, each released before the
@@ -62,14 +77,16 @@ class Capacity : public ::testing::Test {
     ASSERT_FALSE(store_.empty());
     auto s = Store::Open(store_);
     ASSERT_TRUE(s.ok());
-    leaves_ = (*s)->layout().level_nodes(3);
+    layout_ = (*s)->layout();
+    leaves_ = layout_.level_nodes(3);
     ASSERT_EQ(leaves_.size(), 256u);
   }
-  void start(uint32_t slots, uint32_t workers) {
-    d_ = std::make_unique<DaemonProcess>(
-        dir_, std::vector<std::string>{"--mem", mem_for_slots(slots, kCtBlockBytes), "--disk", "0",
-                                       "--workers", std::to_string(workers), "--no-prefetch",
-                                       store_});
+  void start(uint32_t slots, uint32_t workers, std::vector<std::string> extra = {}) {
+    std::vector<std::string> args = {"--mem", mem_for_slots(slots, kCtBlockBytes), "--disk", "0",
+                                     "--workers", std::to_string(workers), "--no-prefetch"};
+    args.insert(args.end(), extra.begin(), extra.end());
+    args.push_back(store_);
+    d_ = std::make_unique<DaemonProcess>(dir_, args);
     ASSERT_TRUE(d_->wait_ready());
     auto c = client::Client::Connect(d_->socket());
     ASSERT_TRUE(c.ok());
@@ -82,6 +99,7 @@ class Capacity : public ::testing::Test {
   }
   TempDir dir_;
   std::string store_;
+  Layout layout_;
   std::vector<NodeId> leaves_;
   std::unique_ptr<DaemonProcess> d_;
   std::shared_ptr<client::Client> admin_;
@@ -90,39 +108,30 @@ class Capacity : public ::testing::Test {
 // The pin stall of issue 16: clients whose cuts together exceed the cache each got part of
 // their cut and waited for the rest forever. Now each cut waits whole until it fits.
 TEST_F(Capacity, FourClientsWhoseCutsTogetherAreThreeTimesTheCacheAllFinish) {
-  start(100, 2);  // capacity 80
-  // A holder takes the coarse levels first (37 blocks, in no client's cut), so that all
-  // four requests must wait: 37 + 75 > 80.
+  start(256, 2);  // capacity 232
+  // A holder takes 56 leaves first (and their parents), so that all four requests must
+  // wait: each needs its 192 leaves and their parents (up to 37 more).
   auto hc = client::Client::Connect(d_->socket());
   ASSERT_TRUE(hc.ok());
   auto holder_src = client::DaemonBlockSource::Open(*hc, store_);
   ASSERT_TRUE(holder_src.ok());
-  std::vector<NodeId> coarse;
-  {
-    auto s = Store::Open(store_);
-    ASSERT_TRUE(s.ok());
-    for (int l = 0; l <= 2; ++l) {
-      auto nodes = (*s)->layout().level_nodes(l);
-      coarse.insert(coarse.end(), nodes.begin(), nodes.end());
-    }
-  }
-  ASSERT_EQ(coarse.size(), 37u);
-  auto held = (*holder_src)->acquire(coarse);
+  auto held = (*holder_src)->acquire(leaves(200, 56));
   ASSERT_TRUE(held.ok());
   ASSERT_TRUE((*held)->wait_all(std::chrono::seconds(60)).ok());
 
-  // Four cuts of 75 distinct blocks (300 = 3x the 100 slots), overlapping by 15.
+  // Four cuts of 192 leaves (768 = 3x the 256 slots), overlapping.
   std::vector<std::unique_ptr<ChildProcess>> kids;
   for (int k = 0; k < 4; ++k) {
-    const std::vector<NodeId> cut = leaves(size_t(k) * 60, 75);
+    const std::vector<NodeId> cut = leaves(size_t(k) * 21, 192);
     kids.push_back(std::make_unique<ChildProcess>(
         [&, cut](int) { return whole_cut_client(store_, d_->socket(), cut, 0); }));
   }
   EXPECT_EQ(wait_stat(*admin_, "waiting_requests", [](uint64_t v) { return v == 4; },
                       std::chrono::seconds(30)),
             4u);
-  EXPECT_EQ(stat(*admin_, "waiting_blocks"), 300u);
-  EXPECT_EQ(stat(*admin_, "lease_blocks"), 37u);
+  EXPECT_EQ(stat(*admin_, "waiting_blocks"), 768u);
+  EXPECT_GE(stat(*admin_, "lease_blocks"), 56u);
+  EXPECT_LE(stat(*admin_, "lease_blocks"), 232u);
   // `voltree stat` shows them.
   int rc = -1;
   const std::string out = capture(voltree_bin() + " stat --socket " + d_->socket(), &rc);
@@ -173,29 +182,38 @@ TEST_F(Capacity, ACutOverTheLeaseCapacityIsRefusedWithItsNumbers) {
   start(100, 2);
   auto src = client::DaemonBlockSource::Open(admin_, store_);
   ASSERT_TRUE(src.ok());
-  auto big = (*src)->acquire(leaves(0, 81));
+  const uint32_t cap = capacity_of(100, 2);
+  ASSERT_EQ(cap, 86u);
+  // The largest run of leaves that fits with its ancestors, and one more.
+  size_t fit = 0;
+  while (fit + 1 + ancestors_of(layout_, leaves(0, fit + 1)) <= cap) ++fit;
+  const size_t over = fit + 1, with = over + ancestors_of(layout_, leaves(0, over));
+  auto big = (*src)->acquire(leaves(0, over));
   ASSERT_FALSE(big.ok());
   EXPECT_EQ(big.status().code(), Status::Code::kResourceExhausted);
-  EXPECT_NE(big.status().message().find("a cut of 81 blocks"), std::string::npos)
+  const std::string want = "a cut of " + std::to_string(over) + " blocks (" +
+                           std::to_string(with) + " with the parents";
+  EXPECT_NE(big.status().message().find(want), std::string::npos) << big.status().ToString();
+  EXPECT_NE(big.status().message().find("86 of its 100 slots"), std::string::npos)
       << big.status().ToString();
-  EXPECT_NE(big.status().message().find("80 of its 100 slots"), std::string::npos)
-      << big.status().ToString();
-  // A cut naming one block twice holds one slot: 80 distinct blocks fit.
-  std::vector<NodeId> cut = leaves(0, 80);
+  // A cut naming one block twice holds one slot: the run that fits, and its first again.
+  std::vector<NodeId> cut = leaves(0, fit);
   cut.push_back(cut.front());
   auto fits = (*src)->acquire(cut);
   ASSERT_TRUE(fits.ok()) << fits.status().ToString();
   EXPECT_TRUE((*fits)->wait_all(std::chrono::seconds(60)).ok());
-  EXPECT_EQ(stat(*admin_, "lease_blocks"), 80u);
+  EXPECT_EQ(stat(*admin_, "lease_blocks"), fit + ancestors_of(layout_, leaves(0, fit)));
   EXPECT_EQ(stat(*admin_, "protocol_errors"), 0u);
 }
 
 // The viewer's pattern (render/frame.cc): it keeps its previous cuts while it acquires the
 // next, which mostly overlaps them, and drops them once the new one is complete. Two
-// renderers acquire large batches meanwhile. The viewer's overlap costs it nothing, and
-// its over-share requests are admitted when the room is there: it never waits on itself.
+// renderers acquire large batches meanwhile. The viewer's overlap costs it nothing; its
+// new cut, queued behind a renderer's batch that waits for the viewer's old cuts to go,
+// is admitted when it fits (it holds leases: it may be what they wait for). Before that
+// rule the renderers waited until they timed out.
 TEST_F(Capacity, AViewerKeepingItsLastCutWhileAcquiringTheNextIsNotStarved) {
-  start(120, 2);  // capacity 97
+  start(120, 2, {"--log-level", "debug"});  // capacity 105
   const uint32_t cap = capacity_of(120, 2);
   ChildProcess viewer([&](int) {
     auto c = client::Client::Connect(d_->socket());
@@ -223,10 +241,10 @@ TEST_F(Capacity, AViewerKeepingItsLastCutWhileAcquiringTheNextIsNotStarved) {
   std::vector<std::unique_ptr<ChildProcess>> renderers;
   for (int k = 0; k < 2; ++k) {
     renderers.push_back(std::make_unique<ChildProcess>([&, k](int) {
-      // Batches of three quarters of the capacity, round and round the leaves.
+      // Batches of half the capacity (and their parents), round and round the leaves.
       for (int round = 0; round < 4; ++round) {
         const size_t from = size_t(k * 100 + round * 37) % (256 - cap);
-        int rc = whole_cut_client(store_, d_->socket(), leaves(from, cap * 3 / 4), 0);
+        int rc = whole_cut_client(store_, d_->socket(), leaves(from, cap / 2), 0);
         if (rc != 0) return rc;
       }
       return 0;
@@ -234,6 +252,11 @@ TEST_F(Capacity, AViewerKeepingItsLastCutWhileAcquiringTheNextIsNotStarved) {
   }
   EXPECT_EQ(viewer.wait(std::chrono::seconds(300)), 0);
   for (auto& r : renderers) EXPECT_EQ(r->wait(std::chrono::seconds(300)), 0);
+  if (HasFailure()) {
+    std::string log = d_->log();
+    std::fprintf(stderr, "voltreed's log (the end):\n%s\n",
+                 log.substr(log.size() > 20000 ? log.size() - 20000 : 0).c_str());
+  }
   EXPECT_EQ(wait_stat(*admin_, "lease_blocks", [](uint64_t v) { return v == 0; }), 0u);
   EXPECT_EQ(stat(*admin_, "waiting_requests"), 0u);
   EXPECT_EQ(d_->stop(), 0);
@@ -243,7 +266,7 @@ TEST_F(Capacity, AViewerKeepingItsLastCutWhileAcquiringTheNextIsNotStarved) {
 // pins, and reuses its slots for another client. The lost lease says so, and every view
 // whose slot was reused fails its check instead of handing out another block's bytes.
 TEST_F(Capacity, ASlotReusedUnderALostLeaseIsReportedNeverRead) {
-  start(40, 1);  // capacity 29
+  start(40, 1);  // capacity 32
   auto c = client::Client::Connect(d_->socket());
   ASSERT_TRUE(c.ok());
   auto src = client::DaemonBlockSource::Open(*c, store_);
@@ -275,7 +298,12 @@ TEST_F(Capacity, ASlotReusedUnderALostLeaseIsReportedNeverRead) {
   ASSERT_TRUE(other.ok());
   auto osrc = client::DaemonBlockSource::Open(*other, store_);
   ASSERT_TRUE(osrc.ok());
-  auto olease = (*osrc)->acquire(leaves(100, 29));
+  // As many leaves of another subtree as fit with their ancestors (the root is resident,
+  // and counted): they evict the lost lease's unpinned ancestors, then its leaves.
+  size_t n = 0;
+  while (n + 1 + ancestors_of(layout_, leaves(128, n + 1)) <= capacity_of(40, 1)) ++n;
+  ASSERT_GE(n, 20u);
+  auto olease = (*osrc)->acquire(leaves(128, n));
   ASSERT_TRUE(olease.ok());
   ASSERT_TRUE((*olease)->wait_all(std::chrono::seconds(60)).ok());
 
@@ -297,7 +325,7 @@ TEST_F(Capacity, ASlotReusedUnderALostLeaseIsReportedNeverRead) {
     ASSERT_TRUE(rec.reconstruct(v.id, want.data()).ok());
     EXPECT_EQ(got, want) << v.id.ToString();
   }
-  EXPECT_GE(reused, 1) << "29 new blocks in 40 slots must evict some of the 20";
+  EXPECT_GE(reused, 1) << n << " new leaves in 40 slots must evict some of the 20";
 }
 
 }  // namespace
