@@ -212,10 +212,7 @@ Result<std::unique_ptr<Lease>> DaemonBlockSource::acquire(const std::vector<Node
 }
 
 uint32_t DaemonBlockSource::max_batch_blocks() const {
-  const SegmentView& seg = client_->segment();
-  uint32_t share = seg.connection_share();
-  if (share == 0) share = std::max<uint32_t>(seg.slot_count() / 2, 1);  // not published yet
-  return std::min<uint32_t>(share, wire::kMaxCutBlocks);
+  return std::min<uint32_t>(client_->segment().batch_blocks(), wire::kMaxCutBlocks);
 }
 
 Status DaemonBlockSource::publish_visibility(

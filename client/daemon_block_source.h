@@ -40,13 +40,16 @@ class DaemonBlockSource final : public BlockSource {
   Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) override;
   const char* kind() const override { return "daemon"; }
 
-  // The most blocks one acquire should ask for: this connection's fair share of the
-  // daemon's cache now (SegmentHeader::connection_share; it changes as viewers come and
-  // go). A cut larger than that is best acquired in batches of this size, each released
-  // before the next: a lease over the share waits until this connection holds nothing
-  // else, and one over the cache's lease capacity is refused (ResourceExhausted).
+  // The most blocks one acquire should ask for: three quarters of this connection's fair
+  // share of the daemon's cache now (SegmentView::batch_blocks; the share changes as
+  // viewers come and go, and counts the ancestors a cold batch's rebuilds pin). A cut
+  // larger than that is best acquired in batches of this size, each released before the
+  // next: a lease over the share waits until this connection holds nothing else, and one
+  // whose blocks and ancestors exceed the lease capacity is refused (ResourceExhausted:
+  // halve the batch and retry).
   uint32_t max_batch_blocks() const;
-  // The most blocks one acquire may ask for at all (SegmentHeader::lease_capacity).
+  // The most blocks (with their ancestors) one acquire may ask for at all
+  // (SegmentHeader::lease_capacity).
   uint32_t lease_capacity() const { return client_->segment().lease_capacity(); }
 
   const DatasetInfo& dataset() const { return *info_; }

@@ -150,11 +150,11 @@ struct SegmentHeader {
   uint32_t slot_count;
   uint32_t daemon_pid;
   uint64_t created_unix_ns;
-  // Live (the daemon updates them; read with an atomic load, segment_view.h): the blocks
-  // all admitted leases together may hold (slots less the rebuild reserve: the most one
-  // acquire may ask for), and one connection's fair share of them now. A client that cuts
-  // a large cut into batches takes batches of connection_share blocks (daemon/README.md,
-  // "Capacity").
+  // Live (the daemon updates them; read with an atomic load, segment_view.h): the distinct
+  // blocks all admitted leases together may hold, the ancestors their rebuilds pin
+  // included (the slots less a reserve for rebuilds in flight: the most one acquire may
+  // need), and one connection's fair share of them now. A client that cuts a large cut into
+  // batches takes SegmentView::batch_blocks() (daemon/README.md, "Capacity").
   uint32_t lease_capacity;
   uint32_t connection_share;
 };

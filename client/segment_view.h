@@ -10,6 +10,7 @@
 
 #include <sys/types.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -50,6 +51,14 @@ class SegmentView {
   // The header's live fields, as the daemon last wrote them.
   uint32_t lease_capacity() const { return live_u32(&wire::SegmentHeader::lease_capacity); }
   uint32_t connection_share() const { return live_u32(&wire::SegmentHeader::connection_share); }
+  // The blocks one batch of a large cut should hold: three quarters of the connection
+  // share, the rest for the ancestors its rebuilds pin, which the daemon counts in the
+  // share too (a spatially coherent batch of n blocks has about n/7 of them); half the
+  // slots from a daemon that publishes no share. At least 1.
+  uint32_t batch_blocks() const {
+    const uint32_t share = connection_share();
+    return std::max<uint32_t>(share ? share / 4 * 3 : slot_count() / 2, 1);
+  }
 
  private:
   SegmentView() = default;

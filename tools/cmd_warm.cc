@@ -97,11 +97,10 @@ int run_warm(int argc, char** argv) {
   auto info = c.open(store);
   if (!info.ok()) return fail("warm", info.status());
   const Layout layout(info->dims, info->block);
-  // This connection's share of the daemon's cache (each batch is released before the next).
-  const uint32_t share = c.segment().connection_share();
-  const uint32_t batch_max = std::min<uint32_t>(
-      client::wire::kMaxCutBlocks,
-      share ? share : std::max<uint32_t>(c.segment().slot_count() / 2, 1));
+  // Batches of this connection's share of the daemon's cache (each released before the
+  // next; SegmentView::batch_blocks leaves room for the parents their rebuilds pin).
+  const uint32_t batch_max =
+      std::min<uint32_t>(client::wire::kMaxCutBlocks, c.segment().batch_blocks());
 
   std::vector<std::vector<NodeId>> cuts;
   if (!cuts_file.empty()) {

@@ -39,13 +39,17 @@ trap cleanup EXIT
 V=$build/tools/voltree
 "$V" import "$ct" --dims 256x256x108 --type i16 --spacing 0.957x0.957x1.5 --block 32 -q \
   -o "$WORK/ct32.voltree" >/dev/null
-# The level-3 blocks (8x8x4 = 256) in raster order; client k takes CUT of them from k*step,
-# so the cuts overlap a little and together cover CLIENTS*CUT blocks.
+# The level-3 blocks (8x8x4 = 256) in Morton order (spatially coherent, as a renderer's
+# batches are); client k takes CUT of them from k*step, so the cuts overlap a little and
+# together hold CLIENTS*CUT blocks.
 step=$(( (256 - CUT) / (CLIENTS > 1 ? CLIENTS - 1 : 1) ))
 all=()
-for z in 0 1 2 3; do for y in 0 1 2 3 4 5 6 7; do for x in 0 1 2 3 4 5 6 7; do
+for ((m = 0; m < 256; ++m)); do
+  x=$(( (m & 1) | ((m >> 2) & 2) | ((m >> 4) & 4) ))
+  y=$(( ((m >> 1) & 1) | ((m >> 3) & 2) | ((m >> 5) & 4) ))
+  z=$(( ((m >> 2) & 1) | ((m >> 4) & 2) ))
   all+=("L3($x,$y,$z)")
-done; done; done
+done
 for ((k = 0; k < CLIENTS; ++k)); do
   printf '%s\n' "${all[@]:$((k * step)):$CUT}" | paste -sd' ' > "$WORK/cut$k.txt"
 done

@@ -163,12 +163,13 @@ TEST_F(Capacity, ClientsAcquiringInBatchesOfTheirShareAllFinish) {
   ASSERT_TRUE(src.ok());
   const uint32_t cap = capacity_of(100, 2);
   EXPECT_EQ((*src)->lease_capacity(), cap);
-  EXPECT_EQ((*src)->max_batch_blocks(), cap) << "one connection alone: the whole capacity";
+  EXPECT_EQ((*src)->max_batch_blocks(), cap / 4 * 3)
+      << "one connection alone: the whole capacity, less room for the parents";
   std::vector<std::unique_ptr<ChildProcess>> kids;
   for (int k = 0; k < 4; ++k) {
     const std::vector<NodeId> cut = leaves(size_t(k) * 60, 75);
     kids.push_back(std::make_unique<ChildProcess>(
-        [&, cut](int) { return whole_cut_client(store_, d_->socket(), cut, cap / 4); }));
+        [&, cut](int) { return whole_cut_client(store_, d_->socket(), cut, cap / 4 * 3 / 4); }));
   }
   for (int k = 0; k < 4; ++k) {
     EXPECT_EQ(kids[size_t(k)]->wait(std::chrono::seconds(240)), 0) << "client " << k;
