@@ -146,7 +146,8 @@ set output '$PNG'
 set xlabel 'seconds'
 set ylabel 'blocks / requests'
 set title '$CLIENTS clients, cuts of $CUT blocks, $SLOTS-slot cache'
-set key outside
+set key below
+set yrange [0:$(( SLOTS * 11 / 10 ))]
 plot $plots
 EOF
   echo "plot: $PNG"
