@@ -74,6 +74,7 @@ class OwningLocalSource final : public BlockSource {
     return inner_->publish_visibility(v);
   }
   const char* kind() const override { return inner_->kind(); }
+  size_t max_batch_blocks() const override { return inner_->max_batch_blocks(); }
 
  private:
   std::unique_ptr<Store> store_;

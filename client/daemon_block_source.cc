@@ -168,6 +168,11 @@ Result<std::unique_ptr<DaemonBlockSource>> DaemonBlockSource::Open(
   return std::unique_ptr<DaemonBlockSource>(new DaemonBlockSource(std::move(client), info));
 }
 
+size_t DaemonBlockSource::max_batch_blocks() const {
+  const size_t quarter = std::max<size_t>(client_->segment().slot_count() / 4, 1);
+  return std::min<size_t>(quarter, wire::kMaxCutBlocks);
+}
+
 Result<std::unique_ptr<Lease>> DaemonBlockSource::acquire(const std::vector<NodeId>& cut) {
   std::unique_ptr<LeaseBuffers> buf = pool_->take();
   buf->entries.resize(cut.size());

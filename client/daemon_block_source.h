@@ -39,6 +39,11 @@ class DaemonBlockSource final : public BlockSource {
   Result<std::unique_ptr<Lease>> acquire(const std::vector<NodeId>& cut) override;
   Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) override;
   const char* kind() const override { return "daemon"; }
+  // The one place the size of a streamed part comes from (render/frame.h): a quarter of the
+  // segment's slots, so that the two leases a streaming frame holds at once stay within the
+  // half that one acquire may use (daemon/server.cc handle_acquire), and within the
+  // protocol's kMaxCutBlocks.
+  size_t max_batch_blocks() const override;
 
   const DatasetInfo& dataset() const { return *info_; }
   Client& client() { return *client_; }

@@ -135,6 +135,7 @@ Status ReconnectingSource::publish_visibility(const std::vector<std::pair<NodeId
 }
 
 const char* ReconnectingSource::kind() const { return shared_->get()->kind(); }
+size_t ReconnectingSource::max_batch_blocks() const { return shared_->get()->max_batch_blocks(); }
 
 int ReconnectingSource::replacements() const {
   std::lock_guard<std::mutex> l(shared_->mu);

@@ -34,6 +34,8 @@ class ReconnectingSource final : public BlockSource {
   Result<std::unique_ptr<Lease>> acquire(const std::vector<NodeId>& cut) override;
   Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) override;
   const char* kind() const override;
+  // The current source's (a reconnect or the fallback may change it).
+  size_t max_batch_blocks() const override;
   // How many times the connection was replaced (a reconnect or the fallback).
   int replacements() const;
 

@@ -73,8 +73,7 @@ void convert_to_texels(DataType t, const TexelMap& map, const void* voxels, size
   });
 }
 
-Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick, int capacity,
-                                                     int max_3d_texture_size, TexelMap map) {
+Result<Dims3> BrickPool::SlotGrid(Dims3 brick, int capacity, int max_3d_texture_size) {
   if (capacity < 1) return Status::InvalidArgument("brick pool: capacity must be >= 1");
   if (brick.x < 1 || brick.y < 1 || brick.z < 1) {
     return Status::InvalidArgument("brick pool: brick dims must be positive, got " + brick.ToString());
@@ -105,6 +104,12 @@ Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick
           std::to_string(max_3d_texture_size) + ")");
     }
   }
+  return slots;
+}
+
+Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick, int capacity,
+                                                     int max_3d_texture_size, TexelMap map) {
+  ASSIGN_OR_RETURN(const Dims3 slots, SlotGrid(brick, capacity, max_3d_texture_size));
   std::unique_ptr<BrickPool> pool(new BrickPool());
   pool->dtype_ = dtype;
   pool->map_ = map;

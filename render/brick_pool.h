@@ -77,6 +77,9 @@ class BrickPool {
   // map: how the converted types' voxels become texels (texel_map; ignored by the others).
   static Result<std::unique_ptr<BrickPool>> Create(DataType dtype, Dims3 brick, int capacity,
                                                    int max_3d_texture_size, TexelMap map = {});
+  // The slots per axis Create lays out for `capacity` (capacity() is their product, which
+  // may exceed the capacity asked for by part of a row or layer). Errors: as Create's.
+  static Result<Dims3> SlotGrid(Dims3 brick, int capacity, int max_3d_texture_size);
 
   DataType dtype() const { return dtype_; }
   const Dims3& brick() const { return brick_; }

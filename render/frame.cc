@@ -39,12 +39,11 @@ Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context,
   }
   ASSIGN_OR_RETURN(p->renderer_, Renderer::Create(context, p->geometry_, options.render));
   // The brick pool sized once for any cut (a cut never has more nodes than there are
-  // leaves): never regrown, and its atlas has one shape whatever came before.
+  // leaves) within its budget: never regrown, and its atlas has one shape whatever came before.
   const Layout& layout = p->geometry_.layout;
   const int64_t leaves = layout.grid(layout.leaf_level()).count();
-  const int64_t brick_bytes = layout.voxels_with_apron() * int64_t{texel_format(meta.dtype).gpu_bytes};
-  const int64_t slots = std::clamp<int64_t>(options.pool_bytes / std::max<int64_t>(brick_bytes, 1), 1, leaves);
-  RETURN_IF_ERROR(p->renderer_->reserve(static_cast<int>(std::min<int64_t>(slots, 1 << 30))));
+  RETURN_IF_ERROR(p->renderer_->reserve(static_cast<int>(std::min<int64_t>(leaves, p->renderer_->pool_limit()))));
+  if (options.stream_blocks < 0) return Status::InvalidArgument("--stream-blocks must be >= 0");
   p->errors_.resize(kErrorMetricCount);
   return p;
 }
@@ -306,13 +305,78 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
   return cut;
 }
 
-Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
+size_t FramePipeline::stream_batch() const {
+  size_t batch = source_->max_batch_blocks();
+  if (options_.stream_blocks > 0) {
+    const auto knob = static_cast<size_t>(options_.stream_blocks);
+    batch = batch == 0 ? knob : std::min(batch, knob);
+  }
+  return batch == 0 ? SIZE_MAX : batch;
+}
+
+// Front to back, so every ray meets the blocks of part k before those of part k + 1, and
+// the renderer's target (premultiplied colour and opacity in floats) carries the
+// compositing and the early ray termination from part to part. The next part is acquired
+// before this one is drawn (a daemon rebuilds it meanwhile), so at most two leases are held.
+Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<NodeId>& cut,
+                                    FrameReport* report) {
+  const std::vector<NodeId> order = renderer_->front_to_back(camera, cut);
+  const size_t batch = stream_batch();
+  double acquire_ms = 0;
+  auto acquire_part = [&](size_t first) -> Result<std::unique_ptr<Lease>> {
+    const auto t0 = Clock::now();
+    const size_t n = std::min(batch, order.size() - first);
+    const std::vector<NodeId> part(order.begin() + static_cast<std::ptrdiff_t>(first),
+                                   order.begin() + static_cast<std::ptrdiff_t>(first + n));
+    ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source_->acquire(part));
+    report->hits += static_cast<int>(lease->ready().size());
+    report->requested += static_cast<int>(lease->pending());
+    ++report->batches;
+    acquire_ms += ms_since(t0);
+    return lease;
+  };
+  RETURN_IF_ERROR(renderer_->begin_frame(camera));
+  report->new_lease = true;
+  std::unique_ptr<Lease> lease;
+  if (!order.empty()) {
+    ASSIGN_OR_RETURN(lease, acquire_part(0));
+  }
+  for (size_t first = 0; lease; first += batch) {
+    const auto t_wait = Clock::now();
+    RETURN_IF_ERROR(lease->wait_all(options_.wait));
+    acquire_ms += ms_since(t_wait);
+    std::unique_ptr<Lease> next;
+    if (order.size() - first > batch) {
+      ASSIGN_OR_RETURN(next, acquire_part(first + batch));
+    }
+    ASSIGN_OR_RETURN(const FrameStats part, renderer_->draw_more(camera, lease->ready()));
+    report->stats.add(part);
+    lease = std::move(next);  // releases the part just drawn
+  }
+  report->acquire_ms = acquire_ms;
+  return Status::Ok();
+}
+
+Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
   if (!tf_set_) return Status::InvalidArgument("FramePipeline: no transfer function set");
-  if (rq.width <= 0 || rq.height <= 0) return Status::InvalidArgument("FramePipeline: empty image");
-  if (rq.budget < 0) return Status::InvalidArgument("--budget must be >= 0");
+  if (request.width <= 0 || request.height <= 0) return Status::InvalidArgument("FramePipeline: empty image");
+  if (request.budget < 0) return Status::InvalidArgument("--budget must be >= 0");
   const auto t_start = Clock::now();
   const Layout& layout = geometry_.layout;
   FrameReport report;
+  // A progressive frame (the viewer) never waits, so it is not streamed: it holds its cut's
+  // lease and the last cuts' (stand-ins) at once. Its cut stays within one lease of the
+  // source: a larger budget (or every leaf) is cut down to that many blocks, and the report
+  // says so.
+  FrameRequest rq = request;
+  if (rq.progressive && rq.cut == nullptr && !rq.single_texture) {
+    const size_t bound = source_->max_batch_blocks();
+    const int64_t asked = rq.budget > 0 ? rq.budget : layout.grid(layout.leaf_level()).count();
+    if (bound > 0 && asked > static_cast<int64_t>(bound)) {
+      rq.budget = static_cast<int64_t>(bound);
+      report.budget_capped = rq.budget;
+    }
+  }
   report.blocks_per_level.assign(layout.levels(), 0);
   report.level = layout.leaf_level();
   const double scale = std::clamp(rq.draw_scale, 1e-3, 1.0);
@@ -341,13 +405,7 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& rq) {
     report.acquire_ms = ms_since(t_blocks);
     ASSIGN_OR_RETURN(report.stats, renderer_->draw(draw_camera, drawn));
   } else {
-    ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source_->acquire(cut));
-    report.new_lease = true;
-    report.hits = static_cast<int>(lease->ready().size());
-    report.requested = static_cast<int>(lease->pending());
-    RETURN_IF_ERROR(lease->wait_all(options_.wait));
-    report.acquire_ms = ms_since(t_blocks);
-    ASSIGN_OR_RETURN(report.stats, renderer_->draw(draw_camera, lease->ready()));
+    RETURN_IF_ERROR(draw_streamed(draw_camera, cut, &report));
   }
   report.total_ms = ms_since(t_start);
   return report;

@@ -4,7 +4,8 @@
 //   FramePipeline::Create(context, store, source, options)   once: geometry, renderer
 //   set_transfer_function(tf)     per TF edit: TfTables sampled once, errors and the
 //                                 visibility level's opacity rebuilt lazily
-//   render(request)               per frame: visibility, LOD cut, blocks, draw
+//   render(request)               per frame: visibility, LOD cut, blocks, draw (a cut of
+//                                 any size: streamed through the source in bounded parts)
 //   read_image()                  the last frame as an 8-bit image
 //
 // What is kept between frames: the GL context (the caller's), the renderer (its brick pool:
@@ -93,6 +94,12 @@ struct FrameReport {
   int stand_ins = 0;
   bool complete = true;                // every block of the cut drawn at its own level
   int draw_width = 0, draw_height = 0; // the drawn image (the request's size × draw_scale)
+  // Streaming (not progressive): the leases the cut was acquired and drawn in, front to
+  // back (1 while it fits one; FramePipelineOptions::stream_blocks, BlockSource::max_batch_blocks).
+  int batches = 0;
+  // Progressive: the budget the frame was cut down to because its cut would not fit one
+  // lease of the source (0: not capped). The viewer says so; `voltree render` streams.
+  int64_t budget_capped = 0;
   double render_ms() const { return (stats.upload_seconds + stats.draw_seconds) * 1e3; }
 };
 
@@ -100,10 +107,16 @@ struct FramePipelineOptions {
   RenderOptions render;
   VisibilityOptions visibility;
   std::chrono::milliseconds wait{std::chrono::minutes(10)};  // per lease
-  // The brick pool is reserved at creation for min(leaves, pool_bytes / brick) blocks (no
-  // cut has more nodes than there are leaves), so it is never regrown (which would drop every
-  // resident brick) and its atlas has the same shape whatever the frames before were.
-  int64_t pool_bytes = int64_t{256} << 20;
+  // The brick pool (its budget is render.pool_bytes) is reserved at creation for
+  // min(leaves, Renderer::pool_limit()) blocks (no cut has more nodes than there are
+  // leaves), so it is never regrown (which would drop every resident brick) and its atlas has
+  // the same shape whatever the frames before were. A cut larger than the pool is drawn in
+  // pool-sized passes (Renderer::draw_more).
+  // The most blocks one lease of a frame holds; 0: the source's max_batch_blocks() (the
+  // daemon's cache share, the local source's cache). A cut with more is streamed: acquired
+  // in front-to-back parts of this size, the next one acquired while one is drawn, each
+  // drawn under the parts before it and released (`--stream-blocks`, a tuning and test knob).
+  int64_t stream_blocks = 0;
 };
 
 class FramePipeline {
@@ -165,6 +178,10 @@ class FramePipeline {
   Status estimate_visibility(const FrameRequest& rq, FrameReport* report);
   bool visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const;
   Result<std::vector<BlockView>> resident_cut(const std::vector<NodeId>& cut, FrameReport* report);
+  // The blocks per lease of a streamed frame (SIZE_MAX: no bound).
+  size_t stream_batch() const;
+  // A non-progressive frame: the cut acquired and drawn in parts of stream_batch().
+  Status draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, FrameReport* report);
 
   GlContext* context_ = nullptr;
   const Store* store_ = nullptr;

@@ -319,6 +319,21 @@ Status GlContext::make_current() {
   return Status::Ok();
 }
 
+int64_t GlContext::free_video_memory_bytes() const {
+  // Both extensions report KiB. Neither enum is in every header epoxy ships, so by value.
+  constexpr GLenum kNvxCurrentAvailableVidmem = 0x9049;  // GL_GPU_MEMORY_INFO_CURRENT_AVAILABLE_VIDMEM_NVX
+  constexpr GLenum kAtiTextureFreeMemory = 0x87FC;       // GL_TEXTURE_FREE_MEMORY_ATI
+  GLint kib[4] = {0, 0, 0, 0};
+  if (epoxy_has_gl_extension("GL_NVX_gpu_memory_info")) {
+    glGetIntegerv(kNvxCurrentAvailableVidmem, kib);
+  } else if (epoxy_has_gl_extension("GL_ATI_meminfo")) {
+    glGetIntegerv(kAtiTextureFreeMemory, kib);  // [0]: total free in the pool
+  }
+  while (glGetError() != GL_NO_ERROR) {
+  }
+  return kib[0] > 0 ? int64_t{kib[0]} << 10 : 0;
+}
+
 bool GlContext::is_software() const {
   return renderer_.find("llvmpipe") != std::string::npos ||
          renderer_.find("softpipe") != std::string::npos;

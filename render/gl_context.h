@@ -18,6 +18,7 @@
 // object made with it, from that thread only. Destroy GL objects before the context.
 #pragma once
 
+#include <cstdint>
 #include <memory>
 #include <string>
 
@@ -68,6 +69,10 @@ class GlContext {
   // Driver limits the renderer checks against.
   int max_texture_size() const { return max_texture_size_; }
   int max_3d_texture_size() const { return max_3d_texture_size_; }
+  // The video memory free now, in bytes, where the driver says (GL_NVX_gpu_memory_info:
+  // current available; GL_ATI_meminfo: free texture memory); 0 where it does not (llvmpipe,
+  // and drivers with neither extension). Asked at every call: it changes as others allocate.
+  int64_t free_video_memory_bytes() const;
 
  private:
   GlContext() = default;

@@ -70,6 +70,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(GlContext& context, const Vol
     return Status::InvalidArgument("sampling rate must be within [1, 64] samples per voxel");
   }
   if (options.batch < 0) return Status::InvalidArgument("batch must be >= 0");
+  if (options.pool_bytes < 0) return Status::InvalidArgument("brick pool budget must be >= 0 bytes");
   if (options.tf_entries < 2 || options.tf_entries > context.max_texture_size()) {
     return Status::InvalidArgument("transfer function texture: entries must be within [2, " +
                                    std::to_string(context.max_texture_size()) + "]");
@@ -82,6 +83,14 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(GlContext& context, const Vol
   r->context_ = &context;
   r->volume_ = volume;
   r->options_ = options;
+  if (r->options_.pool_bytes == 0) r->options_.pool_bytes = default_pool_bytes(context);
+  // The slots the budget pays for, within what one 3D texture can hold.
+  const Dims3 brick = volume.layout.apron_dims();
+  const int64_t brick_bytes = brick.count() * int64_t{texel_format(volume.dtype).gpu_bytes};
+  const int64_t max3d = context.max_3d_texture_size();
+  const int64_t fit = (max3d / brick.x) * (max3d / brick.y) * (max3d / brick.z);
+  const int64_t paid = r->options_.pool_bytes / std::max<int64_t>(brick_bytes, 1);
+  r->pool_limit_ = static_cast<int>(std::clamp<int64_t>(std::min(paid, fit), 1, int64_t{1} << 30));
   ASSIGN_OR_RETURN(r->program_, Program::Build({{GL_VERTEX_SHADER, "raycast.vert.glsl"},
                                                 {GL_FRAGMENT_SHADER, "raycast.frag.glsl"}}));
   r->vao_ = make_vertex_array();
@@ -127,11 +136,27 @@ Status Renderer::set_transfer_function(const TfTables& tables) {
   return check_gl("uploading the transfer function");
 }
 
+int64_t default_pool_bytes(const GlContext& context) {
+  const int64_t free = context.free_video_memory_bytes();
+  return free > 0 ? std::max<int64_t>(free / 2, int64_t{64} << 20) : kDefaultPoolBytes;
+}
+
 Status Renderer::reserve(int blocks) {
+  blocks = std::max(1, std::min(blocks, pool_limit_));
+  if (pool_ && pool_->capacity() >= blocks) return Status::Ok();
+  // The atlas rounds up to whole rows and layers of slots; at the budget that could pass
+  // it, so ask for fewer until the whole atlas fits.
+  for (;;) {
+    ASSIGN_OR_RETURN(const Dims3 grid, BrickPool::SlotGrid(volume_.layout.apron_dims(), blocks,
+                                                           context_->max_3d_texture_size()));
+    const int64_t over = grid.count() - pool_limit_;
+    if (over <= 0 || blocks == 1) break;
+    blocks = static_cast<int>(std::max<int64_t>(1, blocks - std::max<int64_t>(1, over / 2)));
+  }
   if (pool_ && pool_->capacity() >= blocks) return Status::Ok();
   pool_.reset();
   ASSIGN_OR_RETURN(pool_, BrickPool::Create(volume_.dtype, volume_.layout.apron_dims(),
-                                            std::max(blocks, 1), context_->max_3d_texture_size(),
+                                            blocks, context_->max_3d_texture_size(),
                                             texel_map(volume_.dtype, volume_.value_min, volume_.value_max)));
   return Status::Ok();
 }
@@ -164,8 +189,33 @@ Status Renderer::ensure_target(int width, int height) {
 }
 
 Result<FrameStats> Renderer::draw(const Camera& camera, const std::vector<BlockView>& blocks) {
+  RETURN_IF_ERROR(begin_frame(camera));
+  return draw_more(camera, blocks);
+}
+
+Status Renderer::begin_frame(const Camera& camera) {
   if (!tf_set_) return Status::InvalidArgument("renderer: no transfer function set");
   RETURN_IF_ERROR(ensure_target(camera.width(), camera.height()));
+  const float zero[4] = {0, 0, 0, 0};
+  glClearNamedFramebufferfv(fbo_.get(), GL_COLOR, 0, zero);
+  drawn_in_frame_ = false;
+  return check_gl("clearing the render target");
+}
+
+std::vector<NodeId> Renderer::front_to_back(const Camera& camera, const std::vector<NodeId>& cut) const {
+  const Vec3& sp = volume_.spacing;
+  const Vec3 eye_leaf{camera.eye().x / sp.x, camera.eye().y / sp.y, camera.eye().z / sp.z};
+  const std::vector<size_t> order = render::front_to_back(volume_.layout, cut, eye_leaf);
+  std::vector<NodeId> sorted(order.size());
+  for (size_t i = 0; i < order.size(); ++i) sorted[i] = cut[order[i]];
+  return sorted;
+}
+
+Result<FrameStats> Renderer::draw_more(const Camera& camera, const std::vector<BlockView>& blocks) {
+  if (!tf_set_) return Status::InvalidArgument("renderer: no transfer function set");
+  if (!color_ || camera.width() != width_ || camera.height() != height_) {
+    return Status::InvalidArgument("renderer: draw_more without begin_frame at this size");
+  }
   const auto t_start = Clock::now();
   const Layout& layout = volume_.layout;
   const Vec3& sp = volume_.spacing;
@@ -179,19 +229,39 @@ Result<FrameStats> Renderer::draw(const Camera& camera, const std::vector<BlockV
     ids[i] = blocks[i].id;
   }
   const Vec3 eye_leaf{camera.eye().x / sp.x, camera.eye().y / sp.y, camera.eye().z / sp.z};
-  const std::vector<size_t> order = front_to_back(layout, ids, eye_leaf);
+  const std::vector<size_t> order = render::front_to_back(layout, ids, eye_leaf);
 
-  RETURN_IF_ERROR(reserve(static_cast<int>(blocks.size())));
+  RETURN_IF_ERROR(reserve(static_cast<int>(std::min<size_t>(blocks.size(), size_t{1} << 30))));
   std::vector<const BlockView*> views(order.size());
   for (size_t i = 0; i < order.size(); ++i) views[i] = &blocks[order[i]];
+  FrameStats stats;
+  stats.blocks = static_cast<int>(blocks.size());
+  // A cut larger than the pool: pool-sized passes, front to back. A pass's uploads may reuse
+  // the slots the pass before drew from; GL orders a texture update after the draws issued
+  // before it, so those draws still see their bricks.
+  const size_t capacity = static_cast<size_t>(pool_->capacity());
+  std::vector<const BlockView*> pass;
+  for (size_t first = 0; first < views.size(); first += capacity) {
+    const size_t count = std::min(capacity, views.size() - first);
+    pass.assign(views.begin() + static_cast<std::ptrdiff_t>(first),
+                views.begin() + static_cast<std::ptrdiff_t>(first + count));
+    RETURN_IF_ERROR(draw_pass(camera, pass, &stats));
+  }
+  stats.draw_seconds = seconds_since(t_start) - stats.upload_seconds;
+  return stats;
+}
+
+Status Renderer::draw_pass(const Camera& camera, const std::vector<const BlockView*>& views,
+                           FrameStats* stats) {
+  const Layout& layout = volume_.layout;
+  const Vec3& sp = volume_.spacing;
   std::vector<int> slots;
   const BrickPool::Stats before = pool_->stats();
   const auto t_upload = Clock::now();
   RETURN_IF_ERROR(pool_->make_resident(views, &slots));
-  FrameStats stats;
-  stats.upload_seconds = seconds_since(t_upload);
-  stats.uploaded = static_cast<int>(pool_->stats().uploads - before.uploads);
-  stats.blocks = static_cast<int>(blocks.size());
+  stats->upload_seconds += seconds_since(t_upload);
+  stats->uploaded += static_cast<int>(pool_->stats().uploads - before.uploads);
+  ++stats->passes;
 
   const double leaf_step = min_spacing(sp) / options_.sampling_rate;
   const Dims3 brick = pool_->brick();
@@ -222,16 +292,16 @@ Result<FrameStats> Renderer::draw(const Camera& camera, const std::vector<BlockV
     g.box_hi[3] = static_cast<float>(level);
     gpu.push_back(g);
   }
-  stats.drawn = static_cast<int>(gpu.size());
+  stats->drawn += static_cast<int>(gpu.size());
+  if (gpu.empty()) return Status::Ok();
   const Dims3& b = layout.block();
   const Vec3 block_extent{static_cast<double>(b.x) * sp.x, static_cast<double>(b.y) * sp.y,
                           static_cast<double>(b.z) * sp.z};
   const int max_steps = static_cast<int>(std::ceil(length(block_extent) / leaf_step)) + 4;
   ASSIGN_OR_RETURN(FrameStats d, draw_blocks(camera, gpu, pool_->texture(), pool_->atlas_dims(),
                                              max_steps));
-  stats.draw_calls = d.draw_calls;
-  stats.draw_seconds = seconds_since(t_start) - stats.upload_seconds;
-  return stats;
+  stats->draw_calls += d.draw_calls;
+  return Status::Ok();
 }
 
 Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector<GpuBlock>& blocks,
@@ -251,8 +321,6 @@ Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector
   }
   glBindFramebuffer(GL_FRAMEBUFFER, fbo_.get());
   glViewport(0, 0, width_, height_);
-  const float zero[4] = {0, 0, 0, 0};
-  glClearNamedFramebufferfv(fbo_.get(), GL_COLOR, 0, zero);
 
   const GLuint p = program_.id();
   glUseProgram(p);
@@ -298,15 +366,19 @@ Result<FrameStats> Renderer::draw_blocks(const Camera& camera, const std::vector
   const GLint read_loc = program_.uniform("read_accum");
   const size_t n = blocks.size();
   const size_t batch = options_.batch > 0 ? static_cast<size_t>(options_.batch) : std::max<size_t>(n, 1);
+  // An earlier part of the frame (begin_frame / draw_more) left its colour and opacity in
+  // the target: these blocks read it, as every call after the first does.
+  if (drawn_in_frame_ && n > 0) glTextureBarrier();
   for (size_t first = 0; first < n; first += batch) {
     const size_t count = std::min(batch, n - first);
     glProgramUniform1i(p, base_loc, static_cast<GLint>(first));
-    glProgramUniform1i(p, read_loc, first > 0 ? 1 : 0);
+    glProgramUniform1i(p, read_loc, first > 0 || drawn_in_frame_ ? 1 : 0);
     glDrawArraysInstanced(GL_TRIANGLES, 0, 36, static_cast<GLsizei>(count));
     ++stats.draw_calls;
     // The next blocks read what these wrote (early ray termination across blocks).
     if (first + count < n) glTextureBarrier();
   }
+  if (n > 0) drawn_in_frame_ = true;
   glDisable(GL_BLEND);
   glDisable(GL_CULL_FACE);
   glBindFramebuffer(GL_FRAMEBUFFER, 0);
@@ -404,7 +476,7 @@ Result<std::vector<uint8_t>> Renderer::assemble_single_volume(const VolumeGeomet
 Result<FrameStats> Renderer::draw_single(const Camera& camera) {
   if (!tf_set_) return Status::InvalidArgument("renderer: no transfer function set");
   if (!single_texture_) return Status::InvalidArgument("single-texture mode: no volume set");
-  RETURN_IF_ERROR(ensure_target(camera.width(), camera.height()));
+  RETURN_IF_ERROR(begin_frame(camera));
   const auto t0 = Clock::now();
   const Vec3& sp = volume_.spacing;
   const Dims3& d = volume_.layout.dims();
@@ -423,7 +495,7 @@ Result<FrameStats> Renderer::draw_single(const Camera& camera) {
   const int max_steps = static_cast<int>(std::ceil(length(volume_.extent()) / leaf_step)) + 4;
   ASSIGN_OR_RETURN(FrameStats stats, draw_blocks(camera, {g}, single_texture_.get(),
                                                  {d.x + 2, d.y + 2, d.z + 2}, max_steps));
-  stats.blocks = stats.drawn = 1;
+  stats.blocks = stats.drawn = stats.passes = 1;
   stats.draw_seconds = seconds_since(t0);
   return stats;
 }

@@ -24,6 +24,7 @@
 #include <epoxy/gl.h>
 
 #include <array>
+#include <cstdint>
 #include <memory>
 #include <vector>
 
@@ -81,15 +82,36 @@ struct RenderOptions {
   std::array<float, 3> background{0, 0, 0};
   // Entries of the transfer function's 1D texture.
   int tf_entries = 4096;
+  // The brick pool's budget on the GPU, in bytes (0: default_pool_bytes of the context). The
+  // pool never holds more slots than fit it; a cut with more blocks is drawn in passes that
+  // each fill the pool (front to back, compositing carried across).
+  int64_t pool_bytes = 0;
 };
+
+// The brick pool's default budget: half the video memory free now where the driver says
+// (GlContext::free_video_memory_bytes), else kDefaultPoolBytes (llvmpipe: the pool is host
+// memory, and 256 MiB holds 3,400 bricks of 32^3 u8 or i16).
+inline constexpr int64_t kDefaultPoolBytes = int64_t{256} << 20;
+int64_t default_pool_bytes(const GlContext& context);
 
 struct FrameStats {
   int blocks = 0;           // in the cut
   int drawn = 0;            // drawn (not fully transparent under the transfer function)
   int uploaded = 0;         // copied into the brick pool for this frame
   int draw_calls = 0;
+  int passes = 0;           // brick-pool fills: 1 while the cut fits the pool
   double upload_seconds = 0;  // making the cut resident (CPU side of the copies)
   double draw_seconds = 0;    // sorting, recording and finishing the GPU work
+  // The sums over the parts of a frame drawn in parts (Renderer::draw_more).
+  void add(const FrameStats& o) {
+    blocks += o.blocks;
+    drawn += o.drawn;
+    uploaded += o.uploaded;
+    draw_calls += o.draw_calls;
+    passes += o.passes;
+    upload_seconds += o.upload_seconds;
+    draw_seconds += o.draw_seconds;
+  }
 };
 
 class Renderer {
@@ -117,9 +139,12 @@ class Renderer {
   Status set_transfer_function(const TfTables& tables);
   const TfTables& tf_tables() const { return tf_tables_; }
 
-  // The brick pool holds at least this many blocks (grows, never shrinks; growing drops
-  // what was resident). A frame with a larger cut grows it too.
+  // The brick pool holds at least min(blocks, pool_limit()) blocks (grows, never shrinks;
+  // growing drops what was resident). A frame with a larger cut grows it too, up to the limit.
   Status reserve(int blocks);
+  // The most bricks the pool may hold: RenderOptions::pool_bytes over a brick's bytes on the
+  // GPU, and no more than one 3D texture of GL_MAX_3D_TEXTURE_SIZE holds.
+  int pool_limit() const { return pool_limit_; }
   // Drops every resident brick (their voxels belong to a store no longer drawn).
   void forget_bricks() {
     if (pool_) pool_->clear();
@@ -128,7 +153,21 @@ class Renderer {
 
   // Draws a cut. `blocks`: the views of its nodes (distinct ids, layout's brick dims and
   // the volume's dtype), in any order. Errors: InvalidArgument (size, views), and GL.
+  // = begin_frame + draw_more. More blocks than pool_limit() are drawn in passes.
   Result<FrameStats> draw(const Camera& camera, const std::vector<BlockView>& blocks);
+
+  // A cut in parts (streaming, render/frame.h): begin_frame clears the target; each
+  // draw_more draws its blocks front to back *under* what the earlier parts left (the
+  // target holds premultiplied colour and opacity in floats, and rays already opaque skip
+  // the new blocks), so the parts of a front-to-back order — every block of part k in
+  // front of or beside those of part k+1 — give the image of the whole cut drawn at once:
+  // the same draw calls in the same order (bit-identical when the bricks sit in the same
+  // atlas slots). The views need to live only during their draw_more call.
+  // REQUIRES for draw_more: begin_frame with a camera of the same view and size.
+  Status begin_frame(const Camera& camera);
+  Result<FrameStats> draw_more(const Camera& camera, const std::vector<BlockView>& blocks);
+  // `cut` in the order draw_more draws it (visibility_order.h for this camera's eye).
+  std::vector<NodeId> front_to_back(const Camera& camera, const std::vector<NodeId>& cut) const;
 
   // Single-texture mode: the volume at full resolution with a one-voxel edge-replicated
   // border ((dims+2)^3 values of the dtype, x fastest), uploaded once.
@@ -160,6 +199,8 @@ class Renderer {
   struct GpuBlock;
   Result<FrameStats> draw_blocks(const Camera& camera, const std::vector<GpuBlock>& blocks,
                                  GLuint volume_texture, const Dims3& texture_dims, int max_steps);
+  // One brick-pool fill of draw_more: `views` front to back, at most the pool's capacity.
+  Status draw_pass(const Camera& camera, const std::vector<const BlockView*>& views, FrameStats* stats);
 
   GlContext* context_ = nullptr;
   VolumeGeometry volume_;
@@ -169,6 +210,8 @@ class Renderer {
   Buffer blocks_buffer_;
   size_t blocks_buffer_bytes_ = 0;
   std::unique_ptr<BrickPool> pool_;
+  int pool_limit_ = 1;
+  bool drawn_in_frame_ = false;  // a draw call since begin_frame (the next ones read the target)
   Texture tf_texture_;
   TfTables tf_tables_;
   double tf_lo_ = 0, tf_hi_ = 1;

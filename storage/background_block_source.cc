@@ -91,6 +91,8 @@ class BackgroundSource final : public BlockSource {
     return std::unique_ptr<Lease>(new BackgroundLease(shared_, std::move(job)));
   }
   const char* kind() const override { return inner_->kind(); }
+  // What a lease here holds in the end is what the inner source handed over.
+  size_t max_batch_blocks() const override { return inner_->max_batch_blocks(); }
 
  private:
   void work() {

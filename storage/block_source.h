@@ -57,6 +57,11 @@ class BlockSource {
   }
   // "local" or "daemon".
   virtual const char* kind() const = 0;
+  // The most blocks one lease should hold, so that a caller may keep two at once (one being
+  // drawn, the next being rebuilt) within the source's own bound: the daemon's share of its
+  // cache, the local source's cache. A larger cut is acquired in parts of at most this
+  // many (render/frame.h streams them); the daemon refuses a larger acquire. 0: no bound.
+  virtual size_t max_batch_blocks() const { return 0; }
 };
 
 // In-process source over `store` (which must outlive it), keeping up to cache_bytes of

@@ -1,5 +1,6 @@
 // The in-process BlockSource: rebuilds blocks from the store, keeping recently used
 // blocks (and their ancestors, which every rebuild needs) in a small LRU cache.
+#include <algorithm>
 #include <cstring>
 #include <list>
 #include <mutex>
@@ -34,6 +35,9 @@ class LocalSource final : public BlockSource {
       : store_(store), rec_(store), capacity_(std::max<size_t>(1, cache_bytes / rec_.block_bytes())) {}
 
   const char* kind() const override { return "local"; }
+  // Two leases of a quarter of the cache each leave half of it to the ancestors the next
+  // rebuilds need: what a lease holds beyond the cache would be memory the bound misses.
+  size_t max_batch_blocks() const override { return std::max<size_t>(capacity_ / 4, 1); }
 
   Result<std::unique_ptr<Lease>> acquire(const std::vector<NodeId>& cut) override {
     const Layout& layout = store_.layout();

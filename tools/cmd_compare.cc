@@ -28,6 +28,7 @@
 #include "tools/compare_process.h"
 #include "tools/reading_options.h"
 #include "tools/render_json.h"
+#include "tools/render_options.h"
 
 namespace voltree::tools {
 namespace {
@@ -298,7 +299,7 @@ int run_compare(int argc, char** argv) {
       "budget and metric, the LOD image, its CIELUV ΔE image and the % of pixels with ΔE >= 6; "
       "results.csv/.json, pct_ge_6.png, blocks_per_level.png in DIR."};
   std::string store_path, tf_name, view_text = "30,15,1", size_text = "256x256", out_dir, socket;
-  std::string budgets_text, metrics_text, rows_text;
+  std::string budgets_text, metrics_text, rows_text, gpu_pool_text;
   double oracle_stop = kNoticeable;
   std::string oracle_gain = "mean-de";
   int64_t levels_budget = -1;
@@ -337,6 +338,7 @@ int run_compare(int argc, char** argv) {
                  "samples per voxel along each ray, passed to render (default: render's own)");
   app.add_option("--levels-budget", levels_budget,
                  "the budget whose cuts blocks_per_level.png shows (default: the middle one)");
+  add_gpu_pool_option(app, &gpu_pool_text);
   app.add_flag("--json", json_out, "print one JSON object (the summary and every row)");
   app.add_option("-o,--output", out_dir, "output folder (created)")->required();
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
@@ -396,12 +398,13 @@ int run_compare(int argc, char** argv) {
   // One GL context, one block source and one frame pipeline for every image.
   auto ctx = render::GlContext::Create();
   if (!ctx.ok()) return fail("compare", ctx.status());
-  const size_t cache_bytes = (static_cast<size_t>(leaves) * 2 + 64) *
-                             static_cast<size_t>(layout.voxels_with_apron()) * dtype_size(meta.dtype);
-  auto opened_source = client::connect_or_local(**store, socket, cache_bytes);
+  // Every leaf twice over where that is small; a larger store streams its cuts through a
+  // bounded cache (render/frame.h).
+  auto opened_source = client::connect_or_local(**store, socket, render_cache_bytes(**store, 0));
   if (!opened_source.ok()) return fail("compare", opened_source.status());
   std::unique_ptr<BlockSource> source = std::move(opened_source).value();
   render::FramePipelineOptions options;
+  if (!resolve_gpu_pool(app, gpu_pool_text, &options.render.pool_bytes)) return 2;
   if (sampling_rate > 0) options.render.sampling_rate = sampling_rate;
   auto pipeline = render::FramePipeline::Create(**ctx, **store, *source, options);
   if (!pipeline.ok()) return fail("compare", pipeline.status());

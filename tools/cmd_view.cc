@@ -43,6 +43,7 @@
 #include "storage/transfer_function.h"
 #include "tools/command.h"
 #include "tools/reading_options.h"
+#include "tools/render_options.h"
 #include "tools/view_schedule.h"
 #include "tools/view_tf.h"
 #include "tools/view_tf_editor.h"
@@ -299,6 +300,7 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
                    {"drawn", r.stats.drawn},
                    {"uploaded", r.stats.uploaded},
                    {"draw_calls", r.stats.draw_calls},
+                   {"budget_capped", r.budget_capped},  // 0: the cut as asked
                    {"errors_ms", r.errors_ms},
                    {"visibility_ms", r.visibility_ms},
                    {"prioritise_ms", r.prioritise_ms},
@@ -319,7 +321,7 @@ int run_view(int argc, char** argv) {
                "[ ] budget down/up, m metric, v visibility, t transfer-function editor, , and . a time "
                "series' previous and next step, q quit."};
   std::string store_path, tf_name = "ct-bone", socket, size_text = "512x512", view_text = "30,15,1";
-  std::string screenshots = ".", replay_path, frames_json_path;
+  std::string screenshots = ".", replay_path, frames_json_path, gpu_pool_text;
   ReadingOptions reading_options;
   int64_t budget = 0;
   bool shading = false;
@@ -339,6 +341,7 @@ int run_view(int argc, char** argv) {
   add_reading_options(app, &reading_options);  // the start; keys m and v change it
   app.add_flag("--shading", shading, "start with gradient shading on");
   app.add_option("--sampling-rate", rate, "samples per voxel along each ray (1-64)")->capture_default_str();
+  add_gpu_pool_option(app, &gpu_pool_text);
   app.add_option("--screenshots", screenshots, "directory of the screenshots (key s; --replay's steps)")
       ->capture_default_str();
   app.add_option("--replay", replay_path,
@@ -487,6 +490,7 @@ int run_view(int argc, char** argv) {
   render::FramePipelineOptions options;
   options.render.shading = shading;
   options.render.sampling_rate = rate;
+  if (!resolve_gpu_pool(app, gpu_pool_text, &options.render.pool_bytes)) return 2;
   auto pipeline_or = render::FramePipeline::Create(**ctx, **store, *source, options);
   if (!pipeline_or.ok()) return fail("view", pipeline_or.status());
   render::FramePipeline& pipeline = **pipeline_or;
@@ -530,6 +534,7 @@ int run_view(int argc, char** argv) {
 
   render::FrameReport last;
   bool have_frame = false;
+  bool capped_said = false;  // the capped cut told on stdout
   int64_t frames = 0;
   int shots = 0, window_shots = 0;
   size_t step = 0;
@@ -712,6 +717,10 @@ int run_view(int argc, char** argv) {
           per_level += " " + std::to_string(last.blocks_per_level[l]);
         }
         ImGui::TextUnformatted(per_level.c_str());
+        if (last.budget_capped > 0) {
+          ImGui::TextWrapped("cut capped at %lld blocks: one lease of the source (voltree render streams "
+                             "larger cuts)", static_cast<long long>(last.budget_capped));
+        }
       }
       ImGui::TextWrapped("source: %s", source_text.c_str());
 
@@ -779,6 +788,13 @@ int run_view(int argc, char** argv) {
       auto report = pipeline.render(rq);
       if (!report.ok()) return fail("view", report.status());
       last = *report;
+      if (last.budget_capped > 0 && !capped_said) {  // once: the panel shows it on every frame
+        std::printf("voltree view: the cut is capped at %lld blocks, what one lease of %s holds; "
+                    "`voltree render` streams larger cuts\n",
+                    static_cast<long long>(last.budget_capped), pipeline.source().kind());
+        std::fflush(stdout);
+        capped_said = true;
+      }
       schedule.drawn(last, is_moving);
       have_frame = true;
       drawn_w = fb_w;

@@ -39,6 +39,8 @@ nlohmann::json render_json(const RenderJsonInput& in) {
                         {"drawn", r.stats.drawn},
                         {"uploaded", r.stats.uploaded},
                         {"draw_calls", r.stats.draw_calls},
+                        {"batches", r.batches},           // leases the cut was streamed in
+                        {"pool_passes", r.stats.passes},  // brick-pool fills
                         {"acquire_ms", r.acquire_ms},
                         {"upload_ms", r.stats.upload_seconds * 1e3},
                         {"draw_ms", r.stats.draw_seconds * 1e3},

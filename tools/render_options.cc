@@ -1,5 +1,7 @@
 #include "tools/render_options.h"
 
+#include <algorithm>
+
 #include "cli/cli.h"
 #include "render/camera.h"
 #include "tools/command.h"
@@ -28,6 +30,11 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
   app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (>= 1)")
       ->capture_default_str();
   app.add_option("--batch", f->batch, "blocks per draw call (0: one call)")->capture_default_str();
+  add_gpu_pool_option(app, &f->gpu_pool_text);
+  app.add_option("--stream-blocks", f->stream_blocks,
+                 "the most blocks acquired at once: a larger cut is drawn in front-to-back parts of this "
+                 "many (0: as many as the source allows, the daemon's cache share)")
+      ->capture_default_str();
   app.add_flag("--single-texture", f->single,
                "reference mode: the whole volume at full resolution as one 3D texture");
   app.add_flag("--json", f->json, "print one JSON object");
@@ -60,6 +67,9 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
   const auto reading = resolve_reading(f->reading);
   if (!reading.ok()) return cli::usage_error(app, reading.status().message());
   if (f->budget < 0) return fail(command, Status::InvalidArgument("--budget must be >= 0"));
+  if (f->stream_blocks < 0) return cli::usage_error(app, "--stream-blocks must be >= 0");
+  if (!resolve_gpu_pool(app, f->gpu_pool_text, &plan->options.render.pool_bytes)) return 2;
+  plan->options.stream_blocks = f->stream_blocks;
   auto view = render::parse_view(f->view_text);
   if (!view.ok()) return fail(command, view.status());
   auto tf = TransferFunction::Load(f->tf_name);
@@ -76,11 +86,31 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
   return std::nullopt;
 }
 
+void add_gpu_pool_option(CLI::App& app, std::string* text) {
+  app.add_option("--gpu-pool", *text,
+                 "the brick pool's budget on the GPU, e.g. 512M, 4G (default: half the free video memory "
+                 "where the driver says, else 256M); a larger cut is drawn in passes");
+}
+
+bool resolve_gpu_pool(const CLI::App& app, const std::string& text, int64_t* pool_bytes) {
+  if (text.empty()) return true;
+  uint64_t bytes = 0;
+  if (!cli::size_option(app, "--gpu-pool", text, &bytes)) return false;
+  constexpr uint64_t kMin = uint64_t{1} << 20;
+  if (bytes < kMin || bytes > (uint64_t{1} << 50)) {
+    cli::usage_error(app, "--gpu-pool: expected 1M to 1P, got '" + text + "'");
+    return false;
+  }
+  *pool_bytes = static_cast<int64_t>(bytes);
+  return true;
+}
+
 size_t render_cache_bytes(const Store& store, int64_t budget) {
   const Layout& layout = store.layout();
   const int64_t max_blocks = budget > 0 ? budget : layout.grid(layout.leaf_level()).count();
-  return (static_cast<size_t>(max_blocks) * 2 + 64) * static_cast<size_t>(layout.voxels_with_apron()) *
-         dtype_size(store.meta().dtype);
+  const size_t want = (static_cast<size_t>(max_blocks) * 2 + 64) * static_cast<size_t>(layout.voxels_with_apron()) *
+                      dtype_size(store.meta().dtype);
+  return std::min(want, kMaxRenderCacheBytes);
 }
 
 }  // namespace voltree::tools

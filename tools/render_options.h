@@ -22,13 +22,15 @@ struct RenderFlags {
   bool shading = false, json = false, single = false;
   double rate = 1.0;
   int batch = render::RenderOptions{}.batch;
+  std::string gpu_pool_text;   // --gpu-pool SIZE ("": the driver's default)
+  int64_t stream_blocks = 0;   // --stream-blocks N (0: the source's bound)
   int time_step = -1;
   ReadingOptions reading;
 };
 
 // Adds every option of `voltree render` (STORE, --tf, --view, --budget, the reading's,
-// --visibility-size, --size, --shading, --socket, --sampling-rate, --batch,
-// --single-texture, --json, --time, -o) and the reading's help as the footer.
+// --visibility-size, --size, --shading, --socket, --sampling-rate, --batch, --gpu-pool,
+// --stream-blocks, --single-texture, --json, --time, -o) and the reading's help as the footer.
 void add_render_flags(CLI::App& app, RenderFlags* flags);
 
 // What the flags ask for: the frame, the pipeline's options and the transfer function (in
@@ -45,8 +47,15 @@ struct RenderPlan {
 std::optional<int> resolve_render_flags(const char* command, const CLI::App& app, RenderFlags* flags,
                                         RenderPlan* plan);
 
+// `--gpu-pool SIZE`: the brick pool's budget on the GPU (render::RenderOptions::pool_bytes).
+void add_gpu_pool_option(CLI::App& app, std::string* text);
+// Parses it into *pool_bytes ("" leaves it 0: the driver's default); false after a usage error.
+bool resolve_gpu_pool(const CLI::App& app, const std::string& text, int64_t* pool_bytes);
+
 // The local source's cache for one frame of `budget` blocks (0: every leaf): room for twice
-// the cut's blocks and 64 more.
+// the cut's blocks and 64 more, and no more than kMaxRenderCacheBytes: a larger cut is
+// streamed through the cache (render/frame.h), so the memory stays bounded whatever the store.
+inline constexpr size_t kMaxRenderCacheBytes = size_t{512} << 20;
 size_t render_cache_bytes(const Store& store, int64_t budget);
 
 }  // namespace voltree::tools

@@ -88,6 +88,51 @@ TEST(Tools, RenderPublishesItsVisibility) {
   EXPECT_EQ(stat(**c, "protocol_errors"), 0u);
 }
 
+// Issue 16 item 1: a cut larger than the daemon's cache (refused before: "a cut of N blocks
+// does not fit the cache") is streamed through it in front-to-back parts, and its image is
+// the one a daemon large enough for one part draws.
+TEST(Tools, RenderStreamsACutLargerThanTheDaemonsCache) {
+  const std::string store = ct_store(16);  // 1,792 leaves
+  ASSERT_FALSE(store.empty());
+  TempDir dir;
+  constexpr uint64_t kCt16BlockBytes = 18 * 18 * 18 * 2;
+  DaemonProcess small(dir, {"--mem", mem_for_slots(400, kCt16BlockBytes), "--disk", "0", store}, "small");
+  DaemonProcess large(dir, {"--mem", "128M", "--disk", "0", store}, "large");
+  ASSERT_TRUE(small.wait_ready());
+  ASSERT_TRUE(large.wait_ready());
+  auto render = [&](const DaemonProcess& d, const std::string& png) {
+    int rc = 0;
+    const std::string out = capture(voltree_bin() + " render " + store + " --socket " + d.socket() +
+                                        " --tf ct-bone --budget 0 --size 128x128 --json -o " + png,
+                                    &rc);
+    EXPECT_EQ(rc, 0) << out;
+    return rc == 0 ? nlohmann::json::parse(out) : nlohmann::json::object();
+  };
+  const nlohmann::json streamed = render(small, dir / "streamed.png");
+  const nlohmann::json whole = render(large, dir / "whole.png");
+  ASSERT_FALSE(streamed.empty());
+  ASSERT_FALSE(whole.empty());
+  EXPECT_EQ(streamed["source"], "daemon");
+  EXPECT_EQ(streamed["blocks"], 1792);
+  EXPECT_EQ(whole["blocks"], 1792);
+  EXPECT_EQ(whole["batches"], 1);
+  // About 400 slots: parts of a quarter of them.
+  EXPECT_GE(streamed["batches"].get<int>(), 1792 / 100);
+  EXPECT_EQ(streamed["drawn"], whole["drawn"]);
+
+  int rc = 0;
+  const std::string diff =
+      capture(voltree_bin() + " diff " + (dir / "streamed.png") + " " + (dir / "whole.png") + " --json", &rc);
+  ASSERT_EQ(rc, 0) << diff;
+  const auto d = nlohmann::json::parse(diff);
+  EXPECT_LE(d["pct_ge_6"].get<double>(), 0.1) << diff;
+  EXPECT_LT(d["max"].get<double>(), 2.0) << diff;
+
+  auto c = client::Client::Connect(small.socket());
+  ASSERT_TRUE(c.ok());
+  EXPECT_EQ(stat(**c, "protocol_errors"), 0u);
+}
+
 TEST(Tools, ErrorsAreOneLineAndUsageErrorsExitTwo) {
   const std::string store = ct_store(32);
   ASSERT_FALSE(store.empty());

@@ -121,6 +121,93 @@ TEST(FramePipeline, ATransferFunctionChangeIsUsedAtTheNextFrame) {
   EXPECT_GT(testing::pct_noticeable(*bone, *changed), 1.0);
 }
 
+// Streaming (issue 16 item 1): a cut drawn in front-to-back parts, compositing carried
+// across them, is the image of the cut drawn at once.
+struct StreamRun {
+  Image image;
+  FrameReport report;
+  int pool_capacity = 0;
+  int64_t pool_bytes = 0;  // the atlas's bytes on the GPU
+};
+
+StreamRun render_streamed(const FrameRequest& rq, const FramePipelineOptions& options, size_t cache_bytes) {
+  StreamRun run;
+  auto store = Store::Open(testing::ct_store());
+  EXPECT_TRUE(store.ok());
+  if (!store.ok()) return run;
+  auto source = make_local_block_source(**store, cache_bytes);
+  auto p = FramePipeline::Create(*testing::context(), **store, *source, options);
+  EXPECT_TRUE(p.ok()) << p.status().ToString();
+  if (!p.ok()) return run;
+  auto tf = TransferFunction::Load("ct-bone");
+  EXPECT_TRUE(tf.ok());
+  const StoreMeta& meta = (*store)->meta();
+  EXPECT_TRUE((*p)->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter)).ok());
+  auto report = (*p)->render(rq);
+  EXPECT_TRUE(report.ok()) << report.status().ToString();
+  if (!report.ok()) return run;
+  run.report = *report;
+  auto image = (*p)->read_image();
+  EXPECT_TRUE(image.ok());
+  if (image.ok()) run.image = std::move(image).value();
+  const BrickPool* pool = (*p)->renderer().pool();
+  run.pool_capacity = pool->capacity();
+  run.pool_bytes = pool->atlas_dims().count() * int64_t{texel_format(meta.dtype).gpu_bytes};
+  return run;
+}
+
+TEST(FramePipeline, AStreamedCutIsTheImageOfOneBatch) {
+  ASSERT_FALSE(testing::ct_store().empty());
+  const size_t cache = size_t{256} << 20;
+  for (const char* view : {"30,15,1", "200,-40,1.6"}) {
+    for (int64_t budget : {0, 120}) {
+      const FrameRequest rq = request(view, budget);
+      const StreamRun one = render_streamed(rq, {}, cache);
+      ASSERT_EQ(one.report.batches, 1) << view << " " << budget;
+      ASSERT_GT(one.report.stats.blocks, 40);
+
+      // Parts of 7 blocks, the brick pool holding the whole cut: the same draw calls in the
+      // same order into the same atlas slots, so the same pixels.
+      FramePipelineOptions parts;
+      parts.stream_blocks = 7;
+      const StreamRun streamed = render_streamed(rq, parts, cache);
+      EXPECT_EQ(streamed.report.batches, (one.report.stats.blocks + 6) / 7) << view << " " << budget;
+      EXPECT_EQ(streamed.report.stats.blocks, one.report.stats.blocks);
+      EXPECT_EQ(streamed.report.stats.drawn, one.report.stats.drawn);
+      EXPECT_EQ(streamed.report.stats.passes, streamed.report.batches);
+      EXPECT_EQ(streamed.image.rgb, one.image.rgb) << view << " " << budget;
+
+      // And a brick pool of 20 slots' bytes: pool-sized passes within each part, the bricks in
+      // other slots (a few pixels by ΔE < 1: the rounding of the atlas coordinates).
+      FramePipelineOptions small = parts;
+      small.stream_blocks = 50;
+      const int64_t brick_bytes = 34 * 34 * 34 * 2;  // a 32^3 i16 brick with its apron, R16_SNORM
+      small.render.pool_bytes = 20 * brick_bytes + brick_bytes / 2;
+      const StreamRun pooled = render_streamed(rq, small, cache);
+      EXPECT_LE(pooled.pool_bytes, small.render.pool_bytes);
+      EXPECT_LE(pooled.pool_capacity, 20);
+      EXPECT_GE(pooled.report.stats.passes, (one.report.stats.blocks + 19) / 20);
+      EXPECT_EQ(pooled.report.stats.drawn, one.report.stats.drawn);
+      auto d = delta_e(pooled.image, one.image);
+      ASSERT_TRUE(d.ok());
+      EXPECT_LE(d->pct_ge_6, 0.1) << view << " " << budget;
+      EXPECT_LT(d->max, 2.0) << view << " " << budget;
+    }
+  }
+}
+
+// The local source bounds its leases by its cache (a quarter each), so a cut larger than
+// that streams through it: the memory stays the cache's whatever the cut.
+TEST(FramePipeline, TheLocalSourceStreamsACutLargerThanItsCache) {
+  ASSERT_FALSE(testing::ct_store().empty());
+  const FrameRequest rq = request("30,15,1", 0);
+  const StreamRun one = render_streamed(rq, {}, size_t{256} << 20);
+  const size_t brick_bytes = 34 * 34 * 34 * 2;
+  const StreamRun bounded = render_streamed(rq, {}, 64 * brick_bytes);  // leases of 16 blocks
+  EXPECT_EQ(bounded.report.batches, (one.report.stats.blocks + 15) / 16);
+  EXPECT_EQ(bounded.image.rgb, one.image.rgb);
+}
+
 TEST(FramePipeline, NoTransferFunctionIsAnError) {
   ASSERT_FALSE(testing::ct_store().empty());
   auto store = Store::Open(testing::ct_store());
