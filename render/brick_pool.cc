@@ -169,6 +169,13 @@ Status BrickPool::upload(const BlockView& v, int slot) {
   return check_gl(("uploading block " + v.id.ToString()).c_str());
 }
 
+void BrickPool::touch(const std::vector<NodeId>& ids) {
+  for (NodeId id : ids) {
+    auto it = table_.find(id);
+    if (it != table_.end()) lru_.splice(lru_.begin(), lru_, it->second);
+  }
+}
+
 Status BrickPool::make_resident(const std::vector<const BlockView*>& blocks,
                                 std::vector<int>* slots) {
   if (blocks.size() > static_cast<size_t>(capacity_)) {

@@ -102,6 +102,10 @@ class BrickPool {
   struct Range { double lo = 0, hi = 0; };
   const Range& value_range(int slot) const { return ranges_[static_cast<size_t>(slot)]; }
 
+  // Marks the resident ones of `ids` most recently used, in that order (the last one at
+  // the front); the others are ignored. A cut drawn in parts touches all of it first, so
+  // that while it fits the pool, no part evicts a brick a later part draws.
+  void touch(const std::vector<NodeId>& ids);
   // Is the block resident now (no LRU update)?
   bool resident(NodeId id) const { return table_.count(id) != 0; }
   size_t resident_count() const { return table_.size(); }

@@ -336,6 +336,9 @@ Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<Node
     return lease;
   };
   RETURN_IF_ERROR(renderer_->begin_frame(camera));
+  // As make_resident does for one call: the cut's resident bricks first, so the parts'
+  // uploads evict bricks of other cuts first.
+  renderer_->touch(order);
   report->new_lease = true;
   std::unique_ptr<Lease> lease;
   if (!order.empty()) {
@@ -365,12 +368,13 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
   const Layout& layout = geometry_.layout;
   FrameReport report;
   // A progressive frame (the viewer) never waits, so it is not streamed: it holds its cut's
-  // lease and the last cuts' (stand-ins) at once. Its cut stays within one lease of the
-  // source: a larger budget (or every leaf) is cut down to that many blocks, and the report
-  // says so.
+  // lease (and the last cuts', as stand-ins) for as long as the view stays. Its cut may use
+  // what a streaming frame's two parts use together, 2 × max_batch_blocks() (voltreed: the
+  // half of its slots that one acquire may use); a larger budget (or every leaf) is cut down
+  // to that many blocks, and the report says so.
   FrameRequest rq = request;
   if (rq.progressive && rq.cut == nullptr && !rq.single_texture) {
-    const size_t bound = source_->max_batch_blocks();
+    const size_t bound = 2 * source_->max_batch_blocks();
     const int64_t asked = rq.budget > 0 ? rq.budget : layout.grid(layout.leaf_level()).count();
     if (bound > 0 && asked > static_cast<int64_t>(bound)) {
       rq.budget = static_cast<int64_t>(bound);

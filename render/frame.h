@@ -98,7 +98,8 @@ struct FrameReport {
   // back (1 while it fits one; FramePipelineOptions::stream_blocks, BlockSource::max_batch_blocks).
   int batches = 0;
   // Progressive: the budget the frame was cut down to because its cut would not fit one
-  // lease of the source (0: not capped). The viewer says so; `voltree render` streams.
+  // lease of the source, 2 × BlockSource::max_batch_blocks() (0: not capped). The viewer
+  // says so; `voltree render` streams.
   int64_t budget_capped = 0;
   double render_ms() const { return (stats.upload_seconds + stats.draw_seconds) * 1e3; }
 };

@@ -166,6 +166,12 @@ class Renderer {
   // REQUIRES for draw_more: begin_frame with a camera of the same view and size.
   Status begin_frame(const Camera& camera);
   Result<FrameStats> draw_more(const Camera& camera, const std::vector<BlockView>& blocks);
+  // Before the parts of a cut: its bricks resident now are marked most recently used
+  // (BrickPool::touch, in the given order), so a cut that fits the pool loses none of them
+  // to the uploads of its parts, and its bricks keep their slots (the image of one draw).
+  void touch(const std::vector<NodeId>& cut) {
+    if (pool_) pool_->touch(cut);
+  }
   // `cut` in the order draw_more draws it (visibility_order.h for this camera's eye).
   std::vector<NodeId> front_to_back(const Camera& camera, const std::vector<NodeId>& cut) const;
 

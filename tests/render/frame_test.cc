@@ -208,6 +208,34 @@ TEST(FramePipeline, TheLocalSourceStreamsACutLargerThanItsCache) {
   EXPECT_EQ(bounded.image.rgb, one.image.rgb);
 }
 
+// The viewer's frames never wait, so they are not streamed: a cut larger than the two parts
+// of a streamed frame together is capped to that many blocks (and said so); an LOD cut is
+// then selected within that budget.
+TEST(FramePipeline, AProgressiveCutLargerThanOneLeaseIsCapped) {
+  ASSERT_FALSE(testing::ct_store().empty());
+  auto store = Store::Open(testing::ct_store());
+  ASSERT_TRUE(store.ok());
+  auto source = make_local_block_source(**store, 32 * size_t{34 * 34 * 34 * 2});  // leases of 8
+  ASSERT_EQ(source->max_batch_blocks(), 8u);
+  auto p = FramePipeline::Create(*testing::context(), **store, *source);
+  ASSERT_TRUE(p.ok());
+  auto tf = TransferFunction::Load("ct-bone");
+  ASSERT_TRUE(tf.ok());
+  const StoreMeta& meta = (*store)->meta();
+  ASSERT_TRUE((*p)->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter)).ok());
+  for (int64_t budget : {0, 40, 16, 10}) {
+    FrameRequest rq = request("30,15,1", budget);
+    rq.progressive = true;
+    auto r = (*p)->render(rq);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    EXPECT_EQ(r->budget_capped, budget == 0 || budget > 16 ? 16 : 0) << budget;
+    int cut = 0;
+    for (int n : r->blocks_per_level) cut += n;
+    EXPECT_LE(cut, 16) << budget;
+    EXPECT_GT(cut, 0) << budget;
+  }
+}
+
 TEST(FramePipeline, NoTransferFunctionIsAnError) {
   ASSERT_FALSE(testing::ct_store().empty());
   auto store = Store::Open(testing::ct_store());
