@@ -306,12 +306,13 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
 }
 
 size_t FramePipeline::stream_batch() const {
-  size_t batch = source_->max_batch_blocks();
-  if (options_.stream_blocks > 0) {
-    const auto knob = static_cast<size_t>(options_.stream_blocks);
-    batch = batch == 0 ? knob : std::min(batch, knob);
-  }
-  return batch == 0 ? SIZE_MAX : batch;
+  // The source's bound, the knob, and the brick pool: a part larger than the pool would be
+  // drawn in two passes, the second mostly empty.
+  const BrickPool* pool = renderer_->pool();
+  size_t batch = static_cast<size_t>(pool ? pool->capacity() : renderer_->pool_limit());
+  if (const size_t bound = source_->max_batch_blocks(); bound > 0) batch = std::min(batch, bound);
+  if (options_.stream_blocks > 0) batch = std::min(batch, static_cast<size_t>(options_.stream_blocks));
+  return std::max<size_t>(batch, 1);
 }
 
 // Front to back, so every ray meets the blocks of part k before those of part k + 1, and

@@ -114,7 +114,8 @@ struct FramePipelineOptions {
   // the same shape whatever the frames before were. A cut larger than the pool is drawn in
   // pool-sized passes (Renderer::draw_more).
   // The most blocks one lease of a frame holds; 0: the source's max_batch_blocks() (the
-  // daemon's cache share, the local source's cache). A cut with more is streamed: acquired
+  // daemon's cache share, the local source's cache), and never more than the brick pool
+  // holds. A cut with more is streamed: acquired
   // in front-to-back parts of this size, the next one acquired while one is drawn, each
   // drawn under the parts before it and released (`--stream-blocks`, a tuning and test knob).
   int64_t stream_blocks = 0;
@@ -179,7 +180,8 @@ class FramePipeline {
   Status estimate_visibility(const FrameRequest& rq, FrameReport* report);
   bool visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const;
   Result<std::vector<BlockView>> resident_cut(const std::vector<NodeId>& cut, FrameReport* report);
-  // The blocks per lease of a streamed frame (SIZE_MAX: no bound).
+  // The blocks per lease of a streamed frame: the least of the brick pool's capacity, the
+  // source's max_batch_blocks() and options_.stream_blocks.
   size_t stream_batch() const;
   // A non-progressive frame: the cut acquired and drawn in parts of stream_batch().
   Status draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, FrameReport* report);

@@ -55,7 +55,7 @@ bool resolve_gpu_pool(const CLI::App& app, const std::string& text, int64_t* poo
 // The local source's cache for one frame of `budget` blocks (0: every leaf): room for twice
 // the cut's blocks and 64 more, and no more than kMaxRenderCacheBytes: a larger cut is
 // streamed through the cache (render/frame.h), so the memory stays bounded whatever the store.
-inline constexpr size_t kMaxRenderCacheBytes = size_t{512} << 20;
+inline constexpr size_t kMaxRenderCacheBytes = size_t{256} << 20;
 size_t render_cache_bytes(const Store& store, int64_t budget);
 
 }  // namespace voltree::tools
