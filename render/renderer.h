@@ -90,7 +90,7 @@ struct RenderOptions {
 
 // The brick pool's default budget: half the video memory free now where the driver says
 // (GlContext::free_video_memory_bytes), else kDefaultPoolBytes (llvmpipe: the pool is host
-// memory, and 256 MiB holds 3,400 bricks of 32^3 u8 or i16).
+// memory, and 256 MiB holds 3,375 bricks of 32^3 u8 or i16).
 inline constexpr int64_t kDefaultPoolBytes = int64_t{256} << 20;
 int64_t default_pool_bytes(const GlContext& context);
 

@@ -3,6 +3,7 @@
 # bench/daemon/daemon_bench.cc for what each table measures):
 #   A. warm acquire of a 1000-block cut, p50/p99     B. throughput with 1,2,4,8 clients
 #   C. miss path MB/s per worker                      D. against redis-server and memcached
+#   E. streaming cuts: a full-resolution cut larger than the cache (stream.sh)
 # Data: the CT imported with 16^3 blocks (2,341 nodes: the 1000-block cut, 11.7 KB blocks),
 # the CT with 32^3 blocks (78.6 KB blocks) for D again, and a synthetic 512^3 noise volume
 # (4,681 nodes of 32^3) for the miss path.
@@ -46,3 +47,7 @@ echo
 echo "# CT, 32^3 blocks (all 293 nodes as the cut: 78,608-byte blocks)"
 "$B" --store "$WORK/ct32.voltree" --miss-store "$WORK/ct32.voltree" --voltreed "$D" \
   --work "$WORK/run32" --cut 293 --seconds "$SECS" --clients "$CLIENTS" --workers "$WORKERS"
+echo
+# Streaming cuts (issue 16 item 1): a full-resolution cut larger than the daemon's cache.
+# STREAM_N=1024 for docs/BENCHMARKS.md (a 2-minute import); 512 by default here.
+WORK="$WORK/stream" N="${STREAM_N:-512}" bash "$root/bench/daemon/stream.sh" "$build"

@@ -302,6 +302,67 @@ TEST(RayCast, SecondFrameUploadsNothing) {
   EXPECT_EQ(f3->uploaded, static_cast<int>(vol.layout().level_nodes(1).size()));
 }
 
+// A brick pool of a few slots (RenderOptions::pool_bytes) draws a larger cut in pool-sized
+// passes, front to back, the compositing carried across them: the image of a pool that
+// holds the cut, and the atlas never exceeds its budget. A cut in parts through
+// begin_frame / draw_more gives the same image again.
+TEST(RayCast, ABoundedBrickPoolDrawsAnyCutInPasses) {
+  MemoryVolume vol({70, 61, 45}, {16, 16, 16}, DataType::kI16, {1.0, 0.9, 1.6}, structured);
+  auto whole = make_renderer(vol.geometry());
+  ASSERT_TRUE(whole);
+  constexpr int64_t kBrickBytes = 18 * 18 * 18 * 2;  // 16^3 i16 with the apron, R16_SNORM
+  RenderOptions small;
+  small.pool_bytes = 7 * kBrickBytes + 100;
+  auto bounded = make_renderer(vol.geometry(), small);
+  ASSERT_TRUE(bounded);
+  EXPECT_EQ(bounded->pool_limit(), 7);
+  ASSERT_TRUE(whole->set_transfer_function(test_tf()).ok());
+  ASSERT_TRUE(bounded->set_transfer_function(test_tf()).ok());
+  const std::vector<BlockView> leaves = vol.level(vol.layout().leaf_level());
+  ASSERT_GT(leaves.size(), 40u);
+  for (const View view : {View{30, 15, 1}, View{-120, 40, 1.3}}) {
+    SCOPED_TRACE(view.ToString());
+    const Camera cam = Camera::Orbit(view, vol.geometry().extent(), kSize, kSize);
+    auto ref = whole->draw(cam, leaves);
+    ASSERT_TRUE(ref.ok());
+    EXPECT_EQ(ref->passes, 1);
+    auto ref_img = whole->read_image();
+    ASSERT_TRUE(ref_img.ok());
+
+    auto f = bounded->draw(cam, leaves);
+    ASSERT_TRUE(f.ok()) << f.status().ToString();
+    ASSERT_LE(bounded->pool()->capacity(), 7);
+    EXPECT_LE(bounded->pool()->atlas_dims().count() * 2, small.pool_bytes);
+    EXPECT_GE(f->passes, static_cast<int>((leaves.size() + 6) / 7));
+    EXPECT_EQ(f->drawn, ref->drawn);
+    auto img = bounded->read_image();
+    ASSERT_TRUE(img.ok());
+    auto d = delta_e(*ref_img, *img);
+    ASSERT_TRUE(d.ok());
+    EXPECT_LE(d->pct_ge_6, 0.1) << "mean " << d->mean << " max " << d->max;
+    EXPECT_LT(d->max, 2.0);
+
+    // The same cut in three parts of its front-to-back order, through the large pool.
+    std::vector<NodeId> ids;
+    for (const BlockView& b : leaves) ids.push_back(b.id);
+    const std::vector<NodeId> order = whole->front_to_back(cam, ids);
+    ASSERT_TRUE(whole->begin_frame(cam).ok());
+    const size_t third = (order.size() + 2) / 3;
+    for (size_t first = 0; first < order.size(); first += third) {
+      std::vector<BlockView> part;
+      for (size_t i = first; i < std::min(order.size(), first + third); ++i) {
+        for (const BlockView& b : leaves) {
+          if (b.id == order[i]) part.push_back(b);
+        }
+      }
+      ASSERT_TRUE(whole->draw_more(cam, part).ok());
+    }
+    auto parts = whole->read_image();
+    ASSERT_TRUE(parts.ok());
+    EXPECT_EQ(parts->rgb, ref_img->rgb) << "the bricks are in the same slots: the same pixels";
+  }
+}
+
 TEST(RayCast, BadInputsAreClearErrors) {
   MemoryVolume vol({32, 32, 32}, {16, 16, 16}, DataType::kU8, {1, 1, 1},
                    [](int64_t, int64_t, int64_t) { return 10.0; });
