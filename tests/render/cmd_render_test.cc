@@ -126,6 +126,12 @@ TEST(CmdRender, BadInputsAreClearErrors) {
   auto malformed = run_voltree("render " + store + " --tf ct-bone --size big" + o);
   EXPECT_EQ(malformed.code, 2);
   EXPECT_NE(malformed.err.find("WxH"), std::string::npos);
+  // The streaming knobs (issue 16 item 1).
+  for (const char* flag : {"--gpu-pool lots", "--gpu-pool 12K", "--stream-blocks -1"}) {
+    auto r = run_voltree("render " + store + " --tf ct-bone " + flag + o);
+    EXPECT_EQ(r.code, 2) << flag;
+    EXPECT_NE(r.err.find(std::string(flag).substr(0, std::string(flag).find(' '))), std::string::npos) << r.err;
+  }
   auto view = run_voltree("render " + store + " --tf ct-bone --view 10,100" + o);
   EXPECT_EQ(view.code, 1);
   EXPECT_NE(view.err.find("elevation"), std::string::npos);
