@@ -202,10 +202,13 @@ Status Renderer::begin_frame(const Camera& camera) {
   return check_gl("clearing the render target");
 }
 
-std::vector<NodeId> Renderer::front_to_back(const Camera& camera, const std::vector<NodeId>& cut) const {
+Vec3 Renderer::eye_leaf(const Camera& camera) const {
   const Vec3& sp = volume_.spacing;
-  const Vec3 eye_leaf{camera.eye().x / sp.x, camera.eye().y / sp.y, camera.eye().z / sp.z};
-  const std::vector<size_t> order = render::front_to_back(volume_.layout, cut, eye_leaf);
+  return {camera.eye().x / sp.x, camera.eye().y / sp.y, camera.eye().z / sp.z};
+}
+
+std::vector<NodeId> Renderer::front_to_back(const Camera& camera, const std::vector<NodeId>& cut) const {
+  const std::vector<size_t> order = render::front_to_back(volume_.layout, cut, eye_leaf(camera));
   std::vector<NodeId> sorted(order.size());
   for (size_t i = 0; i < order.size(); ++i) sorted[i] = cut[order[i]];
   return sorted;
@@ -218,7 +221,6 @@ Result<FrameStats> Renderer::draw_more(const Camera& camera, const std::vector<B
   }
   const auto t_start = Clock::now();
   const Layout& layout = volume_.layout;
-  const Vec3& sp = volume_.spacing;
 
   std::vector<NodeId> ids(blocks.size());
   for (size_t i = 0; i < blocks.size(); ++i) {
@@ -228,8 +230,7 @@ Result<FrameStats> Renderer::draw_more(const Camera& camera, const std::vector<B
     }
     ids[i] = blocks[i].id;
   }
-  const Vec3 eye_leaf{camera.eye().x / sp.x, camera.eye().y / sp.y, camera.eye().z / sp.z};
-  const std::vector<size_t> order = render::front_to_back(layout, ids, eye_leaf);
+  const std::vector<size_t> order = render::front_to_back(layout, ids, eye_leaf(camera));
 
   RETURN_IF_ERROR(reserve(static_cast<int>(std::min<size_t>(blocks.size(), size_t{1} << 30))));
   std::vector<const BlockView*> views(order.size());

@@ -202,6 +202,8 @@ class Renderer {
  private:
   Renderer() = default;
   Status ensure_target(int width, int height);
+  // The camera's eye in leaf-voxel coordinates (what visibility_order.h sorts by).
+  Vec3 eye_leaf(const Camera& camera) const;
   struct GpuBlock;
   Result<FrameStats> draw_blocks(const Camera& camera, const std::vector<GpuBlock>& blocks,
                                  GLuint volume_texture, const Dims3& texture_dims, int max_steps);
