@@ -42,7 +42,12 @@ Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context,
   // leaves) within its budget: never regrown, and its atlas has one shape whatever came before.
   const Layout& layout = p->geometry_.layout;
   const int64_t leaves = layout.grid(layout.leaf_level()).count();
-  RETURN_IF_ERROR(p->renderer_->reserve(static_cast<int>(std::min<int64_t>(leaves, p->renderer_->pool_limit()))));
+  // At most kDefaultPoolBytes up front (a GPU's budget may be tens of GB that a small cut
+  // never needs); a larger cut grows it, up to the budget, once.
+  const int64_t brick_bytes = layout.voxels_with_apron() * int64_t{texel_format(meta.dtype).gpu_bytes};
+  const int64_t up_front = std::min({leaves, int64_t{p->renderer_->pool_limit()},
+                                     std::max<int64_t>(kDefaultPoolBytes / brick_bytes, 1)});
+  RETURN_IF_ERROR(p->renderer_->reserve(static_cast<int>(up_front)));
   if (options.stream_blocks < 0) return Status::InvalidArgument("--stream-blocks must be >= 0");
   p->errors_.resize(kErrorMetricCount);
   return p;
@@ -308,8 +313,7 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
 size_t FramePipeline::stream_batch() const {
   // The source's bound, the knob, and the brick pool: a part larger than the pool would be
   // drawn in two passes, the second mostly empty.
-  const BrickPool* pool = renderer_->pool();
-  size_t batch = static_cast<size_t>(pool ? pool->capacity() : renderer_->pool_limit());
+  size_t batch = static_cast<size_t>(renderer_->pool_limit());
   if (const size_t bound = source_->max_batch_blocks(); bound > 0) batch = std::min(batch, bound);
   if (options_.stream_blocks > 0) batch = std::min(batch, static_cast<size_t>(options_.stream_blocks));
   return std::max<size_t>(batch, 1);

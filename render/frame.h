@@ -109,10 +109,11 @@ struct FramePipelineOptions {
   VisibilityOptions visibility;
   std::chrono::milliseconds wait{std::chrono::minutes(10)};  // per lease
   // The brick pool (its budget is render.pool_bytes) is reserved at creation for
-  // min(leaves, Renderer::pool_limit()) blocks (no cut has more nodes than there are
-  // leaves), so it is never regrown (which would drop every resident brick) and its atlas has
-  // the same shape whatever the frames before were. A cut larger than the pool is drawn in
-  // pool-sized passes (Renderer::draw_more).
+  // min(leaves, Renderer::pool_limit(), kDefaultPoolBytes of bricks) blocks (no cut has more
+  // nodes than there are leaves), so on llvmpipe (whose budget is kDefaultPoolBytes) it is
+  // never regrown (which would drop every resident brick) and its atlas has the same shape
+  // whatever the frames before were; on a GPU a larger cut grows it once, up to the budget.
+  // A cut larger than the pool at its budget is streamed in parts of at most pool_limit().
   // The most blocks one lease of a frame holds; 0: the source's max_batch_blocks() (the
   // daemon's cache share, the local source's cache), and never more than the brick pool
   // holds. A cut with more is streamed: acquired

@@ -91,6 +91,11 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(GlContext& context, const Vol
   const int64_t fit = (max3d / brick.x) * (max3d / brick.y) * (max3d / brick.z);
   const int64_t paid = r->options_.pool_bytes / std::max<int64_t>(brick_bytes, 1);
   r->pool_limit_ = static_cast<int>(std::clamp<int64_t>(std::min(paid, fit), 1, int64_t{1} << 30));
+  // What an atlas within that holds (whole rows and layers of slots): a part of a streamed
+  // cut of pool_limit() blocks is then one pass.
+  ASSIGN_OR_RETURN(r->pool_ask_, r->atlas_ask_within(r->pool_limit_));
+  ASSIGN_OR_RETURN(const Dims3 grid, BrickPool::SlotGrid(brick, r->pool_ask_, context.max_3d_texture_size()));
+  r->pool_limit_ = static_cast<int>(grid.count());
   ASSIGN_OR_RETURN(r->program_, Program::Build({{GL_VERTEX_SHADER, "raycast.vert.glsl"},
                                                 {GL_FRAGMENT_SHADER, "raycast.frag.glsl"}}));
   r->vao_ = make_vertex_array();
@@ -141,19 +146,25 @@ int64_t default_pool_bytes(const GlContext& context) {
   return free > 0 ? std::max<int64_t>(free / 2, int64_t{64} << 20) : kDefaultPoolBytes;
 }
 
-Status Renderer::reserve(int blocks) {
-  blocks = std::max(1, std::min(blocks, pool_limit_));
-  if (pool_ && pool_->capacity() >= blocks) return Status::Ok();
-  // The atlas rounds up to whole rows and layers of slots; at the budget that could pass
-  // it, so ask for fewer until the whole atlas fits.
+// The atlas rounds up to whole rows and layers of slots; at the budget that could pass it,
+// so ask for fewer until the whole atlas fits. Returns what to ask for.
+Result<int> Renderer::atlas_ask_within(int limit) const {
+  int blocks = std::max(1, limit);
   for (;;) {
     ASSIGN_OR_RETURN(const Dims3 grid, BrickPool::SlotGrid(volume_.layout.apron_dims(), blocks,
                                                            context_->max_3d_texture_size()));
-    const int64_t over = grid.count() - pool_limit_;
-    if (over <= 0 || blocks == 1) break;
+    const int64_t over = grid.count() - limit;
+    if (over <= 0 || blocks == 1) return blocks;
     blocks = static_cast<int>(std::max<int64_t>(1, blocks - std::max<int64_t>(1, over / 2)));
   }
+}
+
+Status Renderer::reserve(int blocks) {
+  blocks = std::max(1, std::min(blocks, pool_limit_));
   if (pool_ && pool_->capacity() >= blocks) return Status::Ok();
+  ASSIGN_OR_RETURN(const Dims3 grid, BrickPool::SlotGrid(volume_.layout.apron_dims(), blocks,
+                                                         context_->max_3d_texture_size()));
+  if (grid.count() > pool_limit_) blocks = pool_ask_;  // an atlas of pool_limit_ slots
   pool_.reset();
   ASSIGN_OR_RETURN(pool_, BrickPool::Create(volume_.dtype, volume_.layout.apron_dims(),
                                             blocks, context_->max_3d_texture_size(),

@@ -143,7 +143,8 @@ class Renderer {
   // growing drops what was resident). A frame with a larger cut grows it too, up to the limit.
   Status reserve(int blocks);
   // The most bricks the pool may hold: RenderOptions::pool_bytes over a brick's bytes on the
-  // GPU, and no more than one 3D texture of GL_MAX_3D_TEXTURE_SIZE holds.
+  // GPU, no more than one 3D texture of GL_MAX_3D_TEXTURE_SIZE holds, and in whole rows and
+  // layers of the atlas (what an atlas at the budget holds).
   int pool_limit() const { return pool_limit_; }
   // Drops every resident brick (their voxels belong to a store no longer drawn).
   void forget_bricks() {
@@ -204,6 +205,8 @@ class Renderer {
   Status ensure_target(int width, int height);
   // The camera's eye in leaf-voxel coordinates (what visibility_order.h sorts by).
   Vec3 eye_leaf(const Camera& camera) const;
+  // The capacity to ask BrickPool::Create for so that its atlas has at most `limit` slots.
+  Result<int> atlas_ask_within(int limit) const;
   struct GpuBlock;
   Result<FrameStats> draw_blocks(const Camera& camera, const std::vector<GpuBlock>& blocks,
                                  GLuint volume_texture, const Dims3& texture_dims, int max_steps);
@@ -218,7 +221,8 @@ class Renderer {
   Buffer blocks_buffer_;
   size_t blocks_buffer_bytes_ = 0;
   std::unique_ptr<BrickPool> pool_;
-  int pool_limit_ = 1;
+  int pool_limit_ = 1;  // the atlas's slots at the budget
+  int pool_ask_ = 1;    // what BrickPool::Create is asked for to get them
   bool drawn_in_frame_ = false;  // a draw call since begin_frame (the next ones read the target)
   Texture tf_texture_;
   TfTables tf_tables_;

@@ -315,7 +315,8 @@ TEST(RayCast, ABoundedBrickPoolDrawsAnyCutInPasses) {
   small.pool_bytes = 7 * kBrickBytes + 100;
   auto bounded = make_renderer(vol.geometry(), small);
   ASSERT_TRUE(bounded);
-  EXPECT_EQ(bounded->pool_limit(), 7);
+  // 7 bricks' bytes: an atlas of whole rows and layers within them (2x2x1).
+  EXPECT_EQ(bounded->pool_limit(), 4);
   ASSERT_TRUE(whole->set_transfer_function(test_tf()).ok());
   ASSERT_TRUE(bounded->set_transfer_function(test_tf()).ok());
   const std::vector<BlockView> leaves = vol.level(vol.layout().leaf_level());
@@ -333,7 +334,7 @@ TEST(RayCast, ABoundedBrickPoolDrawsAnyCutInPasses) {
     ASSERT_TRUE(f.ok()) << f.status().ToString();
     ASSERT_LE(bounded->pool()->capacity(), 7);
     EXPECT_LE(bounded->pool()->atlas_dims().count() * 2, small.pool_bytes);
-    EXPECT_GE(f->passes, static_cast<int>((leaves.size() + 6) / 7));
+    EXPECT_EQ(f->passes, static_cast<int>((leaves.size() + 3) / 4));
     EXPECT_EQ(f->drawn, ref->drawn);
     auto img = bounded->read_image();
     ASSERT_TRUE(img.ok());
