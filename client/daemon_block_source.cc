@@ -188,6 +188,11 @@ Result<std::unique_ptr<DaemonBlockSource>> DaemonBlockSource::Open(
   return std::unique_ptr<DaemonBlockSource>(new DaemonBlockSource(std::move(client), info));
 }
 
+size_t DaemonBlockSource::max_batch_blocks() const {
+  const size_t half = std::max<size_t>(client_->segment().batch_blocks() / 2, 1);
+  return std::min<size_t>(half, wire::kMaxCutBlocks);
+}
+
 Result<std::unique_ptr<Lease>> DaemonBlockSource::acquire(const std::vector<NodeId>& cut) {
   std::unique_ptr<LeaseBuffers> buf = pool_->take();
   buf->entries.resize(cut.size());
@@ -209,10 +214,6 @@ Result<std::unique_ptr<Lease>> DaemonBlockSource::acquire(const std::vector<Node
   auto lease = std::make_unique<DaemonLease>(client_, info_, geometry_, pool_, std::move(buf));
   RETURN_IF_ERROR(lease->start());
   return std::unique_ptr<Lease>(std::move(lease));
-}
-
-uint32_t DaemonBlockSource::max_batch_blocks() const {
-  return std::min<uint32_t>(client_->segment().batch_blocks(), wire::kMaxCutBlocks);
 }
 
 Status DaemonBlockSource::publish_visibility(

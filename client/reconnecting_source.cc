@@ -136,12 +136,8 @@ Status ReconnectingSource::publish_visibility(const std::vector<std::pair<NodeId
 }
 
 const char* ReconnectingSource::kind() const { return shared_->get()->kind(); }
+size_t ReconnectingSource::max_batch_blocks() const { return shared_->get()->max_batch_blocks(); }
 
-uint32_t ReconnectingSource::max_batch_blocks() const {
-  std::shared_ptr<BlockSource> src = shared_->get();
-  const auto* d = dynamic_cast<const DaemonBlockSource*>(src.get());
-  return d ? d->max_batch_blocks() : 0;
-}
 
 int ReconnectingSource::replacements() const {
   std::lock_guard<std::mutex> l(shared_->mu);

@@ -34,11 +34,10 @@ class ReconnectingSource final : public BlockSource {
   Result<std::unique_ptr<Lease>> acquire(const std::vector<NodeId>& cut) override;
   Status publish_visibility(const std::vector<std::pair<NodeId, float>>& visibility) override;
   const char* kind() const override;
+  // The current source's (a reconnect or the fallback may change it).
+  size_t max_batch_blocks() const override;
   // How many times the connection was replaced (a reconnect or the fallback).
   int replacements() const;
-  // DaemonBlockSource::max_batch_blocks of the current connection; 0 (no bound) after a
-  // fallback to the local source.
-  uint32_t max_batch_blocks() const;
 
   struct Shared;  // the current source, shared with the leases (which may outlive this)
 

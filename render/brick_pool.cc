@@ -73,8 +73,7 @@ void convert_to_texels(DataType t, const TexelMap& map, const void* voxels, size
   });
 }
 
-Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick, int capacity,
-                                                     int max_3d_texture_size, TexelMap map) {
+Result<Dims3> BrickPool::SlotGrid(Dims3 brick, int capacity, int max_3d_texture_size) {
   if (capacity < 1) return Status::InvalidArgument("brick pool: capacity must be >= 1");
   if (brick.x < 1 || brick.y < 1 || brick.z < 1) {
     return Status::InvalidArgument("brick pool: brick dims must be positive, got " + brick.ToString());
@@ -105,6 +104,12 @@ Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick
           std::to_string(max_3d_texture_size) + ")");
     }
   }
+  return slots;
+}
+
+Result<std::unique_ptr<BrickPool>> BrickPool::Create(DataType dtype, Dims3 brick, int capacity,
+                                                     int max_3d_texture_size, TexelMap map) {
+  ASSIGN_OR_RETURN(const Dims3 slots, SlotGrid(brick, capacity, max_3d_texture_size));
   std::unique_ptr<BrickPool> pool(new BrickPool());
   pool->dtype_ = dtype;
   pool->map_ = map;
@@ -143,6 +148,9 @@ void BrickPool::clear() {
 }
 
 Status BrickPool::upload(const BlockView& v, int slot) {
+  // A daemon's block is checked before and after it is read (BlockView::intact: its slot
+  // reused under a lost lease); a failed check leaves the slot free, never a wrong brick.
+  RETURN_IF_ERROR(v.check());
   const Int3 o = slot_origin(slot);
   const TexelFormat f = texel_format(dtype_);
   const auto t0 = std::chrono::steady_clock::now();
@@ -161,7 +169,15 @@ Status BrickPool::upload(const BlockView& v, int slot) {
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   ++stats_.uploads;
   ranges_[static_cast<size_t>(slot)] = value_range_of(v);
-  return check_gl(("uploading block " + v.id.ToString()).c_str());
+  RETURN_IF_ERROR(check_gl(("uploading block " + v.id.ToString()).c_str()));
+  return v.check();
+}
+
+void BrickPool::touch(const std::vector<NodeId>& ids) {
+  for (NodeId id : ids) {
+    auto it = table_.find(id);
+    if (it != table_.end()) lru_.splice(lru_.begin(), lru_, it->second);
+  }
 }
 
 Status BrickPool::make_resident(const std::vector<const BlockView*>& blocks,

@@ -77,6 +77,9 @@ class BrickPool {
   // map: how the converted types' voxels become texels (texel_map; ignored by the others).
   static Result<std::unique_ptr<BrickPool>> Create(DataType dtype, Dims3 brick, int capacity,
                                                    int max_3d_texture_size, TexelMap map = {});
+  // The slots per axis Create lays out for `capacity` (capacity() is their product, which
+  // may exceed the capacity asked for by part of a row or layer). Errors: as Create's.
+  static Result<Dims3> SlotGrid(Dims3 brick, int capacity, int max_3d_texture_size);
 
   DataType dtype() const { return dtype_; }
   const Dims3& brick() const { return brick_; }
@@ -99,6 +102,10 @@ class BrickPool {
   struct Range { double lo = 0, hi = 0; };
   const Range& value_range(int slot) const { return ranges_[static_cast<size_t>(slot)]; }
 
+  // Marks the resident ones of `ids` most recently used, in that order (the last one at
+  // the front); the others are ignored. A cut drawn in parts touches all of it first, so
+  // that while it fits the pool, no part evicts a brick a later part draws.
+  void touch(const std::vector<NodeId>& ids);
   // Is the block resident now (no LRU update)?
   bool resident(NodeId id) const { return table_.count(id) != 0; }
   size_t resident_count() const { return table_.size(); }

@@ -163,8 +163,10 @@ TEST_F(Capacity, ClientsAcquiringInBatchesOfTheirShareAllFinish) {
   ASSERT_TRUE(src.ok());
   const uint32_t cap = capacity_of(100, 2);
   EXPECT_EQ((*src)->lease_capacity(), cap);
-  EXPECT_EQ((*src)->max_batch_blocks(), cap / 4 * 3)
+  EXPECT_EQ((*c)->segment().batch_blocks(), cap / 4 * 3)
       << "one connection alone: the whole capacity, less room for the parents";
+  EXPECT_EQ((*src)->max_batch_blocks(), cap / 4 * 3 / 2)
+      << "a streaming frame's part: half of that (it holds two parts at once)";
   std::vector<std::unique_ptr<ChildProcess>> kids;
   for (int k = 0; k < 4; ++k) {
     const std::vector<NodeId> cut = leaves(size_t(k) * 60, 75);
