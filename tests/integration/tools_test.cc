@@ -116,8 +116,9 @@ TEST(Tools, RenderStreamsACutLargerThanTheDaemonsCache) {
   EXPECT_EQ(streamed["blocks"], 1792);
   EXPECT_EQ(whole["blocks"], 1792);
   EXPECT_EQ(whole["batches"], 1);
-  // About 400 slots: parts of a quarter of them.
-  EXPECT_GE(streamed["batches"].get<int>(), 1792 / 100);
+  // About 400 slots: parts of at most half of three quarters of the connection's share
+  // (DaemonBlockSource::max_batch_blocks), which is at most the slots: 150 blocks.
+  EXPECT_GE(streamed["batches"].get<int>(), 1792 / 150);
   EXPECT_EQ(streamed["drawn"], whole["drawn"]);
 
   int rc = 0;
