@@ -15,7 +15,7 @@ build=${1:-build-fuzz}
 seconds=${2:-${FUZZ_SECONDS:-60}}
 shift $(( $# > 2 ? 2 : $# ))
 targets=("$@")
-((${#targets[@]})) || targets=(fuzz_wire fuzz_store_values fuzz_tf_json fuzz_readers)
+((${#targets[@]})) || targets=(fuzz_wire fuzz_server fuzz_store_values fuzz_tf_json fuzz_readers)
 
 seeds=$build/seeds corpus=$build/corpus artifacts=$build/artifacts
 mkdir -p "$corpus" "$artifacts"
