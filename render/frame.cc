@@ -26,6 +26,8 @@ FramePipeline::~FramePipeline() = default;
 Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context, const Store& store,
                                                              BlockSource& source,
                                                              const FramePipelineOptions& options) {
+  // The options first, before any GL work (`voltree render` checks its flag before that).
+  if (options.stream_blocks < 0) return Status::InvalidArgument("--stream-blocks must be >= 0");
   std::unique_ptr<FramePipeline> p(new FramePipeline());
   p->context_ = &context;
   p->store_ = &store;
@@ -48,7 +50,6 @@ Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context,
   const int64_t up_front = std::min({leaves, int64_t{p->renderer_->pool_limit()},
                                      std::max<int64_t>(kDefaultPoolBytes / brick_bytes, 1)});
   RETURN_IF_ERROR(p->renderer_->reserve(static_cast<int>(up_front)));
-  if (options.stream_blocks < 0) return Status::InvalidArgument("--stream-blocks must be >= 0");
   p->errors_.resize(kErrorMetricCount);
   return p;
 }
@@ -212,7 +213,29 @@ Result<size_t> FramePipeline::poll_arrivals() {
     ASSIGN_OR_RETURN(const size_t n, lease->poll());
     arrived += n;
   }
+  // The viewer polls instead of drawing while nothing arrives: a stalled cut is noticed here.
+  (void)release_stalled_stand_ins();
   return arrived;
+}
+
+// Two viewers whose kept cuts together fill the daemon's lease capacity, and whose new cuts
+// each need more than is free, would wait for each other for as long as their cameras stay
+// (daemon/README.md, "Capacity": a waiting request holds nothing, and the daemon admits
+// only what fits). A new cut that has received nothing at all since it was acquired, over
+// kStallPolls polls and kStallTime, is taken to wait: the older cuts' leases are released
+// (the base lease stays, so every block keeps a stand-in), which makes room for it or for
+// the other viewer's. A cut the daemon admitted gets its resident blocks with the reply and
+// its first rebuilt one within a rebuild, so on an idle daemon the newest lease is never
+// empty this long: a single viewer keeps its stand-ins while its camera moves.
+bool FramePipeline::release_stalled_stand_ins() {
+  if (leases_.size() < 2) return false;
+  const Lease& newest = *leases_.back();
+  if (!newest.ready().empty() || newest.pending() == 0) return false;
+  ++newest_empty_polls_;
+  if (newest_empty_polls_ < kStallPolls || Clock::now() - newest_acquired_ < kStallTime) return false;
+  leases_.erase(leases_.begin(), leases_.end() - 1);
+  ++stalled_releases_;
+  return true;
 }
 
 // Progressive mode: the blocks of `cut` resident now, stand-ins for the rest, and a
@@ -238,9 +261,13 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
     report->requested = static_cast<int>(lease->pending());
     leases_.push_back(std::move(lease));
     lease_cut_ = cut;
+    newest_acquired_ = Clock::now();
+    newest_empty_polls_ = 0;
     // The last few cuts' blocks stand in while the camera moves; older ones are released.
     constexpr size_t kKeptLeases = 3;
     if (leases_.size() > kKeptLeases) leases_.erase(leases_.begin(), leases_.end() - kKeptLeases);
+  } else {
+    report->stand_ins_released = release_stalled_stand_ins();
   }
   if (leases_.back()->pending() == 0 && leases_.size() > 1) {
     leases_.erase(leases_.begin(), leases_.end() - 1);  // the newest has all it asked for
@@ -323,9 +350,12 @@ size_t FramePipeline::stream_batch() const {
 // the renderer's target (premultiplied colour and opacity in floats) carries the
 // compositing and the early ray termination from part to part. The next part is acquired
 // before this one is drawn (a daemon rebuilds it meanwhile), so at most two leases are held.
-Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<NodeId>& cut,
+Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, bool in_order,
                                     FrameReport* report) {
-  const std::vector<NodeId> order = renderer_->front_to_back(camera, cut);
+  // Sorted once: the LOD's cut comes front to back for this eye already (in_order).
+  std::vector<NodeId> sorted;
+  if (!in_order) sorted = renderer_->front_to_back(camera, cut);
+  const std::vector<NodeId>& order = in_order ? cut : sorted;
   const size_t batch = stream_batch();
   double acquire_ms = 0;
   auto acquire_part = [&](size_t first) -> Result<std::unique_ptr<Lease>> {
@@ -357,7 +387,20 @@ Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<Node
     if (order.size() - first > batch) {
       ASSIGN_OR_RETURN(next, acquire_part(first + batch));
     }
-    ASSIGN_OR_RETURN(const FrameStats part, renderer_->draw_more(camera, lease->ready()));
+    // The part's views arrive in no order: put back in the part's, which is front to back.
+    std::unordered_map<NodeId, const BlockView*> by_id;
+    by_id.reserve(lease->ready().size() * 2);
+    for (const BlockView& v : lease->ready()) by_id.emplace(v.id, &v);
+    std::vector<BlockView> views;
+    views.reserve(by_id.size());
+    const size_t n = std::min(batch, order.size() - first);
+    for (size_t i = first; i < first + n; ++i) {
+      auto it = by_id.find(order[i]);
+      if (it == by_id.end()) continue;  // named twice in the cut: drawn once
+      views.push_back(*it->second);
+      by_id.erase(it);
+    }
+    ASSIGN_OR_RETURN(const FrameStats part, renderer_->draw_more(camera, views, /*in_order=*/true));
     report->stats.add(part);
     lease = std::move(next);  // releases the part just drawn
   }
@@ -375,8 +418,9 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
   // A progressive frame (the viewer) never waits, so it is not streamed: it holds its cut's
   // lease (and the last cuts', as stand-ins) for as long as the view stays. Its cut may use
   // what a streaming frame's two parts use together, 2 × max_batch_blocks() (voltreed: the
-  // half of its slots that one acquire may use); a larger budget (or every leaf) is cut down
-  // to that many blocks, and the report says so.
+  // connection's batch, SegmentView::batch_blocks(), three quarters of its share of the
+  // lease capacity); a larger budget (or every leaf) is cut down to that many blocks, and
+  // the report says so.
   FrameRequest rq = request;
   if (rq.progressive && rq.cut == nullptr && !rq.single_texture) {
     const size_t bound = 2 * source_->max_batch_blocks();
@@ -400,6 +444,12 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
   } else {
     ASSIGN_OR_RETURN(cut, select_cut(rq, &report));
   }
+  // The LOD's cut is front to back for the selection camera's eye (select_cut); the draw's
+  // camera has that eye unless draw_scale's rounding changed the aspect ratio.
+  const Vec3 select_eye = geometry_.camera(rq.view, rq.width, rq.height).eye();
+  const Vec3& draw_eye = draw_camera.eye();
+  const bool in_order = rq.cut == nullptr && rq.budget > 0 && select_eye.x == draw_eye.x &&
+                        select_eye.y == draw_eye.y && select_eye.z == draw_eye.z;
 
   const auto t_blocks = Clock::now();
   if (rq.single_texture) {
@@ -414,7 +464,7 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
     report.acquire_ms = ms_since(t_blocks);
     ASSIGN_OR_RETURN(report.stats, renderer_->draw(draw_camera, drawn));
   } else {
-    RETURN_IF_ERROR(draw_streamed(draw_camera, cut, &report));
+    RETURN_IF_ERROR(draw_streamed(draw_camera, cut, in_order, &report));
   }
   report.total_ms = ms_since(t_start);
   return report;

@@ -92,6 +92,9 @@ struct FrameReport {
   bool new_lease = false;              // this frame acquired its cut (otherwise polled it)
   int missing = 0;
   int stand_ins = 0;
+  // Progressive: this frame released the older cuts' leases because the newest had received
+  // nothing for a while (it waits at the daemon for room: FramePipeline::stalled_releases).
+  bool stand_ins_released = false;
   bool complete = true;                // every block of the cut drawn at its own level
   int draw_width = 0, draw_height = 0; // the drawn image (the request's size × draw_scale)
   // Streaming (not progressive): the leases the cut was acquired and drawn in, front to
@@ -158,8 +161,15 @@ class FramePipeline {
   // part as an explicit cut. REQUIRES: not single_texture.
   Result<std::vector<NodeId>> select_cut(const FrameRequest& request, FrameReport* report);
   // Progressive mode: takes in the blocks that arrived since the last frame, without
-  // drawing; returns how many (0: the next frame would draw the same).
+  // drawing; returns how many (0: the next frame would draw the same). Like a frame, it
+  // releases the older cuts' leases when the newest has waited for room (below).
   Result<size_t> poll_arrivals();
+  // Progressive mode: how often the older cuts' leases were released because the newest cut
+  // had received nothing for kStallPolls polls and kStallTime since it was acquired (it
+  // waits at the daemon for room that those leases, or another viewer's, hold).
+  static constexpr int kStallPolls = 3;
+  static constexpr std::chrono::milliseconds kStallTime{500};
+  int64_t stalled_releases() const { return stalled_releases_; }
   // The last frame composited over the background.
   Result<Image> read_image() const { return renderer_->read_image(); }
 
@@ -181,11 +191,15 @@ class FramePipeline {
   Status estimate_visibility(const FrameRequest& rq, FrameReport* report);
   bool visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const;
   Result<std::vector<BlockView>> resident_cut(const std::vector<NodeId>& cut, FrameReport* report);
+  // The rule of stalled_releases(); true when it released leases now.
+  bool release_stalled_stand_ins();
   // The blocks per lease of a streamed frame: the least of the brick pool's capacity, the
   // source's max_batch_blocks() and options_.stream_blocks.
   size_t stream_batch() const;
-  // A non-progressive frame: the cut acquired and drawn in parts of stream_batch().
-  Status draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, FrameReport* report);
+  // A non-progressive frame: the cut acquired and drawn in parts of stream_batch(), front to
+  // back (in_order: `cut` is already, for this camera's eye; else it is sorted here).
+  Status draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, bool in_order,
+                       FrameReport* report);
 
   GlContext* context_ = nullptr;
   const Store* store_ = nullptr;
@@ -228,6 +242,9 @@ class FramePipeline {
   std::unique_ptr<Lease> base_lease_;
   std::vector<std::unique_ptr<Lease>> leases_;
   std::vector<NodeId> lease_cut_;  // the newest lease's cut
+  std::chrono::steady_clock::time_point newest_acquired_{};
+  int newest_empty_polls_ = 0;     // polls of the newest lease with nothing ready yet
+  int64_t stalled_releases_ = 0;
 };
 
 }  // namespace voltree::render

@@ -225,7 +225,8 @@ std::vector<NodeId> Renderer::front_to_back(const Camera& camera, const std::vec
   return sorted;
 }
 
-Result<FrameStats> Renderer::draw_more(const Camera& camera, const std::vector<BlockView>& blocks) {
+Result<FrameStats> Renderer::draw_more(const Camera& camera, const std::vector<BlockView>& blocks,
+                                       bool in_order) {
   if (!tf_set_) return Status::InvalidArgument("renderer: no transfer function set");
   if (!color_ || camera.width() != width_ || camera.height() != height_) {
     return Status::InvalidArgument("renderer: draw_more without begin_frame at this size");
@@ -241,7 +242,13 @@ Result<FrameStats> Renderer::draw_more(const Camera& camera, const std::vector<B
     }
     ids[i] = blocks[i].id;
   }
-  const std::vector<size_t> order = render::front_to_back(layout, ids, eye_leaf(camera));
+  std::vector<size_t> order;
+  if (in_order) {
+    order.resize(ids.size());
+    for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  } else {
+    order = render::front_to_back(layout, ids, eye_leaf(camera));
+  }
 
   RETURN_IF_ERROR(reserve(static_cast<int>(std::min<size_t>(blocks.size(), size_t{1} << 30))));
   std::vector<const BlockView*> views(order.size());

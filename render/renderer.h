@@ -166,7 +166,10 @@ class Renderer {
   // atlas slots). The views need to live only during their draw_more call.
   // REQUIRES for draw_more: begin_frame with a camera of the same view and size.
   Status begin_frame(const Camera& camera);
-  Result<FrameStats> draw_more(const Camera& camera, const std::vector<BlockView>& blocks);
+  // in_order: `blocks` are front to back for this camera already (a part of front_to_back's
+  // order, as a streamed frame draws them): drawn as given, not sorted again.
+  Result<FrameStats> draw_more(const Camera& camera, const std::vector<BlockView>& blocks,
+                               bool in_order = false);
   // Before the parts of a cut: its bricks resident now are marked most recently used
   // (BrickPool::touch, in the given order), so a cut that fits the pool loses none of them
   // to the uploads of its parts, and its bricks keep their slots (the image of one draw).

@@ -12,8 +12,11 @@
 
 #include "client/daemon_block_source.h"
 #include "integration/daemon_harness.h"
+#include "render/frame.h"
+#include "render/gl_context.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
+#include "storage/transfer_function.h"
 
 namespace voltree {
 namespace {
@@ -263,6 +266,138 @@ TEST_F(Capacity, AViewerKeepingItsLastCutWhileAcquiringTheNextIsNotStarved) {
   EXPECT_EQ(wait_stat(*admin_, "lease_blocks", [](uint64_t v) { return v == 0; }), 0u);
   EXPECT_EQ(stat(*admin_, "waiting_requests"), 0u);
   EXPECT_EQ(d_->stop(), 0);
+}
+
+// A viewer (render/frame.cc: FramePipeline in progressive mode, as `voltree view` drives
+// it) over its own connection: explicit cuts stand for what its camera selects.
+struct Viewer {
+  std::shared_ptr<client::Client> client;
+  std::unique_ptr<client::DaemonBlockSource> source;
+  std::unique_ptr<render::FramePipeline> pipeline;
+  bool complete = false;
+
+  ::testing::AssertionResult open(const std::string& socket, const Store& store) {
+    auto c = client::Client::Connect(socket);
+    if (!c.ok()) return ::testing::AssertionFailure() << c.status().ToString();
+    client = *c;
+    auto src = client::DaemonBlockSource::Open(client, store.path());
+    if (!src.ok()) return ::testing::AssertionFailure() << src.status().ToString();
+    source = std::move(src).value();
+    return ::testing::AssertionSuccess();
+  }
+  // REQUIRES: the GL context current.
+  ::testing::AssertionResult make_pipeline(render::GlContext& context, const Store& store) {
+    auto p = render::FramePipeline::Create(context, store, *source);
+    if (!p.ok()) return ::testing::AssertionFailure() << p.status().ToString();
+    pipeline = std::move(p).value();
+    auto tf = TransferFunction::Load("ct-bone");
+    if (!tf.ok()) return ::testing::AssertionFailure() << tf.status().ToString();
+    const StoreMeta& meta = store.meta();
+    Status st = pipeline->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter));
+    if (!st.ok()) return ::testing::AssertionFailure() << st.ToString();
+    return ::testing::AssertionSuccess();
+  }
+  // One progressive frame of `cut`.
+  Result<render::FrameReport> frame(const std::vector<NodeId>& cut) {
+    render::FrameRequest rq;
+    rq.width = rq.height = 48;
+    rq.cut = &cut;
+    rq.progressive = true;
+    auto r = pipeline->render(rq);
+    if (r.ok()) complete = r->complete;
+    return r;
+  }
+};
+
+// Frames of each viewer's cut in turn, 10 ms apart, until every one is complete; returns
+// the rounds it took, or -1 after max_rounds (or a failed frame).
+int frames_until_complete(std::vector<Viewer*> viewers, const std::vector<const std::vector<NodeId>*>& cuts,
+                          int max_rounds) {
+  for (Viewer* v : viewers) v->complete = false;
+  for (int round = 1; round <= max_rounds; ++round) {
+    bool all = true;
+    for (size_t i = 0; i < viewers.size(); ++i) {
+      if (viewers[i]->complete) continue;
+      auto r = viewers[i]->frame(*cuts[i]);
+      if (!r.ok()) {
+        ADD_FAILURE() << "viewer " << i << ": " << r.status().ToString();
+        return -1;
+      }
+      all = all && r->complete;
+    }
+    if (all) return round;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return -1;
+}
+
+// The deadlock left open by the capacity contract: two viewers whose kept cuts together
+// fill the lease capacity, each moving to a cut that needs more than is free. Both new cuts
+// wait; each waits for the other's kept leases, which the viewers kept until their new cut
+// was complete: as long as the cameras stayed, for good. Now a viewer whose new cut has
+// received nothing for a while releases its older cuts (its base lease stays), and both
+// reach complete frames. A viewer alone, whose next cut overlaps the last, never does.
+TEST_F(Capacity, TwoViewersWhoseKeptCutsFillTheCapacityBothComplete) {
+  start(110, 1, {"--log-level", "debug"});
+  const uint32_t cap = capacity_of(110, 1);
+  ASSERT_EQ(cap, 98u);
+  auto context = render::GlContext::Create();
+  ASSERT_TRUE(context.ok()) << context.status().ToString();
+  auto store = Store::Open(store_);
+  ASSERT_TRUE(store.ok());
+  // Half of one z layer of leaves each (32), under 8 parents and 2 grandparents; the base
+  // lease (levels 0 .. the visibility level) is the root alone.
+  const std::vector<NodeId> a0 = leaves(0, 24), a1 = leaves(0, 32), b1 = leaves(64, 32),
+                            a2 = leaves(128, 32), b2 = leaves(192, 32);
+  ASSERT_EQ(render::default_visibility_level(layout_), 0);
+  Viewer a, b;
+  ASSERT_TRUE(a.open(d_->socket(), **store));
+  ASSERT_TRUE(b.open(d_->socket(), **store));
+  ASSERT_TRUE(a.make_pipeline(**context, **store));
+  ASSERT_TRUE(b.make_pipeline(**context, **store));
+
+  // Alone: a0, then a1 over it. a1's overlap is resident at once, so the rule never fires
+  // and a0 stands in until a1 is complete.
+  ASSERT_GT(frames_until_complete({&a}, {&a0}, 3000), 0);
+  auto moved = a.frame(a1);
+  ASSERT_TRUE(moved.ok()) << moved.status().ToString();
+  EXPECT_TRUE(moved->new_lease);
+  EXPECT_EQ(moved->hits, 24);
+  ASSERT_GT(frames_until_complete({&a}, {&a1}, 3000), 0);
+  EXPECT_EQ(a.pipeline->stalled_releases(), 0);
+  ASSERT_GT(frames_until_complete({&b}, {&b1}, 3000), 0);
+  // a1 and b1: 64 leaves, the parents their rebuilds pinned, the root (the base leases):
+  // the 32 new leaves of a2 do not fit beside them.
+  const uint64_t held = stat(*admin_, "lease_blocks");
+  EXPECT_GE(held, 64u);
+  EXPECT_GT(held + a2.size(), cap);
+
+  // Both move. a2 does not fit beside what is held, and b2 queues behind it: each waits,
+  // holding its last cut.
+  auto ra = a.frame(a2);
+  ASSERT_TRUE(ra.ok()) << ra.status().ToString();
+  auto rb = b.frame(b2);
+  ASSERT_TRUE(rb.ok()) << rb.status().ToString();
+  EXPECT_FALSE(ra->complete);
+  EXPECT_FALSE(rb->complete);
+  EXPECT_EQ(stat(*admin_, "waiting_requests"), 2u);
+  EXPECT_EQ(stat(*admin_, "lease_blocks"), held);
+
+  // Frame by frame, the cameras still: both complete (the rule needs kStallTime, 0.5 s).
+  const int rounds = frames_until_complete({&a, &b}, {&a2, &b2}, 3000);
+  EXPECT_GT(rounds, 0) << "the viewers waited for each other (waiting_requests "
+                       << stat(*admin_, "waiting_requests") << ")";
+  EXPECT_GE(a.pipeline->stalled_releases() + b.pipeline->stalled_releases(), 1);
+  EXPECT_EQ(stat(*admin_, "waiting_requests"), 0u);
+  EXPECT_LE(stat(*admin_, "lease_blocks"), cap);
+  EXPECT_EQ(stat(*admin_, "failed_blocks"), 0u);
+  if (HasFailure()) {
+    std::string log = d_->log();
+    std::fprintf(stderr, "voltreed's log (the end):\n%s\n",
+                 log.substr(log.size() > 20000 ? log.size() - 20000 : 0).c_str());
+  }
+  a.pipeline.reset();  // with the context current
+  b.pipeline.reset();
 }
 
 // Leases that cannot lie: the daemon closes a connection (a protocol error here), drops its
