@@ -7,7 +7,9 @@
 #include <fcntl.h>
 #include <setjmp.h>
 #include <signal.h>
+#include <sys/mman.h>
 #include <sys/stat.h>
+#include <sys/sysmacros.h>
 #include <xxhash.h>
 
 #include <algorithm>
@@ -50,6 +52,53 @@ int open_env_shrinking(MDB_env** env, const std::string& path, unsigned flags, i
     }
   }
   return rc;
+}
+// The import reads back what it wrote (records to aggregate parents and normalise Eqn 1,
+// every value to pack them) through LMDB's map, whose pages stay mapped and count in the RSS
+// the user sees (issue 16 item 5: 2.9 GiB of a 2048³ u16 store). The map is read-only (no
+// MDB_WRITEMAP: LMDB writes with pwrite and copies a page it changes), so its pages are the
+// file's, in the page cache: dropped, the next read maps them again. LMDB does not say where
+// its map is (MDB_envinfo::me_mapaddr is set only for MDB_FIXEDMAP), so it is looked up in
+// /proc/self/maps by the file's device and inode, once per environment.
+struct MapRange {
+  char* addr = nullptr;
+  size_t bytes = 0;
+};
+MapRange find_map_of(const std::string& file) {
+  struct stat st;
+  if (::stat(file.c_str(), &st) != 0) return {};
+  std::FILE* maps = std::fopen("/proc/self/maps", "re");
+  if (!maps) return {};
+  MapRange found;
+  char line[4096];
+  while (std::fgets(line, sizeof line, maps)) {
+    unsigned long lo, hi, offset, inode;
+    unsigned dev_major, dev_minor;
+    char perms[8];
+    if (std::sscanf(line, "%lx-%lx %7s %lx %x:%x %lu", &lo, &hi, perms, &offset, &dev_major, &dev_minor,
+                    &inode) != 7) {
+      continue;
+    }
+    if (offset == 0 && inode == st.st_ino && dev_major == major(st.st_dev) && dev_minor == minor(st.st_dev)) {
+      found = {reinterpret_cast<char*>(lo), hi - lo};
+      break;
+    }
+  }
+  std::fclose(maps);
+  return found;
+}
+// Drops this process's pages of env's map (`map`: find_map_of its data file). Nothing is
+// done for a writable map, whose pages may be the only copy of what was written.
+void drop_map_pages(MDB_env* env, const MapRange& map) {
+  unsigned flags = 0;
+  MDB_envinfo info;
+  MDB_stat st;
+  if (!env || !map.addr || mdb_env_get_flags(env, &flags) != 0 || (flags & MDB_WRITEMAP) ||
+      mdb_env_info(env, &info) != 0 || mdb_env_stat(env, &st) != 0) {
+    return;
+  }
+  const size_t bytes = std::min(map.bytes, (info.me_last_pgno + 1) * size_t{st.ms_psize});
+  (void)::madvise(map.addr, bytes, MADV_DONTNEED);  // advice: a failure costs only memory
 }
 constexpr size_t kBatchBytes = size_t{64} << 20;
 constexpr char kScratchFile[] = "build.mdb";  // format 5: the per-node values before packing
@@ -952,6 +1001,7 @@ struct StoreWriter::Impl {
   // The per-node databases: data.mdb itself (formats 2-4), or the scratch file that
   // Finish packs into data.mdb (format 5).
   MDB_env* env = nullptr;
+  MapRange map;  // env's map (drop_map_pages)
   MDB_txn* txn = nullptr;
   MDB_dbi dbi[kNumDbs] = {};
   size_t pending = 0;
@@ -987,6 +1037,7 @@ struct StoreWriter::Impl {
     } wtx, rtx;
     int rc = open_env_shrinking(&out.e, work_path, MDB_NOSYNC, kNumDbs);
     if (rc) return mdb_status(rc, work_path);
+    const MapRange out_map = find_map_of((fs::path(work_path) / "data.mdb").string());
     MDB_dbi meta_dbi, pack_dbi;
     auto begin_out = [&] {
       int r = mdb_txn_begin(out.e, nullptr, 0, &wtx.t);
@@ -1019,6 +1070,7 @@ struct StoreWriter::Impl {
       if (batch < kBatchBytes) return Status::Ok();
       batch = 0;
       RETURN_IF_ERROR(commit_out());
+      drop_map_pages(out.e, out_map);  // the pages the appends read
       return begin_out();
     };
     MDB_cursor* cur = nullptr;
@@ -1027,6 +1079,8 @@ struct StoreWriter::Impl {
     MDB_val key, val;
     Status st;
     std::string record, coef, hist, corr;
+    constexpr size_t kDropBytes = size_t{16} << 20;
+    size_t read_since_drop = 0;
     for (rc = mdb_cursor_get(cur, &key, &val, MDB_FIRST); rc == 0 && st.ok();
          rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT)) {
       const NodeId n = NodeId::DecodeKey(static_cast<const uint8_t*>(key.mv_data));
@@ -1041,6 +1095,12 @@ struct StoreWriter::Impl {
         return Status::Internal("pack " + current.ToString() + ": over 4 GiB");
       current = pack::pack_of(n, meta->pack_shift);
       builder.add(n, {record, hist, corr, coef});
+      // What was read of the scratch file is copied into the builder: its pages go.
+      read_since_drop += record.size() + hist.size() + corr.size() + coef.size();
+      if (read_since_drop >= kDropBytes) {
+        drop_map_pages(env, map);
+        read_since_drop = 0;
+      }
     }
     mdb_cursor_close(cur);
     RETURN_IF_ERROR(st);
@@ -1084,6 +1144,7 @@ struct StoreWriter::Impl {
     int rc = mdb_txn_commit(txn);
     txn = nullptr;
     pending = 0;
+    drop_map_pages(env, map);  // the pages the puts and get_node read
     return mdb_status(rc, "commit");
   }
   Status put(Db db, NodeId n, const std::string& payload) {
@@ -1170,6 +1231,7 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
     const int rc = open_env_shrinking(&im.env, im.work_path, MDB_NOSYNC, kNumDbs);
     if (rc) return mdb_status(rc, im.work_path);
   }
+  im.map = find_map_of(im.packed() ? im.scratch_file() : (fs::path(im.work_path) / "data.mdb").string());
   int rc = 0;
   RETURN_IF_ERROR(im.begin());
   for (Db d : {kMeta, kNode, kCoef, kHist, kCorr}) {
@@ -1241,6 +1303,7 @@ Status StoreWriter::rewrite_nodes(const std::function<void(NodeId, NodeRecord*)>
       RETURN_IF_ERROR(im.put(kNode, n, r.Encode()));
     }
     after = batch.back().first;
+    drop_map_pages(im.env, im.map);  // the batch's pages, read by the cursor
     if (rc == MDB_NOTFOUND) return Status::Ok();
   }
 }
