@@ -226,9 +226,10 @@ Result<size_t> FramePipeline::poll_arrivals() {
 // (the base lease stays, so every block keeps a stand-in), which makes room for it or for
 // the other viewer's. A cut the daemon admitted gets its resident blocks with the reply and
 // its first rebuilt one within a rebuild, so on an idle daemon the newest lease is never
-// empty this long: a single viewer keeps its stand-ins while its camera moves.
+// empty this long: a single viewer keeps its stand-ins while its camera moves. A local
+// source has no capacity to wait for (a slow rebuild is no reason to drop stand-ins).
 bool FramePipeline::release_stalled_stand_ins() {
-  if (leases_.size() < 2) return false;
+  if (leases_.size() < 2 || std::string(source_->kind()) != "daemon") return false;
   const Lease& newest = *leases_.back();
   if (!newest.ready().empty() || newest.pending() == 0) return false;
   ++newest_empty_polls_;

@@ -57,7 +57,10 @@ int open_env_shrinking(MDB_env** env, const std::string& path, unsigned flags, i
 // every value to pack them) through LMDB's map, whose pages stay mapped and count in the RSS
 // the user sees (issue 16 item 5: 2.9 GiB of a 2048³ u16 store). The map is read-only (no
 // MDB_WRITEMAP: LMDB writes with pwrite and copies a page it changes), so its pages are the
-// file's, in the page cache: dropped, the next read maps them again. LMDB does not say where
+// file's, in the page cache: dropped, the next read maps them again. They are dropped every
+// kDropReads reads (gets, puts, cursor steps) and every kDropBytes of values read, since a
+// fault maps the neighbouring pages already in the page cache too (the kernel's fault-around,
+// 64 KiB): a record read among values just written maps 16 pages. LMDB does not say where
 // its map is (MDB_envinfo::me_mapaddr is set only for MDB_FIXEDMAP), so it is looked up in
 // /proc/self/maps by the file's device and inode, once per environment.
 struct MapRange {
@@ -87,6 +90,8 @@ MapRange find_map_of(const std::string& file) {
   std::fclose(maps);
   return found;
 }
+constexpr size_t kDropReads = 256;                 // × 64 KiB of fault-around: 16 MiB
+constexpr size_t kDropBytes = size_t{16} << 20;
 // Drops this process's pages of env's map (`map`: find_map_of its data file). Nothing is
 // done for a writable map, whose pages may be the only copy of what was written.
 void drop_map_pages(MDB_env* env, const MapRange& map) {
@@ -1069,8 +1074,7 @@ struct StoreWriter::Impl {
       batch += v.size();
       if (batch < kBatchBytes) return Status::Ok();
       batch = 0;
-      RETURN_IF_ERROR(commit_out());
-      drop_map_pages(out.e, out_map);  // the pages the appends read
+        RETURN_IF_ERROR(commit_out());
       return begin_out();
     };
     MDB_cursor* cur = nullptr;
@@ -1079,8 +1083,7 @@ struct StoreWriter::Impl {
     MDB_val key, val;
     Status st;
     std::string record, coef, hist, corr;
-    constexpr size_t kDropBytes = size_t{16} << 20;
-    size_t read_since_drop = 0;
+    size_t bytes_since_drop = 0, reads_since_drop = 0;
     for (rc = mdb_cursor_get(cur, &key, &val, MDB_FIRST); rc == 0 && st.ok();
          rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT)) {
       const NodeId n = NodeId::DecodeKey(static_cast<const uint8_t*>(key.mv_data));
@@ -1095,11 +1098,14 @@ struct StoreWriter::Impl {
         return Status::Internal("pack " + current.ToString() + ": over 4 GiB");
       current = pack::pack_of(n, meta->pack_shift);
       builder.add(n, {record, hist, corr, coef});
-      // What was read of the scratch file is copied into the builder: its pages go.
-      read_since_drop += record.size() + hist.size() + corr.size() + coef.size();
-      if (read_since_drop >= kDropBytes) {
+      // What was read of the scratch file is copied into the builder: its pages go, and so
+      // do those of data.mdb that the appends read.
+      bytes_since_drop += record.size() + hist.size() + corr.size() + coef.size();
+      reads_since_drop += 4;
+      if (bytes_since_drop >= kDropBytes || reads_since_drop >= kDropReads) {
         drop_map_pages(env, map);
-        read_since_drop = 0;
+        drop_map_pages(out.e, out_map);
+        bytes_since_drop = reads_since_drop = 0;
       }
     }
     mdb_cursor_close(cur);
@@ -1144,9 +1150,17 @@ struct StoreWriter::Impl {
     int rc = mdb_txn_commit(txn);
     txn = nullptr;
     pending = 0;
-    drop_map_pages(env, map);  // the pages the puts and get_node read
     return mdb_status(rc, "commit");
   }
+  // Counts reads of the map (a get, a put's path, a cursor step); drops its pages every
+  // kDropReads.
+  void note_reads(size_t n) {
+    reads_since_drop += n;
+    if (reads_since_drop < kDropReads) return;
+    drop_map_pages(env, map);
+    reads_since_drop = 0;
+  }
+  size_t reads_since_drop = 0;
   Status put(Db db, NodeId n, const std::string& payload) {
     uint8_t k[8];
     n.EncodeKey(k);
@@ -1154,6 +1168,7 @@ struct StoreWriter::Impl {
     MDB_val key{8, k}, val{v.size(), v.data()};
     int rc = mdb_put(txn, dbi[db], &key, &val, 0);
     if (rc) return mdb_status(rc, std::string("writing ") + kDbs[db] + " " + n.ToString());
+    note_reads(1);
     pending += v.size() + 64;
     if (pending >= kBatchBytes) {
       RETURN_IF_ERROR(commit());
@@ -1247,6 +1262,7 @@ Result<NodeRecord> StoreWriter::get_node(NodeId n) {
   n.EncodeKey(k);
   MDB_val key{8, k}, val;
   const int rc = mdb_get(impl_->txn, impl_->dbi[kNode], &key, &val);
+  impl_->note_reads(1);
   if (rc == MDB_NOTFOUND) return Status::NotFound("node " + n.ToString() + " not written yet");
   if (rc) return mdb_status(rc, "reading node " + n.ToString());
   std::string payload;
@@ -1291,6 +1307,7 @@ Status StoreWriter::rewrite_nodes(const std::function<void(NodeId, NodeRecord*)>
         return st;
       }
       batch.emplace_back(k, std::move(payload));
+      im.note_reads(1);
     }
     mdb_cursor_close(cur);
     if (rc != 0 && rc != MDB_NOTFOUND) return mdb_status(rc, "node cursor");
@@ -1303,7 +1320,6 @@ Status StoreWriter::rewrite_nodes(const std::function<void(NodeId, NodeRecord*)>
       RETURN_IF_ERROR(im.put(kNode, n, r.Encode()));
     }
     after = batch.back().first;
-    drop_map_pages(im.env, im.map);  // the batch's pages, read by the cursor
     if (rc == MDB_NOTFOUND) return Status::Ok();
   }
 }
