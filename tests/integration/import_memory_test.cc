@@ -64,7 +64,7 @@ TEST(ImportMemory, TheMapOfTheStoreBeingWrittenKeepsFewPages) {
   ASSERT_EQ(WEXITSTATUS(status), 0);
   const uintmax_t bytes = std::filesystem::file_size(out + "/data.mdb");
   ASSERT_GT(bytes, uintmax_t{40} << 20);
-  // The drops come every 16 MiB the packing reads and at every commit (64 MiB written).
+  // The drops come every 256 reads (16 MiB of fault-around) and every 16 MiB of values read.
   EXPECT_LT(peak, 28 << 10) << "KiB of the store's map resident at once, of a " << (bytes >> 20)
                             << " MiB store";
   EXPECT_GT(peak, 0) << "the sampling saw the map";
