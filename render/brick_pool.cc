@@ -201,10 +201,10 @@ Status BrickPool::make_resident(const std::vector<const BlockView*>& blocks,
                                      ", the pool holds " + dtype_name(dtype_) + " " +
                                      brick_.ToString());
     }
-    if (v.voxels == nullptr) {
-      return Status::InvalidArgument("brick pool: block " + v.id.ToString() + " has no voxels");
-    }
     auto it = table_.find(v.id);
+    if (v.voxels == nullptr && it == table_.end()) {
+      return Status::InvalidArgument("brick pool: block " + v.id.ToString() + " has no voxels and is not resident");
+    }
     if (it != table_.end()) {
       lru_.splice(lru_.begin(), lru_, it->second);
       (*slots)[i] = it->second->second;

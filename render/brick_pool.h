@@ -93,8 +93,11 @@ class BrickPool {
 
   // Makes every block resident and sets (*slots)[i] to the slot of blocks[i]. Uploads only
   // blocks that are not resident; evicts least recently used blocks not in this call.
+  // A view without voxels stands for a brick that is resident already (a progressive
+  // frame's stand-in whose lease was released, render/frame.cc): it is drawn from its slot.
   // REQUIRES: distinct ids, blocks.size() <= capacity(), every view of dtype() and of
-  // brick() dims. Errors: InvalidArgument (violations), ResourceExhausted/Internal (GL).
+  // brick() dims. Errors: InvalidArgument (violations, a view without voxels that is not
+  // resident), ResourceExhausted/Internal (GL).
   Status make_resident(const std::vector<const BlockView*>& blocks, std::vector<int>* slots);
 
   // The smallest and largest data value of the brick in `slot`, apron included (every

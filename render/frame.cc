@@ -76,6 +76,7 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
   // Leases first: they pin blocks of the old source.
   leases_.clear();
   lease_cut_.clear();
+  gpu_stand_ins_.clear();
   base_lease_.reset();
   store_ = &store;
   source_ = &source;
@@ -234,6 +235,10 @@ bool FramePipeline::release_stalled_stand_ins() {
   if (!newest.ready().empty() || newest.pending() == 0) return false;
   ++newest_empty_polls_;
   if (newest_empty_polls_ < kStallPolls || Clock::now() - newest_acquired_ < kStallTime) return false;
+  // Their bricks stay in the GPU pool while nothing evicts them: they go on standing in.
+  for (auto it = leases_.begin(); it != leases_.end() - 1; ++it) {
+    for (const BlockView& v : (*it)->ready()) gpu_stand_ins_.insert(v.id);
+  }
   leases_.erase(leases_.begin(), leases_.end() - 1);
   ++stalled_releases_;
   return true;
@@ -270,8 +275,10 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
   } else {
     report->stand_ins_released = release_stalled_stand_ins();
   }
-  if (leases_.back()->pending() == 0 && leases_.size() > 1) {
-    leases_.erase(leases_.begin(), leases_.end() - 1);  // the newest has all it asked for
+  if (leases_.back()->pending() == 0) {
+    // The newest has all it asked for.
+    if (leases_.size() > 1) leases_.erase(leases_.begin(), leases_.end() - 1);
+    gpu_stand_ins_.clear();
   }
   std::unordered_map<NodeId, BlockView> resident;
   resident.reserve(cut.size() * 2);
@@ -280,6 +287,25 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
     for (const BlockView& v : lease->ready()) resident.emplace(v.id, v);
   }
   StandInCut drawable = stand_in_cut(layout, cut, resident);
+  // After a stall release: the released cuts' bricks still in the GPU pool, as views
+  // without voxels (drawn from their slots, BrickPool::make_resident), where the frame is
+  // drawn in one pass (a later pass's uploads could evict them first).
+  const BrickPool* pool = renderer_->pool();
+  if (!gpu_stand_ins_.empty() && pool != nullptr && drawable.missing > 0) {
+    std::unordered_map<NodeId, BlockView> with_gpu = resident;
+    for (NodeId id : gpu_stand_ins_) {
+      if (with_gpu.contains(id) || !pool->resident(id)) continue;
+      BlockView v;
+      v.id = id;
+      v.dtype = geometry_.dtype;
+      v.dims = pool->brick();
+      v.level = id.level();
+      v.world_box = layout.world_box(id);
+      with_gpu.emplace(id, v);
+    }
+    StandInCut more = stand_in_cut(layout, cut, with_gpu);
+    if (more.draw.size() <= static_cast<size_t>(pool->capacity())) drawable = std::move(more);
+  }
   report->missing = drawable.missing;
   report->stand_ins = drawable.stand_ins;
   report->complete = drawable.missing == 0;

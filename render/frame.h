@@ -25,6 +25,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <unordered_set>
 #include <vector>
 
 #include "render/camera.h"
@@ -245,6 +246,9 @@ class FramePipeline {
   std::chrono::steady_clock::time_point newest_acquired_{};
   int newest_empty_polls_ = 0;     // polls of the newest lease with nothing ready yet
   int64_t stalled_releases_ = 0;
+  // The blocks of the leases a stall released: drawn from the GPU pool while it holds them
+  // and the newest cut is not complete.
+  std::unordered_set<NodeId> gpu_stand_ins_;
 };
 
 }  // namespace voltree::render

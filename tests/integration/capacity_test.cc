@@ -345,8 +345,8 @@ TEST_F(Capacity, TwoViewersWhoseKeptCutsFillTheCapacityBothComplete) {
   ASSERT_TRUE(context.ok()) << context.status().ToString();
   auto store = Store::Open(store_);
   ASSERT_TRUE(store.ok());
-  // Half of one z layer of leaves each (32), under 8 parents and 2 grandparents; the base
-  // lease (levels 0 .. the visibility level) is the root alone.
+  // Half of one z layer of leaves each (32); the base lease (levels 0 .. the visibility
+  // level) is the root alone.
   const std::vector<NodeId> a0 = leaves(0, 24), a1 = leaves(0, 32), b1 = leaves(64, 32),
                             a2 = leaves(128, 32), b2 = leaves(192, 32);
   ASSERT_EQ(render::default_visibility_level(layout_), 0);
@@ -367,7 +367,7 @@ TEST_F(Capacity, TwoViewersWhoseKeptCutsFillTheCapacityBothComplete) {
   EXPECT_EQ(a.pipeline->stalled_releases(), 0);
   ASSERT_GT(frames_until_complete({&b}, {&b1}, 3000), 0);
   // a1 and b1: 64 leaves, the parents their rebuilds pinned, the root (the base leases):
-  // the 32 new leaves of a2 do not fit beside them.
+  // a2's 32 new leaves do not fit beside them.
   const uint64_t held = stat(*admin_, "lease_blocks");
   EXPECT_GE(held, 64u);
   EXPECT_GT(held + a2.size(), cap);
@@ -398,6 +398,69 @@ TEST_F(Capacity, TwoViewersWhoseKeptCutsFillTheCapacityBothComplete) {
   }
   a.pipeline.reset();  // with the context current
   b.pipeline.reset();
+}
+
+// What a viewer's released cuts drew goes on standing in: they are in its GPU brick pool.
+// A viewer zooms in (from 4 blocks of level 2 to their 16 leaves of z layer 0) while another
+// client holds nearly the whole capacity: its new cut waits, and the level-2 blocks stand in
+// for it, first from their lease, then, once the stall rule released it, from the pool (a
+// block only the root could stand in for before: the base lease).
+TEST_F(Capacity, AViewerThatReleasedItsCutsDrawsTheirBricksFromItsPool) {
+  start(100, 1);
+  const uint32_t cap = capacity_of(100, 1);
+  auto context = render::GlContext::Create();
+  ASSERT_TRUE(context.ok()) << context.status().ToString();
+  auto store = Store::Open(store_);
+  ASSERT_TRUE(store.ok());
+  Viewer a;
+  ASSERT_TRUE(a.open(d_->socket(), **store));
+  ASSERT_TRUE(a.make_pipeline(**context, **store));
+  std::vector<NodeId> coarse, fine;
+  for (int x = 0; x < 4; ++x) coarse.push_back(NodeId::Make(2, x, 0, 0));
+  for (int y = 0; y < 2; ++y)
+    for (int x = 0; x < 8; ++x) fine.push_back(NodeId::Make(3, x, y, 0));
+  ASSERT_GT(frames_until_complete({&a}, {&coarse}, 3000), 0);
+  // The holder: the whole z layer 2 of leaves and its ancestors, so that the 16 leaves do
+  // not fit beside it.
+  auto hc = client::Client::Connect(d_->socket());
+  ASSERT_TRUE(hc.ok());
+  auto holder_src = client::DaemonBlockSource::Open(*hc, store_);
+  ASSERT_TRUE(holder_src.ok());
+  auto held = (*holder_src)->acquire(leaves(128, 64));
+  ASSERT_TRUE(held.ok()) << held.status().ToString();
+  ASSERT_TRUE((*held)->wait_all(std::chrono::seconds(60)).ok());
+  ASSERT_GT(stat(*admin_, "lease_blocks") + fine.size(), cap);
+
+  int frames = 0;
+  auto zoomed = [&]() -> ::testing::AssertionResult {
+    auto r = a.frame(fine);
+    if (!r.ok()) return ::testing::AssertionFailure() << r.status().ToString();
+    ++frames;
+    if (r->complete) return ::testing::AssertionSuccess();
+    // Each level-2 block stands in for its 4 leaves of the cut; the root would for all 16.
+    if (r->missing > 4 * r->stand_ins) {
+      return ::testing::AssertionFailure() << "frame " << frames << ": " << r->missing << " missing, "
+                                           << r->stand_ins << " stand-ins (released: "
+                                           << a.pipeline->stalled_releases() << ")";
+    }
+    return ::testing::AssertionSuccess();
+  };
+  ASSERT_TRUE(zoomed());
+  EXPECT_EQ(stat(*admin_, "waiting_requests"), 1u);
+  // Until the stall rule released the coarse cut, and 20 frames after.
+  for (int after = 0; after < 20 && frames < 3000;) {
+    ASSERT_TRUE(zoomed());
+    if (a.pipeline->stalled_releases() > 0) ++after;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  EXPECT_EQ(a.pipeline->stalled_releases(), 1);
+  EXPECT_FALSE(a.complete);
+  held.value().reset();  // room: the zoomed cut comes
+  for (; !a.complete && frames < 6000; std::this_thread::sleep_for(std::chrono::milliseconds(10))) {
+    ASSERT_TRUE(zoomed());
+  }
+  EXPECT_TRUE(a.complete);
+  a.pipeline.reset();  // with the context current
 }
 
 // Leases that cannot lie: the daemon closes a connection (a protocol error here), drops its
