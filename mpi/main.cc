@@ -11,6 +11,7 @@
 
 #include "cli/cli.h"
 #include "mpi/mpi_util.h"
+#include "storage/leak_check.h"
 #include "tools/command.h"
 
 namespace {
@@ -56,12 +57,18 @@ int dispatch(int argc, char** argv) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  MPI_Init(&argc, &argv);
+  {
+    voltree::UncheckedForLeaks openmpi;  // MPI_Init and MPI_Finalize keep allocations to exit
+    MPI_Init(&argc, &argv);
+  }
   // One copy of the output: every rank runs the same command with the same arguments.
   if (voltree::mpi::rank() != 0 && std::freopen("/dev/null", "w", stdout) == nullptr) return 1;
   const int rc = dispatch(argc, argv);
   // A command that failed on one rank failed on all (mpi_util.h agree), so every rank gets
   // here; the exit code is rank 0's.
-  MPI_Finalize();
+  {
+    voltree::UncheckedForLeaks openmpi;
+    MPI_Finalize();
+  }
   return rc;
 }

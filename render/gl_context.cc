@@ -11,6 +11,8 @@
 #include <string_view>
 #include <vector>
 
+#include "storage/leak_check.h"
+
 namespace voltree::render {
 
 struct GlContext::Egl {
@@ -200,6 +202,9 @@ Result<std::unique_ptr<GlContext>> GlContext::Create(const ContextOptions& optio
       if (armed && c != EGL_NO_CONTEXT) eglMakeCurrent(d, draw, read, c);
     }
   } restore;
+  // Mesa keeps allocations to exit from code LeakSanitizer cannot name ("<unknown
+  // module>": llvmpipe), so a process that draws is checked for leaks up to here.
+  check_leaks_now_and_not_at_exit();
   Result<std::unique_ptr<GlContext>> r = CreateImpl(options);
   restore.armed = !r.ok();
   return r;

@@ -23,6 +23,7 @@
 #include <sstream>
 #include <type_traits>
 
+#include "storage/dicom_structure.h"
 #include "storage/reader_stream.h"
 
 namespace voltree::reader {
@@ -256,7 +257,19 @@ Result<std::unique_ptr<VolumeReader>> open_dicom_gdcm(const std::string& path, c
   std::error_code ec;
   const bool is_dir = fs::is_directory(path, ec);
   const std::string dir = is_dir ? path : fs::path(path).parent_path().string();
-  ASSIGN_OR_RETURN(std::vector<std::string> files, list_files(dir.empty() ? "." : dir));
+  ASSIGN_OR_RETURN(std::vector<std::string> listed, list_files(dir.empty() ? "." : dir));
+  // GDCM sizes an element by its declared length before it reads it: only files whose
+  // structure holds (storage/dicom_structure.h) reach it. A Part 10 file (DICM) that does
+  // not is an error that names it; any other file is not DICOM (a README, a thumbnail).
+  std::vector<std::string> files;
+  for (std::string& f : listed) {
+    Result<DicomStructure> checked = check_dicom_structure(f);
+    if (checked.ok()) {
+      files.push_back(std::move(f));
+    } else if (looks_like_dicom(f)) {
+      return checked.status();
+    }
+  }
 
   gdcm::Scanner scan;
   for (const gdcm::Tag& t : {kSeriesUid, kPosition, kOrientation, kRows, kColumns, kPixelSpacing, kSamples,

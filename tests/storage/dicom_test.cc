@@ -14,6 +14,7 @@
 #include <fstream>
 #include <functional>
 
+#include "storage/dicom_structure.h"
 #include "storage/volume_reader.h"
 #include "storage_test_util.h"
 
@@ -132,6 +133,12 @@ TEST_F(DicomSeries, EveryLosslessTransferSyntaxReadsBackBitIdentically) {
     spec.syntax = syntax;
     const std::string d = dir(std::to_string(static_cast<int>(syntax)));
     write_series(d, crop_, spec);
+    // What GDCM wrote passes the structure check GDCM's reading is guarded by.
+    Result<reader::DicomStructure> structure = reader::check_dicom_structure(d + "/IM1001");
+    ASSERT_TRUE(structure.ok()) << structure.status().ToString();
+    EXPECT_TRUE(structure->preamble);
+    EXPECT_EQ(structure->transfer_syntax, name);
+    EXPECT_GT(structure->elements, 20);
     auto r = open_volume(d, RawOptions{});
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     const VolumeInfo& info = (*r)->info();
@@ -289,6 +296,95 @@ TEST_F(DicomSeries, ImportsAsAStoreWithTheScalingAndReconstructsBitExactly) {
   const std::vector<char> got = testing::reconstruct_level(**s, (*s)->layout().leaf_level());
   ASSERT_EQ(got.size(), expected.size() * 2);
   EXPECT_EQ(std::memcmp(got.data(), expected.data(), got.size()), 0);
+}
+
+// Where in `file` the element `tag` (explicit VR little endian: group, element, as bytes)
+// starts; npos when absent.
+size_t find_element(const std::string& file, uint16_t group, uint16_t element, const char* vr) {
+  const char tag[6] = {static_cast<char>(group & 0xff), static_cast<char>(group >> 8),
+                       static_cast<char>(element & 0xff), static_cast<char>(element >> 8), vr[0], vr[1]};
+  return file.find(std::string(tag, 6), 132);
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+void spit(const std::string& path, const std::string& bytes) {
+  std::ofstream(path, std::ios::binary | std::ios::trunc) << bytes;
+}
+
+// GDCM allocates an element's declared length before it reads the value (a 300-byte file
+// made it allocate 1.78 GB, fuzz_readers): a length past the end of the file is found
+// first, and the file named, whatever the element.
+TEST_F(DicomSeries, ALengthPastTheEndOfTheFileIsCorruptionNotAnAllocation) {
+  SeriesSpec spec;
+  write_series(dir("long"), crop_, spec);
+  const std::string victim = dir("long") + "/IM1005";
+  std::string bytes = slurp(victim);
+  const size_t at = find_element(bytes, 0x7fe0, 0x0010, "OW");
+  ASSERT_NE(at, std::string::npos) << "the pixel data element";
+  const uint32_t huge = 0x7ffffff0u;
+  std::memcpy(&bytes[at + 8], &huge, 4);  // tag, VR, 2 reserved bytes, then the length
+  spit(victim, bytes);
+  auto r = open_volume(dir("long"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), Status::Code::kCorruption) << r.status().ToString();
+  EXPECT_NE(r.status().message().find("IM1005"), std::string::npos) << r.status().ToString();
+  EXPECT_NE(r.status().message().find("(7FE0,0010) at byte " + std::to_string(at) + " declares 2147483632 bytes"),
+            std::string::npos)
+      << r.status().ToString();
+
+  // The same in a 2-byte length (Modality, "CT"), and a slice cut short: each names the file.
+  write_series(dir("short"), crop_, spec);
+  const std::string cut = dir("short") + "/IM1003";
+  bytes = slurp(cut);
+  spit(cut, bytes.substr(0, bytes.size() / 2));
+  r = open_volume(dir("short"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), Status::Code::kCorruption) << r.status().ToString();
+  EXPECT_NE(r.status().message().find("IM1003"), std::string::npos) << r.status().ToString();
+  EXPECT_NE(r.status().message().find("are left in the file"), std::string::npos) << r.status().ToString();
+
+  spit(cut, bytes);
+  const size_t modality = find_element(bytes, 0x0008, 0x0060, "CS");
+  ASSERT_NE(modality, std::string::npos);
+  bytes[modality + 6] = '\xff';
+  bytes[modality + 7] = '\xff';
+  spit(cut, bytes);
+  EXPECT_EQ(reader::check_dicom_structure(cut).status().code(), Status::Code::kCorruption);
+}
+
+// Sequences nest (items hold data sets that hold sequences): depth is bounded, and an
+// undefined-length sequence must end.
+TEST_F(DicomSeries, SequencesMustEndAndNestAtMostSixtyFourDeep) {
+  // A bare data set (no preamble) in implicit VR little endian: (0008,1115) of undefined
+  // length, holding items of undefined length, 70 deep, delimited at the end.
+  auto u16le = [](std::string& s, uint16_t v) { s.push_back(static_cast<char>(v & 0xff)), s.push_back(static_cast<char>(v >> 8)); };
+  auto u32le = [&](std::string& s, uint32_t v) { u16le(s, v & 0xffff), u16le(s, v >> 16); };
+  auto nested = [&](int depth, bool terminated) {
+    std::string s;
+    u16le(s, 0x0008), u16le(s, 0x0005), u32le(s, 10), s += "ISO_IR 100";
+    for (int i = 0; i < depth; ++i) {
+      u16le(s, 0x0008), u16le(s, 0x1115), u32le(s, 0xffffffffu);  // sequence, undefined length
+      u16le(s, 0xfffe), u16le(s, 0xe000), u32le(s, 0xffffffffu);  // item, undefined length
+    }
+    for (int i = 0; i < depth && terminated; ++i) {
+      u16le(s, 0xfffe), u16le(s, 0xe00d), u32le(s, 0);  // item delimiter
+      u16le(s, 0xfffe), u16le(s, 0xe0dd), u32le(s, 0);  // sequence delimiter
+    }
+    return s;
+  };
+  const std::string f = dir("nested.dcm");
+  spit(f, nested(8, true));
+  Result<reader::DicomStructure> ok = reader::check_dicom_structure(f);
+  ASSERT_TRUE(ok.ok()) << ok.status().ToString();
+  EXPECT_FALSE(ok->preamble);
+  EXPECT_EQ(ok->elements, 1 + 8 * 4);
+  spit(f, nested(8, false));
+  EXPECT_NE(reader::check_dicom_structure(f).status().message().find("without its delimiter"), std::string::npos);
+  spit(f, nested(70, true));
+  EXPECT_NE(reader::check_dicom_structure(f).status().message().find("deeper than 64"), std::string::npos);
 }
 
 TEST_F(DicomSeries, AFolderWithoutImagesIsAnError) {
