@@ -8,6 +8,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include "tests/nifti_test_file.h"
 
 #include "integration/daemon_harness.h"
 
@@ -33,21 +34,11 @@ std::string step_bytes(int t) {
 
 // A 4-D NIfTI-1 (little-endian, int16, mm) of the given steps.
 std::string nifti_4d(int steps) {
-  std::string h(352, '\0');
-  auto put = [&](size_t off, const void* v, size_t n) { std::memcpy(&h[off], v, n); };
-  const int32_t sz = 348;
-  put(0, &sz, 4);
-  const int16_t dim[8] = {4, kX, kY, kZ, static_cast<int16_t>(steps), 1, 1, 1};
-  put(40, dim, 16);
-  const int16_t datatype = 4, bitpix = 16;
-  put(70, &datatype, 2);
-  put(72, &bitpix, 2);
-  const float pixdim[8] = {1, 1, 1, 2, 1, 1, 1, 1};
-  put(76, pixdim, 32);
-  const float offset = 352;
-  put(108, &offset, 4);
-  h[123] = 2;
-  std::memcpy(&h[344], "n+1\0", 4);
+  testing::NiftiHeader n;
+  n.ndim = 4;
+  n.dims[0] = kX, n.dims[1] = kY, n.dims[2] = kZ, n.dims[3] = steps;
+  n.pixdim[2] = 2;
+  std::string h = testing::nifti_header(n);
   for (int t = 0; t < steps; ++t) h += step_bytes(t);
   return h;
 }

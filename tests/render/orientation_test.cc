@@ -12,6 +12,7 @@
 
 #include "render/image.h"
 #include "render_test_util.h"
+#include "tests/nifti_test_file.h"
 
 namespace voltree::render {
 namespace {
@@ -28,27 +29,11 @@ bool write_nifti(const std::string& path, bool flip_x) {
   const bool whole = f && std::fread(all.data(), 2, all.size(), f) == all.size();
   if (f) std::fclose(f);
   if (!whole) return false;
-  std::string h(352, '\0');
-  auto put = [&](size_t off, const void* v, size_t n) { std::memcpy(&h[off], v, n); };
-  const int32_t sz = 348;
-  put(0, &sz, 4);
-  const int16_t dim[8] = {3, kW, kH, kD, 1, 1, 1, 1};
-  put(40, dim, 16);
-  const int16_t datatype = 4, bitpix = 16;
-  put(70, &datatype, 2);
-  put(72, &bitpix, 2);
-  const float pixdim[8] = {1, 1, 1, 1, 1, 1, 1, 1};
-  put(76, pixdim, 32);
-  const float offset = 352;
-  put(108, &offset, 4);
-  h[123] = 2;  // mm
-  if (flip_x) {
-    const int16_t sform_code = 2;
-    put(254, &sform_code, 2);
-    const float srow[12] = {-1, 0, 0, 40, 0, 1, 0, -20, 0, 0, 1, 5};
-    put(280, srow, 48);
-  }
-  std::memcpy(&h[344], "n+1\0", 4);
+  voltree::testing::NiftiHeader n;
+  n.dims[0] = kW, n.dims[1] = kH, n.dims[2] = kD;
+  const float srow[12] = {-1, 0, 0, 40, 0, 1, 0, -20, 0, 0, 1, 5};
+  if (flip_x) n.srow = srow;
+  std::string h = voltree::testing::nifti_header(n);
   for (int z = 0; z < kD; ++z)
     for (int y = 0; y < kH; ++y)
       h.append(reinterpret_cast<const char*>(&all[(static_cast<size_t>(30 + z) * 256 + 80 + y) * 256 + 80]), 2 * kW);

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "storage/volume_reader.h"
+#include "tests/nifti_test_file.h"
 
 namespace voltree {
 namespace {
@@ -424,32 +425,16 @@ TEST_F(ReaderTest, NrrdTruncatedGzipFailsAtTheReadThatHitsIt) {
 
 // ---- NIfTI ----
 
-// A hand-built NIfTI-1 header (offsets from nifti1.h), so the tests do not depend on the
-// library they test.
+// scl_slope 2 and scl_inter -7 are present but deliberately not applied by the reader.
 std::string nifti_header(Dims3 d, int ndim, int16_t datatype, int16_t bitpix, float vox_offset,
                          bool big, const float pixdim[3], int nt = 1) {
-  std::string h(static_cast<size_t>(vox_offset), '\0');
-  auto put = [&](size_t off, const void* v, size_t n) {
-    std::string b(static_cast<const char*>(v), n);
-    if (big) std::reverse(b.begin(), b.end());
-    h.replace(off, n, b);
-  };
-  int32_t sz = 348;
-  put(0, &sz, 4);
-  int16_t dim[8] = {static_cast<int16_t>(ndim), static_cast<int16_t>(d.x), static_cast<int16_t>(d.y),
-                    static_cast<int16_t>(d.z), static_cast<int16_t>(nt), 1, 1, 1};
-  for (int i = 0; i < 8; ++i) put(40 + 2 * i, &dim[i], 2);
-  put(70, &datatype, 2);
-  put(72, &bitpix, 2);
-  float pd[8] = {1, pixdim[0], pixdim[1], pixdim[2], 1, 1, 1, 1};
-  for (int i = 0; i < 8; ++i) put(76 + 4 * i, &pd[i], 4);
-  put(108, &vox_offset, 4);
-  float slope = 2.0f, inter = -7.0f;  // present but deliberately not applied by the reader
-  put(112, &slope, 4);
-  put(116, &inter, 4);
-  h[123] = 2;  // xyzt_units: mm
-  h.replace(344, 4, std::string("n+1\0", 4));
-  return h;
+  testing::NiftiHeader n;
+  n.ndim = ndim;
+  n.dims[0] = static_cast<int>(d.x), n.dims[1] = static_cast<int>(d.y), n.dims[2] = static_cast<int>(d.z), n.dims[3] = nt;
+  n.datatype = datatype, n.bitpix = bitpix, n.vox_offset = vox_offset, n.big_endian = big;
+  n.pixdim[0] = pixdim[0], n.pixdim[1] = pixdim[1], n.pixdim[2] = pixdim[2];
+  n.slope = 2.0f, n.inter = -7.0f;
+  return testing::nifti_header(n);
 }
 
 TEST_F(ReaderTest, Ch2SampleMatchesZlibFromVoxOffset) {

@@ -16,6 +16,7 @@
 #include "storage/output_path.h"
 #include "storage/transfer_function.h"
 #include "tests/storage/storage_test_util.h"
+#include "tests/nifti_test_file.h"
 
 namespace voltree {
 namespace {
@@ -408,24 +409,11 @@ TEST(Trust, CommandsReportABadTransferFunctionInsteadOfAborting) {
 // ---- 5: NIfTI scl_slope / scl_inter --------------------------------------------------
 
 std::string nifti_file(Dims3 d, float slope, float inter, const float pixdim[3], const std::vector<int16_t>& vox) {
-  std::string h(352, '\0');
-  auto put = [&](size_t off, const void* v, size_t n) { h.replace(off, n, static_cast<const char*>(v), n); };
-  int32_t sz = 348;
-  put(0, &sz, 4);
-  int16_t dim[8] = {3, static_cast<int16_t>(d.x), static_cast<int16_t>(d.y), static_cast<int16_t>(d.z), 1, 1, 1, 1};
-  for (int i = 0; i < 8; ++i) put(40 + 2 * i, &dim[i], 2);
-  int16_t datatype = 4, bitpix = 16;  // int16
-  put(70, &datatype, 2);
-  put(72, &bitpix, 2);
-  float pd[8] = {1, pixdim[0], pixdim[1], pixdim[2], 1, 1, 1, 1};
-  for (int i = 0; i < 8; ++i) put(76 + 4 * i, &pd[i], 4);
-  float off = 352;
-  put(108, &off, 4);
-  put(112, &slope, 4);
-  put(116, &inter, 4);
-  h[123] = 2;  // mm
-  h.replace(344, 4, std::string("n+1\0", 4));
-  return h + std::string(reinterpret_cast<const char*>(vox.data()), vox.size() * 2);
+  testing::NiftiHeader n;
+  n.dims[0] = static_cast<int>(d.x), n.dims[1] = static_cast<int>(d.y), n.dims[2] = static_cast<int>(d.z);
+  n.pixdim[0] = pixdim[0], n.pixdim[1] = pixdim[1], n.pixdim[2] = pixdim[2];
+  n.slope = slope, n.inter = inter;
+  return testing::nifti_header(n) + std::string(reinterpret_cast<const char*>(vox.data()), vox.size() * 2);
 }
 
 std::vector<int16_t> ramp(Dims3 d) {
