@@ -60,6 +60,14 @@ endif()
 if(VOLTREE_TSAN)
   set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O1 -g1")
   add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
+  # The slots' seqlock (daemon/segment.cc, storage/block_source.h, the client's lease) orders
+  # its generation loads against the voxel reads with fences, which ThreadSanitizer does not
+  # model (GCC: -Wtsan, fatal under -Werror). The seqlock is between processes (voltreed and
+  # a viewer), where ThreadSanitizer sees nothing; in one process it would report the
+  # seqlock's deliberate races.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    add_compile_options(-Wno-tsan)
+  endif()
   add_link_options(-fsanitize=thread)
 endif()
 if(VOLTREE_FUZZ)
