@@ -23,6 +23,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <nlohmann/json.hpp>
@@ -172,6 +173,7 @@ struct Options {
   std::vector<int> workers = {1, 2};
   double seconds = 2;
   bool compare = true;
+  bool miss_only = false;
 };
 
 std::vector<NodeId> the_cut(const Layout& L, int n) {
@@ -276,6 +278,50 @@ nlohmann::json bench_acquire(const Options& o, const Daemon& d, const std::vecto
 
 // ---- C -------------------------------------------------------------------------------
 
+// CPU time of a whole process so far, every thread (live or exited) included, in seconds:
+// the sum of its threads' run times (/proc/PID/task/*/schedstat, nanoseconds) plus what
+// exited threads left in /proc/PID/stat (clock ticks). The daemon's workers all live as
+// long as the daemon, so the schedstat sum is the whole of it here.
+double process_cpu_s(pid_t pid) {
+  double ns = 0;
+  std::error_code ec;
+  const std::string dir = "/proc/" + std::to_string(pid) + "/task";
+  for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+    if (FILE* f = std::fopen((e.path() / "schedstat").c_str(), "r")) {
+      unsigned long long run = 0;
+      if (std::fscanf(f, "%llu", &run) == 1) ns += static_cast<double>(run);
+      std::fclose(f);
+    }
+  }
+  return ns * 1e-9;
+}
+
+// Minor page faults of a process so far (/proc/PID/stat field 10: all its threads).
+uint64_t process_minflt(pid_t pid) {
+  std::string path = "/proc/" + std::to_string(pid) + "/stat";
+  FILE* f = std::fopen(path.c_str(), "r");
+  if (!f) return 0;
+  char buf[1024];
+  size_t n = std::fread(buf, 1, sizeof(buf) - 1, f);
+  std::fclose(f);
+  buf[n] = 0;
+  const char* p = std::strrchr(buf, ')');  // the command name may hold spaces
+  unsigned long long minflt = 0;
+  if (p && std::sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %llu", &minflt) != 1) minflt = 0;
+  return minflt;
+}
+
+std::string loadavg() {
+  std::string s;
+  if (FILE* f = std::fopen("/proc/loadavg", "r")) {
+    char buf[128] = {};
+    if (std::fgets(buf, sizeof(buf), f)) s = buf;
+    std::fclose(f);
+  }
+  while (!s.empty() && s.back() == '\n') s.pop_back();
+  return s;
+}
+
 nlohmann::json bench_miss(const Options& o) {
   auto st = Store::Open(o.miss_store);
   if (!st.ok()) std::exit(1);
@@ -316,16 +362,23 @@ nlohmann::json bench_miss(const Options& o) {
   }
   buf.clear();
   nlohmann::json rows = nlohmann::json::array();
+  const double local_cpu_mbs = total / best_local_cpu / 1e6;
   std::printf("\n## C. Miss path: a cold cache rebuilds all %zu nodes of %s (%.1f MB with apron)\n\n",
               all.size(), o.miss_store.c_str(), total / 1e6);
-  std::printf("| rebuilt by | wall s | MB/s | MB/s per worker | MB/s per worker CPU second |\n"
-              "|---|---|---|---|---|\n");
-  std::printf("| in-process from_parent, 1 thread (baseline) | %.3f | %.0f | %.0f | %.0f |\n",
-              best_local, total / best_local / 1e6, total / best_local / 1e6,
-              total / best_local_cpu / 1e6);
+  std::printf("load average before: %s\n\n", loadavg().c_str());
+  std::printf("| rebuilt by | wall s | MB/s | MB/s per worker | CPU s | MB/s per CPU second | "
+              "MB/s per worker CPU second | vs in-process (CPU) | minor faults |\n"
+              "|---|---|---|---|---|---|---|---|---|\n");
+  std::printf("| in-process from_parent, 1 thread (baseline) | %.3f | %.0f | %.0f | %.3f | %.0f | "
+              "%.0f | 1.00x | - |\n",
+              best_local, total / best_local / 1e6, total / best_local / 1e6, best_local_cpu,
+              local_cpu_mbs, local_cpu_mbs);
   const uint64_t mem = std::max<uint64_t>(512ull << 20, 3 * total);
   for (int w : o.workers) {
-    double best = 1e9, worker_mbs = 0;
+    // The best of three fresh daemons by the daemon's CPU time (what the load on a shared
+    // machine does not inflate); its wall time beside it.
+    double best = 1e9, best_cpu = 1e9, worker_mbs = 0;
+    uint64_t faults = 0;
     for (int rep = 0; rep < 3; ++rep) {
       Daemon d(o.voltreed, o.work, "miss" + std::to_string(w),
                {"--mem", std::to_string(mem), "--disk", "0", "--workers", std::to_string(w),
@@ -333,32 +386,62 @@ nlohmann::json bench_miss(const Options& o) {
       auto c = client::Client::Connect(d.socket);
       auto src = client::DaemonBlockSource::Open(*c, o.miss_store);
       if (!src.ok()) std::exit(1);
-      std::vector<NodeId> leaves = L.level_nodes(L.levels() - 1);
+      // DAEMON_BENCH_PERF=DIR: record the daemon's miss path with perf (a profile, not a
+      // number: the rates of such a run are not the daemon's).
+      pid_t perf = -1;
+      if (const char* dir = std::getenv("DAEMON_BENCH_PERF")) {
+        const std::string out = std::string(dir) + "/miss" + std::to_string(w) + "-" +
+                                std::to_string(rep) + ".perf.data";
+        perf = spawn({"/usr/bin/perf", "record", "-e", "cpu-clock", "-F", "4000", "-g", "-p",
+                      std::to_string(d.pid), "-o", out},
+                     out + ".log");
+        std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // perf attaches
+      }
+      const double cpu0 = process_cpu_s(d.pid);
+      const uint64_t flt0 = process_minflt(d.pid);
       auto t0 = Clock::now();
       auto l = (*src)->acquire(all);
       if (!l.ok() || !(*l)->wait_all(std::chrono::seconds(600)).ok()) std::exit(1);
       double s = secs(Clock::now() - t0);
+      if (perf > 0) {
+        ::kill(perf, SIGINT);
+        servers().erase(std::remove(servers().begin(), servers().end(), perf), servers().end());
+        ::waitpid(perf, nullptr, 0);
+      }
+      const double cpu = process_cpu_s(d.pid) - cpu0;
+      const uint64_t flt = process_minflt(d.pid) - flt0;
       auto stats = (*c)->stats();
       uint64_t rb = 0, rns = 0;
       for (auto& [k, v] : *stats) {
         if (k == "reconstruct_bytes") rb = v;
         if (k == "reconstruct_ns") rns = v;
       }
-      if (s < best) {
-        best = s;
+      best = std::min(best, s);
+      if (cpu < best_cpu) {
+        best_cpu = cpu;
         worker_mbs = rns ? rb / (rns / 1e9) / 1e6 : 0;
+        faults = flt;
       }
     }
-    std::printf("| voltreed --workers %d | %.3f | %.0f | %.0f | %.0f |\n", w, best,
-                total / best / 1e6, total / best / 1e6 / w, worker_mbs);
+    const double cpu_mbs = total / best_cpu / 1e6;
+    std::printf("| voltreed --workers %d | %.3f | %.0f | %.0f | %.3f | %.0f | %.0f | %.2fx | %llu |\n",
+                w, best, total / best / 1e6, total / best / 1e6 / w, best_cpu, cpu_mbs,
+                worker_mbs, local_cpu_mbs / cpu_mbs, static_cast<unsigned long long>(faults));
+    std::fflush(stdout);
     rows.push_back({{"workers", w}, {"wall_s", best}, {"mb_per_s", total / best / 1e6},
-                    {"mb_per_s_per_worker", total / best / 1e6 / w},
-                    {"worker_time_mb_per_s", worker_mbs}});
+                    {"mb_per_s_per_worker", total / best / 1e6 / w}, {"cpu_s", best_cpu},
+                    {"mb_per_cpu_s", cpu_mbs}, {"worker_time_mb_per_s", worker_mbs},
+                    {"minor_faults", faults}});
   }
-  std::printf("\ntarget: >= 500 MB/s per worker\n");
+  std::printf("\nload average after: %s\n", loadavg().c_str());
+  std::printf("CPU s: the daemon's process CPU time (all threads: server and workers) from the "
+              "acquire to the last block ready; per worker CPU second: bytes / the workers' "
+              "rebuild CPU time (reconstruct_ns). vs in-process: the baseline's MB/s per CPU "
+              "second over the daemon's. Wall: best of 3, CPU: the run with the least CPU.\n");
+  std::printf("target: >= 500 MB/s per worker CPU second, within 1.5x of in-process\n");
   return {{"store", o.miss_store}, {"nodes", all.size()}, {"bytes", total},
           {"local_mb_per_s", total / best_local / 1e6},
-          {"local_mb_per_cpu_s", total / best_local_cpu / 1e6}, {"daemon", rows}};
+          {"local_mb_per_cpu_s", local_cpu_mbs}, {"daemon", rows}};
 }
 
 // ---- D -------------------------------------------------------------------------------
@@ -538,6 +621,7 @@ int run(int argc, char** argv) {
   app.add_option("--workers", workers, "worker counts for C (default 1,2)");
   app.add_option("--seconds", o.seconds, "seconds per throughput cell (default 2)");
   app.add_flag("!--no-compare", o.compare, "skip redis/memcached");
+  app.add_flag("--miss-only", o.miss_only, "run table C (the miss path) only");
   app.add_flag("--json", json, "also print one JSON object at the end");
   CLI11_PARSE(app, argc, argv);
   auto parse_list = [](const std::string& s) {
@@ -562,7 +646,7 @@ int run(int argc, char** argv) {
   const uint32_t block_bytes = static_cast<uint32_t>(Reconstructor(**st).block_bytes());
   st->reset();
   nlohmann::json out;
-  {
+  if (!o.miss_only) {
     const uint64_t mem = std::max<uint64_t>(256ull << 20, uint64_t{block_bytes} * cut.size() * 4);
     Daemon d(o.voltreed, o.work, "warm",
              {"--mem", std::to_string(mem), "--disk", "0", "--no-prefetch", o.store});
