@@ -9,10 +9,13 @@
 
 #include <boost/interprocess/mapped_region.hpp>
 #include <boost/interprocess/shared_memory_object.hpp>
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cstring>
 #include <optional>
+#include <thread>
+#include <vector>
 
 namespace voltree::daemon {
 
@@ -28,14 +31,35 @@ uint64_t slots_offset_for(uint32_t slot_count) {
                   kPage);
 }
 
-// Touches every page for writing, so that tmpfs allocates them now.
-void prefault(uint8_t* p, uint64_t n) {
-#ifdef MADV_POPULATE_WRITE
-  if (::madvise(p, n, MADV_POPULATE_WRITE) == 0) return;
-#endif
-  for (uint64_t off = 0; off < n; off += kPage) {
+// Writes one byte of every page of [p + begin, p + end) (the pages are still zero).
+void touch_pages(uint8_t* p, uint64_t begin, uint64_t end) {
+  for (uint64_t off = begin; off < end; off += kPage) {
     reinterpret_cast<volatile uint8_t*>(p)[off] = 0;
   }
+}
+
+// Makes every page ready for the workers' first write, now: tmpfs allocates the pages
+// (MADV_POPULATE_WRITE, one call), and then every page is written once from user space.
+// The populate alone is not enough under a hypervisor that shadows the guest's page tables
+// (this VM): the first user-space write to each page still traps, ~7.5 us a page (a
+// 39 KB slot: 76 us, when rebuilding it takes ~35 us; bench/daemon, docs/bench/daemon.md),
+// and the workers paid that on every slot's first fill. The writes are split over the
+// cores (they trap independently); on a machine without shadow paging they cost one store
+// a page.
+void prefault(uint8_t* p, uint64_t n) {
+#ifdef MADV_POPULATE_WRITE
+  (void)::madvise(p, n, MADV_POPULATE_WRITE);  // else the writes below fault them in
+#endif
+  const uint64_t pages = n / kPage;
+  const uint64_t threads =
+      std::clamp<uint64_t>(std::thread::hardware_concurrency(), 1, std::max<uint64_t>(pages / 4096, 1));
+  std::vector<std::thread> pool;
+  const uint64_t per = (pages + threads - 1) / threads * kPage;
+  for (uint64_t t = 1; t < threads; ++t) {
+    pool.emplace_back(touch_pages, p, std::min(n, t * per), std::min(n, (t + 1) * per));
+  }
+  touch_pages(p, 0, std::min(n, per));
+  for (auto& t : pool) t.join();
 }
 }  // namespace
 
