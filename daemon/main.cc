@@ -13,6 +13,7 @@
 #include "cli/cli.h"
 #include "client/protocol.h"
 #include "daemon/daemon.h"
+#include "daemon/heap.h"
 
 namespace {
 
@@ -67,7 +68,8 @@ int main(int argc, char** argv) {
   app.add_option("--max-output", max_output,
                  "replies queued for all connections together (default 64M)")
       ->group("");
-  app.add_flag("--no-prefault", no_prefault, "do not pre-fault the segment");
+  app.add_flag("--no-prefault", no_prefault,
+               "do not pre-fault the segment and the rebuild buffers' heap");
   app.add_flag("--no-prefetch", no_prefetch, "do not prefetch from the visibility board");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
   app.add_option("--log", log_file, "log to this file as well as stderr");
@@ -122,6 +124,12 @@ int main(int argc, char** argv) {
   int sfd = signalfd(-1, &mask, SFD_CLOEXEC | SFD_NONBLOCK);
   if (sfd < 0) return fail("signalfd failed");
 
+  // Before any thread: the heap the workers' rebuild buffers come from (daemon/heap.h).
+  // Pre-faulted as much as one store's apron cache.
+  const double heap_s = voltree::daemon::prepare_heap(o.prefault ? o.apron_cache_bytes : 0);
+  if (o.prefault) {
+    spdlog::info("heap: {} MiB pre-faulted in {:.2f} s", o.apron_cache_bytes >> 20, heap_s);
+  }
   auto d = voltree::daemon::Daemon::Start(o);
   if (!d.ok()) {
     spdlog::error("{}", d.status().ToString());
