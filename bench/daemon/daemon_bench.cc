@@ -392,7 +392,7 @@ nlohmann::json bench_miss(const Options& o) {
       if (const char* dir = std::getenv("DAEMON_BENCH_PERF")) {
         const std::string out = std::string(dir) + "/miss" + std::to_string(w) + "-" +
                                 std::to_string(rep) + ".perf.data";
-        perf = spawn({"/usr/bin/perf", "record", "-e", "cpu-clock", "-F", "4000", "-g", "-p",
+        perf = spawn({"/usr/bin/perf", "record", "-e", "cpu-clock", "-F", "2000", "--call-graph", "dwarf", "-p",
                       std::to_string(d.pid), "-o", out},
                      out + ".log");
         std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // perf attaches
