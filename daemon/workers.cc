@@ -35,6 +35,7 @@ std::vector<Completion> WorkerPool::drain() {
   std::vector<Completion> out;
   std::lock_guard<std::mutex> l(done_mu_);
   out.swap(done_);
+  signalled_ = false;  // the next completion decides afresh (run())
   return out;
 }
 
@@ -61,13 +62,28 @@ void WorkerPool::run() {
       orders_.pop_front();
     }
     Completion c = work(o);
+    size_t queued;
+    {
+      std::lock_guard<std::mutex> l(mu_);
+      queued = orders_.size();
+    }
+    bool wake;
     {
       std::lock_guard<std::mutex> l(done_mu_);
       done_.push_back(std::move(c));
+      // Each wake-up costs the server a round (epoll, drain, dispatch, a kReady send) and
+      // this thread the write, ~20 us in all here, about half a rebuild: so completions go
+      // in pairs. A lone one waits for the next unless the orders left run short (fewer
+      // than two: the server must refill them before the workers run dry), so no
+      // completion waits longer than one more rebuild, and none is left behind.
+      wake = !signalled_ && (done_.size() >= 2 || queued < 2);
+      signalled_ = signalled_ || wake;
     }
-    uint64_t one = 1;
-    ssize_t w = ::write(event_fd_, &one, sizeof(one));
-    (void)w;  // eventfd writes only fail on overflow, which 2^64 posts can't reach
+    if (wake) {
+      uint64_t one = 1;
+      ssize_t w = ::write(event_fd_, &one, sizeof(one));
+      (void)w;  // eventfd writes only fail on overflow, which 2^64 posts can't reach
+    }
   }
 }
 

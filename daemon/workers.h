@@ -90,6 +90,7 @@ class WorkerPool {
   bool stopping_ = false;
   std::mutex done_mu_;
   std::vector<Completion> done_;
+  bool signalled_ = false;  // the eventfd was written since the last drain (done_mu_)
   int event_fd_ = -1;
 };
 
