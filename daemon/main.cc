@@ -124,11 +124,14 @@ int main(int argc, char** argv) {
   int sfd = signalfd(-1, &mask, SFD_CLOEXEC | SFD_NONBLOCK);
   if (sfd < 0) return fail("signalfd failed");
 
-  // Before any thread: the heap the workers' rebuild buffers come from (daemon/heap.h).
-  // Pre-faulted as much as one store's apron cache.
-  const double heap_s = voltree::daemon::prepare_heap(o.prefault ? o.apron_cache_bytes : 0);
+  // Before any thread: the heap the workers' rebuild buffers come from (daemon/heap.h),
+  // pre-faulted as much as one store's apron cache and half again (the buffers the cache
+  // keeps for reuse beside its entries: with 1x a cold noise 512^3 still took 1,194
+  // faults, with 1.5x 278).
+  const uint64_t heap_bytes = o.prefault ? o.apron_cache_bytes * 3 / 2 : 0;
+  const double heap_s = voltree::daemon::prepare_heap(heap_bytes);
   if (o.prefault) {
-    spdlog::info("heap: {} MiB pre-faulted in {:.2f} s", o.apron_cache_bytes >> 20, heap_s);
+    spdlog::info("heap: {} MiB pre-faulted in {:.2f} s", heap_bytes >> 20, heap_s);
   }
   auto d = voltree::daemon::Daemon::Start(o);
   if (!d.ok()) {
