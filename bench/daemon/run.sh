@@ -11,11 +11,13 @@
 # usage: bench/daemon/run.sh [BUILD_DIR]     (default: build)
 #   WORK=/tmp/voltree-bench-daemon   scratch folder, deleted at the end
 #   SECONDS_PER_CELL=2   CLIENTS=1,2,4,8   WORKERS=1,2
+#   MISS_ONLY=1   table C alone, on the noise volume and on the CT with 32^3 blocks
+#   VOLTREED=PATH another voltreed binary (a build before a change: same bench, same data)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=${1:-$root/build}
 V=$build/tools/voltree
-D=$build/daemon/voltreed
+D=${VOLTREED:-$build/daemon/voltreed}
 B=$build/bench/daemon/voltree_bench_daemon
 WORK=${WORK:-/tmp/voltree-bench-daemon}
 SECS=${SECONDS_PER_CELL:-2}
@@ -38,6 +40,17 @@ echo "machine: $(nproc) cores, $(awk '/MemTotal/ {printf "%.0f GiB", $2/1048576}
 "$V" synth noise --dims 512x512x512 -q -o "$WORK/noise512.raw" >/dev/null
 "$V" import "$WORK/noise512.raw" --dims 512x512x512 --type u8 -q -o "$WORK/noise512.voltree" >/dev/null
 rm -f "$WORK/noise512.raw"
+
+if [[ ${MISS_ONLY:-0} == 1 ]]; then
+  echo "voltreed: $D"
+  for store in noise512 ct32; do
+    echo
+    echo "# miss path, $store"
+    "$B" --store "$WORK/ct32.voltree" --miss-store "$WORK/$store.voltree" --voltreed "$D" \
+      --work "$WORK/run-$store" --workers "$WORKERS" --miss-only
+  done
+  exit 0
+fi
 
 echo
 echo "# CT, 16^3 blocks (1000-block cut of 11,664-byte blocks)"
