@@ -51,7 +51,20 @@ void WorkerPool::stop() {
   threads_.clear();
 }
 
+namespace {
+// CPU time of this thread: what the rebuilds cost, whatever else the machine runs. A
+// system call, not the vDSO (~2 us here): read once per order.
+uint64_t thread_cpu_ns() {
+  timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<uint64_t>(ts.tv_nsec);
+}
+}  // namespace
+
 void WorkerPool::run() {
+  // Each completion's ns is this thread's CPU time since the previous one: the order, and
+  // the pool's own bookkeeping around it (waiting costs no CPU time).
+  uint64_t mark = thread_cpu_ns();
   for (;;) {
     WorkOrder o;
     {
@@ -62,6 +75,9 @@ void WorkerPool::run() {
       orders_.pop_front();
     }
     Completion c = work(o);
+    const uint64_t now = thread_cpu_ns();
+    c.ns = now - mark;
+    mark = now;
     size_t queued;
     {
       std::lock_guard<std::mutex> l(mu_);
@@ -91,13 +107,6 @@ Completion WorkerPool::work(const WorkOrder& o) {
   Completion c;
   c.job = o.job;
   c.job_gen = o.job_gen;
-  // CPU time of this thread: what the rebuild costs, whatever else the machine runs.
-  auto cpu_ns = [] {
-    timespec ts;
-    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-    return static_cast<uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<uint64_t>(ts.tv_nsec);
-  };
-  const uint64_t t0 = cpu_ns();
   // Never let an exception out of a worker: it would terminate the daemon.
   try {
     if (o.spill && disk_) {
@@ -131,7 +140,6 @@ Completion WorkerPool::work(const WorkOrder& o) {
   } catch (const std::exception& e) {
     c.status = Status::Internal(std::string("worker: ") + e.what());
   }
-  c.ns = cpu_ns() - t0;
   return c;
 }
 

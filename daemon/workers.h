@@ -57,7 +57,7 @@ struct Completion {
   Status disk_status;  // kDisk: of the read (not ok: the block was rebuilt instead)
   Status spill_status;
   bool rebuilt = false;  // reconstructed (not read from disk)
-  uint64_t ns = 0;       // worker CPU time spent filling (spill included)
+  uint64_t ns = 0;       // worker CPU time spent filling (spill and the pool's bookkeeping included)
 };
 
 class WorkerPool {
