@@ -1,7 +1,9 @@
 // Segment: the daemon's side of the shared-memory block cache (layout in client/protocol.h).
 // One POSIX shared-memory object (Boost.Interprocess), created exclusively, mode 0600 (0640
-// and chowned to the group with --group), pre-faulted so that the first rebuild into a slot
-// does not pay page faults, unlinked when the Segment is destroyed (clean shutdown).
+// and chowned to the group with --group), pre-faulted — populated, then every page written
+// once from user space (segment.cc: under shadow paging the populate alone leaves a trap on
+// each page's first write) — so that the first rebuild into a slot pays no page costs,
+// unlinked when the Segment is destroyed (clean shutdown).
 //
 // Only the daemon writes: the worker that fills a slot owns it while it is kFilling; the
 // server thread writes SlotInfo before it names the slot to a client. Thread-safety: the
