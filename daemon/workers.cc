@@ -35,6 +35,7 @@ std::vector<Completion> WorkerPool::drain() {
   std::vector<Completion> out;
   std::lock_guard<std::mutex> l(done_mu_);
   out.swap(done_);
+  signalled_ = false;  // the next completion decides afresh (run())
   return out;
 }
 
@@ -50,7 +51,20 @@ void WorkerPool::stop() {
   threads_.clear();
 }
 
+namespace {
+// CPU time of this thread: what the rebuilds cost, whatever else the machine runs. A
+// system call, not the vDSO (~2 us here): read once per order.
+uint64_t thread_cpu_ns() {
+  timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<uint64_t>(ts.tv_nsec);
+}
+}  // namespace
+
 void WorkerPool::run() {
+  // Each completion's ns is this thread's CPU time since the previous one: the order, and
+  // the pool's own bookkeeping around it (waiting costs no CPU time).
+  uint64_t mark = thread_cpu_ns();
   for (;;) {
     WorkOrder o;
     {
@@ -61,13 +75,31 @@ void WorkerPool::run() {
       orders_.pop_front();
     }
     Completion c = work(o);
+    const uint64_t now = thread_cpu_ns();
+    c.ns = now - mark;
+    mark = now;
+    size_t queued;
+    {
+      std::lock_guard<std::mutex> l(mu_);
+      queued = orders_.size();
+    }
+    bool wake;
     {
       std::lock_guard<std::mutex> l(done_mu_);
       done_.push_back(std::move(c));
+      // Each wake-up costs the server a round (epoll, drain, dispatch, a kReady send) and
+      // this thread the write, ~20 us in all here, about half a rebuild: so completions go
+      // in pairs. A lone one waits for the next unless the orders left run short (fewer
+      // than two: the server must refill them before the workers run dry), so no
+      // completion waits longer than one more rebuild, and none is left behind.
+      wake = !signalled_ && (done_.size() >= 2 || queued < 2);
+      signalled_ = signalled_ || wake;
     }
-    uint64_t one = 1;
-    ssize_t w = ::write(event_fd_, &one, sizeof(one));
-    (void)w;  // eventfd writes only fail on overflow, which 2^64 posts can't reach
+    if (wake) {
+      uint64_t one = 1;
+      ssize_t w = ::write(event_fd_, &one, sizeof(one));
+      (void)w;  // eventfd writes only fail on overflow, which 2^64 posts can't reach
+    }
   }
 }
 
@@ -75,13 +107,6 @@ Completion WorkerPool::work(const WorkOrder& o) {
   Completion c;
   c.job = o.job;
   c.job_gen = o.job_gen;
-  // CPU time of this thread: what the rebuild costs, whatever else the machine runs.
-  auto cpu_ns = [] {
-    timespec ts;
-    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-    return static_cast<uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<uint64_t>(ts.tv_nsec);
-  };
-  const uint64_t t0 = cpu_ns();
   // Never let an exception out of a worker: it would terminate the daemon.
   try {
     if (o.spill && disk_) {
@@ -115,7 +140,6 @@ Completion WorkerPool::work(const WorkOrder& o) {
   } catch (const std::exception& e) {
     c.status = Status::Internal(std::string("worker: ") + e.what());
   }
-  c.ns = cpu_ns() - t0;
   return c;
 }
 

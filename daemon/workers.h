@@ -57,7 +57,7 @@ struct Completion {
   Status disk_status;  // kDisk: of the read (not ok: the block was rebuilt instead)
   Status spill_status;
   bool rebuilt = false;  // reconstructed (not read from disk)
-  uint64_t ns = 0;       // worker CPU time spent filling (spill included)
+  uint64_t ns = 0;       // worker CPU time spent filling (spill and the pool's bookkeeping included)
 };
 
 class WorkerPool {
@@ -90,6 +90,7 @@ class WorkerPool {
   bool stopping_ = false;
   std::mutex done_mu_;
   std::vector<Completion> done_;
+  bool signalled_ = false;  // the eventfd was written since the last drain (done_mu_)
   int event_fd_ = -1;
 };
 
