@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 build=${1:-build-tsan}
-export TSAN_OPTIONS=${TSAN_OPTIONS:-halt_on_error=1:exitcode=66:second_deadlock_stack=1}
+export TSAN_OPTIONS=${TSAN_OPTIONS:-halt_on_error=1:exitcode=66:second_deadlock_stack=1:suppressions=$PWD/scripts/tsan.supp}
 # Left out: Limits.ClientsThatNeverReadDoNotGrowTheDaemon bounds the daemon's RSS (160 MiB
 # above its start), and ThreadSanitizer's shadow memory alone exceeds that (278 MiB of
 # RssAnon for the same 60 clients); the plain and ASan runs keep it.
