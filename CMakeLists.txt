@@ -63,8 +63,7 @@ if(VOLTREE_TSAN)
   # The slots' seqlock (daemon/segment.cc, storage/block_source.h, the client's lease) orders
   # its generation loads against the voxel reads with fences, which ThreadSanitizer does not
   # model (GCC: -Wtsan, fatal under -Werror). The seqlock is between processes (voltreed and
-  # a viewer), where ThreadSanitizer sees nothing; in one process it would report the
-  # seqlock's deliberate races.
+  # a viewer), and ThreadSanitizer sees one process at a time.
   if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
     add_compile_options(-Wno-tsan)
   endif()
