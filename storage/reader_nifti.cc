@@ -75,6 +75,13 @@ Result<std::unique_ptr<ZnzSource>> open_znz(const std::string& path) {
   return std::make_unique<ZnzSource>(f);
 }
 
+// dim[0], the number of dimensions: 1 to 7 (the header has room for 7).
+Status check_ndim(const std::string& path, int64_t ndim) {
+  if (ndim >= 1 && ndim <= 7) return Status::Ok();
+  return Status::Corruption(path + ": NIfTI header: dim[0] (the number of dimensions) is " + std::to_string(ndim) +
+                            ", not 1 to 7");
+}
+
 // niftiio reports failures only on stderr, with no reason code. Checking the fixed part of
 // the header first gives the user one line saying what is wrong.
 // pixdim[1..3] as the file holds them: niftiio replaces 0 and non-finite ones by 1 without
@@ -102,6 +109,12 @@ Status precheck_header(const std::string& path, double raw_pixdim[3]) {
         return Status::Unsupported(path + ": two-file NIfTI (.hdr/.img) is not supported; use .nii");
       return Status::Corruption(path + ": a 540-byte header without the NIfTI-2 magic 'n+2'");
     }
+    // dim[0] (int64 at byte 16) before niftiio sees it: its NIfTI-2 conversion loops over
+    // dim[2..dim[0]] without bounding dim[0], out of its stack (a 613-byte file: SIGSEGV).
+    uint64_t ndim;
+    std::memcpy(&ndim, h + 16, 8);
+    if (swapped2) ndim = __builtin_bswap64(ndim);
+    RETURN_IF_ERROR(check_ndim(path, static_cast<int64_t>(ndim)));
     for (int a = 0; a < 3; ++a) {
       uint64_t bits;
       std::memcpy(&bits, h + 104 + 8 * (a + 1), 8);
@@ -121,6 +134,10 @@ Status precheck_header(const std::string& path, double raw_pixdim[3]) {
     return Status::Unsupported(path + ": no NIfTI-1 magic 'n+1' (an Analyze 7.5 header?)");
   }
   const bool swapped = sizeof_hdr != 348;
+  uint16_t ndim;
+  std::memcpy(&ndim, h + 40, 2);
+  if (swapped) ndim = __builtin_bswap16(ndim);
+  RETURN_IF_ERROR(check_ndim(path, static_cast<int16_t>(ndim)));
   for (int a = 0; a < 3; ++a) {
     uint32_t bits;
     std::memcpy(&bits, h + 76 + 4 * (a + 1), 4);

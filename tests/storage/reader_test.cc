@@ -531,6 +531,22 @@ TEST_F(ReaderTest, Nifti2FilesBothEndiansWithScaling) {
   bad.replace(4, 3, "xyz");
   expect_open_error(write("bad2.nii", bad), "without the NIfTI-2 magic");
   expect_open_error(write("short2.nii", bad.substr(0, 400)), "ends inside the 540-byte NIfTI-2 header");
+
+  // niftiio's NIfTI-2 conversion walks dim[2..dim[0]] without bounding dim[0] and ran off
+  // its stack (SIGSEGV; fuzz_readers, kept in fuzz/regressions): dim[0] is checked first,
+  // in both headers and both byte orders.
+  for (const bool big : {false, true}) {
+    std::string wild = nifti2_header(d, 2, 8, 544, big, px, 0, 0) + bytes_of(u8.data(), u8.size());
+    const int64_t ndim = int64_t{1} << 40;
+    std::string b(reinterpret_cast<const char*>(&ndim), 8);
+    if (big) std::reverse(b.begin(), b.end());
+    wild.replace(16, 8, b);
+    expect_open_error(write("wild2.nii", wild), "dim[0] (the number of dimensions) is 1099511627776, not 1 to 7");
+    EXPECT_FALSE(count_time_steps(path("wild2.nii")).ok());
+  }
+  const float px1[3] = {1, 1, 1};
+  std::string wild1 = nifti_header({2, 2, 2}, 8, 2, 8, 352, false, px1) + std::string(8, '\0');
+  expect_open_error(write("wild1.nii", wild1), "dim[0] (the number of dimensions) is 8, not 1 to 7");
 }
 
 TEST_F(ReaderTest, NiftiWrittenFilesBothEndiansNoScaling) {
