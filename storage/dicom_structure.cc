@@ -257,6 +257,11 @@ Result<DicomStructure> check_dicom_structure(const std::string& path) {
     const uint64_t at = c.pos();
     Header h;
     RETURN_IF_ERROR(w.header(meta, &h));
+    if (std::strcmp(h.vr, "SQ") == 0) {
+      // GDCM asserts on one ("Should not happen": an abort, found by fuzz_readers).
+      return Status::Corruption(path + ": DICOM file meta element at byte " + std::to_string(at) +
+                                " is a sequence (SQ); the file meta group holds none");
+    }
     if (h.length == kUndefined || h.length > c.left()) {
       return Status::Corruption(path + ": DICOM file meta element at byte " + std::to_string(at) + " declares " +
                                 std::to_string(h.length) + " bytes where " + std::to_string(c.left()) +

@@ -385,6 +385,14 @@ TEST_F(DicomSeries, SequencesMustEndAndNestAtMostSixtyFourDeep) {
   EXPECT_NE(reader::check_dicom_structure(f).status().message().find("without its delimiter"), std::string::npos);
   spit(f, nested(70, true));
   EXPECT_NE(reader::check_dicom_structure(f).status().message().find("deeper than 64"), std::string::npos);
+
+  // A sequence in the file meta group: GDCM asserts on it (an abort; fuzz_readers).
+  std::string meta(128, '\0');
+  meta += "DICM";
+  u16le(meta, 0x0002), u16le(meta, 0x0010), meta += "SQ", u16le(meta, 0), u32le(meta, 4), meta += "1.2\0";
+  spit(f, meta + nested(1, true));
+  EXPECT_NE(reader::check_dicom_structure(f).status().message().find("is a sequence (SQ)"), std::string::npos)
+      << reader::check_dicom_structure(f).status().ToString();
 }
 
 TEST_F(DicomSeries, AFolderWithoutImagesIsAnError) {
