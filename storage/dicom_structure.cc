@@ -177,9 +177,11 @@ class Walker {
   }
 
  private:
-  // In implicit VR a sequence is known by its dictionary entry: here, by its first item tag.
+  // In implicit VR a sequence is known by its dictionary entry: here, by its first item tag
+  // (pixel data never is one, whatever its first pixels hold).
   bool is_sequence(Syntax s, const Header& h) {
     if (s.explicit_vr) return std::strcmp(h.vr, "SQ") == 0;
+    if (h.group == 0x7FE0 && h.element == 0x0010) return false;
     uint8_t b[4];
     return h.length >= 8 && c_.peek(b, 4) && u16(b, s.big_endian) == kItemGroup && u16(b + 2, s.big_endian) == kItem;
   }
