@@ -7,6 +7,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <initializer_list>
 #include <memory>
 
 namespace voltree::reader {
@@ -31,14 +32,24 @@ uint32_t u32(const uint8_t* b, bool big) {
              : uint32_t{b[3]} << 24 | uint32_t{b[2]} << 16 | uint32_t{b[1]} << 8 | b[0];
 }
 
-// The VRs whose length is 4 bytes after 2 reserved ones (PS3.5 7.1.2); the others have 2.
-bool long_vr(const char* vr) {
-  static const char* const kLong[] = {"OB", "OD", "OF", "OL", "OV", "OW", "SQ", "UC", "UN", "UR", "UT", "SV", "UV"};
-  for (const char* l : kLong)
-    if (vr[0] == l[0] && vr[1] == l[1]) return true;
+bool one_of(const uint8_t* b, std::initializer_list<const char*> vrs) {
+  for (const char* v : vrs)
+    if (b[0] == static_cast<uint8_t>(v[0]) && b[1] == static_cast<uint8_t>(v[1])) return true;
   return false;
 }
+// The VRs of PS3.5 6.2 (GDCM 3.0 knows the same 34: gdcm::VR::IsValid).
+bool known_vr(const uint8_t* b) {
+  return one_of(b, {"AE", "AS", "AT", "CS", "DA", "DS", "DT", "FD", "FL", "IS", "LO", "LT", "OB", "OD", "OF", "OL", "OV",
+                    "OW", "PN", "SH", "SL", "SQ", "SS", "ST", "SV", "TM", "UC", "UI", "UL", "UN", "UR", "US", "UT", "UV"});
+}
+// The VRs whose length is 4 bytes after 2 reserved ones (PS3.5 7.1.2); the others have 2.
+bool long_vr(const uint8_t* b) {
+  return one_of(b, {"OB", "OD", "OF", "OL", "OV", "OW", "SQ", "UC", "UN", "UR", "UT", "SV", "UV"});
+}
 bool is_vr(const uint8_t* b) { return std::isupper(b[0]) && std::isupper(b[1]); }
+// Two printable ASCII bytes: GDCM reads a VR it does not know as UN (a 4-byte length) and
+// refuses only the others (gdcm::VR::GetVRTypeFromFile).
+bool printable_vr(const uint8_t* b) { return b[0] >= 0x20 && b[0] < 0x7F && b[1] >= 0x20 && b[1] < 0x7F; }
 
 // Bytes [pos, size) of the file, or of the inflated data set of a deflated one.
 class Cursor {
@@ -98,10 +109,11 @@ class Walker {
       return Status::Ok();
     }
     if (!c_.read(b, 2)) return truncated("a VR");
-    if (!is_vr(b)) return bad(*h, "has no VR (two capital letters) where its transfer syntax needs one");
-    h->vr[0] = static_cast<char>(b[0]);
-    h->vr[1] = static_cast<char>(b[1]);
-    if (long_vr(h->vr)) {
+    if (!printable_vr(b)) return bad(*h, "has no VR (two letters) where its transfer syntax needs one");
+    // As GDCM reads it: a VR it does not know is UN.
+    h->vr[0] = known_vr(b) ? static_cast<char>(b[0]) : 'U';
+    h->vr[1] = known_vr(b) ? static_cast<char>(b[1]) : 'N';
+    if (long_vr(reinterpret_cast<const uint8_t*>(h->vr))) {
       if (!c_.read(b, 6)) return truncated("a length");
       h->length = u32(b + 2, s.big_endian);
     } else {
@@ -253,8 +265,13 @@ Result<DicomStructure> check_dicom_structure(const std::string& path) {
   out.preamble = c.peek(b, 132) && std::memcmp(b + 128, "DICM", 4) == 0;
   if (out.preamble && !c.skip(132)) return Status::IoError(path + ": cannot read");
 
-  // The file meta group (0002,xxxx), explicit VR little endian, whatever the data set's syntax.
-  const Syntax meta;
+  // The file meta group (0002,xxxx), explicit VR little endian whatever the data set's
+  // syntax; implicit VR in some old files (GE), which GDCM reads so when the first element's
+  // VR is not one it knows. The walk reads it as GDCM will: GDCM aborts where one of these
+  // elements is cut short or has an undefined length (assert "Should not happen",
+  // gdcmFileMetaInformation.cxx, found by fuzz_readers).
+  Syntax meta;
+  if (c.peek(b, 6) && u16(b, false) == 0x0002) meta.explicit_vr = known_vr(b + 4);
   while (c.peek(b, 2) && u16(b, false) == 0x0002) {
     const uint64_t at = c.pos();
     Header h;
@@ -278,7 +295,7 @@ Result<DicomStructure> check_dicom_structure(const std::string& path) {
       return Status::IoError(path + ": cannot read");
     }
   }
-  if (c.left() == 0) return Status::Corruption(path + ": no DICOM data set after the file meta group");
+  if (c.left() < 8) return Status::Corruption(path + ": no DICOM data set after the file meta group");
 
   Syntax s;
   const std::string& ts = out.transfer_syntax;

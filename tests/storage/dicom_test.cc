@@ -395,6 +395,52 @@ TEST_F(DicomSeries, SequencesMustEndAndNestAtMostSixtyFourDeep) {
       << reader::check_dicom_structure(f).status().ToString();
 }
 
+// GDCM reads a file meta group in implicit VR when its first element's VR is not one it
+// knows, and aborts where an element of it runs past the end of the file (fuzz_readers): the
+// walk reads the group the same way.
+TEST_F(DicomSeries, AnImplicitFileMetaGroupIsWalkedAsGdcmReadsIt) {
+  auto u16le = [](std::string& s, uint16_t v) { s.push_back(static_cast<char>(v & 0xff)), s.push_back(static_cast<char>(v >> 8)); };
+  auto u32le = [&](std::string& s, uint32_t v) { u16le(s, v & 0xffff), u16le(s, v >> 16); };
+  const std::string uid = "1.2.840.10008.1.2";  // implicit VR little endian, even length
+  std::string implicit_meta(128, '\0');
+  implicit_meta += "DICM";
+  u16le(implicit_meta, 0x0002), u16le(implicit_meta, 0x0000), u32le(implicit_meta, 4), u32le(implicit_meta, 8 + 18);
+  u16le(implicit_meta, 0x0002), u16le(implicit_meta, 0x0010), u32le(implicit_meta, 18), implicit_meta += uid + '\0';
+  std::string data_set;
+  u16le(data_set, 0x0008), u16le(data_set, 0x0060), u32le(data_set, 2), data_set += "CT";
+  const std::string f = dir("implicit-meta.dcm");
+  spit(f, implicit_meta + data_set);
+  Result<reader::DicomStructure> ok = reader::check_dicom_structure(f);
+  ASSERT_TRUE(ok.ok()) << ok.status().ToString();
+  EXPECT_EQ(ok->transfer_syntax, uid);
+  EXPECT_EQ(ok->elements, 1);
+
+  // The fuzzer's case: the group length's VR bytes read "SN", no VR, so the group is implicit
+  // and those bytes are the low half of a 4-byte length far past the end of the file.
+  std::string bogus(128, '\0');
+  bogus += "DICM";
+  u16le(bogus, 0x0002), u16le(bogus, 0x0000), bogus += "SN", u16le(bogus, 0x0052);
+  spit(f, bogus + std::string(100, 'x'));
+  Result<reader::DicomStructure> bad = reader::check_dicom_structure(f);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.status().code(), Status::Code::kCorruption);
+  EXPECT_NE(bad.status().message().find("declares 5394003 bytes"), std::string::npos) << bad.status().ToString();
+
+  // Past the meta group, a VR GDCM does not know but can print is UN: a 4-byte length.
+  std::string explicit_meta(128, '\0');
+  explicit_meta += "DICM";
+  const std::string ex_uid = "1.2.840.10008.1.2.1";  // explicit VR little endian
+  u16le(explicit_meta, 0x0002), u16le(explicit_meta, 0x0010), explicit_meta += "UI";
+  u16le(explicit_meta, static_cast<uint16_t>(ex_uid.size() + 1)), explicit_meta += ex_uid + '\0';
+  std::string unknown;  // (the first element's VR decides the data set's syntax: a known one)
+  u16le(unknown, 0x0008), u16le(unknown, 0x0060), unknown += "CS", u16le(unknown, 2), unknown += "CT";
+  u16le(unknown, 0x0009), u16le(unknown, 0x0010), unknown += "sn", u16le(unknown, 0), u32le(unknown, 6), unknown += "abcdef";
+  spit(f, explicit_meta + unknown);
+  ok = reader::check_dicom_structure(f);
+  ASSERT_TRUE(ok.ok()) << ok.status().ToString();
+  EXPECT_EQ(ok->elements, 2);
+}
+
 TEST_F(DicomSeries, AFolderWithoutImagesIsAnError) {
   fs::create_directories(dir("empty"));
   std::ofstream(dir("empty") + "/README.txt") << "not DICOM\n";
