@@ -222,7 +222,7 @@ Result<DatasetInfo> Client::open(const std::string& store_path) {
   wire::Reader r(payload.data(), payload.size());
   wire::OpenReply rep;
   if (!wire::decode(r, &rep)) return Status::Corruption("malformed open reply from voltreed");
-  if (rep.block_bytes > segment_->slot_stride()) {
+  if (wire::slot_class_for(segment_->header(), rep.block_bytes) >= segment_->header().class_count) {
     return Status::Corruption("voltreed's blocks do not fit its slots");
   }
   DatasetInfo d;

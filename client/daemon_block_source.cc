@@ -70,8 +70,11 @@ class DaemonLease final : public Lease {
     const uint64_t gen = seg.generation(slot);
     const bool match =
         si.node == id.raw() && si.dataset == info_->id && si.bytes == info_->block_bytes;
+    // Where its bytes are: a slot's offset changes with its chunk's class (protocol.h).
+    const uint8_t* voxels = seg.slot(slot, info_->block_bytes);
     __atomic_thread_fence(__ATOMIC_ACQUIRE);
-    if ((gen & 1) || !match || __atomic_load_n(seg.generation_word(slot), __ATOMIC_RELAXED) != gen) {
+    if ((gen & 1) || !match || !voxels ||
+        __atomic_load_n(seg.generation_word(slot), __ATOMIC_RELAXED) != gen) {
       return Status::Internal("slot " + std::to_string(slot) + " does not hold " +
                               id.ToString() + " (generation " + std::to_string(gen) + ")");
     }
@@ -79,7 +82,7 @@ class DaemonLease final : public Lease {
     v.generation = seg.generation_word(slot);
     v.expected_generation = gen;
     v.id = id;
-    v.voxels = seg.slot(slot);
+    v.voxels = voxels;
     v.dtype = info_->dtype;
     v.dims = Dims3{info_->block.x + 2, info_->block.y + 2, info_->block.z + 2};
     v.level = id.level();
@@ -189,7 +192,7 @@ Result<std::unique_ptr<DaemonBlockSource>> DaemonBlockSource::Open(
 }
 
 size_t DaemonBlockSource::max_batch_blocks() const {
-  const size_t half = std::max<size_t>(client_->segment().batch_blocks() / 2, 1);
+  const size_t half = std::max<size_t>(client_->segment().batch_blocks(info_->block_bytes) / 2, 1);
   return std::min<size_t>(half, wire::kMaxCutBlocks);
 }
 

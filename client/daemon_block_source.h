@@ -49,7 +49,14 @@ class DaemonBlockSource final : public BlockSource {
   size_t max_batch_blocks() const override;
   // The most blocks (with their ancestors) one acquire may ask for at all
   // (SegmentHeader::lease_capacity).
-  uint32_t lease_capacity() const { return client_->segment().lease_capacity(); }
+  // In this store's blocks (its slot class's cost: daemon/README.md, "Slot size classes").
+  uint32_t lease_capacity() const {
+    const SegmentView& seg = client_->segment();
+    const uint32_t cls = wire::slot_class_for(seg.header(), info_->block_bytes);
+    if (cls >= seg.header().class_count) return seg.lease_capacity();
+    return static_cast<uint32_t>(seg.lease_capacity_bytes() /
+                                 std::max<uint64_t>(wire::slot_cost(seg.header(), cls), 1));
+  }
 
   const DatasetInfo& dataset() const { return *info_; }
   Client& client() { return *client_; }

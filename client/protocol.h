@@ -31,11 +31,16 @@
 // --group), mapped read-only by clients:
 //
 //   offset 0                    slot_info_offset            slots_offset
-//   +---------------------------+---------------------------+-------------------------+
-//   | SegmentHeader (4096 B)    | SlotInfo[slot_count]      | slot 0 | slot 1 | ...    |
-//   +---------------------------+---------------------------+-------------------------+
-//   slot i starts at slots_offset + i * slot_stride and holds one block's voxels with the
-//   apron (Reconstructor::block_bytes() of its dataset; <= slot_stride).
+//   +---------------------------+---------------------------+--------------------------+
+//   | SegmentHeader (4096 B)    | SlotInfo[slot_count]      | chunk 0 | chunk 1 | ...    |
+//   +---------------------------+---------------------------+--------------------------+
+//   Slot size classes (layout 3): the slots are carved out of chunk_count chunks of
+//   chunk_bytes; each chunk holds the slots of one class (one per distinct block size,
+//   SlotClassInfo: its stride and how many slots a chunk holds) and changes class on
+//   demand. Slot i belongs to chunk i / slots_per_chunk_max. A slot's bytes are found from
+//   its SlotInfo: offset (from the segment's start) and bytes, read under the generation
+//   (seqlock) like the rest of SlotInfo; a block is Reconstructor::block_bytes() of its
+//   dataset with the apron.
 //
 // A slot named in kAcquireReply / kReady is pinned for that lease: the daemon does not
 // touch the slot or its SlotInfo until the lease is released or the connection closes.
@@ -129,13 +134,31 @@ inline constexpr const char* kStatNames[] = {
     "lease_capacity",        // the most lease_blocks may reach: slots less the rebuild reserve
     "connection_share",      // a connection's fair share of lease_capacity now
     "waited_requests",       // acquires that had to wait, since start
+    // Slot size classes (daemon/README.md, "Slot size classes"). lease_capacity,
+    // connection_share, slots and free_slots above count in slots of the largest class.
+    "lease_bytes",             // bytes of the distinct blocks held by admitted leases
+    "lease_capacity_bytes",    // the most lease_bytes may reach
+    "connection_share_bytes",  // a connection's fair share of it now
+    "slot_classes",            // slot size classes (one per distinct block size)
+    // per class, up to kMaxSlotClasses: the stride of its slots (block bytes rounded up),
+    // its slots now (its chunks x slots a chunk), and those holding or filling a block
+    "class0_block_bytes", "class0_slots", "class0_used",
+    "class1_block_bytes", "class1_slots", "class1_used",
+    "class2_block_bytes", "class2_slots", "class2_used",
+    "class3_block_bytes", "class3_slots", "class3_used",
+    "class4_block_bytes", "class4_slots", "class4_used",
+    "class5_block_bytes", "class5_slots", "class5_used",
+    "class6_block_bytes", "class6_slots", "class6_used",
+    "class7_block_bytes", "class7_slots", "class7_used",
 };
 inline constexpr size_t kStatCount = sizeof(kStatNames) / sizeof(kStatNames[0]);
 
 // ---- The segment -----------------------------------------------------------------
 
 inline constexpr char kSegmentMagic[16] = "voltreed-segmnt";  // 15 chars + NUL
-inline constexpr uint32_t kSegmentLayoutVersion = 2;  // 2: SlotInfo generation, header shares
+// 2: SlotInfo generation, header shares; 3: slot size classes (chunks), SlotInfo offset.
+inline constexpr uint32_t kSegmentLayoutVersion = 3;
+inline constexpr uint32_t kMaxSlotClasses = 8;
 inline constexpr uint64_t kSegmentHeaderBytes = 4096;
 inline constexpr uint64_t kSlotAlignment = 64;
 
@@ -155,12 +178,48 @@ struct SegmentHeader {
   // included (the slots less a reserve for rebuilds in flight: the most one acquire may
   // need), and one connection's fair share of them now. A client that cuts a large cut into
   // batches takes SegmentView::batch_blocks() (daemon/README.md, "Capacity").
+  // Both count in slots of the largest class; the _bytes fields below are exact.
   uint32_t lease_capacity;
   uint32_t connection_share;
+  // Layout 3: slot size classes. slot_stride above is the largest class's stride;
+  // slots_offset is chunk 0; slot_count = chunk_count * slots_per_chunk_max.
+  uint64_t chunk_bytes;
+  uint32_t chunk_count;
+  uint32_t slots_per_chunk_max;  // of the smallest class
+  uint32_t class_count;          // <= kMaxSlotClasses
+  uint32_t reserved0;
+  uint64_t lease_capacity_bytes;    // live: what all admitted leases may hold, in bytes
+  uint64_t connection_share_bytes;  // live: one connection's share, in bytes
+  struct SlotClassInfo {
+    uint64_t stride;      // bytes a slot of this class takes (multiple of kSlotAlignment)
+    uint32_t per_chunk;   // slots a chunk of this class holds
+    uint32_t reserved;
+  } classes[kMaxSlotClasses];
 };
-static_assert(std::is_trivially_copyable_v<SegmentHeader> && sizeof(SegmentHeader) == 80);
+static_assert(std::is_trivially_copyable_v<SegmentHeader> && sizeof(SegmentHeader) == 248);
 static_assert(offsetof(SegmentHeader, lease_capacity) == 72 &&
-              offsetof(SegmentHeader, connection_share) == 76);
+              offsetof(SegmentHeader, connection_share) == 76 &&
+              offsetof(SegmentHeader, lease_capacity_bytes) == 104 &&
+              offsetof(SegmentHeader, classes) == 120);
+
+// A block's cost in the capacity contract (daemon/README.md, "Slot size classes"): the
+// bytes of the chunk its slot takes, chunk_bytes / per_chunk of its class (the largest
+// class: one chunk). The daemon counts leases in it; a client sizes its batches with it.
+inline uint64_t slot_cost(const SegmentHeader& h, uint32_t cls) {
+  return h.chunk_bytes / std::max<uint32_t>(h.classes[cls].per_chunk, 1);
+}
+// The class a block of `block_bytes` is kept in: the smallest stride that holds it;
+// class_count when none does.
+inline uint32_t slot_class_for(const SegmentHeader& h, uint64_t block_bytes) {
+  uint32_t best = h.class_count;
+  for (uint32_t k = 0; k < std::min(h.class_count, kMaxSlotClasses); ++k) {
+    if (h.classes[k].stride >= block_bytes &&
+        (best == h.class_count || h.classes[k].stride < h.classes[best].stride)) {
+      best = k;
+    }
+  }
+  return best;
+}
 
 // What a slot holds, written by the daemon before it names the slot to a client.
 //   bits: node = NodeId::raw(); dataset = kOpenReply's id; bytes = voxel bytes held;
@@ -169,13 +228,16 @@ static_assert(offsetof(SegmentHeader, lease_capacity) == 72 &&
 //   slot changes it. A client records it when it is handed the slot and compares it
 //   before and after it reads the voxels (BlockView::check): a change means the slot was
 //   reused under it (its lease is gone), and the bytes it read must not be used.
+//   offset: where the slot's bytes start, from the segment's start (layout 3: a slot moves
+//   when its chunk changes class, and the generation changes with it).
 struct SlotInfo {
   uint64_t node;
   uint32_t dataset;
   uint32_t bytes;
   uint64_t generation;  // atomic: __atomic_load_n / __atomic_store_n, never a plain access
+  uint64_t offset;
 };
-static_assert(std::is_trivially_copyable_v<SlotInfo> && sizeof(SlotInfo) == 24);
+static_assert(std::is_trivially_copyable_v<SlotInfo> && sizeof(SlotInfo) == 32);
 
 inline constexpr uint32_t kNoDataset = 0xffffffffu;
 

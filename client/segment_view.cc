@@ -55,9 +55,17 @@ Result<std::unique_ptr<SegmentView>> SegmentView::Attach(const std::string& name
                                std::to_string(h.layout_version));
   }
   const uint64_t info_end = h.slot_info_offset + uint64_t{h.slot_count} * sizeof(wire::SlotInfo);
+  bool classes_ok = h.class_count >= 1 && h.class_count <= wire::kMaxSlotClasses &&
+                    h.slots_per_chunk_max >= 1 &&
+                    uint64_t{h.chunk_count} * h.slots_per_chunk_max == h.slot_count;
+  for (uint32_t k = 0; classes_ok && k < h.class_count; ++k) {
+    classes_ok = h.classes[k].stride > 0 && h.classes[k].per_chunk >= 1 &&
+                 h.classes[k].per_chunk <= h.slots_per_chunk_max &&
+                 h.classes[k].stride * h.classes[k].per_chunk <= h.chunk_bytes;
+  }
   if (h.segment_bytes != expected_bytes || h.slot_info_offset < sizeof(h) ||
-      info_end > h.slots_offset || h.slot_stride == 0 ||
-      h.slots_offset + uint64_t{h.slot_count} * h.slot_stride > expected_bytes) {
+      info_end > h.slots_offset || h.slot_stride == 0 || !classes_ok ||
+      h.slots_offset + uint64_t{h.chunk_count} * h.chunk_bytes > expected_bytes) {
     return Status::Corruption("segment " + name + ": inconsistent header");
   }
   return v;

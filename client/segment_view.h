@@ -35,9 +35,17 @@ class SegmentView {
   const wire::SegmentHeader& header() const { return header_; }
   uint32_t slot_count() const { return header_.slot_count; }
   uint64_t slot_stride() const { return header_.slot_stride; }
+  // Slot i's bytes where its SlotInfo's offset says (read it under the generation,
+  // protocol.h); nullptr when `bytes` from there would leave the slots' area.
   // REQUIRES: i < slot_count().
-  const uint8_t* slot(uint32_t i) const {
-    return base_ + header_.slots_offset + uint64_t{i} * header_.slot_stride;
+  const uint8_t* slot(uint32_t i, uint64_t bytes = 0) const {
+    return at(__atomic_load_n(&slot_info(i).offset, __ATOMIC_RELAXED), bytes);
+  }
+  const uint8_t* at(uint64_t offset, uint64_t bytes) const {
+    return offset >= header_.slots_offset && offset <= header_.segment_bytes &&
+                   bytes <= header_.segment_bytes - offset
+               ? base_ + offset
+               : nullptr;
   }
   const wire::SlotInfo& slot_info(uint32_t i) const {
     return reinterpret_cast<const wire::SlotInfo*>(base_ + header_.slot_info_offset)[i];
@@ -55,14 +63,30 @@ class SegmentView {
   // share, the rest for the ancestors its rebuilds pin, which the daemon counts in the
   // share too (a spatially coherent batch of n blocks has about n/7 of them); half the
   // slots from a daemon that publishes no share. At least 1.
+  // In blocks of `block_bytes` (its slot class's cost, protocol.h slot_cost); without it,
+  // in blocks of the largest class.
   uint32_t batch_blocks() const {
     const uint32_t share = connection_share();
-    return std::max<uint32_t>(share ? share / 4 * 3 : slot_count() / 2, 1);
+    return std::max<uint32_t>(share ? share / 4 * 3 : header_.chunk_count / 2, 1);
   }
+  uint32_t batch_blocks(uint64_t block_bytes) const {
+    const uint32_t cls = wire::slot_class_for(header_, block_bytes);
+    const uint64_t share = live_u64(&wire::SegmentHeader::connection_share_bytes);
+    if (cls >= header_.class_count || share == 0) return batch_blocks();
+    const uint64_t blocks = share / std::max<uint64_t>(wire::slot_cost(header_, cls), 1);
+    return static_cast<uint32_t>(std::clamp<uint64_t>(blocks / 4 * 3, 1, 0xffffffffu));
+  }
+  // The header's live capacity fields in bytes.
+  uint64_t lease_capacity_bytes() const { return live_u64(&wire::SegmentHeader::lease_capacity_bytes); }
+  uint64_t connection_share_bytes() const { return live_u64(&wire::SegmentHeader::connection_share_bytes); }
 
  private:
   SegmentView() = default;
   uint32_t live_u32(uint32_t wire::SegmentHeader::*field) const {
+    const auto* h = reinterpret_cast<const wire::SegmentHeader*>(base_);
+    return __atomic_load_n(&(h->*field), __ATOMIC_RELAXED);
+  }
+  uint64_t live_u64(uint64_t wire::SegmentHeader::*field) const {
     const auto* h = reinterpret_cast<const wire::SegmentHeader*>(base_);
     return __atomic_load_n(&(h->*field), __ATOMIC_RELAXED);
   }

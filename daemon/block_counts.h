@@ -17,6 +17,9 @@ namespace voltree::daemon {
 class BlockCounts {
  public:
   size_t size() const { return size_; }
+  // The sum of the weights of the blocks counted (each block's weight given when it came:
+  // its cost in bytes, daemon/README.md "Slot size classes").
+  uint64_t weight() const { return weight_; }
   bool empty() const { return size_ == 0; }
   bool contains(const BlockKey& k) const {
     if (e_.empty()) return false;
@@ -26,7 +29,7 @@ class BlockCounts {
     }
   }
   // Returns the count after the increment (1: the block is new here).
-  uint32_t increment(const BlockKey& k) {
+  uint32_t increment(const BlockKey& k, uint64_t w = 1) {
     if (2 * (size_ + 1) > e_.size()) grow();
     size_t i = home(k);
     for (; e_[i].count != 0; i = (i + 1) & mask_) {
@@ -34,12 +37,14 @@ class BlockCounts {
     }
     e_[i] = Entry{k.node.raw(), k.dataset, 1};
     ++size_;
+    weight_ += w;
     return 1;
   }
   static constexpr uint32_t kAbsent = 0xffffffffu;
   // Returns the count after the decrement (0: the block is gone from here), or kAbsent
   // for a block not counted.
-  uint32_t decrement(const BlockKey& k) {
+  // REQUIRES: w is the weight it was counted with.
+  uint32_t decrement(const BlockKey& k, uint64_t w = 1) {
     if (e_.empty()) return kAbsent;
     size_t i = home(k);
     for (;; i = (i + 1) & mask_) {
@@ -48,6 +53,7 @@ class BlockCounts {
     }
     if (--e_[i].count > 0) return e_[i].count;
     --size_;
+    weight_ -= w;
     // Shift back the entries after i that probed past it, so that no lookup stops early.
     for (size_t j = (i + 1) & mask_; e_[j].count != 0; j = (j + 1) & mask_) {
       const size_t h = home(BlockKey{e_[j].dataset, NodeId(e_[j].node)});
@@ -81,6 +87,7 @@ class BlockCounts {
   }
   std::vector<Entry> e_;
   size_t mask_ = 0, size_ = 0;
+  uint64_t weight_ = 0;
 };
 
 }  // namespace voltree::daemon

@@ -15,7 +15,7 @@ Cache::Cache(Segment& segment, const Catalogue& catalogue, DiskTier* disk, Worke
       workers_(workers),
       listener_(listener),
       opt_(std::move(options)),
-      table_(segment.slot_count(), opt_.lfu) {
+      table_(segment.plan(), segment.chunk_count(), segment.header()->slots_offset, opt_.lfu) {
   if (!opt_.now) {
     uint32_t period = std::max<uint32_t>(opt_.decay_seconds, 1);
     opt_.now = [period] {
@@ -50,7 +50,8 @@ JobRef Cache::new_job(const Dataset& ds, NodeId node, float priority) {
   j.interest = j.requests = j.visits = 0;
   j.waiters.clear();
   j.dependents.clear();
-  j.slot = j.parent_slot = j.disk_slot = j.spill_disk_slot = kNoSlot;
+  j.slot = j.parent_slot = j.disk_slot = kNoSlot;
+  j.spill_disk_slots.clear();
   j.prefetch = false;
   j.state = JobState::kWaitingParent;  // enqueue() makes it kQueued
   job_of_[j.key] = id;
@@ -296,7 +297,7 @@ Cache::Dispatch Cache::start(uint32_t id) {
   Job& j = jobs_[id];
   const uint64_t lfu0 = lfu_new(now, j.prefetch ? kLfuPrefetch : kLfuInit);
   const uint32_t max_rank = j.prefetch ? (uint32_t{kLfuPrefetch} << 16) : 0xffffffffu;
-  auto alloc = table_.allocate(j.key, lfu0, now, max_rank);
+  auto alloc = table_.allocate(j.key, ds.slot_class, lfu0, now, max_rank);
   if (!alloc) {
     if (j.prefetch || pinned_parent_now) {
       if (j.parent_slot != kNoSlot) table_.unpin(j.parent_slot);
@@ -314,24 +315,19 @@ Cache::Dispatch Cache::start(uint32_t id) {
     j.disk_slot = dslot;
     o.disk_slot = dslot;
   }
-  if (alloc->evicted && disk_) {
-    const Dataset* vds = catalogue_.get(alloc->victim.dataset);
-    uint32_t have = disk_->find(vds->fingerprint, alloc->victim.node);
-    if (have != kNoSlot) {
-      disk_->update_lfu(have, alloc->victim_lfu);
-    } else if (auto r = disk_->reserve(vds->fingerprint, alloc->victim.node, alloc->victim_lfu,
-                                       vds->block_bytes, now)) {
-      o.spill = true;
-      o.spill_disk_slot = *r;
-      o.spill_fingerprint = vds->fingerprint;
-      o.spill_node = alloc->victim.node;
-      o.spill_lfu = alloc->victim_lfu;
-      o.spill_bytes = vds->block_bytes;
-      j.spill_disk_slot = *r;
-    }
+  // Clients that still read an evicted block (a lease lost with its connection) see its
+  // slot's generation change (protocol.h, SlotInfo) before any byte of it is overwritten;
+  // the slots of a chunk that changed class say "no block" at their new offsets.
+  for (const SlotTable::Victim& v : alloc->victims) {
+    spill(v, now, &o, &j);
+    if (v.slot == alloc->slot) continue;
+    segment_.begin_fill(v.slot);
+    write_slot_info(v.slot, BlockKey{client::wire::kNoDataset, NodeId(0)}, 0, table_.offset(v.slot));
   }
-  // Clients that still read the slot's old block (a lease lost with its connection) see
-  // the generation change (protocol.h, SlotInfo).
+  for (uint32_t r : alloc->retired) {
+    segment_.begin_fill(r);
+    write_slot_info(r, BlockKey{client::wire::kNoDataset, NodeId(0)}, 0, table_.offset(r));
+  }
   segment_.begin_fill(alloc->slot);
   table_.set_job(alloc->slot, id);
   j.slot = alloc->slot;
@@ -344,9 +340,9 @@ Cache::Dispatch Cache::start(uint32_t id) {
   o.job_gen = j.gen;
   o.dataset = &ds;
   o.node = node;
-  o.out = segment_.slot(alloc->slot);
+  o.out = segment_.at(alloc->offset);
   o.bytes = ds.block_bytes;
-  if (o.source == WorkOrder::Source::kParent) o.parent = segment_.slot(j.parent_slot);
+  if (o.source == WorkOrder::Source::kParent) o.parent = segment_.at(table_.offset(j.parent_slot));
   workers_.submit(o);
   return Dispatch::kStarted;
 }
@@ -359,11 +355,25 @@ void Cache::on_worker_events() {
   dispatch();
 }
 
-void Cache::write_slot_info(uint32_t slot, const BlockKey& key, uint32_t bytes) {
+void Cache::spill(const SlotTable::Victim& v, uint32_t now, WorkOrder* o, Job* j) {
+  if (!disk_) return;
+  const Dataset* vds = catalogue_.get(v.key.dataset);
+  uint32_t have = disk_->find(vds->fingerprint, v.key.node);
+  if (have != kNoSlot) {
+    disk_->update_lfu(have, v.lfu);
+  } else if (auto r = disk_->reserve(vds->fingerprint, v.key.node, v.lfu, vds->block_bytes, now)) {
+    o->spills.push_back(WorkOrder::Spill{*r, vds->fingerprint, v.key.node, v.lfu,
+                                         segment_.at(v.offset), vds->block_bytes});
+    j->spill_disk_slots.push_back(*r);
+  }
+}
+
+void Cache::write_slot_info(uint32_t slot, const BlockKey& key, uint32_t bytes, uint64_t offset) {
   client::wire::SlotInfo* si = segment_.slot_info(slot);
   si->node = key.node.raw();
   si->dataset = key.dataset;
   si->bytes = bytes;
+  si->offset = offset;
   segment_.end_fill(slot);  // the generation last: even, the new block described
 }
 
@@ -374,9 +384,10 @@ void Cache::finish(const Completion& c) {
   const uint32_t now = now_;
   --running_;
   std::erase(running_ids_, c.job);
-  if (j.spill_disk_slot != kNoSlot) {
-    disk_->commit(j.spill_disk_slot, c.spill_status);
-    if (c.spill_status.ok()) ++stats_.spilled;
+  for (size_t i = 0; i < j.spill_disk_slots.size(); ++i) {
+    const Status& st = i < c.spill_status.size() ? c.spill_status[i] : Status::Internal("no spill");
+    disk_->commit(j.spill_disk_slots[i], st);
+    if (st.ok()) ++stats_.spilled;
   }
   bool from_disk = false;
   uint64_t lfu = lfu_new(now, j.prefetch ? kLfuPrefetch : kLfuInit);
@@ -393,7 +404,7 @@ void Cache::finish(const Completion& c) {
   if (!c.status.ok()) {
     spdlog::error("rebuilding {} of {}: {}", j.key.node.ToString(), j.ds->path,
                   c.status.ToString());
-    write_slot_info(j.slot, BlockKey{client::wire::kNoDataset, NodeId(0)}, 0);
+    write_slot_info(j.slot, BlockKey{client::wire::kNoDataset, NodeId(0)}, 0, table_.offset(j.slot));
     table_.release(j.slot);
     fail(c.job, c.status);
     return;
@@ -406,7 +417,7 @@ void Cache::finish(const Completion& c) {
   for (uint32_t v = 0; v < j.visits; ++v) lfu = lfu_visit(lfu, now, opt_.lfu);
   const uint32_t slot = j.slot;
   table_.set_lfu(slot, lfu);
-  write_slot_info(slot, j.key, j.ds->block_bytes);
+  write_slot_info(slot, j.key, j.ds->block_bytes, table_.offset(slot));
   table_.mark_ready(slot);
   (from_disk ? stats_.disk_hits : stats_.misses) += j.requests;
   if (j.prefetch && j.requests == 0) ++stats_.prefetched;

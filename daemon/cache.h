@@ -129,7 +129,7 @@ class Cache {
     uint32_t slot = kNoSlot;
     uint32_t parent_slot = kNoSlot;  // pinned while the job needs it
     uint32_t disk_slot = kNoSlot;
-    uint32_t spill_disk_slot = kNoSlot;
+    std::vector<uint32_t> spill_disk_slots;  // one per WorkOrder::spills entry
     bool prefetch = false;
     JobState state = JobState::kFree;
   };
@@ -158,7 +158,9 @@ class Cache {
   bool near_running(const Job& j) const;
   void finish(const Completion& c);
   void fail(uint32_t id, const Status& s);
-  void write_slot_info(uint32_t slot, const BlockKey& key, uint32_t bytes);
+  void write_slot_info(uint32_t slot, const BlockKey& key, uint32_t bytes, uint64_t offset);
+  // The spill of one evicted block, if the disk tier takes it (else its LFU word is kept).
+  void spill(const SlotTable::Victim& v, uint32_t now, WorkOrder* o, Job* j);
 
   Segment& segment_;
   const Catalogue& catalogue_;

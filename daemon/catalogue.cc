@@ -57,7 +57,7 @@ const Dataset* Catalogue::find_by_path(const std::string& path) const {
   return nullptr;
 }
 
-Result<const Dataset*> Catalogue::current(const std::string& path, uint32_t max_slot_bytes) {
+Result<const Dataset*> Catalogue::current(const std::string& path, const SlotPlan& plan) {
   const Dataset* ds = find_by_path(path);
   if (!ds) return Status::NotFound("voltreed does not serve " + path);
   auto now = Store::CurrentFileId(ds->path);
@@ -73,12 +73,14 @@ Result<const Dataset*> Catalogue::current(const std::string& path, uint32_t max_
   spdlog::info("{} changed on disk: serving the new store as dataset {} (dataset {} keeps its "
                "leases)",
                canon, fresh->id, ds->id);
-  if (fresh->block_bytes > max_slot_bytes) {
+  const uint32_t cls = plan.class_for(fresh->block_bytes);
+  if (cls >= plan.classes()) {
     return Status::Unavailable(
         path + " was replaced by a store with " + std::to_string(fresh->block_bytes) +
-        "-byte blocks, larger than voltreed's " + std::to_string(max_slot_bytes) +
+        "-byte blocks, larger than voltreed's " + std::to_string(plan.strides.back()) +
         "-byte slots; restart voltreed to serve it");
   }
+  datasets_.back()->slot_class = cls;
   return fresh;
 }
 
@@ -87,6 +89,16 @@ const Dataset* Catalogue::find_by_fingerprint(uint64_t fingerprint) const {
     if (d->fingerprint == fingerprint) return d.get();
   }
   return nullptr;
+}
+
+void Catalogue::assign_classes(const SlotPlan& plan) {
+  for (auto& d : datasets_) d->slot_class = std::min(plan.class_for(d->block_bytes), plan.classes() - 1);
+}
+
+std::vector<uint64_t> Catalogue::block_sizes() const {
+  std::vector<uint64_t> v;
+  for (const auto& d : datasets_) v.push_back(d->block_bytes);
+  return v;
 }
 
 uint32_t Catalogue::max_block_bytes() const {

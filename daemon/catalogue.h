@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "client/protocol.h"
+#include "daemon/segment.h"
 #include "storage/reconstruct.h"
 #include "storage/status.h"
 #include "storage/store.h"
@@ -33,6 +34,8 @@ struct Dataset {
   client::wire::NodeGeometry geometry;
   uint64_t fingerprint = 0;
   uint32_t block_bytes = 0;
+  // Its slot size class in the segment (segment.h, SlotPlan), set before it is served.
+  uint32_t slot_class = 0;
 };
 
 
@@ -53,9 +56,13 @@ class Catalogue {
   // The dataset to serve for `path` now: find_by_path(path), or, when the store's data file
   // at that path is no longer the one that dataset reads, the new file opened as a new
   // dataset. Errors: NotFound (not served), those of Store::Open for the new file, and
-  // Unavailable when the new store's blocks exceed max_slot_bytes (the segment's
-  // slots, fixed at start).
-  Result<const Dataset*> current(const std::string& path, uint32_t max_slot_bytes);
+  // Unavailable when the new store's blocks fit no slot class of `plan` (the segment's
+  // classes, fixed at start); the new dataset gets the smallest class that holds them.
+  Result<const Dataset*> current(const std::string& path, const SlotPlan& plan);
+  // Gives every dataset its slot class (after the segment is made).
+  void assign_classes(const SlotPlan& plan);
+  // The block sizes served (one per dataset).
+  std::vector<uint64_t> block_sizes() const;
   const Dataset* find_by_fingerprint(uint64_t fingerprint) const;
   uint32_t max_block_bytes() const;
 

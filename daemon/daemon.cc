@@ -76,24 +76,32 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   if (int n = remove_stale_segments(::geteuid()); n > 0) {
     spdlog::info("removed {} segment(s) left by daemons that died", n);
   }
+  // One slot size class per block size, all in chunks of one size (segment.h, SlotPlan).
+  const SlotPlan plan = SlotPlan::For(p.catalogue.block_sizes());
   const uint64_t slot_bytes = p.catalogue.max_block_bytes();
   const uint64_t mem = o.mem_bytes ? o.mem_bytes : default_mem_bytes();
-  const uint32_t slots = Segment::slots_for(mem, slot_bytes);
-  if (slots < 16) {
+  const uint32_t chunks = Segment::chunks_for(mem, plan);
+  if (chunks < 16) {
     return Status::InvalidArgument("--mem " + std::to_string(mem) + " holds " +
-                                   std::to_string(slots) + " blocks of " +
+                                   std::to_string(chunks) + " blocks of " +
                                    std::to_string(slot_bytes) + " bytes; at least 16 needed");
   }
+  p.catalogue.assign_classes(plan);
   Segment::Options so;
-  so.slot_count = slots;
-  so.slot_bytes = slot_bytes;
+  so.plan = plan;
+  so.chunk_count = chunks;
   so.group_readable = !o.group.empty();
   so.group = gid;
   so.prefault = o.prefault;
   ASSIGN_OR_RETURN(p.segment,
                    Segment::Create(client::wire::segment_name(::geteuid(), ::getpid()), so));
-  spdlog::info("segment {}: {} slots of {} bytes, {:.1f} MiB, pre-faulted in {:.2f} s",
-               p.segment->name(), slots, p.segment->slot_stride(),
+  std::string classes;
+  for (uint32_t k = 0; k < plan.classes(); ++k) {
+    classes += fmt::format("{}{} slots of {} bytes", k ? ", " : "",
+                           uint64_t{chunks} * plan.per_chunk[k], plan.strides[k]);
+  }
+  spdlog::info("segment {}: {} chunks of {} bytes (as {}), {:.1f} MiB, pre-faulted in {:.2f} s",
+               p.segment->name(), chunks, plan.chunk_bytes, classes,
                p.segment->bytes() / 1048576.0, p.segment->prefault_seconds());
 
   if (o.disk_bytes > 0) {

@@ -68,21 +68,85 @@ struct Segment::Impl {
   std::optional<bip::mapped_region> region;
 };
 
-uint64_t Segment::bytes_for(const Options& o) {
-  uint64_t stride = round_up(o.slot_bytes, wire::kSlotAlignment);
-  return round_up(slots_offset_for(o.slot_count) + stride * o.slot_count, kPage);
+SlotPlan SlotPlan::For(const std::vector<uint64_t>& block_bytes) {
+  SlotPlan p;
+  for (uint64_t b : block_bytes) p.strides.push_back(round_up(std::max<uint64_t>(b, 1), wire::kSlotAlignment));
+  std::sort(p.strides.begin(), p.strides.end());
+  p.strides.erase(std::unique(p.strides.begin(), p.strides.end()), p.strides.end());
+  if (p.strides.empty()) return p;
+  // More sizes than classes: the class closest to the next larger one goes into it.
+  while (p.strides.size() > wire::kMaxSlotClasses) {
+    size_t merge = 0;
+    for (size_t i = 1; i + 1 < p.strides.size(); ++i) {
+      if (p.strides[i + 1] * p.strides[merge] < p.strides[merge + 1] * p.strides[i]) merge = i;
+    }
+    p.strides.erase(p.strides.begin() + static_cast<std::ptrdiff_t>(merge));
+  }
+  // The chunk: m largest slots (m <= 8), or that rounded up to a multiple of a smaller
+  // stride, whichever wastes least of a chunk in the class that fits it worst; the smallest
+  // chunk within 2 % waste (one class: the largest stride, no waste).
+  const uint64_t largest = p.strides.back();
+  auto waste = [&p](uint64_t c) {
+    double w = 0;
+    for (uint64_t s : p.strides) w = std::max(w, static_cast<double>(c % s) / static_cast<double>(c));
+    return w;
+  };
+  std::vector<uint64_t> candidates;
+  for (uint64_t m = 1; m <= 8; ++m) {
+    candidates.push_back(m * largest);
+    for (uint64_t s : p.strides) candidates.push_back(round_up(m * largest, s));
+  }
+  std::sort(candidates.begin(), candidates.end());
+  uint64_t best = candidates.front();
+  for (uint64_t c : candidates) {
+    if (waste(c) <= 0.02) {
+      best = c;
+      break;
+    }
+    if (waste(c) < waste(best)) best = c;
+  }
+  p.chunk_bytes = best;
+  for (uint64_t s : p.strides) p.per_chunk.push_back(static_cast<uint32_t>(best / s));
+  return p;
 }
 
-uint32_t Segment::slots_for(uint64_t bytes, uint64_t slot_bytes) {
-  uint64_t stride = round_up(slot_bytes, wire::kSlotAlignment);
-  uint64_t per = stride + sizeof(wire::SlotInfo);
+uint32_t SlotPlan::class_for(uint64_t bytes) const {
+  for (uint32_t k = 0; k < classes(); ++k) {
+    if (strides[k] >= bytes) return k;
+  }
+  return classes();
+}
+
+namespace {
+SlotPlan plan_of(const Segment::Options& o, uint32_t* chunks) {
+  if (!o.plan.strides.empty()) {
+    *chunks = o.chunk_count;
+    return o.plan;
+  }
+  *chunks = o.slot_count;
+  return SlotPlan::For({std::max<uint64_t>(o.slot_bytes, 1)});
+}
+}  // namespace
+
+uint64_t Segment::bytes_for(const Options& o) {
+  uint32_t chunks = 0;
+  const SlotPlan p = plan_of(o, &chunks);
+  return round_up(slots_offset_for(chunks * p.ids_per_chunk()) + p.chunk_bytes * chunks, kPage);
+}
+
+uint32_t Segment::chunks_for(uint64_t bytes, const SlotPlan& p) {
+  if (p.strides.empty()) return 0;
+  uint64_t per = p.chunk_bytes + uint64_t{p.ids_per_chunk()} * sizeof(wire::SlotInfo);
   if (bytes <= 2 * kPage + per) return 0;
   uint64_t n = (bytes - 2 * kPage) / per;
-  return static_cast<uint32_t>(std::min<uint64_t>(n, 0xfffffff0u));
+  return static_cast<uint32_t>(std::min<uint64_t>(n, 0xfffffff0u / p.ids_per_chunk()));
 }
 
 Result<std::unique_ptr<Segment>> Segment::Create(const std::string& name, const Options& o) {
-  if (o.slot_count == 0 || o.slot_bytes == 0) {
+  uint32_t chunks = 0;
+  const SlotPlan plan = plan_of(o, &chunks);
+  if (chunks == 0 || plan.strides.empty() || (o.slot_bytes == 0 && o.plan.strides.empty()) ||
+      plan.classes() > wire::kMaxSlotClasses) {
     return Status::InvalidArgument("segment needs at least one slot of nonzero size");
   }
   const uint64_t bytes = bytes_for(o);
@@ -134,16 +198,31 @@ Result<std::unique_ptr<Segment>> Segment::Create(const std::string& name, const 
   h->header_bytes = wire::kSegmentHeaderBytes;
   h->segment_bytes = bytes;
   h->slot_info_offset = wire::kSegmentHeaderBytes;
-  h->slots_offset = slots_offset_for(o.slot_count);
-  h->slot_stride = round_up(o.slot_bytes, wire::kSlotAlignment);
-  h->slot_count = o.slot_count;
+  const uint32_t ids = chunks * plan.ids_per_chunk();
+  h->slots_offset = slots_offset_for(ids);
+  h->slot_stride = plan.strides.back();
+  h->slot_count = ids;
+  h->chunk_bytes = plan.chunk_bytes;
+  h->chunk_count = chunks;
+  h->slots_per_chunk_max = plan.ids_per_chunk();
+  h->class_count = plan.classes();
+  for (uint32_t k = 0; k < plan.classes(); ++k) {
+    h->classes[k].stride = plan.strides[k];
+    h->classes[k].per_chunk = plan.per_chunk[k];
+  }
+  seg->plan_ = plan;
   h->daemon_pid = static_cast<uint32_t>(::getpid());
   h->created_unix_ns = static_cast<uint64_t>(
       std::chrono::duration_cast<std::chrono::nanoseconds>(
           std::chrono::system_clock::now().time_since_epoch())
           .count());
-  for (uint32_t i = 0; i < o.slot_count; ++i) {
-    *seg->slot_info(i) = wire::SlotInfo{0, wire::kNoDataset, 0, 0};
+  // No block anywhere; each id's offset as if its chunk held the largest class (a chunk's
+  // class is set when it is first used: slot_table.h).
+  const uint32_t largest = plan.classes() - 1, per = plan.ids_per_chunk();
+  for (uint32_t i = 0; i < ids; ++i) {
+    const uint32_t j = i % per;
+    const uint64_t off = seg->offset_of(i / per, j < plan.per_chunk[largest] ? j : 0, largest);
+    *seg->slot_info(i) = wire::SlotInfo{0, wire::kNoDataset, 0, 0, off};
   }
   // The magic goes last: a client that attaches early sees no magic and retries/fails.
   __atomic_thread_fence(__ATOMIC_RELEASE);
@@ -166,10 +245,13 @@ void Segment::end_fill(uint32_t i) const {
   __atomic_store_n(g, v + 2 - (v & 1), __ATOMIC_RELEASE);  // even, and changed
 }
 
-void Segment::set_capacity(uint32_t lease_capacity, uint32_t connection_share) const {
+void Segment::set_capacity(uint64_t lease_capacity_bytes, uint64_t connection_share_bytes) const {
   auto* h = reinterpret_cast<wire::SegmentHeader*>(base_);
-  __atomic_store_n(&h->lease_capacity, lease_capacity, __ATOMIC_RELAXED);
-  __atomic_store_n(&h->connection_share, connection_share, __ATOMIC_RELAXED);
+  const uint64_t chunk = plan_.chunk_bytes;
+  __atomic_store_n(&h->lease_capacity_bytes, lease_capacity_bytes, __ATOMIC_RELAXED);
+  __atomic_store_n(&h->connection_share_bytes, connection_share_bytes, __ATOMIC_RELAXED);
+  __atomic_store_n(&h->lease_capacity, static_cast<uint32_t>(lease_capacity_bytes / chunk), __ATOMIC_RELAXED);
+  __atomic_store_n(&h->connection_share, static_cast<uint32_t>(connection_share_bytes / chunk), __ATOMIC_RELAXED);
 }
 
 Segment::~Segment() {

@@ -96,9 +96,11 @@ Server::Server(ServerOptions options, Catalogue& catalogue, Segment& segment,
   // Leases hold their blocks and the ancestors their rebuilds pin (cut_ancestors); the
   // reserve is for what else is in flight: the slots being filled for jobs of released
   // leases and for prefetch, and their parents.
-  const uint32_t slots = segment_.slot_count();
-  const uint32_t reserve = std::min(slots / 2, slots / 16 + 2 * cache_.max_inflight());
-  capacity_ = std::max<uint32_t>(slots - reserve, 1);
+  // Counted in bytes, whatever the classes (daemon/README.md, "Slot size classes"): in
+  // chunks, which the largest class fills one slot a chunk.
+  const uint32_t chunks = segment_.chunk_count();
+  const uint32_t reserve = std::min(chunks / 2, chunks / 16 + 2 * cache_.max_inflight());
+  capacity_ = std::max<uint64_t>(uint64_t{chunks - reserve} * segment_.plan().chunk_bytes, 1);
   publish_capacity();
 }
 
@@ -573,7 +575,7 @@ bool Server::handle(Connection& c, const wire::FrameHeader& h, const uint8_t* pa
         return false;
       }
       // current(): a store re-imported at the path since is opened anew, never served stale.
-      auto found = catalogue_.current(m.path, static_cast<uint32_t>(segment_.slot_stride()));
+      auto found = catalogue_.current(m.path, segment_.plan());
       if (!found.ok()) {
         send_error(c, h.request, found.status());
         return true;
@@ -679,29 +681,32 @@ bool Server::handle_acquire(Connection& c, uint32_t req, wire::Reader& r) {
   // whose blocks are resident: no ancestors).
   cut_ancestors(*ds, entries, n, &anc_scratch_);
   const uint32_t bound = n + static_cast<uint32_t>(anc_scratch_.size());
-  const bool sure = waitq_.empty() && bound <= capacity_ &&
-                    held_all_.size() + bound <= capacity_ &&
-                    (c.held.empty() || c.held.size() + bound <= share());
-  const CutCount k =
-      sure ? CutCount{n, bound, bound, bound} : count_cut(c, dsid, entries, n, anc_scratch_);
-  if (k.distinct > capacity_) {
+  const uint64_t unit = cost(dsid), bound_bytes = bound * unit;
+  const bool sure = waitq_.empty() && bound_bytes <= capacity_ &&
+                    held_all_.weight() + bound_bytes <= capacity_ &&
+                    (c.held.empty() || c.held.weight() + bound_bytes <= share());
+  const CutCount k = sure ? CutCount{n, bound, bound, bound, unit}
+                          : count_cut(c, dsid, entries, n, anc_scratch_);
+  if (k.distinct * unit > capacity_) {
+    // In this dataset's blocks: what the client can act on.
+    const uint32_t slots = static_cast<uint32_t>(
+        uint64_t{segment_.chunk_count()} * segment_.plan().chunk_bytes / unit);
     send_error(c, req,
                Status::ResourceExhausted(
                    "a cut of " + std::to_string(k.cut) + " blocks (" +
                    std::to_string(k.distinct) + " with the parents its rebuilds need) does " +
-                   "not fit the cache: leases may hold " + std::to_string(capacity_) +
-                   " of its " + std::to_string(segment_.slot_count()) + " slots (the rest is " +
+                   "not fit the cache: leases may hold " + std::to_string(capacity_ / unit) +
+                   " of its " + std::to_string(slots) + " slots (the rest is " +
                    "kept for the rebuilds in flight); acquire it in batches of at most " +
-                   std::to_string(share()) + " blocks, or raise --mem"));
+                   std::to_string(share() / unit) + " blocks, or raise --mem"));
     return true;
   }
-  if (c.held.size() + k.new_to_connection > capacity_) {
+  if (c.held.weight() + k.new_to_connection * unit > capacity_) {
     // Not refused: it waits until this connection's other leases are released (a viewer
     // keeps its last cuts as stand-ins until the new one is complete).
-    spdlog::warn("connection {} (pid {}): its leases hold {} blocks; a cut of {} more waits "
-                 "until they are released (leases may hold {} of the cache's {} slots)",
-                 c.id, c.pid, c.held.size(), k.new_to_connection, capacity_,
-                 segment_.slot_count());
+    spdlog::warn("connection {} (pid {}): its leases hold {} blocks ({} bytes); a cut of {} "
+                 "more waits until they are released (leases may hold {} bytes)",
+                 c.id, c.pid, c.held.size(), c.held.weight(), k.new_to_connection, capacity_);
   }
   if (c.leases.size() >= wire::kMaxLeasesPerConnection) {
     send_error(c, req, Status::ResourceExhausted("too many open leases on this connection"));
@@ -794,6 +799,7 @@ Server::CutCount Server::count_cut(const Connection& c, uint32_t dsid, const wir
   std::sort(cut_scratch_.begin(), cut_scratch_.end());
   cut_scratch_.erase(std::unique(cut_scratch_.begin(), cut_scratch_.end()), cut_scratch_.end());
   CutCount k;
+  k.cost = cost(dsid);
   k.cut = static_cast<uint32_t>(cut_scratch_.size());
   cut_scratch_.insert(cut_scratch_.end(), ancestors.begin(), ancestors.end());
   std::inplace_merge(cut_scratch_.begin(), cut_scratch_.begin() + k.cut, cut_scratch_.end());
@@ -808,34 +814,42 @@ Server::CutCount Server::count_cut(const Connection& c, uint32_t dsid, const wir
   return k;
 }
 
-uint32_t Server::share() const {
+uint64_t Server::share() const {
   // Among the connections that hold or wait for blocks; at least an eighth of the
-  // capacity each (and 16 blocks where the cache is that small).
+  // capacity each (and 16 chunks, 16 of the largest blocks, where the cache is that small).
   uint32_t active = 0;
   for (const auto& [id, c] : conns_) {
     if (!c->held.empty() || c->waiting > 0) ++active;
   }
-  const uint32_t floor = std::max(capacity_ / 8, std::min<uint32_t>(capacity_, 16));
+  const uint64_t floor =
+      std::max(capacity_ / 8, std::min<uint64_t>(capacity_, 16 * segment_.plan().chunk_bytes));
   return std::max(floor, capacity_ / std::max<uint32_t>(active, 1));
+}
+
+uint64_t Server::cost(uint32_t dataset) const {
+  return segment_.plan().cost(catalogue_.get(dataset)->slot_class);
 }
 
 Server::Admit Server::admissible(const Connection& c, const CutCount& k,
                                  bool others_waiting) const {
-  if (held_all_.size() + k.new_to_all > capacity_) return Admit::kNoRoom;
+  if (held_all_.weight() + k.new_to_all * k.cost > capacity_) return Admit::kNoRoom;
   // Within its share; or over it but holding nothing else (a cut larger than a share goes
   // once the connection's other leases are released); or nobody else is waiting.
-  if (c.held.size() + k.new_to_connection <= share() || c.held.empty() || !others_waiting) {
+  if (c.held.weight() + k.new_to_connection * k.cost <= share() || c.held.empty() ||
+      !others_waiting) {
     return Admit::kYes;
   }
   return Admit::kOverShare;
 }
 
 void Server::hold(Connection& c, const BlockKey& k) {
-  if (c.held.increment(k) == 1) held_all_.increment(k);
+  const uint64_t w = cost(k.dataset);
+  if (c.held.increment(k, w) == 1) held_all_.increment(k, w);
 }
 
 void Server::unhold(Connection& c, const BlockKey& k) {
-  if (c.held.decrement(k) == 0) (void)held_all_.decrement(k);
+  const uint64_t w = cost(k.dataset);
+  if (c.held.decrement(k, w) == 0) (void)held_all_.decrement(k, w);
 }
 
 void Server::admit(Connection& c, uint32_t lease_id, Lease& lease, bool deferred) {
@@ -915,7 +929,8 @@ void Server::admit_waiting() {
         // smaller ones; one over its share waits for its connection's releases.
         if (a == Admit::kNoRoom) blocked = true;
         else if (!over_share) over_share = e;
-      } else if (!holder && !c.held.empty() && held_all_.size() + k.new_to_all <= capacity_) {
+      } else if (!holder && !c.held.empty() &&
+                 held_all_.weight() + k.new_to_all * k.cost <= capacity_) {
         holder = e;
       }
       passed.insert(e.first);
@@ -938,7 +953,7 @@ void Server::admit_waiting() {
 }
 
 void Server::publish_capacity() {
-  const uint32_t s = share();
+  const uint64_t s = share();
   if (s == published_share_) return;
   published_share_ = s;
   segment_.set_capacity(capacity_, s);
@@ -1155,7 +1170,7 @@ std::vector<uint64_t> Server::stats_values() const {
       t.evictions(),
       s.spilled,
       clients,
-      t.slot_count(),
+      uint64_t{t.chunk_count()} * t.plan().per_chunk.back(),
       t.free_slots(),
       disk_ ? disk_->valid_count() : 0u,
       disk_ ? disk_->slot_count() : 0u,
@@ -1181,11 +1196,21 @@ std::vector<uint64_t> Server::stats_values() const {
       waiting_requests,
       waiting_blocks,
       held_all_.size(),
+      capacity_ / segment_.plan().chunk_bytes,
+      share() / segment_.plan().chunk_bytes,
+      waited_total_,
+      held_all_.weight(),
       capacity_,
       share(),
-      waited_total_,
+      t.plan().classes(),
   };
-  static_assert(wire::kStatCount == 37);
+  for (uint32_t k = 0; k < wire::kMaxSlotClasses; ++k) {
+    const bool has = k < t.plan().classes();
+    v.push_back(has ? t.plan().strides[k] : 0);
+    v.push_back(has ? t.class_slots(k) : 0);
+    v.push_back(has ? t.class_used(k) : 0);
+  }
+  static_assert(wire::kStatCount == 37 + 4 + 3 * wire::kMaxSlotClasses);
   return v;
 }
 

@@ -137,13 +137,17 @@ class Server final : public CacheListener {
                      std::vector<uint64_t>* out) const;
   // Counts the distinct blocks of a cut and its ancestors, those the connection does not
   // hold yet, and those no admitted lease holds.
+  // In blocks; cost: the bytes each of them counts for (its slot class's, one dataset).
   struct CutCount {
     uint32_t cut = 0, distinct = 0, new_to_connection = 0, new_to_all = 0;
+    uint64_t cost = 1;
   };
   CutCount count_cut(const Connection& c, uint32_t dataset, const client::wire::CutEntry* e,
                      uint32_t n, const std::vector<uint64_t>& ancestors);
-  // A connection's fair share of capacity_ now.
-  uint32_t share() const;
+  // A connection's fair share of capacity_ now, in bytes.
+  uint64_t share() const;
+  // The bytes a block of the dataset counts for (its slot class's cost).
+  uint64_t cost(uint32_t dataset) const;
   enum class Admit { kYes, kOverShare, kNoRoom };
   Admit admissible(const Connection& c, const CutCount& k, bool others_waiting) const;
   // Pins or queues the lease's blocks (it is admitted); deferred: resident blocks go out as
@@ -191,11 +195,11 @@ class Server final : public CacheListener {
   bool global_paused_ = false;
   // Capacity: admitted leases together hold at most capacity_ distinct blocks (the slots
   // less a reserve for the parents that rebuilds pin); waiting leases in arrival order.
-  uint32_t capacity_ = 0;
+  uint64_t capacity_ = 0;  // bytes (daemon/README.md, "Slot size classes")
   BlockCounts held_all_;  // block -> connections holding it
   std::deque<std::pair<uint64_t, uint32_t>> waitq_;  // (connection, lease)
   bool admit_dirty_ = false;
-  uint32_t published_share_ = 0;
+  uint64_t published_share_ = 0;
   uint64_t waited_total_ = 0;
   std::vector<uint64_t> cut_scratch_, anc_scratch_;
 };

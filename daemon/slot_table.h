@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "daemon/lfu.h"
+#include "daemon/segment.h"
 #include "storage/node_id.h"
 
 namespace voltree::daemon {
@@ -98,6 +99,12 @@ class FlatIndex {
 
 enum class SlotState : uint8_t { kFree = 0, kFilling = 1, kReady = 2 };
 
+// Slot size classes (daemon/README.md, "Slot size classes"): the slots live in chunks of
+// one size (segment.h, SlotPlan); a chunk holds the slots of one class, is given to a class
+// when that class has no free slot, and changes class when the LFU victim is in a chunk of
+// another class: the chunk's blocks are all evicted (each must be unpinned and ready) and
+// its bytes become slots of the class that needs one. Slot ids are fixed per chunk
+// (chunk * ids_per_chunk + j); an id whose j is past its chunk's class holds nothing.
 class SlotTable {
  public:
   struct Slot {
@@ -107,32 +114,62 @@ class SlotTable {
     uint64_t stamp = 0;       // bumped on every change that matters to the eviction pool
     uint32_t pins = 0;
     uint32_t job = kNoJob;    // the job filling this slot (kFilling)
+    uint32_t free_pos = kNoSlot;  // index in its class's free list (kFree slots)
     SlotState state = SlotState::kFree;
   };
 
-  // What allocate() took the slot from: nothing (a free slot) or an evicted block, whose
-  // key and LFU word the caller spills to the disk tier.
+  // A block evicted to make room: the caller spills it to the disk tier (its bytes are at
+  // `offset` in the segment until the slot's new block is written) and changes the
+  // generation of `slot`.
+  struct Victim {
+    BlockKey key;
+    uint64_t lfu = 0;
+    uint32_t slot = kNoSlot;
+    uint64_t offset = 0;
+  };
+  // What allocate() took the slot from: nothing (a free slot), an evicted block of the
+  // same class, or a chunk of another class, all of whose blocks were evicted.
   struct Allocation {
     uint32_t slot = kNoSlot;
-    bool evicted = false;
-    BlockKey victim;
+    uint64_t offset = 0;          // where the slot's bytes start in the segment
+    bool evicted = false;         // victims is not empty
+    BlockKey victim;              // victims[0]
     uint64_t victim_lfu = 0;
+    std::vector<Victim> victims;
+    // Slot ids of a chunk that changed class, other than the victims and `slot`, whose
+    // SlotInfo must say "no block" now (their offsets changed).
+    std::vector<uint32_t> retired;
   };
 
+  // `chunks` chunks of plan's chunk_bytes from `data_offset` in the segment.
+  SlotTable(const SlotPlan& plan, uint32_t chunks, uint64_t data_offset, LfuParams params);
+  // One class, one slot per chunk (tests).
   SlotTable(uint32_t slot_count, LfuParams params);
 
+  // Slot ids (chunks * ids per chunk).
   uint32_t slot_count() const { return static_cast<uint32_t>(slots_.size()); }
+  uint32_t chunk_count() const { return static_cast<uint32_t>(chunk_class_.size()); }
+  const SlotPlan& plan() const { return plan_; }
   const Slot& slot(uint32_t i) const { return slots_[i]; }
+  // The class of slot i's chunk (kNoClass while the chunk is unused) and the slot's bytes.
+  static constexpr uint32_t kNoClass = 0xffffffffu;
+  uint32_t class_of(uint32_t i) const { return chunk_class_[i / ids_per_chunk_]; }
+  uint64_t offset(uint32_t i) const;
 
   // The slot holding or filling `key`, or kNoSlot.
   uint32_t find(const BlockKey& key) const { return index_.find(key); }
 
-  // Takes a free slot, or evicts the LFU victim among ready, unpinned slots whose rank is
-  // below `max_victim_rank` (prefetch passes a bound so that it never evicts visited
-  // blocks). The slot is kFilling for `key` with LFU word `lfu` and indexed.
-  // REQUIRES: key not in the table. Returns nullopt when every slot is pinned or filling.
-  std::optional<Allocation> allocate(const BlockKey& key, uint64_t lfu, uint32_t now,
+  // Takes a free slot of class `cls`, or a free chunk, or evicts the LFU victim among
+  // ready, unpinned slots of every class whose rank is below `max_victim_rank` (prefetch
+  // passes a bound so that it never evicts visited blocks, and never takes a chunk from
+  // another class). The slot is kFilling for `key` with LFU word `lfu` and indexed.
+  // REQUIRES: key not in the table. Returns nullopt when no slot can be had now.
+  std::optional<Allocation> allocate(const BlockKey& key, uint32_t cls, uint64_t lfu, uint32_t now,
                                      uint32_t max_victim_rank = 0xffffffffu);
+  std::optional<Allocation> allocate(const BlockKey& key, uint64_t lfu, uint32_t now,
+                                     uint32_t max_victim_rank = 0xffffffffu) {
+    return allocate(key, 0, lfu, now, max_victim_rank);
+  }
 
   // kFilling -> kReady.
   void mark_ready(uint32_t slot);
@@ -154,19 +191,32 @@ class SlotTable {
   }
   void pin(uint32_t slot) {
     Slot& s = slots_[slot];
-    if (s.pins++ == 0) ++pinned_;
+    if (s.pins++ == 0) {
+      ++pinned_;
+      ++chunk_busy_[slot / ids_per_chunk_];
+    }
     ++s.stamp;
   }
   void unpin(uint32_t slot) {
     Slot& s = slots_[slot];
-    if (--s.pins == 0) --pinned_;
+    if (--s.pins == 0) {
+      --pinned_;
+      --chunk_busy_[slot / ids_per_chunk_];
+    }
     ++s.stamp;
   }
 
-  uint32_t free_slots() const { return static_cast<uint32_t>(free_.size()); }
+  // In slots of the largest class (a free chunk counts as one chunk of it): with one class,
+  // the slots.
+  uint32_t free_slots() const;
   uint32_t ready_slots() const { return ready_; }
   uint32_t pinned_slots() const { return pinned_; }
   uint64_t evictions() const { return evictions_; }
+  // Per class: its slots now (chunks x per chunk) and those filling or ready.
+  uint32_t class_slots(uint32_t cls) const { return class_chunks_[cls] * plan_.per_chunk[cls]; }
+  uint32_t class_used(uint32_t cls) const { return class_used_[cls]; }
+  uint32_t class_chunks(uint32_t cls) const { return class_chunks_[cls]; }
+  uint32_t free_chunks() const { return static_cast<uint32_t>(free_chunks_.size()); }
 
   // Calls fn(slot index, Slot) for each kReady slot (stats, tests).
   template <typename Fn>
@@ -177,13 +227,33 @@ class SlotTable {
   }
 
  private:
-  std::optional<uint32_t> pick_victim(uint32_t now, uint32_t max_rank);
+  struct Pick {
+    uint32_t slot;
+    bool other_class;
+  };
+  std::optional<Pick> pick_victim(uint32_t cls, uint32_t now, uint32_t max_rank);
+  bool reclaimable(uint32_t chunk) const;
+  void give_chunk(uint32_t chunk, uint32_t cls);
+  void push_free(uint32_t slot);
+  void remove_free(uint32_t slot);
+  uint32_t take_free(uint32_t cls);
+  void evict(uint32_t slot, Allocation* a);
 
   LfuParams params_;
+  SlotPlan plan_;
+  uint64_t data_offset_ = 0;
+  uint32_t ids_per_chunk_ = 1;
   std::vector<Slot> slots_;
-  std::vector<uint32_t> free_;  // LIFO
+  std::vector<uint32_t> chunk_class_;   // kNoClass: unused
+  std::vector<uint32_t> chunk_used_;    // slots filling or ready
+  std::vector<uint32_t> chunk_busy_;    // slots pinned (a chunk with any is not reclaimed)
+  std::vector<uint32_t> free_chunks_;   // LIFO, chunk 0 first
+  std::vector<std::vector<uint32_t>> free_;  // per class, LIFO
+  std::vector<uint32_t> class_chunks_, class_used_;
+  std::vector<uint32_t> filling_in_chunk_;  // slots kFilling per chunk
   FlatIndex index_;
   EvictionPool pool_;
+  std::vector<EvictionPool::Candidate> skipped_;
   uint64_t visit_clock_ = 0;
   uint32_t ready_ = 0, pinned_ = 0;
   uint64_t evictions_ = 0;

@@ -109,9 +109,11 @@ Completion WorkerPool::work(const WorkOrder& o) {
   c.job_gen = o.job_gen;
   // Never let an exception out of a worker: it would terminate the daemon.
   try {
-    if (o.spill && disk_) {
-      c.spill_status = disk_->write_block(o.spill_disk_slot, o.spill_fingerprint, o.spill_node,
-                                          o.spill_lfu, o.out, o.spill_bytes);
+    if (disk_) {
+      for (const WorkOrder::Spill& s : o.spills) {
+        c.spill_status.push_back(
+            disk_->write_block(s.disk_slot, s.fingerprint, s.node, s.lfu, s.src, s.bytes));
+      }
     }
     const Reconstructor& rec = *o.dataset->reconstructor;
     switch (o.source) {

@@ -41,13 +41,18 @@ struct WorkOrder {
   const uint8_t* parent = nullptr;  // kParent: pinned for the order's lifetime
   uint32_t disk_slot = kNoSlot;     // kDisk
 
-  // Spill first: the slot's old contents (spill_bytes) go to disk slot spill_disk_slot.
-  bool spill = false;
-  uint32_t spill_disk_slot = kNoSlot;
-  uint64_t spill_fingerprint = 0;
-  NodeId spill_node;
-  uint64_t spill_lfu = 0;
-  uint32_t spill_bytes = 0;
+  // Spill first: blocks evicted for this slot (its own old block, or every block of a
+  // chunk that changed class: slot_table.h) go to the disk tier from where they lie in
+  // the segment, before the new block is written over them.
+  struct Spill {
+    uint32_t disk_slot = kNoSlot;
+    uint64_t fingerprint = 0;
+    NodeId node;
+    uint64_t lfu = 0;
+    const uint8_t* src = nullptr;
+    uint32_t bytes = 0;
+  };
+  std::vector<Spill> spills;
 };
 
 struct Completion {
@@ -55,7 +60,7 @@ struct Completion {
   uint32_t job_gen = 0;
   Status status;       // of filling the slot
   Status disk_status;  // kDisk: of the read (not ok: the block was rebuilt instead)
-  Status spill_status;
+  std::vector<Status> spill_status;  // one per WorkOrder::spills entry
   bool rebuilt = false;  // reconstructed (not read from disk)
   uint64_t ns = 0;       // worker CPU time spent filling (spill and the pool's bookkeeping included)
 };

@@ -100,7 +100,7 @@ int run_warm(int argc, char** argv) {
   // Batches of this connection's share of the daemon's cache (each released before the
   // next; SegmentView::batch_blocks leaves room for the parents their rebuilds pin).
   const uint32_t batch_max =
-      std::min<uint32_t>(client::wire::kMaxCutBlocks, c.segment().batch_blocks());
+      std::min<uint32_t>(client::wire::kMaxCutBlocks, c.segment().batch_blocks(info->block_bytes));
 
   std::vector<std::vector<NodeId>> cuts;
   if (!cuts_file.empty()) {

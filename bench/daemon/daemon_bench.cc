@@ -7,7 +7,10 @@
 //      (target >= 500 MB/s per worker), beside the same from_parent rebuilds in-process;
 //   D. the same reconstructed blocks served to the same client processes by redis-server
 //      and memcached on Unix sockets (started here, stopped afterwards): blocks/s and the
-//      ratio (target >= 20x).
+//      ratio (target >= 20x);
+//   F. slot size classes (--classes): the blocks of --miss-store one daemon holds in
+//      --classes-mem, alone and beside --beside (another block size); C then runs with the
+//      daemon serving both.
 // Every server is started by this program in --work and stopped before it exits.
 #include <fcntl.h>
 #include <hiredis/hiredis.h>
@@ -174,6 +177,9 @@ struct Options {
   double seconds = 2;
   bool compare = true;
   bool miss_only = false;
+  // F (and C): the daemon also serves this store, of another block size (slot classes).
+  std::string beside;
+  uint64_t classes_mem = 64ull << 20;
 };
 
 std::vector<NodeId> the_cut(const Layout& L, int n) {
@@ -363,8 +369,9 @@ nlohmann::json bench_miss(const Options& o) {
   buf.clear();
   nlohmann::json rows = nlohmann::json::array();
   const double local_cpu_mbs = total / best_local_cpu / 1e6;
-  std::printf("\n## C. Miss path: a cold cache rebuilds all %zu nodes of %s (%.1f MB with apron)\n\n",
-              all.size(), o.miss_store.c_str(), total / 1e6);
+  std::printf("\n## C. Miss path: a cold cache rebuilds all %zu nodes of %s (%.1f MB with apron)%s%s\n\n",
+              all.size(), o.miss_store.c_str(), total / 1e6,
+              o.beside.empty() ? "" : ", the daemon serving beside it ", o.beside.c_str());
   std::printf("load average before: %s\n\n", loadavg().c_str());
   std::printf("| rebuilt by | wall s | MB/s | MB/s per worker | CPU s | MB/s per CPU second | "
               "MB/s per worker CPU second | vs in-process (CPU) | minor faults |\n"
@@ -380,9 +387,10 @@ nlohmann::json bench_miss(const Options& o) {
     double best = 1e9, best_cpu = 1e9, worker_mbs = 0;
     uint64_t faults = 0;
     for (int rep = 0; rep < 3; ++rep) {
-      Daemon d(o.voltreed, o.work, "miss" + std::to_string(w),
-               {"--mem", std::to_string(mem), "--disk", "0", "--workers", std::to_string(w),
-                "--no-prefetch", o.miss_store});
+      std::vector<std::string> args = {"--mem", std::to_string(mem), "--disk", "0", "--workers",
+                                       std::to_string(w), "--no-prefetch", o.miss_store};
+      if (!o.beside.empty()) args.push_back(o.beside);
+      Daemon d(o.voltreed, o.work, "miss" + std::to_string(w), args);
       auto c = client::Client::Connect(d.socket);
       auto src = client::DaemonBlockSource::Open(*c, o.miss_store);
       if (!src.ok()) std::exit(1);
@@ -605,6 +613,66 @@ nlohmann::json bench_compare(const Options& o, const Daemon& d, const std::vecto
   return rows;
 }
 
+// ---- F -----------------------------------------------------------------------------
+
+// F. Slot size classes: the blocks of --miss-store one daemon holds in --classes-mem, served
+// alone and beside --beside (a store of another block size). Every node is acquired once, in
+// batches of the connection's size, each released before the next: the cache ends full of
+// the store's blocks, as many as its slots allow.
+nlohmann::json bench_classes(const Options& o) {
+  auto st = Store::Open(o.miss_store);
+  if (!st.ok()) std::exit(1);
+  const Layout& L = (*st)->layout();
+  std::vector<NodeId> all;
+  for (int l = 0; l < L.levels(); ++l) {
+    auto v = L.level_nodes(l);
+    all.insert(all.end(), v.begin(), v.end());
+  }
+  const uint64_t bb = Reconstructor(**st).block_bytes();
+  std::printf("\n## F. Slot size classes: blocks of %s (%llu bytes each) held in --mem %llu MiB\n\n",
+              o.miss_store.c_str(), static_cast<unsigned long long>(bb),
+              static_cast<unsigned long long>(o.classes_mem >> 20));
+  std::printf("load average before: %s\n\n", loadavg().c_str());
+  std::printf("| served | slot classes | blocks held | their MB | of --mem | vs alone |\n"
+              "|---|---|---|---|---|---|\n");
+  nlohmann::json rows = nlohmann::json::array();
+  double alone = 0;
+  for (int beside = 0; beside <= (o.beside.empty() ? 0 : 1); ++beside) {
+    std::vector<std::string> args = {"--mem", std::to_string(o.classes_mem), "--disk", "0",
+                                     "--workers", "2", "--no-prefetch", o.miss_store};
+    if (beside) args.push_back(o.beside);
+    Daemon d(o.voltreed, o.work, beside ? "classes-beside" : "classes-alone", args);
+    auto c = client::Client::Connect(d.socket);
+    if (!c.ok()) std::exit(1);
+    auto src = client::DaemonBlockSource::Open(*c, o.miss_store);
+    if (!src.ok()) std::exit(1);
+    const size_t batch = std::max<size_t>((*src)->max_batch_blocks(), 1);
+    for (size_t at = 0; at < all.size(); at += batch) {
+      std::vector<NodeId> part(all.begin() + at, all.begin() + std::min(all.size(), at + batch));
+      auto l = (*src)->acquire(part);
+      if (!l.ok() || !(*l)->wait_all(std::chrono::seconds(600)).ok()) std::exit(1);
+    }
+    auto stats = (*c)->stats();
+    if (!stats.ok()) std::exit(1);
+    uint64_t held = 0, classes = 0;
+    for (auto& [k, v] : *stats) {
+      if (k == "resident_blocks") held = v;
+      if (k == "slot_classes") classes = v;
+    }
+    if (!beside) alone = static_cast<double>(held);
+    const double mb = static_cast<double>(held * bb) / 1e6;
+    std::printf("| %s | %llu | %llu | %.1f | %.0f %% | %.2fx |\n",
+                beside ? ("beside " + o.beside).c_str() : "alone",
+                static_cast<unsigned long long>(classes), static_cast<unsigned long long>(held), mb,
+                100.0 * static_cast<double>(held * bb) / static_cast<double>(o.classes_mem),
+                alone > 0 ? static_cast<double>(held) / alone : 0.0);
+    std::fflush(stdout);
+    rows.push_back({{"beside", beside ? o.beside : ""}, {"blocks_held", held}, {"classes", classes}});
+  }
+  std::printf("\nload average after: %s\n", loadavg().c_str());
+  return rows;
+}
+
 int run(int argc, char** argv) {
   Options o;
   std::string clients = "1,2,4,8", workers = "1,2";
@@ -622,8 +690,14 @@ int run(int argc, char** argv) {
   app.add_option("--seconds", o.seconds, "seconds per throughput cell (default 2)");
   app.add_flag("!--no-compare", o.compare, "skip redis/memcached");
   app.add_flag("--miss-only", o.miss_only, "run table C (the miss path) only");
+  app.add_option("--beside", o.beside,
+                 "a store of another block size the daemons of C and F serve too (slot classes)");
+  app.add_option("--classes-mem", o.classes_mem, "--mem of table F's daemons, bytes (default 64 MiB)");
+  bool classes = false;
+  app.add_flag("--classes", classes, "run table F (slot size classes) and then C only");
   app.add_flag("--json", json, "also print one JSON object at the end");
   CLI11_PARSE(app, argc, argv);
+  if (classes) o.miss_only = true;
   auto parse_list = [](const std::string& s) {
     std::vector<int> v;
     std::stringstream in(s);
@@ -673,6 +747,7 @@ int run(int argc, char** argv) {
     out["throughput"] = rows;
     if (o.compare) out["compare"] = bench_compare(o, d, cut, block_bytes);
   }
+  if (classes) out["classes"] = bench_classes(o);
   out["miss"] = bench_miss(o);
   if (json) std::printf("\n%s\n", out.dump().c_str());
   return 0;

@@ -12,6 +12,9 @@
 #   WORK=/tmp/voltree-bench-daemon   scratch folder, deleted at the end
 #   SECONDS_PER_CELL=2   CLIENTS=1,2,4,8   WORKERS=1,2
 #   MISS_ONLY=1   table C alone, on the noise volume and on the CT with 32^3 blocks
+#   CLASSES=1     slot size classes: F and C with the u8 noise store alone and beside an f32
+#                 store; BEFORE=DIR (a voltreed and voltree_bench_daemon of main) runs the same
+#                 cases with those first
 #   VOLTREED=PATH another voltreed binary (a build before a change: same bench, same data)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
@@ -40,6 +43,51 @@ echo "machine: $(nproc) cores, $(awk '/MemTotal/ {printf "%.0f GiB", $2/1048576}
 "$V" synth noise --dims 512x512x512 -q -o "$WORK/noise512.raw" >/dev/null
 "$V" import "$WORK/noise512.raw" --dims 512x512x512 --type u8 -q -o "$WORK/noise512.voltree" >/dev/null
 rm -f "$WORK/noise512.raw"
+
+if [[ ${CLASSES:-0} == 1 ]]; then
+  # Slot size classes (issue 16 item 3): the u8 noise store served alone and beside an f32
+  # store (157,216-byte blocks, 4x the u8 ones), before (BEFORE=DIR holding a voltreed and
+  # voltree_bench_daemon of main) and after, in one run: blocks held in --mem 64M (F) and
+  # the miss path (C).
+  "$V" synth noise --dims 256x256x256 --type f32 -q -o "$WORK/noisef32.raw" >/dev/null
+  "$V" import "$WORK/noisef32.raw" --dims 256x256x256 --type f32 -q -o "$WORK/noisef32.voltree" >/dev/null
+  rm -f "$WORK/noisef32.raw"
+  mem=$((64 << 20))
+  if [[ -n ${BEFORE:-} ]]; then
+    echo
+    echo "# before: $BEFORE/voltreed"
+    echo
+    echo "## F. blocks of noise512 (u8) held in --mem 64 MiB: the slots of the daemon's segment (its log)"
+    echo
+    echo "| served | slots (one size) | slot bytes |"
+    echo "|---|---|---|"
+    for served in alone beside; do
+      stores=("$WORK/noise512.voltree")
+      [[ $served == beside ]] && stores+=("$WORK/noisef32.voltree")
+      "$BEFORE/voltreed" --socket "$WORK/before.sock" --mem $mem --disk 0 --no-prefault \
+        --no-prefetch "${stores[@]}" >"$WORK/before-$served.log" 2>&1 &
+      pid=$!
+      for _ in $(seq 100); do grep -q "slots of" "$WORK/before-$served.log" && break; sleep 0.1; done
+      kill "$pid"; wait "$pid" || true
+      line=$(grep -o "[0-9]* slots of [0-9]* bytes" "$WORK/before-$served.log")
+      echo "| $served | ${line%% slots*} | ${line##*of } |"
+    done
+    for store in noise512; do
+      echo
+      echo "# miss path, $store, before"
+      "$BEFORE/voltree_bench_daemon" --store "$WORK/ct32.voltree" --miss-store "$WORK/$store.voltree" \
+        --voltreed "$BEFORE/voltreed" --work "$WORK/before-$store" --workers "$WORKERS" --miss-only
+    done
+  fi
+  echo
+  echo "# after: $D"
+  "$B" --store "$WORK/ct32.voltree" --miss-store "$WORK/noise512.voltree" --voltreed "$D" \
+    --work "$WORK/after-alone" --workers "$WORKERS" --miss-only
+  "$B" --store "$WORK/ct32.voltree" --miss-store "$WORK/noise512.voltree" --voltreed "$D" \
+    --beside "$WORK/noisef32.voltree" --classes-mem $mem --work "$WORK/after-beside" \
+    --workers "$WORKERS" --classes
+  exit 0
+fi
 
 if [[ ${MISS_ONLY:-0} == 1 ]]; then
   echo "voltreed: $D"

@@ -48,7 +48,7 @@ TEST(Segment, LayoutModeAndReadOnlyAttach) {
   EXPECT_LE(s.slot(9) + 1024, reinterpret_cast<uint8_t*>(const_cast<wire::SegmentHeader*>(s.header())) + s.bytes());
 
   std::memset(s.slot(3), 0xab, 1000);
-  *s.slot_info(3) = wire::SlotInfo{42, 1, 1000, 0};
+  *s.slot_info(3) = wire::SlotInfo{42, 1, 1000, 0, s.slot_info(3)->offset};
   auto view = client::SegmentView::Attach(name, s.bytes());
   ASSERT_TRUE(view.ok()) << view.status().ToString();
   EXPECT_EQ((*view)->slot_count(), 10u);
@@ -110,9 +110,69 @@ TEST(Segment, GenerationsChangeOnEveryRefillAndTheSharesAreLive) {
   EXPECT_EQ(v.generation(1), 0u) << "other slots untouched";
 
   EXPECT_EQ(v.lease_capacity(), 0u);
-  s.set_capacity(3, 2);
+  s.set_capacity(3 * 256, 2 * 256);  // bytes; the u32 fields in slots of the largest class
   EXPECT_EQ(v.lease_capacity(), 3u);
   EXPECT_EQ(v.connection_share(), 2u);
+  EXPECT_EQ(v.lease_capacity_bytes(), 3u * 256);
+  EXPECT_EQ(v.connection_share_bytes(), 2u * 256);
+}
+
+// Classes: chunks of one size, each slot's bytes where its SlotInfo's offset says, the class
+// table in the header for the clients (their batches are counted in a block's cost).
+TEST(Segment, SlotClassesShareChunksOfOneSize) {
+  const SlotPlan one = SlotPlan::For({1000});
+  EXPECT_EQ(one.chunk_bytes, 1024u);
+  EXPECT_EQ(one.per_chunk, std::vector<uint32_t>{1});
+  // u8 and f32 32^3 blocks with apron: 39,304 and 157,216 bytes. The chunk is one f32
+  // slot rounded up to four u8 ones (192 bytes lost to the f32 class).
+  const SlotPlan p = SlotPlan::For({157216, 39304, 39304});
+  ASSERT_EQ(p.classes(), 2u);
+  EXPECT_EQ(p.strides, (std::vector<uint64_t>{39360, 157248}));
+  EXPECT_EQ(p.chunk_bytes, 4u * 39360);
+  EXPECT_EQ(p.per_chunk, (std::vector<uint32_t>{4, 1}));
+  EXPECT_EQ(p.class_for(39304), 0u);
+  EXPECT_EQ(p.class_for(40000), 1u);
+  EXPECT_EQ(p.class_for(200000), 2u) << "none";
+  EXPECT_EQ(p.cost(0), 39360u);
+  EXPECT_EQ(p.cost(1), 4u * 39360);
+  // 16^3 and 32^3 u8 blocks: 5,832 and 39,304 bytes; within 2 % waste takes 3 big slots.
+  const SlotPlan q = SlotPlan::For({5832, 39304});
+  for (uint32_t k = 0; k < q.classes(); ++k) {
+    EXPECT_LE(q.chunk_bytes % q.strides[k], q.chunk_bytes / 50) << k;
+  }
+  // More sizes than classes: the closest merge upwards.
+  std::vector<uint64_t> many;
+  for (uint64_t b = 1; b <= 12; ++b) many.push_back(b * 4096);
+  EXPECT_EQ(SlotPlan::For(many).classes(), wire::kMaxSlotClasses);
+  EXPECT_EQ(SlotPlan::For(many).strides.back(), 12u * 4096);
+
+  const std::string name = unique_name("c");
+  Segment::Options o;
+  o.plan = p;
+  o.chunk_count = 5;
+  auto seg = Segment::Create(name, o);
+  ASSERT_TRUE(seg.ok()) << seg.status().ToString();
+  Segment& s = **seg;
+  EXPECT_EQ(s.slot_count(), 20u) << "four ids a chunk";
+  EXPECT_EQ(s.slot_stride(), 157248u);
+  auto view = client::SegmentView::Attach(name, s.bytes());
+  ASSERT_TRUE(view.ok()) << view.status().ToString();
+  const wire::SegmentHeader& h = (*view)->header();
+  EXPECT_EQ(h.class_count, 2u);
+  EXPECT_EQ(h.chunk_count, 5u);
+  EXPECT_EQ(wire::slot_class_for(h, 39304), 0u);
+  EXPECT_EQ(wire::slot_cost(h, 0), 39360u);
+  // A u8 block in chunk 2, slot 3: its SlotInfo says where.
+  const uint64_t off = s.offset_of(2, 3, 0);
+  std::memset(s.at(off), 0x5a, 39304);
+  *s.slot_info(2 * 4 + 3) = wire::SlotInfo{7, 0, 39304, 2, off};
+  EXPECT_EQ((*view)->slot(11, 39304)[39303], 0x5a);
+  EXPECT_EQ((*view)->slot(11, 39304), (*view)->at(off, 0));
+  *s.slot_info(1) = wire::SlotInfo{7, 0, 39304, 2, s.bytes() - 100};
+  EXPECT_EQ((*view)->slot(1, 39304), nullptr) << "an offset past the end is never followed";
+  s.set_capacity(3 * p.chunk_bytes, p.chunk_bytes);
+  EXPECT_EQ((*view)->batch_blocks(), 1u) << "a share of one f32 block: at least 1";
+  EXPECT_EQ((*view)->batch_blocks(39304), 3u) << "four u8 blocks a chunk, three quarters";
 }
 
 TEST(SegmentDeathTest, ClientsCannotWrite) {

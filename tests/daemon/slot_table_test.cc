@@ -139,5 +139,68 @@ TEST(FlatIndex, AgreesWithAReferenceMap) {
   for (const auto& [k, v] : ref) ASSERT_EQ(idx.find(k), v);
 }
 
+// Two classes in chunks of one size (u8 and f32 32^3 blocks: four u8 slots or one f32 a
+// chunk). Chunks go to the class that needs one; the LFU victim is taken whatever its
+// class, and a chunk that changes class gives up all its blocks (never a pinned one).
+TEST(SlotTable, ClassesTakeChunksOnDemandAndTheLfuVictimWhateverItsClass) {
+  const SlotPlan plan = SlotPlan::For({39304, 157216});
+  ASSERT_EQ(plan.per_chunk, (std::vector<uint32_t>{4, 1}));
+  SlotTable t(plan, 3, 4096, LfuParams{});
+  EXPECT_EQ(t.slot_count(), 12u);
+  EXPECT_EQ(t.free_slots(), 3u) << "in f32 slots";
+  auto fill_in = [&t](uint64_t n, uint32_t cls, uint32_t now = 0) {
+    auto a = t.allocate(key(n, cls), cls, lfu_new(now), now);
+    EXPECT_TRUE(a.has_value());
+    if (!a) return kNoSlot;
+    t.mark_ready(a->slot);
+    return a->slot;
+  };
+  // Five u8 blocks: two chunks (4 + 1), the f32 class one chunk.
+  std::vector<uint32_t> u8;
+  for (uint64_t n = 1; n <= 5; ++n) u8.push_back(fill_in(n, 0));
+  const uint32_t f = fill_in(100, 1);
+  EXPECT_EQ(t.class_chunks(0), 2u);
+  EXPECT_EQ(t.class_chunks(1), 1u);
+  EXPECT_EQ(t.class_slots(0), 8u);
+  EXPECT_EQ(t.class_used(0), 5u);
+  EXPECT_EQ(t.offset(u8[1]), 4096u + plan.strides[0]) << "slot 1 of chunk 0";
+  EXPECT_EQ(t.offset(f), 4096u + 2 * plan.chunk_bytes) << "the third chunk";
+  // Three more u8 blocks fill the free u8 slots; the ninth takes the LFU victim, which is
+  // the f32 block (never visited; the u8 blocks are): its chunk becomes u8.
+  for (uint64_t n = 6; n <= 8; ++n) fill_in(n, 0);
+  for (uint64_t n = 1; n <= 8; ++n) t.visit(t.find(key(n, 0)), 0);
+  auto a = t.allocate(key(9, 0), 0, lfu_new(0), 0);
+  ASSERT_TRUE(a);
+  ASSERT_EQ(a->victims.size(), 1u);
+  EXPECT_EQ(a->victims[0].key, key(100, 1));
+  EXPECT_EQ(a->victims[0].offset, 4096u + 2 * plan.chunk_bytes);
+  EXPECT_EQ(a->slot / 4, 2u) << "in the f32 block's chunk";
+  EXPECT_EQ(a->retired.size(), 3u) << "the chunk's other ids: no block at new offsets";
+  EXPECT_EQ(t.class_chunks(1), 0u);
+  EXPECT_EQ(t.class_slots(0), 12u);
+  t.mark_ready(a->slot);
+  // An f32 block now: the victim is a u8 block (all visited once; the least recent is
+  // block 1), and its whole chunk goes, unless one of them is pinned.
+  t.pin(t.find(key(2, 0)));
+  t.visit(t.find(key(9, 0)), 0);
+  auto b = t.allocate(key(101, 1), 1, lfu_new(0), 0);
+  ASSERT_TRUE(b);
+  EXPECT_EQ(b->victims.size(), 4u);
+  for (const auto& v : b->victims) EXPECT_NE(v.key, key(2, 0)) << "a pinned block stays";
+  EXPECT_EQ(t.find(key(2, 0)) / 4, 0u) << "its chunk was not taken";
+  EXPECT_EQ(t.class_used(0), 5u);
+  EXPECT_EQ(t.class_used(1), 1u);
+  // Prefetch (a rank bound) never empties a chunk of another class: here only u8 blocks
+  // could go (the f32 one is still filling).
+  EXPECT_FALSE(t.allocate(key(102, 1), 1, lfu_new(0, kLfuPrefetch), 0, 0xfffffffeu));
+  t.mark_ready(b->slot);
+  for (uint64_t n = 50; n < 53; ++n) fill_in(n, 0);
+  EXPECT_EQ(t.class_used(0), 8u);
+  // A chunk whose blocks are all released goes back to every class.
+  t.release(b->slot);
+  EXPECT_EQ(t.free_chunks(), 1u);
+  EXPECT_EQ(t.class_chunks(1), 0u);
+}
+
 }  // namespace
 }  // namespace voltree::daemon
