@@ -53,9 +53,9 @@ done
 for ((k = 0; k < CLIENTS; ++k)); do
   printf '%s\n' "${all[@]:$((k * step)):$CUT}" | paste -sd' ' > "$WORK/cut$k.txt"
 done
-# --mem for exactly SLOTS slots of 78,608-byte blocks (stride 78,656 + a 24-byte SlotInfo;
-# a build with 16-byte SlotInfos gets the same count).
-mem=$(( 2 * 4096 + SLOTS * (78656 + 24) + 100 ))
+# --mem for exactly SLOTS slots of 78,608-byte blocks (stride 78,656 + a 32-byte SlotInfo;
+# a build with 24- or 16-byte SlotInfos gets the same count).
+mem=$(( 2 * 4096 + SLOTS * (78656 + 32) + 100 ))
 
 echo "# voltreed capacity: $CLIENTS clients, cuts of $CUT blocks ($(( CLIENTS * CUT )) in all) on a $SLOTS-slot cache"
 echo
