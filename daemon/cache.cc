@@ -384,6 +384,7 @@ void Cache::finish(const Completion& c) {
   const uint32_t now = now_;
   --running_;
   std::erase(running_ids_, c.job);
+  table_.end_spills(j.slot);  // the worker is done with the victims' bytes
   for (size_t i = 0; i < j.spill_disk_slots.size(); ++i) {
     const Status& st = i < c.spill_status.size() ? c.spill_status[i] : Status::Internal("no spill");
     disk_->commit(j.spill_disk_slots[i], st);

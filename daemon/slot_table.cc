@@ -26,6 +26,7 @@ SlotTable::SlotTable(const SlotPlan& plan, uint32_t chunks, uint64_t data_offset
       class_chunks_(plan.classes(), 0),
       class_used_(plan.classes(), 0),
       filling_in_chunk_(chunks, 0),
+      chunk_spilling_(chunks, 0),
       index_(chunks * ids_per_chunk_),
       pool_(pool_capacity(chunks * ids_per_chunk_)) {
   free_chunks_.reserve(chunks);
@@ -195,8 +196,13 @@ std::optional<SlotTable::Allocation> SlotTable::allocate(const BlockKey& key, ui
       }
       assert(chunk_used_[chunk] == 0);
       --class_chunks_[old];
-      give_chunk(chunk, cls);
-      slot = take_free(cls);
+      // The victims' bytes are spilled by the worker of this allocation before it writes
+      // its block; the chunk's other new slots overlap them, so they are free only once
+      // that worker is done (end_spills).
+      chunk_class_[chunk] = cls;
+      ++class_chunks_[cls];
+      slot = first;
+      chunk_spilling_[chunk] = plan_.per_chunk[cls] > 1;
       const uint32_t span = std::max(plan_.per_chunk[old], plan_.per_chunk[cls]);
       for (uint32_t j = 0; j < span; ++j) {
         const uint32_t id = first + j;
@@ -227,6 +233,16 @@ std::optional<SlotTable::Allocation> SlotTable::allocate(const BlockKey& key, ui
   return a;
 }
 
+void SlotTable::end_spills(uint32_t slot) {
+  const uint32_t chunk = slot / ids_per_chunk_;
+  if (!chunk_spilling_[chunk]) return;
+  chunk_spilling_[chunk] = 0;
+  const uint32_t first = chunk * ids_per_chunk_;
+  for (uint32_t j = plan_.per_chunk[chunk_class_[chunk]]; j-- > 0;) {
+    if (first + j != slot) push_free(first + j);
+  }
+}
+
 void SlotTable::mark_ready(uint32_t slot) {
   Slot& s = slots_[slot];
   assert(s.state == SlotState::kFilling);
@@ -240,6 +256,7 @@ void SlotTable::mark_ready(uint32_t slot) {
 void SlotTable::release(uint32_t slot) {
   Slot& s = slots_[slot];
   assert(s.pins == 0 && s.state != SlotState::kFree);
+  end_spills(slot);
   const uint32_t chunk = slot / ids_per_chunk_, cls = chunk_class_[chunk];
   if (s.state == SlotState::kReady) --ready_;
   if (s.state == SlotState::kFilling) --filling_in_chunk_[chunk];

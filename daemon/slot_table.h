@@ -162,7 +162,8 @@ class SlotTable {
   // Takes a free slot of class `cls`, or a free chunk, or evicts the LFU victim among
   // ready, unpinned slots of every class whose rank is below `max_victim_rank` (prefetch
   // passes a bound so that it never evicts visited blocks, and never takes a chunk from
-  // another class). The slot is kFilling for `key` with LFU word `lfu` and indexed.
+  // another class). The slot is kFilling for `key` with LFU word `lfu` and indexed. A
+  // chunk taken from another class keeps its other slots until end_spills(slot).
   // REQUIRES: key not in the table. Returns nullopt when no slot can be had now.
   std::optional<Allocation> allocate(const BlockKey& key, uint32_t cls, uint64_t lfu, uint32_t now,
                                      uint32_t max_victim_rank = 0xffffffffu);
@@ -171,6 +172,9 @@ class SlotTable {
     return allocate(key, 0, lfu, now, max_victim_rank);
   }
 
+  // The worker that fills `slot` is done (its spills written): a chunk that changed class
+  // for it frees its other slots now (allocate: they overlap the victims' bytes).
+  void end_spills(uint32_t slot);
   // kFilling -> kReady.
   void mark_ready(uint32_t slot);
   // Frees the slot (a rebuild that failed, or a dataset going away); REQUIRES: no pins.
@@ -215,6 +219,7 @@ class SlotTable {
   // Per class: its slots now (chunks x per chunk) and those filling or ready.
   uint32_t class_slots(uint32_t cls) const { return class_chunks_[cls] * plan_.per_chunk[cls]; }
   uint32_t class_used(uint32_t cls) const { return class_used_[cls]; }
+  uint32_t class_free(uint32_t cls) const { return static_cast<uint32_t>(free_[cls].size()); }
   uint32_t class_chunks(uint32_t cls) const { return class_chunks_[cls]; }
   uint32_t free_chunks() const { return static_cast<uint32_t>(free_chunks_.size()); }
 
@@ -251,6 +256,7 @@ class SlotTable {
   std::vector<std::vector<uint32_t>> free_;  // per class, LIFO
   std::vector<uint32_t> class_chunks_, class_used_;
   std::vector<uint32_t> filling_in_chunk_;  // slots kFilling per chunk
+  std::vector<uint8_t> chunk_spilling_;      // changed class; its other slots wait (end_spills)
   FlatIndex index_;
   EvictionPool pool_;
   std::vector<EvictionPool::Candidate> skipped_;

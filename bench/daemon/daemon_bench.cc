@@ -328,15 +328,21 @@ std::string loadavg() {
   return s;
 }
 
-nlohmann::json bench_miss(const Options& o) {
-  auto st = Store::Open(o.miss_store);
-  if (!st.ok()) std::exit(1);
-  const Layout& L = (*st)->layout();
+// Every node of the layout, level by level (root first).
+std::vector<NodeId> all_nodes(const Layout& L) {
   std::vector<NodeId> all;
   for (int l = 0; l < L.levels(); ++l) {
     auto v = L.level_nodes(l);
     all.insert(all.end(), v.begin(), v.end());
   }
+  return all;
+}
+
+nlohmann::json bench_miss(const Options& o) {
+  auto st = Store::Open(o.miss_store);
+  if (!st.ok()) std::exit(1);
+  const Layout& L = (*st)->layout();
+  const std::vector<NodeId> all = all_nodes(L);
   Reconstructor rec(**st);
   const uint64_t bb = rec.block_bytes();
   const uint64_t total = bb * all.size();
@@ -623,11 +629,7 @@ nlohmann::json bench_classes(const Options& o) {
   auto st = Store::Open(o.miss_store);
   if (!st.ok()) std::exit(1);
   const Layout& L = (*st)->layout();
-  std::vector<NodeId> all;
-  for (int l = 0; l < L.levels(); ++l) {
-    auto v = L.level_nodes(l);
-    all.insert(all.end(), v.begin(), v.end());
-  }
+  const std::vector<NodeId> all = all_nodes(L);
   const uint64_t bb = Reconstructor(**st).block_bytes();
   std::printf("\n## F. Slot size classes: blocks of %s (%llu bytes each) held in --mem %llu MiB\n\n",
               o.miss_store.c_str(), static_cast<unsigned long long>(bb),

@@ -179,6 +179,9 @@ TEST(SlotTable, ClassesTakeChunksOnDemandAndTheLfuVictimWhateverItsClass) {
   EXPECT_EQ(t.class_chunks(1), 0u);
   EXPECT_EQ(t.class_slots(0), 12u);
   t.mark_ready(a->slot);
+  EXPECT_EQ(t.class_free(0), 0u) << "the chunk's other slots overlap the victim's bytes";
+  t.end_spills(a->slot);  // its worker spilled them
+  EXPECT_EQ(t.class_free(0), 3u);
   // An f32 block now: the victim is a u8 block (all visited once; the least recent is
   // block 1), and its whole chunk goes, unless one of them is pinned.
   t.pin(t.find(key(2, 0)));

@@ -49,10 +49,12 @@ class SlotClasses : public ::testing::Test {
     ASSERT_FALSE(u8_.empty());
   }
   // A daemon serving `stores` in a --mem of about `i16_slots` i16 blocks.
-  void start(std::vector<std::string> stores, uint32_t i16_slots, uint32_t workers = 1) {
+  void start(std::vector<std::string> stores, uint32_t i16_slots, uint32_t workers = 1,
+             bool disk = false) {
     std::vector<std::string> args = {"--mem", mem_for_slots(i16_slots, kI16BlockBytes),
-                                     "--disk", "0", "--workers", std::to_string(workers),
+                                     "--disk", disk ? "128M" : "0", "--workers", std::to_string(workers),
                                      "--no-prefetch", "--decay-seconds", "31536000"};
+    if (disk) args.insert(args.end(), {"--spill-dir", dir_ / "spill"});
     args.insert(args.end(), stores.begin(), stores.end());
     d_ = std::make_unique<DaemonProcess>(dir_, args);
     ASSERT_TRUE(d_->wait_ready());
@@ -96,6 +98,18 @@ class SlotClasses : public ::testing::Test {
       if (l.ok()) n += (*l)->ready().size();
     }
     return n;
+  }
+  // Acquires `cut` in batches and compares every block with an in-process rebuild.
+  static void expect_identical_in_batches(client::DaemonBlockSource& src, const std::string& store,
+                                          const std::vector<NodeId>& cut) {
+    const size_t batch = std::max<size_t>(src.max_batch_blocks(), 1);
+    for (size_t at = 0; at < cut.size(); at += batch) {
+      std::vector<NodeId> part(cut.begin() + at, cut.begin() + std::min(cut.size(), at + batch));
+      auto l = src.acquire(part);
+      ASSERT_TRUE(l.ok()) << l.status().ToString();
+      ASSERT_TRUE((*l)->wait_all(std::chrono::seconds(60)).ok());
+      expect_identical(store, (*l)->ready());
+    }
   }
   // Reads every view and compares it with an in-process rebuild of the same node.
   static void expect_identical(const std::string& store, const std::vector<BlockView>& views) {
@@ -205,6 +219,28 @@ TEST_F(SlotClasses, EvictionIsLfuAcrossClassesAndBlocksReadBackBitIdentical) {
     ASSERT_TRUE((*l)->wait_all(std::chrono::seconds(60)).ok());
     expect_identical(src == i16.get() ? i16_ : u8_, (*l)->ready());
   }
+}
+
+// With a disk tier: the blocks a chunk gives up when it changes class are spilled from
+// where they lay (before the new class's blocks are written over them) and come back
+// bit-identical from disk, for both classes.
+TEST_F(SlotClasses, BlocksSpilledWhenTheirChunkChangesClassComeBackBitIdentical) {
+  start({i16_, u8_}, 40, 2, /*disk=*/true);
+  auto i16 = open(i16_);
+  auto u8 = open(u8_);
+  ASSERT_TRUE(i16 && u8);
+  const auto inodes = nodes_of(*i16), unodes = nodes_of(*u8);
+  visit(*i16, inodes);
+  visit(*u8, unodes);  // takes the i16 blocks' chunks (spilled)
+  visit(*i16, inodes);  // takes them back from u8 blocks (two a chunk, spilled)
+  EXPECT_GT(stat(*admin_, "spilled_blocks"), 500u);
+  const uint64_t disk_hits = stat(*admin_, "disk_hits");
+  EXPECT_GT(disk_hits, 200u) << "the i16 blocks came back from disk";
+  expect_identical_in_batches(*u8, u8_, unodes);
+  expect_identical_in_batches(*i16, i16_, inodes);
+  EXPECT_GT(stat(*admin_, "disk_hits"), disk_hits + 200) << "and the u8 ones";
+  EXPECT_EQ(stat(*admin_, "disk_corrupt"), 0u);
+  EXPECT_EQ(stat(*admin_, "failed_blocks"), 0u);
 }
 
 // A lease lost with its connection: its u8 slots are reused, here for i16 blocks (their
