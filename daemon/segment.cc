@@ -106,7 +106,10 @@ SlotPlan SlotPlan::For(const std::vector<uint64_t>& block_bytes) {
     if (waste(c) < waste(best)) best = c;
   }
   p.chunk_bytes = best;
-  for (uint64_t s : p.strides) p.per_chunk.push_back(static_cast<uint32_t>(best / s));
+  for (uint64_t s : p.strides) {
+    p.per_chunk.push_back(static_cast<uint32_t>(best / s));
+    p.costs.push_back(best / p.per_chunk.back());
+  }
   return p;
 }
 

@@ -38,8 +38,10 @@ struct SlotPlan {
   uint32_t ids_per_chunk() const { return per_chunk.empty() ? 0 : per_chunk.front(); }
   // The smallest class that holds a block of `bytes`; classes() when none does.
   uint32_t class_for(uint64_t bytes) const;
-  // A block's cost in the capacity contract: its share of a chunk.
-  uint64_t cost(uint32_t cls) const { return chunk_bytes / per_chunk[cls]; }
+  // A block's cost in the capacity contract: its share of a chunk, chunk_bytes / per_chunk
+  // (kept: the server counts it per block of every acquire).
+  std::vector<uint64_t> costs;
+  uint64_t cost(uint32_t cls) const { return costs[cls]; }
 };
 
 class Segment {

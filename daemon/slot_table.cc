@@ -31,6 +31,7 @@ SlotTable::SlotTable(const SlotPlan& plan, uint32_t chunks, uint64_t data_offset
       pool_(pool_capacity(chunks * ids_per_chunk_)) {
   free_chunks_.reserve(chunks);
   for (uint32_t c = chunks; c-- > 0;) free_chunks_.push_back(c);  // chunk 0 first
+  for (uint32_t i = 0; i < slots_.size(); ++i) slots_[i].chunk = i / ids_per_chunk_;
 }
 
 SlotTable::SlotTable(uint32_t slot_count, LfuParams params)

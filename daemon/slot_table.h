@@ -115,6 +115,7 @@ class SlotTable {
     uint32_t pins = 0;
     uint32_t job = kNoJob;    // the job filling this slot (kFilling)
     uint32_t free_pos = kNoSlot;  // index in its class's free list (kFree slots)
+    uint32_t chunk = 0;           // id / ids per chunk, kept: pins count per chunk
     SlotState state = SlotState::kFree;
   };
 
@@ -153,7 +154,7 @@ class SlotTable {
   const Slot& slot(uint32_t i) const { return slots_[i]; }
   // The class of slot i's chunk (kNoClass while the chunk is unused) and the slot's bytes.
   static constexpr uint32_t kNoClass = 0xffffffffu;
-  uint32_t class_of(uint32_t i) const { return chunk_class_[i / ids_per_chunk_]; }
+  uint32_t class_of(uint32_t i) const { return chunk_class_[slots_[i].chunk]; }
   uint64_t offset(uint32_t i) const;
 
   // The slot holding or filling `key`, or kNoSlot.
@@ -197,7 +198,7 @@ class SlotTable {
     Slot& s = slots_[slot];
     if (s.pins++ == 0) {
       ++pinned_;
-      ++chunk_busy_[slot / ids_per_chunk_];
+      ++chunk_busy_[s.chunk];
     }
     ++s.stamp;
   }
@@ -205,7 +206,7 @@ class SlotTable {
     Slot& s = slots_[slot];
     if (--s.pins == 0) {
       --pinned_;
-      --chunk_busy_[slot / ids_per_chunk_];
+      --chunk_busy_[s.chunk];
     }
     ++s.stamp;
   }

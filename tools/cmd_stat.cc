@@ -33,7 +33,14 @@ int run_stat(int argc, char** argv) {
     return 0;
   }
   std::printf("voltreed pid %u on %s\n", (*c)->daemon_pid(), (*c)->socket_path().c_str());
+  // The slot size classes the daemon has (slot_classes), not the table's unused rows.
+  uint64_t classes = client::wire::kMaxSlotClasses;
   for (const auto& [name, value] : *st) {
+    if (name == "slot_classes") classes = value;
+  }
+  for (const auto& [name, value] : *st) {
+    unsigned k = 0;
+    if (std::sscanf(name.c_str(), "class%u_", &k) == 1 && k >= classes) continue;
     std::printf("  %-22s %llu\n", name.c_str(), static_cast<unsigned long long>(value));
   }
   return 0;

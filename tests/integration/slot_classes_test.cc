@@ -150,7 +150,8 @@ TEST_F(SlotClasses, TheStatShowsOneClassPerBlockSizeInChunksOfOneSize) {
   int rc = -1;
   auto out = capture(voltree_bin() + " stat --socket " + d_->socket(), &rc);
   EXPECT_EQ(rc, 0);
-  EXPECT_NE(out.find("class0_block_bytes"), std::string::npos) << out;
+  EXPECT_NE(out.find("class1_block_bytes"), std::string::npos) << out;
+  EXPECT_EQ(out.find("class2_block_bytes"), std::string::npos) << "only the classes it has: " << out;
 }
 
 // Issue 16: "a u8 store next to a f32 one gets 4x fewer blocks" (here i16: 2x). With
