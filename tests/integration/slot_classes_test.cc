@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <functional>
 
 #include "client/daemon_block_source.h"
 #include "integration/daemon_harness.h"
@@ -79,14 +80,17 @@ class SlotClasses : public ::testing::Test {
     }
     return all;
   }
-  // Acquires `cut` in batches of the connection's size, each visited once and released.
-  static void visit(client::DaemonBlockSource& src, const std::vector<NodeId>& cut) {
+  // Acquires `cut` in batches of the connection's size, each visited once and released;
+  // `each` sees every batch's views once they are all ready.
+  static void visit(client::DaemonBlockSource& src, const std::vector<NodeId>& cut,
+                    const std::function<void(const std::vector<BlockView>&)>& each = nullptr) {
     const size_t batch = std::max<size_t>(src.max_batch_blocks(), 1);
     for (size_t at = 0; at < cut.size(); at += batch) {
       std::vector<NodeId> part(cut.begin() + at, cut.begin() + std::min(cut.size(), at + batch));
       auto l = src.acquire(part);
       ASSERT_TRUE(l.ok()) << l.status().ToString();
       ASSERT_TRUE((*l)->wait_all(std::chrono::seconds(60)).ok());
+      if (each) each((*l)->ready());
     }
   }
   // How many of `cut` are resident (acquire answers them at once), in batches.
@@ -102,14 +106,7 @@ class SlotClasses : public ::testing::Test {
   // Acquires `cut` in batches and compares every block with an in-process rebuild.
   static void expect_identical_in_batches(client::DaemonBlockSource& src, const std::string& store,
                                           const std::vector<NodeId>& cut) {
-    const size_t batch = std::max<size_t>(src.max_batch_blocks(), 1);
-    for (size_t at = 0; at < cut.size(); at += batch) {
-      std::vector<NodeId> part(cut.begin() + at, cut.begin() + std::min(cut.size(), at + batch));
-      auto l = src.acquire(part);
-      ASSERT_TRUE(l.ok()) << l.status().ToString();
-      ASSERT_TRUE((*l)->wait_all(std::chrono::seconds(60)).ok());
-      expect_identical(store, (*l)->ready());
-    }
+    visit(src, cut, [&store](const std::vector<BlockView>& views) { expect_identical(store, views); });
   }
   // Reads every view and compares it with an in-process rebuild of the same node.
   static void expect_identical(const std::string& store, const std::vector<BlockView>& views) {
