@@ -104,7 +104,9 @@ Status FramePipeline::set_sampling_rate(double rate) { return renderer_->set_sam
 
 Status FramePipeline::ensure_selector() {
   if (!model_) {
-    ASSIGN_OR_RETURN(ErrorModel model, ErrorModel::Load(*store_));
+    // Store-backed (issue 21): the per-node summary; the tables are read as the lazy
+    // errors reach them, so a viewer's memory does not hold every node's tables.
+    ASSIGN_OR_RETURN(ErrorModel model, ErrorModel::Open(*store_));
     model_ = std::make_unique<ErrorModel>(std::move(model));
   }
   if (!selector_) {
@@ -346,6 +348,8 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
     const auto t_prioritise = Clock::now();
     LodCut lod = selector_->select(camera, rq.reading, visibility, rq.budget);
     report.prioritise_ms = ms_since(t_prioritise);
+    // A table the selection read was damaged: this frame's errors are not the store's.
+    RETURN_IF_ERROR(model_->status());
     if (visibility != nullptr && !report.visibility_reused && rq.publish_visibility &&
         std::string(source_->kind()) == "daemon") {
       // Prefetch hints for the daemon: the cut's visibility.

@@ -9,8 +9,9 @@
 //   read_image()                  the last frame as an 8-bit image
 //
 // What is kept between frames: the GL context (the caller's), the renderer (its brick pool:
-// bricks already resident are not uploaded again), the store's ErrorModel (loaded once, at
-// the first frame that needs it), the per-node errors per error metric (computed once per
+// bricks already resident are not uploaded again), the store's ErrorModel (opened once, at
+// the first frame that needs it: store-backed, its tables read as the selection reaches
+// them, storage/errors.h), the per-node errors per error metric (computed once per
 // TF), the LodSelector, the visibility level's opacity volume (once per TF) and the GPU
 // visibility estimator. A frame is a pure function of (view, size, TF, budget, metric,
 // visibility, render options) up to the rounding of the brick atlas's coordinates: where a

@@ -4,7 +4,12 @@
 // normalised to [0, 1]; per node also |CIELUV(c(m)·α(m))|, the emission factor of Eqn 5.
 //
 //   ErrorModel::Load(store)      once: every node record, histogram and correspondence
-//                                table, into compact arrays (dense node index)
+//                                table, into compact arrays (dense node index): the
+//                                eager pass (compute) and the tools that need every node
+//   ErrorModel::Open(store)      a viewer's model (issue 21): a per-node summary resident
+//                                (30 bytes a node, below), every record and table read
+//                                from the store when a lazy pass first asks for it, into a
+//                                bounded cache (LazyErrors; compute() needs Load)
 //   model.compute(tf, metric, &out)   per transfer-function change: rebuilds the global
 //                                tables F and D (ColourTables), then e_ij for every
 //                                parent-child pair from its tables, then Eqn 1.
@@ -25,6 +30,8 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
+#include <memory>
 #include <optional>
 #include <string>
 #include <string_view>
@@ -107,15 +114,44 @@ struct NodeErrors {
   ColourTables tables;             // F and D of the last image-metric compute
 };
 
-// The summary tables of a store, resident. Immutable after Load; compute() is const and
-// thread-safe given distinct `out` objects.
+// The summary tables of a store, resident (Load, FromTables) or read on demand (Open).
+// Immutable after Load; compute() is const and thread-safe given distinct `out` objects. A
+// store-backed model's cache is guarded by a mutex; it reads through `store`, which must
+// outlive it.
 class ErrorModel {
  public:
-  ErrorModel() = default;
+  ErrorModel();
+  ~ErrorModel();
+  ErrorModel(ErrorModel&&) noexcept;
+  ErrorModel& operator=(ErrorModel&&) noexcept;
   // Reads every node record, histogram and correspondence table. Errors: what the store
   // reports (Corruption for a bad checksum), and Corruption when tables disagree with the
   // records (totals different from the valid voxel count).
   static Result<ErrorModel> Load(const Store& store, ErrorOptions options = {});
+
+  // Store-backed (issue 21): one pass over the node records keeps the per-node summary
+  // that the selection needs for any node it may reach, 30 bytes a node: the id (8; the
+  // dense index in key order), the parent's index (4), the level and the quantised mean
+  // (2: every pair error reads its parent's and child's mean level, and the bounds of
+  // LazyErrors are built over every node), and the subtree's value range (16: the
+  // emptiness of a node is decided from it, as two doubles so that it is exactly the
+  // eager decision). Records (mse, snrmse, valid voxels) and the histogram and
+  // correspondence table of a node are read from the store when a lazy pass first asks
+  // for them, and kept in a cache of at most `cache_bytes` (least recently used out). The
+  // checks of Load are made on each table as it is read; a failure is kept (status()).
+  static Result<ErrorModel> Open(const Store& store, ErrorOptions options = {},
+                                 int64_t cache_bytes = int64_t{16} << 20);
+  // Whether every table is held (Load, FromTables): record() needs it.
+  bool resident() const { return store_ == nullptr; }
+  // Store-backed: the first error a table read met (Ok until then). A lazy pass that met
+  // one went on with that node's tables empty; the caller reports it.
+  Status status() const;
+  // Store-backed: nodes whose record, and nodes whose tables, were read from the store
+  // since Open (a node read again after it left the cache counts again); bytes cached now.
+  struct CacheStats {
+    int64_t record_reads = 0, table_reads = 0, cached_bytes = 0, cached_nodes = 0;
+  };
+  CacheStats cache_stats() const;
 
   // The same from tables held in memory (tests, tools that build tables themselves).
   // REQUIRES: one entry per node of `layout`; `correspondence` is ignored for the root.
@@ -132,7 +168,8 @@ class ErrorModel {
   // emission factor). Reuses `out`'s storage: no allocation after the first call.
   void compute(const TransferFunction& tf, ErrorMetric metric, NodeErrors* out) const;
   NodeErrors compute(const TransferFunction& tf, ErrorMetric metric) const;
-  // The same from the shared sampled TF (the TransferFunction forms build it).
+  // The same from the shared sampled TF (the TransferFunction forms build it). Store-backed,
+  // every table is read through the cache: correct, but the eager cost the lazy pass avoids.
   void compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out) const;
   NodeErrors compute(const TfTables& tf, ErrorMetric metric) const;
 
@@ -141,6 +178,7 @@ class ErrorModel {
   // The dense index of a node, or -1 when the store has no such node.
   int64_t index_of(NodeId n) const;
   int64_t parent_index(int64_t index) const { return parent_[index]; }  // -1 for the root
+  // REQUIRES: resident().
   const NodeRecord& record(int64_t index) const { return records_[index]; }
   // The values any brick of the node's subtree could sample, apron included (issue 14):
   // every emptiness decision (LOD, TfTables::transparent) uses this, never record().min/max,
@@ -158,8 +196,9 @@ class ErrorModel {
   uint8_t mean_level(int64_t index) const { return mean_level_[index]; }
   const Quantizer& quantizer() const { return quantizer_; }
   const ErrorOptions& options() const { return options_; }
-  // Non-zero correspondence-table cells held in memory, over all pairs.
+  // Non-zero correspondence-table cells held in memory, over all pairs (store-backed: 0).
   int64_t entry_count() const { return static_cast<int64_t>(entries_.size()); }
+  // The arrays held (store-backed: the summary and the cache).
   int64_t memory_bytes() const;
 
   // Shared with the voxel-by-voxel reference so both aggregate identically: Eqn 6 from
@@ -184,11 +223,42 @@ class ErrorModel {
     uint32_t level;
     uint32_t count;
   };
+  // One node's tables as compact arrays: its correspondence table with its parent and that
+  // table's parent marginal (empty for the root), and its histogram.
+  struct Tables {
+    std::vector<Entry> entries;
+    std::vector<Bin> marginal, hist;
+    int64_t bytes() const;
+  };
+  // What the sums of a pair read of its child: the record's fields and the tables, pointing
+  // into the resident arrays or into a cache entry (`keep` holds it while the view lives).
+  struct NodeView {
+    double mse = 0, snrmse = 0;
+    uint64_t valid_voxels = 0;
+    const Entry *entries = nullptr, *entries_end = nullptr;
+    const Bin *marginal = nullptr, *marginal_end = nullptr;
+    const Bin *hist = nullptr, *hist_end = nullptr;
+    std::shared_ptr<const void> keep;
+  };
+  // Node i's record fields, and with `tables` its tables (else the table pointers are null).
+  NodeView view(int64_t i, bool tables) const;
+  // Every node's view in index order (store-backed: read from the store one by one, not
+  // cached): the bounds of LazyErrors, built once per store and metric.
+  Status for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn) const;
+  // The compact tables of one node, checked against its record as Load checks them.
+  static Status make_tables(NodeId id, uint64_t valid_voxels, const Histogram& histogram,
+                            const CorrTable* corr, Tables* out);
 
   // Load and FromTables: nodes are added in key order, then finish() links parents.
   Status add_node(NodeId id, const NodeRecord& record, const Histogram& histogram,
                   const CorrTable* correspondence);
-  Status finish(const Layout& layout);
+  // Every node added (ids_, level_, mean_level_ and, per node, its own [min, max] and
+  // whether its record has the subtree ranges: subtree_lo_/hi_ hold those or the node's
+  // min/max until finish() bounds them).
+  Status finish(const Layout& layout, bool every_record_has_ranges);
+  struct Cache;  // store-backed: records and tables read on demand (errors.cc)
+  // Keeps the first failure for status() (store-backed; a resident model has none to keep).
+  void note_error(const Status& st) const;
 
   ErrorOptions options_;
   Quantizer quantizer_;
@@ -209,6 +279,8 @@ class ErrorModel {
   std::vector<Bin> marginal_bins_;
   std::vector<uint64_t> hist_begin_;
   std::vector<Bin> hist_bins_;
+  const Store* store_ = nullptr;  // store-backed (Open) when set
+  std::unique_ptr<Cache> cache_;
 };
 
 }  // namespace voltree

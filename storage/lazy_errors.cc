@@ -174,29 +174,36 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
       a = end;
     }
   };
-  for (int64_t j = 0; j < n; ++j) {
+  // One pass over every node's record (and for an image error its table), in index order:
+  // from the resident arrays, or read from the store one node at a time.
+  const Status st = m.for_each_view(!data_space, [&](int64_t j, const ErrorModel::NodeView& v) -> Status {
     const int32_t p = m.parent_[j];
-    if (p < 0) continue;
-    const NodeRecord& r = m.records_[j];
+    if (p < 0) return Status::Ok();
     double* row = &x[static_cast<size_t>(j) * width];
     if (data_space) {
-      row[0] = metric == ErrorMetric::kMse ? r.mse : r.snrmse;
-      continue;
+      row[0] = metric == ErrorMetric::kMse ? v.mse : v.snrmse;
+      return Status::Ok();
     }
     const int mp = m.mean_level_[p], mj = m.mean_level_[j];
-    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k) {
-      const ErrorModel::Entry& e = m.entries_[k];
-      const double c = static_cast<double>(e.count);
+    for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e) {
+      const double c = static_cast<double>(e->count);
       if (metric == ErrorMetric::kImage) {
-        cross(row, e.parent, mp, c);
-        cross(row, e.child, mj, c);
+        cross(row, e->parent, mp, c);
+        cross(row, e->child, mj, c);
       } else {
-        cross(row, e.parent, e.child, c);
+        cross(row, e->parent, e->child, c);
       }
     }
-    const double denom = metric == ErrorMetric::kImageDe ? static_cast<double>(std::max<uint64_t>(r.valid_voxels, 1))
-                                                         : pair_denominator(r.valid_voxels);
+    const double denom = metric == ErrorMetric::kImageDe ? static_cast<double>(std::max<uint64_t>(v.valid_voxels, 1))
+                                                         : pair_denominator(v.valid_voxels);
     for (int b = 0; b < width; ++b) row[b] /= denom;
+    return Status::Ok();
+  });
+  if (!st.ok()) {
+    // A store that cannot be read through: no bound prunes, so the errors stay those of
+    // what can be read; the model keeps the status for the caller.
+    m.note_error(st);
+    bounds_failed_[metric_slot(metric)] = true;
   }
   std::vector<float>& out = bound_x_[metric_slot(metric)];
   out.assign(static_cast<size_t>(n) * width, 0.0f);
@@ -240,7 +247,8 @@ double LazyErrors::tf_factor(int32_t node) const {
 
 double LazyErrors::bound(int32_t node) const {
   const double c = model_->options_.leaf_error;
-  if (c < 0) return std::numeric_limits<double>::infinity();  // max(0, ·) in Eqn 1: no pruning
+  // max(0, ·) in Eqn 1, or bounds that could not be read: no pruning.
+  if (c < 0 || bounds_failed_[metric_slot(metric_)]) return std::numeric_limits<double>::infinity();
   const std::vector<float>& x = bound_x_[metric_slot(metric_)];
   double sum = 0;
   if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) {
@@ -258,36 +266,33 @@ double LazyErrors::pair_error(int32_t j) const {
   const ErrorModel& m = *model_;
   const int32_t p = m.parent_[j];
   if (p < 0) return 0;
-  if (metric_ == ErrorMetric::kMse) return m.records_[j].mse;
-  if (metric_ == ErrorMetric::kSnrmse) return m.records_[j].snrmse;
+  const ErrorModel::NodeView v = m.view(j, is_image_metric(metric_));
+  if (metric_ == ErrorMetric::kMse) return v.mse;
+  if (metric_ == ErrorMetric::kSnrmse) return v.snrmse;
   const ColourTables& tables = tables_;
-  const ErrorModel::Entry* entries = m.entries_.data();
-  const ErrorModel::Bin* marg = m.marginal_bins_.data();
-  const ErrorModel::Bin* hist = m.hist_bins_.data();
   const double* ri = tables.row(m.mean_level_[p]);
   const double* rj = tables.row(m.mean_level_[j]);
   double cov = 0, var_i = 0, var_j = 0;
   if (metric_ == ErrorMetric::kImage) {
-    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k)
-      cov += static_cast<double>(entries[k].count) * ri[entries[k].parent] * rj[entries[k].child];
+    for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e)
+      cov += static_cast<double>(e->count) * ri[e->parent] * rj[e->child];
   } else {
-    for (uint64_t k = m.entry_begin_[j], end = m.entry_begin_[j + 1]; k < end; ++k)
-      cov += static_cast<double>(entries[k].count) * tables.row(entries[k].parent)[entries[k].child];
+    for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e)
+      cov += static_cast<double>(e->count) * tables.row(e->parent)[e->child];
     if (metric_ == ErrorMetric::kImageDe) {
-      const uint64_t voxels = std::max<uint64_t>(m.records_[j].valid_voxels, 1);
+      const uint64_t voxels = std::max<uint64_t>(v.valid_voxels, 1);
       return cov / static_cast<double>(voxels);
     }
   }
-  for (uint64_t k = m.marginal_begin_[j], end = m.marginal_begin_[j + 1]; k < end; ++k) {
-    const double d = ri[marg[k].level];
-    var_i += static_cast<double>(marg[k].count) * d * d;
+  for (const ErrorModel::Bin* b = v.marginal; b != v.marginal_end; ++b) {
+    const double d = ri[b->level];
+    var_i += static_cast<double>(b->count) * d * d;
   }
-  for (uint64_t k = m.hist_begin_[j], end = m.hist_begin_[j + 1]; k < end; ++k) {
-    const double d = rj[hist[k].level];
-    var_j += static_cast<double>(hist[k].count) * d * d;
+  for (const ErrorModel::Bin* b = v.hist; b != v.hist_end; ++b) {
+    const double d = rj[b->level];
+    var_j += static_cast<double>(b->count) * d * d;
   }
-  return ErrorModel::image_pair_error(cov, var_i, var_j, m.records_[j].valid_voxels,
-                                      tables.magnitude[m.mean_level_[p]],
+  return ErrorModel::image_pair_error(cov, var_i, var_j, v.valid_voxels, tables.magnitude[m.mean_level_[p]],
                                       tables.magnitude[m.mean_level_[j]], m.options_)
       .error;
 }

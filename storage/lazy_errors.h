@@ -103,6 +103,7 @@ class LazyErrors {
   // X per metric (rounded up), empty until used: one value per node for mse and snrmse,
   // kBuckets for the image errors.
   std::vector<std::vector<float>> bound_x_;
+  std::array<bool, kErrorMetricCount> bounds_failed_{};  // the store failed while X was built
   ErrorMetric metric_ = ErrorMetric::kImage;
   ColourTables tables_;
   bool have_tf_ = false;

@@ -463,8 +463,9 @@ int run_view(int argc, char** argv) {
     BlockSource* source = nullptr;
     std::unique_ptr<Lease> prefetch;  // the local source's: pins what it rebuilds
     std::vector<NodeId> prefetched;   // the cut last asked for
-    // Its ErrorModel: loaded in the background while it is a neighbour, or kept from when it
-    // was shown (a step's first frame would otherwise spend most of its time loading it).
+    // Its ErrorModel (store-backed, ErrorModel::Open): opened in the background while it is a
+    // neighbour, or kept from when it was shown (a step's first frame would otherwise spend
+    // most of its time reading the node records).
     std::unique_ptr<ErrorModel> model;
     std::future<Result<ErrorModel>> loading;
   };
@@ -610,7 +611,7 @@ int run_view(int argc, char** argv) {
       if (cut.empty() || s.prefetched == cut) continue;
       RETURN_IF_ERROR(open_step(t));
       if (!s.model && !s.loading.valid()) {
-        s.loading = std::async(std::launch::async, [store = s.store] { return ErrorModel::Load(*store); });
+        s.loading = std::async(std::launch::async, [store = s.store] { return ErrorModel::Open(*store); });
       }
       if (std::string(s.source->kind()) == "daemon") {
         std::vector<std::pair<NodeId, float>> hints;

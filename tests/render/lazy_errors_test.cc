@@ -28,7 +28,8 @@ using testing::run_voltree;
 struct Case {
   std::string name;
   std::unique_ptr<Store> store;
-  std::unique_ptr<ErrorModel> model;
+  std::unique_ptr<ErrorModel> model;   // resident (Load): the eager pass's
+  std::unique_ptr<ErrorModel> opened;  // store-backed (Open), a cache of 64 KiB: evicts
 };
 
 // The stores of the suite: the CT at 32³ (the shared fixture) and 16³ blocks, the MRI, the
@@ -61,7 +62,11 @@ std::vector<Case>& cases() {
       auto m = ErrorModel::Load(**s);
       EXPECT_TRUE(m.ok()) << name << ": " << m.status().ToString();
       if (!m.ok()) continue;
-      out.push_back({name, std::move(*s), std::make_unique<ErrorModel>(std::move(*m))});
+      auto o = ErrorModel::Open(**s, {}, 64 << 10);
+      EXPECT_TRUE(o.ok()) << name << ": " << o.status().ToString();
+      if (!o.ok()) continue;
+      out.push_back({name, std::move(*s), std::make_unique<ErrorModel>(std::move(*m)),
+                     std::make_unique<ErrorModel>(std::move(*o))});
     }
     return out;
   }();
@@ -84,15 +89,18 @@ const ErrorMetric kMetrics[] = {ErrorMetric::kImage, ErrorMetric::kMse, ErrorMet
 TEST(LazyErrors, EveryNodeEqualsTheEagerPassBitForBitInAnyOrder) {
   ASSERT_GE(cases().size(), 6u);
   const std::vector<TfTables> tfs = transfer_functions();
-  for (Case& c : cases()) {
-    LazyErrors lazy(*c.model);
+  for (Case& c : cases())
+   for (const ErrorModel* model : {c.model.get(), c.opened.get()}) {
+    const std::string kind = model->resident() ? " resident" : " store-backed";
+    ASSERT_EQ(model->node_count(), c.model->node_count());
+    LazyErrors lazy(*model);
     const int64_t n = c.model->node_count();
     std::vector<int64_t> order(n);
     std::iota(order.begin(), order.end(), 0);
     std::mt19937 rng(7);
     for (size_t t = 0; t < tfs.size(); ++t) {
       for (ErrorMetric metric : kMetrics) {
-        SCOPED_TRACE(c.name + " tf " + std::to_string(t) + " " + error_metric_name(metric));
+        SCOPED_TRACE(c.name + kind + " tf " + std::to_string(t) + " " + error_metric_name(metric));
         const NodeErrors eager = c.model->compute(tfs[t], metric);
         lazy.set_metric(metric);
         lazy.set_transfer_function(tfs[t]);
@@ -108,6 +116,7 @@ TEST(LazyErrors, EveryNodeEqualsTheEagerPassBitForBitInAnyOrder) {
         }
         EXPECT_EQ(wrong, 0);
         EXPECT_EQ(lazy.normaliser(), eager.normaliser);
+        EXPECT_TRUE(model->status().ok()) << model->status().ToString();
       }
     }
   }
@@ -138,8 +147,9 @@ TEST(LazyErrors, CutsEqualTheEagerCutsNodeForNode) {
     const Vec3 sp = c.store->meta().spacing;
     const Dims3 d = layout.dims();
     const Vec3 extent{d.x * sp.x, d.y * sp.y, d.z * sp.z};
+    // The lazy side on the store-backed model, as a viewer opens it.
     auto eager = LodSelector::Create(*c.model, layout, sp);
-    auto lazy = LodSelector::Create(*c.model, layout, sp);
+    auto lazy = LodSelector::Create(*c.opened, layout, sp);
     ASSERT_TRUE(eager.ok() && lazy.ok());
     std::vector<std::unique_ptr<LazyErrors>> lazy_errors(kErrorMetricCount);
     // A visibility that varies from node to node, as an estimate gives.
@@ -152,7 +162,7 @@ TEST(LazyErrors, CutsEqualTheEagerCutsNodeForNode) {
         const ErrorMetric metric = error_metric_for(reading);
         std::unique_ptr<LazyErrors>& le = lazy_errors[static_cast<int>(metric)];
         if (!le) {
-          le = std::make_unique<LazyErrors>(*c.model);
+          le = std::make_unique<LazyErrors>(*c.opened);
           le->set_metric(metric);
         }
         le->set_transfer_function(tfs[t]);
@@ -178,6 +188,71 @@ TEST(LazyErrors, CutsEqualTheEagerCutsNodeForNode) {
     }
   }
   EXPECT_GT(compared, 1000);
+}
+
+// A store-backed model reads from the store only the records and tables of the nodes the
+// selection reaches: a cut of 60 on the CT at 16³ blocks reads the records of the pairs its
+// errors sum (data-space errors: no table at all) or, for an image error, the tables of
+// those pairs and the histograms of the nodes it weighs; nothing is resident but the
+// summary and a cache bounded in bytes.
+TEST(LazyErrors, AStoreBackedModelReadsOnlyTheTablesOfTheNodesASelectionReaches) {
+  Case* ct16 = nullptr;
+  for (Case& c : cases())
+    if (c.name == "ct16") ct16 = &c;
+  ASSERT_NE(ct16, nullptr);
+  auto tf = TransferFunction::Load("ct-bone");
+  ASSERT_TRUE(tf.ok());
+  const TfTables tables = TfTables::Build(*tf);
+  const Layout& layout = ct16->store->layout();
+  const Vec3 sp = ct16->store->meta().spacing;
+  const Dims3 d = layout.dims();
+  const Camera camera = Camera::Orbit(View{30, 15, 1}, {d.x * sp.x, d.y * sp.y, d.z * sp.z}, 120, 90);
+  const int64_t n = layout.node_count();
+  for (LodMetric preset : {LodMetric::kScreen, LodMetric::kImage}) {
+    SCOPED_TRACE(lod_metric_name(preset));
+    const LodReading reading = reading_preset(preset);
+    const int64_t cache_bytes = 256 << 10;
+    auto model = ErrorModel::Open(*ct16->store, {}, cache_bytes);
+    ASSERT_TRUE(model.ok()) << model.status().ToString();
+    EXPECT_FALSE(model->resident());
+    EXPECT_EQ(model->entry_count(), 0);
+    EXPECT_EQ(model->cache_stats().record_reads + model->cache_stats().table_reads, 0);
+    auto sel = LodSelector::Create(*model, layout, sp);
+    auto eager_sel = LodSelector::Create(*ct16->model, layout, sp);
+    ASSERT_TRUE(sel.ok() && eager_sel.ok());
+    LazyErrors lazy(*model);
+    lazy.set_metric(reading.error);  // the bounds: one pass over the store, not cached
+    lazy.set_transfer_function(tables);
+    EXPECT_EQ(model->cache_stats().record_reads + model->cache_stats().table_reads, 0);
+    sel->set_transfer_function(tables);
+    sel->set_lazy_errors(&lazy);
+    eager_sel->set_transfer_function(tables);
+    eager_sel->set_errors(ct16->model->compute(tables, reading.error));
+    const LodCut cut = sel->select(camera, reading, nullptr, 60);
+    EXPECT_EQ(cut.nodes, eager_sel->select(camera, reading, nullptr, 60).nodes);
+    const ErrorModel::CacheStats st = model->cache_stats();
+    const bool image = is_image_metric(reading.error);
+    // Each pair summed is one child read (a node read twice only after leaving the cache);
+    // an image reading also weighs each node added to the cut by its emission (the root's
+    // histogram, the others' already read as children).
+    EXPECT_GT(st.record_reads + st.table_reads, 0);
+    EXPECT_LE(st.record_reads + st.table_reads, lazy.pairs_computed() + sel->nodes_evaluated());
+    EXPECT_EQ(image ? st.record_reads : st.table_reads, 0);
+    // (On a tree this small the normaliser's branch and bound sums a third of the pairs for
+    // mse, most of them for the image errors, whose bounds are loose on the CT.)
+    if (!image) {
+      EXPECT_LT(st.record_reads, n / 2) << "of " << n << " nodes";
+    }
+    EXPECT_LE(st.cached_bytes, cache_bytes);
+    EXPECT_LT(model->memory_bytes(), ct16->model->memory_bytes() / 4);
+    EXPECT_TRUE(model->status().ok());
+    std::printf("%s: %lld record and %lld table reads of %lld nodes, %lld pairs summed; model %.2f MiB "
+                "(resident %.2f MiB)\n",
+                lod_metric_name(preset), static_cast<long long>(st.record_reads),
+                static_cast<long long>(st.table_reads), static_cast<long long>(n),
+                static_cast<long long>(lazy.pairs_computed()), model->memory_bytes() / 1048576.0,
+                ct16->model->memory_bytes() / 1048576.0);
+  }
 }
 
 // ct-bone with its second opacity point moved by `dx` (an edit in the TF editor: the
