@@ -81,34 +81,13 @@ Result<LodSelector> LodSelector::Create(const ErrorModel& model, const Layout& l
     return Status::InvalidArgument("LOD: the error model has " + std::to_string(model.node_count()) +
                                    " nodes, the layout " + std::to_string(layout.node_count()));
   }
+  if (model.node_count() > 0 && !(model.node(0) == layout.root())) {
+    return Status::InvalidArgument("LOD: the error model's first node is not the layout's root");
+  }
   LodSelector s;
   s.model_ = &model;
   s.layout_ = layout;
   s.spacing_ = spacing;
-  const int64_t n = model.node_count();
-  s.ids_.resize(n);
-  s.box_.resize(n * 6);
-  s.child_begin_.assign(n + 1, 0);
-  s.child_.reserve(n);
-  for (int64_t i = 0; i < n; ++i) {
-    const NodeId id = model.node(i);
-    s.ids_[i] = id.raw();
-    const Box3 w = layout.world_box(id);
-    float* b = &s.box_[i * 6];
-    for (int a = 0; a < 3; ++a) {
-      b[a] = static_cast<float>(static_cast<double>(w.lo[a]) * spacing[a]);
-      b[3 + a] = static_cast<float>(static_cast<double>(w.hi[a]) * spacing[a]);
-    }
-    s.child_begin_[i] = static_cast<int32_t>(s.child_.size());
-    NodeId kids[8];
-    const int k = layout.children(id, kids);
-    for (int c = 0; c < k; ++c) {
-      const int64_t ci = model.index_of(kids[c]);
-      if (ci < 0) return Status::InvalidArgument("LOD: the error model lacks a child node");
-      s.child_.push_back(static_cast<int32_t>(ci));
-    }
-  }
-  s.child_begin_[n] = static_cast<int32_t>(s.child_.size());
   return s;
 }
 
@@ -136,7 +115,13 @@ void LodSelector::set_errors(const NodeErrors& errors) {
 }
 
 void LodSelector::physical_box(int64_t i, Vec3* lo, Vec3* hi) const {
-  const float* b = &box_[i * 6];
+  // As floats, as the per-node arrays held them before (the same boxes, the same cuts).
+  const Box3 w = layout_.world_box(model_->node(i));
+  float b[6];
+  for (int a = 0; a < 3; ++a) {
+    b[a] = static_cast<float>(static_cast<double>(w.lo[a]) * spacing_[a]);
+    b[3 + a] = static_cast<float>(static_cast<double>(w.hi[a]) * spacing_[a]);
+  }
   *lo = {b[0], b[1], b[2]};
   *hi = {b[3], b[4], b[5]};
 }
@@ -188,9 +173,13 @@ LodSelector::ViewTerms LodSelector::view_terms(const Camera& camera, const LodRe
 
 // The node's screen rectangle, empty when it is outside the frustum or behind the eye.
 Camera::Rect LodSelector::screen_rect(int64_t i, const ViewTerms& v) const {
+  Vec3 lo, hi;
+  physical_box(i, &lo, &hi);
+  return screen_rect(lo, hi, v);
+}
+
+Camera::Rect LodSelector::screen_rect(const Vec3& lo, const Vec3& hi, const ViewTerms& v) const {
   const auto& m = v.camera->view_projection();
-  const float* b = &box_[i * 6];
-  const Vec3 lo{b[0], b[1], b[2]}, hi{b[3], b[4], b[5]};
   bool front = false;
   for (int k = 0; k < 8 && !front; ++k) {
     const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
@@ -202,9 +191,9 @@ Camera::Rect LodSelector::screen_rect(int64_t i, const ViewTerms& v) const {
 
 LodSelector::Priority LodSelector::priority(int64_t i, const ViewTerms& v) const {
   const LodReading& reading = *v.reading;
-  const float* b = &box_[i * 6];
-  const Vec3 lo{b[0], b[1], b[2]}, hi{b[3], b[4], b[5]};
-  const Camera::Rect r = screen_rect(i, v);
+  Vec3 lo, hi;
+  physical_box(i, &lo, &hi);
+  const Camera::Rect r = screen_rect(lo, hi, v);
   Priority p;
   if (r.empty()) return p;
   p.inside = true;
@@ -318,7 +307,7 @@ LodCut LodSelector::refine_in_order(const Camera& camera, int64_t budget, Inside
   int64_t count = 0;
   auto add = [&](int32_t i) {
     ++count;
-    if (child_begin_[i + 1] > child_begin_[i]) {
+    if (has_children(i)) {
       const Priority p = priority_of(i);
       queue.push({p.importance, p.tie, i});
     } else {
@@ -333,20 +322,21 @@ LodCut LodSelector::refine_in_order(const Camera& camera, int64_t budget, Inside
   // longest prefix that fits: the first refinement that would exceed the budget ends the
   // selection (skipping it and going on would make cuts for growing budgets not nested).
   Reached kids[8];
+  int32_t child[8];
   while (!queue.empty()) {
     const Entry e = queue.top();
-    const int32_t first = child_begin_[e.index], last = child_begin_[e.index + 1];
+    const int k = children(e.index, child);
     int costly_children = 0;
-    for (int32_t c = first; c < last; ++c) {
-      kids[c - first] = reach(child_[c]);
-      if (kids[c - first].inside && !kids[c - first].empty) ++costly_children;
+    for (int c = 0; c < k; ++c) {
+      kids[c] = reach(child[c]);
+      if (kids[c].inside && !kids[c].empty) ++costly_children;
     }
     if (count - 1 + costly_children > limit) break;
     queue.pop();
     ++out.refinements;
     --count;
-    for (int32_t c = first; c < last; ++c) {
-      if (costly(kids[c - first])) add(child_[c]);
+    for (int c = 0; c < k; ++c) {
+      if (costly(kids[c])) add(child[c]);
     }
   }
   while (!queue.empty()) {
@@ -356,7 +346,7 @@ LodCut LodSelector::refine_in_order(const Camera& camera, int64_t budget, Inside
 
   std::vector<NodeId> nodes;
   nodes.reserve(cut.size());
-  for (int32_t i : cut) nodes.push_back(NodeId(ids_[i]));
+  for (int32_t i : cut) nodes.push_back(model_->node(i));
   const Vec3 eye_leaf{camera.eye().x / spacing_.x, camera.eye().y / spacing_.y,
                       camera.eye().z / spacing_.z};
   const std::vector<size_t> order = front_to_back(layout_, nodes, eye_leaf);

@@ -1,7 +1,9 @@
 // LOD selection (docs/PAPER.md §3, §7): the importance of every node of the tree for a view,
 // and the greedy refinement of a cut from the root until a budget of blocks is met.
 //
-//   LodSelector::Create(model, layout, spacing)   once per store: node geometry, children
+//   LodSelector::Create(model, layout, spacing)   once per store (nothing per node: a node's
+//                                                box comes from its id and the layout, its
+//                                                children from the model's ids)
 //   set_transfer_function(tf)                    per TF edit: which nodes are empty under it
 //   set_errors(errors)                           per TF edit: e and |CIELUV(c(m)α(m))|
 //   select(camera, reading, visibility, budget)  per frame: the cut, front to back
@@ -152,12 +154,13 @@ class LodSelector {
   LodCut select_by(const Camera& camera, const std::vector<double>& importance,
                    const std::vector<double>& tie, int64_t budget);
 
-  // The children of node i (dense indices), for tools that walk the tree themselves.
-  const int32_t* children_begin(int64_t i) const { return child_.data() + child_begin_[i]; }
-  const int32_t* children_end(int64_t i) const { return child_.data() + child_begin_[i + 1]; }
+  // The children of node i (dense indices, ascending), for tools that walk the tree
+  // themselves; returns how many (ErrorModel::children).
+  int children(int64_t i, int32_t out[8]) const { return model_->children(i, out); }
+  bool has_children(int64_t i) const { return !model_->is_leaf(i); }
 
-  int64_t node_count() const { return static_cast<int64_t>(ids_.size()); }
-  NodeId node(int64_t i) const { return NodeId(ids_[i]); }
+  int64_t node_count() const { return model_->node_count(); }
+  NodeId node(int64_t i) const { return model_->node(i); }
   int64_t index_of(NodeId n) const { return model_->index_of(n); }
   bool is_empty(int64_t i) const {
     return have_tf_ && tf_.transparent(model_->subtree_min(i), model_->subtree_max(i));
@@ -188,6 +191,7 @@ class LodSelector {
   ViewTerms view_terms(const Camera& camera, const LodReading& reading, const float* visibility) const;
   // The node's screen rectangle; empty outside the frustum or behind the eye.
   Camera::Rect screen_rect(int64_t i, const ViewTerms& v) const;
+  Camera::Rect screen_rect(const Vec3& lo, const Vec3& hi, const ViewTerms& v) const;
   // Node i's priority (prioritise() for one node); the errors from the arrays or `lazy_`.
   Priority priority(int64_t i, const ViewTerms& v) const;
   // The greedy refinement, asking `inside_of(i)` of each node it reaches and
@@ -198,10 +202,6 @@ class LodSelector {
   const ErrorModel* model_ = nullptr;
   Layout layout_;
   Vec3 spacing_{1, 1, 1};
-  std::vector<uint64_t> ids_;
-  std::vector<float> box_;             // 6 per node: physical lo, hi
-  std::vector<int32_t> child_begin_;   // CSR: children of i are child_[child_begin_[i] ..
-  std::vector<int32_t> child_;         //                                child_begin_[i+1])
   TfTables tf_;  // emptiness is decided per node when asked (is_empty)
   bool have_tf_ = false;
   std::vector<double> error_, emission_, histogram_emission_, histogram_opacity_;

@@ -440,6 +440,17 @@ int64_t ErrorModel::index_of(NodeId id) const {
   return it != ids_.end() && *it == id.raw() ? it - ids_.begin() : -1;
 }
 
+int ErrorModel::children(int64_t index, int32_t out[8]) const {
+  if (level_[index] == leaf_level_) return 0;
+  constexpr uint64_t kMorton = (uint64_t{1} << 58) - 1;
+  const uint64_t first = (static_cast<uint64_t>(level_[index] + 1) << 58) | ((ids_[index] & kMorton) << 3);
+  const uint64_t last = first | 7;
+  int count = 0;
+  for (auto it = std::lower_bound(ids_.begin() + index + 1, ids_.end(), first); it != ids_.end() && *it <= last; ++it)
+    out[count++] = static_cast<int32_t>(it - ids_.begin());
+  return count;
+}
+
 int64_t ErrorModel::memory_bytes() const {
   auto bytes = [](const auto& v) {
     return static_cast<int64_t>(v.capacity() * sizeof(typename std::decay_t<decltype(v)>::value_type));

@@ -178,6 +178,10 @@ class ErrorModel {
   // The dense index of a node, or -1 when the store has no such node.
   int64_t index_of(NodeId n) const;
   int64_t parent_index(int64_t index) const { return parent_[index]; }  // -1 for the root
+  // The children of a node (dense indices, ascending = octant order); returns how many. From
+  // the ids alone: a node's children are the nodes of the next level whose Morton codes
+  // are its own times 8 plus an octant, contiguous in key order (one binary search).
+  int children(int64_t index, int32_t out[8]) const;
   // REQUIRES: resident().
   const NodeRecord& record(int64_t index) const { return records_[index]; }
   // The values any brick of the node's subtree could sample, apron included (issue 14):

@@ -27,16 +27,6 @@ int metric_slot(ErrorMetric m) { return static_cast<int>(m); }
 
 LazyErrors::LazyErrors(const ErrorModel& model) : model_(&model), bound_x_(kErrorMetricCount) {
   const int64_t n = model.node_count();
-  // Children in CSR from the parent links (children have larger indices than parents, and
-  // a counting pass keeps them ascending).
-  child_begin_.assign(n + 1, 0);
-  for (int64_t i = 1; i < n; ++i)
-    if (model.parent_[i] >= 0) ++child_begin_[model.parent_[i] + 1];
-  for (int64_t i = 0; i < n; ++i) child_begin_[i + 1] += child_begin_[i];
-  child_.resize(child_begin_[n]);
-  std::vector<int32_t> fill(child_begin_.begin(), child_begin_.end() - 1);
-  for (int64_t i = 1; i < n; ++i)
-    if (model.parent_[i] >= 0) child_[fill[model.parent_[i]]++] = static_cast<int32_t>(i);
   range_lo_.resize(n);
   range_hi_.resize(n);
   const Quantizer& q = model.quantizer_;
@@ -303,8 +293,9 @@ double LazyErrors::evaluate(int32_t node) {
   if (model_->is_leaf(node)) return model_->options_.leaf_error;
   if (auto it = raw_.find(node); it != raw_.end()) return it->second;
   ++nodes_evaluated_;
-  const int32_t* begin = children_begin(node);
-  const int32_t* end = children_end(node);
+  int32_t kids[8];
+  const int32_t* begin = kids;
+  const int32_t* end = kids + model_->children(node, kids);
   double sum = 0;
   for (const int32_t* c = end; c != begin;) {
     sum += pair_error(*--c);
@@ -356,8 +347,7 @@ double LazyErrors::histogram_emission(int64_t i) const { return model_->histogra
 double LazyErrors::histogram_opacity(int64_t i) const { return model_->histogram_mean(i, tables_.opacity); }
 
 int64_t LazyErrors::memory_bytes() const {
-  int64_t b = static_cast<int64_t>((child_begin_.capacity() + child_.capacity()) * sizeof(int32_t) +
-                                   range_lo_.capacity() + range_hi_.capacity());
+  int64_t b = static_cast<int64_t>(range_lo_.capacity() + range_hi_.capacity() + mean_gap_.capacity());
   for (const auto& x : bound_x_) b += static_cast<int64_t>(x.capacity() * sizeof(float));
   b += static_cast<int64_t>((d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
                             sizeof(double)) +

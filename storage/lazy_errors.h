@@ -28,8 +28,11 @@
 // constant in colour over a subtree's levels gives 0: the subtree is never visited.
 // Bounds carry a relative margin of 1e-6 against rounding, far above the error of the sums.
 //
-// Memory: per node of the store, once: the children (CSR, 8 bytes), the quantised range
-// (2 bytes) and X of each metric used (4 bytes; 64 for an image error); per TF: 4 tables
+// Memory: per node of the store, once: the quantised range (2 bytes), the largest mean gap
+// (1 byte) and X of each metric used (4 bytes; 64 for an image error: the bound of a node
+// the refinement has not reached must be known without reading its subtree's tables, which
+// is what the branch and bound avoids); the children come from the model's ids
+// (ErrorModel::children); per TF: 4 tables
 // of 256×256; per computed
 // node: an entry of a hash map. Not thread-safe (one per selector).
 #pragma once
@@ -70,9 +73,6 @@ class LazyErrors {
   double histogram_opacity(int64_t i) const;
 
   const ErrorModel& model() const { return *model_; }
-  // Children of node i (dense indices, ascending).
-  const int32_t* children_begin(int64_t i) const { return child_.data() + child_begin_[i]; }
-  const int32_t* children_end(int64_t i) const { return child_.data() + child_begin_[i + 1]; }
 
   // Work since the last TF or metric change: nodes whose Eqn 1 was evaluated, pair errors
   // computed from the tables.
@@ -93,7 +93,6 @@ class LazyErrors {
   double evaluate(int32_t node);           // Eqn 1, by branch and bound
 
   const ErrorModel* model_;
-  std::vector<int32_t> child_begin_, child_;
   std::vector<uint8_t> range_lo_, range_hi_;          // quantised subtree range
   std::vector<uint8_t> mean_gap_;  // largest |q(m_parent) − q(m_child)| over the subtree's pairs
   // Level steps k -> k+1 in buckets of kBucketLevels: the image bounds count, per bucket,

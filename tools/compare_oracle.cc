@@ -13,9 +13,7 @@ struct Tree {
   const render::LodSelector& s;
   const std::vector<uint8_t>& inside;
   bool costly(int32_t i) const { return inside[i] && !s.is_empty(i); }
-  bool refinable(int32_t i) const {
-    return s.children_begin(i) != s.children_end(i);
-  }
+  bool refinable(int32_t i) const { return s.has_children(i); }
 };
 
 std::vector<NodeId> front_to_back_nodes(const render::LodSelector& s, const std::vector<uint8_t>& in_cut,
@@ -51,7 +49,9 @@ Result<render::DeltaEStats> delta_e_of_cut(render::FramePipeline& pipeline,
 int64_t refine(const Tree& t, int32_t i, std::vector<uint8_t>* in_cut) {
   (*in_cut)[i] = 0;
   int64_t added = -1;
-  for (const int32_t* c = t.s.children_begin(i); c != t.s.children_end(i); ++c) {
+  int32_t kids[8];
+  const int k = t.s.children(i, kids);
+  for (const int32_t* c = kids; c != kids + k; ++c) {
     if (t.costly(*c)) {
       (*in_cut)[*c] = 1;
       ++added;
@@ -145,7 +145,9 @@ Result<OracleImportance> measure_oracle_importance(render::FramePipeline& pipeli
     const int32_t i = stack.back();
     stack.pop_back();
     if (!tree.refinable(i)) full[i] = 1;
-    for (const int32_t* c = selector.children_begin(i); c != selector.children_end(i); ++c) {
+    int32_t kids[8];
+    const int k = selector.children(i, kids);
+    for (const int32_t* c = kids; c != kids + k; ++c) {
       if (tree.costly(*c)) stack.push_back(*c);
     }
   }
@@ -158,7 +160,9 @@ Result<OracleImportance> measure_oracle_importance(render::FramePipeline& pipeli
       const int32_t k = stack.back();
       stack.pop_back();
       cut[k] = 0;
-      for (const int32_t* c = selector.children_begin(k); c != selector.children_end(k); ++c) stack.push_back(*c);
+      int32_t kids[8];
+      const int m = selector.children(k, kids);
+      stack.insert(stack.end(), kids, kids + m);
     }
     cut[i] = 1;
     ASSIGN_OR_RETURN(render::DeltaEStats d,

@@ -10,6 +10,9 @@
 #   SIZES=1024                      rm volumes; SIZES="1024 2048" for docs/BENCHMARKS.md (2048³: a
 #                                   1.3 GB store, ~3 min CPU to import, 3 GB RSS to run)
 #   REPEAT=3 STEPS=5 METRICS="screen image"
+#   RM_DIR=DIR                      take rmN.voltree from DIR when there (e.g. imported earlier)
+#   BEFORE=path/to/voltree          also an older build's `voltree render`: its max RSS and
+#                                   time beside this build's, per rm store (the viewer's RSS)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=${1:-$root/build}
@@ -35,9 +38,19 @@ echo "load before: $(cat /proc/loadavg)"
 rm_stores=()
 for n in ${SIZES:-1024}; do
   s=$WORK/rm$n.voltree
+  [[ -n ${RM_DIR:-} && -d $RM_DIR/rm$n.voltree ]] && s=$RM_DIR/rm$n.voltree
   [[ -d $s ]] || /usr/bin/time -f "import synth:rm:${n}^3: %e s wall, %U s user, %M KiB max RSS" \
     "$V" import "synth:rm:${n}x${n}x${n}" --memory 3G -q -o "$s" >/dev/null
   rm_stores+=(--store "$s")
 done
 "$B" "${rm_stores[@]}" --tf mri --other ct-bone --repeat "${REPEAT:-3}" --steps "${STEPS:-5}" "${metrics[@]}"
+# A viewer process: one `voltree render` frame (the frame pipeline: errors, visibility, cut,
+# draw) of budget 1000 at 512², its wall time and max RSS; the older build first.
+for ((k = 1; k < ${#rm_stores[@]}; k += 2)); do
+  s=${rm_stores[k]}
+  for bin in ${BEFORE:-} "$V"; do
+    /usr/bin/time -f "render $(basename "$s") ($bin): %e s wall, %M KiB max RSS" \
+      "$bin" render "$s" --tf mri --budget 1000 --size 512x512 -o "$WORK/frame.png" >/dev/null
+  done
+done
 echo "load after: $(cat /proc/loadavg)"

@@ -9,9 +9,12 @@
 //                         lazy evaluates the nodes the refinement reaches.
 //   visibility            the estimate over every node's box as the frame pipeline runs it
 //                         (GPU on this machine's GL), reported beside: still O(nodes).
-//   bytes                 what a viewer's selection holds: the error model (all nodes'
-//                         records and tables), the selector, the lazy state or the eager
-//                         arrays; and the process RSS after each step.
+//   bytes                 what a viewer's selection holds: the store-backed error model
+//                         (ErrorModel::Open: the per-node summary and the table cache) and
+//                         the lazy state, against the resident one (ErrorModel::Load: every
+//                         node's record and tables) and the eager arrays; the selector; the
+//                         visibility's per-node boxes and ν; the process RSS after each step.
+// The lazy side runs on the store-backed model, the eager side on the resident one.
 // Every lazy cut is checked equal to the eager one (node list and order).
 //
 //   voltree_bench_scale --store A.voltree [--store B ...] --tf mri --other ct-bone
@@ -116,13 +119,18 @@ int run(int argc, char** argv) {
     const Vec3 extent{layout.dims().x * sp.x, layout.dims().y * sp.y, layout.dims().z * sp.z};
     const double rss0 = rss_mib();
     auto t0 = Clock::now();
+    auto opened = ErrorModel::Open(**store);
+    if (!opened.ok()) return 1;
+    const double open_ms = ms_since(t0);
+    const double rss_opened = rss_mib();
+    t0 = Clock::now();
     auto model = ErrorModel::Load(**store);
     if (!model.ok()) return 1;
     const double load_ms = ms_since(t0);
     const double rss_model = rss_mib();
     auto eager_sel = LodSelector::Create(*model, layout, sp);
     const double rss_sel0 = rss_mib();
-    auto lazy_sel = LodSelector::Create(*model, layout, sp);
+    auto lazy_sel = LodSelector::Create(*opened, layout, sp);
     if (!eager_sel.ok() || !lazy_sel.ok()) return 1;
     const double rss_sel = rss_mib();
     const int64_t n = model->node_count();
@@ -131,6 +139,7 @@ int run(int argc, char** argv) {
       std::string metric;
       int64_t lazy_bytes, eager_bytes;
       int64_t evaluated;
+      double bounds_ms;
     };
     std::vector<Memory> memory;
     for (const std::string& mname : metrics) {
@@ -140,8 +149,10 @@ int run(int argc, char** argv) {
       const ErrorMetric em = error_metric_for(reading);
       NodeErrors eager_errors;
       std::vector<double> imp, tie;
-      LazyErrors lazy(*model);
-      lazy.set_metric(em);
+      LazyErrors lazy(*opened);
+      t0 = Clock::now();
+      lazy.set_metric(em);  // the bounds: one pass over the store's records (or tables)
+      const double bounds_ms = ms_since(t0);
       lazy_sel->set_lazy_errors(&lazy);
       bool same = true;
       auto eager_cut = [&](const Camera& camera) {
@@ -209,7 +220,7 @@ int run(int argc, char** argv) {
       std::printf("%-14s %8lld %-7s | %-28s | %-25s | %-19s | %s\n", name.c_str(), static_cast<long long>(n),
                   mname.c_str(), drag_cell, swap_cell, cam_cell, eval_cell);
       std::fflush(stdout);
-      memory.push_back({mname, lazy.memory_bytes(), node_errors_bytes(eager_errors), lazy.nodes_evaluated()});
+      memory.push_back({mname, lazy.memory_bytes(), node_errors_bytes(eager_errors), lazy.nodes_evaluated(), bounds_ms});
       if (!same) return 1;
     }
     // Visibility over every node's box, as FramePipeline runs it (ν is per node).
@@ -240,13 +251,20 @@ int run(int argc, char** argv) {
         }
       }
     }
-    std::printf("%-14s   load %.0f ms; RSS MiB: start %.0f, +model %.0f (ErrorModel::memory_bytes %.1f), +selector %.1f each; "
-                "visibility over all %lld boxes %.1f ms\n",
-                name.c_str(), load_ms, rss0, rss_model - rss0, mib(model->memory_bytes()), (rss_sel - rss_sel0),
-                static_cast<long long>(n), vis_ms);
+    const ErrorModel::CacheStats cs = opened->cache_stats();
+    std::printf("%-14s   store-backed model (Open): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld records and "
+                "%lld tables read, cache %.1f MiB); resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
+                "selector RSS +%.1f MiB each; visibility over all %lld boxes %.1f ms (boxes and nu %.1f MiB)\n",
+                name.c_str(), open_ms, rss_opened - rss0, mib(opened->memory_bytes()),
+                static_cast<long long>(cs.record_reads), static_cast<long long>(cs.table_reads), mib(cs.cached_bytes),
+                load_ms, rss_model - rss_opened, mib(model->memory_bytes()), (rss_sel - rss_sel0),
+                static_cast<long long>(n), vis_ms, mib(n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float))));
     for (const Memory& m : memory)
-      std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed) vs eager arrays %.2f MiB\n", name.c_str(),
-                  m.metric.c_str(), mib(m.lazy_bytes), static_cast<long long>(m.evaluated), mib(m.eager_bytes));
+      std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed; bounds built in %.0f ms) vs eager arrays %.2f MiB; "
+                  "a viewer's selection: %.1f MiB lazy vs %.1f MiB eager\n",
+                  name.c_str(), m.metric.c_str(), mib(m.lazy_bytes), static_cast<long long>(m.evaluated), m.bounds_ms,
+                  mib(m.eager_bytes), mib(opened->memory_bytes() + m.lazy_bytes),
+                  mib(model->memory_bytes() + m.eager_bytes));
     std::printf("%-14s   RSS at the end %.0f MiB\n", name.c_str(), rss_mib());
   }
   return 0;
