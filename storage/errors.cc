@@ -184,6 +184,11 @@ Result<ErrorModel> ErrorModel::Load(const Store& store, ErrorOptions options) {
 
 // --- store-backed ----------------------------------------------------------------------
 
+// A store-backed model drops its pages of the store's map every this many node reads
+// (Store::drop_mapped_pages): the kernel maps 64 KiB around each fault, so 1024 reads can
+// leave up to 64 MiB of the file in the RSS, a pass over every node all of it.
+constexpr int64_t kDropEvery = 1024;
+
 // Records and tables read on demand, least recently used out past the byte bound. An entry
 // is shared with the views that point into it, so eviction never frees what a view reads.
 struct ErrorModel::Cache {
@@ -229,6 +234,8 @@ Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, in
   m.subtree_hi_.reserve(expected);
   bool ranges = true, any_ranges = false;
   Status st = store.for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
+    // The pass touches every pack's directory: its pages leave the RSS as it goes.
+    if (m.ids_.size() % kDropEvery == kDropEvery - 1) store.drop_mapped_pages();
     if (!m.ids_.empty() && id.raw() <= m.ids_.back())
       return Status::Internal(id.ToString() + ": nodes not in key order");
     ranges = ranges && r.has_ranges;
@@ -251,6 +258,7 @@ Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, in
       return Status::Ok();
     });
   }
+  store.drop_mapped_pages();
   if (st.ok()) st = m.finish(store.layout(), ranges);
   if (!st.ok()) return st.WithContext(store.path());
   m.ids_.shrink_to_fit();
@@ -342,8 +350,13 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
     Status st = read_node(*store_, id, tables, &node->mse, &node->snrmse, &node->valid_voxels, &h, &t);
     if (st.ok() && tables) st = make_tables(id, node->valid_voxels, h, t ? &*t : nullptr, &node->tables);
     node->has_tables = tables;
-    std::lock_guard<std::mutex> lock(c.mu);
+    std::unique_lock<std::mutex> lock(c.mu);
     ++(tables ? c.stats.table_reads : c.stats.record_reads);
+    if ((c.stats.table_reads + c.stats.record_reads) % kDropEvery == 0) {
+      lock.unlock();
+      store_->drop_mapped_pages();
+      lock.lock();
+    }
     if (!st.ok()) {
       // Kept for the caller; the node's tables stay empty (its sums 0).
       if (c.status.ok()) c.status = st.WithContext(store_->path());
@@ -392,6 +405,7 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
     // The records alone: one cursor pass, in key order (= index order).
     int64_t i = 0;
     return store_->for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
+      if (i % kDropEvery == kDropEvery - 1) store_->drop_mapped_pages();
       if (i >= n || ids_[i] != id.raw()) return Status::Corruption("the node records changed while read");
       NodeView v;
       v.mse = r.mse;
@@ -406,6 +420,7 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
     NodeView v;
     Histogram h;
     std::optional<CorrTable> c;
+    if (i % kDropEvery == kDropEvery - 1) store_->drop_mapped_pages();
     RETURN_IF_ERROR(read_node(*store_, id, true, &v.mse, &v.snrmse, &v.valid_voxels, &h, &c));
     RETURN_IF_ERROR(make_tables(id, v.valid_voxels, h, c ? &*c : nullptr, &t));
     v.entries = t.entries.data();

@@ -543,6 +543,8 @@ Status store_meta_from_json(const std::string& json, StoreMeta* m) {
 
 struct Store::Impl {
   MDB_env* env = nullptr;
+  std::once_flag map_once;  // drop_mapped_pages: where the map is, looked up once
+  MapRange map;
   MDB_dbi dbi[kNumDbs] = {};
   bool packed = false;  // format 5: the values are in packs
   int pack_shift = 6;
@@ -956,6 +958,11 @@ Result<CorrTable> Store::correspondence(NodeId child) const {
   RETURN_IF_ERROR(zstd_unpack(p, &rle).WithContext("correspondence " + child.ToString()));
   RETURN_IF_ERROR(zigzag_rle_decode(rle, &t).WithContext(child.ToString()));
   return t;
+}
+
+void Store::drop_mapped_pages() const {
+  std::call_once(impl_->map_once, [&] { impl_->map = find_map_of((fs::path(path_) / "data.mdb").string()); });
+  drop_map_pages(impl_->env, impl_->map);
 }
 
 Status Store::for_each_node(const std::function<Status(NodeId, const NodeRecord&)>& fn) const {

@@ -157,6 +157,11 @@ class Store {
   Result<CorrTable> correspondence(NodeId child) const;
   // Every node record, in key order (levels from the root down).
   Status for_each_node(const std::function<Status(NodeId, const NodeRecord&)>& fn) const;
+  // Drops this process's pages of the read-only map (madvise MADV_DONTNEED; the file keeps
+  // the data, a later read maps it again): a pass over every node (ErrorModel::Open) would
+  // otherwise leave the pages it touched in the RSS, up to the whole file. Views into the
+  // map stay valid. Thread-safe.
+  void drop_mapped_pages() const;
 
  private:
   Store() = default;

@@ -89,7 +89,9 @@ int run(int argc, char** argv) {
   int64_t budget = 1000;
   int repeat = 5, steps = 8;
   bool visibility = true;
+  int64_t cache_mib = 16;
   app.add_option("--store", stores, "store(s)")->required();
+  app.add_option("--cache-mib", cache_mib, "the store-backed model's table cache, MiB")->capture_default_str();
   app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
   app.add_option("--other", other_name, "the preset an edit switches to")->capture_default_str();
   app.add_option("--metric", metrics, "LOD metric presets")->capture_default_str();
@@ -119,7 +121,7 @@ int run(int argc, char** argv) {
     const Vec3 extent{layout.dims().x * sp.x, layout.dims().y * sp.y, layout.dims().z * sp.z};
     const double rss0 = rss_mib();
     auto t0 = Clock::now();
-    auto opened = ErrorModel::Open(**store);
+    auto opened = ErrorModel::Open(**store, {}, cache_mib << 20);
     if (!opened.ok()) return 1;
     const double open_ms = ms_since(t0);
     const double rss_opened = rss_mib();
