@@ -162,13 +162,22 @@ Status ErrorModel::finish(const Layout& layout, bool every_record_has_ranges) {
   return Status::Ok();
 }
 
-Result<ErrorModel> ErrorModel::Load(const Store& store, ErrorOptions options) {
+ErrorModel ErrorModel::Empty(const Store& store, const ErrorOptions& options) {
   ErrorModel m;
   m.options_ = options;
   m.quantizer_ = store.meta().quantizer;
   const int64_t expected = store.layout().node_count();
   m.ids_.reserve(expected);
-  m.records_.reserve(expected);
+  m.level_.reserve(expected);
+  m.mean_level_.reserve(expected);
+  m.subtree_lo_.reserve(expected);
+  m.subtree_hi_.reserve(expected);
+  return m;
+}
+
+Result<ErrorModel> ErrorModel::Load(const Store& store, ErrorOptions options) {
+  ErrorModel m = Empty(store, options);
+  m.records_.reserve(store.layout().node_count());
   bool ranges = true;
   Status st = store.for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
     ranges = ranges && r.has_ranges;
@@ -222,16 +231,38 @@ ErrorModel::~ErrorModel() = default;
 ErrorModel::ErrorModel(ErrorModel&&) noexcept = default;
 ErrorModel& ErrorModel::operator=(ErrorModel&&) noexcept = default;
 
+ErrorModel::ErrorModel(const ErrorModel& o) { *this = o; }
+
+ErrorModel& ErrorModel::operator=(const ErrorModel& o) {
+  if (this == &o) return *this;
+  options_ = o.options_;
+  quantizer_ = o.quantizer_;
+  leaf_level_ = o.leaf_level_;
+  ids_ = o.ids_;
+  parent_ = o.parent_;
+  level_ = o.level_;
+  mean_level_ = o.mean_level_;
+  records_ = o.records_;
+  subtree_lo_ = o.subtree_lo_;
+  subtree_hi_ = o.subtree_hi_;
+  exact_ranges_ = o.exact_ranges_;
+  entry_begin_ = o.entry_begin_;
+  entries_ = o.entries_;
+  marginal_begin_ = o.marginal_begin_;
+  marginal_bins_ = o.marginal_bins_;
+  hist_begin_ = o.hist_begin_;
+  hist_bins_ = o.hist_bins_;
+  store_ = o.store_;
+  cache_.reset();
+  if (o.cache_) {
+    cache_ = std::make_unique<Cache>();
+    cache_->limit = o.cache_->limit;
+  }
+  return *this;
+}
+
 Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, int64_t cache_bytes) {
-  ErrorModel m;
-  m.options_ = options;
-  m.quantizer_ = store.meta().quantizer;
-  const int64_t expected = store.layout().node_count();
-  m.ids_.reserve(expected);
-  m.level_.reserve(expected);
-  m.mean_level_.reserve(expected);
-  m.subtree_lo_.reserve(expected);
-  m.subtree_hi_.reserve(expected);
+  ErrorModel m = Empty(store, options);
   bool ranges = true, any_ranges = false;
   Status st = store.for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
     // The pass touches every pack's directory: its pages leave the RSS as it goes.
@@ -348,7 +379,13 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
     Histogram h;
     std::optional<CorrTable> t;
     Status st = read_node(*store_, id, tables, &node->mse, &node->snrmse, &node->valid_voxels, &h, &t);
-    if (st.ok() && tables) st = make_tables(id, node->valid_voxels, h, t ? &*t : nullptr, &node->tables);
+    if (st.ok() && tables) {
+      st = make_tables(id, node->valid_voxels, h, t ? &*t : nullptr, &node->tables);
+      // What the cache counts is what it holds: no growth slack.
+      node->tables.entries.shrink_to_fit();
+      node->tables.marginal.shrink_to_fit();
+      node->tables.hist.shrink_to_fit();
+    }
     node->has_tables = tables;
     std::unique_lock<std::mutex> lock(c.mu);
     ++(tables ? c.stats.table_reads : c.stats.record_reads);
@@ -383,13 +420,7 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
   v.snrmse = node->snrmse;
   v.valid_voxels = node->valid_voxels;
   if (tables) {
-    const Tables& t = node->tables;
-    v.entries = t.entries.data();
-    v.entries_end = t.entries.data() + t.entries.size();
-    v.marginal = t.marginal.data();
-    v.marginal_end = t.marginal.data() + t.marginal.size();
-    v.hist = t.hist.data();
-    v.hist_end = t.hist.data() + t.hist.size();
+    v.point_at(node->tables);
   }
   v.keep = std::move(node);
   return v;
@@ -423,12 +454,7 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
     if (i % kDropEvery == kDropEvery - 1) store_->drop_mapped_pages();
     RETURN_IF_ERROR(read_node(*store_, id, true, &v.mse, &v.snrmse, &v.valid_voxels, &h, &c));
     RETURN_IF_ERROR(make_tables(id, v.valid_voxels, h, c ? &*c : nullptr, &t));
-    v.entries = t.entries.data();
-    v.entries_end = t.entries.data() + t.entries.size();
-    v.marginal = t.marginal.data();
-    v.marginal_end = t.marginal.data() + t.marginal.size();
-    v.hist = t.hist.data();
-    v.hist_end = t.hist.data() + t.hist.size();
+    v.point_at(t);
     RETURN_IF_ERROR(fn(i, v));
   }
   return Status::Ok();

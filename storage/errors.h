@@ -124,6 +124,9 @@ class ErrorModel {
   ~ErrorModel();
   ErrorModel(ErrorModel&&) noexcept;
   ErrorModel& operator=(ErrorModel&&) noexcept;
+  // A copy of a store-backed model starts with an empty cache of the same bound.
+  ErrorModel(const ErrorModel& o);
+  ErrorModel& operator=(const ErrorModel& o);
   // Reads every node record, histogram and correspondence table. Errors: what the store
   // reports (Corruption for a bad checksum), and Corruption when tables disagree with the
   // records (totals different from the valid voxel count).
@@ -243,6 +246,11 @@ class ErrorModel {
     const Bin *marginal = nullptr, *marginal_end = nullptr;
     const Bin *hist = nullptr, *hist_end = nullptr;
     std::shared_ptr<const void> keep;
+    void point_at(const Tables& t) {
+      entries = t.entries.data(), entries_end = entries + t.entries.size();
+      marginal = t.marginal.data(), marginal_end = marginal + t.marginal.size();
+      hist = t.hist.data(), hist_end = hist + t.hist.size();
+    }
   };
   // Node i's record fields, and with `tables` its tables (else the table pointers are null).
   NodeView view(int64_t i, bool tables) const;
@@ -253,6 +261,8 @@ class ErrorModel {
   static Status make_tables(NodeId id, uint64_t valid_voxels, const Histogram& histogram,
                             const CorrTable* corr, Tables* out);
 
+  // A model of `store`'s quantiser with the per-node arrays reserved (Load, Open).
+  static ErrorModel Empty(const Store& store, const ErrorOptions& options);
   // Load and FromTables: nodes are added in key order, then finish() links parents.
   Status add_node(NodeId id, const NodeRecord& record, const Histogram& histogram,
                   const CorrTable* correspondence);

@@ -190,23 +190,39 @@ TEST(LazyErrors, CutsEqualTheEagerCutsNodeForNode) {
   EXPECT_GT(compared, 1000);
 }
 
+// The CT at 16³ blocks, ct-bone and the view the two tests below select for.
+struct Ct16View {
+  Case* ct16 = nullptr;
+  TfTables tables;
+  Camera camera;
+};
+Ct16View ct16_view() {
+  Ct16View v;
+  for (Case& c : cases())
+    if (c.name == "ct16") v.ct16 = &c;
+  auto tf = TransferFunction::Load("ct-bone");
+  EXPECT_TRUE(tf.ok());
+  if (v.ct16 == nullptr || !tf.ok()) return Ct16View{};
+  v.tables = TfTables::Build(*tf);
+  const Vec3 sp = v.ct16->store->meta().spacing;
+  const Dims3 d = v.ct16->store->layout().dims();
+  v.camera = Camera::Orbit(View{30, 15, 1}, {d.x * sp.x, d.y * sp.y, d.z * sp.z}, 120, 90);
+  return v;
+}
+
 // A store-backed model reads from the store only the records and tables of the nodes the
 // selection reaches: a cut of 60 on the CT at 16³ blocks reads the records of the pairs its
 // errors sum (data-space errors: no table at all) or, for an image error, the tables of
 // those pairs and the histograms of the nodes it weighs; nothing is resident but the
 // summary and a cache bounded in bytes.
 TEST(LazyErrors, AStoreBackedModelReadsOnlyTheTablesOfTheNodesASelectionReaches) {
-  Case* ct16 = nullptr;
-  for (Case& c : cases())
-    if (c.name == "ct16") ct16 = &c;
+  const Ct16View view = ct16_view();
+  Case* ct16 = view.ct16;
   ASSERT_NE(ct16, nullptr);
-  auto tf = TransferFunction::Load("ct-bone");
-  ASSERT_TRUE(tf.ok());
-  const TfTables tables = TfTables::Build(*tf);
+  const TfTables& tables = view.tables;
+  const Camera& camera = view.camera;
   const Layout& layout = ct16->store->layout();
   const Vec3 sp = ct16->store->meta().spacing;
-  const Dims3 d = layout.dims();
-  const Camera camera = Camera::Orbit(View{30, 15, 1}, {d.x * sp.x, d.y * sp.y, d.z * sp.z}, 120, 90);
   const int64_t n = layout.node_count();
   for (LodMetric preset : {LodMetric::kScreen, LodMetric::kImage}) {
     SCOPED_TRACE(lod_metric_name(preset));
@@ -274,17 +290,13 @@ TransferFunction dragged_ct_bone(double dx) {
 // data-space errors (TF-independent, tight bounds) and few more after a TF edit; after
 // an edit that moves one control point every cut is still the eager one.
 TEST(LazyErrors, ACutAndATfEditEvaluateOnlyWhatTheyReach) {
-  Case* ct16 = nullptr;
-  for (Case& c : cases())
-    if (c.name == "ct16") ct16 = &c;
+  const Ct16View view = ct16_view();
+  Case* ct16 = view.ct16;
   ASSERT_NE(ct16, nullptr);
-  auto tf = TransferFunction::Load("ct-bone");
-  ASSERT_TRUE(tf.ok());
-  const TfTables first = TfTables::Build(*tf);
+  const TfTables& first = view.tables;
+  const Camera& camera = view.camera;
   const Layout& layout = ct16->store->layout();
   const Vec3 sp = ct16->store->meta().spacing;
-  const Dims3 d = layout.dims();
-  const Camera camera = Camera::Orbit(View{30, 15, 1}, {d.x * sp.x, d.y * sp.y, d.z * sp.z}, 120, 90);
   const int64_t inner = layout.node_count() - layout.grid(layout.leaf_level()).count();
   auto lazy_sel = LodSelector::Create(*ct16->model, layout, sp);
   auto eager_sel = LodSelector::Create(*ct16->model, layout, sp);
