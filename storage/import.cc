@@ -8,6 +8,7 @@
 #include <cstring>
 #include <filesystem>
 #include <sys/stat.h>
+#include <unistd.h>
 #include <thread>
 #include <type_traits>
 #include <unordered_map>
@@ -781,10 +782,13 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
   const Dims3 g = layout.grid(L - 1);
   const size_t results = static_cast<size_t>(g.x * g.y) * static_cast<size_t>(layout.voxels_with_apron()) * ts;
   const size_t need = slab + pslab + 2 * results + (size_t{64} << 20);
-  if (need > opt.memory_limit)
+  const uint64_t half_ram =
+      static_cast<uint64_t>(sysconf(_SC_PHYS_PAGES)) * static_cast<uint64_t>(sysconf(_SC_PAGESIZE)) / 2;
+  if (need > opt.memory_limit && !(opt.memory_limit_grows && need <= half_ram))
     return Status::ResourceExhausted("import needs about " + std::to_string(need >> 20) +
                                      " MiB for one slab of blocks; raise --memory (now " +
-                                     std::to_string(opt.memory_limit >> 20) + " MiB)");
+                                     std::to_string(opt.memory_limit >> 20) + " MiB) to at least " +
+                                     std::to_string((need >> 20) + 1) + "M");
   report->peak_slab_bytes = need;
 
   ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite, opt.store_apron ? 2 : kStoreFormatVersion));

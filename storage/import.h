@@ -36,6 +36,9 @@ struct ImportOptions {
   // sets, decode within noise.
   int zstd_level = 1;
   size_t memory_limit = size_t{1} << 30;  // the import fails fast if slabs need more
+  // memory_limit is a default, not the user's bound: raised to what one slab needs, up to
+  // half of the machine's RAM (a 4096^3 volume needs ~2 GiB of slabs).
+  bool memory_limit_grows = false;
   int threads = 0;               // 0 = hardware threads
   bool overwrite = false;        // replace an existing store
   // Store each node's apron too (format 2): 18% more bytes on the CT, and a cut's blocks

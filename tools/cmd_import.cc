@@ -48,7 +48,10 @@ int run_import(int argc, char** argv) {
   app.add_option("--threshold", threshold, "zero detail coefficients with |d| <= T (0 = lossless)")->capture_default_str();
   app.add_option("--quantize", quantize, "non-byte data to 256 levels for the summary tables: uniform|histogram")->capture_default_str();
   app.add_option("--zstd-level", level, "zstd level for the coefficients (1..19)")->capture_default_str();
-  app.add_option("--memory", memory, "peak memory for slabs, e.g. 512M, 2G")->capture_default_str();
+  app.add_option("--memory", memory,
+                 "peak memory for slabs, e.g. 512M, 2G (default 1G, raised to what one slab needs up to half "
+                 "the RAM; given, it is a bound)")
+      ->capture_default_str();
   app.add_option("--threads", threads, "worker threads (0 = all cores)")->capture_default_str();
   app.add_flag("-f,--force", force, "replace an existing store");
   app.add_flag("--json", json, "print the result as one JSON object");
@@ -88,6 +91,7 @@ int run_import(int argc, char** argv) {
   uint64_t memory_bytes = 0;
   if (!cli::size_option(app, "--memory", memory, &memory_bytes)) return 2;
   opt.memory_limit = memory_bytes;
+  opt.memory_limit_grows = app.count("--memory") == 0;
   opt.threads = threads;
   opt.overwrite = force;
   opt.source_name = input;

@@ -484,6 +484,12 @@ TEST(Import, MemoryLimitIsEnforcedUpFront) {
   opt.memory_limit = 1 << 20;
   Status s = testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt);
   EXPECT_EQ(s.code(), Status::Code::kResourceExhausted) << s.ToString();
+  EXPECT_NE(s.message().find("raise --memory (now 1 MiB) to at least "), std::string::npos) << s.ToString();
+
+  // The default (no --memory) is raised to what one slab needs.
+  opt.memory_limit_grows = true;
+  s = testing::import_file(dir / "v.raw", raw, dir / "v.voltree", opt);
+  EXPECT_TRUE(s.ok()) << s.ToString();
 }
 
 // kill -9 in the middle of an import: nothing opens as a store.
