@@ -57,8 +57,8 @@ class SegmentView {
     return __atomic_load_n(generation_word(i), __ATOMIC_ACQUIRE);
   }
   // The header's live fields, as the daemon last wrote them.
-  uint32_t lease_capacity() const { return live_u32(&wire::SegmentHeader::lease_capacity); }
-  uint32_t connection_share() const { return live_u32(&wire::SegmentHeader::connection_share); }
+  uint32_t lease_capacity() const { return live(&wire::SegmentHeader::lease_capacity); }
+  uint32_t connection_share() const { return live(&wire::SegmentHeader::connection_share); }
   // The blocks one batch of a large cut should hold: three quarters of the connection
   // share, the rest for the ancestors its rebuilds pin, which the daemon counts in the
   // share too (a spatially coherent batch of n blocks has about n/7 of them); half the
@@ -71,22 +71,21 @@ class SegmentView {
   }
   uint32_t batch_blocks(uint64_t block_bytes) const {
     const uint32_t cls = wire::slot_class_for(header_, block_bytes);
-    const uint64_t share = live_u64(&wire::SegmentHeader::connection_share_bytes);
+    const uint64_t share = live(&wire::SegmentHeader::connection_share_bytes);
     if (cls >= header_.class_count || share == 0) return batch_blocks();
     const uint64_t blocks = share / std::max<uint64_t>(wire::slot_cost(header_, cls), 1);
     return static_cast<uint32_t>(std::clamp<uint64_t>(blocks / 4 * 3, 1, 0xffffffffu));
   }
   // The header's live capacity fields in bytes.
-  uint64_t lease_capacity_bytes() const { return live_u64(&wire::SegmentHeader::lease_capacity_bytes); }
-  uint64_t connection_share_bytes() const { return live_u64(&wire::SegmentHeader::connection_share_bytes); }
+  uint64_t lease_capacity_bytes() const { return live(&wire::SegmentHeader::lease_capacity_bytes); }
+  uint64_t connection_share_bytes() const { return live(&wire::SegmentHeader::connection_share_bytes); }
 
  private:
   SegmentView() = default;
-  uint32_t live_u32(uint32_t wire::SegmentHeader::*field) const {
-    const auto* h = reinterpret_cast<const wire::SegmentHeader*>(base_);
-    return __atomic_load_n(&(h->*field), __ATOMIC_RELAXED);
-  }
-  uint64_t live_u64(uint64_t wire::SegmentHeader::*field) const {
+  // A field of the mapped header as the daemon last wrote it (the copy in header_ is
+  // the one read at attach).
+  template <typename T>
+  T live(T wire::SegmentHeader::*field) const {
     const auto* h = reinterpret_cast<const wire::SegmentHeader*>(base_);
     return __atomic_load_n(&(h->*field), __ATOMIC_RELAXED);
   }

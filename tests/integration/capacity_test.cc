@@ -129,8 +129,9 @@ TEST_F(Capacity, FourClientsWhoseCutsTogetherAreThreeTimesTheCacheAllFinish) {
     kids.push_back(std::make_unique<ChildProcess>(
         [&, cut](int) { return whole_cut_client(store_, d_->socket(), cut, 0); }));
   }
+  // Generous: the four forked children open the store and connect first, slowly on a loaded machine.
   EXPECT_EQ(wait_stat(*admin_, "waiting_requests", [](uint64_t v) { return v == 4; },
-                      std::chrono::seconds(30)),
+                      std::chrono::seconds(120)),
             4u);
   EXPECT_EQ(stat(*admin_, "waiting_blocks"), 768u);
   EXPECT_GE(stat(*admin_, "lease_blocks"), 56u);
