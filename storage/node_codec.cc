@@ -13,9 +13,12 @@
 namespace voltree {
 namespace {
 
-// codec.h. Format 4 (written): the details only, in escaped sections. Format 3 (read):
-// the same in sparse sections. Format 2 (written with the apron stored): the details, then
-// the apron, in sparse sections. Format 1 (dense byte planes) is not read.
+// codec.h. Format 5 (written, lossless details of voxels up to 32 bits): the predicted
+// details (below) in escaped sections. Format 4 (written for lossy and f64 details): the
+// details only, in escaped sections. Format 3 (read): the same in sparse sections. Format 2
+// (written with the apron stored): the details, then the apron, in sparse sections. Format
+// 1 (dense byte planes) is not read.
+constexpr uint8_t kFormatPredicted = 5;
 constexpr uint8_t kFormat = 4;
 constexpr uint8_t kFormatSparse = 3;
 constexpr uint8_t kFormatWithApron = 2;
@@ -65,6 +68,52 @@ void for_each_detail(const Dims3& b, F&& f) {
         int64_t row = (z * b.y + y) * b.x;
         for (int64_t x = x0; x < x0 + hx; ++x) f(row + x);
       }
+  }
+}
+
+// Prediction of the details (format 5; Said and Pearlman's S+P idea in 3-D): detail octant
+// o holds, along its lowest detail axis a, about minus the slope of the octant without that
+// axis (o - 2^a: the low-pass for o = 1, 2, 4, i.e. the parent's voxels; octants 2, 4 and 6
+// for 3, 5 and 6, 7). The S transform's h = v(2i) - v(2i + 1) is minus one voxel's step, and
+// the source's values i - 1 and i + 1 lie four voxels apart, so the prediction is
+// -(S(i + 1) - S(i - 1)) / 4 (one-sided, -(S(i + 1) - S(i)) / 2, at the octant's edges), and
+// the stored value is the residual h - prediction = h + p, p = floor(difference / 4). Every
+// source but the low-pass of octant 4 lies in the same z plane of the lifted block, which
+// the plane-by-plane decoder holds; octant 4 reads the parent's neighbouring planes.
+// bench/storage/coef_entropy.cc measured it: 3.7% (CT) to 13% (synth noise) fewer
+// coefficient bytes through the same escaped sections.
+inline int lowest_axis(int octant) { return __builtin_ctz(static_cast<unsigned>(octant)); }
+
+// p at position i of a line of n source values reached with `stride` (n >= 2).
+template <typename P, typename W>
+inline P slope_quarter(const W* s, int64_t i, int64_t n, int64_t stride) {
+  if (i == 0) return static_cast<P>(2 * (static_cast<P>(s[stride]) - static_cast<P>(s[0]))) >> 2;
+  if (i == n - 1)
+    return static_cast<P>(2 * (static_cast<P>(s[i * stride]) - static_cast<P>(s[(i - 1) * stride]))) >> 2;
+  return static_cast<P>(static_cast<P>(s[(i + 1) * stride]) - static_cast<P>(s[(i - 1) * stride])) >> 2;
+}
+
+// Replaces the details of the lifted block w (dims b) by their residuals, octants 7 to 1 so
+// that each source is still the true detail.
+template <typename W>
+void predict_details(W* w, const Dims3& b) {
+  const int64_t h[3] = {b.x / 2, b.y / 2, b.z / 2};
+  const int64_t stride[3] = {1, b.x, b.x * b.y};
+  for (int o = 7; o >= 1; --o) {
+    const int a = lowest_axis(o);
+    if (h[a] < 2) continue;
+    const int src = o - (1 << a);
+    const int64_t shift = (((o & 1) - (src & 1)) * h[0]) * stride[0] + ((((o >> 1) & 1) - ((src >> 1) & 1)) * h[1]) * stride[1] +
+                          ((((o >> 2) & 1) - ((src >> 2) & 1)) * h[2]) * stride[2];
+    const int64_t x0 = (src & 1) * h[0], y0 = ((src >> 1) & 1) * h[1], z0 = ((src >> 2) & 1) * h[2];
+    for (int64_t z = 0; z < h[2]; ++z)
+      for (int64_t y = 0; y < h[1]; ++y)
+        for (int64_t x = 0; x < h[0]; ++x) {
+          const int64_t i[3] = {x, y, z};
+          const int64_t at = (z0 + z) * stride[2] + (y0 + y) * stride[1] + (x0 + x);
+          const W* line = w + at - i[a] * stride[a];
+          w[at + shift] = static_cast<W>(w[at + shift] + slope_quarter<int64_t>(line, i[a], h[a], stride[a]));
+        }
   }
 }
 
@@ -142,8 +191,11 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
       W* dst = w.data() + (z * b.y + y) * b.x;
       for (int64_t x = 0; x < b.x; ++x) dst[x] = to_lift<T>(row[x]);
     }
-  out->coef.push_back(static_cast<char>(store_apron ? kFormatWithApron : kFormat));
   const bool root = n.level() == 0;
+  // Lossless details of voxels up to 32 bits are predicted (format 5); thresholded ones
+  // would predict from values the decoder never sees, f64 details code two sections.
+  const bool predicted = !store_apron && !root && threshold <= 0 && sizeof(W) <= 8;
+  out->coef.push_back(static_cast<char>(store_apron ? kFormatWithApron : (predicted ? kFormatPredicted : kFormat)));
   out->coef.push_back(static_cast<char>(root ? kRoot : kDetails));
   out->coef.append(4, '\0');
   size_t start = out->coef.size();
@@ -169,6 +221,7 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
     if (threshold > 0) {
       for_each_detail(b, [&](int64_t i) { put(std::abs(static_cast<double>(w[i])) <= threshold ? W{0} : w[i]); });
     } else {
+      if (predicted) predict_details<W>(w.data(), b);
       for_each_detail(b, [&](int64_t i) { put(w[i]); });
     }
   }
@@ -215,7 +268,24 @@ inline void inverse_x_to(const W* __restrict l, const W* __restrict d, int64_t h
 // their work.
 // W is the lifting integer: LiftInt<T>, or int16_t for i16 nodes whose values span at most
 // 8191 (then every coefficient and every intermediate fits: |detail| <= 4 * span).
-template <typename T, typename W, int Wb>
+// Format 5: removes the prediction from one quadrant of hx × hy residuals `r`, the source
+// quadrant `src` (already true values) read along x (Axis 0) or y (Axis 1).
+template <typename P, typename W, int Axis>
+[[gnu::always_inline]] inline void unpredict_quadrant(const W* __restrict src, W* __restrict r, int64_t hx,
+                                                      int64_t hy) {
+  if ((Axis == 0 ? hx : hy) < 2) return;
+  for (int64_t j = 0; j < hy; ++j) {
+    W* row = r + j * hx;
+    if constexpr (Axis == 0) {
+      const W* s = src + j * hx;
+      for (int64_t i = 0; i < hx; ++i) row[i] = static_cast<W>(row[i] - slope_quarter<P>(s, i, hx, 1));
+    } else {
+      for (int64_t i = 0; i < hx; ++i) row[i] = static_cast<W>(row[i] - slope_quarter<P>(src + i, j, hy, hx));
+    }
+  }
+}
+
+template <typename T, typename W, int Wb, bool Pred>
 [[gnu::always_inline]] inline void inverse_details(const Dims3& b, int octant, const T* parent,
                                                    const SectionPlanes& d, T* out) {
   const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2, plane = b.x * b.y;
@@ -242,6 +312,31 @@ template <typename T, typename W, int Wb>
       W* q = (o < 4 ? lo : hi) + (o & 3) * quad;
       unzigzag_planes<W, Wb>(d.data, d.n, (o - 1) * band + i * quad, quad, q);
     }
+    if constexpr (Pred) {
+      // The order makes every source true before it is read: 1, 2 from the low-pass, 3
+      // from 2, 4 from the parent's planes i - 1 and i + 1, 5 and 6 from 4, 7 from 6.
+      // The i16 narrow path's residuals fit 16 bits, their slopes may not: P is wider.
+      using P = std::conditional_t<std::is_same_v<W, int16_t> && sizeof(T) == 2, int32_t, W>;
+      unpredict_quadrant<P, W, 0>(lo, lo + quad, hx, hy);
+      unpredict_quadrant<P, W, 1>(lo, lo + 2 * quad, hx, hy);
+      unpredict_quadrant<P, W, 0>(lo + 2 * quad, lo + 3 * quad, hx, hy);
+      if (hz >= 2) {
+        const int64_t za_ = i == 0 ? 0 : i - 1, zb_ = i == hz - 1 ? i : i + 1;
+        const bool two = zb_ - za_ == 2;
+        for (int64_t y = 0; y < hy; ++y) {
+          const T* pa = parent + apron_index(b, px, py + y, pz + za_);
+          const T* pb = parent + apron_index(b, px, py + y, pz + zb_);
+          W* row = hi + y * hx;
+          for (int64_t x = 0; x < hx; ++x) {
+            const P diff = static_cast<P>(static_cast<P>(to_lift<T>(pb[x])) - static_cast<P>(to_lift<T>(pa[x])));
+            row[x] = static_cast<W>(row[x] - (static_cast<P>(two ? diff : 2 * diff) >> 2));
+          }
+        }
+      }
+      unpredict_quadrant<P, W, 0>(hi, hi + quad, hx, hy);
+      unpredict_quadrant<P, W, 1>(hi, hi + 2 * quad, hx, hy);
+      unpredict_quadrant<P, W, 0>(hi + 2 * quad, hi + 3 * quad, hx, hy);
+    }
     haar_inverse_step(lo, hi, plane, za, zb);  // z: planes 2i and 2i + 1
     for (int k = 0; k < 2; ++k) {
       const W* zp = k ? zb : za;
@@ -266,28 +361,35 @@ template <typename T, typename W, int Wb>
 #define VOLTREE_DECODE_CLONES
 #endif
 
-template <typename T>
-VOLTREE_DECODE_CLONES void inverse_details_any(const Dims3& b, int octant, const T* parent,
-                                               const SectionPlanes& d, bool narrow, T* out) {
+template <typename T, bool Pred>
+[[gnu::always_inline]] inline void inverse_details_width(const Dims3& b, int octant, const T* parent, const SectionPlanes& d, bool narrow,
+                           T* out) {
   using W = LiftInt<T>;
   if constexpr (std::is_same_v<T, int16_t>) {
     if (narrow && d.width <= 2) {
-      if (d.width == 1) return inverse_details<T, int16_t, 1>(b, octant, parent, d, out);
-      return inverse_details<T, int16_t, 2>(b, octant, parent, d, out);
+      if (d.width == 1) return inverse_details<T, int16_t, 1, Pred>(b, octant, parent, d, out);
+      return inverse_details<T, int16_t, 2, Pred>(b, octant, parent, d, out);
     }
   }
   // decode_section_planes has checked width <= sizeof(W).
   constexpr size_t kW = sizeof(W);
   switch (d.width) {
-    case 1: return inverse_details<T, W, 1>(b, octant, parent, d, out);
-    case 2: return inverse_details<T, W, 2>(b, octant, parent, d, out);
-    case 3: if constexpr (kW >= 4) return inverse_details<T, W, 3>(b, octant, parent, d, out); break;
-    case 4: if constexpr (kW >= 4) return inverse_details<T, W, 4>(b, octant, parent, d, out); break;
-    case 5: if constexpr (kW == 8) return inverse_details<T, W, 5>(b, octant, parent, d, out); break;
-    case 6: if constexpr (kW == 8) return inverse_details<T, W, 6>(b, octant, parent, d, out); break;
-    case 7: if constexpr (kW == 8) return inverse_details<T, W, 7>(b, octant, parent, d, out); break;
-    case 8: if constexpr (kW == 8) return inverse_details<T, W, 8>(b, octant, parent, d, out); break;
+    case 1: return inverse_details<T, W, 1, Pred>(b, octant, parent, d, out);
+    case 2: return inverse_details<T, W, 2, Pred>(b, octant, parent, d, out);
+    case 3: if constexpr (kW >= 4) return inverse_details<T, W, 3, Pred>(b, octant, parent, d, out); break;
+    case 4: if constexpr (kW >= 4) return inverse_details<T, W, 4, Pred>(b, octant, parent, d, out); break;
+    case 5: if constexpr (kW == 8) return inverse_details<T, W, 5, Pred>(b, octant, parent, d, out); break;
+    case 6: if constexpr (kW == 8) return inverse_details<T, W, 6, Pred>(b, octant, parent, d, out); break;
+    case 7: if constexpr (kW == 8) return inverse_details<T, W, 7, Pred>(b, octant, parent, d, out); break;
+    case 8: if constexpr (kW == 8) return inverse_details<T, W, 8, Pred>(b, octant, parent, d, out); break;
   }
+}
+
+template <typename T>
+VOLTREE_DECODE_CLONES void inverse_details_any(const Dims3& b, int octant, const T* parent,
+                                               const SectionPlanes& d, bool narrow, bool predicted, T* out) {
+  if (predicted) return inverse_details_width<T, true>(b, octant, parent, d, narrow, out);
+  return inverse_details_width<T, false>(b, octant, parent, d, narrow, out);
 }
 
 // f64 details (LiftInt is 128 bits): the two sections (low and high parts, split_wide)
@@ -341,8 +443,10 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   using W = LiftInt<T>;
   const Dims3 b = layout.block();
   const uint8_t format = coef.size() >= 6 ? static_cast<uint8_t>(coef[0]) : 0;
-  if (format != kFormat && format != kFormatSparse && format != kFormatWithApron)
+  if (format != kFormatPredicted && format != kFormat && format != kFormatSparse && format != kFormatWithApron)
     return Status::Corruption(n.ToString() + ": unknown coefficient format");
+  if (format == kFormatPredicted && (sizeof(W) > 8 || static_cast<uint8_t>(coef[1]) == kRoot))
+    return Status::Corruption(n.ToString() + ": predicted coefficients of a root or of f64 voxels");
   const bool root = static_cast<uint8_t>(coef[1]) == kRoot;
   if (root != (n.level() == 0)) return Status::Corruption(n.ToString() + ": wrong coefficient kind");
   if (!root && parent == nullptr) return Status::InvalidArgument(n.ToString() + ": parent needed");
@@ -369,7 +473,7 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   } else {
     SectionPlanes d;
     RETURN_IF_ERROR(decode_section_planes(coef, &pos, b.count() - b.count() / 8, sizeof(W), &d));
-    inverse_details_any<T>(b, Layout::octant(n), parent, d, narrow, out);
+    inverse_details_any<T>(b, Layout::octant(n), parent, d, narrow, format == kFormatPredicted, out);
   }
   // Voxels past the level's edge are the clamped copies of the last valid ones (the lifting
   // of cells wholly outside the volume does not preserve them).
