@@ -1,6 +1,7 @@
 // Coding of a node's coefficients for the "coef" database. Only codec.cc includes zstd.h.
 //
-//   byte 0      format: 4 (2 with the apron stored; 3 is still read)   stored on disk
+//   byte 0      format: 5 (predicted details, node_codec.cc) or 4 (2 with the apron stored;
+//               3 is still read)                                       stored on disk
 //   byte 1      kind: 0 details (the 7 detail octants of the lifted block), 1 root voxels
 //   bytes 2..5  length of the first section (u32 LE)
 //   section 1   the details (or the root's voxels as x-deltas)

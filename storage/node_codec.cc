@@ -93,12 +93,30 @@ inline P slope_quarter(const W* s, int64_t i, int64_t n, int64_t stride) {
   return static_cast<P>(static_cast<P>(s[(i + 1) * stride]) - static_cast<P>(s[(i - 1) * stride])) >> 2;
 }
 
+// The low-pass is read only where the level is valid (lowpass_extent), and replicated past
+// it: there the decoder's parent holds clamped copies of its own voxels, not this block's
+// low-pass, and the encoder and the decoder must predict from the same values.
+// Low-pass values per axis that the parent holds as they are: ceil(valid voxels / 2).
+inline Dims3 lowpass_extent(const Layout& layout, NodeId n) {
+  const Dims3 vt = layout.valid_tile(n).size();
+  return {(vt.x + 1) / 2, (vt.y + 1) / 2, (vt.z + 1) / 2};
+}
+
 // Replaces the details of the lifted block w (dims b) by their residuals, octants 7 to 1 so
 // that each source is still the true detail.
 template <typename W>
-void predict_details(W* w, const Dims3& b) {
+void predict_details(W* w, const Dims3& b, const Dims3& lowpass) {
   const int64_t h[3] = {b.x / 2, b.y / 2, b.z / 2};
   const int64_t stride[3] = {1, b.x, b.x * b.y};
+  // The low-pass octant is not stored: past the valid low-pass it becomes the replicated
+  // values the decoder reads from the parent (lowpass_source).
+  if (lowpass.x < h[0] || lowpass.y < h[1] || lowpass.z < h[2]) {
+    for (int64_t z = 0; z < h[2]; ++z)
+      for (int64_t y = 0; y < h[1]; ++y)
+        for (int64_t x = 0; x < h[0]; ++x)
+          w[z * stride[2] + y * stride[1] + x] =
+              w[std::min(z, lowpass.z - 1) * stride[2] + std::min(y, lowpass.y - 1) * stride[1] + std::min(x, lowpass.x - 1)];
+  }
   for (int o = 7; o >= 1; --o) {
     const int a = lowest_axis(o);
     if (h[a] < 2) continue;
@@ -221,8 +239,25 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
     if (threshold > 0) {
       for_each_detail(b, [&](int64_t i) { put(std::abs(static_cast<double>(w[i])) <= threshold ? W{0} : w[i]); });
     } else {
-      if (predicted) predict_details<W>(w.data(), b);
       for_each_detail(b, [&](int64_t i) { put(w[i]); });
+      if (predicted) {
+        // Predicted only where it pays, judged by the residuals' magnitude (the bits they
+        // take, to a first approximation) against the details', since decoding them costs
+        // 10-25% more time (docs/BENCHMARKS.md, "Predicted details").
+        double before = 0, after = 0;
+        for_each_detail(b, [&](int64_t i) { before += std::abs(static_cast<double>(w[i])); });
+        predict_details<W>(w.data(), b, lowpass_extent(layout, n));
+        for_each_detail(b, [&](int64_t i) { after += std::abs(static_cast<double>(w[i])); });
+        // 0.85 measured best of 0.75-1: the CT's and rm's decode lose 10% instead of 20%,
+        // at the same store size or smaller (residuals a little smaller in magnitude but
+        // spread wider code no smaller).
+        if (after <= 0.85 * before) {
+          k = 0;
+          for_each_detail(b, [&](int64_t i) { put(w[i]); });
+        } else {
+          out->coef[0] = static_cast<char>(kFormat);
+        }
+      }
     }
   }
   const SectionCoding coding = store_apron ? SectionCoding::kSparse : SectionCoding::kEscaped;
@@ -270,36 +305,62 @@ inline void inverse_x_to(const W* __restrict l, const W* __restrict d, int64_t h
 // 8191 (then every coefficient and every intermediate fits: |detail| <= 4 * span).
 // Format 5: removes the prediction from one quadrant of hx × hy residuals `r`, the source
 // quadrant `src` (already true values) read along x (Axis 0) or y (Axis 1).
+// The edges of each line apart, so that the inner loops vectorise.
 template <typename P, typename W, int Axis>
 [[gnu::always_inline]] inline void unpredict_quadrant(const W* __restrict src, W* __restrict r, int64_t hx,
                                                       int64_t hy) {
-  if ((Axis == 0 ? hx : hy) < 2) return;
-  for (int64_t j = 0; j < hy; ++j) {
-    W* row = r + j * hx;
-    if constexpr (Axis == 0) {
+  const auto quarter = [](P d) { return static_cast<P>(d >> 2); };
+  if constexpr (Axis == 0) {
+    if (hx < 2) return;
+    for (int64_t j = 0; j < hy; ++j) {
+      W* row = r + j * hx;
       const W* s = src + j * hx;
-      for (int64_t i = 0; i < hx; ++i) row[i] = static_cast<W>(row[i] - slope_quarter<P>(s, i, hx, 1));
-    } else {
-      for (int64_t i = 0; i < hx; ++i) row[i] = static_cast<W>(row[i] - slope_quarter<P>(src + i, j, hy, hx));
+      row[0] = static_cast<W>(row[0] - quarter(static_cast<P>(2 * (static_cast<P>(s[1]) - static_cast<P>(s[0])))));
+      for (int64_t i = 1; i < hx - 1; ++i)
+        row[i] = static_cast<W>(row[i] - quarter(static_cast<P>(static_cast<P>(s[i + 1]) - static_cast<P>(s[i - 1]))));
+      row[hx - 1] = static_cast<W>(
+          row[hx - 1] - quarter(static_cast<P>(2 * (static_cast<P>(s[hx - 1]) - static_cast<P>(s[hx - 2])))));
+    }
+  } else {
+    if (hy < 2) return;
+    for (int64_t j = 0; j < hy; ++j) {
+      W* row = r + j * hx;
+      const int64_t a = j == 0 ? 0 : j - 1, b = j == hy - 1 ? j : j + 1;
+      const W* sa = src + a * hx;
+      const W* sb = src + b * hx;
+      if (b - a == 2) {
+        for (int64_t i = 0; i < hx; ++i)
+          row[i] = static_cast<W>(row[i] - quarter(static_cast<P>(static_cast<P>(sb[i]) - static_cast<P>(sa[i]))));
+      } else {
+        for (int64_t i = 0; i < hx; ++i)
+          row[i] = static_cast<W>(row[i] - quarter(static_cast<P>(2 * (static_cast<P>(sb[i]) - static_cast<P>(sa[i])))));
+      }
     }
   }
 }
 
 template <typename T, typename W, int Wb, bool Pred>
 [[gnu::always_inline]] inline void inverse_details(const Dims3& b, int octant, const T* parent,
-                                                   const SectionPlanes& d, T* out) {
+                                                   const SectionPlanes& d, const Dims3& lowpass, T* out) {
   const int64_t hx = b.x / 2, hy = b.y / 2, hz = b.z / 2, plane = b.x * b.y;
   const int64_t quad = hx * hy;     // values of one quadrant
   const int64_t band = quad * hz;   // values of one detail octant in the stream
   auto& buf = work<W>(scratch());
-  if (buf.size() < static_cast<size_t>(6 * plane)) buf.resize(6 * plane);
+  if (buf.size() < static_cast<size_t>(7 * plane)) buf.resize(7 * plane);
   W* lo = buf.data();
   W* hi = lo + plane;
   W* za = hi + plane;
   W* zb = za + plane;
   W* ya = zb + plane;       // even output rows: quadrant x half 0, then 1
   W* yb = ya + 2 * quad;    // odd output rows
+  W* lp = lo + 6 * plane;   // format 5 at the volume's edge: the replicated low-pass plane
+  const bool edge = Pred && (lowpass.x < hx || lowpass.y < hy || lowpass.z < hz);
   const int64_t px = (octant & 1) * hx, py = ((octant >> 1) & 1) * hy, pz = ((octant >> 2) & 1) * hz;
+  // The parent's octant at the replicated position (x, y, z): what the encoder predicted from.
+  auto lowpass_source = [&](int64_t x, int64_t y, int64_t z) {
+    return static_cast<W>(to_lift<T>(parent[apron_index(b, px + std::min(x, lowpass.x - 1), py + std::min(y, lowpass.y - 1),
+                                                        pz + std::min(z, lowpass.z - 1))]));
+  };
   for (int64_t i = 0; i < hz; ++i) {
     // Quadrant 0 of the low plane: the parent's octant, row by row.
     for (int64_t y = 0; y < hy; ++y) {
@@ -317,19 +378,33 @@ template <typename T, typename W, int Wb, bool Pred>
       // from 2, 4 from the parent's planes i - 1 and i + 1, 5 and 6 from 4, 7 from 6.
       // The i16 narrow path's residuals fit 16 bits, their slopes may not: P is wider.
       using P = std::conditional_t<std::is_same_v<W, int16_t> && sizeof(T) == 2, int32_t, W>;
-      unpredict_quadrant<P, W, 0>(lo, lo + quad, hx, hy);
-      unpredict_quadrant<P, W, 1>(lo, lo + 2 * quad, hx, hy);
+      const W* l0 = lo;
+      if (edge) {
+        for (int64_t y = 0; y < hy; ++y)
+          for (int64_t x = 0; x < hx; ++x) lp[y * hx + x] = lowpass_source(x, y, i);
+        l0 = lp;
+      }
+      unpredict_quadrant<P, W, 0>(l0, lo + quad, hx, hy);
+      unpredict_quadrant<P, W, 1>(l0, lo + 2 * quad, hx, hy);
       unpredict_quadrant<P, W, 0>(lo + 2 * quad, lo + 3 * quad, hx, hy);
       if (hz >= 2) {
         const int64_t za_ = i == 0 ? 0 : i - 1, zb_ = i == hz - 1 ? i : i + 1;
         const bool two = zb_ - za_ == 2;
         for (int64_t y = 0; y < hy; ++y) {
+          W* row = hi + y * hx;
+          if (edge) {
+            for (int64_t x = 0; x < hx; ++x) {
+              const P diff = static_cast<P>(static_cast<P>(lowpass_source(x, y, zb_)) - static_cast<P>(lowpass_source(x, y, za_)));
+              row[x] = static_cast<W>(row[x] - (static_cast<P>(two ? diff : 2 * diff) >> 2));
+            }
+            continue;
+          }
           const T* pa = parent + apron_index(b, px, py + y, pz + za_);
           const T* pb = parent + apron_index(b, px, py + y, pz + zb_);
-          W* row = hi + y * hx;
+          const int shift = two ? 2 : 1;  // 2 * diff >> 2 == diff >> 1
           for (int64_t x = 0; x < hx; ++x) {
             const P diff = static_cast<P>(static_cast<P>(to_lift<T>(pb[x])) - static_cast<P>(to_lift<T>(pa[x])));
-            row[x] = static_cast<W>(row[x] - (static_cast<P>(two ? diff : 2 * diff) >> 2));
+            row[x] = static_cast<W>(row[x] - static_cast<P>(diff >> shift));
           }
         }
       }
@@ -362,34 +437,36 @@ template <typename T, typename W, int Wb, bool Pred>
 #endif
 
 template <typename T, bool Pred>
-[[gnu::always_inline]] inline void inverse_details_width(const Dims3& b, int octant, const T* parent, const SectionPlanes& d, bool narrow,
-                           T* out) {
+[[gnu::always_inline]] inline void inverse_details_width(const Dims3& b, int octant, const T* parent,
+                                                         const SectionPlanes& d, bool narrow, const Dims3& lowpass,
+                                                         T* out) {
   using W = LiftInt<T>;
   if constexpr (std::is_same_v<T, int16_t>) {
     if (narrow && d.width <= 2) {
-      if (d.width == 1) return inverse_details<T, int16_t, 1, Pred>(b, octant, parent, d, out);
-      return inverse_details<T, int16_t, 2, Pred>(b, octant, parent, d, out);
+      if (d.width == 1) return inverse_details<T, int16_t, 1, Pred>(b, octant, parent, d, lowpass, out);
+      return inverse_details<T, int16_t, 2, Pred>(b, octant, parent, d, lowpass, out);
     }
   }
   // decode_section_planes has checked width <= sizeof(W).
   constexpr size_t kW = sizeof(W);
   switch (d.width) {
-    case 1: return inverse_details<T, W, 1, Pred>(b, octant, parent, d, out);
-    case 2: return inverse_details<T, W, 2, Pred>(b, octant, parent, d, out);
-    case 3: if constexpr (kW >= 4) return inverse_details<T, W, 3, Pred>(b, octant, parent, d, out); break;
-    case 4: if constexpr (kW >= 4) return inverse_details<T, W, 4, Pred>(b, octant, parent, d, out); break;
-    case 5: if constexpr (kW == 8) return inverse_details<T, W, 5, Pred>(b, octant, parent, d, out); break;
-    case 6: if constexpr (kW == 8) return inverse_details<T, W, 6, Pred>(b, octant, parent, d, out); break;
-    case 7: if constexpr (kW == 8) return inverse_details<T, W, 7, Pred>(b, octant, parent, d, out); break;
-    case 8: if constexpr (kW == 8) return inverse_details<T, W, 8, Pred>(b, octant, parent, d, out); break;
+    case 1: return inverse_details<T, W, 1, Pred>(b, octant, parent, d, lowpass, out);
+    case 2: return inverse_details<T, W, 2, Pred>(b, octant, parent, d, lowpass, out);
+    case 3: if constexpr (kW >= 4) return inverse_details<T, W, 3, Pred>(b, octant, parent, d, lowpass, out); break;
+    case 4: if constexpr (kW >= 4) return inverse_details<T, W, 4, Pred>(b, octant, parent, d, lowpass, out); break;
+    case 5: if constexpr (kW == 8) return inverse_details<T, W, 5, Pred>(b, octant, parent, d, lowpass, out); break;
+    case 6: if constexpr (kW == 8) return inverse_details<T, W, 6, Pred>(b, octant, parent, d, lowpass, out); break;
+    case 7: if constexpr (kW == 8) return inverse_details<T, W, 7, Pred>(b, octant, parent, d, lowpass, out); break;
+    case 8: if constexpr (kW == 8) return inverse_details<T, W, 8, Pred>(b, octant, parent, d, lowpass, out); break;
   }
 }
 
 template <typename T>
 VOLTREE_DECODE_CLONES void inverse_details_any(const Dims3& b, int octant, const T* parent,
-                                               const SectionPlanes& d, bool narrow, bool predicted, T* out) {
-  if (predicted) return inverse_details_width<T, true>(b, octant, parent, d, narrow, out);
-  return inverse_details_width<T, false>(b, octant, parent, d, narrow, out);
+                                               const SectionPlanes& d, bool narrow, bool predicted,
+                                               const Dims3& lowpass, T* out) {
+  if (predicted) return inverse_details_width<T, true>(b, octant, parent, d, narrow, lowpass, out);
+  return inverse_details_width<T, false>(b, octant, parent, d, narrow, lowpass, out);
 }
 
 // f64 details (LiftInt is 128 bits): the two sections (low and high parts, split_wide)
@@ -473,7 +550,8 @@ Status decode_typed(const Layout& layout, NodeId n, std::string_view coef, const
   } else {
     SectionPlanes d;
     RETURN_IF_ERROR(decode_section_planes(coef, &pos, b.count() - b.count() / 8, sizeof(W), &d));
-    inverse_details_any<T>(b, Layout::octant(n), parent, d, narrow, format == kFormatPredicted, out);
+    inverse_details_any<T>(b, Layout::octant(n), parent, d, narrow, format == kFormatPredicted,
+                           lowpass_extent(layout, n), out);
   }
   // Voxels past the level's edge are the clamped copies of the last valid ones (the lifting
   // of cells wholly outside the volume does not preserve them).

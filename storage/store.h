@@ -34,13 +34,16 @@
 namespace voltree {
 
 inline constexpr char kStoreMagic[] = "voltree-store";
+// 6: format 5 whose lossless details may be predicted (coefficient format 5, node_codec.cc:
+// S+P prediction of each detail octant, chosen per node where it pays). Builds that read
+// at most 5 refuse a format-6 store at open instead of failing on its nodes.
 // 5: the values of up to 64 nodes in one LMDB value (a pack, storage/pack.h; db "pack"
 // instead of node/coef/hist/corr), a child's histogram derived from its table; otherwise 4.
 // 4: no apron stored (the Reconstructor assembles it from the neighbours), escaped
 // sections (codec.h); 3: the same with sparse sections; 2: apron stored, sparse sections.
-// This build writes 5 (and 2 with --store-apron) and reads 2 to 5; format 1 (dense byte
+// This build writes 6 (and 2 with --store-apron) and reads 2 to 6; format 1 (dense byte
 // planes) is refused.
-inline constexpr int kStoreFormatVersion = 5;
+inline constexpr int kStoreFormatVersion = 6;
 inline constexpr int kFirstPackedFormatVersion = 5;
 inline constexpr int kOldestReadableFormatVersion = 2;
 
