@@ -87,7 +87,7 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
   selector_errors_ = -1;
   opacity_.reset();
   last_estimate_ = {};
-  nu_.clear();
+  visibility_.clear();
   single_loaded_ = false;
   renderer_->forget_bricks();
   return Status::Ok();
@@ -114,10 +114,6 @@ Status FramePipeline::ensure_selector() {
                      LodSelector::Create(*model_, geometry_.layout, geometry_.spacing));
     selector_.emplace(std::move(selector));
     selector_->set_transfer_function(tf_tables_);
-    boxes_.resize(selector_->node_count());
-    for (int64_t i = 0; i < selector_->node_count(); ++i) {
-      selector_->physical_box(i, &boxes_[i].lo, &boxes_[i].hi);
-    }
   }
   return Status::Ok();
 }
@@ -176,12 +172,17 @@ Status FramePipeline::estimate_visibility(const FrameRequest& rq, FrameReport* r
     return Status::Ok();
   }
   if (rq.progressive) vis_options.front_fraction = std::clamp(rq.front_fraction, 0.05, 1.0);
-  // A full estimate starts afresh (as `voltree render`); a front part keeps the ν behind it
-  // from the last estimate of this TF.
+  // A full estimate starts afresh (as `voltree render`); a front part takes the ν behind it
+  // from the last estimate of this TF (VisibilityField: one estimate back).
   if (vis_options.front_fraction >= 1.0 || !last_estimate_.valid || last_estimate_.generation != tf_generation_) {
-    nu_.clear();
+    visibility_.clear();
   }
-  RETURN_IF_ERROR(gpu_visibility_->estimate(vcamera, *opacity_, boxes_, vis_options, &nu_));
+  // The tables only (issue 21): ν is evaluated when the selection reaches a node.
+  const Status estimated = gpu_visibility_->estimate(vcamera, *opacity_, vis_options, &visibility_);
+  if (!estimated.ok()) {
+    last_estimate_ = {};
+    return estimated;
+  }
   last_estimate_ = {true, vis_options.front_fraction >= 1.0, rq.view, vw, vh, tf_generation_, vcamera.forward()};
   report->visibility_ms = ms_since(t_visibility);
   return Status::Ok();
@@ -193,7 +194,7 @@ Status FramePipeline::estimate_visibility(const FrameRequest& rq, FrameReport* r
 bool FramePipeline::visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const {
   const LastEstimate& e = last_estimate_;
   if (!e.valid || e.generation != tf_generation_ || e.width != vcamera.width() ||
-      e.height != vcamera.height() || nu_.size() != boxes_.size()) {
+      e.height != vcamera.height() || !visibility_.valid()) {
     return false;
   }
   const bool same_place = e.view.zoom == rq.view.zoom && e.view.pan_x == rq.view.pan_x &&
@@ -339,23 +340,26 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
     RETURN_IF_ERROR(ensure_selector());
     RETURN_IF_ERROR(ensure_errors(rq.reading.error));
     report.errors_ms = ms_since(t_errors);
-    // Visibility (render/visibility.h): the low-resolution level composited on the GPU.
-    const float* visibility = nullptr;
-    if (rq.reading.visibility) {
-      RETURN_IF_ERROR(estimate_visibility(rq, &report));
-      visibility = nu_.data();
-    }
+    // Visibility (render/visibility.h): the low-resolution level composited on the GPU, its
+    // tables kept; ν of a node evaluated when the refinement reaches it (prioritise_ms).
+    const bool visibility = rq.reading.visibility;
+    if (visibility) RETURN_IF_ERROR(estimate_visibility(rq, &report));
     const auto t_prioritise = Clock::now();
-    LodCut lod = selector_->select(camera, rq.reading, visibility, rq.budget);
+    LodCut lod = visibility ? selector_->select(camera, rq.reading, visibility_, rq.budget)
+                            : selector_->select(camera, rq.reading, nullptr, rq.budget);
     report.prioritise_ms = ms_since(t_prioritise);
     // A table the selection read was damaged: this frame's errors are not the store's.
     RETURN_IF_ERROR(model_->status());
-    if (visibility != nullptr && !report.visibility_reused && rq.publish_visibility &&
+    if (visibility && !report.visibility_reused && rq.publish_visibility &&
         std::string(source_->kind()) == "daemon") {
-      // Prefetch hints for the daemon: the cut's visibility.
+      // Prefetch hints for the daemon: the cut's visibility (its nodes only).
       std::vector<std::pair<NodeId, float>> published;
       published.reserve(lod.nodes.size());
-      for (NodeId n : lod.nodes) published.emplace_back(n, nu_[selector_->index_of(n)]);
+      for (NodeId n : lod.nodes) {
+        Vec3 lo, hi;
+        selector_->physical_box(selector_->index_of(n), &lo, &hi);
+        published.emplace_back(n, visibility_.nu(lo, hi));
+      }
       RETURN_IF_ERROR(source_->publish_visibility(published));
     }
     cut = std::move(lod.nodes);

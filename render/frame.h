@@ -12,10 +12,11 @@
 // bricks already resident are not uploaded again), the store's ErrorModel (opened once, at
 // the first frame that needs it: store-backed, its tables read as the selection reaches
 // them, storage/errors.h), the per-node errors per error metric (computed once per
-// TF), the LodSelector, the visibility level's opacity volume (once per TF) and the GPU
-// visibility estimator. A frame is a pure function of (view, size, TF, budget, metric,
-// visibility, render options) up to the rounding of the brick atlas's coordinates: where a
-// brick sits in the atlas can change a few pixels by ΔE < 1 (tests/render/frame_test.cc).
+// TF), the LodSelector, the visibility level's opacity volume (once per TF), the GPU
+// visibility estimator and its last estimate's tables (VisibilityField: ν on demand). A
+// frame is a pure function of (view, size, TF, budget, metric, visibility, render options)
+// up to the rounding of the brick atlas's coordinates: where a brick sits in the atlas can
+// change a few pixels by ΔE < 1 (tests/render/frame_test.cc).
 //
 // REQUIRES: the GlContext is current on the calling thread for every call and the
 // destructor; `store` and `source` outlive the pipeline. One thread.
@@ -226,8 +227,9 @@ class FramePipeline {
   std::optional<OpacityVolume> opacity_;
   uint64_t opacity_generation_ = 0;
   std::unique_ptr<GpuVisibility> gpu_visibility_;
-  std::vector<VisibilityBox> boxes_;
-  std::vector<float> nu_;
+  // The last estimate's tables (and, after a front part, the one before): ν on demand for
+  // the nodes the selection reaches, no array over every node (issue 21).
+  VisibilityField visibility_;
   bool single_loaded_ = false;
   // The last visibility estimate (for the savings).
   struct LastEstimate {

@@ -162,7 +162,7 @@ double accumulated_opacity_factor(double alpha, double t) {
 }  // namespace
 
 LodSelector::ViewTerms LodSelector::view_terms(const Camera& camera, const LodReading& reading,
-                                               const float* visibility) const {
+                                               const NodeVisibility* visibility) const {
   return {&camera,
           &reading,
           visibility,
@@ -198,7 +198,7 @@ LodSelector::Priority LodSelector::priority(int64_t i, const ViewTerms& v) const
   if (r.empty()) return p;
   p.inside = true;
   const double a = static_cast<double>(r.x1 - r.x0) * (r.y1 - r.y0) * v.inv_pixels;
-  const double nu = v.visibility && reading.visibility ? static_cast<double>(v.visibility[i]) : 1.0;
+  const double nu = v.visibility && reading.visibility ? static_cast<double>(v.visibility->nu(i, lo, hi)) : 1.0;
   double thickness = 1;
   if (reading.thickness != LodThickness::kOff) {
     const double t = average_thickness(lo, hi, v.eye, v.min_spacing);
@@ -232,7 +232,9 @@ void LodSelector::prioritise(const Camera& camera, const LodReading& reading, co
   importance->resize(n);
   if (tie) tie->resize(n);
   if (inside) inside->resize(n);
-  const ViewTerms v = view_terms(camera, reading, visibility);
+  const std::optional<ArrayVisibility> array =
+      visibility ? std::optional<ArrayVisibility>(visibility) : std::nullopt;
+  const ViewTerms v = view_terms(camera, reading, array ? &*array : nullptr);
   for (int64_t i = 0; i < n; ++i) {
     const Priority p = priority(i, v);
     (*importance)[i] = p.importance;
@@ -243,6 +245,18 @@ void LodSelector::prioritise(const Camera& camera, const LodReading& reading, co
 
 LodCut LodSelector::select(const Camera& camera, const LodReading& reading, const float* visibility,
                            int64_t budget) {
+  if (visibility == nullptr) return select_with(camera, reading, nullptr, budget);
+  const ArrayVisibility array(visibility);
+  return select_with(camera, reading, &array, budget);
+}
+
+LodCut LodSelector::select(const Camera& camera, const LodReading& reading, const NodeVisibility& visibility,
+                           int64_t budget) {
+  return select_with(camera, reading, &visibility, budget);
+}
+
+LodCut LodSelector::select_with(const Camera& camera, const LodReading& reading,
+                                const NodeVisibility* visibility, int64_t budget) {
   const ViewTerms v = view_terms(camera, reading, visibility);
   return refine_in_order(
       camera, budget, [&](int32_t i) { return !screen_rect(i, v).empty(); },

@@ -6,7 +6,9 @@
 //                                                children from the model's ids)
 //   set_transfer_function(tf)                    per TF edit: which nodes are empty under it
 //   set_errors(errors)                           per TF edit: e and |CIELUV(c(m)α(m))|
-//   select(camera, reading, visibility, budget)  per frame: the cut, front to back
+//   select(camera, reading, visibility, budget)  per frame: the cut, front to back (ν of
+//                                                the nodes it reaches, asked of a
+//                                                NodeVisibility: render/node_visibility.h)
 //
 // Importance: the readings of Eqn 5 as orthogonal choices (issue 14), a `LodReading`:
 //   I = E · e · T · A · N
@@ -53,6 +55,7 @@
 #include <vector>
 
 #include "render/camera.h"
+#include "render/node_visibility.h"
 #include "storage/errors.h"
 #include "storage/layout.h"
 #include "storage/lazy_errors.h"
@@ -142,7 +145,12 @@ class LodSelector {
   }
 
   // The cut for `budget` blocks (0: no limit), sorted front to back. Evaluates only the
-  // nodes the refinement reaches: the cut and its frontier (the children of refined nodes).
+  // nodes the refinement reaches: the cut and its frontier (the children of refined nodes);
+  // ν is asked of `visibility` for those nodes only (a VisibilityField: no array over every
+  // node, issue 21).
+  LodCut select(const Camera& camera, const LodReading& reading, const NodeVisibility& visibility,
+                int64_t budget);
+  // The same with ν from an array over every node (dense index; null: ν = 1).
   LodCut select(const Camera& camera, const LodReading& reading, const float* visibility,
                 int64_t budget);
   LodCut select(const Camera& camera, LodMetric metric, const float* visibility, int64_t budget) {
@@ -184,11 +192,13 @@ class LodSelector {
   struct ViewTerms {
     const Camera* camera;
     const LodReading* reading;
-    const float* visibility;
+    const NodeVisibility* visibility;  // null: ν = 1
     double inv_pixels, min_spacing;
     Vec3 eye;
   };
-  ViewTerms view_terms(const Camera& camera, const LodReading& reading, const float* visibility) const;
+  ViewTerms view_terms(const Camera& camera, const LodReading& reading, const NodeVisibility* visibility) const;
+  LodCut select_with(const Camera& camera, const LodReading& reading, const NodeVisibility* visibility,
+                     int64_t budget);
   // The node's screen rectangle; empty outside the frustum or behind the eye.
   Camera::Rect screen_rect(int64_t i, const ViewTerms& v) const;
   Camera::Rect screen_rect(const Vec3& lo, const Vec3& hi, const ViewTerms& v) const;

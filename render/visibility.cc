@@ -136,8 +136,25 @@ Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spac
   return v;
 }
 
+namespace {
+
+// The nearest and farthest view depth of a box's corners.
+void box_depths(const Camera& camera, const Vec3& lo, const Vec3& hi, double* zmin, double* zmax) {
+  const Vec3& eye = camera.eye();
+  const Vec3& fwd = camera.forward();
+  *zmin = std::numeric_limits<double>::infinity();
+  *zmax = -*zmin;
+  for (int k = 0; k < 8; ++k) {
+    const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
+    const double z = dot(sub(q, eye), fwd);
+    *zmin = std::min(*zmin, z);
+    *zmax = std::max(*zmax, z);
+  }
+}
+
+}  // namespace
+
 VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& volume,
-                                    const std::vector<VisibilityBox>& boxes,
                                     const VisibilityOptions& options) {
   VisibilityPlan p;
   const int longer = std::max(camera.width(), camera.height());
@@ -147,51 +164,56 @@ VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& v
   p.width = (camera.width() + p.factor - 1) / p.factor;
   p.height = (camera.height() + p.factor - 1) / p.factor;
   p.slices_per_group = std::max(1, options.slices_per_group);
-  const Vec3& eye = camera.eye();
-  const Vec3& fwd = camera.forward();
-  auto box_depths = [&](const Vec3& lo, const Vec3& hi, double* zmin, double* zmax) {
-    *zmin = std::numeric_limits<double>::infinity();
-    *zmax = -*zmin;
-    for (int k = 0; k < 8; ++k) {
-      const Vec3 q{(k & 1) ? hi.x : lo.x, (k & 2) ? hi.y : lo.y, (k & 4) ? hi.z : lo.z};
-      const double z = dot(sub(q, eye), fwd);
-      *zmin = std::min(*zmin, z);
-      *zmax = std::max(*zmax, z);
-    }
-  };
   double zmin, zmax;
-  box_depths({0, 0, 0}, volume.extent, &zmin, &zmax);
+  box_depths(camera, {0, 0, 0}, volume.extent, &zmin, &zmax);
   zmin = std::max(zmin, camera.near_plane());
   const double voxel = std::min({volume.voxel_size.x, volume.voxel_size.y, volume.voxel_size.z});
   p.dz = std::max(1e-9, options.slice_spacing * voxel);
   p.z0 = zmin;
-  const int total = std::max(1, static_cast<int>(std::ceil((zmax - zmin) / p.dz)));
+  p.total_slices = std::max(1, static_cast<int>(std::ceil((zmax - zmin) / p.dz)));
   const double front = std::clamp(options.front_fraction, 1e-6, 1.0);
-  p.slices = std::clamp(static_cast<int>(std::ceil(total * front)), 1, total);
+  p.slices = std::clamp(static_cast<int>(std::ceil(p.total_slices * front)), 1, p.total_slices);
   p.groups = (p.slices + p.slices_per_group - 1) / p.slices_per_group;
   const uint64_t pixels = static_cast<uint64_t>(p.width) * static_cast<uint64_t>(p.height);
   p.sat_scale = static_cast<uint32_t>(std::clamp<uint64_t>(UINT32_MAX / std::max<uint64_t>(pixels, 1), 1, 4096));
+  return p;
+}
 
+VisibilityPlacement place_box(const VisibilityPlan& p, const Camera& camera, const Vec3& lo, const Vec3& hi) {
+  VisibilityPlacement out;
+  Camera::Rect r = camera.screen_rect(lo, hi);
+  if (p.factor > 1 && !r.empty()) {
+    r = {r.x0 / p.factor, r.y0 / p.factor, (r.x1 + p.factor - 1) / p.factor, (r.y1 + p.factor - 1) / p.factor};
+  }
+  out.rect = r;
+  double bmin, bmax;
+  box_depths(camera, lo, hi, &bmin, &bmax);
+  const double g = std::floor((bmin - p.z0) / (p.dz * p.slices_per_group));
+  out.group = g < 0 ? 0 : (g >= p.groups ? p.groups : static_cast<int>(g));
+  out.behind = out.group == p.groups && p.slices < p.total_slices;
+  return out;
+}
+
+float nu_of_rect_sum(uint32_t sum, const Camera::Rect& r, uint32_t sat_scale) {
+  const float area = static_cast<float>(r.x1 - r.x0) * static_cast<float>(r.y1 - r.y0);
+  return 1.0f - static_cast<float>(sum) / (area * static_cast<float>(sat_scale));
+}
+
+VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& volume,
+                                    const std::vector<VisibilityBox>& boxes,
+                                    const VisibilityOptions& options) {
+  VisibilityPlan p = make_visibility_plan(camera, volume, options);
   const size_t n = boxes.size();
   p.rect.resize(n);
   p.behind.assign(n, 0);
   std::vector<int32_t> group(n);
   std::vector<int32_t> count(p.groups + 2, 0);
-  const double group_depth = p.dz * p.slices_per_group;
   for (size_t i = 0; i < n; ++i) {
-    Camera::Rect r = camera.screen_rect(boxes[i].lo, boxes[i].hi);
-    if (p.factor > 1 && !r.empty()) {
-      r = {r.x0 / p.factor, r.y0 / p.factor, (r.x1 + p.factor - 1) / p.factor,
-           (r.y1 + p.factor - 1) / p.factor};
-    }
-    p.rect[i] = r;
-    double bmin, bmax;
-    box_depths(boxes[i].lo, boxes[i].hi, &bmin, &bmax);
-    const double g = std::floor((bmin - p.z0) / group_depth);
-    int gi = g < 0 ? 0 : (g >= p.groups ? p.groups : static_cast<int>(g));
-    if (gi == p.groups && p.slices < total) p.behind[i] = 1;
-    group[i] = gi;
-    ++count[gi + 1];
+    const VisibilityPlacement at = place_box(p, camera, boxes[i].lo, boxes[i].hi);
+    p.rect[i] = at.rect;
+    p.behind[i] = at.behind ? 1 : 0;
+    group[i] = at.group;
+    ++count[at.group + 1];
   }
   p.group_begin.assign(p.groups + 2, 0);
   for (int g = 0; g <= p.groups; ++g) p.group_begin[g + 1] = p.group_begin[g] + count[g + 1];
@@ -199,6 +221,55 @@ VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& v
   p.order.resize(n);
   for (size_t i = 0; i < n; ++i) p.order[fill[group[i]]++] = static_cast<int32_t>(i);
   return p;
+}
+
+// ---- VisibilityField ----
+
+void VisibilityField::clear() {
+  valid_ = false;
+  tables_.clear();
+  tables_.shrink_to_fit();
+  previous_.reset();
+}
+
+void VisibilityField::begin(const Camera& camera, const VisibilityPlan& plan, bool keep_previous) {
+  if (keep_previous && valid_) {
+    auto previous = std::make_unique<VisibilityField>();
+    previous->valid_ = true;
+    previous->camera_ = camera_;
+    previous->plan_ = plan_;
+    previous->tables_ = std::move(tables_);
+    previous_ = std::move(previous);  // the one before it goes
+  } else {
+    previous_.reset();
+  }
+  camera_ = camera;
+  plan_ = plan;
+  tables_.assign(static_cast<size_t>(plan.groups) * plan.width * plan.height, 0u);
+  valid_ = true;
+}
+
+float VisibilityField::own_nu(const Vec3& lo, const Vec3& hi, bool* behind) const {
+  const VisibilityPlacement at = place_box(plan_, camera_, lo, hi);
+  *behind = at.behind;
+  // Before the first group nothing is composited yet; an empty rectangle sees nothing.
+  if (at.group == 0 || at.rect.empty()) return 1.0f;
+  const Camera::Rect& r = at.rect;
+  return nu_of_rect_sum(sat_rect_sum(table(at.group), plan_.width, r.x0, r.y0, r.x1, r.y1), r, plan_.sat_scale);
+}
+
+float VisibilityField::nu(const Vec3& lo, const Vec3& hi) const {
+  bool behind = false;
+  const float own = own_nu(lo, hi, &behind);
+  if (!behind || previous_ == nullptr) return own;
+  bool ignored = false;
+  return previous_->own_nu(lo, hi, &ignored);
+}
+
+int64_t VisibilityField::memory_bytes() const {
+  int64_t bytes = static_cast<int64_t>(tables_.capacity() * sizeof(uint32_t));
+  if (previous_) bytes += previous_->memory_bytes();
+  return bytes;
 }
 
 void summed_area_table(const uint32_t* in, int w, int h, uint32_t* out) {
@@ -218,16 +289,9 @@ uint32_t sat_rect_sum(const uint32_t* sat, int w, int x0, int y0, int x1, int y1
   return at(x1 - 1, y1 - 1) - at(x0 - 1, y1 - 1) - at(x1 - 1, y0 - 1) + at(x0 - 1, y0 - 1);
 }
 
-void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
-                             const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
-                             std::vector<float>* out, VisibilityTimings* timings) {
-  const auto t0 = Clock::now();
-  VisibilityTimings t;
-  const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
-  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
-  std::vector<float> previous;
-  if (keep) previous = *out;
-  out->assign(boxes.size(), 1.0f);
+void CpuVisibility::composite(const Camera& camera, const OpacityVolume& volume, const VisibilityPlan& p,
+                              const std::function<bool(int)>& wants,
+                              const std::function<void(int, const uint32_t*)>& use, VisibilityTimings* t) {
   const int w = p.width, h = p.height;
   const size_t pixels = static_cast<size_t>(w) * h;
   alpha_.assign(pixels, 0.0f);
@@ -243,23 +307,16 @@ void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
                  1.0 / (volume.voxel_size.z * volume.dims.z)};
   const Vec3& ext = volume.extent;
   for (int g = 0; g <= p.groups; ++g) {
-    if (g > 0 && p.group_begin[g + 1] > p.group_begin[g]) {
+    if (g > 0 && wants(g)) {
       auto ts = Clock::now();
       for (size_t i = 0; i < pixels; ++i) {
         quantised_[i] = static_cast<uint32_t>(alpha_[i] * static_cast<float>(p.sat_scale) + 0.5f);
       }
       summed_area_table(quantised_.data(), w, h, sat_.data());
-      t.sat_seconds += seconds_since(ts);
+      t->sat_seconds += seconds_since(ts);
       ts = Clock::now();
-      for (int32_t k = p.group_begin[g]; k < p.group_begin[g + 1]; ++k) {
-        const int32_t b = p.order[k];
-        const Camera::Rect& r = p.rect[b];
-        if (r.empty()) continue;
-        const double sum = sat_rect_sum(sat_.data(), w, r.x0, r.y0, r.x1, r.y1);
-        const double area = static_cast<double>(r.x1 - r.x0) * (r.y1 - r.y0);
-        (*out)[b] = static_cast<float>(1.0 - sum / (area * p.sat_scale));
-      }
-      t.blocks_seconds += seconds_since(ts);
+      use(g, sat_.data());
+      t->blocks_seconds += seconds_since(ts);
     }
     if (g == p.groups) break;
     const auto ts = Clock::now();
@@ -291,13 +348,53 @@ void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
       }
       alpha_[i] = a;
     }
-    t.slab_seconds += seconds_since(ts);
+    t->slab_seconds += seconds_since(ts);
   }
+}
+
+void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
+                             const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
+                             std::vector<float>* out, VisibilityTimings* timings) {
+  const auto t0 = Clock::now();
+  VisibilityTimings t;
+  const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
+  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
+  std::vector<float> previous;
+  if (keep) previous = *out;
+  out->assign(boxes.size(), 1.0f);
+  composite(
+      camera, volume, p, [&](int g) { return p.group_begin[g + 1] > p.group_begin[g]; },
+      [&](int g, const uint32_t* sat) {
+        for (int32_t k = p.group_begin[g]; k < p.group_begin[g + 1]; ++k) {
+          const int32_t b = p.order[k];
+          const Camera::Rect& r = p.rect[b];
+          if (r.empty()) continue;
+          (*out)[b] = nu_of_rect_sum(sat_rect_sum(sat, p.width, r.x0, r.y0, r.x1, r.y1), r, p.sat_scale);
+        }
+      },
+      &t);
   if (keep) {
     for (size_t i = 0; i < boxes.size(); ++i) {
       if (p.behind[i]) (*out)[i] = previous[i];
     }
   }
+  t.seconds = seconds_since(t0);
+  if (timings) *timings = t;
+}
+
+void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume, const VisibilityOptions& options,
+                             VisibilityField* field, VisibilityTimings* timings) {
+  const auto t0 = Clock::now();
+  VisibilityTimings t;
+  const VisibilityPlan p = make_visibility_plan(camera, volume, options);
+  field->begin(camera, p, options.front_fraction < 1);
+  const size_t pixels = static_cast<size_t>(p.width) * p.height;
+  composite(
+      camera, volume, p, [](int) { return true; },
+      [&](int g, const uint32_t* sat) {
+        std::copy(sat, sat + pixels, field->tables_.begin() + static_cast<std::ptrdiff_t>((g - 1) * pixels));
+      },
+      &t);
   t.seconds = seconds_since(t0);
   if (timings) *timings = t;
 }
@@ -321,6 +418,7 @@ Result<std::unique_ptr<GpuVisibility>> GpuVisibility::Create(GlContext& context)
   v->sat_b_ = make_buffer();
   v->rects_ = make_buffer();
   v->nu_ = make_buffer();
+  v->tables_ = make_buffer();
   RETURN_IF_ERROR(check_gl("visibility: create"));
   return v;
 }
@@ -430,71 +528,33 @@ Result<std::vector<float>> GpuVisibility::read_accumulated() const {
   return out;
 }
 
-Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
-                               const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
-                               std::vector<float>* out, VisibilityTimings* timings) {
+Status GpuVisibility::composite(const Camera& camera, const OpacityVolume& volume, const VisibilityPlan& p,
+                                const VisibilityOptions& options, const std::function<bool(int)>& wants,
+                                const std::function<Status(int, GLuint)>& use, VisibilityTimings* t) {
   if (!volume_ || !(volume_dims_ == volume.dims)) RETURN_IF_ERROR(set_volume(volume));
-  const auto t0 = Clock::now();
-  VisibilityTimings t;
-  const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
   const int w = p.width, h = p.height;
   RETURN_IF_ERROR(ensure_size(w, h));
-  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
-  std::vector<float> previous;
-  if (keep) previous = *out;
-
-  // Per block (in plan order): rect and output index; ν starts at 1.
-  const size_t n = boxes.size();
-  std::vector<int32_t> rects(std::max<size_t>(n, 1) * 8, 0);
-  for (size_t k = 0; k < n; ++k) {
-    const int32_t b = p.order[k];
-    const Camera::Rect& r = p.rect[b];
-    int32_t* e = &rects[k * 8];
-    e[0] = r.x0, e[1] = r.y0, e[2] = r.x1, e[3] = r.y1, e[4] = b;
-  }
-  const size_t rect_bytes = rects.size() * 4, nu_bytes = std::max<size_t>(n, 1) * 4;
-  if (rect_bytes > rects_bytes_) {
-    glNamedBufferData(rects_.get(), static_cast<GLsizeiptr>(rect_bytes), nullptr, GL_DYNAMIC_DRAW);
-    rects_bytes_ = rect_bytes;
-  }
-  if (nu_bytes > nu_bytes_) {
-    glNamedBufferData(nu_.get(), static_cast<GLsizeiptr>(nu_bytes), nullptr, GL_DYNAMIC_READ);
-    nu_bytes_ = nu_bytes;
-  }
-  glNamedBufferSubData(rects_.get(), 0, static_cast<GLsizeiptr>(rect_bytes), rects.data());
-  const float one = 1.0f;
-  glClearNamedBufferSubData(nu_.get(), GL_R32F, 0, static_cast<GLsizeiptr>(nu_bytes), GL_RED, GL_FLOAT, &one);
   const float zero = 0.0f;
   glClearTexImage(alpha_.get(), 0, GL_RED, GL_FLOAT, &zero);
 
   const Vec3 tex{1.0 / (volume.voxel_size.x * volume.dims.x), 1.0 / (volume.voxel_size.y * volume.dims.y),
                  1.0 / (volume.voxel_size.z * volume.dims.z)};
   const std::array<float, 16> inv = camera.inverse_view_projection().to_float();
-  const bool timed = timings != nullptr;
+  const bool timed = t != nullptr;
   for (int g = 0; g <= p.groups; ++g) {
-    if (g > 0 && p.group_begin[g + 1] > p.group_begin[g]) {
+    if (g > 0 && wants(g)) {
       auto ts = Clock::now();
       GLuint table = 0;
       RETURN_IF_ERROR(build_sat(w, h, options.sat, true, p.sat_scale, &table));
       if (timed) {
         glFinish();
-        t.sat_seconds += seconds_since(ts);
+        t->sat_seconds += seconds_since(ts);
         ts = Clock::now();
       }
-      glUseProgram(blocks_.id());
-      glUniform1i(blocks_.uniform("u_begin"), p.group_begin[g]);
-      glUniform1i(blocks_.uniform("u_end"), p.group_begin[g + 1]);
-      glUniform1i(blocks_.uniform("u_width"), w);
-      glUniform1f(blocks_.uniform("u_scale"), static_cast<float>(p.sat_scale));
-      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, rects_.get());
-      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, table);
-      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, nu_.get());
-      const GLuint count = static_cast<GLuint>(p.group_begin[g + 1] - p.group_begin[g]);
-      glDispatchCompute((count + 63) / 64, 1, 1);
-      glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+      RETURN_IF_ERROR(use(g, table));
       if (timed) {
         glFinish();
-        t.blocks_seconds += seconds_since(ts);
+        t->blocks_seconds += seconds_since(ts);
       }
     }
     if (g == p.groups) break;
@@ -524,9 +584,61 @@ Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume
     glMemoryBarrier(GL_SHADER_IMAGE_ACCESS_BARRIER_BIT);
     if (timed) {
       glFinish();
-      t.slab_seconds += seconds_since(ts);
+      t->slab_seconds += seconds_since(ts);
     }
   }
+  return Status::Ok();
+}
+
+Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
+                               const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
+                               std::vector<float>* out, VisibilityTimings* timings) {
+  const auto t0 = Clock::now();
+  VisibilityTimings t;
+  const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
+  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
+  std::vector<float> previous;
+  if (keep) previous = *out;
+
+  // Per block (in plan order): rect and output index; ν starts at 1.
+  const size_t n = boxes.size();
+  std::vector<int32_t> rects(std::max<size_t>(n, 1) * 8, 0);
+  for (size_t k = 0; k < n; ++k) {
+    const int32_t b = p.order[k];
+    const Camera::Rect& r = p.rect[b];
+    int32_t* e = &rects[k * 8];
+    e[0] = r.x0, e[1] = r.y0, e[2] = r.x1, e[3] = r.y1, e[4] = b;
+  }
+  const size_t rect_bytes = rects.size() * 4, nu_bytes = std::max<size_t>(n, 1) * 4;
+  if (rect_bytes > rects_bytes_) {
+    glNamedBufferData(rects_.get(), static_cast<GLsizeiptr>(rect_bytes), nullptr, GL_DYNAMIC_DRAW);
+    rects_bytes_ = rect_bytes;
+  }
+  if (nu_bytes > nu_bytes_) {
+    glNamedBufferData(nu_.get(), static_cast<GLsizeiptr>(nu_bytes), nullptr, GL_DYNAMIC_READ);
+    nu_bytes_ = nu_bytes;
+  }
+  glNamedBufferSubData(rects_.get(), 0, static_cast<GLsizeiptr>(rect_bytes), rects.data());
+  const float one = 1.0f;
+  glClearNamedBufferSubData(nu_.get(), GL_R32F, 0, static_cast<GLsizeiptr>(nu_bytes), GL_RED, GL_FLOAT, &one);
+
+  RETURN_IF_ERROR(composite(
+      camera, volume, p, options, [&](int g) { return p.group_begin[g + 1] > p.group_begin[g]; },
+      [&](int g, GLuint table) {
+        glUseProgram(blocks_.id());
+        glUniform1i(blocks_.uniform("u_begin"), p.group_begin[g]);
+        glUniform1i(blocks_.uniform("u_end"), p.group_begin[g + 1]);
+        glUniform1i(blocks_.uniform("u_width"), p.width);
+        glUniform1f(blocks_.uniform("u_scale"), static_cast<float>(p.sat_scale));
+        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, rects_.get());
+        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, table);
+        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, nu_.get());
+        const GLuint count = static_cast<GLuint>(p.group_begin[g + 1] - p.group_begin[g]);
+        glDispatchCompute((count + 63) / 64, 1, 1);
+        glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+        return Status::Ok();
+      },
+      timings ? &t : nullptr));
   out->resize(n);
   if (n > 0) {
     glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
@@ -538,6 +650,45 @@ Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume
       if (p.behind[i]) (*out)[i] = previous[i];
     }
   }
+  t.seconds = seconds_since(t0);
+  if (timings) *timings = t;
+  return Status::Ok();
+}
+
+Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume, const VisibilityOptions& options,
+                               VisibilityField* field, VisibilityTimings* timings) {
+  const auto t0 = Clock::now();
+  VisibilityTimings t;
+  const VisibilityPlan p = make_visibility_plan(camera, volume, options);
+  // Every group's table, copied on the GPU into one buffer: one read-back (one wait for the
+  // GPU) per estimate instead of one per group.
+  const size_t table_bytes = static_cast<size_t>(p.width) * p.height * sizeof(uint32_t);
+  const size_t all_bytes = std::max<size_t>(table_bytes * p.groups, 4);
+  if (all_bytes > tables_bytes_) {
+    glNamedBufferData(tables_.get(), static_cast<GLsizeiptr>(all_bytes), nullptr, GL_DYNAMIC_READ);
+    tables_bytes_ = all_bytes;
+  }
+  RETURN_IF_ERROR(composite(
+      camera, volume, p, options, [](int) { return true; },
+      [&](int g, GLuint table) {
+        glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+        glCopyNamedBufferSubData(table, tables_.get(), 0, static_cast<GLintptr>((g - 1) * table_bytes),
+                                 static_cast<GLsizeiptr>(table_bytes));
+        return Status::Ok();
+      },
+      timings ? &t : nullptr));
+  RETURN_IF_ERROR(check_gl("visibility: estimate the tables"));
+  const auto ts = Clock::now();
+  field->begin(camera, p, options.front_fraction < 1);
+  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+  glGetNamedBufferSubData(tables_.get(), 0, static_cast<GLsizeiptr>(table_bytes * p.groups),
+                          field->tables_.data());
+  const Status read = check_gl("visibility: read the tables back");
+  if (!read.ok()) {
+    field->clear();
+    return read;
+  }
+  t.readback_seconds = seconds_since(ts);
   t.seconds = seconds_since(t0);
   if (timings) *timings = t;
   return Status::Ok();

@@ -18,17 +18,26 @@
 // backends, and a rectangle sum is exact even where the full table wraps modulo 2^32.
 //
 // The paper's savings: `front_fraction` < 1 composites only the front part of the slices
-// (blocks behind it keep the ν they had, or take the last table's), and VisibilityCache
-// skips the estimate while the view turned less than θ.
+// (blocks behind it keep the ν they had, or take the last table's; a VisibilityField: the
+// previous estimate's), and VisibilityCache skips the estimate while the view turned less
+// than θ.
+//
+// Two ways to ask (issue 21): per box (`estimate(…, boxes, …, out)`: a ν for every box
+// given, tests and benchmarks), or on demand (`estimate(…, VisibilityField*)`): the
+// estimate keeps the table before each group, and VisibilityField::nu places one box and
+// reads one rectangle sum when the LOD selection reaches its node — exactly the per-box
+// value, with memory independent of the number of boxes.
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <vector>
 
 #include "render/camera.h"
 #include "render/gl_context.h"
 #include "render/gl_objects.h"
+#include "render/node_visibility.h"
 #include "storage/block_source.h"
 #include "storage/layout.h"
 #include "storage/status.h"
@@ -91,6 +100,7 @@ struct VisibilityPlan {
   int factor = 1;             // view pixels per estimate pixel, each axis
   double z0 = 0, dz = 1;     // depth of the first slice's front, and the slice spacing
   int slices = 0;            // composited (the front part)
+  int total_slices = 0;      // the whole depth (slices < total_slices: a front part)
   int groups = 0;            // ceil(slices / slices_per_group)
   int slices_per_group = 1;
   uint32_t sat_scale = 1;    // integer units per unit of opacity
@@ -104,6 +114,21 @@ struct VisibilityPlan {
 VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& volume,
                                     const std::vector<VisibilityBox>& boxes,
                                     const VisibilityOptions& options);
+// The plan's image, slices and groups alone (no box: order, group_begin, rect, behind empty).
+VisibilityPlan make_visibility_plan(const Camera& camera, const OpacityVolume& volume,
+                                    const VisibilityOptions& options);
+
+// Where one box is read in a plan: what make_visibility_plan computes for each box.
+struct VisibilityPlacement {
+  Camera::Rect rect;    // in the plan's pixels (rounded out); empty: ν = 1
+  int group = 0;        // read before this group (0: ν = 1; `groups`: after the last group)
+  bool behind = false;  // beyond the composited front part
+};
+VisibilityPlacement place_box(const VisibilityPlan& plan, const Camera& camera, const Vec3& lo,
+                              const Vec3& hi);
+// ν = 1 − sum / (area · scale) of a non-empty rectangle, in float as
+// shaders/visibility_blocks.comp.glsl computes it (the same bits on both backends).
+float nu_of_rect_sum(uint32_t sum, const Camera::Rect& r, uint32_t sat_scale);
 
 // Summed-area table (inclusive) of w×h values, x fastest, modulo 2^32.
 void summed_area_table(const uint32_t* in, int w, int h, uint32_t* out);
@@ -114,7 +139,56 @@ struct VisibilityTimings {
   double seconds = 0;         // the whole estimate
   double slab_seconds = 0;    // compositing slices (GPU backend: measured with glFinish)
   double sat_seconds = 0;
-  double blocks_seconds = 0;
+  double blocks_seconds = 0;  // per box: ν of every box; a field: keeping the tables
+  double readback_seconds = 0;  // a field on the GPU: the tables read back (once)
+};
+
+// An estimate kept for ν on demand (issue 21): the camera, the plan's frame (image, slices,
+// groups; no box) and the summed-area table before each group 1 .. groups (width × height
+// uint32 each, ≤ 128² by default). nu(lo, hi) places the box as the plan does (its
+// nearest vertex's depth → group, its screen rectangle in the plan's pixels) and reads one
+// rectangle sum: O(1), the bits the per-box estimate gives that box on the same backend.
+// Memory: the tables, independent of the number of boxes.
+//
+// front_fraction < 1 (the viewer while it moves): a box beyond the composited front part
+// takes the ν the previous estimate gives it, when the field held one (an estimate with
+// front_fraction < 1 keeps it; its own previous is dropped, so at most two estimates are
+// held): evaluated with that estimate's camera and tables, and a box beyond that one's
+// front part too takes its last table's. With no previous estimate, the last table's
+// (what the per-box estimate gives a block with no earlier ν). The per-box estimate keeps
+// each block's ν from whatever estimate last reached it; the field keeps one estimate back.
+class VisibilityField final : public NodeVisibility {
+ public:
+  bool valid() const { return valid_; }
+  // Forgets the estimate and the previous one.
+  void clear();
+  // ν of the box [lo, hi] (physical units). REQUIRES: valid().
+  float nu(const Vec3& lo, const Vec3& hi) const;
+  float nu(int64_t, const Vec3& lo, const Vec3& hi) const override { return nu(lo, hi); }
+  const VisibilityPlan& plan() const { return plan_; }
+  const Camera& camera() const { return camera_; }
+  bool has_previous() const { return previous_ != nullptr; }
+  // The table read before group g, 1 <= g <= groups (plan().width × height, x fastest).
+  const uint32_t* table(int g) const {
+    return tables_.data() + static_cast<size_t>(g - 1) * plan_.width * plan_.height;
+  }
+  // The tables held (this estimate's and the previous one's), in bytes.
+  int64_t memory_bytes() const;
+
+ private:
+  friend class CpuVisibility;
+  friend class GpuVisibility;
+  // A new estimate for `camera` and `plan` (tables sized, to be filled): the current one
+  // becomes the previous when `keep_previous` and it is valid.
+  void begin(const Camera& camera, const VisibilityPlan& plan, bool keep_previous);
+  // This estimate's ν; *behind: the box is beyond its front part.
+  float own_nu(const Vec3& lo, const Vec3& hi, bool* behind) const;
+
+  bool valid_ = false;
+  Camera camera_;
+  VisibilityPlan plan_;
+  std::vector<uint32_t> tables_;
+  std::unique_ptr<VisibilityField> previous_;
 };
 
 // ν per box (`out` resized to boxes.size(); with front_fraction < 1 and `out` already of
@@ -124,11 +198,20 @@ class CpuVisibility {
   void estimate(const Camera& camera, const OpacityVolume& volume,
                 const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
                 std::vector<float>* out, VisibilityTimings* timings = nullptr);
+  // The same kept as tables, for ν on demand (with front_fraction < 1, a valid `field`
+  // becomes its previous estimate: VisibilityField).
+  void estimate(const Camera& camera, const OpacityVolume& volume, const VisibilityOptions& options,
+                VisibilityField* field, VisibilityTimings* timings = nullptr);
   // The accumulated opacity after the last estimate (the plan's width × height, top row
   // first).
   const std::vector<float>& accumulated() const { return alpha_; }
 
  private:
+  // Composites the plan's slices group by group; before group g (1 .. groups) for which
+  // wants(g), builds the table and calls use(g, table).
+  void composite(const Camera& camera, const OpacityVolume& volume, const VisibilityPlan& p,
+                 const std::function<bool(int)>& wants,
+                 const std::function<void(int, const uint32_t*)>& use, VisibilityTimings* t);
   std::vector<float> alpha_;
   std::vector<uint32_t> quantised_, sat_;
 };
@@ -143,6 +226,11 @@ class GpuVisibility {
   Status estimate(const Camera& camera, const OpacityVolume& volume,
                   const std::vector<VisibilityBox>& boxes, const VisibilityOptions& options,
                   std::vector<float>* out, VisibilityTimings* timings = nullptr);
+  // The same kept as tables for ν on demand: every group's table copied on the GPU into
+  // one buffer, read back once at the end (with front_fraction < 1, a valid `field`
+  // becomes its previous estimate: VisibilityField).
+  Status estimate(const Camera& camera, const OpacityVolume& volume, const VisibilityOptions& options,
+                  VisibilityField* field, VisibilityTimings* timings = nullptr);
   // Reads the accumulated opacity (tests).
   Result<std::vector<float>> read_accumulated() const;
   // Builds the table of `values` (w × h) on the GPU and reads it back (tests, benchmarks).
@@ -153,12 +241,17 @@ class GpuVisibility {
   GpuVisibility() = default;
   Status ensure_size(int w, int h);
   Status build_sat(int w, int h, SatMethod method, bool from_alpha, uint32_t scale, GLuint* result);
+  // Composites the plan's slices group by group; before group g (1 .. groups) for which
+  // wants(g), builds the table and calls use(g, the buffer holding it).
+  Status composite(const Camera& camera, const OpacityVolume& volume, const VisibilityPlan& p,
+                   const VisibilityOptions& options, const std::function<bool(int)>& wants,
+                   const std::function<Status(int, GLuint)>& use, VisibilityTimings* t);
 
   Program slab_, blocks_, quantise_, doubling_, rows_, columns_;
   Texture volume_, alpha_;
   Dims3 volume_dims_;
-  Buffer sat_a_, sat_b_, rects_, nu_;
-  size_t rects_bytes_ = 0, nu_bytes_ = 0;
+  Buffer sat_a_, sat_b_, rects_, nu_, tables_;
+  size_t rects_bytes_ = 0, nu_bytes_ = 0, tables_bytes_ = 0;
   int width_ = 0, height_ = 0;
 };
 

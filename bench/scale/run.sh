@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Per-frame work against the tree's size (issue 21), eager and lazy errors side by side in
 # one run (bench/scale/scale_bench.cc): TF edit -> new cut, camera move -> new cut, the
-# visibility estimate over every node, and what a viewer's selection holds.
+# visibility estimate (per box against ν on demand), and what a viewer's selection holds.
 # Stores: the CT sample (32³ and 16³ blocks) and procedural rm volumes imported straight
 # from the generator (`voltree import synth:rm:NxNxN`, no raw file).
 #
@@ -13,6 +13,8 @@
 #   RM_DIR=DIR                      take rmN.voltree from DIR when there (e.g. imported earlier)
 #   BEFORE=path/to/voltree          also an older build's `voltree render`: its max RSS and
 #                                   time beside this build's, per rm store (the viewer's RSS)
+#   BEFORE_BENCH=path/to/voltree_bench_scale   also an older build's benchmark, before this
+#                                   build's, on the same stores (e.g. its visibility line)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 build=${1:-$root/build}
@@ -33,8 +35,11 @@ done
 metrics=()
 for m in ${METRICS:-screen image}; do metrics+=(--metric "$m"); done
 echo "load before: $(cat /proc/loadavg)"
-"$B" --store "$WORK/ct32.voltree" --store "$WORK/ct16.voltree" --tf ct-bone --other ct-skin-bone \
-  --repeat "${REPEAT:-3}" --steps "${STEPS:-5}" "${metrics[@]}"
+for bench in ${BEFORE_BENCH:-} "$B"; do
+  echo "== $bench"
+  "$bench" --store "$WORK/ct32.voltree" --store "$WORK/ct16.voltree" --tf ct-bone --other ct-skin-bone \
+    --repeat "${REPEAT:-3}" --steps "${STEPS:-5}" "${metrics[@]}"
+done
 rm_stores=()
 for n in ${SIZES:-1024}; do
   s=$WORK/rm$n.voltree
@@ -43,7 +48,10 @@ for n in ${SIZES:-1024}; do
     "$V" import "synth:rm:${n}x${n}x${n}" --memory 3G -q -o "$s" >/dev/null
   rm_stores+=(--store "$s")
 done
-"$B" "${rm_stores[@]}" --tf mri --other ct-bone --repeat "${REPEAT:-3}" --steps "${STEPS:-5}" "${metrics[@]}"
+for bench in ${BEFORE_BENCH:-} "$B"; do
+  echo "== $bench"
+  "$bench" "${rm_stores[@]}" --tf mri --other ct-bone --repeat "${REPEAT:-3}" --steps "${STEPS:-5}" "${metrics[@]}"
+done
 # A viewer process: one `voltree render` frame (the frame pipeline: errors, visibility, cut,
 # draw) of budget 1000 at 512², its wall time and max RSS; the older build first.
 for ((k = 1; k < ${#rm_stores[@]}; k += 2)); do

@@ -7,13 +7,16 @@
 //                         TF editor), and a switch to another preset.
 //   camera move -> new cut   a 6° orbit step, errors known: eager prioritises every node,
 //                         lazy evaluates the nodes the refinement reaches.
-//   visibility            the estimate over every node's box as the frame pipeline runs it
-//                         (GPU on this machine's GL), reported beside: still O(nodes).
+//   visibility            the estimate over every node's box (the frame pipeline before
+//                         issue 21) against the tables kept for ν on demand
+//                         (VisibilityField, the pipeline now), each with the selection that
+//                         reads ν (GPU on this machine's GL); time, bytes, equal cuts.
 //   bytes                 what a viewer's selection holds: the store-backed error model
 //                         (ErrorModel::Open: the per-node summary and the table cache) and
 //                         the lazy state, against the resident one (ErrorModel::Load: every
 //                         node's record and tables) and the eager arrays; the selector; the
-//                         visibility's per-node boxes and ν; the process RSS after each step.
+//                         visibility's per-node boxes and ν against the field's tables; the
+//                         process RSS after each step.
 // The lazy side runs on the store-backed model, the eager side on the resident one.
 // Every lazy cut is checked equal to the eager one (node list and order).
 //
@@ -225,8 +228,12 @@ int run(int argc, char** argv) {
       memory.push_back({mname, lazy.memory_bytes(), node_errors_bytes(eager_errors), lazy.nodes_evaluated(), bounds_ms});
       if (!same) return 1;
     }
-    // Visibility over every node's box, as FramePipeline runs it (ν is per node).
-    double vis_ms = -1;
+    // Visibility: the estimate over every node's box (the frame pipeline before issue 21:
+    // ν per node) against the tables kept for ν on demand (VisibilityField, as the frame
+    // pipeline runs it now), each followed by the selection that reads ν; same cuts.
+    double vis_ms = -1, field_ms = -1, readback_ms = -1, select_box_ms = -1, select_field_ms = -1, trip_ms = -1;
+    int64_t field_bytes = 0, refinements = 0;
+    bool vis_same = true;
     if (visibility) {
       auto ctx = GlContext::Create();
       if (ctx.ok()) {
@@ -237,18 +244,59 @@ int run(int argc, char** argv) {
           auto vol = make_opacity_volume(layout, sp, level, (*lease)->ready(), base);
           auto gpu = GpuVisibility::Create(**ctx);
           if (vol.ok() && gpu.ok() && (*gpu)->set_volume(*vol).ok()) {
+            LazyErrors errors(*opened);
+            errors.set_metric(ErrorMetric::kMse);
+            errors.set_transfer_function(base);
+            lazy_sel->set_transfer_function(base);
+            lazy_sel->set_lazy_errors(&errors);
+            const LodReading reading = reading_preset(LodMetric::kScreen);
+            std::vector<double> tv, tf_, trb, tsb, tsf;
+            std::vector<float> nu;
+            VisibilityField field;
+            // Every node's box, as the pipeline held them (built once per store).
             std::vector<VisibilityBox> boxes(n);
             for (int64_t i = 0; i < n; ++i) eager_sel->physical_box(i, &boxes[i].lo, &boxes[i].hi);
-            std::vector<double> tv;
-            std::vector<float> nu;
             for (int k = 0; k < 3; ++k) {
               const Camera vc = Camera::Orbit(View{30.0 + 6 * k, 15, 1}, extent, 512, 512);
               t0 = Clock::now();
               nu.clear();
               if (!(*gpu)->estimate(vc, *vol, boxes, VisibilityOptions{}, &nu).ok()) break;
               tv.push_back(ms_since(t0));
+              t0 = Clock::now();
+              const LodCut a = lazy_sel->select(vc, reading, nu.data(), budget);
+              tsb.push_back(ms_since(t0));
+              t0 = Clock::now();
+              field.clear();
+              VisibilityTimings vt;
+              if (!(*gpu)->estimate(vc, *vol, VisibilityOptions{}, &field).ok()) break;
+              tf_.push_back(ms_since(t0));
+              // The read-back alone, timed apart (the timings' glFinish would slow the rest).
+              VisibilityField timed;
+              if (!(*gpu)->estimate(vc, *vol, VisibilityOptions{}, &timed, &vt).ok()) break;
+              trb.push_back(vt.readback_seconds * 1e3);
+              t0 = Clock::now();
+              const LodCut b = lazy_sel->select(vc, reading, field, budget);
+              tsf.push_back(ms_since(t0));
+              vis_same = vis_same && a.nodes == b.nodes;
+              refinements = b.refinements;
             }
             vis_ms = median(tv);
+            field_ms = median(tf_);
+            readback_ms = median(trb);
+            select_box_ms = median(tsb);
+            select_field_ms = median(tsf);
+            field_bytes = field.memory_bytes();
+            // The other way to keep the tables on the GPU: ν evaluated there in batches,
+            // one round trip (a dispatch and a small read-back) per refinement step at the
+            // least, since the refinement needs a node's ν before it goes on.
+            std::vector<double> trips;
+            for (int k = 0; k < 20; ++k) {
+              t0 = Clock::now();
+              if (!(*gpu)->sat_of({1u}, 1, 1, SatMethod::kRowScan).ok()) break;
+              trips.push_back(ms_since(t0));
+            }
+            trip_ms = median(trips);
+            lazy_sel->set_lazy_errors(nullptr);
           }
         }
       }
@@ -256,11 +304,21 @@ int run(int argc, char** argv) {
     const ErrorModel::CacheStats cs = opened->cache_stats();
     std::printf("%-14s   store-backed model (Open): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld records and "
                 "%lld tables read, cache %.1f MiB); resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
-                "selector RSS +%.1f MiB each; visibility over all %lld boxes %.1f ms (boxes and nu %.1f MiB)\n",
+                "selector RSS +%.1f MiB each\n",
                 name.c_str(), open_ms, rss_opened - rss0, mib(opened->memory_bytes()),
                 static_cast<long long>(cs.record_reads), static_cast<long long>(cs.table_reads), mib(cs.cached_bytes),
-                load_ms, rss_model - rss_opened, mib(model->memory_bytes()), (rss_sel - rss_sel0),
-                static_cast<long long>(n), vis_ms, mib(n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float))));
+                load_ms, rss_model - rss_opened, mib(model->memory_bytes()), (rss_sel - rss_sel0));
+    // Per box: the boxes and ν (host), the GPU's rectangles (32 bytes) and ν (4 bytes).
+    const int64_t box_bytes = n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float) + 32 + 4);
+    std::printf("%-14s   visibility, per box (before): estimate over all %lld boxes %.1f ms, then select %.2f ms; "
+                "%.1f MiB (boxes, nu, GPU rects and nu)\n",
+                name.c_str(), static_cast<long long>(n), vis_ms, select_box_ms, mib(box_bytes));
+    std::printf("%-14s   visibility, on demand (after): tables %.1f ms (read back %.2f ms), then select with nu "
+                "on demand %.2f ms; %.1f KiB of tables (and as much on the GPU); cuts %s; a GPU round trip %.3f ms "
+                "x %lld refinements if nu were evaluated on the GPU\n",
+                name.c_str(), field_ms, readback_ms, select_field_ms, static_cast<double>(field_bytes) / 1024,
+                vis_same ? "equal" : "DIFFER", trip_ms, static_cast<long long>(refinements));
+    if (!vis_same) return 1;
     for (const Memory& m : memory)
       std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed; bounds built in %.0f ms) vs eager arrays %.2f MiB; "
                   "a viewer's selection: %.1f MiB lazy vs %.1f MiB eager\n",

@@ -1,6 +1,7 @@
 // Visibility estimation: the summed-area table (CPU and both GPU methods) against a
 // brute-force sum, GPU ν against CPU ν, an opaque slab hiding what lies behind it, the
-// front-fraction and reuse settings, and the effect of ν on the LOD cut.
+// front-fraction and reuse settings, the effect of ν on the LOD cut, and ν on demand
+// (VisibilityField) against the per-box estimate, node for node and cut for cut.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -11,6 +12,7 @@
 #include "render/visibility.h"
 #include "render_test_util.h"
 #include "storage/errors.h"
+#include "storage/lazy_errors.h"
 
 namespace voltree::render {
 namespace {
@@ -326,6 +328,170 @@ TEST(Visibility, VisibilityShiftsTheBudgetToTheFront) {
     (boxes[i].lo.z > extent.z / 2 ? front_nu : back_nu) += nu[i];
   }
   EXPECT_GT(front_nu, back_nu);
+}
+
+// ν on demand (issue 21): the field keeps the tables of an estimate and evaluates a box when
+// asked; on each backend it gives every node of a store the bits the per-box estimate gives
+// it, so the selection makes the same cut; its memory is the tables', whatever the node count.
+struct FieldStore {
+  std::string name;
+  std::unique_ptr<Store> store;
+  std::unique_ptr<ErrorModel> model;  // store-backed, as the frame pipeline opens it
+};
+std::vector<FieldStore>& field_stores() {
+  static testing::TempDir dir;
+  static std::vector<FieldStore> all = [] {
+    std::vector<std::pair<std::string, std::string>> paths{{"ct32", testing::ct_store()}};
+    const std::string rm = dir.path + "/rm.voltree";
+    auto r = testing::run_voltree("import synth:rm:96x80x64 --block 16 -q -o " + rm);
+    EXPECT_EQ(r.code, 0) << r.err;
+    if (r.code == 0) paths.push_back({"rm", rm});
+    std::vector<FieldStore> out;
+    for (auto& [name, path] : paths) {
+      auto s = Store::Open(path);
+      EXPECT_TRUE(s.ok()) << name << ": " << s.status().ToString();
+      if (!s.ok()) continue;
+      auto m = ErrorModel::Open(**s);
+      EXPECT_TRUE(m.ok()) << name << ": " << m.status().ToString();
+      if (!m.ok()) continue;
+      out.push_back({name, std::move(*s), std::make_unique<ErrorModel>(std::move(*m))});
+    }
+    return out;
+  }();
+  return all;
+}
+
+Result<OpacityVolume> level_opacity(const Store& store, const TfTables& tables) {
+  const Layout& layout = store.layout();
+  const int level = default_visibility_level(layout);
+  std::unique_ptr<BlockSource> source = make_local_block_source(store, size_t{64} << 20);
+  ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source->acquire(layout.level_nodes(level)));
+  RETURN_IF_ERROR(lease->wait_all(std::chrono::seconds(60)));
+  return make_opacity_volume(layout, store.meta().spacing, level, lease->ready(), tables);
+}
+
+TEST(VisibilityField, OnDemandNuIsThePerBoxNuForEveryNodeAndTheCutIsTheSame) {
+  ASSERT_EQ(field_stores().size(), 2u);
+  auto gpu = GpuVisibility::Create(*testing::context());
+  ASSERT_TRUE(gpu.ok()) << gpu.status().ToString();
+  for (FieldStore& c : field_stores()) {
+    const Layout& layout = c.store->layout();
+    const Vec3 sp = c.store->meta().spacing;
+    const Vec3 extent{layout.dims().x * sp.x, layout.dims().y * sp.y, layout.dims().z * sp.z};
+    // Each store under a TF that shows something of it (the CT's bone, the rm's plateaus).
+    auto named = TransferFunction::Load(c.name == "ct32" ? "ct-bone" : "mri");
+    ASSERT_TRUE(named.ok());
+    const TransferFunction stored = named->in_stored_units(c.store->meta().scale_slope, c.store->meta().scale_inter);
+    const TfTables tables = TfTables::Build(stored);
+    auto vol = level_opacity(*c.store, tables);
+    ASSERT_TRUE(vol.ok()) << vol.status().ToString();
+    auto sel = LodSelector::Create(*c.model, layout, sp);
+    ASSERT_TRUE(sel.ok());
+    sel->set_transfer_function(tables);
+    LazyErrors lazy(*c.model);
+    lazy.set_metric(ErrorMetric::kMse);
+    lazy.set_transfer_function(tables);
+    sel->set_lazy_errors(&lazy);
+    const int64_t n = sel->node_count();
+    std::vector<VisibilityBox> boxes(n);
+    for (int64_t i = 0; i < n; ++i) sel->physical_box(i, &boxes[i].lo, &boxes[i].hi);
+    VisibilityOptions tiled, full, fine;
+    full.max_resolution = 0;
+    fine.slices_per_group = 2;
+    fine.slice_spacing = 0.5;
+    int64_t hidden = 0;
+    for (const View& view : {View{30, 15, 1}, View{200, -40, 1.5}, View{90, 80, 3}}) {
+      for (const VisibilityOptions* o : {&tiled, &full, &fine}) {
+        SCOPED_TRACE(c.name + " " + view.ToString() + " max_resolution " + std::to_string(o->max_resolution));
+        const Camera camera = Camera::Orbit(view, extent, 200, 150);
+        std::vector<float> per_box_gpu, per_box_cpu;
+        ASSERT_TRUE((*gpu)->estimate(camera, *vol, boxes, *o, &per_box_gpu).ok());
+        VisibilityField gpu_field, cpu_field;
+        ASSERT_TRUE((*gpu)->estimate(camera, *vol, *o, &gpu_field).ok());
+        CpuVisibility cpu;
+        cpu.estimate(camera, *vol, boxes, *o, &per_box_cpu);
+        cpu.estimate(camera, *vol, *o, &cpu_field);
+        int64_t wrong_gpu = 0, wrong_cpu = 0;
+        for (int64_t i = 0; i < n; ++i) {
+          if (gpu_field.nu(boxes[i].lo, boxes[i].hi) != per_box_gpu[i]) ++wrong_gpu;
+          if (cpu_field.nu(boxes[i].lo, boxes[i].hi) != per_box_cpu[i]) ++wrong_cpu;
+          if (per_box_gpu[i] < 0.9f) ++hidden;
+        }
+        EXPECT_EQ(wrong_gpu, 0) << "of " << n;
+        EXPECT_EQ(wrong_cpu, 0) << "of " << n;
+        // The tables, whatever the node count: one per group of the plan's image.
+        const VisibilityPlan& p = gpu_field.plan();
+        EXPECT_EQ(gpu_field.memory_bytes(), int64_t{4} * p.groups * p.width * p.height);
+        if (o == &tiled) {
+          EXPECT_LE(std::max(p.width, p.height), 128);
+        }
+        for (int64_t budget : {int64_t{20}, int64_t{120}, int64_t{0}}) {
+          const LodCut a = sel->select(camera, LodMetric::kMse, per_box_gpu.data(), budget);
+          const LodCut b = sel->select(camera, reading_preset(LodMetric::kMse), gpu_field, budget);
+          EXPECT_EQ(a.nodes, b.nodes) << "budget " << budget;
+          EXPECT_EQ(a.refinements, b.refinements);
+        }
+      }
+    }
+    EXPECT_GT(hidden, 0) << c.name << ": the views hide something";
+  }
+}
+
+// front_fraction < 1 (the viewer while it moves): a box beyond the composited part takes the
+// previous estimate's ν, the per-box estimate's kept value when that estimate was a full
+// one; with no previous estimate, the last table's; at most one estimate back is held.
+TEST(VisibilityField, AFrontPartTakesThePreviousEstimateBehindIt) {
+  const OpacityVolume v = translucent_volume(9);
+  const std::vector<VisibilityBox> boxes = grid_boxes();
+  auto gpu = GpuVisibility::Create(*testing::context());
+  ASSERT_TRUE(gpu.ok()) << gpu.status().ToString();
+  const Camera a = Camera::Orbit(View{30, 15, 1}, v.extent, 96, 80);
+  const Camera b = Camera::Orbit(View{36, 18, 1}, v.extent, 96, 80);
+  const Camera c = Camera::Orbit(View{42, 21, 1}, v.extent, 96, 80);
+  VisibilityOptions whole, front;
+  front.front_fraction = 0.4;
+  front.slices_per_group = 3;
+  whole.slices_per_group = 3;
+
+  std::vector<float> per_box;
+  VisibilityField field;
+  ASSERT_TRUE((*gpu)->estimate(a, v, boxes, whole, &per_box).ok());
+  ASSERT_TRUE((*gpu)->estimate(a, v, whole, &field).ok());
+  EXPECT_FALSE(field.has_previous());
+  ASSERT_TRUE((*gpu)->estimate(b, v, boxes, front, &per_box).ok());  // keeps a's behind
+  ASSERT_TRUE((*gpu)->estimate(b, v, front, &field).ok());
+  EXPECT_TRUE(field.has_previous());
+  const VisibilityPlan pb = make_visibility_plan(b, v, boxes, front);
+  int behind = 0;
+  for (size_t i = 0; i < boxes.size(); ++i) {
+    behind += pb.behind[i];
+    EXPECT_EQ(field.nu(boxes[i].lo, boxes[i].hi), per_box[i]) << "box " << i;
+  }
+  EXPECT_GT(behind, 0);
+  EXPECT_LT(behind, static_cast<int>(boxes.size()));
+
+  // No previous estimate: the last table's, as the per-box estimate with no earlier ν.
+  VisibilityField fresh;
+  std::vector<float> fresh_box;
+  ASSERT_TRUE((*gpu)->estimate(b, v, boxes, front, &fresh_box).ok());
+  ASSERT_TRUE((*gpu)->estimate(b, v, front, &fresh).ok());
+  EXPECT_FALSE(fresh.has_previous());
+  for (size_t i = 0; i < boxes.size(); ++i) EXPECT_EQ(fresh.nu(boxes[i].lo, boxes[i].hi), fresh_box[i]);
+
+  // A second front part: one estimate back (b's, itself evaluated without a's), two tables'
+  // worth of memory at most.
+  const int64_t one = fresh.memory_bytes();
+  ASSERT_TRUE((*gpu)->estimate(c, v, front, &field).ok());
+  const VisibilityPlan pc = make_visibility_plan(c, v, boxes, front);
+  for (size_t i = 0; i < boxes.size(); ++i) {
+    if (pc.behind[i]) {
+      EXPECT_EQ(field.nu(boxes[i].lo, boxes[i].hi), fresh.nu(boxes[i].lo, boxes[i].hi)) << "box " << i;
+    }
+  }
+  EXPECT_LE(field.memory_bytes(), 2 * one + 4 * 96 * 80);
+  field.clear();
+  EXPECT_FALSE(field.valid());
+  EXPECT_EQ(field.memory_bytes(), 0);
 }
 
 }  // namespace
