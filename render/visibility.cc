@@ -66,6 +66,18 @@ float sample_trilinear(const OpacityVolume& v, double tx, double ty, double tz) 
   return static_cast<float>(r);
 }
 
+// The per-box estimates with front_fraction < 1 and `out` of one ν per box: the values the
+// blocks behind the front part keep (empty otherwise).
+std::vector<float> kept_values(const VisibilityOptions& options, size_t boxes, const std::vector<float>& out) {
+  return options.front_fraction < 1 && out.size() == boxes ? out : std::vector<float>{};
+}
+void restore_behind(const VisibilityPlan& p, const std::vector<float>& kept, std::vector<float>* out) {
+  if (kept.empty()) return;
+  for (size_t i = 0; i < kept.size(); ++i) {
+    if (p.behind[i]) (*out)[i] = kept[i];
+  }
+}
+
 }  // namespace
 
 const char* sat_method_name(SatMethod m) {
@@ -358,9 +370,7 @@ void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
   const auto t0 = Clock::now();
   VisibilityTimings t;
   const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
-  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
-  std::vector<float> previous;
-  if (keep) previous = *out;
+  const std::vector<float> previous = kept_values(options, boxes.size(), *out);
   out->assign(boxes.size(), 1.0f);
   composite(
       camera, volume, p, [&](int g) { return p.group_begin[g + 1] > p.group_begin[g]; },
@@ -373,11 +383,7 @@ void CpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume,
         }
       },
       &t);
-  if (keep) {
-    for (size_t i = 0; i < boxes.size(); ++i) {
-      if (p.behind[i]) (*out)[i] = previous[i];
-    }
-  }
+  restore_behind(p, previous, out);
   t.seconds = seconds_since(t0);
   if (timings) *timings = t;
 }
@@ -596,9 +602,7 @@ Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume
   const auto t0 = Clock::now();
   VisibilityTimings t;
   const VisibilityPlan p = make_visibility_plan(camera, volume, boxes, options);
-  const bool keep = options.front_fraction < 1 && out->size() == boxes.size();
-  std::vector<float> previous;
-  if (keep) previous = *out;
+  const std::vector<float> previous = kept_values(options, boxes.size(), *out);
 
   // Per block (in plan order): rect and output index; ν starts at 1.
   const size_t n = boxes.size();
@@ -645,11 +649,7 @@ Status GpuVisibility::estimate(const Camera& camera, const OpacityVolume& volume
     glGetNamedBufferSubData(nu_.get(), 0, static_cast<GLsizeiptr>(n * 4), out->data());
   }
   RETURN_IF_ERROR(check_gl("visibility: estimate"));
-  if (keep) {
-    for (size_t i = 0; i < n; ++i) {
-      if (p.behind[i]) (*out)[i] = previous[i];
-    }
-  }
+  restore_behind(p, previous, out);
   t.seconds = seconds_since(t0);
   if (timings) *timings = t;
   return Status::Ok();
