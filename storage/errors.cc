@@ -81,17 +81,10 @@ Status ErrorModel::make_tables(NodeId id, uint64_t valid_voxels, const Histogram
   return Status::Ok();
 }
 
-Status ErrorModel::add_node(NodeId id, const NodeRecord& record, const Histogram& histogram,
+Status ErrorModel::add_node(SummaryBuilder& b, NodeId id, const NodeRecord& record, const Histogram& histogram,
                             const CorrTable* corr) {
-  if (!ids_.empty() && id.raw() <= ids_.back())
-    return Status::Internal(id.ToString() + ": nodes not in key order");
-  ids_.push_back(id.raw());
+  RETURN_IF_ERROR(b.add(id, record));
   records_.push_back(record);
-  level_.push_back(static_cast<uint8_t>(id.level()));
-  mean_level_.push_back(quantizer_.quantize(record.mean));
-  subtree_lo_.push_back(record.has_ranges ? record.subtree_min : record.min);
-  subtree_hi_.push_back(record.has_ranges ? record.subtree_max : record.max);
-
   Tables t;
   RETURN_IF_ERROR(make_tables(id, record.valid_voxels, histogram, corr, &t));
   if (hist_begin_.empty()) hist_begin_.push_back(0);
@@ -106,87 +99,39 @@ Status ErrorModel::add_node(NodeId id, const NodeRecord& record, const Histogram
   return Status::Ok();
 }
 
-Status ErrorModel::finish(const Layout& layout, bool every_record_has_ranges) {
+void ErrorModel::own_summary(std::vector<SummaryEntry> entries, bool exact_ranges) {
+  owned_summary_ = std::move(entries);
+  owned_summary_.shrink_to_fit();
+  summary_map_.reset();
+  summary_ = owned_summary_.data();
+  count_ = static_cast<int64_t>(owned_summary_.size());
+  exact_ranges_ = exact_ranges;
+}
+
+Status ErrorModel::finish(SummaryBuilder& b, const Layout& layout) {
   leaf_level_ = layout.leaf_level();
-  const int64_t n = node_count();
-  if (n != layout.node_count())
-    return Status::Corruption(std::to_string(n) + " nodes, the layout has " +
-                              std::to_string(layout.node_count()));
-  parent_.resize(n);
-  for (int64_t i = 0; i < n; ++i) {
-    const NodeId id(ids_[i]);
-    if (!layout.exists(id)) return Status::Corruption(id.ToString() + ": outside the layout");
-    parent_[i] = id.level() == 0 ? -1 : static_cast<int32_t>(index_of(layout.parent(id)));
-    if (id.level() > 0 && parent_[i] < 0)
-      return Status::Corruption(id.ToString() + ": its parent has no record");
-  }
-  // Subtree value ranges (errors.h): from the records (already in subtree_lo_/hi_), or
-  // bounded from each node's min/max (which subtree_lo_/hi_ hold until here).
-  exact_ranges_ = n > 0 && every_record_has_ranges;
-  if (!exact_ranges_) {
-    // Each node's own [min, max]: the records' (resident), else what Open left there.
-    std::vector<double> node_min = subtree_lo_, node_max = subtree_hi_;
-    if (static_cast<int64_t>(records_.size()) == n) {
-      for (int64_t i = 0; i < n; ++i) node_min[i] = records_[i].min, node_max[i] = records_[i].max;
-    }
-    for (int64_t i = 0; i < n; ++i) {
-      // The brick bound: this node's and its same-level neighbours' [min, max].
-      const NodeId id(ids_[i]);
-      const Int3 p = id.position();
-      double lo = node_min[i], hi = node_max[i];
-      for (int dz = -1; dz <= 1; ++dz)
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dx = -1; dx <= 1; ++dx) {
-            if (p.x + dx < 0 || p.y + dy < 0 || p.z + dz < 0) continue;
-            const NodeId q = NodeId::Make(id.level(), p.x + dx, p.y + dy, p.z + dz);
-            if (!layout.exists(q)) continue;
-            const int64_t k = index_of(q);
-            if (k < 0) continue;
-            lo = std::min(lo, node_min[k]);
-            hi = std::max(hi, node_max[k]);
-          }
-      subtree_lo_[i] = lo;
-      subtree_hi_[i] = hi;
-    }
-    // Children have larger indices than their parents: one backward sweep.
-    for (int64_t i = n - 1; i > 0; --i) {
-      const int32_t q = parent_[i];
-      if (q < 0) continue;
-      subtree_lo_[q] = std::min(subtree_lo_[q], subtree_lo_[i]);
-      subtree_hi_[q] = std::max(subtree_hi_[q], subtree_hi_[i]);
-    }
-  }
+  RETURN_IF_ERROR(b.finish());
+  const bool exact = b.exact_ranges();
+  own_summary(b.take(), exact);
   entries_.shrink_to_fit();
   marginal_bins_.shrink_to_fit();
   hist_bins_.shrink_to_fit();
   return Status::Ok();
 }
 
-ErrorModel ErrorModel::Empty(const Store& store, const ErrorOptions& options) {
+Result<ErrorModel> ErrorModel::Load(const Store& store, ErrorOptions options) {
   ErrorModel m;
   m.options_ = options;
   m.quantizer_ = store.meta().quantizer;
-  const int64_t expected = store.layout().node_count();
-  m.ids_.reserve(expected);
-  m.level_.reserve(expected);
-  m.mean_level_.reserve(expected);
-  m.subtree_lo_.reserve(expected);
-  m.subtree_hi_.reserve(expected);
-  return m;
-}
-
-Result<ErrorModel> ErrorModel::Load(const Store& store, ErrorOptions options) {
-  ErrorModel m = Empty(store, options);
   m.records_.reserve(store.layout().node_count());
-  bool ranges = true;
+  SummaryBuilder b(store.layout(), m.quantizer_);
   Status st = store.for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
-    ranges = ranges && r.has_ranges;
     ASSIGN_OR_RETURN(Histogram h, store.histogram(id));
-    if (id.level() == 0) return m.add_node(id, r, h, nullptr);
+    if (id.level() == 0) return m.add_node(b, id, r, h, nullptr);
     ASSIGN_OR_RETURN(CorrTable t, store.correspondence(id));
-    return m.add_node(id, r, h, &t);
+    return m.add_node(b, id, r, h, &t);
   });
-  if (st.ok()) st = m.finish(store.layout(), ranges);
+  if (st.ok()) st = m.finish(b, store.layout());
   if (!st.ok()) return st.WithContext(store.path());
   return m;
 }
@@ -238,13 +183,12 @@ ErrorModel& ErrorModel::operator=(const ErrorModel& o) {
   options_ = o.options_;
   quantizer_ = o.quantizer_;
   leaf_level_ = o.leaf_level_;
-  ids_ = o.ids_;
-  parent_ = o.parent_;
-  level_ = o.level_;
-  mean_level_ = o.mean_level_;
+  owned_summary_ = o.owned_summary_;
+  summary_map_ = o.summary_map_;
+  summary_ = summary_map_ ? summary_map_->entries() : owned_summary_.data();
+  count_ = o.count_;
+  summary_status_ = o.summary_status_;
   records_ = o.records_;
-  subtree_lo_ = o.subtree_lo_;
-  subtree_hi_ = o.subtree_hi_;
   exact_ranges_ = o.exact_ranges_;
   entry_begin_ = o.entry_begin_;
   entries_ = o.entries_;
@@ -261,45 +205,32 @@ ErrorModel& ErrorModel::operator=(const ErrorModel& o) {
   return *this;
 }
 
-Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, int64_t cache_bytes) {
-  ErrorModel m = Empty(store, options);
-  bool ranges = true, any_ranges = false;
-  Status st = store.for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
-    // The pass touches every pack's directory: its pages leave the RSS as it goes.
-    if (m.ids_.size() % kDropEvery == kDropEvery - 1) store.drop_mapped_pages();
-    if (!m.ids_.empty() && id.raw() <= m.ids_.back())
-      return Status::Internal(id.ToString() + ": nodes not in key order");
-    ranges = ranges && r.has_ranges;
-    any_ranges = any_ranges || r.has_ranges;
-    m.ids_.push_back(id.raw());
-    m.level_.push_back(static_cast<uint8_t>(id.level()));
-    m.mean_level_.push_back(m.quantizer_.quantize(r.mean));
-    m.subtree_lo_.push_back(r.has_ranges ? r.subtree_min : r.min);
-    m.subtree_hi_.push_back(r.has_ranges ? r.subtree_max : r.max);
-    return Status::Ok();
-  });
-  if (st.ok() && !ranges && any_ranges) {
-    // Some records with ranges, some without: the bound needs every node's own min/max.
-    int64_t i = 0;
-    st = store.for_each_node([&](NodeId, const NodeRecord& r) -> Status {
-      if (i >= m.node_count()) return Status::Corruption("the node records changed while read");
-      m.subtree_lo_[i] = r.min;
-      m.subtree_hi_[i] = r.max;
-      ++i;
-      return Status::Ok();
-    });
+Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, int64_t cache_bytes,
+                                    SummarySource source) {
+  ErrorModel m;
+  m.options_ = options;
+  m.quantizer_ = store.meta().quantizer;
+  m.leaf_level_ = store.layout().leaf_level();
+  if (source == SummarySource::kMapped) {
+    auto map = SummaryMap::Open(store.path(), store.header_checksum(), store.layout().node_count());
+    if (map.ok()) {
+      m.summary_map_ = std::shared_ptr<const SummaryMap>(std::move(*map));
+      m.summary_ = m.summary_map_->entries();
+      m.count_ = m.summary_map_->size();
+      m.exact_ranges_ = m.summary_map_->exact_ranges();
+    } else if (!map.status().IsNotFound()) {
+      m.summary_status_ = map.status();  // derived data: the record pass instead
+    }
   }
-  store.drop_mapped_pages();
-  if (st.ok()) st = m.finish(store.layout(), ranges);
-  if (!st.ok()) return st.WithContext(store.path());
-  m.ids_.shrink_to_fit();
-  m.level_.shrink_to_fit();
-  m.mean_level_.shrink_to_fit();
-  m.subtree_lo_.shrink_to_fit();
-  m.subtree_hi_.shrink_to_fit();
+  if (!m.summary_map_) {
+    ASSIGN_OR_RETURN(BuiltSummary b, BuildSummary(store));
+    m.own_summary(std::move(b.entries), b.exact_ranges);
+  }
   m.store_ = &store;
   m.cache_ = std::make_unique<Cache>();
   m.cache_->limit = std::max<int64_t>(cache_bytes, 0);
+  // The record pass read every record once.
+  if (!m.summary_map_) m.cache_->stats.record_reads = m.count_;
   return m;
 }
 
@@ -375,7 +306,7 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
   if (!node) {
     // Read outside the lock (LMDB reads are concurrent), then insert.
     node = std::make_shared<Cache::Node>();
-    const NodeId id(ids_[i]);
+    const NodeId id(summary_[i].id);
     Histogram h;
     std::optional<CorrTable> t;
     Status st = read_node(*store_, id, tables, &node->mse, &node->snrmse, &node->valid_voxels, &h, &t);
@@ -437,7 +368,7 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
     int64_t i = 0;
     return store_->for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
       if (i % kDropEvery == kDropEvery - 1) store_->drop_mapped_pages();
-      if (i >= n || ids_[i] != id.raw()) return Status::Corruption("the node records changed while read");
+      if (i >= n || summary_[i].id != id.raw()) return Status::Corruption("the node records changed while read");
       NodeView v;
       v.mse = r.mse;
       v.snrmse = r.snrmse;
@@ -447,7 +378,7 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
   }
   Tables t;
   for (int64_t i = 0; i < n; ++i) {
-    const NodeId id(ids_[i]);
+    const NodeId id(summary_[i].id);
     NodeView v;
     Histogram h;
     std::optional<CorrTable> c;
@@ -467,28 +398,36 @@ Result<ErrorModel> ErrorModel::FromTables(const Layout& layout, const Quantizer&
   ErrorModel m;
   m.options_ = options;
   m.quantizer_ = quantizer;
-  bool ranges = true;
-  for (const NodeTables& t : nodes) {
-    ranges = ranges && t.record.has_ranges;
-    RETURN_IF_ERROR(m.add_node(t.id, t.record, t.histogram, &t.correspondence));
-  }
-  RETURN_IF_ERROR(m.finish(layout, ranges));
+  SummaryBuilder b(layout, quantizer);
+  for (const NodeTables& t : nodes) RETURN_IF_ERROR(m.add_node(b, t.id, t.record, t.histogram, &t.correspondence));
+  RETURN_IF_ERROR(m.finish(b, layout));
   return m;
 }
 
+namespace {
+// The first entry of [begin, end) whose id is not below raw.
+const SummaryEntry* lower_bound_id(const SummaryEntry* begin, const SummaryEntry* end, uint64_t raw) {
+  return std::lower_bound(begin, end, raw, [](const SummaryEntry& e, uint64_t v) { return e.id < v; });
+}
+}  // namespace
+
 int64_t ErrorModel::index_of(NodeId id) const {
-  const auto it = std::lower_bound(ids_.begin(), ids_.end(), id.raw());
-  return it != ids_.end() && *it == id.raw() ? it - ids_.begin() : -1;
+  const SummaryEntry* end = summary_ + count_;
+  const SummaryEntry* it = lower_bound_id(summary_, end, id.raw());
+  return it != end && it->id == id.raw() ? it - summary_ : -1;
 }
 
 int ErrorModel::children(int64_t index, int32_t out[8]) const {
-  if (level_[index] == leaf_level_) return 0;
+  const uint64_t id = summary_[index].id;
+  const int level = NodeId(id).level();
+  if (level == leaf_level_) return 0;
   constexpr uint64_t kMorton = (uint64_t{1} << 58) - 1;
-  const uint64_t first = (static_cast<uint64_t>(level_[index] + 1) << 58) | ((ids_[index] & kMorton) << 3);
+  const uint64_t first = (static_cast<uint64_t>(level + 1) << 58) | ((id & kMorton) << 3);
   const uint64_t last = first | 7;
+  const SummaryEntry* end = summary_ + count_;
   int count = 0;
-  for (auto it = std::lower_bound(ids_.begin() + index + 1, ids_.end(), first); it != ids_.end() && *it <= last; ++it)
-    out[count++] = static_cast<int32_t>(it - ids_.begin());
+  for (const SummaryEntry* it = lower_bound_id(summary_ + index + 1, end, first); it != end && it->id <= last; ++it)
+    out[count++] = static_cast<int32_t>(it - summary_);
   return count;
 }
 
@@ -501,7 +440,7 @@ int64_t ErrorModel::memory_bytes() const {
     std::lock_guard<std::mutex> lock(cache_->mu);
     cached = cache_->memory_bytes();
   }
-  return bytes(ids_) + bytes(subtree_lo_) + bytes(subtree_hi_) + bytes(parent_) + bytes(level_) + bytes(mean_level_) + bytes(records_) +
+  return bytes(owned_summary_) + bytes(records_) +
          bytes(entry_begin_) + bytes(entries_) + bytes(marginal_begin_) + bytes(marginal_bins_) +
          bytes(hist_begin_) + bytes(hist_bins_) + cached;
 }
@@ -537,7 +476,7 @@ void ErrorModel::aggregate(NodeErrors* out) const {
     const double e = is_leaf(i) ? options_.leaf_error : out->raw_error[i] + out->error[i];
     out->raw_error[i] = e;
     top = std::max(top, e);
-    const int32_t p = parent_[i];
+    const int32_t p = summary_[i].parent;
     if (p >= 0) {
       out->raw_error[p] += out->pair_error[i];
       out->error[p] = std::max(out->error[p], e);
@@ -585,13 +524,13 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
   ColourTables& tables = out->tables;
   tables.build(tf, quantizer_);
   for (int64_t i = 0; i < n; ++i) {
-    out->emission[i] = tables.magnitude[mean_level_[i]];
+    out->emission[i] = tables.magnitude[mean_level(i)];
     out->histogram_emission[i] = histogram_mean(i, tables.magnitude);
     out->histogram_opacity[i] = histogram_mean(i, tables.opacity);
   }
 
   for (int64_t j = 0; j < n; ++j) {
-    const int32_t p = parent_[j];
+    const int32_t p = summary_[j].parent;
     if (p < 0) {
       out->pair_error[j] = 0;
       if (image) out->covariance[j] = 0, out->luminance[j] = 1, out->contrast[j] = 1;
@@ -607,8 +546,8 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
       continue;
     }
     // Rows of D: the ΔE of every level from the parent's and the child's mean colour.
-    const double* ri = tables.row(mean_level_[p]);
-    const double* rj = tables.row(mean_level_[j]);
+    const double* ri = tables.row(mean_level(p));
+    const double* rj = tables.row(mean_level(j));
     double cov = 0, var_i = 0, var_j = 0;
     if (metric == ErrorMetric::kImage) {
       for (const Entry* e = v.entries; e != v.entries_end; ++e)
@@ -633,8 +572,8 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
       var_j += static_cast<double>(b->count) * d * d;
     }
     const PairTerms t = image_pair_error(cov, var_i, var_j, v.valid_voxels,
-                                         tables.magnitude[mean_level_[p]],
-                                         tables.magnitude[mean_level_[j]], options_);
+                                         tables.magnitude[mean_level(p)],
+                                         tables.magnitude[mean_level(j)], options_);
     out->pair_error[j] = t.error;
     out->covariance[j] = t.covariance;
     out->luminance[j] = t.luminance;

@@ -6,10 +6,11 @@
 //   ErrorModel::Load(store)      once: every node record, histogram and correspondence
 //                                table, into compact arrays (dense node index): the
 //                                eager pass (compute) and the tools that need every node
-//   ErrorModel::Open(store)      a viewer's model (issue 21): a per-node summary resident
-//                                (30 bytes a node, below), every record and table read
-//                                from the store when a lazy pass first asks for it, into a
-//                                bounded cache (LazyErrors; compute() needs Load)
+//   ErrorModel::Open(store)      a viewer's model (issue 21): the store's per-node summary
+//                                mapped (storage/node_summary.h; 40 bytes a node on disk,
+//                                resident only where the cut reads), every record and table
+//                                read from the store when a lazy pass first asks for it, into
+//                                a bounded cache (LazyErrors; compute() needs Load)
 //   model.compute(tf, metric, &out)   per transfer-function change: rebuilds the global
 //                                tables F and D (ColourTables), then e_ij for every
 //                                parent-child pair from its tables, then Eqn 1.
@@ -38,6 +39,7 @@
 #include <vector>
 
 #include "storage/colour.h"
+#include "storage/node_summary.h"
 #include "storage/node_id.h"
 #include "storage/quantizer.h"
 #include "storage/status.h"
@@ -132,25 +134,37 @@ class ErrorModel {
   // records (totals different from the valid voxel count).
   static Result<ErrorModel> Load(const Store& store, ErrorOptions options = {});
 
-  // Store-backed (issue 21): one pass over the node records keeps the per-node summary
-  // that the selection needs for any node it may reach, 30 bytes a node: the id (8; the
-  // dense index in key order), the parent's index (4), the level and the quantised mean
-  // (2: every pair error reads its parent's and child's mean level, and the bounds of
-  // LazyErrors are built over every node), and the subtree's value range (16: the
-  // emptiness of a node is decided from it, as two doubles so that it is exactly the
-  // eager decision). Records (mse, snrmse, valid voxels) and the histogram and
+  // Store-backed (issue 21): the per-node summary that the selection needs for any node it
+  // may reach (SummaryEntry, storage/node_summary.h: id, parent, quantised mean, subtree
+  // range, and the TF-independent parts of LazyErrors' bounds), 40 bytes a node. With
+  // kMapped and a store that has its summary file, the file is mapped read-only: Open
+  // reads no node record (cache_stats().record_reads stays 0) and the resident memory is
+  // the pages the refinement reads. Without one (stores imported before it; `voltree
+  // summarize` adds it), or with kRecordPass, one pass over the node records builds the
+  // same entries into memory. Records (mse, snrmse, valid voxels) and the histogram and
   // correspondence table of a node are read from the store when a lazy pass first asks
   // for them, and kept in a cache of at most `cache_bytes` (least recently used out). The
   // checks of Load are made on each table as it is read; a failure is kept (status()).
+  // A summary file that fails its checks is not used (the record pass instead);
+  // summary_status() says why.
+  enum class SummarySource { kMapped, kRecordPass };
   static Result<ErrorModel> Open(const Store& store, ErrorOptions options = {},
-                                 int64_t cache_bytes = int64_t{16} << 20);
+                                 int64_t cache_bytes = int64_t{16} << 20,
+                                 SummarySource source = SummarySource::kMapped);
+  // Whether the summary is the store's file, mapped (else built in memory).
+  bool summary_mapped() const { return summary_map_ != nullptr; }
+  // Open: why the summary file was not used (Ok when it was, or when none was asked for).
+  const Status& summary_status() const { return summary_status_; }
+  // The per-node summary, by dense index (node_count() entries).
+  const SummaryEntry& summary(int64_t index) const { return summary_[index]; }
   // Whether every table is held (Load, FromTables): record() needs it.
   bool resident() const { return store_ == nullptr; }
   // Store-backed: the first error a table read met (Ok until then). A lazy pass that met
   // one went on with that node's tables empty; the caller reports it.
   Status status() const;
   // Store-backed: nodes whose record, and nodes whose tables, were read from the store
-  // since Open (a node read again after it left the cache counts again); bytes cached now.
+  // since Open (a node read again after it left the cache counts again; Open's record pass,
+  // where the summary is not mapped, counts every record once); bytes cached now.
   struct CacheStats {
     int64_t record_reads = 0, table_reads = 0, cached_bytes = 0, cached_nodes = 0;
   };
@@ -176,11 +190,11 @@ class ErrorModel {
   void compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out) const;
   NodeErrors compute(const TfTables& tf, ErrorMetric metric) const;
 
-  int64_t node_count() const { return static_cast<int64_t>(ids_.size()); }
-  NodeId node(int64_t index) const { return NodeId(ids_[index]); }
+  int64_t node_count() const { return count_; }
+  NodeId node(int64_t index) const { return NodeId(summary_[index].id); }
   // The dense index of a node, or -1 when the store has no such node.
   int64_t index_of(NodeId n) const;
-  int64_t parent_index(int64_t index) const { return parent_[index]; }  // -1 for the root
+  int64_t parent_index(int64_t index) const { return summary_[index].parent; }  // -1 for the root
   // The children of a node (dense indices, ascending = octant order); returns how many. From
   // the ids alone: a node's children are the nodes of the next level whose Morton codes
   // are its own times 8 plus an octant, contiguous in key order (one binary search).
@@ -194,18 +208,19 @@ class ErrorModel {
   // computed at load, bottom-up, each brick bounded by the [min, max] of its node and its
   // 26 same-level neighbours (the apron's voxels lie in those tiles or replicate the node's
   // own edge): never narrower than the exact range, possibly wider.
-  double subtree_min(int64_t index) const { return subtree_lo_[index]; }
-  double subtree_max(int64_t index) const { return subtree_hi_[index]; }
+  double subtree_min(int64_t index) const { return summary_[index].subtree_lo; }
+  double subtree_max(int64_t index) const { return summary_[index].subtree_hi; }
   // Whether subtree_min/max are the exact ranges the import wrote.
   bool exact_ranges() const { return exact_ranges_; }
-  bool is_leaf(int64_t index) const { return level_[index] == leaf_level_; }
+  bool is_leaf(int64_t index) const { return NodeId(summary_[index].id).level() == leaf_level_; }
   // The quantised mean of a node (level of the quantiser).
-  uint8_t mean_level(int64_t index) const { return mean_level_[index]; }
+  uint8_t mean_level(int64_t index) const { return summary_[index].mean_level; }
   const Quantizer& quantizer() const { return quantizer_; }
   const ErrorOptions& options() const { return options_; }
   // Non-zero correspondence-table cells held in memory, over all pairs (store-backed: 0).
   int64_t entry_count() const { return static_cast<int64_t>(entries_.size()); }
-  // The arrays held (store-backed: the summary and the cache).
+  // The arrays held (store-backed: the summary built in memory, or none when mapped, and
+  // the cache).
   int64_t memory_bytes() const;
 
   // Shared with the voxel-by-voxel reference so both aggregate identically: Eqn 6 from
@@ -261,15 +276,13 @@ class ErrorModel {
   static Status make_tables(NodeId id, uint64_t valid_voxels, const Histogram& histogram,
                             const CorrTable* corr, Tables* out);
 
-  // A model of `store`'s quantiser with the per-node arrays reserved (Load, Open).
-  static ErrorModel Empty(const Store& store, const ErrorOptions& options);
-  // Load and FromTables: nodes are added in key order, then finish() links parents.
-  Status add_node(NodeId id, const NodeRecord& record, const Histogram& histogram,
+  // Load and FromTables: nodes are added in key order (their summary to `b`), then
+  // finish() builds the summary (SummaryBuilder::finish) and keeps it.
+  Status add_node(SummaryBuilder& b, NodeId id, const NodeRecord& record, const Histogram& histogram,
                   const CorrTable* correspondence);
-  // Every node added (ids_, level_, mean_level_ and, per node, its own [min, max] and
-  // whether its record has the subtree ranges: subtree_lo_/hi_ hold those or the node's
-  // min/max until finish() bounds them).
-  Status finish(const Layout& layout, bool every_record_has_ranges);
+  Status finish(SummaryBuilder& b, const Layout& layout);
+  // Keeps entries built in memory as the summary.
+  void own_summary(std::vector<SummaryEntry> entries, bool exact_ranges);
   struct Cache;  // store-backed: records and tables read on demand (errors.cc)
   // Keeps the first failure for status() (store-backed; a resident model has none to keep).
   void note_error(const Status& st) const;
@@ -277,12 +290,14 @@ class ErrorModel {
   ErrorOptions options_;
   Quantizer quantizer_;
   int leaf_level_ = 0;
-  std::vector<uint64_t> ids_;       // NodeId raw, sorted (= store key order: by level)
-  std::vector<int32_t> parent_;     // dense parent index, -1 for the root
-  std::vector<uint8_t> level_;
-  std::vector<uint8_t> mean_level_;
+  // The summary, sorted by id (= store key order: by level): owned_summary_'s or the
+  // mapped file's entries.
+  std::vector<SummaryEntry> owned_summary_;
+  std::shared_ptr<const SummaryMap> summary_map_;
+  const SummaryEntry* summary_ = nullptr;
+  int64_t count_ = 0;
+  Status summary_status_;
   std::vector<NodeRecord> records_;
-  std::vector<double> subtree_lo_, subtree_hi_;
   bool exact_ranges_ = false;
   // Per node as a child: its correspondence table (entries_[entry_begin_[i] ..
   // entry_begin_[i+1])) and that table's parent marginal (bins_), and per node its

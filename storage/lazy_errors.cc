@@ -9,14 +9,8 @@ namespace voltree {
 
 namespace {
 
-constexpr double kBoundMargin = 1.0 + 1e-6;
-
 // x rounded up to a float: the stored X never falls below the bound it represents.
-float round_up(double x) {
-  float f = static_cast<float>(x);
-  if (static_cast<double>(f) < x) f = std::nextafter(f, std::numeric_limits<float>::infinity());
-  return f;
-}
+float round_up(double x) { return round_up_to_float(x); }
 
 // 1/(N−1) of Eqns 7-8 as image_pair_error divides (a one-voxel child by 1).
 double pair_denominator(uint64_t voxels) { return voxels > 1 ? static_cast<double>(voxels - 1) : 1.0; }
@@ -25,33 +19,9 @@ int metric_slot(ErrorMetric m) { return static_cast<int>(m); }
 
 }  // namespace
 
-LazyErrors::LazyErrors(const ErrorModel& model) : model_(&model), bound_x_(kErrorMetricCount) {
-  const int64_t n = model.node_count();
-  range_lo_.resize(n);
-  range_hi_.resize(n);
-  const Quantizer& q = model.quantizer_;
-  for (int64_t i = 0; i < n; ++i) {
-    const double lo = model.subtree_min(i), hi = model.subtree_max(i);
-    // An empty or non-finite range bounds nothing: the whole level span.
-    if (!(lo <= hi)) {
-      range_lo_[i] = 0;
-      range_hi_[i] = 255;
-      continue;
-    }
-    range_lo_[i] = q.quantize(lo);
-    range_hi_[i] = q.quantize(hi);
-    if (range_lo_[i] > range_hi_[i]) std::swap(range_lo_[i], range_hi_[i]);
-  }
-  // The largest gap between a parent's and a child's quantised mean over the subtree's pairs
-  // (the luminance factor of Eqn 6 grows with it).
-  mean_gap_.assign(n, 0);
-  for (int64_t i = n - 1; i > 0; --i) {
-    const int32_t p = model.parent_[i];
-    if (p < 0) continue;
-    const int gap = std::abs(static_cast<int>(model.mean_level_[p]) - static_cast<int>(model.mean_level_[i]));
-    mean_gap_[p] = std::max({mean_gap_[p], mean_gap_[i], static_cast<uint8_t>(gap)});
-  }
-}
+// The quantised subtree ranges, the mean gaps and the data-space X are the summary's
+// (SummaryBuilder::finish): nothing per node is built here.
+LazyErrors::LazyErrors(const ErrorModel& model) : model_(&model), bound_x_(kErrorMetricCount) {}
 
 void LazyErrors::forget() {
   raw_.clear();
@@ -72,8 +42,8 @@ void LazyErrors::forget_changed(const ColourTables& before) {
   }
   if (changed[256] == 0) return;  // the same colours: every error stands
   for (auto it = raw_.begin(); it != raw_.end();) {
-    const int32_t i = it->first;
-    if (changed[range_hi_[i] + 1] - changed[range_lo_[i]] != 0)
+    const SummaryEntry& e = model_->summary(it->first);
+    if (changed[e.range_hi + 1] - changed[e.range_lo] != 0)
       it = raw_.erase(it);
     else
       ++it;
@@ -143,17 +113,16 @@ void LazyErrors::build_image_tables() {
 void LazyErrors::set_metric(ErrorMetric metric) {
   if (metric != metric_) forget();
   metric_ = metric;
-  if (bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
+  if (is_image_metric(metric) && bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
   if (have_tf_ && is_image_metric(metric) && !image_tables_) build_image_tables();
 }
 
 // x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate,
-// per bucket of levels for the image errors.
+// per bucket of levels (the image errors; the data-space X are the summary's).
 void LazyErrors::build_bounds(ErrorMetric metric) {
   const ErrorModel& m = *model_;
   const int64_t n = m.node_count();
-  const bool data_space = metric == ErrorMetric::kMse || metric == ErrorMetric::kSnrmse;
-  const int width = data_space ? 1 : kBuckets;
+  const int width = kBuckets;
   std::vector<double> x(static_cast<size_t>(n) * width, 0.0);
   // Adds `count` for every level step of [a, b) (either order) to its bucket of `row`.
   auto cross = [](double* row, int a, int b, double count) {
@@ -166,15 +135,11 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
   };
   // One pass over every node's record (and for an image error its table), in index order:
   // from the resident arrays, or read from the store one node at a time.
-  const Status st = m.for_each_view(!data_space, [&](int64_t j, const ErrorModel::NodeView& v) -> Status {
-    const int32_t p = m.parent_[j];
+  const Status st = m.for_each_view(true, [&](int64_t j, const ErrorModel::NodeView& v) -> Status {
+    const int32_t p = static_cast<int32_t>(m.parent_index(j));
     if (p < 0) return Status::Ok();
     double* row = &x[static_cast<size_t>(j) * width];
-    if (data_space) {
-      row[0] = metric == ErrorMetric::kMse ? v.mse : v.snrmse;
-      return Status::Ok();
-    }
-    const int mp = m.mean_level_[p], mj = m.mean_level_[j];
+    const int mp = m.mean_level(p), mj = m.mean_level(j);
     for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e) {
       const double c = static_cast<double>(e->count);
       if (metric == ErrorMetric::kImage) {
@@ -199,7 +164,7 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
   out.assign(static_cast<size_t>(n) * width, 0.0f);
   std::vector<double> sum(static_cast<size_t>(n) * width, 0.0), best(static_cast<size_t>(n) * width, 0.0);
   for (int64_t i = n - 1; i >= 0; --i) {
-    const int32_t p = m.parent_[i];
+    const int32_t p = static_cast<int32_t>(m.parent_index(i));
     for (int b = 0; b < width; ++b) {
       const size_t k = static_cast<size_t>(i) * width + b;
       const double e = m.is_leaf(i) ? 0.0 : sum[k] + best[k];
@@ -215,7 +180,8 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
 
 double LazyErrors::tf_factor(int32_t node) const {
   if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse || metric_ == ErrorMetric::kImageDe) return 1.0;
-  const int lo = range_lo_[node], hi = range_hi_[node], k = lo * 256 + hi;
+  const SummaryEntry& s = model_->summary(node);
+  const int lo = s.range_lo, hi = s.range_hi, k = lo * 256 + hi;
   if (d_max_[k] == 0) return 0.0;  // one colour over the range: every pair error is exactly 0
   const ErrorOptions& o = model_->options_;
   const double inf = std::numeric_limits<double>::infinity();
@@ -227,7 +193,7 @@ double LazyErrors::tf_factor(int32_t node) const {
   if (o.c1 > 0) {
     double step = 0;
     for (int b = lo / kBucketLevels; b <= std::min(hi, 254) / kBucketLevels; ++b) step = std::max(step, bucket_step_[b]);
-    const double gap = std::min(d_max_[k], mean_gap_[node] * step);
+    const double gap = std::min(d_max_[k], s.mean_gap * step);
     lum = std::min(lum, 1 + gap * gap / o.c1);
   }
   if (metric_ == ErrorMetric::kImage) return lum * d_max_[k] / 2;
@@ -239,12 +205,12 @@ double LazyErrors::bound(int32_t node) const {
   const double c = model_->options_.leaf_error;
   // max(0, ·) in Eqn 1, or bounds that could not be read: no pruning.
   if (c < 0 || bounds_failed_[metric_slot(metric_)]) return std::numeric_limits<double>::infinity();
-  const std::vector<float>& x = bound_x_[metric_slot(metric_)];
   double sum = 0;
   if (metric_ == ErrorMetric::kMse || metric_ == ErrorMetric::kSnrmse) {
-    sum = x[node];
+    const SummaryEntry& s = model_->summary(node);
+    sum = metric_ == ErrorMetric::kMse ? s.x_mse : s.x_snrmse;
   } else {
-    const float* row = &x[static_cast<size_t>(node) * kBuckets];
+    const float* row = &bound_x_[metric_slot(metric_)][static_cast<size_t>(node) * kBuckets];
     for (int b = 0; b < kBuckets; ++b) sum += bucket_step_[b] * row[b];
   }
   const double k = sum == 0 ? 0.0 : tf_factor(node);
@@ -254,14 +220,14 @@ double LazyErrors::bound(int32_t node) const {
 // ErrorModel::compute's per-pair arithmetic, term for term.
 double LazyErrors::pair_error(int32_t j) const {
   const ErrorModel& m = *model_;
-  const int32_t p = m.parent_[j];
+  const int32_t p = static_cast<int32_t>(m.parent_index(j));
   if (p < 0) return 0;
   const ErrorModel::NodeView v = m.view(j, is_image_metric(metric_));
   if (metric_ == ErrorMetric::kMse) return v.mse;
   if (metric_ == ErrorMetric::kSnrmse) return v.snrmse;
   const ColourTables& tables = tables_;
-  const double* ri = tables.row(m.mean_level_[p]);
-  const double* rj = tables.row(m.mean_level_[j]);
+  const double* ri = tables.row(m.mean_level(p));
+  const double* rj = tables.row(m.mean_level(j));
   double cov = 0, var_i = 0, var_j = 0;
   if (metric_ == ErrorMetric::kImage) {
     for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e)
@@ -282,8 +248,8 @@ double LazyErrors::pair_error(int32_t j) const {
     const double d = rj[b->level];
     var_j += static_cast<double>(b->count) * d * d;
   }
-  return ErrorModel::image_pair_error(cov, var_i, var_j, v.valid_voxels, tables.magnitude[m.mean_level_[p]],
-                                      tables.magnitude[m.mean_level_[j]], m.options_)
+  return ErrorModel::image_pair_error(cov, var_i, var_j, v.valid_voxels, tables.magnitude[m.mean_level(p)],
+                                      tables.magnitude[m.mean_level(j)], m.options_)
       .error;
 }
 
@@ -340,14 +306,14 @@ double LazyErrors::error(int64_t i) {
   return raw_error(i) / n;
 }
 
-double LazyErrors::emission(int64_t i) const { return tables_.magnitude[model_->mean_level_[i]]; }
+double LazyErrors::emission(int64_t i) const { return tables_.magnitude[model_->mean_level(i)]; }
 
 double LazyErrors::histogram_emission(int64_t i) const { return model_->histogram_mean(i, tables_.magnitude); }
 
 double LazyErrors::histogram_opacity(int64_t i) const { return model_->histogram_mean(i, tables_.opacity); }
 
 int64_t LazyErrors::memory_bytes() const {
-  int64_t b = static_cast<int64_t>(range_lo_.capacity() + range_hi_.capacity() + mean_gap_.capacity());
+  int64_t b = 0;
   for (const auto& x : bound_x_) b += static_cast<int64_t>(x.capacity() * sizeof(float));
   b += static_cast<int64_t>((d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
                             sizeof(double)) +

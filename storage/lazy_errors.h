@@ -28,13 +28,14 @@
 // constant in colour over a subtree's levels gives 0: the subtree is never visited.
 // Bounds carry a relative margin of 1e-6 against rounding, far above the error of the sums.
 //
-// Memory: per node of the store, once: the quantised range (2 bytes), the largest mean gap
-// (1 byte) and X of each metric used (4 bytes; 64 for an image error: the bound of a node
-// the refinement has not reached must be known without reading its subtree's tables, which
-// is what the branch and bound avoids); the children come from the model's ids
-// (ErrorModel::children); per TF: 4 tables
-// of 256×256; per computed
-// node: an entry of a hash map. Not thread-safe (one per selector).
+// Memory: the quantised range, the largest mean gap and X of mse and snrmse are the model's
+// per-node summary (SummaryEntry, storage/node_summary.h: mapped from the store's file, or
+// built by ErrorModel's record pass); held here per node of the store, once per image error
+// used, its X (64 bytes: the bound of a node the refinement has not reached must be known
+// without reading its subtree's tables, which is what the branch and bound avoids; built
+// by one pass over every correspondence table at first use); the children come from the
+// model's ids (ErrorModel::children); per TF: 4 tables of 256×256; per computed node: an
+// entry of a hash map. Not thread-safe (one per selector).
 #pragma once
 
 #include <array>
@@ -57,8 +58,8 @@ class LazyErrors {
   // the others are forgotten. Dragging one control point changes the levels between its
   // neighbours only, so an edit recomputes the subtrees whose values reach them.
   void set_transfer_function(const TfTables& tf);
-  // The metric of error(); forgets when it changes. The metric's X is built on first use
-  // (one pass over the correspondence tables, once per store and metric).
+  // The metric of error(); forgets when it changes. An image metric's X is built on first
+  // use (one pass over the correspondence tables, once per store and metric).
   void set_metric(ErrorMetric metric);
   ErrorMetric metric() const { return metric_; }
 
@@ -93,14 +94,12 @@ class LazyErrors {
   double evaluate(int32_t node);           // Eqn 1, by branch and bound
 
   const ErrorModel* model_;
-  std::vector<uint8_t> range_lo_, range_hi_;          // quantised subtree range
-  std::vector<uint8_t> mean_gap_;  // largest |q(m_parent) − q(m_child)| over the subtree's pairs
   // Level steps k -> k+1 in buckets of kBucketLevels: the image bounds count, per bucket,
   // the steps their tables' level pairs cross.
   static constexpr int kBucketLevels = 16, kBuckets = 256 / kBucketLevels;
   std::array<double, kBuckets> bucket_step_{};  // per TF: the largest step D(k, k+1) in the bucket
-  // X per metric (rounded up), empty until used: one value per node for mse and snrmse,
-  // kBuckets for the image errors.
+  // X of the image errors (rounded up), empty until used: kBuckets per node (mse and
+  // snrmse: the summary's SummaryEntry::x_mse, x_snrmse).
   std::vector<std::vector<float>> bound_x_;
   std::array<bool, kErrorMetricCount> bounds_failed_{};  // the store failed while X was built
   ErrorMetric metric_ = ErrorMetric::kImage;

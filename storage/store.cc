@@ -25,6 +25,7 @@
 #include <nlohmann/json.hpp>
 
 #include "storage/codec.h"
+#include "storage/node_summary.h"
 #include "storage/output_path.h"
 #include "storage/pack.h"
 #include "storage/table_coder.h"
@@ -834,6 +835,7 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
              : (rc ? mdb_status(rc, path) : unseal(val, [&] { return path + ": meta"; }, &header));
   }
   if (st.ok()) st = store_meta_from_json(header, &s->meta_).WithContext(path);
+  s->header_checksum_ = checksum(header.data(), header.size());
   if (st.ok()) {
     im.packed = s->meta_.format_version >= kFirstPackedFormatVersion;
     im.serial = ++g_store_serial;
@@ -1023,6 +1025,43 @@ struct StoreWriter::Impl {
   bool packed() const { return format_version >= kFirstPackedFormatVersion; }
   std::string scratch_file() const { return (fs::path(work_path) / kScratchFile).string(); }
 
+  // The per-node summary (storage/node_summary.h) of the records in node_dbi, written into
+  // the store's directory before the header, for the header `sealed_header` (a complete
+  // layout only: a store of part of one, as some tests write, gets none and is read by the
+  // record pass; so does a store whose summary could not be built).
+  Status write_summary(MDB_txn* t, MDB_dbi node_dbi, const StoreMeta& meta, const std::string& sealed_header) {
+    const Layout layout(meta.dims, meta.block);
+    SummaryBuilder builder(layout, meta.quantizer);
+    MDB_cursor* cur = nullptr;
+    int rc = mdb_cursor_open(t, node_dbi, &cur);
+    if (rc) return mdb_status(rc, "node cursor");
+    MDB_val key, val;
+    Status st;
+    std::string payload;
+    int64_t reads = 0;
+    for (rc = mdb_cursor_get(cur, &key, &val, MDB_FIRST); rc == 0 && st.ok();
+         rc = mdb_cursor_get(cur, &key, &val, MDB_NEXT)) {
+      if (key.mv_size != 8) {
+        st = Status::Corruption("a node key of " + std::to_string(key.mv_size) + " bytes");
+        break;
+      }
+      const NodeId n = NodeId::DecodeKey(static_cast<const uint8_t*>(key.mv_data));
+      NodeRecord r;
+      st = unseal(val, [&] { return "node " + n.ToString(); }, &payload);
+      if (st.ok()) st = NodeRecord::Decode(payload, &r);
+      if (st.ok()) st = builder.add(n, r);
+      if (++reads % kDropReads == 0) drop_map_pages(env, map);
+    }
+    mdb_cursor_close(cur);
+    RETURN_IF_ERROR(st);
+    if (rc != MDB_NOTFOUND) return mdb_status(rc, "node cursor");
+    if (!builder.finish().ok()) return Status::Ok();
+    uint64_t header_checksum;
+    std::memcpy(&header_checksum, sealed_header.data(), 8);
+    const bool exact = builder.exact_ranges();
+    return WriteSummaryFile(work_path, header_checksum, exact, builder.take());
+  }
+
   // A value of the scratch file, unsealed; empty when absent.
   Status scratch_value(MDB_txn* t, Db db, NodeId n, std::string* payload) {
     uint8_t k[8];
@@ -1124,6 +1163,7 @@ struct StoreWriter::Impl {
     meta->table_bytes = bytes[pack::kHistogram] + bytes[pack::kCorrespondence];
     meta->record_bytes = bytes[pack::kRecord];
     std::string header = seal(store_meta_to_json(*meta));
+    RETURN_IF_ERROR(write_summary(rtx.t, dbi[kNode], *meta, header));
     MDB_val hkey{6, const_cast<char*>("header")}, hval{header.size(), header.data()};
     rc = mdb_put(wtx.t, meta_dbi, &hkey, &hval, 0);
     if (rc) return mdb_status(rc, "writing meta");
@@ -1354,6 +1394,7 @@ Status StoreWriter::Finish(const StoreMeta& meta) {
     RETURN_IF_ERROR(im.pack_into_data_file(&im.written));
   } else {
     std::string header = seal(json);
+    RETURN_IF_ERROR(im.write_summary(im.txn, im.dbi[kNode], meta, header));
     MDB_val key{6, const_cast<char*>("header")}, val{header.size(), header.data()};
     int rc = mdb_put(im.txn, im.dbi[kMeta], &key, &val, 0);
     if (rc) return mdb_status(rc, "writing meta");

@@ -145,6 +145,9 @@ class Store {
   uint64_t fingerprint() const;
   const StoreMeta& meta() const { return meta_; }
   const Layout& layout() const { return layout_; }
+  // The XXH3-64 checksum that seals the stored meta header: what the store's summary file
+  // names as the header it belongs to (storage/node_summary.h).
+  uint64_t header_checksum() const { return header_checksum_; }
 
   Result<NodeRecord> node(NodeId n) const;
   // The coded coefficients of n (codec.h), checksum verified; empty for constant nodes, Corruption if missing else.
@@ -171,6 +174,7 @@ class Store {
   StoreFileId file_id_;
   StoreMeta meta_;
   Layout layout_;
+  uint64_t header_checksum_ = 0;
   friend class StoreWriter;
 };
 

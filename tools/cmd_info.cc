@@ -1,9 +1,11 @@
 // voltree info: what a store holds.
 #include <CLI/CLI.hpp>
 #include <cstdio>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "cli/cli.h"
+#include "storage/node_summary.h"
 #include "storage/series.h"
 #include "storage/store.h"
 #include "tools/command.h"
@@ -73,7 +75,12 @@ int run_info(int argc, char** argv) {
   const int64_t on_disk = s.file_bytes();
   const double disk_ratio = on_disk ? static_cast<double>(m.raw_bytes) / on_disk : 0;
   // Format 5 records its node records' bytes; older stores do not (0: in the container).
-  const int64_t container = std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes - m.record_bytes);
+  // The per-node summary file beside data.mdb (storage/node_summary.h), where there is one.
+  std::error_code summary_ec;
+  const auto summary_size = std::filesystem::file_size(std::filesystem::path(path) / kSummaryFileName, summary_ec);
+  const int64_t summary_bytes = summary_ec ? 0 : static_cast<int64_t>(summary_size);
+  const int64_t container =
+      std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes - m.record_bytes - summary_bytes);
   // Values are shown in data units (the file's scaling applied; a negative slope swaps
   // the ends); the voxels are stored unscaled.
   const bool scaled = m.scale_slope != 1 || m.scale_inter != 0;
@@ -99,6 +106,7 @@ int run_info(int argc, char** argv) {
                      {"format_version", m.format_version},
                      {"table_bytes", m.table_bytes},
                      {"record_bytes", m.record_bytes},
+                     {"summary_bytes", summary_bytes},
                      {"container_share", container / static_cast<double>(std::max<int64_t>(1, on_disk))},
                      {"table_share_of_raw", m.table_bytes / static_cast<double>(std::max<int64_t>(1, m.raw_bytes))},
                      {"ratio", ratio},
@@ -138,6 +146,12 @@ int run_info(int argc, char** argv) {
   if (m.record_bytes > 0)
     std::printf("  node records %.2f MiB (%.1f%% of the file; %.2f%% of raw)\n", m.record_bytes / 1048576.0,
                 100.0 * m.record_bytes / file, 100.0 * m.record_bytes / std::max<int64_t>(1, m.raw_bytes));
+  if (summary_bytes > 0)
+    std::printf("  summary      %.2f MiB (%.1f%% of the file; %.0f bytes a node: what a viewer maps)\n",
+                summary_bytes / 1048576.0, 100.0 * summary_bytes / file,
+                static_cast<double>(summary_bytes) / static_cast<double>(std::max<int64_t>(1, m.nodes)));
+  else
+    std::printf("  summary      none (an older store: a viewer reads every node record; voltree summarize adds it)\n");
   std::printf("  container    %.2f MiB (%.1f%% of the file: LMDB pages, overflow rounding, free pages%s)\n",
               container / 1048576.0, 100.0 * container / file, m.record_bytes > 0 ? "" : ", node records");
   std::printf("source       %s\n", m.source.c_str());

@@ -3,6 +3,7 @@
 // records only); this is the slow, complete check, with a progress bar.
 #include <CLI/CLI.hpp>
 #include <cmath>
+#include <cstring>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 #include <mutex>
@@ -10,6 +11,7 @@
 #include <vector>
 
 #include "cli/cli.h"
+#include "storage/node_summary.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
 #include "storage/voxel.h"
@@ -97,6 +99,35 @@ int run_verify(int argc, char** argv) {
                           std::to_string(s.meta().nodes));
   }
 
+  // The per-node summary, where the store has one: its checksums, and its entries equal to
+  // what the record pass builds (a summary that differs would change a viewer's cuts).
+  std::string summary = "none";
+  {
+    auto map = SummaryMap::Open(path, s.header_checksum(), L.node_count());
+    if (!map.ok() && !map.status().IsNotFound()) {
+      problem(L.root(), "summary: " + map.status().ToString() + " (voltree summarize --force rewrites it)");
+      summary = "damaged";
+    } else if (map.ok()) {
+      auto built = BuildSummary(s);
+      const SummaryMap& m = **map;
+      int64_t differ = 0;
+      if (built.ok() && static_cast<int64_t>(built->entries.size()) == m.size()) {
+        for (int64_t i = 0; i < m.size(); ++i)
+          differ += std::memcmp(&built->entries[i], &m.entries()[i], sizeof(SummaryEntry)) != 0;
+      }
+      if (!built.ok()) {
+        problem(L.root(), "summary: the records it is built from: " + built.status().ToString());
+        summary = "damaged";
+      } else if (differ > 0 || built->exact_ranges != m.exact_ranges()) {
+        problem(L.root(), "summary: " + std::to_string(differ) + " entries differ from the node records" +
+                              " (voltree summarize --force rewrites it)");
+        summary = "damaged";
+      } else {
+        summary = "ok";
+      }
+    }
+  }
+
   // Every node: record, coefficients, histogram, correspondence, then the decode. Level by
   // level, so that the reconstructor's cache holds each node's parent when it is decoded.
   Reconstructor rec(s);
@@ -156,6 +187,7 @@ int run_verify(int argc, char** argv) {
   if (json) {
     nlohmann::json j{{"store", path},        {"ok", problem_count == 0}, {"nodes", total},
                      {"records", records},   {"decoded", decoded},       {"coefficient_bytes", bytes_read},
+                     {"summary", summary},
                      {"problems", problems}, {"problem_count", problem_count},
                      {"lost_nodes", lost_count}, {"lost", lost},
                      {"clamped_apron_nodes", clamped.size()}, {"clamped_apron", clamped_names}};

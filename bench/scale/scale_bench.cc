@@ -125,6 +125,15 @@ int run(int argc, char** argv) {
     if (!opened.ok()) return 1;
     const double open_ms = ms_since(t0);
     const double rss_opened = rss_mib();
+    // The same model by the pass over every node record (stores without the summary file,
+    // and every store before it: main's Open), for the comparison in one run.
+    t0 = Clock::now();
+    auto by_records = ErrorModel::Open(**store, {}, cache_mib << 20, ErrorModel::SummarySource::kRecordPass);
+    if (!by_records.ok()) return 1;
+    const double pass_ms = ms_since(t0);
+    const int64_t pass_bytes = by_records->memory_bytes();
+    by_records = Status::Internal("released");
+    const double rss_pass = rss_mib();
     t0 = Clock::now();
     auto model = ErrorModel::Load(**store);
     if (!model.ok()) return 1;
@@ -254,12 +263,15 @@ int run(int argc, char** argv) {
       }
     }
     const ErrorModel::CacheStats cs = opened->cache_stats();
-    std::printf("%-14s   store-backed model (Open): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld records and "
-                "%lld tables read, cache %.1f MiB); resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
+    std::printf("%-14s   store-backed model (Open, summary %s): %.1f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld "
+                "records and %lld tables read, cache %.1f MiB); by the record pass: %.0f ms, memory_bytes %.1f MiB; "
+                "resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
                 "selector RSS +%.1f MiB each; visibility over all %lld boxes %.1f ms (boxes and nu %.1f MiB)\n",
-                name.c_str(), open_ms, rss_opened - rss0, mib(opened->memory_bytes()),
+                name.c_str(), opened->summary_mapped() ? "mapped" : "built by the record pass", open_ms,
+                rss_opened - rss0, mib(opened->memory_bytes()),
                 static_cast<long long>(cs.record_reads), static_cast<long long>(cs.table_reads), mib(cs.cached_bytes),
-                load_ms, rss_model - rss_opened, mib(model->memory_bytes()), (rss_sel - rss_sel0),
+                pass_ms, mib(pass_bytes), load_ms, rss_model - rss_pass, mib(model->memory_bytes()),
+                (rss_sel - rss_sel0),
                 static_cast<long long>(n), vis_ms, mib(n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float))));
     for (const Memory& m : memory)
       std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed; bounds built in %.0f ms) vs eager arrays %.2f MiB; "

@@ -58,6 +58,7 @@ std::vector<Case> cases(const TempDir& dir) {
       {"warm", nope + " --levels 0-1 --socket " + sock},
       {"stat", "--socket " + sock},
       {"verify", nope},
+      {"summarize", nope},
       {"view", nope + " --tf ct-bone"},
       {"voltreed", "--socket " + sock + " " + nope},
   };

@@ -108,12 +108,15 @@ TEST(Info, TheFileOnDiskComesFirst) {
   int rc = 0;
   auto j = nlohmann::json::parse(capture(voltree_bin() + " info --json " + store, &rc));
   ASSERT_EQ(rc, 0);
-  const auto file = static_cast<int64_t>(std::filesystem::file_size(store + "/data.mdb"));
+  // The data file and the per-node summary beside it (storage/node_summary.h).
+  const auto summary = static_cast<int64_t>(std::filesystem::file_size(store + "/summary"));
+  const auto file = static_cast<int64_t>(std::filesystem::file_size(store + "/data.mdb")) + summary;
   EXPECT_EQ(j["file_bytes"].get<int64_t>(), file);
+  EXPECT_EQ(j["summary_bytes"].get<int64_t>(), summary);
   EXPECT_NEAR(j["file_ratio"].get<double>(), double(j["raw_bytes"].get<int64_t>()) / file, 1e-9);
   EXPECT_EQ(j["container_bytes"].get<int64_t>(),
             file - j["stored_bytes"].get<int64_t>() - j["table_bytes"].get<int64_t>() -
-                j["record_bytes"].get<int64_t>());
+                j["record_bytes"].get<int64_t>() - summary);
   EXPECT_LT(j["file_ratio"].get<double>(), j["coefficient_ratio"].get<double>());
   const std::string text = capture(voltree_bin() + " info " + store, &rc);
   const size_t disk = text.find("on disk"), coef = text.find("coefficients");

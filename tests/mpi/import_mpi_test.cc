@@ -27,11 +27,16 @@ std::string slurp(const std::string& path) {
   return s.str();
 }
 
-// The stores' data files are the same bytes (a different meta, node or pack would differ).
+// The stores' data files are the same bytes (a different meta, node or pack would differ),
+// and so are their summary files.
 void expect_same_store(const std::string& a, const std::string& b) {
   const std::string da = slurp(a + "/data.mdb"), db = slurp(b + "/data.mdb");
   ASSERT_FALSE(da.empty()) << a;
   EXPECT_TRUE(da == db) << a << " and " << b << " differ (" << da.size() << " and " << db.size() << " bytes)";
+  // And the per-node summary beside it (storage/node_summary.h), written by both.
+  const std::string sa = slurp(a + "/summary"), sb = slurp(b + "/summary");
+  ASSERT_FALSE(sa.empty()) << a << ": no summary";
+  EXPECT_TRUE(sa == sb) << a << " and " << b << ": the summaries differ";
 }
 
 const std::string kCt = std::string(VOLTREE_SOURCE_DIR) + "/data/samples/cranium.raw";

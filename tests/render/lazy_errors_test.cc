@@ -7,7 +7,9 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <numeric>
 #include <random>
 #include <string>
@@ -339,6 +341,121 @@ TEST(LazyErrors, ACutAndATfEditEvaluateOnlyWhatTheyReach) {
                   static_cast<long long>(first_evaluated));
     }
   }
+}
+
+// The per-node summary (storage/node_summary.h): a store this build imported opens with its
+// summary file mapped, reading no node record, and the file's entries are byte for byte
+// what the record pass builds (and Load: the same builder), ranges, bounds and all. The
+// stores of earlier formats have none: they are opened by the record pass.
+TEST(LazyErrors, TheSummaryFileOpensWithoutTheRecordsAndEqualsTheRecordPass) {
+  int mapped = 0;
+  for (Case& c : cases()) {
+    SCOPED_TRACE(c.name);
+    const bool older = c.name.find("format") != std::string::npos;
+    EXPECT_EQ(c.opened->summary_mapped(), !older);
+    EXPECT_TRUE(c.opened->summary_status().ok()) << c.opened->summary_status().ToString();
+    auto again = ErrorModel::Open(*c.store, {}, 64 << 10);
+    ASSERT_TRUE(again.ok());
+    const ErrorModel::CacheStats st = again->cache_stats();
+    EXPECT_EQ(st.record_reads, older ? again->node_count() : 0);
+    EXPECT_EQ(st.table_reads, 0);
+    auto pass = ErrorModel::Open(*c.store, {}, 64 << 10, ErrorModel::SummarySource::kRecordPass);
+    ASSERT_TRUE(pass.ok()) << pass.status().ToString();
+    EXPECT_FALSE(pass->summary_mapped());
+    EXPECT_EQ(pass->cache_stats().record_reads, pass->node_count());
+    ASSERT_EQ(pass->node_count(), c.model->node_count());
+    ASSERT_EQ(again->node_count(), c.model->node_count());
+    EXPECT_EQ(again->exact_ranges(), pass->exact_ranges());
+    int64_t differ = 0;
+    for (int64_t i = 0; i < pass->node_count(); ++i) {
+      if (std::memcmp(&again->summary(i), &pass->summary(i), sizeof(SummaryEntry)) != 0) ++differ;
+      if (std::memcmp(&c.model->summary(i), &pass->summary(i), sizeof(SummaryEntry)) != 0) ++differ;
+    }
+    EXPECT_EQ(differ, 0);
+    // Mapped, the model holds nothing per node.
+    if (again->summary_mapped()) {
+      ++mapped;
+      EXPECT_LT(again->memory_bytes(), pass->memory_bytes());
+      EXPECT_LT(again->memory_bytes(), 4096);
+    }
+  }
+  EXPECT_GE(mapped, 5);
+}
+
+// `voltree summarize` adds the summary to an older store in place: then it opens mapped,
+// with the record pass's entries and the same lazy errors; a second run leaves it; a
+// damaged summary is not used (the record pass instead, and summary_status says why), and
+// `voltree verify` reports it.
+TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
+  testing::TempDir dir;
+  const std::string src = std::string(VOLTREE_SOURCE_DIR) + "/tests/data/wide_format3.voltree";
+  const std::string path = dir.path + "/wide.voltree";
+  std::filesystem::copy(src, path, std::filesystem::copy_options::recursive);
+  {
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok());
+    EXPECT_FALSE(m->summary_mapped());
+  }
+  auto r = run_voltree("summarize " + path);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("summary of"), std::string::npos) << r.out;
+  EXPECT_TRUE(std::filesystem::exists(path + "/summary"));
+  EXPECT_FALSE(std::filesystem::exists(path + "/summary.partial"));
+  {
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    auto pass = ErrorModel::Open(**s, {}, 16 << 20, ErrorModel::SummarySource::kRecordPass);
+    auto eager = ErrorModel::Load(**s);
+    ASSERT_TRUE(m.ok() && pass.ok() && eager.ok());
+    EXPECT_TRUE(m->summary_mapped());
+    EXPECT_EQ(m->cache_stats().record_reads, 0);
+    ASSERT_EQ(m->node_count(), pass->node_count());
+    for (int64_t i = 0; i < m->node_count(); ++i)
+      ASSERT_EQ(std::memcmp(&m->summary(i), &pass->summary(i), sizeof(SummaryEntry)), 0) << i;
+    EXPECT_FALSE(m->exact_ranges());  // format 3: the ranges bounded, as the record pass bounds them
+    const std::vector<TfTables> tfs = transfer_functions();
+    ASSERT_FALSE(tfs.empty());
+    LazyErrors lazy(*m);
+    for (ErrorMetric metric : kMetrics) {
+      const NodeErrors e = eager->compute(tfs[0], metric);
+      lazy.set_metric(metric);
+      lazy.set_transfer_function(tfs[0]);
+      for (int64_t i = 0; i < m->node_count(); ++i) ASSERT_EQ(lazy.error(i), e.error[i]) << i;
+    }
+  }
+  r = run_voltree("summarize " + path);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("nothing to do"), std::string::npos) << r.out;
+  EXPECT_EQ(run_voltree("verify -q " + path).code, 0);
+  // One byte of the entries flipped: the chunk's checksum fails.
+  {
+    std::fstream f(path + "/summary", std::ios::in | std::ios::out | std::ios::binary);
+    f.seekg(-5, std::ios::end);
+    char b = 0;
+    f.read(&b, 1);
+    b ^= 0x10;
+    f.seekp(-5, std::ios::end);
+    f.write(&b, 1);
+  }
+  {
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok());
+    EXPECT_FALSE(m->summary_mapped());
+    EXPECT_NE(m->summary_status().ToString().find("checksum"), std::string::npos) << m->summary_status().ToString();
+  }
+  r = run_voltree("verify -q " + path);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("summary"), std::string::npos) << r.err;
+  r = run_voltree("summarize " + path);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(run_voltree("verify -q " + path).code, 0);
+  EXPECT_EQ(run_voltree("summarize").code, 2);
+  EXPECT_EQ(run_voltree("summarize " + dir.path + "/nope.voltree").code, 1);
 }
 
 }  // namespace
