@@ -8,6 +8,10 @@
 //   db "hist"  : NodeId key -> histogram (run-length coded, then zstd)
 //   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE, then zstd)
 //
+//   file "summary" (beside data.mdb; storage/node_summary.h): the per-node summary a
+//                viewer maps, 40 bytes a node, written by Finish before the header (or
+//                added to an older store by `voltree summarize`); derived from the records.
+//
 // Every value carries an XXH3-64 checksum of its bytes (8 bytes, little-endian, first); a
 // value whose checksum fails is reported as Status::Corruption, never handed out.
 // Keys are NodeId::EncodeKey (level, then Morton order within a level).
