@@ -90,6 +90,7 @@ int run(int argc, char** argv) {
   int repeat = 5, steps = 8;
   bool visibility = true;
   int64_t cache_mib = 16;
+  bool record_pass = false;
   app.add_option("--store", stores, "store(s)")->required();
   app.add_option("--cache-mib", cache_mib, "the store-backed model's table cache, MiB")->capture_default_str();
   app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
@@ -98,6 +99,8 @@ int run(int argc, char** argv) {
   app.add_option("--budget", budget, "blocks")->capture_default_str();
   app.add_option("--repeat", repeat, "TF edits of each kind (median)")->capture_default_str();
   app.add_option("--steps", steps, "camera steps (median)")->capture_default_str();
+  app.add_flag("--record-pass", record_pass,
+               "the lazy side on the model built by the record pass (as for a store without the summary file)");
   app.add_option("--visibility", visibility, "also time the visibility estimate (GL)")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   auto tf = TransferFunction::Load(tf_name);
@@ -121,7 +124,8 @@ int run(int argc, char** argv) {
     const Vec3 extent{layout.dims().x * sp.x, layout.dims().y * sp.y, layout.dims().z * sp.z};
     const double rss0 = rss_mib();
     auto t0 = Clock::now();
-    auto opened = ErrorModel::Open(**store, {}, cache_mib << 20);
+    auto opened = ErrorModel::Open(**store, {}, cache_mib << 20,
+                                   record_pass ? ErrorModel::SummarySource::kRecordPass : ErrorModel::SummarySource::kMapped);
     if (!opened.ok()) return 1;
     const double open_ms = ms_since(t0);
     const double rss_opened = rss_mib();
