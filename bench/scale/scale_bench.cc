@@ -25,6 +25,7 @@
 #include <cstdio>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -90,7 +91,7 @@ int run(int argc, char** argv) {
   int repeat = 5, steps = 8;
   bool visibility = true;
   int64_t cache_mib = 16;
-  bool record_pass = false;
+  bool record_pass = false, eager = true;
   app.add_option("--store", stores, "store(s)")->required();
   app.add_option("--cache-mib", cache_mib, "the store-backed model's table cache, MiB")->capture_default_str();
   app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
@@ -101,6 +102,10 @@ int run(int argc, char** argv) {
   app.add_option("--steps", steps, "camera steps (median)")->capture_default_str();
   app.add_flag("--record-pass", record_pass,
                "the lazy side on the model built by the record pass (as for a store without the summary file)");
+  app.add_option("--eager", eager,
+                 "also the eager side (Load: every table resident; false for a store too large for it: the lazy "
+                 "side alone, its cuts not compared)")
+      ->capture_default_str();
   app.add_option("--visibility", visibility, "also time the visibility estimate (GL)")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   auto tf = TransferFunction::Load(tf_name);
@@ -139,9 +144,14 @@ int run(int argc, char** argv) {
     by_records = Status::Internal("released");
     const double rss_pass = rss_mib();
     t0 = Clock::now();
-    auto model = ErrorModel::Load(**store);
-    if (!model.ok()) return 1;
-    const double load_ms = ms_since(t0);
+    std::optional<Result<ErrorModel>> loaded;
+    if (eager) {
+      loaded.emplace(ErrorModel::Load(**store));
+      if (!loaded->ok()) return 1;
+    }
+    // Without the eager side, its selector runs on the store-backed model (visibility boxes).
+    const ErrorModel* model = eager ? &**loaded : &*opened;
+    const double load_ms = eager ? ms_since(t0) : 0;
     const double rss_model = rss_mib();
     auto eager_sel = LodSelector::Create(*model, layout, sp);
     const double rss_sel0 = rss_mib();
@@ -171,10 +181,12 @@ int run(int argc, char** argv) {
       lazy_sel->set_lazy_errors(&lazy);
       bool same = true;
       auto eager_cut = [&](const Camera& camera) {
+        if (!eager) return LodCut{};
         eager_sel->prioritise(camera, reading, nullptr, &imp, &tie);
         return eager_sel->select_by(camera, imp, tie, budget);
       };
       auto eager_tf = [&](const TfTables& t, const Camera& camera) {
+        if (!eager) return LodCut{};
         model->compute(t, em, &eager_errors);
         eager_sel->set_transfer_function(t);
         eager_sel->set_errors(eager_errors);
@@ -202,7 +214,7 @@ int run(int argc, char** argv) {
             t0 = Clock::now();
             const LodCut b = lazy_tf(*step, camera0);
             (kind == 0 ? drag_l : swap_l).push_back(ms_since(t0));
-            same = same && a.nodes == b.nodes;
+            same = same && (!eager || a.nodes == b.nodes);
             (kind == 0 ? evaluated_drag : evaluated_swap) = std::max(kind == 0 ? evaluated_drag : evaluated_swap, lazy.nodes_evaluated());
           }
         }
@@ -218,7 +230,7 @@ int run(int argc, char** argv) {
         t0 = Clock::now();
         const LodCut b = lazy_sel->select(camera, reading, nullptr, budget);
         cam_l.push_back(ms_since(t0));
-        same = same && a.nodes == b.nodes;
+        same = same && (!eager || a.nodes == b.nodes);
       }
       evaluated_cam = lazy.nodes_evaluated() - before;
       char drag_cell[64], swap_cell[64], cam_cell[64], eval_cell[96];
@@ -231,7 +243,8 @@ int run(int argc, char** argv) {
       std::snprintf(eval_cell, sizeof eval_cell, "drag %lld, switch %lld, camera %lld of %lld inner; cuts %s",
                     static_cast<long long>(evaluated_drag), static_cast<long long>(evaluated_swap),
                     static_cast<long long>(evaluated_cam),
-                    static_cast<long long>(n - layout.grid(layout.leaf_level()).count()), same ? "equal" : "DIFFER");
+                    static_cast<long long>(n - layout.grid(layout.leaf_level()).count()),
+                    !eager ? "not compared" : same ? "equal" : "DIFFER");
       std::printf("%-14s %8lld %-7s | %-28s | %-25s | %-19s | %s\n", name.c_str(), static_cast<long long>(n),
                   mname.c_str(), drag_cell, swap_cell, cam_cell, eval_cell);
       std::fflush(stdout);
