@@ -19,6 +19,8 @@
 //
 //   voltree_bench_scale --store A.voltree [--store B ...] --tf mri --other ct-bone
 //                       [--metric screen --metric image] [--budget 1000] [--repeat 5]
+//                       [--record-pass] (the lazy side on the record pass's model, as for a store
+//                       without the summary file) [--eager false] (no Load: the lazy side alone)
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
