@@ -8,6 +8,10 @@
 //   db "hist"  : NodeId key -> histogram (run-length coded, then zstd)
 //   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE, then zstd)
 //
+//   file "summary" (beside data.mdb; storage/node_summary.h): the per-node summary a
+//                viewer maps, 40 bytes a node, written by Finish before the header (or
+//                added to an older store by `voltree summarize`); derived from the records.
+//
 // Every value carries an XXH3-64 checksum of its bytes (8 bytes, little-endian, first); a
 // value whose checksum fails is reported as Status::Corruption, never handed out.
 // Keys are NodeId::EncodeKey (level, then Morton order within a level).
@@ -145,6 +149,9 @@ class Store {
   uint64_t fingerprint() const;
   const StoreMeta& meta() const { return meta_; }
   const Layout& layout() const { return layout_; }
+  // The XXH3-64 checksum that seals the stored meta header: what the store's summary file
+  // names as the header it belongs to (storage/node_summary.h).
+  uint64_t header_checksum() const { return header_checksum_; }
 
   Result<NodeRecord> node(NodeId n) const;
   // The coded coefficients of n (codec.h), checksum verified; empty for constant nodes, Corruption if missing else.
@@ -171,6 +178,7 @@ class Store {
   StoreFileId file_id_;
   StoreMeta meta_;
   Layout layout_;
+  uint64_t header_checksum_ = 0;
   friend class StoreWriter;
 };
 

@@ -22,12 +22,15 @@
 //
 //   voltree_bench_scale --store A.voltree [--store B ...] --tf mri --other ct-bone
 //                       [--metric screen --metric image] [--budget 1000] [--repeat 5]
+//                       [--record-pass] (the lazy side on the record pass's model, as for a store
+//                       without the summary file) [--eager false] (no Load: the lazy side alone)
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -93,6 +96,7 @@ int run(int argc, char** argv) {
   int repeat = 5, steps = 8;
   bool visibility = true;
   int64_t cache_mib = 16;
+  bool record_pass = false, eager = true;
   app.add_option("--store", stores, "store(s)")->required();
   app.add_option("--cache-mib", cache_mib, "the store-backed model's table cache, MiB")->capture_default_str();
   app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
@@ -101,6 +105,12 @@ int run(int argc, char** argv) {
   app.add_option("--budget", budget, "blocks")->capture_default_str();
   app.add_option("--repeat", repeat, "TF edits of each kind (median)")->capture_default_str();
   app.add_option("--steps", steps, "camera steps (median)")->capture_default_str();
+  app.add_flag("--record-pass", record_pass,
+               "the lazy side on the model built by the record pass (as for a store without the summary file)");
+  app.add_option("--eager", eager,
+                 "also the eager side (Load: every table resident; false for a store too large for it: the lazy "
+                 "side alone, its cuts not compared)")
+      ->capture_default_str();
   app.add_option("--visibility", visibility, "also time the visibility estimate (GL)")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   auto tf = TransferFunction::Load(tf_name);
@@ -124,14 +134,29 @@ int run(int argc, char** argv) {
     const Vec3 extent{layout.dims().x * sp.x, layout.dims().y * sp.y, layout.dims().z * sp.z};
     const double rss0 = rss_mib();
     auto t0 = Clock::now();
-    auto opened = ErrorModel::Open(**store, {}, cache_mib << 20);
+    auto opened = ErrorModel::Open(**store, {}, cache_mib << 20,
+                                   record_pass ? ErrorModel::SummarySource::kRecordPass : ErrorModel::SummarySource::kMapped);
     if (!opened.ok()) return 1;
     const double open_ms = ms_since(t0);
     const double rss_opened = rss_mib();
+    // The same model by the pass over every node record (stores without the summary file,
+    // and every store before it: main's Open), for the comparison in one run.
     t0 = Clock::now();
-    auto model = ErrorModel::Load(**store);
-    if (!model.ok()) return 1;
-    const double load_ms = ms_since(t0);
+    auto by_records = ErrorModel::Open(**store, {}, cache_mib << 20, ErrorModel::SummarySource::kRecordPass);
+    if (!by_records.ok()) return 1;
+    const double pass_ms = ms_since(t0);
+    const int64_t pass_bytes = by_records->memory_bytes();
+    by_records = Status::Internal("released");
+    const double rss_pass = rss_mib();
+    t0 = Clock::now();
+    std::optional<Result<ErrorModel>> loaded;
+    if (eager) {
+      loaded.emplace(ErrorModel::Load(**store));
+      if (!loaded->ok()) return 1;
+    }
+    // Without the eager side, its selector runs on the store-backed model (visibility boxes).
+    const ErrorModel* model = eager ? &**loaded : &*opened;
+    const double load_ms = eager ? ms_since(t0) : 0;
     const double rss_model = rss_mib();
     auto eager_sel = LodSelector::Create(*model, layout, sp);
     const double rss_sel0 = rss_mib();
@@ -161,10 +186,12 @@ int run(int argc, char** argv) {
       lazy_sel->set_lazy_errors(&lazy);
       bool same = true;
       auto eager_cut = [&](const Camera& camera) {
+        if (!eager) return LodCut{};
         eager_sel->prioritise(camera, reading, nullptr, &imp, &tie);
         return eager_sel->select_by(camera, imp, tie, budget);
       };
       auto eager_tf = [&](const TfTables& t, const Camera& camera) {
+        if (!eager) return LodCut{};
         model->compute(t, em, &eager_errors);
         eager_sel->set_transfer_function(t);
         eager_sel->set_errors(eager_errors);
@@ -192,7 +219,7 @@ int run(int argc, char** argv) {
             t0 = Clock::now();
             const LodCut b = lazy_tf(*step, camera0);
             (kind == 0 ? drag_l : swap_l).push_back(ms_since(t0));
-            same = same && a.nodes == b.nodes;
+            same = same && (!eager || a.nodes == b.nodes);
             (kind == 0 ? evaluated_drag : evaluated_swap) = std::max(kind == 0 ? evaluated_drag : evaluated_swap, lazy.nodes_evaluated());
           }
         }
@@ -208,7 +235,7 @@ int run(int argc, char** argv) {
         t0 = Clock::now();
         const LodCut b = lazy_sel->select(camera, reading, nullptr, budget);
         cam_l.push_back(ms_since(t0));
-        same = same && a.nodes == b.nodes;
+        same = same && (!eager || a.nodes == b.nodes);
       }
       evaluated_cam = lazy.nodes_evaluated() - before;
       char drag_cell[64], swap_cell[64], cam_cell[64], eval_cell[96];
@@ -221,7 +248,8 @@ int run(int argc, char** argv) {
       std::snprintf(eval_cell, sizeof eval_cell, "drag %lld, switch %lld, camera %lld of %lld inner; cuts %s",
                     static_cast<long long>(evaluated_drag), static_cast<long long>(evaluated_swap),
                     static_cast<long long>(evaluated_cam),
-                    static_cast<long long>(n - layout.grid(layout.leaf_level()).count()), same ? "equal" : "DIFFER");
+                    static_cast<long long>(n - layout.grid(layout.leaf_level()).count()),
+                    !eager ? "not compared" : same ? "equal" : "DIFFER");
       std::printf("%-14s %8lld %-7s | %-28s | %-25s | %-19s | %s\n", name.c_str(), static_cast<long long>(n),
                   mname.c_str(), drag_cell, swap_cell, cam_cell, eval_cell);
       std::fflush(stdout);
@@ -305,12 +333,15 @@ int run(int argc, char** argv) {
       }
     }
     const ErrorModel::CacheStats cs = opened->cache_stats();
-    std::printf("%-14s   store-backed model (Open): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld records and "
-                "%lld tables read, cache %.1f MiB); resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
+    std::printf("%-14s   store-backed model (Open, summary %s): %.1f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld "
+                "records and %lld tables read, cache %.1f MiB); by the record pass: %.0f ms, memory_bytes %.1f MiB; "
+                "resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
                 "selector RSS +%.1f MiB each\n",
-                name.c_str(), open_ms, rss_opened - rss0, mib(opened->memory_bytes()),
+                name.c_str(), opened->summary_mapped() ? "mapped" : "built by the record pass", open_ms,
+                rss_opened - rss0, mib(opened->memory_bytes()),
                 static_cast<long long>(cs.record_reads), static_cast<long long>(cs.table_reads), mib(cs.cached_bytes),
-                load_ms, rss_model - rss_opened, mib(model->memory_bytes()), (rss_sel - rss_sel0));
+                pass_ms, mib(pass_bytes), load_ms, rss_model - rss_pass, mib(model->memory_bytes()),
+                (rss_sel - rss_sel0));
     // Per box: the boxes and ν (host), the GPU's rectangles (32 bytes) and ν (4 bytes).
     const int64_t box_bytes = n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float) + 32 + 4);
     std::printf("%-14s   visibility, per box (before): estimate over all %lld boxes %.1f ms, then select %.2f ms; "
