@@ -7,24 +7,30 @@
 //                         TF editor), and a switch to another preset.
 //   camera move -> new cut   a 6° orbit step, errors known: eager prioritises every node,
 //                         lazy evaluates the nodes the refinement reaches.
-//   visibility            the estimate over every node's box as the frame pipeline runs it
-//                         (GPU on this machine's GL), reported beside: still O(nodes).
+//   visibility            the estimate over every node's box (the frame pipeline before
+//                         issue 21) against the tables kept for ν on demand
+//                         (VisibilityField, the pipeline now), each with the selection that
+//                         reads ν (GPU on this machine's GL); time, bytes, equal cuts.
 //   bytes                 what a viewer's selection holds: the store-backed error model
 //                         (ErrorModel::Open: the per-node summary and the table cache) and
 //                         the lazy state, against the resident one (ErrorModel::Load: every
 //                         node's record and tables) and the eager arrays; the selector; the
-//                         visibility's per-node boxes and ν; the process RSS after each step.
+//                         visibility's per-node boxes and ν against the field's tables; the
+//                         process RSS after each step.
 // The lazy side runs on the store-backed model, the eager side on the resident one.
 // Every lazy cut is checked equal to the eager one (node list and order).
 //
 //   voltree_bench_scale --store A.voltree [--store B ...] --tf mri --other ct-bone
 //                       [--metric screen --metric image] [--budget 1000] [--repeat 5]
+//                       [--record-pass] (the lazy side on the record pass's model, as for a store
+//                       without the summary file) [--eager false] (no Load: the lazy side alone)
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -90,6 +96,7 @@ int run(int argc, char** argv) {
   int repeat = 5, steps = 8;
   bool visibility = true;
   int64_t cache_mib = 16;
+  bool record_pass = false, eager = true;
   app.add_option("--store", stores, "store(s)")->required();
   app.add_option("--cache-mib", cache_mib, "the store-backed model's table cache, MiB")->capture_default_str();
   app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
@@ -98,6 +105,12 @@ int run(int argc, char** argv) {
   app.add_option("--budget", budget, "blocks")->capture_default_str();
   app.add_option("--repeat", repeat, "TF edits of each kind (median)")->capture_default_str();
   app.add_option("--steps", steps, "camera steps (median)")->capture_default_str();
+  app.add_flag("--record-pass", record_pass,
+               "the lazy side on the model built by the record pass (as for a store without the summary file)");
+  app.add_option("--eager", eager,
+                 "also the eager side (Load: every table resident; false for a store too large for it: the lazy "
+                 "side alone, its cuts not compared)")
+      ->capture_default_str();
   app.add_option("--visibility", visibility, "also time the visibility estimate (GL)")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   auto tf = TransferFunction::Load(tf_name);
@@ -121,14 +134,29 @@ int run(int argc, char** argv) {
     const Vec3 extent{layout.dims().x * sp.x, layout.dims().y * sp.y, layout.dims().z * sp.z};
     const double rss0 = rss_mib();
     auto t0 = Clock::now();
-    auto opened = ErrorModel::Open(**store, {}, cache_mib << 20);
+    auto opened = ErrorModel::Open(**store, {}, cache_mib << 20,
+                                   record_pass ? ErrorModel::SummarySource::kRecordPass : ErrorModel::SummarySource::kMapped);
     if (!opened.ok()) return 1;
     const double open_ms = ms_since(t0);
     const double rss_opened = rss_mib();
+    // The same model by the pass over every node record (stores without the summary file,
+    // and every store before it: main's Open), for the comparison in one run.
     t0 = Clock::now();
-    auto model = ErrorModel::Load(**store);
-    if (!model.ok()) return 1;
-    const double load_ms = ms_since(t0);
+    auto by_records = ErrorModel::Open(**store, {}, cache_mib << 20, ErrorModel::SummarySource::kRecordPass);
+    if (!by_records.ok()) return 1;
+    const double pass_ms = ms_since(t0);
+    const int64_t pass_bytes = by_records->memory_bytes();
+    by_records = Status::Internal("released");
+    const double rss_pass = rss_mib();
+    t0 = Clock::now();
+    std::optional<Result<ErrorModel>> loaded;
+    if (eager) {
+      loaded.emplace(ErrorModel::Load(**store));
+      if (!loaded->ok()) return 1;
+    }
+    // Without the eager side, its selector runs on the store-backed model (visibility boxes).
+    const ErrorModel* model = eager ? &**loaded : &*opened;
+    const double load_ms = eager ? ms_since(t0) : 0;
     const double rss_model = rss_mib();
     auto eager_sel = LodSelector::Create(*model, layout, sp);
     const double rss_sel0 = rss_mib();
@@ -158,10 +186,12 @@ int run(int argc, char** argv) {
       lazy_sel->set_lazy_errors(&lazy);
       bool same = true;
       auto eager_cut = [&](const Camera& camera) {
+        if (!eager) return LodCut{};
         eager_sel->prioritise(camera, reading, nullptr, &imp, &tie);
         return eager_sel->select_by(camera, imp, tie, budget);
       };
       auto eager_tf = [&](const TfTables& t, const Camera& camera) {
+        if (!eager) return LodCut{};
         model->compute(t, em, &eager_errors);
         eager_sel->set_transfer_function(t);
         eager_sel->set_errors(eager_errors);
@@ -189,7 +219,7 @@ int run(int argc, char** argv) {
             t0 = Clock::now();
             const LodCut b = lazy_tf(*step, camera0);
             (kind == 0 ? drag_l : swap_l).push_back(ms_since(t0));
-            same = same && a.nodes == b.nodes;
+            same = same && (!eager || a.nodes == b.nodes);
             (kind == 0 ? evaluated_drag : evaluated_swap) = std::max(kind == 0 ? evaluated_drag : evaluated_swap, lazy.nodes_evaluated());
           }
         }
@@ -205,7 +235,7 @@ int run(int argc, char** argv) {
         t0 = Clock::now();
         const LodCut b = lazy_sel->select(camera, reading, nullptr, budget);
         cam_l.push_back(ms_since(t0));
-        same = same && a.nodes == b.nodes;
+        same = same && (!eager || a.nodes == b.nodes);
       }
       evaluated_cam = lazy.nodes_evaluated() - before;
       char drag_cell[64], swap_cell[64], cam_cell[64], eval_cell[96];
@@ -218,15 +248,20 @@ int run(int argc, char** argv) {
       std::snprintf(eval_cell, sizeof eval_cell, "drag %lld, switch %lld, camera %lld of %lld inner; cuts %s",
                     static_cast<long long>(evaluated_drag), static_cast<long long>(evaluated_swap),
                     static_cast<long long>(evaluated_cam),
-                    static_cast<long long>(n - layout.grid(layout.leaf_level()).count()), same ? "equal" : "DIFFER");
+                    static_cast<long long>(n - layout.grid(layout.leaf_level()).count()),
+                    !eager ? "not compared" : same ? "equal" : "DIFFER");
       std::printf("%-14s %8lld %-7s | %-28s | %-25s | %-19s | %s\n", name.c_str(), static_cast<long long>(n),
                   mname.c_str(), drag_cell, swap_cell, cam_cell, eval_cell);
       std::fflush(stdout);
       memory.push_back({mname, lazy.memory_bytes(), node_errors_bytes(eager_errors), lazy.nodes_evaluated(), bounds_ms});
       if (!same) return 1;
     }
-    // Visibility over every node's box, as FramePipeline runs it (ν is per node).
-    double vis_ms = -1;
+    // Visibility: the estimate over every node's box (the frame pipeline before issue 21:
+    // ν per node) against the tables kept for ν on demand (VisibilityField, as the frame
+    // pipeline runs it now), each followed by the selection that reads ν; same cuts.
+    double vis_ms = -1, field_ms = -1, readback_ms = -1, select_box_ms = -1, select_field_ms = -1, trip_ms = -1;
+    int64_t field_bytes = 0, refinements = 0;
+    bool vis_same = true;
     if (visibility) {
       auto ctx = GlContext::Create();
       if (ctx.ok()) {
@@ -237,30 +272,87 @@ int run(int argc, char** argv) {
           auto vol = make_opacity_volume(layout, sp, level, (*lease)->ready(), base);
           auto gpu = GpuVisibility::Create(**ctx);
           if (vol.ok() && gpu.ok() && (*gpu)->set_volume(*vol).ok()) {
+            LazyErrors errors(*opened);
+            errors.set_metric(ErrorMetric::kMse);
+            errors.set_transfer_function(base);
+            lazy_sel->set_transfer_function(base);
+            lazy_sel->set_lazy_errors(&errors);
+            const LodReading reading = reading_preset(LodMetric::kScreen);
+            std::vector<double> tv, tf_, trb, tsb, tsf;
+            std::vector<float> nu;
+            VisibilityField field;
+            // Every node's box, as the pipeline held them (built once per store).
             std::vector<VisibilityBox> boxes(n);
             for (int64_t i = 0; i < n; ++i) eager_sel->physical_box(i, &boxes[i].lo, &boxes[i].hi);
-            std::vector<double> tv;
-            std::vector<float> nu;
             for (int k = 0; k < 3; ++k) {
               const Camera vc = Camera::Orbit(View{30.0 + 6 * k, 15, 1}, extent, 512, 512);
               t0 = Clock::now();
               nu.clear();
               if (!(*gpu)->estimate(vc, *vol, boxes, VisibilityOptions{}, &nu).ok()) break;
               tv.push_back(ms_since(t0));
+              // Untimed first: the errors of the nodes this view reaches, computed once
+              // (LazyErrors keeps them), so that both timed selections below find them.
+              (void)lazy_sel->select(vc, reading, nu.data(), budget);
+              t0 = Clock::now();
+              const LodCut a = lazy_sel->select(vc, reading, nu.data(), budget);
+              tsb.push_back(ms_since(t0));
+              t0 = Clock::now();
+              field.clear();
+              VisibilityTimings vt;
+              if (!(*gpu)->estimate(vc, *vol, VisibilityOptions{}, &field).ok()) break;
+              tf_.push_back(ms_since(t0));
+              // The read-back alone, timed apart (the timings' glFinish would slow the rest).
+              VisibilityField timed;
+              if (!(*gpu)->estimate(vc, *vol, VisibilityOptions{}, &timed, &vt).ok()) break;
+              trb.push_back(vt.readback_seconds * 1e3);
+              t0 = Clock::now();
+              const LodCut b = lazy_sel->select(vc, reading, field, budget);
+              tsf.push_back(ms_since(t0));
+              vis_same = vis_same && a.nodes == b.nodes;
+              refinements = b.refinements;
             }
             vis_ms = median(tv);
+            field_ms = median(tf_);
+            readback_ms = median(trb);
+            select_box_ms = median(tsb);
+            select_field_ms = median(tsf);
+            field_bytes = field.memory_bytes();
+            // The other way to keep the tables on the GPU: ν evaluated there in batches,
+            // one round trip (a dispatch and a small read-back) per refinement step at the
+            // least, since the refinement needs a node's ν before it goes on.
+            std::vector<double> trips;
+            for (int k = 0; k < 20; ++k) {
+              t0 = Clock::now();
+              if (!(*gpu)->sat_of({1u}, 1, 1, SatMethod::kRowScan).ok()) break;
+              trips.push_back(ms_since(t0));
+            }
+            trip_ms = median(trips);
+            lazy_sel->set_lazy_errors(nullptr);
           }
         }
       }
     }
     const ErrorModel::CacheStats cs = opened->cache_stats();
-    std::printf("%-14s   store-backed model (Open): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld records and "
-                "%lld tables read, cache %.1f MiB); resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
-                "selector RSS +%.1f MiB each; visibility over all %lld boxes %.1f ms (boxes and nu %.1f MiB)\n",
-                name.c_str(), open_ms, rss_opened - rss0, mib(opened->memory_bytes()),
+    std::printf("%-14s   store-backed model (Open, summary %s): %.1f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld "
+                "records and %lld tables read, cache %.1f MiB); by the record pass: %.0f ms, memory_bytes %.1f MiB; "
+                "resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
+                "selector RSS +%.1f MiB each\n",
+                name.c_str(), opened->summary_mapped() ? "mapped" : "built by the record pass", open_ms,
+                rss_opened - rss0, mib(opened->memory_bytes()),
                 static_cast<long long>(cs.record_reads), static_cast<long long>(cs.table_reads), mib(cs.cached_bytes),
-                load_ms, rss_model - rss_opened, mib(model->memory_bytes()), (rss_sel - rss_sel0),
-                static_cast<long long>(n), vis_ms, mib(n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float))));
+                pass_ms, mib(pass_bytes), load_ms, rss_model - rss_pass, mib(model->memory_bytes()),
+                (rss_sel - rss_sel0));
+    // Per box: the boxes and ν (host), the GPU's rectangles (32 bytes) and ν (4 bytes).
+    const int64_t box_bytes = n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float) + 32 + 4);
+    std::printf("%-14s   visibility, per box (before): estimate over all %lld boxes %.1f ms, then select %.2f ms; "
+                "%.1f MiB (boxes, nu, GPU rects and nu)\n",
+                name.c_str(), static_cast<long long>(n), vis_ms, select_box_ms, mib(box_bytes));
+    std::printf("%-14s   visibility, on demand (after): tables %.1f ms (read back %.2f ms), then select with nu "
+                "on demand %.2f ms; %.1f KiB of tables (and as much on the GPU); cuts %s; a GPU round trip %.3f ms "
+                "x %lld refinements if nu were evaluated on the GPU\n",
+                name.c_str(), field_ms, readback_ms, select_field_ms, static_cast<double>(field_bytes) / 1024,
+                vis_same ? "equal" : "DIFFER", trip_ms, static_cast<long long>(refinements));
+    if (!vis_same) return 1;
     for (const Memory& m : memory)
       std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed; bounds built in %.0f ms) vs eager arrays %.2f MiB; "
                   "a viewer's selection: %.1f MiB lazy vs %.1f MiB eager\n",
