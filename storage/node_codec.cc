@@ -80,8 +80,10 @@ void for_each_detail(const Dims3& b, F&& f) {
 // the stored value is the residual h - prediction = h + p, p = floor(difference / 4). Every
 // source but the low-pass of octant 4 lies in the same z plane of the lifted block, which
 // the plane-by-plane decoder holds; octant 4 reads the parent's neighbouring planes.
-// bench/storage/coef_entropy.cc measured it: 3.7% (CT) to 13% (synth noise) fewer
-// coefficient bytes through the same escaped sections.
+// bench/storage/coef_entropy.cc measured it: 1% (rm) to 13% (synth noise) fewer
+// coefficient bytes through the same escaped sections. The decoder's loops
+// (unpredict_quadrant, the z step in inverse_details) compute the same p with the edges
+// taken out of the loops, so that they vectorise.
 inline int lowest_axis(int octant) { return __builtin_ctz(static_cast<unsigned>(octant)); }
 
 // p at position i of a line of n source values reached with `stride` (n >= 2).
@@ -93,10 +95,10 @@ inline P slope_quarter(const W* s, int64_t i, int64_t n, int64_t stride) {
   return static_cast<P>(static_cast<P>(s[(i + 1) * stride]) - static_cast<P>(s[(i - 1) * stride])) >> 2;
 }
 
-// The low-pass is read only where the level is valid (lowpass_extent), and replicated past
-// it: there the decoder's parent holds clamped copies of its own voxels, not this block's
-// low-pass, and the encoder and the decoder must predict from the same values.
-// Low-pass values per axis that the parent holds as they are: ceil(valid voxels / 2).
+// Low-pass values per axis that the parent holds as they are: ceil(valid voxels / 2). The
+// low-pass is read only there, and replicated past it: past the level's edge the decoder's
+// parent holds clamped copies of its own voxels, not this block's low-pass, and the encoder
+// and the decoder must predict from the same values.
 inline Dims3 lowpass_extent(const Layout& layout, NodeId n) {
   const Dims3 vt = layout.valid_tile(n).size();
   return {(vt.x + 1) / 2, (vt.y + 1) / 2, (vt.z + 1) / 2};
@@ -239,13 +241,15 @@ Status encode_typed(const Layout& layout, NodeId n, const T* v, double threshold
     if (threshold > 0) {
       for_each_detail(b, [&](int64_t i) { put(std::abs(static_cast<double>(w[i])) <= threshold ? W{0} : w[i]); });
     } else {
-      for_each_detail(b, [&](int64_t i) { put(w[i]); });
+      // Predicted only where it pays, judged by the residuals' magnitude (the bits they
+      // take, to a first approximation) against the details', since decoding them costs
+      // 6-24% more time (docs/BENCHMARKS.md, "Predicted details").
+      double before = 0, after = 0;
+      for_each_detail(b, [&](int64_t i) {
+        put(w[i]);
+        if (predicted) before += std::abs(static_cast<double>(w[i]));
+      });
       if (predicted) {
-        // Predicted only where it pays, judged by the residuals' magnitude (the bits they
-        // take, to a first approximation) against the details', since decoding them costs
-        // 10-25% more time (docs/BENCHMARKS.md, "Predicted details").
-        double before = 0, after = 0;
-        for_each_detail(b, [&](int64_t i) { before += std::abs(static_cast<double>(w[i])); });
         predict_details<W>(w.data(), b, lowpass_extent(layout, n));
         for_each_detail(b, [&](int64_t i) { after += std::abs(static_cast<double>(w[i])); });
         // 0.85 measured best of 0.75-1: the CT's and rm's decode lose 10% instead of 20%,
@@ -290,19 +294,6 @@ inline void inverse_x_to(const W* __restrict l, const W* __restrict d, int64_t h
   }
 }
 
-// Rebuilds a detail node's interior voxels straight from its decoded byte planes (Wb of
-// them) and the parent's octant: nothing of the size of the whole lifted block is built.
-// For each pair of z planes (i, hz + i) of the lifted block it gathers the pair's low
-// plane (the parent's octant and detail octants 1-3) and high plane (octants 4-7), then
-// runs the inverse z, y and x steps through buffers of a few planes, which stay in L1,
-// and writes the two output planes of voxels.
-// The planes are held quadrant by quadrant (quadrant q = x half + 2 y half, each hy rows
-// of hx), not row by row: an octant's rows for one z are contiguous in the stream, so a
-// quadrant is unzigzagged in one call, and the z and y steps run over whole quadrants.
-// Loops of hx values per row (16 for 32^3 blocks) spent more on their set-up than on
-// their work.
-// W is the lifting integer: LiftInt<T>, or int16_t for i16 nodes whose values span at most
-// 8191 (then every coefficient and every intermediate fits: |detail| <= 4 * span).
 // Format 5: removes the prediction from one quadrant of hx × hy residuals `r`, the source
 // quadrant `src` (already true values) read along x (Axis 0) or y (Axis 1).
 // The edges of each line apart, so that the inner loops vectorise.
@@ -339,6 +330,19 @@ template <typename P, typename W, int Axis>
   }
 }
 
+// Rebuilds a detail node's interior voxels straight from its decoded byte planes (Wb of
+// them) and the parent's octant: nothing of the size of the whole lifted block is built.
+// For each pair of z planes (i, hz + i) of the lifted block it gathers the pair's low
+// plane (the parent's octant and detail octants 1-3) and high plane (octants 4-7), then
+// runs the inverse z, y and x steps through buffers of a few planes, which stay in L1,
+// and writes the two output planes of voxels.
+// The planes are held quadrant by quadrant (quadrant q = x half + 2 y half, each hy rows
+// of hx), not row by row: an octant's rows for one z are contiguous in the stream, so a
+// quadrant is unzigzagged in one call, and the z and y steps run over whole quadrants.
+// Loops of hx values per row (16 for 32^3 blocks) spent more on their set-up than on
+// their work.
+// W is the lifting integer: LiftInt<T>, or int16_t for i16 nodes whose values span at most
+// 8191 (then every coefficient and every intermediate fits: |detail| <= 4 * span).
 template <typename T, typename W, int Wb, bool Pred>
 [[gnu::always_inline]] inline void inverse_details(const Dims3& b, int octant, const T* parent,
                                                    const SectionPlanes& d, const Dims3& lowpass, T* out) {

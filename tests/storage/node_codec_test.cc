@@ -11,6 +11,7 @@
 #include "storage/layout.h"
 #include "storage/reconstruct.h"
 #include "storage/voxel.h"
+#include "storage_test_util.h"
 
 namespace voltree {
 namespace {
@@ -99,12 +100,6 @@ TEST(NodeCodec, AlternatingExtremesRoundTrip) {
   round_trip<int32_t>(DataType::kI32, -2147483648.0, 2147483647.0, -1, {8, 8, 8}, false);
 }
 
-}  // namespace
-}  // namespace voltree
-
-#include "storage_test_util.h"
-namespace voltree {
-namespace {
 // Blocks past the volume's edge: their parents hold clamped copies where the blocks' own
 // low-pass lies outside the level, and format 5 must predict from the same values on both
 // sides (a volume of odd sizes, with blocks of three, one and six valid voxels).
