@@ -1,5 +1,7 @@
 #include "storage/errors.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <cmath>
 #include <list>
@@ -156,9 +158,11 @@ struct ErrorModel::Cache {
   struct Slot {
     std::shared_ptr<Node> node;
     std::list<int32_t>::iterator age;
+    int64_t pass = 0;  // the pass that last used it
   };
   mutable std::mutex mu;
-  int64_t limit = 0, bytes = 0;
+  // `limit` grows towards `max_limit` while one pass needs more than it holds (see Open).
+  int64_t limit = 0, max_limit = 0, bytes = 0, pass = 0;
   std::unordered_map<int32_t, Slot> slots;
   std::list<int32_t> ages;  // most recently used first
   Status status;
@@ -201,12 +205,13 @@ ErrorModel& ErrorModel::operator=(const ErrorModel& o) {
   if (o.cache_) {
     cache_ = std::make_unique<Cache>();
     cache_->limit = o.cache_->limit;
+    cache_->max_limit = o.cache_->max_limit;
   }
   return *this;
 }
 
 Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, int64_t cache_bytes,
-                                    SummarySource source) {
+                                    SummarySource source, int64_t cache_max_bytes) {
   ErrorModel m;
   m.options_ = options;
   m.quantizer_ = store.meta().quantizer;
@@ -229,6 +234,7 @@ Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, in
   m.store_ = &store;
   m.cache_ = std::make_unique<Cache>();
   m.cache_->limit = std::max<int64_t>(cache_bytes, 0);
+  m.cache_->max_limit = std::max(m.cache_->limit, cache_max_bytes);
   // The record pass read every record once.
   if (!m.summary_map_) m.cache_->stats.record_reads = m.count_;
   return m;
@@ -250,6 +256,7 @@ ErrorModel::CacheStats ErrorModel::cache_stats() const {
   if (!cache_) return {};
   std::lock_guard<std::mutex> lock(cache_->mu);
   CacheStats s = cache_->stats;
+  s.limit_bytes = cache_->limit;
   s.cached_bytes = cache_->bytes;
   s.cached_nodes = static_cast<int64_t>(cache_->slots.size());
   return s;
@@ -300,6 +307,7 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
     auto it = c.slots.find(static_cast<int32_t>(i));
     if (it != c.slots.end() && (!tables || it->second.node->has_tables)) {
       c.ages.splice(c.ages.begin(), c.ages, it->second.age);
+      it->second.pass = c.pass;
       node = it->second.node;
     }
   }
@@ -337,11 +345,26 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
       c.slots.erase(it);
     }
     c.ages.push_front(static_cast<int32_t>(i));
-    c.slots.emplace(static_cast<int32_t>(i), Cache::Slot{node, c.ages.begin()});
+    c.slots.emplace(static_cast<int32_t>(i), Cache::Slot{node, c.ages.begin(), c.pass});
     c.bytes += node->bytes();
     while (c.bytes > c.limit && c.ages.size() > 1) {
       const int32_t old = c.ages.back();
       auto o = c.slots.find(old);
+      if (o->second.pass == c.pass) {
+        // The least recent was used by this pass: the pass's tables do not fit, and LRU
+        // over a cyclic pass would miss on every table of the next one. Grow instead; at
+        // the cap keep what this pass holds and do not cache the newest (the view holds it):
+        // the next pass then misses only on the tables past the cap.
+        if (c.limit < c.max_limit) {
+          c.limit = std::min(c.max_limit, std::max(2 * c.limit, c.bytes));
+          continue;
+        }
+        auto newest = c.slots.find(static_cast<int32_t>(i));
+        c.bytes -= newest->second.node->bytes();
+        c.slots.erase(newest);
+        c.ages.pop_front();
+        break;
+      }
       c.bytes -= o->second.node->bytes();
       c.slots.erase(o);
       c.ages.pop_back();
@@ -355,6 +378,18 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
   }
   v.keep = std::move(node);
   return v;
+}
+
+int64_t ErrorModel::DefaultCacheMaxBytes() {
+  const long pages = sysconf(_SC_PHYS_PAGES), page = sysconf(_SC_PAGESIZE);
+  const int64_t gib = int64_t{1} << 30;
+  return pages > 0 && page > 0 ? std::min(gib, static_cast<int64_t>(pages) * page / 16) : gib;
+}
+
+void ErrorModel::begin_pass() const {
+  if (!cache_) return;
+  std::lock_guard<std::mutex> lock(cache_->mu);
+  ++cache_->pass;
 }
 
 Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn) const {

@@ -143,14 +143,26 @@ class ErrorModel {
   // summarize` adds it), or with kRecordPass, one pass over the node records builds the
   // same entries into memory. Records (mse, snrmse, valid voxels) and the histogram and
   // correspondence table of a node are read from the store when a lazy pass first asks
-  // for them, and kept in a cache of at most `cache_bytes` (least recently used out). The
+  // for them, and kept in a cache of `cache_bytes` (least recently used out). A pass (one
+  // TF or metric of LazyErrors: begin_pass) whose tables do not fit grows the cache, up to
+  // `cache_max_bytes`, rather than evicting tables the same pass read: the image errors'
+  // Eqn 1 re-reads the same tables on every TF edit, and LRU over a cyclic working set
+  // larger than the cache misses on all of them (docs/BENCHMARKS.md: rm 1024³, 1.66 s a
+  // TF drag at 16 MiB, 0.04 s at the 218 MiB it grows to). The data-space errors read no
+  // table (the summary holds their bounds); the cache stays small for them. The
   // checks of Load are made on each table as it is read; a failure is kept (status()).
   // A summary file that fails its checks is not used (the record pass instead);
   // summary_status() says why.
   enum class SummarySource { kMapped, kRecordPass };
   static Result<ErrorModel> Open(const Store& store, ErrorOptions options = {},
                                  int64_t cache_bytes = int64_t{16} << 20,
-                                 SummarySource source = SummarySource::kMapped);
+                                 SummarySource source = SummarySource::kMapped,
+                                 int64_t cache_max_bytes = DefaultCacheMaxBytes());
+  // The cap of the cache's growth: 1 GiB, or a sixteenth of the machine's memory when less.
+  static int64_t DefaultCacheMaxBytes();
+  // A new pass over the errors begins (LazyErrors: a TF or metric change): tables the
+  // previous passes read may be evicted for this one's.
+  void begin_pass() const;
   // Whether the summary is the store's file, mapped (else built in memory).
   bool summary_mapped() const { return summary_map_ != nullptr; }
   // Open: why the summary file was not used (Ok when it was, or when none was asked for).
@@ -167,6 +179,7 @@ class ErrorModel {
   // where the summary is not mapped, counts every record once); bytes cached now.
   struct CacheStats {
     int64_t record_reads = 0, table_reads = 0, cached_bytes = 0, cached_nodes = 0;
+    int64_t limit_bytes = 0;  // the cache's bound now (grown from cache_bytes, see Open)
   };
   CacheStats cache_stats() const;
 

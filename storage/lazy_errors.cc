@@ -71,6 +71,7 @@ void LazyErrors::set_transfer_function(const TfTables& tf) {
   }
   have_tf_ = true;
   image_tables_ = false;
+  model_->begin_pass();
   if (is_image_metric(metric_)) build_image_tables();
   nodes_evaluated_ = pairs_computed_ = 0;
   if (keep)
@@ -111,7 +112,10 @@ void LazyErrors::build_image_tables() {
 }
 
 void LazyErrors::set_metric(ErrorMetric metric) {
-  if (metric != metric_) forget();
+  if (metric != metric_) {
+    forget();
+    model_->begin_pass();
+  }
   metric_ = metric;
   if (is_image_metric(metric) && bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
   if (have_tf_ && is_image_metric(metric) && !image_tables_) build_image_tables();

@@ -95,10 +95,14 @@ int run(int argc, char** argv) {
   int64_t budget = 1000;
   int repeat = 5, steps = 8;
   bool visibility = true;
-  int64_t cache_mib = 16;
+  int64_t cache_mib = 16, cache_max_mib = ErrorModel::DefaultCacheMaxBytes() >> 20;
   bool record_pass = false, eager = true;
   app.add_option("--store", stores, "store(s)")->required();
   app.add_option("--cache-mib", cache_mib, "the store-backed model's table cache, MiB")->capture_default_str();
+  app.add_option("--cache-max-mib", cache_max_mib,
+                 "the most it grows to when one TF's tables do not fit, MiB (the product's default; "
+                 "--cache-max-mib 16 with --cache-mib 16: the fixed cache of before)")
+      ->capture_default_str();
   app.add_option("--tf", tf_name, "transfer function")->capture_default_str();
   app.add_option("--other", other_name, "the preset an edit switches to")->capture_default_str();
   app.add_option("--metric", metrics, "LOD metric presets")->capture_default_str();
@@ -135,7 +139,8 @@ int run(int argc, char** argv) {
     const double rss0 = rss_mib();
     auto t0 = Clock::now();
     auto opened = ErrorModel::Open(**store, {}, cache_mib << 20,
-                                   record_pass ? ErrorModel::SummarySource::kRecordPass : ErrorModel::SummarySource::kMapped);
+                                   record_pass ? ErrorModel::SummarySource::kRecordPass : ErrorModel::SummarySource::kMapped,
+                                   cache_max_mib << 20);
     if (!opened.ok()) return 1;
     const double open_ms = ms_since(t0);
     const double rss_opened = rss_mib();
@@ -334,13 +339,13 @@ int run(int argc, char** argv) {
     }
     const ErrorModel::CacheStats cs = opened->cache_stats();
     std::printf("%-14s   store-backed model (Open, summary %s): %.1f ms, RSS +%.0f MiB, memory_bytes %.1f MiB (%lld "
-                "records and %lld tables read, cache %.1f MiB); by the record pass: %.0f ms, memory_bytes %.1f MiB; "
+                "records and %lld tables read, cache %.1f of %.1f MiB); by the record pass: %.0f ms, memory_bytes %.1f MiB; "
                 "resident (Load): %.0f ms, RSS +%.0f MiB, memory_bytes %.1f MiB; "
                 "selector RSS +%.1f MiB each\n",
                 name.c_str(), opened->summary_mapped() ? "mapped" : "built by the record pass", open_ms,
                 rss_opened - rss0, mib(opened->memory_bytes()),
                 static_cast<long long>(cs.record_reads), static_cast<long long>(cs.table_reads), mib(cs.cached_bytes),
-                pass_ms, mib(pass_bytes), load_ms, rss_model - rss_pass, mib(model->memory_bytes()),
+                mib(cs.limit_bytes), pass_ms, mib(pass_bytes), load_ms, rss_model - rss_pass, mib(model->memory_bytes()),
                 (rss_sel - rss_sel0));
     // Per box: the boxes and ν (host), the GPU's rectangles (32 bytes) and ν (4 bytes).
     const int64_t box_bytes = n * static_cast<int64_t>(sizeof(VisibilityBox) + sizeof(float) + 32 + 4);

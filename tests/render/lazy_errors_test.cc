@@ -31,7 +31,7 @@ struct Case {
   std::string name;
   std::unique_ptr<Store> store;
   std::unique_ptr<ErrorModel> model;   // resident (Load): the eager pass's
-  std::unique_ptr<ErrorModel> opened;  // store-backed (Open), a cache of 64 KiB: evicts
+  std::unique_ptr<ErrorModel> opened;  // store-backed (Open), a cache of 64 KiB that does not grow: evicts
 };
 
 // The stores of the suite: the CT at 32³ (the shared fixture) and 16³ blocks, the MRI, the
@@ -64,7 +64,7 @@ std::vector<Case>& cases() {
       auto m = ErrorModel::Load(**s);
       EXPECT_TRUE(m.ok()) << name << ": " << m.status().ToString();
       if (!m.ok()) continue;
-      auto o = ErrorModel::Open(**s, {}, 64 << 10);
+      auto o = ErrorModel::Open(**s, {}, 64 << 10, ErrorModel::SummarySource::kMapped, 64 << 10);
       EXPECT_TRUE(o.ok()) << name << ": " << o.status().ToString();
       if (!o.ok()) continue;
       out.push_back({name, std::move(*s), std::make_unique<ErrorModel>(std::move(*m)),
@@ -212,6 +212,61 @@ Ct16View ct16_view() {
   return v;
 }
 
+// The cache grows while one pass's tables do not fit (ErrorModel::Open): TF edits that
+// come back re-read no table, where a cache that does not grow re-reads them on every edit
+// (LRU over a cyclic working set larger than it); the cuts are the eager ones either way,
+// and the cache never passes its cap.
+TEST(LazyErrors, ATableCacheTooSmallForOnePassGrowsToItUpToItsCap) {
+  const Ct16View view = ct16_view();
+  Case* ct16 = view.ct16;
+  ASSERT_NE(ct16, nullptr);
+  auto other_tf = TransferFunction::Load("ct-skin-bone");
+  ASSERT_TRUE(other_tf.ok());
+  const TfTables other = TfTables::Build(*other_tf);
+  const Layout& layout = ct16->store->layout();
+  const Vec3 sp = ct16->store->meta().spacing;
+  const LodReading reading = reading_preset(LodMetric::kImage);
+  auto eager_sel = LodSelector::Create(*ct16->model, layout, sp);
+  ASSERT_TRUE(eager_sel.ok());
+  const int64_t start = 64 << 10, cap = 64 << 20;
+  int64_t rereads[2] = {0, 0};
+  for (int grows = 0; grows < 2; ++grows) {
+    SCOPED_TRACE(grows ? "grows" : "fixed");
+    auto model = ErrorModel::Open(*ct16->store, {}, start, ErrorModel::SummarySource::kMapped, grows ? cap : start);
+    ASSERT_TRUE(model.ok()) << model.status().ToString();
+    auto sel = LodSelector::Create(*model, layout, sp);
+    ASSERT_TRUE(sel.ok());
+    LazyErrors lazy(*model);
+    lazy.set_metric(reading.error);
+    sel->set_lazy_errors(&lazy);
+    int64_t reads_before_last = 0;
+    const TfTables* edits[] = {&view.tables, &other, &view.tables, &other};
+    for (int k = 0; k < 4; ++k) {
+      if (k == 3) reads_before_last = model->cache_stats().table_reads;
+      lazy.set_transfer_function(*edits[k]);
+      sel->set_transfer_function(*edits[k]);
+      eager_sel->set_transfer_function(*edits[k]);
+      eager_sel->set_errors(ct16->model->compute(*edits[k], reading.error));
+      EXPECT_EQ(sel->select(view.camera, reading, nullptr, 60).nodes,
+                eager_sel->select(view.camera, reading, nullptr, 60).nodes)
+          << "edit " << k;
+    }
+    const ErrorModel::CacheStats st = model->cache_stats();
+    rereads[grows] = st.table_reads - reads_before_last;
+    EXPECT_LE(st.cached_bytes, grows ? cap : start);
+    EXPECT_LE(st.limit_bytes, grows ? cap : start);
+    if (grows) {
+      EXPECT_GT(st.limit_bytes, start);
+    }
+    EXPECT_TRUE(model->status().ok());
+  }
+  // The fourth edit repeats the second: the grown cache holds its tables.
+  EXPECT_GT(rereads[0], 0);
+  EXPECT_EQ(rereads[1], 0);
+  std::printf("tables re-read by a repeated edit: %lld with a fixed 64 KiB cache, %lld grown\n",
+              static_cast<long long>(rereads[0]), static_cast<long long>(rereads[1]));
+}
+
 // A store-backed model reads from the store only the records and tables of the nodes the
 // selection reaches: a cut of 60 on the CT at 16³ blocks reads the records of the pairs its
 // errors sum (data-space errors: no table at all) or, for an image error, the tables of
@@ -230,7 +285,7 @@ TEST(LazyErrors, AStoreBackedModelReadsOnlyTheTablesOfTheNodesASelectionReaches)
     SCOPED_TRACE(lod_metric_name(preset));
     const LodReading reading = reading_preset(preset);
     const int64_t cache_bytes = 256 << 10;
-    auto model = ErrorModel::Open(*ct16->store, {}, cache_bytes);
+    auto model = ErrorModel::Open(*ct16->store, {}, cache_bytes, ErrorModel::SummarySource::kMapped, cache_bytes);
     ASSERT_TRUE(model.ok()) << model.status().ToString();
     EXPECT_FALSE(model->resident());
     EXPECT_EQ(model->entry_count(), 0);
