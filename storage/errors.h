@@ -7,7 +7,7 @@
 //                                table, into compact arrays (dense node index): the
 //                                eager pass (compute) and the tools that need every node
 //   ErrorModel::Open(store)      a viewer's model (issue 21): the store's per-node summary
-//                                mapped (storage/node_summary.h; 40 bytes a node on disk,
+//                                mapped (storage/node_summary.h; 56 bytes a node on disk,
 //                                resident only where the cut reads), every record and table
 //                                read from the store when a lazy pass first asks for it, into
 //                                a bounded cache (LazyErrors; compute() needs Load)
@@ -136,7 +136,8 @@ class ErrorModel {
 
   // Store-backed (issue 21): the per-node summary that the selection needs for any node it
   // may reach (SummaryEntry, storage/node_summary.h: id, parent, quantised mean, subtree
-  // range, and the TF-independent parts of LazyErrors' bounds), 40 bytes a node. With
+  // range, the data-space pair errors and the TF-independent parts of LazyErrors'
+  // bounds), 56 bytes a node. With
   // kMapped and a store that has its summary file, the file is mapped read-only: Open
   // reads no node record (cache_stats().record_reads stays 0) and the resident memory is
   // the pages the refinement reads. Without one (stores imported before it; `voltree

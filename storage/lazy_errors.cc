@@ -226,9 +226,10 @@ double LazyErrors::pair_error(int32_t j) const {
   const ErrorModel& m = *model_;
   const int32_t p = static_cast<int32_t>(m.parent_index(j));
   if (p < 0) return 0;
-  const ErrorModel::NodeView v = m.view(j, is_image_metric(metric_));
-  if (metric_ == ErrorMetric::kMse) return v.mse;
-  if (metric_ == ErrorMetric::kSnrmse) return v.snrmse;
+  // The data-space errors are the summary's copy of the record's: no record read.
+  if (metric_ == ErrorMetric::kMse) return m.summary(j).mse;
+  if (metric_ == ErrorMetric::kSnrmse) return m.summary(j).snrmse;
+  const ErrorModel::NodeView v = m.view(j, true);
   const ColourTables& tables = tables_;
   const double* ri = tables.row(m.mean_level(p));
   const double* rj = tables.row(m.mean_level(j));

@@ -110,6 +110,8 @@ Status SummaryBuilder::add(NodeId id, const NodeRecord& r) {
   // The record's subtree range, or its own [min, max] until finish() bounds the subtree.
   e.subtree_lo = r.has_ranges ? r.subtree_min : r.min;
   e.subtree_hi = r.has_ranges ? r.subtree_max : r.max;
+  e.mse = r.mse;
+  e.snrmse = r.snrmse;
   exact_ranges_ = exact_ranges_ && r.has_ranges;
   entries_.push_back(e);
   node_min_.push_back(r.min);

@@ -5,8 +5,8 @@
 // the node count, and opening reads no node record.
 //
 //   file "summary" (little-endian):
-//     header, 64 bytes: magic "voltree-summary\0" (16), version u32 (1), entry bytes u32
-//       (40), node count u64, the store header's checksum u64 (the XXH3-64 that seals the
+//     header, 64 bytes: magic "voltree-summary\0" (16), version u32 (2), entry bytes u32
+//       (56), node count u64, the store header's checksum u64 (the XXH3-64 that seals the
 //       meta "header" value: the summary belongs to that header), flags u32 (bit 0: every
 //       record had the subtree ranges), entries per chunk u32 (4096), reserved u64,
 //       XXH3-64 of the 56 bytes before it u64
@@ -34,15 +34,20 @@
 namespace voltree {
 
 inline constexpr char kSummaryFileName[] = "summary";
-inline constexpr uint32_t kSummaryVersion = 1;
+// Version 2 added the pair errors (mse, snrmse); a version-1 file is not used (the record
+// pass instead, or `voltree summarize` rewrites it).
+inline constexpr uint32_t kSummaryVersion = 2;
 inline constexpr uint32_t kSummaryChunkEntries = 4096;
 
-// One node: 40 bytes, the file's layout (little-endian hosts only: checked at build).
+// One node: 56 bytes, the file's layout (little-endian hosts only: checked at build).
 struct SummaryEntry {
   uint64_t id = 0;                 // NodeId raw
   // The values any brick of the node's subtree could sample (ErrorModel::subtree_min/max):
   // the exact ranges of the records, or the bound computed for older records.
   double subtree_lo = 0, subtree_hi = 0;
+  // The record's data-space pair errors (the node with its parent, as the import stored
+  // them): the errors of mse and snrmse, so that their selection reads no record.
+  double mse = 0, snrmse = 0;
   // LazyErrors' X for mse and snrmse: Eqn 1 of the stored pair errors over the subtree
   // (leaves 0), times the bound margin, rounded up to a float.
   float x_mse = 0, x_snrmse = 0;
@@ -53,7 +58,7 @@ struct SummaryEntry {
   uint8_t range_lo = 0, range_hi = 255;
   uint8_t mean_gap = 0;
 };
-static_assert(sizeof(SummaryEntry) == 40, "the summary's on-disk entry");
+static_assert(sizeof(SummaryEntry) == 56, "the summary's on-disk entry");
 
 // LazyErrors' bounds carry this relative margin against rounding, and are stored rounded up.
 inline constexpr double kBoundMargin = 1.0 + 1e-6;

@@ -9,7 +9,7 @@
 //   db "corr"  : child NodeId key -> correspondence table with its parent (zigzag RLE, then zstd)
 //
 //   file "summary" (beside data.mdb; storage/node_summary.h): the per-node summary a
-//                viewer maps, 40 bytes a node, written by Finish before the header (or
+//                viewer maps, 56 bytes a node, written by Finish before the header (or
 //                added to an older store by `voltree summarize`); derived from the records.
 //
 // Every value carries an XXH3-64 checksum of its bytes (8 bytes, little-endian, first); a

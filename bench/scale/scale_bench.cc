@@ -244,11 +244,11 @@ int run(int argc, char** argv) {
       }
       evaluated_cam = lazy.nodes_evaluated() - before;
       char drag_cell[64], swap_cell[64], cam_cell[64], eval_cell[96];
-      std::snprintf(drag_cell, sizeof drag_cell, "%8.1f / %7.1f (%5.1fx)", median(drag_e), median(drag_l),
+      std::snprintf(drag_cell, sizeof drag_cell, "%8.1f / %7.2f (%5.1fx)", median(drag_e), median(drag_l),
                     median(drag_e) / std::max(1e-3, median(drag_l)));
-      std::snprintf(swap_cell, sizeof swap_cell, "%7.1f / %7.1f (%5.1fx)", median(swap_e), median(swap_l),
+      std::snprintf(swap_cell, sizeof swap_cell, "%7.1f / %7.2f (%5.1fx)", median(swap_e), median(swap_l),
                     median(swap_e) / std::max(1e-3, median(swap_l)));
-      std::snprintf(cam_cell, sizeof cam_cell, "%6.1f / %5.1f (%4.0fx)", median(cam_e), median(cam_l),
+      std::snprintf(cam_cell, sizeof cam_cell, "%6.1f / %5.2f (%4.0fx)", median(cam_e), median(cam_l),
                     median(cam_e) / std::max(1e-3, median(cam_l)));
       std::snprintf(eval_cell, sizeof eval_cell, "drag %lld, switch %lld, camera %lld of %lld inner; cuts %s",
                     static_cast<long long>(evaluated_drag), static_cast<long long>(evaluated_swap),

@@ -267,11 +267,11 @@ TEST(LazyErrors, ATableCacheTooSmallForOnePassGrowsToItUpToItsCap) {
               static_cast<long long>(rereads[0]), static_cast<long long>(rereads[1]));
 }
 
-// A store-backed model reads from the store only the records and tables of the nodes the
-// selection reaches: a cut of 60 on the CT at 16³ blocks reads the records of the pairs its
-// errors sum (data-space errors: no table at all) or, for an image error, the tables of
-// those pairs and the histograms of the nodes it weighs; nothing is resident but the
-// summary and a cache bounded in bytes.
+// A store-backed model reads from the store only the tables of the nodes the selection
+// reaches: a cut of 60 on the CT at 16³ blocks reads nothing for the data-space errors (the
+// summary holds their pair errors) and, for an image error, the tables of the pairs its
+// errors sum and the histograms of the nodes it weighs; nothing is resident but the summary
+// and a cache bounded in bytes.
 TEST(LazyErrors, AStoreBackedModelReadsOnlyTheTablesOfTheNodesASelectionReaches) {
   const Ct16View view = ct16_view();
   Case* ct16 = view.ct16;
@@ -305,16 +305,17 @@ TEST(LazyErrors, AStoreBackedModelReadsOnlyTheTablesOfTheNodesASelectionReaches)
     EXPECT_EQ(cut.nodes, eager_sel->select(camera, reading, nullptr, 60).nodes);
     const ErrorModel::CacheStats st = model->cache_stats();
     const bool image = is_image_metric(reading.error);
-    // Each pair summed is one child read (a node read twice only after leaving the cache);
-    // an image reading also weighs each node added to the cut by its emission (the root's
-    // histogram, the others' already read as children).
-    EXPECT_GT(st.record_reads + st.table_reads, 0);
-    EXPECT_LE(st.record_reads + st.table_reads, lazy.pairs_computed() + sel->nodes_evaluated());
-    EXPECT_EQ(image ? st.record_reads : st.table_reads, 0);
-    // (On a tree this small the normaliser's branch and bound sums a third of the pairs for
-    // mse, most of them for the image errors, whose bounds are loose on the CT.)
-    if (!image) {
-      EXPECT_LT(st.record_reads, n / 2) << "of " << n << " nodes";
+    // An image error: each pair summed is one child's tables read (a node read twice only
+    // after leaving the cache); it also weighs each node added to the cut by its emission
+    // (the root's histogram, the others' already read as children). The data-space errors
+    // are the summary's: nothing is read.
+    EXPECT_EQ(st.record_reads, 0);
+    if (image) {
+      EXPECT_GT(st.table_reads, 0);
+      EXPECT_LE(st.table_reads, lazy.pairs_computed() + sel->nodes_evaluated());
+    } else {
+      EXPECT_EQ(st.table_reads, 0);
+      EXPECT_GT(lazy.pairs_computed(), 0);
     }
     EXPECT_LE(st.cached_bytes, cache_bytes);
     EXPECT_LT(model->memory_bytes(), ct16->model->memory_bytes() / 4);
