@@ -58,15 +58,20 @@ Status ErrorModel::make_tables(NodeId id, uint64_t valid_voxels, const Histogram
     return Status::Corruption(id.ToString() + ": histogram holds " +
                               std::to_string(histogram.total()) + " voxels, the node " +
                               std::to_string(valid_voxels));
-  for (uint32_t x = 0; x < 256; ++x)
-    if (histogram.count[x] != 0) out->hist.push_back({x, histogram.count[x]});
+  // Counts in parts of at most kMaxPart (Entry, Bin).
+  auto add_bin = [](std::vector<Bin>* bins, uint32_t level, uint64_t count) {
+    for (; count > 0; count -= std::min<uint64_t>(count, kMaxPart))
+      bins->push_back({static_cast<uint16_t>(level), static_cast<uint16_t>(std::min<uint64_t>(count, kMaxPart))});
+  };
+  for (uint32_t x = 0; x < 256; ++x) add_bin(&out->hist, x, histogram.count[x]);
   // The correspondence table (Eqn 7) and its parent marginal (the parent side of Eqn 8).
   if (id.level() > 0) {
     if (corr == nullptr) return Status::Internal(id.ToString() + ": no correspondence table");
     std::array<uint64_t, 256> parent_marginal{}, child_marginal{};
     for (const CorrEntry& e : corr->entries) {
       if (e.count == 0) continue;
-      out->entries.push_back({e.parent, e.child, e.count});
+      for (uint64_t left = e.count; left > 0; left -= std::min<uint64_t>(left, kMaxPart))
+        out->entries.push_back({e.parent, e.child, static_cast<uint16_t>(std::min<uint64_t>(left, kMaxPart))});
       parent_marginal[e.parent] += e.count;
       child_marginal[e.child] += e.count;
     }
@@ -76,8 +81,7 @@ Status ErrorModel::make_tables(NodeId id, uint64_t valid_voxels, const Histogram
                                   std::to_string(child_marginal[x]) + ") differs from the "
                                   "histogram (" + std::to_string(histogram.count[x]) +
                                   ") at level " + std::to_string(x));
-      if (parent_marginal[x] != 0)
-        out->marginal.push_back({x, static_cast<uint32_t>(parent_marginal[x])});
+      add_bin(&out->marginal, x, parent_marginal[x]);
     }
   }
   return Status::Ok();

@@ -231,7 +231,8 @@ class ErrorModel {
   uint8_t mean_level(int64_t index) const { return summary_[index].mean_level; }
   const Quantizer& quantizer() const { return quantizer_; }
   const ErrorOptions& options() const { return options_; }
-  // Non-zero correspondence-table cells held in memory, over all pairs (store-backed: 0).
+  // Correspondence-table entries held in memory (non-zero cells, a cell past 65535 voxels in
+  // parts: Entry), over all pairs (store-backed: 0).
   int64_t entry_count() const { return static_cast<int64_t>(entries_.size()); }
   // The arrays held (store-backed: the summary built in memory, or none when mapped, and
   // the cache).
@@ -251,13 +252,18 @@ class ErrorModel {
 
  private:
   friend class LazyErrors;  // the same sums for the nodes asked for (storage/lazy_errors.h)
-  struct Entry {  // one non-zero cell of a correspondence table
+  // Four bytes each, so that the tables an image error's edit sums take half the memory
+  // (resident, and in the store-backed cache). A count past 65535 (blocks larger than 32³)
+  // is held as several entries of the same cell: every sum takes them in turn, the eager
+  // and the lazy pass alike.
+  static constexpr uint32_t kMaxPart = 0xffff;
+  struct Entry {  // one non-zero cell (or a part of its count) of a correspondence table
     uint8_t parent, child;
-    uint32_t count;
+    uint16_t count;
   };
-  struct Bin {  // one non-empty bin of a (sparse) histogram
-    uint32_t level;
-    uint32_t count;
+  struct Bin {  // one non-empty bin (or a part of its count) of a (sparse) histogram
+    uint16_t level;
+    uint16_t count;
   };
   // One node's tables as compact arrays: its correspondence table with its parent and that
   // table's parent marginal (empty for the root), and its histogram.

@@ -563,6 +563,43 @@ TEST(ErrorsOnStores, SyntheticHistogramQuantisedEqualsTheReference) {
   expect_matches_reference(*store, tf, ErrorMetric::kImage);
 }
 
+// Blocks of 64³: a cell of a table counts up to 262,144 voxels, past the 65,535 an entry of
+// the model holds (ErrorModel::Entry), so such cells are held in parts. Every reading still
+// equals the voxel-by-voxel evaluation.
+TEST(ErrorsOnStores, CountsPastSixteenBitsEqualTheReference) {
+  const Dims3 d{192, 128, 128};
+  std::vector<uint8_t> v(static_cast<size_t>(d.count()));
+  size_t k = 0;
+  for (int64_t z = 0; z < d.z; ++z)
+    for (int64_t y = 0; y < d.y; ++y)
+      for (int64_t x = 0; x < d.x; ++x, ++k)
+        v[k] = static_cast<uint8_t>(20 + 30 * (x / 24) + (y > 100 && z > 90 ? (x + y + z) % 7 : 0));
+  const std::string raw = (scratch() / "slabs64.raw").string();
+  std::ofstream(raw, std::ios::binary).write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size()));
+  auto store = import_raw(raw, d, DataType::kU8, {64, 64, 64}, Quantizer::Mode::kUniform, "slabs64.voltree");
+  ASSERT_NE(store, nullptr);
+  uint32_t largest = 0;
+  int64_t cells = 0;
+  for (int level = 1; level < store->layout().levels(); ++level) {
+    for (const NodeId id : store->layout().level_nodes(level)) {
+      auto t = store->correspondence(id);
+      ASSERT_TRUE(t.ok()) << t.status().ToString();
+      for (const CorrEntry& e : t->entries) {
+        largest = std::max(largest, e.count);
+        cells += e.count > 0;
+      }
+    }
+  }
+  EXPECT_GT(largest, 65535u) << "a test that cannot fail";
+  auto model = ErrorModel::Load(*store);
+  ASSERT_TRUE(model.ok());
+  EXPECT_GT(model->entry_count(), cells);  // the cells past 65,535 in parts
+  for (int m = 0; m < kErrorMetricCount; ++m) {
+    SCOPED_TRACE(error_metric_name(static_cast<ErrorMetric>(m)));
+    expect_matches_reference(*store, *TransferFunction::Preset("mri"), static_cast<ErrorMetric>(m));
+  }
+}
+
 TEST(ErrorsOnStores, HidingAMaterialZeroesBlocksHoldingOnlyIt) {
   const Dims3 d{64, 48, 40};
   const std::string raw = write_two_materials<uint8_t>(d, 10, 90, 140, 250, "hide.raw");
