@@ -31,6 +31,7 @@ class [[nodiscard]] Status {
   bool IsNotFound() const { return code_ == Code::kNotFound; }
   bool IsCorruption() const { return code_ == Code::kCorruption; }
   bool IsInvalidArgument() const { return code_ == Code::kInvalidArgument; }
+  bool IsUnsupported() const { return code_ == Code::kUnsupported; }
   Code code() const { return code_; }
   const std::string& message() const { return message_; }
   // "corruption: node 3/17: checksum mismatch"

@@ -79,6 +79,13 @@ int run_info(int argc, char** argv) {
   std::error_code summary_ec;
   const auto summary_size = std::filesystem::file_size(std::filesystem::path(path) / kSummaryFileName, summary_ec);
   const int64_t summary_bytes = summary_ec ? 0 : static_cast<int64_t>(summary_size);
+  // Whether a viewer will map it: "ok", "outdated" (an older version of the file: the viewer
+  // reads the records instead), "damaged" (a check fails), or "none".
+  std::string summary_state = "none";
+  if (summary_bytes > 0) {
+    auto map = SummaryMap::Open(path, s.header_checksum(), L.node_count());
+    summary_state = map.ok() ? "ok" : map.status().IsUnsupported() ? "outdated" : "damaged";
+  }
   const int64_t container =
       std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes - m.record_bytes - summary_bytes);
   // Values are shown in data units (the file's scaling applied; a negative slope swaps
@@ -107,6 +114,7 @@ int run_info(int argc, char** argv) {
                      {"table_bytes", m.table_bytes},
                      {"record_bytes", m.record_bytes},
                      {"summary_bytes", summary_bytes},
+                     {"summary", summary_state},
                      {"container_share", container / static_cast<double>(std::max<int64_t>(1, on_disk))},
                      {"table_share_of_raw", m.table_bytes / static_cast<double>(std::max<int64_t>(1, m.raw_bytes))},
                      {"ratio", ratio},
@@ -147,9 +155,14 @@ int run_info(int argc, char** argv) {
     std::printf("  node records %.2f MiB (%.1f%% of the file; %.2f%% of raw)\n", m.record_bytes / 1048576.0,
                 100.0 * m.record_bytes / file, 100.0 * m.record_bytes / std::max<int64_t>(1, m.raw_bytes));
   if (summary_bytes > 0)
-    std::printf("  summary      %.2f MiB (%.1f%% of the file; %.0f bytes a node: what a viewer maps)\n",
+    std::printf("  summary      %.2f MiB (%.1f%% of the file; %.0f bytes a node: %s)\n",
                 summary_bytes / 1048576.0, 100.0 * summary_bytes / file,
-                static_cast<double>(summary_bytes) / static_cast<double>(std::max<int64_t>(1, m.nodes)));
+                static_cast<double>(summary_bytes) / static_cast<double>(std::max<int64_t>(1, m.nodes)),
+                summary_state == "ok"         ? "what a viewer maps"
+                : summary_state == "outdated" ? "an older version, not read: a viewer reads every node record; "
+                                                "voltree summarize rewrites it"
+                                              : "damaged, not read: voltree verify says why; voltree summarize "
+                                                "rewrites it");
   else
     std::printf("  summary      none (an older store: a viewer reads every node record; voltree summarize adds it)\n");
   std::printf("  container    %.2f MiB (%.1f%% of the file: LMDB pages, overflow rounding, free pages%s)\n",

@@ -104,7 +104,10 @@ int run_verify(int argc, char** argv) {
   std::string summary = "none";
   {
     auto map = SummaryMap::Open(path, s.header_checksum(), L.node_count());
-    if (!map.ok() && !map.status().IsNotFound()) {
+    if (map.status().IsUnsupported()) {
+      // An older version of the derived file: not damage. A viewer reads the records instead.
+      summary = "outdated";
+    } else if (!map.ok() && !map.status().IsNotFound()) {
       problem(L.root(), "summary: " + map.status().ToString() + " (voltree summarize --force rewrites it)");
       summary = "damaged";
     } else if (map.ok()) {
@@ -195,6 +198,10 @@ int run_verify(int argc, char** argv) {
   } else if (problem_count == 0) {
     std::printf("%s: OK (%lld nodes decoded, %.2f MiB of coefficients, every checksum verified)\n",
                 path.c_str(), static_cast<long long>(decoded), bytes_read / 1048576.0);
+    if (summary == "outdated")
+      std::printf("%s: its summary file is an older version, not read by this build (a viewer reads every node "
+                  "record when it opens): voltree summarize rewrites it\n",
+                  path.c_str());
   } else {
     for (const auto& p : problems) std::fprintf(stderr, "voltree verify: %s\n", p.c_str());
     if (problem_count > static_cast<int64_t>(problems.size())) {

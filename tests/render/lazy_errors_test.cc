@@ -4,6 +4,7 @@
 // function the suite uses, for every error reading and every preset; and the selection
 // evaluates only the nodes it reaches.
 #include <gtest/gtest.h>
+#include <xxhash.h>
 
 #include <algorithm>
 #include <cstdio>
@@ -20,6 +21,7 @@
 #include "render_test_util.h"
 #include "storage/errors.h"
 #include "storage/lazy_errors.h"
+#include "storage/node_summary.h"
 #include "storage/store.h"
 
 namespace voltree::render {
@@ -510,6 +512,38 @@ TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
   r = run_voltree("summarize " + path);
   ASSERT_EQ(r.code, 0) << r.err;
   EXPECT_EQ(run_voltree("verify -q " + path).code, 0);
+  // A file of an older version (its header says version 1, sealed again): not read, not
+  // damage either; info and verify say so, and summarize rewrites it without --force.
+  {
+    std::fstream f(path + "/summary", std::ios::in | std::ios::out | std::ios::binary);
+    char header[64];
+    f.read(header, sizeof header);
+    const uint32_t old_version = kSummaryVersion - 1;
+    std::memcpy(header + 16, &old_version, 4);
+    const uint64_t seal = XXH3_64bits(header, 56);
+    std::memcpy(header + 56, &seal, 8);
+    f.seekp(0);
+    f.write(header, sizeof header);
+  }
+  {
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok());
+    EXPECT_FALSE(m->summary_mapped());
+    EXPECT_TRUE(m->summary_status().IsUnsupported()) << m->summary_status().ToString();
+  }
+  r = run_voltree("verify --json " + path);
+  EXPECT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("\"summary\":\"outdated\""), std::string::npos) << r.out;
+  r = run_voltree("info --json " + path);
+  EXPECT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("\"summary\":\"outdated\""), std::string::npos) << r.out;
+  r = run_voltree("summarize " + path);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("written"), std::string::npos) << r.out;
+  r = run_voltree("info --json " + path);
+  EXPECT_NE(r.out.find("\"summary\":\"ok\""), std::string::npos) << r.out;
   EXPECT_EQ(run_voltree("summarize").code, 2);
   EXPECT_EQ(run_voltree("summarize " + dir.path + "/nope.voltree").code, 1);
 }
