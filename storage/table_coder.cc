@@ -68,48 +68,45 @@ class Encoder {
   uint64_t cache_size_ = 1;
 };
 
-class Decoder {
- public:
-  Decoder(const uint8_t* p, size_t n) : p_(p), n_(n) {
-    for (int i = 0; i < 5; ++i) code_ = (code_ << 8) | next();
-  }
-  int bit(uint16_t* p) {
-    const uint32_t bound = (range_ >> kProbBits) * *p;
-    int b;
-    if (code_ < bound) {
-      range_ = bound;
-      *p = static_cast<uint16_t>(*p + ((kProbOne - *p) >> kAdapt));
-      b = 0;
-    } else {
-      code_ -= bound;
-      range_ -= bound;
-      *p = static_cast<uint16_t>(*p - (*p >> kAdapt));
-      b = 1;
-    }
-    normalize();
-    return b;
-  }
-  int direct() {
-    range_ >>= 1;
-    const int b = code_ >= range_;
-    if (b) code_ -= range_;
-    normalize();
-    return b;
-  }
-  // Whether the decoder read past the coded bytes (a damaged or truncated value).
-  bool overran() const { return pos_ > n_; }
+// The decoder's state. The table's decode loop holds it in locals and every decision is
+// inlined on those: GCC keeps no member of a large object (the model is one) in a
+// register, and a spill to the stack would lengthen every decision's chain (a shift, a
+// multiply, a compare and the update: ~3 ns, which is what a table's decode costs, one
+// decision after the other). `in` reads a copy of the value padded with kPad zero bytes:
+// the past-the-end reads the old decoder counted as 0 come from the padding, and the loop
+// stops once past the value.
+struct RangeDecoder {
+  static constexpr size_t kPad = 80;  // > the bytes one cell can take (62 decisions) + 5
+  uint32_t range = 0xffffffffu, code = 0;
+  const uint8_t* in;
 
- private:
-  void normalize() {
-    while (range_ < kTop) {
-      range_ <<= 8;
-      code_ = (code_ << 8) | next();
+  // range >= 2^24 before a decision and a probability is within [15, 2033] / 2048 (the
+  // adaptation's fixed points), so a decision leaves range >= 15 * 2^13 > 2^16: one byte
+  // restores it, as the encoder's loop, which runs exactly once then too.
+  [[gnu::always_inline]] void normalize() {
+    if (range < kTop) {
+      range <<= 8;
+      code = (code << 8) | *in++;
     }
   }
-  uint32_t next() { return pos_ < n_ ? p_[pos_++] : (++pos_, 0u); }
-  const uint8_t* p_;
-  size_t n_, pos_ = 0;
-  uint32_t code_ = 0, range_ = 0xffffffffu;
+  [[gnu::always_inline]] int bit(uint16_t* prob) {
+    const uint32_t pv = *prob;
+    const uint32_t bound = (range >> kProbBits) * pv;
+    const bool one = code >= bound;
+    range = one ? range - bound : bound;
+    code = one ? code - bound : code;
+    *prob = static_cast<uint16_t>(one ? pv - (pv >> kAdapt) : pv + ((kProbOne - pv) >> kAdapt));
+    normalize();
+    return one;
+  }
+  // A near-uniform bit: compiled to a compare and a cmov, not a branch on a coin flip.
+  [[gnu::always_inline]] int direct() {
+    range >>= 1;
+    const bool one = code >= range;
+    code = one ? code - range : code;
+    normalize();
+    return one;
+  }
 };
 
 // ---- the model ----
@@ -239,6 +236,101 @@ std::string corr_table_encode(const CorrTable& t) {
   return out;
 }
 
+namespace {
+
+// The counts of one table, decoded: the box's cells are walked as the encoder walks them,
+// so the same contexts see the same counts. Two rows of the (diagonal, parent) grid are
+// enough (a context reads its own diagonal and the one before), held clamped to 2^14: the
+// context is min(15, bit_width) of a positive-weighted sum, which any count of 2^14 or
+// more already saturates, so clamped counts give the same contexts in 32-bit sums.
+// Entries come out by diagonal, parents ascending; begin[d - dmin] is where d's run starts.
+class TableDecoder {
+ public:
+  static constexpr uint32_t kSaturate = 1u << 14;
+  static constexpr int kColumns = 260;  // parent p at column p + 2: p - 2 .. p + 1 all inside
+
+  TableDecoder(const uint8_t* coded, size_t n, int pmin, int pmax, int dmin, int dmax)
+      : coded_(coded), end_(coded + n), pmin_(pmin), pmax_(pmax), dmin_(dmin), dmax_(dmax) {}
+
+  // Decodes k cells into entries[0, k) and begin[0, dmax - dmin + 2); false if the value
+  // ends before them (or is read past).
+  bool run(uint64_t k, CorrEntry* entries, uint32_t* begin) {
+    RangeDecoder dec{.in = coded_};
+    for (int i = 0; i < 5; ++i) dec.code = (dec.code << 8) | *dec.in++;
+    const uint8_t* const end = end_;
+    uint32_t rows[2][kColumns] = {};
+    uint32_t n = 0;
+    int d = dmin_;
+    for (; d <= dmax_ && n < k; ++d) {
+      begin[d - dmin_] = n;
+      const int p0 = std::max(pmin_, -d), p1 = std::min(pmax_, 255 - d);
+      uint32_t* row = rows[d & 1] + 2;
+      const uint32_t* prev = rows[(d - 1) & 1] + 2;
+      // The next diagonal reads this one's columns p0 - 2 .. p1 + 1 (its box is at most one
+      // parent wider below and never wider above); an empty diagonal clears the whole row.
+      if (p0 <= p1) {
+        std::fill(row + p0 - 2, row + p1 + 3, 0u);
+      } else {
+        std::fill(rows[d & 1], rows[d & 1] + kColumns, 0u);
+      }
+      // The context's five neighbours slide along: (d, p-1), (d, p-2) and (d-1, p-1),
+      // (d-1, p) in registers, (d-1, p+1) the one read per cell.
+      uint32_t left1 = 0, left2 = 0, up_left = prev[p0 - 1], up = prev[p0];
+      for (int p = p0; p <= p1 && n < k; ++p) {
+        // A cell reads at most 62 bytes, inside the padding: stop once past the value.
+        if (dec.in > end) return false;
+        const uint32_t up_right = prev[p + 1];
+        const uint32_t pred = 2 * left1 + left2 + up_left + 2 * up + up_right;
+        const int ctx = std::min(kContexts - 1, static_cast<int>(std::bit_width(pred)));
+        up_left = up;
+        up = up_right;
+        left2 = left1;
+        left1 = 0;
+        if (!dec.bit(&m_.nonzero[ctx])) continue;
+        const uint32_t v = count(dec, ctx);
+        left1 = std::min(v, kSaturate);
+        row[p] = left1;
+        entries[n++] = {static_cast<uint8_t>(p), static_cast<uint8_t>(p + d), v};
+      }
+    }
+    for (; d <= dmax_ + 1; ++d) begin[d - dmin_] = n;
+    return n == k && dec.in <= end;
+  }
+
+ private:
+  // A non-zero count: its bit length in unary, the two bits below the leading one
+  // modelled, the rest direct.
+  [[gnu::always_inline]] uint32_t count(RangeDecoder& dec, int ctx) {
+    uint16_t* length = m_.length[ctx];
+    int len = 1;
+    while (len < kMaxLength && dec.bit(&length[len])) ++len;
+    uint32_t v = 1;
+    if (len >= 2) v = (v << 1) | static_cast<uint32_t>(dec.bit(&m_.top[len]));
+    if (len >= 3) v = (v << 1) | static_cast<uint32_t>(dec.bit(&m_.second[len][v & 1]));
+    for (int i = len - 4; i >= 0; --i) v = (v << 1) | static_cast<uint32_t>(dec.direct());
+    return v;
+  }
+
+  const uint8_t* const coded_;
+  const uint8_t* const end_;
+  Model m_;
+  const int pmin_, pmax_, dmin_, dmax_;
+};
+
+// The decoder's buffers, reused by a thread's tables: the value padded for the Decoder,
+// the entries by diagonal before they are handed out in zigzag order.
+struct DecodeScratch {
+  std::vector<uint8_t> coded;
+  std::vector<CorrEntry> by_diagonal;
+};
+
+DecodeScratch& decode_scratch() {
+  thread_local DecodeScratch s;
+  return s;
+}
+
+}  // namespace
+
 Status corr_table_decode(std::string_view in, CorrTable* out) {
   out->entries.clear();
   size_t pos = 0;
@@ -257,46 +349,23 @@ Status corr_table_decode(std::string_view in, CorrTable* out) {
   const int dmin = static_cast<int>(dl) - 255, dmax = static_cast<int>(dh) - 255;
   if (pmin > pmax || dmin > dmax || dmin < -255 || dmax > 255)
     return Status::Corruption("correspondence table: bad bounds");
-  Grid& g = grid();
-  Model m;
-  Decoder dec(reinterpret_cast<const uint8_t*>(in.data()) + pos, in.size() - pos);
-  out->entries.reserve(k);
-  uint64_t left = k;
-  for (int d = dmin; d <= dmax && left > 0; ++d) {
-    const int p0 = std::max(pmin, -d), p1 = std::min(pmax, 255 - d);
-    for (int p = p0; p <= p1 && left > 0; ++p) {
-      const int ctx = g.context(d, p);
-      if (!dec.bit(&m.nonzero[ctx])) continue;
-      --left;
-      int len = 1;
-      while (len < kMaxLength && dec.bit(&m.length[ctx][len])) ++len;
-      uint32_t v = 1;
-      if (len >= 2) v = (v << 1) | static_cast<uint32_t>(dec.bit(&m.top[len]));
-      if (len >= 3) v = (v << 1) | static_cast<uint32_t>(dec.bit(&m.second[len][v & 1]));
-      for (int i = len - 4; i >= 0; --i) v = (v << 1) | static_cast<uint32_t>(dec.direct());
-      g.at(d, p) = v;
-      out->entries.push_back({static_cast<uint8_t>(p), static_cast<uint8_t>(p + d), v});
-    }
-  }
-  g.clear(out->entries);
-  if (left > 0 || dec.overran()) {
-    out->entries.clear();
+  DecodeScratch& s = decode_scratch();
+  const size_t n = in.size() - pos;
+  s.coded.assign(in.begin() + static_cast<std::ptrdiff_t>(pos), in.end());
+  s.coded.resize(n + RangeDecoder::kPad, 0);
+  if (s.by_diagonal.size() < k) s.by_diagonal.resize(k);
+  uint32_t begin[512];
+  TableDecoder td(s.coded.data(), n, pmin, pmax, dmin, dmax);
+  if (!td.run(k, s.by_diagonal.data(), begin))
     return Status::Corruption("correspondence table: the coded cells end early");
-  }
-  // Walked by diagonal from dmin, parents ascending; handed out in zigzag order (diagonals
-  // 0, +1, -1, ...), each diagonal's run moved whole.
-  std::vector<uint32_t> begin(static_cast<size_t>(dmax - dmin + 2), 0);
-  for (const CorrEntry& e : out->entries) ++begin[static_cast<size_t>(e.child - e.parent - dmin + 1)];
-  for (size_t i = 1; i < begin.size(); ++i) begin[i] += begin[i - 1];
-  std::vector<CorrEntry> zigzag;
-  zigzag.reserve(out->entries.size());
+  // Handed out in zigzag order (diagonals 0, +1, -1, ...), each diagonal's run moved whole.
+  out->entries.reserve(k);
   for (int r = 0; r <= 2 * 255; ++r) {
     const int d = r % 2 ? (r + 1) / 2 : -(r / 2);
     if (d < dmin || d > dmax) continue;
     const size_t i = static_cast<size_t>(d - dmin);
-    zigzag.insert(zigzag.end(), out->entries.begin() + begin[i], out->entries.begin() + begin[i + 1]);
+    out->entries.insert(out->entries.end(), s.by_diagonal.begin() + begin[i], s.by_diagonal.begin() + begin[i + 1]);
   }
-  out->entries.swap(zigzag);
   return Status::Ok();
 }
 
