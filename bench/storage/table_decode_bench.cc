@@ -220,8 +220,37 @@ bool same_entries(const CorrTable& a, const CorrTable& b) {
 
 struct StoreTables {
   std::vector<std::string> coded;
-  uint64_t cells = 0, bytes = 0;
+  uint64_t cells = 0, bytes = 0, decisions = 0;
 };
+
+// The binary decisions the decoder makes on a table (storage/table_coder.h): one per cell
+// of the box walked up to the last non-zero one, and per non-zero cell its unary length,
+// the two modelled bits and the direct ones.
+uint64_t decisions(const CorrTable& t) {
+  if (t.entries.empty()) return 0;
+  int pmin = 255, pmax = 0, dmin = 255, dmax = -255;
+  static std::vector<uint32_t> dense(65536, 0);  // zero between tables
+  for (const CorrEntry& e : t.entries) {
+    const int d = e.child - e.parent;
+    pmin = std::min<int>(pmin, e.parent);
+    pmax = std::max<int>(pmax, e.parent);
+    dmin = std::min(dmin, d);
+    dmax = std::max(dmax, d);
+    dense[static_cast<size_t>(e.parent) * 256 + e.child] = e.count;
+  }
+  uint64_t n = 0, left = t.entries.size();
+  for (int d = dmin; d <= dmax && left > 0; ++d)
+    for (int p = std::max(pmin, -d); p <= std::min(pmax, 255 - d) && left > 0; ++p) {
+      ++n;
+      const uint32_t v = dense[static_cast<size_t>(p) * 256 + static_cast<size_t>(p + d)];
+      if (v == 0) continue;
+      --left;
+      const int len = std::bit_width(v);
+      n += static_cast<uint64_t>(std::min(len, 31) + (len >= 2) + (len >= 3) + std::max(0, len - 3));
+    }
+  for (const CorrEntry& e : t.entries) dense[static_cast<size_t>(e.parent) * 256 + e.child] = 0;
+  return n;
+}
 
 // Every table of the store, coded; fails if a decoder disagrees with the store's table.
 Status load_tables(const std::string& path, StoreTables* out) {
@@ -240,6 +269,7 @@ Status load_tables(const std::string& path, StoreTables* out) {
     if (!same_entries(a, t) || !same_entries(b, t))
       return Status::Corruption("the decoders disagree on the table of " + c.ToString());
     out->cells += t.entries.size();
+    out->decisions += decisions(t);
     out->bytes += coded.size();
     out->coded.push_back(std::move(coded));
   }
@@ -300,8 +330,11 @@ int run(int argc, char** argv) {
     std::printf("%-28s %8zu %9llu %8.2f %8.2f | %12.0f %12.0f | %9.1f %9.1f | %6.2fx\n", name.c_str(),
                 st.coded.size(), static_cast<unsigned long long>(st.cells), static_cast<double>(st.bytes) / 1e6,
                 entry_mb, n / best[0], n / best[1], best[0] / n * 1e6, best[1] / n * 1e6, best[0] / best[1]);
-    std::printf("%-28s entries MB/s: before %.0f, after %.0f (best of %d passes, thread CPU)\n", "", entry_mb / best[0],
-                entry_mb / best[1], repeat);
+    const double per_decision = 1e9 / static_cast<double>(st.decisions);
+    std::printf("%-28s entries MB/s: before %.0f, after %.0f; %.1f decisions a cell, ns a decision: before %.2f, "
+                "after %.2f (best of %d passes, thread CPU)\n",
+                "", entry_mb / best[0], entry_mb / best[1], static_cast<double>(st.decisions) / static_cast<double>(st.cells),
+                best[0] * per_decision, best[1] * per_decision, repeat);
   }
   std::printf("load average after: %s\n", loadavg().c_str());
   return 0;
