@@ -317,7 +317,7 @@ class TableDecoder {
   const int pmin_, pmax_, dmin_, dmax_;
 };
 
-// The decoder's buffers, reused by a thread's tables: the value padded for the Decoder,
+// The decoder's buffers, reused by a thread's tables: the value padded for the RangeDecoder,
 // the entries by diagonal before they are handed out in zigzag order.
 struct DecodeScratch {
   std::vector<uint8_t> coded;

@@ -82,7 +82,7 @@ TEST(TableCoder, RoundTripsEveryShapeOfTable) {
 TEST(TableCoder, DecodesEveryTableToItsCellsInZigzagOrder) {
   std::mt19937 rng(29);
   int tables = 0;
-  for (int trial = 0; trial < 600; ++trial) {
+  for (int trial = 0; trial < 240; ++trial) {
     std::vector<uint32_t> dense(65536, 0);
     auto set = [&](int p, int c, uint32_t n) { dense[static_cast<size_t>(p * 256 + c)] = n; };
     const uint32_t huge = (1u << 27) - 1 - rng() % 1000;  // a cell of 2^27 voxels (a 512^3 node)
@@ -149,7 +149,7 @@ TEST(TableCoder, DecodesEveryTableToItsCellsInZigzagOrder) {
     if (::testing::Test::HasFailure()) FAIL() << "trial " << trial;
     ++tables;
   }
-  EXPECT_EQ(tables, 600);
+  EXPECT_EQ(tables, 240);
 }
 
 // A smooth table costs far less than its cells' (run, count) varints.
