@@ -71,8 +71,8 @@ class Encoder {
 // The decoder's state. The table's decode loop holds it in locals and every decision is
 // inlined on those: GCC keeps no member of a large object (the model is one) in a
 // register, and a spill to the stack would lengthen every decision's chain (a shift, a
-// multiply, a compare and the update: ~3 ns, which is what a table's decode costs, one
-// decision after the other). `in` reads a copy of the value padded with kPad zero bytes:
+// multiply, a compare and the update, each decision waiting for the last: that chain is
+// a table's decode, docs/BENCHMARKS.md). `in` reads a copy of the value padded with kPad zero bytes:
 // the past-the-end reads the old decoder counted as 0 come from the padding, and the loop
 // stops once past the value.
 struct RangeDecoder {
