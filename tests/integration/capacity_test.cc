@@ -122,10 +122,14 @@ TEST_F(Capacity, FourClientsWhoseCutsTogetherAreThreeTimesTheCacheAllFinish) {
   ASSERT_TRUE(held.ok());
   ASSERT_TRUE((*held)->wait_all(std::chrono::seconds(60)).ok());
 
-  // Four cuts of 192 leaves (768 = 3x the 256 slots), overlapping.
+  // Four cuts of 192 leaves (768 = 3x the 256 slots), overlapping each other but none of
+  // the holder's leaves: each needs more than the holder leaves free whatever the order the
+  // children arrive in. (With cuts 21 leaves apart, the last overlapped the holder by 55
+  // leaves and fitted beside it: when it connected first it was admitted at once, and the
+  // wait for four waiting requests timed out, 1 run in ~20 under ctest -j2.)
   std::vector<std::unique_ptr<ChildProcess>> kids;
   for (int k = 0; k < 4; ++k) {
-    const std::vector<NodeId> cut = leaves(size_t(k) * 21, 192);
+    const std::vector<NodeId> cut = leaves(size_t(k) * 2, 192);
     kids.push_back(std::make_unique<ChildProcess>(
         [&, cut](int) { return whole_cut_client(store_, d_->socket(), cut, 0); }));
   }
