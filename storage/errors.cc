@@ -58,10 +58,13 @@ Status ErrorModel::make_tables(NodeId id, uint64_t valid_voxels, const Histogram
     return Status::Corruption(id.ToString() + ": histogram holds " +
                               std::to_string(histogram.total()) + " voxels, the node " +
                               std::to_string(valid_voxels));
-  // Counts in parts of at most kMaxPart (Entry, Bin).
-  auto add_bin = [](std::vector<Bin>* bins, uint32_t level, uint64_t count) {
+  // Counts in parts of at most kMaxPart (Entry, Bin): `add(part)` for each.
+  auto in_parts = [](uint64_t count, auto&& add) {
     for (; count > 0; count -= std::min<uint64_t>(count, kMaxPart))
-      bins->push_back({static_cast<uint16_t>(level), static_cast<uint16_t>(std::min<uint64_t>(count, kMaxPart))});
+      add(static_cast<uint16_t>(std::min<uint64_t>(count, kMaxPart)));
+  };
+  auto add_bin = [&](std::vector<Bin>* bins, uint32_t level, uint64_t count) {
+    in_parts(count, [&](uint16_t part) { bins->push_back({static_cast<uint16_t>(level), part}); });
   };
   for (uint32_t x = 0; x < 256; ++x) add_bin(&out->hist, x, histogram.count[x]);
   // The correspondence table (Eqn 7) and its parent marginal (the parent side of Eqn 8).
@@ -70,8 +73,7 @@ Status ErrorModel::make_tables(NodeId id, uint64_t valid_voxels, const Histogram
     std::array<uint64_t, 256> parent_marginal{}, child_marginal{};
     for (const CorrEntry& e : corr->entries) {
       if (e.count == 0) continue;
-      for (uint64_t left = e.count; left > 0; left -= std::min<uint64_t>(left, kMaxPart))
-        out->entries.push_back({e.parent, e.child, static_cast<uint16_t>(std::min<uint64_t>(left, kMaxPart))});
+      in_parts(e.count, [&](uint16_t part) { out->entries.push_back({e.parent, e.child, part}); });
       parent_marginal[e.parent] += e.count;
       child_marginal[e.child] += e.count;
     }
