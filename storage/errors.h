@@ -149,7 +149,7 @@ class ErrorModel {
   // `cache_max_bytes`, rather than evicting tables the same pass read: the image errors'
   // Eqn 1 re-reads the same tables on every TF edit, and LRU over a cyclic working set
   // larger than the cache misses on all of them (docs/BENCHMARKS.md: rm 1024³, 1.66 s a
-  // TF drag at 16 MiB, 0.04 s at the 218 MiB it grows to). The data-space errors read no
+  // TF drag at 16 MiB, 0.03 s at the 110 MiB it grows to). The data-space errors read no
   // table (the summary holds their bounds); the cache stays small for them. The
   // checks of Load are made on each table as it is read; a failure is kept (status()).
   // A summary file that fails its checks is not used (the record pass instead);
