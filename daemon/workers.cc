@@ -78,19 +78,23 @@ void WorkerPool::run() {
     const uint64_t now = thread_cpu_ns();
     c.ns = now - mark;
     mark = now;
-    size_t queued;
-    {
-      std::lock_guard<std::mutex> l(mu_);
-      queued = orders_.size();
-    }
     bool wake;
     {
-      std::lock_guard<std::mutex> l(done_mu_);
+      // Both queues at one instant (lock order: mu_, then done_mu_; nothing takes them the
+      // other way round). An order counted here is taken, and completes, after this push.
+      // Counted in a section of its own, the count could be stale by the push: the other
+      // worker may have finished both orders meanwhile, and this completion then waited,
+      // unannounced, for the next batch's (the server slept 60 s on a lease of ten blocks:
+      // SlotClasses.BlocksSpilledWhenTheirChunkChangesClassComeBackBitIdentical under ASan).
+      std::lock_guard<std::mutex> l(mu_);
+      std::lock_guard<std::mutex> d(done_mu_);
+      const size_t queued = orders_.size();
       done_.push_back(std::move(c));
       // Each wake-up costs the server a round (epoll, drain, dispatch, a kReady send) and
       // this thread the write, ~20 us in all here, about half a rebuild: so completions go
-      // in pairs. A lone one waits for the next unless the orders left run short (fewer
-      // than two: the server must refill them before the workers run dry), so no
+      // in pairs. A lone one waits for the next unless fewer than two orders are queued
+      // (the server must refill them before the workers run dry): with two queued, the
+      // first of them to complete finds this one in done_ (or a drain took it), so no
       // completion waits longer than one more rebuild, and none is left behind.
       wake = !signalled_ && (done_.size() >= 2 || queued < 2);
       signalled_ = signalled_ || wake;

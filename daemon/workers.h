@@ -89,11 +89,11 @@ class WorkerPool {
 
   DiskTier* disk_;
   std::vector<std::thread> threads_;
-  std::mutex mu_;
+  std::mutex mu_;  // orders_, stopping_; taken before done_mu_ where both are held (run())
   std::condition_variable cv_;
   std::deque<WorkOrder> orders_;
   bool stopping_ = false;
-  std::mutex done_mu_;
+  std::mutex done_mu_;  // done_, signalled_
   std::vector<Completion> done_;
   bool signalled_ = false;  // the eventfd was written since the last drain (done_mu_)
   int event_fd_ = -1;

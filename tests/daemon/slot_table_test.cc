@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <random>
 #include <set>
 #include <unordered_map>
@@ -203,6 +204,126 @@ TEST(SlotTable, ClassesTakeChunksOnDemandAndTheLfuVictimWhateverItsClass) {
   t.release(b->slot);
   EXPECT_EQ(t.free_chunks(), 1u);
   EXPECT_EQ(t.class_chunks(1), 0u);
+}
+
+// Random operations on two classes (the daemon's: u8 and i16 blocks of one store, two to a
+// chunk and one), checked after each against the table's own slots: allocate succeeds
+// exactly when a free slot of the class, a free chunk, an unpinned ready block of the class
+// or a chunk of the other class with nothing pinned or filling exists; a chunk that changed
+// class keeps its other slots until end_spills.
+TEST(SlotTable, RandomOperationsOnTwoClassesAllocateExactlyWhenASlotCanBeHad) {
+  const SlotPlan plan = SlotPlan::For({39304, 78608});
+  ASSERT_EQ(plan.per_chunk, (std::vector<uint32_t>{2, 1}));
+  constexpr uint32_t kChunks = 12;
+  SlotTable t(plan, kChunks, 4096, LfuParams{});
+  const uint32_t ids = plan.ids_per_chunk();
+  std::mt19937 rng(17);
+  uint64_t allocated = 0, refused = 0, changed_class = 0;
+  std::vector<uint32_t> filling;           // slots being filled
+  std::set<uint32_t> spilling;             // of those, slots whose chunk changed class
+  std::set<uint32_t> withheld;             // slots that wait for a spilling slot's end_spills
+  std::vector<uint32_t> pinned;            // one entry per pin
+  uint64_t next_key = 1;
+  uint32_t now = 0;
+  auto slots_of = [&](uint32_t chunk, auto&& fn) {
+    for (uint32_t j = 0; j < ids; ++j) fn(chunk * ids + j, j);
+  };
+  auto can_allocate = [&](uint32_t cls) {
+    for (uint32_t c = 0; c < kChunks; ++c) {
+      const uint32_t k = t.class_of(c * ids);
+      uint32_t busy = 0, ready = 0, used = 0;
+      bool free_slot = false;
+      slots_of(c, [&](uint32_t i, uint32_t j) {
+        if (k == SlotTable::kNoClass || j >= plan.per_chunk[k]) return;
+        const auto& s = t.slot(i);
+        if (s.state != SlotState::kFree) ++used;
+        if (s.pins > 0 || s.state == SlotState::kFilling) ++busy;
+        if (s.state == SlotState::kReady) ++ready;
+        if (s.state == SlotState::kReady && s.pins == 0 && k == cls) free_slot = true;
+        if (s.state == SlotState::kFree && k == cls && !withheld.count(i)) free_slot = true;
+      });
+      if (k == SlotTable::kNoClass || free_slot) return true;
+      if (k != cls && busy == 0 && ready > 0) return true;
+      EXPECT_TRUE(k == SlotTable::kNoClass || used > 0 || spilling.size() > 0)
+          << "chunk " << c << " of class " << k << " holds nothing and was not given back";
+    }
+    return false;
+  };
+  auto take = [&](std::vector<uint32_t>& v, size_t at) {
+    const uint32_t x = v[at];
+    v[at] = v.back();
+    v.pop_back();
+    return x;
+  };
+  auto finish = [&](uint32_t slot) {
+    if (spilling.erase(slot)) {
+      const uint32_t c = slot / ids;
+      slots_of(c, [&](uint32_t i, uint32_t) { withheld.erase(i); });
+    }
+  };
+  for (int step = 0; step < 200000; ++step) {
+    const uint32_t op = rng() % 100;
+    if (op < 30) {  // allocate
+      const uint32_t cls = rng() % 2;
+      const bool expect = can_allocate(cls);
+      const BlockKey k{cls, NodeId(next_key++)};
+      auto a = t.allocate(k, cls, lfu_new(now), now);
+      ASSERT_EQ(a.has_value(), expect) << "step " << step << " class " << cls;
+      if (!a) {
+        ++refused;
+        continue;
+      }
+      ++allocated;
+      ASSERT_EQ(t.slot(a->slot).state, SlotState::kFilling);
+      ASSERT_EQ(t.class_of(a->slot), cls);
+      ASSERT_FALSE(withheld.count(a->slot)) << "step " << step;
+      filling.push_back(a->slot);
+      const bool changed = !a->victims.empty() &&
+                           std::any_of(a->victims.begin(), a->victims.end(), [&](const auto& v) {
+                             return v.key.dataset != cls;
+                           });
+      changed_class += changed;
+      if (changed && plan.per_chunk[cls] > 1) {
+        spilling.insert(a->slot);
+        slots_of(a->slot / ids, [&](uint32_t i, uint32_t j) {
+          if (i != a->slot && j < plan.per_chunk[cls]) withheld.insert(i);
+        });
+      }
+    } else if (op < 55 && !filling.empty()) {  // a worker is done
+      const uint32_t slot = take(filling, rng() % filling.size());
+      t.end_spills(slot);
+      finish(slot);
+      if (rng() % 10 == 0) {
+        t.release(slot);  // the rebuild failed
+      } else {
+        t.mark_ready(slot);
+        if (rng() % 2) {  // a waiter pins it
+          t.pin(slot);
+          pinned.push_back(slot);
+        }
+      }
+    } else if (op < 75 && !pinned.empty()) {
+      t.unpin(take(pinned, rng() % pinned.size()));
+    } else if (op < 90) {  // a visit or a pin of a resident block
+      const uint32_t i = rng() % t.slot_count();
+      if (t.slot(i).state != SlotState::kReady) continue;
+      t.visit(i, now);
+      if (rng() % 3 == 0) {
+        t.pin(i);
+        pinned.push_back(i);
+      }
+    } else if (op < 92) {  // a dataset goes away: one unpinned resident block freed
+      const uint32_t i = rng() % t.slot_count();
+      if (t.slot(i).state != SlotState::kReady || t.slot(i).pins != 0) continue;
+      t.release(i);
+    } else if (op < 93) {
+      ++now;
+    }
+  }
+  // Every path was taken many times (about 49k, 11k and 12k).
+  EXPECT_GT(allocated, 10000u);
+  EXPECT_GT(refused, 1000u);
+  EXPECT_GT(changed_class, 1000u);
 }
 
 }  // namespace

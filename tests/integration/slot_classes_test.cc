@@ -82,16 +82,26 @@ class SlotClasses : public ::testing::Test {
   }
   // Acquires `cut` in batches of the connection's size, each visited once and released;
   // `each` sees every batch's views once they are all ready.
-  static void visit(client::DaemonBlockSource& src, const std::vector<NodeId>& cut,
-                    const std::function<void(const std::vector<BlockView>&)>& each = nullptr) {
+  // A batch that is not ready in time prints the daemon's counters and its log.
+  void visit(client::DaemonBlockSource& src, const std::vector<NodeId>& cut,
+             const std::function<void(const std::vector<BlockView>&)>& each = nullptr) {
     const size_t batch = std::max<size_t>(src.max_batch_blocks(), 1);
     for (size_t at = 0; at < cut.size(); at += batch) {
       std::vector<NodeId> part(cut.begin() + at, cut.begin() + std::min(cut.size(), at + batch));
       auto l = src.acquire(part);
       ASSERT_TRUE(l.ok()) << l.status().ToString();
-      ASSERT_TRUE((*l)->wait_all(std::chrono::seconds(60)).ok());
+      const Status st = (*l)->wait_all(std::chrono::seconds(60));
+      ASSERT_TRUE(st.ok()) << "batch at " << at << " of " << cut.size() << " (" << part.size()
+                           << " blocks): " << st.ToString() << "\n" << counters() << d_->log();
       if (each) each((*l)->ready());
     }
+  }
+  std::string counters() {
+    std::string out;
+    auto s = admin_->stats();
+    if (!s.ok()) return "stats: " + s.status().ToString() + "\n";
+    for (const auto& [k, v] : *s) out += k + "=" + std::to_string(v) + " ";
+    return out + "\n";
   }
   // How many of `cut` are resident (acquire answers them at once), in batches.
   static size_t resident(client::DaemonBlockSource& src, const std::vector<NodeId>& cut) {
@@ -104,8 +114,8 @@ class SlotClasses : public ::testing::Test {
     return n;
   }
   // Acquires `cut` in batches and compares every block with an in-process rebuild.
-  static void expect_identical_in_batches(client::DaemonBlockSource& src, const std::string& store,
-                                          const std::vector<NodeId>& cut) {
+  void expect_identical_in_batches(client::DaemonBlockSource& src, const std::string& store,
+                                   const std::vector<NodeId>& cut) {
     visit(src, cut, [&store](const std::vector<BlockView>& views) { expect_identical(store, views); });
   }
   // Reads every view and compares it with an in-process rebuild of the same node.
