@@ -169,7 +169,19 @@ Status Client::await_reply_locked(uint32_t request, wire::MessageType type,
                                   std::vector<uint8_t>* payload, Clock::time_point deadline) {
   for (;;) {
     wire::FrameHeader h;
-    RETURN_IF_ERROR(read_frame_locked(deadline, &h, payload));
+    if (Status s = read_frame_locked(deadline, &h, payload); !s.ok()) {
+      if (!broken_) {
+        // No reply in time: the daemon may still send it (an acquire's, whose lease this
+        // client would never learn of and so never release), and the replies after it
+        // would be read as this one's. Done with the connection: closing it makes the
+        // daemon drop its leases, and a ReconnectingSource connects again.
+        broken_ = true;
+        ::shutdown(fd_, SHUT_RDWR);
+        return lost("timed out waiting for voltreed's reply; connection dropped (its leases "
+                    "are released)");
+      }
+      return s;
+    }
     auto t = static_cast<wire::MessageType>(h.type);
     if (t == wire::MessageType::kReady) {
       RETURN_IF_ERROR(file_ready_locked(*payload));

@@ -78,13 +78,21 @@ class Client {
   Result<std::vector<std::pair<std::string, uint64_t>>> stats();
 
   const SegmentView& segment() const { return *segment_; }
-  // False once the connection broke: a send failed, the daemon closed it, or a protocol
-  // error. Every request fails from then on; a new Client is needed.
+  // False once the connection broke: a send failed, the daemon closed it, a protocol
+  // error, or a reply did not come in time. Every request fails from then on; a new Client is needed.
   bool connected() const {
     std::lock_guard<std::mutex> l(mu_);
     return !broken_;
   }
   uint32_t daemon_pid() const { return daemon_pid_; }
+  // How long open, acquire and stats wait for their reply (default 30 s). A request whose
+  // reply does not come in time drops the connection (connected() turns false): a late
+  // reply would otherwise be read as the next request's, and the lease of a late acquire
+  // reply never released.
+  void set_reply_timeout(std::chrono::milliseconds t) {
+    std::lock_guard<std::mutex> l(mu_);
+    reply_timeout_ = t;
+  }
   const std::string& socket_path() const { return socket_path_; }
 
   // Sends raw bytes as they are (tests of the daemon's checks), then reads one frame

@@ -316,8 +316,16 @@ void Server::close_idle_handshakes() {
   }
 }
 
-// The loop's epoll timeout: no later than the next handshake deadline or the end of the
-// listener's parking.
+// Whether the loop's sweep would handle a frame of c's input now: a whole one (or a bad
+// header, which closes it) and reading not paused.
+bool Server::has_request(const Connection& c) const {
+  if (c.closing || c.reading_paused || c.in.size() < wire::kFrameHeaderBytes) return false;
+  wire::FrameHeader h;
+  return !wire::parse_frame_header(c.in.data(), &h) || c.in.size() >= wire::kFrameHeaderBytes + h.length;
+}
+
+// The loop's epoll timeout: 0 while a request waits in an input buffer; else no later than
+// the next handshake deadline or the end of the listener's parking.
 int Server::loop_timeout(int timeout) const {
   const auto now = std::chrono::steady_clock::now();
   auto until = [&](std::chrono::steady_clock::time_point t) {
@@ -327,6 +335,9 @@ int Server::loop_timeout(int timeout) const {
   auto tighten = [&](int ms) { timeout = timeout < 0 ? ms : std::min(timeout, ms); };
   if (listen_parked_) tighten(until(listen_parked_until_));
   for (const auto& [id, c] : conns_) {
+    // A request read in while the connection's reading was paused, resumed after this
+    // round's sweep of such input (a write that drained it): no event will announce it.
+    if (has_request(*c)) return 0;
     if (c->draining) tighten(until(c->drain_until));
     if (!c->hello) {
       tighten(until(c->accepted + std::chrono::milliseconds(opt_.handshake_timeout_ms)));

@@ -122,6 +122,7 @@ class Server final : public CacheListener {
   void account(Connection& c);
   bool output_over(const Connection& c) const;
   void resume_global_pauses();
+  bool has_request(const Connection& c) const;
   int loop_timeout(int timeout) const;
   bool peer_allowed(uid_t uid, gid_t gid) const;
   void on_readable(Connection& c);

@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <csignal>
 #include <cstring>
 #include <limits>
 
@@ -74,6 +75,35 @@ TEST_F(Faults, AViewerKilledWithNineFreesItsPins) {
   EXPECT_EQ(stat(*admin_, "pinned_blocks"), 0u) << "the dead viewer's pins are released";
   EXPECT_EQ(stat(*admin_, "clients"), 1u);
   EXPECT_GT(stat(*admin_, "cancelled_jobs"), 0u) << "rebuilds nobody waits for are dropped";
+}
+
+// A daemon that does not answer in time (stopped here with SIGSTOP): the request fails, the
+// client drops the connection rather than read a late reply as the next one's, and once
+// the daemon runs again it sees the connection closed and frees the lease it held.
+TEST_F(Faults, ARequestWithoutAReplyInTimeDropsTheConnectionAndItsLeases) {
+  start();
+  auto c = client::Client::Connect(d_->socket());
+  ASSERT_TRUE(c.ok());
+  auto src = client::DaemonBlockSource::Open(*c, store_);
+  ASSERT_TRUE(src.ok()) << src.status().ToString();
+  Layout L((*src)->dataset().dims, (*src)->dataset().block);
+  auto l2 = L.level_nodes(2);
+  auto held = (*src)->acquire({l2.begin(), l2.begin() + 8});
+  ASSERT_TRUE(held.ok());
+  ASSERT_TRUE((*held)->wait_all(std::chrono::seconds(30)).ok());
+  ASSERT_EQ(stat(*admin_, "leases"), 1u);
+  (*c)->set_reply_timeout(std::chrono::milliseconds(300));
+  ASSERT_EQ(::kill(d_->pid(), SIGSTOP), 0);
+  auto s = (*c)->stats();
+  ASSERT_EQ(::kill(d_->pid(), SIGCONT), 0);
+  ASSERT_FALSE(s.ok());
+  EXPECT_NE(s.status().ToString().find("connection dropped"), std::string::npos) << s.status().ToString();
+  EXPECT_FALSE((*c)->connected());
+  EXPECT_FALSE((*c)->stats().ok()) << "no request on a dropped connection";
+  EXPECT_EQ(wait_stat(*admin_, "leases", [](uint64_t v) { return v == 0; }), 0u)
+      << "the daemon released the dropped connection's lease";
+  EXPECT_EQ(wait_stat(*admin_, "pinned_blocks", [](uint64_t v) { return v == 0; }), 0u);
+  EXPECT_EQ(stat(*admin_, "clients"), 1u);
 }
 
 // A block the store cannot give back (a flipped bit in its coefficients) is reported to
