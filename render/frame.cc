@@ -21,7 +21,7 @@ double dot(const Vec3& a, const Vec3& b) { return a.x * b.x + a.y * b.y + a.z * 
 
 }  // namespace
 
-FramePipeline::~FramePipeline() = default;
+FramePipeline::~FramePipeline() { cancel_error_job(); }
 
 Result<std::unique_ptr<FramePipeline>> FramePipeline::Create(GlContext& context, const Store& store,
                                                              BlockSource& source,
@@ -81,6 +81,7 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
   store_ = &store;
   source_ = &source;
   // What points into the old model goes before it.
+  cancel_error_job();
   for (CachedErrors& c : errors_) c = CachedErrors{};
   selector_.reset();
   model_ = std::move(model);
@@ -94,6 +95,7 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
 }
 
 std::unique_ptr<ErrorModel> FramePipeline::release_error_model() {
+  cancel_error_job();
   for (CachedErrors& c : errors_) c = CachedErrors{};
   selector_.reset();
   selector_errors_ = -1;
@@ -118,8 +120,19 @@ Status FramePipeline::ensure_selector() {
   return Status::Ok();
 }
 
-Status FramePipeline::ensure_errors(ErrorMetric metric) {
+Status FramePipeline::ensure_errors(ErrorMetric metric, bool background, FrameReport* report) {
   const int m = static_cast<int>(metric);
+  if (background && is_image_metric(metric)) {
+    take_error_job();
+    const CachedErrors& have = errors_[m];
+    if (!have.lazy || !have.valid || have.generation != tf_generation_) {
+      // Nothing selected yet: the data-space errors (no table read) stand in.
+      if (selector_errors_ < 0) RETURN_IF_ERROR(ensure_errors(ErrorMetric::kMse, false, report));
+      start_error_job(metric);
+      report->errors_pending = true;
+      return Status::Ok();
+    }
+  }
   CachedErrors& c = errors_[m];
   if (!c.lazy) {
     c.lazy = std::make_unique<LazyErrors>(*model_);
@@ -136,6 +149,55 @@ Status FramePipeline::ensure_errors(ErrorMetric metric) {
     selector_errors_ = m;
   }
   return Status::Ok();
+}
+
+void FramePipeline::start_error_job(ErrorMetric metric) {
+  const int m = static_cast<int>(metric);
+  if (error_job_ && error_job_->metric == m && error_job_->generation == tf_generation_) return;
+  cancel_error_job();  // an older TF's (a drag goes on) or another metric's
+  auto job = std::make_unique<ErrorJob>();
+  job->metric = m;
+  job->generation = tf_generation_;
+  // The copy is made here, on the drawing thread, which goes on using the original.
+  auto lazy = errors_[m].lazy ? std::make_unique<LazyErrors>(*errors_[m].lazy) : std::make_unique<LazyErrors>(*model_);
+  lazy->set_cancel(&job->cancel);
+  const std::atomic<bool>* cancel = &job->cancel;
+  job->result = std::async(std::launch::async, [lazy = std::move(lazy), metric, tf = tf_tables_, cancel]() mutable {
+    lazy->set_metric(metric);         // the first use of the metric builds its X here
+    lazy->set_transfer_function(tf);
+    lazy->normaliser();               // the branch and bound over the tree: the bulk of it
+    lazy->set_cancel(nullptr);
+    if (cancel->load()) lazy.reset();
+    return std::move(lazy);
+  });
+  error_job_ = std::move(job);
+}
+
+bool FramePipeline::errors_ready() const {
+  return error_job_ && error_job_->result.wait_for(std::chrono::seconds(0)) == std::future_status::ready;
+}
+
+void FramePipeline::take_error_job() {
+  if (!errors_ready()) return;
+  std::unique_ptr<LazyErrors> lazy = error_job_->result.get();
+  const int m = error_job_->metric;
+  const uint64_t generation = error_job_->generation;
+  error_job_.reset();
+  CachedErrors& c = errors_[m];
+  // A synchronous frame may have computed this TF's (or a newer one's) meanwhile.
+  if (!lazy || (c.lazy && c.valid && c.generation >= generation)) return;
+  std::unique_ptr<LazyErrors> old = std::move(c.lazy);
+  c.lazy = std::move(lazy);
+  c.generation = generation;
+  c.valid = true;
+  if (selector_errors_ == m) selector_->set_lazy_errors(c.lazy.get());  // before `old` goes
+}
+
+void FramePipeline::cancel_error_job() {
+  if (!error_job_) return;
+  error_job_->cancel = true;
+  error_job_->result.wait();  // within a node's evaluation or a table of X's pass
+  error_job_.reset();
 }
 
 Status FramePipeline::ensure_opacity_volume() {
@@ -338,7 +400,7 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
   } else {
     const auto t_errors = Clock::now();
     RETURN_IF_ERROR(ensure_selector());
-    RETURN_IF_ERROR(ensure_errors(rq.reading.error));
+    RETURN_IF_ERROR(ensure_errors(rq.reading.error, rq.progressive, &report));
     report.errors_ms = ms_since(t_errors);
     // Visibility (render/visibility.h): the low-resolution level composited on the GPU, its
     // tables kept; ν of a node evaluated when the refinement reaches it (prioritise_ms).

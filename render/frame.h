@@ -22,8 +22,10 @@
 // destructor; `store` and `source` outlive the pipeline. One thread.
 #pragma once
 
+#include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <future>
 #include <memory>
 #include <optional>
 #include <string>
@@ -95,6 +97,10 @@ struct FrameReport {
   bool new_lease = false;              // this frame acquired its cut (otherwise polled it)
   int missing = 0;
   int stand_ins = 0;
+  // Progressive: the image errors of this TF and metric are being computed off the drawing
+  // thread (FramePipeline::errors_ready), and this frame's cut was selected by the last
+  // errors that were ready (the metric's under an older TF, or mse's at the first frame).
+  bool errors_pending = false;
   // Progressive: this frame released the older cuts' leases because the newest had received
   // nothing for a while (it waits at the daemon for room: FramePipeline::stalled_releases).
   bool stand_ins_released = false;
@@ -173,6 +179,9 @@ class FramePipeline {
   static constexpr int kStallPolls = 3;
   static constexpr std::chrono::milliseconds kStallTime{500};
   int64_t stalled_releases() const { return stalled_releases_; }
+  // Progressive mode: the image errors a frame reported pending are computed (the next
+  // frame selects by them).
+  bool errors_ready() const;
   // The last frame composited over the background.
   Result<Image> read_image() const { return renderer_->read_image(); }
 
@@ -189,7 +198,13 @@ class FramePipeline {
  private:
   FramePipeline() = default;
   Status ensure_selector();
-  Status ensure_errors(ErrorMetric metric);
+  // background: a progressive frame, whose image errors (which read the store's tables:
+  // seconds at millions of nodes, docs/BENCHMARKS.md) are computed by a job while the frame
+  // selects by the last ones ready (report->errors_pending).
+  Status ensure_errors(ErrorMetric metric, bool background, FrameReport* report);
+  void start_error_job(ErrorMetric metric);
+  void take_error_job();    // a finished job's errors into errors_
+  void cancel_error_job();  // stops the job and waits for it (before model_ changes)
   Status ensure_opacity_volume();
   Status estimate_visibility(const FrameRequest& rq, FrameReport* report);
   bool visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const;
@@ -224,6 +239,15 @@ class FramePipeline {
   };
   std::vector<CachedErrors> errors_;
   int selector_errors_ = -1;  // which ErrorMetric the selector holds (-1: none)
+  // The errors of one metric and TF computed on another thread, from a copy of that
+  // metric's errors (its X and the subtrees the edit left alone are kept) or afresh.
+  struct ErrorJob {
+    int metric = -1;
+    uint64_t generation = 0;
+    std::atomic<bool> cancel{false};
+    std::future<std::unique_ptr<LazyErrors>> result;  // null when cancelled
+  };
+  std::unique_ptr<ErrorJob> error_job_;
   std::optional<OpacityVolume> opacity_;
   uint64_t opacity_generation_ = 0;
   std::unique_ptr<GpuVisibility> gpu_visibility_;

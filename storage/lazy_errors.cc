@@ -117,7 +117,7 @@ void LazyErrors::set_metric(ErrorMetric metric) {
     model_->begin_pass();
   }
   metric_ = metric;
-  if (is_image_metric(metric) && bound_x_[metric_slot(metric)].empty()) build_bounds(metric);
+  if (is_image_metric(metric) && !bound_x_[metric_slot(metric)]) build_bounds(metric);
   if (have_tf_ && is_image_metric(metric) && !image_tables_) build_image_tables();
 }
 
@@ -140,6 +140,7 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
   // One pass over every node's record (and for an image error its table), in index order:
   // from the resident arrays, or read from the store one node at a time.
   const Status st = m.for_each_view(true, [&](int64_t j, const ErrorModel::NodeView& v) -> Status {
+    if (cancelled()) return Status::Unavailable("cancelled");
     const int32_t p = static_cast<int32_t>(m.parent_index(j));
     if (p < 0) return Status::Ok();
     double* row = &x[static_cast<size_t>(j) * width];
@@ -158,14 +159,15 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
     for (int b = 0; b < width; ++b) row[b] /= denom;
     return Status::Ok();
   });
+  if (cancelled()) return;  // X stays unbuilt: this object is thrown away
   if (!st.ok()) {
     // A store that cannot be read through: no bound prunes, so the errors stay those of
     // what can be read; the model keeps the status for the caller.
     m.note_error(st);
     bounds_failed_[metric_slot(metric)] = true;
   }
-  std::vector<float>& out = bound_x_[metric_slot(metric)];
-  out.assign(static_cast<size_t>(n) * width, 0.0f);
+  auto built = std::make_shared<std::vector<float>>(static_cast<size_t>(n) * width, 0.0f);
+  std::vector<float>& out = *built;
   std::vector<double> sum(static_cast<size_t>(n) * width, 0.0), best(static_cast<size_t>(n) * width, 0.0);
   for (int64_t i = n - 1; i >= 0; --i) {
     const int32_t p = static_cast<int32_t>(m.parent_index(i));
@@ -180,6 +182,7 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
       }
     }
   }
+  bound_x_[metric_slot(metric)] = std::move(built);
 }
 
 double LazyErrors::tf_factor(int32_t node) const {
@@ -214,7 +217,9 @@ double LazyErrors::bound(int32_t node) const {
     const SummaryEntry& s = model_->summary(node);
     sum = metric_ == ErrorMetric::kMse ? s.x_mse : s.x_snrmse;
   } else {
-    const float* row = &bound_x_[metric_slot(metric_)][static_cast<size_t>(node) * kBuckets];
+    const auto& x = bound_x_[metric_slot(metric_)];
+    if (!x) return std::numeric_limits<double>::infinity();  // cancelled while X was built
+    const float* row = &(*x)[static_cast<size_t>(node) * kBuckets];
     for (int b = 0; b < kBuckets; ++b) sum += bucket_step_[b] * row[b];
   }
   const double k = sum == 0 ? 0.0 : tf_factor(node);
@@ -263,6 +268,7 @@ double LazyErrors::pair_error(int32_t j) const {
 double LazyErrors::evaluate(int32_t node) {
   if (model_->is_leaf(node)) return model_->options_.leaf_error;
   if (auto it = raw_.find(node); it != raw_.end()) return it->second;
+  if (cancelled()) return 0;  // not kept: the object is thrown away
   ++nodes_evaluated_;
   int32_t kids[8];
   const int32_t* begin = kids;
@@ -319,7 +325,7 @@ double LazyErrors::histogram_opacity(int64_t i) const { return model_->histogram
 
 int64_t LazyErrors::memory_bytes() const {
   int64_t b = 0;
-  for (const auto& x : bound_x_) b += static_cast<int64_t>(x.capacity() * sizeof(float));
+  for (const auto& x : bound_x_) b += x ? static_cast<int64_t>(x->capacity() * sizeof(float)) : 0;
   b += static_cast<int64_t>((d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
                             sizeof(double)) +
        static_cast<int64_t>(tables_.d.capacity() * sizeof(double));

@@ -35,11 +35,14 @@
 // without reading its subtree's tables, which is what the branch and bound avoids; built
 // by one pass over every correspondence table at first use); the children come from the
 // model's ids (ErrorModel::children); per TF: 4 tables of 256×256; per computed node: an
-// entry of a hash map. Not thread-safe (one per selector).
+// entry of a hash map. Not thread-safe (one per selector); distinct objects over one model
+// may compute on different threads (the model's cache is locked).
 #pragma once
 
 #include <array>
+#include <atomic>
 #include <cstdint>
+#include <memory>
 #include <unordered_map>
 #include <vector>
 
@@ -51,6 +54,16 @@ class LazyErrors {
  public:
   // REQUIRES: `model` outlives this object.
   explicit LazyErrors(const ErrorModel& model);
+  // A copy computes on from where this one is, on its own (a TF edit in the background:
+  // render/frame.h); the image errors' X, built once, is shared, not copied.
+  LazyErrors(const LazyErrors&) = default;
+  LazyErrors& operator=(const LazyErrors&) = default;
+
+  // While *flag is true, the work stops soon (the next node evaluated, the next table of
+  // X's pass) and what this object returns is meaningless: a cancelled object is thrown
+  // away. Null (the default): never. The flag is read from the thread that computes.
+  void set_cancel(const std::atomic<bool>* flag) { cancel_ = flag; }
+  bool cancelled() const { return cancel_ != nullptr && cancel_->load(std::memory_order_relaxed); }
 
   // A new TF (or the first): F, and for an image error D and the range tables. A node's error is kept when the
   // edit changed the colour of no level of its subtree's range (then none of the tables
@@ -100,7 +113,7 @@ class LazyErrors {
   std::array<double, kBuckets> bucket_step_{};  // per TF: the largest step D(k, k+1) in the bucket
   // X of the image errors (rounded up), empty until used: kBuckets per node (mse and
   // snrmse: the summary's SummaryEntry::x_mse, x_snrmse).
-  std::vector<std::vector<float>> bound_x_;
+  std::vector<std::shared_ptr<const std::vector<float>>> bound_x_;  // null until built
   std::array<bool, kErrorMetricCount> bounds_failed_{};  // the store failed while X was built
   ErrorMetric metric_ = ErrorMetric::kImage;
   ColourTables tables_;
@@ -111,6 +124,7 @@ class LazyErrors {
   std::unordered_map<int32_t, double> raw_;
   double normaliser_ = -1;  // < 0: not yet computed
   int64_t nodes_evaluated_ = 0, pairs_computed_ = 0;
+  const std::atomic<bool>* cancel_ = nullptr;
 };
 
 }  // namespace voltree

@@ -286,6 +286,7 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
                    {"missing", r.missing},
                    {"stand_ins", r.stand_ins},
                    {"complete", r.complete},
+                   {"errors_pending", r.errors_pending},
                    {"visibility_reused", r.visibility_reused},
                    {"view", v.view.ToString()},
                    {"pan", {v.view.pan_x, v.view.pan_y}},
@@ -651,7 +652,7 @@ int run_view(int argc, char** argv) {
   while (!v.quit && !glfwWindowShouldClose(window)) {
     const auto t_loop = Clock::now();
     // Refining (blocks to come, or full resolution after a move): a short wait for events.
-    const bool refining = have_frame && (!last.complete || last_moving);
+    const bool refining = have_frame && (!frame_settled(last) || last_moving);
     if (v.dirty || v.want_window_shot) {
       glfwPollEvents();
     } else {
@@ -705,6 +706,7 @@ int run_view(int argc, char** argv) {
       if (have_frame) {
         ImGui::Text("frame %.1f ms (loop %.1f ms)", last.total_ms, loop_ms);
         ImGui::Text(" errors %.1f  visibility %.1f", last.errors_ms, last.visibility_ms);
+        if (last.errors_pending) ImGui::TextColored(ImVec4(1, 0.8f, 0.3f, 1), " computing the image errors (the last ones shown)");
         ImGui::Text(" prioritise %.1f  acquire %.1f", last.prioritise_ms, last.acquire_ms);
         ImGui::Text(" upload %.1f  draw %.1f", last.stats.upload_seconds * 1e3, last.stats.draw_seconds * 1e3);
         ImGui::Text("blocks %d, drawn %d, uploaded %d", last.stats.blocks, last.stats.drawn, last.stats.uploaded);
@@ -775,6 +777,8 @@ int run_view(int argc, char** argv) {
       if (!arrived.ok()) return fail("view", arrived.status());
       draw = *arrived > 0;
     }
+    // The image errors computed in the background are ready: the cut they select.
+    if (!draw && have_frame && last.errors_pending && pipeline.errors_ready()) draw = true;
     if (draw) {
       pipeline.set_shading(v.shading);
       st = pipeline.set_sampling_rate(v.sampling_rate);
@@ -813,12 +817,12 @@ int run_view(int argc, char** argv) {
       if (frames_json.is_open()) {
         frame_line = frame_json(frames, replay ? static_cast<int>(step) + 1 : -1, v, fb_w, fb_h, last, phase,
                                 0, 0, ms_since(t_start), pipeline.source());
-        if (replay && !is_moving && last.complete) frame_line["step_ms"] = ms_since(step_start);
+        if (replay && !is_moving && frame_settled(last)) frame_line["step_ms"] = ms_since(step_start);
         if (tf_ms >= 0) frame_line["tf_ms"] = tf_ms;
         frame_line["cut_budget"] = rq.budget;  // a moving frame's may be smaller
       }
       tf_ms = -1;
-      if (!is_moving && last.complete && time_steps.size() > 1) {
+      if (!is_moving && frame_settled(last) && time_steps.size() > 1) {
         st = prefetch_neighbours();
         if (!st.ok()) return fail("view", st);
       }
@@ -833,14 +837,14 @@ int run_view(int argc, char** argv) {
         frame_line["prefetched"] = prefetched_blocks;  // blocks asked of the neighbouring steps so far
       }
       // A replayed step ends at its final refinement: full resolution, every block there.
-      if (replay && !is_moving && last.complete) {
+      if (replay && !is_moving && frame_settled(last)) {
         v.want_view_shot = true;
         step_done = true;
         step_done_at = Clock::now();
       }
     }
     // Key s: the view at window size, so it waits for the final refinement of a still view.
-    const bool refined = have_frame && !last_moving && last.complete && last.draw_width == fb_w &&
+    const bool refined = have_frame && !last_moving && frame_settled(last) && last.draw_width == fb_w &&
                          last.draw_height == fb_h;
     if (v.want_view_shot && refined) {
       v.want_view_shot = false;

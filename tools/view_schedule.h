@@ -82,9 +82,13 @@ struct ViewSchedule {
   }
 };
 
+// A still frame is final once every block of its cut is drawn and its cut was selected by
+// the errors of its own TF and metric (not the stand-ins of errors still being computed).
+inline bool frame_settled(const render::FrameReport& r) { return r.complete && !r.errors_pending; }
+
 inline const char* frame_phase(const render::FrameReport& r, bool is_moving) {
   if (is_moving) return "moving";
-  return r.complete ? "final" : "refining";
+  return frame_settled(r) ? "final" : "refining";
 }
 
 }  // namespace voltree::tools

@@ -4,6 +4,10 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <chrono>
+#include <thread>
+
 #include "render/image.h"
 #include "render/image_metrics.h"
 #include "render_test_util.h"
@@ -234,6 +238,81 @@ TEST(FramePipeline, AProgressiveCutLargerThanOneLeaseIsCapped) {
     EXPECT_LE(cut, 16) << budget;
     EXPECT_GT(cut, 0) << budget;
   }
+}
+
+// Progressive frames (the viewer's) compute the image errors off the drawing thread: the
+// first frame of a TF selects by the last errors ready (mse's at the very first) and says
+// so; once the job is done, the next frame selects exactly the cut of a pipeline that
+// computed them synchronously. Edits in a row cancel the older job; a pipeline destroyed
+// while its job runs stops it.
+TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut) {
+  Fixture f = open_ct("ct-bone"), ref = open_ct("ct-bone");
+  ASSERT_TRUE(f.pipeline && ref.pipeline);
+  FrameRequest rq = request("30,15,1", 60);
+  rq.reading = reading_preset(LodMetric::kImage);
+  rq.progressive = true;
+  FrameRequest sync = rq;
+  sync.progressive = false;
+  const StoreMeta& meta = f.store->meta();
+  auto set_tf = [&](FramePipeline& p, const char* name) {
+    auto tf = TransferFunction::Load(name);
+    ASSERT_TRUE(tf.ok());
+    ASSERT_TRUE(p.set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter)).ok());
+  };
+  auto wait_ready = [&] {
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(2);
+    while (!f.pipeline->errors_ready() && std::chrono::steady_clock::now() < deadline)
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    return f.pipeline->errors_ready();
+  };
+  auto sorted = [](std::vector<NodeId> v) {
+    std::sort(v.begin(), v.end());
+    return v;
+  };
+  auto expect_reference_cut = [&](const char* what) {
+    FrameReport unused;
+    auto want = ref.pipeline->select_cut(sync, &unused);
+    ASSERT_TRUE(want.ok()) << want.status().ToString();
+    EXPECT_EQ(sorted(f.pipeline->last_cut()), sorted(*want)) << what;
+  };
+
+  auto r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_TRUE(r->errors_pending) << "the first frame: mse's errors stand in";
+  ASSERT_TRUE(wait_ready());
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_FALSE(r->errors_pending);
+  expect_reference_cut("ct-bone");
+
+  // Two edits in a row: the first edit's job is cancelled for the second's.
+  set_tf(*f.pipeline, "mri");
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  EXPECT_TRUE(r->errors_pending);
+  set_tf(*f.pipeline, "ct-skin-bone");
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  EXPECT_TRUE(r->errors_pending);
+  ASSERT_TRUE(wait_ready());
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  EXPECT_FALSE(r->errors_pending);
+  set_tf(*ref.pipeline, "ct-skin-bone");
+  expect_reference_cut("ct-skin-bone after mri");
+
+  // A frame that is not progressive computes them itself, as ever.
+  FrameReport report;
+  auto now = f.pipeline->select_cut(sync, &report);
+  ASSERT_TRUE(now.ok());
+  EXPECT_FALSE(report.errors_pending);
+
+  // Destroyed with a job running (a new TF's): the destructor stops it.
+  set_tf(*f.pipeline, "ct-bone");
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  EXPECT_TRUE(r->errors_pending);
+  f.pipeline.reset();
 }
 
 TEST(FramePipeline, NoTransferFunctionIsAnError) {
