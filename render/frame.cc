@@ -124,8 +124,7 @@ Status FramePipeline::ensure_errors(ErrorMetric metric, bool background, FrameRe
   const int m = static_cast<int>(metric);
   if (background && is_image_metric(metric)) {
     take_error_job();
-    const CachedErrors& have = errors_[m];
-    if (!have.lazy || !have.valid || have.generation != tf_generation_) {
+    if (!errors_current(m)) {
       // Nothing selected yet: the data-space errors (no table read) stand in.
       if (selector_errors_ < 0) RETURN_IF_ERROR(ensure_errors(ErrorMetric::kMse, false, report));
       start_error_job(metric);
@@ -138,7 +137,7 @@ Status FramePipeline::ensure_errors(ErrorMetric metric, bool background, FrameRe
     c.lazy = std::make_unique<LazyErrors>(*model_);
     c.lazy->set_metric(metric);
   }
-  if (!c.valid || c.generation != tf_generation_) {
+  if (!errors_current(m)) {
     c.lazy->set_transfer_function(tf_tables_);
     c.generation = tf_generation_;
     c.valid = true;

@@ -19,7 +19,8 @@
 // change a few pixels by ΔE < 1 (tests/render/frame_test.cc).
 //
 // REQUIRES: the GlContext is current on the calling thread for every call and the
-// destructor; `store` and `source` outlive the pipeline. One thread.
+// destructor; `store` and `source` outlive the pipeline. One thread (the pipeline's own
+// error job aside: progressive image errors, render/README.md).
 #pragma once
 
 #include <atomic>
@@ -238,6 +239,10 @@ class FramePipeline {
     std::unique_ptr<LazyErrors> lazy;
   };
   std::vector<CachedErrors> errors_;
+  bool errors_current(int metric) const {
+    const CachedErrors& c = errors_[metric];
+    return c.lazy && c.valid && c.generation == tf_generation_;
+  }
   int selector_errors_ = -1;  // which ErrorMetric the selector holds (-1: none)
   // The errors of one metric and TF computed on another thread, from a copy of that
   // metric's errors (its X and the subtrees the edit left alone are kept) or afresh.

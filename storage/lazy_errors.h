@@ -111,9 +111,9 @@ class LazyErrors {
   // the steps their tables' level pairs cross.
   static constexpr int kBucketLevels = 16, kBuckets = 256 / kBucketLevels;
   std::array<double, kBuckets> bucket_step_{};  // per TF: the largest step D(k, k+1) in the bucket
-  // X of the image errors (rounded up), empty until used: kBuckets per node (mse and
+  // X of the image errors (rounded up), null until used: kBuckets per node (mse and
   // snrmse: the summary's SummaryEntry::x_mse, x_snrmse).
-  std::vector<std::shared_ptr<const std::vector<float>>> bound_x_;  // null until built
+  std::vector<std::shared_ptr<const std::vector<float>>> bound_x_;  // shared by copies
   std::array<bool, kErrorMetricCount> bounds_failed_{};  // the store failed while X was built
   ErrorMetric metric_ = ErrorMetric::kImage;
   ColourTables tables_;

@@ -34,6 +34,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench/cpu_clock.h"
 #include "client/client.h"
 #include "client/daemon_block_source.h"
 #include "storage/reconstruct.h"
@@ -350,11 +351,7 @@ nlohmann::json bench_miss(const Options& o) {
   std::vector<std::vector<uint8_t>> buf(all.size(), std::vector<uint8_t>(bb));
   std::unordered_map<uint64_t, size_t> at;
   for (size_t i = 0; i < all.size(); ++i) at[all[i].raw()] = i;
-  auto cpu_s = [] {
-    timespec ts;
-    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-    return ts.tv_sec + ts.tv_nsec * 1e-9;
-  };
+  auto cpu_s = [] { return bench::thread_cpu_seconds(); };
   std::vector<size_t> parent_of(all.size(), 0);
   for (size_t i = 0; i < all.size(); ++i) {
     if (all[i].level() > 0) parent_of[i] = at[L.parent(all[i]).raw()];

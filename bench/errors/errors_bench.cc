@@ -15,6 +15,7 @@
 #include <ctime>
 #include <nlohmann/json.hpp>
 
+#include "bench/cpu_clock.h"
 #include "storage/errors.h"
 #include "storage/errors_reference.h"
 #include "storage/store.h"
@@ -28,11 +29,7 @@ using Clock = std::chrono::steady_clock;
 double wall_since(Clock::time_point t) {
   return std::chrono::duration<double>(Clock::now() - t).count();
 }
-double thread_cpu() {
-  timespec ts;
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + ts.tv_nsec * 1e-9;
-}
+double thread_cpu() { return bench::thread_cpu_seconds(); }
 
 TransferFunction shifted(const TransferFunction& base, double dx) {
   auto colour = base.colour_points();

@@ -25,6 +25,7 @@
 #include <unordered_set>
 #include <vector>
 
+#include "bench/cpu_clock.h"
 #include "storage/codec.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
@@ -32,11 +33,7 @@
 namespace voltree {
 namespace {
 
-double thread_cpu_seconds() {
-  timespec ts;
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
-}
+using bench::thread_cpu_seconds;
 
 struct Pass {
   double wall = 0, cpu = 0;  // whole tree

@@ -22,17 +22,14 @@
 #include <string>
 #include <vector>
 
+#include "bench/cpu_clock.h"
 #include "storage/store.h"
 #include "storage/table_coder.h"
 
 namespace voltree {
 namespace {
 
-double thread_cpu_seconds() {
-  timespec ts;
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
-}
+using bench::thread_cpu_seconds;
 
 bool same_entries(const CorrTable& a, const CorrTable& b) {
   return a.entries.size() == b.entries.size() &&
