@@ -420,6 +420,7 @@ void Cache::finish(const Completion& c) {
   table_.set_lfu(slot, lfu);
   write_slot_info(slot, j.key, j.ds->block_bytes, table_.offset(slot));
   table_.mark_ready(slot);
+  ++made_resident_;
   (from_disk ? stats_.disk_hits : stats_.misses) += j.requests;
   if (j.prefetch && j.requests == 0) ++stats_.prefetched;
 

@@ -106,6 +106,9 @@ class Cache {
   void tick();
 
   bool busy() const { return running_ > 0 || queued_ > 0; }
+  // Blocks made resident so far (rebuilt or read back from the disk tier): a change means
+  // some cut's rebuilds may need fewer parents than when it was last counted.
+  uint64_t made_resident() const { return made_resident_; }
   uint32_t queued_jobs() const { return queued_; }
   uint32_t running_jobs() const { return running_; }
   uint32_t max_inflight() const { return opt_.max_inflight; }
@@ -178,6 +181,7 @@ class Cache {
   uint64_t seq_ = 0;
   uint32_t now_ = 0;  // decay periods, as of the last tick()
   uint32_t queued_ = 0, running_ = 0;
+  uint64_t made_resident_ = 0;
   CacheStats stats_;
 };
 

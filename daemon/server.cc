@@ -325,7 +325,8 @@ bool Server::has_request(const Connection& c) const {
 }
 
 // The loop's epoll timeout: 0 while a request waits in an input buffer; else no later than
-// the next handshake deadline or the end of the listener's parking.
+// the next handshake deadline, the end of the listener's parking or a recount of the
+// waiting leases.
 int Server::loop_timeout(int timeout) const {
   const auto now = std::chrono::steady_clock::now();
   auto until = [&](std::chrono::steady_clock::time_point t) {
@@ -334,6 +335,7 @@ int Server::loop_timeout(int timeout) const {
   };
   auto tighten = [&](int ms) { timeout = timeout < 0 ? ms : std::min(timeout, ms); };
   if (listen_parked_) tighten(until(listen_parked_until_));
+  if (std::chrono::steady_clock::time_point at; recount_pending(&at)) tighten(until(at));
   for (const auto& [id, c] : conns_) {
     // A request read in while the connection's reading was paused, resumed after this
     // round's sweep of such input (a write that drained it): no event will announce it.
@@ -447,7 +449,11 @@ Status Server::run(int stop_fd) {
       if (c->closing) closing.push_back(id);
     }
     for (uint64_t id : closing) close_connection(id);  // their pins go: room for others
-    if (admit_dirty_) admit_waiting();
+    std::chrono::steady_clock::time_point recount_at;
+    if (admit_dirty_ ||
+        (recount_pending(&recount_at) && std::chrono::steady_clock::now() >= recount_at)) {
+      admit_waiting();
+    }
     publish_capacity();
     cache_.dispatch();
     flush_ready();
@@ -895,8 +901,23 @@ void Server::admit(Connection& c, uint32_t lease_id, Lease& lease, bool deferred
   }
 }
 
+// A waiting cut's count includes the parents its rebuilds would pin (cut_ancestors). Blocks
+// that become resident without a release (the prefetch; the jobs of released leases) can
+// shorten those chains, and the cut may fit now. Without a recount it would wait for the
+// next release, which never comes while the holders' viewers sit still. A pass costs about
+// 0.1 ms for a 1000-block cut, so it runs at most every kRecountPeriod.
+constexpr auto kRecountPeriod = std::chrono::milliseconds(5);
+
+bool Server::recount_pending(std::chrono::steady_clock::time_point* at) const {
+  if (waitq_.empty() || cache_.made_resident() == counted_resident_) return false;
+  *at = counted_at_ + kRecountPeriod;
+  return true;
+}
+
 void Server::admit_waiting() {
   admit_dirty_ = false;
+  counted_at_ = std::chrono::steady_clock::now();
+  counted_resident_ = cache_.made_resident();
   using Entry = std::pair<uint64_t, uint32_t>;
   for (bool progress = true; progress && !waitq_.empty();) {
     progress = false;

@@ -154,8 +154,12 @@ class Server final : public CacheListener {
   // Pins or queues the lease's blocks (it is admitted); deferred: resident blocks go out as
   // kReady entries (the acquire reply went out when the lease was queued).
   void admit(Connection& c, uint32_t lease_id, Lease& lease, bool deferred);
-  // Admits waiting leases in FIFO order while they fit (after releases and closes).
+  // Admits waiting leases in FIFO order while they fit (after releases and closes, and
+  // after blocks become resident: recount_pending).
   void admit_waiting();
+  // Blocks have become resident since the waiting leases were counted: a cut's rebuilds may
+  // now need fewer parents. `at`: when the recount is allowed (rate-limited).
+  bool recount_pending(std::chrono::steady_clock::time_point* at) const;
   void hold(Connection& c, const BlockKey& k);
   void unhold(Connection& c, const BlockKey& k);
   void publish_capacity();
@@ -200,6 +204,10 @@ class Server final : public CacheListener {
   BlockCounts held_all_;  // block -> connections holding it
   std::deque<std::pair<uint64_t, uint32_t>> waitq_;  // (connection, lease)
   bool admit_dirty_ = false;
+  // When the waiting leases were last counted, and how many blocks were resident by then
+  // (admit_waiting also runs, at most every kRecountPeriod, when more have become resident).
+  std::chrono::steady_clock::time_point counted_at_{};
+  uint64_t counted_resident_ = 0;
   uint64_t published_share_ = 0;
   uint64_t waited_total_ = 0;
   std::vector<uint64_t> cut_scratch_, anc_scratch_;

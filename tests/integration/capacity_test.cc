@@ -84,9 +84,11 @@ class Capacity : public ::testing::Test {
     leaves_ = layout_.level_nodes(3);
     ASSERT_EQ(leaves_.size(), 256u);
   }
-  void start(uint32_t slots, uint32_t workers, std::vector<std::string> extra = {}) {
+  void start(uint32_t slots, uint32_t workers, std::vector<std::string> extra = {},
+             bool prefetch = false) {
     std::vector<std::string> args = {"--mem", mem_for_slots(slots, kCtBlockBytes), "--disk", "0",
-                                     "--workers", std::to_string(workers), "--no-prefetch"};
+                                     "--workers", std::to_string(workers)};
+    if (!prefetch) args.push_back("--no-prefetch");
     args.insert(args.end(), extra.begin(), extra.end());
     args.push_back(store_);
     d_ = std::make_unique<DaemonProcess>(dir_, args);
@@ -159,6 +161,82 @@ TEST_F(Capacity, FourClientsWhoseCutsTogetherAreThreeTimesTheCacheAllFinish) {
   EXPECT_EQ(wait_stat(*admin_, "pinned_blocks", [](uint64_t v) { return v == 0; }), 0u);
   EXPECT_EQ(stat(*admin_, "failed_blocks"), 0u);
   EXPECT_EQ(d_->stop(), 0);
+}
+
+// A waiting cut counts the parents its rebuilds would pin. When blocks become resident
+// without anyone releasing a lease (here: the visibility board's prefetch), the cut may
+// need fewer of them and fit: it is admitted then, not when the holder next moves (an idle
+// viewer may never move).
+TEST_F(Capacity, AWaitingCutIsAdmittedWhenTheBlocksItNeedsBecomeResident) {
+  start(64, 1, {"--log-level", "debug"}, /*prefetch=*/true);
+  const uint32_t cap = capacity_of(64, 1);
+  ASSERT_EQ(cap, 54u);
+  auto connect = [&]() {
+    auto c = client::Client::Connect(d_->socket());
+    EXPECT_TRUE(c.ok());
+    auto s = client::DaemonBlockSource::Open(*c, store_);
+    EXPECT_TRUE(s.ok());
+    return std::move(*s);
+  };
+  // Y, a level-2 block, and the 8 leaves under it; the holder's leaves are under another
+  // level-1 block.
+  const std::vector<NodeId> l1 = layout_.level_nodes(1), l2 = layout_.level_nodes(2);
+  const NodeId y = l2.front();
+  NodeId kids[8];
+  ASSERT_EQ(layout_.children(y, kids), 8);
+  const std::vector<NodeId> under_y(kids, kids + 8);
+  const NodeId other = l1.back();
+  ASSERT_NE(layout_.parent(y), other);
+
+  // Y becomes resident, held by nobody (acquired, then released).
+  auto p = connect();
+  {
+    auto lease = p->acquire({y});
+    ASSERT_TRUE(lease.ok());
+    ASSERT_TRUE((*lease)->wait_all(std::chrono::seconds(60)).ok());
+  }
+  EXPECT_EQ(wait_stat(*admin_, "lease_blocks", [](uint64_t v) { return v == 0; }), 0u);
+
+  // The holder takes leaves under `other` until it and its parents hold cap - 8 blocks: the
+  // 8 leaves under Y fit beside it, not with Y, the parent their rebuilds pin.
+  std::vector<NodeId> held_cut;
+  for (NodeId leaf : leaves_) {
+    NodeId up = leaf;
+    while (up.level() > 1) up = layout_.parent(up);
+    if (up != other) continue;
+    held_cut.push_back(leaf);
+    if (held_cut.size() + ancestors_of(layout_, held_cut) >= cap - 8) break;
+  }
+  ASSERT_EQ(held_cut.size() + ancestors_of(layout_, held_cut), cap - 8);
+  auto h = connect();
+  auto held = h->acquire(held_cut);
+  ASSERT_TRUE(held.ok());
+  ASSERT_TRUE((*held)->wait_all(std::chrono::seconds(60)).ok());
+  ASSERT_EQ(stat(*admin_, "lease_blocks"), cap - 8);
+
+  // The leaves under Y wait: 8 leaves and Y do not fit.
+  auto w = connect();
+  auto waiting = w->acquire(under_y);
+  ASSERT_TRUE(waiting.ok());
+  EXPECT_EQ(stat(*admin_, "waiting_requests"), 1u);
+
+  // The viewer sees Y: the idle daemon prefetches its children. Once they are resident
+  // their rebuilds need no parent, and the cut fits beside the holder, who holds on.
+  ASSERT_TRUE(w->publish_visibility({{y, 0.9f}}).ok());
+  EXPECT_GE(wait_stat(*admin_, "prefetched_blocks", [](uint64_t v) { return v >= 8; },
+                      std::chrono::seconds(60)),
+            8u);
+  EXPECT_TRUE((*waiting)->wait_all(std::chrono::seconds(20)).ok())
+      << "the cut still waits for a release (waiting_requests "
+      << stat(*admin_, "waiting_requests") << ")";
+  EXPECT_EQ((*waiting)->ready().size(), under_y.size());
+  EXPECT_EQ(stat(*admin_, "waiting_requests"), 0u);
+  EXPECT_LE(stat(*admin_, "lease_blocks"), cap);
+  if (HasFailure()) {
+    std::string log = d_->log();
+    std::fprintf(stderr, "voltreed's log (the end):\n%s\n",
+                 log.substr(log.size() > 20000 ? log.size() - 20000 : 0).c_str());
+  }
 }
 
 // The same in batches of the connection's share, all four at once: no wait for the whole
