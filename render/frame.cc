@@ -108,7 +108,7 @@ Status FramePipeline::ensure_selector() {
   if (!model_) {
     // Store-backed (issue 21): the per-node summary; the tables are read as the lazy
     // errors reach them, so a viewer's memory does not hold every node's tables.
-    ASSIGN_OR_RETURN(ErrorModel model, ErrorModel::Open(*store_));
+    ASSIGN_OR_RETURN(ErrorModel model, ErrorModel::OpenCapped(*store_, options_.tables_cache_bytes));
     model_ = std::make_unique<ErrorModel>(std::move(model));
   }
   if (!selector_) {

@@ -133,6 +133,9 @@ struct FramePipelineOptions {
   // in front-to-back parts of this size, the next one acquired while one is drawn, each
   // drawn under the parts before it and released (`--stream-blocks`, a tuning and test knob).
   int64_t stream_blocks = 0;
+  // The most the image errors' table cache grows to (`--tables-cache`; 0: the default of
+  // ErrorModel::DefaultCacheMaxBytes). The data-space errors and `screen` read no table.
+  int64_t tables_cache_bytes = 0;
 };
 
 class FramePipeline {

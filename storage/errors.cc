@@ -3,9 +3,11 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <list>
 #include <mutex>
+#include <thread>
 #include <unordered_map>
 
 #include "storage/enum_names.h"
@@ -386,10 +388,15 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
   return v;
 }
 
+Result<ErrorModel> ErrorModel::OpenCapped(const Store& store, int64_t cache_max_bytes) {
+  return Open(store, {}, int64_t{16} << 20, SummarySource::kMapped,
+              cache_max_bytes > 0 ? cache_max_bytes : DefaultCacheMaxBytes());
+}
+
 int64_t ErrorModel::DefaultCacheMaxBytes() {
   const long pages = sysconf(_SC_PHYS_PAGES), page = sysconf(_SC_PAGESIZE);
   const int64_t gib = int64_t{1} << 30;
-  return pages > 0 && page > 0 ? std::min(gib, static_cast<int64_t>(pages) * page / 16) : gib;
+  return pages > 0 && page > 0 ? std::min(4 * gib, static_cast<int64_t>(pages) * page / 8) : gib;
 }
 
 void ErrorModel::begin_pass() const {
@@ -398,13 +405,17 @@ void ErrorModel::begin_pass() const {
   ++cache_->pass;
 }
 
-Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn) const {
+Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn,
+                                 const std::function<bool(int64_t)>& skip, int threads) const {
   const int64_t n = node_count();
   if (resident()) {
-    for (int64_t i = 0; i < n; ++i) RETURN_IF_ERROR(fn(i, view(i, tables)));
+    for (int64_t i = 0; i < n; ++i) {
+      if (!skip || !skip(i)) RETURN_IF_ERROR(fn(i, view(i, tables)));
+    }
     return Status::Ok();
   }
   if (!tables) {
+    if (skip) return Status::Internal("for_each_view: skip needs the tables' path");
     // The records alone: one cursor pass, in key order (= index order).
     int64_t i = 0;
     return store_->for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
@@ -417,19 +428,53 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
       return fn(i++, v);
     });
   }
-  Tables t;
-  for (int64_t i = 0; i < n; ++i) {
+  // Node i read and decoded into t (each thread its own), then passed to fn.
+  auto one = [&](int64_t i, Tables* t, int64_t* reads) -> Status {
+    if (skip && skip(i)) return Status::Ok();
     const NodeId id(summary_[i].id);
     NodeView v;
     Histogram h;
     std::optional<CorrTable> c;
-    if (i % kDropEvery == kDropEvery - 1) store_->drop_mapped_pages();
+    if (++*reads % kDropEvery == 0) store_->drop_mapped_pages();
     RETURN_IF_ERROR(read_node(*store_, id, true, &v.mse, &v.snrmse, &v.valid_voxels, &h, &c));
-    RETURN_IF_ERROR(make_tables(id, v.valid_voxels, h, c ? &*c : nullptr, &t));
-    v.point_at(t);
-    RETURN_IF_ERROR(fn(i, v));
+    RETURN_IF_ERROR(make_tables(id, v.valid_voxels, h, c ? &*c : nullptr, t));
+    v.point_at(*t);
+    return fn(i, v);
+  };
+  if (threads <= 1) {
+    Tables t;
+    int64_t reads = 0;
+    for (int64_t i = 0; i < n; ++i) RETURN_IF_ERROR(one(i, &t, &reads));
+    return Status::Ok();
   }
-  return Status::Ok();
+  // Chunks of consecutive nodes handed out in order: the skipped nodes gather in the deep
+  // levels, so fixed ranges per thread would be uneven.
+  constexpr int64_t kChunk = 1024;
+  std::atomic<int64_t> next{0};
+  std::atomic<bool> failed{false};
+  std::mutex mu;
+  Status first;
+  int64_t first_at = n;
+  auto work = [&] {
+    Tables t;
+    int64_t reads = 0;
+    for (int64_t begin; !failed.load(std::memory_order_relaxed) && (begin = next.fetch_add(kChunk)) < n;) {
+      for (int64_t i = begin; i < std::min(n, begin + kChunk); ++i) {
+        Status st = one(i, &t, &reads);
+        if (!st.ok()) {
+          std::lock_guard<std::mutex> lock(mu);
+          if (i < first_at) first = std::move(st), first_at = i;
+          failed = true;
+          return;
+        }
+      }
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int k = 1; k < threads; ++k) pool.emplace_back(work);
+  work();
+  for (std::thread& th : pool) th.join();
+  return first;
 }
 
 Result<ErrorModel> ErrorModel::FromTables(const Layout& layout, const Quantizer& quantizer,

@@ -159,7 +159,11 @@ class ErrorModel {
                                  int64_t cache_bytes = int64_t{16} << 20,
                                  SummarySource source = SummarySource::kMapped,
                                  int64_t cache_max_bytes = DefaultCacheMaxBytes());
-  // The cap of the cache's growth: 1 GiB, or a sixteenth of the machine's memory when less.
+  // Open with the default sizes but the cap of the cache's growth (0: the default below).
+  static Result<ErrorModel> OpenCapped(const Store& store, int64_t cache_max_bytes);
+  // The cap of the cache's growth: 4 GiB, or an eighth of the machine's memory when less
+  // (at 2.4 M nodes one TF's tables are 2.3 GiB: under a 1 GiB cap an edit took 30 s,
+  // 1 s once they fit; docs/BENCHMARKS.md).
   static int64_t DefaultCacheMaxBytes();
   // A new pass over the errors begins (LazyErrors: a TF or metric change): tables the
   // previous passes read may be evicted for this one's.
@@ -252,6 +256,7 @@ class ErrorModel {
 
  private:
   friend class LazyErrors;  // the same sums for the nodes asked for (storage/lazy_errors.h)
+  friend struct ErrorModelPassTest;  // for_each_view itself (tests/render/lazy_errors_test.cc)
   // Four bytes each, so that the tables an image error's edit sums take half the memory
   // (resident, and in the store-backed cache). A count past 65535 (blocks larger than 32³)
   // is held as several entries of the same cell: every sum takes them in turn, the eager
@@ -290,8 +295,12 @@ class ErrorModel {
   // Node i's record fields, and with `tables` its tables (else the table pointers are null).
   NodeView view(int64_t i, bool tables) const;
   // Every node's view in index order (store-backed: read from the store one by one, not
-  // cached): the bounds of LazyErrors, built once per store and metric.
-  Status for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn) const;
+  // cached): the bounds of LazyErrors, built once per store and metric. With `skip`, the
+  // nodes it is true for are neither read nor passed to fn. With `threads` > 1 (store-backed,
+  // with tables), fn is called from that many threads at once, each node once, in no fixed
+  // order; the first failure by node index is returned.
+  Status for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn,
+                       const std::function<bool(int64_t)>& skip = nullptr, int threads = 1) const;
   // The compact tables of one node, checked against its record as Load checks them.
   static Status make_tables(NodeId id, uint64_t valid_voxels, const Histogram& histogram,
                             const CorrTable* corr, Tables* out);

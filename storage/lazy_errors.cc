@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <limits>
+#include <thread>
 
 namespace voltree {
 
@@ -16,6 +17,14 @@ float round_up(double x) { return round_up_to_float(x); }
 double pair_denominator(uint64_t voxels) { return voxels > 1 ? static_cast<double>(voxels - 1) : 1.0; }
 
 int metric_slot(ErrorMetric m) { return static_cast<int>(m); }
+
+// The threads of the bounds' pass over every table (each node's row is its own): the
+// machine's cores, up to 8. It runs once per store and metric, in the viewer's background
+// job (render/frame.cc), whose drawing thread mostly waits meanwhile.
+int pass_threads() {
+  const unsigned h = std::thread::hardware_concurrency();
+  return static_cast<int>(std::clamp(h == 0 ? 1u : h, 1u, 8u));
+}
 
 }  // namespace
 
@@ -138,7 +147,14 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
     }
   };
   // One pass over every node's record (and for an image error its table), in index order:
-  // from the resident arrays, or read from the store one node at a time.
+  // from the resident arrays, or read from the store one node at a time. A node whose
+  // parent's quantised subtree range is one level is not read: every cell of its table is
+  // (L, L), the parent's and its own mean level are L, and its row of x is exactly 0 (at 2.4 M
+  // nodes of the rm volume, 74% of them: its air).
+  auto single_level_parent = [&m](int64_t j) {
+    const int64_t p = m.parent_index(j);
+    return p >= 0 && m.summary(p).range_lo == m.summary(p).range_hi;
+  };
   const Status st = m.for_each_view(true, [&](int64_t j, const ErrorModel::NodeView& v) -> Status {
     if (cancelled()) return Status::Unavailable("cancelled");
     const int32_t p = static_cast<int32_t>(m.parent_index(j));
@@ -158,7 +174,7 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
                                                          : pair_denominator(v.valid_voxels);
     for (int b = 0; b < width; ++b) row[b] /= denom;
     return Status::Ok();
-  });
+  }, single_level_parent, pass_threads());
   if (cancelled()) return;  // X stays unbuilt: this object is thrown away
   if (!st.ok()) {
     // A store that cannot be read through: no bound prunes, so the errors stay those of

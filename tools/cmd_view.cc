@@ -322,7 +322,7 @@ int run_view(int argc, char** argv) {
                "[ ] budget down/up, m metric, v visibility, t transfer-function editor, , and . a time "
                "series' previous and next step, q quit."};
   std::string store_path, tf_name = "ct-bone", socket, size_text = "512x512", view_text = "30,15,1";
-  std::string screenshots = ".", replay_path, frames_json_path, gpu_pool_text;
+  std::string screenshots = ".", replay_path, frames_json_path, gpu_pool_text, tables_cache_text;
   ReadingOptions reading_options;
   int64_t budget = 0;
   bool shading = false;
@@ -343,6 +343,7 @@ int run_view(int argc, char** argv) {
   app.add_flag("--shading", shading, "start with gradient shading on");
   app.add_option("--sampling-rate", rate, "samples per voxel along each ray (1-64)")->capture_default_str();
   add_gpu_pool_option(app, &gpu_pool_text);
+  add_tables_cache_option(app, &tables_cache_text);
   app.add_option("--screenshots", screenshots, "directory of the screenshots (key s; --replay's steps)")
       ->capture_default_str();
   app.add_option("--replay", replay_path,
@@ -493,6 +494,7 @@ int run_view(int argc, char** argv) {
   options.render.shading = shading;
   options.render.sampling_rate = rate;
   if (!resolve_gpu_pool(app, gpu_pool_text, &options.render.pool_bytes)) return 2;
+  if (!resolve_tables_cache(app, tables_cache_text, &options.tables_cache_bytes)) return 2;
   auto pipeline_or = render::FramePipeline::Create(**ctx, **store, *source, options);
   if (!pipeline_or.ok()) return fail("view", pipeline_or.status());
   render::FramePipeline& pipeline = **pipeline_or;
@@ -612,7 +614,9 @@ int run_view(int argc, char** argv) {
       if (cut.empty() || s.prefetched == cut) continue;
       RETURN_IF_ERROR(open_step(t));
       if (!s.model && !s.loading.valid()) {
-        s.loading = std::async(std::launch::async, [store = s.store] { return ErrorModel::Open(*store); });
+        s.loading = std::async(std::launch::async, [store = s.store, cap = options.tables_cache_bytes] {
+          return ErrorModel::OpenCapped(*store, cap);
+        });
       }
       if (std::string(s.source->kind()) == "daemon") {
         std::vector<std::pair<NodeId, float>> hints;

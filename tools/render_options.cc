@@ -4,6 +4,7 @@
 
 #include "cli/cli.h"
 #include "render/camera.h"
+#include "storage/errors.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
@@ -31,6 +32,7 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
       ->capture_default_str();
   app.add_option("--batch", f->batch, "blocks per draw call (0: one call)")->capture_default_str();
   add_gpu_pool_option(app, &f->gpu_pool_text);
+  add_tables_cache_option(app, &f->tables_cache_text);
   app.add_option("--stream-blocks", f->stream_blocks,
                  "the most blocks acquired at once: a larger cut is drawn in front-to-back parts of this "
                  "many (0: as many as the source allows, the daemon's cache share)")
@@ -69,6 +71,7 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
   if (f->budget < 0) return fail(command, Status::InvalidArgument("--budget must be >= 0"));
   if (f->stream_blocks < 0) return cli::usage_error(app, "--stream-blocks must be >= 0");
   if (!resolve_gpu_pool(app, f->gpu_pool_text, &plan->options.render.pool_bytes)) return 2;
+  if (!resolve_tables_cache(app, f->tables_cache_text, &plan->options.tables_cache_bytes)) return 2;
   plan->options.stream_blocks = f->stream_blocks;
   auto view = render::parse_view(f->view_text);
   if (!view.ok()) return fail(command, view.status());
@@ -102,6 +105,25 @@ bool resolve_gpu_pool(const CLI::App& app, const std::string& text, int64_t* poo
     return false;
   }
   *pool_bytes = static_cast<int64_t>(bytes);
+  return true;
+}
+
+void add_tables_cache_option(CLI::App& app, std::string* text) {
+  app.add_option("--tables-cache", *text,
+                 "the most memory the image errors' summary-table cache grows to, e.g. 512M, 4G "
+                 "(default: " + std::to_string(ErrorModel::DefaultCacheMaxBytes() >> 20) +
+                     "M here, 4G or an eighth of RAM); the other metrics read no table");
+}
+
+bool resolve_tables_cache(const CLI::App& app, const std::string& text, int64_t* bytes) {
+  if (text.empty()) return true;
+  uint64_t b = 0;
+  if (!cli::size_option(app, "--tables-cache", text, &b)) return false;
+  if (b < (uint64_t{16} << 20) || b > (uint64_t{1} << 50)) {
+    cli::usage_error(app, "--tables-cache: expected 16M to 1P, got '" + text + "'");
+    return false;
+  }
+  *bytes = static_cast<int64_t>(b);
   return true;
 }
 

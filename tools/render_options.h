@@ -23,6 +23,7 @@ struct RenderFlags {
   double rate = 1.0;
   int batch = render::RenderOptions{}.batch;
   std::string gpu_pool_text;   // --gpu-pool SIZE ("": the driver's default)
+  std::string tables_cache_text;  // --tables-cache SIZE ("": ErrorModel's default)
   int64_t stream_blocks = 0;   // --stream-blocks N (0: the source's bound)
   int time_step = -1;
   ReadingOptions reading;
@@ -51,6 +52,11 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
 void add_gpu_pool_option(CLI::App& app, std::string* text);
 // Parses it into *pool_bytes ("" leaves it 0: the driver's default); false after a usage error.
 bool resolve_gpu_pool(const CLI::App& app, const std::string& text, int64_t* pool_bytes);
+
+// `--tables-cache SIZE`: the cap of the image errors' table cache
+// (FramePipelineOptions::tables_cache_bytes); "" leaves it 0, the default. False after a usage error.
+void add_tables_cache_option(CLI::App& app, std::string* text);
+bool resolve_tables_cache(const CLI::App& app, const std::string& text, int64_t* bytes);
 
 // The local source's cache for one frame of `budget` blocks (0: every leaf): room for twice
 // the cut's blocks and 64 more, and no more than kMaxRenderCacheBytes: a larger cut is

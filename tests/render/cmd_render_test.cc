@@ -127,7 +127,8 @@ TEST(CmdRender, BadInputsAreClearErrors) {
   EXPECT_EQ(malformed.code, 2);
   EXPECT_NE(malformed.err.find("WxH"), std::string::npos);
   // The streaming knobs (issue 16 item 1).
-  for (const char* flag : {"--gpu-pool lots", "--gpu-pool 12K", "--stream-blocks -1"}) {
+  for (const char* flag : {"--gpu-pool lots", "--gpu-pool 12K", "--stream-blocks -1", "--tables-cache 1M",
+                           "--tables-cache some"}) {
     auto r = run_voltree("render " + store + " --tf ct-bone " + flag + o);
     EXPECT_EQ(r.code, 2) << flag;
     EXPECT_NE(r.err.find(std::string(flag).substr(0, std::string(flag).find(' '))), std::string::npos) << r.err;

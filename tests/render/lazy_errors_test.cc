@@ -7,6 +7,7 @@
 #include <xxhash.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -24,7 +25,18 @@
 #include "storage/node_summary.h"
 #include "storage/store.h"
 
-namespace voltree::render {
+namespace voltree {
+
+// ErrorModel's pass over every node's view, private to it and LazyErrors.
+struct ErrorModelPassTest {
+  template <typename Fn>
+  static Status for_each_view(const ErrorModel& m, Fn fn, std::function<bool(int64_t)> skip = nullptr,
+                              int threads = 1) {
+    return m.for_each_view(true, fn, skip, threads);
+  }
+};
+
+namespace render {
 namespace {
 
 using testing::run_voltree;
@@ -124,6 +136,73 @@ TEST(LazyErrors, EveryNodeEqualsTheEagerPassBitForBitInAnyOrder) {
       }
     }
   }
+}
+
+// The bounds' pass (LazyErrors::build_bounds) reads every table on several threads and
+// skips the nodes whose parent's quantised subtree range is one level. Both rest on facts
+// checked here on every store of the suite: a threaded pass sees each node it does not skip
+// once, with the views a one-thread pass sees; and a skipped node's table is all (L, L)
+// cells with the parent's and its own mean level L, so its row of the bounds is exactly 0.
+TEST(LazyErrors, TheBoundsPassOnThreadsSeesEveryTableOnceAndSkipsOnlyOneLevelFamilies) {
+  ASSERT_GE(cases().size(), 6u);
+  int64_t skipped_total = 0;
+  for (Case& c : cases()) {
+    SCOPED_TRACE(c.name);
+    const ErrorModel& m = *c.opened;
+    const int64_t n = m.node_count();
+    auto one_level_parent = [&m](int64_t j) {
+      const int64_t p = m.parent_index(j);
+      return p >= 0 && m.summary(p).range_lo == m.summary(p).range_hi;
+    };
+    // What a view holds: its voxels and a hash of its cells.
+    auto digest = [](const auto& v) {
+      uint64_t h = v.valid_voxels * 0x9E3779B97F4A7C15ull;
+      for (auto e = v.entries; e != v.entries_end; ++e)
+        h = (h ^ (uint64_t{e->parent} << 32 | uint64_t{e->child} << 16 | e->count)) * 0x100000001B3ull;
+      return h;
+    };
+    std::vector<uint64_t> want(n, 0);
+    std::vector<int> seen_once(n, 0);
+    int64_t skipped = 0, nonzero_in_skipped = 0;
+    ASSERT_TRUE(ErrorModelPassTest::for_each_view(m, [&](int64_t j, const auto& v) -> Status {
+                  want[j] = digest(v);
+                  ++seen_once[j];
+                  if (one_level_parent(j)) {
+                    ++skipped;
+                    const int64_t p = m.parent_index(j);
+                    const int level = m.summary(p).range_lo;
+                    if (m.mean_level(p) != level || m.mean_level(j) != level) ++nonzero_in_skipped;
+                    for (auto e = v.entries; e != v.entries_end; ++e)
+                      if (e->parent != level || e->child != level) ++nonzero_in_skipped;
+                  }
+                  return Status::Ok();
+                }).ok());
+    EXPECT_EQ(std::count(seen_once.begin(), seen_once.end(), 1), n);
+    EXPECT_EQ(nonzero_in_skipped, 0);
+    skipped_total += skipped;
+    for (int threads : {2, 4}) {
+      std::vector<uint64_t> got(n, 0);
+      std::vector<std::atomic<int>> calls(n);
+      ASSERT_TRUE(ErrorModelPassTest::for_each_view(m, [&](int64_t j, const auto& v) -> Status {
+                    got[j] = digest(v);
+                    calls[j].fetch_add(1);
+                    return Status::Ok();
+                  }, one_level_parent, threads).ok());
+      int64_t wrong = 0;
+      for (int64_t j = 0; j < n; ++j) {
+        const int expect = one_level_parent(j) ? 0 : 1;
+        if (calls[j].load() != expect || (expect && got[j] != want[j])) ++wrong;
+      }
+      EXPECT_EQ(wrong, 0) << threads << " threads";
+    }
+    // A failure stops the pass and is returned, whichever thread met it.
+    const Status st = ErrorModelPassTest::for_each_view(m, [&](int64_t j, const auto&) -> Status {
+      return j == n / 2 ? Status::Corruption("node " + std::to_string(j)) : Status::Ok();
+    }, nullptr, 3);
+    EXPECT_TRUE(st.IsCorruption()) << st.ToString();
+  }
+  // The rm volume's plateaus: the skip is exercised, not vacuous.
+  EXPECT_GT(skipped_total, 0);
 }
 
 // The readings of `--metric` and of the `--error` flag over the other factors.
@@ -549,4 +628,5 @@ TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
 }
 
 }  // namespace
-}  // namespace voltree::render
+}  // namespace render
+}  // namespace voltree
