@@ -59,9 +59,10 @@ test-asan: samples
 	@bash scripts/test-asan.sh $(ASAN_BUILD)
 
 # make test-tsan: the daemon, client and integration suites (and the voltreed and voltree
-# they start) built with ThreadSanitizer in build-tsan/ (scripts/test-tsan.sh).
+# they start), and the render suites that run threads of their own, built with
+# ThreadSanitizer in build-tsan/ (scripts/test-tsan.sh).
 TSAN_BUILD ?= build-tsan
-TSAN_TARGETS = voltreed voltree daemon_tests client_tests integration_tests
+TSAN_TARGETS = voltreed voltree daemon_tests client_tests integration_tests render_tests
 test-tsan: samples
 	@cmake -S . -B $(TSAN_BUILD) -G Ninja $(CMAKE_FLAGS) -DVOLTREE_TSAN=ON >/dev/null
 	@cmake --build $(TSAN_BUILD) -j $$(nproc) --target $(TSAN_TARGETS)

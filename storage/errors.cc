@@ -415,10 +415,13 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
     return Status::Ok();
   }
   if (!tables) {
-    if (skip) return Status::Internal("for_each_view: skip needs the tables' path");
     // The records alone: one cursor pass, in key order (= index order).
     int64_t i = 0;
     return store_->for_each_node([&](NodeId id, const NodeRecord& r) -> Status {
+      if (skip && i < n && skip(i)) {
+        ++i;
+        return Status::Ok();
+      }
       if (i % kDropEvery == kDropEvery - 1) store_->drop_mapped_pages();
       if (i >= n || summary_[i].id != id.raw()) return Status::Corruption("the node records changed while read");
       NodeView v;

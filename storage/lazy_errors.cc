@@ -146,8 +146,8 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
       a = end;
     }
   };
-  // One pass over every node's record (and for an image error its table), in index order:
-  // from the resident arrays, or read from the store one node at a time. A node whose
+  // One pass over every node's record (and for an image error its table): from the resident
+  // arrays, or read from the store on pass_threads() threads, each row its own. A node whose
   // parent's quantised subtree range is one level is not read: every cell of its table is
   // (L, L), the parent's and its own mean level are L, and its row of x is exactly 0 (at 2.4 M
   // nodes of the rm volume, 74% of them: its air).

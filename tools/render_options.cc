@@ -95,17 +95,26 @@ void add_gpu_pool_option(CLI::App& app, std::string* text) {
                  "where the driver says, else 256M); a larger cut is drawn in passes");
 }
 
-bool resolve_gpu_pool(const CLI::App& app, const std::string& text, int64_t* pool_bytes) {
+namespace {
+
+// A size flag from `min_mib` MiB to 1P ("" leaves *bytes as it is); false after a usage error.
+bool resolve_size(const CLI::App& app, const char* flag, const std::string& text, uint64_t min_mib,
+                  int64_t* bytes) {
   if (text.empty()) return true;
-  uint64_t bytes = 0;
-  if (!cli::size_option(app, "--gpu-pool", text, &bytes)) return false;
-  constexpr uint64_t kMin = uint64_t{1} << 20;
-  if (bytes < kMin || bytes > (uint64_t{1} << 50)) {
-    cli::usage_error(app, "--gpu-pool: expected 1M to 1P, got '" + text + "'");
+  uint64_t b = 0;
+  if (!cli::size_option(app, flag, text, &b)) return false;
+  if (b < (min_mib << 20) || b > (uint64_t{1} << 50)) {
+    cli::usage_error(app, std::string(flag) + ": expected " + std::to_string(min_mib) + "M to 1P, got '" + text + "'");
     return false;
   }
-  *pool_bytes = static_cast<int64_t>(bytes);
+  *bytes = static_cast<int64_t>(b);
   return true;
+}
+
+}  // namespace
+
+bool resolve_gpu_pool(const CLI::App& app, const std::string& text, int64_t* pool_bytes) {
+  return resolve_size(app, "--gpu-pool", text, 1, pool_bytes);
 }
 
 void add_tables_cache_option(CLI::App& app, std::string* text) {
@@ -116,15 +125,7 @@ void add_tables_cache_option(CLI::App& app, std::string* text) {
 }
 
 bool resolve_tables_cache(const CLI::App& app, const std::string& text, int64_t* bytes) {
-  if (text.empty()) return true;
-  uint64_t b = 0;
-  if (!cli::size_option(app, "--tables-cache", text, &b)) return false;
-  if (b < (uint64_t{16} << 20) || b > (uint64_t{1} << 50)) {
-    cli::usage_error(app, "--tables-cache: expected 16M to 1P, got '" + text + "'");
-    return false;
-  }
-  *bytes = static_cast<int64_t>(b);
-  return true;
+  return resolve_size(app, "--tables-cache", text, 16, bytes);  // the cache starts at 16 MiB
 }
 
 size_t render_cache_bytes(const Store& store, int64_t budget) {
