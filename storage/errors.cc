@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <exception>
 #include <atomic>
 #include <cmath>
 #include <list>
@@ -463,7 +464,14 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
     int64_t reads = 0;
     for (int64_t begin; !failed.load(std::memory_order_relaxed) && (begin = next.fetch_add(kChunk)) < n;) {
       for (int64_t i = begin; i < std::min(n, begin + kChunk); ++i) {
-        Status st = one(i, &t, &reads);
+        // An exception (an allocation that fails) must not escape a thread: it would end the
+        // process, where the one-thread pass hands it to the caller. It becomes the status.
+        Status st;
+        try {
+          st = one(i, &t, &reads);
+        } catch (const std::exception& e) {
+          st = Status::Internal(std::string("the bounds' pass: ") + e.what());
+        }
         if (!st.ok()) {
           std::lock_guard<std::mutex> lock(mu);
           if (i < first_at) first = std::move(st), first_at = i;

@@ -14,6 +14,7 @@
 #include <fstream>
 #include <numeric>
 #include <random>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -200,6 +201,14 @@ TEST(LazyErrors, TheBoundsPassOnThreadsSeesEveryTableOnceAndSkipsOnlyOneLevelFam
       return j == n / 2 ? Status::Corruption("node " + std::to_string(j)) : Status::Ok();
     }, nullptr, 3);
     EXPECT_TRUE(st.IsCorruption()) << st.ToString();
+    // So does an exception on a worker thread (an allocation that fails): a status, not the
+    // end of the process.
+    const Status thrown = ErrorModelPassTest::for_each_view(m, [&](int64_t j, const auto&) -> Status {
+      if (j == n - 1) throw std::runtime_error("no memory for node " + std::to_string(j));
+      return Status::Ok();
+    }, nullptr, 3);
+    EXPECT_FALSE(thrown.ok());
+    EXPECT_NE(thrown.ToString().find("no memory for node"), std::string::npos) << thrown.ToString();
   }
   // The rm volume's plateaus: the skip is exercised, not vacuous.
   EXPECT_GT(skipped_total, 0);
