@@ -356,19 +356,63 @@ nlohmann::json bench_miss(const Options& o) {
   for (size_t i = 0; i < all.size(); ++i) {
     if (all[i].level() > 0) parent_of[i] = at[L.parent(all[i]).raw()];
   }
+  auto rebuild = [&](size_t i) {
+    const void* parent = all[i].level() == 0 ? nullptr : buf[parent_of[i]].data();
+    if (Status s = rec.from_parent(all[i], parent, buf[i].data()); !s.ok()) die(s);
+  };
   double best_local = 1e9, best_local_cpu = 1e9;
   for (int rep = 0; rep < 4; ++rep) {  // the first pass touches the buffers: not counted
     rec.drop_cache();  // cold, as the daemon starts: the aprons' neighbours rebuilt too
     auto t0 = Clock::now();
     double c0 = cpu_s();
-    for (size_t i = 0; i < all.size(); ++i) {
-      const void* parent = all[i].level() == 0 ? nullptr : buf[parent_of[i]].data();
-      if (Status s = rec.from_parent(all[i], parent, buf[i].data()); !s.ok()) die(s);
-    }
+    for (size_t i = 0; i < all.size(); ++i) rebuild(i);
     if (rep == 0) continue;
     best_local = std::min(best_local, secs(Clock::now() - t0));
     best_local_cpu = std::min(best_local_cpu, cpu_s() - c0);
   }
+  // The same rebuilds on as many threads as the daemon has workers, sharing the one
+  // Reconstructor as the workers do: each level split into one run of nodes a thread, so
+  // that the threads work apart as the daemon spreads its jobs (neighbours rebuilt side by
+  // side wait for each other's claims); a level starts when its parents are all rebuilt.
+  // Beside the daemon's row it tells what
+  // the daemon adds at that thread count from what the machine does to any such rebuild
+  // (on 2 vCPUs, the rebuilds' own slowdown when two run at once).
+  std::vector<size_t> level_end;
+  for (size_t i = 0; i < all.size(); ++i)
+    if (i + 1 == all.size() || all[i + 1].level() != all[i].level()) level_end.push_back(i + 1);
+  struct LocalRun {
+    double wall = 1e9, cpu = 1e9;
+  };
+  auto threaded = [&](int threads) {
+    LocalRun best;
+    for (int rep = 0; rep < 4; ++rep) {
+      rec.drop_cache();
+      std::vector<double> cpu(threads, 0);
+      auto t0 = Clock::now();
+      size_t begin = 0;
+      for (size_t end : level_end) {
+        std::vector<std::thread> pool;
+        for (int t = 0; t < threads; ++t)
+          pool.emplace_back([&, t, begin, end] {
+            const double c0 = cpu_s();
+            const size_t n = end - begin;
+            for (size_t i = begin + n * t / threads; i < begin + n * (t + 1) / threads; ++i) rebuild(i);
+            cpu[t] += cpu_s() - c0;
+          });
+        for (auto& th : pool) th.join();
+        begin = end;
+      }
+      if (rep == 0) continue;
+      best.wall = std::min(best.wall, secs(Clock::now() - t0));
+      double sum = 0;
+      for (double c : cpu) sum += c;
+      best.cpu = std::min(best.cpu, sum);
+    }
+    return best;
+  };
+  std::vector<std::pair<int, LocalRun>> local_threads;
+  for (int w : o.workers)
+    if (w > 1) local_threads.emplace_back(w, threaded(w));
   buf.clear();
   nlohmann::json rows = nlohmann::json::array();
   const double local_cpu_mbs = total / best_local_cpu / 1e6;
@@ -383,6 +427,12 @@ nlohmann::json bench_miss(const Options& o) {
               "%.0f | 1.00x | - |\n",
               best_local, total / best_local / 1e6, total / best_local / 1e6, best_local_cpu,
               local_cpu_mbs, local_cpu_mbs);
+  for (const auto& [w, run] : local_threads) {
+    const double mbs = total / run.cpu / 1e6;
+    std::printf("| in-process from_parent, %d threads | %.3f | %.0f | %.0f | %.3f | %.0f | %.0f | %.2fx | - |\n", w,
+                run.wall, total / run.wall / 1e6, total / run.wall / 1e6 / w, run.cpu, mbs, mbs,
+                local_cpu_mbs / mbs);
+  }
   const uint64_t mem = std::max<uint64_t>(512ull << 20, 3 * total);
   for (int w : o.workers) {
     // The best of three fresh daemons by the daemon's CPU time (what the load on a shared
@@ -435,9 +485,13 @@ nlohmann::json bench_miss(const Options& o) {
       }
     }
     const double cpu_mbs = total / best_cpu / 1e6;
-    std::printf("| voltreed --workers %d | %.3f | %.0f | %.0f | %.3f | %.0f | %.0f | %.2fx | %llu |\n",
+    // Against the in-process rebuild on as many threads, where there is one.
+    char same_threads[48] = "";
+    for (const auto& [t, run] : local_threads)
+      if (t == w) std::snprintf(same_threads, sizeof same_threads, " (%.2fx of %d threads)", (total / run.cpu / 1e6) / cpu_mbs, t);
+    std::printf("| voltreed --workers %d | %.3f | %.0f | %.0f | %.3f | %.0f | %.0f | %.2fx%s | %llu |\n",
                 w, best, total / best / 1e6, total / best / 1e6 / w, best_cpu, cpu_mbs,
-                worker_mbs, local_cpu_mbs / cpu_mbs, static_cast<unsigned long long>(faults));
+                worker_mbs, local_cpu_mbs / cpu_mbs, same_threads, static_cast<unsigned long long>(faults));
     std::fflush(stdout);
     rows.push_back({{"workers", w}, {"wall_s", best}, {"mb_per_s", total / best / 1e6},
                     {"mb_per_s_per_worker", total / best / 1e6 / w}, {"cpu_s", best_cpu},
@@ -450,9 +504,12 @@ nlohmann::json bench_miss(const Options& o) {
               "rebuild CPU time (reconstruct_ns). vs in-process: the baseline's MB/s per CPU "
               "second over the daemon's. Wall: best of 3, CPU: the run with the least CPU.\n");
   std::printf("target: >= 500 MB/s per worker CPU second, within 1.5x of in-process\n");
+  nlohmann::json local = nlohmann::json::array();
+  for (const auto& [t, run] : local_threads)
+    local.push_back({{"threads", t}, {"wall_s", run.wall}, {"mb_per_cpu_s", total / run.cpu / 1e6}});
   return {{"store", o.miss_store}, {"nodes", all.size()}, {"bytes", total},
           {"local_mb_per_s", total / best_local / 1e6},
-          {"local_mb_per_cpu_s", local_cpu_mbs}, {"daemon", rows}};
+          {"local_mb_per_cpu_s", local_cpu_mbs}, {"local_threads", local}, {"daemon", rows}};
 }
 
 // ---- D -------------------------------------------------------------------------------
