@@ -135,6 +135,8 @@ Status FramePipeline::ensure_errors(ErrorMetric metric, bool background, FrameRe
   CachedErrors& c = errors_[m];
   if (!c.lazy) {
     c.lazy = std::make_unique<LazyErrors>(*model_);
+    // The TF first, so that the metric's bounds pass computes this TF's pair errors too.
+    c.lazy->set_transfer_function(tf_tables_);
     c.lazy->set_metric(metric);
   }
   if (!errors_current(m)) {
@@ -162,8 +164,10 @@ void FramePipeline::start_error_job(ErrorMetric metric) {
   lazy->set_cancel(&job->cancel);
   const std::atomic<bool>* cancel = &job->cancel;
   job->result = std::async(std::launch::async, [lazy = std::move(lazy), metric, tf = tf_tables_, cancel]() mutable {
-    lazy->set_metric(metric);         // the first use of the metric builds its X here
+    // The TF first: the first use of the metric builds its X here, and that pass over the
+    // tables then computes this TF's pair errors too, so the branch and bound reads none.
     lazy->set_transfer_function(tf);
+    lazy->set_metric(metric);
     lazy->normaliser();               // the branch and bound over the tree: the bulk of it
     lazy->set_cancel(nullptr);
     if (cancel->load()) lazy.reset();
@@ -174,6 +178,10 @@ void FramePipeline::start_error_job(ErrorMetric metric) {
 
 bool FramePipeline::errors_ready() const {
   return error_job_ && error_job_->result.wait_for(std::chrono::seconds(0)) == std::future_status::ready;
+}
+
+bool FramePipeline::warming_tables() const {
+  return warm_job_ && warm_job_->done.wait_for(std::chrono::seconds(0)) != std::future_status::ready;
 }
 
 void FramePipeline::take_error_job() {
@@ -190,9 +198,22 @@ void FramePipeline::take_error_job() {
   c.generation = generation;
   c.valid = true;
   if (selector_errors_ == m) selector_->set_lazy_errors(c.lazy.get());  // before `old` goes
+  std::vector<int32_t> spared = c.lazy->tables_the_pass_spared();
+  if (spared.empty()) return;
+  auto warm = std::make_unique<WarmJob>();
+  const std::atomic<bool>* cancel = &warm->cancel;
+  warm->done = std::async(std::launch::async, [model = model_.get(), spared = std::move(spared), cancel] {
+    model->read_tables_into_cache(spared, cancel);
+  });
+  warm_job_ = std::move(warm);
 }
 
 void FramePipeline::cancel_error_job() {
+  if (warm_job_) {
+    warm_job_->cancel = true;
+    warm_job_->done.wait();  // within one table's read
+    warm_job_.reset();
+  }
   if (!error_job_) return;
   error_job_->cancel = true;
   error_job_->result.wait();  // within a node's evaluation or a table of X's pass

@@ -186,6 +186,9 @@ class FramePipeline {
   // Progressive mode: the image errors a frame reported pending are computed (the next
   // frame selects by them).
   bool errors_ready() const;
+  // Whether the tables that the image errors' first pass spared are still being read into
+  // the model's cache behind the frames (see warm_job_).
+  bool warming_tables() const;
   // The last frame composited over the background.
   Result<Image> read_image() const { return renderer_->read_image(); }
 
@@ -256,6 +259,16 @@ class FramePipeline {
     std::future<std::unique_ptr<LazyErrors>> result;  // null when cancelled
   };
   std::unique_ptr<ErrorJob> error_job_;
+  // After a job whose evaluation took its pair errors from the metric's first bounds' pass
+  // (which reads every table but keeps none), the tables it would have read are read into
+  // the model's cache on another thread, so that the next TF edit finds them as it did when
+  // the first evaluation read them itself, before its cut could be shown. Stopped with the
+  // error job (cancel_error_job).
+  struct WarmJob {
+    std::atomic<bool> cancel{false};
+    std::future<void> done;
+  };
+  std::unique_ptr<WarmJob> warm_job_;
   std::optional<OpacityVolume> opacity_;
   uint64_t opacity_generation_ = 0;
   std::unique_ptr<GpuVisibility> gpu_visibility_;

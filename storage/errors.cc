@@ -406,6 +406,14 @@ void ErrorModel::begin_pass() const {
   ++cache_->pass;
 }
 
+void ErrorModel::read_tables_into_cache(const std::vector<int32_t>& ids, const std::atomic<bool>* cancel) const {
+  if (resident()) return;
+  for (int32_t j : ids) {
+    if (cancel != nullptr && cancel->load(std::memory_order_relaxed)) return;
+    (void)view(j, true);
+  }
+}
+
 Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn,
                                  const std::function<bool(int64_t)>& skip, int threads) const {
   const int64_t n = node_count();

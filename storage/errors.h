@@ -30,6 +30,7 @@
 #pragma once
 
 #include <array>
+#include <atomic>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -168,6 +169,11 @@ class ErrorModel {
   // A new pass over the errors begins (LazyErrors: a TF or metric change): tables the
   // previous passes read may be evicted for this one's.
   void begin_pass() const;
+  // Store-backed: reads the tables of nodes `ids` (dense indices) into the cache, as a pass
+  // that reads them would, stopping soon once *cancel is true (may be null). For a thread
+  // beside the ones that compute (the cache is locked). A table that cannot be read is noted
+  // in status(), as when a pass reads it. Resident: nothing to do.
+  void read_tables_into_cache(const std::vector<int32_t>& ids, const std::atomic<bool>* cancel) const;
   // Whether the summary is the store's file, mapped (else built in memory).
   bool summary_mapped() const { return summary_map_ != nullptr; }
   // Open: why the summary file was not used (Ok when it was, or when none was asked for).

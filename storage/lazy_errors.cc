@@ -34,6 +34,7 @@ LazyErrors::LazyErrors(const ErrorModel& model) : model_(&model), bound_x_(kErro
 
 void LazyErrors::forget() {
   raw_.clear();
+  pass_pairs_.reset();
   normaliser_ = -1;
   nodes_evaluated_ = pairs_computed_ = 0;
 }
@@ -50,6 +51,7 @@ void LazyErrors::forget_changed(const ColourTables& before) {
     changed[x + 1] = changed[x] + (same ? 0 : 1);
   }
   if (changed[256] == 0) return;  // the same colours: every error stands
+  pass_pairs_.reset();  // of the TF before
   for (auto it = raw_.begin(); it != raw_.end();) {
     const SummaryEntry& e = model_->summary(it->first);
     if (changed[e.range_hi + 1] - changed[e.range_lo] != 0)
@@ -126,8 +128,8 @@ void LazyErrors::set_metric(ErrorMetric metric) {
     model_->begin_pass();
   }
   metric_ = metric;
-  if (is_image_metric(metric) && !bound_x_[metric_slot(metric)]) build_bounds(metric);
   if (have_tf_ && is_image_metric(metric) && !image_tables_) build_image_tables();
+  if (is_image_metric(metric) && !bound_x_[metric_slot(metric)]) build_bounds(metric);
 }
 
 // x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate,
@@ -155,6 +157,12 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
     const int64_t p = m.parent_index(j);
     return p >= 0 && m.summary(p).range_lo == m.summary(p).range_hi;
   };
+  // With the TF known (set before the metric's first use), the pass also computes each pair
+  // error it reads the table for, so that the first evaluation of this TF reads no table
+  // again (at 2.4 M nodes, ~45 s of decoding). NaN: not read here.
+  std::shared_ptr<std::vector<double>> pairs;
+  if (have_tf_ && metric == metric_ && image_tables_)
+    pairs = std::make_shared<std::vector<double>>(static_cast<size_t>(n), std::numeric_limits<double>::quiet_NaN());
   const Status st = m.for_each_view(true, [&](int64_t j, const ErrorModel::NodeView& v) -> Status {
     if (cancelled()) return Status::Unavailable("cancelled");
     const int32_t p = static_cast<int32_t>(m.parent_index(j));
@@ -173,9 +181,11 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
     const double denom = metric == ErrorMetric::kImageDe ? static_cast<double>(std::max<uint64_t>(v.valid_voxels, 1))
                                                          : pair_denominator(v.valid_voxels);
     for (int b = 0; b < width; ++b) row[b] /= denom;
+    if (pairs) (*pairs)[j] = pair_error_from(static_cast<int32_t>(j), v);  // each node's its own
     return Status::Ok();
   }, single_level_parent, pass_threads());
   if (cancelled()) return;  // X stays unbuilt: this object is thrown away
+  if (st.ok()) pass_pairs_ = std::move(pairs);
   if (!st.ok()) {
     // A store that cannot be read through: no bound prunes, so the errors stay those of
     // what can be read; the model keeps the status for the caller.
@@ -250,7 +260,12 @@ double LazyErrors::pair_error(int32_t j) const {
   // The data-space errors are the summary's copy of the record's: no record read.
   if (metric_ == ErrorMetric::kMse) return m.summary(j).mse;
   if (metric_ == ErrorMetric::kSnrmse) return m.summary(j).snrmse;
-  const ErrorModel::NodeView v = m.view(j, true);
+  return pair_error_from(j, m.view(j, true));
+}
+
+double LazyErrors::pair_error_from(int32_t j, const ErrorModel::NodeView& v) const {
+  const ErrorModel& m = *model_;
+  const int32_t p = static_cast<int32_t>(m.parent_index(j));
   const ColourTables& tables = tables_;
   const double* ri = tables.row(m.mean_level(p));
   const double* rj = tables.row(m.mean_level(j));
@@ -290,8 +305,15 @@ double LazyErrors::evaluate(int32_t node) {
   const int32_t* begin = kids;
   const int32_t* end = kids + model_->children(node, kids);
   double sum = 0;
+  const std::vector<double>* known = pass_pairs_.get();
   for (const int32_t* c = end; c != begin;) {
-    sum += pair_error(*--c);
+    const int32_t j = *--c;
+    // The bounds' pass computed it for this TF (NaN: a node the pass did not read).
+    if (known != nullptr && !std::isnan((*known)[j])) {
+      sum += (*known)[j];
+      continue;
+    }
+    sum += pair_error(j);
     ++pairs_computed_;
   }
   // The children by decreasing bound; the first whose bound cannot beat the best so far
@@ -317,6 +339,20 @@ double LazyErrors::evaluate(int32_t node) {
 }
 
 double LazyErrors::raw_error(int64_t i) { return evaluate(static_cast<int32_t>(i)); }
+
+std::vector<int32_t> LazyErrors::tables_the_pass_spared() const {
+  std::vector<int32_t> out;
+  const std::vector<double>* known = pass_pairs_.get();
+  if (known == nullptr) return out;
+  int32_t kids[8];
+  for (const auto& [node, e] : raw_) {
+    const int k = model_->children(node, kids);
+    for (int c = 0; c < k; ++c)
+      if (!std::isnan((*known)[kids[c]])) out.push_back(kids[c]);
+  }
+  std::sort(out.begin(), out.end());  // the store's key order
+  return out;
+}
 
 double LazyErrors::normaliser() {
   if (normaliser_ < 0) {

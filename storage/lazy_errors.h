@@ -88,8 +88,14 @@ class LazyErrors {
 
   const ErrorModel& model() const { return *model_; }
 
+  // The children of the nodes evaluated so far whose pair errors came from the bounds' pass
+  // (so their tables were not read through the model's cache), in index order: what the
+  // evaluation read before the pass computed them, which a viewer reads into the cache in
+  // the background for the next TF (render/frame.h). Empty when none did.
+  std::vector<int32_t> tables_the_pass_spared() const;
+
   // Work since the last TF or metric change: nodes whose Eqn 1 was evaluated, pair errors
-  // computed from the tables.
+  // computed from the tables (not those taken from the bounds' pass).
   int64_t nodes_evaluated() const { return nodes_evaluated_; }
   int64_t pairs_computed() const { return pairs_computed_; }
   // Bytes held: the per-store arrays, the per-TF tables and the computed nodes.
@@ -102,6 +108,8 @@ class LazyErrors {
   void build_bounds(ErrorMetric metric);
   void build_image_tables();  // D, the range tables and the bucket steps from F
   double pair_error(int32_t child) const;  // e_ij of the child with its parent, as compute()
+  // The same for an image error, from the child's tables.
+  double pair_error_from(int32_t child, const ErrorModel::NodeView& v) const;
   double bound(int32_t node) const;        // U(node) >= raw_error(node)
   double tf_factor(int32_t node) const;  // K over the node's subtree
   double evaluate(int32_t node);           // Eqn 1, by branch and bound
@@ -122,6 +130,9 @@ class LazyErrors {
   // Over [a, b] (index a * 256 + b, a <= b): max D, min and max |F|.
   std::vector<double> d_max_, m_min_, m_max_;
   std::unordered_map<int32_t, double> raw_;
+  // The pair errors of this TF and metric that the bounds' pass computed (NaN where it read
+  // no table), until the TF or the metric changes; shared by copies.
+  std::shared_ptr<const std::vector<double>> pass_pairs_;
   double normaliser_ = -1;  // < 0: not yet computed
   int64_t nodes_evaluated_ = 0, pairs_computed_ = 0;
   const std::atomic<bool>* cancel_ = nullptr;

@@ -12,6 +12,8 @@
 #include "render/image_metrics.h"
 #include "render_test_util.h"
 #include "storage/block_source.h"
+#include "storage/errors.h"
+#include "storage/lazy_errors.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 
@@ -284,6 +286,28 @@ TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_FALSE(r->errors_pending);
   expect_reference_cut("ct-bone");
+  // The job's evaluation took its pair errors from the metric's first bounds' pass: the
+  // tables that pass spared are read into the model's cache behind the frames, for the
+  // next edit (at least those of the job's own evaluation, which an equal one names).
+  {
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(2);
+    while (f.pipeline->warming_tables() && std::chrono::steady_clock::now() < deadline)
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    EXPECT_FALSE(f.pipeline->warming_tables());
+    const TfTables tables = f.pipeline->tf_tables();
+    std::unique_ptr<ErrorModel> model = f.pipeline->release_error_model();
+    ASSERT_NE(model, nullptr);
+    auto fresh = ErrorModel::Open(*f.store);
+    ASSERT_TRUE(fresh.ok()) << fresh.status().ToString();
+    LazyErrors same(*fresh);
+    same.set_transfer_function(tables);
+    same.set_metric(ErrorMetric::kImage);
+    same.normaliser();
+    const size_t spared = same.tables_the_pass_spared().size();
+    EXPECT_GT(spared, 0u);
+    EXPECT_EQ(fresh->cache_stats().table_reads, 0) << "the normaliser read no table";
+    EXPECT_GE(model->cache_stats().cached_nodes, static_cast<int64_t>(spared));
+  }
 
   // Two edits in a row: the first edit's job is cancelled for the second's.
   set_tf(*f.pipeline, "mri");

@@ -214,6 +214,75 @@ TEST(LazyErrors, TheBoundsPassOnThreadsSeesEveryTableOnceAndSkipsOnlyOneLevelFam
   EXPECT_GT(skipped_total, 0);
 }
 
+// With the TF set before an image error's first use, the bounds' pass (every table once,
+// not cached) computes that TF's pair errors too: evaluating every node then reads only the
+// tables the pass skipped, and equals the eager pass bit for bit. The tables it spared are
+// all the other children of the evaluated nodes; read into the cache, they are what the next
+// TF's evaluation finds there. That TF drops the pass's pair errors (and equals eager too).
+TEST(LazyErrors, TheFirstUsesPassComputesItsTfsPairErrorsAndTheTablesItSparedCanBeCached) {
+  ASSERT_GE(cases().size(), 6u);
+  const std::vector<TfTables> tfs = transfer_functions();
+  ASSERT_GE(tfs.size(), 2u);
+  int64_t from_pass_total = 0, dropped_total = 0;
+  for (Case& c : cases())
+    for (ErrorMetric metric : {ErrorMetric::kImage, ErrorMetric::kImageCd, ErrorMetric::kImageDe}) {
+      SCOPED_TRACE(c.name + " " + error_metric_name(metric));
+      auto model = ErrorModel::Open(*c.store, {}, 64 << 10, ErrorModel::SummarySource::kMapped, int64_t{256} << 20);
+      ASSERT_TRUE(model.ok()) << model.status().ToString();
+      const int64_t n = model->node_count();
+      auto one_level_parent = [&](int64_t j) {
+        const int64_t p = model->parent_index(j);
+        return p >= 0 && model->summary(p).range_lo == model->summary(p).range_hi;
+      };
+      int64_t skipped = 0;
+      for (int64_t j = 1; j < n; ++j) skipped += one_level_parent(j) ? 1 : 0;
+      LazyErrors lazy(*model);
+      lazy.set_transfer_function(tfs[0]);
+      lazy.set_metric(metric);
+      EXPECT_EQ(model->cache_stats().table_reads, 0);
+      const NodeErrors eager = c.model->compute(tfs[0], metric);
+      int64_t wrong = 0;
+      for (int64_t i = n - 1; i >= 0; --i)
+        if (lazy.raw_error(i) != eager.raw_error[i] || lazy.error(i) != eager.error[i]) ++wrong;
+      EXPECT_EQ(wrong, 0);
+      // Every inner node evaluated: each non-root node's pair error summed once, from the
+      // pass unless the pass skipped its table.
+      EXPECT_EQ(lazy.pairs_computed(), skipped);
+      EXPECT_EQ(model->cache_stats().table_reads, skipped);
+      const std::vector<int32_t> spared = lazy.tables_the_pass_spared();
+      EXPECT_EQ(static_cast<int64_t>(spared.size()), n - 1 - skipped);
+      EXPECT_TRUE(std::is_sorted(spared.begin(), spared.end()));
+      from_pass_total += static_cast<int64_t>(spared.size());
+      model->read_tables_into_cache(spared, nullptr);
+      const int64_t reads = model->cache_stats().table_reads;
+      EXPECT_EQ(reads, n - 1);
+      // The next TF: its evaluation reads every pair's table, all of them cached now. Where
+      // it gives these levels other colours the pass's pair errors are dropped; where it
+      // does not (a store whose values both TFs draw alike) every error stands.
+      lazy.set_transfer_function(tfs[1]);
+      const std::vector<int32_t> after = lazy.tables_the_pass_spared();
+      if (after.empty())
+        ++dropped_total;
+      else
+        EXPECT_EQ(after, spared);
+      const NodeErrors next = c.model->compute(tfs[1], metric);
+      wrong = 0;
+      for (int64_t i = n - 1; i >= 0; --i)
+        if (lazy.raw_error(i) != next.raw_error[i] || lazy.error(i) != next.error[i]) ++wrong;
+      EXPECT_EQ(wrong, 0);
+      EXPECT_EQ(model->cache_stats().table_reads, reads);
+      EXPECT_TRUE(model->status().ok()) << model->status().ToString();
+      // A cancelled read stops before the first table.
+      auto cold = ErrorModel::Open(*c.store, {}, 64 << 10, ErrorModel::SummarySource::kMapped, int64_t{256} << 20);
+      ASSERT_TRUE(cold.ok());
+      const std::atomic<bool> stop{true};
+      cold->read_tables_into_cache(spared, &stop);
+      EXPECT_EQ(cold->cache_stats().table_reads, 0);
+    }
+  EXPECT_GT(from_pass_total, 0);
+  EXPECT_GT(dropped_total, 0);
+}
+
 // The readings of `--metric` and of the `--error` flag over the other factors.
 std::vector<LodReading> readings() {
   std::vector<LodReading> out;
