@@ -155,7 +155,10 @@ Status FramePipeline::ensure_errors(ErrorMetric metric, bool background, FrameRe
 void FramePipeline::start_error_job(ErrorMetric metric) {
   const int m = static_cast<int>(metric);
   if (error_job_ && error_job_->metric == m && error_job_->generation == tf_generation_) return;
-  cancel_error_job();  // an older TF's (a drag goes on) or another metric's
+  // An older TF's (a drag goes on) or another metric's. The tables being read into the
+  // cache go on: the new job's branch and bound reads the same ones (its bounds prune the
+  // same subtrees), so on a second core they arrive sooner.
+  cancel_job_alone();
   auto job = std::make_unique<ErrorJob>();
   job->metric = m;
   job->generation = tf_generation_;
@@ -200,6 +203,7 @@ void FramePipeline::take_error_job() {
   if (selector_errors_ == m) selector_->set_lazy_errors(c.lazy.get());  // before `old` goes
   std::vector<int32_t> spared = c.lazy->tables_the_pass_spared();
   if (spared.empty()) return;
+  cancel_warm_job();  // another metric's first pass: its list is done with or half read
   auto warm = std::make_unique<WarmJob>();
   const std::atomic<bool>* cancel = &warm->cancel;
   warm->done = std::async(std::launch::async, [model = model_.get(), spared = std::move(spared), cancel] {
@@ -209,11 +213,18 @@ void FramePipeline::take_error_job() {
 }
 
 void FramePipeline::cancel_error_job() {
-  if (warm_job_) {
-    warm_job_->cancel = true;
-    warm_job_->done.wait();  // within one table's read
-    warm_job_.reset();
-  }
+  cancel_warm_job();
+  cancel_job_alone();
+}
+
+void FramePipeline::cancel_warm_job() {
+  if (!warm_job_) return;
+  warm_job_->cancel = true;
+  warm_job_->done.wait();  // within one table's read
+  warm_job_.reset();
+}
+
+void FramePipeline::cancel_job_alone() {
   if (!error_job_) return;
   error_job_->cancel = true;
   error_job_->result.wait();  // within a node's evaluation or a table of X's pass

@@ -211,7 +211,9 @@ class FramePipeline {
   Status ensure_errors(ErrorMetric metric, bool background, FrameReport* report);
   void start_error_job(ErrorMetric metric);
   void take_error_job();    // a finished job's errors into errors_
-  void cancel_error_job();  // stops the job and waits for it (before model_ changes)
+  void cancel_error_job();  // stops the job and the warm job, waits (before model_ changes)
+  void cancel_warm_job();
+  void cancel_job_alone();  // the error job only (a newer TF's replaces it)
   Status ensure_opacity_volume();
   Status estimate_visibility(const FrameRequest& rq, FrameReport* report);
   bool visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const;
@@ -262,8 +264,8 @@ class FramePipeline {
   // After a job whose evaluation took its pair errors from the metric's first bounds' pass
   // (which reads every table but keeps none), the tables it would have read are read into
   // the model's cache on another thread, so that the next TF edit finds them as it did when
-  // the first evaluation read them itself, before its cut could be shown. Stopped with the
-  // error job (cancel_error_job).
+  // the first evaluation read them itself, before its cut could be shown. It goes on beside
+  // a later TF's job, and is stopped before the model changes (cancel_error_job).
   struct WarmJob {
     std::atomic<bool> cancel{false};
     std::future<void> done;
