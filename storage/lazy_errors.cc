@@ -378,6 +378,7 @@ double LazyErrors::histogram_opacity(int64_t i) const { return model_->histogram
 int64_t LazyErrors::memory_bytes() const {
   int64_t b = 0;
   for (const auto& x : bound_x_) b += x ? static_cast<int64_t>(x->capacity() * sizeof(float)) : 0;
+  if (pass_pairs_) b += static_cast<int64_t>(pass_pairs_->capacity() * sizeof(double));
   b += static_cast<int64_t>((d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
                             sizeof(double)) +
        static_cast<int64_t>(tables_.d.capacity() * sizeof(double));

@@ -35,7 +35,9 @@
 // without reading its subtree's tables, which is what the branch and bound avoids; built
 // by one pass over every correspondence table at first use); the children come from the
 // model's ids (ErrorModel::children); per TF: 4 tables of 256×256; per computed node: an
-// entry of a hash map. Not thread-safe (one per selector); distinct objects over one model
+// entry of a hash map. When the TF is set before an image error's first use, X's pass over
+// the tables also computes that TF's pair errors (8 bytes a node, shared by copies, until
+// the TF or the metric changes): the first evaluation of that TF reads no table again. Not thread-safe (one per selector); distinct objects over one model
 // may compute on different threads (the model's cache is locked).
 #pragma once
 
@@ -98,7 +100,8 @@ class LazyErrors {
   // computed from the tables (not those taken from the bounds' pass).
   int64_t nodes_evaluated() const { return nodes_evaluated_; }
   int64_t pairs_computed() const { return pairs_computed_; }
-  // Bytes held: the per-store arrays, the per-TF tables and the computed nodes.
+  // Bytes held: the per-store arrays, the per-TF tables (the pass's pair errors included)
+  // and the computed nodes.
   int64_t memory_bytes() const;
 
  private:
