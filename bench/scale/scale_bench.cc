@@ -174,7 +174,7 @@ int run(int argc, char** argv) {
       std::string metric;
       int64_t lazy_bytes, eager_bytes;
       int64_t evaluated;
-      double bounds_ms;
+      double bounds_ms, first_cut_ms, warm_ms;
     };
     std::vector<Memory> memory;
     for (const std::string& mname : metrics) {
@@ -185,8 +185,11 @@ int run(int argc, char** argv) {
       NodeErrors eager_errors;
       std::vector<double> imp, tie;
       LazyErrors lazy(*opened);
+      // As the viewer's job: the TF first, so that the metric's first pass (the bounds: one
+      // pass over the store's tables) computes its pair errors too.
+      lazy.set_transfer_function(base);
       t0 = Clock::now();
-      lazy.set_metric(em);  // the bounds: one pass over the store's records (or tables)
+      lazy.set_metric(em);
       const double bounds_ms = ms_since(t0);
       lazy_sel->set_lazy_errors(&lazy);
       bool same = true;
@@ -208,9 +211,16 @@ int run(int argc, char** argv) {
         return lazy_sel->select(camera, reading, nullptr, budget);
       };
       const Camera camera0 = Camera::Orbit(View{30, 15, 1}, extent, 512, 512);
-      // Warm: the first TF for both.
+      // Warm: the first TF for both. The lazy side's first cut (on the first pass's pair
+      // errors), then the tables that pass spared read into the cache, as the viewer does
+      // behind its frames (FramePipeline::warming_tables).
       eager_tf(base, camera0);
+      t0 = Clock::now();
       lazy_tf(base, camera0);
+      const double first_cut_ms = ms_since(t0);
+      t0 = Clock::now();
+      opened->read_tables_into_cache(lazy.tables_the_pass_spared(), nullptr);
+      const double warm_ms = ms_since(t0);
       std::vector<double> drag_e, drag_l, swap_e, swap_l, cam_e, cam_l;
       int64_t evaluated_drag = 0, evaluated_swap = 0, evaluated_cam = 0;
       for (int r = 0; r < repeat; ++r) {
@@ -258,7 +268,8 @@ int run(int argc, char** argv) {
       std::printf("%-14s %8lld %-7s | %-28s | %-25s | %-19s | %s\n", name.c_str(), static_cast<long long>(n),
                   mname.c_str(), drag_cell, swap_cell, cam_cell, eval_cell);
       std::fflush(stdout);
-      memory.push_back({mname, lazy.memory_bytes(), node_errors_bytes(eager_errors), lazy.nodes_evaluated(), bounds_ms});
+      memory.push_back({mname, lazy.memory_bytes(), node_errors_bytes(eager_errors), lazy.nodes_evaluated(), bounds_ms,
+                        first_cut_ms, warm_ms});
       if (!same) return 1;
     }
     // Visibility: the estimate over every node's box (the frame pipeline before issue 21:
@@ -359,9 +370,11 @@ int run(int argc, char** argv) {
                 vis_same ? "equal" : "DIFFER", trip_ms, static_cast<long long>(refinements));
     if (!vis_same) return 1;
     for (const Memory& m : memory)
-      std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed; bounds built in %.0f ms) vs eager arrays %.2f MiB; "
+      std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed; bounds built in %.0f ms, then the first cut "
+                  "%.0f ms, the spared tables read into the cache %.0f ms) vs eager arrays %.2f MiB; "
                   "a viewer's selection: %.1f MiB lazy vs %.1f MiB eager\n",
                   name.c_str(), m.metric.c_str(), mib(m.lazy_bytes), static_cast<long long>(m.evaluated), m.bounds_ms,
+                  m.first_cut_ms, m.warm_ms,
                   mib(m.eager_bytes), mib(opened->memory_bytes() + m.lazy_bytes),
                   mib(model->memory_bytes() + m.eager_bytes));
     std::printf("%-14s   RSS at the end %.0f MiB\n", name.c_str(), rss_mib());
