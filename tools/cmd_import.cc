@@ -52,7 +52,11 @@ int run_import(int argc, char** argv) {
                  "peak memory for slabs, e.g. 512M, 2G (default 1G, raised to what one slab needs up to half "
                  "the RAM; given, it is a bound)")
       ->capture_default_str();
-  app.add_option("--threads", threads, "worker threads (0 = all cores)")->capture_default_str();
+  // Bounded as voltreed's --workers: each thread holds a scratch of its own (a 100000 asked
+  // for 24 GiB and was killed by the OOM killer).
+  app.add_option("--threads", threads, "worker threads (0 = all cores)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 256));
   app.add_flag("-f,--force", force, "replace an existing store");
   app.add_flag("--json", json, "print the result as one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");

@@ -25,7 +25,9 @@ int run_synth(int argc, char** argv) {
   app.add_option("-o,--output", output, "raw file to write (OUT.raw; OUT.nhdr is written beside it)")->required();
   app.add_option("--type", type, std::string("voxel type ") + dtype_choices())->capture_default_str();
   app.add_option("--seed", seed, "random seed")->capture_default_str();
-  app.add_option("--threads", threads, "generator threads (0 = all cores)")->capture_default_str();
+  app.add_option("--threads", threads, "generator threads (0 = all cores)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 256));
   app.add_flag("--json", json, "print the result as one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;

@@ -161,6 +161,22 @@ TEST(ExitCodes, MalformedSizesAreUsageErrors) {
   EXPECT_NE(r.err.find("--size"), std::string::npos) << r.err;
 }
 
+// Thread counts are bounded as voltreed's --workers: -1 was taken as "all cores", and a
+// large count allocated a scratch per thread (--threads 100000: 24 GiB, OOM-killed).
+TEST(ExitCodes, ThreadCountsOutOfRangeAreUsageErrors) {
+  TempDir dir;
+  for (const std::string threads : {"-1", "257"}) {
+    Ran r = run_captured(dir, voltree_bin() + " import synth:rm:8x8x8 --threads " + threads + " -o " +
+                                  (dir / ("t" + threads + ".voltree")));
+    EXPECT_EQ(r.rc, 2) << threads << ": " << r.err;
+    EXPECT_NE(r.err.find("--threads"), std::string::npos) << r.err;
+    r = run_captured(dir, voltree_bin() + " synth rm --dims 8x8x8 --threads " + threads + " -o " +
+                              (dir / ("t" + threads + ".raw")));
+    EXPECT_EQ(r.rc, 2) << threads << ": " << r.err;
+    EXPECT_NE(r.err.find("--threads"), std::string::npos) << r.err;
+  }
+}
+
 // Every flag the README's command table (and its examples) lists for a command is one that
 // the command's --help knows.
 TEST(Readme, EveryFlagItListsExists) {
