@@ -7,9 +7,11 @@
 #include <fcntl.h>
 #include <setjmp.h>
 #include <signal.h>
+#include <sys/file.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
 #include <sys/sysmacros.h>
+#include <unistd.h>
 #include <xxhash.h>
 
 #include <algorithm>
@@ -1190,7 +1192,9 @@ struct StoreWriter::Impl {
       std::error_code ec;
       fs::remove_all(work_path, ec);  // never leave a partial store behind
     }
+    if (lock_fd >= 0) ::close(lock_fd);  // after the removal: no second import clears it first
   }
+  int lock_fd = -1;  // work_path, flock'ed while this writer builds there
   Status begin() {
     int rc = mdb_txn_begin(env, nullptr, 0, &txn);
     return mdb_status(rc, "write transaction");
@@ -1239,6 +1243,25 @@ bool is_voltree_store(const std::string& path) {
 
 namespace {
 
+// An import holds an exclusive flock on its PATH.partial/ while it builds there, released
+// when the process ends however it ends. The lock tells a leftover of a killed import from
+// the directory of one still running (a second shell, another user of the workstation),
+// which the second import would otherwise delete as stale, failing both. Returns the fd,
+// or Unavailable when another process holds the lock.
+Result<int> lock_partial_store(const std::string& partial, const std::string& path) {
+  const int fd = ::open(partial.c_str(), O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
+  if (fd < 0) return Status::IoError(partial + ": " + std::strerror(errno));
+  if (::flock(fd, LOCK_EX | LOCK_NB) != 0) {
+    const int err = errno;
+    ::close(fd);
+    if (err == EWOULDBLOCK)
+      return Status::Unavailable(path + ": another import is building it (in " + partial +
+                                 "); wait for it to finish, or import to another path");
+    return Status::IoError(partial + ": flock: " + std::strerror(err));
+  }
+  return fd;
+}
+
 // PATH.partial may be left by an import that was killed: a directory holding at most
 // LMDB's two files and the scratch file of a format-5 import (and its lock). Anything else
 // there is not ours to delete.
@@ -1283,10 +1306,16 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
   Impl& im = *w->impl_;
   im.final_path = path;
   im.format_version = format_version;
-  RETURN_IF_ERROR(remove_stale_partial_store(path + ".partial"));
-  im.work_path = path + ".partial";
-  if (!fs::create_directories(im.work_path, ec) || ec)
-    return Status::IoError(im.work_path + ": " + (ec ? ec.message() : "cannot create"));
+  const std::string partial = path + ".partial";
+  if (::lstat(partial.c_str(), &st) == 0 && S_ISDIR(st.st_mode)) {
+    ASSIGN_OR_RETURN(const int held, lock_partial_store(partial, path));  // a running import's: refused
+    ::close(held);
+  }
+  RETURN_IF_ERROR(remove_stale_partial_store(partial));
+  if (!fs::create_directories(partial, ec) || ec)
+    return Status::IoError(partial + ": " + (ec ? ec.message() : "cannot create"));
+  im.work_path = partial;  // from here on, the writer's to remove
+  ASSIGN_OR_RETURN(im.lock_fd, lock_partial_store(partial, path));
   // NOSYNC while building: the store only becomes valid after the final sync and rename.
   if (im.packed()) {
     const int rc = open_env_shrinking(&im.env, im.scratch_file(), MDB_NOSYNC | MDB_NOSUBDIR, kNumDbs);

@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 
 #include "storage/output_path.h"
+#include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tests/storage/storage_test_util.h"
 #include "tests/nifti_test_file.h"
@@ -165,6 +166,30 @@ TEST(Trust, ScratchPathsThatAreNotOursAreNeitherUsedNorDeleted) {
   // A leftover of a killed import (LMDB files only) is cleared.
   fs::create_directories(dir / "s.voltree.partial");
   testing::write_file(dir / "s.voltree.partial/data.mdb", {'x'});
+  Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree"));
+  EXPECT_EQ(r.rc, 0) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "s.voltree.partial"));
+}
+
+// Two imports to one path at once (two shells, two users of a workstation): the second
+// took the first one's PATH.partial for a leftover and deleted it, and both failed with
+// "level file: short read" and "No such file or directory". Now the second is refused with
+// the reason and the first goes on; once the first is gone, its leftover is cleared.
+TEST(Trust, ASecondImportOfTheSamePathIsRefusedWhileTheFirstBuilds) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  {
+    auto first = StoreWriter::Create(dir / "s.voltree", /*overwrite=*/false);
+    ASSERT_TRUE(first.ok()) << first.status().ToString();
+    ASSERT_TRUE(fs::is_directory(dir / "s.voltree.partial"));
+    Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree"));
+    EXPECT_EQ(r.rc, 1) << r.out;
+    EXPECT_NE(r.out.find("another import is building it"), std::string::npos) << r.out;
+    EXPECT_TRUE(fs::is_directory(dir / "s.voltree.partial"));
+    std::error_code ec;
+    EXPECT_FALSE(fs::is_empty(dir / "s.voltree.partial", ec)) << "the first import's files are kept";
+    EXPECT_FALSE(fs::exists(dir / "s.voltree"));
+  }
   Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree"));
   EXPECT_EQ(r.rc, 0) << r.out;
   EXPECT_FALSE(fs::exists(dir / "s.voltree.partial"));
