@@ -767,6 +767,10 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   // daemon opens). LMDB raises it to the committed pages if the file is shorter.
   std::error_code size_ec;
   const uintmax_t data_bytes = fs::file_size(fs::path(path) / "data.mdb", size_ec);
+  // LMDB takes an empty file for a new environment and fails writing its meta pages
+  // through the read-only descriptor ("Bad file descriptor"): say what it is.
+  if (!size_ec && data_bytes == 0)
+    return Status::Corruption(path + ": data.mdb is empty (0 bytes): not a whole store (an interrupted copy?)");
   auto open_env = [&](unsigned extra) {
     if (im.env) mdb_env_close(im.env);
     im.env = nullptr;

@@ -456,6 +456,20 @@ TEST(Store, OpenRejectsMissingAndNonStores) {
   EXPECT_TRUE(b.status().IsCorruption()) << b.status().ToString();
 }
 
+// A data.mdb cut to 0 bytes (a copy that was interrupted, a full disk) was "I/O error: Bad
+// file descriptor": LMDB took the empty file for a new environment and failed to write its
+// meta pages through the read-only descriptor. It is damage, said as such.
+TEST(Store, AnEmptyDataFileIsCorruptionNamingIt) {
+  TempDir dir;
+  ASSERT_TRUE(import_damage_store(dir));
+  std::filesystem::resize_file(dir / "v.voltree/data.mdb", 0);
+  auto s = Store::Open(dir / "v.voltree");
+  ASSERT_FALSE(s.ok());
+  EXPECT_TRUE(s.status().IsCorruption()) << s.status().ToString();
+  EXPECT_NE(s.status().message().find("data.mdb is empty"), std::string::npos) << s.status().ToString();
+  EXPECT_EQ(std::filesystem::file_size(dir / "v.voltree/data.mdb"), 0u) << "opened read-only, never written";
+}
+
 TEST(Import, BadInputLeavesNoStore) {
   TempDir dir;
   std::vector<char> bytes(1000, 1);
