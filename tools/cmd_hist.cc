@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <nlohmann/json.hpp>
 
 #include "cli/cli.h"
@@ -129,7 +130,7 @@ int run_hist(int argc, char** argv) {
   app.add_option("--tf", tf_name, "draw this transfer function (preset or ParaView JSON) over the PNG");
   app.add_option("--bins", bins, "even bins over the value range")->check(CLI::Range(1, 4096));
   app.add_option("--level", level, "tree level to count (0 = root; default: the deepest with <= 4096 nodes)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(CLI::Range(0, std::numeric_limits<int>::max(), "NONNEGATIVE"));
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("hist", &path, time_step)) return *rc;
   if (!tf_name.empty() && png.empty()) return cli::usage_error(app, "--tf draws over the PNG: give -o FILE.png too");

@@ -161,6 +161,26 @@ TEST(ExitCodes, MalformedSizesAreUsageErrors) {
   EXPECT_NE(r.err.find("--size"), std::string::npos) << r.err;
 }
 
+// A negative --time (or hist --level) is a usage error of one short line; it printed the
+// range's upper end, DBL_MAX, in full (309 digits).
+TEST(ExitCodes, ANegativeTimeStepIsAShortUsageError) {
+  TempDir dir;
+  int checked = 0;
+  for (const auto& c : cases(dir)) {
+    Ran help = run_captured(dir, binary_for(c.command) + " --help");
+    if (help.out.find("--time") == std::string::npos) continue;
+    Ran r = run_captured(dir, binary_for(c.command) + " " + c.missing_file + " --time -1");
+    EXPECT_EQ(r.rc, 2) << c.command << ": " << r.err;
+    EXPECT_NE(r.err.find("--time"), std::string::npos) << c.command << ": " << r.err;
+    EXPECT_LT(r.err.size(), 200u) << c.command << ": " << r.err;
+    ++checked;
+  }
+  EXPECT_GE(checked, 10);
+  Ran r = run_captured(dir, voltree_bin() + " hist " + (dir / "x.voltree") + " --level -1");
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_LT(r.err.size(), 200u) << r.err;
+}
+
 // Thread counts are bounded as voltreed's --workers: -1 was taken as "all cores", and a
 // large count allocated a scratch per thread (--threads 100000: 24 GiB, OOM-killed).
 TEST(ExitCodes, ThreadCountsOutOfRangeAreUsageErrors) {
