@@ -3,6 +3,7 @@
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <cstring>
+#include <limits>
 #include <unistd.h>
 
 #include "cli/cli.h"
@@ -26,7 +27,8 @@ int run_export(int argc, char** argv) {
   int time_step = -1;
   add_time_option(app, &time_step);
   app.add_option("-o,--output", out, "raw file to write")->required();
-  app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)");
+  app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)")
+      ->check(CLI::Range(0, std::numeric_limits<int>::max(), "NONNEGATIVE"));  // -5 was the leaves
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("export", &path, time_step)) return *rc;

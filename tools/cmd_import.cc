@@ -69,28 +69,28 @@ int run_import(int argc, char** argv) {
   raw.decode_threads = threads;  // a folder of TIFFs decodes on the import's threads
   if (!dims.empty()) {
     raw.dims = parse_dims(dims);
-    if (!raw.dims) return fail("import", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));
+    if (!raw.dims) return cli::usage_error(app, "--dims '" + dims + "': expected XxYxZ, each side >= 1");
   }
   if (!type.empty()) {
     raw.dtype = parse_dtype(type);
-    if (!raw.dtype) return fail("import", Status::InvalidArgument("--type '" + type + "': expected " + dtype_choices()));
+    if (!raw.dtype) return cli::usage_error(app, "--type '" + type + "': expected " + dtype_choices());
   }
   if (!spacing.empty()) {
     double x, y, z;
     char c1, c2;
     if (std::sscanf(spacing.c_str(), "%lf%c%lf%c%lf", &x, &c1, &y, &c2, &z) != 5 || x <= 0 || y <= 0 || z <= 0)
-      return fail("import", Status::InvalidArgument("--spacing '" + spacing + "': expected XxYxZ in mm"));
+      return cli::usage_error(app, "--spacing '" + spacing + "': expected XxYxZ in mm, each > 0");
     raw.spacing = Vec3{x, y, z};
   }
   ImportOptions opt;
   auto b = parse_dims(block, true);
-  if (!b) return fail("import", Status::InvalidArgument("--block '" + block + "': expected N or XxYxZ"));
+  if (!b) return cli::usage_error(app, "--block '" + block + "': expected N or XxYxZ");
   opt.block = *b;
   opt.threshold = threshold;
   opt.store_apron = opt_store_apron;
   if (quantize == "uniform") opt.quantize = Quantizer::Mode::kUniform;
   else if (quantize == "histogram") opt.quantize = Quantizer::Mode::kHistogram;
-  else return fail("import", Status::InvalidArgument("--quantize must be uniform or histogram"));
+  else return cli::usage_error(app, "--quantize: expected uniform or histogram, got '" + quantize + "'");
   opt.zstd_level = level;
   uint64_t memory_bytes = 0;
   if (!cli::size_option(app, "--memory", memory, &memory_bytes)) return 2;

@@ -34,13 +34,13 @@ int run_synth(int argc, char** argv) {
 
   SynthOptions opt;
   auto k = parse_synth_kind(kind);
-  if (!k) return fail("synth", Status::InvalidArgument("unknown KIND '" + kind + "': expected rm, noise or marschner-lobb"));
+  if (!k) return cli::usage_error(app, "unknown KIND '" + kind + "': expected rm, noise or marschner-lobb");
   opt.kind = *k;
   auto d = parse_dims(dims);
-  if (!d) return fail("synth", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));
+  if (!d) return cli::usage_error(app, "--dims '" + dims + "': expected XxYxZ, each side >= 1");
   opt.dims = *d;
   auto t = parse_dtype(type);
-  if (!t) return fail("synth", Status::InvalidArgument("--type '" + type + "': expected " + dtype_choices()));
+  if (!t) return cli::usage_error(app, "--type '" + type + "': expected " + dtype_choices());
   opt.dtype = *t;
   opt.seed = seed;
 

@@ -28,7 +28,7 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
   app.add_option("--size", f->size_text, "image size WxH")->capture_default_str();
   app.add_flag("--shading", f->shading, "gradient shading (headlight)");
   app.add_option("--socket", f->socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
-  app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (>= 1)")
+  app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (1-64)")
       ->capture_default_str();
   app.add_option("--batch", f->batch, "blocks per draw call (0: one call)")->capture_default_str();
   add_gpu_pool_option(app, &f->gpu_pool_text);
@@ -68,13 +68,16 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
   }
   const auto reading = resolve_reading(f->reading);
   if (!reading.ok()) return cli::usage_error(app, reading.status().message());
-  if (f->budget < 0) return fail(command, Status::InvalidArgument("--budget must be >= 0"));
+  // Malformed values are usage errors (2), as voltree view says them, before any work.
+  if (f->budget < 0) return cli::usage_error(app, "--budget must be >= 0");
   if (f->stream_blocks < 0) return cli::usage_error(app, "--stream-blocks must be >= 0");
+  if (!(f->rate >= 1.0) || f->rate > 64) return cli::usage_error(app, "--sampling-rate must be in [1, 64]");
+  if (f->batch < 0) return cli::usage_error(app, "--batch must be >= 0");
   if (!resolve_gpu_pool(app, f->gpu_pool_text, &plan->options.render.pool_bytes)) return 2;
   if (!resolve_tables_cache(app, f->tables_cache_text, &plan->options.tables_cache_bytes)) return 2;
   plan->options.stream_blocks = f->stream_blocks;
   auto view = render::parse_view(f->view_text);
-  if (!view.ok()) return fail(command, view.status());
+  if (!view.ok()) return cli::usage_error(app, view.status().message());
   auto tf = TransferFunction::Load(f->tf_name);
   if (!tf.ok()) return fail(command, tf.status());
   plan->tf = std::move(tf).value();

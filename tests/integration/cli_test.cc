@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <filesystem>
 #include <regex>
 #include <set>
 #include <sstream>
@@ -159,6 +160,38 @@ TEST(ExitCodes, MalformedSizesAreUsageErrors) {
                             " --tf ct-bone --size 0x10 -o " + (dir / "x.png"));
   EXPECT_EQ(r.rc, 2) << r.err;
   EXPECT_NE(r.err.find("--size"), std::string::npos) << r.err;
+}
+
+// A malformed value of a flag is a usage error (2, the flag named), as the README says and
+// as voltree view already had it: these were failures (1), export --level -5 a success.
+TEST(ExitCodes, MalformedValuesAreUsageErrors) {
+  TempDir dir;
+  const std::string raw = samples_dir() + "/cranium.raw", store = dir / "x.voltree";
+  const std::string import = voltree_bin() + " import " + raw + " -o " + store + " ";
+  const std::string render = voltree_bin() + " render " + store + " --tf ct-bone -o " + (dir / "x.png") + " ";
+  const std::string synth = voltree_bin() + " synth ";
+  const std::vector<std::pair<std::string, std::string>> malformed = {
+      {import + "--dims abc --type i16", "--dims"},
+      {import + "--dims 256x256x108 --type i17", "--type"},
+      {import + "--dims 256x256x108 --type i16 --spacing 1x1", "--spacing"},
+      {import + "--dims 256x256x108 --type i16 --block 3x", "--block"},
+      {import + "--dims 256x256x108 --type i16 --quantize median", "--quantize"},
+      {synth + "smoke --dims 8x8x8 -o " + (dir / "s.raw"), "KIND"},
+      {synth + "rm --dims 8x8 -o " + (dir / "s.raw"), "--dims"},
+      {synth + "rm --dims 8x8x8 --type u9 -o " + (dir / "s.raw"), "--type"},
+      {render + "--budget -1", "--budget"},
+      {render + "--sampling-rate 0", "--sampling-rate"},
+      {render + "--batch -1", "--batch"},
+      {render + "--view 30,15,0", "--view"},
+      {voltree_bin() + " export " + store + " --level -5 -o " + (dir / "x.raw"), "--level"},
+  };
+  for (const auto& [cmd, flag] : malformed) {
+    Ran r = run_captured(dir, cmd);
+    EXPECT_EQ(r.rc, 2) << cmd << ": " << r.err;
+    EXPECT_NE(r.err.find(flag), std::string::npos) << cmd << ": " << r.err;
+    EXPECT_NE(r.err.find("--help"), std::string::npos) << cmd << ": " << r.err;
+  }
+  EXPECT_FALSE(std::filesystem::exists(store));
 }
 
 // A negative --time (or hist --level) is a usage error of one short line; it printed the

@@ -133,12 +133,15 @@ TEST(CmdRender, BadInputsAreClearErrors) {
     EXPECT_EQ(r.code, 2) << flag;
     EXPECT_NE(r.err.find(std::string(flag).substr(0, std::string(flag).find(' '))), std::string::npos) << r.err;
   }
+  // A malformed --view is a usage error, as voltree view has it (its line and the pointer
+  // to --help).
   auto view = run_voltree("render " + store + " --tf ct-bone --view 10,100" + o);
-  EXPECT_EQ(view.code, 1);
+  EXPECT_EQ(view.code, 2);
   EXPECT_NE(view.err.find("elevation"), std::string::npos);
+  EXPECT_NE(view.err.find("--help"), std::string::npos);
   EXPECT_FALSE(std::filesystem::exists(out.path + "/x.png"));
-  // Every error is one line.
-  for (const auto* r : {&missing, &bad_tf, &view})
+  // Every failure is one line.
+  for (const auto* r : {&missing, &bad_tf})
     EXPECT_EQ(std::count(r->err.begin(), r->err.end(), '\n'), 1) << r->err;
 }
 
