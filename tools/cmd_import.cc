@@ -47,7 +47,7 @@ int run_import(int argc, char** argv) {
                "blocks rebuild without decoding their neighbours");
   app.add_option("--threshold", threshold, "zero detail coefficients with |d| <= T (0 = lossless)")->capture_default_str();
   app.add_option("--quantize", quantize, "non-byte data to 256 levels for the summary tables: uniform|histogram")->capture_default_str();
-  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..19)")->capture_default_str();
+  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..22)")->capture_default_str();
   app.add_option("--memory", memory,
                  "peak memory for slabs, e.g. 512M, 2G (default 1G, raised to what one slab needs up to half "
                  "the RAM; given, it is a bound)")
