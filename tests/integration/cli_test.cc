@@ -230,6 +230,22 @@ TEST(ExitCodes, ThreadCountsOutOfRangeAreUsageErrors) {
   }
 }
 
+// The range import --help gives for --zstd-level is the one it takes (it said 1..19 and
+// took 1..22).
+TEST(Help, TheZstdLevelRangeIsTheOneImportTakes) {
+  TempDir dir;
+  Ran help = run_captured(dir, voltree_bin() + " import --help");
+  std::smatch m;
+  const std::regex range(R"(zstd level for the coefficients \(1\.\.(\d+)\))");
+  ASSERT_TRUE(std::regex_search(help.out, m, range)) << help.out;
+  const int top = std::stoi(m[1]);
+  const std::string import = voltree_bin() + " import synth:rm:8x8x8 -q --zstd-level ";
+  Ran r = run_captured(dir, import + std::to_string(top) + " -o " + (dir / "top.voltree"));
+  EXPECT_EQ(r.rc, 0) << r.err;
+  r = run_captured(dir, import + std::to_string(top + 1) + " -o " + (dir / "over.voltree"));
+  EXPECT_NE(r.rc, 0) << "--zstd-level " << top + 1 << " is outside the help's range but was taken";
+}
+
 // Every flag the README's command table (and its examples) lists for a command is one that
 // the command's --help knows.
 TEST(Readme, EveryFlagItListsExists) {
