@@ -78,6 +78,10 @@ int main(int argc, char** argv) {
   o.prefetch = !no_prefetch;
   using voltree::cli::size_option;
   if (!mem.empty() && !size_option(app, "--mem", mem, &o.mem_bytes)) return 2;
+  // 0 is the unset value: a --mem 0 took 1/8 of RAM (and pre-faulted it), where --disk 0
+  // turns the disk tier off.
+  if (!mem.empty() && o.mem_bytes == 0)
+    return voltree::cli::usage_error(app, "--mem 0: the RAM tier cannot be turned off (leave --mem out for 1/8 of RAM)");
   if (o.mem_bytes == 0) o.mem_bytes = voltree::daemon::default_mem_bytes();
   if (!apron_cache.empty() && !size_option(app, "--apron-cache", apron_cache, &o.apron_cache_bytes)) {
     return 2;

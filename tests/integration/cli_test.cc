@@ -156,6 +156,10 @@ TEST(ExitCodes, MalformedSizesAreUsageErrors) {
   r = run_captured(dir, voltreed_bin() + " --mem lots " + (dir / "x.voltree"));
   EXPECT_EQ(r.rc, 2) << r.err;
   EXPECT_NE(r.err.find("--mem"), std::string::npos) << r.err;
+  // --mem 0 took the default, 1/8 of RAM (the disk tier's --disk 0 turns it off).
+  r = run_captured(dir, voltreed_bin() + " --mem 0 --socket " + (dir / "d.sock") + " " + (dir / "x.voltree"));
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_NE(r.err.find("--mem 0"), std::string::npos) << r.err;
   r = run_captured(dir, voltree_bin() + " render " + (dir / "x.voltree") +
                             " --tf ct-bone --size 0x10 -o " + (dir / "x.png"));
   EXPECT_EQ(r.rc, 2) << r.err;
