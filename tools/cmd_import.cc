@@ -148,15 +148,20 @@ int run_import(int argc, char** argv) {
   const StoreMeta& m = rep.meta;
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
   // The headline is the store's file, what the disk holds (voltree info splits it).
-  int64_t file_bytes = 0;
+  int64_t file_bytes = 0, last_step_bytes = 0;
   int64_t series_steps = 1;
+  std::string last_step = output;  // what the per-store line describes
   if (auto series = open_series(output); series.ok()) {
     series_steps = static_cast<int64_t>(series->steps.size());
     for (const std::string& step : series->steps) {
-      if (auto opened = Store::Open(step); opened.ok()) file_bytes += (*opened)->file_bytes();
+      if (auto opened = Store::Open(step); opened.ok()) {
+        last_step_bytes = (*opened)->file_bytes();
+        file_bytes += last_step_bytes;
+      }
     }
+    if (!series->steps.empty()) last_step = series->steps.back();
   } else if (auto opened = Store::Open(output); opened.ok()) {
-    file_bytes = (*opened)->file_bytes();
+    file_bytes = last_step_bytes = (*opened)->file_bytes();
   }
   const int64_t raw_bytes = m.raw_bytes * series_steps;
   const double file_ratio = file_bytes ? static_cast<double>(raw_bytes) / file_bytes : 0;
@@ -176,12 +181,16 @@ int run_import(int argc, char** argv) {
     }
     std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   } else {
+    // A series: its total first, then the last step's own line (its size, not the total's).
     if (series_steps > 1)
-      std::printf("%s: a time series of %lld steps (--time 0..%lld); the last step:\n", output.c_str(),
-                  static_cast<long long>(series_steps), static_cast<long long>(series_steps - 1));
+      std::printf("%s: a time series of %lld steps (--time 0..%lld), %.2f MiB on disk, %.2fx smaller than the raw "
+                  "volumes; the last step:\n",
+                  output.c_str(), static_cast<long long>(series_steps), static_cast<long long>(series_steps - 1),
+                  file_bytes / 1048576.0, file_ratio);
+    const double step_ratio = last_step_bytes ? static_cast<double>(m.raw_bytes) / last_step_bytes : 0;
     std::printf("%s: %.2f MiB on disk, %.2fx smaller than the raw volume, %s (coefficients %.2fx, tables "
                 "%.2f%% of raw); %s %s, %d levels, %lld nodes (%lld empty), %.2fs\n",
-                output.c_str(), file_bytes / 1048576.0, file_ratio, m.threshold > 0 ? "lossy" : "lossless",
+                last_step.c_str(), last_step_bytes / 1048576.0, step_ratio, m.threshold > 0 ? "lossy" : "lossless",
                 ratio, 100.0 * m.table_bytes / m.raw_bytes, m.dims.ToString().c_str(), dtype_name(m.dtype),
                 m.levels, static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), rep.seconds);
   }

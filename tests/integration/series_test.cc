@@ -119,6 +119,20 @@ TEST(Series, AFolderOfVolumesIsASeriesInNaturalOrder) {
   int rc = 0;
   auto out = capture(voltree_bin() + " import " + (dir / "steps") + " -q --block 16 -o " + (dir / "s.voltree") + " 2>&1", &rc);
   ASSERT_EQ(rc, 0) << out;
+  // The summary gives the series' size, then the last step's own (it printed the series'
+  // total under "the last step:").
+  {
+    const std::string step_json = capture(voltree_bin() + " info " + (dir / "s.voltree") + " --time 2 --json", &rc);
+    ASSERT_EQ(rc, 0) << step_json;
+    const auto series_json = nlohmann::json::parse(capture(voltree_bin() + " info " + (dir / "s.voltree") + " --json", &rc));
+    char step[512], total[512];
+    std::snprintf(step, sizeof step, "%s: %.2f MiB on disk", (dir / "s.voltree/t0002.voltree").c_str(),
+                  nlohmann::json::parse(step_json)["file_bytes"].get<double>() / 1048576.0);
+    std::snprintf(total, sizeof total, "a time series of 3 steps (--time 0..2), %.2f MiB on disk",
+                  series_json["total_file_bytes"].get<double>() / 1048576.0);
+    EXPECT_NE(out.find(step), std::string::npos) << step << "\n" << out;
+    EXPECT_NE(out.find(total), std::string::npos) << total << "\n" << out;
+  }
   out = capture(voltree_bin() + " export " + (dir / "s.voltree") + " --time 2 -o " + (dir / "x.raw") + " 2>&1", &rc);
   ASSERT_EQ(rc, 0) << out;
   EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(2)) << "step 2 is vol10";
