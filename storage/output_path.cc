@@ -71,6 +71,11 @@ Status check_not_an_input(const std::vector<std::string>& inputs, const std::str
   return Status::Ok();
 }
 
+Status check_output_path(const std::string& output, const std::vector<std::string>& inputs) {
+  RETURN_IF_ERROR(check_output_file(output, "--output"));
+  return check_not_an_input(inputs, output);
+}
+
 Status remove_stale_partial_file(const std::string& partial) {
   struct stat st;
   if (::lstat(partial.c_str(), &st) != 0) return Status::Ok();

@@ -25,6 +25,10 @@ bool same_or_inside(const std::string& path, const std::string& other);
 // when `output` lies inside an input that is a directory (a store exported into itself).
 Status check_not_an_input(const std::vector<std::string>& inputs, const std::string& output);
 
+// Both of the above for a file `output` (an option's, e.g. an image) that a command
+// writes after reading `inputs`; the message names the option as --output.
+Status check_output_path(const std::string& output, const std::vector<std::string>& inputs);
+
 // Removes a stale scratch file (OUT.partial left by a killed command) if it is a regular
 // file; refuses anything else there. Ok when nothing is there.
 Status remove_stale_partial_file(const std::string& partial);

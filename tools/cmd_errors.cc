@@ -10,6 +10,7 @@
 #include "cli/cli.h"
 #include "storage/errors.h"
 #include "storage/errors_reference.h"
+#include "storage/output_path.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
@@ -57,6 +58,10 @@ int run_errors(int argc, char** argv) {
     return 2;
   }
 
+  if (!nodes_path.empty()) {
+    if (Status out = check_output_file(nodes_path, "--nodes"); !out.ok()) return fail("errors", out);
+    if (Status out = check_not_an_input({path}, nodes_path); !out.ok()) return fail("errors", out);
+  }
   auto tf = TransferFunction::Load(tf_name);
   if (!tf.ok()) return fail("errors", tf.status());
   auto store = Store::Open(path);

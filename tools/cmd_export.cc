@@ -45,8 +45,7 @@ int run_export(int argc, char** argv) {
   // Written to OUT.partial and renamed into place, as import and synth do: a failed
   // export never leaves a half file under the real name. OUT may replace only a regular
   // file, and never the store itself (or a file inside it).
-  Status ok = check_output_file(out, "--output");
-  if (ok.ok()) ok = check_not_an_input({path}, out);
+  Status ok = check_output_path(out, {path});
   const std::string partial = out + ".partial";
   if (ok.ok()) ok = remove_stale_partial_file(partial);
   if (!ok.ok()) return fail("export", ok);

@@ -9,6 +9,7 @@
 
 #include "cli/cli.h"
 #include "render/image.h"
+#include "storage/output_path.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "storage/value_histogram.h"
@@ -134,6 +135,9 @@ int run_hist(int argc, char** argv) {
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("hist", &path, time_step)) return *rc;
   if (!tf_name.empty() && png.empty()) return cli::usage_error(app, "--tf draws over the PNG: give -o FILE.png too");
+  if (!png.empty()) {
+    if (Status out = check_output_path(png, {path}); !out.ok()) return fail("hist", out);
+  }
 
   std::optional<TransferFunction> tf;
   if (!tf_name.empty()) {

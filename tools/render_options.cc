@@ -5,6 +5,7 @@
 #include "cli/cli.h"
 #include "render/camera.h"
 #include "storage/errors.h"
+#include "storage/output_path.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
@@ -78,6 +79,9 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
   plan->options.stream_blocks = f->stream_blocks;
   auto view = render::parse_view(f->view_text);
   if (!view.ok()) return cli::usage_error(app, view.status().message());
+  // As export's: the image replaces only a regular file, never the store or a file in it
+  // (-o STORE/data.mdb overwrote the store it had just read).
+  if (Status out = check_output_path(f->out, {f->store_path}); !out.ok()) return fail(command, out);
   auto tf = TransferFunction::Load(f->tf_name);
   if (!tf.ok()) return fail(command, tf.status());
   plan->tf = std::move(tf).value();

@@ -195,6 +195,26 @@ TEST(Trust, ASecondImportOfTheSamePathIsRefusedWhileTheFirstBuilds) {
   EXPECT_FALSE(fs::exists(dir / "s.voltree.partial"));
 }
 
+// render -o STORE/data.mdb overwrote the store it had just read with a PNG (and hist -o,
+// errors --nodes likewise): their outputs are checked as export's, before any work.
+TEST(Trust, ImagesAndTablesAreNeverWrittenOverTheStore) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
+  const std::string store = q(dir / "s.voltree"), inside = q(dir / "s.voltree/data.mdb");
+  const auto bytes = testing::read_file(dir / "s.voltree/data.mdb");
+  for (const std::string& cmd : {"render " + store + " --tf ct-bone --size 16x16 -o " + inside,
+                                 "hist " + store + " -o " + inside,
+                                 "errors " + store + " --tf ct-bone --repeat 1 --nodes " + inside,
+                                 "render " + store + " --tf ct-bone --size 16x16 -o /dev/null"}) {
+    Cmd r = run(cmd);
+    EXPECT_EQ(r.rc, 1) << cmd << ": " << r.out;
+    EXPECT_NE(r.out.find("refusing"), std::string::npos) << cmd << ": " << r.out;
+    EXPECT_TRUE(testing::read_file(dir / "s.voltree/data.mdb") == bytes) << cmd << " changed the store";
+  }
+  EXPECT_EQ(run("verify " + store).rc, 0);
+}
+
 TEST(Trust, ExportRefusesANonRegularOutputAndTheStoreItself) {
   TempDir dir;
   const std::string in = small_raw(dir, "in.raw");
