@@ -348,6 +348,10 @@ int run_compare(int argc, char** argv) {
                                      size_text + "'");
   }
 
+  // Malformed values are usage errors before any work, as render's (tools/render_options.cc).
+  if (sampling_rate != 0 && (!(sampling_rate >= 1.0) || sampling_rate > 64))
+    return cli::usage_error(app, "--sampling-rate must be in [1, 64]");
+  if (auto v = render::parse_view(view_text); !v.ok()) return cli::usage_error(app, v.status().message());
   std::vector<int64_t> budgets;
   if (!parse_budgets(budgets_text, &budgets)) {
     std::fprintf(stderr, "voltree compare: --budgets: expected integers >= 0 separated by commas, e.g. 50,150,400, got '%s'\n",

@@ -174,6 +174,7 @@ TEST(ExitCodes, MalformedValuesAreUsageErrors) {
   const std::string import = voltree_bin() + " import " + raw + " -o " + store + " ";
   const std::string render = voltree_bin() + " render " + store + " --tf ct-bone -o " + (dir / "x.png") + " ";
   const std::string synth = voltree_bin() + " synth ";
+  const std::string compare = voltree_bin() + " compare " + store + " --tf ct-bone --budgets 10 -o " + (dir / "cmp") + " ";
   const std::vector<std::pair<std::string, std::string>> malformed = {
       {import + "--dims abc --type i16", "--dims"},
       {import + "--dims 256x256x108 --type i17", "--type"},
@@ -188,6 +189,8 @@ TEST(ExitCodes, MalformedValuesAreUsageErrors) {
       {render + "--batch -1", "--batch"},
       {render + "--view 30,15,0", "--view"},
       {voltree_bin() + " export " + store + " --level -5 -o " + (dir / "x.raw"), "--level"},
+      {compare + "--view 30,15,0", "--view"},
+      {compare + "--sampling-rate 0.5", "--sampling-rate"},
   };
   for (const auto& [cmd, flag] : malformed) {
     Ran r = run_captured(dir, cmd);
