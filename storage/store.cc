@@ -752,7 +752,12 @@ uint64_t Store::fingerprint() const {
 
 Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   std::error_code ec;
-  if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such store");
+  if (!fs::is_directory(path, ec)) {
+    // A file there (a volume given where a store was meant) is not "no such store".
+    if (fs::exists(path, ec))
+      return Status::NotFound(path + ": not a store (a file; a store is the directory voltree import makes)");
+    return Status::NotFound(path + ": no such store");
+  }
   if (is_series(path)) return resolve_step(path, std::nullopt).status();  // "give --time 0..N-1"
   if (!fs::exists(fs::path(path) / "data.mdb", ec))
     return Status::Corruption(path + ": not a voltree store (no data.mdb)");

@@ -454,6 +454,11 @@ TEST(Store, OpenRejectsMissingAndNonStores) {
   std::filesystem::create_directories(dir / "empty.voltree");
   auto b = Store::Open(dir / "empty.voltree");
   EXPECT_TRUE(b.status().IsCorruption()) << b.status().ToString();
+  // A file given for a store (voltree info ct.raw) is not "no such store".
+  testing::write_file(dir / "ct.raw", {'x'});
+  auto c = Store::Open(dir / "ct.raw");
+  EXPECT_TRUE(c.status().IsNotFound()) << c.status().ToString();
+  EXPECT_NE(c.status().message().find("not a store (a file"), std::string::npos) << c.status().ToString();
 }
 
 // A data.mdb cut to 0 bytes (a copy that was interrupted, a full disk) was "I/O error: Bad
