@@ -1,7 +1,9 @@
 #include "cli/cli.h"
 
 #include <cstdio>
+#include <string>
 
+#include "storage/store.h"
 #include "storage/types.h"
 
 #ifndef VOLTREE_VERSION
@@ -10,7 +12,13 @@
 
 namespace voltree::cli {
 
-const char* version() { return VOLTREE_VERSION " (store formats 2-4)"; }
+const char* version() {
+  // From the store's own constants: a literal here said 2-4 while the build read 2-6.
+  static const std::string v = std::string(VOLTREE_VERSION) + " (store formats " +
+                               std::to_string(kOldestReadableFormatVersion) + "-" +
+                               std::to_string(kStoreFormatVersion) + ")";
+  return v.c_str();
+}
 
 std::optional<int> parse(CLI::App& app, int argc, char** argv) {
   if (app.get_name().empty() && argc > 0) app.name(argv[0]);

@@ -13,7 +13,8 @@
 
 namespace voltree::cli {
 
-// "0.1.0 (store formats 2-4)": what --version prints after the program's name.
+// "0.1.0 (store formats 2-6)": what --version prints after the program's name (the formats
+// this build reads, from storage/store.h).
 const char* version();
 
 // Adds --version to `app` and parses. Nullopt: go on. Otherwise the exit code to return at

@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "integration/daemon_harness.h"
+#include "storage/store.h"
 
 namespace voltree {
 namespace {
@@ -144,6 +145,12 @@ TEST(ExitCodes, HelpAndVersionSucceed) {
   Ran v = run_captured(dir, voltree_bin() + " --version");
   EXPECT_EQ(v.rc, 0);
   EXPECT_EQ(v.out.rfind("voltree ", 0), 0u) << v.out;
+  // The store formats it names are the ones this build reads (it said 2-4 while reading 2-6).
+  const std::string formats = "(store formats " + std::to_string(kOldestReadableFormatVersion) + "-" +
+                              std::to_string(kStoreFormatVersion) + ")";
+  EXPECT_NE(v.out.find(formats), std::string::npos) << v.out;
+  Ran d = run_captured(dir, voltreed_bin() + " --version");
+  EXPECT_NE(d.out.find(formats), std::string::npos) << d.out;
 }
 
 TEST(ExitCodes, MalformedSizesAreUsageErrors) {
