@@ -20,6 +20,11 @@ const char* version() {
   return v.c_str();
 }
 
+CLI::Validator NonEmptyPath() {
+  return CLI::Validator([](std::string& path) { return path.empty() ? std::string("an empty path") : std::string(); },
+                        "");
+}
+
 std::optional<int> parse(CLI::App& app, int argc, char** argv) {
   if (app.get_name().empty() && argc > 0) app.name(argv[0]);
   app.set_version_flag("--version", std::string(app.get_name()) + " " + version());

@@ -25,6 +25,10 @@ std::optional<int> parse(CLI::App& app, int argc, char** argv);
 // Prints "PROGRAM: message" and "run 'PROGRAM --help' for the options" on stderr; returns 2.
 int usage_error(const CLI::App& app, const std::string& message);
 
+// For an option naming a path to write (-o): an empty one (-o '', an unset shell variable)
+// is a usage error at parse, not an "I/O error: : rename failed" after the work.
+CLI::Validator NonEmptyPath();
+
 // A byte size option ("512M", "2g", "1.5GiB", "2T"): true and *out set, or false after
 // printing a usage error naming the option.
 bool size_option(const CLI::App& app, const char* option, std::string_view text, uint64_t* out);

@@ -340,7 +340,8 @@ int run_compare(int argc, char** argv) {
                  "the budget whose cuts blocks_per_level.png shows (default: the middle one)");
   add_gpu_pool_option(app, &gpu_pool_text);
   app.add_flag("--json", json_out, "print one JSON object (the summary and every row)");
-  app.add_option("-o,--output", out_dir, "output folder (created)")->required();
+  app.add_option("-o,--output", out_dir, "output folder (created)")
+      ->check(cli::NonEmptyPath())->required();
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("compare", &store_path, time_step)) return *rc;
   if (!parse_wxh(size_text)) {

@@ -17,7 +17,8 @@ int run_diff(int argc, char** argv) {
   bool json = false;
   app.add_option("A", a_path, "first PNG")->required();
   app.add_option("B", b_path, "second PNG")->required();
-  app.add_option("-o,--output", out, "write a colour-mapped ΔE image (PNG)");
+  app.add_option("-o,--output", out, "write a colour-mapped ΔE image (PNG)")
+      ->check(cli::NonEmptyPath());
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
 

@@ -26,7 +26,7 @@ int run_export(int argc, char** argv) {
   app.add_option("STORE", path, "store directory")->required();
   int time_step = -1;
   add_time_option(app, &time_step);
-  app.add_option("-o,--output", out, "raw file to write")->required();
+  app.add_option("-o,--output", out, "raw file to write")->check(cli::NonEmptyPath())->required();
   app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)")
       ->check(CLI::Range(0, std::numeric_limits<int>::max(), "NONNEGATIVE"));  // -5 was the leaves
   app.add_flag("-q,--quiet", quiet, "no progress bar");

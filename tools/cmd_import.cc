@@ -34,7 +34,8 @@ int run_import(int argc, char** argv) {
                  "(a page per plane), a folder of numbered TIFFs or of volumes (a time series), a DICOM series "
                  "(its folder, or one of its files); or synth:KIND:WxHxD (e.g. synth:rm:2048x2048x2048)")->required();
   app.add_option("--series", series, "DICOM: the Series Instance UID to read from a folder of several series");
-  app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
+  app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")
+      ->check(cli::NonEmptyPath())->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
   app.add_option("--type", type, std::string("raw and synth: voxel type ") + dtype_choices() + " (synth: default u8)");
   app.add_option("--seed", seed, "synth: random seed (as voltree synth --seed)")->capture_default_str();

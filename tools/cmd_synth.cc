@@ -22,7 +22,8 @@ int run_synth(int argc, char** argv) {
   bool json = false, quiet = false;
   app.add_option("KIND", kind, "rm | noise | marschner-lobb")->required();
   app.add_option("--dims", dims, "dimensions XxYxZ (x fastest), any sizes")->required();
-  app.add_option("-o,--output", output, "raw file to write (OUT.raw; OUT.nhdr is written beside it)")->required();
+  app.add_option("-o,--output", output, "raw file to write (OUT.raw; OUT.nhdr is written beside it)")
+      ->check(cli::NonEmptyPath())->required();
   app.add_option("--type", type, std::string("voxel type ") + dtype_choices())->capture_default_str();
   app.add_option("--seed", seed, "random seed")->capture_default_str();
   app.add_option("--threads", threads, "generator threads (0 = all cores)")

@@ -208,6 +208,21 @@ TEST(ExitCodes, MalformedValuesAreUsageErrors) {
   EXPECT_FALSE(std::filesystem::exists(store));
 }
 
+// An empty output path (-o '', an unset shell variable) is a usage error at parse; import
+// and export did all their work and then failed with "I/O error: : rename failed".
+TEST(ExitCodes, AnEmptyOutputPathIsAUsageError) {
+  TempDir dir;
+  const std::string store = dir / "x.voltree";
+  const std::vector<std::string> commands = {" import synth:rm:8x8x8", " synth rm --dims 8x8x8", " export " + store,
+                                             " render " + store + " --tf ct-bone", " hist " + store,
+                                             " compare " + store + " --tf ct-bone --budgets 1"};
+  for (const std::string& cmd : commands) {
+    Ran r = run_captured(dir, "cd " + dir.path() + " && " + voltree_bin() + cmd + " -o ''");
+    EXPECT_EQ(r.rc, 2) << cmd << ": " << r.err;
+    EXPECT_NE(r.err.find("empty path"), std::string::npos) << cmd << ": " << r.err;
+  }
+}
+
 // A negative --time (or hist --level) is a usage error of one short line; it printed the
 // range's upper end, DBL_MAX, in full (309 digits).
 TEST(ExitCodes, ANegativeTimeStepIsAShortUsageError) {
