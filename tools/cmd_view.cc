@@ -98,6 +98,9 @@ Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
       long long n = 0;
       if (w.rfind("tf=", 0) == 0) {
         step.tf = w.substr(3);
+        // Loaded now, so that a bad name fails before the window opens, at its line (it
+        // failed at its step, after the steps before it were drawn, naming no line).
+        if (auto tf = TransferFunction::Load(step.tf); !tf.ok()) return tf.status().WithContext(where + w);
       } else if (w.rfind("time=", 0) == 0) {
         if (!whole_number(w.substr(5), &n) || n > (1 << 30)) {
           return Status::InvalidArgument(where + "expected time=T with T >= 0, got '" + w + "'");

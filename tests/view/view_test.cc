@@ -607,6 +607,23 @@ TEST(View, ATimeSeriesShowsEachStepAndPrefetchesItsNeighbours) {
   EXPECT_GE(finals[2]["prefetched"].get<int>(), 2 * cut) << finals[2].dump();
 }
 
+// A replay step's tf=NAME is checked when the file is read, before the window opens (or
+// the display is looked for), and the error names its line; it failed at that step, after
+// the steps before it were drawn.
+TEST(View, AReplaysUnknownTransferFunctionFailsAtItsLineBeforeTheWindowOpens) {
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  { std::ofstream(dir / "replay.txt") << "30,15,1\n60,15,1 tf=no-such-tf\n"; }
+  const std::string err = dir / "err";
+  const int rc = run("env -u DISPLAY -u WAYLAND_DISPLAY " + voltree_bin() + " view " + store + " --replay " +
+                     (dir / "replay.txt") + " > /dev/null 2> " + err);
+  EXPECT_EQ(rc, 1);
+  const std::string e = slurp(err);
+  EXPECT_NE(e.find("replay.txt:2: tf=no-such-tf"), std::string::npos) << e;
+  EXPECT_EQ(e.find("xvfb-run"), std::string::npos) << e;
+}
+
 TEST(View, NoDisplayIsAClearError) {
   TempDir dir;
   const std::string store = ct_store(32);
