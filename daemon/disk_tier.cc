@@ -3,6 +3,7 @@
 #include <fcntl.h>
 #include <sys/file.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <sys/uio.h>
 #include <unistd.h>
 #include <xxhash.h>
@@ -167,6 +168,25 @@ Status prepare_spill_dir(const std::string& dir) {
 
 }  // namespace
 
+namespace {
+
+// blocks.dat is sparse, so a tier larger than the free space opened and then filled the
+// disk as it spilled (a --disk of 1T was taken with 50 GB free). As the segment against
+// /dev/shm: refused with the numbers. The file's own blocks count as free.
+Status check_free_space(const std::string& dir, uint64_t capacity) {
+  struct statvfs vfs;
+  if (::statvfs(dir.c_str(), &vfs) != 0) return Status::Ok();  // unknown: not refused
+  uint64_t avail = uint64_t{vfs.f_bavail} * vfs.f_frsize;
+  struct stat st;
+  if (::lstat((dir + "/blocks.dat").c_str(), &st) == 0 && S_ISREG(st.st_mode))
+    avail += static_cast<uint64_t>(st.st_blocks) * 512;
+  if (capacity <= avail) return Status::Ok();
+  return Status::ResourceExhausted("a disk tier of " + std::to_string(capacity >> 20) + " MiB does not fit in " + dir +
+                                   " (" + std::to_string(avail >> 20) + " MiB free); lower --disk (0 turns it off)");
+}
+
+}  // namespace
+
 Result<std::unique_ptr<DiskTier>> DiskTier::Open(const Options& o,
                                                  std::unique_ptr<BlockFile> file) {
   if (o.payload_capacity == 0) return Status::InvalidArgument("disk tier: zero payload size");
@@ -175,6 +195,7 @@ Result<std::unique_ptr<DiskTier>> DiskTier::Open(const Options& o,
   t->stride_ = round_up(sizeof(DiskSlotHeader) + o.payload_capacity, 4096);
   if (!file) {
     RETURN_IF_ERROR(prepare_spill_dir(o.dir));
+    RETURN_IF_ERROR(check_free_space(o.dir, o.capacity_bytes));
     ASSIGN_OR_RETURN(file, open_posix_block_file(o.dir + "/blocks.dat"));
   }
   t->file_ = std::move(file);

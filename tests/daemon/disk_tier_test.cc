@@ -3,6 +3,7 @@
 
 #include <fcntl.h>
 #include <gtest/gtest.h>
+#include <sys/statvfs.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -237,6 +238,22 @@ TEST(DiskTier, OneDaemonPerSpillDir) {
   EXPECT_EQ(b.status().code(), Status::Code::kUnavailable) << b.status().ToString();
 }
 
+// The file is sparse: a tier larger than the free space opened (a --disk of 1T with 50 GB
+// free) and would have filled the disk as it spilled. It is refused with the numbers, and
+// the daemon runs without one (daemon.cc).
+TEST(DiskTier, ATierLargerThanTheFreeSpaceIsRefused) {
+  TempDir dir;
+  struct statvfs vfs;
+  ASSERT_EQ(::statvfs(dir.path.c_str(), &vfs), 0);
+  DiskTier::Options o = opts(dir.path, 4);
+  o.capacity_bytes = uint64_t{vfs.f_bavail} * vfs.f_frsize + (uint64_t{64} << 30);
+  auto t = DiskTier::Open(o);
+  ASSERT_FALSE(t.ok());
+  EXPECT_EQ(t.status().code(), Status::Code::kResourceExhausted) << t.status().ToString();
+  EXPECT_NE(t.status().message().find("lower --disk"), std::string::npos) << t.status().ToString();
+  EXPECT_FALSE(std::filesystem::exists(dir.path + "/blocks.dat"));
+  EXPECT_TRUE(open_tier(opts(dir.path, 4)));  // one that fits still opens
+}
 
 // ---- issue 17 item 7: the spill directory and blocks.dat are never someone else's ----
 

@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <cstring>
+#include <fstream>
 
 #include "client/daemon_block_source.h"
 #include "daemon/disk_tier.h"
@@ -166,11 +167,15 @@ TEST_F(DiskTierDaemon, ADiskThatFillsUpStopsSpillingAndServingGoesOn) {
     GTEST_SKIP() << "needs root and mount(8) for a 1 MiB tmpfs; the same path is covered "
                     "in-process by DiskTier.AWriteErrorStopsSpillingAndReadsGoOn";
   }
-  // --disk says 32 MiB; the file system holds 1 MiB (about 12 blocks).
+  // --disk says 12 blocks, which the 1 MiB file system holds when the daemon starts (a
+  // larger one is refused then: DiskTier.ATierLargerThanTheFreeSpaceIsRefused); then
+  // another file takes half of it, and the disk fills up under the daemon.
   std::vector<std::string> a = args();
-  a[3] = std::to_string(32 << 20);
+  a[3] = std::to_string(4096 + 12 * 81920);
   DaemonProcess d(dir_, a, "tiny");
   ASSERT_TRUE(d.wait_ready());
+  ASSERT_EQ(d.log().find("running without one"), std::string::npos) << d.log();
+  { std::ofstream(dir_ / "spill/filler", std::ios::binary) << std::string(6 * 81920, 'x'); }
   auto c = client::Client::Connect(d.socket());
   ASSERT_TRUE(c.ok());
   auto src = client::DaemonBlockSource::Open(*c, store_);
