@@ -13,7 +13,8 @@
 
 namespace voltree::cli {
 
-// "0.1.0 (store formats 2-4)": what --version prints after the program's name.
+// "0.1.0 (store formats 2-6)": what --version prints after the program's name (the formats
+// this build reads, from storage/store.h).
 const char* version();
 
 // Adds --version to `app` and parses. Nullopt: go on. Otherwise the exit code to return at
@@ -23,6 +24,10 @@ std::optional<int> parse(CLI::App& app, int argc, char** argv);
 
 // Prints "PROGRAM: message" and "run 'PROGRAM --help' for the options" on stderr; returns 2.
 int usage_error(const CLI::App& app, const std::string& message);
+
+// For an option naming a path to write (-o): an empty one (-o '', an unset shell variable)
+// is a usage error at parse, not an "I/O error: : rename failed" after the work.
+CLI::Validator NonEmptyPath();
 
 // A byte size option ("512M", "2g", "1.5GiB", "2T"): true and *out set, or false after
 // printing a usage error naming the option.

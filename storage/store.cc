@@ -7,9 +7,11 @@
 #include <fcntl.h>
 #include <setjmp.h>
 #include <signal.h>
+#include <sys/file.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
 #include <sys/sysmacros.h>
+#include <unistd.h>
 #include <xxhash.h>
 
 #include <algorithm>
@@ -750,7 +752,12 @@ uint64_t Store::fingerprint() const {
 
 Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   std::error_code ec;
-  if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such store");
+  if (!fs::is_directory(path, ec)) {
+    // A file there (a volume given where a store was meant) is not "no such store".
+    if (fs::exists(path, ec))
+      return Status::NotFound(path + ": not a store (a file; a store is the directory voltree import makes)");
+    return Status::NotFound(path + ": no such store");
+  }
   if (is_series(path)) return resolve_step(path, std::nullopt).status();  // "give --time 0..N-1"
   if (!fs::exists(fs::path(path) / "data.mdb", ec))
     return Status::Corruption(path + ": not a voltree store (no data.mdb)");
@@ -765,6 +772,10 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   // daemon opens). LMDB raises it to the committed pages if the file is shorter.
   std::error_code size_ec;
   const uintmax_t data_bytes = fs::file_size(fs::path(path) / "data.mdb", size_ec);
+  // LMDB takes an empty file for a new environment and fails writing its meta pages
+  // through the read-only descriptor ("Bad file descriptor"): say what it is.
+  if (!size_ec && data_bytes == 0)
+    return Status::Corruption(path + ": data.mdb is empty (0 bytes): not a whole store (an interrupted copy?)");
   auto open_env = [&](unsigned extra) {
     if (im.env) mdb_env_close(im.env);
     im.env = nullptr;
@@ -1190,7 +1201,9 @@ struct StoreWriter::Impl {
       std::error_code ec;
       fs::remove_all(work_path, ec);  // never leave a partial store behind
     }
+    if (lock_fd >= 0) ::close(lock_fd);  // after the removal: no second import clears it first
   }
+  int lock_fd = -1;  // work_path, flock'ed while this writer builds there
   Status begin() {
     int rc = mdb_txn_begin(env, nullptr, 0, &txn);
     return mdb_status(rc, "write transaction");
@@ -1239,6 +1252,25 @@ bool is_voltree_store(const std::string& path) {
 
 namespace {
 
+// An import holds an exclusive flock on its PATH.partial/ while it builds there, released
+// when the process ends however it ends. The lock tells a leftover of a killed import from
+// the directory of one still running (a second shell, another user of the workstation),
+// which the second import would otherwise delete as stale, failing both. Returns the fd,
+// or Unavailable when another process holds the lock.
+Result<int> lock_partial_store(const std::string& partial, const std::string& path) {
+  const int fd = ::open(partial.c_str(), O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
+  if (fd < 0) return Status::IoError(partial + ": " + std::strerror(errno));
+  if (::flock(fd, LOCK_EX | LOCK_NB) != 0) {
+    const int err = errno;
+    ::close(fd);
+    if (err == EWOULDBLOCK)
+      return Status::Unavailable(path + ": another import is building it (in " + partial +
+                                 "); wait for it to finish, or import to another path");
+    return Status::IoError(partial + ": flock: " + std::strerror(err));
+  }
+  return fd;
+}
+
 // PATH.partial may be left by an import that was killed: a directory holding at most
 // LMDB's two files and the scratch file of a format-5 import (and its lock). Anything else
 // there is not ours to delete.
@@ -1283,10 +1315,16 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
   Impl& im = *w->impl_;
   im.final_path = path;
   im.format_version = format_version;
-  RETURN_IF_ERROR(remove_stale_partial_store(path + ".partial"));
-  im.work_path = path + ".partial";
-  if (!fs::create_directories(im.work_path, ec) || ec)
-    return Status::IoError(im.work_path + ": " + (ec ? ec.message() : "cannot create"));
+  const std::string partial = path + ".partial";
+  if (::lstat(partial.c_str(), &st) == 0 && S_ISDIR(st.st_mode)) {
+    ASSIGN_OR_RETURN(const int held, lock_partial_store(partial, path));  // a running import's: refused
+    ::close(held);
+  }
+  RETURN_IF_ERROR(remove_stale_partial_store(partial));
+  if (!fs::create_directories(partial, ec) || ec)
+    return Status::IoError(partial + ": " + (ec ? ec.message() : "cannot create"));
+  im.work_path = partial;  // from here on, the writer's to remove
+  ASSIGN_OR_RETURN(im.lock_fd, lock_partial_store(partial, path));
   // NOSYNC while building: the store only becomes valid after the final sync and rename.
   if (im.packed()) {
     const int rc = open_env_shrinking(&im.env, im.scratch_file(), MDB_NOSYNC | MDB_NOSUBDIR, kNumDbs);

@@ -340,7 +340,8 @@ int run_compare(int argc, char** argv) {
                  "the budget whose cuts blocks_per_level.png shows (default: the middle one)");
   add_gpu_pool_option(app, &gpu_pool_text);
   app.add_flag("--json", json_out, "print one JSON object (the summary and every row)");
-  app.add_option("-o,--output", out_dir, "output folder (created)")->required();
+  app.add_option("-o,--output", out_dir, "output folder (created)")
+      ->check(cli::NonEmptyPath())->required();
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("compare", &store_path, time_step)) return *rc;
   if (!parse_wxh(size_text)) {
@@ -348,6 +349,10 @@ int run_compare(int argc, char** argv) {
                                      size_text + "'");
   }
 
+  // Malformed values are usage errors before any work, as render's (tools/render_options.cc).
+  if (sampling_rate != 0 && (!(sampling_rate >= 1.0) || sampling_rate > 64))
+    return cli::usage_error(app, "--sampling-rate must be in [1, 64]");
+  if (auto v = render::parse_view(view_text); !v.ok()) return cli::usage_error(app, v.status().message());
   std::vector<int64_t> budgets;
   if (!parse_budgets(budgets_text, &budgets)) {
     std::fprintf(stderr, "voltree compare: --budgets: expected integers >= 0 separated by commas, e.g. 50,150,400, got '%s'\n",

@@ -3,6 +3,7 @@
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <cstring>
+#include <limits>
 #include <unistd.h>
 
 #include "cli/cli.h"
@@ -25,8 +26,9 @@ int run_export(int argc, char** argv) {
   app.add_option("STORE", path, "store directory")->required();
   int time_step = -1;
   add_time_option(app, &time_step);
-  app.add_option("-o,--output", out, "raw file to write")->required();
-  app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)");
+  app.add_option("-o,--output", out, "raw file to write")->check(cli::NonEmptyPath())->required();
+  app.add_option("--level", level, "tree level (0 = root; default: the leaves, full resolution)")
+      ->check(CLI::Range(0, std::numeric_limits<int>::max(), "NONNEGATIVE"));  // -5 was the leaves
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("export", &path, time_step)) return *rc;
@@ -43,8 +45,7 @@ int run_export(int argc, char** argv) {
   // Written to OUT.partial and renamed into place, as import and synth do: a failed
   // export never leaves a half file under the real name. OUT may replace only a regular
   // file, and never the store itself (or a file inside it).
-  Status ok = check_output_file(out, "--output");
-  if (ok.ok()) ok = check_not_an_input({path}, out);
+  Status ok = check_output_path(out, {path});
   const std::string partial = out + ".partial";
   if (ok.ok()) ok = remove_stale_partial_file(partial);
   if (!ok.ok()) return fail("export", ok);

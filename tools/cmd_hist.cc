@@ -4,10 +4,12 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <nlohmann/json.hpp>
 
 #include "cli/cli.h"
 #include "render/image.h"
+#include "storage/output_path.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "storage/value_histogram.h"
@@ -125,14 +127,18 @@ int run_hist(int argc, char** argv) {
   int time_step = -1;
   add_time_option(app, &time_step);
   app.add_flag("--json", json, "print one JSON object (bins and the 256 quantiser levels)");
-  app.add_option("-o,--output", png, "write the histogram as a PNG image");
+  app.add_option("-o,--output", png, "write the histogram as a PNG image")
+      ->check(cli::NonEmptyPath());
   app.add_option("--tf", tf_name, "draw this transfer function (preset or ParaView JSON) over the PNG");
   app.add_option("--bins", bins, "even bins over the value range")->check(CLI::Range(1, 4096));
   app.add_option("--level", level, "tree level to count (0 = root; default: the deepest with <= 4096 nodes)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(CLI::Range(0, std::numeric_limits<int>::max(), "NONNEGATIVE"));
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("hist", &path, time_step)) return *rc;
   if (!tf_name.empty() && png.empty()) return cli::usage_error(app, "--tf draws over the PNG: give -o FILE.png too");
+  if (!png.empty()) {
+    if (Status out = check_output_path(png, {path}); !out.ok()) return fail("hist", out);
+  }
 
   std::optional<TransferFunction> tf;
   if (!tf_name.empty()) {

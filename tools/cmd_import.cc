@@ -34,7 +34,8 @@ int run_import(int argc, char** argv) {
                  "(a page per plane), a folder of numbered TIFFs or of volumes (a time series), a DICOM series "
                  "(its folder, or one of its files); or synth:KIND:WxHxD (e.g. synth:rm:2048x2048x2048)")->required();
   app.add_option("--series", series, "DICOM: the Series Instance UID to read from a folder of several series");
-  app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")->required();
+  app.add_option("-o,--output", output, "store directory to create (e.g. ct.voltree)")
+      ->check(cli::NonEmptyPath())->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
   app.add_option("--type", type, std::string("raw and synth: voxel type ") + dtype_choices() + " (synth: default u8)");
   app.add_option("--seed", seed, "synth: random seed (as voltree synth --seed)")->capture_default_str();
@@ -47,12 +48,16 @@ int run_import(int argc, char** argv) {
                "blocks rebuild without decoding their neighbours");
   app.add_option("--threshold", threshold, "zero detail coefficients with |d| <= T (0 = lossless)")->capture_default_str();
   app.add_option("--quantize", quantize, "non-byte data to 256 levels for the summary tables: uniform|histogram")->capture_default_str();
-  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..19)")->capture_default_str();
+  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..22)")->capture_default_str();
   app.add_option("--memory", memory,
                  "peak memory for slabs, e.g. 512M, 2G (default 1G, raised to what one slab needs up to half "
                  "the RAM; given, it is a bound)")
       ->capture_default_str();
-  app.add_option("--threads", threads, "worker threads (0 = all cores)")->capture_default_str();
+  // Bounded as voltreed's --workers: each thread holds a scratch of its own (a 100000 asked
+  // for 24 GiB and was killed by the OOM killer).
+  app.add_option("--threads", threads, "worker threads (0 = all cores)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 256));
   app.add_flag("-f,--force", force, "replace an existing store");
   app.add_flag("--json", json, "print the result as one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
@@ -65,28 +70,28 @@ int run_import(int argc, char** argv) {
   raw.decode_threads = threads;  // a folder of TIFFs decodes on the import's threads
   if (!dims.empty()) {
     raw.dims = parse_dims(dims);
-    if (!raw.dims) return fail("import", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));
+    if (!raw.dims) return cli::usage_error(app, "--dims '" + dims + "': expected XxYxZ, each side >= 1");
   }
   if (!type.empty()) {
     raw.dtype = parse_dtype(type);
-    if (!raw.dtype) return fail("import", Status::InvalidArgument("--type '" + type + "': expected " + dtype_choices()));
+    if (!raw.dtype) return cli::usage_error(app, "--type '" + type + "': expected " + dtype_choices());
   }
   if (!spacing.empty()) {
     double x, y, z;
     char c1, c2;
     if (std::sscanf(spacing.c_str(), "%lf%c%lf%c%lf", &x, &c1, &y, &c2, &z) != 5 || x <= 0 || y <= 0 || z <= 0)
-      return fail("import", Status::InvalidArgument("--spacing '" + spacing + "': expected XxYxZ in mm"));
+      return cli::usage_error(app, "--spacing '" + spacing + "': expected XxYxZ in mm, each > 0");
     raw.spacing = Vec3{x, y, z};
   }
   ImportOptions opt;
   auto b = parse_dims(block, true);
-  if (!b) return fail("import", Status::InvalidArgument("--block '" + block + "': expected N or XxYxZ"));
+  if (!b) return cli::usage_error(app, "--block '" + block + "': expected N or XxYxZ");
   opt.block = *b;
   opt.threshold = threshold;
   opt.store_apron = opt_store_apron;
   if (quantize == "uniform") opt.quantize = Quantizer::Mode::kUniform;
   else if (quantize == "histogram") opt.quantize = Quantizer::Mode::kHistogram;
-  else return fail("import", Status::InvalidArgument("--quantize must be uniform or histogram"));
+  else return cli::usage_error(app, "--quantize: expected uniform or histogram, got '" + quantize + "'");
   opt.zstd_level = level;
   uint64_t memory_bytes = 0;
   if (!cli::size_option(app, "--memory", memory, &memory_bytes)) return 2;
@@ -144,15 +149,20 @@ int run_import(int argc, char** argv) {
   const StoreMeta& m = rep.meta;
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
   // The headline is the store's file, what the disk holds (voltree info splits it).
-  int64_t file_bytes = 0;
+  int64_t file_bytes = 0, last_step_bytes = 0;
   int64_t series_steps = 1;
+  std::string last_step = output;  // what the per-store line describes
   if (auto series = open_series(output); series.ok()) {
     series_steps = static_cast<int64_t>(series->steps.size());
     for (const std::string& step : series->steps) {
-      if (auto opened = Store::Open(step); opened.ok()) file_bytes += (*opened)->file_bytes();
+      if (auto opened = Store::Open(step); opened.ok()) {
+        last_step_bytes = (*opened)->file_bytes();
+        file_bytes += last_step_bytes;
+      }
     }
+    if (!series->steps.empty()) last_step = series->steps.back();
   } else if (auto opened = Store::Open(output); opened.ok()) {
-    file_bytes = (*opened)->file_bytes();
+    file_bytes = last_step_bytes = (*opened)->file_bytes();
   }
   const int64_t raw_bytes = m.raw_bytes * series_steps;
   const double file_ratio = file_bytes ? static_cast<double>(raw_bytes) / file_bytes : 0;
@@ -172,12 +182,16 @@ int run_import(int argc, char** argv) {
     }
     std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
   } else {
+    // A series: its total first, then the last step's own line (its size, not the total's).
     if (series_steps > 1)
-      std::printf("%s: a time series of %lld steps (--time 0..%lld); the last step:\n", output.c_str(),
-                  static_cast<long long>(series_steps), static_cast<long long>(series_steps - 1));
+      std::printf("%s: a time series of %lld steps (--time 0..%lld), %.2f MiB on disk, %.2fx smaller than the raw "
+                  "volumes; the last step:\n",
+                  output.c_str(), static_cast<long long>(series_steps), static_cast<long long>(series_steps - 1),
+                  file_bytes / 1048576.0, file_ratio);
+    const double step_ratio = last_step_bytes ? static_cast<double>(m.raw_bytes) / last_step_bytes : 0;
     std::printf("%s: %.2f MiB on disk, %.2fx smaller than the raw volume, %s (coefficients %.2fx, tables "
                 "%.2f%% of raw); %s %s, %d levels, %lld nodes (%lld empty), %.2fs\n",
-                output.c_str(), file_bytes / 1048576.0, file_ratio, m.threshold > 0 ? "lossy" : "lossless",
+                last_step.c_str(), last_step_bytes / 1048576.0, step_ratio, m.threshold > 0 ? "lossy" : "lossless",
                 ratio, 100.0 * m.table_bytes / m.raw_bytes, m.dims.ToString().c_str(), dtype_name(m.dtype),
                 m.levels, static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), rep.seconds);
   }

@@ -22,23 +22,26 @@ int run_synth(int argc, char** argv) {
   bool json = false, quiet = false;
   app.add_option("KIND", kind, "rm | noise | marschner-lobb")->required();
   app.add_option("--dims", dims, "dimensions XxYxZ (x fastest), any sizes")->required();
-  app.add_option("-o,--output", output, "raw file to write (OUT.raw; OUT.nhdr is written beside it)")->required();
+  app.add_option("-o,--output", output, "raw file to write (OUT.raw; OUT.nhdr is written beside it)")
+      ->check(cli::NonEmptyPath())->required();
   app.add_option("--type", type, std::string("voxel type ") + dtype_choices())->capture_default_str();
   app.add_option("--seed", seed, "random seed")->capture_default_str();
-  app.add_option("--threads", threads, "generator threads (0 = all cores)")->capture_default_str();
+  app.add_option("--threads", threads, "generator threads (0 = all cores)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 256));
   app.add_flag("--json", json, "print the result as one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
 
   SynthOptions opt;
   auto k = parse_synth_kind(kind);
-  if (!k) return fail("synth", Status::InvalidArgument("unknown KIND '" + kind + "': expected rm, noise or marschner-lobb"));
+  if (!k) return cli::usage_error(app, "unknown KIND '" + kind + "': expected rm, noise or marschner-lobb");
   opt.kind = *k;
   auto d = parse_dims(dims);
-  if (!d) return fail("synth", Status::InvalidArgument("--dims '" + dims + "': expected XxYxZ"));
+  if (!d) return cli::usage_error(app, "--dims '" + dims + "': expected XxYxZ, each side >= 1");
   opt.dims = *d;
   auto t = parse_dtype(type);
-  if (!t) return fail("synth", Status::InvalidArgument("--type '" + type + "': expected " + dtype_choices()));
+  if (!t) return cli::usage_error(app, "--type '" + type + "': expected " + dtype_choices());
   opt.dtype = *t;
   opt.seed = seed;
 

@@ -5,6 +5,7 @@
 #include "cli/cli.h"
 #include "render/camera.h"
 #include "storage/errors.h"
+#include "storage/output_path.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
@@ -28,7 +29,7 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
   app.add_option("--size", f->size_text, "image size WxH")->capture_default_str();
   app.add_flag("--shading", f->shading, "gradient shading (headlight)");
   app.add_option("--socket", f->socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
-  app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (>= 1)")
+  app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (1-64)")
       ->capture_default_str();
   app.add_option("--batch", f->batch, "blocks per draw call (0: one call)")->capture_default_str();
   add_gpu_pool_option(app, &f->gpu_pool_text);
@@ -40,7 +41,7 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
   app.add_flag("--single-texture", f->single,
                "reference mode: the whole volume at full resolution as one 3D texture");
   app.add_flag("--json", f->json, "print one JSON object");
-  app.add_option("-o,--output", f->out, "output PNG")->required();
+  app.add_option("-o,--output", f->out, "output PNG")->check(cli::NonEmptyPath())->required();
 }
 
 std::optional<int> resolve_render_flags(const char* command, const CLI::App& app, RenderFlags* f,
@@ -68,13 +69,19 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
   }
   const auto reading = resolve_reading(f->reading);
   if (!reading.ok()) return cli::usage_error(app, reading.status().message());
-  if (f->budget < 0) return fail(command, Status::InvalidArgument("--budget must be >= 0"));
+  // Malformed values are usage errors (2), as voltree view says them, before any work.
+  if (f->budget < 0) return cli::usage_error(app, "--budget must be >= 0");
   if (f->stream_blocks < 0) return cli::usage_error(app, "--stream-blocks must be >= 0");
+  if (!(f->rate >= 1.0) || f->rate > 64) return cli::usage_error(app, "--sampling-rate must be in [1, 64]");
+  if (f->batch < 0) return cli::usage_error(app, "--batch must be >= 0");
   if (!resolve_gpu_pool(app, f->gpu_pool_text, &plan->options.render.pool_bytes)) return 2;
   if (!resolve_tables_cache(app, f->tables_cache_text, &plan->options.tables_cache_bytes)) return 2;
   plan->options.stream_blocks = f->stream_blocks;
   auto view = render::parse_view(f->view_text);
-  if (!view.ok()) return fail(command, view.status());
+  if (!view.ok()) return cli::usage_error(app, view.status().message());
+  // As export's: the image replaces only a regular file, never the store or a file in it
+  // (-o STORE/data.mdb overwrote the store it had just read).
+  if (Status out = check_output_path(f->out, {f->store_path}); !out.ok()) return fail(command, out);
   auto tf = TransferFunction::Load(f->tf_name);
   if (!tf.ok()) return fail(command, tf.status());
   plan->tf = std::move(tf).value();

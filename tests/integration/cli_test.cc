@@ -4,11 +4,13 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <filesystem>
 #include <regex>
 #include <set>
 #include <sstream>
 
 #include "integration/daemon_harness.h"
+#include "storage/store.h"
 
 namespace voltree {
 namespace {
@@ -143,6 +145,12 @@ TEST(ExitCodes, HelpAndVersionSucceed) {
   Ran v = run_captured(dir, voltree_bin() + " --version");
   EXPECT_EQ(v.rc, 0);
   EXPECT_EQ(v.out.rfind("voltree ", 0), 0u) << v.out;
+  // The store formats it names are the ones this build reads (it said 2-4 while reading 2-6).
+  const std::string formats = "(store formats " + std::to_string(kOldestReadableFormatVersion) + "-" +
+                              std::to_string(kStoreFormatVersion) + ")";
+  EXPECT_NE(v.out.find(formats), std::string::npos) << v.out;
+  Ran d = run_captured(dir, voltreed_bin() + " --version");
+  EXPECT_NE(d.out.find(formats), std::string::npos) << d.out;
 }
 
 TEST(ExitCodes, MalformedSizesAreUsageErrors) {
@@ -155,10 +163,116 @@ TEST(ExitCodes, MalformedSizesAreUsageErrors) {
   r = run_captured(dir, voltreed_bin() + " --mem lots " + (dir / "x.voltree"));
   EXPECT_EQ(r.rc, 2) << r.err;
   EXPECT_NE(r.err.find("--mem"), std::string::npos) << r.err;
+  // --mem 0 took the default, 1/8 of RAM (the disk tier's --disk 0 turns it off).
+  r = run_captured(dir, voltreed_bin() + " --mem 0 --socket " + (dir / "d.sock") + " " + (dir / "x.voltree"));
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_NE(r.err.find("--mem 0"), std::string::npos) << r.err;
   r = run_captured(dir, voltree_bin() + " render " + (dir / "x.voltree") +
                             " --tf ct-bone --size 0x10 -o " + (dir / "x.png"));
   EXPECT_EQ(r.rc, 2) << r.err;
   EXPECT_NE(r.err.find("--size"), std::string::npos) << r.err;
+}
+
+// A malformed value of a flag is a usage error (2, the flag named), as the README says and
+// as voltree view already had it: these were failures (1), export --level -5 a success.
+TEST(ExitCodes, MalformedValuesAreUsageErrors) {
+  TempDir dir;
+  const std::string raw = samples_dir() + "/cranium.raw", store = dir / "x.voltree";
+  const std::string import = voltree_bin() + " import " + raw + " -o " + store + " ";
+  const std::string render = voltree_bin() + " render " + store + " --tf ct-bone -o " + (dir / "x.png") + " ";
+  const std::string synth = voltree_bin() + " synth ";
+  const std::string compare = voltree_bin() + " compare " + store + " --tf ct-bone --budgets 10 -o " + (dir / "cmp") + " ";
+  const std::vector<std::pair<std::string, std::string>> malformed = {
+      {import + "--dims abc --type i16", "--dims"},
+      {import + "--dims 256x256x108 --type i17", "--type"},
+      {import + "--dims 256x256x108 --type i16 --spacing 1x1", "--spacing"},
+      {import + "--dims 256x256x108 --type i16 --block 3x", "--block"},
+      {import + "--dims 256x256x108 --type i16 --quantize median", "--quantize"},
+      {synth + "smoke --dims 8x8x8 -o " + (dir / "s.raw"), "KIND"},
+      {synth + "rm --dims 8x8 -o " + (dir / "s.raw"), "--dims"},
+      {synth + "rm --dims 8x8x8 --type u9 -o " + (dir / "s.raw"), "--type"},
+      {render + "--budget -1", "--budget"},
+      {render + "--sampling-rate 0", "--sampling-rate"},
+      {render + "--batch -1", "--batch"},
+      {render + "--view 30,15,0", "--view"},
+      {voltree_bin() + " export " + store + " --level -5 -o " + (dir / "x.raw"), "--level"},
+      {compare + "--view 30,15,0", "--view"},
+      {compare + "--sampling-rate 0.5", "--sampling-rate"},
+  };
+  for (const auto& [cmd, flag] : malformed) {
+    Ran r = run_captured(dir, cmd);
+    EXPECT_EQ(r.rc, 2) << cmd << ": " << r.err;
+    EXPECT_NE(r.err.find(flag), std::string::npos) << cmd << ": " << r.err;
+    EXPECT_NE(r.err.find("--help"), std::string::npos) << cmd << ": " << r.err;
+  }
+  EXPECT_FALSE(std::filesystem::exists(store));
+}
+
+// An empty output path (-o '', an unset shell variable) is a usage error at parse; import
+// and export did all their work and then failed with "I/O error: : rename failed".
+TEST(ExitCodes, AnEmptyOutputPathIsAUsageError) {
+  TempDir dir;
+  const std::string store = dir / "x.voltree";
+  const std::vector<std::string> commands = {" import synth:rm:8x8x8", " synth rm --dims 8x8x8", " export " + store,
+                                             " render " + store + " --tf ct-bone", " hist " + store,
+                                             " compare " + store + " --tf ct-bone --budgets 1"};
+  for (const std::string& cmd : commands) {
+    Ran r = run_captured(dir, "cd " + dir.path() + " && " + voltree_bin() + cmd + " -o ''");
+    EXPECT_EQ(r.rc, 2) << cmd << ": " << r.err;
+    EXPECT_NE(r.err.find("empty path"), std::string::npos) << cmd << ": " << r.err;
+  }
+}
+
+// A negative --time (or hist --level) is a usage error of one short line; it printed the
+// range's upper end, DBL_MAX, in full (309 digits).
+TEST(ExitCodes, ANegativeTimeStepIsAShortUsageError) {
+  TempDir dir;
+  int checked = 0;
+  for (const auto& c : cases(dir)) {
+    Ran help = run_captured(dir, binary_for(c.command) + " --help");
+    if (help.out.find("--time") == std::string::npos) continue;
+    Ran r = run_captured(dir, binary_for(c.command) + " " + c.missing_file + " --time -1");
+    EXPECT_EQ(r.rc, 2) << c.command << ": " << r.err;
+    EXPECT_NE(r.err.find("--time"), std::string::npos) << c.command << ": " << r.err;
+    EXPECT_LT(r.err.size(), 200u) << c.command << ": " << r.err;
+    ++checked;
+  }
+  EXPECT_GE(checked, 10);
+  Ran r = run_captured(dir, voltree_bin() + " hist " + (dir / "x.voltree") + " --level -1");
+  EXPECT_EQ(r.rc, 2) << r.err;
+  EXPECT_LT(r.err.size(), 200u) << r.err;
+}
+
+// Thread counts are bounded as voltreed's --workers: -1 was taken as "all cores", and a
+// large count allocated a scratch per thread (--threads 100000: 24 GiB, OOM-killed).
+TEST(ExitCodes, ThreadCountsOutOfRangeAreUsageErrors) {
+  TempDir dir;
+  for (const std::string threads : {"-1", "257"}) {
+    Ran r = run_captured(dir, voltree_bin() + " import synth:rm:8x8x8 --threads " + threads + " -o " +
+                                  (dir / ("t" + threads + ".voltree")));
+    EXPECT_EQ(r.rc, 2) << threads << ": " << r.err;
+    EXPECT_NE(r.err.find("--threads"), std::string::npos) << r.err;
+    r = run_captured(dir, voltree_bin() + " synth rm --dims 8x8x8 --threads " + threads + " -o " +
+                              (dir / ("t" + threads + ".raw")));
+    EXPECT_EQ(r.rc, 2) << threads << ": " << r.err;
+    EXPECT_NE(r.err.find("--threads"), std::string::npos) << r.err;
+  }
+}
+
+// The range import --help gives for --zstd-level is the one it takes (it said 1..19 and
+// took 1..22).
+TEST(Help, TheZstdLevelRangeIsTheOneImportTakes) {
+  TempDir dir;
+  Ran help = run_captured(dir, voltree_bin() + " import --help");
+  std::smatch m;
+  const std::regex range(R"(zstd level for the coefficients \(1\.\.(\d+)\))");
+  ASSERT_TRUE(std::regex_search(help.out, m, range)) << help.out;
+  const int top = std::stoi(m[1]);
+  const std::string import = voltree_bin() + " import synth:rm:8x8x8 -q --zstd-level ";
+  Ran r = run_captured(dir, import + std::to_string(top) + " -o " + (dir / "top.voltree"));
+  EXPECT_EQ(r.rc, 0) << r.err;
+  r = run_captured(dir, import + std::to_string(top + 1) + " -o " + (dir / "over.voltree"));
+  EXPECT_NE(r.rc, 0) << "--zstd-level " << top + 1 << " is outside the help's range but was taken";
 }
 
 // Every flag the README's command table (and its examples) lists for a command is one that
