@@ -37,8 +37,9 @@
 // model's ids (ErrorModel::children); per TF: 4 tables of 256×256; per computed node: an
 // entry of a hash map. When the TF is set before an image error's first use, X's pass over
 // the tables also computes that TF's pair errors (8 bytes a node, shared by copies, until
-// the TF or the metric changes): the first evaluation of that TF reads no table again. Not thread-safe (one per selector); distinct objects over one model
-// may compute on different threads (the model's cache is locked).
+// the TF or the metric changes): the first evaluation of that TF reads no table again.
+// Not thread-safe (one per selector); distinct objects over one model may compute on
+// different threads (the model's cache is locked).
 #pragma once
 
 #include <array>
