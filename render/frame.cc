@@ -137,7 +137,9 @@ Status FramePipeline::ensure_errors(ErrorMetric metric, bool background, FrameRe
     c.lazy = std::make_unique<LazyErrors>(*model_);
     // The TF first, so that the metric's bounds pass computes this TF's pair errors too.
     c.lazy->set_transfer_function(tf_tables_);
+    c.lazy->set_pass_progress(options_.errors_pass_progress);
     c.lazy->set_metric(metric);
+    c.lazy->set_pass_progress(nullptr);  // a copy (a background job) reports nothing
   }
   if (!errors_current(m)) {
     c.lazy->set_transfer_function(tf_tables_);

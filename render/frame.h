@@ -26,6 +26,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <functional>
 #include <future>
 #include <memory>
 #include <optional>
@@ -136,6 +137,10 @@ struct FramePipelineOptions {
   // The most the image errors' table cache grows to (`--tables-cache`; 0: the default of
   // ErrorModel::DefaultCacheMaxBytes). The data-space errors and `screen` read no table.
   int64_t tables_cache_bytes = 0;
+  // The image errors' first pass over every table (a metric's first use; a blocking frame's
+  // own, not the viewer's background job's) reports its progress here, from its threads
+  // one at a time (LazyErrors::set_pass_progress). Empty: nothing reported.
+  std::function<void(int64_t done, int64_t total)> errors_pass_progress;
 };
 
 class FramePipeline {

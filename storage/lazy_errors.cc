@@ -1,9 +1,11 @@
 #include "storage/lazy_errors.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdlib>
 #include <limits>
+#include <mutex>
 #include <thread>
 
 namespace voltree {
@@ -153,7 +155,14 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
   // parent's quantised subtree range is one level is not read: every cell of its table is
   // (L, L), the parent's and its own mean level are L, and its row of x is exactly 0 (at 2.4 M
   // nodes of the rm volume, 74% of them: its air).
-  auto single_level_parent = [&m](int64_t j) {
+  // Every node passes the skip test once (read or not): the progress counts them.
+  std::atomic<int64_t> passed{0};
+  std::mutex reporting;
+  auto single_level_parent = [&](int64_t j) {
+    if (progress_ && (passed.fetch_add(1, std::memory_order_relaxed) + 1) % 4096 == 0) {
+      std::unique_lock<std::mutex> one(reporting, std::try_to_lock);
+      if (one.owns_lock()) progress_(passed.load(std::memory_order_relaxed), n);
+    }
     const int64_t p = m.parent_index(j);
     return p >= 0 && m.summary(p).range_lo == m.summary(p).range_hi;
   };
@@ -185,6 +194,7 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
     return Status::Ok();
   }, single_level_parent, pass_threads());
   if (cancelled()) return;  // X stays unbuilt: this object is thrown away
+  if (progress_) progress_(n, n);
   if (st.ok()) pass_pairs_ = std::move(pairs);
   if (!st.ok()) {
     // A store that cannot be read through: no bound prunes, so the errors stay those of

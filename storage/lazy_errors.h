@@ -45,6 +45,7 @@
 #include <array>
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <unordered_map>
 #include <vector>
@@ -66,6 +67,12 @@ class LazyErrors {
   // X's pass) and what this object returns is meaningless: a cancelled object is thrown
   // away. Null (the default): never. The flag is read from the thread that computes.
   void set_cancel(const std::atomic<bool>* flag) { cancel_ = flag; }
+  // The bounds' pass at an image error's first use reads every table (minutes at millions
+  // of nodes): it reports (nodes passed, node count) to `progress` about every 4096 nodes,
+  // from one of its threads at a time, and once with both equal when it is done. Null (the
+  // default): nothing reported.
+  using PassProgress = std::function<void(int64_t done, int64_t total)>;
+  void set_pass_progress(PassProgress progress) { progress_ = std::move(progress); }
   bool cancelled() const { return cancel_ != nullptr && cancel_->load(std::memory_order_relaxed); }
 
   // A new TF (or the first): F, and for an image error D and the range tables. A node's error is kept when the
@@ -140,6 +147,7 @@ class LazyErrors {
   double normaliser_ = -1;  // < 0: not yet computed
   int64_t nodes_evaluated_ = 0, pairs_computed_ = 0;
   const std::atomic<bool>* cancel_ = nullptr;
+  PassProgress progress_;
 };
 
 }  // namespace voltree

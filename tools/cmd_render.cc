@@ -19,6 +19,7 @@
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
+#include "tools/progress.h"
 #include "tools/render_options.h"
 #include "tools/render_json.h"
 
@@ -57,13 +58,17 @@ int run_render(int argc, char** argv) {
   std::unique_ptr<BlockSource> source = std::move(opened_source).value();
 
   // The frame pipeline (render/frame.h): the TF sampled once and shared by the renderer, the
-  // errors, the LOD and the visibility; then one frame.
+  // errors, the LOD and the visibility; then one frame. An image error's first pass over
+  // every table draws a bar (on a terminal): half a minute at 2.4 M nodes.
+  ProgressBar bar(stderr_is_tty());
+  plan.options.errors_pass_progress = [&bar](int64_t done, int64_t total) { bar.update("errors", done, total); };
   auto pipeline = render::FramePipeline::Create(**ctx, **store, *source, plan.options);
   if (!pipeline.ok()) return fail("render", pipeline.status());
   Status st = (*pipeline)->set_transfer_function(*tf);
   if (!st.ok()) return fail("render", st);
   const render::FrameRequest& request = plan.request;
   auto frame = (*pipeline)->render(request);
+  bar.finish();
   if (!frame.ok()) return fail("render", frame.status());
   const int level = frame->level;
   auto image = (*pipeline)->read_image();

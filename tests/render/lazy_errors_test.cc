@@ -12,10 +12,12 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
 #include <numeric>
 #include <random>
 #include <stdexcept>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "render/camera.h"
@@ -281,6 +283,57 @@ TEST(LazyErrors, TheFirstUsesPassComputesItsTfsPairErrorsAndTheTablesItSparedCan
     }
   EXPECT_GT(from_pass_total, 0);
   EXPECT_GT(dropped_total, 0);
+}
+
+// The bounds' pass reports its progress (voltree render draws it): counts that never go
+// back, about every 4096 nodes, ending at (n, n); on threads one report at a time; nothing
+// for the data-space errors, which have no such pass.
+TEST(LazyErrors, TheBoundsPassReportsItsProgressToTheEnd) {
+  // 37,449 nodes (8³ blocks of 256³): several reports, on the pass's threads.
+  testing::TempDir dir;
+  const std::string path = dir.path + "/rm8.voltree";
+  auto made = run_voltree("import synth:rm:256x256x256 --block 8 -q -o " + path);
+  ASSERT_EQ(made.code, 0) << made.err;
+  auto store = Store::Open(path);
+  ASSERT_TRUE(store.ok()) << store.status().ToString();
+  const std::vector<TfTables> tfs = transfer_functions();
+  for (ErrorMetric metric : {ErrorMetric::kImage, ErrorMetric::kMse}) {
+    SCOPED_TRACE(error_metric_name(metric));
+    auto model = ErrorModel::Open(**store, {}, 64 << 10, ErrorModel::SummarySource::kMapped, 64 << 10);
+    ASSERT_TRUE(model.ok());
+    const int64_t n = model->node_count();
+    std::mutex mu;
+    int inside = 0, most_inside = 0;
+    std::vector<std::pair<int64_t, int64_t>> reports;
+    LazyErrors lazy(*model);
+    lazy.set_transfer_function(tfs[0]);
+    lazy.set_pass_progress([&](int64_t done, int64_t total) {
+      {
+        std::lock_guard<std::mutex> l(mu);
+        most_inside = std::max(most_inside, ++inside);
+      }
+      std::this_thread::sleep_for(std::chrono::microseconds(200));  // a bar being drawn
+      std::lock_guard<std::mutex> l(mu);
+      --inside;
+      reports.emplace_back(done, total);
+    });
+    lazy.set_metric(metric);
+    if (!is_image_metric(metric)) {
+      EXPECT_TRUE(reports.empty());
+      continue;
+    }
+    ASSERT_FALSE(reports.empty());
+    EXPECT_EQ(reports.back(), std::make_pair(n, n));
+    EXPECT_EQ(most_inside, 1);
+    int64_t last = 0, wrong = 0;
+    for (auto [done, total] : reports) {
+      if (total != n || done < last || done > n) ++wrong;
+      last = done;
+    }
+    EXPECT_EQ(wrong, 0);
+    EXPECT_GT(n, 30000);
+    EXPECT_GE(static_cast<int64_t>(reports.size()), 1 + n / 4096 / 2) << "about every 4096 nodes";
+  }
 }
 
 // The readings of `--metric` and of the `--error` flag over the other factors.
