@@ -8,6 +8,10 @@
 #include <cstring>
 #include <memory>
 
+#include <unistd.h>
+
+#include "storage/output_path.h"
+
 namespace voltree::render {
 
 namespace {
@@ -30,13 +34,9 @@ void on_png_error(png_structp png, png_const_charp msg) {
 void on_png_warning(png_structp, png_const_charp) {}
 }  // namespace
 
-Status write_png(const std::string& path, const Image& image) {
-  if (image.width <= 0 || image.height <= 0 ||
-      image.rgb.size() != static_cast<size_t>(image.width) * image.height * 3) {
-    return Status::InvalidArgument("write_png: empty or inconsistent image");
-  }
-  File f(std::fopen(path.c_str(), "wb"));
-  if (!f) return Status::IoError("cannot write " + path + ": " + std::strerror(errno));
+namespace {
+// The PNG itself into `f`.
+Status encode_png(FILE* f, const std::string& name, const Image& image) {
   PngError err;
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &err, on_png_error, on_png_warning);
   if (!png) return Status::Internal("png_create_write_struct failed");
@@ -47,9 +47,9 @@ Status write_png(const std::string& path, const Image& image) {
   }
   if (setjmp(png_jmpbuf(png))) {
     png_destroy_write_struct(&png, &info);
-    return Status::IoError("writing " + path + ": " + err.message);
+    return Status::IoError("writing " + name + ": " + err.message);
   }
-  png_init_io(png, f.get());
+  png_init_io(png, f);
   png_set_IHDR(png, info, static_cast<png_uint_32>(image.width),
                static_cast<png_uint_32>(image.height), 8, PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE,
                PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
@@ -60,8 +60,37 @@ Status write_png(const std::string& path, const Image& image) {
   }
   png_write_end(png, nullptr);
   png_destroy_write_struct(&png, &info);
-  if (std::fflush(f.get()) != 0) return Status::IoError("writing " + path + ": " + std::strerror(errno));
+  if (std::fflush(f) != 0) return Status::IoError("writing " + name + ": " + std::strerror(errno));
+  if (::fsync(fileno(f)) != 0) return Status::IoError("syncing " + name + ": " + std::strerror(errno));
   return Status::Ok();
+}
+}  // namespace
+
+Status write_png(const std::string& path, const Image& image) {
+  if (image.width <= 0 || image.height <= 0 ||
+      image.rgb.size() != static_cast<size_t>(image.width) * image.height * 3) {
+    return Status::InvalidArgument("write_png: empty or inconsistent image");
+  }
+  const std::string partial = path + ".partial";
+  RETURN_IF_ERROR(remove_stale_partial_file(partial));
+  Result<int> fd = create_exclusive(partial);
+  if (!fd.ok()) return Status::IoError("cannot write " + path + ": " + fd.status().message());
+  File f(::fdopen(*fd, "wb"));
+  if (!f) {
+    const int e = errno;
+    ::close(*fd);
+    ::unlink(partial.c_str());
+    return Status::IoError("cannot write " + path + ": " + std::strerror(e));
+  }
+  Status st = encode_png(f.get(), partial, image);
+  if (std::fclose(f.release()) != 0 && st.ok()) st = Status::IoError("writing " + partial + ": " + std::strerror(errno));
+  if (st.ok() && std::rename(partial.c_str(), path.c_str()) != 0)
+    st = Status::IoError("renaming " + partial + " to " + path + ": " + std::strerror(errno));
+  if (!st.ok()) {
+    ::unlink(partial.c_str());
+    return st;
+  }
+  return fsync_parent_dir(path);
 }
 
 Result<Image> read_png(const std::string& path) {

@@ -16,7 +16,10 @@ struct Image {
   uint8_t* pixel(int x, int y) { return &rgb[3 * (static_cast<size_t>(y) * width + x)]; }
 };
 
-// Writes an 8-bit RGB PNG. Errors: IoError (the file), InvalidArgument (empty image).
+// Writes an 8-bit RGB PNG to PATH.partial, syncs it and renames it over `path`, so that a
+// reader never sees half an image and a failed write (a full disk) leaves the file that was
+// there whole; no PATH.partial is left behind. Errors: IoError (the file), InvalidArgument
+// (empty image, or PATH.partial is not a regular file).
 Status write_png(const std::string& path, const Image& image);
 // Reads any PNG (palette, grey, 16-bit, alpha) as 8-bit RGB; alpha is dropped (composited
 // on black). Errors: NotFound, IoError, InvalidArgument (not a PNG, or corrupt).

@@ -25,9 +25,11 @@ Result<ValueHistogram> value_histogram(const Store& store, int bins, int level) 
   auto to_data = [&](double stored) { return meta.scale_slope * stored + meta.scale_inter; };
   ValueHistogram h;
   h.level = level;
-  h.lo = std::min(to_data(meta.value_min), to_data(meta.value_max));
-  h.hi = std::max(to_data(meta.value_min), to_data(meta.value_max));
-  if (!(h.hi > h.lo)) h.hi = h.lo + 1;
+  h.value_min = std::min(to_data(meta.value_min), to_data(meta.value_max));
+  h.value_max = std::max(to_data(meta.value_min), to_data(meta.value_max));
+  h.lo = h.value_min;
+  h.hi = h.value_max;
+  if (!(h.hi > h.lo)) h.lo -= 0.5, h.hi += 0.5;
   h.level_values.resize(256);
   h.level_counts.assign(256, 0);
   for (int k = 0; k < 256; ++k) h.level_values[k] = to_data(meta.quantizer.level_value(k));

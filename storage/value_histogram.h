@@ -14,7 +14,12 @@ namespace voltree {
 struct ValueHistogram {
   int level = 0;           // the tree level the counts come from (leaf level: every voxel)
   int64_t nodes = 0;       // histograms read
-  double lo = 0, hi = 1;   // the volume's value range, data units (scaling applied)
+  // The volume's value range, data units (scaling applied); min == max for a constant
+  // volume.
+  double value_min = 0, value_max = 1;
+  // The bins' range: [value_min, value_max], or a unit window centred on a constant
+  // volume's value (so that its one value sits in the middle bin, not at an edge).
+  double lo = 0, hi = 1;
   // The 256 quantiser levels: the data value each stands for, and its count. Levels are
   // not evenly spaced (an equal-population quantiser), so show `bins`, not these.
   std::vector<double> level_values;

@@ -162,7 +162,7 @@ int run_hist(int argc, char** argv) {
                      {"leaf_level", layout.leaf_level()},
                      {"nodes", h->nodes},
                      {"voxels", h->total},
-                     {"range", {h->lo, h->hi}}};
+                     {"range", {h->value_min, h->value_max}}};
     nlohmann::json b = nlohmann::json::array(), lv = nlohmann::json::array();
     for (size_t i = 0; i < h->bins.size(); ++i)
       b.push_back({{"lo", h->bin_lo(static_cast<int>(i))}, {"hi", h->bin_lo(static_cast<int>(i) + 1)}, {"count", h->bins[i]}});
@@ -174,7 +174,7 @@ int run_hist(int argc, char** argv) {
   }
   std::printf("%s: %llu voxels of level %d of %d (%lld node histograms; %s), values %g..%g\n", path.c_str(),
               static_cast<unsigned long long>(h->total), h->level, layout.leaf_level(), static_cast<long long>(h->nodes),
-              h->level == layout.leaf_level() ? "every voxel" : "a lower resolution", h->lo, h->hi);
+              h->level == layout.leaf_level() ? "every voxel" : "a lower resolution", h->value_min, h->value_max);
   print_text(*h);
   if (!png.empty()) std::printf("wrote %s\n", png.c_str());
   return 0;

@@ -126,16 +126,6 @@ Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
   return steps;
 }
 
-// Writes next to the target and renames, so that a reader never sees half a file.
-Status write_png_atomic(const std::string& path, const render::Image& image) {
-  const std::string tmp = path + ".partial";
-  RETURN_IF_ERROR(render::write_png(tmp, image));
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) return Status::IoError("renaming " + tmp + ": " + ec.message());
-  return Status::Ok();
-}
-
 struct Viewer {
   GLFWwindow* window = nullptr;
   render::View view, initial_view;
@@ -863,7 +853,7 @@ int run_view(int argc, char** argv) {
         return (std::filesystem::path(screenshots) / name).string();
       }()
                                       : next_shot("view", &shots);
-      st = write_png_atomic(path, *image);
+      st = render::write_png(path, *image);
       if (!st.ok()) return fail("view", st);
       std::printf("wrote %s\n", path.c_str());
       std::fflush(stdout);
@@ -904,7 +894,7 @@ int run_view(int argc, char** argv) {
         std::copy_n(&rows[static_cast<size_t>(fb_h - 1 - y) * row], row, &shot.rgb[static_cast<size_t>(y) * row]);
       }
       const std::string path = next_shot("window", &window_shots);
-      st = write_png_atomic(path, shot);
+      st = render::write_png(path, shot);
       if (!st.ok()) return fail("view", st);
       std::printf("wrote %s\n", path.c_str());
       std::fflush(stdout);

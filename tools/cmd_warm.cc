@@ -3,7 +3,7 @@
 //
 // --cuts FILE: one cut per line, node ids separated by spaces or commas, each written as
 // NodeId::ToString prints it ("L2(3,1,0)") or as the raw 64-bit id in decimal; '#' starts
-// a comment. Blocks are acquired in batches (at most this connection's fair share of the
+// a comment; an id repeated within a cut is acquired once (a cut holds each block once). Blocks are acquired in batches (at most this connection's fair share of the
 // daemon's cache: daemon/README.md, "Capacity"), waited for, and released, so they count
 // as visits and stay in the LFU order of a real session.
 #include <CLI/CLI.hpp>
@@ -13,6 +13,7 @@
 #include <nlohmann/json.hpp>
 #include <regex>
 #include <sstream>
+#include <unordered_set>
 
 #include "cli/cli.h"
 #include "client/client.h"
@@ -42,8 +43,9 @@ bool parse_node(const std::string& tok, NodeId* out) {
   return false;
 }
 
+// The cuts of `path`; *repeated counts the ids dropped as repeats within their cut.
 Status read_cuts(const std::string& path, const Layout& layout,
-                 std::vector<std::vector<NodeId>>* cuts) {
+                 std::vector<std::vector<NodeId>>* cuts, int64_t* repeated) {
   std::ifstream f(path);
   if (!f) return Status::NotFound("cannot read " + path);
   std::string line;
@@ -58,13 +60,18 @@ Status read_cuts(const std::string& path, const Layout& layout,
     }
     std::istringstream in(line);
     std::vector<NodeId> cut;
+    std::unordered_set<uint64_t> seen;
     for (std::string tok; in >> tok;) {
       NodeId n;
       if (!parse_node(tok, &n) || !layout.exists(n)) {
         return Status::InvalidArgument(path + ":" + std::to_string(lineno) + ": '" + tok +
                                        "' is not a node of this store");
       }
-      cut.push_back(n);
+      if (seen.insert(n.raw()).second) {
+        cut.push_back(n);
+      } else {
+        ++*repeated;
+      }
     }
     if (!cut.empty()) cuts->push_back(std::move(cut));
   }
@@ -103,9 +110,14 @@ int run_warm(int argc, char** argv) {
       std::min<uint32_t>(client::wire::kMaxCutBlocks, c.segment().batch_blocks(info->block_bytes));
 
   std::vector<std::vector<NodeId>> cuts;
+  int64_t repeated = 0;
   if (!cuts_file.empty()) {
-    Status s = read_cuts(cuts_file, layout, &cuts);
+    Status s = read_cuts(cuts_file, layout, &cuts, &repeated);
     if (!s.ok()) return fail("warm", s);
+    if (repeated > 0) {
+      std::fprintf(stderr, "voltree warm: %s: %lld repeated id%s within a cut, acquired once\n",
+                   cuts_file.c_str(), static_cast<long long>(repeated), repeated == 1 ? "" : "s");
+    }
   } else {
     int a = 0, b = -1;
     if (!levels.empty()) {
@@ -185,6 +197,7 @@ int run_warm(int argc, char** argv) {
     nlohmann::json j{{"store", store},
                      {"cuts", cuts.size()},
                      {"blocks", total},
+                     {"repeated_ids", repeated},
                      {"already_resident", resident},
                      {"rebuilt", rebuilt},
                      {"from_disk", from_disk},

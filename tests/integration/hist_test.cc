@@ -80,6 +80,36 @@ TEST(Hist, PngDrawsTheTransferFunctionsColours) {
   }
 }
 
+// A volume of one value: its range is that value (not value..value+1), and every voxel lands
+// in the middle bin.
+TEST(Hist, AConstantVolumeShowsItsOneValueInTheMiddleBin) {
+  TempDir dir;
+  {
+    std::ofstream f(dir / "c.raw", std::ios::binary);
+    const std::vector<uint8_t> v(24 * 24 * 24, 7);
+    f.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size()));
+  }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " import " + (dir / "c.raw") + " --dims 24x24x24 --type u8 --block 16 -q -o " +
+                         (dir / "c.voltree") + " 2>&1",
+                     &rc);
+  ASSERT_EQ(rc, 0) << out;
+  out = capture(voltree_bin() + " hist " + (dir / "c.voltree") + " --json --bins 5", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  auto j = nlohmann::json::parse(out);
+  EXPECT_DOUBLE_EQ(j["range"][0].get<double>(), 7);
+  EXPECT_DOUBLE_EQ(j["range"][1].get<double>(), 7);
+  ASSERT_EQ(j["bins"].size(), 5u);
+  for (int b = 0; b < 5; ++b) {
+    EXPECT_EQ(j["bins"][b]["count"].get<double>(), b == 2 ? j["voxels"].get<double>() : 0.0) << "bin " << b;
+  }
+  EXPECT_LT(j["bins"][2]["lo"].get<double>(), 7);
+  EXPECT_GT(j["bins"][2]["hi"].get<double>(), 7);
+  out = capture(voltree_bin() + " hist " + (dir / "c.voltree"), &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_NE(out.find("values 7..7\n"), std::string::npos) << out;
+}
+
 TEST(Hist, BadArgumentsAreOneLine) {
   const std::string store = ct_store(32);
   ASSERT_FALSE(store.empty());

@@ -27,20 +27,24 @@ TEST(Tools, WarmThenStat) {
   EXPECT_EQ(j["rebuilt"], 37);
   EXPECT_EQ(j["resident_blocks"], 37);
 
-  // Recorded cuts: ids as ToString prints them, or raw.
+  // Recorded cuts: ids as ToString prints them, or raw; an id repeated within a cut is
+  // acquired once, and said so.
   {
     std::FILE* f = std::fopen((dir / "cuts.txt").c_str(), "w");
-    std::fprintf(f, "# two cuts\nL0(0,0,0) L1(1,0,0), L2(0,0,0)\n%llu\n",
+    std::fprintf(f, "# two cuts\nL0(0,0,0) L1(1,0,0), L2(0,0,0) L1(1,0,0)\n%llu\n",
                  static_cast<unsigned long long>(NodeId::Make(3, 7, 7, 3).raw()));
     std::fclose(f);
   }
   out = capture(voltree_bin() + " warm " + store + " --socket " + d.socket() + " --cuts " +
-                    (dir / "cuts.txt") + " --json",
+                    (dir / "cuts.txt") + " --json 2>" + (dir / "warm.err"),
                 &rc);
   ASSERT_EQ(rc, 0) << out;
   j = nlohmann::json::parse(out);
   EXPECT_EQ(j["cuts"], 2);
   EXPECT_EQ(j["blocks"], 4);
+  EXPECT_EQ(j["repeated_ids"], 1);
+  EXPECT_NE(capture("cat " + (dir / "warm.err"), &rc).find("1 repeated id within a cut, acquired once"),
+            std::string::npos);
   EXPECT_EQ(j["already_resident"], 3);
   EXPECT_EQ(j["rebuilt"], 1);
 

@@ -1,7 +1,15 @@
 // PNG I/O, CIELUV ΔE and the orbit camera.
 #include <gtest/gtest.h>
 
+#include <sys/resource.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <cmath>
+#include <csignal>
+#include <filesystem>
+#include <random>
 
 #include "render/camera.h"
 #include "render/image.h"
@@ -23,6 +31,60 @@ TEST(Image, PngRoundTrip) {
   EXPECT_EQ(back->rgb, img.rgb);
   EXPECT_TRUE(read_png(dir.path + "/none.png").status().IsNotFound());
   EXPECT_FALSE(write_png("/nonexistent/dir/a.png", img).ok());
+}
+
+bool exists(const std::string& p) {
+  struct stat st;
+  return ::lstat(p.c_str(), &st) == 0;
+}
+
+// A PNG is written beside its target and renamed over it: a write that fails half way (here
+// the file size limit, as a full disk would) leaves the old image whole and no scratch file;
+// a stale scratch file is replaced, one that is not a regular file is refused.
+TEST(Image, PngReplacesTheOldImageWholeOrNotAtAll) {
+  testing::TempDir dir;
+  const std::string path = dir.path + "/a.png", partial = path + ".partial";
+  const Image old_image{4, 4, std::vector<uint8_t>(4 * 4 * 3, 200)};
+  ASSERT_TRUE(write_png(path, old_image).ok());
+  EXPECT_FALSE(exists(partial));
+
+  // Noise does not compress: 256 x 256 x 3 bytes, far over the 4 KB allowed below.
+  Image noise{256, 256, std::vector<uint8_t>(256 * 256 * 3)};
+  std::mt19937 rng(7);
+  for (auto& v : noise.rgb) v = static_cast<uint8_t>(rng());
+  const pid_t pid = ::fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    std::signal(SIGXFSZ, SIG_IGN);  // write() then fails with EFBIG
+    const rlimit lim{4096, 4096};
+    ::setrlimit(RLIMIT_FSIZE, &lim);
+    ::_exit(write_png(path, noise).ok() ? 0 : 3);
+  }
+  int wstatus = 0;
+  ASSERT_EQ(::waitpid(pid, &wstatus, 0), pid);
+  ASSERT_TRUE(WIFEXITED(wstatus));
+  EXPECT_EQ(WEXITSTATUS(wstatus), 3) << "the write must fail under the size limit";
+  auto back = read_png(path);
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_EQ(back->rgb, old_image.rgb) << "the failed write must leave the old image";
+  EXPECT_FALSE(exists(partial)) << "no scratch file is left";
+
+  // A stale scratch file (a killed writer's) is replaced; the new image lands.
+  { std::FILE* f = std::fopen(partial.c_str(), "w"); std::fputs("stale", f); std::fclose(f); }
+  ASSERT_TRUE(write_png(path, noise).ok());
+  back = read_png(path);
+  ASSERT_TRUE(back.ok());
+  EXPECT_EQ(back->rgb, noise.rgb);
+  EXPECT_FALSE(exists(partial));
+
+  // A directory under the scratch name is not removed, and the image is left as it was.
+  std::filesystem::create_directory(partial);
+  Status st = write_png(path, old_image);
+  EXPECT_FALSE(st.ok());
+  EXPECT_NE(st.message().find("partial"), std::string::npos) << st.ToString();
+  back = read_png(path);
+  ASSERT_TRUE(back.ok());
+  EXPECT_EQ(back->rgb, noise.rgb);
 }
 
 TEST(DeltaE, KnownColours) {
