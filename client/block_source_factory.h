@@ -34,8 +34,10 @@ Result<std::unique_ptr<BlockSource>> connect_or_local(
     const Store& store, const std::string& socket_path = "",
     size_t local_cache_bytes = kDefaultLocalCacheBytes);
 
-// One line for the user: where the blocks come from ("voltreed at SOCKET" or "local
-// reconstruction (no daemon at SOCKET)").
+// One line for the user: where the blocks come from ("voltreed at SOCKET", "local
+// reconstruction (no voltreed serves the store at SOCKET)"), and, for a source that
+// outlived its daemon, what happened ("local reconstruction since voltreed at SOCKET went
+// away", "voltreed at SOCKET (reconnected N times)").
 std::string describe_source(const BlockSource& source, const std::string& socket_path);
 
 }  // namespace voltree::client

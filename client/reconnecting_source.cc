@@ -47,7 +47,9 @@ struct ReconnectingSource::Shared {
                                  store_path + " again (" + why.ToString() + ")");
     }
     ASSIGN_OR_RETURN(std::unique_ptr<BlockSource> fallback, local());
-    spdlog::warn("the connection to voltreed at {} broke ({}); reconstructing locally", where, why.ToString());
+    spdlog::warn("the connection to voltreed at {} broke and no daemon serves the store there again ({}); "
+                 "reconstructing locally",
+                 where, why.ToString());
     current = std::shared_ptr<BlockSource>(std::move(fallback));
     ++replacements;
     return current;

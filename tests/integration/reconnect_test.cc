@@ -87,6 +87,7 @@ TEST_F(Reconnect, ADaemonStartedAgainOnTheSameSocketIsReconnected) {
   ASSERT_TRUE(after.ok()) << after.status().ToString();
   ASSERT_TRUE((*after)->wait_all(std::chrono::seconds(60)).ok());
   EXPECT_STREQ((*src)->kind(), "daemon");
+  EXPECT_EQ(client::describe_source(**src, daemon_->socket()), "voltreed at " + daemon_->socket() + " (reconnected 1 time)");
   EXPECT_EQ((*after)->ready().size(), level(2).size());
   EXPECT_EQ(local_sums(*store_, level(2)).size(), level(2).size());
   for (const BlockView& v : (*after)->ready()) EXPECT_EQ(sum_of(v), local_sums(*store_, {v.id})[v.id.raw()]);
@@ -134,10 +135,14 @@ TEST_F(Reconnect, TheDefaultSocketFallsBackToLocalReconstruction) {
   auto src = client::connect_or_local(*store_, "");
   ASSERT_TRUE(src.ok()) << src.status().ToString();
   ASSERT_STREQ((*src)->kind(), "daemon");
+  EXPECT_EQ(client::describe_source(**src, ""), "voltreed at " + daemon_->socket());
   kill_daemon(*daemon_);
   auto lease = (*src)->acquire(level(2));
   ASSERT_TRUE(lease.ok()) << lease.status().ToString();
   EXPECT_STREQ((*src)->kind(), "local");
+  // What render and view print: not "no voltreed serves the store", since one did.
+  EXPECT_EQ(client::describe_source(**src, ""), "local reconstruction since voltreed at " + daemon_->socket() +
+                                                    " went away");
   ASSERT_TRUE((*lease)->wait_all(std::chrono::seconds(60)).ok());
   EXPECT_EQ((*lease)->ready().size(), level(2).size());
 }
