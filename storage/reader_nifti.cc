@@ -263,8 +263,8 @@ Result<std::unique_ptr<VolumeReader>> open_nifti(const std::string& path, const 
     info.orientation = orientation_of(nim);
   }
   ASSIGN_OR_RETURN(int64_t need, volume_bytes(path, info.dims, info.dtype));
-  RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
   if (raw.spacing) info.warnings.clear();  // the spacing given replaces pixdim's
+  RETURN_IF_ERROR(apply_header_overrides(path, raw, info));
   info.files = {path};
   if (data_file != path) info.files.push_back(data_file);
   if (offset < 348) {  // (NIfTI-2: nifti2_io refuses an offset inside its 540 bytes)

@@ -12,6 +12,7 @@
 #include <cerrno>
 #include <cmath>
 #include <atomic>
+#include <cstdio>
 #include <cstring>
 #include <thread>
 #include <filesystem>
@@ -373,7 +374,34 @@ Status apply_header_overrides(const std::string& path, const RawOptions& raw, Vo
     return Status::InvalidArgument(path + ": --type " + dtype_name(*raw.dtype) +
                                    " disagrees with the header's " + dtype_name(info.dtype));
   }
-  if (raw.spacing) info.spacing = *raw.spacing;
+  if (raw.spacing) {
+    info.spacing = *raw.spacing;
+    // A header's qform and sform carry its own voxel size in their columns: rescale them to
+    // the spacing given, so that the store's placement and its spacing agree (the rotation
+    // and voxel 0's world position stay as the file gives them).
+    bool rescaled = false;
+    for (std::array<double, 16>* m : {&info.orientation.qform, &info.orientation.sform}) {
+      const int code = m == &info.orientation.qform ? info.orientation.qform_code : info.orientation.sform_code;
+      if (code <= 0) continue;
+      for (int c = 0; c < 3; ++c) {
+        double norm = 0;
+        for (int r = 0; r < 3; ++r) norm += (*m)[4 * r + c] * (*m)[4 * r + c];
+        norm = std::sqrt(norm);
+        if (!(norm > 0) || !std::isfinite(norm)) continue;
+        const double k = info.spacing[c] / norm;
+        if (std::fabs(k - 1) > 1e-6) rescaled = true;
+        for (int r = 0; r < 3; ++r) (*m)[4 * r + c] *= k;
+      }
+    }
+    if (rescaled) {
+      char w[160];
+      std::snprintf(w, sizeof w, "--spacing %gx%gx%g replaces the voxel size of", info.spacing.x, info.spacing.y,
+                    info.spacing.z);
+      info.warnings.push_back(path + ": " + w +
+                              " the header's orientation: its axes are rescaled to it (voxel 0 keeps its "
+                              "world position)");
+    }
+  }
   for (int a = 0; a < 3; ++a) {
     if (!(info.spacing[a] > 0) || !std::isfinite(info.spacing[a])) {
       return Status::InvalidArgument(path + ": spacing " + std::to_string(info.spacing[a]) +

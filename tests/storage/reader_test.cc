@@ -625,6 +625,24 @@ TEST_F(ReaderTest, NiftiOrientationIsRead) {
   const std::array<double, 16> want = {-1, 0, 0, 10, 0, 1, 0, -5, 0, 0, 1, 3, 0, 0, 0, 1};
   EXPECT_EQ(o.voxel_to_world(), want);
   EXPECT_TRUE((*flipped)->info().warnings.empty());
+  // --spacing rescales the axes to the voxel size given, keeping the rotation and voxel 0's
+  // position, so that the store's placement and its spacing agree; and says so.
+  RawOptions spaced;
+  spaced.spacing = Vec3{2, 3, 0.5};
+  auto rescaled = open_volume(path("flip.nii"), spaced);
+  ASSERT_TRUE(rescaled.ok()) << rescaled.status().ToString();
+  const std::array<double, 16> want_scaled = {-2, 0, 0, 10, 0, 3, 0, -5, 0, 0, 0.5, 3, 0, 0, 0, 1};
+  EXPECT_EQ((*rescaled)->info().orientation.voxel_to_world(), want_scaled);
+  EXPECT_NEAR((*rescaled)->info().spacing.y, 3, 0);
+  ASSERT_EQ((*rescaled)->info().warnings.size(), 1u);
+  EXPECT_NE((*rescaled)->info().warnings[0].find("--spacing 2x3x0.5 replaces the voxel size"), std::string::npos)
+      << (*rescaled)->info().warnings[0];
+  // The same spacing as the header's: nothing to say.
+  spaced.spacing = Vec3{1, 1, 1};
+  auto same = open_volume(path("flip.nii"), spaced);
+  ASSERT_TRUE(same.ok());
+  EXPECT_EQ((*same)->info().orientation.voxel_to_world(), want);
+  EXPECT_TRUE((*same)->info().warnings.empty());
   auto none = open_volume(write("none.nii", nifti_header(d, 3, 2, 8, 352, false, px) + data), RawOptions{});
   ASSERT_TRUE(none.ok()) << none.status().ToString();
   EXPECT_FALSE((*none)->info().orientation.present());
