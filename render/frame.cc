@@ -209,7 +209,7 @@ void FramePipeline::take_error_job() {
   auto warm = std::make_unique<WarmJob>();
   const std::atomic<bool>* cancel = &warm->cancel;
   warm->done = std::async(std::launch::async, [model = model_.get(), spared = std::move(spared), cancel] {
-    model->read_tables_into_cache(spared, cancel);
+    model->read_tables_into_cache(spared, cancel, ErrorModel::PassThreads());
   });
   warm_job_ = std::move(warm);
 }

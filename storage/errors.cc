@@ -406,12 +406,37 @@ void ErrorModel::begin_pass() const {
   ++cache_->pass;
 }
 
-void ErrorModel::read_tables_into_cache(const std::vector<int32_t>& ids, const std::atomic<bool>* cancel) const {
+void ErrorModel::read_tables_into_cache(const std::vector<int32_t>& ids, const std::atomic<bool>* cancel,
+                                        int threads) const {
   if (resident()) return;
-  for (int32_t j : ids) {
-    if (cancel != nullptr && cancel->load(std::memory_order_relaxed)) return;
-    (void)view(j, true);
+  auto stopped = [cancel] { return cancel != nullptr && cancel->load(std::memory_order_relaxed); };
+  if (threads <= 1) {
+    for (int32_t j : ids) {
+      if (stopped()) return;
+      (void)view(j, true);
+    }
+    return;
   }
+  // Chunks handed out in order, so that the store is still read roughly in key order.
+  constexpr size_t kChunk = 256;
+  std::atomic<size_t> next{0};
+  auto work = [&] {
+    for (size_t begin; (begin = next.fetch_add(kChunk)) < ids.size();) {
+      for (size_t k = begin; k < std::min(ids.size(), begin + kChunk); ++k) {
+        if (stopped()) return;
+        (void)view(ids[k], true);
+      }
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int k = 1; k < threads; ++k) pool.emplace_back(work);
+  work();
+  for (std::thread& th : pool) th.join();
+}
+
+int ErrorModel::PassThreads() {
+  const unsigned h = std::thread::hardware_concurrency();
+  return static_cast<int>(std::clamp(h == 0 ? 1u : h, 1u, 8u));
 }
 
 Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t, const NodeView&)>& fn,

@@ -170,10 +170,15 @@ class ErrorModel {
   // previous passes read may be evicted for this one's.
   void begin_pass() const;
   // Store-backed: reads the tables of nodes `ids` (dense indices) into the cache, as a pass
-  // that reads them would, stopping soon once *cancel is true (may be null). For a thread
-  // beside the ones that compute (the cache is locked). A table that cannot be read is noted
-  // in status(), as when a pass reads it. Resident: nothing to do.
-  void read_tables_into_cache(const std::vector<int32_t>& ids, const std::atomic<bool>* cancel) const;
+  // that reads them would, on `threads` threads (chunks of consecutive ids; each table read
+  // once), stopping soon once *cancel is true (may be null). For threads beside the ones
+  // that compute (the cache is locked; tables are decoded outside the lock). A table that
+  // cannot be read is noted in status(), as when a pass reads it. Resident: nothing to do.
+  void read_tables_into_cache(const std::vector<int32_t>& ids, const std::atomic<bool>* cancel,
+                              int threads = 1) const;
+  // The threads of a pass over many tables (LazyErrors' bounds, the cache's warm-up): the
+  // machine's cores, up to 8.
+  static int PassThreads();
   // Whether the summary is the store's file, mapped (else built in memory).
   bool summary_mapped() const { return summary_map_ != nullptr; }
   // Open: why the summary file was not used (Ok when it was, or when none was asked for).

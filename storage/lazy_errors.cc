@@ -20,13 +20,10 @@ double pair_denominator(uint64_t voxels) { return voxels > 1 ? static_cast<doubl
 
 int metric_slot(ErrorMetric m) { return static_cast<int>(m); }
 
-// The threads of the bounds' pass over every table (each node's row is its own): the
-// machine's cores, up to 8. It runs once per store and metric, in the viewer's background
+// The threads of the bounds' pass over every table (each node's row is its own):
+// ErrorModel::PassThreads. It runs once per store and metric, in the viewer's background
 // job (render/frame.cc), whose drawing thread mostly waits meanwhile.
-int pass_threads() {
-  const unsigned h = std::thread::hardware_concurrency();
-  return static_cast<int>(std::clamp(h == 0 ? 1u : h, 1u, 8u));
-}
+int pass_threads() { return ErrorModel::PassThreads(); }
 
 }  // namespace
 

@@ -97,7 +97,11 @@ int run(int argc, char** argv) {
   bool visibility = true;
   int64_t cache_mib = 16, cache_max_mib = ErrorModel::DefaultCacheMaxBytes() >> 20;
   bool record_pass = false, eager = true;
+  int warm_threads = ErrorModel::PassThreads();
   app.add_option("--store", stores, "store(s)")->required();
+  app.add_option("--warm-threads", warm_threads, "threads of the warm-up after the first cut (the viewer's: the cores, up to 8)")
+      ->check(CLI::Range(1, 64))
+      ->capture_default_str();
   app.add_option("--cache-mib", cache_mib, "the store-backed model's table cache, MiB")->capture_default_str();
   app.add_option("--cache-max-mib", cache_max_mib,
                  "the most it grows to when one TF's tables do not fit, MiB (the product's default; "
@@ -219,7 +223,7 @@ int run(int argc, char** argv) {
       lazy_tf(base, camera0);
       const double first_cut_ms = ms_since(t0);
       t0 = Clock::now();
-      opened->read_tables_into_cache(lazy.tables_the_pass_spared(), nullptr);
+      opened->read_tables_into_cache(lazy.tables_the_pass_spared(), nullptr, warm_threads);
       const double warm_ms = ms_since(t0);
       std::vector<double> drag_e, drag_l, swap_e, swap_l, cam_e, cam_l;
       int64_t evaluated_drag = 0, evaluated_swap = 0, evaluated_cam = 0;
@@ -371,10 +375,10 @@ int run(int argc, char** argv) {
     if (!vis_same) return 1;
     for (const Memory& m : memory)
       std::printf("%-14s   %-7s lazy state %.2f MiB (%lld nodes computed; bounds built in %.0f ms, then the first cut "
-                  "%.0f ms, the spared tables read into the cache %.0f ms) vs eager arrays %.2f MiB; "
+                  "%.0f ms, the spared tables read into the cache %.0f ms on %d threads) vs eager arrays %.2f MiB; "
                   "a viewer's selection: %.1f MiB lazy vs %.1f MiB eager\n",
                   name.c_str(), m.metric.c_str(), mib(m.lazy_bytes), static_cast<long long>(m.evaluated), m.bounds_ms,
-                  m.first_cut_ms, m.warm_ms,
+                  m.first_cut_ms, m.warm_ms, warm_threads,
                   mib(m.eager_bytes), mib(opened->memory_bytes() + m.lazy_bytes),
                   mib(model->memory_bytes() + m.eager_bytes));
     std::printf("%-14s   RSS at the end %.0f MiB\n", name.c_str(), rss_mib());

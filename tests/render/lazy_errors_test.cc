@@ -255,7 +255,8 @@ TEST(LazyErrors, TheFirstUsesPassComputesItsTfsPairErrorsAndTheTablesItSparedCan
       EXPECT_EQ(static_cast<int64_t>(spared.size()), n - 1 - skipped);
       EXPECT_TRUE(std::is_sorted(spared.begin(), spared.end()));
       from_pass_total += static_cast<int64_t>(spared.size());
-      model->read_tables_into_cache(spared, nullptr);
+      // On two threads (a viewer's warm-up): every spared table read once.
+      model->read_tables_into_cache(spared, nullptr, 2);
       const int64_t reads = model->cache_stats().table_reads;
       EXPECT_EQ(reads, n - 1);
       // The next TF: its evaluation reads every pair's table, all of them cached now. Where
@@ -279,6 +280,8 @@ TEST(LazyErrors, TheFirstUsesPassComputesItsTfsPairErrorsAndTheTablesItSparedCan
       ASSERT_TRUE(cold.ok());
       const std::atomic<bool> stop{true};
       cold->read_tables_into_cache(spared, &stop);
+      EXPECT_EQ(cold->cache_stats().table_reads, 0);
+      cold->read_tables_into_cache(spared, &stop, 2);
       EXPECT_EQ(cold->cache_stats().table_reads, 0);
     }
   EXPECT_GT(from_pass_total, 0);
