@@ -268,7 +268,8 @@ class FramePipeline {
   std::unique_ptr<ErrorJob> error_job_;
   // After a job whose evaluation took its pair errors from the metric's first bounds' pass
   // (which reads every table but keeps none), the tables it would have read are read into
-  // the model's cache on another thread, so that the next TF edit finds them as it did when
+  // the model's cache in the background (on ErrorModel::PassThreads threads, as the pass
+  // ran), so that the next TF edit finds them as it did when
   // the first evaluation read them itself, before its cut could be shown. It goes on beside
   // a later TF's job, and is stopped before the model changes (cancel_error_job).
   struct WarmJob {
