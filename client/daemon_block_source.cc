@@ -100,7 +100,13 @@ class DaemonLease final : public Lease {
     return Status::Ok();
   }
 
-  Result<size_t> poll() override { return take(std::chrono::milliseconds(0)); }
+  // A block the daemon could not rebuild fails the poll that learns of it (and every one
+  // after), as the local source's does: a viewer polls and never waits for all.
+  Result<size_t> poll() override {
+    auto r = take(std::chrono::milliseconds(0));
+    if (r.ok() && !first_error_.ok()) return first_error_;
+    return r;
+  }
 
   Status wait_all(std::chrono::milliseconds timeout) override {
     const auto deadline = std::chrono::steady_clock::now() + timeout;

@@ -14,6 +14,7 @@
 #include "client/protocol.h"
 #include "daemon/daemon.h"
 #include "daemon/heap.h"
+#include "storage/output_path.h"
 
 namespace {
 
@@ -38,7 +39,8 @@ int main(int argc, char** argv) {
       ->required();
   app.add_option("--socket", o.socket_path,
                  "Unix socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock, else "
-                 "/tmp/voltree-$UID/voltreed.sock)");
+                 "/tmp/voltree-$UID/voltreed.sock)")
+      ->check(voltree::cli::NonEmptyPath());
   app.add_option("--mem", mem, "RAM tier size, e.g. 512M, 4G (default: 1/8 of RAM)");
   app.add_option("--disk", disk, "disk tier size (default: 4x --mem; 0 turns it off)");
   app.add_option("--spill-dir", o.spill_dir,
@@ -93,6 +95,11 @@ int main(int argc, char** argv) {
     o.disk_bytes = 4 * o.mem_bytes;
   } else if (!size_option(app, "--disk", disk, &o.disk_bytes)) {
     return 2;
+  }
+  // The disk tier writes its file into --spill-dir: never into a store it serves.
+  if (o.disk_bytes > 0 && !o.spill_dir.empty()) {
+    if (voltree::Status st = voltree::check_folder_outside_inputs(o.stores, o.spill_dir, "--spill-dir"); !st.ok())
+      return voltree::cli::usage_error(app, st.message());
   }
   const auto level = spdlog::level::from_str(log_level);
   if (level == spdlog::level::off && log_level != "off") {

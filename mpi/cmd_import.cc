@@ -15,7 +15,7 @@ namespace {
 
 int run_mpi_import(int argc, char** argv) {
   CLI::App app{"Build a store from a volume on MPI ranks: a task farm over octree subtrees, restartable; the\n"
-               "store voltree import builds, bit for bit (lossless, format 5)."};
+               "store voltree import builds, byte for byte (lossless, format 6)."};
   std::string input, output, dims, type, spacing, block = "32", quantize = "uniform";
   uint64_t seed = 1;
   bool big_endian = false, force = false, json = false;
@@ -24,7 +24,7 @@ int run_mpi_import(int argc, char** argv) {
   app.add_option("INPUT", input, "a volume file as voltree import reads it, or synth:KIND:WxHxD")->required();
   app.add_option("-o,--output", output, "store directory to create")->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
-  app.add_option("--type", type, "raw and synth: voxel type u8|u16|i16|f32 (synth: default u8)");
+  app.add_option("--type", type, "raw and synth: voxel type u8|u16|i16|f32|i8|u32|i32|f64 (synth: default u8)");
   app.add_option("--seed", seed, "synth: random seed")->capture_default_str();
   app.add_flag("--big-endian", big_endian, "raw: values are big-endian");
   app.add_option("--header-bytes", header, "raw: bytes to skip at the start");

@@ -184,7 +184,7 @@ Result<Plan> make_plan(const FarmOptions& o, const std::string& out, int split =
   }
   RETURN_IF_ERROR(check_import(o.import, p.info, out));
   if (o.import.threshold != 0 || o.import.store_apron) {
-    return Status::InvalidArgument("voltree-mpi import is lossless and writes format 5 (no --threshold, --store-apron)");
+    return Status::InvalidArgument("voltree-mpi import is lossless and writes format 6 (no --threshold, --store-apron)");
   }
   p.layout = Layout(p.info.dims, o.import.block);
   if (p.layout.levels() < 2) {

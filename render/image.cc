@@ -32,10 +32,8 @@ void on_png_error(png_structp png, png_const_charp msg) {
   png_longjmp(png, 1);
 }
 void on_png_warning(png_structp, png_const_charp) {}
-}  // namespace
 
-namespace {
-// The PNG itself into `f`.
+// The PNG itself into `f`, flushed and synced.
 Status encode_png(FILE* f, const std::string& name, const Image& image) {
   PngError err;
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &err, on_png_error, on_png_warning);
@@ -119,6 +117,14 @@ Result<Image> read_png(const std::string& path) {
   png_init_io(png, f.get());
   png_set_sig_bytes(png, 8);
   png_read_info(png, info);
+  // A header may claim any size: what no render or diff makes (2^28 pixels, 768 MiB of RGB)
+  // is refused before the pixels are allocated.
+  if (static_cast<uint64_t>(png_get_image_width(png, info)) * png_get_image_height(png, info) > (uint64_t{1} << 28)) {
+    const std::string dims = std::to_string(png_get_image_width(png, info)) + "x" +
+                             std::to_string(png_get_image_height(png, info));
+    png_destroy_read_struct(&png, &info, nullptr);
+    return Status::Unsupported("reading " + path + ": a " + dims + " image is larger than the 2^28 pixels voltree reads");
+  }
   const png_byte colour = png_get_color_type(png, info);
   const png_byte depth = png_get_bit_depth(png, info);
   if (colour == PNG_COLOR_TYPE_PALETTE) png_set_palette_to_rgb(png);

@@ -420,12 +420,20 @@ void ErrorModel::read_tables_into_cache(const std::vector<int32_t>& ids, const s
   // Chunks handed out in order, so that the store is still read roughly in key order.
   constexpr size_t kChunk = 256;
   std::atomic<size_t> next{0};
+  std::atomic<bool> failed{false};
   auto work = [&] {
-    for (size_t begin; (begin = next.fetch_add(kChunk)) < ids.size();) {
-      for (size_t k = begin; k < std::min(ids.size(), begin + kChunk); ++k) {
-        if (stopped()) return;
-        (void)view(ids[k], true);
+    // An exception (an allocation that fails) must not escape a thread: it would end the
+    // process. It is noted as a read error, and the warm-up stops.
+    try {
+      for (size_t begin; !failed.load(std::memory_order_relaxed) && (begin = next.fetch_add(kChunk)) < ids.size();) {
+        for (size_t k = begin; k < std::min(ids.size(), begin + kChunk); ++k) {
+          if (stopped()) return;
+          (void)view(ids[k], true);
+        }
       }
+    } catch (const std::exception& e) {
+      failed = true;
+      note_error(Status::Internal(std::string("reading tables into the cache: ") + e.what()));
     }
   };
   std::vector<std::thread> pool;

@@ -71,6 +71,22 @@ Status check_not_an_input(const std::vector<std::string>& inputs, const std::str
   return Status::Ok();
 }
 
+Status check_folder_outside_inputs(const std::vector<std::string>& inputs, const std::string& dir,
+                                   const std::string& what) {
+  std::error_code ec;
+  std::filesystem::path p = std::filesystem::absolute(dir.empty() ? "." : dir, ec);
+  if (ec) return Status::Ok();  // nothing to compare: creating it will say what is wrong
+  while (!std::filesystem::exists(p, ec) && p != p.parent_path()) p = p.parent_path();
+  for (const std::string& in : inputs) {
+    struct stat s;
+    if (in.empty() || ::stat(in.c_str(), &s) != 0 || !S_ISDIR(s.st_mode)) continue;  // a file input: not a folder's
+    if (same_or_inside(p.string(), in))
+      return Status::InvalidArgument(what + " " + dir + " is or lies inside the input " + in +
+                                     "; refusing to write into it");
+  }
+  return Status::Ok();
+}
+
 Status check_output_path(const std::string& output, const std::vector<std::string>& inputs) {
   RETURN_IF_ERROR(check_output_file(output, "--output"));
   return check_not_an_input(inputs, output);

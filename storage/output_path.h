@@ -29,6 +29,12 @@ Status check_not_an_input(const std::vector<std::string>& inputs, const std::str
 // writes after reading `inputs`; the message names the option as --output.
 Status check_output_path(const std::string& output, const std::vector<std::string>& inputs);
 
+// InvalidArgument when the folder `dir` a command writes new files into (created if missing)
+// is one of `inputs` or would lie inside an input that is a directory (a store): the first
+// existing ancestor of `dir` is what is compared. `what` names the option.
+Status check_folder_outside_inputs(const std::vector<std::string>& inputs, const std::string& dir,
+                                   const std::string& what);
+
 // Removes a stale scratch file (OUT.partial left by a killed command) if it is a regular
 // file; refuses anything else there. Ok when nothing is there.
 Status remove_stale_partial_file(const std::string& partial);

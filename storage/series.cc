@@ -114,6 +114,22 @@ Status import_series(int steps, const std::function<ReaderFactory(int)>& open_st
     Status s = import_volume(open_step(t), partial + "/" + step_name(t), o, &r);
     for (const std::string& w : r.warnings) warnings.push_back("step " + std::to_string(t) + ": " + w);
     if (!s.ok()) return fail(s.WithContext("step " + std::to_string(t)));
+    // One volume over time: every step is drawn in the place, grid and type of step 0.
+    if (t > 0) {
+      const StoreMeta& a = report->meta;
+      const StoreMeta& b = r.meta;
+      const bool same_spacing = a.spacing.x == b.spacing.x && a.spacing.y == b.spacing.y && a.spacing.z == b.spacing.z;
+      if (!(a.dims == b.dims) || a.dtype != b.dtype || !same_spacing) {
+        auto describe = [](const StoreMeta& m) {
+          char sp[96];
+          std::snprintf(sp, sizeof sp, "%gx%gx%g mm", m.spacing.x, m.spacing.y, m.spacing.z);
+          return m.dims.ToString() + " " + dtype_name(m.dtype) + ", " + sp;
+        };
+        return fail(Status::InvalidArgument("step " + std::to_string(t) + " is " + describe(b) + ", step 0 " +
+                                            describe(a) + ": the steps of a time series must agree in size, "
+                                            "type and spacing"));
+      }
+    }
     names.push_back(step_name(t));
     *report = r;
   }

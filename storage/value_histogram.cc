@@ -47,7 +47,9 @@ Result<ValueHistogram> value_histogram(const Store& store, int bins, int level) 
   }
   h.bins.assign(bins, 0.0);
   for (int k = 0; k < 256; ++k) {
-    const int b = std::clamp(static_cast<int>((h.level_values[k] - h.lo) / (h.hi - h.lo) * bins), 0, bins - 1);
+    // Halves: (v − lo) / (hi − lo) without overflowing for values near ±DBL_MAX.
+    const double t = (h.level_values[k] / 2 - h.lo / 2) / (h.hi / 2 - h.lo / 2);
+    const int b = std::clamp(static_cast<int>(t * bins), 0, bins - 1);
     h.bins[b] += static_cast<double>(h.level_counts[k]);
     h.total += h.level_counts[k];
   }

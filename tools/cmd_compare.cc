@@ -21,6 +21,7 @@
 #include "render/gl_context.h"
 #include "render/image.h"
 #include "render/image_metrics.h"
+#include "storage/output_path.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
@@ -215,6 +216,7 @@ Status plot(const fs::path& dir, const std::vector<Variant>& variants, const std
   // % ΔE>=6 against the blocks in the cut, one data block per variant (the full-resolution
   // budget 0 is left out: it is the reference itself).
   std::string dat;
+  bool any_point = false;
   for (const auto& v : variants) {
     dat += "# " + v.label() + ": blocks, pct_ge_6\n";
     std::vector<std::pair<int64_t, double>> pts;
@@ -222,6 +224,7 @@ Status plot(const fs::path& dir, const std::vector<Variant>& variants, const std
       if (r.variant.label() == v.label() && r.budget > 0) pts.emplace_back(r.blocks, r.pct_ge_6);
     }
     std::sort(pts.begin(), pts.end());
+    any_point = any_point || !pts.empty();
     for (const auto& [b, p] : pts) dat += std::to_string(b) + " " + fmt(p, 4) + "\n";
     if (pts.empty()) dat += "NaN NaN\n";
     dat += "\n\n";
@@ -256,19 +259,24 @@ Status plot(const fs::path& dir, const std::vector<Variant>& variants, const std
 
   std::string gp;
   gp += "# Written by voltree compare; rerun with: gnuplot plots.gp (in this folder)\n";
+  gp += "if (!exists('suffix')) suffix = ''\n";
   gp += "set terminal pngcairo size 720,450 font 'sans,10'\n";
-  gp += "set output 'pct_ge_6.png'\n";
+  // Written as NAME.partial and renamed once gnuplot succeeds, as every PNG of voltree is.
+  // Without a budget above 0 (--budgets 0: the reference alone) there is no curve to draw.
+  if (any_point) gp += "set output 'pct_ge_6.png'.suffix\n";
   gp += "set title " + gq(title) + " noenhanced\n";
   gp += "set xlabel 'blocks in the cut'\nset ylabel '% of pixels with {/Symbol D}E >= 6'\n";
   gp += "set logscale x\nset grid\nset key top right noenhanced\nset yrange [0:*]\n";
   gp += "set arrow from graph 0, first " + fmt(kNoticeable, 1) + " to graph 1, first " +
         fmt(kNoticeable, 1) + " nohead dashtype 2 lc rgb '#888888'\n";
-  gp += "plot ";
-  for (size_t i = 0; i < variants.size(); ++i) {
-    gp += (i ? ", \\\n     " : "") + std::string("'pct_ge_6.dat' index ") + std::to_string(i) +
-          " using 1:2 with linespoints lw 2 pt 7 ps 0.8 title " + gq(variants[i].label());
+  if (any_point) {
+    gp += "plot ";
+    for (size_t i = 0; i < variants.size(); ++i) {
+      gp += (i ? ", \\\n     " : "") + std::string("'pct_ge_6.dat' index ") + std::to_string(i) +
+            " using 1:2 with linespoints lw 2 pt 7 ps 0.8 title " + gq(variants[i].label());
+    }
   }
-  gp += "\n\nset output 'blocks_per_level.png'\n";
+  gp += "\n\nset output 'blocks_per_level.png'.suffix\n";
   gp += "unset logscale x\nunset arrow\nset key top left noenhanced\n";
   gp += "set title " + gq(title + ", budget " + std::to_string(levels_budget)) + " noenhanced\n";
   gp += "set xlabel 'level (0 = root)'\nset ylabel 'blocks'\n";
@@ -279,7 +287,7 @@ Status plot(const fs::path& dir, const std::vector<Variant>& variants, const std
   st = write_text(dir / "plots.gp", gp);
   if (!st.ok()) return st;
 
-  auto r = run_process({"/bin/sh", "-c", "cd " + gq(dir.string()) + " && exec gnuplot plots.gp"});
+  auto r = run_process({"/bin/sh", "-c", "cd " + gq(dir.string()) + " && exec gnuplot -e \"suffix='.partial'\" plots.gp"});
   if (!r.ok()) return r.status().WithContext("running gnuplot");
   if (r->exit_code == 127) {
     return Status::Unavailable("gnuplot not found (Debian package gnuplot-nox): the results are in " +
@@ -289,6 +297,13 @@ Status plot(const fs::path& dir, const std::vector<Variant>& variants, const std
     std::string err = r->err;
     while (!err.empty() && err.back() == '\n') err.pop_back();
     return Status::Internal("gnuplot failed: " + err);
+  }
+  for (const char* name : {"pct_ge_6.png", "blocks_per_level.png"}) {
+    const fs::path made = dir / (std::string(name) + ".partial");
+    std::error_code ec;
+    if (!fs::exists(made, ec)) continue;
+    fs::rename(made, dir / name, ec);
+    if (ec) return Status::IoError("renaming " + made.string() + ": " + ec.message());
   }
   return Status::Ok();
 }
@@ -313,7 +328,7 @@ int run_compare(int argc, char** argv) {
   app.add_option("--view", view_text, "camera: azimuth,elevation (degrees),zoom")->capture_default_str();
   app.add_option("--budgets", budgets_text, "block budgets N,N,... (0 = full resolution)")->required();
   app.add_option("--size", size_text, "image size WxH")->capture_default_str();
-  app.add_option("--socket", socket, "the daemon's socket, passed to render");
+  app.add_option("--socket", socket, "the daemon's socket, passed to render")->check(cli::NonEmptyPath());
   app.add_option("--rows", rows_text,
                  "named row sets: like (image, image-hist, mse, snrmse, screen: every reading with nu), "
                  "paper (the paper's protocol: image with nu against mse-paper and snrmse-paper, the "
@@ -396,6 +411,7 @@ int run_compare(int argc, char** argv) {
   if (!view.ok()) return fail("compare", view.status());
 
   std::error_code ec;
+  if (Status st = check_folder_outside_inputs({store_path, tf_name}, out_dir, "--output"); !st.ok()) return fail("compare", st);
   fs::create_directories(out_dir, ec);
   if (ec) return fail("compare", Status::IoError("cannot create " + out_dir + ": " + ec.message()));
   const fs::path dir(out_dir);
@@ -633,8 +649,9 @@ int run_compare(int argc, char** argv) {
                   static_cast<long long>(s["blocks"].get<int64_t>()), s["pct_ge_6"].get<double>());
     }
   }
-  std::printf("wrote %s/{results.csv,results.json,ref.png,pct_ge_6.png,blocks_per_level.png} and %zu LOD + ΔE images\n",
-              out_dir.c_str(), rows.size());
+  const bool curve = std::any_of(budgets.begin(), budgets.end(), [](int64_t b) { return b > 0; });
+  std::printf("wrote %s/{results.csv,results.json,ref.png,%sblocks_per_level.png} and %zu LOD + ΔE images\n",
+              out_dir.c_str(), curve ? "pct_ge_6.png," : "", rows.size());
   return 0;
 }
 

@@ -6,6 +6,7 @@
 #include "cli/cli.h"
 #include "render/image.h"
 #include "render/image_metrics.h"
+#include "storage/output_path.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
@@ -21,6 +22,10 @@ int run_diff(int argc, char** argv) {
       ->check(cli::NonEmptyPath());
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  // The image replaces only a regular file, never a device, a symlink or one of the inputs.
+  if (!out.empty()) {
+    if (Status st = check_output_path(out, {a_path, b_path}); !st.ok()) return fail("diff", st);
+  }
 
   auto a = render::read_png(a_path);
   if (!a.ok()) return fail("diff", a.status());

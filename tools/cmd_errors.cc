@@ -60,7 +60,7 @@ int run_errors(int argc, char** argv) {
 
   if (!nodes_path.empty()) {
     if (Status out = check_output_file(nodes_path, "--nodes"); !out.ok()) return fail("errors", out);
-    if (Status out = check_not_an_input({path}, nodes_path); !out.ok()) return fail("errors", out);
+    if (Status out = check_not_an_input({path, tf_name}, nodes_path); !out.ok()) return fail("errors", out);
   }
   auto tf = TransferFunction::Load(tf_name);
   if (!tf.ok()) return fail("errors", tf.status());

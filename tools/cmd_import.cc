@@ -1,5 +1,6 @@
 // voltree import: a volume file -> a wavelet-tree store.
 #include <CLI/CLI.hpp>
+#include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
@@ -87,6 +88,8 @@ int run_import(int argc, char** argv) {
   auto b = parse_dims(block, true);
   if (!b) return cli::usage_error(app, "--block '" + block + "': expected N or XxYxZ");
   opt.block = *b;
+  if (!(threshold >= 0) || !std::isfinite(threshold))
+    return cli::usage_error(app, "--threshold must be a finite number >= 0 (0 = lossless)");
   opt.threshold = threshold;
   opt.store_apron = opt_store_apron;
   if (quantize == "uniform") opt.quantize = Quantizer::Mode::kUniform;
@@ -184,14 +187,14 @@ int run_import(int argc, char** argv) {
   } else {
     // A series: its total first, then the last step's own line (its size, not the total's).
     if (series_steps > 1)
-      std::printf("%s: a time series of %lld steps (--time 0..%lld), %.2f MiB on disk, %.2fx smaller than the raw "
+      std::printf("%s: a time series of %lld steps (--time 0..%lld), %.2f MiB on disk, %s than the raw "
                   "volumes; the last step:\n",
                   output.c_str(), static_cast<long long>(series_steps), static_cast<long long>(series_steps - 1),
-                  file_bytes / 1048576.0, file_ratio);
+                  file_bytes / 1048576.0, size_ratio_text(file_ratio).c_str());
     const double step_ratio = last_step_bytes ? static_cast<double>(m.raw_bytes) / last_step_bytes : 0;
-    std::printf("%s: %.2f MiB on disk, %.2fx smaller than the raw volume, %s (coefficients %.2fx, tables "
+    std::printf("%s: %.2f MiB on disk, %s than the raw volume, %s (coefficients %.2fx, tables "
                 "%.2f%% of raw); %s %s, %d levels, %lld nodes (%lld empty), %.2fs\n",
-                last_step.c_str(), last_step_bytes / 1048576.0, step_ratio, m.threshold > 0 ? "lossy" : "lossless",
+                last_step.c_str(), last_step_bytes / 1048576.0, size_ratio_text(step_ratio).c_str(), m.threshold > 0 ? "lossy" : "lossless",
                 ratio, 100.0 * m.table_bytes / m.raw_bytes, m.dims.ToString().c_str(), dtype_name(m.dtype),
                 m.levels, static_cast<long long>(m.nodes), static_cast<long long>(m.empty_nodes), rep.seconds);
   }

@@ -39,8 +39,8 @@ int series_info(const std::string& path, bool json) {
   }
   std::printf("series       %s: %zu time steps of %s (--time 0..%zu)\n", path.c_str(), series->steps.size(),
               geometry.c_str(), series->steps.size() - 1);
-  std::printf("on disk      %.2f MiB: %.2fx smaller than the raw %.2f MiB\n", total / 1048576.0, ratio,
-              raw / 1048576.0);
+  std::printf("on disk      %.2f MiB: %s than the raw %.2f MiB\n", total / 1048576.0,
+              size_ratio_text(ratio).c_str(), raw / 1048576.0);
   for (size_t t = 0; t < sizes.size(); ++t)
     std::printf("  step %-4zu  %.2f MiB  %s\n", t, sizes[t] / 1048576.0, series->steps[t].c_str());
   return 0;
@@ -139,8 +139,8 @@ int run_info(int argc, char** argv) {
     return 0;
   }
   std::printf("store        %s (format %d)\n", path.c_str(), m.format_version);
-  std::printf("on disk      %.2f MiB: %.2fx smaller than the raw %.2f MiB, %s\n", on_disk / 1048576.0,
-              disk_ratio, m.raw_bytes / 1048576.0, m.threshold == 0 ? "lossless" : "lossy");
+  std::printf("on disk      %.2f MiB: %s than the raw %.2f MiB, %s\n", on_disk / 1048576.0,
+              size_ratio_text(disk_ratio).c_str(), m.raw_bytes / 1048576.0, m.threshold == 0 ? "lossless" : "lossy");
   const double file = static_cast<double>(std::max<int64_t>(1, on_disk));
   if (m.apron_bytes > 0)
     std::printf("  coefficients %.2f MiB (%.1f%% of the file; %.2fx of raw; apron %.2f MiB)\n",

@@ -17,7 +17,8 @@ int run_stat(int argc, char** argv) {
   std::string socket;
   bool json = false;
   app.add_option("--socket", socket,
-                 "the daemon's socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock)");
+                 "the daemon's socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock)")
+      ->check(cli::NonEmptyPath());
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   auto c = client::Client::Connect(socket, std::chrono::milliseconds(3000));

@@ -38,6 +38,7 @@
 #include "render/lod.h"
 #include "storage/background_block_source.h"
 #include "storage/block_source.h"
+#include "storage/output_path.h"
 #include "storage/series.h"
 #include "storage/store.h"
 #include "storage/transfer_function.h"
@@ -326,7 +327,8 @@ int run_view(int argc, char** argv) {
   app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a "
                                   "ParaView preset JSON file")
       ->capture_default_str();
-  app.add_option("--socket", socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
+  app.add_option("--socket", socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one")
+      ->check(cli::NonEmptyPath());
   app.add_option("--size", size_text, "window size WxH")->capture_default_str();
   app.add_option("--view", view_text, "initial camera: azimuth,elevation (degrees),zoom")
       ->capture_default_str();
@@ -344,6 +346,14 @@ int run_view(int argc, char** argv) {
                  "saved as DIR/step-NNN.png (NNN from 001), then the viewer exits 0");
   app.add_option("--frames-json", frames_json_path, "append one JSON object per drawn frame to FILE");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  // What the viewer reads (the store or series, the TF, the steps) is never written to: the
+  // screenshots' folder must not be or lie inside them, nor the frames' file be one.
+  const std::vector<std::string> inputs = {store_path, tf_name, replay_path};
+  if (Status st = check_folder_outside_inputs(inputs, screenshots, "--screenshots"); !st.ok()) return fail("view", st);
+  if (!frames_json_path.empty()) {
+    if (Status st = check_output_file(frames_json_path, "--frames-json"); !st.ok()) return fail("view", st);
+    if (Status st = check_not_an_input(inputs, frames_json_path); !st.ok()) return fail("view", st.WithContext("--frames-json"));
+  }
   // A time series: every step can be shown (the time slider; keys , and .), from --time on
   // (default 0), its neighbours prefetched.
   std::vector<std::string> step_paths;

@@ -7,8 +7,11 @@
 // daemon's cache: daemon/README.md, "Capacity"), waited for, and released, so they count
 // as visits and stay in the LFU order of a real session.
 #include <CLI/CLI.hpp>
+#include <charconv>
 #include <chrono>
+#include <string_view>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <regex>
@@ -24,20 +27,30 @@
 namespace voltree::tools {
 namespace {
 
+// A whole decimal number that fits `T` (no sign, no overflow).
+template <typename T>
+bool decimal(std::string_view text, T* out) {
+  if (text.empty()) return false;
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), *out);
+  return ec == std::errc() && end == text.data() + text.size();
+}
+
 bool parse_node(const std::string& tok, NodeId* out) {
   static const std::regex kNode(R"(L(\d+)\((\d+),(\d+),(\d+)\))");
   std::smatch m;
   if (std::regex_match(tok, m, kNode)) {
-    int level = std::stoi(m[1]);
-    int64_t x = std::stoll(m[2]), y = std::stoll(m[3]), z = std::stoll(m[4]);
+    int level = 0;
+    int64_t x = 0, y = 0, z = 0;
+    if (!decimal(m.str(1), &level) || !decimal(m.str(2), &x) || !decimal(m.str(3), &y) || !decimal(m.str(4), &z))
+      return false;  // too many digits for any node
     const int64_t lim = int64_t{1} << NodeId::kBitsPerAxis;
     if (level >= NodeId::kMaxLevels || x >= lim || y >= lim || z >= lim) return false;
     *out = NodeId::Make(level, x, y, z);
     return true;
   }
-  if (!tok.empty() && tok.find_first_not_of("0123456789") == std::string::npos &&
-      tok.size() <= 20) {
-    *out = NodeId(std::stoull(tok));
+  uint64_t raw = 0;
+  if (tok.find_first_not_of("0123456789") == std::string::npos && decimal(tok, &raw)) {
+    *out = NodeId(raw);
     return true;
   }
   return false;
@@ -46,6 +59,8 @@ bool parse_node(const std::string& tok, NodeId* out) {
 // The cuts of `path`; *repeated counts the ids dropped as repeats within their cut.
 Status read_cuts(const std::string& path, const Layout& layout,
                  std::vector<std::vector<NodeId>>* cuts, int64_t* repeated) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) return Status::InvalidArgument("--cuts " + path + " is a directory, not a file of cuts");
   std::ifstream f(path);
   if (!f) return Status::NotFound("cannot read " + path);
   std::string line;
@@ -91,7 +106,7 @@ int run_warm(int argc, char** argv) {
                             "levels A-B (or one level A), root = 0 (default: from the root down "
                             "as far as one share of the daemon's RAM tier holds)");
   app.add_option("--cuts", cuts_file, "a file of recorded cuts, one per line")->excludes(lv);
-  app.add_option("--socket", socket, "the daemon's socket");
+  app.add_option("--socket", socket, "the daemon's socket")->check(cli::NonEmptyPath());
   app.add_option("--timeout", timeout_s, "seconds to wait for one batch (default 600)");
   app.add_flag("--json", json, "print one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
@@ -114,6 +129,7 @@ int run_warm(int argc, char** argv) {
   if (!cuts_file.empty()) {
     Status s = read_cuts(cuts_file, layout, &cuts, &repeated);
     if (!s.ok()) return fail("warm", s);
+    if (cuts.empty()) return fail("warm", Status::InvalidArgument("--cuts " + cuts_file + " holds no node ids"));
     if (repeated > 0) {
       std::fprintf(stderr, "voltree warm: %s: %lld repeated id%s within a cut, acquired once\n",
                    cuts_file.c_str(), static_cast<long long>(repeated), repeated == 1 ? "" : "s");

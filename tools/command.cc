@@ -24,4 +24,13 @@ int fail(const char* command, const Status& s) {
 
 bool stderr_is_tty() { return isatty(2) == 1; }
 
+std::string size_ratio_text(double r) {
+  char s[48];
+  if (r >= 1 || !(r > 0))
+    std::snprintf(s, sizeof s, "%.2fx smaller", r);
+  else
+    std::snprintf(s, sizeof s, "%.2fx larger", 1 / r);
+  return s;
+}
+
 }  // namespace voltree::tools

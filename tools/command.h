@@ -27,6 +27,10 @@ int fail(const char* command, const Status& s);
 // True when stderr is a terminal (progress bars only then).
 bool stderr_is_tty();
 
+// A store against its raw volume, raw / stored: "2.40x smaller", or "1.54x larger" where
+// the store is the larger (a tiny volume: the tables and the container's fixed costs).
+std::string size_ratio_text(double raw_over_stored);
+
 // `--time T`, for every command that reads a store: step T of a time series
 // (storage/series.h). After parsing, apply_time turns the STORE argument into the step's
 // store; it returns the exit code (1, with the message) when that fails.

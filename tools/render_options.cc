@@ -28,7 +28,8 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
                  "on the longer side; render/visibility.h)");
   app.add_option("--size", f->size_text, "image size WxH")->capture_default_str();
   app.add_flag("--shading", f->shading, "gradient shading (headlight)");
-  app.add_option("--socket", f->socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one");
+  app.add_option("--socket", f->socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one")
+      ->check(cli::NonEmptyPath());
   app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (1-64)")
       ->capture_default_str();
   app.add_option("--batch", f->batch, "blocks per draw call (0: one call)")->capture_default_str();
@@ -80,8 +81,8 @@ std::optional<int> resolve_render_flags(const char* command, const CLI::App& app
   auto view = render::parse_view(f->view_text);
   if (!view.ok()) return cli::usage_error(app, view.status().message());
   // As export's: the image replaces only a regular file, never the store or a file in it
-  // (-o STORE/data.mdb overwrote the store it had just read).
-  if (Status out = check_output_path(f->out, {f->store_path}); !out.ok()) return fail(command, out);
+  // (-o STORE/data.mdb overwrote the store it had just read), nor the TF file it reads.
+  if (Status out = check_output_path(f->out, {f->store_path, f->tf_name}); !out.ok()) return fail(command, out);
   auto tf = TransferFunction::Load(f->tf_name);
   if (!tf.ok()) return fail(command, tf.status());
   plan->tf = std::move(tf).value();

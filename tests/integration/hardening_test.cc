@@ -287,6 +287,50 @@ TEST_F(DamagedStore, ARandomPageIsCorruptionNotASignal) {
   EXPECT_GT(reported, 0u) << "no damaged page was noticed";
 }
 
+// A block the daemon cannot rebuild (a coefficient value damaged in place: its checksum
+// fails) is reported by the lease's poll, as the local source reports it: a viewer polls
+// and never calls wait_all, and waited for it forever, its image the root's stand-in.
+TEST_F(DamagedStore, ABlockThatCannotBeRebuiltFailsThePollThatLearnsIt) {
+  // Damage bytes in the middle of the file until verify names a node whose value fails.
+  std::string copy, node;
+  std::string out;
+  for (size_t at = original_.size() / 2; node.empty() && at < original_.size() - 64; at += 7 * kPage + 123) {
+    std::string data = original_;
+    for (size_t i = 0; i < 64; ++i) data[at + i] = static_cast<char>(~data[at + i]);
+    copy = copy_with("flip" + std::to_string(at), data);
+    (void)capture(voltree_bin() + " verify " + copy, &out);
+    const size_t c = out.find("coef L");
+    if (c != std::string::npos && out.find("checksum mismatch", c) != std::string::npos)
+      node = out.substr(c + 5, out.find(':', c) - c - 5);
+  }
+  ASSERT_FALSE(node.empty()) << "no damaged coefficient value found: " << out;
+  DaemonProcess d(dir_, {"--mem", mem_for_slots(400, kCtBlockBytes), "--disk", "0", copy}, "d-poll");
+  ASSERT_TRUE(d.wait_ready()) << d.log();
+  auto c = client::Client::Connect(d.socket());
+  ASSERT_TRUE(c.ok()) << c.status().ToString();
+  auto src = client::DaemonBlockSource::Open(*c, copy);
+  ASSERT_TRUE(src.ok()) << src.status().ToString();
+  const Layout L((*src)->dataset().dims, (*src)->dataset().block);
+  // Every level: the damaged node is in one of them.
+  Status failed;
+  for (int level = 0; level < L.levels() && failed.ok(); ++level) {
+    auto lease = (*src)->acquire(L.level_nodes(level));
+    ASSERT_TRUE(lease.ok()) << lease.status().ToString();
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+    while ((*lease)->pending() > 0 && std::chrono::steady_clock::now() < deadline) {
+      auto r = (*lease)->poll();
+      if (!r.ok()) {
+        failed = r.status();
+        break;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+  }
+  EXPECT_EQ(failed.code(), Status::Code::kCorruption) << failed.ToString();
+  EXPECT_NE(failed.message().find(node), std::string::npos) << failed.ToString() << " (verify named " << node << ")";
+  EXPECT_TRUE(d.running()) << d.log();
+}
+
 // ---- 2-4. the daemon's connection limits ------------------------------------------------
 
 class Limits : public ::testing::Test {

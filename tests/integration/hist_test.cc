@@ -2,6 +2,7 @@
 // voxels themselves (quantised by the store's own quantiser), and its PNG draws the TF.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <vector>
@@ -108,6 +109,35 @@ TEST(Hist, AConstantVolumeShowsItsOneValueInTheMiddleBin) {
   out = capture(voltree_bin() + " hist " + (dir / "c.voltree"), &rc);
   ASSERT_EQ(rc, 0) << out;
   EXPECT_NE(out.find("values 7..7\n"), std::string::npos) << out;
+}
+
+// Values near ±DBL_MAX: hi − lo overflows, the bins' bounds must not.
+TEST(Hist, ValuesNearTheLargestDoublesGiveFiniteBins) {
+  TempDir dir;
+  {
+    std::ofstream f(dir / "big.raw", std::ios::binary);
+    std::vector<double> v(10 * 10 * 10, 0.0);
+    v[0] = 1e308, v[1] = -1e308;
+    f.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(double)));
+  }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " import " + (dir / "big.raw") + " --dims 10x10x10 --type f64 --block 16 -q -o " +
+                         (dir / "big.voltree") + " 2>&1",
+                     &rc);
+  ASSERT_EQ(rc, 0) << out;
+  out = capture(voltree_bin() + " hist " + (dir / "big.voltree") + " --json --bins 3", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  auto j = nlohmann::json::parse(out);
+  ASSERT_EQ(j["bins"].size(), 3u);
+  double counted = 0;
+  for (const auto& b : j["bins"]) {
+    ASSERT_TRUE(b["lo"].is_number() && b["hi"].is_number()) << b.dump();
+    EXPECT_TRUE(std::isfinite(b["lo"].get<double>()) && std::isfinite(b["hi"].get<double>())) << b.dump();
+    counted += b["count"].get<double>();
+  }
+  EXPECT_DOUBLE_EQ(j["bins"][0]["lo"].get<double>(), -1e308);
+  EXPECT_DOUBLE_EQ(j["bins"][2]["hi"].get<double>(), 1e308);
+  EXPECT_EQ(counted, 1000.0);
 }
 
 TEST(Hist, BadArgumentsAreOneLine) {

@@ -138,6 +138,34 @@ TEST(Series, AFolderOfVolumesIsASeriesInNaturalOrder) {
   EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(2)) << "step 2 is vol10";
 }
 
+// The steps of a series are one volume over time: a folder whose volumes differ in size or
+// type is refused, naming both, and nothing is left at the output (it imported, and the
+// viewer failed at the step that differed).
+TEST(Series, StepsThatDifferInSizeOrTypeAreRefused) {
+  TempDir dir;
+  for (const char* kind : {"size", "type"}) {
+    const std::string steps = dir / (std::string("steps-") + kind);
+    std::filesystem::create_directories(steps);
+    for (int t = 0; t < 2; ++t) {
+      std::ofstream f(steps + "/vol" + std::to_string(t) + ".nrrd", std::ios::binary);
+      const bool other = t == 1;
+      const bool wide = other && std::string(kind) == "type";
+      const int z = other && std::string(kind) == "size" ? kZ - 1 : kZ;
+      f << "NRRD0004\ntype: " << (wide ? "int" : "short") << "\ndimension: 3\nsizes: " << kX << " " << kY << " " << z
+        << "\nendian: little\nencoding: raw\n\n"
+        << std::string(static_cast<size_t>(kX) * kY * z * (wide ? 4 : 2), '\1');
+    }
+    const std::string out_store = dir / (std::string(kind) + ".voltree");
+    int rc = 0;
+    auto out = capture(voltree_bin() + " import " + steps + " -q --block 16 -o " + out_store + " 2>&1", &rc);
+    EXPECT_EQ(rc, 1) << kind << ": " << out;
+    EXPECT_NE(out.find("step 1 is "), std::string::npos) << out;
+    EXPECT_NE(out.find("must agree in size, type and spacing"), std::string::npos) << out;
+    EXPECT_FALSE(std::filesystem::exists(out_store)) << kind;
+    EXPECT_FALSE(std::filesystem::exists(out_store + ".partial")) << kind;
+  }
+}
+
 // Writes a 4-D NRRD of kSteps steps (the time axis last), attached raw or detached gzip.
 std::string nrrd_4d_header(const std::string& kinds, const std::string& encoding, const std::string& data_file) {
   std::ostringstream h;
