@@ -47,7 +47,7 @@ int main(int argc, char** argv) {
                  "disk tier directory (default $XDG_CACHE_HOME/voltree/spill)");
   app.add_option("--apron-cache", apron_cache,
                  "per store: rebuilt interiors kept to assemble block aprons from (default 64M)");
-  app.add_option("--workers", o.workers, "reconstruction threads (default: one per core)")
+  app.add_option("--workers", o.workers, "reconstruction threads (default, and 0: one per core)")
       ->check(CLI::Range(0, 256));
   app.add_option("--group", o.group,
                  "let this group's members connect (segment 0640, socket 0660)");
@@ -73,7 +73,7 @@ int main(int argc, char** argv) {
   app.add_flag("--no-prefault", no_prefault,
                "do not pre-fault the segment and the rebuild buffers' heap");
   app.add_flag("--no-prefetch", no_prefetch, "do not prefetch from the visibility board");
-  app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off (default info)");
   app.add_option("--log", log_file, "log to this file as well as stderr");
   if (auto rc = voltree::cli::parse(app, argc, argv)) return *rc;
   o.prefault = !no_prefault;

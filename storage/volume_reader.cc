@@ -418,7 +418,15 @@ Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const
   if (std::filesystem::is_directory(path, ec)) {
     if (reader::folder_holds_tiff(path)) return reader::open_tiff(path, raw);
     const std::vector<std::string> steps = reader::folder_volume_files(path);
-    if (steps.empty()) return reader::open_dicom(path, raw);
+    if (steps.empty()) {
+      if (std::filesystem::exists(std::filesystem::path(path) / "data.mdb", ec))
+        return Status::InvalidArgument(path + " is a voltree store, not a volume to import (voltree export gives its voxels)");
+      if (std::filesystem::is_empty(path, ec))
+        return Status::InvalidArgument(path + " is an empty folder: no TIFF, NIfTI, NRRD or DICOM volume to import");
+      return reader::open_dicom(path, raw);
+    }
+    // One volume in a folder is that volume, not a series of one.
+    if (steps.size() == 1 && raw.time_step < 0) return open_volume(steps[0], raw);
     if (raw.time_step < 0 || raw.time_step >= static_cast<int64_t>(steps.size())) {
       return Status::InvalidArgument(path + ": a folder of " + std::to_string(steps.size()) +
                                      " volumes, the steps of a time series: `voltree import` makes a series of it");

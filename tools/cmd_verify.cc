@@ -74,7 +74,14 @@ int run_verify(int argc, char** argv) {
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (auto rc = apply_time("verify", &path, time_step)) return *rc;
   auto opened = Store::Open(path);
-  if (!opened.ok()) return fail("verify", opened.status());
+  if (!opened.ok()) {
+    // A script asked for JSON: a store that does not open is a verdict too (ok: false).
+    if (json) {
+      nlohmann::json j{{"store", path}, {"ok", false}, {"opened", false}, {"error", opened.status().ToString()}};
+      std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
+    }
+    return fail("verify", opened.status());
+  }
   const Store& s = **opened;
   const Layout& L = s.layout();
   const DataType dtype = s.meta().dtype;

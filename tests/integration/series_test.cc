@@ -166,6 +166,32 @@ TEST(Series, StepsThatDifferInSizeOrTypeAreRefused) {
   }
 }
 
+// A folder holding one volume is that volume (it was refused as "a series of 1 volumes");
+// an empty folder and a store given as the input say what they are.
+TEST(Series, AFolderOfOneVolumeIsThatVolume) {
+  TempDir dir;
+  std::filesystem::create_directories(dir / "one");
+  {
+    std::ofstream f(dir / "one/vol.nrrd", std::ios::binary);
+    f << "NRRD0004\ntype: short\ndimension: 3\nsizes: " << kX << " " << kY << " " << kZ
+      << "\nendian: little\nencoding: raw\n\n"
+      << step_bytes(1);
+  }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " import " + (dir / "one") + " -q --block 16 -o " + (dir / "one.voltree") + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  out = capture(voltree_bin() + " export " + (dir / "one.voltree") + " -o " + (dir / "x.raw") + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_TRUE(slurp(dir / "x.raw") == step_bytes(1));
+  std::filesystem::create_directories(dir / "empty");
+  out = capture(voltree_bin() + " import " + (dir / "empty") + " -q -o " + (dir / "e.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("is an empty folder"), std::string::npos) << out;
+  out = capture(voltree_bin() + " import " + (dir / "one.voltree") + " -q -o " + (dir / "s.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("is a voltree store, not a volume to import"), std::string::npos) << out;
+}
+
 // Writes a 4-D NRRD of kSteps steps (the time axis last), attached raw or detached gzip.
 std::string nrrd_4d_header(const std::string& kinds, const std::string& encoding, const std::string& data_file) {
   std::ostringstream h;

@@ -77,6 +77,20 @@ TEST(Verify, AWholeStoreIsOk) {
   EXPECT_NE(out.find(": OK"), std::string::npos) << out;
 }
 
+// A store that does not open is a verdict too: --json prints it (ok false) on stdout.
+TEST(Verify, AStoreThatDoesNotOpenIsStillOneJsonObject) {
+  TempDir dir;
+  std::filesystem::create_directories(dir / "bad.voltree");
+  { std::ofstream f(dir / "bad.voltree/data.mdb", std::ios::binary); f << std::string(100, 'x'); }
+  int rc = 0;
+  auto out = capture(voltree_bin() + " verify -q --json " + (dir / "bad.voltree") + " 2>/dev/null", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  auto j = nlohmann::json::parse(out);
+  EXPECT_FALSE(j["ok"].get<bool>());
+  EXPECT_FALSE(j["opened"].get<bool>());
+  EXPECT_FALSE(j["error"].get<std::string>().empty());
+}
+
 TEST(Verify, ADamagedCoefficientIsFoundAndNamed) {
   const std::string store = ct_store(32);
   ASSERT_FALSE(store.empty());
