@@ -81,21 +81,31 @@ TEST(Hist, PngDrawsTheTransferFunctionsColours) {
   }
 }
 
+// `voxels` written as DIR/NAME.raw and imported (16³ blocks) as DIR/NAME.voltree; the store's path.
+template <typename T>
+std::string import_voxels(const TempDir& dir, const std::string& name, const std::vector<T>& voxels,
+                          const std::string& dims, const std::string& type) {
+  {
+    std::ofstream f(dir / (name + ".raw"), std::ios::binary);
+    f.write(reinterpret_cast<const char*>(voxels.data()), static_cast<std::streamsize>(voxels.size() * sizeof(T)));
+  }
+  int rc = 0;
+  const std::string store = dir / (name + ".voltree");
+  auto out = capture(voltree_bin() + " import " + (dir / (name + ".raw")) + " --dims " + dims + " --type " + type +
+                         " --block 16 -q -o " + store + " 2>&1",
+                     &rc);
+  EXPECT_EQ(rc, 0) << out;
+  return rc == 0 ? store : "";
+}
+
 // A volume of one value: its range is that value (not value..value+1), and every voxel lands
 // in the middle bin.
 TEST(Hist, AConstantVolumeShowsItsOneValueInTheMiddleBin) {
   TempDir dir;
-  {
-    std::ofstream f(dir / "c.raw", std::ios::binary);
-    const std::vector<uint8_t> v(24 * 24 * 24, 7);
-    f.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size()));
-  }
+  const std::string store = import_voxels(dir, "c", std::vector<uint8_t>(24 * 24 * 24, 7), "24x24x24", "u8");
+  ASSERT_FALSE(store.empty());
   int rc = 0;
-  auto out = capture(voltree_bin() + " import " + (dir / "c.raw") + " --dims 24x24x24 --type u8 --block 16 -q -o " +
-                         (dir / "c.voltree") + " 2>&1",
-                     &rc);
-  ASSERT_EQ(rc, 0) << out;
-  out = capture(voltree_bin() + " hist " + (dir / "c.voltree") + " --json --bins 5", &rc);
+  auto out = capture(voltree_bin() + " hist " + store + " --json --bins 5", &rc);
   ASSERT_EQ(rc, 0) << out;
   auto j = nlohmann::json::parse(out);
   EXPECT_DOUBLE_EQ(j["range"][0].get<double>(), 7);
@@ -106,7 +116,7 @@ TEST(Hist, AConstantVolumeShowsItsOneValueInTheMiddleBin) {
   }
   EXPECT_LT(j["bins"][2]["lo"].get<double>(), 7);
   EXPECT_GT(j["bins"][2]["hi"].get<double>(), 7);
-  out = capture(voltree_bin() + " hist " + (dir / "c.voltree"), &rc);
+  out = capture(voltree_bin() + " hist " + store, &rc);
   ASSERT_EQ(rc, 0) << out;
   EXPECT_NE(out.find("values 7..7\n"), std::string::npos) << out;
 }
@@ -114,18 +124,12 @@ TEST(Hist, AConstantVolumeShowsItsOneValueInTheMiddleBin) {
 // Values near ±DBL_MAX: hi − lo overflows, the bins' bounds must not.
 TEST(Hist, ValuesNearTheLargestDoublesGiveFiniteBins) {
   TempDir dir;
-  {
-    std::ofstream f(dir / "big.raw", std::ios::binary);
-    std::vector<double> v(10 * 10 * 10, 0.0);
-    v[0] = 1e308, v[1] = -1e308;
-    f.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(double)));
-  }
+  std::vector<double> v(10 * 10 * 10, 0.0);
+  v[0] = 1e308, v[1] = -1e308;
+  const std::string store = import_voxels(dir, "big", v, "10x10x10", "f64");
+  ASSERT_FALSE(store.empty());
   int rc = 0;
-  auto out = capture(voltree_bin() + " import " + (dir / "big.raw") + " --dims 10x10x10 --type f64 --block 16 -q -o " +
-                         (dir / "big.voltree") + " 2>&1",
-                     &rc);
-  ASSERT_EQ(rc, 0) << out;
-  out = capture(voltree_bin() + " hist " + (dir / "big.voltree") + " --json --bins 3", &rc);
+  auto out = capture(voltree_bin() + " hist " + store + " --json --bins 3", &rc);
   ASSERT_EQ(rc, 0) << out;
   auto j = nlohmann::json::parse(out);
   ASSERT_EQ(j["bins"].size(), 3u);
