@@ -124,6 +124,7 @@ Status read_page(TIFF* t, const std::string& file, const Page& page, char* out) 
 struct ImageJ {
   bool present = false;
   double spacing = 0;
+  std::string spacing_text;  // as written ("" when the description has no spacing=)
   std::string unit;
   int64_t images = 0, channels = 1, frames = 1;
 };
@@ -139,7 +140,7 @@ ImageJ parse_imagej(TIFF* t) {
     const size_t eq = line.find('=');
     if (eq == std::string::npos) continue;
     const std::string k = line.substr(0, eq), v = line.substr(eq + 1);
-    if (k == "spacing") j.spacing = std::atof(v.c_str());
+    if (k == "spacing") j.spacing = std::atof(v.c_str()), j.spacing_text = v;
     else if (k == "unit") j.unit = v;
     else if (k == "images") j.images = std::atoll(v.c_str());
     else if (k == "channels") j.channels = std::atoll(v.c_str());
@@ -172,7 +173,11 @@ Vec3 imagej_spacing(TIFF* t, const ImageJ& j, const std::string& file, std::vect
   Vec3 s{1, 1, 1};
   if (xres > 0) s.x = scale / xres;
   if (yres > 0) s.y = scale / yres;
-  if (j.spacing > 0) s.z = scale * j.spacing;
+  if (j.spacing > 0 && std::isfinite(j.spacing)) {
+    s.z = scale * j.spacing;
+  } else if (!j.spacing_text.empty()) {
+    warnings->push_back(file + ": ImageJ spacing=" + j.spacing_text + " is not a spacing: 1 used for z (give --spacing)");
+  }
   return s;
 }
 

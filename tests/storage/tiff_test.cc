@@ -201,6 +201,19 @@ TEST_F(TiffStack, ImageJSpacingIsUsedInMillimetres) {
   r = open_volume(path("ij.tif"), given);
   ASSERT_TRUE(r.ok());
   EXPECT_EQ((*r)->info().spacing.z, 3);
+
+  // A spacing that is not one (nan, negative) is not used, and said so.
+  for (const char* bad : {"nan", "-3"}) {
+    TiffSpec odd(16, SAMPLEFORMAT_INT);
+    odd.description = std::string("ImageJ=1.53t\nimages=12\nslices=12\nunit=micron\nspacing=") + bad + "\n";
+    write_tiff(path("odd.tif"), bytes(i16_), odd, 0, kD);
+    r = open_volume(path("odd.tif"), RawOptions{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    EXPECT_EQ((*r)->info().spacing.z, 1) << bad;
+    ASSERT_EQ((*r)->info().warnings.size(), 1u) << bad;
+    EXPECT_NE((*r)->info().warnings[0].find(std::string("spacing=") + bad + " is not a spacing"), std::string::npos)
+        << (*r)->info().warnings[0];
+  }
 }
 
 TEST_F(TiffStack, WhatIsNotOneGreyVolumeIsAClearError) {
