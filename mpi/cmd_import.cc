@@ -1,6 +1,7 @@
 // voltree-mpi import: `voltree import` of one volume as a task farm over MPI ranks
 // (mpi/import_farm.h); the store is the one `voltree import` writes, bit for bit.
 #include <CLI/CLI.hpp>
+#include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
@@ -25,14 +26,16 @@ int run_mpi_import(int argc, char** argv) {
   app.add_option("-o,--output", output, "store directory to create")->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
   app.add_option("--type", type, "raw and synth: voxel type u8|u16|i16|f32|i8|u32|i32|f64 (synth: default u8)");
-  app.add_option("--seed", seed, "synth: random seed")->capture_default_str();
+  app.add_option("--seed", seed, "synth: random seed")->check(CLI::NonNegativeNumber)->capture_default_str();
   app.add_flag("--big-endian", big_endian, "raw: values are big-endian");
-  app.add_option("--header-bytes", header, "raw: bytes to skip at the start");
+  app.add_option("--header-bytes", header, "raw: bytes to skip at the start")->check(CLI::NonNegativeNumber);
   app.add_option("--spacing", spacing, "voxel spacing XxYxZ in mm (default from the file, else 1x1x1)");
   app.add_option("--block", block, "voxels per block: N or XxYxZ, even sides")->capture_default_str();
   app.add_option("--quantize", quantize, "non-byte data to 256 levels for the summary tables: uniform|histogram")
       ->capture_default_str();
-  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..22)")->capture_default_str();
+  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..22)")
+      ->check(CLI::Range(1, 22))
+      ->capture_default_str();
   app.add_option("--min-tasks", min_tasks, "subtree tasks at least (0: 4 per rank); the store is the same either way")
       ->capture_default_str();
   app.add_flag("-f,--force", force, "replace an existing store");
@@ -52,7 +55,8 @@ int run_mpi_import(int argc, char** argv) {
   if (!spacing.empty()) {
     double x, y, z;
     char c1, c2;
-    if (std::sscanf(spacing.c_str(), "%lf%c%lf%c%lf", &x, &c1, &y, &c2, &z) != 5 || x <= 0 || y <= 0 || z <= 0) {
+    if (std::sscanf(spacing.c_str(), "%lf%c%lf%c%lf", &x, &c1, &y, &c2, &z) != 5 || !(x > 0) || !(y > 0) ||
+        !(z > 0) || !std::isfinite(x) || !std::isfinite(y) || !std::isfinite(z)) {
       return cli::usage_error(app, "--spacing: expected XxYxZ in mm");
     }
     o.raw.spacing = Vec3{x, y, z};

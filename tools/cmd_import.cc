@@ -39,9 +39,11 @@ int run_import(int argc, char** argv) {
       ->check(cli::NonEmptyPath())->required();
   app.add_option("--dims", dims, "raw: dimensions XxYxZ (x fastest)");
   app.add_option("--type", type, std::string("raw and synth: voxel type ") + dtype_choices() + " (synth: default u8)");
-  app.add_option("--seed", seed, "synth: random seed (as voltree synth --seed)")->capture_default_str();
+  app.add_option("--seed", seed, "synth: random seed (as voltree synth --seed)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
   app.add_flag("--big-endian", big_endian, "raw: values are big-endian");
-  app.add_option("--header-bytes", header, "raw: bytes to skip at the start");
+  app.add_option("--header-bytes", header, "raw: bytes to skip at the start")->check(CLI::NonNegativeNumber);
   app.add_option("--spacing", spacing, "voxel spacing XxYxZ in mm (default from the file, else 1x1x1)");
   app.add_option("--block", block, "voxels per block: N or XxYxZ, even sides")->capture_default_str();
   app.add_flag("--store-apron", opt_store_apron,
@@ -49,7 +51,9 @@ int run_import(int argc, char** argv) {
                "blocks rebuild without decoding their neighbours");
   app.add_option("--threshold", threshold, "zero detail coefficients with |d| <= T (0 = lossless)")->capture_default_str();
   app.add_option("--quantize", quantize, "non-byte data to 256 levels for the summary tables: uniform|histogram")->capture_default_str();
-  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..22)")->capture_default_str();
+  app.add_option("--zstd-level", level, "zstd level for the coefficients (1..22)")
+      ->check(CLI::Range(1, 22))
+      ->capture_default_str();
   app.add_option("--memory", memory,
                  "peak memory for slabs, e.g. 512M, 2G (default 1G, raised to what one slab needs up to half "
                  "the RAM; given, it is a bound)")
@@ -80,7 +84,8 @@ int run_import(int argc, char** argv) {
   if (!spacing.empty()) {
     double x, y, z;
     char c1, c2;
-    if (std::sscanf(spacing.c_str(), "%lf%c%lf%c%lf", &x, &c1, &y, &c2, &z) != 5 || x <= 0 || y <= 0 || z <= 0)
+    if (std::sscanf(spacing.c_str(), "%lf%c%lf%c%lf", &x, &c1, &y, &c2, &z) != 5 || !(x > 0) || !(y > 0) ||
+        !(z > 0) || !std::isfinite(x) || !std::isfinite(y) || !std::isfinite(z))
       return cli::usage_error(app, "--spacing '" + spacing + "': expected XxYxZ in mm, each > 0");
     raw.spacing = Vec3{x, y, z};
   }

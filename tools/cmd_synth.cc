@@ -25,7 +25,7 @@ int run_synth(int argc, char** argv) {
   app.add_option("-o,--output", output, "raw file to write (OUT.raw; OUT.nhdr is written beside it)")
       ->check(cli::NonEmptyPath())->required();
   app.add_option("--type", type, std::string("voxel type ") + dtype_choices())->capture_default_str();
-  app.add_option("--seed", seed, "random seed")->capture_default_str();
+  app.add_option("--seed", seed, "random seed")->check(CLI::NonNegativeNumber)->capture_default_str();
   app.add_option("--threads", threads, "generator threads (0 = all cores)")
       ->capture_default_str()
       ->check(CLI::Range(0, 256));

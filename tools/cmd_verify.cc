@@ -68,6 +68,7 @@ int run_verify(int argc, char** argv) {
   int time_step = -1;
   add_time_option(app, &time_step);
   app.add_option("--max-problems", max_problems, "problems listed before the rest are only counted")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   app.add_flag("--json", json, "print one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");

@@ -107,7 +107,7 @@ int run_warm(int argc, char** argv) {
                             "as far as one share of the daemon's RAM tier holds)");
   app.add_option("--cuts", cuts_file, "a file of recorded cuts, one per line")->excludes(lv);
   app.add_option("--socket", socket, "the daemon's socket")->check(cli::NonEmptyPath());
-  app.add_option("--timeout", timeout_s, "seconds to wait for one batch (default 600)");
+  app.add_option("--timeout", timeout_s, "seconds to wait for one batch (default 600)")->check(CLI::Range(1, 86400));
   app.add_flag("--json", json, "print one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;

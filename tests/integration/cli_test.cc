@@ -198,6 +198,15 @@ TEST(ExitCodes, MalformedValuesAreUsageErrors) {
       {voltree_bin() + " export " + store + " --level -5 -o " + (dir / "x.raw"), "--level"},
       {compare + "--view 30,15,0", "--view"},
       {compare + "--sampling-rate 0.5", "--sampling-rate"},
+      // Each was taken (a wrapped seed, a negative timeout) or failed only after reading.
+      {import + "--dims 256x256x108 --type i16 --spacing nanx1x1", "--spacing"},
+      {import + "--dims 256x256x108 --type i16 --threshold nan", "--threshold"},
+      {import + "--dims 256x256x108 --type i16 --zstd-level 0", "--zstd-level"},
+      {import + "--dims 256x256x108 --type i16 --header-bytes -1", "--header-bytes"},
+      {synth + "rm --dims 8x8x8 --seed -1 -o " + (dir / "s.raw"), "--seed"},
+      {voltree_bin() + " warm " + store + " --timeout -5", "--timeout"},
+      {voltree_bin() + " verify " + store + " --max-problems -1", "--max-problems"},
+      {render + "--socket ''", "--socket"},
   };
   for (const auto& [cmd, flag] : malformed) {
     Ran r = run_captured(dir, cmd);
