@@ -251,8 +251,10 @@ Status WriteSummaryFile(const std::string& dir, uint64_t header_checksum, bool e
     const int64_t first = static_cast<int64_t>(c) * kSummaryChunkEntries;
     sums[c] = chunk_checksum(entries.data() + first, std::min<int64_t>(kSummaryChunkEntries, n - first));
   }
+  // Only a regular file (or nothing) is replaced: a directory or a link there is the user's.
+  RETURN_IF_ERROR(check_output_file(path, "the summary file"));
   Fd f;
-  f.fd = ::open(partial.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  f.fd = ::open(partial.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC | O_NOFOLLOW, 0644);
   if (f.fd < 0) return Status::IoError(partial + ": cannot create: " + std::strerror(errno));
   RETURN_IF_ERROR(write_all(f.fd, &h, sizeof(h), partial));
   RETURN_IF_ERROR(write_all(f.fd, sums.data(), sums.size() * 8, partial));
@@ -260,8 +262,11 @@ Status WriteSummaryFile(const std::string& dir, uint64_t header_checksum, bool e
   if (::fsync(f.fd) != 0) return Status::IoError(partial + ": fsync failed: " + std::strerror(errno));
   ::close(f.fd);
   f.fd = -1;
-  if (std::rename(partial.c_str(), path.c_str()) != 0)
-    return Status::IoError(path + ": rename failed: " + std::strerror(errno));
+  if (std::rename(partial.c_str(), path.c_str()) != 0) {
+    const int e = errno;
+    ::unlink(partial.c_str());
+    return Status::IoError(path + ": rename failed: " + std::strerror(e));
+  }
   return fsync_parent_dir(path);
 }
 

@@ -1304,8 +1304,14 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
   std::error_code ec;
   struct stat st;
   if (::lstat(path.c_str(), &st) == 0) {
-    if (!overwrite) return Status::InvalidArgument(path + " exists (use --force to replace it)");
-    // --force replaces a store, never an unrelated file or directory (or /dev/null).
+    // --force replaces a store, never an unrelated file or directory (or /dev/null): the
+    // hint names --force only where it would replace what is there.
+    if (!overwrite) {
+      return Status::InvalidArgument(path + (is_voltree_store(path)
+                                                 ? std::string(" exists (use --force to replace it)")
+                                                 : std::string(" exists and is not a voltree store: not replaced "
+                                                               "(move or remove it, or choose another -o)")));
+    }
     if (!is_voltree_store(path))
       return Status::InvalidArgument(path + " exists and is not a voltree store; --force replaces "
                                      "only a store (remove it yourself if it is to go)");

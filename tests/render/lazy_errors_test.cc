@@ -759,6 +759,14 @@ TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
   EXPECT_NE(r.out.find("\"summary\":\"ok\""), std::string::npos) << r.out;
   EXPECT_EQ(run_voltree("summarize").code, 2);
   EXPECT_EQ(run_voltree("summarize " + dir.path + "/nope.voltree").code, 1);
+  // A directory where the file goes is not replaced, and no scratch file is left.
+  std::filesystem::remove(path + "/summary");
+  std::filesystem::create_directory(path + "/summary");
+  r = run_voltree("summarize --force " + path);
+  EXPECT_EQ(r.code, 1) << r.err;
+  EXPECT_NE(r.err.find("is a directory"), std::string::npos) << r.err;
+  EXPECT_TRUE(std::filesystem::is_directory(path + "/summary"));
+  EXPECT_FALSE(std::filesystem::exists(path + "/summary.partial"));
 }
 
 }  // namespace

@@ -65,6 +65,12 @@ TEST(Trust, ForceRefusesARegularFileAndKeepsIt) {
   EXPECT_EQ(r.rc, 1) << r.out;
   EXPECT_NE(r.out.find("not a voltree store"), std::string::npos) << r.out;
   EXPECT_EQ(text_of(dir / "notes.txt"), "keep");
+  // Without --force the hint does not offer --force, which would refuse it too.
+  r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "notes.txt"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_EQ(r.out.find("use --force"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("is not a voltree store: not replaced"), std::string::npos) << r.out;
+  EXPECT_EQ(text_of(dir / "notes.txt"), "keep");
 }
 
 TEST(Trust, ForceRefusesAnUnrelatedDirectoryAndKeepsIt) {
