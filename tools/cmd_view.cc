@@ -348,8 +348,12 @@ int run_view(int argc, char** argv) {
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   // What the viewer reads (the store or series, the TF, the steps) is never written to: the
   // screenshots' folder must not be or lie inside them, nor the frames' file be one.
+  // (The default folder, ".", is checked only where steps are saved into it: a viewer
+  // started inside a store may still show it.)
   const std::vector<std::string> inputs = {store_path, tf_name, replay_path};
-  if (Status st = check_folder_outside_inputs(inputs, screenshots, "--screenshots"); !st.ok()) return fail("view", st);
+  if (app.count("--screenshots") > 0 || !replay_path.empty()) {
+    if (Status st = check_folder_outside_inputs(inputs, screenshots, "--screenshots"); !st.ok()) return fail("view", st);
+  }
   if (!frames_json_path.empty()) {
     if (Status st = check_output_file(frames_json_path, "--frames-json"); !st.ok()) return fail("view", st);
     if (Status st = check_not_an_input(inputs, frames_json_path); !st.ok()) return fail("view", st.WithContext("--frames-json"));

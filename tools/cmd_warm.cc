@@ -3,19 +3,20 @@
 //
 // --cuts FILE: one cut per line, node ids separated by spaces or commas, each written as
 // NodeId::ToString prints it ("L2(3,1,0)") or as the raw 64-bit id in decimal; '#' starts
-// a comment; an id repeated within a cut is acquired once (a cut holds each block once). Blocks are acquired in batches (at most this connection's fair share of the
-// daemon's cache: daemon/README.md, "Capacity"), waited for, and released, so they count
-// as visits and stay in the LFU order of a real session.
+// a comment; an id repeated within a cut is acquired once (a cut holds each block once).
+// Blocks are acquired in batches (at most this connection's fair share of the daemon's
+// cache: daemon/README.md, "Capacity"), waited for, and released, so they count as visits
+// and stay in the LFU order of a real session.
 #include <CLI/CLI.hpp>
 #include <charconv>
 #include <chrono>
-#include <string_view>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <regex>
 #include <sstream>
+#include <string_view>
 #include <unordered_set>
 
 #include "cli/cli.h"
@@ -60,7 +61,8 @@ bool parse_node(const std::string& tok, NodeId* out) {
 Status read_cuts(const std::string& path, const Layout& layout,
                  std::vector<std::vector<NodeId>>* cuts, int64_t* repeated) {
   std::error_code ec;
-  if (std::filesystem::is_directory(path, ec)) return Status::InvalidArgument("--cuts " + path + " is a directory, not a file of cuts");
+  if (std::filesystem::is_directory(path, ec))
+    return Status::InvalidArgument("--cuts " + path + " is a directory, not a file of cuts");
   std::ifstream f(path);
   if (!f) return Status::NotFound("cannot read " + path);
   std::string line;
