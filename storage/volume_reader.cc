@@ -416,8 +416,15 @@ Status apply_header_overrides(const std::string& path, const RawOptions& raw, Vo
 Result<std::unique_ptr<VolumeReader>> open_volume(const std::string& path, const RawOptions& raw) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) {
-    if (reader::folder_holds_tiff(path)) return reader::open_tiff(path, raw);
     const std::vector<std::string> steps = reader::folder_volume_files(path);
+    if (reader::folder_holds_tiff(path)) {
+      // Which one is meant cannot be told: the TIFFs were taken and the others left unsaid.
+      if (!steps.empty())
+        return Status::InvalidArgument(path + " holds TIFF images and " + std::to_string(steps.size()) +
+                                       " NIfTI/NRRD volumes (" + steps.front() +
+                                       "): give one file, or a folder of one kind");
+      return reader::open_tiff(path, raw);
+    }
     if (steps.empty()) {
       if (std::filesystem::exists(std::filesystem::path(path) / "data.mdb", ec))
         return Status::InvalidArgument(path + " is a voltree store, not a volume to import (voltree export gives its voxels)");

@@ -141,10 +141,15 @@ int run_warm(int argc, char** argv) {
     if (!levels.empty()) {
       int n = std::sscanf(levels.c_str(), "%d-%d", &a, &b);
       if (n == 1) b = a;
-      if (n < 1 || a < 0 || b < a || b >= layout.levels()) {
+      if (n < 1 || a < 0 || b < a) {
         std::fprintf(stderr, "voltree warm: --levels '%s': want A-B within 0-%d\n",
                      levels.c_str(), layout.levels() - 1);
         return 2;
+      }
+      // Well formed but past this store's levels: a failure (1), as export's and hist's --level.
+      if (b >= layout.levels()) {
+        return fail("warm", Status::InvalidArgument("--levels '" + levels + "': the store has levels 0-" +
+                                                    std::to_string(layout.levels() - 1)));
       }
     } else {
       int64_t total = 0;

@@ -154,6 +154,10 @@ TEST(Tools, ErrorsAreOneLineAndUsageErrorsExitTwo) {
                     " --levels 3-1 2>&1",
                 &rc);
   EXPECT_EQ(rc, 2) << out;
+  // Well formed, past the store's levels: a failure, as export --level and hist --level say it.
+  out = capture(voltree_bin() + " warm " + store + " --socket " + d.socket() + " --levels 0-9 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("the store has levels 0-3"), std::string::npos) << out;
   out = capture(voltree_bin() + " warm " + (dir / "other.voltree") + " --socket " +
                     d.socket() + " 2>&1",
                 &rc);

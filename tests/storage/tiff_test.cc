@@ -181,6 +181,15 @@ TEST_F(TiffStack, AFolderOfNumberedFilesIsReadInNumberOrder) {
   auto s = Store::Open(path("seq.voltree"));
   ASSERT_TRUE(s.ok()) << s.status().ToString();
   EXPECT_TRUE(testing::reconstruct_level(**s, (*s)->layout().leaf_level()) == bytes(u16_));
+
+  // A volume of another kind beside them: which is meant cannot be told (the TIFFs were
+  // taken and the other left unsaid).
+  std::ofstream(path("seq/other.nrrd")) << "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n\n"
+                                         << std::string(8, '\0');
+  r = open_volume(path("seq"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("holds TIFF images and 1 NIfTI/NRRD volumes"), std::string::npos)
+      << r.status().ToString();
 }
 
 TEST_F(TiffStack, ImageJSpacingIsUsedInMillimetres) {
