@@ -6,6 +6,7 @@
 #include <exception>
 #include <atomic>
 #include <cmath>
+#include <condition_variable>
 #include <list>
 #include <mutex>
 #include <thread>
@@ -175,6 +176,7 @@ struct ErrorModel::Cache {
   std::unordered_map<int32_t, Slot> slots;
   std::list<int32_t> ages;  // most recently used first
   Status status;
+  Status tables_damage;  // the first chunk of the tables file that failed its check
   CacheStats stats;
   int64_t memory_bytes() const {
     // An unordered_map node (key, slot, next pointer, hash) and a bucket, a list node.
@@ -201,6 +203,8 @@ ErrorModel& ErrorModel::operator=(const ErrorModel& o) {
   summary_ = summary_map_ ? summary_map_->entries() : owned_summary_.data();
   count_ = o.count_;
   summary_status_ = o.summary_status_;
+  tables_map_ = o.tables_map_;
+  tables_status_ = o.tables_status_;
   records_ = o.records_;
   exact_ranges_ = o.exact_ranges_;
   entry_begin_ = o.entry_begin_;
@@ -240,6 +244,14 @@ Result<ErrorModel> ErrorModel::Open(const Store& store, ErrorOptions options, in
     ASSIGN_OR_RETURN(BuiltSummary b, BuildSummary(store));
     m.own_summary(std::move(b.entries), b.exact_ranges);
   }
+  if (source == SummarySource::kMapped) {
+    auto tables = TablesMap::Open(store.path(), store.header_checksum(), m.count_);
+    if (tables.ok()) {
+      m.tables_map_ = std::shared_ptr<const TablesMap>(std::move(*tables));
+    } else if (!tables.status().IsNotFound()) {
+      m.tables_status_ = tables.status();  // derived data: the store's tables instead
+    }
+  }
   m.store_ = &store;
   m.cache_ = std::make_unique<Cache>();
   m.cache_->limit = std::max<int64_t>(cache_bytes, 0);
@@ -259,6 +271,12 @@ void ErrorModel::note_error(const Status& st) const {
   if (!cache_ || st.ok()) return;
   std::lock_guard<std::mutex> lock(cache_->mu);
   if (cache_->status.ok()) cache_->status = st;
+}
+
+Status ErrorModel::tables_status() const {
+  if (!tables_status_.ok() || !cache_) return tables_status_;
+  std::lock_guard<std::mutex> lock(cache_->mu);
+  return cache_->tables_damage;
 }
 
 ErrorModel::CacheStats ErrorModel::cache_stats() const {
@@ -308,6 +326,26 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
       v.hist_end = hist_bins_.data() + hist_begin_[i + 1];
     }
     return v;
+  }
+  if (tables_map_) {
+    NodeTablesRef r;
+    std::string why;
+    if (tables_map_->node(i, &r, &why)) {
+      v.mse = summary_[i].mse;
+      v.snrmse = summary_[i].snrmse;
+      v.valid_voxels = r.valid_voxels;
+      if (tables) {
+        v.entries = r.cells, v.entries_end = r.cells_end;
+        v.marginal = r.marginal, v.marginal_end = r.marginal_end;
+        v.hist = r.hist, v.hist_end = r.hist_end;
+      }
+      return v;
+    }
+    // A damaged chunk: its nodes are read from the store, as without the file.
+    if (!why.empty()) {
+      std::lock_guard<std::mutex> lock(cache_->mu);
+      if (cache_->tables_damage.ok()) cache_->tables_damage = Status::Corruption(why);
+    }
   }
   Cache& c = *cache_;
   std::shared_ptr<Cache::Node> node;
@@ -408,7 +446,7 @@ void ErrorModel::begin_pass() const {
 
 void ErrorModel::read_tables_into_cache(const std::vector<int32_t>& ids, const std::atomic<bool>* cancel,
                                         int threads) const {
-  if (resident()) return;
+  if (resident() || tables_map_) return;  // nothing to read: the tables are in memory or mapped
   auto stopped = [cancel] { return cancel != nullptr && cancel->load(std::memory_order_relaxed); };
   if (threads <= 1) {
     for (int32_t j : ids) {
@@ -476,6 +514,7 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
   // Node i read and decoded into t (each thread its own), then passed to fn.
   auto one = [&](int64_t i, Tables* t, int64_t* reads) -> Status {
     if (skip && skip(i)) return Status::Ok();
+    if (tables_map_) return fn(i, view(i, true));  // decoded already: the file's
     const NodeId id(summary_[i].id);
     NodeView v;
     Histogram h;
@@ -527,6 +566,108 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
   work();
   for (std::thread& th : pool) th.join();
   return first;
+}
+
+Status ErrorModel::WriteTablesFile(const Store& store, int threads,
+                                   const std::function<void(int64_t, int64_t)>& progress) {
+  // The ids in key order: the summary (mapped, or one pass over the records).
+  ASSIGN_OR_RETURN(ErrorModel m, Open(store, {}, 0, SummarySource::kMapped));
+  const int64_t n = m.node_count();
+  ASSIGN_OR_RETURN(auto writer, TablesFileWriter::Create(store.path(), store.header_checksum(), n));
+  const int64_t chunks = (n + kTablesChunkNodes - 1) / kTablesChunkNodes;
+  threads = std::max(1, threads);
+  // Workers decode chunks (each its nodes' tables) at most 2 × threads ahead of the chunk
+  // being written; this thread writes them in order.
+  struct Decoded {
+    std::vector<Tables> tables;
+    std::vector<NodeTablesRef> refs;
+  };
+  std::mutex mu;
+  std::condition_variable cv;
+  std::unordered_map<int64_t, std::unique_ptr<Decoded>> done;
+  int64_t next = 0, written = 0;
+  Status failure;
+  bool stop = false;
+  auto decode = [&](int64_t c, Decoded* d, int64_t* reads) -> Status {
+    const int64_t first = c * kTablesChunkNodes, k = std::min<int64_t>(kTablesChunkNodes, n - first);
+    d->tables.resize(static_cast<size_t>(k));
+    d->refs.resize(static_cast<size_t>(k));
+    for (int64_t j = 0; j < k; ++j) {
+      const NodeId id(m.summary_[first + j].id);
+      double mse = 0, snrmse = 0;
+      uint64_t valid = 0;
+      Histogram h;
+      std::optional<CorrTable> t;
+      if (++*reads % kDropEvery == 0) store.drop_mapped_pages();
+      RETURN_IF_ERROR(read_node(store, id, true, &mse, &snrmse, &valid, &h, &t));
+      Tables& tb = d->tables[static_cast<size_t>(j)];
+      RETURN_IF_ERROR(make_tables(id, valid, h, t ? &*t : nullptr, &tb));
+      NodeTablesRef& r = d->refs[static_cast<size_t>(j)];
+      r.valid_voxels = valid;
+      r.cells = tb.entries.data(), r.cells_end = r.cells + tb.entries.size();
+      r.marginal = tb.marginal.data(), r.marginal_end = r.marginal + tb.marginal.size();
+      r.hist = tb.hist.data(), r.hist_end = r.hist + tb.hist.size();
+    }
+    return Status::Ok();
+  };
+  auto work = [&] {
+    int64_t reads = 0;
+    for (;;) {
+      int64_t c;
+      {
+        std::unique_lock<std::mutex> lock(mu);
+        cv.wait(lock, [&] { return stop || next >= chunks || next < written + 2 * threads; });
+        if (stop || next >= chunks) return;
+        c = next++;
+      }
+      auto d = std::make_unique<Decoded>();
+      Status st;
+      // An exception (an allocation that fails) must not escape a thread: it becomes the status.
+      try {
+        st = decode(c, d.get(), &reads);
+      } catch (const std::exception& e) {
+        st = Status::Internal(std::string("decoding the tables: ") + e.what());
+      }
+      std::lock_guard<std::mutex> lock(mu);
+      if (!st.ok()) {
+        if (failure.ok()) failure = st.WithContext(store.path());
+        stop = true;
+      } else {
+        done.emplace(c, std::move(d));
+      }
+      cv.notify_all();
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int k = 0; k < threads; ++k) pool.emplace_back(work);
+  Status st;
+  for (int64_t c = 0; c < chunks && st.ok(); ++c) {
+    std::unique_ptr<Decoded> d;
+    {
+      std::unique_lock<std::mutex> lock(mu);
+      cv.wait(lock, [&] { return stop || done.count(c) > 0; });
+      if (done.count(c) == 0) break;  // a worker failed
+      d = std::move(done[c]);
+      done.erase(c);
+    }
+    st = writer->add_chunk(d->refs);
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      ++written;
+      if (!st.ok()) stop = true;
+    }
+    cv.notify_all();
+    if (progress) progress(std::min(n, (c + 1) * kTablesChunkNodes), n);
+  }
+  {
+    std::lock_guard<std::mutex> lock(mu);
+    stop = true;
+  }
+  cv.notify_all();
+  for (std::thread& th : pool) th.join();
+  RETURN_IF_ERROR(failure);
+  RETURN_IF_ERROR(st);
+  return writer->finish();
 }
 
 Result<ErrorModel> ErrorModel::FromTables(const Layout& layout, const Quantizer& quantizer,

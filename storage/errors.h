@@ -45,6 +45,7 @@
 #include "storage/quantizer.h"
 #include "storage/status.h"
 #include "storage/store.h"
+#include "storage/tables_file.h"
 #include "storage/tf_tables.h"
 #include "storage/transfer_function.h"
 
@@ -181,6 +182,20 @@ class ErrorModel {
   static int PassThreads();
   // Whether the summary is the store's file, mapped (else built in memory).
   bool summary_mapped() const { return summary_map_ != nullptr; }
+  // Store-backed: whether the store's decoded tables file (storage/tables_file.h) is mapped:
+  // then the tables are read from it, not decoded from the store into the cache (a chunk
+  // that fails its check is read from the store). Open maps it when the store has one that
+  // matches its header; tables_status() says why one that is there was not used, or the
+  // first chunk that failed its check (Ok otherwise: a damaged derived file costs time,
+  // never a wrong error).
+  bool tables_mapped() const { return tables_map_ != nullptr; }
+  int64_t tables_file_bytes() const { return tables_map_ ? tables_map_->file_bytes() : 0; }
+  Status tables_status() const;
+  // Writes STORE/tables (storage/tables_file.h): every node's tables read from the store and
+  // decoded on `threads` threads, written in key order. `progress` (may be null) gets
+  // (nodes written, node count) after each chunk of 4096 nodes, from the calling thread.
+  static Status WriteTablesFile(const Store& store, int threads,
+                                const std::function<void(int64_t, int64_t)>& progress = nullptr);
   // Open: why the summary file was not used (Ok when it was, or when none was asked for).
   const Status& summary_status() const { return summary_status_; }
   // The per-node summary, by dense index (node_count() entries).
@@ -273,14 +288,8 @@ class ErrorModel {
   // is held as several entries of the same cell: every sum takes them in turn, the eager
   // and the lazy pass alike.
   static constexpr uint32_t kMaxPart = 0xffff;
-  struct Entry {  // one non-zero cell (or a part of its count) of a correspondence table
-    uint8_t parent, child;
-    uint16_t count;
-  };
-  struct Bin {  // one non-empty bin (or a part of its count) of a (sparse) histogram
-    uint16_t level;
-    uint16_t count;
-  };
+  using Entry = TableCell;  // one non-zero cell (or a part of its count) of a correspondence table
+  using Bin = TableBin;     // one non-empty bin (or a part of its count) of a (sparse) histogram
   // One node's tables as compact arrays: its correspondence table with its parent and that
   // table's parent marginal (empty for the root), and its histogram.
   struct Tables {
@@ -334,6 +343,8 @@ class ErrorModel {
   // mapped file's entries.
   std::vector<SummaryEntry> owned_summary_;
   std::shared_ptr<const SummaryMap> summary_map_;
+  std::shared_ptr<const TablesMap> tables_map_;  // the store's tables file, when used
+  Status tables_status_;                         // why a tables file there was not used
   const SummaryEntry* summary_ = nullptr;
   int64_t count_ = 0;
   Status summary_status_;

@@ -44,39 +44,6 @@ uint64_t chunk_checksum(const SummaryEntry* e, int64_t count) {
   return XXH3_64bits(e, static_cast<size_t>(count) * sizeof(SummaryEntry));
 }
 
-Status write_all(int fd, const void* p, size_t n, const std::string& path) {
-  const char* c = static_cast<const char*>(p);
-  while (n > 0) {
-    const ssize_t w = ::write(fd, c, n);
-    if (w < 0 && errno == EINTR) continue;
-    if (w <= 0) return Status::IoError(path + ": write failed: " + std::strerror(errno));
-    c += w;
-    n -= static_cast<size_t>(w);
-  }
-  return Status::Ok();
-}
-
-Status read_all(int fd, void* p, size_t n, off_t at, const std::string& path) {
-  char* c = static_cast<char*>(p);
-  while (n > 0) {
-    const ssize_t r = ::pread(fd, c, n, at);
-    if (r < 0 && errno == EINTR) continue;
-    if (r < 0) return Status::IoError(path + ": read failed: " + std::strerror(errno));
-    if (r == 0) return Status::Corruption(path + ": shorter than its header says");
-    c += r;
-    at += r;
-    n -= static_cast<size_t>(r);
-  }
-  return Status::Ok();
-}
-
-struct Fd {
-  int fd = -1;
-  ~Fd() {
-    if (fd >= 0) ::close(fd);
-  }
-};
-
 }  // namespace
 
 float round_up_to_float(double x) {
@@ -253,7 +220,7 @@ Status WriteSummaryFile(const std::string& dir, uint64_t header_checksum, bool e
   }
   // Only a regular file (or nothing) is replaced: a directory or a link there is the user's.
   RETURN_IF_ERROR(check_output_file(path, "the summary file"));
-  Fd f;
+  ScopedFd f;
   f.fd = ::open(partial.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC | O_NOFOLLOW, 0644);
   if (f.fd < 0) return Status::IoError(partial + ": cannot create: " + std::strerror(errno));
   RETURN_IF_ERROR(write_all(f.fd, &h, sizeof(h), partial));
@@ -277,7 +244,7 @@ SummaryMap::~SummaryMap() {
 Result<std::unique_ptr<SummaryMap>> SummaryMap::Open(const std::string& store_dir, uint64_t header_checksum,
                                                      int64_t node_count) {
   const std::string path = (std::filesystem::path(store_dir) / kSummaryFileName).string();
-  Fd f;
+  ScopedFd f;
   f.fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
   if (f.fd < 0) {
     if (errno == ENOENT) return Status::NotFound(path + ": no summary");

@@ -121,4 +121,34 @@ Status fsync_parent_dir(const std::string& path) {
   return Status::Ok();
 }
 
+Status write_all(int fd, const void* p, size_t n, const std::string& path) {
+  const char* c = static_cast<const char*>(p);
+  while (n > 0) {
+    const ssize_t w = ::write(fd, c, n);
+    if (w < 0 && errno == EINTR) continue;
+    if (w <= 0) return Status::IoError(path + ": write failed: " + std::strerror(errno));
+    c += w;
+    n -= static_cast<size_t>(w);
+  }
+  return Status::Ok();
+}
+
+Status read_all(int fd, void* p, size_t n, off_t at, const std::string& path) {
+  char* c = static_cast<char*>(p);
+  while (n > 0) {
+    const ssize_t r = ::pread(fd, c, n, at);
+    if (r < 0 && errno == EINTR) continue;
+    if (r < 0) return Status::IoError(path + ": read failed: " + std::strerror(errno));
+    if (r == 0) return Status::Corruption(path + ": shorter than its header says");
+    c += r;
+    at += r;
+    n -= static_cast<size_t>(r);
+  }
+  return Status::Ok();
+}
+
+ScopedFd::~ScopedFd() {
+  if (fd >= 0) ::close(fd);
+}
+
 }  // namespace voltree

@@ -5,6 +5,9 @@
 // renamed into place; fsync_parent_dir makes the rename durable.
 #pragma once
 
+#include <sys/types.h>
+
+#include <cstddef>
 #include <string>
 #include <vector>
 
@@ -45,5 +48,21 @@ Result<int> create_exclusive(const std::string& path);
 
 // fsync of the directory holding `path`, so that a rename into it survives a crash.
 Status fsync_parent_dir(const std::string& path);
+
+// All n bytes to `fd` (write, EINTR retried); IoError naming `path` otherwise.
+Status write_all(int fd, const void* p, size_t n, const std::string& path);
+// All n bytes from `fd` at offset `at` (pread); Corruption naming `path` when the file ends
+// first (a derived file shorter than its header says), IoError on a failed read.
+Status read_all(int fd, void* p, size_t n, off_t at, const std::string& path);
+
+// A file descriptor closed when it goes out of scope (-1: none).
+struct ScopedFd {
+  int fd = -1;
+  ScopedFd() = default;
+  explicit ScopedFd(int f) : fd(f) {}
+  ScopedFd(const ScopedFd&) = delete;
+  ScopedFd& operator=(const ScopedFd&) = delete;
+  ~ScopedFd();
+};
 
 }  // namespace voltree

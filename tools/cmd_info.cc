@@ -6,6 +6,7 @@
 
 #include "cli/cli.h"
 #include "storage/node_summary.h"
+#include "storage/tables_file.h"
 #include "storage/series.h"
 #include "storage/store.h"
 #include "tools/command.h"
@@ -86,8 +87,17 @@ int run_info(int argc, char** argv) {
     auto map = SummaryMap::Open(path, s.header_checksum(), L.node_count());
     summary_state = map.ok() ? "ok" : map.status().IsUnsupported() ? "outdated" : "damaged";
   }
-  const int64_t container =
-      std::max<int64_t>(0, on_disk - m.stored_bytes - m.table_bytes - m.record_bytes - summary_bytes);
+  // The decoded tables file (storage/tables_file.h), written on request by summarize --tables.
+  std::error_code tables_ec;
+  const auto tables_size = std::filesystem::file_size(std::filesystem::path(path) / kTablesFileName, tables_ec);
+  const int64_t tables_file_bytes = tables_ec ? 0 : static_cast<int64_t>(tables_size);
+  std::string tables_state = "none";
+  if (!tables_ec) {
+    auto map = TablesMap::Open(path, s.header_checksum(), L.node_count());
+    tables_state = map.ok() ? "ok" : map.status().IsUnsupported() ? "outdated" : "damaged";
+  }
+  const int64_t container = std::max<int64_t>(
+      0, on_disk - m.stored_bytes - m.table_bytes - m.record_bytes - summary_bytes - tables_file_bytes);
   // Values are shown in data units (the file's scaling applied; a negative slope swaps
   // the ends); the voxels are stored unscaled.
   const bool scaled = m.scale_slope != 1 || m.scale_inter != 0;
@@ -115,6 +125,8 @@ int run_info(int argc, char** argv) {
                      {"record_bytes", m.record_bytes},
                      {"summary_bytes", summary_bytes},
                      {"summary", summary_state},
+                     {"tables_file_bytes", tables_file_bytes},
+                     {"tables_file", tables_state},
                      {"container_share", container / static_cast<double>(std::max<int64_t>(1, on_disk))},
                      {"table_share_of_raw", m.table_bytes / static_cast<double>(std::max<int64_t>(1, m.raw_bytes))},
                      {"ratio", ratio},
@@ -165,6 +177,11 @@ int run_info(int argc, char** argv) {
                                                 "rewrites it");
   else
     std::printf("  summary      none (an older store: a viewer reads every node record; voltree summarize adds it)\n");
+  if (tables_state != "none")
+    std::printf("  tables file  %.2f MiB (%.1f%% of the file; decoded tables: %s)\n", tables_file_bytes / 1048576.0,
+                100.0 * tables_file_bytes / file,
+                tables_state == "ok" ? "what image-metric viewers map; derived, removable"
+                                     : "not read (voltree summarize --tables --force rewrites it)");
   std::printf("  container    %.2f MiB (%.1f%% of the file: LMDB pages, overflow rounding, free pages%s)\n",
               container / 1048576.0, 100.0 * container / file, m.record_bytes > 0 ? "" : ", node records");
   std::printf("source       %s\n", m.source.c_str());

@@ -12,6 +12,7 @@
 
 #include "cli/cli.h"
 #include "storage/node_summary.h"
+#include "storage/tables_file.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
 #include "storage/voxel.h"
@@ -139,6 +140,21 @@ int run_verify(int argc, char** argv) {
     }
   }
 
+  // The decoded tables file (summarize --tables), where there is one: every chunk's checksum.
+  std::string tables_file = "none";
+  {
+    auto map = TablesMap::Open(path, s.header_checksum(), L.node_count());
+    Status st = map.ok() ? (*map)->check_all() : map.status();
+    if (map.status().IsUnsupported()) {
+      tables_file = "outdated";
+    } else if (!st.ok() && !st.IsNotFound()) {
+      problem(L.root(), "tables file: " + st.ToString() + " (voltree summarize --tables --force rewrites it)");
+      tables_file = "damaged";
+    } else if (map.ok()) {
+      tables_file = "ok";
+    }
+  }
+
   // Every node: record, coefficients, histogram, correspondence, then the decode. Level by
   // level, so that the reconstructor's cache holds each node's parent when it is decoded.
   Reconstructor rec(s);
@@ -199,6 +215,7 @@ int run_verify(int argc, char** argv) {
     nlohmann::json j{{"store", path},        {"ok", problem_count == 0}, {"nodes", total},
                      {"records", records},   {"decoded", decoded},       {"coefficient_bytes", bytes_read},
                      {"summary", summary},
+                     {"tables_file", tables_file},
                      {"problems", problems}, {"problem_count", problem_count},
                      {"lost_nodes", lost_count}, {"lost", lost},
                      {"clamped_apron_nodes", clamped.size()}, {"clamped_apron", clamped_names}};

@@ -53,11 +53,14 @@ double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
   return v.empty() ? 0 : v[v.size() / 2];
 }
-double rss_mib() {
+// A field of /proc/self/status in MiB: VmRSS (everything resident), RssAnon (this process's
+// own memory) or RssFile (pages of mapped files: the store, the summary and tables files,
+// shared with every other process that maps them).
+double status_mib(const std::string& field) {
   std::ifstream f("/proc/self/status");
   std::string key;
   while (f >> key) {
-    if (key == "VmRSS:") {
+    if (key == field) {
       double kb = 0;
       f >> kb;
       return kb / 1024;
@@ -65,6 +68,7 @@ double rss_mib() {
   }
   return 0;
 }
+double rss_mib() { return status_mib("VmRSS:"); }
 double mib(int64_t bytes) { return static_cast<double>(bytes) / (1 << 20); }
 template <typename V>
 int64_t bytes_of(const V& v) {
@@ -381,7 +385,10 @@ int run(int argc, char** argv) {
                   m.first_cut_ms, m.warm_ms, warm_threads,
                   mib(m.eager_bytes), mib(opened->memory_bytes() + m.lazy_bytes),
                   mib(model->memory_bytes() + m.eager_bytes));
-    std::printf("%-14s   RSS at the end %.0f MiB\n", name.c_str(), rss_mib());
+    std::printf("%-14s   RSS at the end %.0f MiB: own (RssAnon) %.0f MiB, mapped files (RssFile, shared) %.0f MiB; "
+                "tables file %s\n",
+                name.c_str(), rss_mib(), status_mib("RssAnon:"), status_mib("RssFile:"),
+                opened->tables_mapped() ? "mapped" : "none");
   }
   return 0;
 }

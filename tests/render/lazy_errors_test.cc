@@ -27,6 +27,7 @@
 #include "storage/lazy_errors.h"
 #include "storage/node_summary.h"
 #include "storage/store.h"
+#include "storage/tables_file.h"
 
 namespace voltree {
 
@@ -767,6 +768,189 @@ TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
   EXPECT_NE(r.err.find("is a directory"), std::string::npos) << r.err;
   EXPECT_TRUE(std::filesystem::is_directory(path + "/summary"));
   EXPECT_FALSE(std::filesystem::exists(path + "/summary.partial"));
+}
+
+
+// Per node of a model, what its tables' view holds: the valid voxels and a hash of each of
+// its three tables, through the pass every image error's bounds use.
+std::vector<uint64_t> view_hashes(const ErrorModel& m) {
+  std::vector<uint64_t> out(static_cast<size_t>(m.node_count()) * 4, 0);
+  Status st = ErrorModelPassTest::for_each_view(m, [&](int64_t i, const auto& v) {
+    uint64_t* h = &out[static_cast<size_t>(i) * 4];
+    h[0] = v.valid_voxels;
+    h[1] = XXH3_64bits(v.entries, static_cast<size_t>(v.entries_end - v.entries) * sizeof(TableCell));
+    h[2] = XXH3_64bits(v.marginal, static_cast<size_t>(v.marginal_end - v.marginal) * sizeof(TableBin));
+    h[3] = XXH3_64bits(v.hist, static_cast<size_t>(v.hist_end - v.hist) * sizeof(TableBin));
+    return Status::Ok();
+  });
+  EXPECT_TRUE(st.ok()) << st.ToString();
+  return out;
+}
+
+// A copy of a store of the suite, in `dir`, with its tables file written by the real
+// `voltree summarize --tables`.
+std::string copy_with_tables(const testing::TempDir& dir, const Case& c) {
+  const std::string path = dir.path + "/" + c.name + ".voltree";
+  std::filesystem::copy(c.store->path(), path, std::filesystem::copy_options::recursive);
+  std::filesystem::remove(path + "/lock.mdb");
+  auto r = run_voltree("summarize --tables -q " + path);
+  EXPECT_EQ(r.code, 0) << c.name << ": " << r.err;
+  EXPECT_NE(r.out.find("tables of"), std::string::npos) << r.out;
+  EXPECT_FALSE(std::filesystem::exists(path + "/tables.partial"));
+  return path;
+}
+
+// With the tables file (summarize --tables), a store-backed model maps it: every node's
+// tables are those the store decodes to, the lazy errors are the eager pass's bit for bit
+// for every TF and metric, and no table is read from the store or held in the cache.
+TEST(LazyErrors, TheTablesFileIsMappedAndItsErrorsAreTheEagerOnesReadingNoTable) {
+  ASSERT_GE(cases().size(), 6u);
+  testing::TempDir dir;
+  const std::vector<TfTables> tfs = transfer_functions();
+  for (Case& c : cases()) {
+    SCOPED_TRACE(c.name);
+    const std::string path = copy_with_tables(dir, c);
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok()) << s.status().ToString();
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok()) << m.status().ToString();
+    EXPECT_TRUE(m->tables_mapped());
+    EXPECT_TRUE(m->tables_status().ok()) << m->tables_status().ToString();
+    EXPECT_GT(m->tables_file_bytes(), 64);
+    ASSERT_EQ(m->node_count(), c.model->node_count());
+    EXPECT_EQ(view_hashes(*m), view_hashes(*c.opened));
+    EXPECT_EQ(view_hashes(*m), view_hashes(*c.model));
+    LazyErrors lazy(*m);
+    for (const TfTables& tf : tfs) {
+      for (ErrorMetric metric : kMetrics) {
+        const NodeErrors eager = c.model->compute(tf, metric);
+        lazy.set_metric(metric);
+        lazy.set_transfer_function(tf);
+        int64_t wrong = 0;
+        for (int64_t i = 0; i < m->node_count(); ++i) wrong += lazy.error(i) != eager.error[i];
+        EXPECT_EQ(wrong, 0) << error_metric_name(metric);
+        EXPECT_EQ(lazy.normaliser(), eager.normaliser);
+      }
+    }
+    m->read_tables_into_cache(lazy.tables_the_pass_spared(), nullptr, 2);
+    const ErrorModel::CacheStats st = m->cache_stats();
+    EXPECT_EQ(st.table_reads, 0);
+    EXPECT_EQ(st.cached_bytes, 0);
+    EXPECT_TRUE(m->status().ok()) << m->status().ToString();
+    auto r = run_voltree("info --json " + path);
+    EXPECT_NE(r.out.find("\"tables_file\":\"ok\""), std::string::npos) << r.out;
+    r = run_voltree("verify --json " + path);
+    EXPECT_EQ(r.code, 0) << r.err;
+    EXPECT_NE(r.out.find("\"tables_file\":\"ok\""), std::string::npos) << r.out;
+  }
+}
+
+// The file is derived data: one that is damaged, of another store, or of another version
+// costs time, never a wrong error. A chunk that fails its check is read from the store
+// (tables_status says which); a file that is not this store's is not mapped; verify
+// reports the damage, and summarize --tables rewrites what is not valid.
+TEST(LazyErrors, ADamagedOrForeignTablesFileIsNotUsedAndTheErrorsStayExact) {
+  testing::TempDir dir;
+  const Case* rm = nullptr;
+  const Case* mri = nullptr;
+  for (const Case& c : cases()) {
+    if (c.name == "rm") rm = &c;
+    if (c.name == "mri") mri = &c;
+  }
+  ASSERT_TRUE(rm != nullptr && mri != nullptr);
+  const std::string path = copy_with_tables(dir, *rm);
+  const std::vector<TfTables> tfs = transfer_functions();
+  ASSERT_FALSE(tfs.empty());
+  auto expect_exact = [&](const ErrorModel& m) {
+    LazyErrors lazy(m);
+    const NodeErrors eager = rm->model->compute(tfs[0], ErrorMetric::kImage);
+    lazy.set_metric(ErrorMetric::kImage);
+    lazy.set_transfer_function(tfs[0]);
+    int64_t wrong = 0;
+    for (int64_t i = 0; i < m.node_count(); ++i) wrong += lazy.error(i) != eager.error[i];
+    EXPECT_EQ(wrong, 0);
+  };
+  const auto flip = [](const std::string& file, std::streamoff from_end) {
+    std::fstream f(file, std::ios::in | std::ios::out | std::ios::binary);
+    f.seekg(-from_end, std::ios::end);
+    char b = 0;
+    f.read(&b, 1);
+    b ^= 0x10;
+    f.seekp(-from_end, std::ios::end);
+    f.write(&b, 1);
+  };
+  // A byte of the last chunk flipped: the header and directory still hold.
+  flip(path + "/tables", 5);
+  {
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok());
+    EXPECT_TRUE(m->tables_mapped());
+    expect_exact(*m);
+    EXPECT_NE(m->tables_status().ToString().find("checksum"), std::string::npos) << m->tables_status().ToString();
+    EXPECT_GT(m->cache_stats().table_reads, 0);
+    EXPECT_TRUE(m->status().ok()) << m->status().ToString();
+  }
+  auto r = run_voltree("verify -q " + path);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("tables file"), std::string::npos) << r.err;
+  r = run_voltree("info --json " + path);
+  EXPECT_EQ(r.code, 0) << r.err;
+  r = run_voltree("summarize --tables -q " + path);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("tables of"), std::string::npos) << r.out;
+  EXPECT_EQ(run_voltree("verify -q " + path).code, 0);
+  r = run_voltree("summarize --tables -q " + path);
+  EXPECT_NE(r.out.find("has a valid tables file"), std::string::npos) << r.out;
+  // The rm store's file in the MRI's store: another header, not mapped.
+  const std::string other = dir.path + "/mri-with-rm-tables.voltree";
+  std::filesystem::copy(mri->store->path(), other, std::filesystem::copy_options::recursive);
+  std::filesystem::copy_file(path + "/tables", other + "/tables");
+  {
+    auto s = Store::Open(other);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok());
+    EXPECT_FALSE(m->tables_mapped());
+    EXPECT_NE(m->tables_status().ToString().find("another store"), std::string::npos)
+        << m->tables_status().ToString();
+  }
+  r = run_voltree("verify -q " + other);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.err.find("tables file"), std::string::npos) << r.err;
+  // A later version (the header sealed again): not read, not damage.
+  {
+    std::fstream f(path + "/tables", std::ios::in | std::ios::out | std::ios::binary);
+    char header[64];
+    f.read(header, sizeof header);
+    const uint32_t version = kTablesVersion + 1;
+    std::memcpy(header + 16, &version, 4);
+    const uint64_t seal = XXH3_64bits(header, 56);
+    std::memcpy(header + 56, &seal, 8);
+    f.seekp(0);
+    f.write(header, sizeof header);
+  }
+  {
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok());
+    EXPECT_FALSE(m->tables_mapped());
+    EXPECT_TRUE(m->tables_status().IsUnsupported()) << m->tables_status().ToString();
+    expect_exact(*m);
+  }
+  r = run_voltree("verify --json " + path);
+  EXPECT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("\"tables_file\":\"outdated\""), std::string::npos) << r.out;
+  // A directory where the file goes is not replaced, and no scratch file is left.
+  std::filesystem::remove(path + "/tables");
+  std::filesystem::create_directory(path + "/tables");
+  r = run_voltree("summarize --tables -q " + path);
+  EXPECT_EQ(r.code, 1) << r.err;
+  EXPECT_NE(r.err.find("is a directory"), std::string::npos) << r.err;
+  EXPECT_TRUE(std::filesystem::is_directory(path + "/tables"));
+  EXPECT_FALSE(std::filesystem::exists(path + "/tables.partial"));
 }
 
 }  // namespace
