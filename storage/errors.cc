@@ -568,8 +568,21 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
   return first;
 }
 
-Status ErrorModel::WriteTablesFile(const Store& store, int threads,
-                                   const std::function<void(int64_t, int64_t)>& progress) {
+const float* ErrorModel::stored_bounds(ErrorMetric metric, int per_node) const {
+  if (!tables_map_) return nullptr;
+  std::string why;
+  const float* b = tables_map_->bounds(static_cast<uint32_t>(metric), static_cast<uint32_t>(per_node), &why);
+  if (!why.empty() && cache_) {
+    std::lock_guard<std::mutex> lock(cache_->mu);
+    if (cache_->tables_damage.ok()) cache_->tables_damage = Status::Corruption(why);
+  }
+  return b;
+}
+
+Status ErrorModel::WriteTablesFile(
+    const Store& store, int threads, const std::function<void(int64_t, int64_t)>& progress,
+    const std::function<void(const ErrorModel&, int64_t, const NodeView&)>& each,
+    const std::function<Status(const ErrorModel&, TablesFileWriter&)>& finish) {
   // The ids in key order: the summary (mapped, or one pass over the records).
   ASSIGN_OR_RETURN(ErrorModel m, Open(store, {}, 0, SummarySource::kMapped));
   const int64_t n = m.node_count();
@@ -602,6 +615,12 @@ Status ErrorModel::WriteTablesFile(const Store& store, int threads,
       RETURN_IF_ERROR(read_node(store, id, true, &mse, &snrmse, &valid, &h, &t));
       Tables& tb = d->tables[static_cast<size_t>(j)];
       RETURN_IF_ERROR(make_tables(id, valid, h, t ? &*t : nullptr, &tb));
+      if (each) {
+        NodeView v;
+        v.mse = mse, v.snrmse = snrmse, v.valid_voxels = valid;
+        v.point_at(tb);
+        each(m, first + j, v);
+      }
       NodeTablesRef& r = d->refs[static_cast<size_t>(j)];
       r.valid_voxels = valid;
       r.cells = tb.entries.data(), r.cells_end = r.cells + tb.entries.size();
@@ -667,6 +686,7 @@ Status ErrorModel::WriteTablesFile(const Store& store, int threads,
   for (std::thread& th : pool) th.join();
   RETURN_IF_ERROR(failure);
   RETURN_IF_ERROR(st);
+  if (finish) RETURN_IF_ERROR(finish(m, *writer));
   return writer->finish();
 }
 

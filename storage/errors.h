@@ -191,11 +191,9 @@ class ErrorModel {
   bool tables_mapped() const { return tables_map_ != nullptr; }
   int64_t tables_file_bytes() const { return tables_map_ ? tables_map_->file_bytes() : 0; }
   Status tables_status() const;
-  // Writes STORE/tables (storage/tables_file.h): every node's tables read from the store and
-  // decoded on `threads` threads, written in key order. `progress` (may be null) gets
-  // (nodes written, node count) after each chunk of 4096 nodes, from the calling thread.
-  static Status WriteTablesFile(const Store& store, int threads,
-                                const std::function<void(int64_t, int64_t)>& progress = nullptr);
+  // The stored bounds of an image metric (LazyErrors' X, `per_node` floats a node) when the
+  // mapped tables file holds them; null otherwise (LazyErrors builds them by its pass).
+  const float* stored_bounds(ErrorMetric metric, int per_node) const;
   // Open: why the summary file was not used (Ok when it was, or when none was asked for).
   const Status& summary_status() const { return summary_status_; }
   // The per-node summary, by dense index (node_count() entries).
@@ -314,6 +312,15 @@ class ErrorModel {
   };
   // Node i's record fields, and with `tables` its tables (else the table pointers are null).
   NodeView view(int64_t i, bool tables) const;
+  // Writes STORE/tables (storage/tables_file.h; LazyErrors::WriteTablesFile is the public
+  // form): every node's tables read from the store and decoded on `threads` threads, then
+  // passed to `each` on the thread that decoded it (each node once, in no fixed order), and
+  // written in key order; `finish` adds what follows the chunks. `progress` (may be null)
+  // gets (nodes written, node count) after each chunk of 4096 nodes, from the calling thread.
+  static Status WriteTablesFile(const Store& store, int threads,
+                                const std::function<void(int64_t, int64_t)>& progress,
+                                const std::function<void(const ErrorModel&, int64_t, const NodeView&)>& each,
+                                const std::function<Status(const ErrorModel&, TablesFileWriter&)>& finish);
   // Every node's view in index order (store-backed: read from the store one by one, not
   // cached): the bounds of LazyErrors, built once per store and metric. With `skip`, the
   // nodes it is true for are neither read nor passed to fn. With `threads` > 1 (store-backed,

@@ -128,25 +128,71 @@ void LazyErrors::set_metric(ErrorMetric metric) {
   }
   metric_ = metric;
   if (have_tf_ && is_image_metric(metric) && !image_tables_) build_image_tables();
-  if (is_image_metric(metric) && !bound_x_[metric_slot(metric)]) build_bounds(metric);
+  if (is_image_metric(metric) && !bound_x_[metric_slot(metric)].data) {
+    // The store's tables file may hold them (summarize --tables): no pass then.
+    if (const float* stored = model_->stored_bounds(metric, kBuckets)) {
+      bound_x_[metric_slot(metric)] = BoundX{nullptr, stored};
+    } else {
+      build_bounds(metric);
+    }
+  }
 }
 
-// x per pair (see the header), then X = Eqn 1 over x, bottom-up as ErrorModel::aggregate,
-// per bucket of levels (the image errors; the data-space X are the summary's).
-void LazyErrors::build_bounds(ErrorMetric metric) {
-  const ErrorModel& m = *model_;
-  const int64_t n = m.node_count();
-  const int width = kBuckets;
-  std::vector<double> x(static_cast<size_t>(n) * width, 0.0);
+// x of the pair (node j, its parent) for an image metric (see the header): the steps its
+// table's level pairs cross, per bucket, over the pair's denominator.
+void LazyErrors::bound_row(ErrorMetric metric, int parent_mean, int mean, const ErrorModel::NodeView& v,
+                           double* row) {
   // Adds `count` for every level step of [a, b) (either order) to its bucket of `row`.
-  auto cross = [](double* row, int a, int b, double count) {
+  auto cross = [](double* r, int a, int b, double count) {
     if (a > b) std::swap(a, b);
     while (a < b) {
       const int bucket = a / kBucketLevels, end = std::min(b, (bucket + 1) * kBucketLevels);
-      row[bucket] += count * (end - a);
+      r[bucket] += count * (end - a);
       a = end;
     }
   };
+  for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e) {
+    const double c = static_cast<double>(e->count);
+    if (metric == ErrorMetric::kImage) {
+      cross(row, e->parent, parent_mean, c);
+      cross(row, e->child, mean, c);
+    } else {
+      cross(row, e->parent, e->child, c);
+    }
+  }
+  const double denom = metric == ErrorMetric::kImageDe ? static_cast<double>(std::max<uint64_t>(v.valid_voxels, 1))
+                                                       : pair_denominator(v.valid_voxels);
+  for (int b = 0; b < kBuckets; ++b) row[b] /= denom;
+}
+
+// X = Eqn 1 over x, bottom-up as ErrorModel::aggregate, per bucket, rounded up.
+std::shared_ptr<std::vector<float>> LazyErrors::aggregate_bounds(const ErrorModel& m, const std::vector<double>& x) {
+  const int64_t n = m.node_count();
+  const int width = kBuckets;
+  auto built = std::make_shared<std::vector<float>>(static_cast<size_t>(n) * width, 0.0f);
+  std::vector<float>& out = *built;
+  std::vector<double> sum(static_cast<size_t>(n) * width, 0.0), best(static_cast<size_t>(n) * width, 0.0);
+  for (int64_t i = n - 1; i >= 0; --i) {
+    const int32_t p = static_cast<int32_t>(m.parent_index(i));
+    for (int b = 0; b < width; ++b) {
+      const size_t k = static_cast<size_t>(i) * width + b;
+      const double e = m.is_leaf(i) ? 0.0 : sum[k] + best[k];
+      out[k] = round_up(e * kBoundMargin);
+      if (p >= 0) {
+        const size_t q = static_cast<size_t>(p) * width + b;
+        sum[q] += x[k];
+        best[q] = std::max(best[q], e);
+      }
+    }
+  }
+  return built;
+}
+
+// One pass over every node's table for x, then X.
+void LazyErrors::build_bounds(ErrorMetric metric) {
+  const ErrorModel& m = *model_;
+  const int64_t n = m.node_count();
+  std::vector<double> x(static_cast<size_t>(n) * kBuckets, 0.0);
   // One pass over every node's record (and for an image error its table): from the resident
   // arrays, or read from the store on pass_threads() threads, each row its own. A node whose
   // parent's quantised subtree range is one level is not read: every cell of its table is
@@ -173,20 +219,7 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
     if (cancelled()) return Status::Unavailable("cancelled");
     const int32_t p = static_cast<int32_t>(m.parent_index(j));
     if (p < 0) return Status::Ok();
-    double* row = &x[static_cast<size_t>(j) * width];
-    const int mp = m.mean_level(p), mj = m.mean_level(j);
-    for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e) {
-      const double c = static_cast<double>(e->count);
-      if (metric == ErrorMetric::kImage) {
-        cross(row, e->parent, mp, c);
-        cross(row, e->child, mj, c);
-      } else {
-        cross(row, e->parent, e->child, c);
-      }
-    }
-    const double denom = metric == ErrorMetric::kImageDe ? static_cast<double>(std::max<uint64_t>(v.valid_voxels, 1))
-                                                         : pair_denominator(v.valid_voxels);
-    for (int b = 0; b < width; ++b) row[b] /= denom;
+    bound_row(metric, m.mean_level(p), m.mean_level(j), v, &x[static_cast<size_t>(j) * kBuckets]);
     if (pairs) (*pairs)[j] = pair_error_from(static_cast<int32_t>(j), v);  // each node's its own
     return Status::Ok();
   }, single_level_parent, pass_threads());
@@ -199,23 +232,27 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
     m.note_error(st);
     bounds_failed_[metric_slot(metric)] = true;
   }
-  auto built = std::make_shared<std::vector<float>>(static_cast<size_t>(n) * width, 0.0f);
-  std::vector<float>& out = *built;
-  std::vector<double> sum(static_cast<size_t>(n) * width, 0.0), best(static_cast<size_t>(n) * width, 0.0);
-  for (int64_t i = n - 1; i >= 0; --i) {
-    const int32_t p = static_cast<int32_t>(m.parent_index(i));
-    for (int b = 0; b < width; ++b) {
-      const size_t k = static_cast<size_t>(i) * width + b;
-      const double e = m.is_leaf(i) ? 0.0 : sum[k] + best[k];
-      out[k] = round_up(e * kBoundMargin);
-      if (p >= 0) {
-        const size_t q = static_cast<size_t>(p) * width + b;
-        sum[q] += x[k];
-        best[q] = std::max(best[q], e);
-      }
-    }
-  }
-  bound_x_[metric_slot(metric)] = std::move(built);
+  std::shared_ptr<std::vector<float>> built = aggregate_bounds(m, x);
+  bound_x_[metric_slot(metric)] = BoundX{built, built->data()};
+}
+
+Status LazyErrors::WriteTablesFile(const Store& store, int threads,
+                                   const std::function<void(int64_t, int64_t)>& progress) {
+  constexpr ErrorMetric kStored = ErrorMetric::kImage;  // the image metric of `voltree view --metric image`
+  std::vector<double> x;
+  auto each = [&](const ErrorModel& m, int64_t j, const ErrorModel::NodeView& v) {
+    const int32_t p = static_cast<int32_t>(m.parent_index(j));
+    if (p >= 0) bound_row(kStored, m.mean_level(p), m.mean_level(j), v, &x[static_cast<size_t>(j) * kBuckets]);
+  };
+  auto finish = [&](const ErrorModel& m, TablesFileWriter& w) -> Status {
+    if (x.size() != static_cast<size_t>(m.node_count()) * kBuckets)
+      return Status::Internal("the tables file's bounds: the model's node count is not the layout's");
+    std::shared_ptr<std::vector<float>> built = aggregate_bounds(m, x);
+    return w.add_bounds(static_cast<uint32_t>(kStored), kBuckets, *built);
+  };
+  // Sized from the layout before the pass (the model's node count is the layout's: checked).
+  x.assign(static_cast<size_t>(store.layout().node_count()) * kBuckets, 0.0);
+  return ErrorModel::WriteTablesFile(store, threads, progress, each, finish);
 }
 
 double LazyErrors::tf_factor(int32_t node) const {
@@ -250,9 +287,9 @@ double LazyErrors::bound(int32_t node) const {
     const SummaryEntry& s = model_->summary(node);
     sum = metric_ == ErrorMetric::kMse ? s.x_mse : s.x_snrmse;
   } else {
-    const auto& x = bound_x_[metric_slot(metric_)];
+    const float* x = bound_x_[metric_slot(metric_)].data;
     if (!x) return std::numeric_limits<double>::infinity();  // cancelled while X was built
-    const float* row = &(*x)[static_cast<size_t>(node) * kBuckets];
+    const float* row = x + static_cast<size_t>(node) * kBuckets;
     for (int b = 0; b < kBuckets; ++b) sum += bucket_step_[b] * row[b];
   }
   const double k = sum == 0 ? 0.0 : tf_factor(node);
@@ -384,7 +421,7 @@ double LazyErrors::histogram_opacity(int64_t i) const { return model_->histogram
 
 int64_t LazyErrors::memory_bytes() const {
   int64_t b = 0;
-  for (const auto& x : bound_x_) b += x ? static_cast<int64_t>(x->capacity() * sizeof(float)) : 0;
+  for (const BoundX& x : bound_x_) b += x.owned ? static_cast<int64_t>(x.owned->capacity() * sizeof(float)) : 0;
   if (pass_pairs_) b += static_cast<int64_t>(pass_pairs_->capacity() * sizeof(double));
   b += static_cast<int64_t>((d_max_.capacity() + m_min_.capacity() + m_max_.capacity()) *
                             sizeof(double)) +

@@ -98,6 +98,13 @@ class LazyErrors {
 
   const ErrorModel& model() const { return *model_; }
 
+  // Writes the store's tables file (storage/tables_file.h, `voltree summarize --tables`):
+  // every node's decoded tables, and X of the image metric (kImage), so that a viewer of
+  // that metric over the file reads no table from the store and makes no pass over them.
+  // On `threads` threads; `progress` as ErrorModel::WriteTablesFile's.
+  static Status WriteTablesFile(const Store& store, int threads,
+                                const std::function<void(int64_t, int64_t)>& progress = nullptr);
+
   // The children of the nodes evaluated so far whose pair errors came from the bounds' pass
   // (so their tables were not read through the model's cache), in index order: what the
   // evaluation read before the pass computed them, which a viewer reads into the cache in
@@ -117,6 +124,9 @@ class LazyErrors {
   // Forgets the nodes whose range meets a level whose F, |F| or α changed.
   void forget_changed(const ColourTables& before);
   void build_bounds(ErrorMetric metric);
+  // x of one pair (its row of kBuckets, added to), and X from every pair's x.
+  static void bound_row(ErrorMetric metric, int parent_mean, int mean, const ErrorModel::NodeView& v, double* row);
+  static std::shared_ptr<std::vector<float>> aggregate_bounds(const ErrorModel& m, const std::vector<double>& x);
   void build_image_tables();  // D, the range tables and the bucket steps from F
   double pair_error(int32_t child) const;  // e_ij of the child with its parent, as compute()
   // The same for an image error, from the child's tables.
@@ -131,8 +141,13 @@ class LazyErrors {
   static constexpr int kBucketLevels = 16, kBuckets = 256 / kBucketLevels;
   std::array<double, kBuckets> bucket_step_{};  // per TF: the largest step D(k, k+1) in the bucket
   // X of the image errors (rounded up), null until used: kBuckets per node (mse and
-  // snrmse: the summary's SummaryEntry::x_mse, x_snrmse).
-  std::vector<std::shared_ptr<const std::vector<float>>> bound_x_;  // shared by copies
+  // snrmse: the summary's SummaryEntry::x_mse, x_snrmse). Built by the pass (owned, shared by
+  // copies) or the mapped tables file's (the model's map holds it).
+  struct BoundX {
+    std::shared_ptr<const std::vector<float>> owned;
+    const float* data = nullptr;
+  };
+  std::vector<BoundX> bound_x_;
   std::array<bool, kErrorMetricCount> bounds_failed_{};  // the store failed while X was built
   ErrorMetric metric_ = ErrorMetric::kImage;
   ColourTables tables_;

@@ -24,13 +24,17 @@ static_assert(std::endian::native == std::endian::little,
 namespace {
 
 constexpr char kMagic[16] = "voltree-tables\0";
-constexpr size_t kHeaderBytes = 64;
+constexpr size_t kHeaderBytes = 128;
 
 struct Header {
   char magic[16];
   uint32_t version, chunk_nodes;
   uint64_t nodes, store_header_checksum, file_bytes, directory_checksum;
-  uint64_t checksum;  // of the 56 bytes before it
+  uint64_t bounds_offset, bounds_count;
+  uint32_t bounds_metric, bounds_width;
+  uint64_t bounds_checksum;
+  char reserved[32];
+  uint64_t checksum;  // of the 120 bytes before it
 };
 static_assert(sizeof(Header) == kHeaderBytes);
 
@@ -149,6 +153,27 @@ Status TablesFileWriter::add_chunk(const std::vector<NodeTablesRef>& nodes) {
   return Status::Ok();
 }
 
+Status TablesFileWriter::add_bounds(uint32_t metric, uint32_t per_node, const std::vector<float>& bounds) {
+  if (added_ != nodes_ || bounds_offset_ != 0 || per_node == 0 ||
+      bounds.size() != static_cast<size_t>(nodes_) * per_node)
+    return Status::InvalidArgument(path_ + ": bounds of the wrong size, or before the last chunk");
+  const size_t bytes = bounds.size() * sizeof(float);
+  RETURN_IF_ERROR(write_all(fd_, bounds.data(), bytes, partial_));
+  bounds_offset_ = static_cast<uint64_t>(offset_);
+  bounds_count_ = bounds.size();
+  bounds_metric_ = metric;
+  bounds_width_ = per_node;
+  bounds_checksum_ = XXH3_64bits(bounds.data(), bytes);
+  offset_ += static_cast<int64_t>(bytes);
+  // The file stays a multiple of 8 bytes.
+  if (const size_t pad = padded8(static_cast<size_t>(offset_)) - static_cast<size_t>(offset_); pad > 0) {
+    const char zeros[8] = {};
+    RETURN_IF_ERROR(write_all(fd_, zeros, pad, partial_));
+    offset_ += static_cast<int64_t>(pad);
+  }
+  return Status::Ok();
+}
+
 Status TablesFileWriter::finish() {
   if (added_ != nodes_)
     return Status::Internal(path_ + ": " + std::to_string(added_) + " of " + std::to_string(nodes_) + " nodes added");
@@ -160,6 +185,11 @@ Status TablesFileWriter::finish() {
   h.store_header_checksum = header_checksum_;
   h.file_bytes = static_cast<uint64_t>(offset_);
   h.directory_checksum = XXH3_64bits(dir_.data(), dir_.size() * sizeof(TablesChunkEntry));
+  h.bounds_offset = bounds_offset_;
+  h.bounds_count = bounds_count_;
+  h.bounds_metric = bounds_metric_;
+  h.bounds_width = bounds_width_;
+  h.bounds_checksum = bounds_checksum_;
   h.checksum = XXH3_64bits(&h, offsetof(Header, checksum));
   if (::pwrite(fd_, dir_.data(), dir_.size() * sizeof(TablesChunkEntry), directory_offset()) !=
           static_cast<ssize_t>(dir_.size() * sizeof(TablesChunkEntry)) ||
@@ -227,6 +257,17 @@ Result<std::unique_ptr<TablesMap>> TablesMap::Open(const std::string& store_dir,
         e.bytes > size - e.offset)
       return Status::Corruption(path + ": chunk " + std::to_string(c) + " lies outside the file");
   }
+  if (h.bounds_offset != 0) {
+    if (h.bounds_offset % 4 != 0 || h.bounds_offset < chunks_offset(chunks) || h.bounds_width == 0 ||
+        h.bounds_count != static_cast<uint64_t>(node_count) * h.bounds_width || h.bounds_offset > size ||
+        h.bounds_count > (size - h.bounds_offset) / sizeof(float))
+      return Status::Corruption(path + ": the bounds section lies outside the file");
+    m->bounds_offset_ = h.bounds_offset;
+    m->bounds_count_ = h.bounds_count;
+    m->bounds_metric_ = h.bounds_metric;
+    m->bounds_width_ = h.bounds_width;
+    m->bounds_checksum_ = h.bounds_checksum;
+  }
   m->state_ = std::make_unique<std::atomic<uint8_t>[]>(static_cast<size_t>(chunks));
   for (int64_t c = 0; c < chunks; ++c) m->state_[static_cast<size_t>(c)].store(0, std::memory_order_relaxed);
   void* p = ::mmap(nullptr, size, PROT_READ, MAP_SHARED, f.fd, 0);
@@ -277,6 +318,20 @@ bool TablesMap::node(int64_t i, NodeTablesRef* out, std::string* why) const {
   return true;
 }
 
+const float* TablesMap::bounds(uint32_t metric, uint32_t per_node, std::string* why) const {
+  if (bounds_offset_ == 0 || metric != bounds_metric_ || per_node != bounds_width_) return nullptr;
+  const auto* p = reinterpret_cast<const float*>(static_cast<const char*>(map_) + bounds_offset_);
+  uint8_t s = bounds_state_.load(std::memory_order_acquire);
+  if (s == 0) {
+    const bool good = XXH3_64bits(p, bounds_count_ * sizeof(float)) == bounds_checksum_;
+    uint8_t expected = 0;
+    if (bounds_state_.compare_exchange_strong(expected, good ? 1 : 2, std::memory_order_acq_rel) && !good && why)
+      *why = path_ + ": the bounds section: checksum mismatch";
+    s = good ? 1 : 2;
+  }
+  return s == 1 ? p : nullptr;
+}
+
 Status TablesMap::check_all() const {
   const uintptr_t page = static_cast<uintptr_t>(::sysconf(_SC_PAGESIZE));
   for (size_t c = 0; c < chunks_.size(); ++c) {
@@ -288,6 +343,8 @@ Status TablesMap::check_all() const {
     const uintptr_t from = begin & ~(page - 1), to = begin + chunks_[c].bytes;
     ::madvise(reinterpret_cast<void*>(from), to - from, MADV_DONTNEED);
   }
+  if (bounds_offset_ != 0 && bounds(bounds_metric_, bounds_width_) == nullptr)
+    return Status::Corruption(path_ + ": the bounds section: checksum mismatch");
   return Status::Ok();
 }
 

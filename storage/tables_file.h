@@ -11,14 +11,19 @@
 // fails its checksum when first used is not used; its nodes are read from the store.
 //
 //   file "tables" (little-endian):
-//     header, 64 bytes: magic "voltree-tables\0\0" (16), version u32 (1), nodes per chunk
+//     header, 128 bytes: magic "voltree-tables\0\0" (16), version u32 (1), nodes per chunk
 //       u32 (4096), node count u64, the store header's checksum u64 (as "summary"), file
-//       bytes u64, XXH3-64 of the chunk directory u64, XXH3-64 of the 56 bytes before it u64
+//       bytes u64, XXH3-64 of the chunk directory u64; the bounds section: offset u64 (0:
+//       none), floats u64, metric u32 (ErrorMetric), floats a node u32, XXH3-64 u64;
+//       reserved (32); XXH3-64 of the 120 bytes before it u64
 //     chunk directory: ⌈nodes / 4096⌉ entries, per chunk {offset u64, bytes u64, cells u32, marginal bins u32,
 //       histogram bins u32, reserved u32, XXH3-64 of the chunk's bytes u64} (40 bytes)
 //     chunks, each at an offset that is a multiple of 8, for nodes [c·4096, c·4096 + k):
 //       valid voxels u64 × k; cell, marginal and histogram starts u32 × (k + 1) each;
 //       cells (TableCell) × cells; marginal bins (TableBin); histogram bins (TableBin)
+//     the bounds section, where there is one: LazyErrors' X of one image metric (floats a
+//       node × node count, f32), TF-independent: a viewer of that metric skips the pass
+//       over every table that builds it
 #pragma once
 
 #include <atomic>
@@ -77,6 +82,9 @@ class TablesFileWriter {
   // The next chunk's nodes, in key order. InvalidArgument for a chunk of the wrong size or
   // past 2^32 cells.
   Status add_chunk(const std::vector<NodeTablesRef>& nodes);
+  // After the last chunk (at most once): `per_node` floats a node of metric `metric` (the
+  // value of the ErrorMetric), node count × per_node of them.
+  Status add_bounds(uint32_t metric, uint32_t per_node, const std::vector<float>& bounds);
   Status finish();
   int64_t bytes_written() const { return offset_; }
 
@@ -88,6 +96,8 @@ class TablesFileWriter {
   int64_t nodes_ = 0, added_ = 0, offset_ = 0;
   std::vector<TablesChunkEntry> dir_;
   std::vector<char> buffer_;
+  uint64_t bounds_offset_ = 0, bounds_count_ = 0, bounds_checksum_ = 0;
+  uint32_t bounds_metric_ = 0, bounds_width_ = 0;
   bool done_ = false;
 };
 
@@ -107,6 +117,10 @@ class TablesMap {
   // Node i's tables; false when its chunk failed its check (*why says which, once per chunk:
   // empty when the chunk was checked before).
   bool node(int64_t i, NodeTablesRef* out, std::string* why = nullptr) const;
+  // The bounds section of `metric` with `per_node` floats a node, checked against its
+  // checksum on first use; null when the file has none of that metric or it failed (*why
+  // says why, once).
+  const float* bounds(uint32_t metric, uint32_t per_node, std::string* why = nullptr) const;
   // Every chunk checked now (voltree verify); the first failure.
   Status check_all() const;
   int64_t file_bytes() const { return static_cast<int64_t>(map_bytes_); }
@@ -121,6 +135,9 @@ class TablesMap {
   size_t map_bytes_ = 0;
   int64_t count_ = 0;
   std::vector<TablesChunkEntry> chunks_;
+  uint64_t bounds_offset_ = 0, bounds_count_ = 0, bounds_checksum_ = 0;
+  uint32_t bounds_metric_ = 0, bounds_width_ = 0;
+  mutable std::atomic<uint8_t> bounds_state_{0};  // 0 not checked yet, 1 good, 2 failed
   // Per chunk: 0 not checked yet, 1 good, 2 failed.
   std::unique_ptr<std::atomic<uint8_t>[]> state_;
 };

@@ -13,6 +13,7 @@
 
 #include "cli/cli.h"
 #include "storage/errors.h"
+#include "storage/lazy_errors.h"
 #include "storage/node_summary.h"
 #include "storage/store.h"
 #include "tools/command.h"
@@ -36,7 +37,8 @@ int run_summarize(int argc, char** argv) {
   app.add_option("STORE", path, "store directory")->required();
   int time_step = -1;
   add_time_option(app, &time_step);
-  app.add_flag("--force", force, "rewrite the summary even when the store has a valid one");
+  app.add_flag("--force", force,
+               "rewrite the summary even when the store has a valid one (with --tables: the tables file)");
   app.add_flag("--tables", tables, "also write the decoded tables file STORE/tables");
   app.add_option("--threads", threads, "threads that decode the tables (default: the cores, up to 8)")
       ->check(CLI::Range(1, 256));
@@ -58,7 +60,7 @@ int run_summarize(int argc, char** argv) {
   const auto t0 = std::chrono::steady_clock::now();
   bool written = false;
   int64_t nodes = s.layout().node_count();
-  if (!had || force) {
+  if (!had || (force && !tables)) {
     auto built = BuildSummary(s);
     if (!built.ok()) return fail("summarize", built.status());
     nodes = static_cast<int64_t>(built->entries.size());
@@ -87,7 +89,7 @@ int run_summarize(int argc, char** argv) {
     if (tables_was != "valid" || force) {
       const auto t1 = std::chrono::steady_clock::now();
       ProgressBar bar(!quiet && !json && stderr_is_tty());
-      Status st = ErrorModel::WriteTablesFile(s, threads > 0 ? threads : ErrorModel::PassThreads(),
+      Status st = LazyErrors::WriteTablesFile(s, threads > 0 ? threads : ErrorModel::PassThreads(),
                                               [&](int64_t done, int64_t total) { bar.update("tables", done, total); });
       bar.finish();
       if (!st.ok()) return fail("summarize", st);

@@ -832,6 +832,24 @@ TEST(LazyErrors, TheTablesFileIsMappedAndItsErrorsAreTheEagerOnesReadingNoTable)
         EXPECT_EQ(lazy.normaliser(), eager.normaliser);
       }
     }
+    // The image metric's X is the file's: no pass over the tables (its progress never
+    // reported), and the same bounds as the pass builds, so the branch and bound evaluates
+    // the same nodes. The other image readings still make their pass.
+    for (ErrorMetric metric : {ErrorMetric::kImage, ErrorMetric::kImageCd}) {
+      LazyErrors fresh(*m), passed(*c.opened);
+      int64_t reports = 0;
+      fresh.set_pass_progress([&](int64_t, int64_t) { ++reports; });
+      fresh.set_transfer_function(tfs[0]);
+      passed.set_transfer_function(tfs[0]);
+      fresh.set_metric(metric);
+      passed.set_metric(metric);
+      if (metric == ErrorMetric::kImage) EXPECT_EQ(reports, 0);
+      else EXPECT_GT(reports, 0);
+      fresh.normaliser();
+      passed.normaliser();
+      EXPECT_EQ(fresh.nodes_evaluated(), passed.nodes_evaluated()) << error_metric_name(metric);
+      EXPECT_EQ(fresh.normaliser(), passed.normaliser());
+    }
     m->read_tables_into_cache(lazy.tables_the_pass_spared(), nullptr, 2);
     const ErrorModel::CacheStats st = m->cache_stats();
     EXPECT_EQ(st.table_reads, 0);
@@ -879,8 +897,23 @@ TEST(LazyErrors, ADamagedOrForeignTablesFileIsNotUsedAndTheErrorsStayExact) {
     f.seekp(-from_end, std::ios::end);
     f.write(&b, 1);
   };
-  // A byte of the last chunk flipped: the header and directory still hold.
+  // A byte of the bounds section (the file's end: 16 floats a node) flipped: the pass
+  // builds X instead.
+  const std::streamoff bounds_bytes = static_cast<std::streamoff>(rm->model->node_count()) * 16 * 4;
   flip(path + "/tables", 5);
+  {
+    auto s = Store::Open(path);
+    ASSERT_TRUE(s.ok());
+    auto m = ErrorModel::Open(**s);
+    ASSERT_TRUE(m.ok());
+    EXPECT_TRUE(m->tables_mapped());
+    expect_exact(*m);
+    EXPECT_NE(m->tables_status().ToString().find("bounds section"), std::string::npos)
+        << m->tables_status().ToString();
+  }
+  flip(path + "/tables", 5);  // back
+  // A byte of the last chunk flipped: the header and directory still hold.
+  flip(path + "/tables", bounds_bytes + 5);
   {
     auto s = Store::Open(path);
     ASSERT_TRUE(s.ok());
@@ -922,12 +955,12 @@ TEST(LazyErrors, ADamagedOrForeignTablesFileIsNotUsedAndTheErrorsStayExact) {
   // A later version (the header sealed again): not read, not damage.
   {
     std::fstream f(path + "/tables", std::ios::in | std::ios::out | std::ios::binary);
-    char header[64];
+    char header[128];
     f.read(header, sizeof header);
     const uint32_t version = kTablesVersion + 1;
     std::memcpy(header + 16, &version, 4);
-    const uint64_t seal = XXH3_64bits(header, 56);
-    std::memcpy(header + 56, &seal, 8);
+    const uint64_t seal = XXH3_64bits(header, 120);
+    std::memcpy(header + 120, &seal, 8);
     f.seekp(0);
     f.write(header, sizeof header);
   }
