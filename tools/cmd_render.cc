@@ -61,7 +61,11 @@ int run_render(int argc, char** argv) {
   // errors, the LOD and the visibility; then one frame. An image error's first pass over
   // every table draws a bar (on a terminal): half a minute at 2.4 M nodes.
   ProgressBar bar(stderr_is_tty());
-  plan.options.errors_pass_progress = [&bar](int64_t done, int64_t total) { bar.update("errors", done, total); };
+  int64_t pass_nodes = 0;  // the nodes of an image error's pass, when one ran
+  plan.options.errors_pass_progress = [&bar, &pass_nodes](int64_t done, int64_t total) {
+    pass_nodes = total;
+    bar.update("errors", done, total);
+  };
   auto pipeline = render::FramePipeline::Create(**ctx, **store, *source, plan.options);
   if (!pipeline.ok()) return fail("render", pipeline.status());
   Status st = (*pipeline)->set_transfer_function(*tf);
@@ -70,6 +74,12 @@ int run_render(int argc, char** argv) {
   auto frame = (*pipeline)->render(request);
   bar.finish();
   if (!frame.ok()) return fail("render", frame.status());
+  // The pass reads every table of the store: on a large one, say how to skip it next time.
+  if (pass_nodes >= 100000 && !flags.json)
+    std::fprintf(stderr,
+                 "voltree render: hint: the image metric read all %lld nodes' tables first; `voltree summarize "
+                 "--tables %s` writes them decoded (1-2 KiB a node), and then it starts at once\n",
+                 static_cast<long long>(pass_nodes), store_path.c_str());
   const int level = frame->level;
   auto image = (*pipeline)->read_image();
   if (!image.ok()) return fail("render", image.status());
