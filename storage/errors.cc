@@ -13,6 +13,7 @@
 #include <unordered_map>
 
 #include "storage/enum_names.h"
+#include "storage/parallel.h"
 
 namespace voltree {
 
@@ -448,36 +449,15 @@ void ErrorModel::read_tables_into_cache(const std::vector<int32_t>& ids, const s
                                         int threads) const {
   if (resident() || tables_map_) return;  // nothing to read: the tables are in memory or mapped
   auto stopped = [cancel] { return cancel != nullptr && cancel->load(std::memory_order_relaxed); };
-  if (threads <= 1) {
-    for (int32_t j : ids) {
-      if (stopped()) return;
-      (void)view(j, true);
+  // An exception (an allocation that fails) is noted as a read error, and the warm-up stops.
+  const std::string thrown = for_chunks(static_cast<int64_t>(ids.size()), 256, threads, [&](int64_t b, int64_t e) {
+    for (int64_t k = b; k < e; ++k) {
+      if (stopped()) return false;
+      (void)view(ids[static_cast<size_t>(k)], true);
     }
-    return;
-  }
-  // Chunks handed out in order, so that the store is still read roughly in key order.
-  constexpr size_t kChunk = 256;
-  std::atomic<size_t> next{0};
-  std::atomic<bool> failed{false};
-  auto work = [&] {
-    // An exception (an allocation that fails) must not escape a thread: it would end the
-    // process. It is noted as a read error, and the warm-up stops.
-    try {
-      for (size_t begin; !failed.load(std::memory_order_relaxed) && (begin = next.fetch_add(kChunk)) < ids.size();) {
-        for (size_t k = begin; k < std::min(ids.size(), begin + kChunk); ++k) {
-          if (stopped()) return;
-          (void)view(ids[k], true);
-        }
-      }
-    } catch (const std::exception& e) {
-      failed = true;
-      note_error(Status::Internal(std::string("reading tables into the cache: ") + e.what()));
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int k = 1; k < threads; ++k) pool.emplace_back(work);
-  work();
-  for (std::thread& th : pool) th.join();
+    return true;
+  });
+  if (!thrown.empty()) note_error(Status::Internal("reading tables into the cache: " + thrown));
 }
 
 int ErrorModel::PassThreads() {
@@ -519,52 +499,33 @@ Status ErrorModel::for_each_view(bool tables, const std::function<Status(int64_t
     NodeView v;
     Histogram h;
     std::optional<CorrTable> c;
-    if (++*reads % kDropEvery == 0) store_->drop_mapped_pages();
+    ++*reads;
     RETURN_IF_ERROR(read_node(*store_, id, true, &v.mse, &v.snrmse, &v.valid_voxels, &h, &c));
     RETURN_IF_ERROR(make_tables(id, v.valid_voxels, h, c ? &*c : nullptr, t));
     v.point_at(*t);
     return fn(i, v);
   };
-  if (threads <= 1) {
-    Tables t;
-    int64_t reads = 0;
-    for (int64_t i = 0; i < n; ++i) RETURN_IF_ERROR(one(i, &t, &reads));
-    return Status::Ok();
-  }
-  // Chunks of consecutive nodes handed out in order: the skipped nodes gather in the deep
-  // levels, so fixed ranges per thread would be uneven.
-  constexpr int64_t kChunk = 1024;
-  std::atomic<int64_t> next{0};
-  std::atomic<bool> failed{false};
+  // Each chunk (at most kDropEvery nodes) its own tables, and the store's pages it read
+  // dropped at its end; the first failure by node index is returned.
+  static_assert(kDropEvery == 1024, "a chunk of the pass reads at most kDropEvery nodes");
   std::mutex mu;
   Status first;
   int64_t first_at = n;
-  auto work = [&] {
+  const std::string thrown = for_chunks(n, kDropEvery, threads, [&](int64_t b, int64_t e) {
     Tables t;
     int64_t reads = 0;
-    for (int64_t begin; !failed.load(std::memory_order_relaxed) && (begin = next.fetch_add(kChunk)) < n;) {
-      for (int64_t i = begin; i < std::min(n, begin + kChunk); ++i) {
-        // An exception (an allocation that fails) must not escape a thread: it would end the
-        // process, where the one-thread pass hands it to the caller. It becomes the status.
-        Status st;
-        try {
-          st = one(i, &t, &reads);
-        } catch (const std::exception& e) {
-          st = Status::Internal(std::string("the bounds' pass: ") + e.what());
-        }
-        if (!st.ok()) {
-          std::lock_guard<std::mutex> lock(mu);
-          if (i < first_at) first = std::move(st), first_at = i;
-          failed = true;
-          return;
-        }
+    for (int64_t i = b; i < e; ++i) {
+      Status st = one(i, &t, &reads);
+      if (!st.ok()) {
+        std::lock_guard<std::mutex> lock(mu);
+        if (i < first_at) first = std::move(st), first_at = i;
+        return false;
       }
     }
-  };
-  std::vector<std::thread> pool;
-  for (int k = 1; k < threads; ++k) pool.emplace_back(work);
-  work();
-  for (std::thread& th : pool) th.join();
+    if (reads > 0) store_->drop_mapped_pages();
+    return true;
+  });
+  if (!thrown.empty() && first.ok()) return Status::Internal("the bounds' pass: " + thrown);
   return first;
 }
 
@@ -806,6 +767,50 @@ double ErrorModel::histogram_mean(int64_t i, const std::array<double, 256>& per_
   return voxels > 0 ? sum / static_cast<double>(voxels) : 0;
 }
 
+namespace {
+
+// Σ term(x) over [begin, end) in four interleaved partial sums, added as (s0 + s1) + (s2 + s3).
+template <typename T, typename Term>
+double sum4(const T* begin, const T* end, Term term) {
+  double s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+  const T* p = begin;
+  for (; end - p >= 4; p += 4) {
+    s0 += term(p[0]);
+    s1 += term(p[1]);
+    s2 += term(p[2]);
+    s3 += term(p[3]);
+  }
+  if (p != end) s0 += term(*p++);
+  if (p != end) s1 += term(*p++);
+  if (p != end) s2 += term(*p++);
+  return (s0 + s1) + (s2 + s3);
+}
+
+}  // namespace
+
+void ErrorModel::pair_sums(ErrorMetric metric, const NodeView& v, const ColourTables& tables, const double* ri,
+                           const double* rj, double* cov, double* var_i, double* var_j) {
+  if (metric == ErrorMetric::kImage) {
+    *cov = sum4(v.entries, v.entries_end,
+                [&](const Entry& e) { return static_cast<double>(e.count) * ri[e.parent] * rj[e.child]; });
+  } else {
+    // D(x, y): the distance between the interpolated parent's and the child's colour.
+    const double* d = tables.d.data();
+    *cov = sum4(v.entries, v.entries_end, [&](const Entry& e) {
+      return static_cast<double>(e.count) * d[static_cast<size_t>(e.parent) * 256 + e.child];
+    });
+    if (metric == ErrorMetric::kImageDe) return;
+  }
+  *var_i = sum4(v.marginal, v.marginal_end, [&](const Bin& b) {
+    const double x = ri[b.level];
+    return static_cast<double>(b.count) * x * x;
+  });
+  *var_j = sum4(v.hist, v.hist_end, [&](const Bin& b) {
+    const double x = rj[b.level];
+    return static_cast<double>(b.count) * x * x;
+  });
+}
+
 void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out) const {
   const int64_t n = node_count();
   out->metric = metric;
@@ -848,27 +853,12 @@ void ErrorModel::compute(const TfTables& tf, ErrorMetric metric, NodeErrors* out
     const double* ri = tables.row(mean_level(p));
     const double* rj = tables.row(mean_level(j));
     double cov = 0, var_i = 0, var_j = 0;
-    if (metric == ErrorMetric::kImage) {
-      for (const Entry* e = v.entries; e != v.entries_end; ++e)
-        cov += static_cast<double>(e->count) * ri[e->parent] * rj[e->child];
-    } else {
-      // D(x, y): the distance between the interpolated parent's and the child's colour.
-      for (const Entry* e = v.entries; e != v.entries_end; ++e)
-        cov += static_cast<double>(e->count) * tables.row(e->parent)[e->child];
-      if (metric == ErrorMetric::kImageDe) {
-        const uint64_t voxels = std::max<uint64_t>(v.valid_voxels, 1);
-        out->pair_error[j] = out->covariance[j] = cov / static_cast<double>(voxels);
-        out->luminance[j] = out->contrast[j] = 1;
-        continue;
-      }
-    }
-    for (const Bin* b = v.marginal; b != v.marginal_end; ++b) {
-      const double d = ri[b->level];
-      var_i += static_cast<double>(b->count) * d * d;
-    }
-    for (const Bin* b = v.hist; b != v.hist_end; ++b) {
-      const double d = rj[b->level];
-      var_j += static_cast<double>(b->count) * d * d;
+    pair_sums(metric, v, tables, ri, rj, &cov, &var_i, &var_j);
+    if (metric == ErrorMetric::kImageDe) {
+      const uint64_t voxels = std::max<uint64_t>(v.valid_voxels, 1);
+      out->pair_error[j] = out->covariance[j] = cov / static_cast<double>(voxels);
+      out->luminance[j] = out->contrast[j] = 1;
+      continue;
     }
     const PairTerms t = image_pair_error(cov, var_i, var_j, v.valid_voxels,
                                          tables.magnitude[mean_level(p)],

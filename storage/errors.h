@@ -310,6 +310,14 @@ class ErrorModel {
       hist = t.hist.data(), hist_end = hist + t.hist.size();
     }
   };
+  // The sums of Eqns 7-8 of one pair (child view v, the rows of D of the parent's and the
+  // child's mean level): Σ C d_i d_j (kImage) or Σ C D(x, y) (kImageCd, kImageDe) into *cov,
+  // Σ C_parent d_i² and Σ H_j d_j² into *var_i, *var_j (not for kImageDe). The one code of
+  // the eager and the lazy pass, so their sums are the same bits. Each sum runs in four
+  // interleaved partial sums (term k into sum k mod 4, then (s0 + s1) + (s2 + s3)): one
+  // chain of dependent additions waited ~4 cycles a cell.
+  static void pair_sums(ErrorMetric metric, const NodeView& v, const ColourTables& tables, const double* ri,
+                        const double* rj, double* cov, double* var_i, double* var_j);
   // Node i's record fields, and with `tables` its tables (else the table pointers are null).
   NodeView view(int64_t i, bool tables) const;
   // Writes STORE/tables (storage/tables_file.h; LazyErrors::WriteTablesFile is the public

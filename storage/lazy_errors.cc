@@ -1,5 +1,7 @@
 #include "storage/lazy_errors.h"
 
+#include "storage/parallel.h"
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -35,7 +37,8 @@ void LazyErrors::forget() {
   raw_.clear();
   pass_pairs_.reset();
   normaliser_ = -1;
-  nodes_evaluated_ = pairs_computed_ = 0;
+  nodes_evaluated_ = pairs_computed_ = pairs_ahead_ = 0;
+  ahead_ = false;  // learned again for this metric
 }
 
 void LazyErrors::forget_changed(const ColourTables& before) {
@@ -51,6 +54,7 @@ void LazyErrors::forget_changed(const ColourTables& before) {
   }
   if (changed[256] == 0) return;  // the same colours: every error stands
   pass_pairs_.reset();  // of the TF before
+  pairs_ahead_ = 0;
   for (auto it = raw_.begin(); it != raw_.end();) {
     const SummaryEntry& e = model_->summary(it->first);
     if (changed[e.range_hi + 1] - changed[e.range_lo] != 0)
@@ -225,7 +229,7 @@ void LazyErrors::build_bounds(ErrorMetric metric) {
   }, single_level_parent, pass_threads());
   if (cancelled()) return;  // X stays unbuilt: this object is thrown away
   if (progress_) progress_(n, n);
-  if (st.ok()) pass_pairs_ = std::move(pairs);
+  if (st.ok()) pass_pairs_ = std::move(pairs), pairs_from_pass_ = true;
   if (!st.ok()) {
     // A store that cannot be read through: no bound prunes, so the errors stay those of
     // what can be read; the model keeps the status for the caller.
@@ -314,25 +318,8 @@ double LazyErrors::pair_error_from(int32_t j, const ErrorModel::NodeView& v) con
   const double* ri = tables.row(m.mean_level(p));
   const double* rj = tables.row(m.mean_level(j));
   double cov = 0, var_i = 0, var_j = 0;
-  if (metric_ == ErrorMetric::kImage) {
-    for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e)
-      cov += static_cast<double>(e->count) * ri[e->parent] * rj[e->child];
-  } else {
-    for (const ErrorModel::Entry* e = v.entries; e != v.entries_end; ++e)
-      cov += static_cast<double>(e->count) * tables.row(e->parent)[e->child];
-    if (metric_ == ErrorMetric::kImageDe) {
-      const uint64_t voxels = std::max<uint64_t>(v.valid_voxels, 1);
-      return cov / static_cast<double>(voxels);
-    }
-  }
-  for (const ErrorModel::Bin* b = v.marginal; b != v.marginal_end; ++b) {
-    const double d = ri[b->level];
-    var_i += static_cast<double>(b->count) * d * d;
-  }
-  for (const ErrorModel::Bin* b = v.hist; b != v.hist_end; ++b) {
-    const double d = rj[b->level];
-    var_j += static_cast<double>(b->count) * d * d;
-  }
+  ErrorModel::pair_sums(metric_, v, tables, ri, rj, &cov, &var_i, &var_j);
+  if (metric_ == ErrorMetric::kImageDe) return cov / static_cast<double>(std::max<uint64_t>(v.valid_voxels, 1));
   return ErrorModel::image_pair_error(cov, var_i, var_j, v.valid_voxels, tables.magnitude[m.mean_level(p)],
                                       tables.magnitude[m.mean_level(j)], m.options_)
       .error;
@@ -387,7 +374,7 @@ double LazyErrors::raw_error(int64_t i) { return evaluate(static_cast<int32_t>(i
 std::vector<int32_t> LazyErrors::tables_the_pass_spared() const {
   std::vector<int32_t> out;
   const std::vector<double>* known = pass_pairs_.get();
-  if (known == nullptr) return out;
+  if (known == nullptr || !pairs_from_pass_) return out;  // pairs computed ahead read their tables
   int32_t kids[8];
   for (const auto& [node, e] : raw_) {
     const int k = model_->children(node, kids);
@@ -400,12 +387,66 @@ std::vector<int32_t> LazyErrors::tables_the_pass_spared() const {
 
 double LazyErrors::normaliser() {
   if (normaliser_ < 0) {
+    if (ahead_ && ahead_allowed_ && is_image_metric(metric_) && !pass_pairs_ && model_->node_count() > 0)
+      compute_pairs_ahead();
     // The root's error is the largest (every e_ij >= 0, so a parent's e is at least each
     // child's): the eager pass's max over all nodes.
     const double top = model_->node_count() > 0 ? evaluate(0) : 0.0;
     normaliser_ = top > 0 ? top : 1.0;
+    // The bounds prune little when this evaluation reached a quarter of the inner nodes it
+    // could reach or more (the image errors at scale): the next computes its pairs ahead.
+    if (is_image_metric(metric_) && !cancelled()) ahead_ = nodes_evaluated_ * 4 >= reachable_inner();
   }
   return normaliser_;
+}
+
+int64_t LazyErrors::reachable_inner() {
+  if (reachable_inner_ < 0) {
+    const ErrorModel& m = *model_;
+    reachable_inner_ = 0;
+    for (int64_t i = 0; i < m.node_count() && !m.is_leaf(i); ++i)
+      reachable_inner_ += m.summary(i).range_lo != m.summary(i).range_hi;
+  }
+  return reachable_inner_;
+}
+
+// The pair errors the evaluation from the root can need, on the cores: those of the
+// children of every inner node that is not kept from the last TF, has no kept ancestor, a
+// range of more than one level and a bound above 0 (else the branch and bound never
+// evaluates it). The same arithmetic as on demand (pair_error_from), so the errors are the
+// same bits; only the work is done sooner, and some of it for nodes the search then skips.
+void LazyErrors::compute_pairs_ahead() {
+  const ErrorModel& m = *model_;
+  const int64_t n = m.node_count();
+  std::vector<uint8_t> dead(static_cast<size_t>(n), 1);  // its children's pairs are not needed
+  for (int64_t p = 0; p < n && !m.is_leaf(p); ++p) {
+    const int64_t q = m.parent_index(p);
+    const SummaryEntry& e = m.summary(p);
+    dead[p] = (q >= 0 && dead[q]) || e.range_lo == e.range_hi || raw_.count(static_cast<int32_t>(p)) > 0 ||
+              (p != 0 && bound(static_cast<int32_t>(p)) <= 0);
+  }
+  auto ahead = std::make_shared<std::vector<double>>(static_cast<size_t>(n), std::numeric_limits<double>::quiet_NaN());
+  std::atomic<int64_t> computed{0};
+  const std::string thrown = for_chunks(n - 1, 1024, pass_threads(), [&](int64_t b, int64_t e) {
+    if (cancelled()) return false;
+    int64_t here = 0;
+    for (int64_t j = b + 1; j < e + 1; ++j) {
+      if (dead[m.parent_index(j)]) continue;
+      (*ahead)[j] = pair_error_from(static_cast<int32_t>(j), m.view(j, true));
+      ++here;
+    }
+    computed.fetch_add(here, std::memory_order_relaxed);
+    return true;
+  });
+  if (!thrown.empty()) {
+    // Nothing computed ahead is lost: the search computes what it needs on demand.
+    m.note_error(Status::Internal("computing pair errors ahead: " + thrown));
+    return;
+  }
+  if (cancelled()) return;
+  pairs_ahead_ = computed.load();
+  pass_pairs_ = std::move(ahead);
+  pairs_from_pass_ = false;
 }
 
 double LazyErrors::error(int64_t i) {

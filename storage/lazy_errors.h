@@ -115,6 +115,15 @@ class LazyErrors {
   // computed from the tables (not those taken from the bounds' pass).
   int64_t nodes_evaluated() const { return nodes_evaluated_; }
   int64_t pairs_computed() const { return pairs_computed_; }
+  // Pair errors computed ahead, on the cores, before the evaluation of this TF (0: none).
+  // When the last evaluation of the metric reached a quarter or more of the inner nodes it
+  // could (the bounds pruned little: the image errors at scale), the next one first
+  // computes, on ErrorModel::PassThreads() threads, the pair errors of every child of an
+  // inner node it may reach; the search then sums them. The same values; sooner on several
+  // cores, with some work for nodes the search skips.
+  int64_t pairs_ahead() const { return pairs_ahead_; }
+  // Whether computing ahead is allowed (default: yes; the bench compares both).
+  void set_pairs_ahead_allowed(bool allowed) { ahead_allowed_ = allowed; }
   // Bytes held: the per-store arrays, the per-TF tables (the pass's pair errors included)
   // and the computed nodes.
   int64_t memory_bytes() const;
@@ -134,6 +143,8 @@ class LazyErrors {
   double bound(int32_t node) const;        // U(node) >= raw_error(node)
   double tf_factor(int32_t node) const;  // K over the node's subtree
   double evaluate(int32_t node);           // Eqn 1, by branch and bound
+  void compute_pairs_ahead();               // see pairs_ahead()
+  int64_t reachable_inner();                // inner nodes whose range is more than one level
 
   const ErrorModel* model_;
   // Level steps k -> k+1 in buckets of kBucketLevels: the image bounds count, per bucket,
@@ -160,6 +171,10 @@ class LazyErrors {
   // no table), until the TF or the metric changes; shared by copies.
   std::shared_ptr<const std::vector<double>> pass_pairs_;
   double normaliser_ = -1;  // < 0: not yet computed
+  bool pairs_from_pass_ = false;  // pass_pairs_ is the bounds' pass's (else computed ahead)
+  bool ahead_ = false;            // the next evaluation computes its pairs ahead
+  bool ahead_allowed_ = true;
+  int64_t reachable_inner_ = -1, pairs_ahead_ = 0;
   int64_t nodes_evaluated_ = 0, pairs_computed_ = 0;
   const std::atomic<bool>* cancel_ = nullptr;
   PassProgress progress_;

@@ -103,6 +103,8 @@ int run(int argc, char** argv) {
   bool record_pass = false, eager = true;
   int warm_threads = ErrorModel::PassThreads();
   app.add_option("--store", stores, "store(s)")->required();
+  bool ahead = true;
+  app.add_option("--ahead", ahead, "an edit may compute its pair errors ahead on the cores (LazyErrors::pairs_ahead)");
   app.add_option("--warm-threads", warm_threads, "threads of the warm-up after the first cut (the viewer's: the cores, up to 8)")
       ->check(CLI::Range(1, 64))
       ->capture_default_str();
@@ -193,6 +195,7 @@ int run(int argc, char** argv) {
       NodeErrors eager_errors;
       std::vector<double> imp, tie;
       LazyErrors lazy(*opened);
+      lazy.set_pairs_ahead_allowed(ahead);
       // As the viewer's job: the TF first, so that the metric's first pass (the bounds: one
       // pass over the store's tables) computes its pair errors too.
       lazy.set_transfer_function(base);
@@ -230,7 +233,7 @@ int run(int argc, char** argv) {
       opened->read_tables_into_cache(lazy.tables_the_pass_spared(), nullptr, warm_threads);
       const double warm_ms = ms_since(t0);
       std::vector<double> drag_e, drag_l, swap_e, swap_l, cam_e, cam_l;
-      int64_t evaluated_drag = 0, evaluated_swap = 0, evaluated_cam = 0;
+      int64_t evaluated_drag = 0, evaluated_swap = 0, evaluated_cam = 0, ahead_max = 0;
       for (int r = 0; r < repeat; ++r) {
         for (int kind = 0; kind < 2; ++kind) {
           const TfTables& t = kind == 0 ? drag : swap;
@@ -244,6 +247,7 @@ int run(int argc, char** argv) {
             (kind == 0 ? drag_l : swap_l).push_back(ms_since(t0));
             same = same && (!eager || a.nodes == b.nodes);
             (kind == 0 ? evaluated_drag : evaluated_swap) = std::max(kind == 0 ? evaluated_drag : evaluated_swap, lazy.nodes_evaluated());
+            ahead_max = std::max(ahead_max, lazy.pairs_ahead());
           }
         }
       }
@@ -261,17 +265,19 @@ int run(int argc, char** argv) {
         same = same && (!eager || a.nodes == b.nodes);
       }
       evaluated_cam = lazy.nodes_evaluated() - before;
-      char drag_cell[64], swap_cell[64], cam_cell[64], eval_cell[96];
+      char drag_cell[64], swap_cell[64], cam_cell[64], eval_cell[160];
       std::snprintf(drag_cell, sizeof drag_cell, "%8.1f / %7.2f (%5.1fx)", median(drag_e), median(drag_l),
                     median(drag_e) / std::max(1e-3, median(drag_l)));
       std::snprintf(swap_cell, sizeof swap_cell, "%7.1f / %7.2f (%5.1fx)", median(swap_e), median(swap_l),
                     median(swap_e) / std::max(1e-3, median(swap_l)));
       std::snprintf(cam_cell, sizeof cam_cell, "%6.1f / %5.2f (%4.0fx)", median(cam_e), median(cam_l),
                     median(cam_e) / std::max(1e-3, median(cam_l)));
-      std::snprintf(eval_cell, sizeof eval_cell, "drag %lld, switch %lld, camera %lld of %lld inner; cuts %s",
+      std::snprintf(eval_cell, sizeof eval_cell,
+                    "drag %lld, switch %lld, camera %lld of %lld inner; pairs ahead %lld; cuts %s",
                     static_cast<long long>(evaluated_drag), static_cast<long long>(evaluated_swap),
                     static_cast<long long>(evaluated_cam),
                     static_cast<long long>(n - layout.grid(layout.leaf_level()).count()),
+                    static_cast<long long>(ahead_max),
                     !eager ? "not compared" : same ? "equal" : "DIFFER");
       std::printf("%-14s %8lld %-7s | %-28s | %-25s | %-19s | %s\n", name.c_str(), static_cast<long long>(n),
                   mname.c_str(), drag_cell, swap_cell, cam_cell, eval_cell);

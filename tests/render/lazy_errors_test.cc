@@ -986,6 +986,44 @@ TEST(LazyErrors, ADamagedOrForeignTablesFileIsNotUsedAndTheErrorsStayExact) {
   EXPECT_FALSE(std::filesystem::exists(path + "/tables.partial"));
 }
 
+// Once an evaluation reached a quarter or more of the inner nodes it could, the next TF's
+// pair errors are computed ahead on the cores (LazyErrors::pairs_ahead): the errors are the
+// eager pass's bit for bit with it and without it, on every store of the suite, over a
+// series of edits (so that kept subtrees and changed ones meet), store-backed and resident.
+TEST(LazyErrors, PairErrorsComputedAheadGiveTheSameBitsAsOnDemand) {
+  ASSERT_GE(cases().size(), 6u);
+  std::vector<TfTables> tfs = transfer_functions();
+  ASSERT_EQ(tfs.size(), 3u);
+  tfs.push_back(TfTables::Build(dragged_ct_bone(40)));
+  tfs.push_back(tfs[0]);
+  int64_t ahead_total = 0;
+  for (Case& c : cases()) {
+    for (const ErrorModel* model : {c.model.get(), c.opened.get()}) {
+      for (ErrorMetric metric : {ErrorMetric::kImage, ErrorMetric::kImageCd, ErrorMetric::kImageDe}) {
+        SCOPED_TRACE(c.name + (model->resident() ? " resident " : " store-backed ") + error_metric_name(metric));
+        LazyErrors with(*model), without(*model);
+        without.set_pairs_ahead_allowed(false);
+        for (LazyErrors* l : {&with, &without}) l->set_metric(metric);
+        for (size_t t = 0; t < tfs.size(); ++t) {
+          const NodeErrors eager = c.model->compute(tfs[t], metric);
+          for (LazyErrors* l : {&with, &without}) l->set_transfer_function(tfs[t]);
+          EXPECT_EQ(with.normaliser(), eager.normaliser) << "tf " << t;
+          EXPECT_EQ(without.normaliser(), eager.normaliser) << "tf " << t;
+          EXPECT_EQ(without.pairs_ahead(), 0);
+          ahead_total += with.pairs_ahead();
+          int64_t wrong = 0;
+          for (int64_t i = 0; i < model->node_count(); ++i)
+            wrong += with.error(i) != eager.error[i] || without.error(i) != eager.error[i];
+          EXPECT_EQ(wrong, 0) << "tf " << t;
+          // The search is the same: the same nodes evaluated.
+          EXPECT_EQ(with.nodes_evaluated(), without.nodes_evaluated()) << "tf " << t;
+        }
+      }
+    }
+  }
+  EXPECT_GT(ahead_total, 0);  // the path was taken
+}
+
 }  // namespace
 }  // namespace render
 }  // namespace voltree
