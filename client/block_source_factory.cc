@@ -1,5 +1,6 @@
 #include "client/block_source_factory.h"
 
+#include <algorithm>
 #include <spdlog/spdlog.h>
 
 #include "client/client.h"
@@ -109,15 +110,15 @@ Result<std::unique_ptr<BlockSource>> connect_or_local(const Store& store,
 
 std::string describe_source(const BlockSource& source, const std::string& socket_path) {
   const std::string where = socket_or_default(socket_path);
-  const auto* r = dynamic_cast<const ReconnectingSource*>(&source);
-  const int replaced = r ? r->replacements() : 0;
+  const bool reconnecting = source.reconnections() >= 0;
+  const int replaced = std::max(0, source.reconnections());
   if (std::string(source.kind()) == "daemon") {
     if (replaced == 0) return "voltreed at " + where;
     return "voltreed at " + where + " (reconnected " + std::to_string(replaced) +
            (replaced == 1 ? " time)" : " times)");
   }
   // A reconnecting source starts on a daemon: local now means it fell back.
-  if (r) return "local reconstruction since voltreed at " + where + " went away";
+  if (reconnecting) return "local reconstruction since voltreed at " + where + " went away";
   return "local reconstruction (no voltreed serves the store at " + where + ")";
 }
 

@@ -62,6 +62,7 @@ class DaemonBlockSource final : public BlockSource {
   Client& client() { return *client_; }
   // False once the connection broke (the daemon exited or closed it).
   bool connected() const { return client_->connected(); }
+  bool connection_lost() const override { return !connected(); }
 
  private:
   DaemonBlockSource(std::shared_ptr<Client> client, DatasetInfo info);

@@ -18,10 +18,7 @@ struct ReconnectingSource::Shared {
   }
 
   // True when `src` is the daemon's and its connection is gone.
-  static bool lost(const BlockSource& src) {
-    const auto* d = dynamic_cast<const DaemonBlockSource*>(&src);
-    return d && !d->connected();
-  }
+  static bool lost(const BlockSource& src) { return src.connection_lost(); }
 
   // The source after `broken`: the current one if another thread replaced it already,
   // else a new connection, else (default socket) the local fallback.

@@ -38,6 +38,7 @@ class ReconnectingSource final : public BlockSource {
   size_t max_batch_blocks() const override;
   // How many times the connection was replaced (a reconnect or the fallback).
   int replacements() const;
+  int reconnections() const override { return replacements(); }
 
   struct Shared;  // the current source, shared with the leases (which may outlive this)
 

@@ -96,6 +96,12 @@ class BlockSource {
   // cache, the local source's cache. A larger cut is acquired in parts of at most this
   // many (render/frame.h streams them); the daemon refuses a larger acquire. 0: no bound.
   virtual size_t max_batch_blocks() const { return 0; }
+  // Whether this source served blocks over a connection to voltreed that is now gone (a
+  // daemon's source whose daemon exited or closed it). Others: false.
+  virtual bool connection_lost() const { return false; }
+  // A source that reconnects (client/reconnecting_source.h): how many times it replaced a
+  // lost connection (a reconnect or the local fallback). Any other source: -1.
+  virtual int reconnections() const { return -1; }
 };
 
 // In-process source over `store` (which must outlive it), keeping up to cache_bytes of

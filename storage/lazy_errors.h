@@ -38,6 +38,11 @@
 // entry of a hash map. When the TF is set before an image error's first use, X's pass over
 // the tables also computes that TF's pair errors (8 bytes a node, shared by copies, until
 // the TF or the metric changes): the first evaluation of that TF reads no table again.
+// With the store's tables file (storage/tables_file.h) the image metric's X is the file's:
+// no pass, nothing held per node. Once the bounds prune little (an evaluation reached a
+// quarter of the inner nodes it could), each TF's evaluation first computes the pair errors
+// it may need on the cores (pairs_ahead(): 8 bytes a node, like the pass's, until the TF or
+// the metric changes).
 // Not thread-safe (one per selector); distinct objects over one model may compute on
 // different threads (the model's cache is locked).
 #pragma once

@@ -27,11 +27,10 @@ struct ValueHistogram {
   // `bins` even bins over [lo, hi]: each level's count lands in the bin of its value.
   std::vector<double> bins;
   uint64_t total = 0;      // voxels counted (the valid voxels of that level)
-  // (Interpolated, not lo + (hi − lo)·t: hi − lo overflows for values near ±DBL_MAX.)
-  double bin_lo(int i) const {
-    const double t = i / static_cast<double>(bins.size());
-    return lo * (1 - t) + hi * t;
-  }
+  // The value a fraction t of the way from lo to hi (interpolated, not lo + (hi − lo)·t:
+  // hi − lo overflows for values near ±DBL_MAX).
+  double value_at(double t) const { return lo * (1 - t) + hi * t; }
+  double bin_lo(int i) const { return value_at(i / static_cast<double>(bins.size())); }
 };
 
 // The deepest level whose node count is at most max_nodes (a level reads one histogram

@@ -18,9 +18,6 @@
 namespace voltree::tools {
 namespace {
 
-// a + (b − a)·t that does not overflow for values near ±DBL_MAX.
-double lerp(double a, double b, double t) { return a * (1 - t) + b * t; }
-
 // Heights on a log scale: a few values (air, background) hold most voxels.
 double log_height(double count, double top) { return top > 0 ? std::log1p(count) / top : 0; }
 
@@ -88,7 +85,7 @@ render::Image plot(const ValueHistogram& h, const TransferFunction* tf) {
   if (tf) {
     int prev_y = -1;
     for (int x = 0; x < kPlotW; ++x) {
-      const Rgba c = tf->sample(lerp(h.lo, h.hi, (x + 0.5) / kPlotW));
+      const Rgba c = tf->sample(h.value_at((x + 0.5) / kPlotW));
       auto u8 = [](float v) { return static_cast<uint8_t>(std::lround(std::clamp(v, 0.0f, 1.0f) * 255)); };
       fill(im, kLeft + x, bar_y, kLeft + x + 1, bar_y + kBarH, u8(c.r), u8(c.g), u8(c.b));
       const int y = kTop + kPlotH - 1 - static_cast<int>(std::lround(std::clamp(c.a, 0.0f, 1.0f) * (kPlotH - 1)));
@@ -101,7 +98,7 @@ render::Image plot(const ValueHistogram& h, const TransferFunction* tf) {
   for (int t = 0; t <= 4; ++t) {
     const int x = kLeft + t * (kPlotW - 1) / 4;
     fill(im, x, tick_y, x + 1, tick_y + 6, 220, 220, 220);
-    const std::string label = number(lerp(h.lo, h.hi, t / 4.0));
+    const std::string label = number(h.value_at(t / 4.0));
     const int w = static_cast<int>(label.size()) * 8;
     draw_text(im, std::clamp(x - w / 2, 0, kW - w), tick_y + 10, label, 2);
   }
