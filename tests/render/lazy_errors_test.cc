@@ -654,6 +654,31 @@ TEST(LazyErrors, TheSummaryFileOpensWithoutTheRecordsAndEqualsTheRecordPass) {
   EXPECT_GE(mapped, 5);
 }
 
+// Flips one bit of the byte `from_end` bytes before the end of `file`.
+void flip_byte(const std::string& file, std::streamoff from_end) {
+  std::fstream f(file, std::ios::in | std::ios::out | std::ios::binary);
+  f.seekg(-from_end, std::ios::end);
+  char b = 0;
+  f.read(&b, 1);
+  b ^= 0x10;
+  f.seekp(-from_end, std::ios::end);
+  f.write(&b, 1);
+}
+
+// Writes `version` into a derived file's header (at byte 16, as both the summary and the
+// tables file keep it) and seals the header again: its last 8 bytes are the XXH3-64 of the
+// bytes before them.
+void set_version_and_reseal(const std::string& file, size_t header_bytes, uint32_t version) {
+  std::fstream f(file, std::ios::in | std::ios::out | std::ios::binary);
+  std::vector<char> header(header_bytes);
+  f.read(header.data(), static_cast<std::streamsize>(header.size()));
+  std::memcpy(header.data() + 16, &version, 4);
+  const uint64_t seal = XXH3_64bits(header.data(), header_bytes - 8);
+  std::memcpy(header.data() + header_bytes - 8, &seal, 8);
+  f.seekp(0);
+  f.write(header.data(), static_cast<std::streamsize>(header.size()));
+}
+
 // `voltree summarize` adds the summary to an older store in place: then it opens mapped,
 // with the record pass's entries and the same lazy errors; a second run leaves it; a
 // damaged summary is not used (the record pass instead, and summary_status says why), and
@@ -703,15 +728,7 @@ TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
   EXPECT_NE(r.out.find("nothing to do"), std::string::npos) << r.out;
   EXPECT_EQ(run_voltree("verify -q " + path).code, 0);
   // One byte of the entries flipped: the chunk's checksum fails.
-  {
-    std::fstream f(path + "/summary", std::ios::in | std::ios::out | std::ios::binary);
-    f.seekg(-5, std::ios::end);
-    char b = 0;
-    f.read(&b, 1);
-    b ^= 0x10;
-    f.seekp(-5, std::ios::end);
-    f.write(&b, 1);
-  }
+  flip_byte(path + "/summary", 5);
   {
     auto s = Store::Open(path);
     ASSERT_TRUE(s.ok());
@@ -728,17 +745,7 @@ TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
   EXPECT_EQ(run_voltree("verify -q " + path).code, 0);
   // A file of an older version (its header says version 1, sealed again): not read, not
   // damage either; info and verify say so, and summarize rewrites it without --force.
-  {
-    std::fstream f(path + "/summary", std::ios::in | std::ios::out | std::ios::binary);
-    char header[64];
-    f.read(header, sizeof header);
-    const uint32_t old_version = kSummaryVersion - 1;
-    std::memcpy(header + 16, &old_version, 4);
-    const uint64_t seal = XXH3_64bits(header, 56);
-    std::memcpy(header + 56, &seal, 8);
-    f.seekp(0);
-    f.write(header, sizeof header);
-  }
+  set_version_and_reseal(path + "/summary", 64, kSummaryVersion - 1);
   {
     auto s = Store::Open(path);
     ASSERT_TRUE(s.ok());
@@ -888,19 +895,10 @@ TEST(LazyErrors, ADamagedOrForeignTablesFileIsNotUsedAndTheErrorsStayExact) {
     for (int64_t i = 0; i < m.node_count(); ++i) wrong += lazy.error(i) != eager.error[i];
     EXPECT_EQ(wrong, 0);
   };
-  const auto flip = [](const std::string& file, std::streamoff from_end) {
-    std::fstream f(file, std::ios::in | std::ios::out | std::ios::binary);
-    f.seekg(-from_end, std::ios::end);
-    char b = 0;
-    f.read(&b, 1);
-    b ^= 0x10;
-    f.seekp(-from_end, std::ios::end);
-    f.write(&b, 1);
-  };
   // A byte of the bounds section (the file's end: 16 floats a node) flipped: the pass
   // builds X instead.
   const std::streamoff bounds_bytes = static_cast<std::streamoff>(rm->model->node_count()) * 16 * 4;
-  flip(path + "/tables", 5);
+  flip_byte(path + "/tables", 5);
   {
     auto s = Store::Open(path);
     ASSERT_TRUE(s.ok());
@@ -911,9 +909,9 @@ TEST(LazyErrors, ADamagedOrForeignTablesFileIsNotUsedAndTheErrorsStayExact) {
     EXPECT_NE(m->tables_status().ToString().find("bounds section"), std::string::npos)
         << m->tables_status().ToString();
   }
-  flip(path + "/tables", 5);  // back
+  flip_byte(path + "/tables", 5);  // back
   // A byte of the last chunk flipped: the header and directory still hold.
-  flip(path + "/tables", bounds_bytes + 5);
+  flip_byte(path + "/tables", bounds_bytes + 5);
   {
     auto s = Store::Open(path);
     ASSERT_TRUE(s.ok());
@@ -953,17 +951,7 @@ TEST(LazyErrors, ADamagedOrForeignTablesFileIsNotUsedAndTheErrorsStayExact) {
   EXPECT_EQ(r.code, 1);
   EXPECT_NE(r.err.find("tables file"), std::string::npos) << r.err;
   // A later version (the header sealed again): not read, not damage.
-  {
-    std::fstream f(path + "/tables", std::ios::in | std::ios::out | std::ios::binary);
-    char header[128];
-    f.read(header, sizeof header);
-    const uint32_t version = kTablesVersion + 1;
-    std::memcpy(header + 16, &version, 4);
-    const uint64_t seal = XXH3_64bits(header, 120);
-    std::memcpy(header + 120, &seal, 8);
-    f.seekp(0);
-    f.write(header, sizeof header);
-  }
+  set_version_and_reseal(path + "/tables", 128, kTablesVersion + 1);
   {
     auto s = Store::Open(path);
     ASSERT_TRUE(s.ok());
