@@ -41,6 +41,7 @@
 #include "storage/output_path.h"
 #include "storage/series.h"
 #include "storage/store.h"
+#include "storage/tables_file.h"
 #include "storage/transfer_function.h"
 #include "tools/command.h"
 #include "tools/reading_options.h"
@@ -399,6 +400,18 @@ int run_view(int argc, char** argv) {
   const StoreMeta& meta = (*store)->meta();
   const Layout& layout = (*store)->layout();
   *tf = tf->in_stored_units(meta.scale_slope, meta.scale_inter);  // the TF is in data units
+  // An image metric on a large store without the decoded tables file first reads every
+  // table (half a minute at 2.4 M nodes): say once how to skip that.
+  if (is_image_metric(render::error_metric_for(*reading)) && layout.node_count() >= 100000) {
+    auto tables = TablesMap::Open(store_path, (*store)->header_checksum(), layout.node_count());
+    if (!tables.ok())
+      std::fprintf(stderr,
+                   "voltree view: note: the image metric reads all %lld nodes' tables before its first cut (%s); "
+                   "`voltree summarize --tables %s` writes them decoded, and then it starts at once\n",
+                   static_cast<long long>(layout.node_count()),
+                   tables.status().IsNotFound() ? "no tables file" : tables.status().ToString().c_str(),
+                   store_path.c_str());
+  }
   for (const ReplayStep& rs : steps) {
     if (rs.time > 0 && rs.time >= static_cast<int>(step_paths.size())) {
       return fail("view", Status::InvalidArgument("--replay: time=" + std::to_string(rs.time) + ", but " +
