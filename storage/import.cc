@@ -862,12 +862,12 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
 Status check_import_options(const ImportOptions& opt) {
   const Dims3 b = opt.block;
   if (b.x < 2 || b.y < 2 || b.z < 2 || b.x % 2 || b.y % 2 || b.z % 2)
-    return Status::InvalidArgument("block " + b.ToString() + ": every side must be even and >= 2");
+    return Status::InvalidArgument("--block " + b.ToString() + ": every side must be even and >= 2");
   if (b.x > 512 || b.y > 512 || b.z > 512)
-    return Status::InvalidArgument("block " + b.ToString() + ": sides above 512 are not supported");
+    return Status::InvalidArgument("--block " + b.ToString() + ": sides above 512 are not supported");
   if (opt.zstd_level < 1 || opt.zstd_level > 22)
-    return Status::InvalidArgument("zstd level must be 1..22");
-  if (opt.threshold < 0) return Status::InvalidArgument("threshold must be >= 0");
+    return Status::InvalidArgument("--zstd-level must be 1..22");
+  if (opt.threshold < 0) return Status::InvalidArgument("--threshold must be >= 0");
   return Status::Ok();
 }
 

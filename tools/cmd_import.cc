@@ -5,7 +5,9 @@
 #include <nlohmann/json.hpp>
 
 #include "cli/cli.h"
+#include "storage/errors.h"
 #include "storage/import.h"
+#include "storage/lazy_errors.h"
 #include "storage/series.h"
 #include "storage/store.h"
 #include "storage/synth.h"
@@ -28,7 +30,7 @@ int run_import(int argc, char** argv) {
   int level = ImportOptions().zstd_level, threads = 0;
   int64_t header = 0;
   uint64_t seed = 1;
-  bool big_endian = false, force = false, json = false, quiet = false;
+  bool big_endian = false, force = false, json = false, quiet = false, tables = false;
   std::string series;
   app.add_option("INPUT", input,
                  "volume: .raw/.bin/.dat (needs --dims, --type), .nrrd, .nhdr, .nii, .nii.gz, .tif/.tiff "
@@ -63,6 +65,9 @@ int run_import(int argc, char** argv) {
   app.add_option("--threads", threads, "worker threads (0 = all cores)")
       ->capture_default_str()
       ->check(CLI::Range(0, 256));
+  app.add_flag("--tables", tables,
+               "also write the decoded tables file STORE/tables (as voltree summarize --tables): the image "
+               "metric's viewers then start at once; 1-2 KiB a node more on disk");
   app.add_flag("-f,--force", force, "replace an existing store");
   app.add_flag("--json", json, "print the result as one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");
@@ -108,6 +113,8 @@ int run_import(int argc, char** argv) {
   opt.threads = threads;
   opt.overwrite = force;
   opt.source_name = input;
+  // A block size or level the import refuses is a usage error (2), as a malformed one is.
+  if (Status st = check_import_options(opt); !st.ok()) return cli::usage_error(app, st.message());
   ProgressBar bar(!quiet && stderr_is_tty());
   opt.progress = [&](const ImportProgress& p) { bar.update(p.phase, p.done, p.total); };
   ReaderFactory factory = [&]() -> Result<std::unique_ptr<VolumeReader>> {
@@ -154,6 +161,19 @@ int run_import(int argc, char** argv) {
   bar.finish();
   for (const std::string& w : rep.warnings) std::fprintf(stderr, "voltree import: warning: %s\n", w.c_str());
   if (!s.ok()) return fail("import", s);
+  if (tables) {
+    // Every store made (a series: each step), as summarize --tables writes it.
+    std::vector<std::string> made{output};
+    if (auto series_made = open_series(output); series_made.ok()) made = series_made->steps;
+    for (const std::string& path : made) {
+      auto opened = Store::Open(path);
+      if (!opened.ok()) return fail("import", opened.status());
+      ProgressBar tables_bar(!quiet && stderr_is_tty());
+      Status st = LazyErrors::WriteTablesFile(**opened, threads > 0 ? threads : ErrorModel::PassThreads(),
+                                              [&](int64_t done, int64_t total) { tables_bar.update("tables", done, total); });
+      if (!st.ok()) return fail("import", st.WithContext("the store is made; writing its tables file"));
+    }
+  }
   const StoreMeta& m = rep.meta;
   double ratio = m.stored_bytes ? static_cast<double>(m.raw_bytes) / m.stored_bytes : 0;
   // The headline is the store's file, what the disk holds (voltree info splits it).

@@ -187,6 +187,8 @@ TEST(ExitCodes, MalformedValuesAreUsageErrors) {
       {import + "--dims 256x256x108 --type i17", "--type"},
       {import + "--dims 256x256x108 --type i16 --spacing 1x1", "--spacing"},
       {import + "--dims 256x256x108 --type i16 --block 3x", "--block"},
+      {import + "--dims 256x256x108 --type i16 --block 1", "--block"},
+      {import + "--dims 256x256x108 --type i16 --block 1024", "--block"},
       {import + "--dims 256x256x108 --type i16 --quantize median", "--quantize"},
       {synth + "smoke --dims 8x8x8 -o " + (dir / "s.raw"), "KIND"},
       {synth + "rm --dims 8x8 -o " + (dir / "s.raw"), "--dims"},
@@ -312,6 +314,25 @@ TEST(Readme, EveryFlagItListsExists) {
     }
   }
   EXPECT_GT(checked, 30);
+}
+
+// import --tables writes the store's decoded tables file as summarize --tables does: the
+// store opens with it mapped (info says so), verify passes, and summarize finds it valid.
+TEST(ImportTables, ImportWritesTheTablesFileASummarizeWould) {
+  TempDir dir;
+  const std::string store = dir / "ct.voltree";
+  Ran r = run_captured(dir, voltree_bin() + " import " + samples_dir() +
+                                "/cranium.raw --dims 256x256x108 --type i16 --block 16 --tables -q -o " + store);
+  ASSERT_EQ(r.rc, 0) << r.err;
+  EXPECT_TRUE(std::filesystem::is_regular_file(store + "/tables"));
+  EXPECT_FALSE(std::filesystem::exists(store + "/tables.partial"));
+  r = run_captured(dir, voltree_bin() + " info --json " + store);
+  EXPECT_NE(r.out.find("\"tables_file\":\"ok\""), std::string::npos) << r.out;
+  r = run_captured(dir, voltree_bin() + " verify -q " + store);
+  EXPECT_EQ(r.rc, 0) << r.err;
+  r = run_captured(dir, voltree_bin() + " summarize --tables " + store);
+  EXPECT_EQ(r.rc, 0) << r.err;
+  EXPECT_NE(r.out.find("has a valid tables file"), std::string::npos) << r.out;
 }
 
 }  // namespace
