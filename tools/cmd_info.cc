@@ -153,6 +153,12 @@ int run_info(int argc, char** argv) {
   std::printf("store        %s (format %d)\n", path.c_str(), m.format_version);
   std::printf("on disk      %.2f MiB: %s than the raw %.2f MiB, %s\n", on_disk / 1048576.0,
               size_ratio_text(disk_ratio).c_str(), m.raw_bytes / 1048576.0, m.threshold == 0 ? "lossless" : "lossy");
+  if (tables_file_bytes > 0) {
+    // The optional derived file is most of what a large store's disk holds beyond the store.
+    const int64_t without = on_disk - tables_file_bytes;
+    std::printf("             %.2f MiB without the tables file: %s than the raw\n", without / 1048576.0,
+                size_ratio_text(without ? static_cast<double>(m.raw_bytes) / without : 0).c_str());
+  }
   const double file = static_cast<double>(std::max<int64_t>(1, on_disk));
   if (m.apron_bytes > 0)
     std::printf("  coefficients %.2f MiB (%.1f%% of the file; %.2fx of raw; apron %.2f MiB)\n",
