@@ -280,6 +280,12 @@ Status ErrorModel::tables_status() const {
   return cache_->tables_damage;
 }
 
+void ErrorModel::note_tables_damage(const std::string& why) const {
+  if (why.empty() || !cache_) return;
+  std::lock_guard<std::mutex> lock(cache_->mu);
+  if (cache_->tables_damage.ok()) cache_->tables_damage = Status::Corruption(why);
+}
+
 ErrorModel::CacheStats ErrorModel::cache_stats() const {
   if (!cache_) return {};
   std::lock_guard<std::mutex> lock(cache_->mu);
@@ -343,10 +349,7 @@ ErrorModel::NodeView ErrorModel::view(int64_t i, bool tables) const {
       return v;
     }
     // A damaged chunk: its nodes are read from the store, as without the file.
-    if (!why.empty()) {
-      std::lock_guard<std::mutex> lock(cache_->mu);
-      if (cache_->tables_damage.ok()) cache_->tables_damage = Status::Corruption(why);
-    }
+    note_tables_damage(why);
   }
   Cache& c = *cache_;
   std::shared_ptr<Cache::Node> node;
@@ -533,10 +536,7 @@ const float* ErrorModel::stored_bounds(ErrorMetric metric, int per_node) const {
   if (!tables_map_) return nullptr;
   std::string why;
   const float* b = tables_map_->bounds(static_cast<uint32_t>(metric), static_cast<uint32_t>(per_node), &why);
-  if (!why.empty() && cache_) {
-    std::lock_guard<std::mutex> lock(cache_->mu);
-    if (cache_->tables_damage.ok()) cache_->tables_damage = Status::Corruption(why);
-  }
+  note_tables_damage(why);
   return b;
 }
 

@@ -350,6 +350,8 @@ class ErrorModel {
   struct Cache;  // store-backed: records and tables read on demand (errors.cc)
   // Keeps the first failure for status() (store-backed; a resident model has none to keep).
   void note_error(const Status& st) const;
+  // Keeps the first failed check of the tables file for tables_status() (nothing when empty).
+  void note_tables_damage(const std::string& why) const;
 
   ErrorOptions options_;
   Quantizer quantizer_;

@@ -256,7 +256,10 @@ Status LazyErrors::WriteTablesFile(const Store& store, int threads,
   };
   // Sized from the layout before the pass (the model's node count is the layout's: checked).
   x.assign(static_cast<size_t>(store.layout().node_count()) * kBuckets, 0.0);
-  return ErrorModel::WriteTablesFile(store, threads, progress, each, finish);
+  RETURN_IF_ERROR(ErrorModel::WriteTablesFile(store, threads, progress, each, finish));
+  // Read back as a viewer will: the header, the directory, every chunk and the bounds.
+  ASSIGN_OR_RETURN(auto written, TablesMap::Open(store.path(), store.header_checksum(), store.layout().node_count()));
+  return written->check_all();
 }
 
 double LazyErrors::tf_factor(int32_t node) const {

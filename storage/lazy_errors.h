@@ -106,7 +106,8 @@ class LazyErrors {
   // Writes the store's tables file (storage/tables_file.h, `voltree summarize --tables`):
   // every node's decoded tables, and X of the image metric (kImage), so that a viewer of
   // that metric over the file reads no table from the store and makes no pass over them.
-  // On `threads` threads; `progress` as ErrorModel::WriteTablesFile's.
+  // On `threads` threads; `progress` as ErrorModel::WriteTablesFile's. The file is then read
+  // back and every chunk checked, as a viewer would.
   static Status WriteTablesFile(const Store& store, int threads,
                                 const std::function<void(int64_t, int64_t)>& progress = nullptr);
 

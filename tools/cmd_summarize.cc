@@ -93,10 +93,6 @@ int run_summarize(int argc, char** argv) {
                                               [&](int64_t done, int64_t total) { bar.update("tables", done, total); });
       bar.finish();
       if (!st.ok()) return fail("summarize", st);
-      // Read back as a viewer will, every chunk checked.
-      auto check = TablesMap::Open(path, s.header_checksum(), s.layout().node_count());
-      if (!check.ok()) return fail("summarize", check.status());
-      if (Status all = (*check)->check_all(); !all.ok()) return fail("summarize", all);
       tables_written = true;
       tables_secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
     }
