@@ -84,6 +84,7 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
   cancel_error_job();
   for (CachedErrors& c : errors_) c = CachedErrors{};
   selector_.reset();
+  kept_cut_ = {};
   model_ = std::move(model);
   selector_errors_ = -1;
   opacity_.reset();
@@ -96,6 +97,7 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
 
 std::unique_ptr<ErrorModel> FramePipeline::release_error_model() {
   cancel_error_job();
+  kept_cut_ = {};
   for (CachedErrors& c : errors_) c = CachedErrors{};
   selector_.reset();
   selector_errors_ = -1;
@@ -123,7 +125,7 @@ Status FramePipeline::ensure_selector() {
 Status FramePipeline::ensure_errors(ErrorMetric metric, bool background, FrameReport* report) {
   const int m = static_cast<int>(metric);
   if (background && is_image_metric(metric)) {
-    take_error_job();
+    take_error_job(report);
     if (!errors_current(m)) {
       // Nothing selected yet: the data-space errors (no table read) stand in.
       if (selector_errors_ < 0) RETURN_IF_ERROR(ensure_errors(ErrorMetric::kMse, false, report));
@@ -164,19 +166,30 @@ void FramePipeline::start_error_job(ErrorMetric metric) {
   auto job = std::make_unique<ErrorJob>();
   job->metric = m;
   job->generation = tf_generation_;
+  job->edit = errors_[m].lazy != nullptr;
   // The copy is made here, on the drawing thread, which goes on using the original.
   auto lazy = errors_[m].lazy ? std::make_unique<LazyErrors>(*errors_[m].lazy) : std::make_unique<LazyErrors>(*model_);
   lazy->set_cancel(&job->cancel);
   const std::atomic<bool>* cancel = &job->cancel;
-  job->result = std::async(std::launch::async, [lazy = std::move(lazy), metric, tf = tf_tables_, cancel]() mutable {
-    // The TF first: the first use of the metric builds its X here, and that pass over the
-    // tables then computes this TF's pair errors too, so the branch and bound reads none.
-    lazy->set_transfer_function(tf);
-    lazy->set_metric(metric);
-    lazy->normaliser();               // the branch and bound over the tree: the bulk of it
-    lazy->set_cancel(nullptr);
-    if (cancel->load()) lazy.reset();
-    return std::move(lazy);
+  std::atomic<int64_t>* compute_us = &job->compute_us;
+  std::packaged_task<std::unique_ptr<LazyErrors>()> task(
+      [lazy = std::move(lazy), metric, tf = tf_tables_, cancel, compute_us]() mutable {
+        const auto t0 = Clock::now();
+        // The TF first: the first use of the metric builds its X here, and that pass over
+        // the tables then computes this TF's pair errors too, so the branch and bound reads none.
+        lazy->set_transfer_function(tf);
+        lazy->set_metric(metric);
+        lazy->normaliser();  // the branch and bound over the tree: the bulk of it
+        lazy->set_cancel(nullptr);
+        if (cancel->load()) lazy.reset();
+        compute_us->store(std::chrono::duration_cast<std::chrono::microseconds>(Clock::now() - t0).count());
+        return std::move(lazy);
+      });
+  job->result = task.get_future();
+  // The callback comes once the result is ready, so a viewer it wakes finds errors_ready().
+  job->thread = std::thread([task = std::move(task), cancel, done = options_.errors_done]() mutable {
+    task();
+    if (done && !cancel->load()) done();
   });
   error_job_ = std::move(job);
 }
@@ -189,11 +202,15 @@ bool FramePipeline::warming_tables() const {
   return warm_job_ && warm_job_->done.wait_for(std::chrono::seconds(0)) != std::future_status::ready;
 }
 
-void FramePipeline::take_error_job() {
+void FramePipeline::take_error_job(FrameReport* report) {
   if (!errors_ready()) return;
   std::unique_ptr<LazyErrors> lazy = error_job_->result.get();
   const int m = error_job_->metric;
   const uint64_t generation = error_job_->generation;
+  // An edit's job (from the metric's errors of an older TF): a metric's first also builds
+  // its bounds or first touches the tables, once.
+  if (lazy) report->errors_job_ms = error_job_->compute_us.load() / 1e3;
+  if (lazy && error_job_->edit) last_job_ms_ = report->errors_job_ms;
   error_job_.reset();
   CachedErrors& c = errors_[m];
   // A synchronous frame may have computed this TF's (or a newer one's) meanwhile.
@@ -410,6 +427,16 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
   return std::move(drawable.draw);
 }
 
+bool FramePipeline::KeptCut::matches(const FrameRequest& rq) const {
+  // A moving frame (drawn at a reduced scale: a TF drag) may have a smaller budget, to draw
+  // sooner; the kept cut is drawn at its scale all the same.
+  const bool budget_fits = budget == rq.budget || (rq.draw_scale < 1.0 && rq.budget > 0 && rq.budget < budget);
+  return valid && rq.progressive && rq.cut == nullptr && view.azimuth_deg == rq.view.azimuth_deg &&
+         view.elevation_deg == rq.view.elevation_deg && view.zoom == rq.view.zoom && view.pan_x == rq.view.pan_x &&
+         view.pan_y == rq.view.pan_y && width == rq.width && height == rq.height && budget_fits &&
+         reading == rq.reading;
+}
+
 Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, FrameReport* report_out) {
   if (!tf_set_) return Status::InvalidArgument("FramePipeline: no transfer function set");
   if (rq.budget < 0) return Status::InvalidArgument("--budget must be >= 0");
@@ -435,6 +462,18 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
     RETURN_IF_ERROR(ensure_selector());
     RETURN_IF_ERROR(ensure_errors(rq.reading.error, rq.progressive, &report));
     report.errors_ms = ms_since(t_errors);
+    if (report.errors_pending && last_job_ms_ >= options_.keep_cut_after_job_ms && kept_cut_.matches(rq)) {
+      // Only the TF changed: its colours are drawn on the last ready errors' cut, whose
+      // blocks are resident. A cut selected now (stale errors, a visibility estimate of the
+      // new TF) would ask for blocks the pending errors' cut replaces, and both would take
+      // the cores from the job computing those errors. Where jobs are quick
+      // (FramePipelineOptions::keep_cut_after_job_ms) the stale cut is selected: it
+      // overlaps the next one, so its blocks arrive early.
+      report.cut_kept = true;
+      report.blocks_per_level = kept_cut_.blocks_per_level;
+      report.level = kept_cut_.level;
+      return kept_cut_.nodes;
+    }
     // Visibility (render/visibility.h): the low-resolution level composited on the GPU, its
     // tables kept; ν of a node evaluated when the refinement reaches it (prioritise_ms).
     const bool visibility = rq.reading.visibility;
@@ -463,6 +502,8 @@ Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, Fr
     for (int l = 0; l < layout.levels(); ++l) {
       if (report.blocks_per_level[l] > 0) report.level = l;
     }
+    if (rq.progressive && !report.errors_pending)
+      kept_cut_ = {true, rq.view, rq.width, rq.height, rq.budget, rq.reading, cut, report.blocks_per_level, report.level};
   }
   return cut;
 }

@@ -31,6 +31,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <thread>
 #include <unordered_set>
 #include <vector>
 
@@ -103,6 +104,14 @@ struct FrameReport {
   // thread (FramePipeline::errors_ready), and this frame's cut was selected by the last
   // errors that were ready (the metric's under an older TF, or mse's at the first frame).
   bool errors_pending = false;
+  // Progressive, errors pending: this frame drew the cut of the last frame whose errors were
+  // ready, because only the TF changed since (the same view, size, budget and reading): no
+  // selection, no visibility estimate and no blocks asked for a cut the pending errors will
+  // replace, so that computing them has the cores (FramePipeline::select_cut).
+  bool cut_kept = false;
+  // Progressive: this frame took the image errors a background job computed, in this many
+  // ms (0: it took none).
+  double errors_job_ms = 0;
   // Progressive: this frame released the older cuts' leases because the newest had received
   // nothing for a while (it waits at the daemon for room: FramePipeline::stalled_releases).
   bool stand_ins_released = false;
@@ -141,6 +150,18 @@ struct FramePipelineOptions {
   // own, not the viewer's background job's) reports its progress here, from its threads
   // one at a time (LazyErrors::set_pass_progress). Empty: nothing reported.
   std::function<void(int64_t done, int64_t total)> errors_pass_progress;
+  // Called from the background job's thread when the image errors it computed are ready
+  // (errors_ready() turns true): a viewer that waits for events is woken (glfwPostEmptyEvent)
+  // instead of polling. Empty: nothing called.
+  std::function<void()> errors_done;
+  // While an edit's image errors are pending, a frame that changed nothing else draws the
+  // last ready errors' cut again (FrameReport::cut_kept) when the last edit's job computed
+  // at least this long (a metric's first job does not count: it also builds the bounds or
+  // first touches the tables). A cut selected by the stale errors asks for blocks most of
+  // which the next cut has too, so they arrive early; that pays while the jobs are short
+  // (rm 2048³ on 2 vCPUs: 55–99 ms an edit), and costs more than it gives when they are
+  // long (rm 4096³: 276–350 ms), docs/BENCHMARKS.md.
+  double keep_cut_after_job_ms = 150;
 };
 
 class FramePipeline {
@@ -215,7 +236,7 @@ class FramePipeline {
   // selects by the last ones ready (report->errors_pending).
   Status ensure_errors(ErrorMetric metric, bool background, FrameReport* report);
   void start_error_job(ErrorMetric metric);
-  void take_error_job();    // a finished job's errors into errors_
+  void take_error_job(FrameReport* report);  // a finished job's errors into errors_
   void cancel_error_job();  // stops the job and the warm job, waits (before model_ changes)
   void cancel_warm_job();
   void cancel_job_alone();  // the error job only (a newer TF's replaces it)
@@ -264,6 +285,12 @@ class FramePipeline {
     uint64_t generation = 0;
     std::atomic<bool> cancel{false};
     std::future<std::unique_ptr<LazyErrors>> result;  // null when cancelled
+    std::thread thread;  // computes `result`, then calls FramePipelineOptions::errors_done
+    std::atomic<int64_t> compute_us{0};  // how long it computed
+    bool edit = false;                    // from the metric's errors of an older TF
+    ~ErrorJob() {
+      if (thread.joinable()) thread.join();
+    }
   };
   std::unique_ptr<ErrorJob> error_job_;
   // After a job whose evaluation took its pair errors from the metric's first bounds' pass
@@ -299,6 +326,21 @@ class FramePipeline {
   std::unique_ptr<Lease> base_lease_;
   std::vector<std::unique_ptr<Lease>> leases_;
   std::vector<NodeId> lease_cut_;  // the newest lease's cut
+  // The last progressive cut selected by its own TF's errors, and what it was selected for:
+  // drawn again while a TF's errors are pending and nothing else changed (cut_kept).
+  struct KeptCut {
+    bool valid = false;
+    View view;
+    int width = 0, height = 0;
+    int64_t budget = 0;
+    LodReading reading;
+    std::vector<NodeId> nodes;
+    std::vector<int> blocks_per_level;
+    int level = 0;
+    bool matches(const FrameRequest& rq) const;
+  };
+  KeptCut kept_cut_;
+  double last_job_ms_ = 0;  // how long the last edit's job that was taken computed
   std::chrono::steady_clock::time_point newest_acquired_{};
   int newest_empty_polls_ = 0;     // polls of the newest lease with nothing ready yet
   int64_t stalled_releases_ = 0;

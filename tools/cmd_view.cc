@@ -282,6 +282,8 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
                    {"stand_ins", r.stand_ins},
                    {"complete", r.complete},
                    {"errors_pending", r.errors_pending},
+                   {"cut_kept", r.cut_kept},
+                   {"errors_job_ms", r.errors_job_ms},
                    {"visibility_reused", r.visibility_reused},
                    {"view", v.view.ToString()},
                    {"pan", {v.view.pan_x, v.view.pan_y}},
@@ -515,6 +517,8 @@ int run_view(int argc, char** argv) {
   options.render.sampling_rate = rate;
   if (!resolve_gpu_pool(app, gpu_pool_text, &options.render.pool_bytes)) return 2;
   if (!resolve_tables_cache(app, tables_cache_text, &options.tables_cache_bytes)) return 2;
+  // The loop waits for events while the image errors are computed: their job wakes it.
+  options.errors_done = [] { glfwPostEmptyEvent(); };
   auto pipeline_or = render::FramePipeline::Create(**ctx, **store, *source, options);
   if (!pipeline_or.ok()) return fail("view", pipeline_or.status());
   render::FramePipeline& pipeline = **pipeline_or;
@@ -568,6 +572,12 @@ int run_view(int argc, char** argv) {
   ViewSchedule schedule;
   render::View drawn_view;
   bool last_moving = false, step_first = true, step_done = false;
+  // On a software rasteriser (llvmpipe) the draw and the image errors' job share the cores:
+  // after a move or an edit whose errors are pending, the full-resolution frame waits for
+  // them, up to kDeferFullMs after they were first pending. A GPU draws beside the job.
+  const bool software_gl = (*ctx)->is_software();
+  constexpr double kDeferFullMs = 1000;
+  Clock::time_point pending_since{};
   Clock::time_point step_done_at{};
   const char* phase = "final";
   int hits = 0, requested = 0;  // at the last acquire of a cut
@@ -676,11 +686,18 @@ int run_view(int argc, char** argv) {
   while (!v.quit && !glfwWindowShouldClose(window)) {
     const auto t_loop = Clock::now();
     // Refining (blocks to come, or full resolution after a move): a short wait for events.
-    const bool refining = have_frame && (!frame_settled(last) || last_moving);
+    // Waiting only for the image errors computed off this thread: their job wakes the loop
+    // when they are ready (FramePipelineOptions::errors_done), and until then every present
+    // of the window would take the cores from it.
+    const bool deferring = software_gl && have_frame && last_moving && last.errors_pending &&
+                           ms_since(pending_since) < kDeferFullMs;
+    const bool errors_only = have_frame && last.errors_pending && ((last.complete && !last_moving) || deferring);
+    const bool refining = have_frame && (!frame_settled(last) || last_moving) && !errors_only;
     if (v.dirty || v.want_window_shot) {
       glfwPollEvents();
     } else {
       double wait_s = refining ? 0.005 : 0.25;
+      if (deferring) wait_s = std::clamp((kDeferFullMs - ms_since(pending_since)) / 1e3, 0.001, wait_s);
       if (replay && step_done) wait_s = std::clamp((steps[step].hold_ms - ms_since(step_done_at)) / 1e3, 0.001, wait_s);
       glfwWaitEventsTimeout(wait_s);
     }
@@ -795,7 +812,8 @@ int run_view(int argc, char** argv) {
     const auto now = Clock::now();
     if (have_frame && !replay && !same_view(v.view, drawn_view)) schedule.moved(now);
     const bool is_moving = replay ? step_first : schedule.moving(now);
-    bool draw = v.dirty || (have_frame && last_moving && !is_moving);
+    const bool defer_full = software_gl && last.errors_pending && ms_since(pending_since) < kDeferFullMs;
+    bool draw = v.dirty || (have_frame && last_moving && !is_moving && !defer_full);
     if (!draw && have_frame && !last.complete) {
       auto arrived = pipeline.poll_arrivals();
       if (!arrived.ok()) return fail("view", arrived.status());
@@ -816,6 +834,7 @@ int run_view(int argc, char** argv) {
       schedule.apply(is_moving, v.max_budget, &rq);
       auto report = pipeline.render(rq);
       if (!report.ok()) return fail("view", report.status());
+      if (report->errors_pending && !last.errors_pending) pending_since = Clock::now();
       last = *report;
       if (last.budget_capped > 0 && !capped_said) {  // once: the panel shows it on every frame
         std::printf("voltree view: the cut is capped at %lld blocks, what one lease of %s holds; "

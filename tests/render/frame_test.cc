@@ -26,14 +26,14 @@ struct Fixture {
   std::unique_ptr<FramePipeline> pipeline;
 };
 
-Fixture open_ct(const char* tf_name = "ct-bone") {
+Fixture open_ct(const char* tf_name = "ct-bone", const FramePipelineOptions& options = {}) {
   Fixture f;
   auto store = Store::Open(testing::ct_store());
   EXPECT_TRUE(store.ok()) << store.status().ToString();
   if (!store.ok()) return f;
   f.store = std::move(store).value();
   f.source = make_local_block_source(*f.store, size_t{256} << 20);
-  auto p = FramePipeline::Create(*testing::context(), *f.store, *f.source);
+  auto p = FramePipeline::Create(*testing::context(), *f.store, *f.source, options);
   EXPECT_TRUE(p.ok()) << p.status().ToString();
   if (!p.ok()) return f;
   f.pipeline = std::move(p).value();
@@ -245,10 +245,22 @@ TEST(FramePipeline, AProgressiveCutLargerThanOneLeaseIsCapped) {
 // Progressive frames (the viewer's) compute the image errors off the drawing thread: the
 // first frame of a TF selects by the last errors ready (mse's at the very first) and says
 // so; once the job is done, the next frame selects exactly the cut of a pipeline that
-// computed them synchronously. Edits in a row cancel the older job; a pipeline destroyed
-// while its job runs stops it.
+// computed them synchronously. While an edit's errors are pending and nothing else changed,
+// the last ready errors' cut is drawn again (no blocks asked for a stale cut). The job says
+// when it is done, after errors_ready() turned true. Edits in a row cancel the older job; a
+// pipeline destroyed while its job runs stops it.
 TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut) {
-  Fixture f = open_ct("ct-bone"), ref = open_ct("ct-bone");
+  std::atomic<int> done{0};
+  std::atomic<bool> ready_when_done{true};
+  FramePipelineOptions options;
+  options.keep_cut_after_job_ms = 0;  // the CT's jobs are quick: kept whatever they took
+  Fixture* watched = nullptr;
+  options.errors_done = [&] {
+    if (watched != nullptr && !watched->pipeline->errors_ready()) ready_when_done = false;
+    ++done;
+  };
+  Fixture f = open_ct("ct-bone", options), ref = open_ct("ct-bone");
+  watched = &f;
   ASSERT_TRUE(f.pipeline && ref.pipeline);
   FrameRequest rq = request("30,15,1", 60);
   rq.reading = reading_preset(LodMetric::kImage);
@@ -285,7 +297,15 @@ TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut
   r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_FALSE(r->errors_pending);
+  EXPECT_FALSE(r->cut_kept);
   expect_reference_cut("ct-bone");
+  {
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(1);
+    while (done.load() < 1 && std::chrono::steady_clock::now() < deadline)
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    EXPECT_EQ(done.load(), 1) << "the job said it was done, once";
+    EXPECT_TRUE(ready_when_done.load()) << "errors_ready() was true when it did";
+  }
   // The job's evaluation took its pair errors from the metric's first bounds' pass: the
   // tables that pass spared are read into the model's cache behind the frames, for the
   // next edit (at least those of the job's own evaluation, which an equal one names).
@@ -309,11 +329,39 @@ TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut
     EXPECT_GE(model->cache_stats().cached_nodes, static_cast<int64_t>(spared));
   }
 
-  // Two edits in a row: the first edit's job is cancelled for the second's.
+  // The model was released: the next frames compute its errors afresh.
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  ASSERT_TRUE(wait_ready());
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  EXPECT_FALSE(r->errors_pending);
+  const std::vector<NodeId> ready_cut = f.pipeline->last_cut();
+
+  // Two edits in a row: the first edit's job is cancelled for the second's. Meanwhile the
+  // view is the same, so the ready errors' cut is drawn with the new colours.
   set_tf(*f.pipeline, "mri");
   r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok());
   EXPECT_TRUE(r->errors_pending);
+  EXPECT_TRUE(r->cut_kept);
+  EXPECT_EQ(f.pipeline->last_cut(), ready_cut);
+  EXPECT_FALSE(r->new_lease) << "no blocks asked for a cut the pending errors replace";
+  {
+    // Another view is another cut, selected by the last errors ready (or by this TF's own,
+    // if the job is done by now: on the CT it is quick).
+    FrameRequest turned = rq;
+    turned.view.azimuth_deg += 40;
+    auto t = f.pipeline->render(turned);
+    ASSERT_TRUE(t.ok());
+    EXPECT_FALSE(t->cut_kept);
+    r = f.pipeline->render(rq);  // and back: kept again while they are pending
+    ASSERT_TRUE(r.ok());
+    if (r->errors_pending) {
+      EXPECT_TRUE(r->cut_kept);
+      EXPECT_EQ(f.pipeline->last_cut(), ready_cut);
+    }
+  }
   set_tf(*f.pipeline, "ct-skin-bone");
   r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok());
@@ -322,6 +370,7 @@ TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut
   r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok());
   EXPECT_FALSE(r->errors_pending);
+  EXPECT_FALSE(r->cut_kept);
   set_tf(*ref.pipeline, "ct-skin-bone");
   expect_reference_cut("ct-skin-bone after mri");
 
@@ -337,6 +386,33 @@ TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut
   ASSERT_TRUE(r.ok());
   EXPECT_TRUE(r->errors_pending);
   f.pipeline.reset();
+}
+
+// After quick jobs (shorter than FramePipelineOptions::keep_cut_after_job_ms) an edit's
+// pending frame selects a cut by the last ready errors, as before the cut was kept.
+TEST(FramePipeline, AfterQuickJobsAPendingFrameSelectsItsOwnCut) {
+  FramePipelineOptions options;
+  options.keep_cut_after_job_ms = 1e9;
+  Fixture f = open_ct("ct-bone", options);
+  ASSERT_TRUE(f.pipeline);
+  FrameRequest rq = request("30,15,1", 60);
+  rq.reading = reading_preset(LodMetric::kImage);
+  rq.progressive = true;
+  ASSERT_TRUE(f.pipeline->render(rq).ok());
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(2);
+  while (!f.pipeline->errors_ready() && std::chrono::steady_clock::now() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  auto r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  ASSERT_FALSE(r->errors_pending);
+  auto tf = TransferFunction::Load("mri");
+  ASSERT_TRUE(tf.ok());
+  const StoreMeta& meta = f.store->meta();
+  ASSERT_TRUE(f.pipeline->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter)).ok());
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  EXPECT_TRUE(r->errors_pending);
+  EXPECT_FALSE(r->cut_kept);
 }
 
 TEST(FramePipeline, NoTransferFunctionIsAnError) {
