@@ -78,6 +78,8 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
   lease_cut_.clear();
   gpu_stand_ins_.clear();
   base_lease_.reset();
+  coarse_lease_.reset();
+  coarse_asked_ = false;
   store_ = &store;
   source_ = &source;
   // What points into the old model goes before it.
@@ -374,6 +376,7 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
     ASSIGN_OR_RETURN(base_lease_, source_->acquire(base));
     RETURN_IF_ERROR(base_lease_->wait_all(options_.wait));
   }
+  if (coarse_lease_) RETURN_IF_ERROR(coarse_lease_->poll().status());
   for (auto& lease : leases_) RETURN_IF_ERROR(lease->poll().status());
   if (leases_.empty() || cut != lease_cut_) {
     ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source_->acquire(cut));
@@ -382,6 +385,28 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
     report->requested = static_cast<int>(lease->pending());
     leases_.push_back(std::move(lease));
     lease_cut_ = cut;
+    if (!coarse_asked_) {
+      coarse_asked_ = true;
+      // After the first cut's lease, so that a source that serves the newest lease first
+      // (storage/background_block_source.h) sends these few blocks before that cut's.
+      // The levels below the base, up to kCoarseStandInBlocks blocks in all and an eighth of what
+      // one lease of the source may hold (they are pinned beside the cuts), not waited for:
+      // with 32³ blocks the visibility level is the root alone, so until they arrive one
+      // block stands in for a whole missing cut (the first cut, a new TF's).
+      const size_t batch = source_->max_batch_blocks();
+      const size_t room = batch > 0 ? std::min(kCoarseStandInBlocks, batch / 8) : kCoarseStandInBlocks;
+      std::vector<NodeId> coarse;
+      size_t total = base_lease_->ready().size() + base_lease_->pending();
+      for (int l = default_visibility_level(layout) + 1; l < layout.levels(); ++l) {
+        const std::vector<NodeId> nodes = layout.level_nodes(l);
+        if (total + nodes.size() > room) break;
+        coarse.insert(coarse.end(), nodes.begin(), nodes.end());
+        total += nodes.size();
+      }
+      if (!coarse.empty()) {
+        ASSIGN_OR_RETURN(coarse_lease_, source_->acquire(coarse));
+      }
+    }
     newest_acquired_ = Clock::now();
     newest_empty_polls_ = 0;
     // The last few cuts' blocks stand in while the camera moves; older ones are released.
@@ -398,6 +423,9 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
   std::unordered_map<NodeId, BlockView> resident;
   resident.reserve(cut.size() * 2);
   for (const BlockView& v : base_lease_->ready()) resident.emplace(v.id, v);
+  if (coarse_lease_) {
+    for (const BlockView& v : coarse_lease_->ready()) resident.emplace(v.id, v);
+  }
   for (const auto& lease : leases_) {
     for (const BlockView& v : lease->ready()) resident.emplace(v.id, v);
   }

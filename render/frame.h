@@ -320,10 +320,16 @@ class FramePipeline {
     Vec3 forward;
   };
   LastEstimate last_estimate_;
-  // Progressive mode: the coarse levels (0 .. the visibility level), acquired once, stand in
-  // for anything; the leases of the last cuts (newest last) keep what arrived for them
-  // resident until the newest is complete.
+  // Progressive mode: the coarse levels (0 .. the visibility level), acquired once and waited
+  // for, stand in for anything, and the next few levels (coarse_lease_) as they arrive; the
+  // leases of the last cuts (newest last) keep what arrived for them resident until the
+  // newest is complete, standing in for the new cut's blocks above or below them.
   std::unique_ptr<Lease> base_lease_;
+  // The next coarse levels, up to kCoarseStandInBlocks blocks with the base, asked for with
+  // it and not waited for: finer stand-ins as they arrive.
+  static constexpr size_t kCoarseStandInBlocks = 80;  // levels 0..2 of 32³ blocks: 73
+  std::unique_ptr<Lease> coarse_lease_;
+  bool coarse_asked_ = false;
   std::vector<std::unique_ptr<Lease>> leases_;
   std::vector<NodeId> lease_cut_;  // the newest lease's cut
   // The last progressive cut selected by its own TF's errors, and what it was selected for:

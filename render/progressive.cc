@@ -4,23 +4,64 @@
 
 namespace voltree::render {
 
+namespace {
+
+// Appends to *cover resident descendants of n, at most `depth` levels below it, that
+// together cover its region (each child resident itself or covered so, recursively); false,
+// and *cover as it was, when they do not.
+bool descendants_cover(const Layout& layout, NodeId n, int depth,
+                       const std::unordered_map<NodeId, BlockView>& resident, std::vector<NodeId>* cover) {
+  NodeId kids[8];
+  const int count = layout.children(n, kids);
+  if (count == 0 || depth <= 0) return false;
+  const size_t before = cover->size();
+  for (int k = 0; k < count; ++k) {
+    if (resident.contains(kids[k])) {
+      cover->push_back(kids[k]);
+    } else if (!descendants_cover(layout, kids[k], depth - 1, resident, cover)) {
+      cover->resize(before);
+      return false;
+    }
+  }
+  return true;
+}
+
+}  // namespace
+
 StandInCut stand_in_cut(const Layout& layout, const std::vector<NodeId>& cut,
                         const std::unordered_map<NodeId, BlockView>& resident) {
   StandInCut out;
-  // The nearest resident ancestor-or-self of every block of the cut.
+  // Every block of the cut: itself; else finer resident blocks that cover it (an older
+  // cut's, after an edit or a zoom out); else its nearest resident ancestor.
   std::unordered_set<NodeId> chosen, stand_ins, selves;
   chosen.reserve(cut.size());
+  std::vector<NodeId> cover;
   for (NodeId n : cut) {
+    if (resident.contains(n)) {
+      selves.insert(n);
+      chosen.insert(n);
+      continue;
+    }
+    cover.clear();
+    if (descendants_cover(layout, n, kStandInDepth, resident, &cover)) {
+      for (NodeId d : cover) {
+        chosen.insert(d);
+        stand_ins.insert(d);
+      }
+      ++out.finer;
+      continue;
+    }
     NodeId a = n;
     while (!resident.contains(a) && a.level() > 0) a = layout.parent(a);
     if (!resident.contains(a)) {
       ++out.uncovered;
       continue;
     }
-    (a == n ? selves : stand_ins).insert(a);
+    stand_ins.insert(a);
     chosen.insert(a);
   }
-  // An ancestor standing in covers the blocks of the cut below it: keep the topmost.
+  // An ancestor standing in covers the blocks of the cut below it (and finer ones standing
+  // in there): keep the topmost.
   out.draw.reserve(chosen.size());
   int drawn_selves = 0;
   for (NodeId n : chosen) {

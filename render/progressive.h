@@ -1,7 +1,9 @@
 // Progressive drawing (issue 15 item 4): a frame draws what is resident now. A block of the
-// cut that is not here yet is stood in for by its nearest resident ancestor, which covers
-// its region at a coarser level; the cut's blocks under that ancestor are then not drawn
-// (the drawn set must not overlap), until the missing one arrives.
+// cut that is not here yet is stood in for by resident finer blocks that cover its region,
+// up to kStandInDepth levels below it (an older cut's: after a TF edit or a zoom out the
+// last cut is finer in places), else by its nearest resident ancestor, which covers its
+// region at a coarser level; the cut's blocks under that ancestor are then not drawn (the
+// drawn set must not overlap), until the missing one arrives.
 #pragma once
 
 #include <unordered_map>
@@ -13,10 +15,13 @@
 
 namespace voltree::render {
 
+inline constexpr int kStandInDepth = 3;
+
 struct StandInCut {
   std::vector<BlockView> draw;  // distinct, non-overlapping
   int missing = 0;              // blocks of the cut not drawn themselves
-  int stand_ins = 0;            // ancestors drawn in their place
+  int stand_ins = 0;            // finer blocks and ancestors drawn in their place
+  int finer = 0;                // blocks of the cut stood in for by finer ones
   int uncovered = 0;            // blocks of the cut with no resident ancestor (not drawn)
 };
 

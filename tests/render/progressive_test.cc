@@ -80,6 +80,46 @@ TEST(StandInCut, AMissingBlockIsCoveredByItsNearestResidentAncestor) {
   EXPECT_EQ(none.uncovered, static_cast<int>(cut.size()));
 }
 
+TEST(StandInCut, AMissingBlockIsCoveredByFinerResidentBlocksBeforeAnAncestor) {
+  const Layout layout(Dims3{64, 64, 64}, Dims3{8, 8, 8});  // levels 0..3
+  NodeId kids[8];
+  ASSERT_EQ(layout.children(layout.root(), kids), 8);
+  NodeId grandkids[8];
+  ASSERT_EQ(layout.children(kids[0], grandkids), 8);
+  const std::vector<NodeId> cut(kids, kids + 8);
+  // The last cut was finer under kids[0]: its eight children are resident, kids[0] is not.
+  std::unordered_map<NodeId, BlockView> resident;
+  resident.emplace(layout.root(), view_of(layout, layout.root()));
+  for (int k = 1; k < 8; ++k) resident.emplace(kids[k], view_of(layout, kids[k]));
+  for (NodeId g : grandkids) resident.emplace(g, view_of(layout, g));
+  StandInCut finer = stand_in_cut(layout, cut, resident);
+  std::set<NodeId> expected(kids + 1, kids + 8);
+  expected.insert(grandkids, grandkids + 8);
+  EXPECT_EQ(ids(finer.draw), expected) << "not the root: the finer blocks stand in";
+  EXPECT_EQ(finer.missing, 1);
+  EXPECT_EQ(finer.finer, 1);
+  EXPECT_EQ(finer.stand_ins, 8);
+
+  // Two levels finer: grandkids[5] replaced by its eight children.
+  NodeId great[8];
+  ASSERT_EQ(layout.children(grandkids[5], great), 8);
+  resident.erase(grandkids[5]);
+  for (NodeId g : great) resident.emplace(g, view_of(layout, g));
+  StandInCut deeper = stand_in_cut(layout, cut, resident);
+  expected.erase(grandkids[5]);
+  expected.insert(great, great + 8);
+  EXPECT_EQ(ids(deeper.draw), expected);
+  EXPECT_EQ(deeper.stand_ins, 15);
+
+  // A hole under kids[0]: the finer blocks do not cover it, so its ancestor, the root, stands
+  // in, and covers the whole cut.
+  resident.erase(great[2]);
+  StandInCut hole = stand_in_cut(layout, cut, resident);
+  EXPECT_EQ(ids(hole.draw), std::set<NodeId>{layout.root()});
+  EXPECT_EQ(hole.finer, 0);
+  EXPECT_EQ(hole.missing, 8);
+}
+
 TEST(BackgroundBlockSource, DeliversTheWholeCutWithoutBlockingAcquire) {
   auto store = Store::Open(testing::ct_store());
   ASSERT_TRUE(store.ok()) << store.status().ToString();
