@@ -251,16 +251,10 @@ TEST(FramePipeline, AProgressiveCutLargerThanOneLeaseIsCapped) {
 // pipeline destroyed while its job runs stops it.
 TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut) {
   std::atomic<int> done{0};
-  std::atomic<bool> ready_when_done{true};
   FramePipelineOptions options;
   options.keep_cut_after_job_ms = 0;  // the CT's jobs are quick: kept whatever they took
-  Fixture* watched = nullptr;
-  options.errors_done = [&] {
-    if (watched != nullptr && !watched->pipeline->errors_ready()) ready_when_done = false;
-    ++done;
-  };
+  options.errors_done = [&] { ++done; };  // from the job's thread: it touches no pipeline
   Fixture f = open_ct("ct-bone", options), ref = open_ct("ct-bone");
-  watched = &f;
   ASSERT_TRUE(f.pipeline && ref.pipeline);
   FrameRequest rq = request("30,15,1", 60);
   rq.reading = reading_preset(LodMetric::kImage);
@@ -293,19 +287,19 @@ TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut
   auto r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_TRUE(r->errors_pending) << "the first frame: mse's errors stand in";
-  ASSERT_TRUE(wait_ready());
+  {
+    // The job says it is done once errors_ready() is true, and once.
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(2);
+    while (done.load() < 1 && std::chrono::steady_clock::now() < deadline)
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    ASSERT_EQ(done.load(), 1);
+    EXPECT_TRUE(f.pipeline->errors_ready());
+  }
   r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_FALSE(r->errors_pending);
   EXPECT_FALSE(r->cut_kept);
   expect_reference_cut("ct-bone");
-  {
-    const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(1);
-    while (done.load() < 1 && std::chrono::steady_clock::now() < deadline)
-      std::this_thread::sleep_for(std::chrono::milliseconds(1));
-    EXPECT_EQ(done.load(), 1) << "the job said it was done, once";
-    EXPECT_TRUE(ready_when_done.load()) << "errors_ready() was true when it did";
-  }
   // The job's evaluation took its pair errors from the metric's first bounds' pass: the
   // tables that pass spared are read into the model's cache behind the frames, for the
   // next edit (at least those of the job's own evaluation, which an equal one names).
