@@ -38,6 +38,7 @@ struct View {
   // Pan (`voltree view`'s right drag): the target moved off the volume's centre along the
   // image's right and up axes, in bounding-sphere radii. Not part of the --view text.
   double pan_x = 0, pan_y = 0;
+  bool operator==(const View&) const = default;  // every field the same
   std::string ToString() const;  // "30,15,1"
 };
 

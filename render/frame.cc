@@ -314,8 +314,7 @@ bool FramePipeline::visibility_reusable(const FrameRequest& rq, const Camera& vc
   const bool same_place = e.view.zoom == rq.view.zoom && e.view.pan_x == rq.view.pan_x &&
                           e.view.pan_y == rq.view.pan_y;
   if (rq.visibility_theta_deg <= 0) {
-    return e.full && same_place && e.view.azimuth_deg == rq.view.azimuth_deg &&
-           e.view.elevation_deg == rq.view.elevation_deg;
+    return e.full && e.view == rq.view;
   }
   if (!same_place) return false;
   const double c = std::clamp(dot(vcamera.forward(), e.forward), -1.0, 1.0);
@@ -459,10 +458,8 @@ bool FramePipeline::KeptCut::matches(const FrameRequest& rq) const {
   // A moving frame (drawn at a reduced scale: a TF drag) may have a smaller budget, to draw
   // sooner; the kept cut is drawn at its scale all the same.
   const bool budget_fits = budget == rq.budget || (rq.draw_scale < 1.0 && rq.budget > 0 && rq.budget < budget);
-  return valid && rq.progressive && rq.cut == nullptr && view.azimuth_deg == rq.view.azimuth_deg &&
-         view.elevation_deg == rq.view.elevation_deg && view.zoom == rq.view.zoom && view.pan_x == rq.view.pan_x &&
-         view.pan_y == rq.view.pan_y && width == rq.width && height == rq.height && budget_fits &&
-         reading == rq.reading;
+  return valid && rq.progressive && rq.cut == nullptr && view == rq.view && width == rq.width &&
+         height == rq.height && budget_fits && reading == rq.reading;
 }
 
 Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, FrameReport* report_out) {

@@ -148,11 +148,6 @@ struct Viewer {
   int window_height = 1;
 };
 
-bool same_view(const render::View& a, const render::View& b) {
-  return a.azimuth_deg == b.azimuth_deg && a.elevation_deg == b.elevation_deg && a.zoom == b.zoom &&
-         a.pan_x == b.pan_x && a.pan_y == b.pan_y;
-}
-
 Viewer& viewer_of(GLFWwindow* w) { return *static_cast<Viewer*>(glfwGetWindowUserPointer(w)); }
 
 void on_key(GLFWwindow* w, int key, int /*scancode*/, int action, int /*mods*/) {
@@ -578,6 +573,9 @@ int run_view(int argc, char** argv) {
   const bool software_gl = (*ctx)->is_software();
   constexpr double kDeferFullMs = 1000;
   Clock::time_point pending_since{};
+  auto defer_full = [&] {
+    return software_gl && have_frame && last.errors_pending && ms_since(pending_since) < kDeferFullMs;
+  };
   Clock::time_point step_done_at{};
   const char* phase = "final";
   int hits = 0, requested = 0;  // at the last acquire of a cut
@@ -689,8 +687,7 @@ int run_view(int argc, char** argv) {
     // Waiting only for the image errors computed off this thread: their job wakes the loop
     // when they are ready (FramePipelineOptions::errors_done), and until then every present
     // of the window would take the cores from it.
-    const bool deferring = software_gl && have_frame && last_moving && last.errors_pending &&
-                           ms_since(pending_since) < kDeferFullMs;
+    const bool deferring = last_moving && defer_full();
     const bool errors_only = have_frame && last.errors_pending && ((last.complete && !last_moving) || deferring);
     const bool refining = have_frame && (!frame_settled(last) || last_moving) && !errors_only;
     if (v.dirty || v.want_window_shot) {
@@ -810,10 +807,9 @@ int run_view(int argc, char** argv) {
     // The volume, when anything changed, after a move (full resolution), or as blocks arrive.
     if (fb_w != drawn_w || fb_h != drawn_h) v.dirty = true;
     const auto now = Clock::now();
-    if (have_frame && !replay && !same_view(v.view, drawn_view)) schedule.moved(now);
+    if (have_frame && !replay && v.view != drawn_view) schedule.moved(now);
     const bool is_moving = replay ? step_first : schedule.moving(now);
-    const bool defer_full = software_gl && last.errors_pending && ms_since(pending_since) < kDeferFullMs;
-    bool draw = v.dirty || (have_frame && last_moving && !is_moving && !defer_full);
+    bool draw = v.dirty || (have_frame && last_moving && !is_moving && !defer_full());
     if (!draw && have_frame && !last.complete) {
       auto arrived = pipeline.poll_arrivals();
       if (!arrived.ok()) return fail("view", arrived.status());
