@@ -138,7 +138,14 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   Cache::Options copt;
   copt.lfu.log_factor = std::clamp<uint32_t>(o.lfu_log_factor, 1, kLfuMaxLogFactor);
   copt.decay_seconds = std::max<uint32_t>(o.decay_seconds, 1);
-  copt.max_inflight = static_cast<uint32_t>(workers) + 2;
+  // workers + 2 on the workers at once keeps a new, more urgent cut from waiting behind an
+  // old queue; deeper queues let the workers announce completions together (WorkerPool:
+  // a server round per ~200 us instead of per two rebuilds, 9-13% of the miss path's CPU
+  // on this VM, docs/BENCHMARKS.md) at the price of up to 6 more rebuilds a worker before
+  // such a cut starts. Each one in flight holds a slot and its parent's from the reserve
+  // (Server), so a small cache keeps the short queue.
+  const uint32_t w = static_cast<uint32_t>(workers);
+  copt.max_inflight = w + 2 + std::min(6 * w, chunks / 128);
   copt.spread = workers > 1;
   p.server = std::make_unique<Server>(sopt, p.catalogue, *p.segment, p.disk.get(), *p.workers,
                                       copt);

@@ -10,7 +10,8 @@
 
 namespace voltree::daemon {
 
-WorkerPool::WorkerPool(int threads, DiskTier* disk) : disk_(disk) {
+WorkerPool::WorkerPool(int threads, DiskTier* disk)
+    : disk_(disk), low_water_(2 * static_cast<size_t>(std::max(threads, 1))) {
   event_fd_ = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
   for (int i = 0; i < std::max(threads, 1); ++i) threads_.emplace_back([this] { run(); });
 }
@@ -89,14 +90,16 @@ void WorkerPool::run() {
       std::lock_guard<std::mutex> l(mu_);
       std::lock_guard<std::mutex> d(done_mu_);
       const size_t queued = orders_.size();
+      const auto at = std::chrono::steady_clock::now();
+      if (done_.empty()) oldest_ = at;
       done_.push_back(std::move(c));
       // Each wake-up costs the server a round (epoll, drain, dispatch, a kReady send) and
-      // this thread the write, ~20 us in all here, about half a rebuild: so completions go
-      // in pairs. A lone one waits for the next unless fewer than two orders are queued
-      // (the server must refill them before the workers run dry): with two queued, the
-      // first of them to complete finds this one in done_ (or a drain took it), so no
-      // completion waits longer than one more rebuild, and none is left behind.
-      wake = !signalled_ && (done_.size() >= 2 || queued < 2);
+      // this thread the write, ~20 us in all here, half a rebuild of a 32^3 block: so
+      // completions are announced together, the oldest waiting at most kAnnounce and one
+      // more rebuild. While low_water_ or more orders are queued, one of them completes
+      // after this and looks again; with fewer, the server must refill, so it is woken now.
+      // No completion is left behind: the last of the queue always finds queued == 0.
+      wake = !signalled_ && (queued < low_water_ || at - oldest_ >= kAnnounce);
       signalled_ = signalled_ || wake;
     }
     if (wake) {

@@ -11,6 +11,7 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <deque>
@@ -67,8 +68,12 @@ struct Completion {
 
 class WorkerPool {
  public:
-  // disk may be null (no disk tier).
+  // disk may be null (no disk tier). Completions are announced (the eventfd written)
+  // together: once the oldest one not yet announced is kAnnounce old, or when fewer than
+  // two orders a thread are queued (the server must hand out more before the workers run
+  // dry).
   WorkerPool(int threads, DiskTier* disk);
+  static constexpr std::chrono::microseconds kAnnounce{200};
   ~WorkerPool();  // stop()
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
@@ -96,6 +101,8 @@ class WorkerPool {
   std::mutex done_mu_;  // done_, signalled_
   std::vector<Completion> done_;
   bool signalled_ = false;  // the eventfd was written since the last drain (done_mu_)
+  std::chrono::steady_clock::time_point oldest_;  // of done_'s completions not announced (done_mu_)
+  size_t low_water_;  // announce when fewer orders than this are queued
   int event_fd_ = -1;
 };
 

@@ -360,13 +360,18 @@ nlohmann::json bench_miss(const Options& o) {
     const void* parent = all[i].level() == 0 ? nullptr : buf[parent_of[i]].data();
     if (Status s = rec.from_parent(all[i], parent, buf[i].data()); !s.ok()) die(s);
   };
-  double best_local = 1e9, best_local_cpu = 1e9;
-  for (int rep = 0; rep < 4; ++rep) {  // the first pass touches the buffers: not counted
+  double best_local = 1e9, best_local_cpu = 1e9, first_pass_cpu = 0;
+  for (int rep = 0; rep < 4; ++rep) {
+    // The first pass is this process's first touch of the store's pages and of the
+    // Reconstructor's memory: reported apart, not counted in the baseline.
     rec.drop_cache();  // cold, as the daemon starts: the aprons' neighbours rebuilt too
     auto t0 = Clock::now();
     double c0 = cpu_s();
     for (size_t i = 0; i < all.size(); ++i) rebuild(i);
-    if (rep == 0) continue;
+    if (rep == 0) {
+      first_pass_cpu = cpu_s() - c0;
+      continue;
+    }
     best_local = std::min(best_local, secs(Clock::now() - t0));
     best_local_cpu = std::min(best_local_cpu, cpu_s() - c0);
   }
@@ -427,6 +432,10 @@ nlohmann::json bench_miss(const Options& o) {
               "%.0f | 1.00x | - |\n",
               best_local, total / best_local / 1e6, total / best_local / 1e6, best_local_cpu,
               local_cpu_mbs, local_cpu_mbs);
+  std::printf("| in-process from_parent, 1 thread, the process's first pass | - | - | - | %.3f | %.0f | %.0f | "
+              "%.2fx | - |\n",
+              first_pass_cpu, total / first_pass_cpu / 1e6, total / first_pass_cpu / 1e6,
+              first_pass_cpu / best_local_cpu);
   for (const auto& [w, run] : local_threads) {
     const double mbs = total / run.cpu / 1e6;
     std::printf("| in-process from_parent, %d threads | %.3f | %.0f | %.0f | %.3f | %.0f | %.0f | %.2fx | - |\n", w,
@@ -502,14 +511,17 @@ nlohmann::json bench_miss(const Options& o) {
   std::printf("CPU s: the daemon's process CPU time (all threads: server and workers) from the "
               "acquire to the last block ready; per worker CPU second: bytes / the workers' "
               "rebuild CPU time (reconstruct_ns). vs in-process: the baseline's MB/s per CPU "
-              "second over the daemon's. Wall: best of 3, CPU: the run with the least CPU.\n");
+              "second over the daemon's. The baseline is the best of three passes after the "
+              "process's first (which touches the store's pages and the Reconstructor's "
+              "memory for the first time: its row); each daemon is a fresh process. Wall: best of 3, CPU: the run with the least CPU.\n");
   std::printf("target: >= 500 MB/s per worker CPU second, within 1.5x of in-process\n");
   nlohmann::json local = nlohmann::json::array();
   for (const auto& [t, run] : local_threads)
     local.push_back({{"threads", t}, {"wall_s", run.wall}, {"mb_per_cpu_s", total / run.cpu / 1e6}});
   return {{"store", o.miss_store}, {"nodes", all.size()}, {"bytes", total},
           {"local_mb_per_s", total / best_local / 1e6},
-          {"local_mb_per_cpu_s", local_cpu_mbs}, {"local_threads", local}, {"daemon", rows}};
+          {"local_mb_per_cpu_s", local_cpu_mbs}, {"local_first_pass_cpu_s", first_pass_cpu},
+          {"local_threads", local}, {"daemon", rows}};
 }
 
 // ---- D -------------------------------------------------------------------------------

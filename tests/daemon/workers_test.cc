@@ -1,7 +1,7 @@
 // The worker pool alone, over the real CT store: every completion is announced through the
 // eventfd (the server sleeps on it: a completion posted without a readable eventfd would
 // wait until something else woke the server), whatever the number of orders and workers,
-// and the blocks are the store's.
+// soon after it completes, and the blocks are the store's.
 #include "daemon/workers.h"
 
 #include <gtest/gtest.h>
@@ -69,6 +69,14 @@ class WorkerPoolTest : public ::testing::TestWithParam<int> {
     }
   }
 
+  std::vector<NodeId> all_nodes() const {
+    std::vector<NodeId> nodes;
+    const Layout& layout = ds_->store->layout();
+    for (int l = 0; l < layout.levels(); ++l)
+      for (NodeId id : layout.level_nodes(l)) nodes.push_back(id);
+    return nodes;
+  }
+
   Catalogue catalogue_;
   const Dataset* ds_ = nullptr;
   std::unique_ptr<Reconstructor> ref_;
@@ -78,13 +86,52 @@ TEST_P(WorkerPoolTest, EveryCompletionIsAnnouncedThroughTheEventfd) {
   WorkerPool pool(GetParam(), nullptr);
   // Batches of every size up to past the server's usual in-flight bound, one after the
   // other on the same pool (a batch starts with the eventfd drained and nothing pending).
-  for (int n = 1; n <= 9; ++n) {
+  for (int n = 1; n <= 24; ++n) {
     SCOPED_TRACE("batch of " + std::to_string(n));
     run_batch(pool, n);
   }
 }
 
 INSTANTIATE_TEST_SUITE_P(Workers, WorkerPoolTest, ::testing::Values(1, 2, 3));
+
+// Completions are announced together, but not held until the queue runs low: with 2,000
+// orders queued at once (one worker, ~0.2 s of rebuilds), the first announcement comes
+// within the pool's window (WorkerPool::kAnnounce, 200 us) and one more rebuild, long
+// before the queue empties. A rule that announced only a queue running low would first
+// wake the server with nearly all of them done.
+TEST_F(WorkerPoolTest, CompletionsAreAnnouncedBeforeTheQueueRunsLow) {
+  WorkerPool pool(1, nullptr);
+  const std::vector<NodeId> nodes = all_nodes();
+  constexpr int kOrders = 2000;
+  // One worker writes the buffers one order after the other; later orders of a node
+  // overwrite its buffer with the same bytes.
+  std::vector<std::vector<uint8_t>> out(nodes.size(), std::vector<uint8_t>(ds_->block_bytes));
+  for (int i = 0; i < kOrders; ++i) {
+    WorkOrder o;
+    o.job = static_cast<uint32_t>(i);
+    o.dataset = ds_;
+    o.node = nodes[i % nodes.size()];
+    o.out = out[i % nodes.size()].data();
+    o.bytes = ds_->block_bytes;
+    o.source = WorkOrder::Source::kChain;
+    pool.submit(o);
+  }
+  int got = 0, first = 0;
+  while (got < kOrders) {
+    pollfd p{pool.event_fd(), POLLIN, 0};
+    ASSERT_EQ(::poll(&p, 1, 30000), 1) << got << " of " << kOrders << " completions announced";
+    const int n = static_cast<int>(pool.drain().size());
+    if (first == 0) first = n;
+    got += n;
+  }
+  EXPECT_LT(first, kOrders / 2) << "the first announcement came with " << first << " of " << kOrders
+                                << " orders done";
+  for (size_t i = 0; i < nodes.size(); ++i) {
+    std::vector<uint8_t> want(ds_->block_bytes);
+    ASSERT_TRUE(ref_->reconstruct(nodes[i], want.data()).ok());
+    EXPECT_EQ(0, std::memcmp(out[i].data(), want.data(), want.size())) << nodes[i].ToString();
+  }
+}
 
 }  // namespace
 }  // namespace voltree::daemon

@@ -27,7 +27,8 @@ constexpr uint64_t kCtBlockBytes = 34 * 34 * 34 * 2;
 
 // Lease capacity for a cache of `slots` slots and `workers` workers (server.cc).
 uint32_t capacity_of(uint32_t slots, uint32_t workers) {
-  return slots - std::min(slots / 2, slots / 16 + 2 * (workers + 2));
+  const uint32_t inflight = workers + 2 + std::min(6 * workers, slots / 128);  // daemon.cc
+  return slots - std::min(slots / 2, slots / 16 + 2 * inflight);
 }
 
 // The ancestors of a cut's blocks: what the daemon counts beside a cold cut (server.cc,
