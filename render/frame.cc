@@ -212,7 +212,11 @@ void FramePipeline::take_error_job(FrameReport* report) {
   // An edit's job (from the metric's errors of an older TF): a metric's first also builds
   // its bounds or first touches the tables, once.
   if (lazy) report->errors_job_ms = error_job_->compute_us.load() / 1e3;
-  if (lazy && error_job_->edit) last_job_ms_ = report->errors_job_ms;
+  if (lazy && error_job_->edit) {
+    last_job_ms_ = report->errors_job_ms;
+  } else if (lazy && last_job_ms_ < 0) {
+    last_job_ms_ = report->errors_job_ms / options_.first_job_per_edit;
+  }
   error_job_.reset();
   CachedErrors& c = errors_[m];
   // A synchronous frame may have computed this TF's (or a newer one's) meanwhile.

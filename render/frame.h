@@ -156,12 +156,15 @@ struct FramePipelineOptions {
   std::function<void()> errors_done;
   // While an edit's image errors are pending, a frame that changed nothing else draws the
   // last ready errors' cut again (FrameReport::cut_kept) when the last edit's job computed
-  // at least this long (a metric's first job does not count: it also builds the bounds or
-  // first touches the tables). A cut selected by the stale errors asks for blocks most of
-  // which the next cut has too, so they arrive early; that pays while the jobs are short
-  // (rm 2048³ on 2 vCPUs: 55–99 ms an edit), and costs more than it gives when they are
-  // long (rm 4096³: 276–350 ms), docs/BENCHMARKS.md.
+  // at least this long. A cut selected by the stale errors asks for blocks most of which
+  // the next cut has too, so they arrive early; that pays while the jobs are short (rm
+  // 2048³ on 2 vCPUs: 55–99 ms an edit), and costs more than it gives when they are long
+  // (rm 4096³: 276–350 ms), docs/BENCHMARKS.md.
   double keep_cut_after_job_ms = 150;
+  // Before any edit's job, the first edit goes by the metric's first job divided by this:
+  // that job also builds the bounds or first touches the tables, and took 6.9× (rm 2048³:
+  // 628 against 91 ms) and 7.7× (rm 4096³: 2,639 against 344 ms) the first edit's.
+  double first_job_per_edit = 7;
 };
 
 class FramePipeline {
@@ -346,7 +349,9 @@ class FramePipeline {
     bool matches(const FrameRequest& rq) const;
   };
   KeptCut kept_cut_;
-  double last_job_ms_ = 0;  // how long the last edit's job that was taken computed
+  // How long the last edit's job that was taken computed; before one, the first job's
+  // estimate of it (FramePipelineOptions::first_job_per_edit); -1 before either.
+  double last_job_ms_ = -1;
   std::chrono::steady_clock::time_point newest_acquired_{};
   int newest_empty_polls_ = 0;     // polls of the newest lease with nothing ready yet
   int64_t stalled_releases_ = 0;

@@ -409,6 +409,38 @@ TEST(FramePipeline, AfterQuickJobsAPendingFrameSelectsItsOwnCut) {
   EXPECT_FALSE(r->cut_kept);
 }
 
+// Before any edit's job, the first edit goes by the metric's first job (divided by
+// FramePipelineOptions::first_job_per_edit): after a first job longer than the threshold
+// times that, the first edit keeps the cut. The CT's first job takes milliseconds, so the
+// threshold here is a microsecond.
+TEST(FramePipeline, AfterASlowFirstJobTheFirstEditKeepsTheCut) {
+  FramePipelineOptions options;
+  options.keep_cut_after_job_ms = 1e-3;
+  Fixture f = open_ct("ct-bone", options);
+  ASSERT_TRUE(f.pipeline);
+  FrameRequest rq = request("30,15,1", 60);
+  rq.reading = reading_preset(LodMetric::kImage);
+  rq.progressive = true;
+  ASSERT_TRUE(f.pipeline->render(rq).ok());
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(2);
+  while (!f.pipeline->errors_ready() && std::chrono::steady_clock::now() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  auto r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  ASSERT_FALSE(r->errors_pending);
+  ASSERT_GT(r->errors_job_ms, 7e-3) << "the first job took under 7 us";
+  const std::vector<NodeId> ready_cut = f.pipeline->last_cut();
+  auto tf = TransferFunction::Load("mri");
+  ASSERT_TRUE(tf.ok());
+  const StoreMeta& meta = f.store->meta();
+  ASSERT_TRUE(f.pipeline->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter)).ok());
+  r = f.pipeline->render(rq);
+  ASSERT_TRUE(r.ok());
+  EXPECT_TRUE(r->errors_pending);
+  EXPECT_TRUE(r->cut_kept);
+  EXPECT_EQ(f.pipeline->last_cut(), ready_cut);
+}
+
 TEST(FramePipeline, NoTransferFunctionIsAnError) {
   ASSERT_FALSE(testing::ct_store().empty());
   auto store = Store::Open(testing::ct_store());
