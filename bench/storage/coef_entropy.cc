@@ -21,6 +21,10 @@
 //   nbr+par   nbr x the class of the parent's gradient along the subband's axes
 //   nbr+par+co  nbr+par x the class of the magnitude of the same position in the subbands
 //             already coded
+// --split G0,..,G9 also codes each node's details split into groups by the class of the
+// parent's gradient (the nbr+par context's parent part, which a decoder has before any
+// detail), one section each, against the one section (--split-run R: one class for each
+// run of R details along x; --split-band: the groups by subband too).
 // The adaptive models start flat in each node; "... static" models use one table per store
 // (two passes: the store's counts, then each node coded with them; the table itself would
 // cost a few KiB once per store, not counted), "... primed" start each node from the
@@ -29,6 +33,7 @@
 #include <array>
 #include <cmath>
 #include <cstdio>
+#include <algorithm>
 #include <cstring>
 #include <nlohmann/json.hpp>
 #include <vector>
@@ -230,7 +235,7 @@ void predict_bands(NodeDetails* nd, int mode) {
 }
 
 struct Totals {
-  double stored_bytes = 0, section_bytes = 0;  // section: encode_section of the (residual) details
+  double stored_bytes = 0, section_bytes = 0, split_bytes = 0;  // section: encode_section of the (residual) details
   int64_t nodes = 0, coefficients = 0;
   std::array<double, kModels> adaptive{}, primed{}, fixed{};
 };
@@ -295,6 +300,36 @@ class Walk {
       std::string sec;
       encode_section(all.data(), all.size(), 1, &sec);
       t_.section_bytes += static_cast<double>(sec.size());
+      if (!split_.empty()) {
+        // The same values split into groups by a context the decoder has before it
+        // decodes any of them (the parent's gradient class, and the subband), each
+        // group one section: what context-split zstd sections would cost.
+        const int groups = *std::max_element(split_.begin(), split_.end()) + 1;
+        std::vector<std::vector<int64_t>> g(static_cast<size_t>(groups * (split_band_ ? 7 : 1)));
+        const Dims3& o = nd.o;
+        for (int b = 1; b < 8; ++b)
+          for (int64_t k = 0; k < o.z; ++k)
+            for (int64_t j = 0; j < o.y; ++j)
+              for (int64_t i = 0; i < o.x; ++i) {
+                int c = context(nd, b, i, j, k, kNbrPar) % kParClasses;
+                if (run_ > 1) {
+                  // One class for a run of run_ details along x (the mean of theirs): the
+                  // groups then hold runs a decoder copies whole.
+                  const int64_t i0 = i / run_ * run_, i1 = std::min<int64_t>(i0 + run_, o.x);
+                  int sum = 0;
+                  for (int64_t x = i0; x < i1; ++x) sum += context(nd, b, x, j, k, kNbrPar) % kParClasses;
+                  c = static_cast<int>((sum + (i1 - i0) / 2) / (i1 - i0));
+                }
+                const int grp = split_[static_cast<size_t>(c)] + (split_band_ ? (b - 1) * groups : 0);
+                g[static_cast<size_t>(grp)].push_back(nd.band[b][static_cast<size_t>((k * o.y + j) * o.x + i)]);
+              }
+        for (const auto& v : g) {
+          if (v.empty()) continue;
+          std::string gs;
+          encode_section(v.data(), v.size(), 1, &gs);
+          t_.split_bytes += static_cast<double>(gs.size());
+        }
+      }
     }
     for (int m = 0; m < (models_ ? kModels : 0); ++m) {
       Adaptive ca, ba, cp, bp;
@@ -344,13 +379,17 @@ class Walk {
   int predict_ = 0;
  public:
   bool models_ = true;
+  std::vector<int> split_;  // parent-gradient class -> group (empty: no split measured)
+  bool split_band_ = false;
+  int64_t run_ = 1;
  private:
   std::array<std::vector<double>, kModels> cls_counts_, bit_counts_;
   std::array<Static, kModels> cls_static_, bit_static_;
   Totals t_;
 };
 
-int run(const std::string& path, bool json, int predict, bool models) {
+int run(const std::string& path, bool json, int predict, bool models, const std::vector<int>& split,
+        bool split_band, int run) {
   auto opened = Store::Open(path);
   if (!opened.ok()) {
     std::fprintf(stderr, "%s\n", opened.status().ToString().c_str());
@@ -360,6 +399,9 @@ int run(const std::string& path, bool json, int predict, bool models) {
   Reconstructor rec(store);
   Walk w(store, rec, predict);
   w.models_ = models;
+  w.split_ = split;
+  w.split_band_ = split_band;
+  w.run_ = run;
   for (int pass = 0; pass < 2; ++pass) {
     Status s = w.run(pass);
     if (!s.ok()) {
@@ -386,6 +428,9 @@ int run(const std::string& path, bool json, int predict, bool models) {
               raw / t.stored_bytes);
   std::printf("predict %d: the codec's section (byte planes, escapes, zstd -1) of the %s: %.0f B (%.3f of stored)\n",
               predict, predict ? "residuals" : "details", t.section_bytes, t.section_bytes / t.stored_bytes);
+  if (!split.empty())
+    std::printf("split by the parent's gradient class%s into groups: %.0f B (%.3f of the one section)\n",
+                split_band ? " and the subband" : "", t.split_bytes, t.split_bytes / t.section_bytes);
   std::printf("%-12s | %14s %7s | %14s %7s | %14s %7s\n", "model", "adaptive B", "/stored",
               "primed B", "/stored", "static B", "/stored");
   for (int m = 0; m < kModels; ++m)
@@ -409,6 +454,17 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0, 3));
   app.add_option("STORE", store, "a voltree store")->required();
   app.add_flag("--json", json, "one JSON object");
+  std::vector<int> split;
+  bool split_band = false;
+  app.add_option("--split", split,
+                 "also code the details split into groups, one section each: the group of each "
+                 "parent-gradient class 0..9 (e.g. 0,0,0,1,1,2,2,3,3,3)")
+      ->expected(10)
+      ->delimiter(',');
+  app.add_flag("--split-band", split_band, "--split's groups also by subband (7 x as many)");
+  int run = 1;
+  app.add_option("--split-run", run, "--split's class per run of N details along x (their mean class), not per detail")
+      ->check(CLI::Range(1, 64));
   CLI11_PARSE(app, argc, argv);
-  return voltree::run(store, json, predict, !no_models);
+  return voltree::run(store, json, predict, !no_models, split, split_band, run);
 }
