@@ -382,11 +382,13 @@ TEST(FramePipeline, ProgressiveImageErrorsAreComputedInTheBackgroundToTheSameCut
   f.pipeline.reset();
 }
 
-// After quick jobs (shorter than FramePipelineOptions::keep_cut_after_job_ms) an edit's
-// pending frame selects a cut by the last ready errors, as before the cut was kept.
-TEST(FramePipeline, AfterQuickJobsAPendingFrameSelectsItsOwnCut) {
+// The CT under the image metric, progressive frames, keep_cut_after_job_ms = threshold_ms:
+// the first frame, its job waited for and taken by the next frame (whose cut is *ready_cut
+// and whose report says how long the job took), then the first edit (ct-bone -> mri) and
+// its first frame, *edit.
+void first_edit(double threshold_ms, FrameReport* ready, std::vector<NodeId>* ready_cut, FrameReport* edit) {
   FramePipelineOptions options;
-  options.keep_cut_after_job_ms = 1e9;
+  options.keep_cut_after_job_ms = threshold_ms;
   Fixture f = open_ct("ct-bone", options);
   ASSERT_TRUE(f.pipeline);
   FrameRequest rq = request("30,15,1", 60);
@@ -399,14 +401,28 @@ TEST(FramePipeline, AfterQuickJobsAPendingFrameSelectsItsOwnCut) {
   auto r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok());
   ASSERT_FALSE(r->errors_pending);
+  *ready = *r;
+  *ready_cut = f.pipeline->last_cut();
   auto tf = TransferFunction::Load("mri");
   ASSERT_TRUE(tf.ok());
   const StoreMeta& meta = f.store->meta();
   ASSERT_TRUE(f.pipeline->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter)).ok());
   r = f.pipeline->render(rq);
   ASSERT_TRUE(r.ok());
-  EXPECT_TRUE(r->errors_pending);
-  EXPECT_FALSE(r->cut_kept);
+  *edit = *r;
+  if (edit->cut_kept) {
+    EXPECT_EQ(f.pipeline->last_cut(), *ready_cut);
+  }
+}
+
+// After quick jobs (shorter than FramePipelineOptions::keep_cut_after_job_ms) an edit's
+// pending frame selects a cut by the last ready errors, as before the cut was kept.
+TEST(FramePipeline, AfterQuickJobsAPendingFrameSelectsItsOwnCut) {
+  FrameReport ready, edit;
+  std::vector<NodeId> ready_cut;
+  ASSERT_NO_FATAL_FAILURE(first_edit(1e9, &ready, &ready_cut, &edit));
+  EXPECT_TRUE(edit.errors_pending);
+  EXPECT_FALSE(edit.cut_kept);
 }
 
 // Before any edit's job, the first edit goes by the metric's first job (divided by
@@ -414,31 +430,12 @@ TEST(FramePipeline, AfterQuickJobsAPendingFrameSelectsItsOwnCut) {
 // times that, the first edit keeps the cut. The CT's first job takes milliseconds, so the
 // threshold here is a microsecond.
 TEST(FramePipeline, AfterASlowFirstJobTheFirstEditKeepsTheCut) {
-  FramePipelineOptions options;
-  options.keep_cut_after_job_ms = 1e-3;
-  Fixture f = open_ct("ct-bone", options);
-  ASSERT_TRUE(f.pipeline);
-  FrameRequest rq = request("30,15,1", 60);
-  rq.reading = reading_preset(LodMetric::kImage);
-  rq.progressive = true;
-  ASSERT_TRUE(f.pipeline->render(rq).ok());
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::minutes(2);
-  while (!f.pipeline->errors_ready() && std::chrono::steady_clock::now() < deadline)
-    std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  auto r = f.pipeline->render(rq);
-  ASSERT_TRUE(r.ok());
-  ASSERT_FALSE(r->errors_pending);
-  ASSERT_GT(r->errors_job_ms, 7e-3) << "the first job took under 7 us";
-  const std::vector<NodeId> ready_cut = f.pipeline->last_cut();
-  auto tf = TransferFunction::Load("mri");
-  ASSERT_TRUE(tf.ok());
-  const StoreMeta& meta = f.store->meta();
-  ASSERT_TRUE(f.pipeline->set_transfer_function(tf->in_stored_units(meta.scale_slope, meta.scale_inter)).ok());
-  r = f.pipeline->render(rq);
-  ASSERT_TRUE(r.ok());
-  EXPECT_TRUE(r->errors_pending);
-  EXPECT_TRUE(r->cut_kept);
-  EXPECT_EQ(f.pipeline->last_cut(), ready_cut);
+  FrameReport ready, edit;
+  std::vector<NodeId> ready_cut;
+  ASSERT_NO_FATAL_FAILURE(first_edit(1e-3, &ready, &ready_cut, &edit));
+  ASSERT_GT(ready.errors_job_ms, 7e-3) << "the first job took under 7 us";
+  EXPECT_TRUE(edit.errors_pending);
+  EXPECT_TRUE(edit.cut_kept);
 }
 
 TEST(FramePipeline, NoTransferFunctionIsAnError) {
