@@ -289,11 +289,13 @@ nlohmann::json bench_acquire(const Options& o, const Daemon& d, const std::vecto
 // the sum of its threads' run times (/proc/PID/task/*/schedstat, nanoseconds) plus what
 // exited threads left in /proc/PID/stat (clock ticks). The daemon's workers all live as
 // long as the daemon, so the schedstat sum is the whole of it here.
-double process_cpu_s(pid_t pid) {
+// main_only: the main thread's alone (the daemon's server loop runs on it).
+double process_cpu_s(pid_t pid, bool main_only = false) {
   double ns = 0;
   std::error_code ec;
   const std::string dir = "/proc/" + std::to_string(pid) + "/task";
   for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+    if (main_only && e.path().filename() != std::to_string(pid)) continue;
     if (FILE* f = std::fopen((e.path() / "schedstat").c_str(), "r")) {
       unsigned long long run = 0;
       if (std::fscanf(f, "%llu", &run) == 1) ns += static_cast<double>(run);
@@ -446,7 +448,7 @@ nlohmann::json bench_miss(const Options& o) {
   for (int w : o.workers) {
     // The best of three fresh daemons by the daemon's CPU time (what the load on a shared
     // machine does not inflate); its wall time beside it.
-    double best = 1e9, best_cpu = 1e9, worker_mbs = 0;
+    double best = 1e9, best_cpu = 1e9, best_server = 0, worker_mbs = 0;
     uint64_t faults = 0;
     for (int rep = 0; rep < 3; ++rep) {
       std::vector<std::string> args = {"--mem", std::to_string(mem), "--disk", "0", "--workers",
@@ -467,7 +469,7 @@ nlohmann::json bench_miss(const Options& o) {
                      out + ".log");
         std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // perf attaches
       }
-      const double cpu0 = process_cpu_s(d.pid);
+      const double cpu0 = process_cpu_s(d.pid), server0 = process_cpu_s(d.pid, true);
       const uint64_t flt0 = process_minflt(d.pid);
       auto t0 = Clock::now();
       auto l = (*src)->acquire(all);
@@ -478,7 +480,7 @@ nlohmann::json bench_miss(const Options& o) {
         servers().erase(std::remove(servers().begin(), servers().end(), perf), servers().end());
         ::waitpid(perf, nullptr, 0);
       }
-      const double cpu = process_cpu_s(d.pid) - cpu0;
+      const double cpu = process_cpu_s(d.pid) - cpu0, server = process_cpu_s(d.pid, true) - server0;
       const uint64_t flt = process_minflt(d.pid) - flt0;
       auto stats = (*c)->stats();
       uint64_t rb = 0, rns = 0;
@@ -489,6 +491,7 @@ nlohmann::json bench_miss(const Options& o) {
       best = std::min(best, s);
       if (cpu < best_cpu) {
         best_cpu = cpu;
+        best_server = server;
         worker_mbs = rns ? rb / (rns / 1e9) / 1e6 : 0;
         faults = flt;
       }
@@ -498,18 +501,18 @@ nlohmann::json bench_miss(const Options& o) {
     char same_threads[48] = "";
     for (const auto& [t, run] : local_threads)
       if (t == w) std::snprintf(same_threads, sizeof same_threads, " (%.2fx of %d threads)", (total / run.cpu / 1e6) / cpu_mbs, t);
-    std::printf("| voltreed --workers %d | %.3f | %.0f | %.0f | %.3f | %.0f | %.0f | %.2fx%s | %llu |\n",
-                w, best, total / best / 1e6, total / best / 1e6 / w, best_cpu, cpu_mbs,
+    std::printf("| voltreed --workers %d | %.3f | %.0f | %.0f | %.3f (server %.3f) | %.0f | %.0f | %.2fx%s | %llu |\n",
+                w, best, total / best / 1e6, total / best / 1e6 / w, best_cpu, best_server, cpu_mbs,
                 worker_mbs, local_cpu_mbs / cpu_mbs, same_threads, static_cast<unsigned long long>(faults));
     std::fflush(stdout);
     rows.push_back({{"workers", w}, {"wall_s", best}, {"mb_per_s", total / best / 1e6},
                     {"mb_per_s_per_worker", total / best / 1e6 / w}, {"cpu_s", best_cpu},
-                    {"mb_per_cpu_s", cpu_mbs}, {"worker_time_mb_per_s", worker_mbs},
+                    {"mb_per_cpu_s", cpu_mbs}, {"server_cpu_s", best_server}, {"worker_time_mb_per_s", worker_mbs},
                     {"minor_faults", faults}});
   }
   std::printf("\nload average after: %s\n", loadavg().c_str());
   std::printf("CPU s: the daemon's process CPU time (all threads: server and workers) from the "
-              "acquire to the last block ready; per worker CPU second: bytes / the workers' "
+              "acquire to the last block ready, the server thread's in brackets; per worker CPU second: bytes / the workers' "
               "rebuild CPU time (reconstruct_ns). vs in-process: the baseline's MB/s per CPU "
               "second over the daemon's. The baseline is the best of three passes after the "
               "process's first (which touches the store's pages and the Reconstructor's "
