@@ -121,6 +121,12 @@ Status precheck_header(const std::string& path, double raw_pixdim[3]) {
       if (swapped2) bits = __builtin_bswap64(bits);
       std::memcpy(&raw_pixdim[a], &bits, 8);
     }
+    uint64_t off;
+    std::memcpy(&off, h + 168, 8);
+    if (swapped2) off = __builtin_bswap64(off);
+    if (static_cast<int64_t>(off) < 540)  // niftiio would read from byte 540
+      return Status::Corruption(path + ": vox_offset " + std::to_string(static_cast<int64_t>(off)) +
+                                " lies inside the 540-byte NIfTI-2 header");
     return Status::Ok();
   }
   if (sizeof_hdr != 348 && __builtin_bswap32(static_cast<uint32_t>(sizeof_hdr)) != 348) {
@@ -145,6 +151,18 @@ Status precheck_header(const std::string& path, double raw_pixdim[3]) {
     float f;
     std::memcpy(&f, &bits, 4);
     raw_pixdim[a] = f;
+  }
+  // vox_offset (float at byte 108): niftiio reads a negative or NaN one as 348, so the
+  // voxels would come from inside the header's extension bytes, shifted, without a word.
+  uint32_t obits;
+  std::memcpy(&obits, h + 108, 4);
+  if (swapped) obits = __builtin_bswap32(obits);
+  float off;
+  std::memcpy(&off, &obits, 4);
+  if (!std::isfinite(off) || off < 348) {
+    char m[64];
+    std::snprintf(m, sizeof m, "%g", static_cast<double>(off));
+    return Status::Corruption(path + ": vox_offset " + m + " is not an offset past the 348-byte NIfTI-1 header");
   }
   return Status::Ok();
 }

@@ -1327,6 +1327,15 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
     ::close(held);
   }
   RETURN_IF_ERROR(remove_stale_partial_store(partial));
+  {
+    // The output's folder must be there: a mistyped -o creates no folders (it made
+    // /nonexist/dir for -o /nonexist/dir/x.voltree).
+    const fs::path parent = fs::path(path).parent_path();
+    struct stat ps;
+    if (!parent.empty() && (::stat(parent.c_str(), &ps) != 0 || !S_ISDIR(ps.st_mode)))
+      return Status::InvalidArgument("the folder " + parent.string() + " of " + path +
+                                     (::stat(parent.c_str(), &ps) != 0 ? " does not exist" : " is not a folder"));
+  }
   if (!fs::create_directories(partial, ec) || ec)
     return Status::IoError(partial + ": " + (ec ? ec.message() : "cannot create"));
   im.work_path = partial;  // from here on, the writer's to remove

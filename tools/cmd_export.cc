@@ -46,6 +46,12 @@ int run_export(int argc, char** argv) {
   // export never leaves a half file under the real name. OUT may replace only a regular
   // file, and never the store itself (or a file inside it).
   Status ok = check_output_path(out, {path});
+  // Nor the volume the store was imported from: the user's original, which the export of
+  // a level other than the leaves (or of another store) would replace.
+  const std::string& imported_from = s.meta().source;
+  if (ok.ok() && !imported_from.empty() && same_or_inside(out, imported_from))
+    ok = Status::InvalidArgument("the output " + out + " is the volume this store was imported from (" +
+                                 imported_from + "); refusing to overwrite it");
   const std::string partial = out + ".partial";
   if (ok.ok()) ok = remove_stale_partial_file(partial);
   if (!ok.ok()) return fail("export", ok);

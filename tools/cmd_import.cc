@@ -2,6 +2,7 @@
 #include <CLI/CLI.hpp>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "cli/cli.h"
@@ -112,7 +113,13 @@ int run_import(int argc, char** argv) {
   opt.memory_limit_grows = app.count("--memory") == 0;
   opt.threads = threads;
   opt.overwrite = force;
-  opt.source_name = input;
+  {
+    // Absolute, so that what the store names (info; export's check that it never replaces
+    // the store's source) is the same file from any directory.
+    std::error_code ec;
+    const std::filesystem::path abs = std::filesystem::absolute(input, ec);
+    opt.source_name = ec ? input : abs.lexically_normal().string();
+  }
   // A block size or level the import refuses is a usage error (2), as a malformed one is.
   if (Status st = check_import_options(opt); !st.ok()) return cli::usage_error(app, st.message());
   ProgressBar bar(!quiet && stderr_is_tty());

@@ -660,6 +660,19 @@ TEST_F(ReaderTest, NiftiBadInputs) {
   expect_open_error(write("4d.nii", nifti_header(d, 4, 2, 8, 352, false, px, 3) + data + data + data),
                     "a 4-D NIfTI of 3 time steps: `voltree import` makes a time series of it");
   expect_open_error(write("short.nii", std::string(100, '\0')), "ends inside the 348-byte NIfTI-1 header");
+  // A negative or NaN vox_offset: niftiio reads from byte 348, the voxels shifted by the
+  // extension bytes; refused instead (found importing ch2 with byte 108 set to -100).
+  for (const float off : {-100.0f, std::nanf("")}) {
+    std::string h = nifti_header(d, 3, 2, 8, 352, false, px);
+    h.replace(108, 4, std::string(reinterpret_cast<const char*>(&off), 4));
+    expect_open_error(write("badoff.nii", h + data),
+                      std::string("vox_offset ") + (std::isnan(off) ? "nan" : "-100") +
+                          " is not an offset past the 348-byte NIfTI-1 header");
+  }
+  const double px2[3] = {1, 1, 1};
+  std::string n2 = nifti2_header(d, 2, 8, 544, false, px2, 0, 0);
+  n2.replace(168, 8, std::string(8, '\0'));
+  expect_open_error(write("n2off.nii", n2 + data), "vox_offset 0 lies inside the 540-byte NIfTI-2 header");
   std::string garbage(600, '\x7f');
   expect_open_error(write("garbage.nii", garbage), "not a NIfTI file");
   std::string no_magic = nifti_header(d, 3, 2, 8, 352, false, px) + data;

@@ -280,6 +280,31 @@ TEST(Trust, AFailedExportLeavesTheOldOutputAndNoPartialFile) {
   EXPECT_FALSE(fs::exists(dir / "new.raw.partial"));
 }
 
+// An export never replaces the volume its store was imported from (a level's export over
+// it turned the 14 MB CT into 28 KB).
+TEST(Trust, AnExportNeverReplacesTheStoresSource) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
+  const std::string before = text_of(in);
+  Cmd r = run("export " + q(dir / "s.voltree") + " -q --level 0 -o " + q(in));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("imported from"), std::string::npos) << r.out;
+  EXPECT_EQ(text_of(in), before);
+  EXPECT_EQ(run("export " + q(dir / "s.voltree") + " -q -o " + q(dir / "copy.raw")).rc, 0);
+  EXPECT_EQ(text_of(dir / "copy.raw"), before);
+}
+
+// A mistyped -o creates no folders: the store's folder must exist.
+TEST(Trust, AnImportIntoAMissingFolderCreatesNone) {
+  TempDir dir;
+  const std::string in = small_raw(dir, "in.raw");
+  Cmd r = run("import " + q(in) + kRawArgs + " -o " + q(dir / "no/such/s.voltree"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("does not exist"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "no"));
+}
+
 TEST(Trust, SynthReplacesOnlyRegularFiles) {
   TempDir dir;
   fs::create_directories(dir / "v.raw");
