@@ -77,6 +77,14 @@ Status check_folder_outside_inputs(const std::vector<std::string>& inputs, const
   std::filesystem::path p = std::filesystem::absolute(dir.empty() ? "." : dir, ec);
   if (ec) return Status::Ok();  // nothing to compare: creating it will say what is wrong
   while (!std::filesystem::exists(p, ec) && p != p.parent_path()) p = p.parent_path();
+  // Nor into any store (not only the inputs): new files there are not the store's, and a
+  // store's folder is replaced whole by import --force.
+  for (std::filesystem::path q = p; !q.empty(); q = q.parent_path()) {
+    if (std::filesystem::exists(q / "data.mdb", ec))
+      return Status::InvalidArgument(what + " " + dir + " is or lies inside the voltree store " + q.string() +
+                                     "; choose a folder of its own");
+    if (q == q.parent_path()) break;
+  }
   for (const std::string& in : inputs) {
     struct stat s;
     if (in.empty() || ::stat(in.c_str(), &s) != 0 || !S_ISDIR(s.st_mode)) continue;  // a file input: not a folder's

@@ -33,8 +33,9 @@ Status check_not_an_input(const std::vector<std::string>& inputs, const std::str
 Status check_output_path(const std::string& output, const std::vector<std::string>& inputs);
 
 // InvalidArgument when the folder `dir` a command writes new files into (created if missing)
-// is one of `inputs` or would lie inside an input that is a directory (a store): the first
-// existing ancestor of `dir` is what is compared. `what` names the option.
+// is one of `inputs` or would lie inside an input that is a directory (a store), or is or
+// lies inside any voltree store (a folder holding data.mdb): the first existing ancestor of
+// `dir` is what is compared. `what` names the option.
 Status check_folder_outside_inputs(const std::vector<std::string>& inputs, const std::string& dir,
                                    const std::string& what);
 

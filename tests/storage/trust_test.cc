@@ -344,6 +344,12 @@ TEST(Trust, OutputPathChecks) {
   EXPECT_FALSE(same_or_inside(dir / "f", dir / "none"));
   EXPECT_TRUE(check_not_an_input({dir / "d"}, dir / "d/e/new.raw").IsInvalidArgument());
   EXPECT_TRUE(check_not_an_input({dir / "f"}, dir / "d/new.raw").ok());
+  // A folder of new files (compare -o, view --screenshots) is never a store, the inputs'
+  // or another (compare -o OTHER.voltree wrote 15 files into it).
+  testing::write_file(dir / "d/data.mdb", {'m'});
+  EXPECT_TRUE(check_folder_outside_inputs({}, dir / "d", "-o").IsInvalidArgument());
+  EXPECT_TRUE(check_folder_outside_inputs({}, dir / "d/e/new", "-o").IsInvalidArgument());
+  EXPECT_TRUE(check_folder_outside_inputs({}, dir / "results", "-o").ok());
 }
 
 // ---- 3: non-finite f32 voxels --------------------------------------------------------
