@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cerrno>
 #include <chrono>
+#include <cstdio>
 #include <cstring>
 #include <optional>
 #include <thread>
@@ -266,6 +267,27 @@ Segment::~Segment() {
   }
 }
 
+namespace {
+// Whether `pid` runs: not a process that is gone, nor a zombie (killed, not yet reaped by
+// its parent: the segment stayed while a shell that had `kill -9`ed a background daemon
+// had not waited for it). A PID another program took since is taken as alive: removing a
+// running daemon's segment (a binary of another name) would cut off its clients.
+bool daemon_alive(pid_t pid) {
+  if (::kill(pid, 0) != 0 && errno != EPERM) return false;
+  const std::string proc = "/proc/" + std::to_string(pid);
+  if (FILE* f = std::fopen((proc + "/stat").c_str(), "r")) {
+    // "PID (COMM) STATE ...": the state follows the last ')'.
+    char buf[512];
+    const size_t n = std::fread(buf, 1, sizeof buf - 1, f);
+    std::fclose(f);
+    buf[n] = '\0';
+    const char* close = std::strrchr(buf, ')');
+    if (close && close[1] == ' ' && (close[2] == 'Z' || close[2] == 'X')) return false;
+  }
+  return true;
+}
+}  // namespace
+
 int remove_stale_segments(uid_t uid) {
   const std::string prefix = "voltreed-" + std::to_string(uid) + "-";
   DIR* d = ::opendir("/dev/shm");
@@ -278,7 +300,7 @@ int remove_stale_segments(uid_t uid) {
     long pid = std::strtol(n.c_str() + prefix.size(), &end, 10);
     if (!end || *end != '\0' || pid <= 0) continue;
     if (pid == ::getpid()) continue;
-    if (::kill(static_cast<pid_t>(pid), 0) == 0 || errno == EPERM) continue;  // still runs
+    if (daemon_alive(static_cast<pid_t>(pid))) continue;
     struct stat st;
     std::string path = "/dev/shm/" + n;
     if (::stat(path.c_str(), &st) != 0 || st.st_uid != uid) continue;

@@ -236,5 +236,22 @@ TEST(Segment, StaleSegmentsOfDeadDaemonsAreRemoved) {
   bip::shared_memory_object::remove(alive.c_str());
 }
 
+// A daemon killed and not yet reaped (a zombie: a shell's `kill -9` of a background job
+// before it waits) has no use for its segment either.
+TEST(Segment, TheSegmentOfAZombieIsRemoved) {
+  pid_t child = ::fork();
+  if (child == 0) ::_exit(0);
+  ASSERT_GT(child, 0);
+  // Not reaped: wait until it is a zombie (WNOWAIT leaves it one).
+  siginfo_t info{};
+  ASSERT_EQ(::waitid(P_PID, static_cast<id_t>(child), &info, WEXITED | WNOWAIT), 0);
+  const std::string zombie = wire::segment_name(::geteuid(), child);
+  namespace bip = boost::interprocess;
+  { bip::shared_memory_object z(bip::create_only, zombie.c_str(), bip::read_write); }
+  EXPECT_GE(remove_stale_segments(::geteuid()), 1);
+  EXPECT_EQ(shm_mode(zombie), 0u);
+  ::waitpid(child, nullptr, 0);
+}
+
 }  // namespace
 }  // namespace voltree::daemon
