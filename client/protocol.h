@@ -247,7 +247,9 @@ inline std::string segment_name(uid_t uid, pid_t pid) {
 }
 
 // $VOLTREE_SOCKET if set, else $XDG_RUNTIME_DIR/voltree/voltreed.sock, else
-// /tmp/voltree-$UID/voltreed.sock.
+// /tmp/voltree-$UID/voltreed.sock. kDefaultSocketHelp says so in every --socket's help.
+inline constexpr const char* kDefaultSocketHelp =
+    "$VOLTREE_SOCKET, else $XDG_RUNTIME_DIR/voltree/voltreed.sock, else /tmp/voltree-$UID/voltreed.sock";
 inline std::string default_socket_path() {
   if (const char* s = std::getenv("VOLTREE_SOCKET"); s && *s) return s;
   if (const char* x = std::getenv("XDG_RUNTIME_DIR"); x && *x) {

@@ -38,8 +38,7 @@ int main(int argc, char** argv) {
   app.add_option("stores", o.stores, "stores to serve (voltree import ... -o STORE)")
       ->required();
   app.add_option("--socket", o.socket_path,
-                 "Unix socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock, else "
-                 "/tmp/voltree-$UID/voltreed.sock)")
+                 std::string("Unix socket (default ") + voltree::client::wire::kDefaultSocketHelp + ")")
       ->check(voltree::cli::NonEmptyPath());
   app.add_option("--mem", mem, "RAM tier size, e.g. 512M, 4G (default: 1/8 of RAM)");
   app.add_option("--disk", disk, "disk tier size (default: 4x --mem; 0 turns it off)");

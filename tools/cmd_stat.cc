@@ -5,6 +5,7 @@
 
 #include "cli/cli.h"
 #include "client/client.h"
+#include "client/protocol.h"
 #include "tools/command.h"
 
 namespace voltree::tools {
@@ -16,8 +17,7 @@ int run_stat(int argc, char** argv) {
   app.name(argv[0]);
   std::string socket;
   bool json = false;
-  app.add_option("--socket", socket,
-                 "the daemon's socket (default $XDG_RUNTIME_DIR/voltree/voltreed.sock)")
+  app.add_option("--socket", socket, std::string("the daemon's socket (default ") + client::wire::kDefaultSocketHelp + ")")
       ->check(cli::NonEmptyPath());
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;

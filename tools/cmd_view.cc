@@ -30,6 +30,7 @@
 
 #include "cli/cli.h"
 #include "client/block_source_factory.h"
+#include "client/protocol.h"
 #include "render/camera.h"
 #include "render/frame.h"
 #include "render/gl_context.h"
@@ -325,7 +326,7 @@ int run_view(int argc, char** argv) {
   app.add_option("--tf", tf_name, "transfer function: a preset (ct-bone, ct-skin-bone, mri) or a "
                                   "ParaView preset JSON file")
       ->capture_default_str();
-  app.add_option("--socket", socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one")
+  app.add_option("--socket", socket, std::string("the daemon's socket (default ") + client::wire::kDefaultSocketHelp + "); alone without one")
       ->check(cli::NonEmptyPath());
   app.add_option("--size", size_text, "window size WxH")->capture_default_str();
   app.add_option("--view", view_text, "initial camera: azimuth,elevation (degrees),zoom")

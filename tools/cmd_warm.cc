@@ -21,6 +21,7 @@
 
 #include "cli/cli.h"
 #include "client/client.h"
+#include "client/protocol.h"
 #include "storage/layout.h"
 #include "tools/command.h"
 #include "tools/progress.h"
@@ -108,7 +109,8 @@ int run_warm(int argc, char** argv) {
                             "levels A-B (or one level A), root = 0 (default: from the root down "
                             "as far as one share of the daemon's RAM tier holds)");
   app.add_option("--cuts", cuts_file, "a file of recorded cuts, one per line")->excludes(lv);
-  app.add_option("--socket", socket, "the daemon's socket")->check(cli::NonEmptyPath());
+  app.add_option("--socket", socket, std::string("the daemon's socket (default ") + client::wire::kDefaultSocketHelp + ")")
+      ->check(cli::NonEmptyPath());
   app.add_option("--timeout", timeout_s, "seconds to wait for one batch (default 600)")->check(CLI::Range(1, 86400));
   app.add_flag("--json", json, "print one JSON object");
   app.add_flag("-q,--quiet", quiet, "no progress bar");

@@ -22,6 +22,19 @@ void usage(FILE* f) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  // `voltree help COMMAND` is `voltree COMMAND --help`.
+  std::string help_flag = "--help";
+  if (argc == 3 && !std::strcmp(argv[1], "help")) {
+    bool known = false;
+    for (const auto& c : voltree::tools::commands()) known = known || !std::strcmp(c.name, argv[2]);
+    if (!known) {
+      std::fprintf(stderr, "voltree: unknown command '%s'\n\n", argv[2]);
+      usage(stderr);
+      return 2;
+    }
+    argv[1] = argv[2];
+    argv[2] = help_flag.data();
+  }
   if (argc < 2 || !std::strcmp(argv[1], "help") || !std::strcmp(argv[1], "--help") ||
       !std::strcmp(argv[1], "-h")) {
     usage(stdout);

@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include "cli/cli.h"
+#include "client/protocol.h"
 #include "render/camera.h"
 #include "storage/errors.h"
 #include "storage/output_path.h"
@@ -28,7 +29,7 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
                  "on the longer side; render/visibility.h)");
   app.add_option("--size", f->size_text, "image size WxH")->capture_default_str();
   app.add_flag("--shading", f->shading, "gradient shading (headlight)");
-  app.add_option("--socket", f->socket, "the daemon's socket (default: $XDG_RUNTIME_DIR); alone without one")
+  app.add_option("--socket", f->socket, std::string("the daemon's socket (default ") + client::wire::kDefaultSocketHelp + "); alone without one")
       ->check(cli::NonEmptyPath());
   app.add_option("--sampling-rate", f->rate, "samples per voxel along each ray (1-64)")
       ->capture_default_str();

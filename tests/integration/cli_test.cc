@@ -272,6 +272,20 @@ TEST(ExitCodes, ThreadCountsOutOfRangeAreUsageErrors) {
 
 // The range import --help gives for --zstd-level is the one it takes (it said 1..19 and
 // took 1..22).
+// `voltree help COMMAND` is the command's --help (it printed the list of commands); an
+// unknown one is a usage error.
+TEST(Help, HelpCommandIsTheCommandsHelp) {
+  TempDir dir;
+  Ran help = run_captured(dir, voltree_bin() + " help import");
+  Ran own = run_captured(dir, voltree_bin() + " import --help");
+  EXPECT_EQ(help.rc, 0);
+  EXPECT_EQ(help.out, own.out);
+  EXPECT_NE(help.out.find("--block"), std::string::npos) << help.out;
+  Ran unknown = run_captured(dir, voltree_bin() + " help nosuch");
+  EXPECT_EQ(unknown.rc, 2);
+  EXPECT_NE(unknown.err.find("unknown command 'nosuch'"), std::string::npos) << unknown.err;
+}
+
 TEST(Help, TheZstdLevelRangeIsTheOneImportTakes) {
   TempDir dir;
   Ran help = run_captured(dir, voltree_bin() + " import --help");
