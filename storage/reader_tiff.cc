@@ -6,6 +6,7 @@
 #include <tiffio.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstdarg>
 #include <cstring>
@@ -241,6 +242,47 @@ class TiffReader final : public VolumeReader {
 
 }  // namespace
 
+namespace {
+// A folder of numbered slices whose numbers skip (s002 then s005): the missing planes would
+// go unnoticed and the stack's depth be wrong. Names of one pattern (the same text around
+// their last number) are checked; the step is the smallest between neighbours (1, or 2
+// for every other slice). Ok for names of mixed patterns.
+Status check_numbering(const std::string& folder, const std::vector<std::string>& sorted) {
+  if (sorted.size() < 3) return Status::Ok();
+  struct Numbered {
+    std::string stem;  // the name with its last number replaced by '#'
+    uint64_t n;
+    std::string name;
+  };
+  std::vector<Numbered> v;
+  for (const std::string& f : sorted) {
+    const std::string name = fs::path(f).filename().string();
+    const size_t end = name.find_last_of("0123456789");
+    if (end == std::string::npos) return Status::Ok();
+    size_t begin = end;
+    while (begin > 0 && std::isdigit(static_cast<unsigned char>(name[begin - 1]))) --begin;
+    if (end - begin + 1 > 18) return Status::Ok();
+    v.push_back({name.substr(0, begin) + "#" + name.substr(end + 1), std::stoull(name.substr(begin, end - begin + 1)), name});
+    if (v.back().stem != v.front().stem) return Status::Ok();
+  }
+  uint64_t step = UINT64_MAX;
+  for (size_t i = 1; i < v.size(); ++i) {
+    if (v[i].n == v[i - 1].n)
+      return Status::InvalidArgument(folder + ": " + v[i - 1].name + " and " + v[i].name +
+                                     " have the same slice number; keep one of them");
+    step = std::min(step, v[i].n - v[i - 1].n);
+  }
+  for (size_t i = 1; i < v.size(); ++i) {
+    if (v[i].n - v[i - 1].n == step) continue;
+    const uint64_t missing = (v[i].n - v[i - 1].n) / step - 1;
+    return Status::InvalidArgument(folder + ": the slices skip from " + v[i - 1].name + " to " + v[i].name + " (" +
+                                   std::to_string(missing) + (missing == 1 ? " slice" : " slices") +
+                                   " missing); the stack would be too short and its planes misplaced");
+  }
+  return Status::Ok();
+}
+}  // namespace
+
 bool folder_holds_tiff(const std::string& dir) {
   std::error_code ec;
   for (const auto& e : fs::directory_iterator(dir, ec)) {
@@ -264,6 +306,7 @@ Result<std::unique_ptr<VolumeReader>> open_tiff(const std::string& path, const R
     if (ec) return Status::IoError(path + ": cannot list: " + ec.message());
     if (files.empty()) return Status::InvalidArgument(path + ": no .tif or .tiff file");
     std::sort(files.begin(), files.end(), natural_less);
+    RETURN_IF_ERROR(check_numbering(path, files));
     first.reset(TIFFOpen(files[0].c_str(), "r"));
     if (!first) return tiff_error(files[0], "cannot open as TIFF");
     info.dims.z = static_cast<int64_t>(files.size());

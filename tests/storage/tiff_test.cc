@@ -192,6 +192,28 @@ TEST_F(TiffStack, AFolderOfNumberedFilesIsReadInNumberOrder) {
       << r.status().ToString();
 }
 
+// A folder whose numbering skips (s000, s001, s002, s005) was read as 4 planes in a row:
+// refused, naming the gap. A steady step (every other slice) is a stack.
+TEST_F(TiffStack, AFolderWhoseNumbersSkipIsRefused) {
+  fs::create_directories(path("gap"));
+  fs::create_directories(path("even"));
+  const int numbers[] = {0, 1, 2, 5};
+  for (int i = 0; i < 4; ++i) {
+    char name[32];
+    std::snprintf(name, sizeof name, "s%03d.tif", numbers[i]);
+    write_tiff(path("gap/") + name, bytes(u16_), TiffSpec(16, SAMPLEFORMAT_UINT, COMPRESSION_NONE), i, i + 1);
+    std::snprintf(name, sizeof name, "s%03d.tif", 2 * i);
+    write_tiff(path("even/") + name, bytes(u16_), TiffSpec(16, SAMPLEFORMAT_UINT, COMPRESSION_NONE), i, i + 1);
+  }
+  auto r = open_volume(path("gap"), RawOptions{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("skip from s002.tif to s005.tif (2 slices missing)"), std::string::npos)
+      << r.status().ToString();
+  auto e = open_volume(path("even"), RawOptions{});
+  ASSERT_TRUE(e.ok()) << e.status().ToString();
+  EXPECT_EQ((*e)->info().dims.z, 4);
+}
+
 TEST_F(TiffStack, ImageJSpacingIsUsedInMillimetres) {
   TiffSpec spec(16, SAMPLEFORMAT_INT);
   spec.description = "ImageJ=1.53t\nimages=12\nslices=12\nunit=micron\nspacing=2.5\nloop=false\n";
