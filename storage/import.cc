@@ -773,22 +773,7 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
     if (opt.progress) opt.progress({phase, done, total});
   };
 
-  // Memory check before any work: two level windows and two slabs of results (one being
-  // built, one being written).
-  const Dims3 b = opt.block;
-  const size_t ts = sizeof(T);
-  const size_t slab = static_cast<size_t>(info.dims.x * info.dims.y * (b.z + 2)) * ts;
-  const size_t pslab = static_cast<size_t>(((info.dims.x + 1) / 2) * ((info.dims.y + 1) / 2) * (b.z + 2)) * ts;
-  const Dims3 g = layout.grid(L - 1);
-  const size_t results = static_cast<size_t>(g.x * g.y) * static_cast<size_t>(layout.voxels_with_apron()) * ts;
-  const size_t need = slab + pslab + 2 * results + (size_t{64} << 20);
-  const uint64_t half_ram =
-      static_cast<uint64_t>(sysconf(_SC_PHYS_PAGES)) * static_cast<uint64_t>(sysconf(_SC_PAGESIZE)) / 2;
-  if (need > opt.memory_limit && !(opt.memory_limit_grows && need <= half_ram))
-    return Status::ResourceExhausted("import needs about " + std::to_string(need >> 20) +
-                                     " MiB for one slab of blocks; raise --memory (now " +
-                                     std::to_string(opt.memory_limit >> 20) + " MiB) to at least " +
-                                     std::to_string((need >> 20) + 1) + "M");
+  ASSIGN_OR_RETURN(const size_t need, check_import_memory(info.dims, info.dtype, opt));
   report->peak_slab_bytes = need;
 
   ASSIGN_OR_RETURN(auto writer, StoreWriter::Create(out, opt.overwrite, opt.store_apron ? 2 : kStoreFormatVersion));
@@ -858,6 +843,38 @@ Status import_typed(const ReaderFactory& open_input, const VolumeInfo& info, con
 }
 
 }  // namespace
+
+Result<size_t> check_import_memory(const Dims3& dims, DataType dtype, const ImportOptions& opt) {
+  // Two level windows and two slabs of results (one being built, one being written).
+  const Layout layout(dims, opt.block);
+  const Dims3 b = opt.block;
+  const double ts = static_cast<double>(dtype_size(dtype));
+  // In doubles: a volume of 60000^3 overflows no product on the way to the message.
+  const double slab = static_cast<double>(dims.x) * static_cast<double>(dims.y) * static_cast<double>(b.z + 2) * ts;
+  const double pslab = static_cast<double>((dims.x + 1) / 2) * static_cast<double>((dims.y + 1) / 2) *
+                       static_cast<double>(b.z + 2) * ts;
+  const Dims3 g = layout.grid(layout.levels() - 1);
+  const double results = static_cast<double>(g.x) * static_cast<double>(g.y) *
+                         static_cast<double>(layout.voxels_with_apron()) * ts;
+  const double need = slab + pslab + 2 * results + static_cast<double>(size_t{64} << 20);
+  const double half_ram =
+      static_cast<double>(sysconf(_SC_PHYS_PAGES)) * static_cast<double>(sysconf(_SC_PAGESIZE)) / 2;
+  const double limit = static_cast<double>(opt.memory_limit);
+  if (need > limit && !(opt.memory_limit_grows && need <= half_ram)) {
+    const double mib = 1048576.0;
+    const std::string now = opt.memory_limit >= (uint64_t{1} << 20)
+                                ? std::to_string(opt.memory_limit >> 20) + " MiB"
+                                : std::to_string(opt.memory_limit) + " bytes";
+    char need_text[64];
+    std::snprintf(need_text, sizeof need_text, "%.0f", need / mib);
+    char at_least[64];
+    std::snprintf(at_least, sizeof at_least, "%.0f", std::ceil(need / mib) + 1);
+    return Status::ResourceExhausted(std::string("import needs about ") + need_text +
+                                     " MiB for one slab of blocks; raise --memory (now " + now + ") to at least " +
+                                     at_least + "M");
+  }
+  return static_cast<size_t>(need);
+}
 
 Status check_import_options(const ImportOptions& opt) {
   const Dims3 b = opt.block;

@@ -75,6 +75,11 @@ Status import_volume(const ReaderFactory& open_input, const std::string& out,
 // level, threshold), and with the input's info, that the output is not an input, the
 // scaling is usable and the tree fits NodeId. InvalidArgument naming the problem.
 Status check_import_options(const ImportOptions& options);
+// The memory an import of a `dims` volume of `dtype` needs (a slab of blocks and the level
+// windows), or ResourceExhausted naming --memory when it needs more than options allow.
+// The import checks it before any work; a caller with a costly input to open (a synth:
+// volume) checks it before opening.
+Result<size_t> check_import_memory(const Dims3& dims, DataType dtype, const ImportOptions& options);
 Status check_import(const ImportOptions& options, const VolumeInfo& info, const std::string& out);
 
 }  // namespace voltree

@@ -140,7 +140,10 @@ int run_import(int argc, char** argv) {
     synth.seed = seed;
     opt.source_name = input + " --type " + dtype_name(synth.dtype) + " --seed " + std::to_string(seed);
     const std::optional<Vec3> spacing_override = raw.spacing;
-    factory = [synth, spacing_override, threads]() -> Result<std::unique_ptr<VolumeReader>> {
+    factory = [synth, spacing_override, threads, opt]() -> Result<std::unique_ptr<VolumeReader>> {
+      // Before the generator, which sets its scale over whole planes (synth:rm:60000^3 grew
+      // to 4 GB with nothing said, then the slab check would have refused it).
+      RETURN_IF_ERROR(check_import_memory(synth.dims, synth.dtype, opt).status());
       return open_synth_reader(synth, threads, spacing_override);
     };
   }

@@ -254,6 +254,19 @@ TEST(ExitCodes, ANegativeTimeStepIsAShortUsageError) {
   EXPECT_LT(r.err.size(), 200u) << r.err;
 }
 
+// A synth: volume too big for the memory is refused before its generator runs (60000^3 grew
+// to 4 GB in 13 s with nothing said: the generator scales itself over whole planes).
+TEST(ExitCodes, AnImportTooBigForTheMemoryIsRefusedAtOnce) {
+  TempDir dir;
+  Ran r = run_captured(dir, voltree_bin() + " import synth:rm:60000x60000x60000 -q -o " + (dir / "huge.voltree"));
+  EXPECT_EQ(r.rc, 1) << r.err;
+  EXPECT_NE(r.err.find("raise --memory"), std::string::npos) << r.err;
+  EXPECT_FALSE(std::filesystem::exists(dir / "huge.voltree"));
+  r = run_captured(dir, voltree_bin() + " import synth:rm:64x64x64 --memory 1K -q -o " + (dir / "small.voltree"));
+  EXPECT_EQ(r.rc, 1) << r.err;
+  EXPECT_NE(r.err.find("(now 1024 bytes)"), std::string::npos) << r.err;
+}
+
 // Thread counts are bounded as voltreed's --workers: -1 was taken as "all cores", and a
 // large count allocated a scratch per thread (--threads 100000: 24 GiB, OOM-killed).
 TEST(ExitCodes, ThreadCountsOutOfRangeAreUsageErrors) {
