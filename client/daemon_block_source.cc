@@ -147,9 +147,16 @@ class DaemonLease final : public Lease {
       --pending_;
       if (e.status != 0) {
         if (first_error_.ok()) {
-          first_error_ = Status::Corruption(cut_[e.index].ToString() +
-                                            " could not be rebuilt (status " +
-                                            std::to_string(e.status) + "; see voltreed's log)");
+          // The daemon's Status code, said in words ("status 3" meant nothing to a user).
+          std::string what;
+          switch (static_cast<Status::Code>(e.status)) {
+            case Status::Code::kCorruption: what = "damaged data"; break;
+            case Status::Code::kIoError: what = "an I/O error"; break;
+            case Status::Code::kNotFound: what = "a missing block"; break;
+            default: what = "error " + std::to_string(e.status); break;
+          }
+          first_error_ = Status::Corruption(cut_[e.index].ToString() + " could not be rebuilt: the daemon met " + what +
+                                            " there (its log says more; voltree verify STORE lists the damaged blocks)");
         }
         continue;
       }

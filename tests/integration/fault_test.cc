@@ -147,6 +147,9 @@ TEST_F(Faults, AStoreErrorIsReportedNotServed) {
   ASSERT_TRUE(lease.ok());
   Status s = (*lease)->wait_all(std::chrono::seconds(30));
   EXPECT_TRUE(s.IsCorruption()) << s.ToString();
+  // In words, with where to look (it said "status 3").
+  EXPECT_NE(s.message().find("the daemon met damaged data there"), std::string::npos) << s.ToString();
+  EXPECT_NE(s.message().find("voltree verify"), std::string::npos) << s.ToString();
   EXPECT_EQ((*lease)->pending(), 0u);
   std::set<uint64_t> served;
   for (const BlockView& v : (*lease)->ready()) served.insert(v.id.raw());
