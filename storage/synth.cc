@@ -531,6 +531,18 @@ Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::s
 
   std::filesystem::path dir = std::filesystem::path(raw_path).parent_path();
   if (dir.empty()) dir = ".";
+  {
+    // Where nothing can be written (a missing folder, /proc), say so, not "0.00 GiB free".
+    const std::string probe = raw_path + ".partial";
+    RETURN_IF_ERROR(remove_stale_partial_file(probe));
+    auto fd = create_exclusive(probe);
+    if (!fd.ok()) {
+      const int err = errno;
+      return Status::IoError("cannot create " + raw_path + ": " + std::strerror(err));
+    }
+    ::close(*fd);
+    ::unlink(probe.c_str());
+  }
   struct statvfs fs;
   if (::statvfs(dir.c_str(), &fs) == 0) {
     const double avail = static_cast<double>(fs.f_bavail) * static_cast<double>(fs.f_frsize);

@@ -327,6 +327,11 @@ TEST(Trust, SynthReplacesOnlyRegularFiles) {
   EXPECT_EQ(r.rc, 0) << r.out;
   r = run("synth noise --dims 8x8x8 -q -o " + q(dir / "ok.raw"));  // a regular file: replaced
   EXPECT_EQ(r.rc, 0) << r.out;
+  // Where no file can be made, that is what is said (it was "needs 0.00 GiB, only 0.00 GiB
+  // free" for /proc), naming the output, not its scratch name.
+  r = run("synth noise --dims 8x8x8 -q -o " + q(dir / "no/such.raw"));
+  EXPECT_EQ(r.rc, 1) << r.out;
+  EXPECT_NE(r.out.find("cannot create " + (dir / "no/such.raw") + ": "), std::string::npos) << r.out;
 }
 
 TEST(Trust, OutputPathChecks) {
