@@ -366,6 +366,14 @@ std::unique_ptr<VolumeReader> make_stream_reader(std::string name, VolumeInfo in
 }
 
 Status apply_header_overrides(const std::string& path, const RawOptions& raw, VolumeInfo& info) {
+  // Options of other formats are refused, not ignored (--header-bytes 100 on a NIfTI was).
+  const std::string format = info.format == "nifti" ? "NIfTI" : info.format == "nrrd" ? "NRRD"
+                             : info.format == "tiff" ? "TIFF" : info.format == "dicom" ? "DICOM" : info.format;
+  if (raw.header_bytes != 0 || raw.big_endian)
+    return Status::InvalidArgument(path + ": --header-bytes and --big-endian are for raw files; this " + format +
+                                   " file says where its voxels start and their byte order");
+  if (!raw.dicom_series.empty() && info.format != "dicom")
+    return Status::InvalidArgument(path + ": --series picks a series of a DICOM folder; this is a " + format + " volume");
   if (raw.dims && !(*raw.dims == info.dims)) {
     return Status::InvalidArgument(path + ": --dims " + raw.dims->ToString() +
                                    " disagree with the header's " + info.dims.ToString());

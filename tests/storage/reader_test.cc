@@ -660,6 +660,21 @@ TEST_F(ReaderTest, NiftiBadInputs) {
   expect_open_error(write("4d.nii", nifti_header(d, 4, 2, 8, 352, false, px, 3) + data + data + data),
                     "a 4-D NIfTI of 3 time steps: `voltree import` makes a time series of it");
   expect_open_error(write("short.nii", std::string(100, '\0')), "ends inside the 348-byte NIfTI-1 header");
+  {
+    // A raw file's options on a NIfTI are refused, not ignored.
+    const std::string ok = write("ok.nii", nifti_header(d, 3, 2, 8, 352, false, px) + data);
+    RawOptions skip;
+    skip.header_bytes = 100;
+    auto r = open_volume(ok, skip);
+    ASSERT_FALSE(r.ok());
+    EXPECT_NE(r.status().message().find("--header-bytes and --big-endian are for raw files; this NIfTI file"),
+              std::string::npos) << r.status().ToString();
+    RawOptions series;
+    series.dicom_series = "1.2.3";
+    r = open_volume(ok, series);
+    ASSERT_FALSE(r.ok());
+    EXPECT_NE(r.status().message().find("--series picks a series of a DICOM folder"), std::string::npos);
+  }
   // A negative or NaN vox_offset: niftiio reads from byte 348, the voxels shifted by the
   // extension bytes; refused instead (found importing ch2 with byte 108 set to -100).
   for (const float off : {-100.0f, std::nanf("")}) {
