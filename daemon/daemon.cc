@@ -111,8 +111,15 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
     dopt.payload_capacity = slot_bytes;
     dopt.lfu.log_factor = o.lfu_log_factor;
     auto disk = DiskTier::Open(dopt);
-    if (!disk.ok()) {
+    if (!disk.ok() && o.disk_required) {
+      return disk.status().WithContext("the disk tier (--disk, --spill-dir) in " + dopt.dir);
+    } else if (!disk.ok()) {
       spdlog::error("disk tier {}: {}; running without one", dopt.dir, disk.status().ToString());
+    } else if ((*disk)->slot_count() == 0 && o.disk_required) {
+      return Status::InvalidArgument("--disk " + std::to_string(o.disk_bytes) + " holds no block of " +
+                                     std::to_string(slot_bytes) + " bytes; give at least " +
+                                     std::to_string(((slot_bytes + 64 + 4095) / 4096 + 1) * 4096) +
+                                     " bytes, or --disk 0 for no disk tier");
     } else {
       p.disk = std::move(disk).value();
       const auto& r = p.disk->scan_report();

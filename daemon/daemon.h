@@ -21,6 +21,9 @@ struct DaemonOptions {
   uint64_t mem_bytes = 0;        // the segment; 0: default_mem_bytes()
   uint64_t disk_bytes = 0;       // the disk tier; 0: none
   std::string spill_dir;         // where the disk tier lives (when disk_bytes > 0)
+  // --disk or --spill-dir given: a disk tier that cannot open is an error at start, not a
+  // logged "running without one" (the default tier still falls back to none).
+  bool disk_required = false;
   int workers = 0;               // 0: one per core
   std::string group;             // grant this group access (segment 0640, socket 0660)
   uint32_t lfu_log_factor = 10;  // lfu.h

@@ -90,6 +90,7 @@ int main(int argc, char** argv) {
   if (!max_output.empty() && !size_option(app, "--max-output", max_output, &o.max_output_total_bytes)) {
     return 2;
   }
+  o.disk_required = !disk.empty() || app.count("--spill-dir") > 0;
   if (disk.empty()) {
     o.disk_bytes = 4 * o.mem_bytes;
   } else if (!size_option(app, "--disk", disk, &o.disk_bytes)) {

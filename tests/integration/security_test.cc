@@ -195,21 +195,40 @@ TEST_F(SocketTrust, ADaemonOfAnotherUserIsNotTrusted) {
 }
 
 // Item 7 through the daemon: a blocks.dat symlink planted in the spill dir used to have its
-// target truncated and formatted. The daemon now runs without a disk tier and says why.
+// target truncated and formatted. The daemon says why it cannot have that disk tier: with
+// --disk or --spill-dir given it does not start (exit 1); with the default tier it runs
+// without one.
 TEST_F(SocketTrust, APlantedSpillFileSymlinkIsNotFollowed) {
   const std::string spill = dir_ / "spill", target = dir_ / "precious";
   ASSERT_EQ(::mkdir(spill.c_str(), 0700), 0);
   { std::ofstream(target) << "do not overwrite"; }
   ASSERT_EQ(::symlink(target.c_str(), (spill + "/blocks.dat").c_str()), 0);
-  DaemonProcess d(dir_, {"--mem", mem_for_slots(100, kCtBlockBytes), "--disk", "16M",
-                         "--spill-dir", spill, store_});
+  auto intact = [&] {
+    std::ifstream f(target);
+    std::stringstream s;
+    s << f.rdbuf();
+    return s.str() == "do not overwrite";
+  };
+  {
+    DaemonProcess d(dir_, {"--mem", mem_for_slots(100, kCtBlockBytes), "--disk", "16M", "--spill-dir", spill, store_});
+    EXPECT_FALSE(d.wait_ready()) << "started without the disk tier it was given";
+    EXPECT_EQ(d.stop(), 1);
+    EXPECT_NE(d.log().find(spill + "/blocks.dat is a symbolic link"), std::string::npos) << d.log();
+    EXPECT_TRUE(intact());
+  }
+  // The default tier's folder ($XDG_CACHE_HOME/voltree/spill) holding the same symlink.
+  const std::string cache = dir_ / "cache";
+  ASSERT_EQ(::mkdir(cache.c_str(), 0700), 0);
+  ASSERT_EQ(::mkdir((cache + "/voltree").c_str(), 0700), 0);
+  ASSERT_EQ(::mkdir((cache + "/voltree/spill").c_str(), 0700), 0);
+  ASSERT_EQ(::symlink(target.c_str(), (cache + "/voltree/spill/blocks.dat").c_str()), 0);
+  ASSERT_EQ(::setenv("XDG_CACHE_HOME", cache.c_str(), 1), 0);
+  DaemonProcess d(dir_, {"--mem", mem_for_slots(100, kCtBlockBytes), store_}, "default");
+  ::unsetenv("XDG_CACHE_HOME");
   ASSERT_TRUE(d.wait_ready());
-  EXPECT_NE(d.log().find(spill + "/blocks.dat is a symbolic link"), std::string::npos) << d.log();
+  EXPECT_NE(d.log().find("blocks.dat is a symbolic link"), std::string::npos) << d.log();
   EXPECT_NE(d.log().find("running without one"), std::string::npos) << d.log();
-  std::ifstream f(target);
-  std::stringstream s;
-  s << f.rdbuf();
-  EXPECT_EQ(s.str(), "do not overwrite");
+  EXPECT_TRUE(intact());
   EXPECT_EQ(d.stop(), 0);
 }
 
