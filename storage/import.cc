@@ -18,6 +18,7 @@
 #include "storage/codec.h"
 #include "storage/haar.h"
 #include "storage/import_parts.h"
+#include "storage/interrupt_cleanup.h"
 #include "storage/node_codec.h"
 #include "storage/output_path.h"
 #include "storage/table_coder.h"
@@ -515,6 +516,7 @@ class TempDir {
     if (!fs::create_directories(path_, ec) || ec)
       return Status::IoError(path_ + ": cannot create: " + (ec ? ec.message() : std::string("exists")));
     created_ = true;
+    guard_ = std::make_unique<RemoveOnInterrupt>(path_);
     return Status::Ok();
   }
   ~TempDir() {
@@ -527,6 +529,7 @@ class TempDir {
  private:
   std::string path_;
   bool created_ = false;
+  std::unique_ptr<RemoveOnInterrupt> guard_;
 };
 
 Quantizer make_quantizer(DataType t, Quantizer::Mode mode, double lo, double hi,

@@ -27,6 +27,7 @@
 #include <nlohmann/json.hpp>
 
 #include "storage/codec.h"
+#include "storage/interrupt_cleanup.h"
 #include "storage/node_summary.h"
 #include "storage/output_path.h"
 #include "storage/pack.h"
@@ -1204,6 +1205,7 @@ struct StoreWriter::Impl {
     if (lock_fd >= 0) ::close(lock_fd);  // after the removal: no second import clears it first
   }
   int lock_fd = -1;  // work_path, flock'ed while this writer builds there
+  std::unique_ptr<RemoveOnInterrupt> interrupt_guard;  // work_path, on Ctrl-C
   Status begin() {
     int rc = mdb_txn_begin(env, nullptr, 0, &txn);
     return mdb_status(rc, "write transaction");
@@ -1339,6 +1341,7 @@ Result<std::unique_ptr<StoreWriter>> StoreWriter::Create(const std::string& path
   if (!fs::create_directories(partial, ec) || ec)
     return Status::IoError(partial + ": " + (ec ? ec.message() : "cannot create"));
   im.work_path = partial;  // from here on, the writer's to remove
+  im.interrupt_guard = std::make_unique<RemoveOnInterrupt>(partial);
   ASSIGN_OR_RETURN(im.lock_fd, lock_partial_store(partial, path));
   // NOSYNC while building: the store only becomes valid after the final sync and rename.
   if (im.packed()) {

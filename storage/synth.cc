@@ -27,6 +27,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "storage/interrupt_cleanup.h"
 #include "storage/output_path.h"
 #include "storage/voxel.h"
 
@@ -559,6 +560,7 @@ Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::s
   const std::string partial = raw_path + ".partial";
   RETURN_IF_ERROR(remove_stale_partial_file(partial));
   ASSIGN_OR_RETURN(int fd, create_exclusive(partial));
+  RemoveOnInterrupt interrupt_guard(partial);
 
   int threads = write.threads > 0 ? write.threads : static_cast<int>(std::thread::hardware_concurrency());
   threads = static_cast<int>(std::clamp<int64_t>(threads, 1, d.z));

@@ -8,6 +8,7 @@
 
 #include "cli/cli.h"
 #include "storage/block_source.h"
+#include "storage/interrupt_cleanup.h"
 #include "storage/output_path.h"
 #include "storage/reconstruct.h"
 #include "storage/store.h"
@@ -57,6 +58,7 @@ int run_export(int argc, char** argv) {
   if (!ok.ok()) return fail("export", ok);
   auto fd = create_exclusive(partial);
   if (!fd.ok()) return fail("export", fd.status());
+  RemoveOnInterrupt interrupt_guard(partial);
   FILE* fp = ::fdopen(*fd, "wb");
   if (!fp) {
     ::close(*fd);

@@ -6,6 +6,7 @@
 #include <string>
 
 #include "cli/cli.h"
+#include "storage/interrupt_cleanup.h"
 #include "tools/command.h"
 
 namespace {
@@ -22,6 +23,8 @@ void usage(FILE* f) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  // A command interrupted (Ctrl-C, SIGTERM) leaves no scratch output behind.
+  voltree::install_interrupt_cleanup();
   // `voltree help COMMAND` is `voltree COMMAND --help`.
   std::string help_flag = "--help";
   if (argc == 3 && !std::strcmp(argv[1], "help")) {

@@ -3,11 +3,17 @@
 // `voltree` and over voltreed; a command missing from the table fails the test.
 #include <gtest/gtest.h>
 
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <chrono>
+#include <csignal>
 #include <filesystem>
 #include <regex>
 #include <set>
 #include <sstream>
+#include <thread>
 
 #include "integration/daemon_harness.h"
 #include "storage/store.h"
@@ -265,6 +271,60 @@ TEST(ExitCodes, AnImportTooBigForTheMemoryIsRefusedAtOnce) {
   r = run_captured(dir, voltree_bin() + " import synth:rm:64x64x64 --memory 1K -q -o " + (dir / "small.voltree"));
   EXPECT_EQ(r.rc, 1) << r.err;
   EXPECT_NE(r.err.find("(now 1024 bytes)"), std::string::npos) << r.err;
+}
+
+// Ctrl-C (SIGINT) or SIGTERM in the middle of an import or a synth leaves no scratch output
+// (STORE.partial/, STORE.levels/, OUT.partial: 47-170 MB of them were left), and the
+// command still ends by the signal (the shell's 130 or 143).
+TEST(Interrupt, AnInterruptedCommandLeavesNoScratchOutput) {
+  TempDir dir;
+  struct Case {
+    std::vector<std::string> args;
+    std::string out;
+    int sig;
+  };
+  const std::vector<Case> cases = {
+      {{"import", "-q", "--threads", "1", "synth:rm:768x768x768"}, dir / "s.voltree", SIGINT},
+      {{"synth", "rm", "--dims", "768x768x768", "--threads", "1", "-q"}, dir / "v.raw", SIGTERM}};
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.args[0]);
+    const pid_t pid = ::fork();
+    if (pid == 0) {
+      ::signal(SIGINT, SIG_DFL);  // whatever the test runner left: a background job ignores it
+      ::signal(SIGTERM, SIG_DFL);
+      std::vector<std::string> a = {voltree_bin()};
+      a.insert(a.end(), c.args.begin(), c.args.end());
+      a.push_back("-o");
+      a.push_back(c.out);
+      std::vector<char*> argv;
+      for (auto& x : a) argv.push_back(x.data());
+      argv.push_back(nullptr);
+      ::execv(argv[0], argv.data());
+      ::_exit(127);
+    }
+    ASSERT_GT(pid, 0);
+    // Until its scratch output is there (a few hundred ms: a 768^3 volume takes seconds).
+    auto scratch = [&] {
+      std::vector<std::string> left;
+      for (const auto& e : std::filesystem::directory_iterator(dir.path()))
+        if (e.path().filename().string().rfind(std::filesystem::path(c.out).filename().string(), 0) == 0)
+          left.push_back(e.path().filename().string());
+      return left;
+    };
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+    while (scratch().empty() && std::chrono::steady_clock::now() < deadline)
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+    ASSERT_FALSE(scratch().empty()) << "no scratch output appeared";
+    ::kill(pid, c.sig);
+    int st = 0;
+    ASSERT_EQ(::waitpid(pid, &st, 0), pid);
+    if (WIFEXITED(st) && WEXITSTATUS(st) == 0) {
+      GTEST_SKIP() << "the command finished before the signal: nothing to clear";
+    }
+    EXPECT_TRUE(WIFSIGNALED(st) && WTERMSIG(st) == c.sig) << "status " << st;
+    EXPECT_EQ(scratch(), std::vector<std::string>{}) << "left behind";
+  }
 }
 
 // Thread counts are bounded as voltreed's --workers: -1 was taken as "all cores", and a
