@@ -49,7 +49,8 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
       o.socket_path.empty() ? client::wire::default_socket_path() : o.socket_path;
   // Before anything connects to it: a socket in another user's directory may be theirs.
   RETURN_IF_ERROR(check_socket_dir(socket));
-  if (socket_in_use(socket)) return Status::Unavailable("another voltreed is serving " + socket);
+  if (socket_in_use(socket)) return Status::Unavailable(socket + " is taken: a program listens on it (another voltreed, or not a "
+                                                 "voltreed at all); stop it or give another --socket");
   std::unique_ptr<Daemon> d(new Daemon());
   d->parts_ = std::make_unique<Parts>();
   Parts& p = *d->parts_;

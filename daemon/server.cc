@@ -137,7 +137,8 @@ Status Server::listen() {
   struct stat st;
   if (::lstat(path.c_str(), &st) == 0) {
     if (!S_ISSOCK(st.st_mode)) return Status::IoError(path + " exists and is not a socket");
-    if (answers(addr)) return Status::Unavailable("another voltreed is serving " + path);
+    if (answers(addr)) return Status::Unavailable(path + " is taken: a program listens on it (another voltreed, or not a "
+                                                 "voltreed at all); stop it or give another --socket");
     ::unlink(path.c_str());  // stale: its daemon died
   }
   listen_fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);

@@ -177,7 +177,7 @@ TEST(Tools, ErrorsAreOneLineAndUsageErrorsExitTwo) {
                     " 2>&1",
                 &rc);
   EXPECT_EQ(rc, 1) << out;
-  EXPECT_NE(out.find("another voltreed"), std::string::npos) << out;
+  EXPECT_NE(out.find("is taken: a program listens on it (another voltreed"), std::string::npos) << out;
   EXPECT_TRUE(d.running());
   EXPECT_TRUE(client::Client::Connect(d.socket()).ok());
   out = capture(voltree_bin() + " warm --help", &rc);
