@@ -246,7 +246,7 @@ namespace {
 // A folder of numbered slices whose numbers skip (s002 then s005): the missing planes would
 // go unnoticed and the stack's depth be wrong. Names of one pattern (the same text around
 // their last number) are checked; the step is the smallest between neighbours (1, or 2
-// for every other slice). Ok for names of mixed patterns.
+// for every other slice). Ok for names of mixed patterns or of repeated numbers.
 Status check_numbering(const std::string& folder, const std::vector<std::string>& sorted) {
   if (sorted.size() < 3) return Status::Ok();
   struct Numbered {
@@ -267,9 +267,9 @@ Status check_numbering(const std::string& folder, const std::vector<std::string>
   }
   uint64_t step = UINT64_MAX;
   for (size_t i = 1; i < v.size(); ++i) {
-    if (v[i].n == v[i - 1].n)
-      return Status::InvalidArgument(folder + ": " + v[i - 1].name + " and " + v[i].name +
-                                     " have the same slice number; keep one of them");
+    // Two names with one number (scan_001_v2, scan_002_v2: the last number is not the
+    // slice's; or s01 and s1): not a numbering this can judge.
+    if (v[i].n == v[i - 1].n) return Status::Ok();
     step = std::min(step, v[i].n - v[i - 1].n);
   }
   for (size_t i = 1; i < v.size(); ++i) {

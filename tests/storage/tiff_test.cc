@@ -212,6 +212,16 @@ TEST_F(TiffStack, AFolderWhoseNumbersSkipIsRefused) {
   auto e = open_volume(path("even"), RawOptions{});
   ASSERT_TRUE(e.ok()) << e.status().ToString();
   EXPECT_EQ((*e)->info().dims.z, 4);
+  // A last number that is not the slice's (the same in every name) says nothing.
+  fs::create_directories(path("v2"));
+  for (int i = 0; i < 4; ++i) {
+    char name[32];
+    std::snprintf(name, sizeof name, "s%03d_v2.tif", 3 * i);
+    write_tiff(path("v2/") + name, bytes(u16_), TiffSpec(16, SAMPLEFORMAT_UINT, COMPRESSION_NONE), i, i + 1);
+  }
+  auto v2 = open_volume(path("v2"), RawOptions{});
+  ASSERT_TRUE(v2.ok()) << v2.status().ToString();
+  EXPECT_EQ((*v2)->info().dims.z, 4);
 }
 
 TEST_F(TiffStack, ImageJSpacingIsUsedInMillimetres) {
