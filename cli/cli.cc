@@ -1,6 +1,7 @@
 #include "cli/cli.h"
 
 #include <cstdio>
+#include <regex>
 #include <string>
 
 #include "storage/store.h"
@@ -25,6 +26,30 @@ CLI::Validator NonEmptyPath() {
                         "");
 }
 
+namespace {
+// CLI11's wording of a few usage errors, said plainly: "--size: At Most 1 required but
+// received 2", "The following argument was not expected: b", and a range up to DBL_MAX
+// written out in 309 digits (--seed -1).
+std::string plain(const std::string& m) {
+  std::smatch g;
+  static const std::regex twice(R"(^(.*): At Most (\d+) required but received (\d+)$)");
+  if (std::regex_match(m, g, twice)) return g[1].str() + " given " + g[3].str() + " times; give it " +
+                                            (g[2].str() == "1" ? std::string("once") : "at most " + g[2].str() + " times");
+  static const std::regex extra(R"(^The following arguments? (?:was|were) not expected: (.*)$)");
+  if (std::regex_match(m, g, extra)) return "unexpected argument " + g[1].str();
+  static const std::regex huge(R"(^(.*)Value (\S+) not in range (\S+) to \d{30,}\S*$)");
+  if (std::regex_match(m, g, huge)) {
+    std::string low = g[3].str();
+    if (low.find('.') != std::string::npos) {  // "0.000000" -> "0"
+      while (!low.empty() && low.back() == '0') low.pop_back();
+      if (!low.empty() && low.back() == '.') low.pop_back();
+    }
+    return g[1].str() + g[2].str() + " is below " + low;
+  }
+  return m;
+}
+}  // namespace
+
 std::optional<int> parse(CLI::App& app, int argc, char** argv) {
   if (app.get_name().empty() && argc > 0) app.name(argv[0]);
   app.set_version_flag("--version", std::string(app.get_name()) + " " + version());
@@ -46,7 +71,7 @@ std::optional<int> parse(CLI::App& app, int argc, char** argv) {
     if (!extras.empty() && extras.front().rfind("-", 0) == 0) {
       return usage_error(app, "unknown option " + extras.front());
     }
-    return usage_error(app, e.what());
+    return usage_error(app, plain(e.what()));
   }
   return std::nullopt;
 }

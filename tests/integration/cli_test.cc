@@ -345,6 +345,26 @@ TEST(ExitCodes, ThreadCountsOutOfRangeAreUsageErrors) {
 
 // The range import --help gives for --zstd-level is the one it takes (it said 1..19 and
 // took 1..22).
+// Usage errors in plain words, not CLI11's: an option given twice, an argument too many,
+// a lower bound (the upper one was DBL_MAX in 309 digits).
+TEST(Help, UsageErrorsArePlainlySaid) {
+  TempDir dir;
+  struct Case {
+    std::string args, want;
+  };
+  const std::vector<Case> cases = {
+      {"render " + testing_daemon::ct_store(32) + " --size 8x8 --size 9x9 -o " + (dir / "x.png"),
+       "--size given 2 times; give it once"},
+      {"info a b", "unexpected argument b"},
+      {"synth rm --dims 8x8x8 --seed -1 -o " + (dir / "s.raw"), "--seed: -1 is below 0"}};
+  for (const Case& c : cases) {
+    Ran r = run_captured(dir, voltree_bin() + " " + c.args);
+    EXPECT_EQ(r.rc, 2) << c.args;
+    EXPECT_NE(r.err.find(c.want), std::string::npos) << c.args << ": " << r.err;
+    EXPECT_LT(r.err.size(), 300u) << r.err;
+  }
+}
+
 // `voltree help COMMAND` is the command's --help (it printed the list of commands); an
 // unknown one is a usage error.
 TEST(Help, HelpCommandIsTheCommandsHelp) {
