@@ -74,6 +74,9 @@ struct ReplayStep {
 
 // "AZ,EL,ZOOM [BUDGET] [tf=NAME] [time=T] [hold=MS]" per line; blank lines and '#' comments are skipped.
 Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec))
+    return Status::InvalidArgument("--replay: " + path + " is a folder; give a file of steps, one a line");
   std::ifstream in(path);
   if (!in) return Status::NotFound("--replay: cannot open " + path);
   std::vector<ReplayStep> steps;
@@ -88,6 +91,11 @@ Result<std::vector<ReplayStep>> read_replay(const std::string& path) {
     ++number;
     const size_t hash = line.find('#');
     if (hash != std::string::npos) line.erase(hash);
+    // A binary file's bytes are not echoed back to the terminal.
+    for (unsigned char ch : line)
+      if (ch < 0x20 && ch != '\t' && ch != '\r')
+        return Status::InvalidArgument("--replay: " + path + ":" + std::to_string(number) +
+                                       " is not text (a binary file?); give a file of steps, one a line");
     std::istringstream words(line);
     std::string view_text;
     if (!(words >> view_text)) continue;

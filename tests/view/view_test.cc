@@ -624,6 +624,23 @@ TEST(View, AReplaysUnknownTransferFunctionFailsAtItsLineBeforeTheWindowOpens) {
   EXPECT_EQ(e.find("xvfb-run"), std::string::npos) << e;
 }
 
+// A folder or a binary file given as --replay is said to be one, its bytes not echoed.
+TEST(View, AReplayThatIsNoTextIsAClearError) {
+  TempDir dir;
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  { std::ofstream(dir / "bin.steps", std::ios::binary) << std::string("30,15,1\n\x01\x02PUM\x7f\x03\n", 14); }
+  const std::string err = dir / "err";
+  for (const std::string& replay : {dir.path(), dir / "bin.steps"}) {
+    const int rc = run("env -u DISPLAY -u WAYLAND_DISPLAY " + voltree_bin() + " view " + store + " --replay " +
+                       replay + " > /dev/null 2> " + err);
+    EXPECT_EQ(rc, 1) << replay;
+    const std::string e = slurp(err);
+    EXPECT_NE(e.find(replay == dir.path() ? "is a folder" : "bin.steps:2 is not text"), std::string::npos) << e;
+    EXPECT_EQ(e.find('\x01'), std::string::npos) << e;
+  }
+}
+
 TEST(View, NoDisplayIsAClearError) {
   TempDir dir;
   const std::string store = ct_store(32);
