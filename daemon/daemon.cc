@@ -119,7 +119,7 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
     } else if ((*disk)->slot_count() == 0 && o.disk_required) {
       return Status::InvalidArgument("--disk " + std::to_string(o.disk_bytes) + " holds no block of " +
                                      std::to_string(slot_bytes) + " bytes; give at least " +
-                                     std::to_string(((slot_bytes + 64 + 4095) / 4096 + 1) * 4096) +
+                                     std::to_string((*disk)->slot_offset(1)) +
                                      " bytes, or --disk 0 for no disk tier");
     } else {
       p.disk = std::move(disk).value();
@@ -148,7 +148,7 @@ Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
   copt.decay_seconds = std::max<uint32_t>(o.decay_seconds, 1);
   // workers + 2 on the workers at once keeps a new, more urgent cut from waiting behind an
   // old queue; deeper queues let the workers announce completions together (WorkerPool:
-  // a server round per ~200 us instead of per two rebuilds, 9-13% of the miss path's CPU
+  // a server round per ~200 us instead of per two rebuilds, 9-12% of the miss path's CPU
   // on this VM, docs/BENCHMARKS.md) at the price of up to 6 more rebuilds a worker before
   // such a cut starts. Each one in flight holds a slot and its parent's from the reserve
   // (Server), so a small cache keeps the short queue.

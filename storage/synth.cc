@@ -532,18 +532,22 @@ Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::s
 
   std::filesystem::path dir = std::filesystem::path(raw_path).parent_path();
   if (dir.empty()) dir = ".";
-  {
-    // Where nothing can be written (a missing folder, /proc), say so, not "0.00 GiB free".
-    const std::string probe = raw_path + ".partial";
-    RETURN_IF_ERROR(remove_stale_partial_file(probe));
-    auto fd = create_exclusive(probe);
-    if (!fd.ok()) {
-      const int err = errno;
-      return Status::IoError("cannot create " + raw_path + ": " + std::strerror(err));
-    }
-    ::close(*fd);
-    ::unlink(probe.c_str());
+  // The scratch file first: where nothing can be written (a missing folder, /proc) that is
+  // what is said, not "0.00 GiB free".
+  const std::string partial = raw_path + ".partial";
+  RETURN_IF_ERROR(remove_stale_partial_file(partial));
+  auto created = create_exclusive(partial);
+  if (!created.ok()) {
+    const int err = errno;
+    return Status::IoError("cannot create " + raw_path + ": " + std::strerror(err));
   }
+  const int fd = *created;
+  RemoveOnInterrupt interrupt_guard(partial);
+  auto drop = [&](Status why) {
+    ::close(fd);
+    ::unlink(partial.c_str());
+    return why;
+  };
   struct statvfs fs;
   if (::statvfs(dir.c_str(), &fs) == 0) {
     const double avail = static_cast<double>(fs.f_bavail) * static_cast<double>(fs.f_frsize);
@@ -551,16 +555,14 @@ Result<SynthOutput> write_synth_volume(const SynthOptions& options, const std::s
       char msg[160];
       std::snprintf(msg, sizeof msg, ": needs %.2f GiB, only %.2f GiB free there",
                     static_cast<double>(total) / (1 << 30), avail / (1 << 30));
-      return Status::ResourceExhausted(raw_path + msg);
+      return drop(Status::ResourceExhausted(raw_path + msg));
     }
   }
 
   // After the space check: building the generator can take a plane or two of memory.
-  ASSIGN_OR_RETURN(auto vol, SynthVolume::Create(options));
-  const std::string partial = raw_path + ".partial";
-  RETURN_IF_ERROR(remove_stale_partial_file(partial));
-  ASSIGN_OR_RETURN(int fd, create_exclusive(partial));
-  RemoveOnInterrupt interrupt_guard(partial);
+  auto made = SynthVolume::Create(options);
+  if (!made.ok()) return drop(made.status());
+  auto vol = std::move(made).value();
 
   int threads = write.threads > 0 ? write.threads : static_cast<int>(std::thread::hardware_concurrency());
   threads = static_cast<int>(std::clamp<int64_t>(threads, 1, d.z));
