@@ -1,11 +1,13 @@
 #include "storage/interrupt_cleanup.h"
 
+#include <fcntl.h>
 #include <signal.h>
-#include <sys/wait.h>
+#include <sys/syscall.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <cerrno>
+#include <cstdint>
 #include <cstring>
 
 namespace voltree {
@@ -20,27 +22,64 @@ struct Slot {
 };
 Slot g_slots[kSlots];
 
-void on_interrupt(int sig) {
-  for (Slot& s : g_slots) {
-    if (s.state.load(std::memory_order_acquire) != 2) continue;
-    // rm -rf in a child: the only async-signal-safe way to remove a folder's contents.
-    const pid_t child = ::fork();
-    if (child == 0) {
-      char rm[] = "/bin/rm", rf[] = "-rf", dd[] = "--";
-      char* argv[] = {rm, rf, dd, s.path, nullptr};
-      char* envp[] = {nullptr};
-      ::execve("/bin/rm", argv, envp);
-      ::_exit(127);
-    }
-    if (child > 0) {
-      int st;
-      while (::waitpid(child, &st, 0) < 0 && errno == EINTR) {
+// The record getdents64 fills: the kernel's layout (glibc's struct dirent64 is the same,
+// but it is declared only under _GNU_SOURCE, and readdir allocates).
+struct LinuxDirent64 {
+  uint64_t d_ino;
+  int64_t d_off;
+  unsigned short d_reclen;
+  unsigned char d_type;
+  char d_name[];
+};
+
+// The scratch trees are shallow (a store folder, a folder of level files); past this depth
+// the rest is left for the next run to clear.
+constexpr int kMaxDepth = 8;
+
+// Removes `name` under the folder `dir` (AT_FDCWD: the working folder), a file or a folder
+// whole, with system calls alone: unlinkat, openat, getdents64, lseek, close. No
+// allocation, no lock and no fork: a handler that forks is stopped by ThreadSanitizer, and
+// rightly, since the child of a process with threads inherits whatever lock one held.
+void remove_tree(int dir, const char* name, int depth) {
+  if (::unlinkat(dir, name, 0) == 0 || errno == ENOENT) return;
+  if (errno != EISDIR && errno != EPERM) return;  // Linux says EISDIR; POSIX allows EPERM
+  if (depth < kMaxDepth) {
+    const int fd = ::openat(dir, name, O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
+    if (fd >= 0) {
+      // Removing while reading could skip entries: read from the start again until a
+      // pass finds nothing to remove.
+      alignas(8) char buf[2048];
+      for (bool found = true; found;) {
+        found = false;
+        if (::lseek(fd, 0, SEEK_SET) != 0) break;
+        for (;;) {
+          const long n = ::syscall(SYS_getdents64, fd, buf, sizeof buf);
+          if (n <= 0) break;
+          for (long off = 0; off < n;) {
+            const auto* e = reinterpret_cast<const LinuxDirent64*>(buf + off);
+            off += e->d_reclen;
+            const char* en = e->d_name;
+            if (en[0] == '.' && (en[1] == 0 || (en[1] == '.' && en[2] == 0))) continue;
+            remove_tree(fd, en, depth + 1);
+            found = true;
+          }
+        }
       }
+      ::close(fd);
     }
   }
+  ::unlinkat(dir, name, AT_REMOVEDIR);
+}
+
+void on_interrupt(int sig) {
+  // ThreadSanitizer delivers the raised signal after the handler returns: leave errno as found.
+  const int saved_errno = errno;
+  for (Slot& s : g_slots)
+    if (s.state.load(std::memory_order_acquire) == 2) remove_tree(AT_FDCWD, s.path, 0);
   // End as the signal would have: the shell sees 130 (SIGINT) or 143 (SIGTERM).
   ::signal(sig, SIG_DFL);
   ::raise(sig);
+  errno = saved_errno;
 }
 
 }  // namespace

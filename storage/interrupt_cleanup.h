@@ -5,9 +5,9 @@
 // then ends the process as the signal would have (exit status 130 or 143). A SIGKILL
 // leaves them, as before: the next run with the same output clears them.
 //
-// The handler uses only async-signal-safe calls (fork, execve of /bin/rm, waitpid, raise),
-// and the registry is a fixed array of slots, so registering takes no lock the handler
-// could wait on.
+// The handler removes them with system calls alone (unlinkat, openat, getdents64, close,
+// raise): no allocation, no lock, no fork. The registry is a fixed array of slots, so
+// registering takes no lock the handler could wait on.
 #pragma once
 
 #include <string>
