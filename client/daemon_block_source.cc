@@ -59,6 +59,7 @@ class DaemonLease final : public Lease {
 
   const std::vector<BlockView>& ready() const override { return views_; }
   size_t pending() const override { return pending_; }
+  const std::vector<NodeId>& failed() const override { return failed_; }
 
   Status add(uint32_t index, uint32_t slot) {
     const SegmentView& seg = client_->segment();
@@ -146,6 +147,7 @@ class DaemonLease final : public Lease {
       }
       --pending_;
       if (e.status != 0) {
+        failed_.push_back(cut_[e.index]);
         if (first_error_.ok()) {
           // The daemon's Status code, said in words ("status 3" meant nothing to a user).
           std::string what;
@@ -176,6 +178,7 @@ class DaemonLease final : public Lease {
   std::vector<wire::ReadyEntry>& scratch_;
   const uint32_t lease_;
   size_t pending_ = 0;
+  std::vector<NodeId> failed_;
   Status first_error_;
 };
 

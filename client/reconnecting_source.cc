@@ -64,6 +64,7 @@ class ReconnectingLease final : public Lease {
 
   const std::vector<BlockView>& ready() const override { return inner_->ready(); }
   size_t pending() const override { return inner_->pending(); }
+  const std::vector<NodeId>& failed() const override { return inner_->failed(); }
   Status check() const override { return inner_->check(); }
 
   Result<size_t> poll() override {

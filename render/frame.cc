@@ -77,6 +77,8 @@ Status FramePipeline::set_store(const Store& store, BlockSource& source, std::un
   leases_.clear();
   lease_cut_.clear();
   gpu_stand_ins_.clear();
+  damaged_.clear();
+  damage_ = Status::Ok();
   base_lease_.reset();
   coarse_lease_.reset();
   coarse_asked_ = false;
@@ -261,9 +263,11 @@ Status FramePipeline::ensure_opacity_volume() {
   const Layout& layout = geometry_.layout;
   const int vlevel = default_visibility_level(layout);
   ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source_->acquire(layout.level_nodes(vlevel)));
-  RETURN_IF_ERROR(lease->wait_all(options_.wait));
+  RETURN_IF_ERROR(take_damage(*lease, lease->wait_all(options_.wait)));
+  // A damaged block of the level is taken as transparent there: the estimate sees through it.
   ASSIGN_OR_RETURN(OpacityVolume volume,
-                   make_opacity_volume(layout, geometry_.spacing, vlevel, lease->ready(), tf_tables_));
+                   make_opacity_volume(layout, geometry_.spacing, vlevel, lease->ready(), tf_tables_,
+                                       /*missing_transparent=*/!lease->failed().empty()));
   opacity_.emplace(std::move(volume));
   opacity_generation_ = tf_generation_;
   if (!gpu_visibility_) {
@@ -377,10 +381,10 @@ Result<std::vector<BlockView>> FramePipeline::resident_cut(const std::vector<Nod
       base.insert(base.end(), nodes.begin(), nodes.end());
     }
     ASSIGN_OR_RETURN(base_lease_, source_->acquire(base));
-    RETURN_IF_ERROR(base_lease_->wait_all(options_.wait));
+    RETURN_IF_ERROR(take_damage(*base_lease_, base_lease_->wait_all(options_.wait)));
   }
-  if (coarse_lease_) RETURN_IF_ERROR(coarse_lease_->poll().status());
-  for (auto& lease : leases_) RETURN_IF_ERROR(lease->poll().status());
+  if (coarse_lease_) RETURN_IF_ERROR(take_damage(*coarse_lease_, coarse_lease_->poll().status()));
+  for (auto& lease : leases_) RETURN_IF_ERROR(take_damage(*lease, lease->poll().status()));
   if (leases_.empty() || cut != lease_cut_) {
     ASSIGN_OR_RETURN(std::unique_ptr<Lease> lease, source_->acquire(cut));
     report->new_lease = true;
@@ -466,7 +470,36 @@ bool FramePipeline::KeptCut::matches(const FrameRequest& rq) const {
          height == rq.height && budget_fits && reading == rq.reading;
 }
 
-Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, FrameReport* report_out) {
+Status FramePipeline::take_damage(const Lease& lease, Status s, bool* found) {
+  if (found) *found = false;
+  if (s.ok() || !s.IsCorruption() || lease.failed().empty()) return s;
+  if (damage_.ok()) damage_ = s;
+  for (NodeId n : lease.failed()) {
+    if (damaged_.insert(n).second && found) *found = true;
+  }
+  return Status::Ok();
+}
+
+Result<std::vector<NodeId>> FramePipeline::select_cut(const FrameRequest& rq, FrameReport* report) {
+  ASSIGN_OR_RETURN(std::vector<NodeId> chosen, choose_cut(rq, report));
+  return keep_clear_of_damage(chosen, report);
+}
+
+std::vector<NodeId> FramePipeline::keep_clear_of_damage(const std::vector<NodeId>& chosen, FrameReport* report) const {
+  if (damaged_.empty()) return chosen;
+  const Layout& layout = geometry_.layout;
+  DamageAvoided clear = around_damage(layout, chosen, damaged_);
+  report->damaged = clear.replaced + clear.lost;
+  report->blocks_per_level.assign(layout.levels(), 0);
+  report->level = 0;
+  for (NodeId n : clear.cut) {
+    ++report->blocks_per_level[n.level()];
+    report->level = std::max(report->level, n.level());
+  }
+  return std::move(clear.cut);
+}
+
+Result<std::vector<NodeId>> FramePipeline::choose_cut(const FrameRequest& rq, FrameReport* report_out) {
   if (!tf_set_) return Status::InvalidArgument("FramePipeline: no transfer function set");
   if (rq.budget < 0) return Status::InvalidArgument("--budget must be >= 0");
   const Layout& layout = geometry_.layout;
@@ -550,8 +583,8 @@ size_t FramePipeline::stream_batch() const {
 // the renderer's target (premultiplied colour and opacity in floats) carries the
 // compositing and the early ray termination from part to part. The next part is acquired
 // before this one is drawn (a daemon rebuilds it meanwhile), so at most two leases are held.
-Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, bool in_order,
-                                    FrameReport* report) {
+Result<bool> FramePipeline::draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, bool in_order,
+                                          FrameReport* report) {
   // Sorted once: the LOD's cut comes front to back for this eye already (in_order).
   std::vector<NodeId> sorted;
   if (!in_order) sorted = renderer_->front_to_back(camera, cut);
@@ -581,8 +614,13 @@ Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<Node
   }
   for (size_t first = 0; lease; first += batch) {
     const auto t_wait = Clock::now();
-    RETURN_IF_ERROR(lease->wait_all(options_.wait));
+    bool found = false;
+    RETURN_IF_ERROR(take_damage(*lease, lease->wait_all(options_.wait), &found));
     acquire_ms += ms_since(t_wait);
+    if (found) {
+      report->acquire_ms = acquire_ms;
+      return true;  // drawn again around it (render)
+    }
     std::unique_ptr<Lease> next;
     if (order.size() - first > batch) {
       ASSIGN_OR_RETURN(next, acquire_part(first + batch));
@@ -605,7 +643,7 @@ Status FramePipeline::draw_streamed(const Camera& camera, const std::vector<Node
     lease = std::move(next);  // releases the part just drawn
   }
   report->acquire_ms = acquire_ms;
-  return Status::Ok();
+  return false;
 }
 
 Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
@@ -637,18 +675,19 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
   report.draw_height = std::max(1, static_cast<int>(std::lround(rq.height * scale)));
   const Camera draw_camera = geometry_.camera(rq.view, report.draw_width, report.draw_height);
 
-  std::vector<NodeId> cut;
+  std::vector<NodeId> chosen, cut;
   if (rq.single_texture) {
     cut = layout.level_nodes(report.level);
     report.blocks_per_level[report.level] = static_cast<int>(cut.size());
   } else {
-    ASSIGN_OR_RETURN(cut, select_cut(rq, &report));
+    ASSIGN_OR_RETURN(chosen, choose_cut(rq, &report));
+    cut = keep_clear_of_damage(chosen, &report);
   }
   // The LOD's cut is front to back for the selection camera's eye (select_cut); the draw's
   // camera has that eye unless draw_scale's rounding changed the aspect ratio.
   const Vec3 select_eye = geometry_.camera(rq.view, rq.width, rq.height).eye();
   const Vec3& draw_eye = draw_camera.eye();
-  const bool in_order = rq.cut == nullptr && rq.budget > 0 && select_eye.x == draw_eye.x &&
+  bool in_order = rq.cut == nullptr && rq.budget > 0 && select_eye.x == draw_eye.x &&
                         select_eye.y == draw_eye.y && select_eye.z == draw_eye.z;
 
   const auto t_blocks = Clock::now();
@@ -664,7 +703,18 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
     report.acquire_ms = ms_since(t_blocks);
     ASSIGN_OR_RETURN(report.stats, renderer_->draw(draw_camera, drawn));
   } else {
-    RETURN_IF_ERROR(draw_streamed(draw_camera, cut, in_order, &report));
+    // A part that names a damaged block not known before stops the frame: it is drawn again
+    // with that block's parent standing in. Each round learns at least one more block, and
+    // a parent fails only if it is damaged too, so the rounds are bounded by the depth.
+    for (int round = 0;; ++round) {
+      ASSIGN_OR_RETURN(const bool damage_found, draw_streamed(draw_camera, cut, in_order, &report));
+      if (!damage_found) break;
+      if (round >= layout.levels()) return damage_;
+      cut = keep_clear_of_damage(chosen, &report);
+      report.stats = FrameStats{};
+      report.hits = report.requested = report.batches = 0;
+      in_order = false;  // the stand-ins are sorted afresh
+    }
   }
   report.total_ms = ms_since(t_start);
   return report;

@@ -124,6 +124,10 @@ struct FrameReport {
   // lease of the source, 2 × BlockSource::max_batch_blocks() (0: not capped). The viewer
   // says so; `voltree render` streams.
   int64_t budget_capped = 0;
+  // Blocks of the selected cut the frame did not draw themselves because they are damaged
+  // or lie under a damaged block (FramePipeline::damaged): their parents stood in, one level
+  // coarser (or, under a damaged root, nothing).
+  int damaged = 0;
   double render_ms() const { return (stats.upload_seconds + stats.draw_seconds) * 1e3; }
 };
 
@@ -194,8 +198,14 @@ class FramePipeline {
   const TfTables& tf_tables() const { return tf_tables_; }
 
   // One frame. REQUIRES: a transfer function was set. Errors: the source's (a lost daemon:
-  // Unavailable), the error model's, the renderer's.
+  // Unavailable), the error model's, the renderer's. A block the source cannot rebuild
+  // (damaged data: Lease::failed) is no error: it and what lies under it are drawn from the
+  // parent above them, one level coarser, from then on (damaged(), FrameReport::damaged).
   Result<FrameReport> render(const FrameRequest& request);
+  // The blocks the source could not rebuild so far, and the first of them in words (Ok
+  // while there is none): the cuts keep clear of them (render/progressive.h, around_damage).
+  const std::unordered_set<NodeId>& damaged() const { return damaged_; }
+  const Status& damage() const { return damage_; }
   // The cut render() would draw for `request` (front to back for an LOD cut; an explicit
   // request.cut as given), without acquiring or drawing it; fills the report's cut fields
   // (level, blocks_per_level) and its errors, visibility and prioritise times. Sort-last
@@ -243,6 +253,15 @@ class FramePipeline {
   void cancel_error_job();  // stops the job and the warm job, waits (before model_ changes)
   void cancel_warm_job();
   void cancel_job_alone();  // the error job only (a newer TF's replaces it)
+  // select_cut before the damaged blocks are kept clear of.
+  Result<std::vector<NodeId>> choose_cut(const FrameRequest& request, FrameReport* report);
+  // `chosen` with the damaged blocks and what lies under them replaced by the parents above
+  // them (around_damage); the report's damaged, blocks_per_level and level say so.
+  std::vector<NodeId> keep_clear_of_damage(const std::vector<NodeId>& chosen, FrameReport* report) const;
+  // A lease's verdict `s`, with a Corruption of damaged blocks taken in (their ids into
+  // damaged_) rather than returned; *found (if given): whether it named a block not known
+  // to be damaged before.
+  Status take_damage(const Lease& lease, Status s, bool* found = nullptr);
   Status ensure_opacity_volume();
   Status estimate_visibility(const FrameRequest& rq, FrameReport* report);
   bool visibility_reusable(const FrameRequest& rq, const Camera& vcamera) const;
@@ -253,9 +272,11 @@ class FramePipeline {
   // source's max_batch_blocks() and options_.stream_blocks.
   size_t stream_batch() const;
   // A non-progressive frame: the cut acquired and drawn in parts of stream_batch(), front to
-  // back (in_order: `cut` is already, for this camera's eye; else it is sorted here).
-  Status draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, bool in_order,
-                       FrameReport* report);
+  // back (in_order: `cut` is already, for this camera's eye; else it is sorted here). True
+  // when a part named a damaged block not known before: the frame stopped there, to be
+  // drawn again around it.
+  Result<bool> draw_streamed(const Camera& camera, const std::vector<NodeId>& cut, bool in_order,
+                             FrameReport* report);
 
   GlContext* context_ = nullptr;
   const Store* store_ = nullptr;
@@ -358,6 +379,9 @@ class FramePipeline {
   // The blocks of the leases a stall released: drawn from the GPU pool while it holds them
   // and the newest cut is not complete.
   std::unordered_set<NodeId> gpu_stand_ins_;
+  // The blocks the source could not rebuild, and the first failure's words (damaged()).
+  std::unordered_set<NodeId> damaged_;
+  Status damage_;
 };
 
 }  // namespace voltree::render

@@ -79,4 +79,51 @@ StandInCut stand_in_cut(const Layout& layout, const std::vector<NodeId>& cut,
   return out;
 }
 
+DamageAvoided around_damage(const Layout& layout, const std::vector<NodeId>& cut,
+                            const std::unordered_set<NodeId>& damaged) {
+  DamageAvoided out;
+  if (damaged.empty()) {
+    out.cut = cut;
+    return out;
+  }
+  // The entry standing for each node: itself, or the parent of its coarsest damaged
+  // ancestor-or-self (none under a damaged root).
+  std::vector<NodeId> entry(cut.size());
+  std::vector<char> lost(cut.size(), 0);
+  std::unordered_set<NodeId> parents;
+  for (size_t i = 0; i < cut.size(); ++i) {
+    NodeId coarsest;
+    bool under = false;
+    for (NodeId a = cut[i];; a = layout.parent(a)) {
+      if (damaged.contains(a)) coarsest = a, under = true;
+      if (a.level() == 0) break;
+    }
+    if (!under) {
+      entry[i] = cut[i];
+    } else if (coarsest.level() == 0) {
+      lost[i] = 1;
+    } else {
+      entry[i] = layout.parent(coarsest);
+      parents.insert(entry[i]);
+    }
+  }
+  // Keep an entry unless a stand-in parent above it covers it; each stand-in once.
+  std::unordered_set<NodeId> placed;
+  for (size_t i = 0; i < cut.size(); ++i) {
+    if (lost[i]) {
+      ++out.lost;
+      continue;
+    }
+    const NodeId e = entry[i];
+    NodeId cover = e;
+    for (NodeId a = e; a.level() > 0;) {
+      a = layout.parent(a);
+      if (parents.contains(a)) cover = a;
+    }
+    if (cover != cut[i]) ++out.replaced;
+    if (placed.insert(cover).second) out.cut.push_back(cover);
+  }
+  return out;
+}
+
 }  // namespace voltree::render

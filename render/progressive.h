@@ -7,6 +7,7 @@
 #pragma once
 
 #include <unordered_map>
+#include <unordered_set>
 #include <vector>
 
 #include "storage/block_source.h"
@@ -28,5 +29,20 @@ struct StandInCut {
 // The drawable cut for `cut` (non-overlapping nodes) from the `resident` views.
 StandInCut stand_in_cut(const Layout& layout, const std::vector<NodeId>& cut,
                         const std::unordered_map<NodeId, BlockView>& resident);
+
+// A cut that keeps clear of damaged blocks (Lease::failed: blocks the store cannot give
+// back, with everything rebuilt from them). A node of `cut` that is damaged, or lies under a
+// damaged node, is replaced by the parent of the coarsest damaged node above it, which
+// covers its region one level coarser; the cut's other nodes under that parent are then
+// dropped (it covers them). The damaged root has no parent: its region cannot be drawn,
+// and its nodes are dropped. The result is a cut again (non-overlapping), in the order of
+// the first node each entry stands for.
+struct DamageAvoided {
+  std::vector<NodeId> cut;
+  int replaced = 0;  // nodes of the cut dropped for a parent standing in
+  int lost = 0;      // nodes of the cut under a damaged root: not drawn
+};
+DamageAvoided around_damage(const Layout& layout, const std::vector<NodeId>& cut,
+                            const std::unordered_set<NodeId>& damaged);
 
 }  // namespace voltree::render

@@ -100,7 +100,7 @@ Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spac
 
 Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spacing, int level,
                                           const std::vector<BlockView>& views,
-                                          const TfTables& tables) {
+                                          const TfTables& tables, bool missing_transparent) {
   if (level < 0 || level >= layout.levels()) return Status::InvalidArgument("visibility: no such level");
   OpacityVolume v;
   v.level = level;
@@ -142,8 +142,10 @@ Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spac
       }
     }
   }
-  for (float k : v.kappa) {
-    if (k < 0) return Status::InvalidArgument("visibility: the views do not cover the level");
+  for (float& k : v.kappa) {
+    if (k >= 0) continue;
+    if (!missing_transparent) return Status::InvalidArgument("visibility: the views do not cover the level");
+    k = 0;
   }
   return v;
 }

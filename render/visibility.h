@@ -66,9 +66,11 @@ Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spac
                                           const std::vector<BlockView>& views,
                                           const TransferFunction& tf);
 // The same from the shared sampled transfer function (storage/tf_tables.h).
+// missing_transparent: a node of the level with no view (a damaged block, Lease::failed) is
+// taken as fully transparent rather than an error.
 Result<OpacityVolume> make_opacity_volume(const Layout& layout, const Vec3& spacing, int level,
                                           const std::vector<BlockView>& views,
-                                          const TfTables& tables);
+                                          const TfTables& tables, bool missing_transparent = false);
 
 enum class SatMethod {
   kDoubling,  // the paper's 2·log2(n) passes: T_i(x) = T_{i-1}(x) + T_{i-1}(x − 2^{i−1})

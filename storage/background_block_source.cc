@@ -15,7 +15,9 @@ struct Job {
   size_t next = 0;                           // first block not handed to the inner source
   std::vector<std::unique_ptr<Lease>> held;  // the inner leases: they pin what arrived
   std::vector<BlockView> arrived;            // not yet taken in by poll()
-  size_t delivered = 0;                      // blocks fetched so far
+  size_t delivered = 0;                      // blocks fetched or failed so far
+  std::vector<NodeId> failed;                // blocks the inner source could not rebuild
+  Status first_failure = Status::Ok();       // the first of them, in words
   Status error = Status::Ok();
   bool cancelled = false;
 };
@@ -36,7 +38,8 @@ class BackgroundLease final : public Lease {
     job_->cancelled = true;
   }
   const std::vector<BlockView>& ready() const override { return ready_; }
-  size_t pending() const override { return job_->cut.size() - ready_.size(); }
+  size_t pending() const override { return job_->cut.size() - ready_.size() - failed_.size(); }
+  const std::vector<NodeId>& failed() const override { return failed_; }
   Result<size_t> poll() override {
     std::lock_guard<std::mutex> lock(shared_->mu);
     return take_locked();
@@ -47,9 +50,9 @@ class BackgroundLease final : public Lease {
       return !job_->error.ok() || job_->delivered == job_->cut.size();
     });
     RETURN_IF_ERROR(job_->error);
-    take_locked().value();
+    (void)take_locked();  // a damaged block's Corruption comes after the timeout's verdict
     if (!done) return Status::Unavailable("blocks not ready within the timeout");
-    return Status::Ok();
+    return job_->first_failure;
   }
 
  private:
@@ -59,11 +62,14 @@ class BackgroundLease final : public Lease {
     const size_t n = job_->arrived.size();
     ready_.insert(ready_.end(), job_->arrived.begin(), job_->arrived.end());
     job_->arrived.clear();
+    failed_ = job_->failed;
+    RETURN_IF_ERROR(job_->first_failure);
     return n;
   }
   std::shared_ptr<Shared> shared_;
   std::shared_ptr<Job> job_;
   std::vector<BlockView> ready_;
+  std::vector<NodeId> failed_;
 };
 
 class BackgroundSource final : public BlockSource {
@@ -121,7 +127,10 @@ class BackgroundSource final : public BlockSource {
       } else if (!job->cancelled) {
         const std::vector<BlockView>& views = (*lease)->ready();
         job->arrived.insert(job->arrived.end(), views.begin(), views.end());
-        job->delivered += views.size();
+        const std::vector<NodeId>& failed = (*lease)->failed();
+        if (!failed.empty() && job->first_failure.ok()) job->first_failure = (*lease)->wait_all(std::chrono::milliseconds(0));
+        job->failed.insert(job->failed.end(), failed.begin(), failed.end());
+        job->delivered += views.size() + failed.size();
         job->held.push_back(std::move(lease).value());
       }
       shared_->changed.notify_all();

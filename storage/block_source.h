@@ -64,9 +64,18 @@ class Lease {
   virtual ~Lease() = default;
   // Views of the blocks ready so far, in no particular order.
   virtual const std::vector<BlockView>& ready() const = 0;
-  // Blocks asked for and not ready yet.
+  // Blocks asked for and neither ready nor failed yet.
   virtual size_t pending() const = 0;
-  // Waits until every block is ready or the timeout passes (Unavailable then).
+  // Blocks of the cut that cannot be rebuilt: damaged data in the store at the block or at
+  // an ancestor it is rebuilt from (`voltree verify` lists them). They are never handed
+  // out; the rest of the cut is. wait_all and poll report the first of them as Corruption
+  // once it is known (and on every call after), so a caller that can do without them takes
+  // ready() and failed() after that Corruption (render/frame.h draws their parents).
+  virtual const std::vector<NodeId>& failed() const {
+    static const std::vector<NodeId> kNone;
+    return kNone;
+  }
+  // Waits until no block is pending or the timeout passes (Unavailable then).
   virtual Status wait_all(std::chrono::milliseconds timeout) = 0;
   // Takes in what became ready since the last call without blocking; returns how many.
   virtual Result<size_t> poll() = 0;
@@ -81,7 +90,8 @@ class BlockSource {
   virtual ~BlockSource() = default;
   // Acquires the blocks of a cut, most important first (the order is the priority).
   // Non-blocking: resident blocks are ready at once, the rest are rebuilt in that order.
-  // Errors: InvalidArgument for an id not in the store.
+  // Errors: InvalidArgument for an id not in the store. A damaged block is not an error of
+  // the acquire: the lease reports it (Lease::failed).
   virtual Result<std::unique_ptr<Lease>> acquire(const std::vector<NodeId>& cut) = 0;
   // Publishes the viewer's current per-node visibility (daemon: prefetch hints). The
   // local source ignores it.

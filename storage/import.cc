@@ -623,6 +623,7 @@ Status measure_lossy_error(const ReaderFactory& open_input, const std::string& p
     for (int64_t y = 0; y < g.y; ++y)
       for (int64_t x = 0; x < g.x; ++x) cut.push_back(NodeId::Make(L.leaf_level(), x, y, bz));
     ASSIGN_OR_RETURN(auto lease, source->acquire(cut));
+    RETURN_IF_ERROR(lease->wait_all(std::chrono::milliseconds(0)));  // the local source's are whole, or damaged
     for (const BlockView& v : lease->ready()) {
       const Box3 t = L.valid_tile(v.id);
       const T* vox = static_cast<const T*>(v.voxels);

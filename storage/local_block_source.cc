@@ -16,17 +16,27 @@ class LocalSource;
 
 class LocalLease final : public Lease {
  public:
-  LocalLease(std::vector<BlockView> views, std::vector<std::shared_ptr<std::vector<char>>> hold)
-      : views_(std::move(views)), hold_(std::move(hold)) {}
+  LocalLease(std::vector<BlockView> views, std::vector<std::shared_ptr<std::vector<char>>> hold,
+             std::vector<NodeId> failed, Status first_failure)
+      : views_(std::move(views)),
+        hold_(std::move(hold)),
+        failed_(std::move(failed)),
+        first_failure_(std::move(first_failure)) {}
   const std::vector<BlockView>& ready() const override { return views_; }
   size_t pending() const override { return 0; }
-  Status wait_all(std::chrono::milliseconds) override { return Status::Ok(); }
-  Result<size_t> poll() override { return size_t{0}; }
+  const std::vector<NodeId>& failed() const override { return failed_; }
+  Status wait_all(std::chrono::milliseconds) override { return first_failure_; }
+  Result<size_t> poll() override {
+    if (!first_failure_.ok()) return first_failure_;
+    return size_t{0};
+  }
 
  private:
   std::vector<BlockView> views_;
   // Shared ownership pins the buffers: eviction from the cache never frees a leased block.
   std::vector<std::shared_ptr<std::vector<char>>> hold_;
+  std::vector<NodeId> failed_;
+  Status first_failure_;
 };
 
 class LocalSource final : public BlockSource {
@@ -46,9 +56,20 @@ class LocalSource final : public BlockSource {
     views.reserve(cut.size());
     hold.reserve(cut.size());
     std::lock_guard<std::mutex> lock(mu_);
+    std::vector<NodeId> failed;
+    Status first_failure;
     for (NodeId n : cut) {
       if (!layout.exists(n)) return Status::InvalidArgument(n.ToString() + ": not in the store");
-      ASSIGN_OR_RETURN(auto buf, get(n));
+      auto got = get(n);
+      if (!got.ok() && got.status().IsCorruption()) {
+        // Damaged data at n or an ancestor: the lease says so, and serves the rest.
+        if (first_failure.ok())
+          first_failure = Status::Corruption(n.ToString() + " could not be rebuilt: " + got.status().message() +
+                                             " (voltree verify STORE lists the damaged blocks)");
+        failed.push_back(n);
+        continue;
+      }
+      ASSIGN_OR_RETURN(auto buf, std::move(got));
       BlockView v;
       v.id = n;
       v.voxels = buf->data();
@@ -59,7 +80,8 @@ class LocalSource final : public BlockSource {
       views.push_back(v);
       hold.push_back(std::move(buf));
     }
-    return std::unique_ptr<Lease>(new LocalLease(std::move(views), std::move(hold)));
+    return std::unique_ptr<Lease>(
+        new LocalLease(std::move(views), std::move(hold), std::move(failed), std::move(first_failure)));
   }
 
  private:

@@ -1,6 +1,7 @@
 // voltree export: a store -> raw voxels at one level (default: full resolution, which is
 // bit-identical to the imported volume).
 #include <CLI/CLI.hpp>
+#include <chrono>
 #include <cstdio>
 #include <cstring>
 #include <limits>
@@ -79,9 +80,11 @@ int run_export(int argc, char** argv) {
     for (int64_t by = 0; by < g.y; ++by)
       for (int64_t bx = 0; bx < g.x; ++bx) cut.push_back(NodeId::Make(level, bx, by, bz));
     auto lease = source->acquire(cut);
-    if (!lease.ok()) {
+    // A damaged block is not served (Lease::failed): the export stops rather than write zeros.
+    const Status got = lease.ok() ? (*lease)->wait_all(std::chrono::milliseconds(0)) : lease.status();
+    if (!got.ok()) {
       std::fclose(fp);
-      return fail("export", lease.status());
+      return fail("export", got);
     }
     const int64_t z0 = bz * b.z, nz = std::min(b.z, d.z - z0);
     for (const BlockView& v : (*lease)->ready()) {

@@ -74,6 +74,9 @@ int run_render(int argc, char** argv) {
   auto frame = (*pipeline)->render(request);
   bar.finish();
   if (!frame.ok()) return fail("render", frame.status());
+  // Damaged blocks are drawn around, not fatal: say which and where to look.
+  if (const std::string damage = damage_warning(**pipeline, store_path); !damage.empty())
+    std::fprintf(stderr, "voltree render: warning: %s\n", damage.c_str());
   // The pass reads every table of the store: on a large one, say how to skip it next time.
   if (pass_nodes >= 100000 && !flags.json)
     std::fprintf(stderr,

@@ -46,6 +46,7 @@
 #include "storage/transfer_function.h"
 #include "tools/command.h"
 #include "tools/reading_options.h"
+#include "tools/render_json.h"
 #include "tools/render_options.h"
 #include "tools/view_schedule.h"
 #include "tools/view_tf.h"
@@ -303,6 +304,8 @@ nlohmann::json frame_json(int64_t frame, int step, const Viewer& v, int width, i
                    {"uploaded", r.stats.uploaded},
                    {"draw_calls", r.stats.draw_calls},
                    {"budget_capped", r.budget_capped},  // 0: the cut as asked
+                   {"damaged", r.damaged},              // cut blocks drawn by a parent: damaged data
+                   {"damaged", r.damaged},              // cut blocks drawn by a parent: damaged data
                    {"errors_ms", r.errors_ms},
                    {"visibility_ms", r.visibility_ms},
                    {"prioritise_ms", r.prioritise_ms},
@@ -567,6 +570,7 @@ int run_view(int argc, char** argv) {
   render::FrameReport last;
   bool have_frame = false;
   bool capped_said = false;  // the capped cut told on stdout
+  size_t damage_said = 0;    // the damaged blocks told on stderr so far
   int64_t frames = 0;
   int shots = 0, window_shots = 0;
   size_t step = 0;
@@ -841,6 +845,10 @@ int run_view(int argc, char** argv) {
       if (!report.ok()) return fail("view", report.status());
       if (report->errors_pending && !last.errors_pending) pending_since = Clock::now();
       last = *report;
+      if (pipeline.damaged().size() > damage_said) {  // as more is found: a new region drawn coarser
+        std::fprintf(stderr, "voltree view: warning: %s\n", damage_warning(pipeline, store_path).c_str());
+        damage_said = pipeline.damaged().size();
+      }
       if (last.budget_capped > 0 && !capped_said) {  // once: the panel shows it on every frame
         std::printf("voltree view: the cut is capped at %lld blocks, what one lease of %s holds; "
                     "`voltree render` streams larger cuts\n",

@@ -40,6 +40,7 @@ nlohmann::json render_json(const RenderJsonInput& in) {
                         {"uploaded", r.stats.uploaded},
                         {"draw_calls", r.stats.draw_calls},
                         {"batches", r.batches},           // leases the cut was streamed in
+                        {"damaged", r.damaged},           // cut blocks drawn by a parent: damaged data
                         {"pool_passes", r.stats.passes},  // brick-pool fills
                         {"acquire_ms", r.acquire_ms},
                         {"upload_ms", r.stats.upload_seconds * 1e3},
@@ -49,6 +50,13 @@ nlohmann::json render_json(const RenderJsonInput& in) {
                         {"source_detail", client::describe_source(*in.source, in.socket)},
                         {"gl_renderer", in.context->renderer()},
                         {"egl_platform", in.context->platform()}};
+}
+
+std::string damage_warning(const render::FramePipeline& pipeline, const std::string& store_path) {
+  const size_t n = pipeline.damaged().size();
+  if (n == 0) return "";
+  return std::to_string(n) + (n == 1 ? " block" : " blocks") + " of " + store_path +
+         (n == 1 ? " is" : " are") + " drawn by the block above, one level coarser: " + pipeline.damage().message();
 }
 
 }  // namespace voltree::tools

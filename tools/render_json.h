@@ -25,4 +25,8 @@ struct RenderJsonInput {
 
 nlohmann::json render_json(const RenderJsonInput& in);
 
+// What a command that drew `store_path` says of the blocks it could not rebuild
+// (FramePipeline::damaged), in one line; "" when there were none.
+std::string damage_warning(const render::FramePipeline& pipeline, const std::string& store_path);
+
 }  // namespace voltree::tools

@@ -192,5 +192,81 @@ TEST(Verify, ADamagedInnerNodeLosesItsSubtreeAndClampsItsNeighbours) {
   EXPECT_NE(out.find(std::to_string(lost.size()) + " nodes cannot be rebuilt"), std::string::npos) << out;
 }
 
+// A damaged block does not stop `voltree render` (it refused the whole store before): the
+// block is drawn by its parent, one level coarser, with or without a daemon, and the command
+// says which block and where to look.
+TEST(Verify, RenderDrawsADamagedBlockFromItsParent) {
+  const std::string store = ct_store(32);
+  ASSERT_FALSE(store.empty());
+  TempDir dir;
+  const std::string copy = dir / "ct.voltree";
+  NodeId victim;
+  ASSERT_TRUE(damaged_copy(copy, -1, &victim));
+  const std::string args = " --tf ct-bone --budget 0 --size 128x128 --json -o ";
+  struct Ran {
+    int rc = 0;
+    nlohmann::json j;
+    std::string err;
+  };
+  auto render = [&](const std::string& s, const std::string& socket, const std::string& png) {
+    Ran r;
+    const std::string err_file = dir / (png + ".err");
+    // No --socket: the default, which is none here (VOLTREE_SOCKET), means local reconstruction.
+    const std::string where = socket.empty() ? "VOLTREE_SOCKET=" + (dir / "none.sock") + " " : "";
+    const std::string to = socket.empty() ? "" : " --socket " + socket;
+    const std::string out =
+        capture(where + voltree_bin() + " render " + s + to + args + (dir / png) + " 2>" + err_file, &r.rc);
+    r.err = read_file(err_file);
+    if (r.rc == 0) r.j = nlohmann::json::parse(out);
+    return r;
+  };
+  const std::string no_daemon;
+  const Ran clean = render(store, no_daemon, "clean.png");
+  ASSERT_EQ(clean.rc, 0) << clean.err;
+  EXPECT_EQ(clean.j["damaged"], 0);
+  EXPECT_EQ(clean.err, "");
+
+  const Ran local = render(copy, no_daemon, "local.png");
+  ASSERT_EQ(local.rc, 0) << local.err;
+  EXPECT_EQ(local.j["source"], "local");
+  // The victim's siblings give way to their parent with it: up to 8 leaves drawn as one.
+  const int replaced = local.j["damaged"].get<int>();
+  EXPECT_GE(replaced, 1);
+  EXPECT_LE(replaced, 8);
+  EXPECT_EQ(local.j["blocks"].get<int>(), clean.j["blocks"].get<int>() - replaced + 1);
+  EXPECT_NE(local.err.find("warning: 1 block of " + copy + " is drawn by the block above, one level coarser: " +
+                           victim.ToString() + " could not be rebuilt"),
+            std::string::npos)
+      << local.err;
+  EXPECT_NE(local.err.find(victim.ToString()), std::string::npos) << local.err;
+  EXPECT_NE(local.err.find("voltree verify"), std::string::npos) << local.err;
+
+  DaemonProcess d(dir, {"--mem", "64M", "--disk", "0", copy});
+  ASSERT_TRUE(d.wait_ready());
+  const Ran daemon = render(copy, d.socket(), "daemon.png");
+  ASSERT_EQ(daemon.rc, 0) << daemon.err;
+  EXPECT_EQ(daemon.j["source"], "daemon");
+  EXPECT_EQ(daemon.j["damaged"], replaced);
+  EXPECT_EQ(daemon.j["blocks"], local.j["blocks"]);
+  EXPECT_NE(daemon.err.find(victim.ToString()), std::string::npos) << daemon.err;
+  EXPECT_TRUE(d.running());
+
+  // The images: the daemon's is the local one; both are the clean one but in the coarser
+  // region (8 of the 256 leaves, drawn as their parent).
+  int rc = 0;
+  auto diff = [&](const std::string& a, const std::string& b) {
+    const std::string out = capture(voltree_bin() + " diff " + (dir / a) + " " + (dir / b) + " --json", &rc);
+    EXPECT_EQ(rc, 0) << out;
+    return rc == 0 ? nlohmann::json::parse(out) : nlohmann::json::object();
+  };
+  const nlohmann::json same = diff("local.png", "daemon.png");
+  EXPECT_LT(same.value("max", 99.0), 2.0) << same.dump();
+  const nlohmann::json near = diff("clean.png", "local.png");
+  std::printf("%s damaged: %d leaves gave way to its parent; against the undamaged image %.2f%% of pixels "
+              "with dE >= 6\n",
+              victim.ToString().c_str(), replaced, near.value("pct_ge_6", 100.0));
+  EXPECT_LE(near.value("pct_ge_6", 100.0), 2.0) << near.dump();
+}
+
 }  // namespace
 }  // namespace voltree

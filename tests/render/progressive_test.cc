@@ -8,6 +8,9 @@
 #include <algorithm>
 #include <chrono>
 #include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <set>
 #include <thread>
 
@@ -37,6 +40,49 @@ std::set<NodeId> ids(const std::vector<BlockView>& views) {
   std::set<NodeId> out;
   for (const BlockView& v : views) out.insert(v.id);
   return out;
+}
+
+// Damaged blocks (Lease::failed): the cut keeps clear of them. A damaged node, what lies
+// under it, and its siblings give way to its parent; the nesting of two damaged regions
+// gives one stand-in; a damaged root leaves nothing to draw there.
+TEST(AroundDamage, ADamagedBlockAndWhatLiesUnderItGiveWayToItsParent) {
+  const Layout layout(Dims3{64, 64, 64}, Dims3{8, 8, 8});  // levels 0..3
+  NodeId kids[8], grand[8], great[8];
+  ASSERT_EQ(layout.children(layout.root(), kids), 8);
+  ASSERT_EQ(layout.children(kids[0], grand), 8);
+  ASSERT_EQ(layout.children(grand[1], great), 8);
+  // The cut: grand[1]'s children, grand[0] and grand[2..7], the other seven kids.
+  std::vector<NodeId> cut(great, great + 8);
+  cut.push_back(grand[0]);
+  cut.insert(cut.end(), grand + 2, grand + 8);
+  cut.insert(cut.end(), kids + 1, kids + 8);
+
+  DamageAvoided none = around_damage(layout, cut, {});
+  EXPECT_EQ(none.cut, cut);
+  EXPECT_EQ(none.replaced, 0);
+
+  // great[3] damaged: grand[1] stands in for its eight children, in the place of the first.
+  DamageAvoided one = around_damage(layout, cut, {great[3]});
+  std::vector<NodeId> want = {grand[1], grand[0]};
+  want.insert(want.end(), grand + 2, grand + 8);
+  want.insert(want.end(), kids + 1, kids + 8);
+  EXPECT_EQ(one.cut, want);
+  EXPECT_EQ(one.replaced, 8);
+  EXPECT_EQ(one.lost, 0);
+
+  // grand[1] damaged (so its children fail too), and grand[5]: kids[0] covers them all.
+  DamageAvoided nested = around_damage(layout, cut, {grand[1], great[0], great[6], grand[5]});
+  want = {kids[0]};
+  want.insert(want.end(), kids + 1, kids + 8);
+  EXPECT_EQ(nested.cut, want);
+  EXPECT_EQ(nested.replaced, 15);
+
+  // The root damaged: nothing under it can be drawn.
+  DamageAvoided root = around_damage(layout, cut, {layout.root()});
+  EXPECT_TRUE(root.cut.empty());
+  EXPECT_EQ(root.lost, static_cast<int>(cut.size()));
+  // A damaged node the cut does not reach changes nothing.
+  EXPECT_EQ(around_damage(layout, cut, {NodeId::Make(3, 7, 7, 7)}).cut, cut);
 }
 
 TEST(StandInCut, AMissingBlockIsCoveredByItsNearestResidentAncestor) {
@@ -222,6 +268,115 @@ TEST(FramePipeline, ProgressiveFramesRefineToTheBlockingImage) {
   ASSERT_TRUE(de.ok());
   EXPECT_LE(de->pct_ge_6, 0.1);
   std::printf("refined in %d frames\n", frames);
+}
+
+// A damaged block of the cut (a flipped byte in its coefficients) does not stop a
+// progressive pipeline (the viewer's): the frames go on, its parent stands in from then
+// on, and the image is the undamaged one but in that region.
+TEST(FramePipeline, ProgressiveFramesDrawAroundADamagedBlock) {
+  auto clean = Store::Open(testing::ct_store());
+  ASSERT_TRUE(clean.ok()) << clean.status().ToString();
+  const StoreMeta& meta = (*clean)->meta();
+  auto tf = TransferFunction::Load("ct-bone");
+  ASSERT_TRUE(tf.ok());
+  const TransferFunction stored = tf->in_stored_units(meta.scale_slope, meta.scale_inter);
+  FrameRequest rq;
+  rq.view = *parse_view("60,20,1.2");
+  rq.width = 160;
+  rq.height = 128;
+  rq.budget = 60;
+  auto local = make_local_block_source(**clean, size_t{256} << 20);
+  auto blocking = FramePipeline::Create(*testing::context(), **clean, *local);
+  ASSERT_TRUE(blocking.ok());
+  ASSERT_TRUE((*blocking)->set_transfer_function(stored).ok());
+  FrameReport unused;
+  auto cut = (*blocking)->select_cut(rq, &unused);
+  ASSERT_TRUE(cut.ok());
+  auto want = (*blocking)->render(rq);
+  ASSERT_TRUE(want.ok()) << want.status().ToString();
+  auto want_image = (*blocking)->read_image();
+  ASSERT_TRUE(want_image.ok());
+
+  // The victim: a block of the cut below the root with coefficients enough to find.
+  testing::TempDir dir;
+  const std::string copy = dir.path + "/ct.voltree";
+  std::filesystem::copy(testing::ct_store(), copy, std::filesystem::copy_options::recursive);
+  NodeId victim;
+  std::string coded;
+  for (NodeId n : *cut) {
+    auto rec = (*clean)->node(n);
+    if (n.level() == 0 || !rec.ok() || rec->is_constant() || rec->coef_bytes < 2000) continue;
+    auto c = (*clean)->coefficients(n);
+    ASSERT_TRUE(c.ok());
+    victim = n;
+    coded = c->substr(c->size() / 2 - 32, 64);
+    break;
+  }
+  ASSERT_FALSE(coded.empty()) << "no block of the cut to damage";
+  {
+    std::fstream f(copy + "/data.mdb", std::ios::in | std::ios::out | std::ios::binary);
+    std::string bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    const size_t at = bytes.find(coded);
+    ASSERT_NE(at, std::string::npos);
+    ASSERT_EQ(bytes.find(coded, at + 1), std::string::npos);
+    f.seekp(static_cast<std::streamoff>(at + 32));
+    const char c = static_cast<char>(bytes[at + 32] ^ 0x5a);
+    f.write(&c, 1);
+    ASSERT_TRUE(static_cast<bool>(f));
+  }
+
+  auto damaged = Store::Open(copy);
+  ASSERT_TRUE(damaged.ok()) << damaged.status().ToString();
+  auto background = make_background_block_source(make_local_block_source(**damaged, size_t{256} << 20), 2);
+  auto progressive = FramePipeline::Create(*testing::context(), **damaged, *background);
+  ASSERT_TRUE(progressive.ok());
+  ASSERT_TRUE((*progressive)->set_transfer_function(stored).ok());
+  FrameRequest still = rq;
+  still.progressive = true;
+  FrameReport last;
+  const auto deadline = std::chrono::steady_clock::now() + 120s;
+  do {
+    auto r = (*progressive)->render(still);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    last = *r;
+    if (!last.complete || last.damaged == 0) std::this_thread::sleep_for(5ms);
+  } while ((!last.complete || last.damaged == 0) && std::chrono::steady_clock::now() < deadline);
+  ASSERT_TRUE(last.complete) << "missing " << last.missing;
+  EXPECT_TRUE((*progressive)->damaged().contains(victim)) << victim.ToString();
+  EXPECT_TRUE((*progressive)->damage().IsCorruption());
+  // Every block of the cut under the victim's parent gives way to it.
+  const Layout& layout = (*clean)->layout();
+  const NodeId parent = layout.parent(victim);
+  int under = 0;
+  for (NodeId n : *cut) {
+    for (NodeId a = n; a.level() > parent.level(); a = layout.parent(a)) {
+      if (layout.parent(a) == parent) {
+        ++under;
+        break;
+      }
+    }
+  }
+  EXPECT_EQ(last.damaged, under);
+  // The image is the undamaged store's with that parent in the cut, drawn blocking.
+  const DamageAvoided around = around_damage(layout, *cut, {victim});
+  FrameRequest explicit_cut = rq;
+  explicit_cut.cut = &around.cut;
+  auto stand_in = (*blocking)->render(explicit_cut);
+  ASSERT_TRUE(stand_in.ok()) << stand_in.status().ToString();
+  auto stand_in_image = (*blocking)->read_image();
+  ASSERT_TRUE(stand_in_image.ok());
+  auto image = (*progressive)->read_image();
+  ASSERT_TRUE(image.ok());
+  testing::save_for_inspection("damaged_progressive", *image);
+  auto de = delta_e(*image, *stand_in_image);
+  ASSERT_TRUE(de.ok());
+  EXPECT_LE(de->pct_ge_6, 0.1);
+  auto against_clean = delta_e(*image, *want_image);
+  ASSERT_TRUE(against_clean.ok());
+  std::printf("%s damaged: %d blocks of the cut gave way to %s; against the undamaged image %.2f%% of pixels "
+              "with dE >= 6, against the clean store's image of that cut %.2f%%\n",
+              victim.ToString().c_str(), last.damaged, parent.ToString().c_str(), against_clean->pct_ge_6,
+              de->pct_ge_6);
 }
 
 }  // namespace
