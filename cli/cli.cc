@@ -1,6 +1,9 @@
 #include "cli/cli.h"
 
+#include <algorithm>
+#include <cctype>
 #include <cstdio>
+#include <filesystem>
 #include <regex>
 #include <string>
 
@@ -24,6 +27,19 @@ const char* version() {
 CLI::Validator NonEmptyPath() {
   return CLI::Validator([](std::string& path) { return path.empty() ? std::string("an empty path") : std::string(); },
                         "");
+}
+
+CLI::Validator PngPath() {
+  return CLI::Validator(
+      [](std::string& path) {
+        if (path.empty()) return std::string("an empty path");
+        const std::string ext = std::filesystem::path(path).extension().string();
+        std::string lower(ext.size(), '\0');
+        std::transform(ext.begin(), ext.end(), lower.begin(), [](unsigned char c) { return std::tolower(c); });
+        if (!ext.empty() && lower != ".png") return path + ": PNG is written; name it .png";
+        return std::string();
+      },
+      "");
 }
 
 namespace {

@@ -28,6 +28,9 @@ int usage_error(const CLI::App& app, const std::string& message);
 // For an option naming a path to write (-o): an empty one (-o '', an unset shell variable)
 // is a usage error at parse, not an "I/O error: : rename failed" after the work.
 CLI::Validator NonEmptyPath();
+// A PNG output: not empty, and a name with an extension ends in .png (any case), since PNG
+// is what is written: "x.jpg" was a PNG under another name.
+CLI::Validator PngPath();
 
 // A byte size option ("512M", "2g", "1.5GiB", "2T"): true and *out set, or false after
 // printing a usage error naming the option.

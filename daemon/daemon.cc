@@ -43,14 +43,21 @@ struct Daemon::Parts {
   std::unique_ptr<Server> server;
 };
 
-Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
-  if (o.stores.empty()) return Status::InvalidArgument("no store to serve");
-  const std::string socket =
-      o.socket_path.empty() ? client::wire::default_socket_path() : o.socket_path;
+Status check_socket_free(const std::string& socket_path) {
+  const std::string socket = socket_path.empty() ? client::wire::default_socket_path() : socket_path;
   // Before anything connects to it: a socket in another user's directory may be theirs.
   RETURN_IF_ERROR(check_socket_dir(socket));
-  if (socket_in_use(socket)) return Status::Unavailable(socket + " is taken: a program listens on it (another voltreed, or not a "
-                                                 "voltreed at all); stop it or give another --socket");
+  if (socket_in_use(socket)) {
+    return Status::Unavailable(socket + " is taken: a program listens on it (another voltreed, or not a voltreed at "
+                               "all); stop it or give another --socket");
+  }
+  return Status::Ok();
+}
+
+Result<std::unique_ptr<Daemon>> Daemon::Start(const DaemonOptions& o) {
+  if (o.stores.empty()) return Status::InvalidArgument("no store to serve");
+  RETURN_IF_ERROR(check_socket_free(o.socket_path));
+  const std::string socket = o.socket_path.empty() ? client::wire::default_socket_path() : o.socket_path;
   std::unique_ptr<Daemon> d(new Daemon());
   d->parts_ = std::make_unique<Parts>();
   Parts& p = *d->parts_;

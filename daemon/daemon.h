@@ -45,6 +45,12 @@ uint64_t default_mem_bytes();
 // "$XDG_CACHE_HOME/voltree/spill" or "$HOME/.cache/voltree/spill".
 std::string default_spill_dir();
 
+// The socket a daemon would serve on (`socket_path`, or the default when empty), checked
+// before it is used: its folder is trusted (storage/secure_dir.h), and no program listens
+// on it yet (Unavailable, "... is taken"). Daemon::Start checks; voltreed checks first too,
+// before it pre-faults its heap.
+Status check_socket_free(const std::string& socket_path);
+
 class Daemon {
  public:
   static Result<std::unique_ptr<Daemon>> Start(const DaemonOptions& options);

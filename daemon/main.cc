@@ -135,6 +135,12 @@ int main(int argc, char** argv) {
   int sfd = signalfd(-1, &mask, SFD_CLOEXEC | SFD_NONBLOCK);
   if (sfd < 0) return fail("signalfd failed");
 
+  // A socket another program listens on is refused before the heap is pre-faulted (seconds
+  // for a large apron cache), not after.
+  if (voltree::Status free = voltree::daemon::check_socket_free(o.socket_path); !free.ok()) {
+    spdlog::error("{}", free.ToString());
+    return 1;
+  }
   // Before any thread: the heap the workers' rebuild buffers come from (daemon/heap.h),
   // pre-faulted as much as one store's apron cache and half again (the buffers the cache
   // keeps for reuse beside its entries: with 1x a cold noise 512^3 still took 1,194

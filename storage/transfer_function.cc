@@ -323,7 +323,12 @@ Result<TransferFunction> TransferFunction::parse_paraview(const std::string& tex
   try {
     doc = nlohmann::json::parse(text);
   } catch (const nlohmann::json::parse_error& e) {
-    return invalid(origin, std::string("not valid JSON (") + e.what() + ")");
+    // Without the library's tag ("[json.exception.parse_error.101] "): where, and what.
+    std::string what = e.what();
+    if (what.rfind("[json.exception.", 0) == 0) {
+      if (const size_t end = what.find("] "); end != std::string::npos) what.erase(0, end + 2);
+    }
+    return invalid(origin, "not valid JSON (" + what + ")");
   }
   const nlohmann::json* preset = &doc;
   if (doc.is_array()) {

@@ -19,7 +19,7 @@ int run_diff(int argc, char** argv) {
   app.add_option("A", a_path, "first PNG")->required();
   app.add_option("B", b_path, "second PNG")->required();
   app.add_option("-o,--output", out, "write a colour-mapped ΔE image (PNG)")
-      ->check(cli::NonEmptyPath());
+      ->check(cli::PngPath());
   app.add_flag("--json", json, "print one JSON object");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   // The image replaces only a regular file, never a device, a symlink or one of the inputs.

@@ -128,7 +128,7 @@ int run_hist(int argc, char** argv) {
   add_time_option(app, &time_step);
   app.add_flag("--json", json, "print one JSON object (bins and the 256 quantiser levels)");
   app.add_option("-o,--output", png, "write the histogram as a PNG image")
-      ->check(cli::NonEmptyPath());
+      ->check(cli::PngPath());
   app.add_option("--tf", tf_name, "draw this transfer function (preset or ParaView JSON) over the PNG");
   app.add_option("--bins", bins, "even bins over the value range")->check(CLI::Range(1, 4096));
   app.add_option("--level", level, "tree level to count (0 = root; default: the deepest with <= 4096 nodes)")

@@ -43,7 +43,7 @@ void add_render_flags(CLI::App& app, RenderFlags* f) {
   app.add_flag("--single-texture", f->single,
                "reference mode: the whole volume at full resolution as one 3D texture");
   app.add_flag("--json", f->json, "print one JSON object");
-  app.add_option("-o,--output", f->out, "output PNG")->check(cli::NonEmptyPath())->required();
+  app.add_option("-o,--output", f->out, "output PNG")->check(cli::PngPath())->required();
 }
 
 std::optional<int> resolve_render_flags(const char* command, const CLI::App& app, RenderFlags* f,

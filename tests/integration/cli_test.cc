@@ -356,7 +356,9 @@ TEST(Help, UsageErrorsArePlainlySaid) {
       {"render " + testing_daemon::ct_store(32) + " --size 8x8 --size 9x9 -o " + (dir / "x.png"),
        "--size given 2 times; give it once"},
       {"info a b", "unexpected argument b"},
-      {"synth rm --dims 8x8x8 --seed -1 -o " + (dir / "s.raw"), "--seed: -1 is below 0"}};
+      {"synth rm --dims 8x8x8 --seed -1 -o " + (dir / "s.raw"), "--seed: -1 is below 0"},
+      // PNG is what is written: x.jpg was a PNG under another name.
+      {"render " + testing_daemon::ct_store(32) + " --tf ct-bone -o " + (dir / "x.jpg"), "PNG is written; name it .png"}};
   for (const Case& c : cases) {
     Ran r = run_captured(dir, voltree_bin() + " " + c.args);
     EXPECT_EQ(r.rc, 2) << c.args;

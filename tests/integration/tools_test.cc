@@ -178,6 +178,7 @@ TEST(Tools, ErrorsAreOneLineAndUsageErrorsExitTwo) {
                 &rc);
   EXPECT_EQ(rc, 1) << out;
   EXPECT_NE(out.find("is taken: a program listens on it (another voltreed"), std::string::npos) << out;
+  EXPECT_EQ(out.find("pre-faulted"), std::string::npos) << "refused before its heap and segment: " << out;
   EXPECT_TRUE(d.running());
   EXPECT_TRUE(client::Client::Connect(d.socket()).ok());
   out = capture(voltree_bin() + " warm --help", &rc);

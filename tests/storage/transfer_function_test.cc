@@ -229,7 +229,7 @@ TEST(TransferFunction, BadFilesGiveClearErrors) {
     const char* text;
     const char* expect;  // a substring of the message
   } cases[] = {
-      {"{not json", "not valid JSON"},
+      {"{not json", "not valid JSON (parse error at line 1, column 3"},
       {"[]", "empty"},
       {"42", "expected a ParaView preset"},
       {R"({"Name":"x"})", "RGBPoints"},
@@ -249,6 +249,7 @@ TEST(TransferFunction, BadFilesGiveClearErrors) {
     EXPECT_NE(tf.status().message().find(c.expect), std::string::npos)
         << c.text << " -> " << tf.status().message();
     EXPECT_NE(tf.status().message().find(path), std::string::npos) << "names the file";
+    EXPECT_EQ(tf.status().message().find("json.exception"), std::string::npos) << "the library's tag";
   }
   auto missing = TransferFunction::Load((dir.path() / "nope.json").string());
   ASSERT_FALSE(missing.ok());
