@@ -761,7 +761,7 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
   }
   if (is_series(path)) return resolve_step(path, std::nullopt).status();  // "give --time 0..N-1"
   if (!fs::exists(fs::path(path) / "data.mdb", ec))
-    return Status::Corruption(path + ": not a voltree store (no data.mdb)");
+    return Status::NotFound(path + ": not a voltree store (a folder with no data.mdb)");
   install_fault_handler();
   std::unique_ptr<Store> s(new Store());
   s->impl_ = std::make_unique<Impl>();
@@ -797,6 +797,10 @@ Result<std::unique_ptr<Store>> Store::Open(const std::string& path) {
     int dead = 0;
     mdb_reader_check(im.env, &dead);  // clears reader slots of processes that died
   }
+  // LMDB's words for a file it does not know ("MDB_INVALID: File is not an LMDB file").
+  if (rc == MDB_INVALID || rc == MDB_VERSION_MISMATCH)
+    return Status::Corruption(path + ": data.mdb is not an LMDB file of a version this reads: not a voltree store, or "
+                              "one damaged at its start");
   if (rc) return mdb_status(rc, path);
   // The file must hold every page LMDB's meta says it has (mm_last_pg): a truncated file
   // would fault on the first read of a page past its end.

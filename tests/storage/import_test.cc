@@ -453,12 +453,20 @@ TEST(Store, OpenRejectsMissingAndNonStores) {
   EXPECT_TRUE(a.status().IsNotFound());
   std::filesystem::create_directories(dir / "empty.voltree");
   auto b = Store::Open(dir / "empty.voltree");
-  EXPECT_TRUE(b.status().IsCorruption()) << b.status().ToString();
+  EXPECT_TRUE(b.status().IsNotFound()) << b.status().ToString();  // a folder, not a damaged store
+  EXPECT_NE(b.status().message().find("not a voltree store"), std::string::npos) << b.status().ToString();
   // A file given for a store (voltree info ct.raw) is not "no such store".
   testing::write_file(dir / "ct.raw", {'x'});
   auto c = Store::Open(dir / "ct.raw");
   EXPECT_TRUE(c.status().IsNotFound()) << c.status().ToString();
   EXPECT_NE(c.status().message().find("not a store (a file"), std::string::npos) << c.status().ToString();
+  // A data.mdb that LMDB does not know: said without LMDB's code (MDB_INVALID).
+  std::filesystem::create_directories(dir / "junk.voltree");
+  testing::write_file(dir / "junk.voltree/data.mdb", std::vector<char>(20000, 'x'));
+  auto d = Store::Open(dir / "junk.voltree");
+  EXPECT_TRUE(d.status().IsCorruption()) << d.status().ToString();
+  EXPECT_NE(d.status().message().find("data.mdb is not an LMDB file"), std::string::npos) << d.status().ToString();
+  EXPECT_EQ(d.status().message().find("MDB_"), std::string::npos) << d.status().ToString();
 }
 
 // A data.mdb cut to 0 bytes (a copy that was interrupted, a full disk) was "I/O error: Bad

@@ -208,14 +208,21 @@ TEST(Trust, ImagesAndTablesAreNeverWrittenOverTheStore) {
   const std::string in = small_raw(dir, "in.raw");
   ASSERT_EQ(run("import " + q(in) + kRawArgs + " -o " + q(dir / "s.voltree")).rc, 0);
   const std::string store = q(dir / "s.voltree"), inside = q(dir / "s.voltree/data.mdb");
+  const std::string png_inside = q(dir / "s.voltree/x.png");  // -o data.mdb is a usage error now: not .png
   const auto bytes = testing::read_file(dir / "s.voltree/data.mdb");
-  for (const std::string& cmd : {"render " + store + " --tf ct-bone --size 16x16 -o " + inside,
-                                 "hist " + store + " -o " + inside,
+  for (const std::string& cmd : {"render " + store + " --tf ct-bone --size 16x16 -o " + png_inside,
+                                 "hist " + store + " -o " + png_inside,
                                  "errors " + store + " --tf ct-bone --repeat 1 --nodes " + inside,
                                  "render " + store + " --tf ct-bone --size 16x16 -o /dev/null"}) {
     Cmd r = run(cmd);
     EXPECT_EQ(r.rc, 1) << cmd << ": " << r.out;
     EXPECT_NE(r.out.find("refusing"), std::string::npos) << cmd << ": " << r.out;
+    EXPECT_TRUE(testing::read_file(dir / "s.voltree/data.mdb") == bytes) << cmd << " changed the store";
+    EXPECT_FALSE(fs::exists(dir / "s.voltree/x.png")) << cmd;
+  }
+  for (const std::string& cmd : {"render " + store + " --tf ct-bone --size 16x16 -o " + inside, "hist " + store + " -o " + inside}) {
+    Cmd r = run(cmd);
+    EXPECT_EQ(r.rc, 2) << cmd << ": " << r.out;
     EXPECT_TRUE(testing::read_file(dir / "s.voltree/data.mdb") == bytes) << cmd << " changed the store";
   }
   EXPECT_EQ(run("verify " + store).rc, 0);
