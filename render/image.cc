@@ -112,7 +112,11 @@ Result<Image> read_png(const std::string& path) {
   Image img;
   if (setjmp(png_jmpbuf(png))) {
     png_destroy_read_struct(&png, &info, nullptr);
-    return Status::InvalidArgument("reading " + path + ": " + err.message);
+    // libpng's "Read Error" is its stdio reader meeting the end of the file.
+    const std::string what = std::strcmp(err.message, "Read Error") == 0
+                                 ? std::string("the file ends early (a truncated copy?)")
+                                 : "damaged PNG data (" + std::string(err.message) + ")";
+    return Status::InvalidArgument(path + ": " + what);
   }
   png_init_io(png, f.get());
   png_set_sig_bytes(png, 8);

@@ -33,6 +33,21 @@ TEST(Image, PngRoundTrip) {
   EXPECT_FALSE(write_png("/nonexistent/dir/a.png", img).ok());
 }
 
+// A PNG cut short (an interrupted copy) said so: libpng's own words were "Read Error".
+TEST(Image, ATruncatedPngIsSaidToEndEarly) {
+  testing::TempDir dir;
+  Image img{64, 64, std::vector<uint8_t>(64 * 64 * 3)};
+  for (size_t i = 0; i < img.rgb.size(); ++i) img.rgb[i] = static_cast<uint8_t>((i * 7919) >> 3);
+  const std::string path = dir.path + "/a.png";
+  ASSERT_TRUE(write_png(path, img).ok());
+  ASSERT_GT(std::filesystem::file_size(path), 200u);
+  std::filesystem::resize_file(path, 200);
+  auto back = read_png(path);
+  ASSERT_FALSE(back.ok());
+  EXPECT_NE(back.status().message().find("the file ends early"), std::string::npos) << back.status().ToString();
+  EXPECT_EQ(back.status().message().find("Read Error"), std::string::npos) << back.status().ToString();
+}
+
 bool exists(const std::string& p) {
   struct stat st;
   return ::lstat(p.c_str(), &st) == 0;
