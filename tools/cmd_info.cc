@@ -83,7 +83,9 @@ int run_info(int argc, char** argv) {
   // Whether a viewer will map it: "ok", "outdated" (an older version of the file: the viewer
   // reads the records instead), "damaged" (a check fails), or "none".
   std::string summary_state = "none";
-  if (summary_bytes > 0) {
+  // A file there, even an empty one (a copy cut short), is what verify checks: damaged.
+  const bool summary_file = !summary_ec;
+  if (summary_file) {
     auto map = SummaryMap::Open(path, s.header_checksum(), L.node_count());
     summary_state = map.ok() ? "ok" : map.status().IsUnsupported() ? "outdated" : "damaged";
   }
@@ -172,7 +174,7 @@ int run_info(int argc, char** argv) {
   if (m.record_bytes > 0)
     std::printf("  node records %.2f MiB (%.1f%% of the file; %.2f%% of raw)\n", m.record_bytes / 1048576.0,
                 100.0 * m.record_bytes / file, 100.0 * m.record_bytes / std::max<int64_t>(1, m.raw_bytes));
-  if (summary_bytes > 0)
+  if (summary_file)
     std::printf("  summary      %.2f MiB (%.1f%% of the file; %.0f bytes a node: %s)\n",
                 summary_bytes / 1048576.0, 100.0 * summary_bytes / file,
                 static_cast<double>(summary_bytes) / static_cast<double>(std::max<int64_t>(1, m.nodes)),

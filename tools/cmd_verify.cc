@@ -117,7 +117,7 @@ int run_verify(int argc, char** argv) {
       // An older version of the derived file: not damage. A viewer reads the records instead.
       summary = "outdated";
     } else if (!map.ok() && !map.status().IsNotFound()) {
-      problem(L.root(), "summary: " + map.status().ToString() + " (voltree summarize --force rewrites it)");
+      problem(L.root(), "summary: " + map.status().ToString() + " (voltree summarize rewrites it)");
       summary = "damaged";
     } else if (map.ok()) {
       auto built = BuildSummary(s);

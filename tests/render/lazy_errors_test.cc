@@ -767,6 +767,17 @@ TEST(LazyErrors, SummarizeAddsTheSummaryToAnOlderStoreInPlace) {
   EXPECT_NE(r.out.find("\"summary\":\"ok\""), std::string::npos) << r.out;
   EXPECT_EQ(run_voltree("summarize").code, 2);
   EXPECT_EQ(run_voltree("summarize " + dir.path + "/nope.voltree").code, 1);
+  // An empty file (a copy cut short): info and verify both call it damaged (info said
+  // "none", as for a store with no summary), and summarize rewrites it without --force.
+  std::filesystem::resize_file(path + "/summary", 0);
+  r = run_voltree("info --json " + path);
+  EXPECT_NE(r.out.find("\"summary\":\"damaged\""), std::string::npos) << r.out;
+  r = run_voltree("verify --json " + path);
+  EXPECT_EQ(r.code, 1) << r.err;
+  EXPECT_NE(r.out.find("\"summary\":\"damaged\""), std::string::npos) << r.out;
+  ASSERT_EQ(run_voltree("summarize " + path).code, 0);
+  r = run_voltree("info --json " + path);
+  EXPECT_NE(r.out.find("\"summary\":\"ok\""), std::string::npos) << r.out;
   // A directory where the file goes is not replaced, and no scratch file is left.
   std::filesystem::remove(path + "/summary");
   std::filesystem::create_directory(path + "/summary");
