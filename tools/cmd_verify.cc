@@ -2,6 +2,7 @@
 // and checks the decoded voxels against the node's record. `info` stays cheap (it reads the
 // records only); this is the slow, complete check, with a progress bar.
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <cstdio>
@@ -14,6 +15,7 @@
 #include "storage/node_summary.h"
 #include "storage/tables_file.h"
 #include "storage/reconstruct.h"
+#include "storage/series.h"
 #include "storage/store.h"
 #include "storage/voxel.h"
 #include "tools/command.h"
@@ -59,29 +61,19 @@ std::string check_voxels(const Layout& L, NodeId n, const NodeRecord& r, const v
   return "";
 }
 
-int run_verify(int argc, char** argv) {
-  CLI::App app{"Check a whole store: every value read and its checksum verified, every node\n"
-               "decoded and compared with its record. Exit 0 when the store is whole, 1 when not."};
-  std::string path;
+struct VerifyFlags {
   bool json = false, quiet = false;
   int max_problems = 20;
-  app.add_option("STORE", path, "store directory")->required();
-  int time_step = -1;
-  add_time_option(app, &time_step);
-  app.add_option("--max-problems", max_problems, "problems listed before the rest are only counted")
-      ->check(CLI::NonNegativeNumber)
-      ->capture_default_str();
-  app.add_flag("--json", json, "print one JSON object");
-  app.add_flag("-q,--quiet", quiet, "no progress bar");
-  if (auto rc = cli::parse(app, argc, argv)) return *rc;
-  if (auto rc = apply_time("verify", &path, time_step)) return *rc;
+};
+
+// One store: its verdict printed (text) or put in *out (--json); 0 when whole, 1 when not.
+int verify_store(const std::string& path, const VerifyFlags& flags, nlohmann::json* out) {
+  const bool json = flags.json, quiet = flags.quiet;
+  const int max_problems = flags.max_problems;
   auto opened = Store::Open(path);
   if (!opened.ok()) {
     // A script asked for JSON: a store that does not open is a verdict too (ok: false).
-    if (json) {
-      nlohmann::json j{{"store", path}, {"ok", false}, {"opened", false}, {"error", opened.status().ToString()}};
-      std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
-    }
+    if (json) *out = nlohmann::json{{"store", path}, {"ok", false}, {"opened", false}, {"error", opened.status().ToString()}};
     return fail("verify", opened.status());
   }
   const Store& s = **opened;
@@ -219,7 +211,7 @@ int run_verify(int argc, char** argv) {
                      {"problems", problems}, {"problem_count", problem_count},
                      {"lost_nodes", lost_count}, {"lost", lost},
                      {"clamped_apron_nodes", clamped.size()}, {"clamped_apron", clamped_names}};
-    std::printf("%s\n", j.dump().c_str());
+    *out = std::move(j);
   } else if (problem_count == 0) {
     std::printf("%s: OK (%lld nodes decoded, %.2f MiB of coefficients, every checksum verified)\n",
                 path.c_str(), static_cast<long long>(decoded), bytes_read / 1048576.0);
@@ -243,6 +235,62 @@ int run_verify(int argc, char** argv) {
                  static_cast<long long>(total - lost_count - static_cast<int64_t>(clamped.size())));
   }
   return problem_count == 0 ? 0 : 1;
+}
+
+int run_verify(int argc, char** argv) {
+  CLI::App app{"Check a whole store: every value read and its checksum verified, every node\n"
+               "decoded and compared with its record. Exit 0 when the store is whole, 1 when not.\n"
+               "A time series is checked step by step, unless --time names one."};
+  std::string path;
+  VerifyFlags flags;
+  app.add_option("STORE", path, "store directory, or a time series' folder")->required();
+  int time_step = -1;
+  add_time_option(app, &time_step);
+  app.add_option("--max-problems", flags.max_problems, "problems listed before the rest are only counted")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  app.add_flag("--json", flags.json, "print one JSON object");
+  app.add_flag("-q,--quiet", flags.quiet, "no progress bar");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  auto print = [](const nlohmann::json& j) {
+    std::printf("%s\n", j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace).c_str());
+  };
+  if (time_step < 0 && is_series(path)) {
+    // Every step (it said "give --time 0..N-1"): one verdict for the series.
+    auto series = open_series(path);
+    if (!series.ok()) {
+      if (flags.json)
+        print(nlohmann::json{{"store", path}, {"ok", false}, {"opened", false}, {"error", series.status().ToString()}});
+      return fail("verify", series.status());
+    }
+    nlohmann::json steps = nlohmann::json::array();
+    int rc = 0, damaged = 0;
+    for (const std::string& step : series->steps) {
+      nlohmann::json j;
+      const int step_rc = verify_store(step, flags, &j);
+      rc = std::max(rc, step_rc);
+      damaged += step_rc != 0;
+      if (flags.json) steps.push_back(std::move(j));
+    }
+    if (flags.json) {
+      print(nlohmann::json{{"series", path},
+                           {"ok", rc == 0},
+                           {"step_count", series->steps.size()},
+                           {"damaged_steps", damaged},
+                           {"steps", std::move(steps)}});
+    } else if (rc == 0) {
+      std::printf("%s: OK (all %zu steps)\n", path.c_str(), series->steps.size());
+    } else {
+      std::fprintf(stderr, "voltree verify: %s: %d of %zu steps damaged\n", path.c_str(), damaged,
+                   series->steps.size());
+    }
+    return rc;
+  }
+  if (auto rc = apply_time("verify", &path, time_step)) return *rc;
+  nlohmann::json j;
+  const int rc = verify_store(path, flags, &j);
+  if (flags.json) print(j);
+  return rc;
 }
 
 }  // namespace

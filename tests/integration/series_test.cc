@@ -89,6 +89,22 @@ TEST(Series, A4dNiftiImportsAsOneStorePerStep) {
   out = capture(voltree_bin() + " hist " + (dir / "s.voltree") + " --time 2 --json", &rc);
   ASSERT_EQ(rc, 0) << out;
   EXPECT_EQ(nlohmann::json::parse(out)["voxels"], kX * kY * kZ);
+  // verify without --time checks every step (it asked for --time), and names a damaged one.
+  out = capture(voltree_bin() + " verify -q " + (dir / "s.voltree"), &rc);
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_NE(out.find("OK (all 3 steps)"), std::string::npos) << out;
+  out = capture(voltree_bin() + " verify -q --json " + (dir / "s.voltree"), &rc);
+  ASSERT_EQ(rc, 0) << out;
+  auto verdict = nlohmann::json::parse(out);
+  EXPECT_TRUE(verdict["ok"].get<bool>());
+  EXPECT_EQ(verdict["steps"].size(), 3u);
+  std::filesystem::resize_file(dir / "s.voltree/t0001.voltree/summary", 0);
+  out = capture(voltree_bin() + " verify -q " + (dir / "s.voltree") + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("t0001.voltree is damaged"), std::string::npos) << out;
+  EXPECT_NE(out.find("1 of 3 steps damaged"), std::string::npos) << out;
+  ASSERT_EQ(capture(voltree_bin() + " summarize " + (dir / "s.voltree/t0001.voltree"), &rc).empty(), false);
+  EXPECT_EQ(rc, 0);
 
   // Replaced only with --force.
   out = capture(voltree_bin() + " import " + (dir / "v.nii") + " -q --block 16 -o " + (dir / "s.voltree") + " 2>&1", &rc);
