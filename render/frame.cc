@@ -335,8 +335,18 @@ bool FramePipeline::visibility_reusable(const FrameRequest& rq, const Camera& vc
 Result<size_t> FramePipeline::poll_arrivals() {
   size_t arrived = 0;
   for (auto& lease : leases_) {
-    ASSIGN_OR_RETURN(const size_t n, lease->poll());
-    arrived += n;
+    const size_t before = lease->ready().size();
+    auto n = lease->poll();
+    if (n.ok()) {
+      arrived += *n;
+      continue;
+    }
+    // A lease with a damaged block reports it on every poll from then on, with what
+    // arrived taken in all the same: count that, and a damaged block new to this pipeline
+    // as an arrival too (the next frame's cut keeps clear of it).
+    bool found = false;
+    RETURN_IF_ERROR(take_damage(*lease, n.status(), &found));
+    arrived += lease->ready().size() - before + (found ? 1 : 0);
   }
   // The viewer polls instead of drawing while nothing arrives: a stalled cut is noticed here.
   (void)release_stalled_stand_ins();
@@ -687,8 +697,9 @@ Result<FrameReport> FramePipeline::render(const FrameRequest& request) {
   // camera has that eye unless draw_scale's rounding changed the aspect ratio.
   const Vec3 select_eye = geometry_.camera(rq.view, rq.width, rq.height).eye();
   const Vec3& draw_eye = draw_camera.eye();
-  bool in_order = rq.cut == nullptr && rq.budget > 0 && select_eye.x == draw_eye.x &&
-                        select_eye.y == draw_eye.y && select_eye.z == draw_eye.z;
+  // A parent standing in for damaged blocks sits where the first of them was: sorted afresh.
+  bool in_order = rq.cut == nullptr && rq.budget > 0 && report.damaged == 0 && select_eye.x == draw_eye.x &&
+                  select_eye.y == draw_eye.y && select_eye.z == draw_eye.z;
 
   const auto t_blocks = Clock::now();
   if (rq.single_texture) {

@@ -55,8 +55,8 @@ nlohmann::json render_json(const RenderJsonInput& in) {
 std::string damage_warning(const render::FramePipeline& pipeline, const std::string& store_path) {
   const size_t n = pipeline.damaged().size();
   if (n == 0) return "";
-  return std::to_string(n) + (n == 1 ? " block" : " blocks") + " of " + store_path +
-         (n == 1 ? " is" : " are") + " drawn by the block above, one level coarser: " + pipeline.damage().message();
+  return std::to_string(n) + (n == 1 ? " block" : " blocks") + " of " + store_path + " cannot be rebuilt; the block " +
+         "above is drawn in " + (n == 1 ? "its" : "their") + " place, one level coarser: " + pipeline.damage().message();
 }
 
 }  // namespace voltree::tools

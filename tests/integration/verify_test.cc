@@ -234,7 +234,7 @@ TEST(Verify, RenderDrawsADamagedBlockFromItsParent) {
   EXPECT_GE(replaced, 1);
   EXPECT_LE(replaced, 8);
   EXPECT_EQ(local.j["blocks"].get<int>(), clean.j["blocks"].get<int>() - replaced + 1);
-  EXPECT_NE(local.err.find("warning: 1 block of " + copy + " is drawn by the block above, one level coarser: " +
+  EXPECT_NE(local.err.find("warning: 1 block of " + copy + " cannot be rebuilt; the block above is drawn in its place, one level coarser: " +
                            victim.ToString() + " could not be rebuilt"),
             std::string::npos)
       << local.err;

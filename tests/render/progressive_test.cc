@@ -333,14 +333,22 @@ TEST(FramePipeline, ProgressiveFramesDrawAroundADamagedBlock) {
   ASSERT_TRUE((*progressive)->set_transfer_function(stored).ok());
   FrameRequest still = rq;
   still.progressive = true;
-  FrameReport last;
+  // As the viewer does: a frame, then polls, and a frame again only when something arrived.
+  auto r = (*progressive)->render(still);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  FrameReport last = *r;
   const auto deadline = std::chrono::steady_clock::now() + 120s;
-  do {
-    auto r = (*progressive)->render(still);
+  while (!last.complete && std::chrono::steady_clock::now() < deadline) {
+    auto arrived = (*progressive)->poll_arrivals();
+    ASSERT_TRUE(arrived.ok()) << arrived.status().ToString();
+    if (*arrived == 0) {
+      std::this_thread::sleep_for(5ms);
+      continue;
+    }
+    r = (*progressive)->render(still);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     last = *r;
-    if (!last.complete || last.damaged == 0) std::this_thread::sleep_for(5ms);
-  } while ((!last.complete || last.damaged == 0) && std::chrono::steady_clock::now() < deadline);
+  }
   ASSERT_TRUE(last.complete) << "missing " << last.missing;
   EXPECT_TRUE((*progressive)->damaged().contains(victim)) << victim.ToString();
   EXPECT_TRUE((*progressive)->damage().IsCorruption());
