@@ -195,30 +195,48 @@ TEST(BackgroundBlockSource, DeliversTheWholeCutWithoutBlockingAcquire) {
   EXPECT_EQ((*again)->ready().size(), 2u);
 }
 
-TEST(FramePipeline, ProgressiveFramesRefineToTheBlockingImage) {
-  auto store = Store::Open(testing::ct_store());
-  ASSERT_TRUE(store.ok()) << store.status().ToString();
-  const StoreMeta& meta = (*store)->meta();
-  auto tf = TransferFunction::Load("ct-bone");
-  ASSERT_TRUE(tf.ok());
-  const TransferFunction stored = tf->in_stored_units(meta.scale_slope, meta.scale_inter);
+// What the FramePipeline tests below draw: the CT, ct-bone in its stored units, a 160x128
+// frame of 60 blocks, and a blocking pipeline over the local source (its reference).
+struct CtFrame {
+  std::unique_ptr<Store> store;
+  TransferFunction tf;
   FrameRequest rq;
-  rq.view = *parse_view("60,20,1.2");
-  rq.width = 160;
-  rq.height = 128;
-  rq.budget = 60;
+  std::unique_ptr<BlockSource> local;
+  std::unique_ptr<FramePipeline> blocking;
+};
+::testing::AssertionResult ct_frame(CtFrame* f) {
+  auto store = Store::Open(testing::ct_store());
+  if (!store.ok()) return ::testing::AssertionFailure() << store.status().ToString();
+  f->store = std::move(store).value();
+  const StoreMeta& meta = f->store->meta();
+  auto tf = TransferFunction::Load("ct-bone");
+  if (!tf.ok()) return ::testing::AssertionFailure() << tf.status().ToString();
+  f->tf = tf->in_stored_units(meta.scale_slope, meta.scale_inter);
+  f->rq.view = *parse_view("60,20,1.2");
+  f->rq.width = 160;
+  f->rq.height = 128;
+  f->rq.budget = 60;
+  f->local = make_local_block_source(*f->store, size_t{256} << 20);
+  auto blocking = FramePipeline::Create(*testing::context(), *f->store, *f->local);
+  if (!blocking.ok()) return ::testing::AssertionFailure() << blocking.status().ToString();
+  f->blocking = std::move(blocking).value();
+  Status st = f->blocking->set_transfer_function(f->tf);
+  if (!st.ok()) return ::testing::AssertionFailure() << st.ToString();
+  return ::testing::AssertionSuccess();
+}
 
-  auto local = make_local_block_source(**store, size_t{256} << 20);
-  auto blocking = FramePipeline::Create(*testing::context(), **store, *local);
-  ASSERT_TRUE(blocking.ok());
-  ASSERT_TRUE((*blocking)->set_transfer_function(stored).ok());
-  auto want = (*blocking)->render(rq);
+TEST(FramePipeline, ProgressiveFramesRefineToTheBlockingImage) {
+  CtFrame f;
+  ASSERT_TRUE(ct_frame(&f));
+  const FrameRequest& rq = f.rq;
+  const TransferFunction& stored = f.tf;
+  auto want = f.blocking->render(rq);
   ASSERT_TRUE(want.ok()) << want.status().ToString();
-  auto want_image = (*blocking)->read_image();
+  auto want_image = f.blocking->read_image();
   ASSERT_TRUE(want_image.ok());
 
-  auto background = make_background_block_source(make_local_block_source(**store, size_t{256} << 20), 2);
-  auto progressive = FramePipeline::Create(*testing::context(), **store, *background);
+  auto background = make_background_block_source(make_local_block_source(*f.store, size_t{256} << 20), 2);
+  auto progressive = FramePipeline::Create(*testing::context(), *f.store, *background);
   ASSERT_TRUE(progressive.ok());
   ASSERT_TRUE((*progressive)->set_transfer_function(stored).ok());
   // A moving frame: half the resolution, the savings on.
@@ -274,27 +292,17 @@ TEST(FramePipeline, ProgressiveFramesRefineToTheBlockingImage) {
 // progressive pipeline (the viewer's): the frames go on, its parent stands in from then
 // on, and the image is the undamaged one but in that region.
 TEST(FramePipeline, ProgressiveFramesDrawAroundADamagedBlock) {
-  auto clean = Store::Open(testing::ct_store());
-  ASSERT_TRUE(clean.ok()) << clean.status().ToString();
-  const StoreMeta& meta = (*clean)->meta();
-  auto tf = TransferFunction::Load("ct-bone");
-  ASSERT_TRUE(tf.ok());
-  const TransferFunction stored = tf->in_stored_units(meta.scale_slope, meta.scale_inter);
-  FrameRequest rq;
-  rq.view = *parse_view("60,20,1.2");
-  rq.width = 160;
-  rq.height = 128;
-  rq.budget = 60;
-  auto local = make_local_block_source(**clean, size_t{256} << 20);
-  auto blocking = FramePipeline::Create(*testing::context(), **clean, *local);
-  ASSERT_TRUE(blocking.ok());
-  ASSERT_TRUE((*blocking)->set_transfer_function(stored).ok());
+  CtFrame f;
+  ASSERT_TRUE(ct_frame(&f));
+  const FrameRequest& rq = f.rq;
+  const TransferFunction& stored = f.tf;
+  const Store& clean = *f.store;
   FrameReport unused;
-  auto cut = (*blocking)->select_cut(rq, &unused);
+  auto cut = f.blocking->select_cut(rq, &unused);
   ASSERT_TRUE(cut.ok());
-  auto want = (*blocking)->render(rq);
+  auto want = f.blocking->render(rq);
   ASSERT_TRUE(want.ok()) << want.status().ToString();
-  auto want_image = (*blocking)->read_image();
+  auto want_image = f.blocking->read_image();
   ASSERT_TRUE(want_image.ok());
 
   // The victim: a block of the cut below the root with coefficients enough to find.
@@ -304,9 +312,9 @@ TEST(FramePipeline, ProgressiveFramesDrawAroundADamagedBlock) {
   NodeId victim;
   std::string coded;
   for (NodeId n : *cut) {
-    auto rec = (*clean)->node(n);
+    auto rec = clean.node(n);
     if (n.level() == 0 || !rec.ok() || rec->is_constant() || rec->coef_bytes < 2000) continue;
-    auto c = (*clean)->coefficients(n);
+    auto c = clean.coefficients(n);
     ASSERT_TRUE(c.ok());
     victim = n;
     coded = c->substr(c->size() / 2 - 32, 64);
@@ -353,7 +361,7 @@ TEST(FramePipeline, ProgressiveFramesDrawAroundADamagedBlock) {
   EXPECT_TRUE((*progressive)->damaged().contains(victim)) << victim.ToString();
   EXPECT_TRUE((*progressive)->damage().IsCorruption());
   // Every block of the cut under the victim's parent gives way to it.
-  const Layout& layout = (*clean)->layout();
+  const Layout& layout = clean.layout();
   const NodeId parent = layout.parent(victim);
   int under = 0;
   for (NodeId n : *cut) {
@@ -369,9 +377,9 @@ TEST(FramePipeline, ProgressiveFramesDrawAroundADamagedBlock) {
   const DamageAvoided around = around_damage(layout, *cut, {victim});
   FrameRequest explicit_cut = rq;
   explicit_cut.cut = &around.cut;
-  auto stand_in = (*blocking)->render(explicit_cut);
+  auto stand_in = f.blocking->render(explicit_cut);
   ASSERT_TRUE(stand_in.ok()) << stand_in.status().ToString();
-  auto stand_in_image = (*blocking)->read_image();
+  auto stand_in_image = f.blocking->read_image();
   ASSERT_TRUE(stand_in_image.ok());
   auto image = (*progressive)->read_image();
   ASSERT_TRUE(image.ok());
