@@ -628,7 +628,7 @@ Result<bool> FramePipeline::draw_streamed(const Camera& camera, const std::vecto
     RETURN_IF_ERROR(take_damage(*lease, lease->wait_all(options_.wait), &found));
     acquire_ms += ms_since(t_wait);
     if (found) {
-      report->acquire_ms = acquire_ms;
+      report->acquire_ms += acquire_ms;  // every round of a frame drawn again around damage
       return true;  // drawn again around it (render)
     }
     std::unique_ptr<Lease> next;
@@ -652,7 +652,7 @@ Result<bool> FramePipeline::draw_streamed(const Camera& camera, const std::vecto
     report->stats.add(part);
     lease = std::move(next);  // releases the part just drawn
   }
-  report->acquire_ms = acquire_ms;
+  report->acquire_ms += acquire_ms;
   return false;
 }
 
